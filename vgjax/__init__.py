@@ -1,0 +1,16 @@
+"""vgjax: videogrammetric modal identification in JAX.
+
+Importing vgjax turns on JAX's 64-bit mode (``jax_enable_x64``): damping ratios of
+0.03 % do not survive float32. Set it yourself before importing JAX code of your own
+if you want it explicit: ``jax.config.update("jax_enable_x64", True)``.
+"""
+
+import jax as _jax
+
+_jax.config.update("jax_enable_x64", True)
+
+from vgjax.errors import FileFormatError, InputError, VgjaxError  # noqa: E402
+from vgjax.camera import Camera, load_cameras, save_cameras  # noqa: E402
+
+__version__ = "0.1.0"
+from vgjax.triangulate import triangulate, triangulation_angle  # noqa: E402
