@@ -14,3 +14,6 @@ from vgjax.camera import Camera, load_cameras, save_cameras  # noqa: E402
 
 __version__ = "0.1.0"
 from vgjax.triangulate import triangulate, triangulation_angle  # noqa: E402
+from vgjax.era import Modes, era, mac  # noqa: E402
+from vgjax.stabilization import Stabilization, identify, stabilization  # noqa: E402
+from vgjax.next import next_correlations  # noqa: E402

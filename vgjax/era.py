@@ -1,0 +1,348 @@
+"""Eigensystem Realization Algorithm (Juang & Pappa 1985) and its quality indicators.
+
+From free-decay (or impulse-response, or NExT correlation) samples ``y_k`` of ``m``
+channels, ERA builds the block Hankel matrices ``H(0)`` and ``H(1)`` with ``r`` block rows
+and ``c = T - r`` columns, truncates the SVD ``H(0) = P D Q^T`` to order ``n`` and realises::
+
+    A = D^{-1/2} P^T H(1) Q D^{-1/2},     C = (P D^{1/2})[:m]
+
+(Juang & Pappa 1985, J. Guidance Control Dyn. 8(5), Eqs. 20–27). Eigenvalues ``z`` of ``A``
+give continuous poles ``lambda = fs ln z``, natural frequency ``|lambda| / 2 pi`` (Hz) and
+damping ratio ``-Re(lambda) / |lambda|``; eigenvectors through ``C`` give the mode shapes.
+
+Implementation: the SVD is computed from the Gram matrices ``R0 = H(0) H(0)^T`` and
+``R1 = H(1) H(0)^T`` (size ``r m``, built from lagged products of the data in
+``O(T m^2 r)`` without forming the Hankel matrix), so ``Q`` never appears:
+``A = D^{-1/2} P^T R1 P D^{-3/2}``. One eigendecomposition of ``R0`` serves every model
+order (the stabilization diagram). Everything is jit-compiled with the block rows and
+orders static, and differentiable.
+
+Indicators (Pappa, Elliott & Schenk 1992, NASA TM-107607): EMAC compares each mode's
+last block row of the observability matrix with its prediction ``phi z^(r-1)`` from the
+first; MPC measures the collinearity of the real and imaginary parts of the shape.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Complex, Float
+
+from vgjax import _checks
+from vgjax.errors import InputError
+
+__all__ = ["Modes", "era", "mac", "default_block_rows"]
+
+
+class Modes(eqx.Module):
+    """Modal parameters, sorted by frequency. A JAX pytree (batch axes may lead every array).
+
+    Attributes:
+        frequency: ``(n,)`` undamped natural frequency ``|lambda| / 2 pi``, Hz.
+        damping: ``(n,)`` damping ratio ``-Re(lambda) / |lambda|`` (a ratio, not percent).
+        shapes: ``(n, ...)`` complex modal amplitudes in the units of the data (mm for
+            displacements): the free decay is ``y(t) = sum_r Re(shapes[r] exp(lambda_r t))``
+            with ``t = 0`` at the first sample. :meth:`normalized` scales them to unit peak.
+        emac: ``(n,)`` extended modal amplitude coherence, 0..1 (NaN where not computed).
+        mpc: ``(n,)`` modal phase collinearity, 0..1.
+        frequency_std: ``(n,)`` standard error of ``frequency`` (Hz), or None.
+        damping_std: ``(n,)`` standard error of ``damping``, or None.
+    """
+
+    frequency: Float[Array, "n"]
+    damping: Float[Array, "n"]
+    shapes: Complex[Array, "n ..."]
+    emac: Float[Array, "n"]
+    mpc: Float[Array, "n"]
+    frequency_std: Float[Array, "n"] | None = None
+    damping_std: Float[Array, "n"] | None = None
+
+    @property
+    def n_modes(self) -> int:
+        return int(self.frequency.shape[-1])
+
+    def __len__(self) -> int:
+        return self.n_modes
+
+    @property
+    def cmi(self):
+        """Consistent-mode indicator ``EMAC × MPC`` (Pappa et al. 1992)."""
+        return self.emac * self.mpc
+
+    @property
+    def omega(self):
+        """Undamped natural circular frequency, rad/s."""
+        return 2.0 * jnp.pi * self.frequency
+
+    @property
+    def poles(self):
+        """Continuous poles ``lambda = -zeta omega + i omega sqrt(1 - zeta^2)``, 1/s (upper half plane)."""
+        w = self.omega
+        return -self.damping * w + 1j * w * jnp.sqrt(jnp.clip(1.0 - self.damping**2, 0.0))
+
+    def normalized(self):
+        """Mode shapes scaled to unit peak magnitude, the peak component real and positive."""
+        s = np.asarray(self.shapes)
+        flat = s.reshape(s.shape[0], -1)
+        peak = flat[np.arange(flat.shape[0]), np.argmax(np.abs(flat), axis=1)]
+        peak = np.where(peak == 0, 1.0, peak)
+        return (flat / peak[:, None]).reshape(s.shape)
+
+    def select(self, index) -> "Modes":
+        """The modes at ``index`` (integer array, slice or boolean mask), as a new ``Modes``."""
+        index = np.asarray(index) if not isinstance(index, slice) else index
+        pick = lambda a: None if a is None else a[index]  # noqa: E731
+        return Modes(frequency=pick(self.frequency), damping=pick(self.damping), shapes=pick(self.shapes),
+                     emac=pick(self.emac), mpc=pick(self.mpc), frequency_std=pick(self.frequency_std),
+                     damping_std=pick(self.damping_std))
+
+    def to_dict(self) -> dict:
+        """Modal table as plain lists (frequency Hz, damping ratio, indicators, shapes as re/im)."""
+        s = np.asarray(self.shapes)
+        d = {"frequency_hz": np.asarray(self.frequency).tolist(), "damping_ratio": np.asarray(self.damping).tolist(),
+             "emac": np.asarray(self.emac).tolist(), "mpc": np.asarray(self.mpc).tolist(),
+             "shapes_real": s.real.tolist(), "shapes_imag": s.imag.tolist()}
+        if self.frequency_std is not None:
+            d["frequency_std_hz"] = np.asarray(self.frequency_std).tolist()
+        if self.damping_std is not None:
+            d["damping_std"] = np.asarray(self.damping_std).tolist()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Modes":
+        std = lambda k: None if k not in d else jnp.asarray(d[k])  # noqa: E731
+        return cls(frequency=jnp.asarray(d["frequency_hz"]), damping=jnp.asarray(d["damping_ratio"]),
+                   shapes=jnp.asarray(np.asarray(d["shapes_real"]) + 1j * np.asarray(d["shapes_imag"])),
+                   emac=jnp.asarray(d["emac"]), mpc=jnp.asarray(d["mpc"]),
+                   frequency_std=std("frequency_std_hz"), damping_std=std("damping_std"))
+
+    def table(self) -> str:
+        """A readable modal table (frequency Hz, damping %, EMAC, MPC)."""
+        f, z = np.asarray(self.frequency), np.asarray(self.damping)
+        if f.ndim != 1:
+            return f"Modes with batch shape {f.shape[:-1]} and {f.shape[-1]} modes"
+        fs_ = None if self.frequency_std is None else np.asarray(self.frequency_std)
+        zs_ = None if self.damping_std is None else np.asarray(self.damping_std)
+        head = f"{'mode':>4}  {'freq [Hz]':>10}" + (f"  {'± [Hz]':>9}" if fs_ is not None else "") + \
+            f"  {'damping [%]':>11}" + (f"  {'± [%]':>8}" if zs_ is not None else "") + f"  {'EMAC':>5}  {'MPC':>5}"
+        lines = [head]
+        for i in range(f.size):
+            row = f"{i + 1:>4}  {f[i]:>10.5f}"
+            if fs_ is not None:
+                row += f"  {fs_[i]:>9.2e}"
+            row += f"  {100 * z[i]:>11.4f}"
+            if zs_ is not None:
+                row += f"  {100 * zs_[i]:>8.4f}"
+            row += f"  {float(self.emac[i]):>5.3f}  {float(self.mpc[i]):>5.3f}"
+            lines.append(row)
+        return "\n".join(lines)
+
+    def __str__(self) -> str:
+        return self.table()
+
+
+def mac(phi_a, phi_b) -> np.ndarray:
+    """Modal assurance criterion between two sets of (complex) shapes.
+
+    Args:
+        phi_a: ``(na, ...)`` shapes; phi_b: ``(nb, ...)`` shapes with the same trailing shape.
+
+    Returns:
+        ``(na, nb)`` MAC matrix, ``|a^H b|^2 / ((a^H a)(b^H b))`` (Allemang & Brown 1982).
+    """
+    a = jnp.reshape(jnp.asarray(phi_a), (jnp.shape(phi_a)[0], -1))
+    b = jnp.reshape(jnp.asarray(phi_b), (jnp.shape(phi_b)[0], -1))
+    num = jnp.abs(jnp.conj(a) @ b.T) ** 2
+    den = jnp.real(jnp.sum(jnp.conj(a) * a, 1))[:, None] * jnp.real(jnp.sum(jnp.conj(b) * b, 1))[None, :]
+    return num / den
+
+
+HANKEL_ROWS = 1600
+
+
+def default_block_rows(n_channels: int, max_order: int, n_samples: int) -> int:
+    """Block rows ``r`` of the Hankel matrix for ``m`` channels.
+
+    As many as keep the Gram matrix near ``HANKEL_ROWS`` (1600) rows, because a longer
+    row span lowers ERA's damping bias on slow modes (0.21 Hz at 150 Hz: 1.3 % with 10
+    block rows, 0.04 % with 30, true 0.03 %); at least ``3 max_order / m`` so the order
+    fits, at most a third of the record.
+    """
+    r = max(HANKEL_ROWS // n_channels, math.ceil(3 * max_order / n_channels), 2)
+    return max(2, min(r, n_samples // 3))
+
+
+# -- core ------------------------------------------------------------------------------
+def _gram(y, r: int):
+    """Gram matrices ``R0 = H0 H0^T`` and ``R1 = H1 H0^T`` of the block Hankel matrices.
+
+    ``y (T, m)``; Hankel with ``r`` block rows and ``c = T - r`` columns. Uses lagged
+    products ``S(i, L) = sum_{k<c} y_{i+k} y_{i+k+L}^T``: one product per lag plus
+    rank-one updates in ``i``, instead of the ``(r m)^2 c`` cost of forming ``H H^T``.
+    """
+    T, m = y.shape
+    c = T - r
+    head = y[:c]
+    base = jax.lax.map(lambda L: head.T @ jax.lax.dynamic_slice_in_dim(y, L, c), jnp.arange(r + 1))  # (r+1, m, m)
+    ypad = jnp.concatenate([y, jnp.zeros((r + 1, m), y.dtype)])
+    s = jnp.arange(r)
+    L = jnp.arange(r + 1)
+    add = jnp.einsum("sa,slb->slab", ypad[c + s], ypad[c + s[:, None] + L[None, :]])
+    sub = jnp.einsum("sa,slb->slab", ypad[s], ypad[s[:, None] + L[None, :]])
+    upd = jnp.cumsum(add - sub, axis=0)
+    S = base[None] + jnp.concatenate([jnp.zeros((1, r + 1, m, m), y.dtype), upd], axis=0)  # (r+1 [i], r+1 [L], m, m)
+    i = jnp.arange(r + 1)[:, None]
+    j = jnp.arange(r + 1)[None, :]
+    upper = S[i, jnp.clip(j - i, 0, r)]  # block (i, j) for j >= i
+    lower = jnp.swapaxes(S[j, jnp.clip(i - j, 0, r)], -1, -2)  # block (i, j) = S(j, i-j)^T for j < i
+    blocks = jnp.where((j >= i)[..., None, None], upper, lower)  # (r+1, r+1, m, m)
+    G = jnp.transpose(blocks, (0, 2, 1, 3)).reshape((r + 1) * m, (r + 1) * m)
+    return G[: r * m, : r * m], G[m:, : r * m]
+
+
+def _realize(y, fs, r: int, orders: tuple[int, ...]):
+    """ERA at every order in ``orders`` from one eigendecomposition.
+
+    Returns a dict of arrays with a leading order axis and ``max(orders)//2`` mode slots,
+    sorted by frequency; ``valid`` marks slots that hold an oscillatory mode.
+    """
+    T, m = y.shape
+    N = max(orders)
+    R0, R1 = _gram(y, r)
+    evals, evecs = jnp.linalg.eigh(R0)
+    sig = jnp.sqrt(jnp.clip(evals[::-1][:N], 1e-300))  # singular values of H0, descending
+    P = evecs[:, ::-1][:, :N]
+    G = P.T @ R1 @ P
+    h0 = y[:r].reshape(-1)
+    isq = 1.0 / jnp.sqrt(sig)
+    A_full = isq[:, None] * G * (isq / sig)[None, :]  # D^{-1/2} P^T R1 P D^{-3/2}
+    x0_full = isq * (P.T @ h0)  # D^{-1/2} P^T H0[:, 0]
+    O_full = P * jnp.sqrt(sig)[None, :]  # observability P D^{1/2}, (r m, N)
+
+    masks = jnp.stack([jnp.arange(N) < n for n in orders]).astype(y.dtype)  # (K, N)
+    A = A_full[None] * masks[:, :, None] * masks[:, None, :]
+    z, V = jnp.linalg.eig(A)  # (K, N), (K, N, N)
+    genuine = jnp.sum(jnp.abs(V) ** 2 * masks[:, :, None], axis=1) > 0.5  # eigvec lives in the first n states
+    x0 = (x0_full[None] * masks).astype(V.dtype)
+    q0 = jnp.linalg.solve(V, x0[..., None])[..., 0]  # modal initial state
+    O = (O_full[None] * masks[:, None, :]).astype(V.dtype) @ V  # (K, r m, N)
+    phi = O[:, :m]  # C V
+    lam = jnp.log(z) * fs
+    freq = jnp.abs(lam) / (2.0 * jnp.pi)
+    damp = -jnp.real(lam) / jnp.abs(lam)
+    oscillatory = genuine & (jnp.imag(z) > 0) & (jnp.abs(z) > 0)
+    key = jnp.where(oscillatory, freq, jnp.inf)
+    order_idx = jnp.argsort(key, axis=1)[:, : N // 2]
+    take = lambda a: jnp.take_along_axis(a, order_idx, axis=1)  # noqa: E731
+    take_cols = lambda a: jnp.take_along_axis(a, order_idx[:, None, :], axis=2)  # noqa: E731
+    z_s = take(z)
+    phi_s = take_cols(phi)  # (K, m, M)
+    shapes = 2.0 * phi_s * take(q0)[:, None, :]
+    # EMAC from the observability matrix: identified last block row vs phi z^(r-1)
+    last = take_cols(O[:, (r - 1) * m:])
+    pred = phi_s * (z_s ** (r - 1))[:, None, :]
+    ratio = last / jnp.where(pred == 0, 1.0, pred)
+    mag = jnp.abs(ratio)
+    R = jnp.minimum(mag, 1.0 / jnp.where(mag == 0, jnp.inf, mag))
+    W = jnp.clip(1.0 - jnp.abs(jnp.angle(ratio)) / (jnp.pi / 4), 0.0)
+    wgt = jnp.abs(phi_s) ** 2
+    emac = jnp.sum(wgt * R * W, axis=1) / jnp.sum(wgt, axis=1)
+    # MPC (Pappa et al. 1992)
+    re, im = jnp.real(phi_s), jnp.imag(phi_s)
+    sxx, syy, sxy = jnp.sum(re * re, 1), jnp.sum(im * im, 1), jnp.sum(re * im, 1)
+    tr, det = sxx + syy, sxx * syy - sxy**2
+    disc = jnp.sqrt(jnp.clip(tr**2 / 4 - det, 0.0))
+    l1, l2 = tr / 2 + disc, tr / 2 - disc
+    mpc = ((l1 - l2) / (l1 + l2)) ** 2
+    return {
+        "frequency": take(freq), "damping": take(damp), "shapes": jnp.swapaxes(shapes, 1, 2),
+        "emac": emac, "mpc": mpc, "valid": take(oscillatory), "singular_values": sig,
+    }
+
+
+_realize_jit = jax.jit(_realize, static_argnames=("r", "orders"))
+
+
+def _check_signal(y, fs, order_max: int | None, block_rows: int | None, name: str = "y"):
+    """Validate ``y (T, ...)`` and ``fs``; return ``(y2d, channel_shape, fs, r)``."""
+    y = _checks.array(name, y, min_ndim=1)
+    if y.ndim == 1:
+        y = y[:, None]
+    channel_shape = tuple(y.shape[1:])
+    T = y.shape[0]
+    y2 = jnp.reshape(jnp.asarray(y), (T, -1))
+    m = y2.shape[1]
+    if m == 0:
+        raise InputError(f"{name} has no channels: shape {tuple(y.shape)}")
+    fs = _checks.positive("fs", fs)
+    if 2 * m > T:
+        raise InputError(f"{name} has shape {tuple(y.shape)}: {m} channels but only {T} samples on axis 0; "
+                         "time must be axis 0 (pass y.T?)")
+    if T < 8:
+        raise InputError(f"{name} must hold at least 8 samples along axis 0 (time), got {T}")
+    if block_rows is None:
+        r = default_block_rows(m, order_max or 2, T)
+    else:
+        r = _checks.positive("block_rows", block_rows, integer=True)
+        if r < 2:
+            raise InputError(f"block_rows must be at least 2, got {r}")
+    if T - r < r:
+        raise InputError(f"{name} has {T} samples: too short for block_rows={r} (needs at least {2 * r})")
+    if order_max is not None and order_max > min(r * m, T - r):
+        raise InputError(f"order {order_max} is larger than the Hankel matrix allows: at most "
+                         f"min(block_rows x channels, columns) = min({r} x {m}, {T - r}) = {min(r * m, T - r)}; "
+                         "raise block_rows or lower the order")
+    return y2, channel_shape, fs, r
+
+
+def era(y: Float[Array, "T ..."], fs: float, order: int, *, block_rows: int | None = None,
+        keep_all: bool = False) -> Modes:
+    """Identify modes from free-decay samples by ERA at one model order.
+
+    Args:
+        y: ``(T, ...)`` free-decay, impulse-response or correlation samples; the trailing
+            axes are channels (e.g. ``(T, P, 3)`` target displacements in mm).
+        fs: sampling rate, Hz.
+        order: model order (state dimension, ``2 ×`` the number of modes), >= 2.
+        block_rows: Hankel block rows ``r`` (default :func:`default_block_rows`).
+        keep_all: keep every slot, including non-oscillatory (real) poles, marked by NaN;
+            this is what happens under ``jax.jit``/``jax.grad``, where the count must be static.
+
+    Returns:
+        :class:`Modes` sorted by frequency, ``shapes`` of shape ``(n, ...)``.
+
+    Differentiable: ``jax.grad`` of an identified frequency or damping with respect to
+    ``y`` goes through the SVD (eigendecomposition) and eigenvalue derivatives.
+
+    Reference: Juang & Pappa 1985; EMAC/MPC: Pappa, Elliott & Schenk 1992.
+
+    Example:
+        >>> import numpy as np, vgjax
+        >>> t = np.arange(600) / 100.0
+        >>> y = np.exp(-0.02 * 2 * np.pi * 2.0 * t) * np.cos(2 * np.pi * 2.0 * np.sqrt(1 - 0.02**2) * t)
+        >>> m = vgjax.era(y, fs=100.0, order=2)
+        >>> round(float(m.frequency[0]), 6), round(float(m.damping[0]), 6)
+        (2.0, 0.02)
+    """
+    order = _checks.positive("order", order, integer=True)
+    if order < 2:
+        raise InputError(f"order must be at least 2 (one mode), got {order}")
+    y2, channel_shape, fs, r = _check_signal(y, fs, order, block_rows)
+    out = _realize_jit(y2, fs, r=r, orders=(order,))
+    out = {k: v[0] for k, v in out.items() if k != "singular_values"}
+    valid = out.pop("valid")
+    shapes = out.pop("shapes")
+    shapes = jnp.reshape(shapes, (shapes.shape[0], *channel_shape))
+    traced = _checks.is_traced(y2)
+    if not traced and not keep_all:
+        keep = np.asarray(valid)
+        return Modes(frequency=out["frequency"][keep], damping=out["damping"][keep], shapes=shapes[keep],
+                     emac=out["emac"][keep], mpc=out["mpc"][keep])
+    nan = jnp.where(valid, 0.0, jnp.nan)
+    return Modes(frequency=out["frequency"] + nan, damping=out["damping"] + nan, shapes=shapes,
+                 emac=out["emac"] + nan, mpc=out["mpc"] + nan)

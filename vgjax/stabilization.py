@@ -1,0 +1,213 @@
+"""Stabilization diagram and automatic choice of the physical modes.
+
+One eigendecomposition of the Hankel Gram matrix serves every model order (the
+factors are truncated, not recomputed); each order only costs a small eigenproblem,
+and all orders are solved in one batched call.
+
+A pole at order ``n`` is *stable* when a pole at the previous order lies within the
+frequency, damping and MAC tolerances (Peeters & De Roeck 2001, "Stochastic system
+identification for operational modal analysis: a review"). :func:`identify` keeps poles
+that are stable, consistent (EMAC and MPC above thresholds, as pyyeti's ERA defaults)
+and inside the damping range, clusters them by frequency and MAC, and returns one
+representative per cluster that recurs over enough orders.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from vgjax import _checks
+from vgjax.era import Modes, _check_signal, _realize_jit, mac
+from vgjax.errors import InputError
+
+__all__ = ["Stabilization", "stabilization", "identify"]
+
+
+@dataclass(frozen=True)
+class Stabilization:
+    """Poles of every model order (a stabilization diagram).
+
+    Arrays have a leading order axis ``K`` and ``M = max(orders) // 2`` mode slots per order
+    (slots beyond an order's modes are invalid, NaN).
+
+    Attributes:
+        orders: ``(K,)`` model orders.
+        frequency: ``(K, M)`` Hz; damping: ``(K, M)`` ratio; emac, mpc: ``(K, M)``.
+        shapes: ``(K, M, ...)`` complex modal amplitudes (see :class:`vgjax.Modes`).
+        valid: ``(K, M)`` slot holds an oscillatory pole.
+        stable_frequency, stable_damping, stable_shape: ``(K, M)`` flags against the previous order.
+        singular_values: ``(max(orders),)`` leading singular values of ``H(0)``.
+        fs: sampling rate, Hz; block_rows: Hankel block rows used.
+    """
+
+    orders: np.ndarray
+    frequency: np.ndarray
+    damping: np.ndarray
+    shapes: np.ndarray
+    emac: np.ndarray
+    mpc: np.ndarray
+    valid: np.ndarray
+    stable_frequency: np.ndarray
+    stable_damping: np.ndarray
+    stable_shape: np.ndarray
+    singular_values: np.ndarray
+    fs: float
+    block_rows: int
+
+    @property
+    def stable(self) -> np.ndarray:
+        """``(K, M)``: stable in frequency, damping and shape."""
+        return self.stable_frequency & self.stable_damping & self.stable_shape
+
+    def modes_at(self, order: int) -> Modes:
+        """The valid modes identified at one model order."""
+        hits = np.nonzero(self.orders == order)[0]
+        if hits.size == 0:
+            raise InputError(f"order {order} is not in this diagram (orders {self.orders.tolist()})")
+        k = hits[0]
+        keep = self.valid[k]
+        return Modes(frequency=jnp.asarray(self.frequency[k, keep]), damping=jnp.asarray(self.damping[k, keep]),
+                     shapes=jnp.asarray(self.shapes[k, keep]), emac=jnp.asarray(self.emac[k, keep]),
+                     mpc=jnp.asarray(self.mpc[k, keep]))
+
+
+def _stability_flags(freq, damp, shapes, valid, tol_frequency, tol_damping, tol_mac):
+    K, M = freq.shape
+    sf = np.zeros((K, M), bool)
+    sd = np.zeros((K, M), bool)
+    ss = np.zeros((K, M), bool)
+    flat = shapes.reshape(K, M, -1)
+    for k in range(1, K):
+        prev = np.nonzero(valid[k - 1])[0]
+        cur = np.nonzero(valid[k])[0]
+        if prev.size == 0 or cur.size == 0:
+            continue
+        rel = np.abs(freq[k, cur][:, None] - freq[k - 1, prev][None, :]) / freq[k, cur][:, None]
+        j = prev[np.argmin(rel, axis=1)]
+        sf[k, cur] = rel.min(axis=1) <= tol_frequency
+        sd[k, cur] = np.abs(damp[k, cur] - damp[k - 1, j]) <= tol_damping * np.maximum(np.abs(damp[k, cur]), 1e-12)
+        macs = np.asarray(mac(flat[k, cur], flat[k - 1, j]))
+        ss[k, cur] = np.diag(macs) >= 1.0 - tol_mac
+    return sf, sd, ss
+
+
+def _check_orders(orders, y_len):
+    try:
+        orders = sorted({int(o) for o in np.atleast_1d(orders)})
+    except (TypeError, ValueError):
+        raise InputError(f"orders must be a sequence of positive even integers, got {orders!r}") from None
+    if not orders or orders[0] < 2:
+        raise InputError(f"orders must be integers >= 2, got {orders!r}")
+    return tuple(orders)
+
+
+def stabilization(y, fs: float, orders=None, *, block_rows: int | None = None, tol_frequency: float = 0.01,
+                  tol_damping: float = 0.05, tol_mac: float = 0.02) -> Stabilization:
+    """ERA at many model orders from one decomposition: a stabilization diagram.
+
+    Args:
+        y: ``(T, ...)`` free-decay/impulse/correlation samples; trailing axes are channels.
+        fs: sampling rate, Hz.
+        orders: model orders (state dimensions); default ``2, 4, ..., min(60, limit)``.
+        block_rows: Hankel block rows (default from the channel count and the top order).
+        tol_frequency: relative frequency change allowed between neighbouring orders.
+        tol_damping: relative damping change allowed.
+        tol_mac: ``1 - MAC`` allowed.
+
+    Returns:
+        :class:`Stabilization`.
+
+    Reference: Juang & Pappa 1985 (ERA); Peeters & De Roeck 2001 (stability criteria).
+    """
+    y_arr = _checks.array("y", y, min_ndim=1)
+    T = y_arr.shape[0]
+    m = int(np.prod(y_arr.shape[1:])) if y_arr.ndim > 1 else 1
+    if orders is None:
+        limit = min(60, T // 3)
+        if block_rows is not None:
+            limit = min(limit, int(block_rows) * m, T - int(block_rows))
+        orders = tuple(range(2, max(2, limit - limit % 2) + 1, 2))
+    orders = _check_orders(orders, T)
+    y2, channel_shape, fs, r = _check_signal(y_arr, fs, max(orders), block_rows)
+    out = {k: np.asarray(v) for k, v in _realize_jit(y2, fs, r=r, orders=orders).items()}
+    valid = out["valid"]
+    nan = np.where(valid, 0.0, np.nan)
+    K, M = valid.shape
+    shapes = out["shapes"].reshape(K, M, *channel_shape)
+    freq, damp = out["frequency"] + nan, out["damping"] + nan
+    sf, sd, ss = _stability_flags(freq, damp, shapes, valid, tol_frequency, tol_damping, tol_mac)
+    return Stabilization(orders=np.asarray(orders), frequency=freq, damping=damp, shapes=shapes,
+                         emac=out["emac"] + nan, mpc=out["mpc"] + nan, valid=valid, stable_frequency=sf,
+                         stable_damping=sd, stable_shape=ss, singular_values=out["singular_values"],
+                         fs=float(fs), block_rows=r)
+
+
+def identify(y, fs: float, *, orders=None, block_rows: int | None = None, frequency_range=None,
+             damping_range=(0.0, 0.2), emac_min: float = 0.5, mpc_min: float = 0.7, tol_frequency: float = 0.01,
+             tol_damping: float = 0.05, tol_mac: float = 0.02, min_fraction: float = 0.3,
+             return_diagram: bool = False):
+    """Automatic ERA: the physical modes, chosen from a stabilization diagram.
+
+    A pole is a candidate when it is stable against the previous order (frequency,
+    damping and MAC), has EMAC >= ``emac_min`` and MPC >= ``mpc_min`` and a damping ratio
+    inside ``damping_range``. Candidates are clustered (frequency within ``tol_frequency``
+    and MAC >= ``1 - 5 tol_mac`` to the cluster's first member); a cluster that holds poles
+    from at least ``min_fraction`` of the orders is a mode. Each mode is reported by its
+    member nearest the cluster's median frequency and damping.
+
+    Args:
+        y: ``(T, ...)`` free-decay/impulse/correlation samples; trailing axes are channels.
+        fs: sampling rate, Hz.
+        orders, block_rows, tol_*: as in :func:`stabilization`.
+        frequency_range: ``(low, high)`` Hz; default ``(0, 0.45 fs)``.
+        damping_range: ``(low, high)`` damping ratios accepted.
+        emac_min, mpc_min: indicator thresholds (pyyeti's defaults).
+        min_fraction: fraction of the orders a mode must appear in.
+        return_diagram: also return the :class:`Stabilization`.
+
+    Returns:
+        :class:`vgjax.Modes` sorted by frequency (and the diagram if asked).
+    """
+    diagram = stabilization(y, fs, orders, block_rows=block_rows, tol_frequency=tol_frequency,
+                            tol_damping=tol_damping, tol_mac=tol_mac)
+    lo, hi = (0.0, 0.45 * diagram.fs) if frequency_range is None else map(float, frequency_range)
+    dlo, dhi = map(float, damping_range)
+    with np.errstate(invalid="ignore"):
+        cand = (diagram.valid & diagram.stable & (diagram.emac >= emac_min) & (diagram.mpc >= mpc_min)
+                & (diagram.damping >= dlo) & (diagram.damping <= dhi)
+                & (diagram.frequency >= lo) & (diagram.frequency <= hi))
+    ks, js = np.nonzero(cand)
+    order = np.argsort(diagram.frequency[ks, js])
+    ks, js = ks[order], js[order]
+    flat = diagram.shapes.reshape(*diagram.shapes.shape[:2], -1)
+    clusters: list[list[tuple[int, int]]] = []
+    for k, j in zip(ks, js):
+        f = diagram.frequency[k, j]
+        for cl in clusters:
+            k0, j0 = cl[0]
+            if abs(f - diagram.frequency[k0, j0]) <= tol_frequency * f and \
+                    float(mac(flat[k, j][None], flat[k0, j0][None])[0, 0]) >= 1.0 - 5 * tol_mac:
+                cl.append((k, j))
+                break
+        else:
+            clusters.append([(k, j)])
+    n_orders = len(diagram.orders)
+    picks = []
+    for cl in clusters:
+        if len({k for k, _ in cl}) < max(2, min_fraction * n_orders):
+            continue
+        f = np.array([diagram.frequency[k, j] for k, j in cl])
+        d = np.array([diagram.damping[k, j] for k, j in cl])
+        score = np.abs(f / np.median(f) - 1) + np.abs(d / np.median(d) - 1) * tol_frequency / tol_damping
+        picks.append(cl[int(np.argmin(score))])
+    picks.sort(key=lambda kj: diagram.frequency[kj])
+    idx_k = np.array([k for k, _ in picks], int)
+    idx_j = np.array([j for _, j in picks], int)
+    modes = Modes(frequency=jnp.asarray(diagram.frequency[idx_k, idx_j]),
+                  damping=jnp.asarray(diagram.damping[idx_k, idx_j]),
+                  shapes=jnp.asarray(diagram.shapes[idx_k, idx_j]),
+                  emac=jnp.asarray(diagram.emac[idx_k, idx_j]), mpc=jnp.asarray(diagram.mpc[idx_k, idx_j]))
+    return (modes, diagram) if return_diagram else modes
