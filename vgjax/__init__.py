@@ -17,3 +17,5 @@ from vgjax.triangulate import triangulate, triangulation_angle  # noqa: E402
 from vgjax.era import Modes, era, mac  # noqa: E402
 from vgjax.stabilization import Stabilization, identify, stabilization  # noqa: E402
 from vgjax.next import next_correlations  # noqa: E402
+from vgjax.pipeline import two_stage  # noqa: E402
+from vgjax import simulate  # noqa: E402

@@ -1,0 +1,84 @@
+"""The classic two-stage route: triangulate every frame, then identify by ERA."""
+
+from __future__ import annotations
+
+import warnings
+
+import jax.numpy as jnp
+import numpy as np
+
+from vgjax import _checks
+from vgjax.era import Modes
+from vgjax.errors import InputError
+from vgjax.stabilization import identify
+from vgjax.triangulate import triangulate
+
+__all__ = ["two_stage", "fill_gaps"]
+
+
+def fill_gaps(X: np.ndarray, max_gap: int, min_fraction: float = 0.5):
+    """Fill NaN gaps in target histories ``(T, P, 3)`` by linear interpolation in time.
+
+    Gaps up to ``max_gap`` frames are interpolated (edges held at the nearest sample);
+    a target with a longer gap, or with less than ``min_fraction`` of its frames, is
+    dropped. Returns ``(X_filled, kept)`` with ``kept`` a boolean ``(P,)``.
+    """
+    X = np.array(X, dtype=float)
+    T, P, _ = X.shape
+    kept = np.ones(P, bool)
+    t = np.arange(T)
+    for p in range(P):
+        ok = np.all(np.isfinite(X[:, p]), axis=1)
+        if ok.all():
+            continue
+        if ok.mean() < min_fraction:
+            kept[p] = False
+            continue
+        bad = ~ok
+        edges = np.diff(np.concatenate([[0], bad.astype(int), [0]]))
+        starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+        if np.max(ends - starts) > max_gap:
+            kept[p] = False
+            continue
+        for a in range(3):
+            X[bad, p, a] = np.interp(t[bad], t[ok], X[ok, p, a])
+    return X, kept
+
+
+def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float = 0.5, **identify_options):
+    """Triangulate the tracks, remove the static positions, identify the modes by ERA.
+
+    Args:
+        cameras: ``C >= 2`` calibrated :class:`vgjax.Camera`.
+        uv: ``(C, T, P, 2)`` pixel tracks (NaN = missing).
+        fs: frame rate, Hz.
+        refine_steps: Gauss–Newton steps of the triangulation (see :func:`vgjax.triangulate`).
+        max_gap: longest gap (s) filled by interpolation; targets with longer gaps are
+            dropped with a warning, and their shapes are NaN.
+        **identify_options: passed to :func:`vgjax.identify` (orders, block_rows, thresholds...).
+
+    Returns:
+        ``(modes, X)``: :class:`vgjax.Modes` with ``shapes`` ``(n, P, 3)`` (mm), and the
+        triangulated positions ``X`` ``(T, P, 3)`` (mm, NaN where unseen).
+
+    Reference: Xu, Wang, Gao & Zhang 2014 (the seed paper's pipeline).
+    """
+    cameras = _checks.cameras("cameras", cameras, min_count=2)
+    uv = _checks.array("uv", uv, ndim=4, last=2, allow_nan=True)
+    if uv.shape[0] != len(cameras):
+        raise InputError(f"uv must have shape (C, T, P, 2) with C = {len(cameras)}, got {tuple(uv.shape)}")
+    fs = _checks.positive("fs", fs)
+    X = np.asarray(triangulate(cameras, uv, refine_steps=refine_steps))
+    Xf, kept = fill_gaps(X, max_gap=max(1, int(round(max_gap * fs))))
+    if not kept.any():
+        raise InputError("uv: no target is seen by two cameras in enough frames to identify modes")
+    if not kept.all():
+        warnings.warn(f"two_stage: targets {np.nonzero(~kept)[0].tolist()} dropped (too many or too long gaps)",
+                      stacklevel=2)
+    Y = Xf[:, kept] - Xf[:, kept].mean(axis=0)
+    modes = identify(Y, fs, **identify_options)
+    shapes = np.full((modes.n_modes, X.shape[1], 3), np.nan + 0j)
+    shapes[:, kept] = np.asarray(modes.shapes)
+    modes = Modes(frequency=modes.frequency, damping=modes.damping, shapes=jnp.asarray(shapes),
+                  emac=modes.emac, mpc=modes.mpc)
+    return modes, X

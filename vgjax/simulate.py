@@ -1,0 +1,226 @@
+"""Synthetic experiments with known truth, and the seed paper's antenna preset.
+
+:func:`experiment` moves targets by the modal model (:mod:`vgjax.model`), projects them
+into every camera (:meth:`vgjax.Camera.project`) and adds Gaussian pixel noise.
+:func:`antenna` reproduces the test of Xu, Wang, Gao & Zhang (2014): a 750 mm reflector
+rim with 18 targets filmed by two cameras about 1.5 m away at 150 fps, with the modes of
+their Table 1.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from vgjax import _checks
+from vgjax.camera import Camera
+from vgjax.era import Modes
+from vgjax.errors import InputError
+from vgjax.model import motion
+
+__all__ = ["Truth", "Experiment", "experiment", "antenna", "look_at", "PAPER_TABLE1",
+           "PAPER_N1", "PAPER_N2"]
+
+#: The seed paper's Table 1 (ERA on the measured antenna): frequency Hz, damping ratio.
+PAPER_TABLE1 = {"frequency": np.array([0.21, 1.07, 1.26, 2.21, 2.39]),
+                "damping": np.array([0.03, 0.14, 0.06, 0.38, 0.26]) / 100.0}
+#: The paper's calibrated intrinsic matrices (left and right camera), pixels.
+PAPER_N1 = np.array([[690.73, 0.0, 320.03], [0.0, 687.38, 240.23], [0.0, 0.0, 1.0]])
+PAPER_N2 = np.array([[702.03, 0.0, 238.42], [0.0, 689.14, 251.33], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class Truth:
+    """What the simulator used. Lengths mm, times s.
+
+    Attributes:
+        X0: ``(P, 3)`` rest positions; frequency ``(n,)`` Hz; damping ``(n,)`` ratio;
+        shapes: ``(n, P, 3)`` complex modal amplitudes; time: ``(T,)`` sample times;
+        displacement: ``(T, P, 3)`` displacement from ``X0``; time_offsets: ``(C,)`` s,
+        each camera's sampling delay (0 for synchronised cameras).
+    """
+
+    X0: np.ndarray
+    frequency: np.ndarray
+    damping: np.ndarray
+    shapes: np.ndarray
+    time: np.ndarray
+    displacement: np.ndarray
+    time_offsets: np.ndarray
+
+    @property
+    def modes(self) -> Modes:
+        n = self.frequency.size
+        return Modes(frequency=jnp.asarray(self.frequency), damping=jnp.asarray(self.damping),
+                     shapes=jnp.asarray(self.shapes), emac=jnp.ones(n), mpc=jnp.ones(n))
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A simulated recording: cameras, observed pixels ``uv (C, T, P, 2)`` (NaN = missing), ``fs`` Hz, truth."""
+
+    cameras: list
+    uv: np.ndarray
+    fs: float
+    truth: Truth
+    noise_px: float
+
+
+def _modes_arrays(modes, P: int):
+    if isinstance(modes, Modes):
+        f, z, s = modes.frequency, modes.damping, modes.shapes
+    elif isinstance(modes, Mapping):
+        missing = [k for k in ("frequency", "damping", "shapes") if k not in modes]
+        if missing:
+            raise InputError(f"modes mapping is missing {missing}; expected frequency (Hz), damping (ratio), "
+                             "shapes (n, P, 3) mm")
+        f, z, s = modes["frequency"], modes["damping"], modes["shapes"]
+    else:
+        raise InputError(f"modes must be a vgjax.Modes or a mapping, got {type(modes).__name__}")
+    f = _checks.array("modes.frequency", f, ndim=1)
+    z = _checks.array("modes.damping", z, ndim=1)
+    s = np.asarray(s)
+    if np.iscomplexobj(s):
+        if not np.all(np.isfinite(s)):
+            raise InputError("modes.shapes contains NaN or Inf")
+    else:
+        s = _checks.array("modes.shapes", s)
+    if s.shape != (f.size, P, 3) or z.size != f.size:
+        raise InputError(f"modes: frequency and damping must be (n,) and shapes (n, P, 3) with P = {P}; got "
+                         f"{f.shape}, {z.shape}, {s.shape}")
+    if np.any(np.asarray(f) <= 0) or np.any(np.asarray(z) < 0) or np.any(np.asarray(z) >= 1):
+        raise InputError("modes: frequencies must be > 0 Hz and damping ratios in [0, 1)")
+    return np.asarray(f), np.asarray(z), s.astype(np.complex128)
+
+
+def experiment(cameras, X0, modes, fs: float, duration: float, noise_px: float, missing: float = 0.0,
+               seed: int = 0, *, time_offsets=None) -> Experiment:
+    """Simulate a free-decay recording by synchronised cameras.
+
+    Args:
+        cameras: ``C`` :class:`vgjax.Camera`.
+        X0: ``(P, 3)`` rest positions of the targets, mm.
+        modes: a :class:`vgjax.Modes` or a mapping with ``frequency`` (Hz), ``damping``
+            (ratio) and ``shapes`` ``(n, P, 3)``: each mode's (complex) displacement
+            amplitude in mm, ``X(t) = X0 + sum_r Re(shapes_r exp(lambda_r t))``.
+        fs: frame rate, Hz. duration: record length, s (``T = round(duration fs)`` frames).
+        noise_px: standard deviation of the Gaussian pixel noise, px (per coordinate).
+        missing: fraction of observations (camera, frame, target) dropped at random (NaN).
+        seed: random seed.
+        time_offsets: ``(C,)`` sampling delay of each camera, s (camera ``c`` samples at
+            ``k / fs + time_offsets[c]``); default all 0.
+
+    Returns:
+        :class:`Experiment` with ``uv (C, T, P, 2)``.
+    """
+    cameras = _checks.cameras("cameras", cameras)
+    X0 = _checks.array("X0", X0, ndim=2, last=3)
+    f, z, s = _modes_arrays(modes, X0.shape[0])
+    fs = _checks.positive("fs", fs)
+    duration = _checks.positive("duration", duration)
+    noise_px = _checks.nonnegative("noise_px", noise_px)
+    missing = _checks.nonnegative("missing", missing)
+    if missing >= 1:
+        raise InputError(f"missing must be a fraction in [0, 1), got {missing}")
+    T = int(round(duration * fs))
+    if T < 2:
+        raise InputError(f"duration x fs gives {T} frames; need at least 2")
+    offsets = np.zeros(len(cameras)) if time_offsets is None else _checks.array("time_offsets", time_offsets, ndim=1)
+    if offsets.size != len(cameras):
+        raise InputError(f"time_offsets must have one entry per camera ({len(cameras)}), got {offsets.size}")
+    t = np.arange(T) / fs
+    rng = np.random.default_rng(seed)
+    uv = np.empty((len(cameras), T, X0.shape[0], 2))
+    for c, cam in enumerate(cameras):
+        Xc = motion(X0, f, z, s, jnp.asarray(t + offsets[c]))
+        uv[c] = np.asarray(cam.project(Xc))
+    uv += noise_px * rng.standard_normal(uv.shape)
+    if missing > 0:
+        drop = rng.random(uv.shape[:3]) < missing
+        uv[drop] = np.nan
+    disp = np.asarray(motion(np.zeros_like(X0), f, z, s, jnp.asarray(t)))
+    truth = Truth(X0=np.asarray(X0), frequency=f, damping=z, shapes=s, time=t, displacement=disp,
+                  time_offsets=np.asarray(offsets, dtype=float))
+    return Experiment(cameras=cameras, uv=uv, fs=fs, truth=truth, noise_px=noise_px)
+
+
+def look_at(K, center, target=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0), image_size=(640, 480), dist=None) -> Camera:
+    """A camera at ``center`` (mm) looking at ``target`` with world ``up`` pointing up in the image."""
+    from vgjax.camera import rotation_to_rvec
+
+    C = np.asarray(center, float)
+    fwd = np.asarray(target, float) - C
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, np.asarray(up, float))
+    right /= np.linalg.norm(right)
+    down = np.cross(fwd, right)
+    R = np.stack([right, down, fwd])
+    return Camera(K=K, dist=dist, rvec=rotation_to_rvec(R), tvec=-R @ C, image_size=image_size)
+
+
+def antenna_geometry(n_targets: int = 18, radius: float = 375.0):
+    """Rest positions ``(P, 3)`` (mm) of targets on the reflector rim (the rim in the plane Z = 0)."""
+    theta = 2 * np.pi * np.arange(n_targets) / n_targets
+    return np.stack([radius * np.cos(theta), radius * np.sin(theta), np.zeros(n_targets)], axis=1)
+
+
+def antenna_shapes(X0: np.ndarray, amplitudes_mm=(8.0, 6.0, 5.0, 3.0, 2.5)) -> np.ndarray:
+    """The five antenna mode shapes ``(5, P, 3)`` as initial displacements (mm).
+
+    Modes 1–3 move the whole reflector on its support rods (Xu et al. 2014, Sec. 3):
+    1: sway in X with tilt about Y (rod bending), 2: sway in Y with tilt about X,
+    3: torsion about the rod axis Z. Modes 4–5 deform the reflector itself: twisting
+    out of plane with two (cos 2θ) and three (cos 3θ) waves round the rim, with a small
+    in-plane radial part. Each shape is scaled to its peak amplitude in mm.
+    """
+    x, y = X0[:, 0], X0[:, 1]
+    rad = np.hypot(x, y)
+    theta = np.arctan2(y, x)
+    er = np.stack([np.cos(theta), np.sin(theta), np.zeros_like(x)], 1)
+    et = np.stack([-np.sin(theta), np.cos(theta), np.zeros_like(x)], 1)
+    ez = np.array([0.0, 0.0, 1.0])
+    R = rad.max()
+    shapes = [
+        np.array([1.0, 0.0, 0.0]) + 0.5 * (x / R)[:, None] * ez,
+        np.array([0.0, 1.0, 0.0]) + 0.5 * (y / R)[:, None] * ez,
+        (rad / R)[:, None] * et + 0.1 * np.array([1.0, 0.0, 0.0]),
+        np.cos(2 * theta)[:, None] * ez + 0.2 * np.sin(2 * theta)[:, None] * er,
+        np.cos(3 * theta + 0.3)[:, None] * ez + 0.2 * np.sin(3 * theta)[:, None] * et,
+    ]
+    out = []
+    for a, s in zip(amplitudes_mm, shapes):
+        s = np.broadcast_to(s, X0.shape).astype(float)
+        out.append(a * s / np.abs(s).max())
+    return np.stack(out)
+
+
+def antenna_cameras(distance: float = 1500.0, baseline: float = 800.0) -> list[Camera]:
+    """The two cameras of the antenna test: the paper's intrinsics N1, N2, 640×480 px, at
+    ``distance`` mm in front of the reflector, ``baseline`` mm apart, aimed at its centre."""
+    half = baseline / 2
+    return [look_at(PAPER_N1, (-half, 0.0, distance)), look_at(PAPER_N2, (half, 0.0, distance))]
+
+
+def antenna(noise_px: float = 0.1, duration: float = 60.0, fs: float = 150.0, seed: int = 0, *,
+            missing: float = 0.0, n_targets: int = 18, amplitudes_mm=(8.0, 6.0, 5.0, 3.0, 2.5),
+            time_offsets=None, cameras=None) -> Experiment:
+    """The seed paper's antenna test (Xu et al. 2014): 18 rim targets, 2 cameras, 5 modes.
+
+    Frequencies 0.21, 1.07, 1.26, 2.21, 2.39 Hz and damping 0.03, 0.14, 0.06, 0.38, 0.26 %
+    (the paper's Table 1), free decay from an initial displacement (:func:`antenna_shapes`),
+    cameras from :func:`antenna_cameras` unless given.
+
+    Example:
+        >>> from vgjax import simulate
+        >>> ex = simulate.antenna(noise_px=0.1, duration=2.0)
+        >>> ex.uv.shape
+        (2, 300, 18, 2)
+    """
+    X0 = antenna_geometry(n_targets)
+    modes = {"frequency": PAPER_TABLE1["frequency"], "damping": PAPER_TABLE1["damping"],
+             "shapes": antenna_shapes(X0, amplitudes_mm)}
+    cams = antenna_cameras() if cameras is None else cameras
+    return experiment(cams, X0, modes, fs, duration, noise_px, missing=missing, seed=seed, time_offsets=time_offsets)
