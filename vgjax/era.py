@@ -226,7 +226,9 @@ def _realize(y, fs, r: int, orders: tuple[int, ...]):
 
     masks = jnp.stack([jnp.arange(N) < n for n in orders]).astype(y.dtype)  # (K, N)
     A = A_full[None] * masks[:, :, None] * masks[:, None, :]
-    z, V = jnp.linalg.eig(A)  # (K, N), (K, N, N)
+    # Eigenvector derivatives are well defined here: every quantity we return is
+    # invariant to the eigenvectors' scale and phase (phi q0, EMAC, MPC).
+    z, V = jax.lax.linalg.eig(A, compute_left_eigenvectors=False, enable_eigvec_derivs=True)  # (K, N), (K, N, N)
     genuine = jnp.sum(jnp.abs(V) ** 2 * masks[:, :, None], axis=1) > 0.5  # eigvec lives in the first n states
     x0 = (x0_full[None] * masks).astype(V.dtype)
     q0 = jnp.linalg.solve(V, x0[..., None])[..., 0]  # modal initial state

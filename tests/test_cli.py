@@ -1,0 +1,29 @@
+import json
+import subprocess
+import sys
+
+import vgjax.cli
+
+
+def test_demo_writes_results(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert vgjax.cli.main(["demo", "--out", str(out), "--duration", "20"]) == 0
+    text = capsys.readouterr().out
+    assert "paper f" in text and "[4/4]" in text
+    doc = json.loads((out / "results.json").read_text())
+    assert len(doc["table"]) == 5
+    for name in ("displacement_point4.png", "stabilization.png", "mode_shapes.png"):
+        assert (out / name).stat().st_size > 10_000
+    assert not list(out.glob(".*"))
+
+
+def test_user_error_one_line_exit_2(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    proc = subprocess.run([sys.executable, "-m", "vgjax.cli", "demo", "--out", str(blocker)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "--out" in proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "vgjax.cli", "demo", "--duration", "-1"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr.startswith("vgjax: error:")

@@ -1,0 +1,108 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import vgjax
+from helpers import decay_signal
+
+
+def test_noise_free_recovery():
+    y, tr = decay_signal()
+    m = vgjax.era(y, tr["fs"], 6)
+    assert m.n_modes == 3
+    np.testing.assert_allclose(np.asarray(m.frequency), tr["frequency"], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(m.damping), tr["damping"], rtol=1e-6)
+    assert np.all(np.diag(np.asarray(vgjax.mac(m.shapes, tr["shapes"]))) > 0.9999)
+    # shapes are the modal amplitudes of the free decay, t = 0 at the first sample
+    np.testing.assert_allclose(np.asarray(m.shapes), tr["shapes"], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(m.emac), 1.0, atol=1e-6)
+
+
+def test_mpc_of_real_and_complex_shapes():
+    y, tr = decay_signal()
+    m = vgjax.era(y, tr["fs"], 6)
+    assert np.all(np.asarray(m.mpc) < 1.0)  # the test shapes are complex
+    t = np.arange(800) / 50.0
+    real = np.asarray(vgjax.model.modal_response([2.0], [0.01], np.array([[1.0, -2.0, 0.5]]), t))
+    assert float(vgjax.era(real, 50.0, 2).mpc[0]) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_single_channel_and_channel_shape():
+    y, tr = decay_signal(n_channels=12)
+    m1 = vgjax.era(y[:, 0], tr["fs"], 6)
+    np.testing.assert_allclose(np.asarray(m1.frequency), tr["frequency"], rtol=1e-6)
+    m3 = vgjax.era(y.reshape(-1, 4, 3), tr["fs"], 6)
+    assert m3.shapes.shape == (3, 4, 3)
+
+
+def test_noise_sorted_and_table():
+    y, tr = decay_signal(noise=0.02)
+    m = vgjax.era(y, tr["fs"], 20)
+    f = np.asarray(m.frequency)
+    assert np.all(np.diff(f) >= 0)
+    assert "freq [Hz]" in m.table() and len(m.table().splitlines()) == m.n_modes + 1
+    for ft in tr["frequency"]:
+        assert np.min(np.abs(f - ft)) / ft < 2e-3
+
+
+def test_grad_matches_finite_differences():
+    y, tr = decay_signal(n_samples=400, n_channels=3, noise=0.01)
+    y = jnp.asarray(y)
+
+    def first(y, what):
+        m = vgjax.era(y, tr["fs"], 6)
+        return getattr(m, what)[0]
+
+    direction = jnp.asarray(np.random.default_rng(3).standard_normal(y.shape))
+    for what in ("frequency", "damping"):
+        g = jax.grad(first)(y, what)
+        assert np.isfinite(np.asarray(g)).all()
+        h = 1e-5
+        fd = (first(y + h * direction, what) - first(y - h * direction, what)) / (2 * h)
+        assert float(jnp.vdot(g, direction)) == pytest.approx(float(fd), rel=1e-4)
+
+
+def test_jit_of_era_core():
+    y, tr = decay_signal(n_samples=300, n_channels=2)
+    f = jax.jit(lambda y: vgjax.era(y, tr["fs"], 6).frequency)
+    np.testing.assert_allclose(np.sort(np.asarray(f(jnp.asarray(y)))), tr["frequency"], rtol=1e-6)
+
+
+def test_modes_pytree_and_select():
+    y, tr = decay_signal()
+    m = vgjax.era(y, tr["fs"], 6)
+    leaves = jax.tree_util.tree_leaves(m)
+    assert len(leaves) == 5
+    sub = m.select([0, 2])
+    assert sub.n_modes == 2 and float(sub.frequency[1]) == pytest.approx(tr["frequency"][2])
+    back = vgjax.Modes.from_dict(m.to_dict())
+    np.testing.assert_array_equal(np.asarray(back.shapes), np.asarray(m.shapes))
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"fs": 0.0}, "fs must be a positive number"),
+    ({"fs": -1.0}, "fs must be a positive number"),
+    ({"order": 1}, "order must be at least 2"),
+    ({"order": 3.5}, "order must be a positive integer"),
+    ({"order": 400}, "larger than the Hankel matrix allows"),
+    ({"block_rows": 300}, "too short for block_rows=300"),
+])
+def test_bad_arguments(kwargs, match):
+    y, tr = decay_signal(n_samples=500)
+    args = {"y": y, "fs": tr["fs"], "order": 6} | kwargs
+    with pytest.raises(vgjax.InputError, match=match):
+        vgjax.era(**args)
+
+
+def test_bad_samples():
+    y, tr = decay_signal(n_samples=500)
+    y[3, 1] = np.nan
+    with pytest.raises(vgjax.InputError, match="y contains NaN"):
+        vgjax.era(y, tr["fs"], 6)
+    with pytest.raises(vgjax.InputError, match="time must be axis 0"):
+        vgjax.era(np.zeros((6, 500)), 50.0, 4)
+    with pytest.raises(vgjax.InputError, match="at least 8 samples"):
+        vgjax.era(np.zeros(5), 50.0, 2)
+    with pytest.raises(vgjax.InputError, match="must be real"):
+        vgjax.era(np.zeros(50, complex), 50.0, 2)

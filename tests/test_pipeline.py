@@ -1,0 +1,37 @@
+import numpy as np
+import pytest
+
+import vgjax
+from vgjax import simulate
+
+
+def test_two_stage_antenna_frequencies():
+    ex = simulate.antenna(noise_px=0.05)
+    modes, X = vgjax.two_stage(ex.cameras, ex.uv, ex.fs)
+    assert X.shape == (9000, 18, 3)
+    assert modes.shapes.shape == (5, 18, 3)
+    np.testing.assert_allclose(np.asarray(modes.frequency), ex.truth.frequency, rtol=5e-3)
+    macs = np.diag(np.asarray(vgjax.mac(modes.shapes, ex.truth.shapes)))
+    assert np.all(macs > 0.99)
+
+
+def test_two_stage_with_gaps_drops_unusable_targets():
+    ex = simulate.antenna(noise_px=0.05, duration=20.0, missing=0.05, seed=2)
+    uv = ex.uv.copy()
+    uv[:, :, 5] = np.nan  # target 6 never seen
+    with pytest.warns(UserWarning, match=r"targets \[5\] dropped"):
+        modes, X = vgjax.two_stage(ex.cameras, uv, ex.fs)
+    assert np.all(np.isnan(np.asarray(modes.shapes)[:, 5]))
+    np.testing.assert_allclose(np.asarray(modes.frequency), ex.truth.frequency, rtol=5e-3)
+
+
+def test_two_stage_bad_input():
+    ex = simulate.antenna(noise_px=0.05, duration=1.0)
+    with pytest.raises(vgjax.InputError, match=r"uv must have 4 dimensions"):
+        vgjax.two_stage(ex.cameras, ex.uv[:, :, 0], ex.fs)
+    with pytest.raises(vgjax.InputError, match="C = 2"):
+        vgjax.two_stage(ex.cameras, ex.uv[:1], ex.fs)
+    with pytest.raises(vgjax.InputError, match="fs"):
+        vgjax.two_stage(ex.cameras, ex.uv, -150.0)
+    with pytest.raises(vgjax.InputError, match="no target"):
+        vgjax.two_stage(ex.cameras, np.full_like(ex.uv, np.nan), ex.fs)

@@ -1,0 +1,71 @@
+import cv2
+import numpy as np
+import pytest
+
+import vgjax
+from vgjax import simulate
+
+
+def test_antenna_preset_layout():
+    ex = simulate.antenna(noise_px=0.0, duration=2.0)
+    assert ex.uv.shape == (2, 300, 18, 2)
+    assert ex.fs == 150.0 and len(ex.cameras) == 2
+    np.testing.assert_allclose(ex.truth.frequency, [0.21, 1.07, 1.26, 2.21, 2.39])
+    np.testing.assert_allclose(ex.truth.damping, [0.0003, 0.0014, 0.0006, 0.0038, 0.0026])
+    assert ex.truth.shapes.shape == (5, 18, 3)
+    np.testing.assert_allclose(np.linalg.norm(ex.truth.X0[:, :2], axis=1), 375.0)
+    np.testing.assert_array_equal(np.asarray(ex.cameras[0].K), simulate.PAPER_N1)
+    dist = [np.linalg.norm(np.asarray(c.center)) for c in ex.cameras]
+    assert all(1400 < d < 1700 for d in dist)
+    w, h = ex.cameras[0].image_size
+    assert np.all((ex.uv[..., 0] > 0) & (ex.uv[..., 0] < w) & (ex.uv[..., 1] > 0) & (ex.uv[..., 1] < h))
+
+
+def test_shapes_are_smooth_not_noise():
+    X0 = simulate.antenna_geometry()
+    S = simulate.antenna_shapes(X0)
+    # smooth round the rim: nearly all energy in circumferential harmonics 0..4
+    # (white noise on 18 targets would put about half there)
+    spec = np.abs(np.fft.rfft(S, axis=1)) ** 2
+    assert np.all(spec[:, :5].sum(axis=(1, 2)) / spec.sum(axis=(1, 2)) > 0.99)
+    # the five shapes are distinct (auto-MAC off-diagonals small)
+    M = np.asarray(vgjax.mac(S, S))
+    assert np.all(M[~np.eye(5, dtype=bool)] < 0.5)
+
+
+def test_projection_against_opencv_independent_path():
+    """The simulator's pixels equal OpenCV's projection of the true motion."""
+    ex = simulate.antenna(noise_px=0.0, duration=1.0)
+    t = ex.truth
+    X = t.X0[None] + np.real(np.einsum("rpa,rt->tpa", t.shapes, np.exp(np.outer(
+        -t.damping * 2 * np.pi * t.frequency + 1j * 2 * np.pi * t.frequency * np.sqrt(1 - t.damping**2), t.time))))
+    np.testing.assert_allclose(t.X0[None] + t.displacement, X, atol=1e-10)
+    for c, cam in enumerate(ex.cameras):
+        K, d, r, tv, _ = cam.to_opencv()
+        ref, _ = cv2.projectPoints(X.reshape(-1, 3), r, tv, K, d)
+        np.testing.assert_allclose(ex.uv[c].reshape(-1, 2), ref[:, 0], atol=1e-9)
+
+
+def test_noise_level_missing_and_seed():
+    a = simulate.antenna(noise_px=0.0, duration=4.0)
+    b = simulate.antenna(noise_px=0.2, duration=4.0, missing=0.1, seed=3)
+    resid = (b.uv - a.uv)[np.isfinite(b.uv)]
+    assert np.std(resid) == pytest.approx(0.2, rel=0.02)
+    frac = np.mean(np.isnan(b.uv[..., 0]))
+    assert frac == pytest.approx(0.1, abs=0.01)
+    c = simulate.antenna(noise_px=0.2, duration=4.0, missing=0.1, seed=3)
+    np.testing.assert_array_equal(b.uv, c.uv)
+
+
+def test_experiment_bad_input():
+    cams = simulate.antenna_cameras()
+    X0 = simulate.antenna_geometry(4)
+    modes = {"frequency": [1.0], "damping": [0.01], "shapes": np.ones((1, 4, 3))}
+    with pytest.raises(vgjax.InputError, match="shapes"):
+        simulate.experiment(cams, X0, {**modes, "shapes": np.ones((1, 5, 3))}, 100.0, 1.0, 0.1)
+    with pytest.raises(vgjax.InputError, match="missing"):
+        simulate.experiment(cams, X0, {"frequency": [1.0]}, 100.0, 1.0, 0.1)
+    with pytest.raises(vgjax.InputError, match="fs must be a positive"):
+        simulate.experiment(cams, X0, modes, 0.0, 1.0, 0.1)
+    with pytest.raises(vgjax.InputError, match="damping ratios"):
+        simulate.experiment(cams, X0, {**modes, "damping": [1.5]}, 100.0, 1.0, 0.1)

@@ -1,0 +1,105 @@
+import cv2
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import vgjax
+from helpers import random_points, stereo_cameras
+
+
+def _observe(cams, X, noise=0.0, seed=1):
+    uv = np.stack([np.asarray(c.project(X)) for c in cams])
+    return uv + noise * np.random.default_rng(seed).standard_normal(uv.shape)
+
+
+def _cv_triangulate(cams, uv):
+    P = [np.asarray(c.P) for c in cams]
+    H = cv2.triangulatePoints(P[0], P[1], uv[0].T.copy(), uv[1].T.copy())
+    return (H[:3] / H[3]).T
+
+
+def test_noise_free_exact():
+    cams = stereo_cameras()
+    X = random_points(1000)
+    np.testing.assert_allclose(np.asarray(vgjax.triangulate(cams, _observe(cams, X))), X, atol=1e-8)
+
+
+def test_agrees_with_opencv_two_view():
+    cams = stereo_cameras()
+    X = random_points(1000)
+    uv = _observe(cams, X, noise=0.3)
+    ours = np.asarray(vgjax.triangulate(cams, uv))
+    ref = _cv_triangulate(cams, uv)
+    # both are linear solutions of the same equations (OpenCV: homogeneous SVD in pixels);
+    # they differ only by the algebraic weighting, far below the error itself
+    err = np.linalg.norm(ref - X, axis=1)
+    diff = np.linalg.norm(ours - ref, axis=1)
+    assert np.median(diff) < 0.02 * np.median(err)
+    np.testing.assert_allclose(np.asarray(vgjax.triangulate(cams, _observe(cams, X))),
+                               _cv_triangulate(cams, _observe(cams, X)), atol=1e-7)
+
+
+def test_distortion_is_removed_inside():
+    cams = stereo_cameras(distorted=True, n=3)
+    X = random_points(500)
+    np.testing.assert_allclose(np.asarray(vgjax.triangulate(cams, _observe(cams, X))), X, atol=1e-8)
+
+
+def test_gauss_newton_lowers_reprojection_error():
+    cams = stereo_cameras(n=3)
+    X = random_points(2000)
+    uv = _observe(cams, X, noise=0.5)
+
+    def rms(Xh):
+        return np.sqrt(np.mean((np.stack([np.asarray(c.project(Xh)) for c in cams]) - uv) ** 2))
+
+    lin = vgjax.triangulate(cams, uv)
+    gn = vgjax.triangulate(cams, uv, refine_steps=3)
+    assert rms(gn) < rms(lin)
+    assert rms(gn) == pytest.approx(rms(vgjax.triangulate(cams, uv, refine_steps=6)), rel=1e-9)
+
+
+def test_missing_views_and_batch_shape():
+    cams = stereo_cameras(n=3)
+    X = random_points(12).reshape(3, 4, 3)
+    uv = np.stack([np.asarray(c.project(X)) for c in cams])  # (3, 3, 4, 2)
+    uv[0, 0, 0] = np.nan  # still two views
+    uv[0, 1, 1] = np.nan
+    uv[1, 1, 1, 0] = np.nan  # only one view left
+    Xh = np.asarray(vgjax.triangulate(cams, uv))
+    assert Xh.shape == (3, 4, 3)
+    np.testing.assert_allclose(Xh[0, 0], X[0, 0], atol=1e-8)
+    assert np.all(np.isnan(Xh[1, 1]))
+    assert np.isfinite(np.delete(Xh.reshape(-1, 3), 5, axis=0)).all()
+
+
+def test_jittable_and_differentiable():
+    import jax
+
+    cams = stereo_cameras()
+    X = random_points(5)
+    uv = jnp.asarray(_observe(cams, X))
+    g = jax.grad(lambda uv: vgjax.triangulate(cams, uv)[0, 2])(uv)
+    assert np.isfinite(np.asarray(g)).all() and np.abs(np.asarray(g)).sum() > 0
+
+
+def test_triangulation_angle():
+    cams = stereo_cameras()
+    ang = float(vgjax.triangulation_angle(cams, np.zeros(3)))
+    assert ang == pytest.approx(np.degrees(2 * np.arctan(400 / 1450)), rel=1e-9)
+
+
+def test_bad_input():
+    cams = stereo_cameras()
+    uv = np.zeros((2, 5, 2))
+    with pytest.raises(vgjax.InputError, match="at least 2 cameras"):
+        vgjax.triangulate(cams[:1], uv[:1])
+    with pytest.raises(vgjax.InputError, match=r"uv must have shape \(C, \.\.\., 2\)"):
+        vgjax.triangulate(cams, np.zeros((3, 5, 2)))
+    with pytest.raises(vgjax.InputError, match="last axis of length 2"):
+        vgjax.triangulate(cams, np.zeros((2, 5, 3)))
+    uv[0, 0, 0] = np.inf
+    with pytest.raises(vgjax.InputError, match="uv contains Inf"):
+        vgjax.triangulate(cams, uv)
+    with pytest.raises(vgjax.InputError, match="vgjax.Camera"):
+        vgjax.triangulate([cams[0], "cam"], np.zeros((2, 5, 2)))
