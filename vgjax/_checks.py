@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from vgjax.errors import InputError
@@ -45,11 +46,11 @@ def array(name: str, x, *, ndim: int | None = None, min_ndim: int | None = None,
     if last is not None and (len(shape) == 0 or shape[-1] != last):
         raise InputError(f"{name} must have last axis of length {last}, got shape {shape}")
     if finite and not is_traced(arr):
-        values = np.asarray(arr)
-        bad = np.isinf(values) if allow_nan else ~np.isfinite(values)
-        if bad.any():
+        xp = jnp if isinstance(arr, jax.Array) else np  # check where the data live: no copies
+        bad = xp.isinf(arr) if allow_nan else ~xp.isfinite(arr)
+        if bool(bad.any()):
             what = "Inf" if allow_nan else "NaN or Inf"
-            raise InputError(f"{name} contains {what} at {int(bad.sum())} of {values.size} entries; "
+            raise InputError(f"{name} contains {what} at {int(bad.sum())} of {arr.size} entries; "
                              + ("use NaN to mark missing values" if allow_nan else "all values must be finite"))
     return arr
 

@@ -65,7 +65,7 @@ def distort(k: Float[Array, "5"], x, y):
     return xd, yd
 
 
-def undistort(k: Float[Array, "5"], xd, yd, iterations: int = 8):
+def undistort(k: Float[Array, "5"], xd, yd, iterations: int = 5):
     """Invert :func:`distort` elementwise by Newton's method (2×2 Jacobian in closed form).
 
     Starts from the distorted point; converges to machine precision in a few steps for
@@ -87,7 +87,7 @@ def undistort(k: Float[Array, "5"], xd, yd, iterations: int = 8):
         det = a * d - b * b
         return x - (d * fx - b * fy) / det, y - (a * fy - b * fx) / det
 
-    return jax.lax.fori_loop(0, iterations, step, (xd, yd))
+    return jax.lax.fori_loop(0, iterations, step, (xd, yd), unroll=True)
 
 
 class Camera(eqx.Module):
@@ -165,7 +165,7 @@ class Camera(eqx.Module):
         K = self.K
         return K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]
 
-    def pixels_to_normalized(self, u, v, iterations: int = 8):
+    def pixels_to_normalized(self, u, v, iterations: int = 5):
         """Inverse of :meth:`normalized_to_pixels`: undistorted normalised coordinates ``(x, y)``."""
         K = self.K
         yd = (v - K[1, 2]) / K[1, 1]

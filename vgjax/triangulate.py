@@ -88,19 +88,28 @@ def _accumulate(R, t, x, y, w, X=None):
     return m, b
 
 
-@functools.partial(jax.jit, static_argnames=("undistort", "refine_steps"))
-def _triangulate_kernel(K, dist, rvec, tvec, uv, *, undistort: bool, refine_steps: int):
+@functools.partial(jax.jit, static_argnames=("undistort", "refine_steps", "complete"))
+def _triangulate_kernel(K, dist, rvec, tvec, uv, *, undistort: bool, refine_steps: int, complete: bool = False):
     """``K (C,3,3)``, ``dist (C,5)``, ``rvec, tvec (C,3)``; ``uv (C, ..., 2)`` pixels (NaN = missing)."""
     from vgjax.camera import rodrigues, undistort as undistort_fn
 
-    uv = jnp.reshape(uv, (uv.shape[0], -1, 2))
-    u, v = uv[..., 0], uv[..., 1]
+    # (C, N, 2) -> contiguous u and v planes first: the element-wise solve runs about
+    # twice as fast on unit-stride inputs, and the barrier keeps XLA from fusing the
+    # strided reads back into it.
+    planes = jax.lax.optimization_barrier(jnp.moveaxis(jnp.reshape(uv, (uv.shape[0], -1, 2)), -1, 0))
+    u, v = planes[0], planes[1]
     R = rodrigues(rvec)
-    seen = jnp.isfinite(u) & jnp.isfinite(v)
-    u = jnp.where(seen, u, 0.0)
-    v = jnp.where(seen, v, 0.0)
-    yd = (v - K[:, 1, 2, None]) / K[:, 1, 1, None]
-    xd = (u - K[:, 0, 2, None] - K[:, 0, 1, None] * yd) / K[:, 0, 0, None]
+    if complete:  # no NaN anywhere (checked by the caller): skip the masks
+        seen = jnp.ones(u.shape, bool)
+    else:
+        seen = jnp.isfinite(u) & jnp.isfinite(v)
+        u = jnp.where(seen, u, 0.0)
+        v = jnp.where(seen, v, 0.0)
+    # per-camera reciprocals: the per-point work is multiplications only
+    ify = (1.0 / K[:, 1, 1])[:, None]
+    ifx = (1.0 / K[:, 0, 0])[:, None]
+    yd = (v - K[:, 1, 2, None]) * ify
+    xd = (u - K[:, 0, 2, None] - K[:, 0, 1, None] * yd) * ifx
     if undistort:
         x, y = jax.vmap(undistort_fn)(dist, xd, yd)
     else:
@@ -160,7 +169,11 @@ def triangulate(cameras: list[Camera], uv: Float[Array, "C ... 2"], *, refine_st
         [[10.0, 20.0, 1500.0]]
     """
     cameras = _checks.cameras("cameras", cameras, min_count=2)
-    uv = _checks.array("uv", uv, min_ndim=2, last=2, allow_nan=True)
+    complete = not _checks.is_traced(uv) and bool((jnp if isinstance(uv, jax.Array) else np).isfinite(uv).all())
+    if not complete:
+        uv = _checks.array("uv", uv, min_ndim=2, last=2, allow_nan=True)
+    else:
+        uv = _checks.array("uv", uv, min_ndim=2, last=2, finite=False)
     if uv.shape[0] != len(cameras):
         raise InputError(f"uv must have shape (C, ..., 2) with C = {len(cameras)} cameras on axis 0, "
                          f"got shape {tuple(uv.shape)}")
@@ -168,7 +181,8 @@ def triangulate(cameras: list[Camera], uv: Float[Array, "C ... 2"], *, refine_st
     K, dist, rvec, tvec = _stack_cameras(cameras)
     undistort = _checks.is_traced(dist) or bool(np.any(np.asarray(dist) != 0))
     batch = uv.shape[1:-1]
-    X = _stack_xyz(*_triangulate_kernel(K, dist, rvec, tvec, uv, undistort=undistort, refine_steps=refine_steps))
+    X = _stack_xyz(*_triangulate_kernel(K, dist, rvec, tvec, uv, undistort=undistort, refine_steps=refine_steps,
+                                        complete=complete))
     return jnp.reshape(X, (*batch, 3))
 
 

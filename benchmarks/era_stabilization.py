@@ -1,0 +1,73 @@
+"""ERA speed at paper scale: vgjax.stabilization (orders 2..60) against pyyeti.era.ERA.
+
+Data: the antenna preset (18 targets × 3 axes = 54 channels, 9000 samples at 150 Hz,
+0.1 px noise), triangulated. vgjax computes the whole stabilization diagram (30 orders
+from one decomposition); pyyeti computes one ERA at order 60 with the same Hankel size
+(block rows ``alpha`` = vgjax's default, columns ``T - alpha``). The modes of both at
+order 60 are compared. Warm medians; vgjax's compile time separately.
+
+    pip install -e ".[bench]"; python benchmarks/era_stabilization.py
+"""
+
+import argparse
+import time
+
+import numpy as np
+
+import vgjax
+from vgjax import simulate
+from _common import machine, median_time, write
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--block-rows", type=int, nargs="*", default=[None])
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    from pyyeti import era as pyyeti_era
+
+    ex = simulate.antenna(noise_px=0.1, duration=60.0)
+    X = np.asarray(vgjax.triangulate(ex.cameras, ex.uv, refine_steps=2))
+    y = (X - X.mean(0)).reshape(X.shape[0], -1)
+    orders = tuple(range(2, 61, 2))
+    rows = []
+    for br in args.block_rows:
+        t0 = time.perf_counter()
+        d = vgjax.stabilization(y, ex.fs, orders, block_rows=br)
+        first = time.perf_counter() - t0
+        r = d.block_rows
+        t_vg = median_time(lambda: vgjax.stabilization(y, ex.fs, orders, block_rows=r), args.repeats)
+        t_id = median_time(lambda: vgjax.identify(y, ex.fs, orders=orders, block_rows=r), args.repeats)
+        t0 = time.perf_counter()
+        e = pyyeti_era.ERA(y.T, ex.fs, svd_tol=60, alpha=r, auto=True, all_lower_limits=0.0,
+                           damp_range=(0.0, 1.0), show_plot=False, verbose=False)
+        t_py = time.perf_counter() - t0
+        ours = d.modes_at(60)
+        f_ours, z_ours = np.asarray(ours.frequency), np.asarray(ours.damping)
+        worst_f = worst_z = 0.0
+        for f in ex.truth.frequency:
+            i = np.argmin(np.abs(f_ours - f))
+            j = np.argmin(np.abs(e.freqs_hz - f))
+            worst_f = max(worst_f, abs(f_ours[i] / e.freqs_hz[j] - 1))
+            worst_z = max(worst_z, abs(z_ours[i] / e.zeta[j] - 1))
+        rows.append({"block_rows": r, "hankel": [r * y.shape[1], y.shape[0] - r], "vgjax_stabilization_s": t_vg,
+                     "vgjax_identify_s": t_id, "vgjax_first_call_s": first, "pyyeti_era_one_order_s": t_py,
+                     "ratio": t_py / t_vg, "max_rel_diff_frequency": worst_f, "max_rel_diff_damping": worst_z,
+                     "pyyeti_modes_at_60": int(e.freqs_hz.size), "vgjax_modes_at_60": int(f_ours.size)})
+    md = ["# ERA at paper scale: vgjax stabilization vs pyyeti", "",
+          f"Machine: {machine()}. Data: antenna preset, 54 channels × 9000 samples, 0.1 px. "
+          "Command: `python benchmarks/era_stabilization.py`.", "",
+          "| block rows | Hankel H(0) | vgjax diagram, 30 orders [s] | vgjax identify [s] | vgjax first call [s] | "
+          "pyyeti ERA, order 60 only [s] | pyyeti / vgjax | physical modes: max rel. diff f / ζ |",
+          "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        md.append(f"| {r['block_rows']} | {r['hankel'][0]} × {r['hankel'][1]} | {r['vgjax_stabilization_s']:.2f} | "
+                  f"{r['vgjax_identify_s']:.2f} | {r['vgjax_first_call_s']:.1f} | {r['pyyeti_era_one_order_s']:.1f} | "
+                  f"**{r['ratio']:.0f}×** | {r['max_rel_diff_frequency']:.1e} / {r['max_rel_diff_damping']:.1e} |")
+    md.append("")
+    md.append("pyyeti does one order per call (full SVD of H(0)); vgjax's time is for all 30 orders.")
+    write("era_stabilization", "\n".join(md) + "\n", {"machine": machine(), "rows": rows})
+
+
+if __name__ == "__main__":
+    main()
