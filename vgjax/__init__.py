@@ -19,3 +19,4 @@ from vgjax.stabilization import Stabilization, identify, stabilization  # noqa: 
 from vgjax.next import next_correlations  # noqa: E402
 from vgjax.pipeline import two_stage  # noqa: E402
 from vgjax import simulate  # noqa: E402
+from vgjax.refine import Fit, Prior, crlb, refine, refine_batch  # noqa: E402

@@ -1,0 +1,622 @@
+"""Joint refinement: the modal motion model fitted directly to the 2D observations.
+
+Every target moves as ``X_p(t) = X0_p + sum_r Re(psi_pr exp(lambda_r t)) [+ drift_p(t)]``
+and camera ``c`` sees ``uv_cp(t) = project_c(X_p(t + tau_c))``. Minimising the squared
+reprojection residuals over camera poses, time offsets, poles, ``X0`` and ``psi`` is the
+maximum-likelihood estimator under Gaussian pixel noise.
+
+Parametrisation (real numbers): per mode the log decay rate ``log(sigma_r)``
+(``sigma = zeta omega``, 1/s) and the damped circular frequency ``omega_d`` (rad/s); per
+target ``X0`` (mm), ``Re psi`` and ``Im psi`` (mm) and optional drift coefficients (mm);
+per camera the rotation vector and translation, and for cameras 1.. a time offset (s).
+
+Gauge: poses and ``X0`` are defined only up to a similarity, so the camera extrinsics
+carry a Gaussian prior centred on the calibration (``Prior``: 1e-3 rad and 1 mm by
+default), or are held fixed (``prior="fixed"``).
+
+Solver: optimistix's Gauss–Newton machinery (``AbstractGaussNewton`` with its classical
+trust region) with a custom descent, :class:`SchurDescent`: no residual couples two
+targets, so each target's block is eliminated by a Schur complement (Triggs et al. 2000,
+"Bundle adjustment — a modern synthesis", Sec. 6.1) and only the small system in the
+global parameters (poses, time offsets, poles) is solved densely. The per-target
+Jacobian blocks are formed one target at a time (``lax.map``), so memory grows with
+``C T`` for one target, never with residuals × parameters.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, Float, PyTree, Scalar
+
+from vgjax import _checks
+from vgjax.camera import Camera, distort, rodrigues
+from vgjax.era import Modes
+from vgjax.errors import InputError
+from vgjax.triangulate import triangulate
+
+__all__ = ["Prior", "Fit", "refine", "refine_batch", "crlb", "SchurDescent"]
+
+
+@dataclass(frozen=True)
+class Prior:
+    """Gaussian prior on the camera extrinsics around their calibrated values (the gauge).
+
+    Attributes:
+        rotation_rad: standard deviation of each rotation-vector component, rad.
+        translation_mm: standard deviation of each translation component, mm.
+    """
+
+    rotation_rad: float = 1e-3
+    translation_mm: float = 1.0
+
+
+# -- the model ---------------------------------------------------------------------------
+class _Data(eqx.Module):
+    """Observations and fixed quantities of one recording."""
+
+    uv: Float[Array, "C T P 2"]  # NaN replaced by 0
+    weight: Float[Array, "C T P"]  # 1 where observed (times robust weights), 0 where missing
+    t: Float[Array, "T"]  # frame times, s
+    K: Float[Array, "C 3 3"]
+    dist: Float[Array, "C 5"]
+    pose0: Float[Array, "C 6"]
+    prior_sqrt_info: Float[Array, "6"]  # 1/sigma of the pose prior (0: no prior)
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Static description of the parameter vector."""
+
+    n_modes: int
+    n_cameras: int
+    drift_degree: int
+    time_offsets: bool
+    free_cameras: bool
+    duration: float
+
+    @property
+    def target_size(self) -> int:
+        return 3 + 6 * self.n_modes + 3 * self.drift_degree
+
+
+def _basis(poles, t, drift_degree: int, duration: float):
+    """Time basis of the motion model at times ``t (...,)``: ``(..., 1 + 2n + d)``."""
+    sigma = jnp.exp(poles[:, 0])
+    wd = poles[:, 1]
+    env = jnp.exp(-sigma * t[..., None])
+    cols = [jnp.ones(t.shape + (1,)), env * jnp.cos(wd * t[..., None]), -env * jnp.sin(wd * t[..., None])]
+    if drift_degree:
+        s = (t / duration)[..., None]
+        cols.append(s ** jnp.arange(1, drift_degree + 1))
+    return jnp.concatenate(cols, axis=-1)
+
+
+def _target_coeffs(theta_p, layout: _Layout):
+    """Per-target parameters ``(d_p,)`` → coefficient matrix ``(1 + 2n + d, 3)`` of the basis."""
+    n, d = layout.n_modes, layout.drift_degree
+    X0 = theta_p[:3][None]
+    re = theta_p[3:3 + 3 * n].reshape(n, 3)
+    im = theta_p[3 + 3 * n:3 + 6 * n].reshape(n, 3)
+    parts = [X0, re, im]
+    if d:
+        parts.append(theta_p[3 + 6 * n:].reshape(d, 3))
+    return jnp.concatenate(parts, axis=0)
+
+
+def _project(K, dist, pose, X):
+    """Project ``X (..., 3)`` with one camera's intrinsics and a pose ``(6,)``."""
+    R = rodrigues(pose[:3])
+    Xc = jnp.einsum("ij,...j->...i", R, X) + pose[3:]
+    x, y = Xc[..., 0] / Xc[..., 2], Xc[..., 1] / Xc[..., 2]
+    xd, yd = distort(dist, x, y)
+    return jnp.stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]], axis=-1)
+
+
+def _global(y, data: _Data, layout: _Layout):
+    pose = y["pose"] if layout.free_cameras else data.pose0
+    tau = jnp.concatenate([jnp.zeros(1), y["tau"]]) if layout.time_offsets else jnp.zeros(layout.n_cameras)
+    return y["poles"], pose, tau
+
+
+def _target_residual(theta_p, g, data_p, data: _Data, layout: _Layout):
+    """Weighted residuals ``(C, T, 2)`` of one target; ``g = (poles, pose, tau)``."""
+    poles, pose, tau = g
+    uv_p, w_p = data_p
+    coeffs = _target_coeffs(theta_p, layout)
+    res = []
+    for c in range(layout.n_cameras):
+        B = _basis(poles, data.t + tau[c], layout.drift_degree, layout.duration)
+        X = B @ coeffs
+        res.append((uv_p[c] - _project(data.K[c], data.dist[c], pose[c], X)) * jnp.sqrt(w_p[c])[:, None])
+    return jnp.stack(res)
+
+
+def _residuals(y, data: _Data, layout: _Layout):
+    g = _global(y, data, layout)
+    uv_t = jnp.moveaxis(data.uv, 2, 0)  # (P, C, T, 2)
+    w_t = jnp.moveaxis(data.weight, 2, 0)
+    obs = jax.vmap(lambda th, u, w: _target_residual(th, g, (u, w), data, layout))(y["targets"], uv_t, w_t)
+    out = {"obs": obs}
+    if layout.free_cameras:
+        out["prior"] = (y["pose"] - data.pose0) * data.prior_sqrt_info
+    return out
+
+
+def _split_global(y, layout: _Layout):
+    g = {"poles": y["poles"]}
+    if layout.free_cameras:
+        g["pose"] = y["pose"]
+    if layout.time_offsets:
+        g["tau"] = y["tau"]
+    return g
+
+
+def _normal_blocks(y, data: _Data, layout: _Layout):
+    """Gauss–Newton blocks: per target ``U (P,dp,dp)``, ``W (P,dp,dg)``, ``bp (P,dp)``; global ``V``, ``bg``.
+
+    ``b = J^T r`` with ``r`` the residuals as returned by :func:`_residuals`.
+    """
+    gy = _split_global(y, layout)
+    g_flat, unravel_g = jax.flatten_util.ravel_pytree(gy)
+
+    def g_of(gf):
+        yy = dict(y)
+        yy.update(unravel_g(gf))
+        return _global(yy, data, layout)
+
+    def one(args):
+        theta_p, uv_p, w_p = args
+        f = lambda th, gf: _target_residual(th, g_of(gf), (uv_p, w_p), data, layout).reshape(-1)  # noqa: E731
+        r = f(theta_p, g_flat)
+        Jp, Jg = jax.jacfwd(f, argnums=(0, 1))(theta_p, g_flat)
+        return Jp.T @ Jp, Jp.T @ Jg, Jg.T @ Jg, Jp.T @ r, Jg.T @ r
+
+    uv_t = jnp.moveaxis(data.uv, 2, 0)
+    w_t = jnp.moveaxis(data.weight, 2, 0)
+    U, W, Vp, bp, bgp = jax.lax.map(one, (y["targets"], uv_t, w_t))
+    V = jnp.sum(Vp, axis=0)
+    bg = jnp.sum(bgp, axis=0)
+    if layout.free_cameras:
+        # prior residuals (pose - pose0) * s: Jacobian diag(s) on the pose entries (d r / d pose = +s)
+        prior_diag = jax.flatten_util.ravel_pytree(
+            {k: (jnp.broadcast_to(data.prior_sqrt_info, (layout.n_cameras, 6)) if k == "pose" else jnp.zeros_like(v))
+             for k, v in gy.items()})[0]
+        prior_res = jax.flatten_util.ravel_pytree(
+            {k: ((v - data.pose0) * data.prior_sqrt_info if k == "pose" else jnp.zeros_like(v))
+             for k, v in gy.items()})[0]
+        V = V + jnp.diag(prior_diag**2)
+        bg = bg + prior_diag * prior_res
+    return U, W, V, bp, bg, unravel_g
+
+
+def _schur_solve(U, W, V, bp, bg, lam):
+    """Solve ``(N + lam diag(N)) x = b`` for the block-arrow normal matrix; returns ``(xp, xg)``."""
+    dU = jnp.diagonal(U, axis1=1, axis2=2)
+    Ud = U + (lam * dU + 1e-12 * (1.0 + dU))[:, :, None] * jnp.eye(U.shape[1])
+    dV = jnp.diagonal(V)
+    Vd = V + jnp.diag(lam * dV + 1e-12 * (1.0 + dV))
+    cho = jax.vmap(lambda a: jax.scipy.linalg.cho_factor(a, lower=True)[0])(Ud)
+    solve_p = jax.vmap(lambda L, B: jax.scipy.linalg.cho_solve((L, True), B))
+    UiW = solve_p(cho, W)  # (P, dp, dg)
+    Uib = solve_p(cho, bp)  # (P, dp)
+    S = Vd - jnp.einsum("pij,pik->jk", W, UiW)
+    rhs = bg - jnp.einsum("pij,pi->j", W, Uib)
+    xg = jnp.linalg.solve(S, rhs)
+    xp = Uib - jnp.einsum("pij,j->pi", UiW, xg)
+    return xp, xg, cho, UiW, S
+
+
+class _SchurState(eqx.Module):
+    blocks: tuple
+
+
+class SchurDescent(optx.AbstractDescent):
+    """Levenberg–Marquardt descent with Marquardt scaling, solved by Schur complement.
+
+    At each accepted point the Gauss–Newton blocks are formed per target; a step of
+    trust-region size ``s`` solves ``(J^T J + (1/s) diag(J^T J)) dy = -J^T r`` by
+    eliminating every target block. Plugs into optimistix's ``AbstractGaussNewton`` in
+    place of ``DampedNewtonDescent``.
+    """
+
+    data: _Data
+    layout: _Layout = eqx.field(static=True)
+
+    def init(self, y, f_info_struct):
+        blocks = jax.eval_shape(lambda: _normal_blocks(y, self.data, self.layout)[:5])
+        return _SchurState(jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), blocks))
+
+    def query(self, y, f_info, state):
+        return _SchurState(_normal_blocks(y, self.data, self.layout)[:5])
+
+    def step(self, step_size: Scalar, state: _SchurState):
+        U, W, V, bp, bg = state.blocks
+        pred = step_size > jnp.finfo(step_size.dtype).eps
+        lam = jnp.where(pred, 1.0 / jnp.where(pred, step_size, 1.0), 1e12)
+        xp, xg, *_ = _schur_solve(U, W, V, bp, bg, lam)
+        # r = obs - model, so J = -d model: the Gauss-Newton step is +N^{-1} J_model^T r.
+        # _normal_blocks differentiates the residual itself, so b = J_r^T r and dy = -N^{-1} b.
+        unravel = self._unravel()
+        diff = {"targets": -xp}
+        diff.update(jax.tree_util.tree_map(lambda a: -a, unravel(xg)))
+        return diff, optx.RESULTS.successful
+
+    def _unravel(self):
+        shapes = {"poles": (self.layout.n_modes, 2)}
+        if self.layout.free_cameras:
+            shapes["pose"] = (self.layout.n_cameras, 6)
+        if self.layout.time_offsets:
+            shapes["tau"] = (self.layout.n_cameras - 1,)
+        dummy = {k: jnp.zeros(s) for k, s in shapes.items()}
+        return jax.flatten_util.ravel_pytree(dummy)[1]
+
+
+class _SchurLM(optx.AbstractGaussNewton):
+    rtol: float
+    atol: float
+    norm: Callable[[PyTree], Scalar]
+    descent: SchurDescent
+    search: optx.ClassicalTrustRegion
+    verbose: Callable[..., None]
+
+
+def _solver(data, layout, rtol, atol):
+    return _SchurLM(rtol=rtol, atol=atol, norm=optx.max_norm, descent=SchurDescent(data, layout),
+                    search=optx.ClassicalTrustRegion(), verbose=lambda **kw: None)
+
+
+def _cost(y, data, layout):
+    r = _residuals(y, data, layout)
+    return 0.5 * sum(jnp.sum(v**2) for v in jax.tree_util.tree_leaves(r))
+
+
+def _solve(y0, data: _Data, layout: _Layout, max_steps: int, rtol: float, atol: float):
+    fn = lambda y, args: _residuals(y, args, layout)  # noqa: E731
+    sol = optx.least_squares(fn, _solver(data, layout, rtol, atol), y0, args=data, max_steps=max_steps,
+                             throw=False)
+    return sol.value, sol.result, sol.stats["num_steps"]
+
+
+def _statistics(y, data: _Data, layout: _Layout):
+    """Cost, RMS pixel residual and standard errors (inverse Gauss–Newton matrix × residual variance)."""
+    r = _residuals(y, data, layout)
+    obs = r["obs"]
+    n_obs = 2.0 * jnp.sum(data.weight > 0)
+    cost = 0.5 * sum(jnp.sum(v**2) for v in jax.tree_util.tree_leaves(r))
+    rms = jnp.sqrt(jnp.sum(obs**2) / n_obs)
+    U, W, V, bp, bg, unravel = _normal_blocks(y, data, layout)
+    _, _, cho, UiW, S = _schur_solve(U, W, V, bp, bg, 0.0)
+    Sinv = jnp.linalg.inv(S)
+    n_par = y["targets"].size + V.shape[0]
+    s2 = jnp.sum(obs**2) / jnp.maximum(n_obs - n_par, 1.0)
+    cov_g = s2 * Sinv
+    # marginal variances of the target parameters: diag(U^-1 + U^-1 W S^-1 W^T U^-1)
+    Uinv = jax.vmap(lambda L: jax.scipy.linalg.cho_solve((L, True), jnp.eye(L.shape[0])))(cho)
+    var_p = s2 * (jnp.diagonal(Uinv, axis1=1, axis2=2) + jnp.einsum("pij,jk,pik->pi", UiW, Sinv, UiW))
+    return cost, rms, cov_g, var_p, unravel
+
+
+def _poles_to_modal(poles):
+    sigma = jnp.exp(poles[:, 0])
+    wd = poles[:, 1]
+    wn = jnp.sqrt(sigma**2 + wd**2)
+    return wn / (2 * jnp.pi), sigma / wn
+
+
+def _modal_std(poles, cov_poles):
+    """Delta-method standard errors of frequency (Hz) and damping from the pole covariance."""
+    J = jax.vmap(jax.jacfwd(lambda p: jnp.stack(_poles_to_modal(p[None])).reshape(2)))(poles)  # (n, 2, 2)
+    n = poles.shape[0]
+    cov = cov_poles.reshape(n, 2, n, 2)[jnp.arange(n), :, jnp.arange(n), :]  # (n, 2, 2) diagonal blocks
+    var = jnp.einsum("nij,njk,nik->ni", J, cov, J)
+    return jnp.sqrt(var[:, 0]), jnp.sqrt(var[:, 1])
+
+
+# -- results -------------------------------------------------------------------------------
+class Fit(eqx.Module):
+    """Result of :func:`refine` (a pytree; :func:`refine_batch` gives batched arrays).
+
+    Attributes:
+        modes: :class:`vgjax.Modes` with ``shapes (n, P, 3)`` (mm) and the standard errors
+            ``frequency_std`` (Hz) and ``damping_std``.
+        cameras: refined :class:`vgjax.Camera` list (intrinsics unchanged).
+        X0: ``(P, 3)`` rest positions, mm. X0_std: ``(P, 3)`` their standard errors.
+        drift: ``(P, d, 3)`` polynomial drift coefficients (mm, in powers of ``t / duration``).
+        time_offsets: ``(C,)`` s (camera 0: 0). time_offsets_std: ``(C,)`` s.
+        pose_std: ``(C, 6)`` standard errors of rotation vector (rad) and translation (mm).
+        std: dict of all standard errors above, by name.
+        rms_px: RMS reprojection residual over the used observations, px.
+        cost: final objective ``0.5 sum r^2`` (pixels² plus the prior terms).
+        n_steps: solver steps. result: optimistix result code (0 = success).
+    """
+
+    modes: Modes
+    cameras: list
+    X0: Float[Array, "P 3"]
+    X0_std: Float[Array, "P 3"]
+    drift: Float[Array, "P d 3"]
+    time_offsets: Float[Array, "C"]
+    time_offsets_std: Float[Array, "C"]
+    pose_std: Float[Array, "C 6"]
+    rms_px: Float[Array, ""]
+    cost: Float[Array, ""]
+    n_steps: Array
+    result: Array
+
+    @property
+    def std(self) -> dict:
+        return {"frequency": self.modes.frequency_std, "damping": self.modes.damping_std, "X0": self.X0_std,
+                "time_offsets": self.time_offsets_std, "pose": self.pose_std}
+
+    @property
+    def converged(self) -> bool:
+        return bool(np.all(np.asarray(self.result) == 0))
+
+
+def _core(y0, data: _Data, layout: _Layout, max_steps: int, rtol: float, atol: float):
+    y, result, n_steps = _solve(y0, data, layout, max_steps, rtol, atol)
+    cost, rms, cov_g, var_p, unravel = _statistics(y, data, layout)
+    return y, result, n_steps, cost, rms, cov_g, var_p
+
+
+_core_jit = jax.jit(_core, static_argnames=("layout", "max_steps", "rtol", "atol"))
+_core_batch = jax.jit(jax.vmap(_core, in_axes=(0, 0, None, None, None, None)),
+                      static_argnames=("layout", "max_steps", "rtol", "atol"))
+
+
+# -- entry points -------------------------------------------------------------------------
+def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, robust_weights=None):
+    cameras = _checks.cameras("cameras", cameras, min_count=1)
+    uv = _checks.array("uv", uv, ndim=4, last=2, allow_nan=True)
+    C, T, P, _ = uv.shape
+    if C != len(cameras):
+        raise InputError(f"uv must have shape (C, T, P, 2) with C = {len(cameras)} cameras, got {tuple(uv.shape)}")
+    fs = _checks.positive("fs", fs)
+    if not isinstance(init, Modes):
+        raise InputError(f"init must be a vgjax.Modes (from two_stage or identify), got {type(init).__name__}")
+    if init.n_modes == 0:
+        raise InputError("init has no modes: nothing to refine")
+    shapes = np.asarray(init.shapes)
+    if shapes.shape != (init.n_modes, P, 3):
+        raise InputError(f"init.shapes must have shape (n, P, 3) = ({init.n_modes}, {P}, 3), got {shapes.shape}")
+    seen = np.isfinite(uv).all(axis=-1)
+    empty = np.nonzero(~seen.any(axis=(0, 1)))[0]
+    if empty.size:
+        raise InputError(f"uv: targets {empty.tolist()} have no observation in any camera; drop them first")
+    if time_offsets and C < 2:
+        raise InputError("time_offsets=True needs at least 2 cameras")
+    free_cameras = prior != "fixed"
+    if free_cameras:
+        prior = Prior() if prior is None else prior
+        if not isinstance(prior, Prior):
+            raise InputError(f"prior must be a vgjax.Prior or 'fixed', got {prior!r}")
+        sqrt_info = np.r_[np.full(3, 1 / prior.rotation_rad), np.full(3, 1 / prior.translation_mm)]
+    else:
+        sqrt_info = np.zeros(6)
+    drift_degree = int(_checks.nonnegative("drift", drift_degree))
+    n = init.n_modes
+    layout = _Layout(n_modes=n, n_cameras=C, drift_degree=drift_degree, time_offsets=bool(time_offsets),
+                     free_cameras=free_cameras, duration=T / fs)
+    weight = seen.astype(float) if robust_weights is None else seen * robust_weights
+    data = _Data(uv=jnp.asarray(np.where(np.isfinite(uv), uv, 0.0)), weight=jnp.asarray(weight),
+                 t=jnp.arange(T) / fs, K=jnp.stack([c.K for c in cameras]), dist=jnp.stack([c.dist for c in cameras]),
+                 pose0=jnp.stack([jnp.concatenate([c.rvec, c.tvec]) for c in cameras]),
+                 prior_sqrt_info=jnp.asarray(sqrt_info))
+    return cameras, uv, fs, layout, data
+
+
+def _initial_params(cameras, uv, fs, init: Modes, layout: _Layout, data: _Data):
+    f = np.asarray(init.frequency, float)
+    z = np.clip(np.asarray(init.damping, float), 1e-5, 0.5)
+    wn = 2 * np.pi * f
+    poles = np.stack([np.log(z * wn), wn * np.sqrt(1 - z**2)], axis=1)
+    shapes = np.nan_to_num(np.asarray(init.shapes))
+    T, P = uv.shape[1], uv.shape[2]
+    t = np.arange(T) / fs
+    modal = np.asarray(_basis(jnp.asarray(poles), jnp.asarray(t), 0, layout.duration))[:, 1:]  # (T, 2n)
+    coeff = np.concatenate([shapes.real, shapes.imag], axis=0)  # (2n, P, 3)
+    if len(cameras) >= 2:
+        X = np.asarray(triangulate(cameras, uv, refine_steps=1))
+        X0 = np.nanmedian(X - np.einsum("tk,kpa->tpa", modal, coeff), axis=0)
+    else:
+        X0 = np.full((P, 3), np.nan)
+    if np.isnan(X0).any():
+        raise InputError("uv: cannot place every target in 3D (each needs frames seen by two cameras)")
+    targets = [X0, shapes.real.transpose(1, 0, 2).reshape(P, -1), shapes.imag.transpose(1, 0, 2).reshape(P, -1)]
+    if layout.drift_degree:
+        targets.append(np.zeros((P, 3 * layout.drift_degree)))
+    y = {"poles": jnp.asarray(poles), "targets": jnp.asarray(np.concatenate(targets, axis=1))}
+    if layout.free_cameras:
+        y["pose"] = data.pose0
+    if layout.time_offsets:
+        y["tau"] = jnp.zeros(layout.n_cameras - 1)
+    return y
+
+
+def _make_fit(y, result, n_steps, cost, rms, cov_g, var_p, cameras, layout: _Layout, init: Modes):
+    n, C = layout.n_modes, layout.n_cameras
+    f, z = _poles_to_modal(y["poles"])
+    sizes = {"poles": 2 * n}
+    if layout.free_cameras:
+        sizes["pose"] = 6 * C
+    if layout.time_offsets:
+        sizes["tau"] = C - 1
+    offs = np.cumsum([0] + list(sizes.values()))
+    block = {k: slice(offs[i], offs[i + 1]) for i, k in enumerate(sizes)}
+    f_std, z_std = _modal_std(y["poles"], cov_g[block["poles"], block["poles"]])
+    th = y["targets"]
+    P = th.shape[0]
+    re = th[:, 3:3 + 3 * n].reshape(P, n, 3)
+    im = th[:, 3 + 3 * n:3 + 6 * n].reshape(P, n, 3)
+    shapes = jnp.transpose(re + 1j * im, (1, 0, 2))
+    drift = th[:, 3 + 6 * n:].reshape(P, layout.drift_degree, 3)
+    diag_g = jnp.diagonal(cov_g)
+    pose_std = jnp.sqrt(diag_g[block["pose"]]).reshape(C, 6) if layout.free_cameras else jnp.zeros((C, 6))
+    if layout.time_offsets:
+        tau = jnp.concatenate([jnp.zeros(1), y["tau"]])
+        tau_std = jnp.concatenate([jnp.zeros(1), jnp.sqrt(diag_g[block["tau"]])])
+    else:
+        tau = tau_std = jnp.zeros(C)
+    modes = Modes(frequency=f, damping=z, shapes=shapes, emac=jnp.full(n, jnp.nan), mpc=jnp.full(n, jnp.nan),
+                  frequency_std=f_std, damping_std=z_std)
+    if layout.free_cameras and y["pose"].ndim == 2:
+        cams = [Camera(K=c.K, dist=c.dist, rvec=y["pose"][i, :3], tvec=y["pose"][i, 3:], image_size=c.image_size)
+                for i, c in enumerate(cameras)]
+    else:
+        cams = list(cameras)
+    return Fit(modes=modes, cameras=cams, X0=th[..., :3], X0_std=jnp.sqrt(var_p[..., :3]), drift=drift,
+               time_offsets=tau, time_offsets_std=tau_std, pose_std=pose_std, rms_px=rms, cost=cost,
+               n_steps=n_steps, result=jnp.asarray(result._value if hasattr(result, "_value") else result))
+
+
+def _robust_weights(obs_res, kind: str, scale: float):
+    """IRLS weights ``(C, T, P)`` from per-observation residual norms (px)."""
+    r = np.linalg.norm(obs_res, axis=-1) / scale
+    if kind == "huber":
+        return np.where(r <= 1.0, 1.0, 1.0 / np.maximum(r, 1e-12))
+    if kind == "cauchy":
+        return 1.0 / (1.0 + r**2)
+    raise InputError(f"robust must be None, 'huber' or 'cauchy', got {kind!r}")
+
+
+def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes, *, prior: Prior | str | None = None,
+           robust: str | None = None, robust_scale_px: float | None = None, time_offsets: bool = False,
+           drift: int = 0, max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10) -> Fit:
+    """Refine cameras and modes jointly against the 2D observations (maximum likelihood).
+
+    Args:
+        cameras: ``C`` calibrated :class:`vgjax.Camera` (poses are the prior's centre).
+        uv: ``(C, T, P, 2)`` observed pixels; NaN marks a missing observation.
+        fs: frame rate, Hz.
+        init: starting :class:`vgjax.Modes` with ``shapes (n, P, 3)`` in mm (from
+            :func:`vgjax.two_stage`); NaN shapes start at 0.
+        prior: :class:`Prior` on the extrinsics (default ``Prior()``: 1e-3 rad, 1 mm), or
+            ``"fixed"`` to hold the cameras fixed. Either fixes the similarity gauge.
+        robust: ``None``, ``"huber"`` or ``"cauchy"``: iteratively reweighted least
+            squares (three reweighting rounds) with scale ``robust_scale_px`` (default
+            3 × the median absolute residual of the first fit, × 1.4826).
+        time_offsets: also estimate each camera's sampling delay (camera 0 is the reference).
+        drift: degree of a polynomial drift per target and axis (0: none).
+        max_steps: solver step limit.
+
+    Returns:
+        :class:`Fit`.
+
+    Reference: the maximum-likelihood motion-model fit of the issue tracker's design;
+    Schur elimination: Triggs et al. 2000, Sec. 6.1; LM: Marquardt 1963.
+    """
+    cameras, uv, fs, layout, data = _prepare(cameras, uv, fs, init, prior, time_offsets, drift)
+    y0 = _initial_params(cameras, uv, fs, init, layout, data)
+    out = _core_jit(y0, data, layout, int(max_steps), float(rtol), float(atol))
+    if robust is not None:
+        _robust_weights(np.zeros((1, 2)), robust, 1.0)  # validate the name early
+        for _ in range(3):
+            res = np.asarray(_residuals(out[0], data, layout)["obs"])  # (P, C, T, 2)
+            res = np.moveaxis(res, 0, 2)
+            seen = np.asarray(data.weight) > 0
+            scale = robust_scale_px or 3.0 * 1.4826 * np.median(np.linalg.norm(res, axis=-1)[seen])
+            w = _robust_weights(res, robust, scale) * np.isfinite(uv).all(-1)
+            data = eqx.tree_at(lambda d: d.weight, data, jnp.asarray(w))
+            out = _core_jit(out[0], data, layout, int(max_steps), float(rtol), float(atol))
+    return _make_fit(*out, cameras, layout, init)
+
+
+def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior | str | None = None,
+                 time_offsets: bool = False, drift: int = 0, max_steps: int = 100, rtol: float = 1e-10,
+                 atol: float = 1e-10) -> Fit:
+    """:func:`refine` over a batch of recordings of one layout, in one compiled, vmapped call.
+
+    Args:
+        uv: ``(B, C, T, P, 2)``.
+        init: a :class:`vgjax.Modes` whose arrays carry the batch axis, or a list of ``B`` Modes.
+        Others as in :func:`refine` (no robust option here).
+
+    Returns:
+        :class:`Fit` whose arrays carry a leading batch axis ``B``.
+    """
+    uv = _checks.array("uv", uv, ndim=5, last=2, allow_nan=True)
+    B = uv.shape[0]
+    if isinstance(init, (list, tuple)):
+        if len(init) != B:
+            raise InputError(f"init must hold one Modes per recording ({B}), got {len(init)}")
+        n = {m.n_modes for m in init}
+        if len(n) != 1:
+            raise InputError(f"init: every Modes must have the same number of modes, got {sorted(n)}")
+        init = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[m.select(slice(None)) for m in init])
+    if not isinstance(init, Modes) or np.ndim(init.frequency) != 2 or init.frequency.shape[0] != B:
+        raise InputError(f"init must be a list of {B} Modes or a Modes with batch axis {B}")
+    ys, datas = [], []
+    for b in range(B):
+        mb = jax.tree_util.tree_map(lambda a: a[b], init)
+        cams, _, fs_, layout, data = _prepare(cameras, uv[b], fs, mb, prior, time_offsets, drift)
+        ys.append(_initial_params(cams, uv[b], fs_, mb, layout, data))
+        datas.append(data)
+    stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
+    out = _core_batch(stack(ys), stack(datas), layout, int(max_steps), float(rtol), float(atol))
+    return _make_fit(*out, cams, layout, init)
+
+
+def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise_px: float, *,
+         prior: Prior | str | None = None, time_offsets: bool = False, missing=None) -> dict:
+    """Cramér–Rao bound of the joint model's parameters for one experiment design.
+
+    The Fisher matrix is ``J^T J / noise_px^2`` of the residuals at the true parameters
+    (plus the prior's information); its inverse, by the same Schur structure as the fit,
+    gives the bound. Args as :func:`vgjax.simulate.experiment`; ``missing`` is an optional
+    ``(C, T, P)`` boolean mask of unobserved samples.
+
+    Returns:
+        dict of standard-deviation bounds: ``frequency`` (Hz), ``damping``, ``X0`` (mm),
+        and ``time_offsets`` (s) when estimated.
+    """
+    from vgjax.simulate import _modes_arrays
+
+    cameras = _checks.cameras("cameras", cameras)
+    X0 = _checks.array("X0", X0, ndim=2, last=3)
+    f, z, s = _modes_arrays(modes, X0.shape[0])
+    fs = _checks.positive("fs", fs)
+    noise_px = _checks.positive("noise_px", noise_px)
+    T = int(round(_checks.positive("duration", duration) * fs))
+    C, P = len(cameras), X0.shape[0]
+    uv = np.zeros((C, T, P, 2))
+    if missing is not None:
+        uv[np.asarray(missing, bool)] = np.nan
+    init = Modes(frequency=jnp.asarray(f), damping=jnp.asarray(z), shapes=jnp.asarray(s), emac=jnp.ones(f.size),
+                 mpc=jnp.ones(f.size))
+    _, _, _, layout, data = _prepare(cameras, np.where(np.isnan(uv), np.nan, 1.0), fs, init, prior, time_offsets, 0)
+    wn = 2 * np.pi * f
+    y = {"poles": jnp.asarray(np.stack([np.log(z * wn), wn * np.sqrt(1 - z**2)], 1)),
+         "targets": jnp.asarray(np.concatenate([X0, s.real.transpose(1, 0, 2).reshape(P, -1),
+                                                s.imag.transpose(1, 0, 2).reshape(P, -1)], 1))}
+    if layout.free_cameras:
+        y["pose"] = data.pose0
+    if layout.time_offsets:
+        y["tau"] = jnp.zeros(C - 1)
+    U, W, V, bp, bg, _ = _normal_blocks(y, data, layout)
+    # scale: the pixel part of the information by 1/noise^2, the prior part stays as is
+    # (J^T J of pixels only = U, W, V - prior); recompute V without the prior then add it back
+    prior_info = jnp.zeros_like(V)
+    if layout.free_cameras:
+        k0 = 2 * layout.n_modes
+        idx = jnp.arange(k0, k0 + 6 * C)
+        prior_info = prior_info.at[idx, idx].set(jnp.tile(data.prior_sqrt_info**2, C))
+    Vn = (V - prior_info) / noise_px**2 + prior_info
+    _, _, cho, UiW, S = _schur_solve(U / noise_px**2, W / noise_px**2, Vn, bp, bg, 0.0)
+    Sinv = jnp.linalg.inv(S)
+    f_std, z_std = _modal_std(y["poles"], Sinv[: 2 * layout.n_modes, : 2 * layout.n_modes])
+    Uinv = jax.vmap(lambda L: jax.scipy.linalg.cho_solve((L, True), jnp.eye(L.shape[0])))(cho)
+    var_p = jnp.diagonal(Uinv, axis1=1, axis2=2) + jnp.einsum("pij,jk,pik->pi", UiW, Sinv, UiW)
+    out = {"frequency": np.asarray(f_std), "damping": np.asarray(z_std), "X0": np.sqrt(np.asarray(var_p[:, :3]))}
+    if layout.time_offsets:
+        k = 2 * layout.n_modes + (6 * C if layout.free_cameras else 0)
+        out["time_offsets"] = np.r_[0.0, np.sqrt(np.diag(np.asarray(Sinv))[k:k + C - 1])]
+    return out
