@@ -562,7 +562,8 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
         datas.append(data)
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
     out = _core_batch(stack(ys), stack(datas), layout, int(max_steps), float(rtol), float(atol))
-    return _make_fit(*out, cams, layout, init)
+    fits = [_make_fit(*jax.tree_util.tree_map(lambda a: a[b], out), cams, layout, None) for b in range(B)]
+    return stack(fits)
 
 
 def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise_px: float, *,
