@@ -9,9 +9,9 @@ def test_demo_writes_results(tmp_path, capsys):
     out = tmp_path / "demo"
     assert vgjax.cli.main(["demo", "--out", str(out), "--duration", "20"]) == 0
     text = capsys.readouterr().out
-    assert "paper f" in text and "[4/4]" in text
+    assert "2-stage" in text and "joint" in text and "[5/5]" in text
     doc = json.loads((out / "results.json").read_text())
-    assert len(doc["table"]) == 5
+    assert len(doc["table"]) == 5 and "joint_damping_ratio" in doc["table"][0]
     for name in ("displacement_point4.png", "stabilization.png", "mode_shapes.png"):
         assert (out / name).stat().st_size > 10_000
     assert not list(out.glob(".*"))

@@ -91,3 +91,36 @@ def test_bad_input():
         vgjax.refine(ex.cameras, ex.uv, ex.fs, init, robust="l1")
     with pytest.raises(vgjax.InputError, match="prior"):
         vgjax.refine(ex.cameras, ex.uv, ex.fs, init, prior=0.1)
+
+
+@pytest.mark.parametrize("time_offsets, prior, drift", [(True, None, 1), (False, "fixed", 0)])
+def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, drift):
+    """The analytic Schur blocks equal J^T J and J^T r of the autodiff Jacobian of the residuals."""
+    import jax
+    import sys
+
+    R = sys.modules["vgjax.refine"]
+    ex = simulate.antenna(noise_px=0.1, duration=0.5, n_targets=3, time_offsets=[0.0, 1e-3], missing=0.1)
+    init = _perturbed(ex.truth)
+    cams, uv, fs, layout, data = R._prepare(ex.cameras, ex.uv, ex.fs, init, prior, time_offsets, drift)
+    y = R._initial_params(cams, uv, fs, init, layout, data)
+    y["targets"] = y["targets"] + 0.01
+    U, W, V, bp, bg, _ = R._normal_blocks(y, data, layout)
+    flat, unravel = jax.flatten_util.ravel_pytree(y)
+    res = lambda f: jax.flatten_util.ravel_pytree(R._residuals(unravel(f), data, layout))[0]  # noqa: E731
+    J = jax.jacfwd(res)(flat)
+    r = res(flat)
+    N = J.T @ J
+    b = J.T @ r
+    # ravel order: poles, pose?, targets, tau?
+    sizes = {k: y[k].size for k in sorted(y)}
+    offs = dict(zip(sizes, np.cumsum([0] + list(sizes.values()))[:-1]))
+    g_idx = np.concatenate([np.arange(offs[k], offs[k] + sizes[k]) for k in sorted(y) if k != "targets"])
+    P, dp = y["targets"].shape
+    for p in range(P):
+        t_idx = offs["targets"] + p * dp + np.arange(dp)
+        np.testing.assert_allclose(np.asarray(U[p]), np.asarray(N[np.ix_(t_idx, t_idx)]), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(W[p]), np.asarray(N[np.ix_(t_idx, g_idx)]), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(bp[p]), np.asarray(b[t_idx]), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(V), np.asarray(N[np.ix_(g_idx, g_idx)]), rtol=1e-9, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(bg), np.asarray(b[g_idx]), rtol=1e-9, atol=1e-9)

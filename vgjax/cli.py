@@ -49,7 +49,7 @@ def _demo(args) -> int:
         raise InputError(f"--out {str(out)!r} exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    prog = _Progress(4)
+    prog = _Progress(5)
     prog.step(f"simulating the antenna test ({args.duration:g} s at 150 fps, {args.noise:g} px noise)")
     ex = simulate.antenna(noise_px=args.noise, duration=args.duration, seed=args.seed)
     prog.done(f": uv {ex.uv.shape}")
@@ -58,35 +58,46 @@ def _demo(args) -> int:
     Y = X - X.mean(axis=0)
     modes, diagram = vgjax.identify(Y, ex.fs, return_diagram=True)
     prog.done(f": {modes.n_modes} modes")
+    if modes.n_modes == 0:
+        raise RuntimeError("two-stage identification found no modes")
+    shapes = np.asarray(modes.shapes).reshape(modes.n_modes, *X.shape[1:])
+    init = vgjax.Modes(frequency=modes.frequency, damping=modes.damping, shapes=shapes, emac=modes.emac, mpc=modes.mpc)
+    prog.step("joint refinement of cameras and modes against the pixels")
+    fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, init)
+    prog.done(f": {int(fit.n_steps)} steps, rms {float(fit.rms_px):.4f} px")
     truth = ex.truth
     paper = simulate.PAPER_TABLE1
-    match = [int(np.argmin(np.abs(np.asarray(modes.frequency) - f))) if modes.n_modes else -1
-             for f in truth.frequency]
+    match = [int(np.argmin(np.abs(np.asarray(modes.frequency) - f))) for f in truth.frequency]
     print()
-    print(f"{'mode':>4} | {'paper f':>8} {'true f':>8} {'ERA f':>9} {'err %':>7} | "
-          f"{'paper ζ%':>8} {'true ζ%':>8} {'ERA ζ%':>8} {'err %':>7}")
+    print(f"{'':>4} | {'frequency [Hz]':^53} | {'damping ratio [%]':^59}")
+    print(f"{'mode':>4} | {'paper':>6} {'true':>7} {'2-stage':>9} {'err%':>7} {'joint':>9} {'± std':>8} {'err%':>7} | "
+          f"{'paper':>6} {'true':>6} {'2-stage':>8} {'err%':>7} {'joint':>8} {'± std':>8} {'err%':>7}")
     rows = []
     for i, j in enumerate(match):
-        f_id = float(modes.frequency[j]) if j >= 0 else float("nan")
-        z_id = float(modes.damping[j]) if j >= 0 else float("nan")
-        ef = 100 * (f_id / truth.frequency[i] - 1)
-        ez = 100 * (z_id / truth.damping[i] - 1)
-        print(f"{i + 1:>4} | {paper['frequency'][i]:>8.2f} {truth.frequency[i]:>8.4f} {f_id:>9.5f} {ef:>7.3f} | "
-              f"{100 * paper['damping'][i]:>8.2f} {100 * truth.damping[i]:>8.3f} {100 * z_id:>8.4f} {ez:>7.1f}")
+        f2, z2 = float(modes.frequency[j]), float(modes.damping[j])
+        fj, zj = float(fit.modes.frequency[j]), float(fit.modes.damping[j])
+        sf, sz = float(fit.modes.frequency_std[j]), float(fit.modes.damping_std[j])
+        ef2, ez2 = 100 * (f2 / truth.frequency[i] - 1), 100 * (z2 / truth.damping[i] - 1)
+        efj, ezj = 100 * (fj / truth.frequency[i] - 1), 100 * (zj / truth.damping[i] - 1)
+        print(f"{i + 1:>4} | {paper['frequency'][i]:>6.2f} {truth.frequency[i]:>7.4f} {f2:>9.5f} {ef2:>7.3f} "
+              f"{fj:>9.6f} {sf:>8.1e} {efj:>7.4f} | {100 * paper['damping'][i]:>6.2f} {100 * truth.damping[i]:>6.3f} "
+              f"{100 * z2:>8.4f} {ez2:>7.1f} {100 * zj:>8.5f} {100 * sz:>8.5f} {ezj:>7.2f}")
         rows.append({"mode": i + 1, "paper_frequency_hz": paper["frequency"][i], "true_frequency_hz": truth.frequency[i],
-                     "two_stage_frequency_hz": f_id, "paper_damping_ratio": paper["damping"][i],
-                     "true_damping_ratio": truth.damping[i], "two_stage_damping_ratio": z_id})
+                     "two_stage_frequency_hz": f2, "joint_frequency_hz": fj, "joint_frequency_std_hz": sf,
+                     "paper_damping_ratio": paper["damping"][i], "true_damping_ratio": truth.damping[i],
+                     "two_stage_damping_ratio": z2, "joint_damping_ratio": zj, "joint_damping_std": sz})
     print()
     prog.step("writing results.json and plots")
     point = 3  # the paper's point 4
     plot.displacement(truth.time, Y, point, truth=truth.displacement, path=out / "displacement_point4.png",
                       title="Target 4 displacement (two-stage triangulation)")
     plot.stabilization_diagram(diagram, modes=modes, y=Y, fmax=3.0, path=out / "stabilization.png")
-    plot.mode_shapes(truth.X0, modes, path=out / "mode_shapes.png")
+    plot.mode_shapes(np.asarray(fit.X0), fit.modes, path=out / "mode_shapes.png")
     doc = {"software": f"vgjax {vgjax.__version__}", "experiment": {"preset": "antenna", "noise_px": args.noise,
                                                                        "duration_s": args.duration, "fs_hz": ex.fs,
                                                                        "seed": args.seed},
-           "table": rows, "two_stage": modes.to_dict()}
+           "table": rows, "two_stage": modes.to_dict(), "joint": fit.modes.to_dict(),
+           "joint_rms_px": float(fit.rms_px), "joint_steps": int(fit.n_steps)}
     _write_atomic(out / "results.json", json.dumps(doc, indent=2, default=float) + "\n")
     prog.done()
     prog.step("done")

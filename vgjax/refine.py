@@ -163,22 +163,68 @@ def _split_global(y, layout: _Layout):
 def _normal_blocks(y, data: _Data, layout: _Layout):
     """Gauss–Newton blocks: per target ``U (P,dp,dp)``, ``W (P,dp,dg)``, ``bp (P,dp)``; global ``V``, ``bg``.
 
-    ``b = J^T r`` with ``r`` the residuals as returned by :func:`_residuals`.
+    ``b = J^T r`` with ``r`` the residuals of :func:`_residuals` and ``J = dr/dy``. The
+    per-target Jacobian is separable, ``J_p = -P ⊗ B`` (projection Jacobian ``P`` (2×3)
+    times the time basis ``B``), so ``U``, ``W`` and ``bp`` are formed from ``B`` and
+    ``P`` without materialising ``J_p``; only ``J_g`` (``T × 2 × d_g`` per camera and
+    target) is formed, one target at a time.
     """
     gy = _split_global(y, layout)
-    g_flat, unravel_g = jax.flatten_util.ravel_pytree(gy)
+    _, unravel_g = jax.flatten_util.ravel_pytree(gy)
+    poles, pose, tau = _global(y, data, layout)
+    n, C = layout.n_modes, layout.n_cameras
+    # global parameter columns (ravel order: poles, pose, tau)
+    col_pose = 2 * n
+    col_tau = col_pose + (6 * C if layout.free_cameras else 0)
+    dg = col_tau + (C - 1 if layout.time_offsets else 0)
+    basis = lambda pl, tt: _basis(pl, tt, layout.drift_degree, layout.duration)  # noqa: E731
+    Bs, dBs, dBts = [], [], []
+    for c in range(C):
+        tc = data.t + tau[c]
+        B, dBt = jax.jvp(lambda tt: basis(poles, tt), (tc,), (jnp.ones_like(tc),))
+        dB = jax.jacfwd(lambda pl: basis(pl, tc))(poles).reshape(tc.shape[0], -1, 2 * n)  # (T, q, 2n)
+        Bs.append(B)
+        dBs.append(dB)
+        dBts.append(dBt)
 
-    def g_of(gf):
-        yy = dict(y)
-        yy.update(unravel_g(gf))
-        return _global(yy, data, layout)
+    def project_jac(K, dist, pose_c, X):
+        """Pixels (2,), d/dpose (2, 6), d/dX (2, 3) of one point."""
+        f = lambda pc, x: _project(K, dist, pc, x)  # noqa: E731
+        return f(pose_c, X), *jax.jacfwd(f, argnums=(0, 1))(pose_c, X)
+
+    project_jac_v = jax.vmap(project_jac, in_axes=(None, None, None, 0))
 
     def one(args):
         theta_p, uv_p, w_p = args
-        f = lambda th, gf: _target_residual(th, g_of(gf), (uv_p, w_p), data, layout).reshape(-1)  # noqa: E731
-        r = f(theta_p, g_flat)
-        Jp, Jg = jax.jacfwd(f, argnums=(0, 1))(theta_p, g_flat)
-        return Jp.T @ Jp, Jp.T @ Jg, Jg.T @ Jg, Jp.T @ r, Jg.T @ r
+        coeffs = _target_coeffs(theta_p, layout)  # (q, 3)
+        q = coeffs.shape[0]
+        U = jnp.zeros((q, 3, q, 3))
+        W = jnp.zeros((q, 3, dg))
+        V = jnp.zeros((dg, dg))
+        bp = jnp.zeros((q, 3))
+        bg = jnp.zeros(dg)
+        for c in range(C):
+            X = Bs[c] @ coeffs
+            uvh, Jpose, PX = project_jac_v(data.K[c], data.dist[c], pose[c], X)
+            sw = jnp.sqrt(w_p[c])[:, None, None]
+            r = (uv_p[c] - uvh) * sw[..., 0]  # (T, 2)
+            Pw = PX * sw  # (T, 2, 3)
+            T = X.shape[0]
+            Jg = jnp.zeros((T, 2, dg))
+            Jg = Jg.at[:, :, : 2 * n].set(-jnp.einsum("tia,tkg,ka->tig", Pw, dBs[c], coeffs))
+            if layout.free_cameras:
+                Jg = Jg.at[:, :, col_pose + 6 * c: col_pose + 6 * c + 6].set(-Jpose * sw)
+            if layout.time_offsets and c > 0:
+                Jg = Jg.at[:, :, col_tau + c - 1].set(-jnp.einsum("tia,tk,ka->ti", Pw, dBts[c], coeffs))
+            B = Bs[c]
+            PtP = jnp.einsum("tia,tib->tab", Pw, Pw)
+            U = U + jnp.einsum("tk,tl,tab->kalb", B, B, PtP)
+            W = W - jnp.einsum("tk,tia,tig->kag", B, Pw, Jg)
+            V = V + jnp.einsum("tig,tih->gh", Jg, Jg)
+            bp = bp - jnp.einsum("tk,tia,ti->ka", B, Pw, r)
+            bg = bg + jnp.einsum("tig,ti->g", Jg, r)
+        d = 3 * q
+        return U.reshape(d, d), W.reshape(d, dg), V, bp.reshape(d), bg
 
     uv_t = jnp.moveaxis(data.uv, 2, 0)
     w_t = jnp.moveaxis(data.weight, 2, 0)
@@ -241,7 +287,8 @@ class SchurDescent(optx.AbstractDescent):
     def step(self, step_size: Scalar, state: _SchurState):
         U, W, V, bp, bg = state.blocks
         pred = step_size > jnp.finfo(step_size.dtype).eps
-        lam = jnp.where(pred, 1.0 / jnp.where(pred, step_size, 1.0), 1e12)
+        # trust-region size 1 (optimistix starts there) means a mild Marquardt damping of 1e-3
+        lam = jnp.where(pred, 1e-3 / jnp.where(pred, step_size, 1.0), 1e12)
         xp, xg, *_ = _schur_solve(U, W, V, bp, bg, lam)
         # r = obs - model, so J = -d model: the Gauss-Newton step is +N^{-1} J_model^T r.
         # _normal_blocks differentiates the residual itself, so b = J_r^T r and dy = -N^{-1} b.
