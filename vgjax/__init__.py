@@ -20,3 +20,11 @@ from vgjax.next import next_correlations  # noqa: E402
 from vgjax.pipeline import two_stage  # noqa: E402
 from vgjax import simulate  # noqa: E402
 from vgjax.refine import Fit, Prior, crlb, refine, refine_batch  # noqa: E402
+
+__all__ = [
+    "Camera", "load_cameras", "save_cameras",
+    "triangulate", "triangulation_angle",
+    "Modes", "era", "mac", "Stabilization", "stabilization", "identify", "next_correlations",
+    "two_stage", "Prior", "Fit", "refine", "refine_batch", "crlb",
+    "simulate", "VgjaxError", "InputError", "FileFormatError",
+]

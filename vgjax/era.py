@@ -24,7 +24,6 @@ first; MPC measures the collinearity of the real and imaginary parts of the shap
 
 from __future__ import annotations
 
-import functools
 import math
 
 import equinox as eqx

@@ -25,14 +25,12 @@ Jacobian blocks are formed one target at a time (``lax.map``), so memory grows w
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import lineax as lx
 import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float, PyTree, Scalar
@@ -321,11 +319,6 @@ def _solver(data, layout, rtol, atol):
                     search=optx.ClassicalTrustRegion(), verbose=lambda **kw: None)
 
 
-def _cost(y, data, layout):
-    r = _residuals(y, data, layout)
-    return 0.5 * sum(jnp.sum(v**2) for v in jax.tree_util.tree_leaves(r))
-
-
 def _solve(y0, data: _Data, layout: _Layout, max_steps: int, rtol: float, atol: float):
     fn = lambda y, args: _residuals(y, args, layout)  # noqa: E731
     sol = optx.least_squares(fn, _solver(data, layout, rtol, atol), y0, args=data, max_steps=max_steps,
@@ -489,7 +482,7 @@ def _initial_params(cameras, uv, fs, init: Modes, layout: _Layout, data: _Data):
     return y
 
 
-def _make_fit(y, result, n_steps, cost, rms, cov_g, var_p, cameras, layout: _Layout, init: Modes):
+def _make_fit(y, result, n_steps, cost, rms, cov_g, var_p, cameras, layout: _Layout):
     n, C = layout.n_modes, layout.n_cameras
     f, z = _poles_to_modal(y["poles"])
     sizes = {"poles": 2 * n}
@@ -574,7 +567,7 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes, *, prior: Prio
             w = _robust_weights(res, robust, scale) * np.isfinite(uv).all(-1)
             data = eqx.tree_at(lambda d: d.weight, data, jnp.asarray(w))
             out = _core_jit(out[0], data, layout, int(max_steps), float(rtol), float(atol))
-    return _make_fit(*out, cameras, layout, init)
+    return _make_fit(*out, cameras, layout)
 
 
 def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior | str | None = None,
@@ -609,7 +602,7 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
         datas.append(data)
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
     out = _core_batch(stack(ys), stack(datas), layout, int(max_steps), float(rtol), float(atol))
-    fits = [_make_fit(*jax.tree_util.tree_map(lambda a: a[b], out), cams, layout, None) for b in range(B)]
+    fits = [_make_fit(*jax.tree_util.tree_map(lambda a: a[b], out), cams, layout) for b in range(B)]
     return stack(fits)
 
 
