@@ -29,8 +29,14 @@ def machine() -> str:
     return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} on {jax.devices()[0].platform}"
 
 
-def write(name: str, markdown: str, data: dict) -> None:
+def report(name: str, title: str, intro: str, columns: list[str], rows: list[list[str]], notes: str,
+           data: dict) -> None:
+    """Print a Markdown table and save it with the raw numbers to ``results/<name>.md`` and ``.json``."""
+    lines = [f"# {title}", "", f"Machine: {machine()}. {intro}", "",
+             "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    markdown = "\n".join(lines + ["", notes]) + "\n"
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{name}.md").write_text(markdown)
-    (RESULTS / f"{name}.json").write_text(json.dumps(data, indent=2) + "\n")
+    (RESULTS / f"{name}.json").write_text(json.dumps({"machine": machine(), **data}, indent=2) + "\n")
     print(markdown)

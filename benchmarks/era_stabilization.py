@@ -16,7 +16,7 @@ import numpy as np
 
 import vgjax
 from vgjax import simulate
-from _common import machine, median_time, write
+from _common import median_time, report
 
 
 def main():
@@ -54,20 +54,17 @@ def main():
                      "vgjax_identify_s": t_id, "vgjax_first_call_s": first, "pyyeti_era_one_order_s": t_py,
                      "ratio": t_py / t_vg, "max_rel_diff_frequency": worst_f, "max_rel_diff_damping": worst_z,
                      "pyyeti_modes_at_60": int(e.freqs_hz.size), "vgjax_modes_at_60": int(f_ours.size)})
-    md = ["# ERA at paper scale: vgjax stabilization vs pyyeti", "",
-          f"Machine: {machine()}. Data: antenna preset, 54 channels × 9000 samples, 0.1 px. "
-          "Command: `python benchmarks/era_stabilization.py`.", "",
-          "| block rows | Hankel H(0) | vgjax diagram, 30 orders [s] | vgjax identify [s] | vgjax first call [s] | "
-          "pyyeti ERA, order 60 only [s] | pyyeti / vgjax | physical modes: max rel. diff f / ζ |",
-          "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        md.append(f"| {r['block_rows']} | {r['hankel'][0]} × {r['hankel'][1]} | {r['vgjax_stabilization_s']:.2f} | "
-                  f"{r['vgjax_identify_s']:.2f} | {r['vgjax_first_call_s']:.1f} | {r['pyyeti_era_one_order_s']:.1f} | "
-                  f"**{r['ratio']:.0f}×** | {r['max_rel_diff_frequency']:.1e} / {r['max_rel_diff_damping']:.1e} |")
-    md.append("")
-    md.append("pyyeti does one order per call (full SVD of H(0)); vgjax's time is for all 30 orders.")
-    write("era_stabilization", "\n".join(md) + "\n", {"machine": machine(), "rows": rows})
-
+    report("era_stabilization", "ERA at paper scale: vgjax stabilization vs pyyeti",
+           "Data: antenna preset, 54 channels × 9000 samples, 0.1 px. "
+           f"Command: `python benchmarks/era_stabilization.py --block-rows {' '.join(str(r['block_rows']) for r in rows)}`.",
+           ["block rows", "Hankel H(0)", "vgjax diagram, 30 orders [s]", "vgjax identify [s]",
+            "vgjax first call [s]", "pyyeti ERA, order 60 only [s]", "pyyeti / vgjax",
+            "physical modes: max rel. diff f / ζ"],
+           [[str(r["block_rows"]), f"{r['hankel'][0]} × {r['hankel'][1]}", f"{r['vgjax_stabilization_s']:.2f}",
+             f"{r['vgjax_identify_s']:.2f}", f"{r['vgjax_first_call_s']:.1f}", f"{r['pyyeti_era_one_order_s']:.1f}",
+             f"**{r['ratio']:.0f}×**", f"{r['max_rel_diff_frequency']:.1e} / {r['max_rel_diff_damping']:.1e}"]
+            for r in rows],
+           "pyyeti does one order per call (full SVD of H(0)); vgjax's time is for all 30 orders.", {"rows": rows})
 
 if __name__ == "__main__":
     main()

@@ -17,13 +17,14 @@ import numpy as np
 
 import vgjax
 from vgjax import simulate
-from _common import machine, median_time, write
+from _common import median_time, report
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--points", type=int, default=1_000_000)
-    ap.add_argument("--repeats", type=int, default=11)
+    ap.add_argument("--repeats", type=int, default=11, help="timed calls per round (median taken)")
+    ap.add_argument("--rounds", type=int, default=5, help="independent rounds, vgjax and OpenCV alternating")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     rows = []
@@ -36,7 +37,6 @@ def main():
         t0 = time.perf_counter()
         jax.block_until_ready(vgjax.triangulate(cams, uv))
         first = time.perf_counter() - t0
-        t_vg = median_time(lambda: jax.block_until_ready(vgjax.triangulate(cams, uv)), args.repeats)
         P = [np.asarray(c.P) for c in cams]
         K = [np.asarray(c.K) for c in cams]
         D = [np.asarray(c.dist) for c in cams]
@@ -51,26 +51,28 @@ def main():
             H = cv2.triangulatePoints(P[0], P[1], pa, pb)
             return H[:3] / H[3]
 
-        t_cv = median_time(opencv, max(3, args.repeats // 2))
-        ours = np.asarray(vgjax.triangulate(cams, uv))
-        ref = opencv().T
-        err_vg = np.sqrt(np.mean((ours - X) ** 2))
-        err_cv = np.sqrt(np.mean((ref - X) ** 2))
-        rows.append({"distortion": distorted, "points": args.points, "vgjax_s": t_vg, "opencv_s": t_cv,
-                     "ratio": t_cv / t_vg, "vgjax_first_call_s": first, "vgjax_rms_error_mm": err_vg,
-                     "opencv_rms_error_mm": err_cv})
-    md = ["# Triangulation throughput (two views)", "",
-          f"Machine: {machine()}. Command: `python benchmarks/triangulation.py --points {args.points}`.", "",
-          "| distortion | points | vgjax [ms] | OpenCV [ms] | OpenCV / vgjax | vgjax first call [s] | RMS error vgjax / OpenCV [mm] |",
-          "|---|---|---|---|---|---|---|"]
-    for r in rows:
-        md.append(f"| {'yes (OpenCV: undistortPoints + triangulatePoints)' if r['distortion'] else 'no'} | {r['points']:,} | "
-                  f"{1e3 * r['vgjax_s']:.1f} | {1e3 * r['opencv_s']:.1f} | **{r['ratio']:.1f}×** | "
-                  f"{r['vgjax_first_call_s']:.2f} | {r['vgjax_rms_error_mm']:.4f} / {r['opencv_rms_error_mm']:.4f} |")
-    md.append("")
-    md.append("Warm times are medians; the first call includes JIT compilation.")
-    write("triangulation", "\n".join(md) + "\n", {"machine": machine(), "rows": rows})
-
+        t_vg, t_cv = [], []
+        for _ in range(args.rounds):
+            t_vg.append(median_time(lambda: jax.block_until_ready(vgjax.triangulate(cams, uv)), args.repeats))
+            t_cv.append(median_time(opencv, max(3, args.repeats // 2)))
+        ratios = np.array(t_cv) / np.array(t_vg)
+        err_vg = np.sqrt(np.mean((np.asarray(vgjax.triangulate(cams, uv)) - X) ** 2))
+        err_cv = np.sqrt(np.mean((opencv().T - X) ** 2))
+        rows.append({"distortion": distorted, "points": args.points, "vgjax_s": float(np.median(t_vg)),
+                     "opencv_s": float(np.median(t_cv)), "ratio_median": float(np.median(ratios)),
+                     "ratio_min": float(ratios.min()), "ratio_max": float(ratios.max()), "vgjax_first_call_s": first,
+                     "vgjax_rms_error_mm": err_vg, "opencv_rms_error_mm": err_cv})
+    report("triangulation", "Triangulation throughput (two views)",
+           f"Command: `python benchmarks/triangulation.py --points {args.points} --rounds {args.rounds}`.",
+           ["distortion", "points", "vgjax [ms]", "OpenCV [ms]", "OpenCV / vgjax: median (min–max over rounds)",
+            "vgjax first call [s]", "RMS error vgjax / OpenCV [mm]"],
+           [["yes (OpenCV: undistortPoints + triangulatePoints)" if r["distortion"] else "no", f"{r['points']:,}",
+             f"{1e3 * r['vgjax_s']:.1f}", f"{1e3 * r['opencv_s']:.1f}",
+             f"**{r['ratio_median']:.1f}×** ({r['ratio_min']:.1f}–{r['ratio_max']:.1f})",
+             f"{r['vgjax_first_call_s']:.2f}", f"{r['vgjax_rms_error_mm']:.4f} / {r['opencv_rms_error_mm']:.4f}"]
+            for r in rows],
+           f"Each round: median of {args.repeats} warm vgjax calls and of {max(3, args.repeats // 2)} OpenCV calls; "
+           "times are medians over rounds; the first call includes JIT compilation.", {"rows": rows})
 
 if __name__ == "__main__":
     main()

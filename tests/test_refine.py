@@ -105,7 +105,7 @@ def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, d
     cams, uv, fs, layout, data = R._prepare(ex.cameras, ex.uv, ex.fs, init, prior, time_offsets, drift)
     y = R._initial_params(cams, uv, fs, init, layout, data)
     y["targets"] = y["targets"] + 0.01
-    U, W, V, bp, bg, _ = R._normal_blocks(y, data, layout)
+    U, W, V, bp, bg = R._normal_blocks(y, data, layout)
     flat, unravel = jax.flatten_util.ravel_pytree(y)
     res = lambda f: jax.flatten_util.ravel_pytree(R._residuals(unravel(f), data, layout))[0]  # noqa: E731
     J = jax.jacfwd(res)(flat)

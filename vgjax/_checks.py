@@ -55,6 +55,22 @@ def array(name: str, x, *, ndim: int | None = None, min_ndim: int | None = None,
     return arr
 
 
+def with_missing(name: str, x, **shape_checks):
+    """Validate an observation array where NaN marks missing values and Inf is an error.
+
+    Returns ``(arr, complete)``; ``complete`` is True when nothing is missing (False for
+    tracers, whose values are unknown). One pass over the data in the common, complete case.
+    """
+    arr = array(name, x, finite=False, **shape_checks)
+    if is_traced(arr):
+        return arr, False
+    xp = jnp if isinstance(arr, jax.Array) else np
+    if bool(xp.isfinite(arr).all()):
+        return arr, True
+    array(name, arr, allow_nan=True)  # raises on Inf
+    return arr, False
+
+
 def positive(name: str, value, *, integer: bool = False):
     """Check a positive scalar (``fs``, a duration, an order...) and return it as float or int."""
     if is_traced(value):

@@ -23,9 +23,10 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from vgjax import _checks
+from vgjax._files import atomic_write_text, temporary_path
 from vgjax.errors import FileFormatError, InputError
 
-__all__ = ["Camera", "rodrigues", "load_cameras", "save_cameras"]
+__all__ = ["Camera", "project_points", "rodrigues", "load_cameras", "save_cameras"]
 
 
 def rodrigues(rvec: Float[Array, "... 3"]) -> Float[Array, "... 3 3"]:
@@ -88,6 +89,18 @@ def undistort(k: Float[Array, "5"], xd, yd, iterations: int = 5):
         return x - (d * fx - b * fy) / det, y - (a * fy - b * fx) / det
 
     return jax.lax.fori_loop(0, iterations, step, (xd, yd), unroll=True)
+
+
+def project_points(K: Float[Array, "3 3"], dist: Float[Array, "5"], rvec: Float[Array, "3"],
+                   tvec: Float[Array, "3"], X: Float[Array, "... 3"]) -> Float[Array, "... 2"]:
+    """Project world points ``(..., 3)`` (mm) to distorted pixels ``(..., 2)``.
+
+    The pure-array form of :meth:`Camera.project` (for code that optimises the pose).
+    Same as ``cv2.projectPoints`` (Hartley & Zisserman 6.1 with OpenCV's distortion).
+    """
+    Xc = jnp.einsum("ij,...j->...i", rodrigues(rvec), X) + tvec
+    xd, yd = distort(dist, Xc[..., 0] / Xc[..., 2], Xc[..., 1] / Xc[..., 2])
+    return jnp.stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]], axis=-1)
 
 
 class Camera(eqx.Module):
@@ -178,11 +191,7 @@ class Camera(eqx.Module):
         Agrees with ``cv2.projectPoints`` to 1e-9 px. Points behind the camera are not
         flagged; that is the caller's business.
         """
-        Xc = self.to_camera(jnp.asarray(X))
-        x = Xc[..., 0] / Xc[..., 2]
-        y = Xc[..., 1] / Xc[..., 2]
-        u, v = self.normalized_to_pixels(x, y)
-        return jnp.stack([u, v], axis=-1)
+        return project_points(self.K, self.dist, self.rvec, self.tvec, jnp.asarray(X))
 
     def undistort_pixels(self, uv: Float[Array, "... 2"]) -> Float[Array, "... 2"]:
         """Distorted pixels ``(..., 2)`` to the pixels an ideal (distortion-free) camera would see."""
@@ -253,12 +262,6 @@ def _suffix(path) -> str:
     return s
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def save_cameras(path, cameras) -> None:
     """Write a list of cameras to one file, atomically.
 
@@ -270,24 +273,27 @@ def save_cameras(path, cameras) -> None:
     path = Path(path)
     suffix = _suffix(path)
     if suffix == ".json":
-        _atomic_write_text(path, json.dumps({"units": "mm, px, rad", "cameras": [c.to_dict() for c in cameras]},
+        atomic_write_text(path, json.dumps({"units": "mm, px, rad", "cameras": [c.to_dict() for c in cameras]},
                                             indent=2) + "\n")
         return
     import cv2
 
-    tmp = path.with_name(f".{path.stem}.tmp{suffix}")
-    fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
-    fs.write("camera_count", len(cameras))
-    for i, cam in enumerate(cameras):
-        K, dist, rvec, tvec, (w, h) = cam.to_opencv()
-        fs.write(f"camera_{i}_K", K)
-        fs.write(f"camera_{i}_dist", dist.reshape(1, 5))
-        fs.write(f"camera_{i}_rvec", rvec)
-        fs.write(f"camera_{i}_tvec", tvec)
-        fs.write(f"camera_{i}_image_width", int(w))
-        fs.write(f"camera_{i}_image_height", int(h))
-    fs.release()
-    os.replace(tmp, path)
+    tmp = temporary_path(path, suffix)  # OpenCV picks the format from the suffix
+    try:
+        fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
+        fs.write("camera_count", len(cameras))
+        for i, cam in enumerate(cameras):
+            K, dist, rvec, tvec, (w, h) = cam.to_opencv()
+            fs.write(f"camera_{i}_K", K)
+            fs.write(f"camera_{i}_dist", dist.reshape(1, 5))
+            fs.write(f"camera_{i}_rvec", rvec)
+            fs.write(f"camera_{i}_tvec", tvec)
+            fs.write(f"camera_{i}_image_width", int(w))
+            fs.write(f"camera_{i}_image_height", int(h))
+        fs.release()
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def load_cameras(path) -> list[Camera]:

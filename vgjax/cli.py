@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
+from vgjax._files import atomic_write_text
 from vgjax.errors import InputError
 
 
@@ -24,13 +23,6 @@ class _Progress:
 
     def done(self, extra: str = ""):
         print(f" done in {time.perf_counter() - self.ts:.1f} s{extra}", flush=True)
-
-
-def _write_atomic(path: Path, text: str):
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
 
 
 def _demo(args) -> int:
@@ -54,16 +46,13 @@ def _demo(args) -> int:
     ex = simulate.antenna(noise_px=args.noise, duration=args.duration, seed=args.seed)
     prog.done(f": uv {ex.uv.shape}")
     prog.step("two-stage identification (triangulate, stabilization diagram, ERA)")
-    X = np.asarray(vgjax.triangulate(ex.cameras, ex.uv, refine_steps=2))
+    modes, X, diagram = vgjax.two_stage(ex.cameras, ex.uv, ex.fs, return_diagram=True)
     Y = X - X.mean(axis=0)
-    modes, diagram = vgjax.identify(Y, ex.fs, return_diagram=True)
     prog.done(f": {modes.n_modes} modes")
     if modes.n_modes == 0:
         raise RuntimeError("two-stage identification found no modes")
-    shapes = np.asarray(modes.shapes).reshape(modes.n_modes, *X.shape[1:])
-    init = vgjax.Modes(frequency=modes.frequency, damping=modes.damping, shapes=shapes, emac=modes.emac, mpc=modes.mpc)
     prog.step("joint refinement of cameras and modes against the pixels")
-    fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, init)
+    fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, modes)
     prog.done(f": {int(fit.n_steps)} steps, rms {float(fit.rms_px):.4f} px")
     truth = ex.truth
     paper = simulate.PAPER_TABLE1
@@ -89,16 +78,19 @@ def _demo(args) -> int:
     print()
     prog.step("writing results.json and plots")
     point = 3  # the paper's point 4
+    import matplotlib.pyplot as plt
+
     plot.displacement(truth.time, Y, point, truth=truth.displacement, path=out / "displacement_point4.png",
                       title="Target 4 displacement (two-stage triangulation)")
     plot.stabilization_diagram(diagram, modes=modes, y=Y, fmax=3.0, path=out / "stabilization.png")
     plot.mode_shapes(np.asarray(fit.X0), fit.modes, path=out / "mode_shapes.png")
+    plt.close("all")
     doc = {"software": f"vgjax {vgjax.__version__}", "experiment": {"preset": "antenna", "noise_px": args.noise,
                                                                        "duration_s": args.duration, "fs_hz": ex.fs,
                                                                        "seed": args.seed},
            "table": rows, "two_stage": modes.to_dict(), "joint": fit.modes.to_dict(),
            "joint_rms_px": float(fit.rms_px), "joint_steps": int(fit.n_steps)}
-    _write_atomic(out / "results.json", json.dumps(doc, indent=2, default=float) + "\n")
+    atomic_write_text(out / "results.json", json.dumps(doc, indent=2, default=float) + "\n")
     prog.done()
     prog.step("done")
     prog.done(f"; total {time.perf_counter() - t_start:.1f} s; files in {out}")

@@ -145,19 +145,21 @@ class Modes(eqx.Module):
         return self.table()
 
 
-def mac(phi_a, phi_b) -> np.ndarray:
+def mac(phi_a, phi_b):
     """Modal assurance criterion between two sets of (complex) shapes.
 
     Args:
         phi_a: ``(na, ...)`` shapes; phi_b: ``(nb, ...)`` shapes with the same trailing shape.
 
     Returns:
-        ``(na, nb)`` MAC matrix, ``|a^H b|^2 / ((a^H a)(b^H b))`` (Allemang & Brown 1982).
+        ``(na, nb)`` MAC matrix, ``|a^H b|^2 / ((a^H a)(b^H b))`` (Allemang & Brown 1982):
+        a NumPy array for NumPy inputs, a JAX array (differentiable) otherwise.
     """
-    a = jnp.reshape(jnp.asarray(phi_a), (jnp.shape(phi_a)[0], -1))
-    b = jnp.reshape(jnp.asarray(phi_b), (jnp.shape(phi_b)[0], -1))
-    num = jnp.abs(jnp.conj(a) @ b.T) ** 2
-    den = jnp.real(jnp.sum(jnp.conj(a) * a, 1))[:, None] * jnp.real(jnp.sum(jnp.conj(b) * b, 1))[None, :]
+    xp = jnp if isinstance(phi_a, jax.Array) or isinstance(phi_b, jax.Array) else np
+    a = xp.reshape(xp.asarray(phi_a), (xp.shape(phi_a)[0], -1))
+    b = xp.reshape(xp.asarray(phi_b), (xp.shape(phi_b)[0], -1))
+    num = xp.abs(xp.conj(a) @ b.T) ** 2
+    den = xp.real(xp.sum(xp.conj(a) * a, 1))[:, None] * xp.real(xp.sum(xp.conj(b) * b, 1))[None, :]
     return num / den
 
 
@@ -168,9 +170,10 @@ def default_block_rows(n_channels: int, max_order: int, n_samples: int) -> int:
     """Block rows ``r`` of the Hankel matrix for ``m`` channels.
 
     As many as keep the Gram matrix near ``HANKEL_ROWS`` (1600) rows, because a longer
-    row span lowers ERA's damping bias on slow modes (0.21 Hz at 150 Hz: 1.3 % with 10
-    block rows, 0.04 % with 30, true 0.03 %); at least ``3 max_order / m`` so the order
-    fits, at most a third of the record.
+    row span lowers ERA's damping bias on slow modes (antenna preset, 0.1 px: the 0.21 Hz
+    mode's damping comes out 18 % with 10 block rows, 0.31 % with 29, 0.12 % with 40, true
+    0.03 %; ``benchmarks/era_block_rows.py``) while the eigendecomposition stays well under
+    a second; at least ``3 max_order / m`` so the order fits, at most a third of the record.
     """
     r = max(HANKEL_ROWS // n_channels, math.ceil(3 * max_order / n_channels), 2)
     return max(2, min(r, n_samples // 3))
@@ -269,8 +272,12 @@ def _realize(y, fs, r: int, orders: tuple[int, ...]):
 _realize_jit = jax.jit(_realize, static_argnames=("r", "orders"))
 
 
-def _check_signal(y, fs, order_max: int | None, block_rows: int | None, name: str = "y"):
-    """Validate ``y (T, ...)`` and ``fs``; return ``(y2d, channel_shape, fs, r)``."""
+def _check_signal(y, fs, orders, block_rows: int | None, name: str = "y"):
+    """Validate ``y (T, ...)``, ``fs``, the model ``orders`` and ``block_rows``.
+
+    ``orders=None`` picks ``2, 4, ..., min(60, T // 3)`` (capped by ``block_rows`` when given).
+    Returns ``(y2d (T, m), channel_shape, fs, r, orders)``.
+    """
     y = _checks.array(name, y, min_ndim=1)
     if y.ndim == 1:
         y = y[:, None]
@@ -286,19 +293,30 @@ def _check_signal(y, fs, order_max: int | None, block_rows: int | None, name: st
                          "time must be axis 0 (pass y.T?)")
     if T < 8:
         raise InputError(f"{name} must hold at least 8 samples along axis 0 (time), got {T}")
-    if block_rows is None:
-        r = default_block_rows(m, order_max or 2, T)
-    else:
-        r = _checks.positive("block_rows", block_rows, integer=True)
-        if r < 2:
-            raise InputError(f"block_rows must be at least 2, got {r}")
+    if block_rows is not None:
+        block_rows = _checks.positive("block_rows", block_rows, integer=True)
+        if block_rows < 2:
+            raise InputError(f"block_rows must be at least 2, got {block_rows}")
+    if orders is None:
+        limit = min(60, T // 3)
+        if block_rows is not None:
+            limit = min(limit, block_rows * m, T - block_rows)
+        orders = range(2, max(2, limit - limit % 2) + 1, 2)
+    try:
+        orders = tuple(sorted({int(o) for o in np.atleast_1d(orders)}))
+    except (TypeError, ValueError):
+        raise InputError(f"orders must be a sequence of integers >= 2, got {orders!r}") from None
+    if not orders or orders[0] < 2:
+        raise InputError(f"orders must be integers >= 2, got {orders!r}")
+    order_max = orders[-1]
+    r = default_block_rows(m, order_max, T) if block_rows is None else block_rows
     if T - r < r:
         raise InputError(f"{name} has {T} samples: too short for block_rows={r} (needs at least {2 * r})")
-    if order_max is not None and order_max > min(r * m, T - r):
+    if order_max > min(r * m, T - r):
         raise InputError(f"order {order_max} is larger than the Hankel matrix allows: at most "
                          f"min(block_rows x channels, columns) = min({r} x {m}, {T - r}) = {min(r * m, T - r)}; "
                          "raise block_rows or lower the order")
-    return y2, channel_shape, fs, r
+    return y2, channel_shape, fs, r, orders
 
 
 def era(y: Float[Array, "T ..."], fs: float, order: int, *, block_rows: int | None = None,
@@ -333,8 +351,8 @@ def era(y: Float[Array, "T ..."], fs: float, order: int, *, block_rows: int | No
     order = _checks.positive("order", order, integer=True)
     if order < 2:
         raise InputError(f"order must be at least 2 (one mode), got {order}")
-    y2, channel_shape, fs, r = _check_signal(y, fs, order, block_rows)
-    out = _realize_jit(y2, fs, r=r, orders=(order,))
+    y2, channel_shape, fs, r, orders = _check_signal(y, fs, (order,), block_rows)
+    out = _realize_jit(y2, fs, r=r, orders=orders)
     out = {k: v[0] for k, v in out.items() if k != "singular_values"}
     valid = out.pop("valid")
     shapes = out.pop("shapes")

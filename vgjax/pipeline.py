@@ -45,7 +45,8 @@ def fill_gaps(X: np.ndarray, max_gap: int, min_fraction: float = 0.5):
     return X, kept
 
 
-def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float = 0.5, **identify_options):
+def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float = 0.5, return_diagram: bool = False,
+              **identify_options):
     """Triangulate the tracks, remove the static positions, identify the modes by ERA.
 
     Args:
@@ -55,11 +56,13 @@ def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float =
         refine_steps: Gauss–Newton steps of the triangulation (see :func:`vgjax.triangulate`).
         max_gap: longest gap (s) filled by interpolation; targets with longer gaps are
             dropped with a warning, and their shapes are NaN.
+        return_diagram: also return the :class:`vgjax.Stabilization` behind the choice.
         **identify_options: passed to :func:`vgjax.identify` (orders, block_rows, thresholds...).
 
     Returns:
         ``(modes, X)``: :class:`vgjax.Modes` with ``shapes`` ``(n, P, 3)`` (mm), and the
-        triangulated positions ``X`` ``(T, P, 3)`` (mm, NaN where unseen).
+        triangulated positions ``X`` ``(T, P, 3)`` (mm, NaN where unseen); with
+        ``return_diagram`` also the diagram (channels: the kept targets × 3 axes).
 
     Reference: Xu, Wang, Gao & Zhang 2014 (the seed paper's pipeline).
     """
@@ -76,9 +79,9 @@ def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float =
         warnings.warn(f"two_stage: targets {np.nonzero(~kept)[0].tolist()} dropped (too many or too long gaps)",
                       stacklevel=2)
     Y = Xf[:, kept] - Xf[:, kept].mean(axis=0)
-    modes = identify(Y, fs, **identify_options)
+    modes, diagram = identify(Y, fs, return_diagram=True, **identify_options)
     shapes = np.full((modes.n_modes, X.shape[1], 3), np.nan + 0j)
     shapes[:, kept] = np.asarray(modes.shapes)
     modes = Modes(frequency=modes.frequency, damping=modes.damping, shapes=jnp.asarray(shapes),
                   emac=modes.emac, mpc=modes.mpc)
-    return modes, X
+    return (modes, X, diagram) if return_diagram else (modes, X)

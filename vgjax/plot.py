@@ -14,14 +14,7 @@ def _finish(fig, path):
 
 
 def _figure(*args, **kwargs):
-    import matplotlib
-
-    if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
-        try:
-            import matplotlib.pyplot as plt  # noqa: F401
-        except Exception:  # pragma: no cover - headless fallback
-            matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # imported on first use: keeps `import vgjax` light
 
     return plt.subplots(*args, **kwargs)
 

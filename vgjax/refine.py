@@ -36,7 +36,7 @@ import optimistix as optx
 from jaxtyping import Array, Float, PyTree, Scalar
 
 from vgjax import _checks
-from vgjax.camera import Camera, distort, rodrigues
+from vgjax.camera import Camera, project_points
 from vgjax.era import Modes
 from vgjax.errors import InputError
 from vgjax.triangulate import triangulate
@@ -82,8 +82,32 @@ class _Layout:
     duration: float
 
     @property
-    def target_size(self) -> int:
-        return 3 + 6 * self.n_modes + 3 * self.drift_degree
+    def global_shapes(self) -> dict[str, tuple[int, ...]]:
+        """Global parameter groups in their order in the flat global vector."""
+        shapes = {"poles": (self.n_modes, 2)}  # (log sigma, omega_d) per mode
+        if self.free_cameras:
+            shapes["pose"] = (self.n_cameras, 6)  # rvec, tvec per camera
+        if self.time_offsets:
+            shapes["tau"] = (self.n_cameras - 1,)  # cameras 1.. (camera 0 is the reference)
+        return shapes
+
+    @property
+    def global_slices(self) -> dict[str, slice]:
+        """Where each global group sits in the flat global vector."""
+        out, start = {}, 0
+        for k, shape in self.global_shapes.items():
+            size = int(np.prod(shape))
+            out[k] = slice(start, start + size)
+            start += size
+        return out
+
+    @property
+    def global_size(self) -> int:
+        return max(s.stop for s in self.global_slices.values())
+
+    def split_global(self, flat) -> dict:
+        """Flat global vector → ``{"poles": (n, 2), "pose": (C, 6), "tau": (C-1,)}``."""
+        return {k: flat[sl].reshape(self.global_shapes[k]) for k, sl in self.global_slices.items()}
 
 
 def _basis(poles, t, drift_degree: int, duration: float):
@@ -111,13 +135,8 @@ def _target_coeffs(theta_p, layout: _Layout):
 
 
 def _project(K, dist, pose, X):
-    """Project ``X (..., 3)`` with one camera's intrinsics and a pose ``(6,)``."""
-    R = rodrigues(pose[:3])
-    Xc = jnp.einsum("ij,...j->...i", R, X) + pose[3:]
-    x, y = Xc[..., 0] / Xc[..., 2], Xc[..., 1] / Xc[..., 2]
-    xd, yd = distort(dist, x, y)
-    return jnp.stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]], axis=-1)
-
+    """Project ``X (..., 3)`` with one camera's intrinsics and a pose ``(6,)`` = (rvec, tvec)."""
+    return project_points(K, dist, pose[:3], pose[3:], X)
 
 def _global(y, data: _Data, layout: _Layout):
     pose = y["pose"] if layout.free_cameras else data.pose0
@@ -149,15 +168,6 @@ def _residuals(y, data: _Data, layout: _Layout):
     return out
 
 
-def _split_global(y, layout: _Layout):
-    g = {"poles": y["poles"]}
-    if layout.free_cameras:
-        g["pose"] = y["pose"]
-    if layout.time_offsets:
-        g["tau"] = y["tau"]
-    return g
-
-
 def _normal_blocks(y, data: _Data, layout: _Layout):
     """Gauss–Newton blocks: per target ``U (P,dp,dp)``, ``W (P,dp,dg)``, ``bp (P,dp)``; global ``V``, ``bg``.
 
@@ -167,14 +177,10 @@ def _normal_blocks(y, data: _Data, layout: _Layout):
     ``P`` without materialising ``J_p``; only ``J_g`` (``T × 2 × d_g`` per camera and
     target) is formed, one target at a time.
     """
-    gy = _split_global(y, layout)
-    _, unravel_g = jax.flatten_util.ravel_pytree(gy)
     poles, pose, tau = _global(y, data, layout)
     n, C = layout.n_modes, layout.n_cameras
-    # global parameter columns (ravel order: poles, pose, tau)
-    col_pose = 2 * n
-    col_tau = col_pose + (6 * C if layout.free_cameras else 0)
-    dg = col_tau + (C - 1 if layout.time_offsets else 0)
+    cols = layout.global_slices
+    dg = layout.global_size
     basis = lambda pl, tt: _basis(pl, tt, layout.drift_degree, layout.duration)  # noqa: E731
     Bs, dBs, dBts = [], [], []
     for c in range(C):
@@ -211,9 +217,10 @@ def _normal_blocks(y, data: _Data, layout: _Layout):
             Jg = jnp.zeros((T, 2, dg))
             Jg = Jg.at[:, :, : 2 * n].set(-jnp.einsum("tia,tkg,ka->tig", Pw, dBs[c], coeffs))
             if layout.free_cameras:
-                Jg = Jg.at[:, :, col_pose + 6 * c: col_pose + 6 * c + 6].set(-Jpose * sw)
+                start = cols["pose"].start + 6 * c
+                Jg = Jg.at[:, :, start:start + 6].set(-Jpose * sw)
             if layout.time_offsets and c > 0:
-                Jg = Jg.at[:, :, col_tau + c - 1].set(-jnp.einsum("tia,tk,ka->ti", Pw, dBts[c], coeffs))
+                Jg = Jg.at[:, :, cols["tau"].start + c - 1].set(-jnp.einsum("tia,tk,ka->ti", Pw, dBts[c], coeffs))
             B = Bs[c]
             PtP = jnp.einsum("tia,tib->tab", Pw, Pw)
             U = U + jnp.einsum("tk,tl,tab->kalb", B, B, PtP)
@@ -230,16 +237,12 @@ def _normal_blocks(y, data: _Data, layout: _Layout):
     V = jnp.sum(Vp, axis=0)
     bg = jnp.sum(bgp, axis=0)
     if layout.free_cameras:
-        # prior residuals (pose - pose0) * s: Jacobian diag(s) on the pose entries (d r / d pose = +s)
-        prior_diag = jax.flatten_util.ravel_pytree(
-            {k: (jnp.broadcast_to(data.prior_sqrt_info, (layout.n_cameras, 6)) if k == "pose" else jnp.zeros_like(v))
-             for k, v in gy.items()})[0]
-        prior_res = jax.flatten_util.ravel_pytree(
-            {k: ((v - data.pose0) * data.prior_sqrt_info if k == "pose" else jnp.zeros_like(v))
-             for k, v in gy.items()})[0]
-        V = V + jnp.diag(prior_diag**2)
-        bg = bg + prior_diag * prior_res
-    return U, W, V, bp, bg, unravel_g
+        # prior residuals (pose - pose0) s: Jacobian diag(s) on the pose entries
+        s = jnp.tile(data.prior_sqrt_info, C)
+        sl = cols["pose"]
+        V = V.at[sl, sl].add(jnp.diag(s**2))
+        bg = bg.at[sl].add(s * ((y["pose"] - data.pose0).reshape(-1) * s))
+    return U, W, V, bp, bg
 
 
 def _schur_solve(U, W, V, bp, bg, lam):
@@ -276,11 +279,11 @@ class SchurDescent(optx.AbstractDescent):
     layout: _Layout = eqx.field(static=True)
 
     def init(self, y, f_info_struct):
-        blocks = jax.eval_shape(lambda: _normal_blocks(y, self.data, self.layout)[:5])
+        blocks = jax.eval_shape(lambda: _normal_blocks(y, self.data, self.layout))
         return _SchurState(jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), blocks))
 
     def query(self, y, f_info, state):
-        return _SchurState(_normal_blocks(y, self.data, self.layout)[:5])
+        return _SchurState(_normal_blocks(y, self.data, self.layout))
 
     def step(self, step_size: Scalar, state: _SchurState):
         U, W, V, bp, bg = state.blocks
@@ -288,21 +291,8 @@ class SchurDescent(optx.AbstractDescent):
         # trust-region size 1 (optimistix starts there) means a mild Marquardt damping of 1e-3
         lam = jnp.where(pred, 1e-3 / jnp.where(pred, step_size, 1.0), 1e12)
         xp, xg, *_ = _schur_solve(U, W, V, bp, bg, lam)
-        # r = obs - model, so J = -d model: the Gauss-Newton step is +N^{-1} J_model^T r.
-        # _normal_blocks differentiates the residual itself, so b = J_r^T r and dy = -N^{-1} b.
-        unravel = self._unravel()
-        diff = {"targets": -xp}
-        diff.update(jax.tree_util.tree_map(lambda a: -a, unravel(xg)))
-        return diff, optx.RESULTS.successful
-
-    def _unravel(self):
-        shapes = {"poles": (self.layout.n_modes, 2)}
-        if self.layout.free_cameras:
-            shapes["pose"] = (self.layout.n_cameras, 6)
-        if self.layout.time_offsets:
-            shapes["tau"] = (self.layout.n_cameras - 1,)
-        dummy = {k: jnp.zeros(s) for k, s in shapes.items()}
-        return jax.flatten_util.ravel_pytree(dummy)[1]
+        # b = J^T r with J = dr/dy, so the (damped) Gauss-Newton step is dy = -N^{-1} b
+        return {"targets": -xp, **self.layout.split_global(-xg)}, optx.RESULTS.successful
 
 
 class _SchurLM(optx.AbstractGaussNewton):
@@ -333,16 +323,22 @@ def _statistics(y, data: _Data, layout: _Layout):
     n_obs = 2.0 * jnp.sum(data.weight > 0)
     cost = 0.5 * sum(jnp.sum(v**2) for v in jax.tree_util.tree_leaves(r))
     rms = jnp.sqrt(jnp.sum(obs**2) / n_obs)
-    U, W, V, bp, bg, unravel = _normal_blocks(y, data, layout)
-    _, _, cho, UiW, S = _schur_solve(U, W, V, bp, bg, 0.0)
-    Sinv = jnp.linalg.inv(S)
+    U, W, V, _, _ = _normal_blocks(y, data, layout)
+    cov_g, var_p = _covariance(U, W, V)
     n_par = y["targets"].size + V.shape[0]
     s2 = jnp.sum(obs**2) / jnp.maximum(n_obs - n_par, 1.0)
-    cov_g = s2 * Sinv
-    # marginal variances of the target parameters: diag(U^-1 + U^-1 W S^-1 W^T U^-1)
+    return cost, rms, s2 * cov_g, s2 * var_p
+
+
+def _covariance(U, W, V):
+    """Inverse of the block-arrow matrix: the global block ``S^-1`` and the diagonals of
+    the target blocks, ``diag(U^-1 + U^-1 W S^-1 W^T U^-1)`` (Triggs et al. 2000, Sec. 6.1)."""
+    zeros_p, zeros_g = jnp.zeros(U.shape[:2]), jnp.zeros(V.shape[0])
+    _, _, cho, UiW, S = _schur_solve(U, W, V, zeros_p, zeros_g, 0.0)
+    Sinv = jnp.linalg.inv(S)
     Uinv = jax.vmap(lambda L: jax.scipy.linalg.cho_solve((L, True), jnp.eye(L.shape[0])))(cho)
-    var_p = s2 * (jnp.diagonal(Uinv, axis1=1, axis2=2) + jnp.einsum("pij,jk,pik->pi", UiW, Sinv, UiW))
-    return cost, rms, cov_g, var_p, unravel
+    var_p = jnp.diagonal(Uinv, axis1=1, axis2=2) + jnp.einsum("pij,jk,pik->pi", UiW, Sinv, UiW)
+    return Sinv, var_p
 
 
 def _poles_to_modal(poles):
@@ -404,17 +400,19 @@ class Fit(eqx.Module):
 
 def _core(y0, data: _Data, layout: _Layout, max_steps: int, rtol: float, atol: float):
     y, result, n_steps = _solve(y0, data, layout, max_steps, rtol, atol)
-    cost, rms, cov_g, var_p, unravel = _statistics(y, data, layout)
-    return y, result, n_steps, cost, rms, cov_g, var_p
+    return (y, result, n_steps, *_statistics(y, data, layout))
 
 
 _core_jit = jax.jit(_core, static_argnames=("layout", "max_steps", "rtol", "atol"))
+_residuals_jit = jax.jit(_residuals, static_argnames=("layout",))
 _core_batch = jax.jit(jax.vmap(_core, in_axes=(0, 0, None, None, None, None)),
                       static_argnames=("layout", "max_steps", "rtol", "atol"))
 
 
 # -- entry points -------------------------------------------------------------------------
-def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, robust_weights=None):
+def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, weights=None):
+    """Validate the inputs; return ``(cameras, uv, fs, layout, data)``. ``weights (C, T, P)``
+    scale the squared residuals (robust reweighting, or ``1 / noise^2`` for the Fisher matrix)."""
     cameras = _checks.cameras("cameras", cameras, min_count=1)
     uv = _checks.array("uv", uv, ndim=4, last=2, allow_nan=True)
     C, T, P, _ = uv.shape
@@ -446,7 +444,7 @@ def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, robust_we
     n = init.n_modes
     layout = _Layout(n_modes=n, n_cameras=C, drift_degree=drift_degree, time_offsets=bool(time_offsets),
                      free_cameras=free_cameras, duration=T / fs)
-    weight = seen.astype(float) if robust_weights is None else seen * robust_weights
+    weight = seen.astype(float) if weights is None else seen * weights
     data = _Data(uv=jnp.asarray(np.where(np.isfinite(uv), uv, 0.0)), weight=jnp.asarray(weight),
                  t=jnp.arange(T) / fs, K=jnp.stack([c.K for c in cameras]), dist=jnp.stack([c.dist for c in cameras]),
                  pose0=jnp.stack([jnp.concatenate([c.rvec, c.tvec]) for c in cameras]),
@@ -454,27 +452,15 @@ def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, robust_we
     return cameras, uv, fs, layout, data
 
 
-def _initial_params(cameras, uv, fs, init: Modes, layout: _Layout, data: _Data):
-    f = np.asarray(init.frequency, float)
-    z = np.clip(np.asarray(init.damping, float), 1e-5, 0.5)
-    wn = 2 * np.pi * f
-    poles = np.stack([np.log(z * wn), wn * np.sqrt(1 - z**2)], axis=1)
-    shapes = np.nan_to_num(np.asarray(init.shapes))
-    T, P = uv.shape[1], uv.shape[2]
-    t = np.arange(T) / fs
-    modal = np.asarray(_basis(jnp.asarray(poles), jnp.asarray(t), 0, layout.duration))[:, 1:]  # (T, 2n)
-    coeff = np.concatenate([shapes.real, shapes.imag], axis=0)  # (2n, P, 3)
-    if len(cameras) >= 2:
-        X = np.asarray(triangulate(cameras, uv, refine_steps=1))
-        X0 = np.nanmedian(X - np.einsum("tk,kpa->tpa", modal, coeff), axis=0)
-    else:
-        X0 = np.full((P, 3), np.nan)
-    if np.isnan(X0).any():
-        raise InputError("uv: cannot place every target in 3D (each needs frames seen by two cameras)")
-    targets = [X0, shapes.real.transpose(1, 0, 2).reshape(P, -1), shapes.imag.transpose(1, 0, 2).reshape(P, -1)]
-    if layout.drift_degree:
-        targets.append(np.zeros((P, 3 * layout.drift_degree)))
-    y = {"poles": jnp.asarray(poles), "targets": jnp.asarray(np.concatenate(targets, axis=1))}
+def _pack_params(frequency, damping, shapes, X0, layout: _Layout, data: _Data):
+    """Parameter pytree of the joint model from modal values (Hz, ratio, ``(n, P, 3)`` mm) and ``X0``."""
+    wn = 2 * np.pi * np.asarray(frequency, float)
+    z = np.asarray(damping, float)
+    P = X0.shape[0]
+    targets = [X0, shapes.real.transpose(1, 0, 2).reshape(P, -1), shapes.imag.transpose(1, 0, 2).reshape(P, -1),
+               np.zeros((P, 3 * layout.drift_degree))]
+    y = {"poles": jnp.asarray(np.stack([np.log(z * wn), wn * np.sqrt(1 - z**2)], axis=1)),
+         "targets": jnp.asarray(np.concatenate(targets, axis=1))}
     if layout.free_cameras:
         y["pose"] = data.pose0
     if layout.time_offsets:
@@ -482,16 +468,28 @@ def _initial_params(cameras, uv, fs, init: Modes, layout: _Layout, data: _Data):
     return y
 
 
+def _initial_params(cameras, uv, fs, init: Modes, layout: _Layout, data: _Data):
+    """Start from ``init``'s modes; ``X0`` from the triangulated tracks minus their modal motion."""
+    damping = np.clip(np.asarray(init.damping, float), 1e-5, 0.5)  # log decay rate needs damping > 0
+    shapes = np.nan_to_num(np.asarray(init.shapes))
+    y = _pack_params(init.frequency, damping, shapes, np.zeros((uv.shape[2], 3)), layout, data)
+    t = jnp.arange(uv.shape[1]) / fs
+    modal = np.asarray(_basis(y["poles"], t, 0, layout.duration))[:, 1:]  # (T, 2n)
+    coeff = np.concatenate([shapes.real, shapes.imag], axis=0)  # (2n, P, 3)
+    X0 = np.full((uv.shape[2], 3), np.nan)
+    if len(cameras) >= 2:
+        X = np.asarray(triangulate(cameras, uv, refine_steps=1))
+        X0 = np.nanmedian(X - np.einsum("tk,kpa->tpa", modal, coeff), axis=0)
+    if np.isnan(X0).any():
+        raise InputError("uv: cannot place every target in 3D (each needs frames seen by two cameras)")
+    y["targets"] = y["targets"].at[:, :3].set(X0)
+    return y
+
+
 def _make_fit(y, result, n_steps, cost, rms, cov_g, var_p, cameras, layout: _Layout):
     n, C = layout.n_modes, layout.n_cameras
     f, z = _poles_to_modal(y["poles"])
-    sizes = {"poles": 2 * n}
-    if layout.free_cameras:
-        sizes["pose"] = 6 * C
-    if layout.time_offsets:
-        sizes["tau"] = C - 1
-    offs = np.cumsum([0] + list(sizes.values()))
-    block = {k: slice(offs[i], offs[i + 1]) for i, k in enumerate(sizes)}
+    block = layout.global_slices
     f_std, z_std = _modal_std(y["poles"], cov_g[block["poles"], block["poles"]])
     th = y["targets"]
     P = th.shape[0]
@@ -519,7 +517,7 @@ def _make_fit(y, result, n_steps, cost, rms, cov_g, var_p, cameras, layout: _Lay
 
 
 def _robust_weights(obs_res, kind: str, scale: float):
-    """IRLS weights ``(C, T, P)`` from per-observation residual norms (px)."""
+    """IRLS weights ``(C, T, P)`` from the residuals ``(C, T, P, 2)`` (px), per observation."""
     r = np.linalg.norm(obs_res, axis=-1) / scale
     if kind == "huber":
         return np.where(r <= 1.0, 1.0, 1.0 / np.maximum(r, 1e-12))
@@ -551,7 +549,7 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes, *, prior: Prio
     Returns:
         :class:`Fit`.
 
-    Reference: the maximum-likelihood motion-model fit of the issue tracker's design;
+    Reference: the maximum-likelihood motion-model fit described in this module;
     Schur elimination: Triggs et al. 2000, Sec. 6.1; LM: Marquardt 1963.
     """
     cameras, uv, fs, layout, data = _prepare(cameras, uv, fs, init, prior, time_offsets, drift)
@@ -559,12 +557,11 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes, *, prior: Prio
     out = _core_jit(y0, data, layout, int(max_steps), float(rtol), float(atol))
     if robust is not None:
         _robust_weights(np.zeros((1, 2)), robust, 1.0)  # validate the name early
+        seen = np.isfinite(uv).all(-1)
         for _ in range(3):
-            res = np.asarray(_residuals(out[0], data, layout)["obs"])  # (P, C, T, 2)
-            res = np.moveaxis(res, 0, 2)
-            seen = np.asarray(data.weight) > 0
+            res = np.moveaxis(np.asarray(_residuals_jit(out[0], data, layout)["obs"]), 0, 2)  # (C, T, P, 2)
             scale = robust_scale_px or 3.0 * 1.4826 * np.median(np.linalg.norm(res, axis=-1)[seen])
-            w = _robust_weights(res, robust, scale) * np.isfinite(uv).all(-1)
+            w = _robust_weights(res, robust, scale) * seen
             data = eqx.tree_at(lambda d: d.weight, data, jnp.asarray(w))
             out = _core_jit(out[0], data, layout, int(max_steps), float(rtol), float(atol))
     return _make_fit(*out, cameras, layout)
@@ -628,36 +625,19 @@ def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise
     noise_px = _checks.positive("noise_px", noise_px)
     T = int(round(_checks.positive("duration", duration) * fs))
     C, P = len(cameras), X0.shape[0]
-    uv = np.zeros((C, T, P, 2))
+    uv = np.ones((C, T, P, 2))  # values unused: the Jacobian at the truth does not depend on them
     if missing is not None:
         uv[np.asarray(missing, bool)] = np.nan
     init = Modes(frequency=jnp.asarray(f), damping=jnp.asarray(z), shapes=jnp.asarray(s), emac=jnp.ones(f.size),
                  mpc=jnp.ones(f.size))
-    _, _, _, layout, data = _prepare(cameras, np.where(np.isnan(uv), np.nan, 1.0), fs, init, prior, time_offsets, 0)
-    wn = 2 * np.pi * f
-    y = {"poles": jnp.asarray(np.stack([np.log(z * wn), wn * np.sqrt(1 - z**2)], 1)),
-         "targets": jnp.asarray(np.concatenate([X0, s.real.transpose(1, 0, 2).reshape(P, -1),
-                                                s.imag.transpose(1, 0, 2).reshape(P, -1)], 1))}
-    if layout.free_cameras:
-        y["pose"] = data.pose0
-    if layout.time_offsets:
-        y["tau"] = jnp.zeros(C - 1)
-    U, W, V, bp, bg, _ = _normal_blocks(y, data, layout)
-    # scale: the pixel part of the information by 1/noise^2, the prior part stays as is
-    # (J^T J of pixels only = U, W, V - prior); recompute V without the prior then add it back
-    prior_info = jnp.zeros_like(V)
-    if layout.free_cameras:
-        k0 = 2 * layout.n_modes
-        idx = jnp.arange(k0, k0 + 6 * C)
-        prior_info = prior_info.at[idx, idx].set(jnp.tile(data.prior_sqrt_info**2, C))
-    Vn = (V - prior_info) / noise_px**2 + prior_info
-    _, _, cho, UiW, S = _schur_solve(U / noise_px**2, W / noise_px**2, Vn, bp, bg, 0.0)
-    Sinv = jnp.linalg.inv(S)
-    f_std, z_std = _modal_std(y["poles"], Sinv[: 2 * layout.n_modes, : 2 * layout.n_modes])
-    Uinv = jax.vmap(lambda L: jax.scipy.linalg.cho_solve((L, True), jnp.eye(L.shape[0])))(cho)
-    var_p = jnp.diagonal(Uinv, axis1=1, axis2=2) + jnp.einsum("pij,jk,pik->pi", UiW, Sinv, UiW)
+    # pixel weights 1/noise^2 make J^T J the Fisher information; the prior's stays as it is
+    _, _, _, layout, data = _prepare(cameras, uv, fs, init, prior, time_offsets, 0, weights=noise_px**-2)
+    y = _pack_params(f, z, s, np.asarray(X0), layout, data)
+    U, W, V, _, _ = _normal_blocks(y, data, layout)
+    cov_g, var_p = _covariance(U, W, V)
+    block = layout.global_slices
+    f_std, z_std = _modal_std(y["poles"], cov_g[block["poles"], block["poles"]])
     out = {"frequency": np.asarray(f_std), "damping": np.asarray(z_std), "X0": np.sqrt(np.asarray(var_p[:, :3]))}
     if layout.time_offsets:
-        k = 2 * layout.n_modes + (6 * C if layout.free_cameras else 0)
-        out["time_offsets"] = np.r_[0.0, np.sqrt(np.diag(np.asarray(Sinv))[k:k + C - 1])]
+        out["time_offsets"] = np.r_[0.0, np.sqrt(np.diag(np.asarray(cov_g))[block["tau"]])]
     return out

@@ -19,7 +19,7 @@ from vgjax import _checks
 from vgjax.camera import Camera
 from vgjax.era import Modes
 from vgjax.errors import InputError
-from vgjax.model import motion
+from vgjax.model import modal_response, motion
 
 __all__ = ["Truth", "Experiment", "experiment", "antenna", "look_at", "PAPER_TABLE1",
            "PAPER_N1", "PAPER_N2"]
@@ -133,15 +133,15 @@ def experiment(cameras, X0, modes, fs: float, duration: float, noise_px: float, 
         raise InputError(f"time_offsets must have one entry per camera ({len(cameras)}), got {offsets.size}")
     t = np.arange(T) / fs
     rng = np.random.default_rng(seed)
+    disp = np.asarray(modal_response(f, z, s, jnp.asarray(t)))  # (T, P, 3), also camera time for offset 0
     uv = np.empty((len(cameras), T, X0.shape[0], 2))
     for c, cam in enumerate(cameras):
-        Xc = motion(X0, f, z, s, jnp.asarray(t + offsets[c]))
+        Xc = X0 + disp if offsets[c] == 0 else motion(X0, f, z, s, jnp.asarray(t + offsets[c]))
         uv[c] = np.asarray(cam.project(Xc))
     uv += noise_px * rng.standard_normal(uv.shape)
     if missing > 0:
         drop = rng.random(uv.shape[:3]) < missing
         uv[drop] = np.nan
-    disp = np.asarray(motion(np.zeros_like(X0), f, z, s, jnp.asarray(t)))
     truth = Truth(X0=np.asarray(X0), frequency=f, damping=z, shapes=s, time=t, displacement=disp,
                   time_offsets=np.asarray(offsets, dtype=float))
     return Experiment(cameras=cameras, uv=uv, fs=fs, truth=truth, noise_px=noise_px)

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
-from vgjax import _checks
 from vgjax.era import Modes, _check_signal, _realize_jit, mac
 from vgjax.errors import InputError
 
@@ -67,11 +66,15 @@ class Stabilization:
         hits = np.nonzero(self.orders == order)[0]
         if hits.size == 0:
             raise InputError(f"order {order} is not in this diagram (orders {self.orders.tolist()})")
-        k = hits[0]
-        keep = self.valid[k]
-        return Modes(frequency=jnp.asarray(self.frequency[k, keep]), damping=jnp.asarray(self.damping[k, keep]),
-                     shapes=jnp.asarray(self.shapes[k, keep]), emac=jnp.asarray(self.emac[k, keep]),
-                     mpc=jnp.asarray(self.mpc[k, keep]))
+        slots = np.nonzero(self.valid[hits[0]])[0]
+        return self.modes_from(np.full(slots.size, hits[0]), slots)
+
+    def modes_from(self, order_index, slot_index) -> Modes:
+        """The poles at ``(order_index[i], slot_index[i])`` as one :class:`vgjax.Modes`."""
+        at = (np.asarray(order_index, int), np.asarray(slot_index, int))
+        return Modes(frequency=jnp.asarray(self.frequency[at]), damping=jnp.asarray(self.damping[at]),
+                     shapes=jnp.asarray(self.shapes[at]), emac=jnp.asarray(self.emac[at]),
+                     mpc=jnp.asarray(self.mpc[at]))
 
 
 def _stability_flags(freq, damp, shapes, valid, tol_frequency, tol_damping, tol_mac):
@@ -89,19 +92,8 @@ def _stability_flags(freq, damp, shapes, valid, tol_frequency, tol_damping, tol_
         j = prev[np.argmin(rel, axis=1)]
         sf[k, cur] = rel.min(axis=1) <= tol_frequency
         sd[k, cur] = np.abs(damp[k, cur] - damp[k - 1, j]) <= tol_damping * np.maximum(np.abs(damp[k, cur]), 1e-12)
-        macs = np.asarray(mac(flat[k, cur], flat[k - 1, j]))
-        ss[k, cur] = np.diag(macs) >= 1.0 - tol_mac
+        ss[k, cur] = np.diag(mac(flat[k, cur], flat[k - 1, j])) >= 1.0 - tol_mac
     return sf, sd, ss
-
-
-def _check_orders(orders, y_len):
-    try:
-        orders = sorted({int(o) for o in np.atleast_1d(orders)})
-    except (TypeError, ValueError):
-        raise InputError(f"orders must be a sequence of positive even integers, got {orders!r}") from None
-    if not orders or orders[0] < 2:
-        raise InputError(f"orders must be integers >= 2, got {orders!r}")
-    return tuple(orders)
 
 
 def stabilization(y, fs: float, orders=None, *, block_rows: int | None = None, tol_frequency: float = 0.01,
@@ -122,16 +114,7 @@ def stabilization(y, fs: float, orders=None, *, block_rows: int | None = None, t
 
     Reference: Juang & Pappa 1985 (ERA); Peeters & De Roeck 2001 (stability criteria).
     """
-    y_arr = _checks.array("y", y, min_ndim=1)
-    T = y_arr.shape[0]
-    m = int(np.prod(y_arr.shape[1:])) if y_arr.ndim > 1 else 1
-    if orders is None:
-        limit = min(60, T // 3)
-        if block_rows is not None:
-            limit = min(limit, int(block_rows) * m, T - int(block_rows))
-        orders = tuple(range(2, max(2, limit - limit % 2) + 1, 2))
-    orders = _check_orders(orders, T)
-    y2, channel_shape, fs, r = _check_signal(y_arr, fs, max(orders), block_rows)
+    y2, channel_shape, fs, r, orders = _check_signal(y, fs, orders, block_rows)
     out = {k: np.asarray(v) for k, v in _realize_jit(y2, fs, r=r, orders=orders).items()}
     valid = out["valid"]
     nan = np.where(valid, 0.0, np.nan)
@@ -189,7 +172,7 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
         for cl in clusters:
             k0, j0 = cl[0]
             if abs(f - diagram.frequency[k0, j0]) <= tol_frequency * f and \
-                    float(mac(flat[k, j][None], flat[k0, j0][None])[0, 0]) >= 1.0 - 5 * tol_mac:
+                    mac(flat[k, j][None], flat[k0, j0][None])[0, 0] >= 1.0 - 5 * tol_mac:
                 cl.append((k, j))
                 break
         else:
@@ -204,10 +187,5 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
         score = np.abs(f / np.median(f) - 1) + np.abs(d / np.median(d) - 1) * tol_frequency / tol_damping
         picks.append(cl[int(np.argmin(score))])
     picks.sort(key=lambda kj: diagram.frequency[kj])
-    idx_k = np.array([k for k, _ in picks], int)
-    idx_j = np.array([j for _, j in picks], int)
-    modes = Modes(frequency=jnp.asarray(diagram.frequency[idx_k, idx_j]),
-                  damping=jnp.asarray(diagram.damping[idx_k, idx_j]),
-                  shapes=jnp.asarray(diagram.shapes[idx_k, idx_j]),
-                  emac=jnp.asarray(diagram.emac[idx_k, idx_j]), mpc=jnp.asarray(diagram.mpc[idx_k, idx_j]))
+    modes = diagram.modes_from([k for k, _ in picks], [j for _, j in picks])
     return (modes, diagram) if return_diagram else modes

@@ -23,7 +23,8 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from vgjax import _checks
-from vgjax.camera import Camera
+from vgjax.camera import Camera, rodrigues
+from vgjax.camera import undistort as undistort_normalized
 from vgjax.errors import InputError
 
 __all__ = ["triangulate", "triangulation_angle"]
@@ -91,8 +92,6 @@ def _accumulate(R, t, x, y, w, X=None):
 @functools.partial(jax.jit, static_argnames=("undistort", "refine_steps", "complete"))
 def _triangulate_kernel(K, dist, rvec, tvec, uv, *, undistort: bool, refine_steps: int, complete: bool = False):
     """``K (C,3,3)``, ``dist (C,5)``, ``rvec, tvec (C,3)``; ``uv (C, ..., 2)`` pixels (NaN = missing)."""
-    from vgjax.camera import rodrigues, undistort as undistort_fn
-
     # (C, N, 2) -> contiguous u and v planes first: the element-wise solve runs about
     # twice as fast on unit-stride inputs, and the barrier keeps XLA from fusing the
     # strided reads back into it.
@@ -111,7 +110,7 @@ def _triangulate_kernel(K, dist, rvec, tvec, uv, *, undistort: bool, refine_step
     yd = (v - K[:, 1, 2, None]) * ify
     xd = (u - K[:, 0, 2, None] - K[:, 0, 1, None] * yd) * ifx
     if undistort:
-        x, y = jax.vmap(undistort_fn)(dist, xd, yd)
+        x, y = jax.vmap(undistort_normalized)(dist, xd, yd)
     else:
         x, y = xd, yd
     w = seen.astype(u.dtype)
@@ -169,11 +168,7 @@ def triangulate(cameras: list[Camera], uv: Float[Array, "C ... 2"], *, refine_st
         [[10.0, 20.0, 1500.0]]
     """
     cameras = _checks.cameras("cameras", cameras, min_count=2)
-    complete = not _checks.is_traced(uv) and bool((jnp if isinstance(uv, jax.Array) else np).isfinite(uv).all())
-    if not complete:
-        uv = _checks.array("uv", uv, min_ndim=2, last=2, allow_nan=True)
-    else:
-        uv = _checks.array("uv", uv, min_ndim=2, last=2, finite=False)
+    uv, complete = _checks.with_missing("uv", uv, min_ndim=2, last=2)
     if uv.shape[0] != len(cameras):
         raise InputError(f"uv must have shape (C, ..., 2) with C = {len(cameras)} cameras on axis 0, "
                          f"got shape {tuple(uv.shape)}")
