@@ -264,6 +264,19 @@ def _schur_solve(U, W, V, bp, bg, lam):
 
 class _SchurState(eqx.Module):
     blocks: tuple
+    poles: Array
+
+
+def _pole_step_bound(poles, dpoles, duration: float):
+    """Largest fraction (<= 1) of the pole step ``dpoles (n, 2)`` that stays in the region
+    where the modal model is close to linear in the poles over a record of ``duration`` s:
+    the damped frequency moves by at most a quarter cycle over the record
+    (``|d omega_d| T <= pi/2``) and the decay rate by at most a factor e and by at most one
+    e-fold of amplitude over the record (``|d log sigma| <= min(1, 1/(sigma T))``)."""
+    sigma = jnp.exp(poles[:, 0])
+    ratio = jnp.maximum(jnp.abs(dpoles[:, 0]) / jnp.minimum(1.0, 1.0 / (sigma * duration)),
+                        jnp.abs(dpoles[:, 1]) * duration / (jnp.pi / 2))
+    return 1.0 / jnp.maximum(1.0, jnp.max(ratio))
 
 
 class SchurDescent(optx.AbstractDescent):
@@ -271,8 +284,9 @@ class SchurDescent(optx.AbstractDescent):
 
     At each accepted point the Gauss–Newton blocks are formed per target; a step of
     trust-region size ``s`` solves ``(J^T J + (1/s) diag(J^T J)) dy = -J^T r`` by
-    eliminating every target block. Plugs into optimistix's ``AbstractGaussNewton`` in
-    place of ``DampedNewtonDescent``.
+    eliminating every target block; the step is then shortened, if needed, so that no pole
+    moves further than the modal model stays near-linear (:func:`_pole_step_bound`).
+    Plugs into optimistix's ``AbstractGaussNewton`` in place of ``DampedNewtonDescent``.
     """
 
     data: _Data
@@ -280,10 +294,11 @@ class SchurDescent(optx.AbstractDescent):
 
     def init(self, y, f_info_struct):
         blocks = jax.eval_shape(lambda: _normal_blocks(y, self.data, self.layout))
-        return _SchurState(jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), blocks))
+        return _SchurState(jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), blocks),
+                           jnp.zeros_like(y["poles"]))
 
     def query(self, y, f_info, state):
-        return _SchurState(_normal_blocks(y, self.data, self.layout))
+        return _SchurState(_normal_blocks(y, self.data, self.layout), y["poles"])
 
     def step(self, step_size: Scalar, state: _SchurState):
         U, W, V, bp, bg = state.blocks
@@ -292,7 +307,9 @@ class SchurDescent(optx.AbstractDescent):
         lam = jnp.where(pred, 1e-3 / jnp.where(pred, step_size, 1.0), 1e12)
         xp, xg, *_ = _schur_solve(U, W, V, bp, bg, lam)
         # b = J^T r with J = dr/dy, so the (damped) Gauss-Newton step is dy = -N^{-1} b
-        return {"targets": -xp, **self.layout.split_global(-xg)}, optx.RESULTS.successful
+        dy = {"targets": -xp, **self.layout.split_global(-xg)}
+        scale = _pole_step_bound(state.poles, dy["poles"], self.layout.duration)
+        return jax.tree_util.tree_map(lambda a: scale * a, dy), optx.RESULTS.successful
 
 
 class _SchurLM(optx.AbstractGaussNewton):
@@ -405,8 +422,15 @@ def _core(y0, data: _Data, layout: _Layout, max_steps: int, rtol: float, atol: f
 
 _core_jit = jax.jit(_core, static_argnames=("layout", "max_steps", "rtol", "atol"))
 _residuals_jit = jax.jit(_residuals, static_argnames=("layout",))
-_core_batch = jax.jit(jax.vmap(_core, in_axes=(0, 0, None, None, None, None)),
-                      static_argnames=("layout", "max_steps", "rtol", "atol"))
+
+
+def _core_batch(ys, datas, layout: _Layout, max_steps: int, rtol: float, atol: float, batch_size: int):
+    """:func:`_core` over a leading batch axis: ``batch_size`` recordings at a time are
+    vmapped (their solver loops run in lockstep), the groups run one after another."""
+    return jax.lax.map(lambda a: _core(*a, layout, max_steps, rtol, atol), (ys, datas), batch_size=batch_size)
+
+
+_core_batch = jax.jit(_core_batch, static_argnames=("layout", "max_steps", "rtol", "atol", "batch_size"))
 
 
 # -- entry points -------------------------------------------------------------------------
@@ -569,13 +593,19 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes, *, prior: Prio
 
 def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior | str | None = None,
                  time_offsets: bool = False, drift: int = 0, max_steps: int = 100, rtol: float = 1e-10,
-                 atol: float = 1e-10) -> Fit:
+                 atol: float = 1e-10, batch_size: int | None = None) -> Fit:
     """:func:`refine` over a batch of recordings of one layout, in one compiled, vmapped call.
 
     Args:
         uv: ``(B, C, T, P, 2)``.
         init: a :class:`vgjax.Modes` whose arrays carry the batch axis, or a list of ``B`` Modes.
+        batch_size: recordings vmapped together (default: all ``B``); smaller groups run
+            one after another inside the same compiled call, bounding memory.
         Others as in :func:`refine` (no robust option here).
+
+    The vmapped solver loops run in lockstep until the slowest recording converges. This
+    pays on an accelerator; on a CPU a Python loop of :func:`refine` has the higher
+    throughput (``benchmarks/two_stage_vs_joint.py`` times both).
 
     Returns:
         :class:`Fit` whose arrays carry a leading batch axis ``B``.
@@ -598,7 +628,8 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
         ys.append(_initial_params(cams, uv[b], fs_, mb, layout, data))
         datas.append(data)
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
-    out = _core_batch(stack(ys), stack(datas), layout, int(max_steps), float(rtol), float(atol))
+    batch_size = B if batch_size is None else _checks.positive("batch_size", batch_size, integer=True)
+    out = _core_batch(stack(ys), stack(datas), layout, int(max_steps), float(rtol), float(atol), min(batch_size, B))
     fits = [_make_fit(*jax.tree_util.tree_map(lambda a: a[b], out), cams, layout) for b in range(B)]
     return stack(fits)
 
