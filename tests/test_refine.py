@@ -124,3 +124,42 @@ def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, d
         np.testing.assert_allclose(np.asarray(bp[p]), np.asarray(b[t_idx]), rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(np.asarray(V), np.asarray(N[np.ix_(g_idx, g_idx)]), rtol=1e-9, atol=1e-6)
     np.testing.assert_allclose(np.asarray(bg), np.asarray(b[g_idx]), rtol=1e-9, atol=1e-9)
+
+
+def test_gradient_through_the_solve_matches_finite_differences():
+    """d(refined damping, frequency)/d(pixels, focal length) by the implicit adjoint vs central differences."""
+    import jax
+
+    ex = simulate.antenna(noise_px=0.1, duration=8.0, n_targets=3)
+    start = vgjax.refine(ex.cameras, ex.uv, ex.fs, ex.truth.modes)
+    assert start.converged
+
+    def loss(uv, cams):
+        fit = vgjax.refine(cams, uv, ex.fs, start)
+        return 1e4 * fit.modes.damping[0] + fit.modes.frequency[3]
+
+    def with_focal(delta):
+        c = ex.cameras[1]
+        return [ex.cameras[0], vgjax.Camera(K=c.K.at[0, 0].add(delta), dist=c.dist, rvec=c.rvec, tvec=c.tvec,
+                                            image_size=c.image_size)]
+
+    uv = jnp.asarray(ex.uv)
+    g_uv, g_cams = jax.grad(loss, argnums=(0, 1))(uv, ex.cameras)
+    direction = np.random.default_rng(0).standard_normal(uv.shape)
+    eps = 1e-3
+    fd_uv = (loss(uv + eps * direction, ex.cameras) - loss(uv - eps * direction, ex.cameras)) / (2 * eps)
+    np.testing.assert_allclose(float(jnp.sum(g_uv * direction)), float(fd_uv), rtol=1e-5)
+    fd_focal = (loss(uv, with_focal(1e-2)) - loss(uv, with_focal(-1e-2))) / 2e-2
+    np.testing.assert_allclose(float(g_cams[1].K[0, 0]), float(fd_focal), rtol=1e-3)
+
+
+def test_restart_from_fit_keeps_the_optimum():
+    ex = simulate.antenna(noise_px=0.1, **SMALL)
+    fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, _perturbed(ex.truth, rel=2e-4), time_offsets=True)
+    again = vgjax.refine(ex.cameras, ex.uv, ex.fs, fit, time_offsets=True)
+    assert again.converged
+    np.testing.assert_allclose(float(again.cost), float(fit.cost), rtol=1e-10)
+    np.testing.assert_allclose(np.asarray(again.modes.damping), np.asarray(fit.modes.damping), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(again.time_offsets), np.asarray(fit.time_offsets), atol=1e-9)
+    with pytest.raises(vgjax.InputError, match="drift degree"):
+        vgjax.refine(ex.cameras, ex.uv, ex.fs, fit, time_offsets=True, drift=1)

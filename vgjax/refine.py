@@ -328,8 +328,11 @@ def _solver(data, layout, rtol, atol):
 
 def _solve(y0, data: _Data, layout: _Layout, max_steps: int, rtol: float, atol: float):
     fn = lambda y, args: _residuals(y, args, layout)  # noqa: E731
-    sol = optx.least_squares(fn, _solver(data, layout, rtol, atol), y0, args=data, max_steps=max_steps,
-                             throw=False)
+    # the descent's copy of the data carries no tangents: derivatives with respect to the
+    # observations and calibration flow through ``args`` by the implicit function theorem
+    solver = _solver(jax.lax.stop_gradient(data), layout, rtol, atol)
+    sol = optx.least_squares(fn, solver, jax.lax.stop_gradient(y0), args=data, max_steps=max_steps, throw=False,
+                             adjoint=optx.ImplicitAdjoint())
     return sol.value, sol.result, sol.stats["num_steps"]
 
 
@@ -436,24 +439,30 @@ _core_batch = jax.jit(_core_batch, static_argnames=("layout", "max_steps", "rtol
 # -- entry points -------------------------------------------------------------------------
 def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, weights=None):
     """Validate the inputs; return ``(cameras, uv, fs, layout, data)``. ``weights (C, T, P)``
-    scale the squared residuals (robust reweighting, or ``1 / noise^2`` for the Fisher matrix)."""
+    scale the squared residuals (robust reweighting, or ``1 / noise^2`` for the Fisher matrix).
+    ``uv`` and the cameras may be JAX tracers (under ``jax.grad``): value checks are then skipped."""
     cameras = _checks.cameras("cameras", cameras, min_count=1)
     uv = _checks.array("uv", uv, ndim=4, last=2, allow_nan=True)
     C, T, P, _ = uv.shape
     if C != len(cameras):
         raise InputError(f"uv must have shape (C, T, P, 2) with C = {len(cameras)} cameras, got {tuple(uv.shape)}")
     fs = _checks.positive("fs", fs)
+    if isinstance(init, Fit):
+        init = init.modes
     if not isinstance(init, Modes):
-        raise InputError(f"init must be a vgjax.Modes (from two_stage or identify), got {type(init).__name__}")
+        raise InputError(f"init must be a vgjax.Modes (from two_stage or identify) or a vgjax.Fit, "
+                         f"got {type(init).__name__}")
     if init.n_modes == 0:
         raise InputError("init has no modes: nothing to refine")
-    shapes = np.asarray(init.shapes)
-    if shapes.shape != (init.n_modes, P, 3):
-        raise InputError(f"init.shapes must have shape (n, P, 3) = ({init.n_modes}, {P}, 3), got {shapes.shape}")
-    seen = np.isfinite(uv).all(axis=-1)
-    empty = np.nonzero(~seen.any(axis=(0, 1)))[0]
-    if empty.size:
-        raise InputError(f"uv: targets {empty.tolist()} have no observation in any camera; drop them first")
+    if tuple(np.shape(init.shapes)) != (init.n_modes, P, 3):
+        raise InputError(f"init.shapes must have shape (n, P, 3) = ({init.n_modes}, {P}, 3), "
+                         f"got {tuple(np.shape(init.shapes))}")
+    xp = jnp if isinstance(uv, jax.Array) else np
+    seen = xp.isfinite(uv).all(axis=-1)
+    if not _checks.is_traced(uv):
+        empty = np.nonzero(~np.asarray(seen).any(axis=(0, 1)))[0]
+        if empty.size:
+            raise InputError(f"uv: targets {empty.tolist()} have no observation in any camera; drop them first")
     if time_offsets and C < 2:
         raise InputError("time_offsets=True needs at least 2 cameras")
     free_cameras = prior != "fixed"
@@ -465,26 +474,28 @@ def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, weights=N
     else:
         sqrt_info = np.zeros(6)
     drift_degree = int(_checks.nonnegative("drift", drift_degree))
-    n = init.n_modes
-    layout = _Layout(n_modes=n, n_cameras=C, drift_degree=drift_degree, time_offsets=bool(time_offsets),
+    layout = _Layout(n_modes=init.n_modes, n_cameras=C, drift_degree=drift_degree, time_offsets=bool(time_offsets),
                      free_cameras=free_cameras, duration=T / fs)
     weight = seen.astype(float) if weights is None else seen * weights
-    data = _Data(uv=jnp.asarray(np.where(np.isfinite(uv), uv, 0.0)), weight=jnp.asarray(weight),
+    data = _Data(uv=jnp.where(jnp.asarray(seen)[..., None], jnp.asarray(uv), 0.0), weight=jnp.asarray(weight),
                  t=jnp.arange(T) / fs, K=jnp.stack([c.K for c in cameras]), dist=jnp.stack([c.dist for c in cameras]),
                  pose0=jnp.stack([jnp.concatenate([c.rvec, c.tvec]) for c in cameras]),
                  prior_sqrt_info=jnp.asarray(sqrt_info))
     return cameras, uv, fs, layout, data
 
 
-def _pack_params(frequency, damping, shapes, X0, layout: _Layout, data: _Data):
-    """Parameter pytree of the joint model from modal values (Hz, ratio, ``(n, P, 3)`` mm) and ``X0``."""
-    wn = 2 * np.pi * np.asarray(frequency, float)
-    z = np.asarray(damping, float)
+def _pack_params(frequency, damping, shapes, X0, layout: _Layout, data: _Data, drift=None):
+    """Parameter pytree of the joint model from modal values (Hz, ratio, ``(n, P, 3)`` mm),
+    ``X0 (P, 3)`` and optionally ``drift (P, d, 3)``. Traceable (JAX in, JAX out)."""
+    wn = 2 * jnp.pi * jnp.asarray(frequency)
+    z = jnp.asarray(damping)
+    shapes = jnp.asarray(shapes)
     P = X0.shape[0]
-    targets = [X0, shapes.real.transpose(1, 0, 2).reshape(P, -1), shapes.imag.transpose(1, 0, 2).reshape(P, -1),
-               np.zeros((P, 3 * layout.drift_degree))]
-    y = {"poles": jnp.asarray(np.stack([np.log(z * wn), wn * np.sqrt(1 - z**2)], axis=1)),
-         "targets": jnp.asarray(np.concatenate(targets, axis=1))}
+    drift = jnp.zeros((P, layout.drift_degree, 3)) if drift is None else jnp.asarray(drift)
+    targets = [jnp.asarray(X0), shapes.real.transpose(1, 0, 2).reshape(P, -1),
+               shapes.imag.transpose(1, 0, 2).reshape(P, -1), drift.reshape(P, -1)]
+    y = {"poles": jnp.stack([jnp.log(z * wn), wn * jnp.sqrt(1 - z**2)], axis=1),
+         "targets": jnp.concatenate(targets, axis=1)}
     if layout.free_cameras:
         y["pose"] = data.pose0
     if layout.time_offsets:
@@ -492,11 +503,26 @@ def _pack_params(frequency, damping, shapes, X0, layout: _Layout, data: _Data):
     return y
 
 
+def _params_from_fit(fit: Fit, layout: _Layout, data: _Data):
+    """Start from an earlier :class:`Fit` of the same layout (its poles, shapes, ``X0``,
+    drift, poses and time offsets); no triangulation, so this path is traceable."""
+    m = fit.modes
+    if fit.drift.shape[-2] != layout.drift_degree:
+        raise InputError(f"init: the Fit has drift degree {fit.drift.shape[-2]}, refine was asked for "
+                         f"{layout.drift_degree}")
+    y = _pack_params(m.frequency, m.damping, m.shapes, fit.X0, layout, data, fit.drift)
+    if layout.free_cameras:
+        y["pose"] = jnp.stack([jnp.concatenate([c.rvec, c.tvec]) for c in fit.cameras])
+    if layout.time_offsets:
+        y["tau"] = jnp.asarray(fit.time_offsets)[1:]
+    return y
+
+
 def _initial_params(cameras, uv, fs, init: Modes, layout: _Layout, data: _Data):
     """Start from ``init``'s modes; ``X0`` from the triangulated tracks minus their modal motion."""
     damping = np.clip(np.asarray(init.damping, float), 1e-5, 0.5)  # log decay rate needs damping > 0
     shapes = np.nan_to_num(np.asarray(init.shapes))
-    y = _pack_params(init.frequency, damping, shapes, np.zeros((uv.shape[2], 3)), layout, data)
+    y = _pack_params(init.frequency, damping, shapes, jnp.zeros((uv.shape[2], 3)), layout, data)
     t = jnp.arange(uv.shape[1]) / fs
     modal = np.asarray(_basis(y["poles"], t, 0, layout.duration))[:, 1:]  # (T, 2n)
     coeff = np.concatenate([shapes.real, shapes.imag], axis=0)  # (2n, P, 3)
@@ -550,7 +576,7 @@ def _robust_weights(obs_res, kind: str, scale: float):
     raise InputError(f"robust must be None, 'huber' or 'cauchy', got {kind!r}")
 
 
-def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes, *, prior: Prior | str | None = None,
+def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior: Prior | str | None = None,
            robust: str | None = None, robust_scale_px: float | None = None, time_offsets: bool = False,
            drift: int = 0, max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10) -> Fit:
     """Refine cameras and modes jointly against the 2D observations (maximum likelihood).
@@ -560,7 +586,9 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes, *, prior: Prio
         uv: ``(C, T, P, 2)`` observed pixels; NaN marks a missing observation.
         fs: frame rate, Hz.
         init: starting :class:`vgjax.Modes` with ``shapes (n, P, 3)`` in mm (from
-            :func:`vgjax.two_stage`); NaN shapes start at 0.
+            :func:`vgjax.two_stage`; NaN shapes start at 0, ``X0`` from the triangulated
+            tracks), or an earlier :class:`Fit` of the same recording layout (start from
+            all its parameters: warm restarts, and the differentiable path below).
         prior: :class:`Prior` on the extrinsics (default ``Prior()``: 1e-3 rad, 1 mm), or
             ``"fixed"`` to hold the cameras fixed. Either fixes the similarity gauge.
         robust: ``None``, ``"huber"`` or ``"cauchy"``: iteratively reweighted least
@@ -573,14 +601,26 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes, *, prior: Prio
     Returns:
         :class:`Fit`.
 
+    Differentiable: with ``init`` a :class:`Fit`, ``jax.grad`` of any scalar function of
+    the result flows to ``uv`` and to the cameras (intrinsics, distortion, the prior's
+    poses) through the solve, by the implicit function theorem at the optimum
+    (``optimistix.ImplicitAdjoint``; it forms the dense Hessian, so keep such problems
+    small). The robust option is not differentiable.
+
     Reference: the maximum-likelihood motion-model fit described in this module;
     Schur elimination: Triggs et al. 2000, Sec. 6.1; LM: Marquardt 1963.
     """
     cameras, uv, fs, layout, data = _prepare(cameras, uv, fs, init, prior, time_offsets, drift)
-    y0 = _initial_params(cameras, uv, fs, init, layout, data)
+    if isinstance(init, Fit):
+        y0 = _params_from_fit(init, layout, data)
+    else:
+        y0 = _initial_params(cameras, uv, fs, init, layout, data)
+    if robust is not None:
+        _robust_weights(np.zeros((1, 2)), robust, 1.0)  # validate the name before the fit
+        if _checks.is_traced(uv):
+            raise InputError("robust reweighting is not differentiable: use robust=None under jax.grad")
     out = _core_jit(y0, data, layout, int(max_steps), float(rtol), float(atol))
     if robust is not None:
-        _robust_weights(np.zeros((1, 2)), robust, 1.0)  # validate the name early
         seen = np.isfinite(uv).all(-1)
         for _ in range(3):
             res = np.moveaxis(np.asarray(_residuals_jit(out[0], data, layout)["obs"]), 0, 2)  # (C, T, P, 2)
@@ -663,7 +703,7 @@ def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise
                  mpc=jnp.ones(f.size))
     # pixel weights 1/noise^2 make J^T J the Fisher information; the prior's stays as it is
     _, _, _, layout, data = _prepare(cameras, uv, fs, init, prior, time_offsets, 0, weights=noise_px**-2)
-    y = _pack_params(f, z, s, np.asarray(X0), layout, data)
+    y = _pack_params(f, z, s, jnp.asarray(X0), layout, data)
     U, W, V, _, _ = _normal_blocks(y, data, layout)
     cov_g, var_p = _covariance(U, W, V)
     block = layout.global_slices
