@@ -69,3 +69,15 @@ def test_experiment_bad_input():
         simulate.experiment(cams, X0, modes, 0.0, 1.0, 0.1)
     with pytest.raises(vgjax.InputError, match="damping ratios"):
         simulate.experiment(cams, X0, {**modes, "damping": [1.5]}, 100.0, 1.0, 0.1)
+    with pytest.raises(vgjax.InputError, match=r"occlusions\[0\]: camera"):
+        simulate.experiment(cams, X0, modes, 100.0, 1.0, 0.1, occlusions=[(2, [0], 0.0, 0.5)])
+    with pytest.raises(vgjax.InputError, match=r"occlusions\[0\] must be"):
+        simulate.experiment(cams, X0, modes, 100.0, 1.0, 0.1, occlusions=[(0, [0])])
+
+
+def test_occlusion_hides_exactly_its_window():
+    ex = simulate.antenna(noise_px=0.0, duration=4.0, fs=100.0, occlusions=[(1, [2, 5, 7], 1.0, 2.0)])
+    hidden = np.isnan(ex.uv[..., 0])
+    expected = np.zeros_like(hidden)
+    expected[1, 100:200][:, [2, 5, 7]] = True
+    np.testing.assert_array_equal(hidden, expected)

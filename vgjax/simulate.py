@@ -96,8 +96,27 @@ def _modes_arrays(modes, P: int):
     return np.asarray(f), np.asarray(z), s.astype(np.complex128)
 
 
+def _occlusion_mask(occlusions, C: int, T: int, P: int, fs: float) -> np.ndarray:
+    """``(C, T, P)`` boolean mask of the samples hidden by ``occlusions``."""
+    hidden = np.zeros((C, T, P), bool)
+    t = np.arange(T) / fs
+    for i, occ in enumerate(occlusions):
+        try:
+            camera, targets, t_start, t_end = occ
+            targets = np.atleast_1d(np.asarray(targets, int))
+            t_start, t_end = float(t_start), float(t_end)
+        except (TypeError, ValueError):
+            raise InputError(f"occlusions[{i}] must be (camera, targets, t_start_s, t_end_s), got {occ!r}") from None
+        if not 0 <= int(camera) < C or targets.size == 0 or targets.min() < 0 or targets.max() >= P:
+            raise InputError(f"occlusions[{i}]: camera must be in [0, {C}) and targets in [0, {P}), got {occ!r}")
+        if not t_end > t_start:
+            raise InputError(f"occlusions[{i}]: t_end_s must be after t_start_s, got {occ!r}")
+        hidden[int(camera), (t >= t_start) & (t < t_end), targets[:, None]] = True
+    return hidden
+
+
 def experiment(cameras, X0, modes, fs: float, duration: float, noise_px: float, missing: float = 0.0,
-               seed: int = 0, *, time_offsets=None) -> Experiment:
+               seed: int = 0, *, time_offsets=None, occlusions=()) -> Experiment:
     """Simulate a free-decay recording by synchronised cameras.
 
     Args:
@@ -112,6 +131,8 @@ def experiment(cameras, X0, modes, fs: float, duration: float, noise_px: float, 
         seed: random seed.
         time_offsets: ``(C,)`` sampling delay of each camera, s (camera ``c`` samples at
             ``k / fs + time_offsets[c]``); default all 0.
+        occlusions: ``(camera, targets, t_start_s, t_end_s)`` tuples: those targets are
+            hidden (NaN) in that camera for ``t_start_s <= t < t_end_s``.
 
     Returns:
         :class:`Experiment` with ``uv (C, T, P, 2)``.
@@ -142,6 +163,8 @@ def experiment(cameras, X0, modes, fs: float, duration: float, noise_px: float, 
     if missing > 0:
         drop = rng.random(uv.shape[:3]) < missing
         uv[drop] = np.nan
+    if len(occlusions):
+        uv[_occlusion_mask(occlusions, *uv.shape[:3], fs)] = np.nan
     truth = Truth(X0=np.asarray(X0), frequency=f, damping=z, shapes=s, time=t, displacement=disp,
                   time_offsets=np.asarray(offsets, dtype=float))
     return Experiment(cameras=cameras, uv=uv, fs=fs, truth=truth, noise_px=noise_px)
@@ -206,12 +229,13 @@ def antenna_cameras(distance: float = 1500.0, baseline: float = 800.0) -> list[C
 
 def antenna(noise_px: float = 0.1, duration: float = 60.0, fs: float = 150.0, seed: int = 0, *,
             missing: float = 0.0, n_targets: int = 18, amplitudes_mm=(8.0, 6.0, 5.0, 3.0, 2.5),
-            time_offsets=None, cameras=None) -> Experiment:
+            time_offsets=None, occlusions=(), cameras=None) -> Experiment:
     """The seed paper's antenna test (Xu et al. 2014): 18 rim targets, 2 cameras, 5 modes.
 
     Frequencies 0.21, 1.07, 1.26, 2.21, 2.39 Hz and damping 0.03, 0.14, 0.06, 0.38, 0.26 %
     (the paper's Table 1), free decay from an initial displacement (:func:`antenna_shapes`),
-    cameras from :func:`antenna_cameras` unless given.
+    cameras from :func:`antenna_cameras` unless given; ``missing``, ``time_offsets`` and
+    ``occlusions`` as in :func:`experiment`.
 
     Example:
         >>> from vgjax import simulate
@@ -223,4 +247,5 @@ def antenna(noise_px: float = 0.1, duration: float = 60.0, fs: float = 150.0, se
     modes = {"frequency": PAPER_TABLE1["frequency"], "damping": PAPER_TABLE1["damping"],
              "shapes": antenna_shapes(X0, amplitudes_mm)}
     cams = antenna_cameras() if cameras is None else cameras
-    return experiment(cams, X0, modes, fs, duration, noise_px, missing=missing, seed=seed, time_offsets=time_offsets)
+    return experiment(cams, X0, modes, fs, duration, noise_px, missing=missing, seed=seed, time_offsets=time_offsets,
+                      occlusions=occlusions)
