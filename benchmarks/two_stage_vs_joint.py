@@ -3,16 +3,18 @@
 Data: the antenna preset (`vgjax.simulate.antenna`: 2 cameras, 18 targets, 5 modes,
 150 fps), one recording per seed and noise level. For each recording `vgjax.two_stage`
 identifies the modes; its modes matched to the truth (nearest frequency, within 5 %) start
-`vgjax.refine_batch` (the joint fit, cameras under the default calibration prior). A
+the joint fit (cameras under the default calibration prior, pixels weighted by the known
+simulated noise level: `noise_px=noise`). A
 recording where two-stage misses a true mode counts as a two-stage failure and is left out
 of both columns (the count is reported).
 
 Efficiency = CRLB / MSE per parameter (`vgjax.crlb` at the true parameters); its 90 %
-interval is a percentile bootstrap over seeds (2000 resamples). Also timed: the batched
-joint fit against a Python loop of `vgjax.refine` on the same recordings.
+interval is a percentile bootstrap over seeds (2000 resamples). The Monte Carlo runs
+`vgjax.refine` one recording at a time (on a CPU that has the higher throughput); the
+batched `vgjax.refine_batch` is timed against that loop on 6 recordings.
 
     python benchmarks/two_stage_vs_joint.py [--noise 0.02 0.05 0.1 0.2 0.5] [--seeds 30]
-        [--seeds-main 100] [--duration 60] [--chunk 10]
+        [--seeds-main 100] [--duration 60]
 """
 
 import argparse
@@ -43,27 +45,12 @@ def bootstrap_efficiency(err, var_bound, rng, n_boot=2000):
     return var_bound / mse, lo, hi
 
 
-def run_level(noise, seeds, duration, chunk):
+def run_level(noise, seeds, duration):
     truth = simulate.antenna(noise_px=0.0, duration=duration).truth
     n = truth.frequency.size
     est = {"two_stage": [], "joint": []}
     joint_std = []
     failures, not_converged, t_two, t_joint = 0, 0, 0.0, 0.0
-    pending = []
-
-    def flush():
-        nonlocal t_joint, not_converged
-        if not pending:
-            return
-        uv = np.stack([p[0] for p in pending])
-        t0 = time.perf_counter()
-        fit = vgjax.refine_batch(cams, uv, fs, [p[1] for p in pending])
-        t_joint += time.perf_counter() - t0
-        not_converged += int(np.sum(np.asarray(fit.result) != 0))
-        est["joint"] += list(np.stack([np.asarray(fit.modes.frequency), np.asarray(fit.modes.damping)], -1))
-        joint_std.extend(np.stack([np.asarray(fit.modes.frequency_std), np.asarray(fit.modes.damping_std)], -1))
-        pending.clear()
-
     for seed in seeds:
         ex = simulate.antenna(noise_px=noise, duration=duration, seed=int(seed))
         cams, fs = ex.cameras, ex.fs
@@ -76,10 +63,13 @@ def run_level(noise, seeds, duration, chunk):
             continue
         m = modes.select(np.asarray(idx))
         est["two_stage"].append(np.stack([np.asarray(m.frequency), np.asarray(m.damping)], -1))
-        pending.append((ex.uv, m))
-        if len(pending) == chunk:
-            flush()
-    flush()
+        t0 = time.perf_counter()
+        fit = vgjax.refine(cams, ex.uv, fs, m, noise_px=noise)
+        fit.cost.block_until_ready()
+        t_joint += time.perf_counter() - t0
+        not_converged += not fit.converged
+        est["joint"].append(np.stack([np.asarray(fit.modes.frequency), np.asarray(fit.modes.damping)], -1))
+        joint_std.append(np.stack([np.asarray(fit.modes.frequency_std), np.asarray(fit.modes.damping_std)], -1))
     bound = vgjax.crlb(cams, truth.X0, truth.modes, fs, duration, noise)
     return {"noise_px": noise, "n_seeds": len(seeds), "two_stage_failures": failures,
             "joint_not_converged": not_converged,
@@ -120,9 +110,10 @@ def batch_vs_loop(duration, n=6):
         inits.append(modes.select(np.asarray(match(modes, truth_f))))
     cams, fs = exs[0].cameras, exs[0].fs
     uv = np.stack([ex.uv for ex in exs])
-    loop = median_time(lambda: [vgjax.refine(cams, ex.uv, fs, m).cost.block_until_ready()
+    loop = median_time(lambda: [vgjax.refine(cams, ex.uv, fs, m, noise_px=0.1).cost.block_until_ready()
                                 for ex, m in zip(exs, inits)], 1) / n
-    batch = median_time(lambda: vgjax.refine_batch(cams, uv, fs, inits).cost.block_until_ready(), 1) / n
+    batch = median_time(lambda: vgjax.refine_batch(cams, uv, fs, inits, noise_px=0.1).cost.block_until_ready(),
+                        1) / n
     return loop, batch
 
 
@@ -176,14 +167,13 @@ def main():
     ap.add_argument("--seeds", type=int, default=30, help="seeds per noise level")
     ap.add_argument("--seeds-main", type=int, default=100, help="seeds at 0.1 px")
     ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--chunk", type=int, default=10, help="recordings per refine_batch call")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     levels, rows = [], []
     for noise in args.noise:
         count = args.seeds_main if np.isclose(noise, 0.1) else args.seeds
         t0 = time.perf_counter()
-        lv = run_level(noise, np.arange(count), args.duration, args.chunk)
+        lv = run_level(noise, np.arange(count), args.duration)
         levels.append(lv)
         rows += summarise(lv, rng)
         print(f"noise {noise} px: {count} seeds in {time.perf_counter() - t0:.0f} s "

@@ -93,8 +93,8 @@ def test_bad_input():
         vgjax.refine(ex.cameras, ex.uv, ex.fs, init, prior=0.1)
 
 
-@pytest.mark.parametrize("time_offsets, prior, drift", [(True, None, 1), (False, "fixed", 0)])
-def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, drift):
+@pytest.mark.parametrize("time_offsets, prior, drift, intrinsics", [(True, None, 1, True), (False, "fixed", 0, False)])
+def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, drift, intrinsics):
     """The analytic Schur blocks equal J^T J and J^T r of the autodiff Jacobian of the residuals."""
     import jax
     import sys
@@ -102,9 +102,12 @@ def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, d
     R = sys.modules["vgjax.refine"]
     ex = simulate.antenna(noise_px=0.1, duration=0.5, n_targets=3, time_offsets=[0.0, 1e-3], missing=0.1)
     init = _perturbed(ex.truth)
-    cams, uv, fs, layout, data = R._prepare(ex.cameras, ex.uv, ex.fs, init, prior, time_offsets, drift)
+    cams, uv, fs, layout, data = R._prepare(ex.cameras, ex.uv, ex.fs, init, prior, time_offsets, drift,
+                                            intrinsics=intrinsics)
     y = R._initial_params(cams, uv, fs, init, layout, data)
     y["targets"] = y["targets"] + 0.01
+    if intrinsics:
+        y["intr"] = y["intr"] * 1.001
     U, W, V, bp, bg = R._normal_blocks(y, data, layout)
     flat, unravel = jax.flatten_util.ravel_pytree(y)
     res = lambda f: jax.flatten_util.ravel_pytree(R._residuals(unravel(f), data, layout))[0]  # noqa: E731
@@ -112,10 +115,10 @@ def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, d
     r = res(flat)
     N = J.T @ J
     b = J.T @ r
-    # ravel order: poles, pose?, targets, tau?
+    # ravel order (sorted keys): intr?, poles, pose?, targets, tau?
     sizes = {k: y[k].size for k in sorted(y)}
     offs = dict(zip(sizes, np.cumsum([0] + list(sizes.values()))[:-1]))
-    g_idx = np.concatenate([np.arange(offs[k], offs[k] + sizes[k]) for k in sorted(y) if k != "targets"])
+    g_idx = np.concatenate([np.arange(offs[k], offs[k] + sizes[k]) for k in layout.global_shapes])
     P, dp = y["targets"].shape
     for p in range(P):
         t_idx = offs["targets"] + p * dp + np.arange(dp)
@@ -163,3 +166,18 @@ def test_restart_from_fit_keeps_the_optimum():
     np.testing.assert_allclose(np.asarray(again.time_offsets), np.asarray(fit.time_offsets), atol=1e-9)
     with pytest.raises(vgjax.InputError, match="drift degree"):
         vgjax.refine(ex.cameras, ex.uv, ex.fs, fit, time_offsets=True, drift=1)
+
+
+def test_free_intrinsics_noise_free_truth_and_standard_errors_match_crlb():
+    ex = simulate.antenna(noise_px=0.0, **SMALL)
+    fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, _perturbed(ex.truth), intrinsics=True)
+    assert fit.converged and float(fit.rms_px) < 1e-7
+    for c_fit, c_true in zip(fit.cameras, ex.cameras):
+        np.testing.assert_allclose(np.asarray(c_fit.K), np.asarray(c_true.K), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(c_fit.dist), np.asarray(c_true.dist), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(fit.modes.damping), ex.truth.damping, rtol=1e-7)
+    noisy = simulate.antenna(noise_px=0.05, **SMALL)
+    fit = vgjax.refine(noisy.cameras, noisy.uv, noisy.fs, _perturbed(ex.truth, rel=2e-4), intrinsics=True)
+    bound = vgjax.crlb(ex.cameras, ex.truth.X0, ex.truth.modes, ex.fs, SMALL["duration"], 0.05, intrinsics=True)
+    np.testing.assert_allclose(np.asarray(fit.intrinsics_std), bound["intrinsics"], rtol=0.1)
+    assert np.all(bound["intrinsics"] > 0)

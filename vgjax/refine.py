@@ -51,10 +51,25 @@ class Prior:
     Attributes:
         rotation_rad: standard deviation of each rotation-vector component, rad.
         translation_mm: standard deviation of each translation component, mm.
+        focal_px, principal_px, distortion: with ``refine(..., intrinsics=True)``, the
+            standard deviations of fx and fy (px), of cx and cy (px) and of each of
+            k1, k2, p1, p2, k3 around their calibrated values (typical of a chessboard
+            calibration; the skew stays fixed).
     """
 
     rotation_rad: float = 1e-3
     translation_mm: float = 1.0
+    focal_px: float = 2.0
+    principal_px: float = 2.0
+    distortion: float = 0.01
+
+    def sqrt_info(self):
+        """``1/sigma`` of the pose ``(6,)`` and of the intrinsics ``(9,)`` (fx fy cx cy k1 k2 p1 p2 k3)."""
+        for name in ("rotation_rad", "translation_mm", "focal_px", "principal_px", "distortion"):
+            _checks.positive(f"prior.{name}", getattr(self, name))
+        pose = np.r_[np.full(3, 1 / self.rotation_rad), np.full(3, 1 / self.translation_mm)]
+        intr = np.r_[np.full(2, 1 / self.focal_px), np.full(2, 1 / self.principal_px), np.full(5, 1 / self.distortion)]
+        return pose, intr
 
 
 # -- the model ---------------------------------------------------------------------------
@@ -68,6 +83,9 @@ class _Data(eqx.Module):
     dist: Float[Array, "C 5"]
     pose0: Float[Array, "C 6"]
     prior_sqrt_info: Float[Array, "6"]  # 1/sigma of the pose prior (0: no prior)
+    intr0: Float[Array, "C 9"]  # fx fy cx cy k1 k2 p1 p2 k3 from the calibration
+    intr_sqrt_info: Float[Array, "9"]  # 1/sigma of the intrinsics prior
+    noise_px: Float[Array, ""]  # pixel noise std the weights assume (weight = 1/noise_px^2 where observed)
 
 
 @dataclass(frozen=True)
@@ -80,6 +98,7 @@ class _Layout:
     time_offsets: bool
     free_cameras: bool
     duration: float
+    free_intrinsics: bool = False
 
     @property
     def global_shapes(self) -> dict[str, tuple[int, ...]]:
@@ -89,6 +108,8 @@ class _Layout:
             shapes["pose"] = (self.n_cameras, 6)  # rvec, tvec per camera
         if self.time_offsets:
             shapes["tau"] = (self.n_cameras - 1,)  # cameras 1.. (camera 0 is the reference)
+        if self.free_intrinsics:
+            shapes["intr"] = (self.n_cameras, 9)  # fx fy cx cy k1 k2 p1 p2 k3 per camera
         return shapes
 
     @property
@@ -138,22 +159,39 @@ def _project(K, dist, pose, X):
     """Project ``X (..., 3)`` with one camera's intrinsics and a pose ``(6,)`` = (rvec, tvec)."""
     return project_points(K, dist, pose[:3], pose[3:], X)
 
+
+def _intrinsics_vector(K, dist):
+    """``K (..., 3, 3)``, ``dist (..., 5)`` → ``(..., 9)`` = fx fy cx cy k1 k2 p1 p2 k3."""
+    return jnp.concatenate([jnp.stack([K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2]], -1), dist], -1)
+
+
+def _intrinsics_matrices(intr, K_fixed):
+    """Inverse of :func:`_intrinsics_vector` for one camera; the skew comes from ``K_fixed``."""
+    K = jnp.array([[intr[0], K_fixed[0, 1], intr[2]], [0.0, intr[1], intr[3]], [0.0, 0.0, 1.0]])
+    return K, intr[4:]
+
+
 def _global(y, data: _Data, layout: _Layout):
+    """``(poles, pose (C, 6), tau (C,), K (C, 3, 3), dist (C, 5))`` at the parameters ``y``."""
     pose = y["pose"] if layout.free_cameras else data.pose0
     tau = jnp.concatenate([jnp.zeros(1), y["tau"]]) if layout.time_offsets else jnp.zeros(layout.n_cameras)
-    return y["poles"], pose, tau
+    if layout.free_intrinsics:
+        K, dist = jax.vmap(_intrinsics_matrices)(y["intr"], data.K)
+    else:
+        K, dist = data.K, data.dist
+    return y["poles"], pose, tau, K, dist
 
 
 def _target_residual(theta_p, g, data_p, data: _Data, layout: _Layout):
-    """Weighted residuals ``(C, T, 2)`` of one target; ``g = (poles, pose, tau)``."""
-    poles, pose, tau = g
+    """Weighted residuals ``(C, T, 2)`` of one target; ``g`` from :func:`_global`."""
+    poles, pose, tau, K, dist = g
     uv_p, w_p = data_p
     coeffs = _target_coeffs(theta_p, layout)
     res = []
     for c in range(layout.n_cameras):
         B = _basis(poles, data.t + tau[c], layout.drift_degree, layout.duration)
         X = B @ coeffs
-        res.append((uv_p[c] - _project(data.K[c], data.dist[c], pose[c], X)) * jnp.sqrt(w_p[c])[:, None])
+        res.append((uv_p[c] - _project(K[c], dist[c], pose[c], X)) * jnp.sqrt(w_p[c])[:, None])
     return jnp.stack(res)
 
 
@@ -165,6 +203,8 @@ def _residuals(y, data: _Data, layout: _Layout):
     out = {"obs": obs}
     if layout.free_cameras:
         out["prior"] = (y["pose"] - data.pose0) * data.prior_sqrt_info
+    if layout.free_intrinsics:
+        out["prior_intrinsics"] = (y["intr"] - data.intr0) * data.intr_sqrt_info
     return out
 
 
@@ -177,7 +217,7 @@ def _normal_blocks(y, data: _Data, layout: _Layout):
     ``P`` without materialising ``J_p``; only ``J_g`` (``T × 2 × d_g`` per camera and
     target) is formed, one target at a time.
     """
-    poles, pose, tau = _global(y, data, layout)
+    poles, pose, tau, K, dist = _global(y, data, layout)
     n, C = layout.n_modes, layout.n_cameras
     cols = layout.global_slices
     dg = layout.global_size
@@ -191,12 +231,16 @@ def _normal_blocks(y, data: _Data, layout: _Layout):
         dBs.append(dB)
         dBts.append(dBt)
 
-    def project_jac(K, dist, pose_c, X):
-        """Pixels (2,), d/dpose (2, 6), d/dX (2, 3) of one point."""
-        f = lambda pc, x: _project(K, dist, pc, x)  # noqa: E731
-        return f(pose_c, X), *jax.jacfwd(f, argnums=(0, 1))(pose_c, X)
+    def project_jac(intr_c, K_c, pose_c, X):
+        """Pixels (2,), d/dpose (2, 6), d/dX (2, 3), d/dintrinsics (2, 9) of one point."""
+        def f(pc, x, ic):
+            Kc, dc = _intrinsics_matrices(ic, K_c)
+            return _project(Kc, dc, pc, x)
+
+        return f(pose_c, X, intr_c), *jax.jacfwd(f, argnums=(0, 1, 2))(pose_c, X, intr_c)
 
     project_jac_v = jax.vmap(project_jac, in_axes=(None, None, None, 0))
+    intr = _intrinsics_vector(K, dist)
 
     def one(args):
         theta_p, uv_p, w_p = args
@@ -209,7 +253,7 @@ def _normal_blocks(y, data: _Data, layout: _Layout):
         bg = jnp.zeros(dg)
         for c in range(C):
             X = Bs[c] @ coeffs
-            uvh, Jpose, PX = project_jac_v(data.K[c], data.dist[c], pose[c], X)
+            uvh, Jpose, PX, Jintr = project_jac_v(intr[c], K[c], pose[c], X)
             sw = jnp.sqrt(w_p[c])[:, None, None]
             r = (uv_p[c] - uvh) * sw[..., 0]  # (T, 2)
             Pw = PX * sw  # (T, 2, 3)
@@ -219,6 +263,9 @@ def _normal_blocks(y, data: _Data, layout: _Layout):
             if layout.free_cameras:
                 start = cols["pose"].start + 6 * c
                 Jg = Jg.at[:, :, start:start + 6].set(-Jpose * sw)
+            if layout.free_intrinsics:
+                start = cols["intr"].start + 9 * c
+                Jg = Jg.at[:, :, start:start + 9].set(-Jintr * sw)
             if layout.time_offsets and c > 0:
                 Jg = Jg.at[:, :, cols["tau"].start + c - 1].set(-jnp.einsum("tia,tk,ka->ti", Pw, dBts[c], coeffs))
             B = Bs[c]
@@ -242,6 +289,11 @@ def _normal_blocks(y, data: _Data, layout: _Layout):
         sl = cols["pose"]
         V = V.at[sl, sl].add(jnp.diag(s**2))
         bg = bg.at[sl].add(s * ((y["pose"] - data.pose0).reshape(-1) * s))
+    if layout.free_intrinsics:
+        s = jnp.tile(data.intr_sqrt_info, C)
+        sl = cols["intr"]
+        V = V.at[sl, sl].add(jnp.diag(s**2))
+        bg = bg.at[sl].add(s * ((y["intr"] - data.intr0).reshape(-1) * s))
     return U, W, V, bp, bg
 
 
@@ -341,8 +393,8 @@ def _statistics(y, data: _Data, layout: _Layout):
     r = _residuals(y, data, layout)
     obs = r["obs"]
     n_obs = 2.0 * jnp.sum(data.weight > 0)
-    cost = 0.5 * sum(jnp.sum(v**2) for v in jax.tree_util.tree_leaves(r))
-    rms = jnp.sqrt(jnp.sum(obs**2) / n_obs)
+    cost = 0.5 * sum(jnp.sum(v**2) for v in jax.tree_util.tree_leaves(r)) * data.noise_px**2  # px^2
+    rms = jnp.sqrt(jnp.sum(obs**2) / n_obs) * data.noise_px
     U, W, V, _, _ = _normal_blocks(y, data, layout)
     cov_g, var_p = _covariance(U, W, V)
     n_par = y["targets"].size + V.shape[0]
@@ -389,9 +441,12 @@ class Fit(eqx.Module):
         drift: ``(P, d, 3)`` polynomial drift coefficients (mm, in powers of ``t / duration``).
         time_offsets: ``(C,)`` s (camera 0: 0). time_offsets_std: ``(C,)`` s.
         pose_std: ``(C, 6)`` standard errors of rotation vector (rad) and translation (mm).
+        intrinsics_std: ``(C, 9)`` standard errors of fx, fy, cx, cy (px) and k1, k2, p1,
+            p2, k3 (0 unless ``intrinsics=True``).
         std: dict of all standard errors above, by name.
         rms_px: RMS reprojection residual over the used observations, px.
-        cost: final objective ``0.5 sum r^2`` (pixels² plus the prior terms).
+        cost: final objective in px², ``0.5 sum r^2 + 0.5 noise_px^2 sum q^2`` over the
+            pixel residuals ``r`` and the prior's normalised residuals ``q``.
         n_steps: solver steps. result: optimistix result code (0 = success).
     """
 
@@ -403,6 +458,7 @@ class Fit(eqx.Module):
     time_offsets: Float[Array, "C"]
     time_offsets_std: Float[Array, "C"]
     pose_std: Float[Array, "C 6"]
+    intrinsics_std: Float[Array, "C 9"]
     rms_px: Float[Array, ""]
     cost: Float[Array, ""]
     n_steps: Array
@@ -411,7 +467,7 @@ class Fit(eqx.Module):
     @property
     def std(self) -> dict:
         return {"frequency": self.modes.frequency_std, "damping": self.modes.damping_std, "X0": self.X0_std,
-                "time_offsets": self.time_offsets_std, "pose": self.pose_std}
+                "time_offsets": self.time_offsets_std, "pose": self.pose_std, "intrinsics": self.intrinsics_std}
 
     @property
     def converged(self) -> bool:
@@ -437,9 +493,9 @@ _core_batch = jax.jit(_core_batch, static_argnames=("layout", "max_steps", "rtol
 
 
 # -- entry points -------------------------------------------------------------------------
-def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, weights=None):
-    """Validate the inputs; return ``(cameras, uv, fs, layout, data)``. ``weights (C, T, P)``
-    scale the squared residuals (robust reweighting, or ``1 / noise^2`` for the Fisher matrix).
+def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=1.0, intrinsics=False):
+    """Validate the inputs; return ``(cameras, uv, fs, layout, data)``. The pixel residuals
+    are weighted by ``1 / noise_px^2`` against the prior's unit-variance terms.
     ``uv`` and the cameras may be JAX tracers (under ``jax.grad``): value checks are then skipped."""
     cameras = _checks.cameras("cameras", cameras, min_count=1)
     uv = _checks.array("uv", uv, ndim=4, last=2, allow_nan=True)
@@ -465,22 +521,24 @@ def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, weights=N
             raise InputError(f"uv: targets {empty.tolist()} have no observation in any camera; drop them first")
     if time_offsets and C < 2:
         raise InputError("time_offsets=True needs at least 2 cameras")
-    free_cameras = prior != "fixed"
-    if free_cameras:
-        prior = Prior() if prior is None else prior
-        if not isinstance(prior, Prior):
-            raise InputError(f"prior must be a vgjax.Prior or 'fixed', got {prior!r}")
-        sqrt_info = np.r_[np.full(3, 1 / prior.rotation_rad), np.full(3, 1 / prior.translation_mm)]
-    else:
+    free_cameras = not (isinstance(prior, str) and prior == "fixed")
+    prior = Prior() if prior is None or not free_cameras else prior
+    if not isinstance(prior, Prior):
+        raise InputError(f"prior must be a vgjax.Prior or 'fixed', got {prior!r}")
+    sqrt_info, intr_sqrt_info = prior.sqrt_info()
+    if not free_cameras:
         sqrt_info = np.zeros(6)
     drift_degree = int(_checks.nonnegative("drift", drift_degree))
     layout = _Layout(n_modes=init.n_modes, n_cameras=C, drift_degree=drift_degree, time_offsets=bool(time_offsets),
-                     free_cameras=free_cameras, duration=T / fs)
-    weight = seen.astype(float) if weights is None else seen * weights
+                     free_cameras=free_cameras, duration=T / fs, free_intrinsics=bool(intrinsics))
+    noise_px = _checks.positive("noise_px", noise_px)
+    weight = seen / noise_px**2
     data = _Data(uv=jnp.where(jnp.asarray(seen)[..., None], jnp.asarray(uv), 0.0), weight=jnp.asarray(weight),
                  t=jnp.arange(T) / fs, K=jnp.stack([c.K for c in cameras]), dist=jnp.stack([c.dist for c in cameras]),
                  pose0=jnp.stack([jnp.concatenate([c.rvec, c.tvec]) for c in cameras]),
-                 prior_sqrt_info=jnp.asarray(sqrt_info))
+                 prior_sqrt_info=jnp.asarray(sqrt_info),
+                 intr0=jnp.stack([_intrinsics_vector(c.K, c.dist) for c in cameras]),
+                 intr_sqrt_info=jnp.asarray(intr_sqrt_info), noise_px=jnp.asarray(noise_px, float))
     return cameras, uv, fs, layout, data
 
 
@@ -500,6 +558,8 @@ def _pack_params(frequency, damping, shapes, X0, layout: _Layout, data: _Data, d
         y["pose"] = data.pose0
     if layout.time_offsets:
         y["tau"] = jnp.zeros(layout.n_cameras - 1)
+    if layout.free_intrinsics:
+        y["intr"] = data.intr0
     return y
 
 
@@ -515,6 +575,8 @@ def _params_from_fit(fit: Fit, layout: _Layout, data: _Data):
         y["pose"] = jnp.stack([jnp.concatenate([c.rvec, c.tvec]) for c in fit.cameras])
     if layout.time_offsets:
         y["tau"] = jnp.asarray(fit.time_offsets)[1:]
+    if layout.free_intrinsics:
+        y["intr"] = jnp.stack([_intrinsics_vector(c.K, c.dist) for c in fit.cameras])
     return y
 
 
@@ -534,6 +596,14 @@ def _initial_params(cameras, uv, fs, init: Modes, layout: _Layout, data: _Data):
         raise InputError("uv: cannot place every target in 3D (each needs frames seen by two cameras)")
     y["targets"] = y["targets"].at[:, :3].set(X0)
     return y
+
+
+def _fixed_camera_data(cameras):
+    """The fields of :class:`_Data` that :func:`_global` reads when a group is held fixed."""
+    return _Data(uv=None, weight=None, t=None, K=jnp.stack([c.K for c in cameras]),
+                 dist=jnp.stack([c.dist for c in cameras]),
+                 pose0=jnp.stack([jnp.concatenate([c.rvec, c.tvec]) for c in cameras]), prior_sqrt_info=None,
+                 intr0=None, intr_sqrt_info=None, noise_px=None)
 
 
 def _make_fit(y, result, n_steps, cost, rms, cov_g, var_p, cameras, layout: _Layout):
@@ -556,14 +626,18 @@ def _make_fit(y, result, n_steps, cost, rms, cov_g, var_p, cameras, layout: _Lay
         tau = tau_std = jnp.zeros(C)
     modes = Modes(frequency=f, damping=z, shapes=shapes, emac=jnp.full(n, jnp.nan), mpc=jnp.full(n, jnp.nan),
                   frequency_std=f_std, damping_std=z_std)
-    if layout.free_cameras and y["pose"].ndim == 2:
-        cams = [Camera(K=c.K, dist=c.dist, rvec=y["pose"][i, :3], tvec=y["pose"][i, 3:], image_size=c.image_size)
-                for i, c in enumerate(cameras)]
-    else:
-        cams = list(cameras)
+    _, pose, _, K, dist = _global(y, _fixed_camera_data(cameras), layout)
+    cams = [Camera(K=K[i], dist=dist[i], rvec=pose[i, :3], tvec=pose[i, 3:], image_size=c.image_size)
+            for i, c in enumerate(cameras)]
+    intr_std = jnp.sqrt(diag_g[block["intr"]]).reshape(C, 9) if layout.free_intrinsics else jnp.zeros((C, 9))
     return Fit(modes=modes, cameras=cams, X0=th[..., :3], X0_std=jnp.sqrt(var_p[..., :3]), drift=drift,
-               time_offsets=tau, time_offsets_std=tau_std, pose_std=pose_std, rms_px=rms, cost=cost,
+               time_offsets=tau, time_offsets_std=tau_std, pose_std=pose_std,
+               intrinsics_std=intr_std, rms_px=rms, cost=cost,
                n_steps=n_steps, result=jnp.asarray(result._value if hasattr(result, "_value") else result))
+
+
+#: Below this rms (px) the data count as noise-free: the weighting against the prior is kept.
+_NOISE_FREE_PX = 1e-6
 
 
 def _robust_weights(obs_res, kind: str, scale: float):
@@ -578,7 +652,8 @@ def _robust_weights(obs_res, kind: str, scale: float):
 
 def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior: Prior | str | None = None,
            robust: str | None = None, robust_scale_px: float | None = None, time_offsets: bool = False,
-           drift: int = 0, max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10) -> Fit:
+           drift: int = 0, intrinsics: bool = False, noise_px: float | None = None, max_steps: int = 100,
+           rtol: float = 1e-10, atol: float = 1e-10) -> Fit:
     """Refine cameras and modes jointly against the 2D observations (maximum likelihood).
 
     Args:
@@ -596,6 +671,12 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
             3 × the median absolute residual of the first fit, × 1.4826).
         time_offsets: also estimate each camera's sampling delay (camera 0 is the reference).
         drift: degree of a polynomial drift per target and axis (0: none).
+        intrinsics: also refine each camera's fx, fy, cx, cy and distortion (k1, k2, p1,
+            p2, k3) under the prior's intrinsic standard deviations (default: fixed).
+        noise_px: standard deviation of the pixel noise, px, which weighs the observations
+            against the prior. Default: estimated, by a second solve from the first one's
+            optimum with ``noise_px`` = its ``rms_px`` (the maximum-likelihood weighting;
+            skipped for noise-free data, rms below 1e-6 px).
         max_steps: solver step limit.
 
     Returns:
@@ -610,7 +691,8 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
     Reference: the maximum-likelihood motion-model fit described in this module;
     Schur elimination: Triggs et al. 2000, Sec. 6.1; LM: Marquardt 1963.
     """
-    cameras, uv, fs, layout, data = _prepare(cameras, uv, fs, init, prior, time_offsets, drift)
+    cameras, uv, fs, layout, data = _prepare(cameras, uv, fs, init, prior, time_offsets, drift,
+                                             noise_px=1.0 if noise_px is None else noise_px, intrinsics=intrinsics)
     if isinstance(init, Fit):
         y0 = _params_from_fit(init, layout, data)
     else:
@@ -619,21 +701,30 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
         _robust_weights(np.zeros((1, 2)), robust, 1.0)  # validate the name before the fit
         if _checks.is_traced(uv):
             raise InputError("robust reweighting is not differentiable: use robust=None under jax.grad")
-    out = _core_jit(y0, data, layout, int(max_steps), float(rtol), float(atol))
+    solve = lambda y, d: _core_jit(y, d, layout, int(max_steps), float(rtol), float(atol))  # noqa: E731
+    out = solve(y0, data)
     if robust is not None:
-        seen = np.isfinite(uv).all(-1)
+        seen = np.isfinite(uv).all(-1) / float(data.noise_px) ** 2
         for _ in range(3):
             res = np.moveaxis(np.asarray(_residuals_jit(out[0], data, layout)["obs"]), 0, 2)  # (C, T, P, 2)
-            scale = robust_scale_px or 3.0 * 1.4826 * np.median(np.linalg.norm(res, axis=-1)[seen])
+            w_now = np.asarray(data.weight)[..., None]
+            res = np.where(w_now > 0, res / np.sqrt(np.where(w_now > 0, w_now, 1.0)), 0.0)  # back to pixels
+            scale = robust_scale_px or 3.0 * 1.4826 * np.median(np.linalg.norm(res, axis=-1)[seen > 0])
             w = _robust_weights(res, robust, scale) * seen
             data = eqx.tree_at(lambda d: d.weight, data, jnp.asarray(w))
-            out = _core_jit(out[0], data, layout, int(max_steps), float(rtol), float(atol))
+            out = solve(out[0], data)
+    rms = out[4]
+    if noise_px is None and (_checks.is_traced(rms) or float(rms) > _NOISE_FREE_PX):
+        # maximum-likelihood weighting of pixels against the prior: noise_px = the rms just found
+        scale = jnp.maximum(rms, _NOISE_FREE_PX) / data.noise_px
+        data = eqx.tree_at(lambda d: (d.weight, d.noise_px), data, (data.weight / scale**2, data.noise_px * scale))
+        out = solve(out[0], data)
     return _make_fit(*out, cameras, layout)
 
 
 def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior | str | None = None,
-                 time_offsets: bool = False, drift: int = 0, max_steps: int = 100, rtol: float = 1e-10,
-                 atol: float = 1e-10, batch_size: int | None = None) -> Fit:
+                 time_offsets: bool = False, drift: int = 0, intrinsics: bool = False, noise_px: float | None = None,
+                 max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10, batch_size: int | None = None) -> Fit:
     """:func:`refine` over a batch of recordings of one layout, in one compiled, vmapped call.
 
     Args:
@@ -664,18 +755,27 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
     ys, datas = [], []
     for b in range(B):
         mb = jax.tree_util.tree_map(lambda a: a[b], init)
-        cams, _, fs_, layout, data = _prepare(cameras, uv[b], fs, mb, prior, time_offsets, drift)
+        cams, _, fs_, layout, data = _prepare(cameras, uv[b], fs, mb, prior, time_offsets, drift,
+                                              noise_px=1.0 if noise_px is None else noise_px, intrinsics=intrinsics)
         ys.append(_initial_params(cams, uv[b], fs_, mb, layout, data))
         datas.append(data)
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
     batch_size = B if batch_size is None else _checks.positive("batch_size", batch_size, integer=True)
-    out = _core_batch(stack(ys), stack(datas), layout, int(max_steps), float(rtol), float(atol), min(batch_size, B))
+    solve = lambda y, d: _core_batch(y, d, layout, int(max_steps), float(rtol), float(atol), min(batch_size, B))  # noqa: E731
+    data = stack(datas)
+    out = solve(stack(ys), data)
+    if noise_px is None:  # as in refine: second solve weighted by each recording's rms
+        scale = jnp.where(out[4] > _NOISE_FREE_PX, out[4], 1.0) / data.noise_px
+        data = eqx.tree_at(lambda d: (d.weight, d.noise_px), data,
+                           (data.weight / scale[:, None, None, None] ** 2, data.noise_px * scale))
+        out = solve(out[0], data)
     fits = [_make_fit(*jax.tree_util.tree_map(lambda a: a[b], out), cams, layout) for b in range(B)]
     return stack(fits)
 
 
 def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise_px: float, *,
-         prior: Prior | str | None = None, time_offsets: bool = False, missing=None) -> dict:
+         prior: Prior | str | None = None, time_offsets: bool = False, intrinsics: bool = False,
+         missing=None) -> dict:
     """Cramér–Rao bound of the joint model's parameters for one experiment design.
 
     The Fisher matrix is ``J^T J / noise_px^2`` of the residuals at the true parameters
@@ -685,7 +785,7 @@ def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise
 
     Returns:
         dict of standard-deviation bounds: ``frequency`` (Hz), ``damping``, ``X0`` (mm),
-        and ``time_offsets`` (s) when estimated.
+        ``time_offsets`` (s) and ``intrinsics`` ``(C, 9)`` when estimated.
     """
     from vgjax.simulate import _modes_arrays
 
@@ -701,8 +801,9 @@ def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise
         uv[np.asarray(missing, bool)] = np.nan
     init = Modes(frequency=jnp.asarray(f), damping=jnp.asarray(z), shapes=jnp.asarray(s), emac=jnp.ones(f.size),
                  mpc=jnp.ones(f.size))
-    # pixel weights 1/noise^2 make J^T J the Fisher information; the prior's stays as it is
-    _, _, _, layout, data = _prepare(cameras, uv, fs, init, prior, time_offsets, 0, weights=noise_px**-2)
+    # pixel weights 1/noise^2 make J^T J the Fisher information, prior included
+    _, _, _, layout, data = _prepare(cameras, uv, fs, init, prior, time_offsets, 0, noise_px=noise_px,
+                                     intrinsics=intrinsics)
     y = _pack_params(f, z, s, jnp.asarray(X0), layout, data)
     U, W, V, _, _ = _normal_blocks(y, data, layout)
     cov_g, var_p = _covariance(U, W, V)
@@ -711,4 +812,6 @@ def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise
     out = {"frequency": np.asarray(f_std), "damping": np.asarray(z_std), "X0": np.sqrt(np.asarray(var_p[:, :3]))}
     if layout.time_offsets:
         out["time_offsets"] = np.r_[0.0, np.sqrt(np.diag(np.asarray(cov_g))[block["tau"]])]
+    if layout.free_intrinsics:
+        out["intrinsics"] = np.sqrt(np.diag(np.asarray(cov_g))[block["intr"]]).reshape(C, 9)
     return out
