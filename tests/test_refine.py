@@ -181,3 +181,21 @@ def test_free_intrinsics_noise_free_truth_and_standard_errors_match_crlb():
     bound = vgjax.crlb(ex.cameras, ex.truth.X0, ex.truth.modes, ex.fs, SMALL["duration"], 0.05, intrinsics=True)
     np.testing.assert_allclose(np.asarray(fit.intrinsics_std), bound["intrinsics"], rtol=0.1)
     assert np.all(bound["intrinsics"] > 0)
+
+
+def test_robust_loss_resists_mistracked_observations():
+    ex = simulate.antenna(noise_px=0.1, **SMALL)
+    uv = ex.uv.copy()
+    rng = np.random.default_rng(1)
+    bad = rng.random(uv.shape[:3]) < 0.01  # 1 % of the observations off by 15 px
+    uv[bad] += 15.0
+    init = _perturbed(ex.truth, rel=2e-4)
+    clean = vgjax.refine(ex.cameras, ex.uv, ex.fs, init)
+    plain = vgjax.refine(ex.cameras, uv, ex.fs, init)
+    robust = vgjax.refine(ex.cameras, uv, ex.fs, init, robust="cauchy")
+    def err(fit):  # largest deviation from the clean-data fit, in its standard errors
+        return max(np.max(np.abs(np.asarray(getattr(fit.modes, q)) - np.asarray(getattr(clean.modes, q)))
+                          / np.asarray(getattr(clean.modes, f"{q}_std"))) for q in ("frequency", "damping"))
+
+    assert err(robust) < 0.5 and err(plain) > 4.0
+    np.testing.assert_allclose(float(robust.rms_px), 0.1, rtol=0.1)
