@@ -19,6 +19,7 @@ batched `vgjax.refine_batch` is timed against that loop on 6 recordings.
 
 import argparse
 import csv
+import json
 import time
 
 import numpy as np
@@ -117,14 +118,16 @@ def batch_vs_loop(duration, n=6):
     return loop, batch
 
 
-def plot(levels, rows, path):
+def plot(rows, path):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
-    noise = np.array([lv["noise_px"] for lv in levels])
-    n = levels[0]["n_modes"]
+    noise = np.array(sorted({r["noise_px"] for r in rows}))
+    n = max(r["mode"] for r in rows)
+    true_f = {r["mode"]: r["true"] for r in rows if r["parameter"] == "frequency"}
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.4))
     colours = plt.cm.viridis(np.linspace(0, 0.9, n))
     for q, (name, unit, scale) in enumerate((("frequency", "Hz", 1.0), ("damping", "% (ratio × 100)", 100.0))):
@@ -133,7 +136,7 @@ def plot(levels, rows, path):
             sel = [r for r in rows if r["mode"] == k + 1 and r["parameter"] == name]
             ax.loglog(noise, [scale * r["two_stage_rmse"] for r in sel], "s--", color=colours[k], mfc="none")
             ax.loglog(noise, [scale * r["joint_rmse"] for r in sel], "o-", color=colours[k],
-                      label=f"mode {k + 1} ({levels[0]['truth'][k, 0]:.2f} Hz)")
+                      label=f"mode {k + 1} ({true_f[k + 1]:.2f} Hz)")
             ax.loglog(noise, [scale * r["crlb_std"] for r in sel], ":", color=colours[k])
         ax.set_xlabel("pixel noise [px]")
         ax.set_ylabel(f"RMSE of {name} [{unit}]")
@@ -157,6 +160,9 @@ def plot(levels, rows, path):
     ax.set_title("joint-fit efficiency with 90 % bootstrap interval (o f, ^ ζ)", fontsize=9)
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
+    for ax in axes:
+        ax.set_xticks(noise, [f"{v:g}" for v in noise])
+        ax.xaxis.set_minor_formatter(NullFormatter())
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -167,7 +173,12 @@ def main():
     ap.add_argument("--seeds", type=int, default=30, help="seeds per noise level")
     ap.add_argument("--seeds-main", type=int, default=100, help="seeds at 0.1 px")
     ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--replot", action="store_true", help="only redraw the figure from results/*.json")
     args = ap.parse_args()
+    if args.replot:
+        rows = json.loads((RESULTS / "two_stage_vs_joint.json").read_text())["rows"]
+        plot(rows, RESULTS / "figures" / "two_stage_vs_joint.png")
+        return
     rng = np.random.default_rng(0)
     levels, rows = [], []
     for noise in args.noise:
@@ -186,7 +197,7 @@ def main():
         w.writeheader()
         w.writerows(rows)
     (RESULTS / "figures").mkdir(exist_ok=True)
-    plot(levels, rows, RESULTS / "figures" / "two_stage_vs_joint.png")
+    plot(rows, RESULTS / "figures" / "two_stage_vs_joint.png")
     fmt = lambda r, v: f"{100 * v:.3g} %" if r["parameter"] == "damping" else f"{v:.3g} Hz"  # noqa: E731
     table = [[f"{r['noise_px']:g}", str(r["mode"]), r["parameter"], fmt(r, r["true"]), str(r["n"]),
               f"{fmt(r, r['two_stage_bias'])} / {fmt(r, r['two_stage_rmse'])}",
