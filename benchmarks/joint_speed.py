@@ -54,6 +54,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--tol", type=float, default=1e-10, help="refine's rtol and atol")
     ap.add_argument("--scipy-limit", type=float, default=900.0, help="stop scipy after this many seconds")
     args = ap.parse_args()
     ex = simulate.antenna(noise_px=0.1, duration=args.duration, seed=0)
@@ -62,13 +63,13 @@ def main():
     init = modes.select(np.asarray([int(np.argmin(np.abs(f - ft))) for ft in ex.truth.frequency]))
 
     t0 = time.perf_counter()
-    fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, init, noise_px=1.0)
+    fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, init, noise_px=1.0, rtol=args.tol, atol=args.tol)
     fit.cost.block_until_ready()
     cold = time.perf_counter() - t0
-    warm = median_time(lambda: vgjax.refine(ex.cameras, ex.uv, ex.fs, init, noise_px=1.0).cost.block_until_ready(),
-                       args.repeats)
+    warm = median_time(lambda: vgjax.refine(ex.cameras, ex.uv, ex.fs, init, noise_px=1.0, rtol=args.tol,
+                                            atol=args.tol).cost.block_until_ready(), args.repeats)
     t0 = time.perf_counter()
-    vgjax.refine(ex.cameras, ex.uv, ex.fs, init).cost.block_until_ready()
+    vgjax.refine(ex.cameras, ex.uv, ex.fs, init, rtol=args.tol, atol=args.tol).cost.block_until_ready()
     warm_ml = time.perf_counter() - t0
     cost_v = float(fit.cost)
 
@@ -89,7 +90,7 @@ def main():
     cost_s = float(sol.cost)
     rel = (cost_s - cost_v) / cost_v
     reached = abs(rel) <= 1e-6 or cost_s < cost_v
-    rows = [["vgjax.refine (Schur LM)", f"{warm:.2f}", f"{cold:.1f}", str(int(fit.n_steps)), f"{cost_v:.10g}", "—"],
+    rows = [[f"vgjax.refine (Schur LM, rtol = atol = {args.tol:g})", f"{warm:.2f}", f"{cold:.1f}", str(int(fit.n_steps)), f"{cost_v:.10g}", "—"],
             ["scipy least_squares trf + jac_sparsity", f"{t_scipy:.1f}", "—", f"{sol.nfev} nfev, {sol.njev} njev",
              f"{cost_s:.10g}", f"{rel:+.2e}"]]
     speedup = f"{t_scipy / warm:.1f}×" if reached else f"more than {t_scipy / warm:.0f}× (limit hit)"
@@ -100,9 +101,10 @@ def main():
              f"Problem: {x0.size} parameters, {sparsity.shape[0]} residuals, {sparsity.nnz} Jacobian non-zeros. "
              "scipy time is one run (its residual function is vgjax's, jitted and compiled beforehand); vgjax warm is "
              f"the median of {args.repeats}, cold includes compilation.")
-    report("joint_speed", "Joint fit speed: vgjax vs scipy.optimize.least_squares",
+    name = "joint_speed" if args.tol == 1e-10 else f"joint_speed_tol{args.tol:g}"
+    report(name, "Joint fit speed: vgjax vs scipy.optimize.least_squares",
            f"Data: antenna preset, {args.duration:g} s at 150 fps, 0.1 px, seed 0, two-stage start. Command: "
-           f"`python benchmarks/joint_speed.py --duration {args.duration:g} --repeats {args.repeats} "
+           f"`python benchmarks/joint_speed.py --duration {args.duration:g} --repeats {args.repeats} --tol {args.tol:g} "
            f"--scipy-limit {args.scipy_limit:g}`.",
            ["solver", "warm s", "cold s", "steps", "final cost", "cost rel. to vgjax"], rows, notes,
            {"vgjax_warm_s": warm, "vgjax_cold_s": cold, "scipy_s": t_scipy, "cost_vgjax": cost_v, "cost_scipy": cost_s,
