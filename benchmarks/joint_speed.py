@@ -12,6 +12,7 @@ vgjax's, or at `--scipy-limit` seconds.
 """
 
 import argparse
+import importlib
 import time
 
 import jax
@@ -27,7 +28,7 @@ from vgjax import simulate
 
 def scipy_problem(ex, init):
     """Flat residual function, start and sparsity pattern of vgjax's joint problem."""
-    refine_mod = __import__("sys").modules["vgjax.refine"]
+    refine_mod = importlib.import_module("vgjax.refine")
     cams, uv, fs, layout, data = refine_mod._prepare(ex.cameras, ex.uv, ex.fs, init, None, False, 0)
     y0 = refine_mod._initial_params(cams, uv, fs, init, layout, data)
     x0, unravel = jax.flatten_util.ravel_pytree(y0)

@@ -171,6 +171,12 @@ def _intrinsics_matrices(intr, K_fixed):
     return K, intr[4:]
 
 
+def _camera_params(cameras):
+    """Stacked ``pose (C, 6)`` = (rvec, tvec) and ``intrinsics (C, 9)`` of ``cameras``."""
+    return (jnp.stack([jnp.concatenate([c.rvec, c.tvec]) for c in cameras]),
+            jnp.stack([_intrinsics_vector(c.K, c.dist) for c in cameras]))
+
+
 def _global(y, data: _Data, layout: _Layout):
     """``(poles, pose (C, 6), tau (C,), K (C, 3, 3), dist (C, 5))`` at the parameters ``y``."""
     pose = y["pose"] if layout.free_cameras else data.pose0
@@ -201,10 +207,18 @@ def _residuals(y, data: _Data, layout: _Layout):
     w_t = jnp.moveaxis(data.weight, 2, 0)
     obs = jax.vmap(lambda th, u, w: _target_residual(th, g, (u, w), data, layout))(y["targets"], uv_t, w_t)
     out = {"obs": obs}
+    for key, centre, sqrt_info in _priors(data, layout):
+        out[f"prior_{key}"] = (y[key] - centre) * sqrt_info
+    return out
+
+
+def _priors(data: _Data, layout: _Layout):
+    """``(parameter group, centre, 1/sigma)`` of each Gaussian prior in use."""
+    out = []
     if layout.free_cameras:
-        out["prior"] = (y["pose"] - data.pose0) * data.prior_sqrt_info
+        out.append(("pose", data.pose0, data.prior_sqrt_info))
     if layout.free_intrinsics:
-        out["prior_intrinsics"] = (y["intr"] - data.intr0) * data.intr_sqrt_info
+        out.append(("intr", data.intr0, data.intr_sqrt_info))
     return out
 
 
@@ -283,17 +297,12 @@ def _normal_blocks(y, data: _Data, layout: _Layout):
     U, W, Vp, bp, bgp = jax.lax.map(one, (y["targets"], uv_t, w_t))
     V = jnp.sum(Vp, axis=0)
     bg = jnp.sum(bgp, axis=0)
-    if layout.free_cameras:
-        # prior residuals (pose - pose0) s: Jacobian diag(s) on the pose entries
-        s = jnp.tile(data.prior_sqrt_info, C)
-        sl = cols["pose"]
+    for key, centre, sqrt_info in _priors(data, layout):
+        # prior residuals (y - centre) s: Jacobian diag(s) on those entries
+        s = jnp.tile(sqrt_info, C)
+        sl = cols[key]
         V = V.at[sl, sl].add(jnp.diag(s**2))
-        bg = bg.at[sl].add(s * ((y["pose"] - data.pose0).reshape(-1) * s))
-    if layout.free_intrinsics:
-        s = jnp.tile(data.intr_sqrt_info, C)
-        sl = cols["intr"]
-        V = V.at[sl, sl].add(jnp.diag(s**2))
-        bg = bg.at[sl].add(s * ((y["intr"] - data.intr0).reshape(-1) * s))
+        bg = bg.at[sl].add(s * ((y[key] - centre).reshape(-1) * s))
     return U, W, V, bp, bg
 
 
@@ -533,11 +542,10 @@ def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=
                      free_cameras=free_cameras, duration=T / fs, free_intrinsics=bool(intrinsics))
     noise_px = _checks.positive("noise_px", noise_px)
     weight = seen / noise_px**2
+    pose0, intr0 = _camera_params(cameras)
     data = _Data(uv=jnp.where(jnp.asarray(seen)[..., None], jnp.asarray(uv), 0.0), weight=jnp.asarray(weight),
                  t=jnp.arange(T) / fs, K=jnp.stack([c.K for c in cameras]), dist=jnp.stack([c.dist for c in cameras]),
-                 pose0=jnp.stack([jnp.concatenate([c.rvec, c.tvec]) for c in cameras]),
-                 prior_sqrt_info=jnp.asarray(sqrt_info),
-                 intr0=jnp.stack([_intrinsics_vector(c.K, c.dist) for c in cameras]),
+                 pose0=pose0, prior_sqrt_info=jnp.asarray(sqrt_info), intr0=intr0,
                  intr_sqrt_info=jnp.asarray(intr_sqrt_info), noise_px=jnp.asarray(noise_px, float))
     return cameras, uv, fs, layout, data
 
@@ -571,12 +579,13 @@ def _params_from_fit(fit: Fit, layout: _Layout, data: _Data):
         raise InputError(f"init: the Fit has drift degree {fit.drift.shape[-2]}, refine was asked for "
                          f"{layout.drift_degree}")
     y = _pack_params(m.frequency, m.damping, m.shapes, fit.X0, layout, data, fit.drift)
+    pose, intr = _camera_params(fit.cameras)
     if layout.free_cameras:
-        y["pose"] = jnp.stack([jnp.concatenate([c.rvec, c.tvec]) for c in fit.cameras])
+        y["pose"] = pose
     if layout.time_offsets:
         y["tau"] = jnp.asarray(fit.time_offsets)[1:]
     if layout.free_intrinsics:
-        y["intr"] = jnp.stack([_intrinsics_vector(c.K, c.dist) for c in fit.cameras])
+        y["intr"] = intr
     return y
 
 
@@ -601,8 +610,7 @@ def _initial_params(cameras, uv, fs, init: Modes, layout: _Layout, data: _Data):
 def _fixed_camera_data(cameras):
     """The fields of :class:`_Data` that :func:`_global` reads when a group is held fixed."""
     return _Data(uv=None, weight=None, t=None, K=jnp.stack([c.K for c in cameras]),
-                 dist=jnp.stack([c.dist for c in cameras]),
-                 pose0=jnp.stack([jnp.concatenate([c.rvec, c.tvec]) for c in cameras]), prior_sqrt_info=None,
+                 dist=jnp.stack([c.dist for c in cameras]), pose0=_camera_params(cameras)[0], prior_sqrt_info=None,
                  intr0=None, intr_sqrt_info=None, noise_px=None)
 
 
@@ -638,6 +646,13 @@ def _make_fit(y, result, n_steps, cost, rms, cov_g, var_p, cameras, layout: _Lay
 
 #: Below this rms (px) the data count as noise-free: the weighting against the prior is kept.
 _NOISE_FREE_PX = 1e-6
+
+
+def _weighted_by_rms(data: _Data, rms):
+    """``data`` re-weighted for ``noise_px = rms``: the maximum-likelihood weighting of the
+    pixels against the prior once the noise level has been estimated."""
+    scale = jnp.maximum(rms, _NOISE_FREE_PX) / data.noise_px
+    return eqx.tree_at(lambda d: (d.weight, d.noise_px), data, (data.weight / scale**2, data.noise_px * scale))
 
 
 def _robust_weights(obs_res, kind: str, scale: float):
@@ -715,10 +730,7 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
             out = solve(out[0], data)
     rms = out[4]
     if noise_px is None and (_checks.is_traced(rms) or float(rms) > _NOISE_FREE_PX):
-        # maximum-likelihood weighting of pixels against the prior: noise_px = the rms just found
-        scale = jnp.maximum(rms, _NOISE_FREE_PX) / data.noise_px
-        data = eqx.tree_at(lambda d: (d.weight, d.noise_px), data, (data.weight / scale**2, data.noise_px * scale))
-        out = solve(out[0], data)
+        out = solve(out[0], _weighted_by_rms(data, rms))
     return _make_fit(*out, cameras, layout)
 
 
@@ -765,10 +777,8 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
     data = stack(datas)
     out = solve(stack(ys), data)
     if noise_px is None:  # as in refine: second solve weighted by each recording's rms
-        scale = jnp.where(out[4] > _NOISE_FREE_PX, out[4], 1.0) / data.noise_px
-        data = eqx.tree_at(lambda d: (d.weight, d.noise_px), data,
-                           (data.weight / scale[:, None, None, None] ** 2, data.noise_px * scale))
-        out = solve(out[0], data)
+        out = solve(out[0], jax.vmap(_weighted_by_rms)(data, jnp.where(out[4] > _NOISE_FREE_PX, out[4],
+                                                                        data.noise_px)))
     fits = [_make_fit(*jax.tree_util.tree_map(lambda a: a[b], out), cams, layout) for b in range(B)]
     return stack(fits)
 
