@@ -2,6 +2,7 @@ import json
 import subprocess
 import sys
 
+import vgjax
 import vgjax.cli
 
 
@@ -27,3 +28,18 @@ def test_user_error_one_line_exit_2(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "vgjax.cli", "demo", "--duration", "-1"],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.startswith("vgjax: error:")
+
+
+def test_calibrate_command(tmp_path, capsys):
+    from helpers import DATA
+
+    folder = DATA / "opencv_stereo_chessboard"
+    out = tmp_path / "cams.json"
+    argv = ["calibrate", str(folder / "left*.jpg"), str(folder / "right*.jpg"), "--square", "3cm", "-o", str(out)]
+    assert vgjax.cli.main(argv) == 0
+    text = capsys.readouterr().out
+    assert "camera 1" in text and "baseline 100." in text
+    cams = vgjax.load_cameras(out)
+    assert len(cams) == 2 and cams[1].image_size == (640, 480)
+    assert vgjax.cli.main(["calibrate", str(folder / "left*.jpg"), "--square", "thirty", "-o", str(out)]) == 2
+    assert "--square" in capsys.readouterr().err

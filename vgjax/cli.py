@@ -97,6 +97,78 @@ def _demo(args) -> int:
     return 0
 
 
+def _length_mm(text: str, name: str) -> float:
+    """``"30mm"``, ``"3cm"``, ``"0.03m"`` or ``"30"`` (mm) → mm."""
+    units = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+    t = text.strip().lower()
+    for unit in ("mm", "cm", "m"):
+        if t.endswith(unit):
+            t, scale = t[: -len(unit)], units[unit]
+            break
+    else:
+        scale = 1.0
+    try:
+        value = float(t) * scale
+    except ValueError:
+        raise InputError(f"{name} must be a length such as 30mm, 3cm or 0.03m, got {text!r}") from None
+    if not value > 0:
+        raise InputError(f"{name} must be a positive length, got {text!r}")
+    return value
+
+
+def _board(text: str) -> tuple[int, int]:
+    try:
+        cols, rows = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--board must be COLUMNSxROWS, e.g. 9x6, got {text!r}") from None
+    return cols, rows
+
+
+def _camera_images(items: list[str]) -> list:
+    """Folders or quoted glob patterns: one camera each; plain files: one camera together."""
+    import glob
+
+    if all(Path(i).is_file() for i in items):
+        return [items]
+    cameras = []
+    for item in items:
+        if Path(item).is_dir():
+            cameras.append(item)
+        elif any(ch in item for ch in "*?["):
+            files = sorted(glob.glob(item))
+            if not files:
+                raise InputError(f"IMAGES: pattern {item!r} matches no files")
+            cameras.append(files)
+        else:
+            raise InputError(f"IMAGES: {item!r} is neither an image file, a folder nor a glob pattern; give one "
+                             "folder or quoted pattern per camera, or the image files of one camera")
+    return cameras
+
+
+def _calibrate(args) -> int:
+    from vgjax import calibrate
+
+    out = Path(args.output)
+    if out.suffix.lower() not in (".json", ".yml", ".yaml", ".xml"):
+        raise InputError(f"-o {str(out)!r}: the cameras file must end in .json, .yml, .yaml or .xml")
+    images = _camera_images(args.images)
+    square = _length_mm(args.square, "--square")
+    t0 = time.perf_counter()
+    n_images = sum(len(c) if isinstance(c, list) else len(list(Path(c).iterdir())) for c in images)
+    print(f"calibrating {len(images)} camera(s) from {n_images} images ...", flush=True)
+    if args.charuco:
+        cal = calibrate.charuco(images, board=_board(args.board), square=square,
+                                marker=_length_mm(args.marker, "--marker") if args.marker else 0.75 * square,
+                                dictionary=args.dictionary, fix_aspect_ratio=args.fix_aspect_ratio)
+    else:
+        cal = calibrate.chessboard(images, board=_board(args.board), square=square,
+                                   fix_aspect_ratio=args.fix_aspect_ratio)
+    print(cal.summary())
+    cal.save(out)
+    print(f"wrote {out} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
 def main(argv=None) -> int:
     """Entry point of the ``vgjax`` console script."""
     parser = argparse.ArgumentParser(prog="vgjax", description="Videogrammetric modal identification in JAX.")
@@ -107,9 +179,22 @@ def main(argv=None) -> int:
     demo.add_argument("--noise", type=float, default=0.1, help="pixel noise, px (default 0.1)")
     demo.add_argument("--duration", type=float, default=60.0, help="record length, s (default 60)")
     demo.add_argument("--seed", type=int, default=0)
+    demo.set_defaults(run=_demo)
+    cal = sub.add_parser("calibrate", help="camera intrinsics and relative poses from board images")
+    cal.add_argument("images", nargs="+", metavar="IMAGES",
+                     help="one folder or quoted glob pattern per camera (images matched by sorted position), "
+                          "or the image files of a single camera")
+    cal.add_argument("--board", default="9x6", help="inner corners COLUMNSxROWS (ChArUco: squares), default 9x6")
+    cal.add_argument("--square", default="30mm", help="square side, e.g. 30mm (default), 3cm, 0.03m")
+    cal.add_argument("--charuco", action="store_true", help="the board is a ChArUco board")
+    cal.add_argument("--marker", help="ChArUco marker side (default 0.75 of the square)")
+    cal.add_argument("--dictionary", default="DICT_4X4_50", help="ChArUco dictionary (default DICT_4X4_50)")
+    cal.add_argument("--fix-aspect-ratio", action="store_true", help="fx = fy")
+    cal.add_argument("-o", "--output", default="cameras.json", help="cameras file: .json, .yml or .xml")
+    cal.set_defaults(run=_calibrate)
     args = parser.parse_args(argv)
     try:
-        return _demo(args)
+        return args.run(args)
     except InputError as exc:
         if args.debug:
             raise
