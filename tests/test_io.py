@@ -1,0 +1,127 @@
+"""Video readers on pyidi's real Photron and Phantom recordings, and on files written here."""
+
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+from helpers import DATA
+
+from vgjax import io
+from vgjax.errors import FileFormatError, InputError
+
+BEAM = DATA / "pyidi_beam_video"
+
+
+def _pack(values, bits):
+    """Reference big-endian bit packing (bit by bit), independent of the reader's unpacking."""
+    b = ((values[:, None].astype(np.uint32) >> np.arange(bits - 1, -1, -1)) & 1).astype(np.uint8)
+    return np.packbits(b.ravel())
+
+
+def test_photron_mraw_real_file():
+    v = io.open_video(BEAM / "data_showcase.cih")
+    assert len(v) == 75 and v.shape == (40, 640) and v.dtype == np.uint8
+    assert v.fs == pytest.approx(15000 / 100)  # record rate / save step: the stored frames' rate
+    raw = np.fromfile(BEAM / "data_showcase.mraw", np.uint8).reshape(75, 40, 640)
+    np.testing.assert_array_equal(v[0], raw[0])
+    np.testing.assert_array_equal(v[10:20:3], raw[10:20:3])
+    np.testing.assert_array_equal(v[-1], raw[-1])
+    np.testing.assert_allclose(np.diff(v.times), 1 / 150)
+    assert io.open_video(BEAM / "data_showcase.mraw").shape == (40, 640)  # the header is found
+    chunks = list(v.chunks(32))
+    assert [a for a, _ in chunks] == [0, 32, 64] and sum(len(c) for _, c in chunks) == 75
+
+
+def test_phantom_cine_real_file():
+    with pytest.warns(UserWarning, match=r"time stamps of images \[234\]"):  # the clip's last stamp is corrupt
+        v = io.open_video(BEAM / "data_small_cine.cine")
+    assert len(v) == 235 and v.shape == (32, 256) and v.bit_depth == 10
+    assert v.fs == pytest.approx(100.0)
+    np.testing.assert_allclose(np.diff(v.times), 0.01, atol=1e-6)  # from the file's time stamps
+    stamps = np.array([0.0, 0.01, 0.02, 0.05, 0.06])  # frames 3 and 4 dropped: the gap stays
+    np.testing.assert_allclose(io._checked_times(stamps, "x"), stamps)
+    frames = v[:20]
+    assert frames.max() < 1024 and frames.std() > 10  # 10-bit values, an image with contrast
+    # consecutive frames of a recording are similar, unrelated frames are not identical
+    assert np.abs(frames[1].astype(float) - frames[0]).mean() < 0.2 * frames[0].std()
+
+
+@pytest.mark.parametrize("bits", [10, 12])
+def test_packed_unpacking_matches_bitwise_reference(bits):
+    values = np.random.default_rng(bits).integers(0, 2**bits, 4 * 60).astype(np.uint16)
+    unpack = io._unpack10 if bits == 10 else io._unpack12
+    np.testing.assert_array_equal(unpack(_pack(values, bits)), values)
+
+
+@pytest.mark.parametrize("bits", [12, 16])
+def test_photron_mraw_12_and_16_bit(tmp_path, bits):
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 2**12, (4, 6, 8)).astype(np.uint16)
+    header = (BEAM / "data_showcase.cih").read_text(encoding="latin-1")
+    header = (header.replace("Total Frame : 75", "Total Frame : 4").replace("Image Width : 640", "Image Width : 8")
+              .replace("Image Height : 40", "Image Height : 6").replace("Color Bit : 8", f"Color Bit : {bits}"))
+    (tmp_path / "rec.cih").write_text(header, encoding="latin-1")
+    data = _pack(frames.ravel(), 12) if bits == 12 else frames.astype(">u2").tobytes()
+    (tmp_path / "rec.mraw").write_bytes(bytes(data))
+    v = io.open_video(tmp_path / "rec.cih")
+    np.testing.assert_array_equal(v[:], frames)
+
+
+def test_truncated_and_corrupt_files(tmp_path):
+    shutil.copy(BEAM / "data_showcase.cih", tmp_path / "cut.cih")
+    (tmp_path / "cut.mraw").write_bytes((BEAM / "data_showcase.mraw").read_bytes()[:100_000])
+    with pytest.raises(FileFormatError, match=r"cut.mraw: truncated.*3 whole frames.*75"):
+        io.open_video(tmp_path / "cut.cih")
+    (tmp_path / "bad.cih").write_text("hello\n")
+    with pytest.raises(FileFormatError, match="bad.cih: not a Photron"):
+        io.open_video(tmp_path / "bad.cih")
+    shutil.copy(BEAM / "data_showcase.cih", tmp_path / "alone.cih")
+    with pytest.raises(FileFormatError, match="alone.mraw is missing"):
+        io.open_video(tmp_path / "alone.cih")
+    (tmp_path / "x.mraw").write_bytes(b"\0" * 10)
+    with pytest.raises(FileFormatError, match="no .cih or .cihx header"):
+        io.open_video(tmp_path / "x.mraw")
+    cine = (BEAM / "data_small_cine.cine").read_bytes()
+    (tmp_path / "cut.cine").write_bytes(cine[: len(cine) // 2])
+    with pytest.raises(FileFormatError, match=r"cut.cine: truncated: image \d+ of 235"):
+        io.open_video(tmp_path / "cut.cine")
+    (tmp_path / "notcine.cine").write_bytes(b"XX" + cine[2:100])
+    with pytest.raises(FileFormatError, match="not a Phantom .cine"):
+        io.open_video(tmp_path / "notcine.cine")
+    with pytest.raises(FileFormatError, match="no such file"):
+        io.open_video(tmp_path / "missing.cine")
+    (tmp_path / "clip.xyz").write_bytes(b"1")
+    with pytest.raises(FileFormatError, match="unknown video format"):
+        io.open_video(tmp_path / "clip.xyz")
+
+
+def test_image_sequence_and_video_file(tmp_path):
+    rng = np.random.default_rng(0)
+    frames = (rng.uniform(0, 255, (5, 24, 32))).astype(np.uint8)
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    for i, f in enumerate(frames):
+        cv2.imwrite(str(folder / f"f{i:03d}.png"), f)
+    with pytest.raises(InputError, match="fs="):
+        io.open_video(folder)
+    v = io.open_video(folder, fs=500)
+    assert len(v) == 5 and v.fs == 500
+    np.testing.assert_array_equal(v[:], frames)
+    np.testing.assert_array_equal(io.open_video(str(folder / "f*.png"), fs=500)[[4, 0]], frames[[4, 0]])
+    with pytest.raises(FileFormatError, match="no images"):
+        io.open_video(str(folder / "none*.png"), fs=1)
+    # an ordinary video file through OpenCV (lossy codec: compare loosely)
+    path = tmp_path / "clip.avi"
+    smooth = np.stack([cv2.GaussianBlur(np.roll(frames[0], i, axis=1), (0, 0), 2) for i in range(12)])
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 240.0, (32, 24), isColor=False)
+    for f in smooth:
+        writer.write(f)
+    writer.release()
+    v = io.open_video(path)
+    assert len(v) == 12 and v.fs == pytest.approx(240.0) and v.shape == (24, 32)
+    assert np.abs(v[7].astype(float) - smooth[7]).mean() < 4
+    assert np.abs(v[3].astype(float) - smooth[3]).mean() < 4  # random access after a later frame
+    (tmp_path / "broken.avi").write_bytes(b"RIFF0000AVI junk")
+    with pytest.raises(FileFormatError, match="broken.avi"):
+        io.open_video(tmp_path / "broken.avi")

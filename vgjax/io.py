@@ -1,0 +1,452 @@
+"""Frames from high-speed recordings: lazy, sliceable, with the frame rate from the file.
+
+:func:`open_video` returns a :class:`Video`: ``len(video)`` frames, ``video[i]`` an
+``(H, W)`` array (``video[a:b]`` an ``(n, H, W)`` stack), ``video.fs`` the frame rate of
+the frames as stored (Hz), ``video.times`` their times (s, from the first frame). Nothing
+is read until a frame is asked for: raw formats are memory-mapped, others decoded on
+demand, so long recordings never sit in memory whole.
+
+Formats: Photron ``.cih``/``.cihx`` + ``.mraw`` (8, 12-bit packed and 16-bit), Phantom
+``.cine`` (8/16-bit and 10/12-bit packed, monochrome, uncompressed), image sequences (a
+folder or a glob of png/tif/jpg/bmp), and video files through OpenCV (mp4, avi, ...).
+"""
+
+from __future__ import annotations
+
+import glob
+import struct
+import warnings
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vgjax.errors import FileFormatError, InputError
+
+__all__ = ["Video", "open_video"]
+
+_IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".pgm"}
+_VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg"}
+
+
+class Video:
+    """A lazy sequence of monochrome frames.
+
+    Attributes:
+        path: the file (or folder / pattern) it reads.
+        fs: frame rate of the stored frames, Hz (for Photron files: record rate / save step).
+        shape: ``(H, W)`` of one frame, px.
+        dtype: NumPy dtype of the frames.
+        bit_depth: significant bits per pixel.
+        meta: the header fields as read (format-specific, for reference).
+    """
+
+    path: str
+    fs: float
+    shape: tuple[int, int]
+    dtype: np.dtype
+    bit_depth: int
+    meta: dict
+
+    def __len__(self) -> int:
+        raise NotImplementedError
+
+    def _frame(self, i: int) -> np.ndarray:
+        raise NotImplementedError
+
+    @property
+    def times(self) -> np.ndarray:
+        """``(len,)`` frame times, s, from the first frame (the file's time stamps where it
+        has them, so dropped frames show as gaps; else ``i / fs``)."""
+        return np.arange(len(self)) / self.fs
+
+    def __getitem__(self, index):
+        n = len(self)
+        if isinstance(index, (int, np.integer)):
+            i = int(index) + n if index < 0 else int(index)
+            if not 0 <= i < n:
+                raise IndexError(f"{self.path}: frame {index} out of range for {n} frames")
+            return self._frame(i)
+        if isinstance(index, slice):
+            return self._frames(range(*index.indices(n)))
+        idx = np.asarray(index)
+        if idx.dtype.kind in "iu" and idx.ndim == 1:
+            idx = np.where(idx < 0, idx + n, idx)
+            if np.any((idx < 0) | (idx >= n)):
+                raise IndexError(f"{self.path}: frame index out of range for {n} frames")
+            return self._frames(idx.tolist())
+        raise TypeError(f"frames are indexed by an int, a slice or a 1-D integer array, got {type(index).__name__}")
+
+    def _frames(self, indices) -> np.ndarray:
+        out = np.empty((len(indices), *self.shape), self.dtype)
+        for k, i in enumerate(indices):
+            out[k] = self._frame(i)
+        return out
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self._frame(i)
+
+    def chunks(self, size: int = 256, start: int = 0, stop: int | None = None):
+        """Yield ``(first_index, frames (n, H, W))`` in chunks of ``size`` frames: streaming."""
+        stop = len(self) if stop is None else min(stop, len(self))
+        for a in range(start, stop, size):
+            yield a, self[a:min(a + size, stop)]
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}({self.path!r}: {len(self)} frames of {self.shape[1]}x{self.shape[0]} px, "
+                f"{self.fs:g} fps, {self.bit_depth}-bit)")
+
+
+def open_video(path, *, fs: float | None = None) -> Video:
+    """Open a recording as a lazy :class:`Video`.
+
+    Args:
+        path: a ``.cih``/``.cihx`` (or its ``.mraw``), a ``.cine``, a video file, an image
+            folder or a glob pattern of images (sorted by name).
+        fs: frame rate, Hz: required for image sequences (they carry none); for other
+            formats it overrides the header's value.
+
+    Raises:
+        FileFormatError: the file is missing, truncated, corrupt or of an unsupported kind
+            (the message names the file and what is wrong).
+    """
+    if fs is not None and not (np.isfinite(fs) and fs > 0):
+        raise InputError(f"fs must be a positive frame rate in Hz, got {fs!r}")
+    text = str(path)
+    p = Path(text)
+    if any(ch in text for ch in "*?[") and not p.exists():
+        video = _ImageSequence(text, sorted(glob.glob(text)), fs)
+    elif p.is_dir():
+        video = _ImageSequence(text, sorted(str(f) for f in p.iterdir() if f.suffix.lower() in _IMAGE_SUFFIXES), fs)
+    elif not p.is_file():
+        raise FileFormatError(f"{text}: no such file or folder")
+    else:
+        suffix = p.suffix.lower()
+        if suffix in (".cih", ".cihx"):
+            video = _Mraw(p)
+        elif suffix == ".mraw":
+            headers = [p.with_suffix(s) for s in (".cihx", ".cih") if p.with_suffix(s).is_file()]
+            if not headers:
+                raise FileFormatError(f"{text}: no .cih or .cihx header next to it (same name); "
+                                      "an .mraw holds no frame size or rate")
+            video = _Mraw(headers[0])
+        elif suffix == ".cine":
+            video = _Cine(p)
+        elif suffix in _VIDEO_SUFFIXES:
+            video = _OpenCVVideo(p)
+        elif suffix in _IMAGE_SUFFIXES:
+            video = _ImageSequence(text, [text], fs)
+        else:
+            raise FileFormatError(f"{text}: unknown video format {suffix!r}; expected .cih/.cihx/.mraw, .cine, "
+                                  f"an image folder or pattern, or one of {sorted(_VIDEO_SUFFIXES)}")
+    if fs is not None:
+        video.fs = float(fs)
+    return video
+
+
+# -- Photron ----------------------------------------------------------------------------
+
+def _read_cih(path: Path) -> dict:
+    """``Key : Value`` lines of a ``.cih`` header."""
+    try:
+        text = path.read_bytes().decode("latin-1")
+    except OSError as exc:
+        raise FileFormatError(f"{path}: cannot read ({exc})") from None
+    if not text.startswith("#Camera Information Header"):
+        raise FileFormatError(f"{path}: not a Photron .cih header (first line is not '#Camera Information Header')")
+    out = {}
+    for line in text.splitlines():
+        key, sep, value = line.partition(":")
+        if sep and not line.startswith("#"):
+            out[key.strip()] = value.strip()
+    return out
+
+
+def _read_cihx(path: Path) -> dict:
+    """The XML part of a ``.cihx`` header, flattened to the ``.cih`` key names used here."""
+    raw = path.read_bytes()
+    start, end = raw.find(b"<cih>"), raw.rfind(b"</cih>")
+    if start < 0 or end < 0:
+        raise FileFormatError(f"{path}: no <cih> XML block; not a Photron .cihx header")
+    try:
+        root = ET.fromstring(raw[start:end + 6].decode("utf-8", "replace"))
+    except ET.ParseError as exc:
+        raise FileFormatError(f"{path}: corrupt XML in the .cihx header ({exc})") from None
+
+    def find(*names):
+        for name in names:
+            node = root.find(f".//{name}")
+            if node is not None and node.text:
+                return node.text.strip()
+        return None
+
+    fields = {"Record Rate(fps)": find("recordRate"), "Total Frame": find("totalFrame"),
+              "Image Width": find("resolution/width", "width"), "Image Height": find("resolution/height", "height"),
+              "Color Bit": find("colorInfo/bit", "bit"), "Color Type": find("colorInfo/type", "type"),
+              "Save Step": find("saveStep", "skipFrame"), "File Format": find("fileFormat"),
+              "EffectiveBit Depth": find("effectiveBit/depth")}
+    return {k: v for k, v in fields.items() if v is not None}
+
+
+class _Mraw(Video):
+    def __init__(self, header: Path):
+        cih = _read_cihx(header) if header.suffix.lower() == ".cihx" else _read_cih(header)
+
+        def number(key, kind=int):
+            if key not in cih:
+                raise FileFormatError(f"{header}: header has no '{key}' entry")
+            try:
+                return kind(cih[key])
+            except ValueError:
+                raise FileFormatError(f"{header}: '{key}' is {cih[key]!r}, expected a number") from None
+
+        width, height, n = number("Image Width"), number("Image Height"), number("Total Frame")
+        bits = number("Color Bit")
+        rate = number("Record Rate(fps)", float)
+        step = int(cih.get("Save Step", "1") or 1)
+        if cih.get("File Format", "MRaw").lower() not in ("mraw",):
+            raise FileFormatError(f"{header}: File Format is {cih['File Format']!r}; only MRaw files are read")
+        if cih.get("Color Type", "Mono").lower() not in ("mono", "0"):
+            raise FileFormatError(f"{header}: colour recordings are not supported (Color Type {cih['Color Type']!r})")
+        if bits not in (8, 12, 16):
+            raise FileFormatError(f"{header}: Color Bit {bits} not supported (8, 12 or 16)")
+        mraw = header.with_suffix(".mraw")
+        if not mraw.is_file():
+            raise FileFormatError(f"{header}: its frames file {mraw.name} is missing")
+        frame_bytes = width * height * bits // 8
+        size = mraw.stat().st_size
+        if size < n * frame_bytes:
+            raise FileFormatError(f"{mraw}: truncated: {size} bytes hold {size // frame_bytes} whole frames of "
+                                  f"{width}x{height} at {bits} bits, the header says {n}")
+        self.path, self.shape, self.meta = str(mraw), (height, width), cih
+        self.fs = rate / step
+        self.bit_depth = min(bits, int(cih.get("EffectiveBit Depth", bits) or bits))
+        self._bits, self._n = bits, n
+        if bits == 8:
+            self._map = np.memmap(mraw, np.uint8, "r", shape=(n, height, width))
+            self.dtype = np.dtype(np.uint8)
+        elif bits == 16:
+            self._map = np.memmap(mraw, ">u2", "r", shape=(n, height, width))
+            self.dtype = np.dtype(np.uint16)
+        else:
+            self._map = np.memmap(mraw, np.uint8, "r", shape=(n, frame_bytes))
+            self.dtype = np.dtype(np.uint16)
+
+    def __len__(self):
+        return self._n
+
+    def _frame(self, i):
+        if self._bits == 12:
+            return _unpack12(np.asarray(self._map[i])).reshape(self.shape)
+        return np.asarray(self._map[i], dtype=self.dtype)
+
+
+def _unpack12(b: np.ndarray) -> np.ndarray:
+    """Big-endian 12-bit packing: 3 bytes hold 2 pixels."""
+    b = b.reshape(-1, 3).astype(np.uint16)
+    out = np.empty((b.shape[0], 2), np.uint16)
+    out[:, 0] = (b[:, 0] << 4) | (b[:, 1] >> 4)
+    out[:, 1] = ((b[:, 1] & 0x0F) << 8) | b[:, 2]
+    return out.ravel()
+
+
+def _unpack10(b: np.ndarray) -> np.ndarray:
+    """Big-endian 10-bit packing: 5 bytes hold 4 pixels."""
+    b = b.reshape(-1, 5).astype(np.uint16)
+    out = np.empty((b.shape[0], 4), np.uint16)
+    out[:, 0] = (b[:, 0] << 2) | (b[:, 1] >> 6)
+    out[:, 1] = ((b[:, 1] & 0x3F) << 4) | (b[:, 2] >> 4)
+    out[:, 2] = ((b[:, 2] & 0x0F) << 6) | (b[:, 3] >> 2)
+    out[:, 3] = ((b[:, 3] & 0x03) << 8) | b[:, 4]
+    return out.ravel()
+
+
+# -- Phantom ----------------------------------------------------------------------------
+_CINE_HEADER = struct.Struct("<2sHHHiIiIIIIQ")  # CINEFILEHEADER, 44 bytes
+_BITMAP_HEADER = struct.Struct("<IiiHHIIiiII")  # BITMAPINFOHEADER, 40 bytes
+_SETUP_FRAME_RATE = 768  # byte offset of SETUP.FrameRate (UINT32); SETUP.Length (UINT16) is at 142
+_TAG_TIME_ONLY = 1002  # tagged block of per-image time stamps (TIME64)
+
+
+def _checked_times(stamps: np.ndarray, source: str) -> np.ndarray | None:
+    """Frame times (s, from the first frame) from camera time stamps. An interval that is
+    not a positive whole multiple (up to 1000, i.e. dropped frames) of the median interval
+    marks a corrupt stamp: it is replaced by the previous good one plus whole intervals,
+    with a warning naming the images."""
+    if stamps.size < 2:
+        return None
+    step = float(np.median(np.diff(stamps)))
+    if not step > 0:
+        return None
+    times, last_good, bad = stamps.copy(), 0, []
+    for j in range(1, stamps.size):
+        k = (stamps[j] - stamps[last_good]) / step
+        if 0.5 < k < 1000 * (j - last_good) and abs(k - round(k)) < 0.25:
+            last_good = j
+        else:
+            bad.append(j)
+            times[j] = times[j - 1] + step
+    if bad:
+        warnings.warn(f"{source}: time stamps of images {bad[:10]}{' ...' if len(bad) > 10 else ''} are not whole "
+                      f"frame intervals after the previous ones (corrupt?); using {step:.6g} s steps for them",
+                      stacklevel=3)
+    return times - times[0]
+
+
+class _Cine(Video):
+    def __init__(self, path: Path):
+        self.path = str(path)
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(4096)
+        if len(head) < _CINE_HEADER.size or head[:2] != b"CI":
+            raise FileFormatError(f"{path}: not a Phantom .cine file (no 'CI' signature)")
+        (_, _, compression, version, _, _, first_no, count, off_bi, off_setup, off_offsets,
+         _) = _CINE_HEADER.unpack_from(head)
+        if compression != 0:
+            raise FileFormatError(f"{path}: compressed or colour-interpolated .cine (Compression {compression}) "
+                                  "is not supported")
+        if not (off_bi + _BITMAP_HEADER.size <= size and off_setup < size and off_offsets + 8 * count <= size):
+            raise FileFormatError(f"{path}: truncated header ({size} bytes; offsets {off_bi}, {off_setup}, "
+                                  f"{off_offsets} for {count} images)")
+        mm = np.memmap(path, np.uint8, "r")
+        bi = _BITMAP_HEADER.unpack_from(mm, off_bi)
+        width, height, bit_count, bi_compression, image_size = bi[1], bi[2], bi[4], bi[5], bi[6]
+        setup_length = int(np.frombuffer(mm, "<u2", 1, off_setup + 142)[0])
+        rate = int(np.frombuffer(mm, "<u4", 1, off_setup + _SETUP_FRAME_RATE)[0])
+        if rate == 0:
+            rate = int(np.frombuffer(mm, "<u2", 1, off_setup)[0])  # FrameRate16 of old files
+        pointers = np.frombuffer(mm, "<i8", count, off_offsets)
+        packed_bits = image_size * 8 // max(1, width * abs(height))
+        if packed_bits not in (8, 10, 12, 16):
+            raise FileFormatError(f"{path}: {packed_bits} bits per pixel; only monochrome 8/10/12/16-bit "
+                                  "frames are read")
+        if np.any(pointers < 0) or np.any(pointers + image_size > size):
+            bad = int(np.argmax((pointers < 0) | (pointers + image_size > size)))
+            raise FileFormatError(f"{path}: truncated: image {bad} of {count} lies beyond the end of the file "
+                                  f"({size} bytes)")
+        self._mm, self._pointers, self._bits, self._image_size = mm, pointers, packed_bits, image_size
+        self._bottom_up = height > 0 and packed_bits in (8, 16)
+        self.shape = (abs(height), width)
+        self.dtype = np.dtype(np.uint8 if packed_bits == 8 else np.uint16)
+        self.bit_depth = packed_bits if packed_bits != 16 else bit_count
+        self.fs = float(rate) if rate > 0 else np.nan
+        self.meta = {"version": version, "first_image_no": first_no, "image_count": count,
+                     "bi_bit_count": bit_count, "bi_compression": bi_compression, "frame_rate": rate}
+        stamps = self._time_stamps(mm, off_setup + setup_length, off_offsets, count)
+        self._times = None if stamps is None else _checked_times(stamps, str(path))
+        if not np.isfinite(self.fs):
+            if self._times is None:
+                raise FileFormatError(f"{path}: the header holds no frame rate and no time stamps")
+            self.fs = float(1.0 / np.median(np.diff(self._times)))
+
+    @staticmethod
+    def _time_stamps(mm, start, stop, count):
+        """Per-image times (s) from the TIME64 tagged block, if the file has one."""
+        o = start
+        while o + 8 <= stop:
+            block, tag, more = struct.unpack_from("<IHH", mm, o)
+            if block < 8:
+                break
+            if tag == _TAG_TIME_ONLY and block - 8 >= 8 * count:
+                t = np.frombuffer(mm, "<u8", count, o + 8)
+                seconds = (t >> 32).astype(np.float64) + (t & 0xFFFFFFFF).astype(np.float64) / 2**32
+                return seconds
+            o += block
+            if not more:
+                break
+        return None
+
+    @property
+    def times(self):
+        return self._times if self._times is not None else super().times
+
+    def __len__(self):
+        return len(self._pointers)
+
+    def _frame(self, i):
+        p = int(self._pointers[i])
+        annotation = int(np.frombuffer(self._mm, "<u4", 1, p)[0])
+        raw = np.asarray(self._mm[p + annotation:p + annotation + self._image_size])
+        if self._bits == 10:
+            img = _unpack10(raw)
+        elif self._bits == 12:
+            img = _unpack12(raw)
+        elif self._bits == 16:
+            img = raw.view("<u2")
+        else:
+            img = raw
+        img = img.reshape(self.shape)
+        return np.ascontiguousarray(img[::-1]) if self._bottom_up else img
+
+
+# -- image sequences and ordinary video files ---------------------------------------------
+
+class _ImageSequence(Video):
+    def __init__(self, source: str, files: list[str], fs: float | None):
+        if not files:
+            raise FileFormatError(f"{source}: no images ({', '.join(sorted(_IMAGE_SUFFIXES))}) found")
+        if fs is None:
+            raise InputError(f"{source}: an image sequence carries no frame rate; pass fs= (Hz)")
+        self.path, self._files, self.fs = source, files, float(fs)
+        first = self._read(files[0])
+        self.shape, self.dtype = first.shape, first.dtype
+        self.bit_depth = 8 * first.dtype.itemsize
+        self.meta = {"files": len(files)}
+
+    def _read(self, f):
+        img = cv2.imread(f, cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise FileFormatError(f"{f}: not a readable image")
+        if img.ndim == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+        return img
+
+    def __len__(self):
+        return len(self._files)
+
+    def _frame(self, i):
+        img = self._read(self._files[i])
+        if img.shape != self.shape:
+            raise FileFormatError(f"{self._files[i]}: frame size {img.shape[::-1]} differs from the first "
+                                  f"frame's {self.shape[::-1]}")
+        return img
+
+
+class _OpenCVVideo(Video):
+    def __init__(self, path: Path):
+        cap = cv2.VideoCapture(str(path))
+        if not cap.isOpened():
+            raise FileFormatError(f"{path}: OpenCV cannot open this video (corrupt, or no decoder for it)")
+        self.path, self._cap, self._next = str(path), cap, 0
+        self._n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        self.fs = float(cap.get(cv2.CAP_PROP_FPS))
+        ok, frame = cap.read()
+        if not ok or self._n <= 0:
+            raise FileFormatError(f"{path}: no decodable frames")
+        if not self.fs > 0:
+            raise FileFormatError(f"{path}: the container gives no frame rate; open it with fs=")
+        cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
+        gray = self._gray(frame)
+        self.shape, self.dtype, self.bit_depth = gray.shape, gray.dtype, 8 * gray.dtype.itemsize
+        self.meta = {"fourcc": int(cap.get(cv2.CAP_PROP_FOURCC))}
+
+    @staticmethod
+    def _gray(frame):
+        return cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
+
+    def __len__(self):
+        return self._n
+
+    def _frame(self, i):
+        if i != self._next:  # seeking is slow in compressed video: only when not sequential
+            self._cap.set(cv2.CAP_PROP_POS_FRAMES, i)
+        ok, frame = self._cap.read()
+        if not ok:
+            raise FileFormatError(f"{self.path}: frame {i} of {self._n} cannot be decoded (truncated file?)")
+        self._next = i + 1
+        return self._gray(frame)
+
+
