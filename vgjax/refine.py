@@ -307,7 +307,10 @@ def _normal_blocks(y, data: _Data, layout: _Layout):
 
 
 def _schur_solve(U, W, V, bp, bg, lam):
-    """Solve ``(N + lam diag(N)) x = b`` for the block-arrow normal matrix; returns ``(xp, xg)``."""
+    """Solve ``(N + lam diag(N)) x = b`` for the block-arrow normal matrix by eliminating
+    the target blocks ``U``; returns ``(xp, xg, cho, UiW, S, Uib, rhs)``: the solution, the
+    targets' Cholesky factors, ``U^-1 W``, the reduced matrix ``S`` of the global unknowns,
+    ``U^-1 bp`` and the reduced right side."""
     dU = jnp.diagonal(U, axis1=1, axis2=2)
     Ud = U + (lam * dU + 1e-12 * (1.0 + dU))[:, :, None] * jnp.eye(U.shape[1])
     dV = jnp.diagonal(V)
@@ -320,33 +323,54 @@ def _schur_solve(U, W, V, bp, bg, lam):
     rhs = bg - jnp.einsum("pij,pi->j", W, Uib)
     xg = jnp.linalg.solve(S, rhs)
     xp = Uib - jnp.einsum("pij,j->pi", UiW, xg)
-    return xp, xg, cho, UiW, S
+    return xp, xg, cho, UiW, S, Uib, rhs
+
+
+def _schur_solve_given(UiW, S, Uib, rhs, xg_fixed):
+    """The minimiser of the same quadratic model with the first ``k = xg_fixed.size``
+    global unknowns held at ``xg_fixed``: ``S_rr x_r = rhs_r - S_rk xg_fixed``."""
+    k = xg_fixed.size
+    if k == S.shape[0]:
+        xg = xg_fixed
+    else:
+        L = jax.scipy.linalg.cho_factor(S[k:, k:], lower=True)
+        xg = jnp.concatenate([xg_fixed, jax.scipy.linalg.cho_solve(L, rhs[k:] - S[k:, :k] @ xg_fixed)])
+    return Uib - jnp.einsum("pij,j->pi", UiW, xg), xg
 
 
 class _SchurState(eqx.Module):
     blocks: tuple
     poles: Array
+    at_floor: Array
 
 
-def _pole_step_bound(poles, dpoles, duration: float):
-    """Largest fraction (<= 1) of the pole step ``dpoles (n, 2)`` that stays in the region
-    where the modal model is close to linear in the poles over a record of ``duration`` s:
-    the damped frequency moves by at most a quarter cycle over the record
-    (``|d omega_d| T <= pi/2``) and the decay rate by at most a factor e and by at most one
-    e-fold of amplitude over the record (``|d log sigma| <= min(1, 1/(sigma T))``)."""
-    sigma = jnp.exp(poles[:, 0])
-    ratio = jnp.maximum(jnp.abs(dpoles[:, 0]) / jnp.minimum(1.0, 1.0 / (sigma * duration)),
-                        jnp.abs(dpoles[:, 1]) * duration / (jnp.pi / 2))
-    return 1.0 / jnp.maximum(1.0, jnp.max(ratio))
+def _pole_step_limits(poles, duration: float):
+    """Largest pole step ``(n, 2)`` (in log decay rate and damped frequency, rad/s) over
+    which the modal model stays close to linear over a record of ``duration`` s: the
+    damped frequency moves by at most a quarter cycle over the record
+    (``|d omega_d| T <= pi/2``) and the decay rate by at most a factor e."""
+    return jnp.stack([jnp.ones(poles.shape[0]), jnp.full(poles.shape[0], jnp.pi / 2 / duration)], axis=1)
+
+
+#: Marquardt damping ``lam`` at optimistix's initial trust-region size 1: close to a plain
+#: Gauss-Newton step; rejected steps raise it (lam = _LAM0 / step size).
+_LAM0 = 1e-9
+#: Converged when the full Gauss-Newton step would lower the cost by less than this
+#: fraction of the cost per residual (the step is then ~1e-4 standard errors long).
+_GN_DECREASE_TOL = 1e-8
 
 
 class SchurDescent(optx.AbstractDescent):
     """Levenberg–Marquardt descent with Marquardt scaling, solved by Schur complement.
 
     At each accepted point the Gauss–Newton blocks are formed per target; a step of
-    trust-region size ``s`` solves ``(J^T J + (1/s) diag(J^T J)) dy = -J^T r`` by
-    eliminating every target block; the step is then shortened, if needed, so that no pole
-    moves further than the modal model stays near-linear (:func:`_pole_step_bound`).
+    trust-region size ``s`` solves ``(J^T J + lam diag(J^T J)) dy = -J^T r`` with
+    ``lam = 1e-9 / s`` by eliminating every target block. Where a pole would move further
+    than the modal model stays near-linear (:func:`_pole_step_limits`), that pole's step is
+    clipped to the limit and the other unknowns are solved again given the clipped poles.
+    Each accepted point also records whether the full Gauss–Newton step would lower the
+    cost by less than 1e-8 of the cost per residual: the solver stops there (besides
+    optimistix's Cauchy test) instead of trying steps below the rounding level of the cost.
     Plugs into optimistix's ``AbstractGaussNewton`` in place of ``DampedNewtonDescent``.
     """
 
@@ -356,21 +380,31 @@ class SchurDescent(optx.AbstractDescent):
     def init(self, y, f_info_struct):
         blocks = jax.eval_shape(lambda: _normal_blocks(y, self.data, self.layout))
         return _SchurState(jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), blocks),
-                           jnp.zeros_like(y["poles"]))
+                           jnp.zeros_like(y["poles"]), jnp.array(False))
 
     def query(self, y, f_info, state):
-        return _SchurState(_normal_blocks(y, self.data, self.layout), y["poles"])
+        blocks = _normal_blocks(y, self.data, self.layout)
+        U, W, V, bp, bg = blocks
+        xp, xg, *_ = _schur_solve(U, W, V, bp, bg, 0.0)
+        gn_decrease = 0.5 * (jnp.sum(bp * xp) + jnp.dot(bg, xg))  # 0.5 b^T N^{-1} b
+        residual = jax.tree_util.tree_leaves(f_info.residual)
+        cost = 0.5 * sum(jnp.sum(r**2) for r in residual)
+        n_res = sum(r.size for r in residual)
+        return _SchurState(blocks, y["poles"], gn_decrease <= _GN_DECREASE_TOL * cost / n_res)
 
     def step(self, step_size: Scalar, state: _SchurState):
         U, W, V, bp, bg = state.blocks
         pred = step_size > jnp.finfo(step_size.dtype).eps
-        # trust-region size 1 (optimistix starts there) means a mild Marquardt damping of 1e-3
-        lam = jnp.where(pred, 1e-3 / jnp.where(pred, step_size, 1.0), 1e12)
-        xp, xg, *_ = _schur_solve(U, W, V, bp, bg, lam)
+        lam = jnp.where(pred, _LAM0 / jnp.where(pred, step_size, 1.0), 1e12)
+        xp, xg, _, UiW, S, Uib, rhs = _schur_solve(U, W, V, bp, bg, lam)
         # b = J^T r with J = dr/dy, so the (damped) Gauss-Newton step is dy = -N^{-1} b
-        dy = {"targets": -xp, **self.layout.split_global(-xg)}
-        scale = _pole_step_bound(state.poles, dy["poles"], self.layout.duration)
-        return jax.tree_util.tree_map(lambda a: scale * a, dy), optx.RESULTS.successful
+        n_pole = state.poles.size
+        limit = _pole_step_limits(state.poles, self.layout.duration).reshape(-1)
+        xp_c, xg_c = _schur_solve_given(UiW, S, Uib, rhs, jnp.clip(xg[:n_pole], -limit, limit))
+        bounded = jnp.any(jnp.abs(xg[:n_pole]) > limit)
+        xp = jnp.where(bounded, xp_c, xp)
+        xg = jnp.where(bounded, xg_c, xg)
+        return {"targets": -xp, **self.layout.split_global(-xg)}, optx.RESULTS.successful
 
 
 class _SchurLM(optx.AbstractGaussNewton):
@@ -380,6 +414,10 @@ class _SchurLM(optx.AbstractGaussNewton):
     descent: SchurDescent
     search: optx.ClassicalTrustRegion
     verbose: Callable[..., None]
+
+    def terminate(self, fn, y, args, options, state, tags):
+        """optimistix's Cauchy test, or the Gauss–Newton decrease below tolerance at ``y``."""
+        return state.terminate | state.descent_state.at_floor, state.result
 
 
 def _solver(data, layout, rtol, atol):
@@ -415,7 +453,7 @@ def _covariance(U, W, V):
     """Inverse of the block-arrow matrix: the global block ``S^-1`` and the diagonals of
     the target blocks, ``diag(U^-1 + U^-1 W S^-1 W^T U^-1)`` (Triggs et al. 2000, Sec. 6.1)."""
     zeros_p, zeros_g = jnp.zeros(U.shape[:2]), jnp.zeros(V.shape[0])
-    _, _, cho, UiW, S = _schur_solve(U, W, V, zeros_p, zeros_g, 0.0)
+    _, _, cho, UiW, S, _, _ = _schur_solve(U, W, V, zeros_p, zeros_g, 0.0)
     Sinv = jnp.linalg.inv(S)
     Uinv = jax.vmap(lambda L: jax.scipy.linalg.cho_solve((L, True), jnp.eye(L.shape[0])))(cho)
     var_p = jnp.diagonal(Uinv, axis1=1, axis2=2) + jnp.einsum("pij,jk,pik->pi", UiW, Sinv, UiW)
