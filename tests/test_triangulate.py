@@ -103,3 +103,15 @@ def test_bad_input():
         vgjax.triangulate(cams, uv)
     with pytest.raises(vgjax.InputError, match="vgjax.Camera"):
         vgjax.triangulate([cams[0], "cam"], np.zeros((2, 5, 2)))
+
+
+def test_missing_value_check_tells_overflow_from_nan_and_inf():
+    from vgjax import _checks
+
+    huge = np.full((2, 3, 2), 1e308)  # finite, but its sum overflows
+    assert _checks.with_missing("uv", huge)[1] is True
+    huge[0, 1, 0] = np.nan
+    assert _checks.with_missing("uv", huge)[1] is False
+    huge[0, 1, 0] = np.inf
+    with pytest.raises(vgjax.InputError, match="uv contains Inf"):
+        _checks.with_missing("uv", huge)

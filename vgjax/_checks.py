@@ -65,7 +65,11 @@ def with_missing(name: str, x, **shape_checks):
     if is_traced(arr):
         return arr, False
     xp = jnp if isinstance(arr, jax.Array) else np
-    if bool(xp.isfinite(arr).all()):
+    # a finite sum means no NaN/Inf (one pass, no mask array); a non-finite one may also be
+    # an overflow of huge finite values, so look closer before concluding
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = xp.sum(arr)
+    if bool(xp.isfinite(total)) or bool(xp.isfinite(arr).all()):
         return arr, True
     array(name, arr, allow_nan=True)  # raises on Inf
     return arr, False

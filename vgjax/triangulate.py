@@ -91,7 +91,9 @@ def _accumulate(R, t, x, y, w, X=None):
 
 @functools.partial(jax.jit, static_argnames=("undistort", "refine_steps", "complete"))
 def _triangulate_kernel(K, dist, rvec, tvec, uv, *, undistort: bool, refine_steps: int, complete: bool = False):
-    """``K (C,3,3)``, ``dist (C,5)``, ``rvec, tvec (C,3)``; ``uv (C, ..., 2)`` pixels (NaN = missing)."""
+    """``K (C,3,3)``, ``dist (C,5)``, ``rvec, tvec (C,3)``; ``uv (C, ..., 2)`` pixels (NaN = missing).
+    Returns ``(..., 3)``."""
+    batch = uv.shape[1:-1]
     # (C, N, 2) -> contiguous u and v planes first: the element-wise solve runs about
     # twice as fast on unit-stride inputs, and the barrier keeps XLA from fusing the
     # strided reads back into it.
@@ -128,12 +130,10 @@ def _triangulate_kernel(K, dist, rvec, tvec, uv, *, undistort: bool, refine_step
             return (X[0] + d0, X[1] + d1, X[2] + d2)
 
         X0, X1, X2 = jax.lax.fori_loop(0, refine_steps, step, (X0, X1, X2))
-    # Three outputs, stacked by a separate call: fusing the (N, 3) interleave into this
-    # loop makes XLA recompute the solve per component (3x slower on the CPU).
-    return X0, X1, X2
-
-
-_stack_xyz = jax.jit(lambda X0, X1, X2: jnp.stack([X0, X1, X2], axis=-1))
+    # the barrier keeps XLA from fusing the (N, 3) interleave into the solve, which would
+    # make it recompute the solve per component (3x slower on the CPU)
+    X = jnp.stack(jax.lax.optimization_barrier((X0, X1, X2)), axis=-1)
+    return jnp.reshape(X, (*batch, 3))
 
 
 def _stack_cameras(cameras):
@@ -175,10 +175,10 @@ def triangulate(cameras: list[Camera], uv: Float[Array, "C ... 2"], *, refine_st
     refine_steps = int(_checks.nonnegative("refine_steps", refine_steps))
     K, dist, rvec, tvec = _stack_cameras(cameras)
     undistort = _checks.is_traced(dist) or bool(np.any(np.asarray(dist) != 0))
-    batch = uv.shape[1:-1]
-    X = _stack_xyz(*_triangulate_kernel(K, dist, rvec, tvec, uv, undistort=undistort, refine_steps=refine_steps,
-                                        complete=complete))
-    return jnp.reshape(X, (*batch, 3))
+    if isinstance(uv, np.ndarray):
+        uv = jax.device_put(uv)  # explicitly: 3x faster than jit's conversion of a NumPy argument
+    return _triangulate_kernel(K, dist, rvec, tvec, uv, undistort=undistort, refine_steps=refine_steps,
+                               complete=complete)
 
 
 def triangulation_angle(cameras: list[Camera], X: Float[Array, "... 3"]) -> Float[Array, "..."]:
