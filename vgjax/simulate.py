@@ -12,7 +12,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
+import jax.scipy.special
 import numpy as np
 
 from vgjax import _checks
@@ -21,7 +23,7 @@ from vgjax.era import Modes
 from vgjax.errors import InputError
 from vgjax.model import modal_response, motion
 
-__all__ = ["Truth", "Experiment", "experiment", "antenna", "look_at", "PAPER_TABLE1",
+__all__ = ["Truth", "Experiment", "experiment", "antenna", "look_at", "render_corners", "render_dots", "PAPER_TABLE1",
            "PAPER_N1", "PAPER_N2"]
 
 #: The seed paper's Table 1 (ERA on the measured antenna): frequency Hz, damping ratio.
@@ -249,3 +251,70 @@ def antenna(noise_px: float = 0.1, duration: float = 60.0, fs: float = 150.0, se
     cams = antenna_cameras() if cameras is None else cameras
     return experiment(cams, X0, modes, fs, duration, noise_px, missing=missing, seed=seed, time_offsets=time_offsets,
                       occlusions=occlusions)
+
+
+# -- rendered images -------------------------------------------------------------------
+
+def _erf(x):
+    return np.asarray(jax.scipy.special.erf(jnp.asarray(x)))
+
+
+def render_corners(shape, uv, *, angles=0.0, contrast: float = 100.0, background: float = 50.0,
+                   blur_px: float = 0.8, noise: float = 0.0, radius_px: float | None = None,
+                   seed: int = 0) -> np.ndarray:
+    """An image of checkerboard corners (X-junctions) at known subpixel positions.
+
+    Each corner is the meeting point of two dark and two bright quadrants, rotated by its
+    angle, seen through a Gaussian blur of ``blur_px`` (the optics): the blurred corner
+    has the closed form ``background + contrast (1 + erf(x'/√2s) erf(y'/√2s)) / 2`` in the
+    corner's rotated coordinates, so the truth is exact. Each pixel takes its nearest
+    corner's pattern; with ``radius_px`` each pattern is exact out to that radius and
+    fades smoothly (over 2.5 px) to the mean grey level beyond it, so that no spurious
+    junctions appear where neighbouring patterns meet.
+
+    Args:
+        shape: ``(H, W)`` px.
+        uv: ``(N, 2)`` corner positions ``(u, v)``, px (pixel centres at integers).
+        angles: rotation of each corner's quadrants, rad (scalar or ``(N,)``).
+        contrast, background: grey levels.
+        blur_px: standard deviation of the Gaussian blur, px.
+        noise: standard deviation of additive Gaussian noise, grey levels.
+
+    Returns:
+        ``(H, W)`` float64 image.
+    """
+    H, W = (int(s) for s in shape)
+    uv = np.atleast_2d(np.asarray(uv, dtype=np.float64))
+    angles = np.broadcast_to(np.asarray(angles, dtype=np.float64), (uv.shape[0],))
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    d2 = (u[None] - uv[:, 0, None, None]) ** 2 + (v[None] - uv[:, 1, None, None]) ** 2
+    nearest = np.argmin(d2, axis=0)
+    du, dv = u - uv[nearest, 0], v - uv[nearest, 1]
+    c, s = np.cos(angles[nearest]), np.sin(angles[nearest])
+    x, y = c * du + s * dv, -s * du + c * dv
+    k = 1.0 / (np.sqrt(2.0) * blur_px)
+    pattern = 0.5 * _erf(k * x) * _erf(k * y)
+    if radius_px is not None:
+        t = np.clip((np.sqrt(d2.min(axis=0)) - radius_px) / 2.5, 0.0, 1.0)
+        pattern = pattern * 0.5 * (1.0 + np.cos(np.pi * t))
+    img = background + contrast * (0.5 + pattern)
+    if noise:
+        img = img + noise * np.random.default_rng(seed).standard_normal(img.shape)
+    return img
+
+
+def render_dots(shape, uv, *, radius_px: float = 3.0, contrast: float = 100.0, background: float = 50.0,
+                blur_px: float = 0.8, noise: float = 0.0, seed: int = 0) -> np.ndarray:
+    """An image of bright circular dots at known subpixel centres, blurred by
+    ``blur_px`` (``background + contrast (1 - erf((r - R)/√2s)) / 2``, radially symmetric
+    about each centre, so the centroid is exact). Arguments as :func:`render_corners`."""
+    H, W = (int(s) for s in shape)
+    uv = np.atleast_2d(np.asarray(uv, dtype=np.float64))
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    img = np.full((H, W), float(background))
+    for cu, cv in uv:
+        r = np.hypot(u - cu, v - cv)
+        img += contrast * 0.5 * (1.0 - _erf((r - radius_px) / (np.sqrt(2.0) * blur_px)))
+    if noise:
+        img = img + noise * np.random.default_rng(seed).standard_normal(img.shape)
+    return img

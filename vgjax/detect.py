@@ -1,0 +1,317 @@
+"""Target detection and subpixel localisation, in JAX, vectorised over frames.
+
+* :func:`harris`: the seed paper's corner response (gradients by the ``(-1, 0, 1)``
+  kernel, Gaussian window, ``det - k trace²``), for any batch of frames.
+* :func:`find_corners`: local maxima of the response: pixel-accurate corner positions.
+* :func:`refine_corners`: subpixel corners by gradient orthogonality (Förstner 1987; the
+  method of OpenCV's ``cornerSubPix``): the corner ``q`` is where every image gradient
+  ``g_i`` in a window is orthogonal to ``p_i - q``, solved by weighted least squares and
+  iterated on bilinearly resampled windows.
+* :func:`refine_dots`: subpixel centres of circular dot targets by the background-
+  subtracted grey-value centroid, iterated on resampled windows.
+
+Pixel convention as everywhere in vgjax: ``(u, v)`` = (column, row), pixel ``(0, 0)`` the
+centre of the top-left pixel.
+
+References: Harris & Stephens 1988; Xu et al. 2014, Sec. 2 (Harris detection of the
+targets); Förstner & Gülch 1987 (gradient-orthogonality corner estimate).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from vgjax import _checks
+from vgjax.errors import InputError
+
+__all__ = ["harris", "find_corners", "refine_corners", "refine_dots"]
+
+
+def _gaussian_kernel(sigma: float) -> np.ndarray:
+    radius = max(1, int(np.ceil(3.0 * sigma)))
+    x = np.arange(-radius, radius + 1, dtype=np.float64)
+    g = np.exp(-0.5 * (x / sigma) ** 2)
+    return g / g.sum()
+
+
+def _filter_rows_cols(img, kx, ky):
+    """Separable correlation of ``img (..., H, W)`` with ``kx`` along W and ``ky`` along H
+    (edge-replicated borders)."""
+    rx, ry = len(kx) // 2, len(ky) // 2
+    pad = [(0, 0)] * (img.ndim - 2) + [(ry, ry), (rx, rx)]
+    p = jnp.pad(img, pad, mode="edge")
+    H, W = img.shape[-2:]
+    out = sum(float(kx[i]) * p[..., :, i:i + W] for i in range(len(kx)) if kx[i] != 0)
+    return sum(float(ky[j]) * out[..., j:j + H, :] for j in range(len(ky)) if ky[j] != 0)
+
+
+@functools.partial(jax.jit, static_argnames=("sigma", "k"))
+def _harris(images, sigma: float, k: float):
+    d = np.array([-0.5, 0.0, 0.5])  # the (-1, 0, 1) kernel, scaled to a derivative
+    one = np.array([1.0])
+    Ix = _filter_rows_cols(images, d, one)
+    Iy = _filter_rows_cols(images, one, d)
+    g = _gaussian_kernel(sigma)
+    Sxx = _filter_rows_cols(Ix * Ix, g, g)
+    Syy = _filter_rows_cols(Iy * Iy, g, g)
+    Sxy = _filter_rows_cols(Ix * Iy, g, g)
+    return Sxx * Syy - Sxy**2 - k * (Sxx + Syy) ** 2
+
+
+def harris(images: Float[Array, "... H W"], *, sigma: float = 1.5, k: float = 0.04) -> Float[Array, "... H W"]:
+    """Harris corner response ``det(M) - k trace(M)²`` of every frame.
+
+    Args:
+        images: ``(..., H, W)`` grey values (any real dtype; computed in float64).
+        sigma: standard deviation of the Gaussian window, px.
+        k: Harris' trace weight (0.04–0.06 usual).
+
+    Returns:
+        ``(..., H, W)`` response; large positive at corners, negative along edges.
+
+    Reference: Harris & Stephens 1988; Xu et al. 2014, Eqs. (6)–(7).
+    """
+    images = _images("images", images)
+    return _harris(images, float(_checks.positive("sigma", sigma)), float(k))
+
+
+def find_corners(image: Float[Array, "H W"], *, max_corners: int = 100, min_distance: int = 5,
+                 threshold_rel: float = 0.05, sigma: float = 1.5, k: float = 0.04) -> np.ndarray:
+    """Pixel-accurate corners of one frame: local maxima of :func:`harris`.
+
+    Args:
+        image: ``(H, W)`` grey values.
+        max_corners: keep at most this many, strongest first.
+        min_distance: a maximum must be the largest response within this radius, px.
+        threshold_rel: and at least this fraction of the frame's strongest response.
+        sigma, k: as in :func:`harris`.
+
+    Returns:
+        ``(N, 2)`` NumPy array of ``(u, v)`` pixel positions, strongest first.
+    """
+    image = _images("image", image)
+    if image.ndim != 2:
+        raise InputError(f"image must be one (H, W) frame, got shape {tuple(image.shape)}")
+    R = np.asarray(_harris(image, float(_checks.positive("sigma", sigma)), float(k)))
+    r = int(min_distance)
+    size = 2 * r + 1
+    padded = np.pad(R, r, mode="constant", constant_values=-np.inf)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, (size, size))
+    is_max = (R >= windows.max(axis=(-1, -2))) & (R > threshold_rel * R.max()) & (R > 0)
+    v, u = np.nonzero(is_max)
+    order = np.argsort(-R[v, u])[: int(max_corners)]
+    return np.stack([u[order], v[order]], axis=1).astype(np.float64)
+
+
+def _bilinear(images, u, v):
+    """Sample ``images (H, W)`` at ``u, v`` (any shape), edge-clamped."""
+    H, W = images.shape[-2:]
+    u = jnp.clip(u, 0.0, W - 1.0)
+    v = jnp.clip(v, 0.0, H - 1.0)
+    u0 = jnp.clip(jnp.floor(u), 0, W - 2).astype(jnp.int32)
+    v0 = jnp.clip(jnp.floor(v), 0, H - 2).astype(jnp.int32)
+    a, b = u - u0, v - v0
+    f00 = images[v0, u0]
+    f01 = images[v0, u0 + 1]
+    f10 = images[v0 + 1, u0]
+    f11 = images[v0 + 1, u0 + 1]
+    return (1 - b) * ((1 - a) * f00 + a * f01) + b * ((1 - a) * f10 + a * f11)
+
+
+@functools.partial(jax.jit, static_argnames=("half_window", "iterations"))
+def _refine_corners(images, uv, half_window: int, iterations: int):
+    """``images (F, H, W)``, ``uv (F, N, 2)``."""
+    h = half_window
+    offs = jnp.arange(-h - 1, h + 2, dtype=images.dtype)  # one extra ring for the gradients
+    dv, du = jnp.meshgrid(offs, offs, indexing="ij")
+    inner = (slice(1, -1), slice(1, -1))
+    # Gaussian weights over the window (as cornerSubPix), no weight at the very centre
+    # where the gradient direction is undefined
+    w = jnp.exp(-(du[inner] ** 2 + dv[inner] ** 2) / (2.0 * (0.5 * h) ** 2))
+
+    def one_point(img, q):
+        def step(_, q):
+            patch = _bilinear(img, q[0] + du, q[1] + dv)  # (2h+3, 2h+3)
+            gx = 0.5 * (patch[1:-1, 2:] - patch[1:-1, :-2])
+            gy = 0.5 * (patch[2:, 1:-1] - patch[:-2, 1:-1])
+            px, py = du[inner], dv[inner]  # window positions relative to q
+            a = jnp.sum(w * gx * gx)
+            b = jnp.sum(w * gx * gy)
+            c = jnp.sum(w * gy * gy)
+            bx = jnp.sum(w * (gx * gx * px + gx * gy * py))
+            by = jnp.sum(w * (gx * gy * px + gy * gy * py))
+            det = a * c - b * b
+            ok = det > 1e-12 * (a + c) ** 2
+            sx = jnp.where(ok, (c * bx - b * by) / jnp.where(ok, det, 1.0), 0.0)
+            sy = jnp.where(ok, (a * by - b * bx) / jnp.where(ok, det, 1.0), 0.0)
+            shift = jnp.stack([sx, sy])
+            norm = jnp.linalg.norm(shift)
+            shift = jnp.where(norm > h, shift * h / norm, shift)  # stay in the window
+            return q + shift
+
+        return jax.lax.fori_loop(0, iterations, step, q)
+
+    return jax.vmap(jax.vmap(one_point, in_axes=(None, 0)))(images, uv)
+
+
+@functools.partial(jax.jit, static_argnames=("half_window", "iterations"))
+def _fit_corners(images, uv, half_window: int, iterations: int):
+    """Gauss–Newton fit of the blurred X-junction model to each window (see refine_corners)."""
+    h = half_window
+    offs = jnp.arange(-h, h + 1, dtype=images.dtype)
+    dv, du = jnp.meshgrid(offs, offs, indexing="ij")
+    w = jnp.exp(-(du**2 + dv**2) / (2.0 * (0.6 * h) ** 2)).ravel()
+
+    def one_point(img, q_start):
+        # raw pixels (no resampling, which would blur the pattern and bias the fit) of the
+        # window around the nearest pixel centre
+        q0 = jnp.round(q_start)
+        patch = _bilinear(img, q0[0] + du, q0[1] + dv).ravel()
+        p = jnp.stack([du.ravel(), dv.ravel()], axis=1)
+        # initial edge normals: the dominant orientation of the gradients in the 4-fold
+        # angle representation (the two normals of an X-junction are about 90° apart)
+        P2 = patch.reshape(du.shape)
+        gx = jnp.pad(0.5 * (P2[:, 2:] - P2[:, :-2]), ((0, 0), (1, 1))).ravel()
+        gy = jnp.pad(0.5 * (P2[2:, :] - P2[:-2, :]), ((1, 1), (0, 0))).ravel()
+        phi = jnp.angle(jnp.sum(w * (gx + 1j * gy) ** 4)) / 4.0
+
+        def model(theta):
+            x, y, a1, a2, log_s, amp, base = theta
+            n1 = jnp.stack([jnp.cos(a1), jnp.sin(a1)])
+            n2 = jnp.stack([jnp.cos(a2), jnp.sin(a2)])
+            d = p - jnp.stack([x, y])
+            k = jnp.exp(-log_s) / jnp.sqrt(2.0)
+            return base + amp * jax.scipy.special.erf(k * (d @ n1)) * jax.scipy.special.erf(k * (d @ n2))
+
+        def residual(theta):
+            return jnp.sqrt(w) * (model(theta) - patch)
+
+        # amplitude and base level by linear least squares for the initial geometry
+        theta = jnp.array([0.0, 0.0, phi, phi + jnp.pi / 2, jnp.log(1.0), 0.0, 0.0]).at[:2].set(q_start - q0)
+        basis = jnp.stack([(model(theta.at[5].set(1.0)) - 0.0), jnp.ones_like(patch)], axis=1)
+        coef = jnp.linalg.lstsq(basis * jnp.sqrt(w)[:, None], patch * jnp.sqrt(w))[0]
+        theta = theta.at[5].set(coef[0]).at[6].set(coef[1])
+
+        def step(_, th):
+            r = residual(th)
+            J = jax.jacfwd(residual)(th)
+            N = J.T @ J
+            dth = jnp.linalg.solve(N + 1e-6 * jnp.diag(jnp.diag(N)) + 1e-12 * jnp.eye(7), -J.T @ r)
+            move = jnp.linalg.norm(dth[:2])
+            dth = jnp.where(move > 1.0, dth / move, dth)  # at most 1 px per step
+            return th + dth
+
+        th = jax.lax.fori_loop(0, iterations, step, theta)
+        return q0 + th[:2]
+
+    return jax.vmap(jax.vmap(one_point, in_axes=(None, 0)))(images, uv)
+
+
+def refine_corners(images: Float[Array, "... H W"], uv: Float[Array, "... N 2"], *, half_window: int = 5,
+                   iterations: int = 10, method: str = "fit") -> Float[Array, "... N 2"]:
+    """Subpixel checkerboard-corner (X-junction) positions, for every frame and corner.
+
+    ``method="fit"`` (default) fits the blurred X-junction model
+    ``I = base + amp erf(n1·(p-q)/√2s) erf(n2·(p-q)/√2s)`` (position ``q``, the two edge
+    normals, blur ``s``, amplitude and base level) to the Gaussian-weighted window by
+    Gauss–Newton, started from five gradient-orthogonality iterations: the least-squares
+    (maximum-likelihood under white image noise) estimate. ``method="orthogonality"`` is
+    OpenCV's ``cornerSubPix`` estimator alone.
+
+    Args:
+        images: ``(H, W)`` or ``(F, H, W)`` frames.
+        uv: ``(N, 2)`` starting positions (px; the same for every frame) or ``(F, N, 2)``
+            per frame. NaN positions stay NaN.
+        half_window: the window is ``(2 h + 1)²`` px around the estimate (keep it inside
+            one checker square).
+        iterations: Gauss–Newton iterations of the fit, or fixed-point iterations of the
+            orthogonality method (each resamples the window at the new estimate).
+        method: ``"fit"`` or ``"orthogonality"``.
+
+    Returns:
+        ``(N, 2)`` or ``(F, N, 2)`` refined ``(u, v)``, px.
+
+    Reference: Förstner & Gülch 1987 (orthogonality, as ``cornerSubPix``); model fit of a
+    blurred corner: e.g. Duda & Frese 2018 (about 0.01 px on crisp corners).
+    """
+    frames, uv, squeeze = _frames_and_points(images, uv)
+    h = int(_checks.positive("half_window", half_window, integer=True))
+    if method not in ("fit", "orthogonality"):
+        raise InputError(f"method must be 'fit' or 'orthogonality', got {method!r}")
+    start = jnp.nan_to_num(uv, nan=0.0)
+    out = _refine_corners(frames, start, h, 5 if method == "fit" else int(iterations))
+    if method == "fit":
+        out = _fit_corners(frames, out, h, int(iterations))
+    out = jnp.where(jnp.isnan(uv), jnp.nan, out)
+    return out[0] if squeeze else out
+
+
+@functools.partial(jax.jit, static_argnames=("radius", "iterations", "dark"))
+def _refine_dots(images, uv, radius: int, iterations: int, dark: bool):
+    offs = jnp.arange(-radius, radius + 1, dtype=images.dtype)
+    dv, du = jnp.meshgrid(offs, offs, indexing="ij")
+    rr = jnp.sqrt(du**2 + dv**2)
+    disc = rr <= radius
+
+    def one_point(img, q):
+        def step(_, q):
+            patch = _bilinear(img, q[0] + du, q[1] + dv)
+            patch = -patch if dark else patch
+            ring = rr > radius - 1.0  # the window's outer ring: background level
+            background = jnp.sum(jnp.where(disc & ring, patch, 0.0)) / jnp.sum(disc & ring)
+            m = jnp.where(disc, jnp.maximum(patch - background, 0.0), 0.0)
+            total = jnp.sum(m)
+            shift = jnp.where(total > 0, jnp.stack([jnp.sum(m * du), jnp.sum(m * dv)]) / jnp.where(total > 0, total, 1.0), 0.0)
+            return q + shift
+
+        return jax.lax.fori_loop(0, iterations, step, q)
+
+    return jax.vmap(jax.vmap(one_point, in_axes=(None, 0)))(images, uv)
+
+
+def refine_dots(images: Float[Array, "... H W"], uv: Float[Array, "... N 2"], *, radius: int = 6,
+                iterations: int = 5, dark: bool = False) -> Float[Array, "... N 2"]:
+    """Subpixel centres of circular dot targets: background-subtracted grey centroid.
+
+    Args:
+        images, uv: as in :func:`refine_corners`.
+        radius: window radius, px: a little larger than the dot's radius.
+        iterations: re-centre the window on the estimate this many times.
+        dark: dark dots on a bright background (default: bright dots).
+
+    Returns:
+        ``(N, 2)`` or ``(F, N, 2)`` refined ``(u, v)``, px.
+
+    Reference: weighted grey-value centroid (e.g. Shortis, Clarke & Short 1994).
+    """
+    frames, uv, squeeze = _frames_and_points(images, uv)
+    r = int(_checks.positive("radius", radius, integer=True))
+    out = _refine_dots(frames, jnp.nan_to_num(uv, nan=0.0), r, int(iterations), bool(dark))
+    out = jnp.where(jnp.isnan(uv), jnp.nan, out)
+    return out[0] if squeeze else out
+
+
+def _images(name, images):
+    arr = _checks.array(name, images, min_ndim=2)
+    return jnp.asarray(arr, dtype=jnp.float64)
+
+
+def _frames_and_points(images, uv):
+    frames = _images("images", images)
+    if frames.ndim == 2:
+        frames = frames[None]
+    elif frames.ndim != 3:
+        raise InputError(f"images must be (H, W) or (F, H, W), got shape {tuple(frames.shape)}")
+    uv = jnp.asarray(_checks.array("uv", uv, last=2, allow_nan=True))
+    squeeze = np.ndim(images) == 2
+    if uv.ndim == 2:
+        uv = jnp.broadcast_to(uv, (frames.shape[0], *uv.shape))
+    if uv.ndim != 3 or uv.shape[0] != frames.shape[0]:
+        raise InputError(f"uv must be (N, 2) or (F, N, 2) with F = {frames.shape[0]} frames, got shape "
+                         f"{tuple(uv.shape)}")
+    return frames, uv, squeeze
