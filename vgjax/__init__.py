@@ -18,7 +18,7 @@ from vgjax.era import Modes, era, mac  # noqa: E402
 from vgjax.stabilization import Stabilization, identify, stabilization  # noqa: E402
 from vgjax.next import next_correlations  # noqa: E402
 from vgjax.pipeline import two_stage  # noqa: E402
-from vgjax import calibrate, io, simulate  # noqa: E402
+from vgjax import calibrate, detect, io, simulate, track  # noqa: E402
 from vgjax.refine import Fit, Prior, crlb, refine, refine_batch  # noqa: E402
 
 __all__ = [
@@ -26,5 +26,5 @@ __all__ = [
     "triangulate", "triangulation_angle",
     "Modes", "era", "mac", "Stabilization", "stabilization", "identify", "next_correlations",
     "two_stage", "Prior", "Fit", "refine", "refine_batch", "crlb",
-    "calibrate", "io", "simulate", "VgjaxError", "InputError", "FileFormatError",
+    "calibrate", "io", "detect", "track", "simulate", "VgjaxError", "InputError", "FileFormatError",
 ]

@@ -116,10 +116,10 @@ def _bilinear(images, u, v):
     u0 = jnp.clip(jnp.floor(u), 0, W - 2).astype(jnp.int32)
     v0 = jnp.clip(jnp.floor(v), 0, H - 2).astype(jnp.int32)
     a, b = u - u0, v - v0
-    f00 = images[v0, u0]
-    f01 = images[v0, u0 + 1]
-    f10 = images[v0 + 1, u0]
-    f11 = images[v0 + 1, u0 + 1]
+    f00 = images[v0, u0].astype(u.dtype)
+    f01 = images[v0, u0 + 1].astype(u.dtype)
+    f10 = images[v0 + 1, u0].astype(u.dtype)
+    f11 = images[v0 + 1, u0 + 1].astype(u.dtype)
     return (1 - b) * ((1 - a) * f00 + a * f01) + b * ((1 - a) * f10 + a * f11)
 
 
@@ -127,7 +127,7 @@ def _bilinear(images, u, v):
 def _refine_corners(images, uv, half_window: int, iterations: int):
     """``images (F, H, W)``, ``uv (F, N, 2)``."""
     h = half_window
-    offs = jnp.arange(-h - 1, h + 2, dtype=images.dtype)  # one extra ring for the gradients
+    offs = jnp.arange(-h - 1, h + 2, dtype=jnp.float64)  # one extra ring for the gradients
     dv, du = jnp.meshgrid(offs, offs, indexing="ij")
     inner = (slice(1, -1), slice(1, -1))
     # Gaussian weights over the window (as cornerSubPix), no weight at the very centre
@@ -163,7 +163,7 @@ def _refine_corners(images, uv, half_window: int, iterations: int):
 def _fit_corners(images, uv, half_window: int, iterations: int):
     """Gauss–Newton fit of the blurred X-junction model to each window (see refine_corners)."""
     h = half_window
-    offs = jnp.arange(-h, h + 1, dtype=images.dtype)
+    offs = jnp.arange(-h, h + 1, dtype=jnp.float64)
     dv, du = jnp.meshgrid(offs, offs, indexing="ij")
     w = jnp.exp(-(du**2 + dv**2) / (2.0 * (0.6 * h) ** 2)).ravel()
 
@@ -207,13 +207,16 @@ def _fit_corners(images, uv, half_window: int, iterations: int):
             return th + dth
 
         th = jax.lax.fori_loop(0, iterations, step, theta)
-        return q0 + th[:2]
+        rms = jnp.sqrt(jnp.sum(w * (model(th) - patch) ** 2) / jnp.sum(w))
+        # contrast-to-noise of the fitted corner: the tracker's quality score
+        quality = 2.0 * jnp.abs(th[5]) / jnp.maximum(rms, 1e-12 * (1.0 + jnp.abs(th[5])))
+        return q0 + th[:2], quality
 
     return jax.vmap(jax.vmap(one_point, in_axes=(None, 0)))(images, uv)
 
 
 def refine_corners(images: Float[Array, "... H W"], uv: Float[Array, "... N 2"], *, half_window: int = 5,
-                   iterations: int = 10, method: str = "fit") -> Float[Array, "... N 2"]:
+                   iterations: int = 10, method: str = "fit", return_quality: bool = False):
     """Subpixel checkerboard-corner (X-junction) positions, for every frame and corner.
 
     ``method="fit"`` (default) fits the blurred X-junction model
@@ -232,9 +235,13 @@ def refine_corners(images: Float[Array, "... H W"], uv: Float[Array, "... N 2"],
         iterations: Gauss–Newton iterations of the fit, or fixed-point iterations of the
             orthogonality method (each resamples the window at the new estimate).
         method: ``"fit"`` or ``"orthogonality"``.
+        return_quality: also return each corner's quality score ``(N,)`` or ``(F, N)``
+            (``"fit"`` only): fitted contrast over the RMS fit residual in the window, a
+            contrast-to-noise ratio (about 100 for a crisp corner at 1 % image noise; near
+            or below 5 the window holds no corner).
 
     Returns:
-        ``(N, 2)`` or ``(F, N, 2)`` refined ``(u, v)``, px.
+        ``(N, 2)`` or ``(F, N, 2)`` refined ``(u, v)``, px (and the quality).
 
     Reference: Förstner & Gülch 1987 (orthogonality, as ``cornerSubPix``); model fit of a
     blurred corner: e.g. Duda & Frese 2018 (about 0.01 px on crisp corners).
@@ -243,17 +250,23 @@ def refine_corners(images: Float[Array, "... H W"], uv: Float[Array, "... N 2"],
     h = int(_checks.positive("half_window", half_window, integer=True))
     if method not in ("fit", "orthogonality"):
         raise InputError(f"method must be 'fit' or 'orthogonality', got {method!r}")
+    if return_quality and method != "fit":
+        raise InputError("return_quality needs method='fit'")
     start = jnp.nan_to_num(uv, nan=0.0)
     out = _refine_corners(frames, start, h, 5 if method == "fit" else int(iterations))
+    quality = None
     if method == "fit":
-        out = _fit_corners(frames, out, h, int(iterations))
+        out, quality = _fit_corners(frames, out, h, int(iterations))
     out = jnp.where(jnp.isnan(uv), jnp.nan, out)
-    return out[0] if squeeze else out
+    if not return_quality:
+        return out[0] if squeeze else out
+    quality = jnp.where(jnp.isnan(uv[..., 0]), jnp.nan, quality)
+    return (out[0], quality[0]) if squeeze else (out, quality)
 
 
 @functools.partial(jax.jit, static_argnames=("radius", "iterations", "dark"))
 def _refine_dots(images, uv, radius: int, iterations: int, dark: bool):
-    offs = jnp.arange(-radius, radius + 1, dtype=images.dtype)
+    offs = jnp.arange(-radius, radius + 1, dtype=jnp.float64)
     dv, du = jnp.meshgrid(offs, offs, indexing="ij")
     rr = jnp.sqrt(du**2 + dv**2)
     disc = rr <= radius
@@ -296,13 +309,21 @@ def refine_dots(images: Float[Array, "... H W"], uv: Float[Array, "... N 2"], *,
     return out[0] if squeeze else out
 
 
-def _images(name, images):
+def _images(name, images, *, keep_integers: bool = False):
+    """Frames as a JAX array: float64, or (``keep_integers``) 8/16-bit integer frames as
+    they are, so that only the sampled windows are converted (a chunk of float64 frames
+    is 4-8 times the memory and bandwidth)."""
+    if keep_integers and np.asarray(images).dtype.kind in "ui":
+        arr = jnp.asarray(images)
+        if arr.ndim < 2:
+            raise InputError(f"{name} must have at least 2 dimensions (H, W), got shape {tuple(arr.shape)}")
+        return arr
     arr = _checks.array(name, images, min_ndim=2)
     return jnp.asarray(arr, dtype=jnp.float64)
 
 
 def _frames_and_points(images, uv):
-    frames = _images("images", images)
+    frames = _images("images", images, keep_integers=True)
     if frames.ndim == 2:
         frames = frames[None]
     elif frames.ndim != 3:

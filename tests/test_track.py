@@ -1,0 +1,61 @@
+"""Tracking rendered targets through image sequences read by vgjax.io."""
+
+import cv2
+import numpy as np
+import pytest
+
+from vgjax import io, simulate, track
+from vgjax.errors import FileFormatError, InputError
+
+T, FS = 40, 150.0
+BASE = np.array([[30.0, 40.0], [70.0, 64.0], [100.0, 90.0]])
+
+
+def _motion(shift=(0.0, 0.0)):
+    t = np.arange(T) / FS
+    return BASE[None] + np.asarray(shift) + 1.5 * np.sin(2 * np.pi * 2.0 * t)[:, None, None] * np.array([1.0, 0.4])
+
+
+def _write_sequence(folder, truth, occlude=None):
+    folder.mkdir()
+    for k in range(T):
+        img = simulate.render_corners((128, 128), truth[k], angles=0.3, noise=1.0, radius_px=8.0, seed=k)
+        if occlude is not None and occlude[0] <= k < occlude[1]:
+            u, v = np.round(truth[k, 1]).astype(int)
+            img[v - 9:v + 10, u - 9:u + 10] = 100.0  # target 1 covered: flat grey
+        cv2.imwrite(str(folder / f"f{k:03d}.png"), np.clip(img * 200, 0, 65535).astype(np.uint16))
+    return io.open_video(folder, fs=FS)
+
+
+def test_tracks_two_cameras_with_an_occlusion(tmp_path):
+    truth = np.stack([_motion(), _motion((3.2, -1.7))])
+    videos = [_write_sequence(tmp_path / "cam0", truth[0], occlude=(12, 20)), _write_sequence(tmp_path / "cam1", truth[1])]
+    done = []
+    tracks = track.track(videos, np.round(truth[:, 0]), chunk=16, progress=lambda i, n: done.append((i, n)))
+    assert tracks.uv.shape == (2, T, 3, 2) and tracks.quality.shape == (2, T, 3)
+    lost = np.isnan(tracks.uv[..., 0])
+    assert lost[0, 12:20, 1].all() and lost.sum() == 8  # occluded frames only; re-acquired after
+    err = tracks.uv - truth
+    assert np.sqrt(np.nanmean(np.sum(err**2, -1))) < 0.03
+    assert np.nanmin(tracks.quality) > 20
+    np.testing.assert_allclose(tracks.times, np.arange(T) / FS)
+    assert done[-1] == (2 * T, 2 * T)
+    tracks.save(tmp_path / "tracks.npz")
+    back = track.Tracks.load(tmp_path / "tracks.npz")
+    np.testing.assert_array_equal(back.uv, tracks.uv)
+    assert back.fs == FS
+
+
+def test_track_input_errors(tmp_path):
+    video = _write_sequence(tmp_path / "cam", _motion())
+    with pytest.raises(InputError, match="uv0 must be"):
+        track.track([video, video], np.zeros((3, 2)))
+    with pytest.raises(InputError, match="outside"):
+        track.track(video, [[500.0, 10.0]])
+    with pytest.raises(InputError, match="kind"):
+        track.track(video, BASE, kind="blob")
+    with pytest.raises(InputError, match="Video"):
+        track.track(["not a video"], BASE)
+    (tmp_path / "bad.npz").write_bytes(b"junk")
+    with pytest.raises(FileFormatError, match="bad.npz"):
+        track.Tracks.load(tmp_path / "bad.npz")
