@@ -494,7 +494,8 @@ class Fit(eqx.Module):
         rms_px: RMS reprojection residual over the used observations, px.
         cost: final objective in px², ``0.5 sum r^2 + 0.5 noise_px^2 sum q^2`` over the
             pixel residuals ``r`` and the prior's normalised residuals ``q``.
-        n_steps: solver steps. result: optimistix result code (0 = success).
+        n_steps: solver steps (summed over the solves: the noise re-weighting and robust
+            rounds). result: optimistix result code of the last solve (0 = success).
     """
 
     modes: Modes
@@ -756,6 +757,7 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
             raise InputError("robust reweighting is not differentiable: use robust=None under jax.grad")
     solve = lambda y, d: _core_jit(y, d, layout, int(max_steps), float(rtol), float(atol))  # noqa: E731
     out = solve(y0, data)
+    steps = out[2]  # Fit.n_steps counts the steps of every solve below
     if robust is not None:
         seen = np.isfinite(uv).all(-1) / float(data.noise_px) ** 2
         for _ in range(3):
@@ -766,10 +768,12 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
             w = _robust_weights(res, robust, scale) * seen
             data = eqx.tree_at(lambda d: d.weight, data, jnp.asarray(w))
             out = solve(out[0], data)
+            steps = steps + out[2]
     rms = out[4]
     if noise_px is None and (_checks.is_traced(rms) or float(rms) > _NOISE_FREE_PX):
         out = solve(out[0], _weighted_by_rms(data, rms))
-    return _make_fit(*out, cameras, layout)
+        steps = steps + out[2]
+    return _make_fit(out[0], out[1], steps, *out[3:], cameras, layout)
 
 
 def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior | str | None = None,
@@ -815,8 +819,10 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
     data = stack(datas)
     out = solve(stack(ys), data)
     if noise_px is None:  # as in refine: second solve weighted by each recording's rms
+        first_steps = out[2]
         out = solve(out[0], jax.vmap(_weighted_by_rms)(data, jnp.where(out[4] > _NOISE_FREE_PX, out[4],
                                                                         data.noise_px)))
+        out = (out[0], out[1], first_steps + out[2], *out[3:])
     fits = [_make_fit(*jax.tree_util.tree_map(lambda a: a[b], out), cams, layout) for b in range(B)]
     return stack(fits)
 
