@@ -199,3 +199,14 @@ def test_robust_loss_resists_mistracked_observations():
 
     assert err(robust) < 0.5 and err(plain) > 4.0
     np.testing.assert_allclose(float(robust.rms_px), 0.1, rtol=0.1)
+
+
+def test_vmapped_groups_match_sequential_batch():
+    exs = [simulate.antenna(noise_px=0.1, seed=s, **SMALL) for s in range(2)]
+    init = [_perturbed(ex.truth, rel=2e-4) for ex in exs]
+    uv = np.stack([ex.uv for ex in exs])
+    vmapped = vgjax.refine_batch(exs[0].cameras, uv, exs[0].fs, init, batch_size=2)
+    one_by_one = vgjax.refine_batch(exs[0].cameras, uv, exs[0].fs, init)
+    for what in ("frequency", "damping"):
+        diff = np.abs(np.asarray(getattr(vmapped.modes, what)) - np.asarray(getattr(one_by_one.modes, what)))
+        assert np.all(diff < 1e-3 * np.asarray(getattr(one_by_one.modes, f"{what}_std")))

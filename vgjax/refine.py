@@ -321,7 +321,9 @@ def _schur_solve(U, W, V, bp, bg, lam):
     Uib = solve_p(cho, bp)  # (P, dp)
     S = Vd - jnp.einsum("pij,pik->jk", W, UiW)
     rhs = bg - jnp.einsum("pij,pi->j", W, Uib)
-    xg = jnp.linalg.solve(S, rhs)
+    # S is symmetric positive definite: Cholesky (an LU solve here inside the solver's
+    # loop, vmapped, made the XLA CPU runtime hang in our runs)
+    xg = jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(S, lower=True), rhs)
     xp = Uib - jnp.einsum("pij,j->pi", UiW, xg)
     return xp, xg, cho, UiW, S, Uib, rhs
 
@@ -376,6 +378,9 @@ class SchurDescent(optx.AbstractDescent):
 
     data: _Data
     layout: _Layout = eqx.field(static=True)
+    #: stop at the Gauss-Newton floor (off in vmapped groups: with it on, vmapped solves
+    #: made the XLA CPU runtime hang in our runs; they then stop at the Cauchy test)
+    floor_stop: bool = eqx.field(static=True, default=True)
 
     def init(self, y, f_info_struct):
         blocks = jax.eval_shape(lambda: _normal_blocks(y, self.data, self.layout))
@@ -384,6 +389,8 @@ class SchurDescent(optx.AbstractDescent):
 
     def query(self, y, f_info, state):
         blocks = _normal_blocks(y, self.data, self.layout)
+        if not self.floor_stop:
+            return _SchurState(blocks, y["poles"], jnp.array(False))
         U, W, V, bp, bg = blocks
         xp, xg, *_ = _schur_solve(U, W, V, bp, bg, 0.0)
         gn_decrease = 0.5 * (jnp.sum(bp * xp) + jnp.dot(bg, xg))  # 0.5 b^T N^{-1} b
@@ -420,16 +427,16 @@ class _SchurLM(optx.AbstractGaussNewton):
         return state.terminate | state.descent_state.at_floor, state.result
 
 
-def _solver(data, layout, rtol, atol):
-    return _SchurLM(rtol=rtol, atol=atol, norm=optx.max_norm, descent=SchurDescent(data, layout),
+def _solver(data, layout, rtol, atol, floor_stop=True):
+    return _SchurLM(rtol=rtol, atol=atol, norm=optx.max_norm, descent=SchurDescent(data, layout, floor_stop),
                     search=optx.ClassicalTrustRegion(), verbose=lambda **kw: None)
 
 
-def _solve(y0, data: _Data, layout: _Layout, max_steps: int, rtol: float, atol: float):
+def _solve(y0, data: _Data, layout: _Layout, max_steps: int, rtol: float, atol: float, floor_stop: bool = True):
     fn = lambda y, args: _residuals(y, args, layout)  # noqa: E731
     # the descent's copy of the data carries no tangents: derivatives with respect to the
     # observations and calibration flow through ``args`` by the implicit function theorem
-    solver = _solver(jax.lax.stop_gradient(data), layout, rtol, atol)
+    solver = _solver(jax.lax.stop_gradient(data), layout, rtol, atol, floor_stop)
     sol = optx.least_squares(fn, solver, jax.lax.stop_gradient(y0), args=data, max_steps=max_steps, throw=False,
                              adjoint=optx.ImplicitAdjoint())
     return sol.value, sol.result, sol.stats["num_steps"]
@@ -522,8 +529,8 @@ class Fit(eqx.Module):
         return bool(np.all(np.asarray(self.result) == 0))
 
 
-def _core(y0, data: _Data, layout: _Layout, max_steps: int, rtol: float, atol: float):
-    y, result, n_steps = _solve(y0, data, layout, max_steps, rtol, atol)
+def _core(y0, data: _Data, layout: _Layout, max_steps: int, rtol: float, atol: float, floor_stop: bool = True):
+    y, result, n_steps = _solve(y0, data, layout, max_steps, rtol, atol, floor_stop)
     return (y, result, n_steps, *_statistics(y, data, layout))
 
 
@@ -534,7 +541,8 @@ _residuals_jit = jax.jit(_residuals, static_argnames=("layout",))
 def _core_batch(ys, datas, layout: _Layout, max_steps: int, rtol: float, atol: float, batch_size: int):
     """:func:`_core` over a leading batch axis: ``batch_size`` recordings at a time are
     vmapped (their solver loops run in lockstep), the groups run one after another."""
-    return jax.lax.map(lambda a: _core(*a, layout, max_steps, rtol, atol), (ys, datas), batch_size=batch_size)
+    return jax.lax.map(lambda a: _core(*a, layout, max_steps, rtol, atol, batch_size == 1), (ys, datas),
+                       batch_size=batch_size)
 
 
 _core_batch = jax.jit(_core_batch, static_argnames=("layout", "max_steps", "rtol", "atol", "batch_size"))
@@ -778,14 +786,17 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
 
 def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior | str | None = None,
                  time_offsets: bool = False, drift: int = 0, intrinsics: bool = False, noise_px: float | None = None,
-                 max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10, batch_size: int | None = None) -> Fit:
+                 max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10, batch_size: int = 1) -> Fit:
     """:func:`refine` over a batch of recordings of one layout, in one compiled, vmapped call.
 
     Args:
         uv: ``(B, C, T, P, 2)``.
         init: a :class:`vgjax.Modes` whose arrays carry the batch axis, or a list of ``B`` Modes.
-        batch_size: recordings vmapped together (default: all ``B``); smaller groups run
-            one after another inside the same compiled call, bounding memory.
+        batch_size: recordings vmapped together (default 1: one after another inside the
+            one compiled call). Vmapped groups stop at optimistix's Cauchy test only (not
+            at the Gauss–Newton floor, which made vmapped solves hang in the XLA CPU
+            runtime in our runs), so they take more steps and may end at ``max_steps``
+            with a non-zero ``result`` although converged.
         Others as in :func:`refine` (no robust option here).
 
     The vmapped solver loops run in lockstep until the slowest recording converges. This
@@ -814,7 +825,7 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
         ys.append(_initial_params(cams, uv[b], fs_, mb, layout, data))
         datas.append(data)
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
-    batch_size = B if batch_size is None else _checks.positive("batch_size", batch_size, integer=True)
+    batch_size = B if batch_size is None else _checks.positive("batch_size", batch_size, integer=True)  # None: all
     solve = lambda y, d: _core_batch(y, d, layout, int(max_steps), float(rtol), float(atol), min(batch_size, B))  # noqa: E731
     data = stack(datas)
     out = solve(stack(ys), data)
