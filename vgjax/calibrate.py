@@ -15,7 +15,6 @@ Sec. 1.2 (DLT extrinsic calibration); Hartley & Zisserman 7.1 (DLT), 7.2 (refine
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
