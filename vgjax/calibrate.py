@@ -26,10 +26,9 @@ from jaxtyping import Array, Float
 from vgjax import _checks
 from vgjax.camera import Camera, project_points, rotation_to_rvec, save_cameras
 from vgjax.errors import FileFormatError, InputError
+from vgjax.io import image_files
 
 __all__ = ["Calibration", "chessboard", "charuco", "control_points", "dlt"]
-
-_IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,9 +77,9 @@ def _image_lists(images) -> list[list[str]]:
         if isinstance(item, (str, Path)):
             p = Path(item)
             if p.is_dir():
-                files = sorted(str(f) for f in p.iterdir() if f.suffix.lower() in _IMAGE_SUFFIXES)
+                files = image_files(p)
                 if not files:
-                    raise InputError(f"{name}: folder {p} holds no images ({', '.join(sorted(_IMAGE_SUFFIXES))})")
+                    raise InputError(f"{name}: folder {p} holds no images (png, tif, jpg, bmp, pgm)")
                 return files
             return [str(p)]
         return [str(Path(f)) for f in item]

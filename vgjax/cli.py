@@ -154,8 +154,7 @@ def _calibrate(args) -> int:
     images = _camera_images(args.images)
     square = _length_mm(args.square, "--square")
     t0 = time.perf_counter()
-    n_images = sum(len(c) if isinstance(c, list) else len(list(Path(c).iterdir())) for c in images)
-    print(f"calibrating {len(images)} camera(s) from {n_images} images ...", flush=True)
+    print(f"calibrating {len(images)} camera(s) ...", flush=True)
     if args.charuco:
         cal = calibrate.charuco(images, board=_board(args.board), square=square,
                                 marker=_length_mm(args.marker, "--marker") if args.marker else 0.75 * square,

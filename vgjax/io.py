@@ -13,6 +13,7 @@ folder or a glob of png/tif/jpg/bmp), and video files through OpenCV (mp4, avi, 
 
 from __future__ import annotations
 
+import abc
 import glob
 import struct
 import warnings
@@ -24,14 +25,14 @@ import numpy as np
 
 from vgjax.errors import FileFormatError, InputError
 
-__all__ = ["Video", "open_video"]
+__all__ = ["Video", "open_video", "image_files"]
 
 _IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".pgm"}
 _VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg"}
 
 
-class Video:
-    """A lazy sequence of monochrome frames.
+class Video(abc.ABC):
+    """A lazy sequence of monochrome frames (one subclass per file format).
 
     Attributes:
         path: the file (or folder / pattern) it reads.
@@ -49,11 +50,13 @@ class Video:
     bit_depth: int
     meta: dict
 
+    @abc.abstractmethod
     def __len__(self) -> int:
-        raise NotImplementedError
+        """Number of frames."""
 
+    @abc.abstractmethod
     def _frame(self, i: int) -> np.ndarray:
-        raise NotImplementedError
+        """Frame ``0 <= i < len`` as an ``(H, W)`` array."""
 
     @property
     def times(self) -> np.ndarray:
@@ -119,7 +122,7 @@ def open_video(path, *, fs: float | None = None) -> Video:
     if any(ch in text for ch in "*?[") and not p.exists():
         video = _ImageSequence(text, sorted(glob.glob(text)), fs)
     elif p.is_dir():
-        video = _ImageSequence(text, sorted(str(f) for f in p.iterdir() if f.suffix.lower() in _IMAGE_SUFFIXES), fs)
+        video = _ImageSequence(text, image_files(p), fs)
     elif not p.is_file():
         raise FileFormatError(f"{text}: no such file or folder")
     else:
@@ -144,6 +147,11 @@ def open_video(path, *, fs: float | None = None) -> Video:
     if fs is not None:
         video.fs = float(fs)
     return video
+
+
+def image_files(folder) -> list[str]:
+    """The image files (png, tif, jpg, bmp, pgm) of ``folder``, sorted by name."""
+    return sorted(str(f) for f in Path(folder).iterdir() if f.suffix.lower() in _IMAGE_SUFFIXES)
 
 
 # -- Photron ----------------------------------------------------------------------------
