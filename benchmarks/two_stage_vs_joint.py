@@ -122,49 +122,9 @@ def plot(rows, path):
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import NullFormatter
+    from vgjax import plot as vplot
 
-    noise = np.array(sorted({r["noise_px"] for r in rows}))
-    n = max(r["mode"] for r in rows)
-    true_f = {r["mode"]: r["true"] for r in rows if r["parameter"] == "frequency"}
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.4))
-    colours = plt.cm.viridis(np.linspace(0, 0.9, n))
-    for q, (name, unit, scale) in enumerate((("frequency", "Hz", 1.0), ("damping", "% (ratio × 100)", 100.0))):
-        ax = axes[q]
-        for k in range(n):
-            sel = [r for r in rows if r["mode"] == k + 1 and r["parameter"] == name]
-            ax.loglog(noise, [scale * r["two_stage_rmse"] for r in sel], "s--", color=colours[k], mfc="none")
-            ax.loglog(noise, [scale * r["joint_rmse"] for r in sel], "o-", color=colours[k],
-                      label=f"mode {k + 1} ({true_f[k + 1]:.2f} Hz)")
-            ax.loglog(noise, [scale * r["crlb_std"] for r in sel], ":", color=colours[k])
-        ax.set_xlabel("pixel noise [px]")
-        ax.set_ylabel(f"RMSE of {name} [{unit}]")
-        ax.set_title(f"{name}: joint (o, solid), two-stage (□, dashed), CRLB (dotted)", fontsize=9)
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend(fontsize=8)
-    ax = axes[2]
-    for k in range(n):
-        for q, (name, marker) in enumerate((("frequency", "o"), ("damping", "^"))):
-            sel = [r for r in rows if r["mode"] == k + 1 and r["parameter"] == name]
-            e = np.array([r["efficiency"] for r in sel])
-            err = np.array([[r["efficiency"] - r["efficiency_lo"] for r in sel],
-                            [r["efficiency_hi"] - r["efficiency"] for r in sel]])
-            ax.errorbar(noise * (1 + 0.04 * (2 * k + q - n)), e, yerr=err, fmt=marker, color=colours[k], ms=4,
-                        capsize=2, label=f"mode {k + 1} {name}" if k == 0 else None)
-    ax.axhline(1.0, color="k", lw=0.8)
-    ax.axhline(0.7, color="r", lw=0.8, ls="--", label="target 0.7")
-    ax.set_xscale("log")
-    ax.set_xlabel("pixel noise [px]")
-    ax.set_ylabel("joint efficiency CRLB / MSE")
-    ax.set_title("joint-fit efficiency with 90 % bootstrap interval (o f, ^ ζ)", fontsize=9)
-    ax.legend(fontsize=8)
-    ax.grid(True, which="both", alpha=0.3)
-    for ax in axes:
-        ax.set_xticks(noise, [f"{v:g}" for v in noise])
-        ax.xaxis.set_minor_formatter(NullFormatter())
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    vplot.monte_carlo(rows, path=path)
 
 
 def main():

@@ -1,5 +1,6 @@
 """Shared problems for the tests (small sizes; compiled functions are reused across tests)."""
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -35,3 +36,18 @@ def decay_signal(n_samples=1500, fs=50.0, n_channels=6, seed=0, noise=0.0):
     y = np.asarray(vgjax.model.modal_response(f, z, psi, t))
     y = y + noise * rng.standard_normal(y.shape)
     return y, {"frequency": f, "damping": z, "shapes": psi, "fs": fs}
+
+
+@functools.lru_cache(maxsize=None)
+def small_identification():
+    """A short antenna run identified both ways: ``(experiment, two-stage Results, joint Results)``.
+
+    Same sizes as ``tests/test_refine.py``'s ``SMALL`` so that the compiled solver is shared.
+    """
+    from vgjax.results import Results
+
+    ex = simulate.antenna(noise_px=0.1, duration=8.0, n_targets=6)
+    modes, X = vgjax.two_stage(ex.cameras, ex.uv, ex.fs)
+    fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, modes)
+    return (ex, Results.from_two_stage(ex.cameras, ex.uv, ex.fs, modes, X, settings={"preset": "antenna"}),
+            Results.from_fit(fit, ex.uv, ex.fs, settings={"preset": "antenna"}))

@@ -11,10 +11,15 @@ def test_demo_writes_results(tmp_path, capsys):
     assert vgjax.cli.main(["demo", "--out", str(out), "--duration", "20"]) == 0
     text = capsys.readouterr().out
     assert "2-stage" in text and "joint" in text and "[5/5]" in text
-    doc = json.loads((out / "results.json").read_text())
+    doc = json.loads((out / "comparison.json").read_text())
     assert len(doc["table"]) == 5 and "joint_damping_ratio" in doc["table"][0]
-    for name in ("displacement_point4.png", "stabilization.png", "mode_shapes.png"):
-        assert (out / name).stat().st_size > 10_000
+    joint = vgjax.Results.load(out / "joint.json")
+    assert joint.method == "joint" and joint.n_modes == 5
+    assert vgjax.Results.load(out / "two_stage.json").method == "two-stage"
+    for name in ("displacement_point4.png", "stabilization.png", "mode_shapes.png", "auto_mac.png",
+                 "mac_two_stage_vs_joint.png", "two_stage_vs_joint.png", "mode_1.gif", "mode_5.gif",
+                 "modes.uff", "joint.csv", "two_stage.csv", "joint.npz"):
+        assert (out / name).stat().st_size > 300, name
     assert not list(out.glob(".*"))
 
 

@@ -20,11 +20,12 @@ from vgjax.next import next_correlations  # noqa: E402
 from vgjax.pipeline import two_stage  # noqa: E402
 from vgjax import calibrate, detect, io, simulate, track  # noqa: E402
 from vgjax.refine import Fit, Prior, crlb, refine, refine_batch  # noqa: E402
+from vgjax.results import Results  # noqa: E402
 
 __all__ = [
     "Camera", "load_cameras", "save_cameras",
     "triangulate", "triangulation_angle",
     "Modes", "era", "mac", "Stabilization", "stabilization", "identify", "next_correlations",
-    "two_stage", "Prior", "Fit", "refine", "refine_batch", "crlb",
+    "two_stage", "Prior", "Fit", "refine", "refine_batch", "crlb", "Results",
     "calibrate", "io", "detect", "track", "simulate", "VgjaxError", "InputError", "FileFormatError",
 ]

@@ -42,6 +42,8 @@ def _demo(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     prog = _Progress(5)
+    import matplotlib.pyplot as plt
+
     prog.step(f"simulating the antenna test ({args.duration:g} s at 150 fps, {args.noise:g} px noise)")
     ex = simulate.antenna(noise_px=args.noise, duration=args.duration, seed=args.seed)
     prog.done(f": uv {ex.uv.shape}")
@@ -76,25 +78,43 @@ def _demo(args) -> int:
                      "paper_damping_ratio": paper["damping"][i], "true_damping_ratio": truth.damping[i],
                      "two_stage_damping_ratio": z2, "joint_damping_ratio": zj, "joint_damping_std": sz})
     print()
-    prog.step("writing results.json and plots")
-    point = 3  # the paper's point 4
-    import matplotlib.pyplot as plt
+    prog.step("writing result files and plots")
+    from vgjax.results import Results
 
+    settings = {"preset": "antenna", "noise_px": args.noise, "duration_s": args.duration, "seed": args.seed}
+    two = Results.from_two_stage(ex.cameras, ex.uv, ex.fs, modes, X, settings={**settings, "two_stage": "defaults"})
+    joint = Results.from_fit(fit, ex.uv, ex.fs, settings={**settings, "refine": "defaults, started from two-stage"})
+    write_results(out, {"two_stage": two, "joint": joint}, uff="joint")
+    point = 3  # the paper's point 4
     plot.displacement(truth.time, Y, point, truth=truth.displacement, path=out / "displacement_point4.png",
                       title="Target 4 displacement (two-stage triangulation)")
     plot.stabilization_diagram(diagram, modes=modes, y=Y, fmax=3.0, path=out / "stabilization.png")
-    plot.mode_shapes(np.asarray(fit.X0), fit.modes, path=out / "mode_shapes.png")
+    plot.mode_shapes(joint.X0, joint.modes, path=out / "mode_shapes.png")
+    plot.mac_matrix(joint.modes, path=out / "auto_mac.png", labels=("joint", "joint"))
+    plot.mac_matrix(two.modes, joint.modes, labels=("two-stage", "joint"), path=out / "mac_two_stage_vs_joint.png")
+    plot.compare([two.modes.select(match), joint.modes.select(match)], labels=["two-stage", "joint"],
+                 truth=(truth.frequency, truth.damping), path=out / "two_stage_vs_joint.png")
+    for i, j in enumerate(match):
+        plot.mode_animation(joint.X0, joint.modes, j, out / f"mode_{i + 1}.gif")
     plt.close("all")
-    doc = {"software": f"vgjax {vgjax.__version__}", "experiment": {"preset": "antenna", "noise_px": args.noise,
-                                                                       "duration_s": args.duration, "fs_hz": ex.fs,
-                                                                       "seed": args.seed},
-           "table": rows, "two_stage": modes.to_dict(), "joint": fit.modes.to_dict(),
-           "joint_rms_px": float(fit.rms_px), "joint_steps": int(fit.n_steps)}
-    atomic_write_text(out / "results.json", json.dumps(doc, indent=2, default=float) + "\n")
+    doc = {"software": f"vgjax {vgjax.__version__}", "experiment": {**settings, "fs_hz": ex.fs},
+           "table": rows, "joint_rms_px": float(fit.rms_px), "joint_steps": int(fit.n_steps)}
+    atomic_write_text(out / "comparison.json", json.dumps(doc, indent=2, default=float) + "\n")
     prog.done()
     prog.step("done")
     prog.done(f"; total {time.perf_counter() - t_start:.1f} s; files in {out}")
     return 0
+
+
+def write_results(out: Path, results: dict, *, uff: str | None = None) -> list[Path]:
+    """Write each :class:`vgjax.Results` as ``NAME.json``, ``NAME.npz`` and ``NAME.csv`` in
+    ``out``, and ``modes.uff`` from the one named by ``uff``. Returns the paths."""
+    paths = []
+    for name, res in results.items():
+        paths += [*res.save(out / f"{name}.json"), res.save_csv(out / f"{name}.csv")]
+    if uff is not None:
+        paths.append(results[uff].save_uff(out / "modes.uff"))
+    return paths
 
 
 def _length_mm(text: str, name: str) -> float:
