@@ -4,6 +4,7 @@ import pytest
 
 import vgjax
 from vgjax import simulate
+from vgjax.errors import InputError
 
 
 def test_antenna_preset_layout():
@@ -81,3 +82,41 @@ def test_occlusion_hides_exactly_its_window():
     expected = np.zeros_like(hidden)
     expected[1, 100:200][:, [2, 5, 7]] = True
     np.testing.assert_array_equal(hidden, expected)
+
+
+def test_render_experiment_tracks_to_truth_with_occlusion():
+    """Rendered frames of the antenna test: tracking recovers the exact pixels, and an
+    occluded target is missing exactly while it is hidden, then re-acquired."""
+    from vgjax import track
+
+    ex = simulate.antenna(noise_px=0.0, duration=0.8, n_targets=6, occlusions=[(0, [2], 0.2, 0.4)])
+    videos = [simulate.render(ex, c, vignetting=0.2) for c in range(2)]
+    assert len(videos[0]) == 120 and videos[0].shape == (480, 640) and videos[0].dtype == np.uint16
+    np.testing.assert_array_equal(videos[0][7], videos[0][7])  # frames are reproducible
+    assert not np.array_equal(videos[0][7], videos[0][8])
+    truth = np.stack([v.uv_true for v in videos])
+    np.testing.assert_allclose(truth, np.asarray([c.project(ex.truth.X0 + ex.truth.displacement)
+                                                  for c in ex.cameras]), atol=1e-9)
+    tracks = track.track(videos, np.round(truth[:, 0]), chunk=64)
+    lost = np.isnan(tracks.uv[..., 0])
+    np.testing.assert_array_equal(lost, np.isnan(ex.uv[..., 0]))
+    err = tracks.uv - truth
+    assert np.sqrt(np.nanmean(np.sum(err**2, -1))) < 0.02  # 1 % image noise
+    dots = simulate.render(ex, 1, kind="dot", radius_px=3.0, bit_depth=8, background=40, contrast=200, noise=2)
+    assert dots[0].dtype == np.uint8
+    est = vgjax.detect.refine_dots(dots[0].astype(float), truth[1, 0] + 0.4, radius=6)
+    np.testing.assert_allclose(est, truth[1, 0], atol=0.05)
+
+
+def test_render_bad_input():
+    ex = simulate.antenna(noise_px=0.0, duration=0.1, n_targets=3)
+    with pytest.raises(InputError, match="camera"):
+        simulate.render(ex, 2)
+    with pytest.raises(InputError, match="kind"):
+        simulate.render(ex, 0, kind="cross")
+    with pytest.raises(InputError, match="bit_depth"):
+        simulate.render(ex, 0, bit_depth=20)
+    with pytest.raises(InputError, match="saturates"):
+        simulate.render(ex, 0, bit_depth=8)
+    with pytest.raises(InputError, match="experiment"):
+        simulate.render(ex.uv, 0)

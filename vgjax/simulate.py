@@ -21,9 +21,11 @@ from vgjax import _checks
 from vgjax.camera import Camera
 from vgjax.era import Modes
 from vgjax.errors import InputError
+from vgjax.io import Video
 from vgjax.model import modal_response, motion
 
-__all__ = ["Truth", "Experiment", "experiment", "antenna", "look_at", "render_corners", "render_dots", "PAPER_TABLE1",
+__all__ = ["Truth", "Experiment", "experiment", "antenna", "look_at", "render_corners", "render_dots", "render",
+           "RenderedVideo", "PAPER_TABLE1",
            "PAPER_N1", "PAPER_N2"]
 
 #: The seed paper's Table 1 (ERA on the measured antenna): frequency Hz, damping ratio.
@@ -318,3 +320,128 @@ def render_dots(shape, uv, *, radius_px: float = 3.0, contrast: float = 100.0, b
     if noise:
         img = img + noise * np.random.default_rng(seed).standard_normal(img.shape)
     return img
+
+
+class RenderedVideo(Video):
+    """Frames of one camera of an :class:`Experiment`, rendered on access (see :func:`render`).
+
+    Attributes (besides :class:`vgjax.io.Video`'s): uv_true ``(T, P, 2)`` the exact target
+    pixels of every frame, px; angles ``(P,)`` checker orientation of each target, rad.
+    """
+
+    def __init__(self, uv_true, visible, *, fs, image_size, kind, angles, contrast, background, blur_px, noise,
+                 radius_px, vignetting, bit_depth, seed, name):
+        self.uv_true, self.visible, self.angles = uv_true, visible, angles
+        self.kind, self.contrast, self.background, self.blur_px = kind, contrast, background, blur_px
+        self.noise, self.radius_px, self.vignetting, self.seed = noise, radius_px, vignetting, seed
+        self.path, self.fs, self.bit_depth = name, float(fs), int(bit_depth)
+        self.shape = (int(image_size[1]), int(image_size[0]))
+        self.dtype = np.dtype(np.uint8 if bit_depth <= 8 else np.uint16)
+        self.meta = {"kind": kind, "contrast": contrast, "background": background, "blur_px": blur_px,
+                     "noise": noise, "vignetting": vignetting}
+        H, W = self.shape
+        half = int(np.ceil(radius_px + 2.5 + 4 * blur_px)) if kind == "corner" else int(np.ceil(radius_px + 4 * blur_px))
+        self._offsets = np.arange(-half, half + 1, dtype=np.float64)
+        v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+        r2 = ((u - (W - 1) / 2) ** 2 + (v - (H - 1) / 2) ** 2) / (((W - 1) / 2) ** 2 + ((H - 1) / 2) ** 2)
+        self._gain = 1.0 - vignetting * r2  # radial fall-off of the illumination (cos^4-like, to 2nd order)
+
+    def __len__(self) -> int:
+        return self.uv_true.shape[0]
+
+    def _frame(self, i: int) -> np.ndarray:
+        H, W = self.shape
+        img = np.full((H, W), self.background + 0.5 * self.contrast)  # the mean grey level of every pattern
+        uv = self.uv_true[i]
+        show = self.visible[i] & np.all(np.isfinite(uv), axis=1)
+        corner = np.round(uv[show]).astype(int)
+        du = corner[:, 0, None] + self._offsets[None] - uv[show, 0, None]  # (P, S) pixel u - target u
+        dv = corner[:, 1, None] + self._offsets[None] - uv[show, 1, None]
+        x, y = du[:, None, :], dv[:, :, None]  # (P, S, S) as (row v, column u)
+        s2 = np.sqrt(2.0) * self.blur_px
+        if self.kind == "corner":
+            c, s = np.cos(self.angles[show])[:, None, None], np.sin(self.angles[show])[:, None, None]
+            xr, yr = c * x + s * y, -s * x + c * y
+            pattern = 0.5 * _erf(xr / s2) * _erf(yr / s2)
+            t = np.clip((np.hypot(x, y) - self.radius_px) / 2.5, 0.0, 1.0)
+            patch = self.contrast * pattern * 0.5 * (1.0 + np.cos(np.pi * t))
+        else:
+            patch = self.contrast * (0.5 * (1.0 - _erf((np.hypot(x, y) - self.radius_px) / s2)) - 0.5)
+        S = len(self._offsets)
+        for k, (cu, cv) in enumerate(corner):  # add each target's window (clipped at the borders)
+            u0, v0 = cu - S // 2, cv - S // 2
+            a, b = max(0, -v0), max(0, -u0)
+            e, f = min(S, H - v0), min(S, W - u0)
+            if a < e and b < f:
+                img[v0 + a:v0 + e, u0 + b:u0 + f] += patch[k, a:e, b:f]
+        img *= self._gain
+        if self.noise:
+            img += self.noise * np.random.default_rng((self.seed, i)).standard_normal(img.shape)
+        return np.clip(np.round(img), 0, 2**self.bit_depth - 1).astype(self.dtype)
+
+
+def render(experiment: Experiment, camera: int = 0, *, kind: str = "corner", contrast: float = 2000.0,
+           background: float = 1000.0, blur_px: float = 0.8, noise: float = 20.0, radius_px: float = 8.0,
+           vignetting: float = 0.0, bit_depth: int = 12, angles=None, seed: int = 0) -> RenderedVideo:
+    """Render one camera's view of a simulated experiment, lazily frame by frame.
+
+    Each target is drawn at its exact projected position (the noise-free motion of the
+    experiment's truth, at the camera's own sampling times), as a blurred checkerboard
+    corner (:func:`render_corners`, fading to the mean grey level beyond ``radius_px``) or
+    a bright dot of radius ``radius_px`` (:func:`render_dots`); targets the experiment
+    marks missing in this camera (``missing``, ``occlusions``) are not drawn, so a
+    tracker loses and re-acquires them as it would on footage. Then vignetting, Gaussian
+    image noise and quantisation to ``bit_depth`` bits. The pixel noise of ``experiment.uv``
+    is not used: the noise comes from the image.
+
+    Args:
+        experiment: from :func:`experiment` or :func:`antenna`.
+        camera: index of the camera.
+        kind: ``"corner"`` or ``"dot"``.
+        contrast, background: grey levels (dark quadrant = background, bright = background + contrast).
+        blur_px: Gaussian blur of the optics, px. noise: image noise, grey levels (std).
+        radius_px: corner pattern radius or dot radius, px.
+        vignetting: relative brightness loss at the image corners (0 = none, 0.3 = 30 %).
+        bit_depth: bits per pixel, 1..16 (uint8 up to 8, else uint16); the defaults
+            (background 1000, contrast 2000, noise 20: 1 % of the contrast) suit 12 bits.
+        angles: ``(P,)`` corner orientations, rad (default: fixed pseudo-random per target).
+        seed: noise seed (frame ``i`` uses ``(seed, i)``: frames are reproducible in any order).
+
+    Returns:
+        :class:`RenderedVideo`, a :class:`vgjax.io.Video` (``len``, ``video[i]``, ``fs``,
+        ``chunks``), with the exact positions in ``uv_true``.
+    """
+    if not isinstance(experiment, Experiment):
+        raise InputError("experiment must be a vgjax.simulate.Experiment (from simulate.experiment or antenna)")
+    C = len(experiment.cameras)
+    if not (isinstance(camera, (int, np.integer)) and 0 <= camera < C):
+        raise InputError(f"camera must be an index in [0, {C}), got {camera!r}")
+    if kind not in ("corner", "dot"):
+        raise InputError(f"kind must be 'corner' or 'dot', got {kind!r}")
+    if not (isinstance(bit_depth, (int, np.integer)) and 1 <= bit_depth <= 16):
+        raise InputError(f"bit_depth must be an integer in [1, 16], got {bit_depth!r}")
+    for name, value in (("contrast", contrast), ("blur_px", blur_px), ("radius_px", radius_px)):
+        _checks.positive(name, value)
+    for name, value in (("background", background), ("noise", noise), ("vignetting", vignetting)):
+        _checks.nonnegative(name, value)
+    if vignetting >= 1:
+        raise InputError(f"vignetting must be a fraction in [0, 1), got {vignetting}")
+    if background + contrast > 2**bit_depth - 1:
+        raise InputError(f"background + contrast = {background + contrast:g} saturates {bit_depth}-bit frames "
+                         f"(at most {2**bit_depth - 1}); lower them or raise bit_depth")
+    cam = experiment.cameras[camera]
+    if cam.image_size == (0, 0):
+        raise InputError(f"camera {camera} has no image_size: give the cameras (width, height) to render them")
+    tr = experiment.truth
+    t = tr.time + tr.time_offsets[camera]
+    X = np.asarray(motion(tr.X0, tr.frequency, tr.damping, tr.shapes, jnp.asarray(t)))
+    uv_true = np.asarray(cam.project(X))
+    P = uv_true.shape[1]
+    if angles is None:
+        angles = np.random.default_rng(12345).uniform(0.2, 1.3, P)
+    angles = np.broadcast_to(np.asarray(angles, dtype=np.float64), (P,)).copy()
+    visible = np.isfinite(experiment.uv[camera, :, :, 0])
+    return RenderedVideo(uv_true, visible, fs=experiment.fs, image_size=cam.image_size, kind=kind, angles=angles,
+                         contrast=float(contrast), background=float(background), blur_px=float(blur_px),
+                         noise=float(noise), radius_px=float(radius_px), vignetting=float(vignetting),
+                         bit_depth=int(bit_depth), seed=seed, name=f"rendered camera {camera}")
