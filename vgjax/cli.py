@@ -8,8 +8,11 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from vgjax._files import atomic_write_text
 from vgjax.errors import InputError
+from vgjax.project import identify_tracks, run_project, track_videos, write_identification
 
 
 class _Progress:
@@ -29,7 +32,6 @@ def _demo(args) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
-    import numpy as np
 
     import vgjax
     from vgjax import plot, simulate
@@ -84,14 +86,11 @@ def _demo(args) -> int:
     settings = {"preset": "antenna", "noise_px": args.noise, "duration_s": args.duration, "seed": args.seed}
     two = Results.from_two_stage(ex.cameras, ex.uv, ex.fs, modes, X, settings={**settings, "two_stage": "defaults"})
     joint = Results.from_fit(fit, ex.uv, ex.fs, settings={**settings, "refine": "defaults, started from two-stage"})
-    write_results(out, {"two_stage": two, "joint": joint}, uff="joint")
+    write_identification(out, two, joint, diagram, fmax=3.0)
     point = 3  # the paper's point 4
     plot.displacement(truth.time, Y, point, truth=truth.displacement, path=out / "displacement_point4.png",
                       title="Target 4 displacement (two-stage triangulation)")
-    plot.stabilization_diagram(diagram, modes=modes, y=Y, fmax=3.0, path=out / "stabilization.png")
-    plot.mode_shapes(joint.X0, joint.modes, path=out / "mode_shapes.png")
     plot.mac_matrix(joint.modes, path=out / "auto_mac.png", labels=("joint", "joint"))
-    plot.mac_matrix(two.modes, joint.modes, labels=("two-stage", "joint"), path=out / "mac_two_stage_vs_joint.png")
     plot.compare([two.modes.select(match), joint.modes.select(match)], labels=["two-stage", "joint"],
                  truth=(truth.frequency, truth.damping), path=out / "two_stage_vs_joint.png")
     for i, j in enumerate(match):
@@ -104,17 +103,6 @@ def _demo(args) -> int:
     prog.step("done")
     prog.done(f"; total {time.perf_counter() - t_start:.1f} s; files in {out}")
     return 0
-
-
-def write_results(out: Path, results: dict, *, uff: str | None = None) -> list[Path]:
-    """Write each :class:`vgjax.Results` as ``NAME.json``, ``NAME.npz`` and ``NAME.csv`` in
-    ``out``, and ``modes.uff`` from the one named by ``uff``. Returns the paths."""
-    paths = []
-    for name, res in results.items():
-        paths += [*res.save(out / f"{name}.json"), res.save_csv(out / f"{name}.csv")]
-    if uff is not None:
-        paths.append(results[uff].save_uff(out / "modes.uff"))
-    return paths
 
 
 def _length_mm(text: str, name: str) -> float:
@@ -188,6 +176,63 @@ def _calibrate(args) -> int:
     return 0
 
 
+def _output_folder(text: str, option: str) -> Path:
+    out = Path(text)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{option} {text!r} exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _track(args) -> int:
+    import vgjax
+
+    out = Path(args.output)
+    if out.suffix.lower() != ".npz":
+        raise InputError(f"-o {args.output!r}: the tracks file must end in .npz")
+    if not out.parent.is_dir():
+        raise InputError(f"-o {args.output!r}: folder {str(out.parent)!r} does not exist")
+    cameras = vgjax.load_cameras(args.cameras) if args.cameras else None
+    t0 = time.perf_counter()
+    tracks, _ = track_videos(args.videos, cameras=cameras, points=args.points, fs=args.fs,
+                             max_targets=args.max_targets, depth_range_mm=args.depth_range,
+                             half_window=args.half_window, kind=args.kind, progress=not args.quiet)
+    tracks.save(out)
+    lost = 100 * float(np.mean(np.isnan(tracks.uv[..., 0])))
+    print(f"{tracks.uv.shape[2]} targets x {tracks.uv.shape[1]} frames x {tracks.uv.shape[0]} camera(s), "
+          f"{lost:.1f} % of observations lost; wrote {out} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _identify(args) -> int:
+    import vgjax
+    from vgjax.results import file_info
+    from vgjax.track import Tracks
+
+    tracks = Tracks.load(args.tracks)
+    cameras = vgjax.load_cameras(args.cameras)
+    if len(cameras) != tracks.uv.shape[0]:
+        raise InputError(f"{args.tracks} holds {tracks.uv.shape[0]} camera(s) but {args.cameras} has {len(cameras)}")
+    out = _output_folder(args.out, "--out")
+    t0 = time.perf_counter()
+    inputs = {"tracks": file_info(args.tracks), "cameras": file_info(args.cameras)}
+    two, joint, diagram = identify_tracks(tracks, cameras, joint=not args.no_joint, robust=args.robust,
+                                          inputs=inputs, settings={"command": "identify"})
+    print(two)
+    if joint is not None:
+        print(joint)
+    write_identification(out, two, joint, diagram, fmax=args.fmax)
+    print(f"wrote results to {out} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _run(args) -> int:
+    t0 = time.perf_counter()
+    done = run_project(args.project, progress=not args.quiet)
+    print(f"wrote {len(done['files'])} files to {done['files'][-1].parent} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
 def main(argv=None) -> int:
     """Entry point of the ``vgjax`` console script."""
     parser = argparse.ArgumentParser(prog="vgjax", description="Videogrammetric modal identification in JAX.")
@@ -211,6 +256,31 @@ def main(argv=None) -> int:
     cal.add_argument("--fix-aspect-ratio", action="store_true", help="fx = fy")
     cal.add_argument("-o", "--output", default="cameras.json", help="cameras file: .json, .yml or .xml")
     cal.set_defaults(run=_calibrate)
+    trk = sub.add_parser("track", help="track targets through synchronised videos")
+    trk.add_argument("videos", nargs="+", metavar="VIDEO", help="one video per camera (.cih/.cine/video/image folder)")
+    trk.add_argument("--cameras", help="cameras file (to match detected targets between cameras)")
+    trk.add_argument("--points", help="start pixels (C, P, 2) as .json or .npy; default: detect and match")
+    trk.add_argument("--fs", type=float, help="frame rate, Hz (image folders carry none)")
+    trk.add_argument("--kind", default="corner", choices=["corner", "dot"], help="target kind (default corner)")
+    trk.add_argument("--max-targets", type=int, default=100, help="at most this many detected targets")
+    trk.add_argument("--depth-range", type=float, nargs=2, metavar=("NEAR", "FAR"),
+                     help="depth of the structure in camera 0, mm (helps the epipolar matching)")
+    trk.add_argument("--half-window", type=int, default=5, help="target window half-size, px (default 5)")
+    trk.add_argument("--quiet", action="store_true", help="no progress line")
+    trk.add_argument("-o", "--output", default="tracks.npz", help="tracks file (.npz)")
+    trk.set_defaults(run=_track)
+    ide = sub.add_parser("identify", help="two-stage, then joint identification of tracked targets")
+    ide.add_argument("tracks", help="tracks file from `vgjax track`")
+    ide.add_argument("--cameras", required=True, help="cameras file")
+    ide.add_argument("--out", default="vgjax-results", help="output folder (default vgjax-results)")
+    ide.add_argument("--no-joint", action="store_true", help="two-stage only")
+    ide.add_argument("--robust", choices=["huber", "cauchy"], help="robust loss of the joint fit")
+    ide.add_argument("--fmax", type=float, help="upper frequency of the stabilization plot, Hz")
+    ide.set_defaults(run=_identify)
+    run = sub.add_parser("run", help="calibrate, track and identify as a project file says")
+    run.add_argument("project", help="project file (.toml); see vgjax.project")
+    run.add_argument("--quiet", action="store_true", help="no progress line")
+    run.set_defaults(run=_run)
     args = parser.parse_args(argv)
     try:
         return args.run(args)

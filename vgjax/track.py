@@ -84,7 +84,7 @@ def _coarse(frames, templates, seeds, search: int, min_correlation: float, lost_
                 lost_for[p] += 1
     return out, found
 
-__all__ = ["Tracks", "track"]
+__all__ = ["Tracks", "track", "detect_targets", "match_targets", "epipolar_distance"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -224,3 +224,147 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
                 progress(c * T + (a - start) + n, C * T)
     times = videos[0].times[start:stop] - videos[0].times[start]
     return Tracks(uv=uv, quality=quality, times=times, fs=float(videos[0].fs))
+
+
+def _fundamental(cam_a, cam_b) -> np.ndarray:
+    """Fundamental matrix ``F`` with ``u_b^T F u_a = 0`` for ideal (undistorted) pixels."""
+    Ra, Rb = np.asarray(cam_a.R), np.asarray(cam_b.R)
+    R = Rb @ Ra.T
+    t = np.asarray(cam_b.tvec) - R @ np.asarray(cam_a.tvec)
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    return np.linalg.inv(np.asarray(cam_b.K)).T @ tx @ R @ np.linalg.inv(np.asarray(cam_a.K))
+
+
+def epipolar_distance(cam_a, cam_b, uv_a, uv_b) -> np.ndarray:
+    """Symmetric epipolar distance (px) of every pair of pixels in two calibrated cameras.
+
+    Args:
+        cam_a, cam_b: :class:`vgjax.Camera`. uv_a: ``(Na, 2)``, uv_b: ``(Nb, 2)`` px
+            (distortion removed first).
+
+    Returns:
+        ``(Na, Nb)``: mean distance of each point to the other's epipolar line, px.
+
+    Reference: Hartley & Zisserman 2004, Sec. 9.2 and 11.4.3.
+    """
+    a = np.asarray(cam_a.undistort_pixels(np.asarray(uv_a, float)))
+    b = np.asarray(cam_b.undistort_pixels(np.asarray(uv_b, float)))
+    F = _fundamental(cam_a, cam_b)
+    ha, hb = np.c_[a, np.ones(len(a))], np.c_[b, np.ones(len(b))]
+    lines_b = ha @ F.T  # (Na, 3): epipolar lines in camera b
+    lines_a = hb @ F  # (Nb, 3): epipolar lines in camera a
+    residual = np.abs(hb @ lines_b.T).T  # (Na, Nb) = |u_b^T F u_a|
+    d_b = residual / np.hypot(lines_b[:, 0], lines_b[:, 1])[:, None]
+    d_a = residual / np.hypot(lines_a[:, 0], lines_a[:, 1])[None, :]
+    return 0.5 * (d_a + d_b)
+
+
+def match_targets(cameras, detections, *, max_distance_px: float = 2.0, depth_range_mm=None):
+    """Match targets detected in each camera into one target list (stable IDs across cameras).
+
+    Camera 0's detections are paired with camera 1's along epipolar lines: a pair is a
+    candidate when its symmetric epipolar distance is below ``max_distance_px`` and (with
+    ``depth_range_mm``) its triangulated point lies at a depth in that range in camera 0;
+    pairs are taken in order of distance, each detection once. A camera-0 target whose
+    second-best candidate is not clearly worse (distance below ``2 best + 0.2`` px: points
+    on one epipolar line, e.g. a ring seen side on) is ambiguous and left out with a
+    warning, unless the depth range or a third camera decides. Cameras 2, 3, ... take the detection
+    nearest to the triangulated point's projection, within ``max_distance_px``.
+
+    Args:
+        cameras: ``C >= 2`` calibrated :class:`vgjax.Camera`.
+        detections: per camera an ``(N_c, 2)`` array of pixel positions (e.g.
+            :func:`vgjax.detect.find_corners` of the first frame), px.
+        max_distance_px: gate on the epipolar distance and on the reprojection, px.
+        depth_range_mm: optional ``(near, far)`` depth of the structure in camera 0, mm.
+
+    Returns:
+        ``(C, P, 2)`` pixel positions of the ``P`` matched targets (NaN where a camera
+        beyond the second does not see one), in camera 0's detection order: ``uv0`` for
+        :func:`track`.
+    """
+    from vgjax.triangulate import triangulate
+
+    cameras = _checks.cameras("cameras", cameras, min_count=2)
+    if len(detections) != len(cameras):
+        raise InputError(f"detections must hold one (N, 2) array per camera ({len(cameras)}), got {len(detections)}")
+    dets = [np.asarray(_checks.array(f"detections[{c}]", d, ndim=2, last=2)) for c, d in enumerate(detections)]
+    gate = _checks.positive("max_distance_px", max_distance_px)
+    D = epipolar_distance(cameras[0], cameras[1], dets[0], dets[1])
+    if depth_range_mm is not None:
+        near, far = (float(v) for v in depth_range_mm)
+        I, J = np.meshgrid(np.arange(len(dets[0])), np.arange(len(dets[1])), indexing="ij")
+        uv = np.stack([dets[0][I.ravel()], dets[1][J.ravel()]])[:, None]
+        X = np.asarray(triangulate(cameras[:2], uv, refine_steps=1))[0]
+        depth = np.asarray(cameras[0].to_camera(X))[:, 2].reshape(D.shape)
+        D = np.where((depth >= near) & (depth <= far), D, np.inf)
+    ambiguous = []
+    pairs = []
+    used_b = set()
+    for i in np.argsort(D.min(axis=1) if D.size else []):
+        row = np.where([j not in used_b for j in range(D.shape[1])], D[i], np.inf)
+        order = np.argsort(row)
+        if not row[order[0]] <= gate:
+            continue
+        best, second = row[order[0]], row[order[1]] if len(order) > 1 else np.inf
+        if second <= gate and second < 2.0 * best + 0.2 and len(cameras) == 2:
+            ambiguous.append(int(i))
+            continue
+        pairs.append((int(i), int(order[0])))
+        used_b.add(int(order[0]))
+    if ambiguous:
+        warnings.warn(f"match_targets: camera-0 detections {sorted(ambiguous)} have several candidates on their "
+                      "epipolar lines and were left out; give depth_range_mm, a third camera or the pixel "
+                      "positions yourself", stacklevel=2)
+    pairs.sort()
+    uv0 = np.full((len(cameras), len(pairs), 2), np.nan)
+    for p, (i, j) in enumerate(pairs):
+        uv0[0, p], uv0[1, p] = dets[0][i], dets[1][j]
+    if len(cameras) > 2 and pairs:
+        X = np.asarray(triangulate(cameras[:2], uv0[:2, None], refine_steps=1))[0]
+        for c in range(2, len(cameras)):
+            proj = np.asarray(cameras[c].project(X))
+            dist = np.linalg.norm(proj[:, None] - dets[c][None], axis=-1)
+            for p in range(len(pairs)):
+                j = int(np.argmin(dist[p])) if dets[c].size else -1
+                if j >= 0 and dist[p, j] <= gate:
+                    uv0[c, p] = dets[c][j]
+    return uv0
+
+
+def detect_targets(frame, *, max_targets: int = 100, half_window: int = 5, min_quality: float = 20.0,
+                   min_separation_px: float | None = None) -> np.ndarray:
+    """Checkerboard-corner targets in one frame, ready to start :func:`track` from.
+
+    Harris maxima (:func:`vgjax.detect.find_corners`) refined to subpixel by the
+    X-junction fit; a maximum whose fitted quality is below ``min_quality`` (a target's
+    edge, texture, noise) or that lies within ``min_separation_px`` (default ``2 half_window``)
+    of a stronger accepted one is dropped.
+
+    Args:
+        frame: ``(H, W)`` grey values.
+        max_targets: at most this many, strongest first.
+        half_window: as in :func:`track`.
+        min_quality: lowest fit quality (contrast-to-noise) accepted; stricter than
+            :func:`track`'s default, because spurious maxima at a target's rim score about 10.
+
+    Returns:
+        ``(P, 2)`` subpixel target positions, px.
+    """
+    frame = np.asarray(frame, dtype=float)
+    h = int(_checks.positive("half_window", half_window, integer=True))
+    sep = 2.0 * h if min_separation_px is None else float(min_separation_px)
+    candidates = detect.find_corners(frame, max_corners=4 * int(max_targets), min_distance=h)
+    if not len(candidates):
+        return np.zeros((0, 2))
+    est, q = detect.refine_corners(frame, candidates, half_window=h, return_quality=True)
+    est, q = np.asarray(est), np.asarray(q)
+    keep = []
+    for i in range(len(est)):  # candidates come strongest first
+        if not (q[i] >= min_quality and np.linalg.norm(est[i] - candidates[i]) <= h):
+            continue
+        if all(np.linalg.norm(est[i] - est[k]) > sep for k in keep):
+            keep.append(i)
+        if len(keep) == max_targets:
+            break
+    return est[keep]

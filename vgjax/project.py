@@ -1,0 +1,311 @@
+"""From files to results: the steps behind ``vgjax track``, ``vgjax identify`` and ``vgjax run``.
+
+A project file (TOML) names the inputs of every step; paths in it are relative to the
+file. Every section and key is checked: an unknown one is an error (a typo must not
+silently fall back to a default)::
+
+    output = "results"                     # folder for everything written
+
+    [calibration]                          # a cameras file ...
+    cameras = "cameras.json"
+    # ... or board images, one folder or glob pattern per camera:
+    # images = ["calib/left/*.png", "calib/right/*.png"]
+    # board = [9, 6]                       # inner corners (ChArUco: squares)
+    # square_mm = 30.0
+    # charuco = false
+
+    [tracking]
+    videos = ["left.cih", "right.cih"]     # one per camera, synchronised
+    # fs = 150.0                           # needed for image folders
+    # points = "points.json"               # start pixels (C, P, 2); default: detected and matched
+    # max_targets = 100
+    # depth_range_mm = [1000.0, 2000.0]    # helps the epipolar matching
+    # half_window = 5
+    # chunk = 128
+    # start = 0
+    # stop = 9000
+
+    [identification]
+    # joint = true                         # refine after the two-stage fit
+    # robust = "huber"                     # or "cauchy": for mis-tracked observations
+    # fmax = 3.0                           # upper limit of the stabilization plot, Hz
+
+Outputs in ``output``: ``cameras.json`` (when calibrated here), ``tracks.npz``, then as
+:func:`write_identification`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from vgjax.errors import FileFormatError, InputError
+
+__all__ = ["load_project", "run_project", "track_videos", "identify_tracks", "write_identification", "load_points"]
+
+_SCHEMA = {
+    "": {"output": str, "calibration": dict, "tracking": dict, "identification": dict},
+    "calibration": {"cameras": str, "images": list, "board": list, "square_mm": float, "charuco": bool,
+                    "marker_mm": float, "dictionary": str, "fix_aspect_ratio": bool},
+    "tracking": {"videos": list, "fs": float, "points": str, "max_targets": int, "depth_range_mm": list,
+                 "half_window": int, "chunk": int, "start": int, "stop": int, "kind": str},
+    "identification": {"joint": bool, "robust": str, "fmax": float},
+}
+
+
+def _check_section(name: str, table: dict, source: str) -> None:
+    schema = _SCHEMA[name]
+    where = f"[{name}]" if name else "top level"
+    for key, value in table.items():
+        if key not in schema:
+            raise InputError(f"{source}: unknown key {key!r} in {where}; expected one of {sorted(schema)}")
+        want = schema[key]
+        ok = isinstance(value, want) or (want is float and isinstance(value, int) and not isinstance(value, bool))
+        if want is int and isinstance(value, bool):
+            ok = False
+        if not ok:
+            raise InputError(f"{source}: {where} {key} must be a {want.__name__}, got {type(value).__name__} {value!r}")
+
+
+def load_project(path) -> dict:
+    """Read and check a project file; return its tables with paths made absolute.
+
+    Raises:
+        FileFormatError: the file is missing or not valid TOML.
+        InputError: an unknown section or key, a value of the wrong type, or a missing
+            required entry (the message names the key).
+    """
+    path = Path(path)
+    try:
+        config = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise FileFormatError(f"project file {os.fspath(path)!r} cannot be read: {exc.strerror or exc}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise FileFormatError(f"project file {os.fspath(path)!r} is not valid TOML: {exc}") from None
+    source = os.fspath(path)
+    _check_section("", config, source)
+    for name in ("calibration", "tracking", "identification"):
+        _check_section(name, config.setdefault(name, {}), source)
+    base = path.resolve().parent
+    resolve = lambda p: os.fspath(base / p)  # noqa: E731
+    config["output"] = resolve(config.get("output", "results"))
+    cal, trk = config["calibration"], config["tracking"]
+    if ("cameras" in cal) == ("images" in cal):
+        raise InputError(f"{source}: [calibration] needs either cameras (a cameras file) or images (board images)")
+    if "cameras" in cal:
+        cal["cameras"] = resolve(cal["cameras"])
+    else:
+        cal["images"] = [resolve(p) for p in cal["images"]]
+    if "videos" not in trk or not trk["videos"]:
+        raise InputError(f"{source}: [tracking] videos must list one video per camera")
+    trk["videos"] = [resolve(p) for p in trk["videos"]]
+    if "points" in trk:
+        trk["points"] = resolve(trk["points"])
+    robust = config["identification"].get("robust")
+    if robust not in (None, "huber", "cauchy"):
+        raise InputError(f"{source}: [identification] robust must be 'huber' or 'cauchy', got {robust!r}")
+    return config
+
+
+def load_points(path, n_cameras: int) -> np.ndarray:
+    """Start pixels of the targets: ``.json`` (``{"uv": [[[u, v], ...], ...]}``, one list
+    per camera, same target order) or ``.npy``; returns ``(C, P, 2)``, px."""
+    path = Path(path)
+    try:
+        if path.suffix.lower() == ".npy":
+            uv = np.load(path)
+        else:
+            doc = json.loads(path.read_text())
+            uv = np.asarray(doc["uv"] if isinstance(doc, dict) else doc, dtype=float)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise FileFormatError(f"points file {os.fspath(path)!r} cannot be read as (C, P, 2) pixels ({exc})") from None
+    if uv.ndim == 2 and n_cameras == 1:
+        uv = uv[None]
+    if uv.ndim != 3 or uv.shape[0] != n_cameras or uv.shape[2] != 2:
+        raise InputError(f"points file {os.fspath(path)!r}: expected (C, P, 2) pixels with C = {n_cameras} cameras, "
+                         f"got shape {uv.shape}")
+    return uv
+
+
+class _ProgressLine:
+    """``label: done/total (pct) elapsed`` rewritten in place on a terminal, every ~0.5 s."""
+
+    def __init__(self, label: str, stream=None):
+        self.label, self.stream, self.t0, self.last = label, stream or sys.stderr, time.perf_counter(), 0.0
+
+    def __call__(self, done: int, total: int) -> None:
+        now = time.perf_counter()
+        if done < total and now - self.last < 0.5:
+            return
+        self.last = now
+        end = "\n" if done >= total else ""
+        rate = done / max(now - self.t0, 1e-9)
+        print(f"\r{self.label}: {done}/{total} frames ({100 * done / max(total, 1):.0f} %, {rate:.0f} frames/s)",
+              end=end, file=self.stream, flush=True)
+
+
+def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int = 100, depth_range_mm=None,
+                 half_window: int = 5, chunk: int = 128, start: int = 0, stop=None, kind: str = "corner",
+                 progress: bool = True):
+    """Open the videos, find the targets' start pixels, track them.
+
+    Args:
+        videos: one path per camera (any format of :func:`vgjax.io.open_video`).
+        cameras: calibrated cameras (needed to match detected targets between cameras).
+        points: ``(C, P, 2)`` start pixels, or a points file (:func:`load_points`); by
+            default targets are detected in the first frame of every camera
+            (:func:`vgjax.track.detect_targets`) and matched (:func:`vgjax.track.match_targets`).
+        fs: frame rate for image folders, Hz. Others: as :func:`vgjax.track.track`.
+        progress: print a progress line to stderr.
+
+    Returns:
+        ``(tracks, inputs)``: :class:`vgjax.track.Tracks` and the input files' :func:`vgjax.results.file_info`.
+    """
+    from vgjax import io, track
+    from vgjax.results import file_info
+
+    paths = [os.fspath(v) for v in videos]
+    opened = [io.open_video(p, fs=fs) for p in paths]
+    if cameras is not None and len(cameras) != len(opened):
+        raise InputError(f"{len(opened)} videos but {len(cameras)} cameras: give one video per camera")
+    if cameras is not None:
+        for c, (cam, video) in enumerate(zip(cameras, opened)):
+            if cam.image_size != (0, 0) and tuple(cam.image_size) != (video.shape[1], video.shape[0]):
+                raise InputError(f"camera {c} was calibrated for {cam.image_size[0]}x{cam.image_size[1]} px images "
+                                 f"but {video.path} has {video.shape[1]}x{video.shape[0]} px frames: wrong cameras file?")
+    if points is None:
+        detections = [track.detect_targets(v[start], max_targets=max_targets, half_window=half_window) for v in opened]
+        if len(opened) == 1:
+            uv0 = detections[0][None]
+        elif cameras is None:
+            raise InputError("matching detected targets between cameras needs the calibrated cameras "
+                             "(--cameras), or give the start pixels (--points)")
+        else:
+            uv0 = track.match_targets(cameras, detections, depth_range_mm=depth_range_mm)
+        if uv0.shape[1] == 0:
+            raise InputError(f"no targets found in frame {start} of {paths[0]} (or none matched between cameras)")
+    elif isinstance(points, (str, os.PathLike)):
+        uv0 = load_points(points, len(opened))
+    else:
+        uv0 = np.asarray(points, dtype=float)
+    tracks = track.track(opened, uv0, kind=kind, half_window=half_window, chunk=chunk, start=start, stop=stop,
+                         progress=_ProgressLine("tracking") if progress else None)
+    inputs = {f"video_{c}": file_info(p) for c, p in enumerate(paths) if Path(p).is_file()}
+    return tracks, inputs
+
+
+def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, settings=None, inputs=None):
+    """Two-stage identification of tracked pixels, then (by default) the joint fit.
+
+    Args:
+        tracks: :class:`vgjax.track.Tracks` (or anything with ``uv``, ``fs``, ``times``).
+        cameras: the calibrated cameras, one per camera of ``tracks.uv``.
+
+    Returns:
+        ``(two_stage, joint, diagram)``: :class:`vgjax.Results` (``joint`` None when not
+        asked) and the stabilization diagram.
+    """
+    import vgjax
+    from vgjax.results import Results
+
+    settings = dict(settings or {})
+    modes, X, diagram = vgjax.two_stage(cameras, tracks.uv, tracks.fs, return_diagram=True)
+    two = Results.from_two_stage(cameras, tracks.uv, tracks.fs, modes, X, times=tracks.times, settings=settings,
+                                 inputs=inputs)
+    if not joint or modes.n_modes == 0:
+        return two, None, diagram
+    fit = vgjax.refine(cameras, tracks.uv, tracks.fs, modes, robust=robust)
+    res = Results.from_fit(fit, tracks.uv, tracks.fs, times=tracks.times,
+                           settings={**settings, "robust": robust}, inputs=inputs)
+    return two, res, diagram
+
+
+def write_identification(out, two, joint, diagram, *, fmax=None) -> list[Path]:
+    """Write ``two_stage.*`` and ``joint.*`` (``.json``, ``.npz``, ``.csv``), ``modes.uff``
+    (the joint result, else the two-stage one), ``stabilization.png``, ``mode_shapes.png``
+    and, with a joint fit, ``mac_two_stage_vs_joint.png``. Returns the paths written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vgjax import plot
+
+    out = Path(out)
+    results = {"two_stage": two} if joint is None else {"two_stage": two, "joint": joint}
+    paths = []
+    for name, res in results.items():
+        paths += [*res.save(out / f"{name}.json"), res.save_csv(out / f"{name}.csv")]
+    best = joint if joint is not None else two
+    paths.append(best.save_uff(out / "modes.uff"))
+    Y = np.nan_to_num(two.displacement)
+    plot.stabilization_diagram(diagram, modes=two.modes, y=Y, fmax=fmax, path=out / "stabilization.png")
+    paths.append(out / "stabilization.png")
+    if best.n_modes:
+        plot.mode_shapes(best.X0, best.modes, path=out / "mode_shapes.png")
+        paths.append(out / "mode_shapes.png")
+    if joint is not None and joint.n_modes:
+        plot.mac_matrix(two.modes, joint.modes, labels=("two-stage", "joint"), path=out / "mac_two_stage_vs_joint.png")
+        paths.append(out / "mac_two_stage_vs_joint.png")
+    plt.close("all")
+    return paths
+
+
+def run_project(path, *, progress: bool = True, echo=print) -> dict:
+    """Run a project file: calibrate (or read the cameras), track, identify, write.
+
+    Returns a dict with ``cameras``, ``tracks``, ``two_stage``, ``joint`` and ``files``.
+    """
+    import vgjax
+    from vgjax import calibrate
+    from vgjax.results import file_info
+
+    config = load_project(path)
+    out = Path(config["output"])
+    if out.exists() and not out.is_dir():
+        raise InputError(f"output {os.fspath(out)!r} exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    cal, trk, ide = config["calibration"], config["tracking"], config["identification"]
+    files = []
+    inputs = {"project": file_info(path)}
+    if "cameras" in cal:
+        cameras = vgjax.load_cameras(cal["cameras"])
+        inputs["cameras"] = file_info(cal["cameras"])
+        echo(f"cameras: {len(cameras)} from {cal['cameras']}")
+    else:
+        board = tuple(cal.get("board", (9, 6)))
+        square = float(cal.get("square_mm", 30.0))
+        if cal.get("charuco", False):
+            result = calibrate.charuco(cal["images"], board=board, square=square,
+                                       marker=float(cal.get("marker_mm", 0.75 * square)),
+                                       dictionary=cal.get("dictionary", "DICT_4X4_50"),
+                                       fix_aspect_ratio=cal.get("fix_aspect_ratio", False))
+        else:
+            result = calibrate.chessboard(cal["images"], board=board, square=square,
+                                          fix_aspect_ratio=cal.get("fix_aspect_ratio", False))
+        echo(result.summary())
+        cameras = result.cameras
+        result.save(out / "cameras.json")
+        files.append(out / "cameras.json")
+    options = {k: trk[k] for k in ("fs", "max_targets", "depth_range_mm", "half_window", "chunk", "start", "stop",
+                                   "kind") if k in trk}
+    tracks, video_inputs = track_videos(trk["videos"], cameras=cameras, points=trk.get("points"), progress=progress,
+                                        **options)
+    inputs.update(video_inputs)
+    tracks.save(out / "tracks.npz")
+    files.append(out / "tracks.npz")
+    lost = float(np.mean(np.isnan(tracks.uv[..., 0])))
+    echo(f"tracks: {tracks.uv.shape[2]} targets x {tracks.uv.shape[1]} frames x {tracks.uv.shape[0]} cameras, "
+         f"{100 * lost:.1f} % of observations lost")
+    settings = {"project": os.fspath(path), "tracking": {k: v for k, v in trk.items() if k != "videos"}}
+    two, joint, diagram = identify_tracks(tracks, cameras, joint=ide.get("joint", True), robust=ide.get("robust"),
+                                          settings=settings, inputs=inputs)
+    echo(str(joint if joint is not None else two))
+    files += write_identification(out, two, joint, diagram, fmax=ide.get("fmax"))
+    return {"cameras": cameras, "tracks": tracks, "two_stage": two, "joint": joint, "files": files}
