@@ -210,3 +210,33 @@ def test_vmapped_groups_match_sequential_batch():
     for what in ("frequency", "damping"):
         diff = np.abs(np.asarray(getattr(vmapped.modes, what)) - np.asarray(getattr(one_by_one.modes, what)))
         assert np.all(diff < 1e-3 * np.asarray(getattr(one_by_one.modes, f"{what}_std")))
+
+
+def test_outlier_report_points_at_mistracked_observations():
+    ex = simulate.antenna(noise_px=0.1, **SMALL)
+    uv = ex.uv.copy()
+    rng = np.random.default_rng(3)
+    bad = [(0, 100, 2), (1, 500, 4), (0, 900, 5)]
+    for c, t, p in bad:
+        uv[c, t, p] += rng.choice([-1, 1], 2) * 20.0
+    fit = vgjax.refine(ex.cameras, uv, ex.fs, _perturbed(ex.truth))
+    report = vgjax.outlier_report(fit, uv, ex.fs, top=3)
+    assert {(e["camera"], e["frame"], e["target"]) for e in report["largest"]} == set(bad)
+    assert report["robust_sigma_px"] == pytest.approx(0.1, rel=0.2)
+    assert np.asarray(report["max_px"]).shape == (2, SMALL["n_targets"])
+    r = vgjax.residuals(fit, uv, ex.fs)
+    assert r.shape == uv.shape and np.nanmax(np.abs(r)) > 20
+
+
+def test_condition_number_reported_and_warned():
+    from vgjax.refine import ILL_CONDITIONED
+
+    ex = simulate.antenna(noise_px=0.1, duration=2.0, n_targets=4)
+    init = _perturbed(ex.truth)
+    fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, init, noise_px=0.1)
+    assert 1 < float(fit.condition_number) < ILL_CONDITIONED
+    loose = vgjax.Prior(rotation_rad=1e6, translation_mm=1e9)  # no gauge: the similarity is not determined
+    with pytest.warns(vgjax.IllConditionedWarning, match="condition number"):
+        vgjax.refine(ex.cameras, ex.uv, ex.fs, init, prior=loose, noise_px=0.1)
+    with pytest.warns(vgjax.ConvergenceWarning, match="did not converge"):
+        vgjax.refine(ex.cameras, ex.uv, ex.fs, init, noise_px=0.1, max_steps=1)

@@ -59,3 +59,20 @@ def test_track_input_errors(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"junk")
     with pytest.raises(FileFormatError, match="bad.npz"):
         track.Tracks.load(tmp_path / "bad.npz")
+
+
+def test_dropped_frames_go_back_on_the_time_grid():
+    T_, P = 10, 3
+    uv = np.arange(2 * T_ * P * 2, dtype=float).reshape(2, T_, P, 2)
+    keep = np.array([0, 1, 2, 4, 5, 6, 7, 9])  # frames 3 and 8 dropped by the camera
+    tracks = track.Tracks(uv=uv[:, keep], quality=np.ones((2, len(keep), P)), times=keep / FS, fs=FS)
+    np.testing.assert_array_equal(tracks.dropped_frames, [3, 8])
+    reg = tracks.regularized()
+    assert reg.uv.shape == (2, T_, P, 2)
+    np.testing.assert_array_equal(reg.uv[:, keep], uv[:, keep])
+    assert np.isnan(reg.uv[:, [3, 8]]).all()
+    np.testing.assert_allclose(reg.times, np.arange(T_) / FS)
+    assert tracks.regularized().regularized() is not tracks and reg.regularized() is reg
+    bad = track.Tracks(uv=uv[:, :3], quality=np.ones((2, 3, P)), times=np.array([0.0, 1.4, 3.0]) / FS, fs=FS)
+    with pytest.raises(InputError, match="grid"):
+        bad.regularized()

@@ -9,7 +9,8 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
-from vgjax.errors import FileFormatError, InputError, VgjaxError  # noqa: E402
+from vgjax.errors import (  # noqa: E402
+    ConvergenceWarning, FileFormatError, IllConditionedWarning, InputError, VgjaxError, VgjaxWarning)
 from vgjax.camera import Camera, load_cameras, save_cameras  # noqa: E402
 
 __version__ = "0.1.0"
@@ -18,14 +19,17 @@ from vgjax.era import Modes, era, mac  # noqa: E402
 from vgjax.stabilization import Stabilization, identify, stabilization  # noqa: E402
 from vgjax.next import next_correlations  # noqa: E402
 from vgjax.pipeline import two_stage  # noqa: E402
-from vgjax import calibrate, detect, io, simulate, track  # noqa: E402
-from vgjax.refine import Fit, Prior, crlb, refine, refine_batch  # noqa: E402
+from vgjax import calibrate, detect, io, plot, simulate, track  # noqa: E402
+from vgjax.refine import Fit, Prior, crlb, outlier_report, refine, refine_batch, residuals  # noqa: E402
 from vgjax.results import Results  # noqa: E402
+from vgjax import project  # noqa: E402
 
 __all__ = [
     "Camera", "load_cameras", "save_cameras",
     "triangulate", "triangulation_angle",
     "Modes", "era", "mac", "Stabilization", "stabilization", "identify", "next_correlations",
-    "two_stage", "Prior", "Fit", "refine", "refine_batch", "crlb", "Results",
-    "calibrate", "io", "detect", "track", "simulate", "VgjaxError", "InputError", "FileFormatError",
+    "two_stage", "Prior", "Fit", "refine", "refine_batch", "crlb", "residuals", "outlier_report",
+    "Results",
+    "calibrate", "io", "detect", "track", "simulate", "plot", "project", "VgjaxError", "InputError", "FileFormatError",
+    "VgjaxWarning", "ConvergenceWarning", "IllConditionedWarning",
 ]

@@ -2,7 +2,10 @@
 
 Every error that comes from bad input is an :class:`InputError`. It subclasses
 :class:`ValueError`, so ``except ValueError`` keeps working, and its message names
-the argument (or file) and what was expected.
+the argument (or file) and what was expected. A broken file is a
+:class:`FileFormatError` (an ``InputError``). Results that are computed but doubtful
+come with a warning: :class:`ConvergenceWarning` (the solver stopped early) or
+:class:`IllConditionedWarning` (the data do not determine some parameters).
 """
 
 from __future__ import annotations
@@ -21,3 +24,15 @@ class InputError(VgjaxError, ValueError):
 
 class FileFormatError(InputError):
     """A file is missing, truncated, corrupt, or not of the expected format."""
+
+
+class VgjaxWarning(UserWarning):
+    """Base class of the warnings vgjax issues about its results."""
+
+
+class ConvergenceWarning(VgjaxWarning, RuntimeWarning):
+    """A solver stopped before its convergence test was met (``Fit.converged`` is False)."""
+
+
+class IllConditionedWarning(VgjaxWarning, RuntimeWarning):
+    """The data do not determine some parameters: their standard errors are not meaningful."""

@@ -205,16 +205,28 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
 
     Args:
         tracks: :class:`vgjax.track.Tracks` (or anything with ``uv``, ``fs``, ``times``).
+            Frames missing from the time stamps (dropped by the camera) are put back as
+            NaN observations at their true times (:meth:`~vgjax.track.Tracks.regularized`),
+            with a warning; both fits then see the right time axis.
         cameras: the calibrated cameras, one per camera of ``tracks.uv``.
 
     Returns:
         ``(two_stage, joint, diagram)``: :class:`vgjax.Results` (``joint`` None when not
         asked) and the stabilization diagram.
     """
+    import warnings
+
     import vgjax
     from vgjax.results import Results
 
     settings = dict(settings or {})
+    dropped = tracks.dropped_frames if hasattr(tracks, "dropped_frames") else []
+    if len(dropped):
+        warnings.warn(f"{len(dropped)} frames are missing from the recording (time stamps; first at "
+                      f"{dropped[0] / tracks.fs:.4f} s); they count as missing observations at their true times",
+                      stacklevel=2)
+        tracks = tracks.regularized()
+        settings["dropped_frames"] = np.asarray(dropped).tolist()
     modes, X, diagram = vgjax.two_stage(cameras, tracks.uv, tracks.fs, return_diagram=True)
     two = Results.from_two_stage(cameras, tracks.uv, tracks.fs, modes, X, times=tracks.times, settings=settings,
                                  inputs=inputs)

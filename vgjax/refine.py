@@ -25,6 +25,7 @@ Jacobian blocks are formed one target at a time (``lax.map``), so memory grows w
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -38,10 +39,11 @@ from jaxtyping import Array, Float, PyTree, Scalar
 from vgjax import _checks
 from vgjax.camera import Camera, project_points
 from vgjax.era import Modes
-from vgjax.errors import InputError
+from vgjax.errors import ConvergenceWarning, IllConditionedWarning, InputError
 from vgjax.triangulate import triangulate
 
-__all__ = ["Prior", "Fit", "refine", "refine_batch", "crlb", "SchurDescent"]
+__all__ = ["Prior", "Fit", "refine", "refine_batch", "crlb", "residuals", "outlier_report", "SchurDescent",
+           "ILL_CONDITIONED"]
 
 
 @dataclass(frozen=True)
@@ -450,21 +452,26 @@ def _statistics(y, data: _Data, layout: _Layout):
     cost = 0.5 * sum(jnp.sum(v**2) for v in jax.tree_util.tree_leaves(r)) * data.noise_px**2  # px^2
     rms = jnp.sqrt(jnp.sum(obs**2) / n_obs) * data.noise_px
     U, W, V, _, _ = _normal_blocks(y, data, layout)
-    cov_g, var_p = _covariance(U, W, V)
+    cov_g, var_p, cond = _covariance(U, W, V)
     n_par = y["targets"].size + V.shape[0]
     s2 = jnp.sum(obs**2) / jnp.maximum(n_obs - n_par, 1.0)
-    return cost, rms, s2 * cov_g, s2 * var_p
+    return cost, rms, s2 * cov_g, s2 * var_p, cond
 
 
 def _covariance(U, W, V):
     """Inverse of the block-arrow matrix: the global block ``S^-1`` and the diagonals of
-    the target blocks, ``diag(U^-1 + U^-1 W S^-1 W^T U^-1)`` (Triggs et al. 2000, Sec. 6.1)."""
+    the target blocks, ``diag(U^-1 + U^-1 W S^-1 W^T U^-1)`` (Triggs et al. 2000, Sec. 6.1);
+    and the condition number of the reduced (Schur) matrix ``S`` after Jacobi scaling
+    (``D^-1/2 S D^-1/2``, ``D = diag S``: independent of the parameters' units)."""
     zeros_p, zeros_g = jnp.zeros(U.shape[:2]), jnp.zeros(V.shape[0])
     _, _, cho, UiW, S, _, _ = _schur_solve(U, W, V, zeros_p, zeros_g, 0.0)
     Sinv = jnp.linalg.inv(S)
     Uinv = jax.vmap(lambda L: jax.scipy.linalg.cho_solve((L, True), jnp.eye(L.shape[0])))(cho)
     var_p = jnp.diagonal(Uinv, axis1=1, axis2=2) + jnp.einsum("pij,jk,pik->pi", UiW, Sinv, UiW)
-    return Sinv, var_p
+    d = 1.0 / jnp.sqrt(jnp.maximum(jnp.diagonal(S), jnp.finfo(S.dtype).tiny))
+    eig = jnp.linalg.eigvalsh(S * d[:, None] * d[None, :])
+    cond = eig[-1] / jnp.maximum(eig[0], eig[-1] * jnp.finfo(S.dtype).eps)
+    return Sinv, var_p, cond
 
 
 def _poles_to_modal(poles):
@@ -501,6 +508,9 @@ class Fit(eqx.Module):
         rms_px: RMS reprojection residual over the used observations, px.
         cost: final objective in px², ``0.5 sum r^2 + 0.5 noise_px^2 sum q^2`` over the
             pixel residuals ``r`` and the prior's normalised residuals ``q``.
+        condition_number: of the reduced (Schur) normal matrix of the global parameters
+            (poles, poses, offsets, intrinsics), Jacobi-scaled; above about 1e10 some
+            combination of them is not determined by the data (:func:`refine` warns).
         n_steps: solver steps (summed over the solves: the noise re-weighting and robust
             rounds). result: optimistix result code of the last solve (0 = success).
     """
@@ -516,6 +526,7 @@ class Fit(eqx.Module):
     intrinsics_std: Float[Array, "C 9"]
     rms_px: Float[Array, ""]
     cost: Float[Array, ""]
+    condition_number: Float[Array, ""]
     n_steps: Array
     result: Array
 
@@ -661,7 +672,7 @@ def _fixed_camera_data(cameras):
                  intr0=None, intr_sqrt_info=None, noise_px=None)
 
 
-def _make_fit(y, result, n_steps, cost, rms, cov_g, var_p, cameras, layout: _Layout):
+def _make_fit(y, result, n_steps, cost, rms, cov_g, var_p, cond, cameras, layout: _Layout):
     n, C = layout.n_modes, layout.n_cameras
     f, z = _poles_to_modal(y["poles"])
     block = layout.global_slices
@@ -687,7 +698,7 @@ def _make_fit(y, result, n_steps, cost, rms, cov_g, var_p, cameras, layout: _Lay
     intr_std = jnp.sqrt(diag_g[block["intr"]]).reshape(C, 9) if layout.free_intrinsics else jnp.zeros((C, 9))
     return Fit(modes=modes, cameras=cams, X0=th[..., :3], X0_std=jnp.sqrt(var_p[..., :3]), drift=drift,
                time_offsets=tau, time_offsets_std=tau_std, pose_std=pose_std,
-               intrinsics_std=intr_std, rms_px=rms, cost=cost,
+               intrinsics_std=intr_std, rms_px=rms, cost=cost, condition_number=cond,
                n_steps=n_steps, result=jnp.asarray(result._value if hasattr(result, "_value") else result))
 
 
@@ -781,7 +792,68 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
     if noise_px is None and (_checks.is_traced(rms) or float(rms) > _NOISE_FREE_PX):
         out = solve(out[0], _weighted_by_rms(data, rms))
         steps = steps + out[2]
-    return _make_fit(out[0], out[1], steps, *out[3:], cameras, layout)
+    fit = _make_fit(out[0], out[1], steps, *out[3:], cameras, layout)
+    if not _checks.is_traced(fit.cost):
+        _warn_health(fit, max_steps)
+    return fit
+
+
+#: Jacobi-scaled condition number above which a fit's global parameters count as not determined.
+ILL_CONDITIONED = 1e10
+
+
+def _warn_health(fit: Fit, max_steps: int) -> None:
+    """Say so when a fit did not converge or the data do not determine its parameters."""
+    if not fit.converged:
+        warnings.warn(f"refine did not converge (optimistix result {int(np.asarray(fit.result))}, "
+                      f"{int(fit.n_steps)} steps, max_steps={max_steps}); check Fit.converged before using the "
+                      "estimates", ConvergenceWarning, stacklevel=3)
+    cond = float(fit.condition_number)
+    if not cond < ILL_CONDITIONED:
+        warnings.warn(f"refine: the reduced normal matrix has condition number {cond:.1e}: some combination of "
+                      "poles, camera poses, offsets or intrinsics is not determined by the data (its standard "
+                      "errors are not meaningful); fix cameras (prior='fixed'), drop intrinsics, or add data",
+                      IllConditionedWarning, stacklevel=3)
+
+
+def residuals(fit: Fit, uv, fs: float):
+    """Pixel residuals ``observed - model`` of a joint fit, ``(C, T, P, 2)`` px (NaN where unobserved).
+
+    Args:
+        fit: a :class:`Fit` of ``uv``. uv: ``(C, T, P, 2)`` the observations it was fitted
+            to (or new ones of the same layout), px. fs: frame rate, Hz.
+    """
+    time_offsets = bool(np.any(np.asarray(fit.time_offsets) != 0))
+    cameras, uv, fs, layout, data = _prepare(fit.cameras, uv, fs, fit, None, time_offsets, fit.drift.shape[-2])
+    y = _params_from_fit(fit, layout, data)
+    res = np.moveaxis(np.asarray(_residuals_jit(y, data, layout)["obs"]), 0, 2)  # (C, T, P, 2), weight 1
+    return np.where(np.isfinite(np.asarray(uv)), res, np.nan)
+
+
+def outlier_report(fit: Fit, uv, fs: float, *, top: int = 10) -> dict:
+    """Where a joint fit's residuals are largest: mis-tracked observations show up here.
+
+    Returns:
+        dict with ``largest``: the ``top`` observations by residual length, each
+        ``{"camera", "frame", "target", "residual_px"}``; ``max_px`` and ``rms_px``:
+        ``(C, P)`` largest and RMS residual length per camera and target (lists); and
+        ``robust_sigma_px``: 1.4826 × the median residual component (the noise level
+        an outlier-free fit would show).
+    """
+    r = residuals(fit, uv, fs)
+    length = np.linalg.norm(r, axis=-1)  # (C, T, P)
+    flat = np.where(np.isfinite(length), length, -1.0).ravel()
+    order = np.argsort(flat)[::-1][: int(top)]
+    largest = []
+    for k in order:
+        if flat[k] < 0:
+            break
+        c, t, p = np.unravel_index(k, length.shape)
+        largest.append({"camera": int(c), "frame": int(t), "target": int(p), "residual_px": float(flat[k])})
+    with np.errstate(invalid="ignore"):
+        return {"largest": largest, "max_px": np.nanmax(length, axis=1).tolist(),
+                "rms_px": np.sqrt(np.nanmean(length**2, axis=1)).tolist(),
+                "robust_sigma_px": float(1.4826 * np.nanmedian(np.abs(r)))}
 
 
 def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior | str | None = None,
@@ -871,7 +943,7 @@ def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise
                                      intrinsics=intrinsics)
     y = _pack_params(f, z, s, jnp.asarray(X0), layout, data)
     U, W, V, _, _ = _normal_blocks(y, data, layout)
-    cov_g, var_p = _covariance(U, W, V)
+    cov_g, var_p, _ = _covariance(U, W, V)
     block = layout.global_slices
     f_std, z_std = _modal_std(y["poles"], cov_g[block["poles"], block["poles"]])
     out = {"frequency": np.asarray(f_std), "damping": np.asarray(z_std), "X0": np.sqrt(np.asarray(var_p[:, :3]))}

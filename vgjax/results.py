@@ -117,7 +117,9 @@ class Results:
         times: ``(T,)`` frame times, s, first frame at 0.
         uv: ``(C, T, P, 2)`` the pixel tracks the fit used (NaN = missing), or None.
         X0_std: ``(P, 3)`` standard errors of ``X0`` (joint fits), mm, or None.
-        diagnostics: solver figures, e.g. ``rms_px``, ``n_steps``, ``converged``.
+        diagnostics: solver figures: for joint fits ``rms_px``, ``n_steps``, ``converged``,
+            ``condition_number`` and ``residuals`` (:func:`vgjax.refine.outlier_report`:
+            the largest residuals and the per camera and target RMS, where mis-tracks show).
         settings: the options the identification ran with.
         inputs: input files by role (``{"video_0": file_info(...), ...}``).
         software: versions of vgjax, JAX, NumPy and Python that made the result.
@@ -187,11 +189,16 @@ class Results:
         T = None if X is None else len(X)
         diagnostics = {"rms_px": float(fit.rms_px), "cost_px2": float(fit.cost), "n_steps": int(fit.n_steps),
                        "converged": fit.converged, "solver_result": int(np.asarray(fit.result)),
+                       "condition_number": float(fit.condition_number),
                        "time_offsets_s": np.asarray(fit.time_offsets).tolist(),
                        "time_offsets_std_s": np.asarray(fit.time_offsets_std).tolist(),
                        "pose_std": np.asarray(fit.pose_std).tolist()}
         if times is None and T is not None:
             times = np.arange(T) / fs
+        if uv is not None:
+            from vgjax.refine import outlier_report
+
+            diagnostics["residuals"] = outlier_report(fit, uv, fs, top=10)
         return cls(method="joint", modes=fit.modes, fs=float(fs), X0=np.asarray(fit.X0), cameras=list(fit.cameras),
                    X=None if X is None else np.asarray(X, float), times=None if times is None else np.asarray(times, float),
                    uv=uv, X0_std=np.asarray(fit.X0_std), diagnostics=diagnostics, settings=dict(settings or {}),

@@ -119,6 +119,41 @@ class Tracks:
         finally:
             tmp.unlink(missing_ok=True)
 
+    def frame_numbers(self) -> np.ndarray:
+        """``(T,)`` index of each frame on the uniform grid ``k / fs`` (from ``times``)."""
+        return np.round(np.asarray(self.times) * self.fs).astype(int)
+
+    @property
+    def dropped_frames(self) -> np.ndarray:
+        """Grid indices of frames missing between the first and the last (dropped by the camera)."""
+        k = self.frame_numbers()
+        return np.setdiff1d(np.arange(k[0], k[-1] + 1), k) if len(k) else np.zeros(0, int)
+
+    def regularized(self) -> "Tracks":
+        """The tracks on the uniform time grid ``k / fs``: a dropped frame becomes a row of
+        NaN observations at its true time, so ERA's uniform sampling and the joint fit's
+        time axis stay right. Returns ``self`` when no frame is missing.
+
+        Raises:
+            InputError: the time stamps do not increase, or do not lie on the frame-rate grid
+                (to 0.25 frame).
+        """
+        from vgjax.errors import InputError
+
+        t = np.asarray(self.times, dtype=float)
+        k = self.frame_numbers()
+        if len(k) > 1 and np.any(np.diff(k) <= 0):
+            raise InputError("Tracks.times must increase from frame to frame")
+        if np.any(np.abs(t * self.fs - k) > 0.25):
+            raise InputError(f"Tracks.times do not lie on the grid of the frame rate {self.fs:g} Hz")
+        if len(k) == 0 or k[-1] - k[0] + 1 == len(k):
+            return self
+        n = k[-1] - k[0] + 1
+        uv = np.full((self.uv.shape[0], n, *self.uv.shape[2:]), np.nan)
+        quality = np.full((self.quality.shape[0], n, self.quality.shape[2]), np.nan)
+        uv[:, k - k[0]], quality[:, k - k[0]] = self.uv, self.quality
+        return Tracks(uv=uv, quality=quality, times=np.arange(n) / self.fs, fs=self.fs)
+
     @classmethod
     def load(cls, path) -> "Tracks":
         from vgjax.errors import FileFormatError
