@@ -35,3 +35,10 @@ def test_two_stage_bad_input():
         vgjax.two_stage(ex.cameras, ex.uv, -150.0)
     with pytest.raises(vgjax.InputError, match="no target"):
         vgjax.two_stage(ex.cameras, np.full_like(ex.uv, np.nan), ex.fs)
+
+
+def test_near_parallel_rays_warn_with_the_angle():
+    cams = [simulate.look_at(simulate.PAPER_N1, (-20.0, 0.0, 1500.0)), simulate.look_at(simulate.PAPER_N2, (20.0, 0.0, 1500.0))]
+    ex = simulate.antenna(noise_px=0.05, duration=8.0, n_targets=6, cameras=cams)
+    with pytest.warns(vgjax.GeometryWarning, match=r"triangulation angle 1\.\d+ deg"):
+        vgjax.two_stage(ex.cameras, ex.uv, ex.fs)

@@ -10,7 +10,7 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 from vgjax.errors import (  # noqa: E402
-    ConvergenceWarning, FileFormatError, IllConditionedWarning, InputError, VgjaxError, VgjaxWarning)
+    ConvergenceWarning, FileFormatError, GeometryWarning, IllConditionedWarning, InputError, VgjaxError, VgjaxWarning)
 from vgjax.camera import Camera, load_cameras, save_cameras  # noqa: E402
 
 __version__ = "0.1.0"
@@ -31,5 +31,5 @@ __all__ = [
     "two_stage", "Prior", "Fit", "refine", "refine_batch", "crlb", "residuals", "outlier_report",
     "Results",
     "calibrate", "io", "detect", "track", "simulate", "plot", "project", "VgjaxError", "InputError", "FileFormatError",
-    "VgjaxWarning", "ConvergenceWarning", "IllConditionedWarning",
+    "VgjaxWarning", "ConvergenceWarning", "IllConditionedWarning", "GeometryWarning",
 ]

@@ -36,3 +36,7 @@ class ConvergenceWarning(VgjaxWarning, RuntimeWarning):
 
 class IllConditionedWarning(VgjaxWarning, RuntimeWarning):
     """The data do not determine some parameters: their standard errors are not meaningful."""
+
+
+class GeometryWarning(VgjaxWarning):
+    """The camera layout resolves some targets poorly (near-parallel rays)."""

@@ -213,7 +213,17 @@ class _Mraw(Video):
         width, height, n = number("Image Width"), number("Image Height"), number("Total Frame")
         bits = number("Color Bit")
         rate = number("Record Rate(fps)", float)
-        step = int(cih.get("Save Step", "1") or 1)
+        try:
+            step = int(cih.get("Save Step", "1") or 1)
+        except ValueError:
+            raise FileFormatError(f"{header}: 'Save Step' is {cih['Save Step']!r}, expected a whole number") from None
+        for key, value in (("Image Width", width), ("Image Height", height), ("Total Frame", n), ("Save Step", step)):
+            if value <= 0:
+                raise FileFormatError(f"{header}: '{key}' is {value}, expected a positive number")
+        if not (np.isfinite(rate) and rate > 0):
+            raise FileFormatError(f"{header}: 'Record Rate(fps)' is {rate}, expected a positive frame rate")
+        if bits == 12 and (width * height) % 2:
+            raise FileFormatError(f"{header}: 12-bit frames need an even pixel count, got {width}x{height}")
         if cih.get("File Format", "MRaw").lower() not in ("mraw",):
             raise FileFormatError(f"{header}: File Format is {cih['File Format']!r}; only MRaw files are read")
         if cih.get("Color Type", "Mono").lower() not in ("mono", "0"):

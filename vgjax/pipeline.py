@@ -9,9 +9,13 @@ import numpy as np
 
 from vgjax import _checks
 from vgjax.era import Modes
-from vgjax.errors import InputError
+from vgjax.errors import GeometryWarning, InputError
 from vgjax.stabilization import identify
-from vgjax.triangulate import triangulate
+from vgjax.triangulate import triangulate, triangulation_angle
+
+#: Triangulation angle (degrees) below which two_stage warns: depth is then resolved
+#: roughly 1/sin(angle) times worse than the image-plane position.
+MIN_TRIANGULATION_ANGLE_DEG = 2.0
 
 __all__ = ["two_stage", "fill_gaps"]
 
@@ -78,6 +82,12 @@ def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float =
     if not kept.all():
         warnings.warn(f"two_stage: targets {np.nonzero(~kept)[0].tolist()} dropped (too many or too long gaps)",
                       stacklevel=2)
+    angle = np.asarray(triangulation_angle(cameras, Xf.mean(axis=0)))
+    narrow = np.nonzero(kept & (angle < MIN_TRIANGULATION_ANGLE_DEG))[0]
+    if narrow.size:
+        warnings.warn(f"two_stage: near-parallel rays: triangulation angle {angle[narrow].min():.2f} deg (below "
+                      f"{MIN_TRIANGULATION_ANGLE_DEG:g} deg) for targets {narrow.tolist()}; their depth motion is "
+                      "poorly resolved (wider camera baseline?)", GeometryWarning, stacklevel=2)
     Y = Xf[:, kept] - Xf[:, kept].mean(axis=0)
     modes, diagram = identify(Y, fs, return_diagram=True, **identify_options)
     shapes = np.full((modes.n_modes, X.shape[1], 3), np.nan + 0j)

@@ -156,13 +156,21 @@ class Tracks:
 
     @classmethod
     def load(cls, path) -> "Tracks":
+        import zipfile
+
         from vgjax.errors import FileFormatError
 
         try:
             with np.load(path) as z:
-                return cls(uv=z["uv"], quality=z["quality"], times=z["times"], fs=float(z["fs"]))
-        except (OSError, KeyError, ValueError) as exc:
-            raise FileFormatError(f"{path}: not a vgjax tracks file ({exc})") from None
+                uv, quality, times, fs = z["uv"], z["quality"], z["times"], float(z["fs"])
+        except (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile) as exc:
+            raise FileFormatError(f"{path}: not a vgjax tracks file ({type(exc).__name__}: {exc})") from None
+        if uv.ndim != 4 or uv.shape[-1] != 2 or quality.shape != uv.shape[:3] or times.shape != uv.shape[1:2]:
+            raise FileFormatError(f"{path}: inconsistent tracks file: uv {uv.shape}, quality {quality.shape}, "
+                                  f"times {times.shape} (expected (C, T, P, 2), (C, T, P), (T,))")
+        if not (np.isfinite(fs) and fs > 0):
+            raise FileFormatError(f"{path}: frame rate {fs} is not positive")
+        return cls(uv=uv.astype(float), quality=quality.astype(float), times=times.astype(float), fs=fs)
 
 
 def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_window: int = 5,
