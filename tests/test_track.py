@@ -76,3 +76,33 @@ def test_dropped_frames_go_back_on_the_time_grid():
     bad = track.Tracks(uv=uv[:, :3], quality=np.ones((2, 3, P)), times=np.array([0.0, 1.4, 3.0]) / FS, fs=FS)
     with pytest.raises(InputError, match="grid"):
         bad.regularized()
+
+
+def test_interrupted_tracking_resumes_from_the_last_chunk(tmp_path):
+    truth = np.stack([_motion(), _motion((3.2, -1.7))])
+    videos = [_write_sequence(tmp_path / "cam0", truth[0]), _write_sequence(tmp_path / "cam1", truth[1])]
+    full = track.track(videos, np.round(truth[:, 0]), chunk=16)
+    checkpoint = tmp_path / "tracking.ckpt.npz"
+
+    class Interrupt(Exception):
+        pass
+
+    def stop_after(limit):
+        def progress(done, total):
+            if done >= limit:
+                raise Interrupt
+        return progress
+
+    with pytest.raises(Interrupt):  # stopped in camera 1, after two of its chunks
+        track.track(videos, np.round(truth[:, 0]), chunk=16, checkpoint=checkpoint, progress=stop_after(T + 32))
+    assert checkpoint.exists()
+    seen = []
+    resumed = track.track(videos, np.round(truth[:, 0]), chunk=16, checkpoint=checkpoint,
+                          progress=lambda d, n: seen.append(d))
+    assert seen[0] == T + 32 + 8  # the first call after resuming reports camera 1's third chunk (8 frames)
+    np.testing.assert_array_equal(resumed.uv, full.uv)
+    assert not checkpoint.exists()
+    with pytest.raises(Interrupt):
+        track.track(videos, np.round(truth[:, 0]), chunk=16, checkpoint=checkpoint, progress=stop_after(16))
+    with pytest.raises(InputError, match="another tracking run"):
+        track.track(videos, np.round(truth[:, 0]), chunk=8, checkpoint=checkpoint)

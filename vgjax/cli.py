@@ -196,7 +196,8 @@ def _track(args) -> int:
     t0 = time.perf_counter()
     tracks, _ = track_videos(args.videos, cameras=cameras, points=args.points, fs=args.fs,
                              max_targets=args.max_targets, depth_range_mm=args.depth_range,
-                             half_window=args.half_window, kind=args.kind, progress=not args.quiet)
+                             half_window=args.half_window, kind=args.kind, progress=not args.quiet,
+                             checkpoint=out.with_name(out.stem + ".checkpoint.npz"))
     tracks.save(out)
     lost = 100 * float(np.mean(np.isnan(tracks.uv[..., 0])))
     print(f"{tracks.uv.shape[2]} targets x {tracks.uv.shape[1]} frames x {tracks.uv.shape[0]} camera(s), "

@@ -31,7 +31,8 @@ silently fall back to a default)::
     # fmax = 3.0                           # upper limit of the stabilization plot, Hz
 
 Outputs in ``output``: ``cameras.json`` (when calibrated here), ``tracks.npz``, then as
-:func:`write_identification`.
+:func:`write_identification`. While tracking, ``tracks.checkpoint.npz`` holds the state
+after the last completed chunk: running the same project again resumes from there.
 """
 
 from __future__ import annotations
@@ -152,7 +153,7 @@ class _ProgressLine:
 
 def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int = 100, depth_range_mm=None,
                  half_window: int = 5, chunk: int = 128, start: int = 0, stop=None, kind: str = "corner",
-                 progress: bool = True):
+                 progress: bool = True, checkpoint=None):
     """Open the videos, find the targets' start pixels, track them.
 
     Args:
@@ -163,6 +164,8 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
             (:func:`vgjax.track.detect_targets`) and matched (:func:`vgjax.track.match_targets`).
         fs: frame rate for image folders, Hz. Others: as :func:`vgjax.track.track`.
         progress: print a progress line to stderr.
+        checkpoint: resume file of :func:`vgjax.track.track` (an interrupted run given the
+            same inputs and checkpoint continues from its last completed chunk).
 
     Returns:
         ``(tracks, inputs)``: :class:`vgjax.track.Tracks` and the input files' :func:`vgjax.results.file_info`.
@@ -195,7 +198,7 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
     else:
         uv0 = np.asarray(points, dtype=float)
     tracks = track.track(opened, uv0, kind=kind, half_window=half_window, chunk=chunk, start=start, stop=stop,
-                         progress=_ProgressLine("tracking") if progress else None)
+                         progress=_ProgressLine("tracking") if progress else None, checkpoint=checkpoint)
     inputs = {f"video_{c}": file_info(p) for c, p in enumerate(paths) if Path(p).is_file()}
     return tracks, inputs
 
@@ -308,7 +311,7 @@ def run_project(path, *, progress: bool = True, echo=print) -> dict:
     options = {k: trk[k] for k in ("fs", "max_targets", "depth_range_mm", "half_window", "chunk", "start", "stop",
                                    "kind") if k in trk}
     tracks, video_inputs = track_videos(trk["videos"], cameras=cameras, points=trk.get("points"), progress=progress,
-                                        **options)
+                                        checkpoint=out / "tracks.checkpoint.npz", **options)
     inputs.update(video_inputs)
     tracks.save(out / "tracks.npz")
     files.append(out / "tracks.npz")

@@ -17,13 +17,15 @@ mis-track); it is re-acquired near its last good position in later frames. The o
 from __future__ import annotations
 
 import dataclasses
+import json
 import warnings
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
 from vgjax import _checks, detect
-from vgjax.errors import InputError
+from vgjax.errors import FileFormatError, InputError
 from vgjax.io import Video
 
 
@@ -175,8 +177,7 @@ class Tracks:
 
 def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_window: int = 5,
           chunk: int = 128, min_quality: float = 8.0, max_jump_px: float = 3.0, min_correlation: float = 0.5,
-          start: int = 0,
-          stop: int | None = None, progress=None) -> Tracks:
+          start: int = 0, stop: int | None = None, progress=None, checkpoint=None) -> Tracks:
     """Track targets through synchronised videos.
 
     Args:
@@ -194,6 +195,10 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
             that counts as the target being found.
         start, stop: frame range to track.
         progress: optional callable ``progress(frames_done, frames_total)``.
+        checkpoint: optional ``.npz`` path: the state is saved there (atomically) after
+            every chunk, and a later call with the same videos and settings resumes from
+            the last completed chunk instead of starting over (interrupted runs). The file
+            is removed when tracking completes; one from a different run is an error.
 
     Returns:
         :class:`Tracks`.
@@ -225,18 +230,34 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
             raise InputError(f"uv0[{c}]: targets {np.nonzero(outside)[0].tolist()} lie outside the "
                              f"{W}x{H} frames of {v.path}")
     T, P = stop - start, uv0.shape[1]
-    uv = np.full((C, T, P, 2), np.nan)
-    quality = np.full((C, T, P), np.nan)
     h = int(_checks.positive("half_window", half_window, integer=True))
     chunk = int(_checks.positive("chunk", chunk, integer=True))
     search = int(np.ceil(_checks.positive("max_jump_px", max_jump_px))) + 1
+    fingerprint = json.dumps({"videos": [[str(v.path), len(v), list(v.shape)] for v in videos],
+                              "uv0": np.asarray(uv0).round(6).tolist(), "kind": kind, "half_window": h,
+                              "chunk": chunk, "min_quality": min_quality, "max_jump_px": max_jump_px,
+                              "min_correlation": min_correlation, "start": start, "stop": stop})
+    state = _load_checkpoint(checkpoint, fingerprint) if checkpoint is not None else None
+    if state is None:
+        uv, quality = np.full((C, T, P, 2), np.nan), np.full((C, T, P), np.nan)
+        resume_camera, resume_frame = 0, start
+    else:
+        uv, quality = state["uv"], state["quality"]
+        resume_camera, resume_frame = int(state["camera"]), int(state["frame"])
     for c, video in enumerate(videos):
-        last = uv0[c].copy()
+        if c < resume_camera:
+            continue
         templates = _templates(video[start], uv0[c], h)
-        coarse_pos = uv0[c].copy()
-        lost_for = np.zeros(P, int)  # frames since the coarse step last found each target
-        gap = np.zeros(P, int)  # frames since each target's last good (refined) position
-        for a, frames in video.chunks(chunk, start, stop):
+        if state is not None and c == resume_camera:
+            last, coarse_pos = state["last"].copy(), state["coarse_pos"].copy()
+            lost_for, gap = state["lost_for"].copy(), state["gap"].copy()
+            first = resume_frame
+        else:
+            last, coarse_pos = uv0[c].copy(), uv0[c].copy()
+            lost_for = np.zeros(P, int)  # frames since the coarse step last found each target
+            gap = np.zeros(P, int)  # frames since each target's last good (refined) position
+            first = start
+        for a, frames in video.chunks(chunk, first, stop):
             n = len(frames)
             seeds, found = _coarse(frames, templates, coarse_pos, search, min_correlation, lost_for)
             coarse_pos = np.where(np.isfinite(seeds[-1]), seeds[-1], coarse_pos) if n else coarse_pos
@@ -263,10 +284,45 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
             uv[c, a - start:a - start + n] = est
             quality[c, a - start:a - start + n] = np.where(good, q, np.nan)
             last = ref  # the next chunk starts from there
+            if checkpoint is not None:
+                _save_checkpoint(checkpoint, fingerprint, uv=uv, quality=quality, camera=c, frame=a + n, last=last,
+                                 coarse_pos=coarse_pos, lost_for=lost_for, gap=gap)
             if progress is not None:
                 progress(c * T + (a - start) + n, C * T)
+    if checkpoint is not None:
+        Path(checkpoint).unlink(missing_ok=True)
     times = videos[0].times[start:stop] - videos[0].times[start]
     return Tracks(uv=uv, quality=quality, times=times, fs=float(videos[0].fs))
+
+
+def _save_checkpoint(path, fingerprint: str, **state) -> None:
+    from vgjax._files import temporary_path
+
+    path = Path(path)
+    tmp = temporary_path(path, suffix=".npz")
+    try:
+        np.savez(tmp, fingerprint=np.array(fingerprint), **state)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _load_checkpoint(path, fingerprint: str):
+    """The saved state at ``path`` (None when there is no file yet)."""
+    import zipfile
+
+    path = Path(path)
+    if not path.exists():
+        return None
+    try:
+        with np.load(path) as z:
+            state = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise FileFormatError(f"checkpoint {path}: unreadable ({exc}); delete it to start over") from None
+    if str(state.get("fingerprint")) != fingerprint:
+        raise InputError(f"checkpoint {path} belongs to another tracking run (other videos or settings); "
+                         "delete it or give another checkpoint path")
+    return state
 
 
 def _fundamental(cam_a, cam_b) -> np.ndarray:
