@@ -1,11 +1,13 @@
 """Tracking throughput and accuracy: 18 corner targets in 512 × 512 frames.
 
-A rendered 16-bit PNG sequence (`vgjax.simulate.render_corners`, 0.8 px blur, 1 % noise)
-of 18 targets moving 2 px peak at 1.3 Hz, 150 fps, written to a temporary folder and read
-back through `vgjax.io.open_video`. Reported: warm frames per second of `vgjax.track.track`
-end to end (reading and decoding included), of the subpixel step alone on a 128-frame
-chunk already in memory, the RMS error against the truth and the number of lost
-observations. The issue's bar is 500 frames/s.
+Rendered 16-bit frames (`vgjax.simulate.render_corners`, 0.8 px blur, 1 % noise) of 18
+targets moving 2 px peak at 1.3 Hz, 150 fps, written to a temporary folder twice: as a
+PNG sequence and as a Photron MRAW recording (16-bit, with its .cih header: the raw
+format of high-speed cameras), each read back through `vgjax.io.open_video`. Reported per
+format: warm frames per second of `vgjax.track.track` end to end (reading and decoding
+included), of reading alone, and of the two tracking steps alone on a 128-frame chunk in
+memory (template matching; subpixel fit with fixed corner shapes), the RMS error against
+the truth and the number of lost observations. The issue's bar is 500 frames/s.
 
     python benchmarks/track_speed.py [--frames 300]
 """
@@ -21,6 +23,19 @@ import numpy as np
 from _common import median_time, report
 
 from vgjax import detect, io, simulate, track
+from vgjax.track import _coarse, _templates
+
+CIH = """#Camera Information Header
+Record Rate(fps) : {fs:g}
+Shutter Speed(s) : 1/{fs:g}
+Total Frame : {T}
+Image Width : {W}
+Image Height : {H}
+File Format : MRaw
+Color Type : Mono
+Color Bit : 16
+Save Step : 1
+"""
 
 
 def main():
@@ -33,31 +48,45 @@ def main():
     t = np.arange(T) / fs
     truth = (base[None] + rng.uniform(-0.5, 0.5, (1, P, 2))
              + 2.0 * np.sin(2 * np.pi * 1.3 * t)[:, None, None] * np.array([1.0, 0.5]))
+    frames = np.stack([np.clip(simulate.render_corners((512, 512), truth[k], angles=0.2, noise=1.0, radius_px=9.0,
+                                                       seed=k) * 200, 0, 65535).astype(np.uint16) for k in range(T)])
+    start = np.round(truth[0])
+    rows, data = [], {"frames": T, "targets": P}
     with tempfile.TemporaryDirectory() as folder:
+        folder = Path(folder)
+        (folder / "png").mkdir()
         for k in range(T):
-            img = simulate.render_corners((512, 512), truth[k], angles=0.2, noise=1.0, radius_px=9.0, seed=k)
-            cv2.imwrite(str(Path(folder) / f"f{k:05d}.png"), np.clip(img * 200, 0, 65535).astype(np.uint16))
-        video = io.open_video(folder, fs=fs)
-        start = np.round(truth[0])
-        t0 = time.perf_counter()
-        tracks = track.track(video, start)
-        cold = time.perf_counter() - t0
-        warm = median_time(lambda: track.track(video, start), 3, warmup=0)
-        chunk = video[:128]
-        subpix = median_time(lambda: jax.block_until_ready(detect.refine_corners(chunk, start, return_quality=True)), 3)
-        read = median_time(lambda: video[:T], 3)
-    err = tracks.uv[0] - truth
-    rms = float(np.sqrt(np.nanmean(np.sum(err**2, -1))))
-    lost = int(np.isnan(err[..., 0]).sum())
-    rows = [[f"{T}", f"{P}", f"{T / warm:.0f}", f"{128 / subpix:.0f}", f"{T / read:.0f}", f"{rms:.4f}", f"{lost}",
-             f"{cold:.1f}"]]
+            cv2.imwrite(str(folder / "png" / f"f{k:05d}.png"), frames[k])
+        (folder / "rec.cih").write_text(CIH.format(fs=fs, T=T, W=512, H=512), encoding="latin-1")
+        (folder / "rec.mraw").write_bytes(frames.astype(">u2").tobytes())
+        chunk = frames[:128]
+        templates = _templates(chunk[0], start, 5)
+        coarse = median_time(lambda: _coarse(chunk, templates, start, 4, 0.5, np.zeros(P, int)), 3)
+        seeds = _coarse(chunk, templates, start, 4, 0.5, np.zeros(P, int))[0]
+        shapes = detect.corner_shapes(chunk[0], start)[0]
+        fit = median_time(lambda: detect.fit_corner_windows(chunk, seeds, shapes), 3)
+        full = median_time(lambda: jax.block_until_ready(detect.refine_corners(chunk, seeds, return_quality=True)), 3)
+        for name, video in (("PNG sequence", io.open_video(folder / "png", fs=fs)),
+                            ("MRAW 16-bit", io.open_video(folder / "rec.cih"))):
+            t0 = time.perf_counter()
+            tracks = track.track(video, start)
+            cold = time.perf_counter() - t0
+            warm = median_time(lambda: track.track(video, start), 3, warmup=0)
+            read = median_time(lambda: video[:T], 3)
+            err = tracks.uv[0] - truth
+            rms = float(np.sqrt(np.nanmean(np.sum(err**2, -1))))
+            lost = int(np.isnan(err[..., 0]).sum())
+            rows.append([name, f"{T / warm:.0f}", f"{T / read:.0f}", f"{128 / coarse:.0f}", f"{128 / fit:.0f}",
+                         f"{128 / full:.0f}", f"{rms:.4f}", f"{lost}", f"{cold:.1f}"])
+            data[name] = {"track_fps": T / warm, "read_fps": T / read, "rms_px": rms, "lost": lost, "first_call_s": cold}
+    data.update(coarse_fps=128 / coarse, fixed_shape_fit_fps=128 / fit, full_fit_fps=128 / full)
     report("track_speed", "Tracking throughput",
-           f"Command: `python benchmarks/track_speed.py --frames {T}` (512 × 512 16-bit PNG frames).",
-           ["frames", "targets", "track() frames/s (warm)", "subpixel step frames/s", "PNG reading frames/s",
+           f"Command: `python benchmarks/track_speed.py --frames {T}` ({T} frames of 512 × 512 px, {P} corner "
+           "targets, one camera).",
+           ["input", "track() frames/s (warm, end to end)", "reading alone frames/s", "template matching frames/s",
+            "subpixel fit, fixed shapes, frames/s", "full 7-parameter fit frames/s (refine_corners)",
             "RMS error [px]", "lost", "first call [s]"], rows,
-           "Warm figures: median of 3 runs; the first call includes compilation. Bar: 500 frames/s.",
-           {"frames": T, "targets": P, "track_fps": T / warm, "subpixel_fps": 128 / subpix, "read_fps": T / read,
-            "rms_px": rms, "lost": lost, "first_call_s": cold})
+           "Warm figures: median of 3 runs; the first call includes compilation. Bar: 500 frames/s.", data)
 
 
 if __name__ == "__main__":

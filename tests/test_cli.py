@@ -48,3 +48,17 @@ def test_calibrate_command(tmp_path, capsys):
     assert len(cams) == 2 and cams[1].image_size == (640, 480)
     assert vgjax.cli.main(["calibrate", str(folder / "left*.jpg"), "--square", "thirty", "-o", str(out)]) == 2
     assert "--square" in capsys.readouterr().err
+
+
+def test_demo_from_images(tmp_path, capsys):
+    """Calibration on rendered board views, rendered frames, detection, matching, tracking, both fits."""
+    out = tmp_path / "demo"
+    assert vgjax.cli.main(["demo", "--from-images", "--out", str(out), "--duration", "3"]) == 0
+    text = capsys.readouterr().out
+    assert "[7/7]" in text and "18 targets matched" in text and "baseline 800." in text
+    cams = vgjax.load_cameras(out / "cameras.json")
+    assert len(cams) == 2 and len(list((out / "board_views").glob("*.png"))) == 24
+    tracks = vgjax.track.Tracks.load(out / "tracks.npz")
+    assert tracks.uv.shape == (2, 450, 18, 2) and not (out / "tracks.checkpoint.npz").exists()
+    joint = vgjax.Results.load(out / "joint.json")
+    assert joint.n_modes >= 2 and joint.settings["from_images"]

@@ -36,37 +36,53 @@ def _demo(args) -> int:
     import vgjax
     from vgjax import plot, simulate
 
-    if args.noise < 0 or args.duration <= 0:
-        raise InputError("--noise must be >= 0 px and --duration > 0 s")
+    noise = (1.0 if args.from_images else 0.1) if args.noise is None else args.noise
+    if noise < 0 or args.duration <= 0:
+        raise InputError("--noise must be >= 0 and --duration > 0 s")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {str(out)!r} exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    prog = _Progress(5)
+    prog = _Progress(7 if args.from_images else 5)
     import matplotlib.pyplot as plt
 
-    prog.step(f"simulating the antenna test ({args.duration:g} s at 150 fps, {args.noise:g} px noise)")
-    ex = simulate.antenna(noise_px=args.noise, duration=args.duration, seed=args.seed)
-    prog.done(f": uv {ex.uv.shape}")
+    what = f"{noise:g} % image noise" if args.from_images else f"{noise:g} px noise"
+    prog.step(f"simulating the antenna test ({args.duration:g} s at 150 fps, {what})")
+    ex = simulate.antenna(noise_px=0.0 if args.from_images else noise, duration=args.duration, seed=args.seed)
+    prog.done(f": {ex.uv.shape[2]} targets, {ex.uv.shape[1]} frames, {ex.uv.shape[0]} cameras")
+    cameras, uv, times, point = ex.cameras, ex.uv, None, 3  # point 3: the paper's point 4
+    truth_displacement = ex.truth.displacement
+    if args.from_images:
+        cameras, tracks, point = _demo_images(ex, out, prog, noise)
+        uv, times = tracks.uv, tracks.times
+        # calibrated world frame = camera 0's frame: the truth seen from there
+        truth_displacement = ex.truth.displacement @ np.asarray(ex.cameras[0].R).T
     prog.step("two-stage identification (triangulate, stabilization diagram, ERA)")
-    modes, X, diagram = vgjax.two_stage(ex.cameras, ex.uv, ex.fs, return_diagram=True)
-    Y = X - X.mean(axis=0)
+    modes, X, diagram = vgjax.two_stage(cameras, uv, ex.fs, return_diagram=True)
+    Y = X - np.nanmean(X, axis=0)
     prog.done(f": {modes.n_modes} modes")
     if modes.n_modes == 0:
         raise RuntimeError("two-stage identification found no modes")
     prog.step("joint refinement of cameras and modes against the pixels")
-    fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, modes)
+    fit = vgjax.refine(cameras, uv, ex.fs, modes)
     prog.done(f": {int(fit.n_steps)} steps, rms {float(fit.rms_px):.4f} px")
     truth = ex.truth
     paper = simulate.PAPER_TABLE1
-    match = [int(np.argmin(np.abs(np.asarray(modes.frequency) - f))) for f in truth.frequency]
+    nearest = [int(np.argmin(np.abs(np.asarray(modes.frequency) - f))) for f in truth.frequency]
+    found = [abs(float(modes.frequency[j]) / f - 1) < 0.05 for j, f in zip(nearest, truth.frequency)]
+    match = [j for j, ok in zip(nearest, found) if ok]
     print()
     print(f"{'':>4} | {'frequency [Hz]':^53} | {'damping ratio [%]':^59}")
     print(f"{'mode':>4} | {'paper':>6} {'true':>7} {'2-stage':>9} {'err%':>7} {'joint':>9} {'± std':>8} {'err%':>7} | "
           f"{'paper':>6} {'true':>6} {'2-stage':>8} {'err%':>7} {'joint':>8} {'± std':>8} {'err%':>7}")
     rows = []
-    for i, j in enumerate(match):
+    for i, (j, ok) in enumerate(zip(nearest, found)):
+        if not ok:
+            print(f"{i + 1:>4} | {paper['frequency'][i]:>6.2f} {truth.frequency[i]:>7.4f}   not identified "
+                  f"(record too short or too noisy for this mode) | {100 * paper['damping'][i]:>6.2f} "
+                  f"{100 * truth.damping[i]:>6.3f}")
+            continue
         f2, z2 = float(modes.frequency[j]), float(modes.damping[j])
         fj, zj = float(fit.modes.frequency[j]), float(fit.modes.damping[j])
         sf, sz = float(fit.modes.frequency_std[j]), float(fit.modes.damping_std[j])
@@ -83,18 +99,24 @@ def _demo(args) -> int:
     prog.step("writing result files and plots")
     from vgjax.results import Results
 
-    settings = {"preset": "antenna", "noise_px": args.noise, "duration_s": args.duration, "seed": args.seed}
-    two = Results.from_two_stage(ex.cameras, ex.uv, ex.fs, modes, X, settings={**settings, "two_stage": "defaults"})
-    joint = Results.from_fit(fit, ex.uv, ex.fs, settings={**settings, "refine": "defaults, started from two-stage"})
+    settings = {"preset": "antenna", "duration_s": args.duration, "seed": args.seed,
+                **({"image_noise_percent": noise, "from_images": True} if args.from_images else {"noise_px": noise})}
+    two = Results.from_two_stage(cameras, uv, ex.fs, modes, X, times=times,
+                                 settings={**settings, "two_stage": "defaults"})
+    joint = Results.from_fit(fit, uv, ex.fs, times=times,
+                             settings={**settings, "refine": "defaults, started from two-stage"})
     write_identification(out, two, joint, diagram, fmax=3.0)
-    point = 3  # the paper's point 4
-    plot.displacement(truth.time, Y, point, truth=truth.displacement, path=out / "displacement_point4.png",
+    truth_at_point = np.full_like(Y, np.nan)
+    truth_at_point[:, point] = truth_displacement[:, 3]
+    plot.displacement(truth.time, Y, point, truth=truth_at_point, path=out / "displacement_point4.png",
                       title="Target 4 displacement (two-stage triangulation)")
     plot.mac_matrix(joint.modes, path=out / "auto_mac.png", labels=("joint", "joint"))
+    true_found = (truth.frequency[np.asarray(found)], truth.damping[np.asarray(found)])
     plot.compare([two.modes.select(match), joint.modes.select(match)], labels=["two-stage", "joint"],
-                 truth=(truth.frequency, truth.damping), path=out / "two_stage_vs_joint.png")
-    for i, j in enumerate(match):
-        plot.mode_animation(joint.X0, joint.modes, j, out / f"mode_{i + 1}.gif")
+                 truth=true_found, path=out / "two_stage_vs_joint.png")
+    for i, j in enumerate(nearest):
+        if found[i]:
+            plot.mode_animation(joint.X0, joint.modes, j, out / f"mode_{i + 1}.gif")
     plt.close("all")
     doc = {"software": f"vgjax {vgjax.__version__}", "experiment": {**settings, "fs_hz": ex.fs},
            "table": rows, "joint_rms_px": float(fit.rms_px), "joint_steps": int(fit.n_steps)}
@@ -103,6 +125,40 @@ def _demo(args) -> int:
     prog.step("done")
     prog.done(f"; total {time.perf_counter() - t_start:.1f} s; files in {out}")
     return 0
+
+
+def _demo_images(ex, out: Path, prog, noise_percent: float):
+    """``vgjax demo --from-images``: calibrate on rendered board views, render the
+    recording, detect, match and track the targets. Returns ``(cameras, tracks, point)``
+    with ``point`` the tracked index of the paper's target 4."""
+    import cv2
+
+    from vgjax import calibrate, simulate, track
+    from vgjax.project import _ProgressLine
+
+    prog.step("rendering 12 chessboard views per camera; Zhang and stereo calibration")
+    folder = out / "board_views"
+    folder.mkdir(exist_ok=True)
+    paths = [[], []]
+    for i, (R, t) in enumerate(simulate.board_poses(12)):
+        for c, cam in enumerate(ex.cameras):
+            paths[c].append(folder / f"camera{c}_{i:02d}.png")
+            cv2.imwrite(str(paths[c][-1]), simulate.render_board(cam, R, t, square=60.0, seed=100 * i + c))
+    cal = calibrate.chessboard(paths, board=(9, 6), square=60.0, subpix_window=(5, 5))
+    cal.save(out / "cameras.json")
+    baseline = float(np.linalg.norm(np.asarray(cal.cameras[1].center)))
+    prog.done(f": RMS {cal.rms[0]:.3f} / {cal.rms[1]:.3f} px, baseline {baseline:.1f} mm (true 800)")
+    prog.step("rendering the frames; detecting the targets in frame 0, matching them, tracking")
+    print(flush=True)
+    videos = [simulate.render(ex, c, noise=20.0 * noise_percent) for c in range(len(ex.cameras))]
+    uv0 = track.match_targets(cal.cameras, [track.detect_targets(v[0]) for v in videos])
+    tracks = track.track(videos, uv0, progress=_ProgressLine("  tracking", stream=sys.stdout),
+                         checkpoint=out / "tracks.checkpoint.npz")
+    tracks.save(out / "tracks.npz")
+    point = int(np.argmin(np.linalg.norm(uv0[0] - videos[0].uv_true[0, 3], axis=1)))
+    lost = 100 * float(np.mean(np.isnan(tracks.uv[..., 0])))
+    prog.done(f": {uv0.shape[1]} targets matched, {lost:.2f} % of observations lost")
+    return cal.cameras, tracks, point
 
 
 def _length_mm(text: str, name: str) -> float:
@@ -241,7 +297,10 @@ def main(argv=None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="simulate the seed paper's antenna test and identify its modes")
     demo.add_argument("--out", default="vgjax-demo", help="output folder (default: vgjax-demo)")
-    demo.add_argument("--noise", type=float, default=0.1, help="pixel noise, px (default 0.1)")
+    demo.add_argument("--noise", type=float, help="pixel noise, px (default 0.1); with --from-images the image "
+                                                  "noise, %% of the target contrast (default 1)")
+    demo.add_argument("--from-images", action="store_true",
+                      help="start from rendered images: calibrate on board views, detect, match and track")
     demo.add_argument("--duration", type=float, default=60.0, help="record length, s (default 60)")
     demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(run=_demo)

@@ -29,7 +29,7 @@ from jaxtyping import Array, Float
 from vgjax import _checks
 from vgjax.errors import InputError
 
-__all__ = ["harris", "find_corners", "refine_corners", "refine_dots"]
+__all__ = ["harris", "find_corners", "refine_corners", "refine_dots", "corner_shapes", "fit_corner_windows"]
 
 
 def _gaussian_kernel(sigma: float) -> np.ndarray:
@@ -210,9 +210,108 @@ def _fit_corners(images, uv, half_window: int, iterations: int):
         rms = jnp.sqrt(jnp.sum(w * (model(th) - patch) ** 2) / jnp.sum(w))
         # contrast-to-noise of the fitted corner: the tracker's quality score
         quality = 2.0 * jnp.abs(th[5]) / jnp.maximum(rms, 1e-12 * (1.0 + jnp.abs(th[5])))
-        return q0 + th[:2], quality
+        return q0 + th[:2], quality, th[2:5]
 
     return jax.vmap(jax.vmap(one_point, in_axes=(None, 0)))(images, uv)
+
+
+def corner_shapes(image, uv, *, half_window: int = 5):
+    """The fitted shape of each corner in one frame, for :func:`fit_corner_windows`.
+
+    Returns:
+        ``(N, 3)`` edge-normal angles (rad) and log blur (log px) of the X-junction model
+        of :func:`refine_corners`, and the ``(N,)`` quality of those fits.
+    """
+    frames, uv, _ = _frames_and_points(image, uv)
+    h = int(_checks.positive("half_window", half_window, integer=True))
+    start = _refine_corners(frames, jnp.nan_to_num(uv, nan=0.0), h, 5)
+    _, quality, shape = _fit_corners(frames, start, h, 10)
+    return np.asarray(shape[0]), np.asarray(quality[0])
+
+
+@functools.partial(jax.jit, static_argnames=("iterations",))
+def _fit_windows(patches, start, shapes, iterations: int):
+    """Gauss–Newton on position, amplitude and level of the X-junction model with the
+    edge normals and blur held at ``shapes``; analytic Jacobian. ``patches (F, N, S, S)``,
+    ``start (F, N, 2)`` offsets from the window centres, ``shapes (N, 3)``."""
+    S = patches.shape[-1]
+    h = S // 2
+    offs = jnp.arange(-h, h + 1, dtype=jnp.float64)
+    dv, du = jnp.meshgrid(offs, offs, indexing="ij")
+    px, py = du.ravel(), dv.ravel()
+    w = jnp.exp(-(px**2 + py**2) / (2.0 * (0.6 * h) ** 2))
+    c = 2.0 / jnp.sqrt(jnp.pi)
+
+    def one(patch, q, shape):
+        a1, a2, log_s = shape
+        k = jnp.exp(-log_s) / jnp.sqrt(2.0)
+        n1x, n1y, n2x, n2y = jnp.cos(a1), jnp.sin(a1), jnp.cos(a2), jnp.sin(a2)
+        y = patch.ravel()
+
+        def parts(q):
+            z1 = k * ((px - q[0]) * n1x + (py - q[1]) * n1y)
+            z2 = k * ((px - q[0]) * n2x + (py - q[1]) * n2y)
+            e1, e2 = jax.scipy.special.erf(z1), jax.scipy.special.erf(z2)
+            g1, g2 = c * jnp.exp(-z1**2), c * jnp.exp(-z2**2)
+            return e1 * e2, -k * (g1 * e2 * n1x + e1 * g2 * n2x), -k * (g1 * e2 * n1y + e1 * g2 * n2y)
+
+        def linear(E):  # amplitude and level by weighted least squares for the current position
+            sw, se, see = jnp.sum(w), jnp.sum(w * E), jnp.sum(w * E * E)
+            sy, sey = jnp.sum(w * y), jnp.sum(w * E * y)
+            det = sw * see - se * se
+            amp = (sw * sey - se * sy) / jnp.where(det > 0, det, 1.0)
+            return amp, (sy - amp * se) / sw
+
+        def step(_, q):
+            E, dEx, dEy = parts(q)
+            amp, base = linear(E)
+            r = y - (base + amp * E)
+            J = jnp.stack([amp * dEx, amp * dEy, E, jnp.ones_like(E)], axis=1)  # d model / (x, y, amp, base)
+            N = (J * w[:, None]).T @ J
+            g = (J * w[:, None]).T @ r
+            d = jnp.linalg.solve(N + 1e-9 * jnp.diag(jnp.diag(N)) + 1e-12 * jnp.eye(4), g)
+            move = jnp.linalg.norm(d[:2])
+            return q + jnp.where(move > 1.0, d[:2] / move, d[:2])
+
+        q = jax.lax.fori_loop(0, iterations, step, q)
+        E = parts(q)[0]
+        amp, base = linear(E)
+        rms = jnp.sqrt(jnp.sum(w * (y - base - amp * E) ** 2) / jnp.sum(w))
+        return q, 2.0 * jnp.abs(amp) / jnp.maximum(rms, 1e-12 * (1.0 + jnp.abs(amp)))
+
+    return jax.vmap(jax.vmap(one, in_axes=(0, 0, 0)), in_axes=(0, 0, None))(patches, start, shapes)
+
+
+def fit_corner_windows(frames, uv, shapes, *, half_window: int = 5, iterations: int = 4):
+    """Subpixel corners of known shape, fast: the tracking step of :func:`vgjax.track.track`.
+
+    Fits position, amplitude and level of the blurred X-junction model of
+    :func:`refine_corners` with each corner's edge normals and blur held at ``shapes``
+    (from :func:`corner_shapes`), by Gauss–Newton with an analytic Jacobian, on the raw
+    ``(2h+1)²`` windows cut on the host around the rounded starts (only those go to the
+    device). Starts within about a pixel of the corner (e.g. from template matching).
+
+    Args:
+        frames: ``(F, H, W)`` frames (any numeric dtype). uv: ``(F, N, 2)`` starting positions, px.
+        shapes: ``(N, 3)`` from :func:`corner_shapes`.
+
+    Returns:
+        ``(F, N, 2)`` positions (px) and ``(F, N)`` quality scores (as :func:`refine_corners`).
+    """
+    frames = np.asarray(frames)
+    uv = np.asarray(uv, dtype=np.float64)
+    h = int(_checks.positive("half_window", half_window, integer=True))
+    F, H, W = frames.shape
+    centre = np.round(uv).astype(np.int64)
+    centre[..., 0] = np.clip(centre[..., 0], h, W - 1 - h)
+    centre[..., 1] = np.clip(centre[..., 1], h, H - 1 - h)
+    offs = np.arange(-h, h + 1)
+    rows = centre[..., 1, None, None] + offs[:, None]  # (F, N, S, 1)
+    cols = centre[..., 0, None, None] + offs[None, :]  # (F, N, 1, S)
+    patches = frames[np.arange(F)[:, None, None, None], rows, cols].astype(np.float64)  # (F, N, S, S)
+    q, quality = _fit_windows(jnp.asarray(patches), jnp.asarray(uv - centre), jnp.asarray(shapes, jnp.float64),
+                              int(iterations))
+    return centre + np.asarray(q), np.asarray(quality)
 
 
 def refine_corners(images: Float[Array, "... H W"], uv: Float[Array, "... N 2"], *, half_window: int = 5,
@@ -256,7 +355,7 @@ def refine_corners(images: Float[Array, "... H W"], uv: Float[Array, "... N 2"],
     out = _refine_corners(frames, start, h, 5 if method == "fit" else int(iterations))
     quality = None
     if method == "fit":
-        out, quality = _fit_corners(frames, out, h, int(iterations))
+        out, quality, _ = _fit_corners(frames, out, h, int(iterations))
     out = jnp.where(jnp.isnan(uv), jnp.nan, out)
     if not return_quality:
         return out[0] if squeeze else out

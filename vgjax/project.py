@@ -135,20 +135,26 @@ def load_points(path, n_cameras: int) -> np.ndarray:
 
 
 class _ProgressLine:
-    """``label: done/total (pct) elapsed`` rewritten in place on a terminal, every ~0.5 s."""
+    """``label: done/total (pct, rate)``: rewritten in place on a terminal (every ~0.5 s),
+    one line per 10 % otherwise (logs, notebooks)."""
 
     def __init__(self, label: str, stream=None):
         self.label, self.stream, self.t0, self.last = label, stream or sys.stderr, time.perf_counter(), 0.0
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.decile = -1
 
     def __call__(self, done: int, total: int) -> None:
         now = time.perf_counter()
-        if done < total and now - self.last < 0.5:
+        decile = int(10 * done / max(total, 1))
+        if done < total and (now - self.last < 0.5 if self.tty else decile == self.decile):
             return
-        self.last = now
-        end = "\n" if done >= total else ""
+        self.last, self.decile = now, decile
         rate = done / max(now - self.t0, 1e-9)
-        print(f"\r{self.label}: {done}/{total} frames ({100 * done / max(total, 1):.0f} %, {rate:.0f} frames/s)",
-              end=end, file=self.stream, flush=True)
+        text = f"{self.label}: {done}/{total} frames ({100 * done / max(total, 1):.0f} %, {rate:.0f} frames/s)"
+        if self.tty:
+            print("\r" + text, end="\n" if done >= total else "", file=self.stream, flush=True)
+        else:
+            print(text, file=self.stream, flush=True)
 
 
 def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int = 100, depth_range_mm=None,

@@ -24,7 +24,7 @@ from vgjax.errors import InputError
 from vgjax.io import Video
 from vgjax.model import modal_response, motion
 
-__all__ = ["Truth", "Experiment", "experiment", "antenna", "look_at", "render_corners", "render_dots", "render",
+__all__ = ["Truth", "Experiment", "experiment", "antenna", "look_at", "render_corners", "render_dots", "render", "render_board", "board_poses",
            "RenderedVideo", "PAPER_TABLE1",
            "PAPER_N1", "PAPER_N2"]
 
@@ -445,3 +445,57 @@ def render(experiment: Experiment, camera: int = 0, *, kind: str = "corner", con
                          contrast=float(contrast), background=float(background), blur_px=float(blur_px),
                          noise=float(noise), radius_px=float(radius_px), vignetting=float(vignetting),
                          bit_depth=int(bit_depth), seed=seed, name=f"rendered camera {camera}")
+
+
+def board_poses(n_views: int = 12, center=(0.0, 0.0, 0.0), seed: int = 0):
+    """``n_views`` chessboard poses about ``center`` (mm, world frame), tilted up to ±35°
+    about both in-plane axes and shifted ±150 mm: varied views for Zhang's calibration.
+
+    Returns:
+        list of ``(R, t)``: board → world rotation ``(3, 3)`` and translation ``(3,)`` mm
+        (the board's corner grid lies in its own ``z = 0`` plane).
+    """
+    from vgjax.camera import rodrigues
+
+    rng = np.random.default_rng(seed)
+    poses = []
+    for _ in range(int(n_views)):
+        tilt = np.deg2rad(rng.uniform(-35.0, 35.0, 2))
+        R = np.asarray(rodrigues(jnp.array([tilt[0], tilt[1], rng.uniform(-0.3, 0.3)])))
+        poses.append((R, np.asarray(center, float) + np.r_[rng.uniform(-150.0, 150.0, 2), rng.uniform(-100, 100)]))
+    return poses
+
+
+def render_board(camera: Camera, R, t, *, board=(9, 6), square: float = 60.0, blur_px: float = 0.7,
+                 noise: float = 2.0, seed: int = 0) -> np.ndarray:
+    """An 8-bit image of a chessboard in pose ``(R, t)`` (board → world) seen by ``camera``.
+
+    The board has ``board = (columns, rows)`` inner corners of ``square`` mm squares, the
+    first inner corner at the board origin (OpenCV's object-point order), a white margin
+    of one square, on a grey background. Each pixel centre is traced to the board plane
+    (the camera's distortion included), the checker pattern is smoothed over
+    ``blur_px`` (anti-aliasing and optics) and Gaussian noise of ``noise`` grey levels added.
+    """
+    W, H = camera.image_size
+    cols, rows = (int(v) for v in board)
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    x, y = (np.asarray(a) for a in camera.pixels_to_normalized(jnp.asarray(u), jnp.asarray(v)))
+    Rw = np.asarray(camera.R) @ np.asarray(R)  # board -> camera
+    tw = np.asarray(camera.R) @ np.asarray(t) + np.asarray(camera.tvec)
+    n = Rw[:, 2]  # board normal in the camera frame; the ray d = (x, y, 1) meets it at s d
+    s = (n @ tw) / (n[0] * x + n[1] * y + n[2])
+    P = s[..., None] * np.stack([x, y, np.ones_like(x)], -1) - tw
+    bx, by = P @ Rw[:, 0], P @ Rw[:, 1]  # board coordinates, mm
+    depth = s
+    mm_per_px = np.median(np.abs(depth)) / float(np.asarray(camera.K)[0, 0])
+    k = 1.0 / (np.sqrt(2.0) * blur_px * mm_per_px)
+    # square wave of period 2 squares, smoothed: erf of the signed distance to the nearest edge
+    def wave(c):  # +-1 square wave of period 2 squares, edges at whole squares, smoothed near them
+        return np.asarray(jax.scipy.special.erf(k * square / np.pi * np.sin(np.pi * c / square)))
+    checker = 0.5 + 0.5 * wave(bx) * wave(by)
+    inside = (bx > -square) & (bx < cols * square) & (by > -square) & (by < rows * square)
+    margin = (bx > -2 * square) & (bx < (cols + 1) * square) & (by > -2 * square) & (by < (rows + 1) * square)
+    img = np.where(inside, 30.0 + 190.0 * checker, np.where(margin, 220.0, 110.0))
+    img = np.where(depth > 0, img, 110.0)
+    img = img + noise * np.random.default_rng(seed).standard_normal(img.shape)
+    return np.clip(np.round(img), 0, 255).astype(np.uint8)

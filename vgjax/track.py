@@ -6,8 +6,11 @@ Two steps per frame: a coarse step follows each target frame by frame with norma
 cross-correlation (``cv2.matchTemplate``, ``TM_CCOEFF_NORMED``) of its first-frame
 template in a search region of ``max_jump_px`` around its previous position, with a
 parabolic peak fit; then each chunk's frames are refined to subpixel in one vectorised
-call (:func:`vgjax.detect.refine_corners` or :func:`~vgjax.detect.refine_dots`) started
-at the coarse positions. A target is marked NaN in a frame where the correlation peak is
+call started at the coarse positions: for corners, the X-junction model fit with each
+target's edge normals and blur held at their values in the chunk's first frame
+(:func:`vgjax.detect.corner_shapes`, :func:`~vgjax.detect.fit_corner_windows`: position,
+amplitude and level only, analytic Jacobian, on windows cut on the host); for dots,
+:func:`~vgjax.detect.refine_dots`. A target is marked NaN in a frame where the correlation peak is
 below ``min_correlation``, its quality score drops below ``min_quality``, or it is further
 than ``max_jump_px`` from its last good position (occluded, out of view, or a
 mis-track); it is re-acquired near its last good position in later frames. The output
@@ -248,6 +251,7 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
         if c < resume_camera:
             continue
         templates = _templates(video[start], uv0[c], h)
+        shapes = detect.corner_shapes(video[start], uv0[c], half_window=h)[0] if kind == "corner" else None
         if state is not None and c == resume_camera:
             last, coarse_pos = state["last"].copy(), state["coarse_pos"].copy()
             lost_for, gap = state["lost_for"].copy(), state["gap"].copy()
@@ -266,9 +270,10 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
             if n < chunk:  # pad the last chunk: one compiled shape for the whole video
                 frames = np.concatenate([frames, np.repeat(frames[-1:], chunk - n, axis=0)])
                 seeds = np.concatenate([seeds, np.repeat(seeds[-1:], chunk - n, axis=0)])
-            if kind == "corner":
-                est, q = detect.refine_corners(frames, seeds, half_window=h, return_quality=True)
-                est, q = np.array(est), np.array(q)
+            if kind == "corner":  # refresh each target's shape (edge normals, blur) where it is seen well
+                new_shapes, shape_quality = detect.corner_shapes(frames[0], seeds[0], half_window=h)
+                shapes = np.where((shape_quality >= min_quality)[:, None], new_shapes, shapes)
+                est, q = detect.fit_corner_windows(frames, seeds, shapes, half_window=h)
                 good = q >= min_quality
             else:
                 est = np.array(detect.refine_dots(frames, seeds, radius=h))
