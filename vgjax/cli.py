@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -342,6 +343,10 @@ def main(argv=None) -> int:
     run.add_argument("--quiet", action="store_true", help="no progress line")
     run.set_defaults(run=_run)
     args = parser.parse_args(argv)
+    shown = warnings.showwarning
+    if not args.debug:  # warnings as one line each, like the errors
+        warnings.showwarning = lambda message, category, *rest, **kw: print(
+            f"vgjax: warning: {message} ({category.__name__})", file=sys.stderr)
     try:
         return args.run(args)
     except InputError as exc:
@@ -355,6 +360,8 @@ def main(argv=None) -> int:
         print(f"vgjax: internal error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback)",
               file=sys.stderr)
         return 1
+    finally:
+        warnings.showwarning = shown
 
 
 if __name__ == "__main__":

@@ -805,9 +805,9 @@ ILL_CONDITIONED = 1e10
 def _warn_health(fit: Fit, max_steps: int) -> None:
     """Say so when a fit did not converge or the data do not determine its parameters."""
     if not fit.converged:
-        warnings.warn(f"refine did not converge (optimistix result {int(np.asarray(fit.result))}, "
-                      f"{int(fit.n_steps)} steps, max_steps={max_steps}); check Fit.converged before using the "
-                      "estimates", ConvergenceWarning, stacklevel=3)
+        warnings.warn(f"refine did not converge (optimistix result {int(np.asarray(fit.result))}; "
+                      f"{int(fit.n_steps)} steps over all solves, max_steps={max_steps} per solve); check "
+                      "Fit.converged before using the estimates", ConvergenceWarning, stacklevel=3)
     cond = float(fit.condition_number)
     if not cond < ILL_CONDITIONED:
         warnings.warn(f"refine: the reduced normal matrix has condition number {cond:.1e}: some combination of "
