@@ -106,3 +106,24 @@ def test_cameras_that_do_not_fit_the_video(footage, tmp_path, capsys):
             "--fs", "150", "-o", str(tmp_path / "t.npz")]
     assert vgjax.cli.main(argv) == 2
     assert "1280x1024" in capsys.readouterr().err and not (tmp_path / "t.npz").exists()
+
+
+def test_third_camera_decides_epipolar_ambiguity():
+    """Two targets on one epipolar line of cameras 0 and 1 (same height, horizontal baseline):
+    ambiguous for two cameras, decided by a camera above them."""
+    import warnings
+
+    K = simulate.PAPER_N1
+    cams = [simulate.look_at(K, (-400.0, 0.0, 1500.0)), simulate.look_at(K, (400.0, 0.0, 1500.0)),
+            simulate.look_at(K, (0.0, 500.0, 1500.0))]
+    X = np.array([[-150.0, 0.0, 0.0], [150.0, 0.0, 60.0], [0.0, 120.0, 0.0]])
+    dets = [np.asarray(c.project(X)) for c in cams]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        two = track.match_targets(cams[:2], dets[:2])
+    assert two.shape[1] < 3 and any("epipolar" in str(w.message) for w in caught)
+    three = track.match_targets(cams, [dets[0], dets[1][::-1], dets[2]])  # camera 1 in another order
+    assert three.shape == (3, 3, 2)
+    for p in range(3):
+        k = int(np.argmin(np.linalg.norm(dets[0] - three[0, p], axis=1)))
+        np.testing.assert_allclose(three[:, p], [d[k] for d in dets], atol=1e-9)

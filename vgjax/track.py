@@ -371,9 +371,11 @@ def match_targets(cameras, detections, *, max_distance_px: float = 2.0, depth_ra
     ``depth_range_mm``) its triangulated point lies at a depth in that range in camera 0;
     pairs are taken in order of distance, each detection once. A camera-0 target whose
     second-best candidate is not clearly worse (distance below ``2 best + 0.2`` px: points
-    on one epipolar line, e.g. a ring seen side on) is ambiguous and left out with a
-    warning, unless the depth range or a third camera decides. Cameras 2, 3, ... take the detection
-    nearest to the triangulated point's projection, within ``max_distance_px``.
+    on one epipolar line, e.g. a ring seen side on) is ambiguous: with a third camera, the
+    one candidate whose triangulated point projects within ``max_distance_px`` of a
+    detection in every further camera is taken; otherwise the target is left out with a
+    warning. Cameras 2, 3, ... then take the detection nearest to the triangulated
+    point's projection, within ``max_distance_px``.
 
     Args:
         cameras: ``C >= 2`` calibrated :class:`vgjax.Camera`.
@@ -402,6 +404,17 @@ def match_targets(cameras, detections, *, max_distance_px: float = 2.0, depth_ra
         X = np.asarray(triangulate(cameras[:2], uv, refine_steps=1))[0]
         depth = np.asarray(cameras[0].to_camera(X))[:, 2].reshape(D.shape)
         D = np.where((depth >= near) & (depth <= far), D, np.inf)
+    def third_view_error(i, j):
+        """Largest distance, over cameras 2, 3, ..., from the projection of the point the
+        pair (i, j) triangulates to, to the nearest detection there (px)."""
+        X = np.asarray(triangulate(cameras[:2], np.stack([dets[0][i], dets[1][j]])[:, None, None],
+                                   refine_steps=1))[0, 0]
+        worst = 0.0
+        for c in range(2, len(cameras)):
+            proj = np.asarray(cameras[c].project(X))
+            worst = max(worst, float(np.min(np.linalg.norm(dets[c] - proj, axis=1))) if len(dets[c]) else np.inf)
+        return worst
+
     ambiguous = []
     pairs = []
     used_b = set()
@@ -411,11 +424,20 @@ def match_targets(cameras, detections, *, max_distance_px: float = 2.0, depth_ra
         if not row[order[0]] <= gate:
             continue
         best, second = row[order[0]], row[order[1]] if len(order) > 1 else np.inf
-        if second <= gate and second < 2.0 * best + 0.2 and len(cameras) == 2:
-            ambiguous.append(int(i))
-            continue
-        pairs.append((int(i), int(order[0])))
-        used_b.add(int(order[0]))
+        choice = int(order[0])
+        if second <= gate and second < 2.0 * best + 0.2:  # several candidates on the epipolar line
+            candidates = [int(j) for j in order if row[j] <= gate]
+            if len(cameras) == 2:
+                ambiguous.append(int(i))
+                continue
+            errors = [third_view_error(int(i), j) for j in candidates]
+            k = int(np.argmin(errors))
+            if not errors[k] <= gate or sum(e <= gate for e in errors) > 1:
+                ambiguous.append(int(i))
+                continue
+            choice = candidates[k]
+        pairs.append((int(i), choice))
+        used_b.add(choice)
     if ambiguous:
         warnings.warn(f"match_targets: camera-0 detections {sorted(ambiguous)} have several candidates on their "
                       "epipolar lines and were left out; give depth_range_mm, a third camera or the pixel "
