@@ -12,7 +12,8 @@ misses counts as a failure, not in its RMSE).
   true times (what ``Tracks.regularized`` does with a reader's time stamps) — and, for
   comparison, the same frames simply left out (time axis compressed);
 * outliers: 1 % of the observations displaced by 5-50 px in a random direction
-  (mis-tracks), joint fit without and with ``robust="huber"``.
+  (mis-tracks), without and with the defences: ``refine(robust="huber")`` and
+  ``two_stage(despike_tracks=True)``.
 
 Reported: per case the largest (over the 5 modes) ratio of the RMSE to the clean RMSE of
 the same method, for frequency and damping.
@@ -72,20 +73,18 @@ def run_seed(seed, duration):
     cases = {"clean": (clean.uv, {}), "dropouts + occlusion": (holes.uv, {}),
              "dropped frames (NaN rows at true times)": (uv_drop, {}),
              "dropped frames left out (time axis wrong)": (uv_short, {}),
-             "outliers 1 %, 5-50 px": (uv_out, {}), "outliers, robust='huber'": (uv_out, {"robust": "huber"})}
+             "outliers 1 %, 5-50 px": (uv_out, {}),
+             "outliers, robust='huber' / despike_tracks=True": (uv_out, {"robust": "huber"})}
     out = {}
     for name, (uv, options) in cases.items():
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             fit = vgjax.refine(clean.cameras, uv, FS, init, **options)
             joint = errors(fit.modes, tr)
-            if options:  # the robust option is the joint fit's; two-stage is the same as without it
-                two = out["outliers 1 %, 5-50 px"]["two_stage"]
-            else:
-                try:
-                    two = errors(vgjax.two_stage(clean.cameras, uv, FS)[0], tr)
-                except vgjax.InputError:
-                    two = np.full_like(joint, np.nan)
+            try:
+                two = errors(vgjax.two_stage(clean.cameras, uv, FS, despike_tracks=bool(options))[0], tr)
+            except vgjax.InputError:
+                two = np.full_like(joint, np.nan)
         out[name] = {"joint": joint, "two_stage": two, "converged": bool(fit.converged)}
     return out
 

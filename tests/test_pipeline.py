@@ -42,3 +42,19 @@ def test_near_parallel_rays_warn_with_the_angle():
     ex = simulate.antenna(noise_px=0.05, duration=8.0, n_targets=6, cameras=cams)
     with pytest.warns(vgjax.GeometryWarning, match=r"triangulation angle 1\.\d+ deg"):
         vgjax.two_stage(ex.cameras, ex.uv, ex.fs)
+
+
+def test_despike_drops_mistracks_only():
+    ex = simulate.antenna(noise_px=0.1, duration=8.0, n_targets=6)
+    uv = ex.uv.copy()
+    rng = np.random.default_rng(0)
+    hit = rng.random(uv.shape[:3]) < 0.01
+    uv[hit] += rng.choice([-1.0, 1.0], (hit.sum(), 2)) * rng.uniform(5, 50, (hit.sum(), 1))
+    clean, dropped = vgjax.pipeline.despike(uv)
+    np.testing.assert_array_equal(dropped, hit)  # every mis-track, and nothing else
+    assert np.isnan(clean[hit]).all() and np.array_equal(clean[~hit], uv[~hit])
+    with pytest.warns(UserWarning, match="dropped as spikes"):
+        modes, _ = vgjax.two_stage(ex.cameras, uv, ex.fs, despike_tracks=True)
+    ref, _ = vgjax.two_stage(ex.cameras, ex.uv, ex.fs)
+    assert modes.n_modes == ref.n_modes
+    np.testing.assert_allclose(np.asarray(modes.frequency), np.asarray(ref.frequency), rtol=1e-3)

@@ -17,7 +17,7 @@ from vgjax.triangulate import triangulate, triangulation_angle
 #: roughly 1/sin(angle) times worse than the image-plane position.
 MIN_TRIANGULATION_ANGLE_DEG = 2.0
 
-__all__ = ["two_stage", "fill_gaps"]
+__all__ = ["two_stage", "fill_gaps", "despike"]
 
 
 def fill_gaps(X: np.ndarray, max_gap: int, min_fraction: float = 0.5):
@@ -49,8 +49,42 @@ def fill_gaps(X: np.ndarray, max_gap: int, min_fraction: float = 0.5):
     return X, kept
 
 
+def despike(uv, *, window: int = 7, threshold: float = 5.0, min_px: float = 1.0):
+    """Drop mis-tracked observations: a Hampel filter on every pixel track.
+
+    An observation is set to NaN where it deviates from the running median of its own
+    track (``window`` frames, centred) by more than ``threshold`` robust standard
+    deviations (1.4826 × the median absolute deviation from the running median, per
+    camera, target and coordinate) and by more than ``min_px``.
+
+    Args:
+        uv: ``(C, T, P, 2)`` pixel tracks, px (NaN = missing).
+
+    Returns:
+        ``(uv_clean, dropped)``: the tracks with the spikes set to NaN, and the ``(C, T, P)``
+        mask of dropped observations.
+
+    Reference: Hampel 1974; Pearson 2002 ("Outliers in process modeling and identification").
+    """
+    uv = np.array(_checks.array("uv", uv, ndim=4, last=2, allow_nan=True))
+    window = int(_checks.positive("window", window, integer=True))
+    if window < 3 or window % 2 == 0:
+        raise InputError(f"window must be an odd number of frames >= 3, got {window}")
+    half = window // 2
+    padded = np.pad(uv, ((0, 0), (half, half), (0, 0), (0, 0)), mode="edge")
+    runs = np.lib.stride_tricks.sliding_window_view(padded, window, axis=1)  # (C, T, P, 2, window)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows
+        median = np.nanmedian(runs, axis=-1)
+        deviation = np.abs(uv - median)
+        sigma = 1.4826 * np.nanmedian(deviation, axis=1, keepdims=True)
+    spike = np.any((deviation > threshold * sigma) & (deviation > min_px), axis=-1)
+    uv[spike] = np.nan
+    return uv, spike
+
+
 def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float = 0.5, return_diagram: bool = False,
-              **identify_options):
+              despike_tracks: bool = False, **identify_options):
     """Triangulate the tracks, remove the static positions, identify the modes by ERA.
 
     Args:
@@ -61,6 +95,8 @@ def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float =
         max_gap: longest gap (s) filled by interpolation; targets with longer gaps are
             dropped with a warning, and their shapes are NaN.
         return_diagram: also return the :class:`vgjax.Stabilization` behind the choice.
+        despike_tracks: drop mis-tracked observations first (:func:`despike`, a Hampel
+            filter on each pixel track), with a warning saying how many.
         **identify_options: passed to :func:`vgjax.identify` (orders, block_rows, thresholds...).
 
     Returns:
@@ -75,6 +111,11 @@ def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float =
     if uv.shape[0] != len(cameras):
         raise InputError(f"uv must have shape (C, T, P, 2) with C = {len(cameras)}, got {tuple(uv.shape)}")
     fs = _checks.positive("fs", fs)
+    if despike_tracks:
+        uv, spikes = despike(uv)
+        if spikes.any():
+            warnings.warn(f"two_stage: {int(spikes.sum())} observations ({100 * spikes.mean():.2f} %) dropped as "
+                          "spikes (mis-tracks)", stacklevel=2)
     X = np.asarray(triangulate(cameras, uv, refine_steps=refine_steps))
     Xf, kept = fill_gaps(X, max_gap=max(1, int(round(max_gap * fs))))
     if not kept.any():
