@@ -127,3 +127,21 @@ def test_third_camera_decides_epipolar_ambiguity():
     for p in range(3):
         k = int(np.argmin(np.linalg.norm(dets[0] - three[0, p], axis=1)))
         np.testing.assert_allclose(three[:, p], [d[k] for d in dets], atol=1e-9)
+
+
+def test_run_project_calibrating_from_board_images(footage, tmp_path):
+    root, ex, _ = footage
+    for c, cam in enumerate(ex.cameras):
+        (tmp_path / f"board{c}").mkdir()
+        for i, (R, t) in enumerate(simulate.board_poses(8)):
+            cv2.imwrite(str(tmp_path / f"board{c}" / f"view{i:02d}.png"),
+                        simulate.render_board(cam, R, t, square=60.0, seed=10 * i + c))
+    project = tmp_path / "project.toml"
+    project.write_text('output = "out"\n[calibration]\nimages = ["board0", "board1"]\nboard = [9, 6]\n'
+                       f'square_mm = 60.0\n[tracking]\nvideos = ["{root / "cam0"}", "{root / "cam1"}"]\nfs = 150.0\n'
+                       '[identification]\njoint = false\n')
+    done = vgjax.project.run_project(project, progress=False, echo=lambda *a: None)
+    cams = vgjax.load_cameras(tmp_path / "out" / "cameras.json")
+    baseline = float(np.linalg.norm(np.asarray(cams[1].center)))
+    assert abs(baseline - 800.0) < 2.0  # the antenna cameras are 800 mm apart
+    assert done["two_stage"].n_modes >= 2 and "cameras" not in done["two_stage"].inputs
