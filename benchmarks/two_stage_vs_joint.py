@@ -177,7 +177,7 @@ def main():
     if worst is not None:
         notes.append(f"Lowest joint efficiency at 0.1 px: {worst['efficiency']:.2f} (mode {worst['mode']} "
                      f"{worst['parameter']}).")
-    notes += [f"Two-stage failures (a true mode not identified) per level: "
+    notes += ["Two-stage failures (a true mode not identified) per level: "
               + ", ".join(f"{lv['noise_px']:g} px: {lv['two_stage_failures']}/{lv['n_seeds']}" for lv in levels),
               "Joint fits that stopped before convergence (kept in the statistics) per level: "
               + ", ".join(f"{lv['noise_px']:g} px: {lv['joint_not_converged']}" for lv in levels),
