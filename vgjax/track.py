@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from vgjax import _checks, detect
+from vgjax._files import atomic_savez
 from vgjax.errors import FileFormatError, InputError
 from vgjax.io import Video
 
@@ -112,17 +113,7 @@ class Tracks:
 
     def save(self, path) -> None:
         """Write ``uv``, ``quality``, ``times`` and ``fs`` to an ``.npz`` file (atomically)."""
-        from pathlib import Path
-
-        from vgjax._files import temporary_path
-
-        path = Path(path)
-        tmp = temporary_path(path, suffix=".npz")
-        try:
-            np.savez(tmp, uv=self.uv, quality=self.quality, times=self.times, fs=self.fs)
-            tmp.replace(path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        atomic_savez(path, uv=self.uv, quality=self.quality, times=self.times, fs=self.fs)
 
     def frame_numbers(self) -> np.ndarray:
         """``(T,)`` index of each frame on the uniform grid ``k / fs`` (from ``times``)."""
@@ -301,15 +292,7 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
 
 
 def _save_checkpoint(path, fingerprint: str, **state) -> None:
-    from vgjax._files import temporary_path
-
-    path = Path(path)
-    tmp = temporary_path(path, suffix=".npz")
-    try:
-        np.savez(tmp, fingerprint=np.array(fingerprint), **state)
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    atomic_savez(path, fingerprint=np.array(fingerprint), **state)
 
 
 def _load_checkpoint(path, fingerprint: str):
