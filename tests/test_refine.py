@@ -240,3 +240,18 @@ def test_condition_number_reported_and_warned():
         vgjax.refine(ex.cameras, ex.uv, ex.fs, init, prior=loose, noise_px=0.1)
     with pytest.warns(vgjax.ConvergenceWarning, match="did not converge"):
         vgjax.refine(ex.cameras, ex.uv, ex.fs, init, noise_px=0.1, max_steps=1)
+
+
+def test_dropouts_and_occlusion_keep_frequency_error_within_twice_complete():
+    """Issue bar: 20 % random dropouts plus a 1 s occlusion keep the frequency RMSE within
+    2x of the complete-data RMSE (same seeds, paired noise; start from a perturbed truth)."""
+    seeds = range(6)
+    err = {"complete": [], "degraded": []}
+    for s in seeds:
+        for case, kw in (("complete", {}), ("degraded", {"missing": 0.2, "occlusions": [(1, [0, 3], 3.0, 4.0)]})):
+            ex = simulate.antenna(noise_px=0.1, seed=s, **SMALL, **kw)
+            fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, _perturbed(ex.truth), noise_px=0.1)
+            err[case].append(np.asarray(fit.modes.frequency) - ex.truth.frequency)
+    rmse = {k: np.sqrt(np.mean(np.square(v), axis=0)) for k, v in err.items()}
+    ratio = rmse["degraded"] / rmse["complete"]
+    assert np.all(ratio < 2.0), ratio
