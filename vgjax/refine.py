@@ -496,7 +496,8 @@ class Fit(eqx.Module):
 
     Attributes:
         modes: :class:`vgjax.Modes` with ``shapes (n, P, 3)`` (mm) and the standard errors
-            ``frequency_std`` (Hz) and ``damping_std``.
+            ``frequency_std`` (Hz) and ``damping_std``, in the order of ``init``'s modes (not
+            re-sorted: mode ``i`` of the fit is the refinement of mode ``i`` of the start).
         cameras: refined :class:`vgjax.Camera` list (intrinsics unchanged).
         X0: ``(P, 3)`` rest positions, mm. X0_std: ``(P, 3)`` their standard errors.
         drift: ``(P, d, 3)`` polynomial drift coefficients (mm, in powers of ``t / duration``).
