@@ -22,15 +22,31 @@ def atomic_write_text(path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def atomic_savez(path, **arrays) -> None:
-    """``numpy.savez`` to ``path`` (a ``.npz``), atomically."""
+def npz_bytes(**arrays) -> bytes:
+    """The bytes ``numpy.savez`` would write for ``arrays`` (uncompressed: float noise does not compress)."""
     import io
 
     import numpy as np
 
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
-    atomic_write_bytes(path, buffer.getvalue())
+    return buffer.getvalue()
+
+
+def atomic_savez(path, **arrays) -> None:
+    """``numpy.savez`` to ``path`` (a ``.npz``), atomically."""
+    atomic_write_bytes(path, npz_bytes(**arrays))
+
+
+def output_folder(path, what: str) -> Path:
+    """Make the output folder ``path`` (``what`` names it in the error when a file is in the way)."""
+    from vgjax.errors import InputError
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{what} {os.fspath(path)!r} exists and is not a folder")
+    path.mkdir(parents=True, exist_ok=True)
+    return path
 
 
 def atomic_write_bytes(path, data: bytes) -> None:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vgjax._files import atomic_write_text
+from vgjax._files import atomic_write_text, output_folder
 from vgjax.errors import InputError
 from vgjax.project import identify_tracks, run_project, track_videos, write_identification
 
@@ -40,10 +40,7 @@ def _demo(args) -> int:
     noise = (1.0 if args.from_images else 0.1) if args.noise is None else args.noise
     if noise < 0 or args.duration <= 0:
         raise InputError("--noise must be >= 0 and --duration > 0 s")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {str(out)!r} exists and is not a directory")
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(args.out, "--out")
     t_start = time.perf_counter()
     prog = _Progress(7 if args.from_images else 5)
     import matplotlib.pyplot as plt
@@ -61,7 +58,6 @@ def _demo(args) -> int:
         truth_displacement = ex.truth.displacement @ np.asarray(ex.cameras[0].R).T
     prog.step("two-stage identification (triangulate, stabilization diagram, ERA)")
     modes, X, diagram = vgjax.two_stage(cameras, uv, ex.fs, return_diagram=True)
-    Y = X - np.nanmean(X, axis=0)
     prog.done(f": {modes.n_modes} modes")
     if modes.n_modes == 0:
         raise RuntimeError("two-stage identification found no modes")
@@ -107,9 +103,9 @@ def _demo(args) -> int:
     joint = Results.from_fit(fit, uv, ex.fs, times=times,
                              settings={**settings, "refine": "defaults, started from two-stage"})
     write_identification(out, two, joint, diagram, fmax=3.0)
-    truth_at_point = np.full_like(Y, np.nan)
+    truth_at_point = np.full_like(two.displacement, np.nan)
     truth_at_point[:, point] = truth_displacement[:, 3]
-    plot.displacement(truth.time, Y, point, truth=truth_at_point, path=out / "displacement_point4.png",
+    plot.displacement(truth.time, two.displacement, point, truth=truth_at_point, path=out / "displacement_point4.png",
                       title="Target 4 displacement (two-stage triangulation)")
     plot.mac_matrix(joint.modes, path=out / "auto_mac.png", labels=("joint", "joint"))
     true_found = (truth.frequency[np.asarray(found)], truth.damping[np.asarray(found)])
@@ -157,8 +153,7 @@ def _demo_images(ex, out: Path, prog, noise_percent: float):
                          checkpoint=out / "tracks.checkpoint.npz")
     tracks.save(out / "tracks.npz")
     point = int(np.argmin(np.linalg.norm(uv0[0] - videos[0].uv_true[0, 3], axis=1)))
-    lost = 100 * float(np.mean(np.isnan(tracks.uv[..., 0])))
-    prog.done(f": {uv0.shape[1]} targets matched, {lost:.2f} % of observations lost")
+    prog.done(f": {uv0.shape[1]} targets matched; {tracks.summary()}")
     return cal.cameras, tracks, point
 
 
@@ -233,14 +228,6 @@ def _calibrate(args) -> int:
     return 0
 
 
-def _output_folder(text: str, option: str) -> Path:
-    out = Path(text)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{option} {text!r} exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
-    return out
-
-
 def _track(args) -> int:
     import vgjax
 
@@ -256,9 +243,7 @@ def _track(args) -> int:
                              half_window=args.half_window, kind=args.kind, progress=not args.quiet,
                              checkpoint=out.with_name(out.stem + ".checkpoint.npz"))
     tracks.save(out)
-    lost = 100 * float(np.mean(np.isnan(tracks.uv[..., 0])))
-    print(f"{tracks.uv.shape[2]} targets x {tracks.uv.shape[1]} frames x {tracks.uv.shape[0]} camera(s), "
-          f"{lost:.1f} % of observations lost; wrote {out} in {time.perf_counter() - t0:.1f} s")
+    print(f"{tracks.summary()}; wrote {out} in {time.perf_counter() - t0:.1f} s")
     return 0
 
 
@@ -271,7 +256,7 @@ def _identify(args) -> int:
     cameras = vgjax.load_cameras(args.cameras)
     if len(cameras) != tracks.uv.shape[0]:
         raise InputError(f"{args.tracks} holds {tracks.uv.shape[0]} camera(s) but {args.cameras} has {len(cameras)}")
-    out = _output_folder(args.out, "--out")
+    out = output_folder(args.out, "--out")
     t0 = time.perf_counter()
     inputs = {"tracks": file_info(args.tracks), "cameras": file_info(args.cameras)}
     two, joint, diagram = identify_tracks(tracks, cameras, joint=not args.no_joint, robust=args.robust,

@@ -215,6 +215,12 @@ def _fit_corners(images, uv, half_window: int, iterations: int):
     return jax.vmap(jax.vmap(one_point, in_axes=(None, 0)))(images, uv)
 
 
+def _fit_from_orthogonality(frames, uv, h: int, iterations: int):
+    """The X-junction fit started from five orthogonality iterations: ``(position, quality, shape)``."""
+    start = _refine_corners(frames, jnp.nan_to_num(uv, nan=0.0), h, 5)
+    return _fit_corners(frames, start, h, iterations)
+
+
 def corner_shapes(image, uv, *, half_window: int = 5):
     """The fitted shape of each corner in one frame, for :func:`fit_corner_windows`.
 
@@ -224,8 +230,7 @@ def corner_shapes(image, uv, *, half_window: int = 5):
     """
     frames, uv, _ = _frames_and_points(image, uv)
     h = int(_checks.positive("half_window", half_window, integer=True))
-    start = _refine_corners(frames, jnp.nan_to_num(uv, nan=0.0), h, 5)
-    _, quality, shape = _fit_corners(frames, start, h, 10)
+    _, quality, shape = _fit_from_orthogonality(frames, uv, h, 10)
     return np.asarray(shape[0]), np.asarray(quality[0])
 
 
@@ -351,11 +356,10 @@ def refine_corners(images: Float[Array, "... H W"], uv: Float[Array, "... N 2"],
         raise InputError(f"method must be 'fit' or 'orthogonality', got {method!r}")
     if return_quality and method != "fit":
         raise InputError("return_quality needs method='fit'")
-    start = jnp.nan_to_num(uv, nan=0.0)
-    out = _refine_corners(frames, start, h, 5 if method == "fit" else int(iterations))
-    quality = None
     if method == "fit":
-        out, quality, _ = _fit_corners(frames, out, h, int(iterations))
+        out, quality, _ = _fit_from_orthogonality(frames, uv, h, int(iterations))
+    else:
+        out, quality = _refine_corners(frames, jnp.nan_to_num(uv, nan=0.0), h, int(iterations)), None
     out = jnp.where(jnp.isnan(uv), jnp.nan, out)
     if not return_quality:
         return out[0] if squeeze else out

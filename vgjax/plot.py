@@ -100,17 +100,30 @@ def neighbour_edges(X0, k: int = 2) -> np.ndarray:
     return np.array(sorted(pairs), int).reshape(-1, 2)
 
 
+def _mode_geometry(X0, scale, edges):
+    """``(X0, half-width of the axes, drawn peak displacement, edges)`` for the 3D mode plots."""
+    X0 = np.asarray(X0, dtype=float)
+    size = np.nanmax(np.ptp(X0, axis=0))
+    scale = 0.15 * size if scale is None else scale
+    edges = neighbour_edges(X0) if edges is None else np.asarray(edges, int)
+    return X0, 0.5 * size + scale, scale, edges
+
+
 def _mode_axes(ax, X0, D, edges, lim):
+    """Draw the rest geometry (grey) and the deformed one ``D``; return the deformed
+    edge lines and the marker line, for animation."""
+    moving = []
     for i, j in edges:
         ax.plot(*X0[[i, j]].T, color="0.7", lw=1)
-        ax.plot(*D[[i, j]].T, color="tab:blue", lw=1.5)
-    ax.plot(*D.T, "o", color="tab:blue", ms=3)
+        moving += ax.plot(*D[[i, j]].T, color="tab:blue", lw=1.5)
+    (markers,) = ax.plot(*D.T, "o", color="tab:blue", ms=3)
     ax.set_xlabel("X [mm]", fontsize=8)
     ax.set_ylabel("Y [mm]", fontsize=8)
     ax.set_zlabel("Z [mm]", fontsize=8)
     ax.tick_params(labelsize=7)
     for setter, centre in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), np.nanmean(X0, axis=0)):
         setter(centre - lim, centre + lim)
+    return moving, markers
 
 
 def _mode_title(modes, i):
@@ -127,18 +140,15 @@ def mode_shapes(X0, modes, *, scale: float | None = None, edges=None, path=None)
     """
     import matplotlib.pyplot as plt
 
-    X0 = np.asarray(X0, dtype=float)
+    X0, lim, scale, edges = _mode_geometry(X0, scale, edges)
     shapes = modes.normalized().real
     n = shapes.shape[0]
-    size = np.nanmax(np.ptp(X0, axis=0))
-    scale = 0.15 * size if scale is None else scale
-    edges = neighbour_edges(X0) if edges is None else np.asarray(edges, int)
     cols = min(n, 3)
     rows = int(np.ceil(n / cols))
     fig = plt.figure(figsize=(4.2 * cols, 4.0 * rows))
     for i in range(n):
         ax = fig.add_subplot(rows, cols, i + 1, projection="3d")
-        _mode_axes(ax, X0, X0 + scale * np.nan_to_num(shapes[i]), edges, 0.5 * size + scale)
+        _mode_axes(ax, X0, X0 + scale * np.nan_to_num(shapes[i]), edges, lim)
         ax.set_title(_mode_title(modes, i), fontsize=9)
     fig.tight_layout()
     return _finish(fig, path)
@@ -159,17 +169,12 @@ def mode_animation(X0, modes, mode: int, path, *, scale: float | None = None, fr
     import matplotlib.pyplot as plt
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    X0 = np.asarray(X0, dtype=float)
+    X0, lim, scale, edges = _mode_geometry(X0, scale, edges)
     shape = np.nan_to_num(modes.normalized()[mode])
-    size = np.nanmax(np.ptp(X0, axis=0))
-    scale = 0.15 * size if scale is None else scale
-    edges = neighbour_edges(X0) if edges is None else np.asarray(edges, int)
     fig = plt.figure(figsize=(5, 4.6))
     ax = fig.add_subplot(projection="3d")
-    _mode_axes(ax, X0, X0 + scale * shape.real, edges, 0.5 * size + scale)
+    moving, markers = _mode_axes(ax, X0, X0 + scale * shape.real, edges, lim)
     ax.set_title(_mode_title(modes, mode), fontsize=9)
-    moving = ax.lines[1::2][: len(edges)]  # the deformed edges (grey/blue pairs), then the markers
-    markers = ax.lines[-1]
 
     def draw(k):  # move the existing artists: redrawing the 3D axes per frame is 5x slower
         D = X0 + scale * (shape * np.exp(2j * np.pi * k / frames)).real

@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vgjax._files import output_folder
 from vgjax.errors import FileFormatError, InputError
 
 __all__ = ["load_project", "run_project", "track_videos", "identify_tracks", "write_identification", "load_points"]
@@ -67,9 +68,10 @@ def _check_section(name: str, table: dict, source: str) -> None:
         if key not in schema:
             raise InputError(f"{source}: unknown key {key!r} in {where}; expected one of {sorted(schema)}")
         want = schema[key]
-        ok = isinstance(value, want) or (want is float and isinstance(value, int) and not isinstance(value, bool))
-        if want is int and isinstance(value, bool):
-            ok = False
+        if isinstance(value, bool):  # TOML booleans are not numbers here
+            ok = want is bool
+        else:
+            ok = isinstance(value, want) or (want is float and isinstance(value, int))
         if not ok:
             raise InputError(f"{source}: {where} {key} must be a {want.__name__}, got {type(value).__name__} {value!r}")
 
@@ -288,10 +290,7 @@ def run_project(path, *, progress: bool = True, echo=print) -> dict:
     from vgjax.results import file_info
 
     config = load_project(path)
-    out = Path(config["output"])
-    if out.exists() and not out.is_dir():
-        raise InputError(f"output {os.fspath(out)!r} exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(config["output"], "output")
     cal, trk, ide = config["calibration"], config["tracking"], config["identification"]
     files = []
     inputs = {"project": file_info(path)}
@@ -321,9 +320,7 @@ def run_project(path, *, progress: bool = True, echo=print) -> dict:
     inputs.update(video_inputs)
     tracks.save(out / "tracks.npz")
     files.append(out / "tracks.npz")
-    lost = float(np.mean(np.isnan(tracks.uv[..., 0])))
-    echo(f"tracks: {tracks.uv.shape[2]} targets x {tracks.uv.shape[1]} frames x {tracks.uv.shape[0]} cameras, "
-         f"{100 * lost:.1f} % of observations lost")
+    echo(f"tracks: {tracks.summary()}")
     settings = {"project": os.fspath(path), "tracking": {k: v for k, v in trk.items() if k != "videos"}}
     two, joint, diagram = identify_tracks(tracks, cameras, joint=ide.get("joint", True), robust=ide.get("robust"),
                                           settings=settings, inputs=inputs)

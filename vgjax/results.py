@@ -28,11 +28,12 @@ import os
 import platform
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from vgjax import _checks
-from vgjax._files import atomic_write_bytes, atomic_write_text, temporary_path
+from vgjax._files import atomic_write_bytes, atomic_write_text, npz_bytes, temporary_path
 from vgjax.camera import Camera
 from vgjax.era import Modes
 from vgjax.errors import FileFormatError, InputError
@@ -71,9 +72,13 @@ def file_info(path) -> dict:
     return {"path": os.fspath(path), "bytes": stat.st_size, "modified": modified, key: h.hexdigest()}
 
 
-def _software() -> dict:
-    import jax
+def _json_path(path) -> Path:
+    """``NAME.json`` for ``NAME`` or ``NAME.json``."""
+    path = Path(path)
+    return path if path.suffix.lower() == ".json" else path.with_name(path.name + ".json")
 
+
+def _software() -> dict:
     import vgjax
 
     return {"vgjax": vgjax.__version__, "jax": jax.__version__, "numpy": np.__version__,
@@ -86,7 +91,7 @@ def _json_safe(value):
         return {str(k): _json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_json_safe(v) for v in value]
-    if isinstance(value, (np.ndarray, np.generic)) or hasattr(value, "__jax_array__") or type(value).__module__.startswith("jax"):
+    if isinstance(value, (np.ndarray, np.generic, jax.Array)):
         arr = np.asarray(value)
         return _json_safe(arr.tolist()) if arr.ndim else _json_safe(arr.item())
     if isinstance(value, float) and not math.isfinite(value):
@@ -186,15 +191,14 @@ class Results:
         uv = None if uv is None else np.asarray(uv, float)
         if X is None and uv is not None:
             X = np.asarray(triangulate(fit.cameras, uv, refine_steps=2))
-        T = None if X is None else len(X)
         diagnostics = {"rms_px": float(fit.rms_px), "cost_px2": float(fit.cost), "n_steps": int(fit.n_steps),
                        "converged": fit.converged, "solver_result": int(np.asarray(fit.result)),
                        "condition_number": float(fit.condition_number),
                        "time_offsets_s": np.asarray(fit.time_offsets).tolist(),
                        "time_offsets_std_s": np.asarray(fit.time_offsets_std).tolist(),
                        "pose_std": np.asarray(fit.pose_std).tolist()}
-        if times is None and T is not None:
-            times = np.arange(T) / fs
+        if times is None and X is not None:
+            times = np.arange(len(X)) / fs
         if uv is not None:
             from vgjax.refine import outlier_report
 
@@ -254,16 +258,12 @@ class Results:
         written first and the JSON, which names it and holds its SHA-256, last, each
         through a temporary file and a rename: a reader finds both or the old pair.
         """
-        json_path = Path(path)
-        if json_path.suffix.lower() != ".json":
-            json_path = json_path.with_name(json_path.name + ".json")
+        json_path = _json_path(path)
         npz_path = json_path.with_suffix(".npz")
         if not json_path.parent.is_dir():
             raise InputError(f"results path {os.fspath(json_path)!r}: folder {os.fspath(json_path.parent)!r} "
                              "does not exist")
-        buffer = io.BytesIO()
-        np.savez(buffer, **self._arrays())  # float noise does not compress: no zlib
-        blob = buffer.getvalue()
+        blob = npz_bytes(**self._arrays())
         m = self.modes
         doc = {"format": FORMAT, "format_version": FORMAT_VERSION, "method": self.method, "fs_hz": self.fs,
                "n_modes": m.n_modes, "n_targets": int(len(self.X0)), "units": "mm, s, Hz, px; damping as a ratio",
@@ -279,9 +279,7 @@ class Results:
     @classmethod
     def load(cls, path) -> "Results":
         """Read a result written by :meth:`save` (``NAME.json``; ``NAME.npz`` next to it)."""
-        json_path = Path(path)
-        if json_path.suffix.lower() != ".json":
-            json_path = json_path.with_name(json_path.name + ".json")
+        json_path = _json_path(path)
         try:
             doc = json.loads(json_path.read_text())
         except OSError as exc:

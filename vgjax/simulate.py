@@ -482,16 +482,14 @@ def render_board(camera: Camera, R, t, *, board=(9, 6), square: float = 60.0, bl
     x, y = (np.asarray(a) for a in camera.pixels_to_normalized(jnp.asarray(u), jnp.asarray(v)))
     Rw = np.asarray(camera.R) @ np.asarray(R)  # board -> camera
     tw = np.asarray(camera.R) @ np.asarray(t) + np.asarray(camera.tvec)
-    n = Rw[:, 2]  # board normal in the camera frame; the ray d = (x, y, 1) meets it at s d
-    s = (n @ tw) / (n[0] * x + n[1] * y + n[2])
-    P = s[..., None] * np.stack([x, y, np.ones_like(x)], -1) - tw
+    n = Rw[:, 2]  # board normal in the camera frame; the ray (x, y, 1) meets the board at depth * (x, y, 1)
+    depth = (n @ tw) / (n[0] * x + n[1] * y + n[2])
+    P = depth[..., None] * np.stack([x, y, np.ones_like(x)], -1) - tw
     bx, by = P @ Rw[:, 0], P @ Rw[:, 1]  # board coordinates, mm
-    depth = s
     mm_per_px = np.median(np.abs(depth)) / float(np.asarray(camera.K)[0, 0])
     k = 1.0 / (np.sqrt(2.0) * blur_px * mm_per_px)
-    # square wave of period 2 squares, smoothed: erf of the signed distance to the nearest edge
     def wave(c):  # +-1 square wave of period 2 squares, edges at whole squares, smoothed near them
-        return np.asarray(jax.scipy.special.erf(k * square / np.pi * np.sin(np.pi * c / square)))
+        return _erf(k * square / np.pi * np.sin(np.pi * c / square))
     checker = 0.5 + 0.5 * wave(bx) * wave(by)
     inside = (bx > -square) & (bx < cols * square) & (by > -square) & (by < rows * square)
     margin = (bx > -2 * square) & (bx < (cols + 1) * square) & (by > -2 * square) & (by < (rows + 1) * square)

@@ -32,16 +32,24 @@ from vgjax._files import atomic_savez
 from vgjax.errors import FileFormatError, InputError
 from vgjax.io import Video
 
+__all__ = ["Tracks", "track", "detect_targets", "match_targets", "epipolar_distance"]
+
 
 def _templates(frame, uv, h: int):
     """``(P, 2h+1, 2h+1)`` float32 patches of ``frame`` centred on the rounded ``uv``."""
-    H, W = frame.shape
     pad = np.pad(frame.astype(np.float32), h + 1, mode="edge")
     centre = np.round(uv).astype(int) + h + 1
     return np.stack([pad[v - h:v + h + 1, u - h:u + h + 1] for u, v in centre])
 
 
 _MAX_SEARCH_STEPS = 6
+
+
+def _parabolic_peak(a: float, b: float, c: float) -> float:
+    """Offset (-0.5..0.5) of the vertex of the parabola through ``(-1, a), (0, b), (1, c)``
+    when ``b`` is a maximum, else 0."""
+    curvature = a - 2 * b + c
+    return 0.5 * (a - c) / curvature if curvature < 0 else 0.0
 
 
 def _coarse(frames, templates, seeds, search: int, min_correlation: float, lost_for):
@@ -75,13 +83,9 @@ def _coarse(frames, templates, seeds, search: int, min_correlation: float, lost_
             if not score[j, i] >= min_correlation:
                 lost_for[p] += 1
                 continue
-            du = dv = 0.0  # parabolic peak interpolation, one axis at a time
-            if 0 < i < score.shape[1] - 1:
-                a, b, c = score[j, i - 1], score[j, i], score[j, i + 1]
-                du = 0.5 * (a - c) / (a - 2 * b + c) if a - 2 * b + c < 0 else 0.0
-            if 0 < j < score.shape[0] - 1:
-                a, b, c = score[j - 1, i], score[j, i], score[j + 1, i]
-                dv = 0.5 * (a - c) / (a - 2 * b + c) if a - 2 * b + c < 0 else 0.0
+            # subpixel peak: a parabola through the maximum and its neighbours, per axis
+            du = _parabolic_peak(*score[j, i - 1:i + 2]) if 0 < i < score.shape[1] - 1 else 0.0
+            dv = _parabolic_peak(*score[j - 1:j + 2, i]) if 0 < j < score.shape[0] - 1 else 0.0
             est = np.round(pos[p]) + np.array([i - reach + du, j - reach + dv])
             if 0 <= est[0] <= W - 1 and 0 <= est[1] <= H - 1:
                 out[t, p], found[t, p] = est, True
@@ -89,8 +93,6 @@ def _coarse(frames, templates, seeds, search: int, min_correlation: float, lost_
             else:
                 lost_for[p] += 1
     return out, found
-
-__all__ = ["Tracks", "track", "detect_targets", "match_targets", "epipolar_distance"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,6 +117,12 @@ class Tracks:
         """Write ``uv``, ``quality``, ``times`` and ``fs`` to an ``.npz`` file (atomically)."""
         atomic_savez(path, uv=self.uv, quality=self.quality, times=self.times, fs=self.fs)
 
+    def summary(self) -> str:
+        """One line: targets, frames, cameras and the share of observations lost."""
+        C, T, P, _ = self.uv.shape
+        lost = 100 * float(np.mean(np.isnan(self.uv[..., 0]))) if self.uv.size else 0.0
+        return f"{P} targets x {T} frames x {C} camera(s), {lost:.2f} % of observations lost"
+
     def frame_numbers(self) -> np.ndarray:
         """``(T,)`` index of each frame on the uniform grid ``k / fs`` (from ``times``)."""
         return np.round(np.asarray(self.times) * self.fs).astype(int)
@@ -134,8 +142,6 @@ class Tracks:
             InputError: the time stamps do not increase, or do not lie on the frame-rate grid
                 (to 0.25 frame).
         """
-        from vgjax.errors import InputError
-
         t = np.asarray(self.times, dtype=float)
         k = self.frame_numbers()
         if len(k) > 1 and np.any(np.diff(k) <= 0):
@@ -153,8 +159,6 @@ class Tracks:
     @classmethod
     def load(cls, path) -> "Tracks":
         import zipfile
-
-        from vgjax.errors import FileFormatError
 
         try:
             with np.load(path) as z:
@@ -241,8 +245,9 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
     for c, video in enumerate(videos):
         if c < resume_camera:
             continue
-        templates = _templates(video[start], uv0[c], h)
-        shapes = detect.corner_shapes(video[start], uv0[c], half_window=h)[0] if kind == "corner" else None
+        first_frame = video[start]
+        templates = _templates(first_frame, uv0[c], h)
+        shapes = detect.corner_shapes(first_frame, uv0[c], half_window=h)[0] if kind == "corner" else None
         if state is not None and c == resume_camera:
             last, coarse_pos = state["last"].copy(), state["coarse_pos"].copy()
             lost_for, gap = state["lost_for"].copy(), state["gap"].copy()
