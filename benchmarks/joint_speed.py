@@ -28,7 +28,7 @@ from vgjax import simulate
 
 def scipy_problem(ex, init):
     """Flat residual function, start and sparsity pattern of vgjax's joint problem."""
-    refine_mod = importlib.import_module("vgjax.refine")
+    refine_mod = importlib.import_module("vgjax.joint")
     cams, uv, fs, layout, data = refine_mod._prepare(ex.cameras, ex.uv, ex.fs, init, None, False, 0)
     y0 = refine_mod._initial_params(cams, uv, fs, init, layout, data)
     x0, unravel = jax.flatten_util.ravel_pytree(y0)

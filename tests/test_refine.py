@@ -97,9 +97,8 @@ def test_bad_input():
 def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, drift, intrinsics):
     """The analytic Schur blocks equal J^T J and J^T r of the autodiff Jacobian of the residuals."""
     import jax
-    import sys
 
-    R = sys.modules["vgjax.refine"]
+    from vgjax import joint as R
     ex = simulate.antenna(noise_px=0.1, duration=0.5, n_targets=3, time_offsets=[0.0, 1e-3], missing=0.1)
     init = _perturbed(ex.truth)
     cams, uv, fs, layout, data = R._prepare(ex.cameras, ex.uv, ex.fs, init, prior, time_offsets, drift,
@@ -229,7 +228,7 @@ def test_outlier_report_points_at_mistracked_observations():
 
 
 def test_condition_number_reported_and_warned():
-    from vgjax.refine import ILL_CONDITIONED
+    from vgjax.joint import ILL_CONDITIONED
 
     ex = simulate.antenna(noise_px=0.1, duration=2.0, n_targets=4)
     init = _perturbed(ex.truth)

@@ -10,17 +10,18 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 from vgjax.errors import (  # noqa: E402
-    ConvergenceWarning, FileFormatError, GeometryWarning, IllConditionedWarning, InputError, VgjaxError, VgjaxWarning)
+    ConvergenceWarning, FileFormatError, GeometryWarning, IllConditionedWarning, InputError, ModelWarning, ResolutionWarning,
+    VgjaxError, VgjaxWarning)
 from vgjax.camera import Camera, load_cameras, save_cameras  # noqa: E402
 
 __version__ = "0.1.0"
-from vgjax.triangulate import triangulate, triangulation_angle  # noqa: E402
-from vgjax.era import Modes, era, mac  # noqa: E402
-from vgjax.stabilization import Stabilization, identify, stabilization  # noqa: E402
+from vgjax.triangulation import triangulate, triangulation_angle  # noqa: E402
+from vgjax.eigensystem import Modes, era, mac  # noqa: E402
+from vgjax.stabilization_diagram import Stabilization, identify, stabilization  # noqa: E402
 from vgjax.next import next_correlations  # noqa: E402
 from vgjax.pipeline import two_stage  # noqa: E402
 from vgjax import calibrate, detect, io, plot, simulate, track  # noqa: E402
-from vgjax.refine import Fit, Prior, crlb, outlier_report, refine, refine_batch, residuals  # noqa: E402
+from vgjax.joint import Fit, Prior, crlb, outlier_report, refine, refine_batch, residuals  # noqa: E402
 from vgjax.results import Results  # noqa: E402
 from vgjax import project  # noqa: E402
 
@@ -31,5 +32,5 @@ __all__ = [
     "two_stage", "Prior", "Fit", "refine", "refine_batch", "crlb", "residuals", "outlier_report",
     "Results",
     "calibrate", "io", "detect", "track", "simulate", "plot", "project", "VgjaxError", "InputError", "FileFormatError",
-    "VgjaxWarning", "ConvergenceWarning", "IllConditionedWarning", "GeometryWarning",
+    "VgjaxWarning", "ConvergenceWarning", "IllConditionedWarning", "GeometryWarning", "ModelWarning", "ResolutionWarning",
 ]

@@ -8,10 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from vgjax import _checks
-from vgjax.era import Modes
+from vgjax.eigensystem import Modes
 from vgjax.errors import GeometryWarning, InputError
-from vgjax.stabilization import identify
-from vgjax.triangulate import triangulate, triangulation_angle
+from vgjax.stabilization_diagram import identify
+from vgjax.triangulation import triangulate, triangulation_angle
 
 #: Triangulation angle (degrees) below which two_stage warns: depth is then resolved
 #: roughly 1/sin(angle) times worse than the image-plane position.

@@ -197,7 +197,7 @@ def mac_matrix(modes_a, modes_b=None, *, labels=("", ""), path=None):
             (targets a method dropped) count as zero.
         labels: axis names, e.g. ``("two-stage", "joint")``.
     """
-    from vgjax.era import mac
+    from vgjax.eigensystem import mac
 
     def shapes(m):
         return np.nan_to_num(np.asarray(getattr(m, "shapes", m)))

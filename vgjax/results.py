@@ -35,7 +35,7 @@ import numpy as np
 from vgjax import _checks
 from vgjax._files import atomic_write_bytes, atomic_write_text, npz_bytes, temporary_path
 from vgjax.camera import Camera
-from vgjax.era import Modes
+from vgjax.eigensystem import Modes
 from vgjax.errors import FileFormatError, InputError
 
 __all__ = ["Results", "file_info"]
@@ -123,7 +123,7 @@ class Results:
         uv: ``(C, T, P, 2)`` the pixel tracks the fit used (NaN = missing), or None.
         X0_std: ``(P, 3)`` standard errors of ``X0`` (joint fits), mm, or None.
         diagnostics: solver figures: for joint fits ``rms_px``, ``n_steps``, ``converged``,
-            ``condition_number`` and ``residuals`` (:func:`vgjax.refine.outlier_report`:
+            ``condition_number`` and ``residuals`` (:func:`vgjax.outlier_report`:
             the largest residuals and the per camera and target RMS, where mis-tracks show).
         settings: the options the identification ran with.
         inputs: input files by role (``{"video_0": file_info(...), ...}``).
@@ -186,7 +186,7 @@ class Results:
             X: ``(T, P, 3)`` positions, mm; by default triangulated from ``uv`` with the
                 fit's refined cameras.
         """
-        from vgjax.triangulate import triangulate
+        from vgjax.triangulation import triangulate
 
         uv = None if uv is None else np.asarray(uv, float)
         if X is None and uv is not None:
@@ -200,7 +200,7 @@ class Results:
         if times is None and X is not None:
             times = np.arange(len(X)) / fs
         if uv is not None:
-            from vgjax.refine import outlier_report
+            from vgjax.joint import outlier_report
 
             diagnostics["residuals"] = outlier_report(fit, uv, fs, top=10)
         return cls(method="joint", modes=fit.modes, fs=float(fs), X0=np.asarray(fit.X0), cameras=list(fit.cameras),

@@ -19,7 +19,7 @@ import numpy as np
 
 from vgjax import _checks
 from vgjax.camera import Camera
-from vgjax.era import Modes
+from vgjax.eigensystem import Modes
 from vgjax.errors import InputError
 from vgjax.io import Video
 from vgjax.model import modal_response, motion

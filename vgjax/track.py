@@ -377,7 +377,7 @@ def match_targets(cameras, detections, *, max_distance_px: float = 2.0, depth_ra
         beyond the second does not see one), in camera 0's detection order: ``uv0`` for
         :func:`track`.
     """
-    from vgjax.triangulate import triangulate
+    from vgjax.triangulation import triangulate
 
     cameras = _checks.cameras("cameras", cameras, min_count=2)
     if len(detections) != len(cameras):

@@ -5,8 +5,8 @@ and camera ``c`` sees ``uv_cp(t) = project_c(X_p(t + tau_c))``. Minimising the s
 reprojection residuals over camera poses, time offsets, poles, ``X0`` and ``psi`` is the
 maximum-likelihood estimator under Gaussian pixel noise.
 
-Parametrisation (real numbers): per mode the log decay rate ``log(sigma_r)``
-(``sigma = zeta omega``, 1/s) and the damped circular frequency ``omega_d`` (rad/s); per
+Parametrisation (real numbers): per mode the decay rate ``sigma_r = zeta_r omega_r`` (1/s)
+and the damped circular frequency ``omega_d`` (rad/s); per
 target ``X0`` (mm), ``Re psi`` and ``Im psi`` (mm) and optional drift coefficients (mm);
 per camera the rotation vector and translation, and for cameras 1.. a time offset (s).
 
@@ -20,7 +20,14 @@ targets, so each target's block is eliminated by a Schur complement (Triggs et a
 "Bundle adjustment — a modern synthesis", Sec. 6.1) and only the small system in the
 global parameters (poses, time offsets, poles) is solved densely. The per-target
 Jacobian blocks are formed one target at a time (``lax.map``), so memory grows with
-``C T`` for one target, never with residuals × parameters.
+``C T`` for one target, never with residuals × parameters. The block factorisations are
+plain XLA loops (:mod:`vgjax._linalg`), not LAPACK calls: batched LAPACK kernels deadlock
+XLA's CPU thread pool when two run at once.
+
+The decay rate is fitted as it is, not as its logarithm: the information about ``sigma``
+stays finite as ``sigma -> 0``, so a record too short to resolve a light damping gives an
+estimate near 0 with a wide standard error (possibly below 0: an honest interval), rather
+than a log-parametrised estimate that collapses to 0 with a vanishing error bar.
 """
 
 from __future__ import annotations
@@ -36,14 +43,14 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float, PyTree, Scalar
 
-from vgjax import _checks
+from vgjax import _checks, _linalg
 from vgjax.camera import Camera, project_points
-from vgjax.era import Modes
-from vgjax.errors import ConvergenceWarning, IllConditionedWarning, InputError
-from vgjax.triangulate import triangulate
+from vgjax.eigensystem import Modes
+from vgjax.errors import ConvergenceWarning, IllConditionedWarning, InputError, ModelWarning, ResolutionWarning
+from vgjax.triangulation import triangulate
 
-__all__ = ["Prior", "Fit", "refine", "refine_batch", "crlb", "residuals", "outlier_report", "SchurDescent",
-           "ILL_CONDITIONED"]
+__all__ = ["Prior", "Fit", "refine", "refine_batch", "crlb", "residuals", "outlier_report", "unexplained_peaks",
+           "SchurDescent", "ILL_CONDITIONED", "MISFIT_RATIO", "UNEXPLAINED_PEAK_RATIO"]
 
 
 @dataclass(frozen=True)
@@ -105,7 +112,7 @@ class _Layout:
     @property
     def global_shapes(self) -> dict[str, tuple[int, ...]]:
         """Global parameter groups in their order in the flat global vector."""
-        shapes = {"poles": (self.n_modes, 2)}  # (log sigma, omega_d) per mode
+        shapes = {"poles": (self.n_modes, 2)}  # (sigma, omega_d) per mode, 1/s and rad/s
         if self.free_cameras:
             shapes["pose"] = (self.n_cameras, 6)  # rvec, tvec per camera
         if self.time_offsets:
@@ -135,7 +142,7 @@ class _Layout:
 
 def _basis(poles, t, drift_degree: int, duration: float):
     """Time basis of the motion model at times ``t (...,)``: ``(..., 1 + 2n + d)``."""
-    sigma = jnp.exp(poles[:, 0])
+    sigma = poles[:, 0]
     wd = poles[:, 1]
     env = jnp.exp(-sigma * t[..., None])
     cols = [jnp.ones(t.shape + (1,)), env * jnp.cos(wd * t[..., None]), -env * jnp.sin(wd * t[..., None])]
@@ -317,15 +324,12 @@ def _schur_solve(U, W, V, bp, bg, lam):
     Ud = U + (lam * dU + 1e-12 * (1.0 + dU))[:, :, None] * jnp.eye(U.shape[1])
     dV = jnp.diagonal(V)
     Vd = V + jnp.diag(lam * dV + 1e-12 * (1.0 + dV))
-    cho = jax.vmap(lambda a: jax.scipy.linalg.cho_factor(a, lower=True)[0])(Ud)
-    solve_p = jax.vmap(lambda L, B: jax.scipy.linalg.cho_solve((L, True), B))
-    UiW = solve_p(cho, W)  # (P, dp, dg)
-    Uib = solve_p(cho, bp)  # (P, dp)
+    cho = _linalg.cholesky(Ud)
+    UiWb = _linalg.cho_solve(cho, jnp.concatenate([W, bp[..., None]], axis=-1))
+    UiW, Uib = UiWb[..., :-1], UiWb[..., -1]  # (P, dp, dg), (P, dp)
     S = Vd - jnp.einsum("pij,pik->jk", W, UiW)
     rhs = bg - jnp.einsum("pij,pi->j", W, Uib)
-    # S is symmetric positive definite: Cholesky (an LU solve here inside the solver's
-    # loop, vmapped, made the XLA CPU runtime hang in our runs)
-    xg = jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(S, lower=True), rhs)
+    xg = _linalg.cho_solve(_linalg.cholesky(S), rhs)
     xp = Uib - jnp.einsum("pij,j->pi", UiW, xg)
     return xp, xg, cho, UiW, S, Uib, rhs
 
@@ -337,8 +341,8 @@ def _schur_solve_given(UiW, S, Uib, rhs, xg_fixed):
     if k == S.shape[0]:
         xg = xg_fixed
     else:
-        L = jax.scipy.linalg.cho_factor(S[k:, k:], lower=True)
-        xg = jnp.concatenate([xg_fixed, jax.scipy.linalg.cho_solve(L, rhs[k:] - S[k:, :k] @ xg_fixed)])
+        L = _linalg.cholesky(S[k:, k:])
+        xg = jnp.concatenate([xg_fixed, _linalg.cho_solve(L, rhs[k:] - S[k:, :k] @ xg_fixed)])
     return Uib - jnp.einsum("pij,j->pi", UiW, xg), xg
 
 
@@ -349,11 +353,13 @@ class _SchurState(eqx.Module):
 
 
 def _pole_step_limits(poles, duration: float):
-    """Largest pole step ``(n, 2)`` (in log decay rate and damped frequency, rad/s) over
+    """Largest pole step ``(n, 2)`` (decay rate, 1/s, and damped frequency, rad/s) over
     which the modal model stays close to linear over a record of ``duration`` s: the
     damped frequency moves by at most a quarter cycle over the record
-    (``|d omega_d| T <= pi/2``) and the decay rate by at most a factor e."""
-    return jnp.stack([jnp.ones(poles.shape[0]), jnp.full(poles.shape[0], jnp.pi / 2 / duration)], axis=1)
+    (``|d omega_d| T <= pi/2``) and the envelope at the record's end by at most a factor e
+    (``|d sigma| T <= 1``)."""
+    return jnp.stack([jnp.full(poles.shape[0], 1.0 / duration), jnp.full(poles.shape[0], jnp.pi / 2 / duration)],
+                     axis=1)
 
 
 #: Marquardt damping ``lam`` at optimistix's initial trust-region size 1: close to a plain
@@ -380,9 +386,6 @@ class SchurDescent(optx.AbstractDescent):
 
     data: _Data
     layout: _Layout = eqx.field(static=True)
-    #: stop at the Gauss-Newton floor (off in vmapped groups: with it on, vmapped solves
-    #: made the XLA CPU runtime hang in our runs; they then stop at the Cauchy test)
-    floor_stop: bool = eqx.field(static=True, default=True)
 
     def init(self, y, f_info_struct):
         blocks = jax.eval_shape(lambda: _normal_blocks(y, self.data, self.layout))
@@ -391,8 +394,6 @@ class SchurDescent(optx.AbstractDescent):
 
     def query(self, y, f_info, state):
         blocks = _normal_blocks(y, self.data, self.layout)
-        if not self.floor_stop:
-            return _SchurState(blocks, y["poles"], jnp.array(False))
         U, W, V, bp, bg = blocks
         xp, xg, *_ = _schur_solve(U, W, V, bp, bg, 0.0)
         gn_decrease = 0.5 * (jnp.sum(bp * xp) + jnp.dot(bg, xg))  # 0.5 b^T N^{-1} b
@@ -429,53 +430,74 @@ class _SchurLM(optx.AbstractGaussNewton):
         return state.terminate | state.descent_state.at_floor, state.result
 
 
-def _solver(data, layout, rtol, atol, floor_stop=True):
-    return _SchurLM(rtol=rtol, atol=atol, norm=optx.max_norm, descent=SchurDescent(data, layout, floor_stop),
+def _solver(data, layout, rtol, atol):
+    return _SchurLM(rtol=rtol, atol=atol, norm=optx.max_norm, descent=SchurDescent(data, layout),
                     search=optx.ClassicalTrustRegion(), verbose=lambda **kw: None)
 
 
-def _solve(y0, data: _Data, layout: _Layout, max_steps: int, rtol: float, atol: float, floor_stop: bool = True):
+def _solve(y0, data: _Data, layout: _Layout, max_steps: int, rtol: float, atol: float):
     fn = lambda y, args: _residuals(y, args, layout)  # noqa: E731
     # the descent's copy of the data carries no tangents: derivatives with respect to the
     # observations and calibration flow through ``args`` by the implicit function theorem
-    solver = _solver(jax.lax.stop_gradient(data), layout, rtol, atol, floor_stop)
+    solver = _solver(jax.lax.stop_gradient(data), layout, rtol, atol)
     sol = optx.least_squares(fn, solver, jax.lax.stop_gradient(y0), args=data, max_steps=max_steps, throw=False,
                              adjoint=optx.ImplicitAdjoint())
     return sol.value, sol.result, sol.stats["num_steps"]
 
 
+class _Solution(eqx.Module):
+    """One solve of the joint model and its statistics at the optimum."""
+
+    y: dict  # parameters (poles, targets, pose, tau, intr)
+    result: optx.RESULTS
+    n_steps: Array
+    cost: Array  # px^2
+    rms_px: Array
+    cov_global: Array  # (dg, dg) covariance of the global parameters
+    var_targets: Array  # (P, dp) variances of the per-target parameters
+    reduced_scaled: Array  # (dg, dg) Jacobi-scaled reduced normal matrix (its condition number)
+
+
 def _statistics(y, data: _Data, layout: _Layout):
-    """Cost, RMS pixel residual and standard errors (inverse Gauss–Newton matrix × residual variance)."""
+    """Cost (px²), RMS pixel residual, and the covariance (inverse Gauss–Newton matrix ×
+    residual variance) as ``(cost, rms, cov_global, var_targets, reduced_scaled)``."""
     r = _residuals(y, data, layout)
     obs = r["obs"]
     n_obs = 2.0 * jnp.sum(data.weight > 0)
     cost = 0.5 * sum(jnp.sum(v**2) for v in jax.tree_util.tree_leaves(r)) * data.noise_px**2  # px^2
     rms = jnp.sqrt(jnp.sum(obs**2) / n_obs) * data.noise_px
     U, W, V, _, _ = _normal_blocks(y, data, layout)
-    cov_g, var_p, cond = _covariance(U, W, V)
+    cov_g, var_p, scaled = _covariance(U, W, V)
     n_par = y["targets"].size + V.shape[0]
     s2 = jnp.sum(obs**2) / jnp.maximum(n_obs - n_par, 1.0)
-    return cost, rms, s2 * cov_g, s2 * var_p, cond
+    return cost, rms, s2 * cov_g, s2 * var_p, scaled
 
 
 def _covariance(U, W, V):
     """Inverse of the block-arrow matrix: the global block ``S^-1`` and the diagonals of
     the target blocks, ``diag(U^-1 + U^-1 W S^-1 W^T U^-1)`` (Triggs et al. 2000, Sec. 6.1);
-    and the condition number of the reduced (Schur) matrix ``S`` after Jacobi scaling
-    (``D^-1/2 S D^-1/2``, ``D = diag S``: independent of the parameters' units)."""
+    and the reduced (Schur) matrix ``S`` after Jacobi scaling (``D^-1/2 S D^-1/2``,
+    ``D = diag S``), whose condition number does not depend on the parameters' units."""
     zeros_p, zeros_g = jnp.zeros(U.shape[:2]), jnp.zeros(V.shape[0])
     _, _, cho, UiW, S, _, _ = _schur_solve(U, W, V, zeros_p, zeros_g, 0.0)
-    Sinv = jnp.linalg.inv(S)
-    Uinv = jax.vmap(lambda L: jax.scipy.linalg.cho_solve((L, True), jnp.eye(L.shape[0])))(cho)
+    Sinv, _ = _linalg.spd_inverse(S)
+    Uinv = _linalg.cho_solve(cho, jnp.broadcast_to(jnp.eye(U.shape[1]), U.shape))
     var_p = jnp.diagonal(Uinv, axis1=1, axis2=2) + jnp.einsum("pij,jk,pik->pi", UiW, Sinv, UiW)
     d = 1.0 / jnp.sqrt(jnp.maximum(jnp.diagonal(S), jnp.finfo(S.dtype).tiny))
-    eig = jnp.linalg.eigvalsh(S * d[:, None] * d[None, :])
-    cond = eig[-1] / jnp.maximum(eig[0], eig[-1] * jnp.finfo(S.dtype).eps)
-    return Sinv, var_p, cond
+    return Sinv, var_p, S * d[:, None] * d[None, :]
+
+
+def _condition_number(scaled):
+    """Condition number of the Jacobi-scaled reduced matrix (one eigenvalue decomposition,
+    outside the compiled solve)."""
+    xp = jnp if _checks.is_traced(scaled) else np
+    eig = xp.linalg.eigvalsh(scaled if xp is jnp else np.asarray(scaled))
+    return eig[-1] / xp.maximum(eig[0], eig[-1] * np.finfo(float).eps)
 
 
 def _poles_to_modal(poles):
-    sigma = jnp.exp(poles[:, 0])
+    """Poles ``(n, 2)`` = (decay rate 1/s, damped frequency rad/s) → frequency (Hz), damping ratio."""
+    sigma = poles[:, 0]
     wd = poles[:, 1]
     wn = jnp.sqrt(sigma**2 + wd**2)
     return wn / (2 * jnp.pi), sigma / wn
@@ -498,7 +520,12 @@ class Fit(eqx.Module):
         modes: :class:`vgjax.Modes` with ``shapes (n, P, 3)`` (mm) and the standard errors
             ``frequency_std`` (Hz) and ``damping_std``, in the order of ``init``'s modes (not
             re-sorted: mode ``i`` of the fit is the refinement of mode ``i`` of the start).
-        cameras: refined :class:`vgjax.Camera` list (intrinsics unchanged).
+            The damping comes from the decay rate fitted without a positivity constraint:
+            where a record does not resolve it, the estimate may lie near or below 0, and
+            its standard error says so (:func:`refine` warns).
+        cameras: :class:`vgjax.Camera` list with the refined poses (the prior's centres
+            with ``prior="fixed"``); with ``refine(..., intrinsics=True)`` also the refined
+            fx, fy, cx, cy and distortion (the skew is kept).
         X0: ``(P, 3)`` rest positions, mm. X0_std: ``(P, 3)`` their standard errors.
         drift: ``(P, d, 3)`` polynomial drift coefficients (mm, in powers of ``t / duration``).
         time_offsets: ``(C,)`` s (camera 0: 0). time_offsets_std: ``(C,)`` s.
@@ -514,6 +541,8 @@ class Fit(eqx.Module):
             combination of them is not determined by the data (:func:`refine` warns).
         n_steps: solver steps (summed over the solves: the noise re-weighting and robust
             rounds). result: optimistix result code of the last solve (0 = success).
+        layout: what was estimated (static): number of modes and cameras, drift degree,
+            whether poses, time offsets and intrinsics were free, record length.
     """
 
     modes: Modes
@@ -530,6 +559,7 @@ class Fit(eqx.Module):
     condition_number: Float[Array, ""]
     n_steps: Array
     result: Array
+    layout: _Layout = eqx.field(static=True)
 
     @property
     def std(self) -> dict:
@@ -541,9 +571,9 @@ class Fit(eqx.Module):
         return bool(np.all(np.asarray(self.result) == 0))
 
 
-def _core(y0, data: _Data, layout: _Layout, max_steps: int, rtol: float, atol: float, floor_stop: bool = True):
-    y, result, n_steps = _solve(y0, data, layout, max_steps, rtol, atol, floor_stop)
-    return (y, result, n_steps, *_statistics(y, data, layout))
+def _core(y0, data: _Data, layout: _Layout, max_steps: int, rtol: float, atol: float) -> _Solution:
+    y, result, n_steps = _solve(y0, data, layout, max_steps, rtol, atol)
+    return _Solution(y, result, n_steps, *_statistics(y, data, layout))
 
 
 _core_jit = jax.jit(_core, static_argnames=("layout", "max_steps", "rtol", "atol"))
@@ -553,8 +583,7 @@ _residuals_jit = jax.jit(_residuals, static_argnames=("layout",))
 def _core_batch(ys, datas, layout: _Layout, max_steps: int, rtol: float, atol: float, batch_size: int):
     """:func:`_core` over a leading batch axis: ``batch_size`` recordings at a time are
     vmapped (their solver loops run in lockstep), the groups run one after another."""
-    return jax.lax.map(lambda a: _core(*a, layout, max_steps, rtol, atol, batch_size == 1), (ys, datas),
-                       batch_size=batch_size)
+    return jax.lax.map(lambda a: _core(*a, layout, max_steps, rtol, atol), (ys, datas), batch_size=batch_size)
 
 
 _core_batch = jax.jit(_core_batch, static_argnames=("layout", "max_steps", "rtol", "atol", "batch_size"))
@@ -581,7 +610,9 @@ def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=
     if tuple(np.shape(init.shapes)) != (init.n_modes, P, 3):
         raise InputError(f"init.shapes must have shape (n, P, 3) = ({init.n_modes}, {P}, 3), "
                          f"got {tuple(np.shape(init.shapes))}")
-    xp = jnp if isinstance(uv, jax.Array) else np
+    if not _checks.is_traced(uv):
+        uv = np.asarray(uv, float)  # a concrete jax.Array too: no weakly typed weights, no recompile
+    xp = jnp if _checks.is_traced(uv) else np
     seen = xp.isfinite(uv).all(axis=-1)
     if not _checks.is_traced(uv):
         empty = np.nonzero(~np.asarray(seen).any(axis=(0, 1)))[0]
@@ -600,7 +631,7 @@ def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=
     layout = _Layout(n_modes=init.n_modes, n_cameras=C, drift_degree=drift_degree, time_offsets=bool(time_offsets),
                      free_cameras=free_cameras, duration=T / fs, free_intrinsics=bool(intrinsics))
     noise_px = _checks.positive("noise_px", noise_px)
-    weight = seen / noise_px**2
+    weight = seen / xp.asarray(noise_px**2, float)
     pose0, intr0 = _camera_params(cameras)
     data = _Data(uv=jnp.where(jnp.asarray(seen)[..., None], jnp.asarray(uv), 0.0), weight=jnp.asarray(weight),
                  t=jnp.arange(T) / fs, K=jnp.stack([c.K for c in cameras]), dist=jnp.stack([c.dist for c in cameras]),
@@ -619,7 +650,7 @@ def _pack_params(frequency, damping, shapes, X0, layout: _Layout, data: _Data, d
     drift = jnp.zeros((P, layout.drift_degree, 3)) if drift is None else jnp.asarray(drift)
     targets = [jnp.asarray(X0), shapes.real.transpose(1, 0, 2).reshape(P, -1),
                shapes.imag.transpose(1, 0, 2).reshape(P, -1), drift.reshape(P, -1)]
-    y = {"poles": jnp.stack([jnp.log(z * wn), wn * jnp.sqrt(1 - z**2)], axis=1),
+    y = {"poles": jnp.stack([z * wn, wn * jnp.sqrt(1 - z**2)], axis=1),
          "targets": jnp.concatenate(targets, axis=1)}
     if layout.free_cameras:
         y["pose"] = data.pose0
@@ -650,7 +681,7 @@ def _params_from_fit(fit: Fit, layout: _Layout, data: _Data):
 
 def _initial_params(cameras, uv, fs, init: Modes, layout: _Layout, data: _Data):
     """Start from ``init``'s modes; ``X0`` from the triangulated tracks minus their modal motion."""
-    damping = np.clip(np.asarray(init.damping, float), 1e-5, 0.5)  # log decay rate needs damping > 0
+    damping = np.clip(np.nan_to_num(np.asarray(init.damping, float)), 0.0, 0.5)  # start from a decaying mode
     shapes = np.nan_to_num(np.asarray(init.shapes))
     y = _pack_params(init.frequency, damping, shapes, jnp.zeros((uv.shape[2], 3)), layout, data)
     t = jnp.arange(uv.shape[1]) / fs
@@ -673,7 +704,9 @@ def _fixed_camera_data(cameras):
                  intr0=None, intr_sqrt_info=None, noise_px=None)
 
 
-def _make_fit(y, result, n_steps, cost, rms, cov_g, var_p, cond, cameras, layout: _Layout):
+def _make_fit(sol: _Solution, n_steps, cameras, layout: _Layout) -> Fit:
+    """The :class:`Fit` of a solve; ``n_steps`` summed over every solve that led to it."""
+    y, cov_g, var_p = sol.y, sol.cov_global, sol.var_targets
     n, C = layout.n_modes, layout.n_cameras
     f, z = _poles_to_modal(y["poles"])
     block = layout.global_slices
@@ -699,8 +732,9 @@ def _make_fit(y, result, n_steps, cost, rms, cov_g, var_p, cond, cameras, layout
     intr_std = jnp.sqrt(diag_g[block["intr"]]).reshape(C, 9) if layout.free_intrinsics else jnp.zeros((C, 9))
     return Fit(modes=modes, cameras=cams, X0=th[..., :3], X0_std=jnp.sqrt(var_p[..., :3]), drift=drift,
                time_offsets=tau, time_offsets_std=tau_std, pose_std=pose_std,
-               intrinsics_std=intr_std, rms_px=rms, cost=cost, condition_number=cond,
-               n_steps=n_steps, result=jnp.asarray(result._value if hasattr(result, "_value") else result))
+               intrinsics_std=intr_std, rms_px=sol.rms_px, cost=sol.cost,
+               condition_number=_condition_number(sol.reduced_scaled), n_steps=n_steps,
+               result=jnp.asarray(sol.result._value), layout=layout)
 
 
 #: Below this rms (px) the data count as noise-free: the weighting against the prior is kept.
@@ -741,8 +775,10 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
         prior: :class:`Prior` on the extrinsics (default ``Prior()``: 1e-3 rad, 1 mm), or
             ``"fixed"`` to hold the cameras fixed. Either fixes the similarity gauge.
         robust: ``None``, ``"huber"`` or ``"cauchy"``: iteratively reweighted least
-            squares (three reweighting rounds) with scale ``robust_scale_px`` (default
-            3 × the median absolute residual of the first fit, × 1.4826).
+            squares (three reweighting rounds) on the residual length of each observation.
+        robust_scale_px: the loss's scale, px (> 0). Default: 3 × the noise standard
+            deviation estimated from the first fit's residual lengths (their median over
+            ``sqrt(2 ln 2)``, the median of a 2-D Gaussian residual's length).
         time_offsets: also estimate each camera's sampling delay (camera 0 is the reference).
         drift: degree of a polynomial drift per target and axis (0: none).
         intrinsics: also refine each camera's fx, fy, cx, cy and distortion (k1, k2, p1,
@@ -756,6 +792,15 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
     Returns:
         :class:`Fit`.
 
+    Warns:
+        :class:`vgjax.ConvergenceWarning` when the solver stopped at ``max_steps``;
+        :class:`vgjax.IllConditionedWarning` when the data do not determine the global
+        parameters; :class:`vgjax.ModelWarning` when the residuals say the model misses
+        something: an rms far above the noise level (outliers, mis-tracks), or a peak
+        in the residual spectrum at a frequency no fitted mode explains (a missed mode;
+        the warning names the frequency); :class:`vgjax.ResolutionWarning` for each mode
+        whose damping the record does not resolve (the 95 % interval includes 0).
+
     Differentiable: with ``init`` a :class:`Fit`, ``jax.grad`` of any scalar function of
     the result flows to ``uv`` and to the cameras (intrinsics, distortion, the prior's
     poses) through the solve, by the implicit function theorem at the optimum
@@ -765,56 +810,127 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
     Reference: the maximum-likelihood motion-model fit described in this module;
     Schur elimination: Triggs et al. 2000, Sec. 6.1; LM: Marquardt 1963.
     """
+    if robust is not None:
+        _robust_weights(np.zeros((1, 2)), robust, 1.0)  # validate the name before any work
+        if robust_scale_px is not None:
+            robust_scale_px = _checks.positive("robust_scale_px", robust_scale_px)
+        if _checks.is_traced(uv):
+            raise InputError("robust reweighting is not differentiable: use robust=None under jax.grad")
     cameras, uv, fs, layout, data = _prepare(cameras, uv, fs, init, prior, time_offsets, drift,
                                              noise_px=1.0 if noise_px is None else noise_px, intrinsics=intrinsics)
     if isinstance(init, Fit):
         y0 = _params_from_fit(init, layout, data)
     else:
         y0 = _initial_params(cameras, uv, fs, init, layout, data)
-    if robust is not None:
-        _robust_weights(np.zeros((1, 2)), robust, 1.0)  # validate the name before the fit
-        if _checks.is_traced(uv):
-            raise InputError("robust reweighting is not differentiable: use robust=None under jax.grad")
     solve = lambda y, d: _core_jit(y, d, layout, int(max_steps), float(rtol), float(atol))  # noqa: E731
-    out = solve(y0, data)
-    steps = out[2]  # Fit.n_steps counts the steps of every solve below
+    sol = solve(y0, data)
+    steps = sol.n_steps  # Fit.n_steps counts the steps of every solve below
     if robust is not None:
         seen = np.isfinite(uv).all(-1) / float(data.noise_px) ** 2
         for _ in range(3):
-            res = np.moveaxis(np.asarray(_residuals_jit(out[0], data, layout)["obs"]), 0, 2)  # (C, T, P, 2)
-            w_now = np.asarray(data.weight)[..., None]
-            res = np.where(w_now > 0, res / np.sqrt(np.where(w_now > 0, w_now, 1.0)), 0.0)  # back to pixels
-            scale = robust_scale_px or 3.0 * 1.4826 * np.median(np.linalg.norm(res, axis=-1)[seen > 0])
-            w = _robust_weights(res, robust, scale) * seen
-            data = eqx.tree_at(lambda d: d.weight, data, jnp.asarray(w))
-            out = solve(out[0], data)
-            steps = steps + out[2]
-    rms = out[4]
-    if noise_px is None and (_checks.is_traced(rms) or float(rms) > _NOISE_FREE_PX):
-        out = solve(out[0], _weighted_by_rms(data, rms))
-        steps = steps + out[2]
-    fit = _make_fit(out[0], out[1], steps, *out[3:], cameras, layout)
+            res = _pixel_residuals(sol.y, data, layout)
+            length = np.linalg.norm(res, axis=-1)
+            scale = robust_scale_px or 3.0 * np.median(length[seen > 0]) / _RAYLEIGH_MEDIAN
+            data = eqx.tree_at(lambda d: d.weight, data, jnp.asarray(_robust_weights(res, robust, scale) * seen))
+            sol = solve(sol.y, data)
+            steps = steps + sol.n_steps
+    if noise_px is None and (_checks.is_traced(sol.rms_px) or float(sol.rms_px) > _NOISE_FREE_PX):
+        sol = solve(sol.y, _weighted_by_rms(data, sol.rms_px))
+        steps = steps + sol.n_steps
+    fit = _make_fit(sol, steps, cameras, layout)
     if not _checks.is_traced(fit.cost):
-        _warn_health(fit, max_steps)
+        _warn_health(fit, uv, fs, max_steps=max_steps, robust=robust is not None, noise_px=noise_px)
     return fit
 
 
+#: Median of the length of a 2-D standard Gaussian vector (Rayleigh median, sqrt(2 ln 2)).
+_RAYLEIGH_MEDIAN = float(np.sqrt(2 * np.log(2)))
 #: Jacobi-scaled condition number above which a fit's global parameters count as not determined.
 ILL_CONDITIONED = 1e10
+#: rms_px above this multiple of the noise level (given, or robust from the residuals) warns.
+MISFIT_RATIO = 1.5
+#: A residual-spectrum peak this many times the spectrum's median level, away from every
+#: fitted mode, warns as a missed mode.
+UNEXPLAINED_PEAK_RATIO = 30.0
 
 
-def _warn_health(fit: Fit, max_steps: int) -> None:
-    """Say so when a fit did not converge or the data do not determine its parameters."""
+def _pixel_residuals(y, data: _Data, layout: _Layout):
+    """Unweighted residuals ``observed - model`` ``(C, T, P, 2)`` px (0 where unobserved)."""
+    res = np.moveaxis(np.asarray(_residuals_jit(y, data, layout)["obs"]), 0, 2)
+    w = np.asarray(data.weight)[..., None]
+    return np.where(w > 0, res / np.sqrt(np.where(w > 0, w, 1.0)), 0.0)
+
+
+def unexplained_peaks(res, fs: float, frequency, damping=None, *, ratio: float = UNEXPLAINED_PEAK_RATIO):
+    """Frequencies (Hz) where a residual spectrum holds a peak no fitted mode explains.
+
+    The periodograms of every channel of ``res`` are averaged; a peak counts where the
+    average exceeds ``ratio`` × its median over frequency, outside the drift band (the
+    lowest 3 bins) and outside ``±max(3 bins, 3 ζ f)`` of every fitted frequency.
+
+    Args:
+        res: ``(T, ...)`` residual time histories (NaN or 0 where unobserved).
+        fs: sampling rate, Hz. frequency, damping: ``(n,)`` fitted modes (Hz, ratio).
+
+    Returns:
+        ``(k,)`` peak frequencies, Hz, strongest first (one per separated peak).
+    """
+    r = np.nan_to_num(np.asarray(res, float)).reshape(np.shape(res)[0], -1)
+    T = r.shape[0]
+    if T < 16:
+        return np.zeros(0)
+    power = np.mean(np.abs(np.fft.rfft(r - r.mean(axis=0), axis=0)) ** 2, axis=1)
+    freq = np.fft.rfftfreq(T, 1.0 / fs)
+    df = freq[1]
+    free = freq > 3 * df
+    damping = np.zeros(np.size(frequency)) if damping is None else np.abs(np.asarray(damping, float))
+    for f, z in zip(np.atleast_1d(frequency), np.atleast_1d(damping)):
+        free &= np.abs(freq - f) > max(3 * df, 3 * z * f)
+    floor = np.median(power[1:])
+    if not floor > 0:
+        return np.zeros(0)
+    hot = free & (power > ratio * floor)
+    peaks = []
+    for k in np.argsort(power)[::-1]:
+        if hot[k] and all(abs(freq[k] - p) > 3 * df for p in peaks):
+            peaks.append(float(freq[k]))
+    return np.asarray(peaks)
+
+
+def _warn_health(fit: Fit, uv, fs: float, *, max_steps: int, robust: bool = False, noise_px=None,
+                 what: str = "refine") -> None:
+    """Say so when a fit did not converge, the data do not determine its parameters, the
+    residuals show something the model misses, or a damping is not resolved."""
     if not fit.converged:
-        warnings.warn(f"refine did not converge (optimistix result {int(np.asarray(fit.result))}; "
+        warnings.warn(f"{what} did not converge (optimistix result {int(np.asarray(fit.result))}; "
                       f"{int(fit.n_steps)} steps over all solves, max_steps={max_steps} per solve); check "
                       "Fit.converged before using the estimates", ConvergenceWarning, stacklevel=3)
     cond = float(fit.condition_number)
     if not cond < ILL_CONDITIONED:
-        warnings.warn(f"refine: the reduced normal matrix has condition number {cond:.1e}: some combination of "
+        warnings.warn(f"{what}: the reduced normal matrix has condition number {cond:.1e}: some combination of "
                       "poles, camera poses, offsets or intrinsics is not determined by the data (its standard "
                       "errors are not meaningful); fix cameras (prior='fixed'), drop intrinsics, or add data",
                       IllConditionedWarning, stacklevel=3)
+    res = residuals(fit, uv, fs)
+    rms = float(np.sqrt(np.nanmean(np.sum(res**2, axis=-1)) / 2))
+    level = float(noise_px) if noise_px is not None else float(1.4826 * np.nanmedian(np.abs(res)))
+    if not robust and rms > MISFIT_RATIO * level:
+        source = "the given noise_px" if noise_px is not None else "the robust noise level of the residuals"
+        warnings.warn(f"{what}: rms residual {rms:.3g} px is {rms / level:.1f} x {source} ({level:.3g} px): "
+                      "outliers or mis-tracks (see vgjax.outlier_report; despike the tracks or use robust='huber') "
+                      "or motion the model misses", ModelWarning, stacklevel=3)
+    m = fit.modes
+    peaks = unexplained_peaks(np.moveaxis(res, 1, 0), fs, np.asarray(m.frequency), np.asarray(m.damping))
+    if peaks.size:
+        listed = ", ".join(f"{p:.3f}" for p in peaks[:5])
+        warnings.warn(f"{what}: the residual spectrum has a peak at {listed} Hz that no fitted mode explains: a "
+                      "mode missing from the start (identify with a wider frequency_range or higher orders, then "
+                      "refine from modes that include it)", ModelWarning, stacklevel=3)
+    z, z_std = np.asarray(m.damping), np.asarray(m.damping_std)
+    for i in np.nonzero(~(np.abs(z) > 1.96 * z_std))[0]:
+        warnings.warn(f"{what}: mode {i} ({float(m.frequency[i]):.4g} Hz): the record does not resolve its damping "
+                      f"(zeta = {100 * z[i]:.3g} % ± {100 * z_std[i]:.2g} %, the 95 % interval includes 0); a "
+                      "longer record or lower noise is needed", ResolutionWarning, stacklevel=3)
 
 
 def residuals(fit: Fit, uv, fs: float):
@@ -824,10 +940,16 @@ def residuals(fit: Fit, uv, fs: float):
         fit: a :class:`Fit` of ``uv``. uv: ``(C, T, P, 2)`` the observations it was fitted
             to (or new ones of the same layout), px. fs: frame rate, Hz.
     """
-    time_offsets = bool(np.any(np.asarray(fit.time_offsets) != 0))
-    cameras, uv, fs, layout, data = _prepare(fit.cameras, uv, fs, fit, None, time_offsets, fit.drift.shape[-2])
-    y = _params_from_fit(fit, layout, data)
-    res = np.moveaxis(np.asarray(_residuals_jit(y, data, layout)["obs"]), 0, 2)  # (C, T, P, 2), weight 1
+    if not isinstance(fit, Fit):
+        raise InputError(f"fit must be a vgjax.Fit (from refine), got {type(fit).__name__}")
+    lay = fit.layout
+    prior = None if lay.free_cameras else "fixed"
+    cameras, uv, fs, layout, data = _prepare(fit.cameras, uv, fs, fit, prior, lay.time_offsets, lay.drift_degree,
+                                             intrinsics=lay.free_intrinsics)
+    if layout.duration != lay.duration:
+        raise InputError(f"uv: {uv.shape[1]} frames at {fs:g} Hz span {layout.duration:g} s, the fit's record "
+                         f"{lay.duration:g} s")
+    res = _pixel_residuals(_params_from_fit(fit, layout, data), data, layout)
     return np.where(np.isfinite(np.asarray(uv)), res, np.nan)
 
 
@@ -838,8 +960,8 @@ def outlier_report(fit: Fit, uv, fs: float, *, top: int = 10) -> dict:
         dict with ``largest``: the ``top`` observations by residual length, each
         ``{"camera", "frame", "target", "residual_px"}``; ``max_px`` and ``rms_px``:
         ``(C, P)`` largest and RMS residual length per camera and target (lists); and
-        ``robust_sigma_px``: 1.4826 × the median residual component (the noise level
-        an outlier-free fit would show).
+        ``robust_sigma_px``: 1.4826 × the median absolute residual component (the noise
+        level an outlier-free fit would show).
     """
     r = residuals(fit, uv, fs)
     length = np.linalg.norm(r, axis=-1)  # (C, T, P)
@@ -860,36 +982,39 @@ def outlier_report(fit: Fit, uv, fs: float, *, top: int = 10) -> dict:
 def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior | str | None = None,
                  time_offsets: bool = False, drift: int = 0, intrinsics: bool = False, noise_px: float | None = None,
                  max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10, batch_size: int = 1) -> Fit:
-    """:func:`refine` over a batch of recordings of one layout, in one compiled, vmapped call.
+    """:func:`refine` over a batch of recordings of one layout, in one compiled call.
 
     Args:
         uv: ``(B, C, T, P, 2)``.
-        init: a :class:`vgjax.Modes` whose arrays carry the batch axis, or a list of ``B`` Modes.
+        init: a :class:`vgjax.Modes` whose arrays carry the batch axis, or a list of ``B``
+            Modes with the same number of modes (e.g. one :func:`vgjax.two_stage` result
+            per recording).
         batch_size: recordings vmapped together (default 1: one after another inside the
-            one compiled call). Vmapped groups stop at optimistix's Cauchy test only (not
-            at the Gauss–Newton floor, which made vmapped solves hang in the XLA CPU
-            runtime in our runs), so they take more steps and may end at ``max_steps``
-            with a non-zero ``result`` although converged.
+            one compiled call; ``None``: all at once). Vmapped solver loops run in lockstep
+            until the slowest recording of the group converges: this pays on an
+            accelerator; on a CPU one at a time has the higher throughput
+            (``benchmarks/two_stage_vs_joint.py`` times both).
         Others as in :func:`refine` (no robust option here).
-
-    The vmapped solver loops run in lockstep until the slowest recording converges. This
-    pays on an accelerator; on a CPU a Python loop of :func:`refine` has the higher
-    throughput (``benchmarks/two_stage_vs_joint.py`` times both).
 
     Returns:
         :class:`Fit` whose arrays carry a leading batch axis ``B``.
+
+    Warns: as :func:`refine`, per recording (the message names it).
     """
     uv = _checks.array("uv", uv, ndim=5, last=2, allow_nan=True)
     B = uv.shape[0]
     if isinstance(init, (list, tuple)):
         if len(init) != B:
             raise InputError(f"init must hold one Modes per recording ({B}), got {len(init)}")
+        if not all(isinstance(m, Modes) for m in init):
+            raise InputError("init must be a list of vgjax.Modes (from two_stage or identify)")
         n = {m.n_modes for m in init}
         if len(n) != 1:
             raise InputError(f"init: every Modes must have the same number of modes, got {sorted(n)}")
         init = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[m.select(slice(None)) for m in init])
     if not isinstance(init, Modes) or np.ndim(init.frequency) != 2 or init.frequency.shape[0] != B:
         raise InputError(f"init must be a list of {B} Modes or a Modes with batch axis {B}")
+    batch_size = B if batch_size is None else _checks.positive("batch_size", batch_size, integer=True)
     ys, datas = [], []
     for b in range(B):
         mb = jax.tree_util.tree_map(lambda a: a[b], init)
@@ -898,28 +1023,31 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
         ys.append(_initial_params(cams, uv[b], fs_, mb, layout, data))
         datas.append(data)
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
-    batch_size = B if batch_size is None else _checks.positive("batch_size", batch_size, integer=True)  # None: all
     solve = lambda y, d: _core_batch(y, d, layout, int(max_steps), float(rtol), float(atol), min(batch_size, B))  # noqa: E731
     data = stack(datas)
-    out = solve(stack(ys), data)
+    sol = solve(stack(ys), data)
+    steps = sol.n_steps
     if noise_px is None:  # as in refine: second solve weighted by each recording's rms
-        first_steps = out[2]
-        out = solve(out[0], jax.vmap(_weighted_by_rms)(data, jnp.where(out[4] > _NOISE_FREE_PX, out[4],
-                                                                        data.noise_px)))
-        out = (out[0], out[1], first_steps + out[2], *out[3:])
-    fits = [_make_fit(*jax.tree_util.tree_map(lambda a: a[b], out), cams, layout) for b in range(B)]
+        rms = jnp.where(sol.rms_px > _NOISE_FREE_PX, sol.rms_px, data.noise_px)
+        sol = solve(sol.y, jax.vmap(_weighted_by_rms)(data, rms))
+        steps = steps + sol.n_steps
+    fits = [_make_fit(jax.tree_util.tree_map(lambda a: a[b], sol), steps[b], cams, layout) for b in range(B)]
+    for b, fit in enumerate(fits):
+        _warn_health(fit, uv[b], fs_, max_steps=max_steps, noise_px=noise_px, what=f"refine_batch: recording {b}")
     return stack(fits)
 
 
 def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise_px: float, *,
-         prior: Prior | str | None = None, time_offsets: bool = False, intrinsics: bool = False,
+         prior: Prior | str | None = None, time_offsets: bool = False, intrinsics: bool = False, drift: int = 0,
          missing=None) -> dict:
     """Cramér–Rao bound of the joint model's parameters for one experiment design.
 
     The Fisher matrix is ``J^T J / noise_px^2`` of the residuals at the true parameters
     (plus the prior's information); its inverse, by the same Schur structure as the fit,
-    gives the bound. Args as :func:`vgjax.simulate.experiment`; ``missing`` is an optional
-    ``(C, T, P)`` boolean mask of unobserved samples.
+    gives the bound. Args as :func:`vgjax.simulate.experiment`; ``drift`` is the degree of
+    the polynomial drift per target and axis that the fit would also estimate (its
+    coefficients at 0); ``missing`` is an optional ``(C, T, P)`` boolean mask of
+    unobserved samples.
 
     Returns:
         dict of standard-deviation bounds: ``frequency`` (Hz), ``damping``, ``X0`` (mm),
@@ -940,7 +1068,7 @@ def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise
     init = Modes(frequency=jnp.asarray(f), damping=jnp.asarray(z), shapes=jnp.asarray(s), emac=jnp.ones(f.size),
                  mpc=jnp.ones(f.size))
     # pixel weights 1/noise^2 make J^T J the Fisher information, prior included
-    _, _, _, layout, data = _prepare(cameras, uv, fs, init, prior, time_offsets, 0, noise_px=noise_px,
+    _, _, _, layout, data = _prepare(cameras, uv, fs, init, prior, time_offsets, drift, noise_px=noise_px,
                                      intrinsics=intrinsics)
     y = _pack_params(f, z, s, jnp.asarray(X0), layout, data)
     U, W, V, _, _ = _normal_blocks(y, data, layout)

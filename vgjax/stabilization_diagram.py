@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
-from vgjax.era import Modes, _check_signal, _realize_jit, mac
+from vgjax.eigensystem import Modes, _check_signal, _realize_jit, mac
 from vgjax.errors import InputError
 
 __all__ = ["Stabilization", "stabilization", "identify"]

@@ -1,0 +1,79 @@
+"""Small symmetric positive definite solves in plain XLA operations (no LAPACK call).
+
+Why not ``jax.scipy.linalg.cho_factor``: on the CPU, jaxlib's LAPACK kernels split a
+batch of matrices over XLA's intra-op thread pool (``ParallelBatchMap``) and block the
+calling pool thread until the pieces are done. When the thunk executor runs two such
+kernels at once on a pool as large as the core count (2 on a 2-core machine), every pool
+thread blocks waiting for work that only a pool thread can do: the process deadlocks with
+the CPU idle. The joint solver's per-target factorisations, vmapped over targets (and over
+recordings in :func:`vgjax.refine_batch`), hit exactly that (two-stage starts on 2 cores;
+native stacks showed one pool thread in ``lapack_dpotrf_ffi`` and the other in
+``lapack_dtrsm_ffi``, both in ``BlockingCounter::Wait``). The loops below are ordinary
+XLA loops over the matrix size, vectorised over any leading batch axes, so they cannot
+re-enter the pool; for the block sizes of the joint fit (tens) they are as fast.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["cholesky", "cho_solve", "spd_inverse"]
+
+
+def cholesky(A):
+    """Lower Cholesky factor ``L`` of ``A (..., d, d)`` (``A = L L^T``), right-looking.
+
+    Reference: Golub & Van Loan, Matrix Computations, 4th ed., Alg. 4.2.1 (outer-product form).
+    """
+    d = A.shape[-1]
+    rows = jnp.arange(d)
+
+    def column(j, carry):
+        A, L = carry
+        a_j = jnp.take(A, j, axis=-1)  # (..., d): column j of the updated matrix
+        pivot = jnp.sqrt(jnp.take(a_j, j, axis=-1))[..., None]
+        l_j = jnp.where(rows >= j, a_j / pivot, 0.0)
+        L = jax.lax.dynamic_update_index_in_dim(L, l_j[..., None], j, axis=-1)
+        return A - l_j[..., :, None] * l_j[..., None, :], L
+
+    return jax.lax.fori_loop(0, d, column, (A, jnp.zeros_like(A)))[1]
+
+
+def _solve_lower(L, B):
+    """``L^-1 B`` for lower-triangular ``L (..., d, d)`` and ``B (..., d, k)`` (forward substitution)."""
+    d = L.shape[-1]
+
+    def row(i, X):
+        l_i = jnp.take(L, i, axis=-2)  # (..., d): entries beyond i multiply rows of X still zero
+        x_i = (jnp.take(B, i, axis=-2) - jnp.einsum("...d,...dk->...k", l_i, X)) / jnp.take(l_i, i, axis=-1)[..., None]
+        return jax.lax.dynamic_update_index_in_dim(X, x_i, i, axis=-2)
+
+    return jax.lax.fori_loop(0, d, row, jnp.zeros_like(B))
+
+
+def _solve_lower_t(L, B):
+    """``L^-T B`` (back substitution with the transpose of ``L``)."""
+    d = L.shape[-1]
+
+    def row(k, X):
+        i = d - 1 - k
+        l_i = jnp.take(L, i, axis=-1)  # (..., d): column i of L = row i of L^T
+        x_i = (jnp.take(B, i, axis=-2) - jnp.einsum("...d,...dk->...k", l_i, X)) / jnp.take(l_i, i, axis=-1)[..., None]
+        return jax.lax.dynamic_update_index_in_dim(X, x_i, i, axis=-2)
+
+    return jax.lax.fori_loop(0, d, row, jnp.zeros_like(B))
+
+
+def cho_solve(L, B):
+    """``A^-1 B`` from the Cholesky factor ``L`` of ``A``; ``B (..., d)`` or ``(..., d, k)``."""
+    vector = B.ndim == L.ndim - 1
+    X = _solve_lower_t(L, _solve_lower(L, B[..., None] if vector else B))
+    return X[..., 0] if vector else X
+
+
+def spd_inverse(A):
+    """Inverse of symmetric positive definite ``A (..., d, d)``, with its Cholesky factor: ``(A^-1, L)``."""
+    L = cholesky(A)
+    eye = jnp.broadcast_to(jnp.eye(A.shape[-1], dtype=A.dtype), A.shape)
+    return cho_solve(L, eye), L
