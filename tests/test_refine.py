@@ -190,13 +190,18 @@ def test_robust_loss_resists_mistracked_observations():
     uv[bad] += 15.0
     init = _perturbed(ex.truth, rel=2e-4)
     clean = vgjax.refine(ex.cameras, ex.uv, ex.fs, init)
-    plain = vgjax.refine(ex.cameras, uv, ex.fs, init)
-    robust = vgjax.refine(ex.cameras, uv, ex.fs, init, robust="cauchy")
+    with pytest.warns(vgjax.ModelWarning, match="rms residual"):
+        plain = vgjax.refine(ex.cameras, uv, ex.fs, init, despike_tracks=False)
+    robust = vgjax.refine(ex.cameras, uv, ex.fs, init, robust="cauchy", despike_tracks=False)
+    with pytest.warns(vgjax.VgjaxWarning, match="143 observations .* dropped as spikes"):
+        default = vgjax.refine(ex.cameras, uv, ex.fs, init)
+
     def err(fit):  # largest deviation from the clean-data fit, in its standard errors
         return max(np.max(np.abs(np.asarray(getattr(fit.modes, q)) - np.asarray(getattr(clean.modes, q)))
                           / np.asarray(getattr(clean.modes, f"{q}_std"))) for q in ("frequency", "damping"))
 
     assert err(robust) < 0.5 and err(plain) > 4.0
+    assert err(default) < 0.5  # the default Hampel pass drops every mis-track (the first and last frames too)
     np.testing.assert_allclose(float(robust.rms_px), 0.1, rtol=0.1)
 
 
@@ -254,3 +259,88 @@ def test_dropouts_and_occlusion_keep_frequency_error_within_twice_complete():
     rmse = {k: np.sqrt(np.mean(np.square(v), axis=0)) for k, v in err.items()}
     ratio = rmse["degraded"] / rmse["complete"]
     assert np.all(ratio < 2.0), ratio
+
+
+def test_refine_batch_from_two_stage_results():
+    """As users run it: ERA estimates of each recording refined in one call (this hung,
+    vmapped or not, in jaxlib's batched LAPACK kernels on 2 cores); vmapped groups stop
+    at the Gauss-Newton floor like single solves."""
+    exs = [simulate.antenna(noise_px=0.1, duration=10.0, seed=500 + s) for s in range(2)]
+    init = [vgjax.two_stage(ex.cameras, ex.uv, ex.fs)[0] for ex in exs]
+    assert [m.n_modes for m in init] == [5, 5]
+    uv = np.stack([ex.uv for ex in exs])
+    vmapped = vgjax.refine_batch(exs[0].cameras, uv, exs[0].fs, init, batch_size=2)
+    single = vgjax.refine(exs[1].cameras, exs[1].uv, exs[1].fs, init[1])
+    assert np.all(np.asarray(vmapped.result) == 0) and single.converged
+    assert int(vmapped.n_steps[1]) == int(single.n_steps)
+    for what in ("frequency", "damping"):
+        np.testing.assert_allclose(np.asarray(getattr(vmapped.modes, what))[1], np.asarray(getattr(single.modes, what)),
+                                   rtol=1e-7)
+        err = np.abs(np.asarray(getattr(vmapped.modes, what)) - exs[0].truth.__getattribute__(what))
+        assert np.all(err < 5 * np.asarray(getattr(vmapped.modes, f"{what}_std")))
+    with pytest.warns(vgjax.ConvergenceWarning, match="refine_batch: recording 0 did not converge"):
+        vgjax.refine_batch(exs[0].cameras, uv, exs[0].fs, init, batch_size=2, max_steps=1)
+
+
+def test_short_record_damping_error_stays_honest():
+    """A 2 s record cannot resolve the 0.21 Hz mode's 0.03 % damping: the estimate keeps
+    an error bar at the bound (not one that shrinks with the estimate) and the fit says so."""
+    ex = simulate.antenna(noise_px=0.1, duration=2.0, n_targets=6, seed=1)
+    bound = vgjax.crlb(ex.cameras, ex.truth.X0, ex.truth.modes, ex.fs, 2.0, 0.1)
+    with pytest.warns(vgjax.ResolutionWarning, match=r"mode 0 \(0\.2\d* Hz\): the record does not resolve"):
+        fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, ex.truth.modes)
+    z_std = np.asarray(fit.modes.damping_std)
+    np.testing.assert_allclose(z_std, bound["damping"], rtol=0.3)  # every mode near its bound (log sigma: 1e-6 of it)
+    assert abs(float(fit.modes.damping[0]) - ex.truth.damping[0]) < 3 * z_std[0]
+
+
+def test_missed_mode_is_named():
+    """A start without the 2.21 Hz mode: the fit warns with the residual peak's frequency."""
+    ex = simulate.antenna(noise_px=0.1, **SMALL)
+    start = _perturbed(ex.truth, rel=2e-4).select(np.array([0, 1, 2, 4]))
+    with pytest.warns(vgjax.ModelWarning, match=r"peak at 2\.2\d\d Hz that no fitted mode explains"):
+        vgjax.refine(ex.cameras, ex.uv, ex.fs, start)
+    peaks = vgjax.joint.unexplained_peaks(np.moveaxis(np.nan_to_num(vgjax.residuals(
+        vgjax.refine(ex.cameras, ex.uv, ex.fs, _perturbed(ex.truth, rel=2e-4)), ex.uv, ex.fs)), 1, 0), ex.fs,
+        ex.truth.frequency, ex.truth.damping)
+    assert peaks.size == 0  # the complete model leaves white residuals
+
+
+def test_crlb_matches_an_independent_fisher_matrix():
+    """The bound from a Fisher matrix written here from scratch: a plain pinhole projection
+    (cv2.Rodrigues for the rotations), the motion in (f, zeta, X0, Re psi, Im psi) directly
+    (no decay-rate parametrisation, no delta method), jax.jacfwd at the truth."""
+    import cv2
+    import jax
+
+    ex = simulate.antenna(noise_px=0.1, duration=4.0, n_targets=3)
+    tr, fs, noise = ex.truth, ex.fs, 0.1
+    T = int(round(4.0 * fs))
+    t = np.arange(T) / fs
+    Rs = [cv2.Rodrigues(np.asarray(c.rvec))[0] for c in ex.cameras]
+
+    def predictions(theta):
+        n, P = tr.frequency.size, tr.X0.shape[0]
+        f, z = theta[:n], theta[n:2 * n]
+        X0 = theta[2 * n:2 * n + 3 * P].reshape(P, 3)
+        psi = theta[2 * n + 3 * P:].reshape(2, n, P, 3)
+        wn = 2 * np.pi * f
+        lam = -z * wn + 1j * wn * jnp.sqrt(1 - z**2)
+        X = X0 + jnp.einsum("tn,npa->tpa", jnp.exp(lam[None] * t[:, None]), psi[0] + 1j * psi[1]).real
+        out = []
+        for cam, R in zip(ex.cameras, Rs):
+            K = np.asarray(cam.K)
+            Xc = X @ R.T + np.asarray(cam.tvec)
+            x, y = Xc[..., 0] / Xc[..., 2], Xc[..., 1] / Xc[..., 2]
+            out.append(jnp.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], -1))
+        return jnp.stack(out).ravel()
+
+    theta = np.concatenate([tr.frequency, tr.damping, tr.X0.ravel(), tr.shapes.real.ravel(), tr.shapes.imag.ravel()])
+    J = np.asarray(jax.jacfwd(predictions)(jnp.asarray(theta)))
+    cov = np.linalg.inv(J.T @ J / noise**2)
+    n = tr.frequency.size
+    std = np.sqrt(np.diag(cov))
+    bound = vgjax.crlb(ex.cameras, tr.X0, tr.modes, fs, 4.0, noise, prior="fixed")
+    np.testing.assert_allclose(bound["frequency"], std[:n], rtol=1e-6)
+    np.testing.assert_allclose(bound["damping"], std[n:2 * n], rtol=1e-6)
+    np.testing.assert_allclose(bound["X0"], std[2 * n:2 * n + 9].reshape(3, 3), rtol=1e-6)

@@ -465,7 +465,8 @@ def _statistics(y, data: _Data, layout: _Layout):
     obs = r["obs"]
     n_obs = 2.0 * jnp.sum(data.weight > 0)
     cost = 0.5 * sum(jnp.sum(v**2) for v in jax.tree_util.tree_leaves(r)) * data.noise_px**2  # px^2
-    rms = jnp.sqrt(jnp.sum(obs**2) / n_obs) * data.noise_px
+    # weight-normalised: the plain RMS without robust weights, a noise level with them
+    rms = jnp.sqrt(jnp.sum(obs**2) / (2.0 * jnp.sum(data.weight)))
     U, W, V, _, _ = _normal_blocks(y, data, layout)
     cov_g, var_p, scaled = _covariance(U, W, V)
     n_par = y["targets"].size + V.shape[0]
@@ -533,7 +534,8 @@ class Fit(eqx.Module):
         intrinsics_std: ``(C, 9)`` standard errors of fx, fy, cx, cy (px) and k1, k2, p1,
             p2, k3 (0 unless ``intrinsics=True``).
         std: dict of all standard errors above, by name.
-        rms_px: RMS reprojection residual over the used observations, px.
+        rms_px: RMS reprojection residual over the used observations, px (with
+            ``robust=``, weighted by the robust weights and normalised by their sum).
         cost: final objective in px², ``0.5 sum r^2 + 0.5 noise_px^2 sum q^2`` over the
             pixel residuals ``r`` and the prior's normalised residuals ``q``.
         condition_number: of the reduced (Schur) normal matrix of the global parameters
@@ -760,8 +762,8 @@ def _robust_weights(obs_res, kind: str, scale: float):
 
 def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior: Prior | str | None = None,
            robust: str | None = None, robust_scale_px: float | None = None, time_offsets: bool = False,
-           drift: int = 0, intrinsics: bool = False, noise_px: float | None = None, max_steps: int = 100,
-           rtol: float = 1e-10, atol: float = 1e-10) -> Fit:
+           drift: int = 0, intrinsics: bool = False, noise_px: float | None = None, despike_tracks: bool = True,
+           max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10) -> Fit:
     """Refine cameras and modes jointly against the 2D observations (maximum likelihood).
 
     Args:
@@ -787,6 +789,10 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
             against the prior. Default: estimated, by a second solve from the first one's
             optimum with ``noise_px`` = its ``rms_px`` (the maximum-likelihood weighting;
             skipped for noise-free data, rms below 1e-6 px).
+        despike_tracks: first drop mis-tracked observations (default), as
+            :func:`vgjax.two_stage` does (:func:`vgjax.pipeline.despike`, a Hampel filter
+            on each pixel track), with a warning saying how many; skipped under
+            ``jax.grad`` (``uv`` traced).
         max_steps: solver step limit.
 
     Returns:
@@ -799,7 +805,8 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
         something: an rms far above the noise level (outliers, mis-tracks), or a peak
         in the residual spectrum at a frequency no fitted mode explains (a missed mode;
         the warning names the frequency); :class:`vgjax.ResolutionWarning` for each mode
-        whose damping the record does not resolve (the 95 % interval includes 0).
+        whose damping the record does not resolve (negative, or its 95 % interval
+        includes 0).
 
     Differentiable: with ``init`` a :class:`Fit`, ``jax.grad`` of any scalar function of
     the result flows to ``uv`` and to the cameras (intrinsics, distortion, the prior's
@@ -816,6 +823,7 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
             robust_scale_px = _checks.positive("robust_scale_px", robust_scale_px)
         if _checks.is_traced(uv):
             raise InputError("robust reweighting is not differentiable: use robust=None under jax.grad")
+    uv = _despiked(uv, despike_tracks, "refine")
     cameras, uv, fs, layout, data = _prepare(cameras, uv, fs, init, prior, time_offsets, drift,
                                              noise_px=1.0 if noise_px is None else noise_px, intrinsics=intrinsics)
     if isinstance(init, Fit):
@@ -843,6 +851,15 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
     return fit
 
 
+def _despiked(uv, despike_tracks: bool, what: str):
+    """``uv`` with its spikes set to NaN (Hampel filter) when asked and ``uv`` is concrete."""
+    if not despike_tracks or _checks.is_traced(uv):
+        return uv
+    from vgjax.pipeline import despike_with_warning
+
+    return despike_with_warning(_checks.array("uv", uv, ndim=4, last=2, allow_nan=True), what)
+
+
 #: Median of the length of a 2-D standard Gaussian vector (Rayleigh median, sqrt(2 ln 2)).
 _RAYLEIGH_MEDIAN = float(np.sqrt(2 * np.log(2)))
 #: Jacobi-scaled condition number above which a fit's global parameters count as not determined.
@@ -864,35 +881,38 @@ def _pixel_residuals(y, data: _Data, layout: _Layout):
 def unexplained_peaks(res, fs: float, frequency, damping=None, *, ratio: float = UNEXPLAINED_PEAK_RATIO):
     """Frequencies (Hz) where a residual spectrum holds a peak no fitted mode explains.
 
-    The periodograms of every channel of ``res`` are averaged; a peak counts where the
-    average exceeds ``ratio`` × its median over frequency, outside the drift band (the
-    lowest 3 bins) and outside ``±max(3 bins, 3 ζ f)`` of every fitted frequency.
+    The Hann-windowed periodograms of every channel of ``res`` are averaged (zero-padded
+    8×, so that a peak is located to a fraction of ``1/T``). A peak is a local maximum
+    above ``ratio`` × the spectrum's median, above the drift band (``2/T``) and farther
+    than ``max(1/T, 3 ζ f)`` from every fitted frequency ``f`` (``T``: record length, s).
 
     Args:
         res: ``(T, ...)`` residual time histories (NaN or 0 where unobserved).
         fs: sampling rate, Hz. frequency, damping: ``(n,)`` fitted modes (Hz, ratio).
 
     Returns:
-        ``(k,)`` peak frequencies, Hz, strongest first (one per separated peak).
+        ``(k,)`` peak frequencies, Hz, strongest first.
     """
     r = np.nan_to_num(np.asarray(res, float)).reshape(np.shape(res)[0], -1)
-    T = r.shape[0]
-    if T < 16:
+    n_t = r.shape[0]
+    if n_t < 16:
         return np.zeros(0)
-    power = np.mean(np.abs(np.fft.rfft(r - r.mean(axis=0), axis=0)) ** 2, axis=1)
-    freq = np.fft.rfftfreq(T, 1.0 / fs)
-    df = freq[1]
-    free = freq > 3 * df
-    damping = np.zeros(np.size(frequency)) if damping is None else np.abs(np.asarray(damping, float))
-    for f, z in zip(np.atleast_1d(frequency), np.atleast_1d(damping)):
-        free &= np.abs(freq - f) > max(3 * df, 3 * z * f)
-    floor = np.median(power[1:])
+    duration = n_t / fs
+    window = np.hanning(n_t)[:, None]
+    power = np.mean(np.abs(np.fft.rfft((r - r.mean(axis=0)) * window, n=8 * n_t, axis=0)) ** 2, axis=1)
+    freq = np.fft.rfftfreq(8 * n_t, 1.0 / fs)
+    floor = np.median(power)
     if not floor > 0:
         return np.zeros(0)
-    hot = free & (power > ratio * floor)
+    local_max = np.r_[False, (power[1:-1] > power[:-2]) & (power[1:-1] >= power[2:]), False]
+    candidate = local_max & (power > ratio * floor) & (freq > 2.0 / duration)
+    damping = np.zeros(np.size(frequency)) if damping is None else np.abs(np.asarray(damping, float))
+    for f, z in zip(np.atleast_1d(frequency), np.atleast_1d(damping)):
+        candidate &= np.abs(freq - f) > max(1.0 / duration, 3 * z * f)
+    order = np.nonzero(candidate)[0][np.argsort(power[candidate])[::-1]]
     peaks = []
-    for k in np.argsort(power)[::-1]:
-        if hot[k] and all(abs(freq[k] - p) > 3 * df for p in peaks):
+    for k in order:
+        if all(abs(freq[k] - p) > 1.0 / duration for p in peaks):
             peaks.append(float(freq[k]))
     return np.asarray(peaks)
 
@@ -914,23 +934,26 @@ def _warn_health(fit: Fit, uv, fs: float, *, max_steps: int, robust: bool = Fals
     res = residuals(fit, uv, fs)
     rms = float(np.sqrt(np.nanmean(np.sum(res**2, axis=-1)) / 2))
     level = float(noise_px) if noise_px is not None else float(1.4826 * np.nanmedian(np.abs(res)))
-    if not robust and rms > MISFIT_RATIO * level:
+    resolved = rms > _NOISE_FREE_PX  # noise-free data: the residuals are rounding, nothing to read in them
+    if resolved and not robust and rms > MISFIT_RATIO * max(level, _NOISE_FREE_PX):
         source = "the given noise_px" if noise_px is not None else "the robust noise level of the residuals"
-        warnings.warn(f"{what}: rms residual {rms:.3g} px is {rms / level:.1f} x {source} ({level:.3g} px): "
-                      "outliers or mis-tracks (see vgjax.outlier_report; despike the tracks or use robust='huber') "
-                      "or motion the model misses", ModelWarning, stacklevel=3)
+        warnings.warn(f"{what}: rms residual {rms:.3g} px is {rms / max(level, _NOISE_FREE_PX):.1f} x {source} "
+                      f"({level:.3g} px): outliers or mis-tracks (see vgjax.outlier_report; despike the tracks or use "
+                      "robust='huber') or motion the model misses", ModelWarning, stacklevel=3)
     m = fit.modes
-    peaks = unexplained_peaks(np.moveaxis(res, 1, 0), fs, np.asarray(m.frequency), np.asarray(m.damping))
-    if peaks.size:
+    peaks = (unexplained_peaks(np.moveaxis(res, 1, 0), fs, np.asarray(m.frequency), np.asarray(m.damping))
+             if resolved else ())
+    if len(peaks):
         listed = ", ".join(f"{p:.3f}" for p in peaks[:5])
         warnings.warn(f"{what}: the residual spectrum has a peak at {listed} Hz that no fitted mode explains: a "
                       "mode missing from the start (identify with a wider frequency_range or higher orders, then "
                       "refine from modes that include it)", ModelWarning, stacklevel=3)
     z, z_std = np.asarray(m.damping), np.asarray(m.damping_std)
-    for i in np.nonzero(~(np.abs(z) > 1.96 * z_std))[0]:
+    for i in np.nonzero(~(z > 1.96 * z_std))[0]:
         warnings.warn(f"{what}: mode {i} ({float(m.frequency[i]):.4g} Hz): the record does not resolve its damping "
-                      f"(zeta = {100 * z[i]:.3g} % ± {100 * z_std[i]:.2g} %, the 95 % interval includes 0); a "
-                      "longer record or lower noise is needed", ResolutionWarning, stacklevel=3)
+                      f"(zeta = {100 * z[i]:.3g} % ± {100 * z_std[i]:.2g} %; a resolved damping is positive with "
+                      "its 95 % interval above 0); a longer record or lower noise is needed", ResolutionWarning,
+                      stacklevel=3)
 
 
 def residuals(fit: Fit, uv, fs: float):
@@ -981,7 +1004,8 @@ def outlier_report(fit: Fit, uv, fs: float, *, top: int = 10) -> dict:
 
 def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior | str | None = None,
                  time_offsets: bool = False, drift: int = 0, intrinsics: bool = False, noise_px: float | None = None,
-                 max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10, batch_size: int = 1) -> Fit:
+                 despike_tracks: bool = True, max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10,
+                 batch_size: int = 1) -> Fit:
     """:func:`refine` over a batch of recordings of one layout, in one compiled call.
 
     Args:
@@ -1003,6 +1027,7 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
     """
     uv = _checks.array("uv", uv, ndim=5, last=2, allow_nan=True)
     B = uv.shape[0]
+    uv = np.stack([_despiked(np.asarray(u), despike_tracks, f"refine_batch: recording {b}") for b, u in enumerate(uv)])
     if isinstance(init, (list, tuple)):
         if len(init) != B:
             raise InputError(f"init must hold one Modes per recording ({B}), got {len(init)}")

@@ -9,7 +9,7 @@ import numpy as np
 
 from vgjax import _checks
 from vgjax.eigensystem import Modes
-from vgjax.errors import GeometryWarning, InputError
+from vgjax.errors import GeometryWarning, InputError, VgjaxWarning
 from vgjax.stabilization_diagram import identify
 from vgjax.triangulation import triangulate, triangulation_angle
 
@@ -71,7 +71,8 @@ def despike(uv, *, window: int = 7, threshold: float = 5.0, min_px: float = 1.0)
     if window < 3 or window % 2 == 0:
         raise InputError(f"window must be an odd number of frames >= 3, got {window}")
     half = window // 2
-    padded = np.pad(uv, ((0, 0), (half, half), (0, 0), (0, 0)), mode="edge")
+    # mirrored ends (not repeated ones): a spike in the first or last frame stays one sample of its window
+    padded = np.pad(uv, ((0, 0), (half, half), (0, 0), (0, 0)), mode="reflect")
     runs = np.lib.stride_tricks.sliding_window_view(padded, window, axis=1)  # (C, T, P, 2, window)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows
@@ -83,8 +84,17 @@ def despike(uv, *, window: int = 7, threshold: float = 5.0, min_px: float = 1.0)
     return uv, spike
 
 
+def despike_with_warning(uv, what: str):
+    """:func:`despike` ``uv (C, T, P, 2)``; warn (naming ``what``) how many observations it dropped."""
+    uv, spikes = despike(uv)
+    if spikes.any():
+        warnings.warn(f"{what}: {int(spikes.sum())} observations ({100 * spikes.mean():.2f} %) dropped as spikes "
+                      "(mis-tracks; despike_tracks=False keeps them)", VgjaxWarning, stacklevel=3)
+    return uv
+
+
 def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float = 0.5, return_diagram: bool = False,
-              despike_tracks: bool = False, **identify_options):
+              despike_tracks: bool = True, **identify_options):
     """Triangulate the tracks, remove the static positions, identify the modes by ERA.
 
     Args:
@@ -95,8 +105,9 @@ def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float =
         max_gap: longest gap (s) filled by interpolation; targets with longer gaps are
             dropped with a warning, and their shapes are NaN.
         return_diagram: also return the :class:`vgjax.Stabilization` behind the choice.
-        despike_tracks: drop mis-tracked observations first (:func:`despike`, a Hampel
-            filter on each pixel track), with a warning saying how many.
+        despike_tracks: drop mis-tracked observations first (default; :func:`despike`, a
+            Hampel filter on each pixel track: deviations above 5 robust standard
+            deviations and 1 px), with a warning saying how many. Clean tracks lose nothing.
         **identify_options: passed to :func:`vgjax.identify` (orders, block_rows, thresholds...).
 
     Returns:
@@ -112,10 +123,7 @@ def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float =
         raise InputError(f"uv must have shape (C, T, P, 2) with C = {len(cameras)}, got {tuple(uv.shape)}")
     fs = _checks.positive("fs", fs)
     if despike_tracks:
-        uv, spikes = despike(uv)
-        if spikes.any():
-            warnings.warn(f"two_stage: {int(spikes.sum())} observations ({100 * spikes.mean():.2f} %) dropped as "
-                          "spikes (mis-tracks)", stacklevel=2)
+        uv = despike_with_warning(uv, "two_stage")
     X = np.asarray(triangulate(cameras, uv, refine_steps=refine_steps))
     Xf, kept = fill_gaps(X, max_gap=max(1, int(round(max_gap * fs))))
     if not kept.any():
