@@ -12,8 +12,9 @@ misses counts as a failure, not in its RMSE).
   true times (what ``Tracks.regularized`` does with a reader's time stamps) — and, for
   comparison, the same frames simply left out (time axis compressed);
 * outliers: 1 % of the observations displaced by 5-50 px in a random direction
-  (mis-tracks), without and with the defences: ``refine(robust="huber")`` and
-  ``two_stage(despike_tracks=True)``.
+  (mis-tracks): with the default settings (both methods drop spikes first, a Hampel
+  filter on every pixel track), with no defence (``despike_tracks=False``), and with the
+  robust loss alone (``refine(robust="huber", despike_tracks=False)``).
 
 Reported: per case the largest (over the 5 modes) ratio of the RMSE to the clean RMSE of
 the same method, for frequency and damping.
@@ -73,8 +74,10 @@ def run_seed(seed, duration):
     cases = {"clean": (clean.uv, {}), "dropouts + occlusion": (holes.uv, {}),
              "dropped frames (NaN rows at true times)": (uv_drop, {}),
              "dropped frames left out (time axis wrong)": (uv_short, {}),
-             "outliers 1 %, 5-50 px": (uv_out, {}),
-             "outliers, robust='huber' / despike_tracks=True": (uv_out, {"robust": "huber"})}
+             "outliers 1 %, 5-50 px, defaults": (uv_out, {}),
+             "outliers, no defence (despike_tracks=False)": (uv_out, {"despike_tracks": False}),
+             "outliers, robust='huber' alone (two-stage: no defence)": (uv_out, {"despike_tracks": False,
+                                                                                 "robust": "huber"})}
     out = {}
     for name, (uv, options) in cases.items():
         with warnings.catch_warnings():
@@ -82,7 +85,8 @@ def run_seed(seed, duration):
             fit = vgjax.refine(clean.cameras, uv, FS, init, **options)
             joint = errors(fit.modes, tr)
             try:
-                two = errors(vgjax.two_stage(clean.cameras, uv, FS, despike_tracks=bool(options))[0], tr)
+                two = errors(vgjax.two_stage(clean.cameras, uv, FS,
+                                             despike_tracks=options.get("despike_tracks", True))[0], tr)
             except vgjax.InputError:
                 two = np.full_like(joint, np.nan)
         out[name] = {"joint": joint, "two_stage": two, "converged": bool(fit.converged)}

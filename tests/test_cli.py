@@ -62,3 +62,63 @@ def test_demo_from_images(tmp_path, capsys):
     assert tracks.uv.shape == (2, 450, 18, 2) and not (out / "tracks.checkpoint.npz").exists()
     joint = vgjax.Results.load(out / "joint.json")
     assert joint.n_modes >= 2 and joint.settings["from_images"]
+
+
+def _cli(*argv, cwd=None):
+    return subprocess.run([sys.executable, "-m", "vgjax.cli", *argv], capture_output=True, text=True, cwd=cwd)
+
+
+def test_cli_failures_are_one_line_exit_2_before_any_work(tmp_path):
+    """Each user error: one line on stderr, exit 2, and nothing written."""
+    import numpy as np
+
+    from helpers import DATA
+
+    folder = DATA / "opencv_stereo_chessboard"
+    corrupt = tmp_path / "clip.mp4"
+    corrupt.write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(300))
+    cases = [
+        (("demo", "--duration", "1", "--out", str(tmp_path / "d")), "--duration must be at least"),
+        (("calibrate", str(folder / "left*.jpg"), "-o", str(tmp_path / "missing" / "c.json")), "does not exist"),
+        (("track", str(corrupt), "--max-targets", "-1", "-o", str(tmp_path / "t.npz")), "--max-targets"),
+        (("track", str(corrupt), "--kind", "dot", "-o", str(tmp_path / "t.npz")), "--points"),
+        (("track", str(corrupt), "--fs", "100", "-o", str(tmp_path / "t.npz")), "clip.mp4"),
+        (("demo", "--duration", "x"), "invalid float value"),
+        (("frobnicate",), "invalid choice"),
+    ]
+    for argv, expected in cases:
+        proc = _cli(*argv)
+        assert proc.returncode == 2, (argv, proc.stderr)
+        assert proc.stderr.startswith("vgjax: error:") and proc.stderr.count("\n") == 1, (argv, proc.stderr)
+        assert expected in proc.stderr, (argv, proc.stderr)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["clip.mp4"]
+    proc = _cli("demo", "--duration", "1", "--debug")  # --debug after the command; a user error still exits 2
+    assert proc.returncode == 2 and "Traceback" in proc.stderr
+    # a record in which two-stage finds no modes: an error before any result file is written
+    tracks = vgjax.track.Tracks(uv=np.random.default_rng(0).normal(300, 0.1, (2, 400, 6, 2)),
+                                quality=np.ones((2, 400, 6)), times=np.arange(400) / 150.0, fs=150.0)
+    tracks.save(tmp_path / "noise.npz")
+    vgjax.save_cameras(tmp_path / "cams.json", vgjax.simulate.antenna(duration=1.0, n_targets=6).cameras)
+    proc = _cli("identify", str(tmp_path / "noise.npz"), "--cameras", str(tmp_path / "cams.json"),
+                "--out", str(tmp_path / "res"))
+    assert proc.returncode == 2 and "found no modes" in proc.stderr, proc.stderr
+    assert not (tmp_path / "res").exists() or not any((tmp_path / "res").iterdir())
+
+
+def test_project_start_beyond_the_video_is_an_input_error(tmp_path):
+    from vgjax import project
+
+    ex = vgjax.simulate.antenna(noise_px=0.0, duration=0.2, n_targets=4)
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    import cv2
+
+    video = vgjax.simulate.render(ex, 0, bit_depth=8, background=40, contrast=200)
+    for i in range(len(video)):
+        cv2.imwrite(str(folder / f"f{i:03d}.png"), video[i])
+    try:
+        project.track_videos([folder], fs=150.0, start=100000, progress=False)
+    except vgjax.InputError as exc:
+        assert "start must be a frame index in [0, 30)" in str(exc)
+    else:
+        raise AssertionError("start beyond the video was accepted")

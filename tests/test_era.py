@@ -100,8 +100,10 @@ def test_bad_samples():
     y[3, 1] = np.nan
     with pytest.raises(vgjax.InputError, match="y contains NaN"):
         vgjax.era(y, tr["fs"], 6)
-    with pytest.raises(vgjax.InputError, match="time must be axis 0"):
+    with pytest.raises(vgjax.InputError, match="time is not axis 0: pass y.T"):
         vgjax.era(np.zeros((6, 500)), 50.0, 4)
+    with pytest.raises(vgjax.InputError, match=r"100 samples are too few for 54 channels .* a longer record$"):
+        vgjax.era(np.zeros((100, 18, 3)), 150.0, 4)  # a short record of many channels: no transpose hint
     with pytest.raises(vgjax.InputError, match="at least 8 samples"):
         vgjax.era(np.zeros(5), 50.0, 2)
     with pytest.raises(vgjax.InputError, match="must be real"):

@@ -15,6 +15,38 @@ def test_two_stage_antenna_frequencies():
     assert np.all(macs > 0.99)
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_two_stage_damping_per_mode(seed):
+    """Two-stage damping against the truth, mode by mode (30 s, 0.1 px). Modes 2-3 come
+    out within 15 %, modes 4-5 within 50 % (biased high); the 0.21 Hz mode is biased
+    several times high: 29 block rows at 150 fps span 0.19 s of its 4.8 s period (the
+    time-horizon limit of ERA; see GUIDE §2)."""
+    ex = simulate.antenna(noise_px=0.1, duration=30.0, seed=seed)
+    modes, _ = vgjax.two_stage(ex.cameras, ex.uv, ex.fs)
+    assert modes.n_modes == 5
+    np.testing.assert_allclose(np.asarray(modes.frequency), ex.truth.frequency, rtol=1e-3)
+    ratio = np.asarray(modes.damping) / ex.truth.damping
+    assert np.all(np.abs(ratio[1:3] - 1) < 0.15), ratio
+    assert np.all(np.abs(ratio[3:] - 1) < 0.5), ratio
+    assert 1 < ratio[0] < 20, ratio
+
+
+def test_two_stage_survives_outliers_by_default():
+    """1 % of the observations moved by 5-50 px: the default Hampel pass drops them (with
+    a warning), and two-stage finds every mode (without it: 2 wrong modes)."""
+    ex = simulate.antenna(noise_px=0.1, duration=30.0, seed=3)
+    rng = np.random.default_rng(7)
+    uv = ex.uv.copy()
+    hit = rng.random(uv.shape[:3]) < 0.01
+    angle, size = rng.uniform(0, 2 * np.pi, hit.sum()), rng.uniform(5, 50, hit.sum())
+    uv[hit] += np.c_[np.cos(angle), np.sin(angle)] * size[:, None]
+    with pytest.warns(vgjax.VgjaxWarning, match="dropped as spikes"):
+        modes, _ = vgjax.two_stage(ex.cameras, uv, ex.fs)
+    np.testing.assert_allclose(np.asarray(modes.frequency), ex.truth.frequency, rtol=1e-3)
+    undefended, _ = vgjax.two_stage(ex.cameras, uv, ex.fs, despike_tracks=False)
+    assert undefended.n_modes < 5
+
+
 def test_two_stage_with_gaps_drops_unusable_targets():
     ex = simulate.antenna(noise_px=0.05, duration=20.0, missing=0.05, seed=2)
     uv = ex.uv.copy()

@@ -37,8 +37,8 @@ def test_noise_rms_and_standard_errors_match_monte_carlo():
         est = np.asarray(getattr(fit.modes, what))
         spread = np.sqrt(np.mean((est - getattr(truth, what)) ** 2, axis=0))  # (5,)
         reported = np.median(np.asarray(getattr(fit.modes, f"{what}_std")), axis=0)
-        pooled = np.sqrt(np.mean((spread / reported) ** 2))
-        assert 0.7 < pooled < 1.3, (what, spread / reported)
+        ratio = spread / reported  # per mode: 16 seeds give each ratio a ~18 % sampling spread
+        assert np.all((0.6 < ratio) & (ratio < 1.5)), (what, ratio)
 
 
 def test_batch_matches_single_refine():
@@ -344,3 +344,29 @@ def test_crlb_matches_an_independent_fisher_matrix():
     np.testing.assert_allclose(bound["frequency"], std[:n], rtol=1e-6)
     np.testing.assert_allclose(bound["damping"], std[n:2 * n], rtol=1e-6)
     np.testing.assert_allclose(bound["X0"], std[2 * n:2 * n + 9].reshape(3, 3), rtol=1e-6)
+
+
+def test_numerics_details():
+    """robust_scale_px must be positive; a jax.Array uv reuses the compiled solve (no weakly
+    typed weights); residuals() reads what was fitted from Fit.layout, not from values."""
+    import warnings
+
+    from vgjax import joint
+
+    ex = simulate.antenna(noise_px=0.1, duration=2.0, n_targets=4)
+    init = _perturbed(ex.truth)
+    with pytest.raises(vgjax.InputError, match="robust_scale_px must be a positive number"):
+        vgjax.refine(ex.cameras, ex.uv, ex.fs, init, robust="huber", robust_scale_px=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, init, noise_px=0.1)
+        compiled = joint._core_jit._cache_size()
+        again = vgjax.refine(ex.cameras, jnp.asarray(ex.uv), ex.fs, init, noise_px=0.1)
+    assert joint._core_jit._cache_size() == compiled
+    np.testing.assert_array_equal(np.asarray(again.modes.damping), np.asarray(fit.modes.damping))
+    assert fit.layout.time_offsets is False and fit.layout.n_cameras == 2
+    r = vgjax.residuals(fit, ex.uv, ex.fs)
+    assert r.shape == ex.uv.shape and np.sqrt(np.nanmean(r**2)) == pytest.approx(float(fit.rms_px), rel=1e-6)
+    # the robust scale is 3 sigma from the Rayleigh median of the 2-D residual lengths
+    length = np.linalg.norm(np.random.default_rng(0).normal(0.0, 0.1, (200000, 2)), axis=1)
+    assert np.median(length) / joint._RAYLEIGH_MEDIAN == pytest.approx(0.1, rel=0.01)

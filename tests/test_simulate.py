@@ -120,3 +120,26 @@ def test_render_bad_input():
         simulate.render(ex, 0, bit_depth=8)
     with pytest.raises(InputError, match="experiment"):
         simulate.render(ex.uv, 0)
+
+
+def test_three_cameras_track_what_each_sees():
+    """A camera beyond the second that misses a target at the start (NaN in uv0, as
+    match_targets gives it) tracks the others; its track of that target stays NaN, and
+    two-stage then uses the two views that have it."""
+    from vgjax import track
+
+    cams = [simulate.look_at(simulate.PAPER_N1, c, image_size=(640, 480))
+            for c in [(-400.0, 0.0, 1450.0), (400.0, 0.0, 1450.0), (0.0, 350.0, 1500.0)]]
+    ex = simulate.antenna(noise_px=0.0, duration=0.8, n_targets=6, cameras=cams)
+    videos = [simulate.render(ex, c) for c in range(3)]
+    truth = np.stack([v.uv_true for v in videos])
+    uv0 = np.round(truth[:, 0])
+    uv0[2, 4] = np.nan  # camera 2 did not see target 4
+    tracks = track.track(videos, uv0, chunk=64)
+    assert np.all(np.isnan(tracks.uv[2, :, 4]))
+    seen = np.ones(tracks.uv.shape[:3], bool)
+    seen[2, :, 4] = False
+    assert not np.isnan(tracks.uv[seen]).any()
+    assert np.sqrt(np.mean(np.sum((tracks.uv[seen] - truth[seen]) ** 2, -1))) < 0.02
+    with pytest.raises(vgjax.InputError, match=r"targets \[4\] have no start position"):
+        track.track(videos, np.where(np.arange(6)[None, :, None] == 4, np.nan, uv0), chunk=64)

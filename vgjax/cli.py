@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 import time
+import traceback
 import warnings
 from pathlib import Path
 
@@ -14,6 +15,11 @@ import numpy as np
 from vgjax._files import atomic_write_text, output_folder
 from vgjax.errors import InputError
 from vgjax.project import identify_tracks, run_project, track_videos, write_identification
+
+
+#: Shortest ``vgjax demo --duration``, s: a few periods of the 1-2.4 Hz modes (shorter
+#: records leave two-stage ERA without a stable mode).
+MIN_DEMO_DURATION_S = 3.0
 
 
 class _Progress:
@@ -38,8 +44,11 @@ def _demo(args) -> int:
     from vgjax import plot, simulate
 
     noise = (1.0 if args.from_images else 0.1) if args.noise is None else args.noise
-    if noise < 0 or args.duration <= 0:
-        raise InputError("--noise must be >= 0 and --duration > 0 s")
+    if not noise >= 0:
+        raise InputError(f"--noise must be >= 0, got {noise:g}")
+    if not args.duration >= MIN_DEMO_DURATION_S:
+        raise InputError(f"--duration must be at least {MIN_DEMO_DURATION_S:g} s (ERA needs a few periods of the "
+                         f"modes), got {args.duration:g}")
     out = output_folder(args.out, "--out")
     t_start = time.perf_counter()
     prog = _Progress(7 if args.from_images else 5)
@@ -60,7 +69,8 @@ def _demo(args) -> int:
     modes, X, diagram = vgjax.two_stage(cameras, uv, ex.fs, return_diagram=True)
     prog.done(f": {modes.n_modes} modes")
     if modes.n_modes == 0:
-        raise RuntimeError("two-stage identification found no modes")
+        raise InputError(f"two-stage identification found no modes in {args.duration:g} s at {noise:g} "
+                         f"{'% image noise' if args.from_images else 'px noise'}: a longer --duration or less --noise")
     prog.step("joint refinement of cameras and modes against the pixels")
     fit = vgjax.refine(cameras, uv, ex.fs, modes)
     prog.done(f": {int(fit.n_steps)} steps, rms {float(fit.rms_px):.4f} px")
@@ -211,6 +221,8 @@ def _calibrate(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() not in (".json", ".yml", ".yaml", ".xml"):
         raise InputError(f"-o {str(out)!r}: the cameras file must end in .json, .yml, .yaml or .xml")
+    if not out.absolute().parent.is_dir():
+        raise InputError(f"-o {args.output!r}: folder {str(out.parent)!r} does not exist")
     images = _camera_images(args.images)
     square = _length_mm(args.square, "--square")
     t0 = time.perf_counter()
@@ -234,7 +246,12 @@ def _track(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() != ".npz":
         raise InputError(f"-o {args.output!r}: the tracks file must end in .npz")
-    if not out.parent.is_dir():
+    if args.max_targets < 1:
+        raise InputError(f"--max-targets must be a positive number of targets, got {args.max_targets}")
+    if args.kind != "corner" and not args.points:
+        raise InputError(f"--kind {args.kind} targets are not detected automatically (only corner targets are): "
+                         "give their start pixels with --points")
+    if not out.absolute().parent.is_dir():
         raise InputError(f"-o {args.output!r}: folder {str(out.parent)!r} does not exist")
     cameras = vgjax.load_cameras(args.cameras) if args.cameras else None
     t0 = time.perf_counter()
@@ -276,9 +293,16 @@ def _run(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``vgjax: error: ...``, exit 2), like every other error."""
+
+    def error(self, message):
+        self.exit(2, f"vgjax: error: {message} (see: {self.prog} --help)\n")
+
+
 def main(argv=None) -> int:
     """Entry point of the ``vgjax`` console script."""
-    parser = argparse.ArgumentParser(prog="vgjax", description="Videogrammetric modal identification in JAX.")
+    parser = _Parser(prog="vgjax", description="Videogrammetric modal identification in JAX.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="simulate the seed paper's antenna test and identify its modes")
@@ -288,7 +312,7 @@ def main(argv=None) -> int:
     demo.add_argument("--from-images", action="store_true",
                       help="start from rendered images: calibrate on board views, detect, match and track")
     demo.add_argument("--duration", type=float, default=60.0, help="record length, s (default 60)")
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--seed", type=int, default=0, help="random seed of the simulated noise (default 0)")
     demo.set_defaults(run=_demo)
     cal = sub.add_parser("calibrate", help="camera intrinsics and relative poses from board images")
     cal.add_argument("images", nargs="+", metavar="IMAGES",
@@ -327,6 +351,8 @@ def main(argv=None) -> int:
     run.add_argument("project", help="project file (.toml); see vgjax.project")
     run.add_argument("--quiet", action="store_true", help="no progress line")
     run.set_defaults(run=_run)
+    for command in (demo, cal, trk, ide, run):  # `vgjax demo --debug` as well as `vgjax --debug demo`
+        command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks on errors")
     args = parser.parse_args(argv)
     shown = warnings.showwarning
     if not args.debug:  # warnings as one line each, like the errors
@@ -336,7 +362,7 @@ def main(argv=None) -> int:
         return args.run(args)
     except InputError as exc:
         if args.debug:
-            raise
+            traceback.print_exc()
         print(f"vgjax: error: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # internal error: one line unless --debug

@@ -289,8 +289,9 @@ def _check_signal(y, fs, orders, block_rows: int | None, name: str = "y"):
         raise InputError(f"{name} has no channels: shape {tuple(y.shape)}")
     fs = _checks.positive("fs", fs)
     if 2 * m > T:
-        raise InputError(f"{name} has shape {tuple(y.shape)}: {m} channels but only {T} samples on axis 0; "
-                         "time must be axis 0 (pass y.T?)")
+        hint = " (or time is not axis 0: pass y.T)" if m > T else ""
+        raise InputError(f"{name} has shape {tuple(y.shape)}: {T} samples are too few for {m} channels (ERA needs "
+                         f"at least 2 x {m} = {2 * m} samples along axis 0, time): a longer record{hint}")
     if T < 8:
         raise InputError(f"{name} must hold at least 8 samples along axis 0 (time), got {T}")
     if block_rows is not None:

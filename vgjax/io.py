@@ -14,6 +14,7 @@ folder or a glob of png/tif/jpg/bmp), and video files through OpenCV (mp4, avi, 
 from __future__ import annotations
 
 import abc
+import os
 import glob
 import struct
 import warnings
@@ -435,6 +436,9 @@ class _ImageSequence(Video):
 
 class _OpenCVVideo(Video):
     def __init__(self, path: Path):
+        # FFmpeg's own log lines ("moov atom not found") would reach the user's terminal
+        # beside our error; quiet them unless the user set a level (read at the first open)
+        os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
         cap = cv2.VideoCapture(str(path))
         if not cap.isOpened():
             raise FileFormatError(f"{path}: OpenCV cannot open this video (corrupt, or no decoder for it)")

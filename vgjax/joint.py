@@ -5,8 +5,9 @@ and camera ``c`` sees ``uv_cp(t) = project_c(X_p(t + tau_c))``. Minimising the s
 reprojection residuals over camera poses, time offsets, poles, ``X0`` and ``psi`` is the
 maximum-likelihood estimator under Gaussian pixel noise.
 
-Parametrisation (real numbers): per mode the decay rate ``sigma_r = zeta_r omega_r`` (1/s)
-and the damped circular frequency ``omega_d`` (rad/s); per
+Parametrisation (real numbers): per mode the log decay rate ``log(sigma_r)``
+(``sigma = zeta omega``, 1/s: a free decay decays) and the damped circular frequency
+``omega_d`` (rad/s); per
 target ``X0`` (mm), ``Re psi`` and ``Im psi`` (mm) and optional drift coefficients (mm);
 per camera the rotation vector and translation, and for cameras 1.. a time offset (s).
 
@@ -24,10 +25,11 @@ Jacobian blocks are formed one target at a time (``lax.map``), so memory grows w
 plain XLA loops (:mod:`vgjax._linalg`), not LAPACK calls: batched LAPACK kernels deadlock
 XLA's CPU thread pool when two run at once.
 
-The decay rate is fitted as it is, not as its logarithm: the information about ``sigma``
-stays finite as ``sigma -> 0``, so a record too short to resolve a light damping gives an
-estimate near 0 with a wide standard error (possibly below 0: an honest interval), rather
-than a log-parametrised estimate that collapses to 0 with a vanishing error bar.
+Standard errors are computed in the decay rate itself, not its logarithm: the Fisher
+information about ``sigma`` stays finite as ``sigma -> 0``, whereas the information about
+``log sigma`` vanishes there, and a delta-method error from it shrank with the estimate
+(a 2 s record gave ``zeta = 8e-14 ± 8e-8`` against a bound of 0.09). A record too short to
+resolve a light damping now gives an estimate near 0 with the bound's error bar.
 """
 
 from __future__ import annotations
@@ -112,7 +114,7 @@ class _Layout:
     @property
     def global_shapes(self) -> dict[str, tuple[int, ...]]:
         """Global parameter groups in their order in the flat global vector."""
-        shapes = {"poles": (self.n_modes, 2)}  # (sigma, omega_d) per mode, 1/s and rad/s
+        shapes = {"poles": (self.n_modes, 2)}  # (log sigma, omega_d) per mode, sigma in 1/s, rad/s
         if self.free_cameras:
             shapes["pose"] = (self.n_cameras, 6)  # rvec, tvec per camera
         if self.time_offsets:
@@ -142,7 +144,7 @@ class _Layout:
 
 def _basis(poles, t, drift_degree: int, duration: float):
     """Time basis of the motion model at times ``t (...,)``: ``(..., 1 + 2n + d)``."""
-    sigma = poles[:, 0]
+    sigma = jnp.exp(poles[:, 0])
     wd = poles[:, 1]
     env = jnp.exp(-sigma * t[..., None])
     cols = [jnp.ones(t.shape + (1,)), env * jnp.cos(wd * t[..., None]), -env * jnp.sin(wd * t[..., None])]
@@ -353,13 +355,11 @@ class _SchurState(eqx.Module):
 
 
 def _pole_step_limits(poles, duration: float):
-    """Largest pole step ``(n, 2)`` (decay rate, 1/s, and damped frequency, rad/s) over
+    """Largest pole step ``(n, 2)`` (in log decay rate and damped frequency, rad/s) over
     which the modal model stays close to linear over a record of ``duration`` s: the
     damped frequency moves by at most a quarter cycle over the record
-    (``|d omega_d| T <= pi/2``) and the envelope at the record's end by at most a factor e
-    (``|d sigma| T <= 1``)."""
-    return jnp.stack([jnp.full(poles.shape[0], 1.0 / duration), jnp.full(poles.shape[0], jnp.pi / 2 / duration)],
-                     axis=1)
+    (``|d omega_d| T <= pi/2``) and the decay rate by at most a factor e."""
+    return jnp.stack([jnp.ones(poles.shape[0]), jnp.full(poles.shape[0], jnp.pi / 2 / duration)], axis=1)
 
 
 #: Marquardt damping ``lam`` at optimistix's initial trust-region size 1: close to a plain
@@ -468,7 +468,7 @@ def _statistics(y, data: _Data, layout: _Layout):
     # weight-normalised: the plain RMS without robust weights, a noise level with them
     rms = jnp.sqrt(jnp.sum(obs**2) / (2.0 * jnp.sum(data.weight)))
     U, W, V, _, _ = _normal_blocks(y, data, layout)
-    cov_g, var_p, scaled = _covariance(U, W, V)
+    cov_g, var_p, scaled = _covariance(U, *_in_decay_rate(y["poles"], W, V))
     n_par = y["targets"].size + V.shape[0]
     s2 = jnp.sum(obs**2) / jnp.maximum(n_obs - n_par, 1.0)
     return cost, rms, s2 * cov_g, s2 * var_p, scaled
@@ -486,6 +486,21 @@ def _covariance(U, W, V):
     var_p = jnp.diagonal(Uinv, axis1=1, axis2=2) + jnp.einsum("pij,jk,pik->pi", UiW, Sinv, UiW)
     d = 1.0 / jnp.sqrt(jnp.maximum(jnp.diagonal(S), jnp.finfo(S.dtype).tiny))
     return Sinv, var_p, S * d[:, None] * d[None, :]
+
+
+def _in_decay_rate(poles, W, V):
+    """``W (P, dp, dg)`` and ``V (dg, dg)`` of the normal matrix with the poles' first
+    column in the decay rate ``sigma`` instead of ``log sigma`` (``J_sigma = J_log / sigma``;
+    the poles lead the global vector): the covariance and standard errors then stay
+    honest as ``sigma -> 0``."""
+    n = poles.shape[0]
+    d = jnp.ones(V.shape[0]).at[: 2 * n: 2].set(jnp.exp(-poles[:, 0]))
+    return W * d, V * d[:, None] * d[None, :]
+
+
+def _linear_poles(poles):
+    """``(log sigma, omega_d)`` → ``(sigma, omega_d)``, ``(n, 2)``."""
+    return jnp.stack([jnp.exp(poles[:, 0]), poles[:, 1]], axis=1)
 
 
 def _condition_number(scaled):
@@ -521,9 +536,9 @@ class Fit(eqx.Module):
         modes: :class:`vgjax.Modes` with ``shapes (n, P, 3)`` (mm) and the standard errors
             ``frequency_std`` (Hz) and ``damping_std``, in the order of ``init``'s modes (not
             re-sorted: mode ``i`` of the fit is the refinement of mode ``i`` of the start).
-            The damping comes from the decay rate fitted without a positivity constraint:
-            where a record does not resolve it, the estimate may lie near or below 0, and
-            its standard error says so (:func:`refine` warns).
+            The damping is fitted positive (log decay rate) and its standard error is that
+            of the decay rate itself: where a record does not resolve it, the estimate may
+            sit near 0 with an error bar as large as the bound (:func:`refine` warns).
         cameras: :class:`vgjax.Camera` list with the refined poses (the prior's centres
             with ``prior="fixed"``); with ``refine(..., intrinsics=True)`` also the refined
             fx, fy, cx, cy and distortion (the skew is kept).
@@ -652,7 +667,7 @@ def _pack_params(frequency, damping, shapes, X0, layout: _Layout, data: _Data, d
     drift = jnp.zeros((P, layout.drift_degree, 3)) if drift is None else jnp.asarray(drift)
     targets = [jnp.asarray(X0), shapes.real.transpose(1, 0, 2).reshape(P, -1),
                shapes.imag.transpose(1, 0, 2).reshape(P, -1), drift.reshape(P, -1)]
-    y = {"poles": jnp.stack([z * wn, wn * jnp.sqrt(1 - z**2)], axis=1),
+    y = {"poles": jnp.stack([jnp.log(z * wn), wn * jnp.sqrt(1 - z**2)], axis=1),
          "targets": jnp.concatenate(targets, axis=1)}
     if layout.free_cameras:
         y["pose"] = data.pose0
@@ -683,7 +698,7 @@ def _params_from_fit(fit: Fit, layout: _Layout, data: _Data):
 
 def _initial_params(cameras, uv, fs, init: Modes, layout: _Layout, data: _Data):
     """Start from ``init``'s modes; ``X0`` from the triangulated tracks minus their modal motion."""
-    damping = np.clip(np.nan_to_num(np.asarray(init.damping, float)), 0.0, 0.5)  # start from a decaying mode
+    damping = np.clip(np.nan_to_num(np.asarray(init.damping, float)), 1e-5, 0.5)  # log decay rate: damping > 0
     shapes = np.nan_to_num(np.asarray(init.shapes))
     y = _pack_params(init.frequency, damping, shapes, jnp.zeros((uv.shape[2], 3)), layout, data)
     t = jnp.arange(uv.shape[1]) / fs
@@ -710,9 +725,10 @@ def _make_fit(sol: _Solution, n_steps, cameras, layout: _Layout) -> Fit:
     """The :class:`Fit` of a solve; ``n_steps`` summed over every solve that led to it."""
     y, cov_g, var_p = sol.y, sol.cov_global, sol.var_targets
     n, C = layout.n_modes, layout.n_cameras
-    f, z = _poles_to_modal(y["poles"])
+    poles = _linear_poles(y["poles"])
+    f, z = _poles_to_modal(poles)
     block = layout.global_slices
-    f_std, z_std = _modal_std(y["poles"], cov_g[block["poles"], block["poles"]])
+    f_std, z_std = _modal_std(poles, cov_g[block["poles"], block["poles"]])
     th = y["targets"]
     P = th.shape[0]
     re = th[:, 3:3 + 3 * n].reshape(P, n, 3)
@@ -1097,9 +1113,9 @@ def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise
                                      intrinsics=intrinsics)
     y = _pack_params(f, z, s, jnp.asarray(X0), layout, data)
     U, W, V, _, _ = _normal_blocks(y, data, layout)
-    cov_g, var_p, _ = _covariance(U, W, V)
+    cov_g, var_p, _ = _covariance(U, *_in_decay_rate(y["poles"], W, V))
     block = layout.global_slices
-    f_std, z_std = _modal_std(y["poles"], cov_g[block["poles"], block["poles"]])
+    f_std, z_std = _modal_std(_linear_poles(y["poles"]), cov_g[block["poles"], block["poles"]])
     out = {"frequency": np.asarray(f_std), "damping": np.asarray(z_std), "X0": np.sqrt(np.asarray(var_p[:, :3]))}
     if layout.time_offsets:
         out["time_offsets"] = np.r_[0.0, np.sqrt(np.diag(np.asarray(cov_g))[block["tau"]])]

@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vgjax import _checks
 from vgjax._files import output_folder
 from vgjax.errors import FileFormatError, InputError
 
@@ -190,6 +191,16 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
             if cam.image_size != (0, 0) and tuple(cam.image_size) != (video.shape[1], video.shape[0]):
                 raise InputError(f"camera {c} was calibrated for {cam.image_size[0]}x{cam.image_size[1]} px images "
                                  f"but {video.path} has {video.shape[1]}x{video.shape[0]} px frames: wrong cameras file?")
+    max_targets = _checks.positive("max_targets", max_targets, integer=True)
+    n_frames = min(len(v) for v in opened)
+    if not 0 <= int(start) < n_frames:
+        raise InputError(f"start must be a frame index in [0, {n_frames}) (the videos hold {n_frames} frames), "
+                         f"got {start}")
+    if kind not in ("corner", "dot"):
+        raise InputError(f"kind must be 'corner' or 'dot', got {kind!r}")
+    if points is None and kind != "corner":
+        raise InputError(f"targets of kind {kind!r} are not detected automatically (only corner targets are): give "
+                         "their start pixels (--points / points =)")
     if points is None:
         detections = [track.detect_targets(v[start], max_targets=max_targets, half_window=half_window) for v in opened]
         if len(opened) == 1:
@@ -239,6 +250,10 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
         tracks = tracks.regularized()
         settings["dropped_frames"] = np.asarray(dropped).tolist()
     modes, X, diagram = vgjax.two_stage(cameras, tracks.uv, tracks.fs, return_diagram=True)
+    if modes.n_modes == 0:
+        raise InputError(f"two-stage identification found no modes in {tracks.uv.shape[1]} frames of "
+                         f"{tracks.uv.shape[2]} targets: no pole is stable in the stabilization diagram (a longer or "
+                         "less noisy record, or targets on the moving structure, is needed)")
     two = Results.from_two_stage(cameras, tracks.uv, tracks.fs, modes, X, times=tracks.times, settings=settings,
                                  inputs=inputs)
     if not joint or modes.n_modes == 0:

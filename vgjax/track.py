@@ -181,7 +181,9 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
     Args:
         videos: one :class:`vgjax.io.Video` per camera (or one video).
         uv0: ``(C, P, 2)`` (or ``(P, 2)`` for one camera) target pixels in frame ``start``,
-            px, in the same target order for every camera (the target IDs).
+            px, in the same target order for every camera (the target IDs). NaN where a
+            camera does not see a target (as :func:`match_targets` gives for cameras
+            beyond the second): that camera's track of it stays NaN.
         kind: ``"corner"`` (checkerboard-corner targets, model fit) or ``"dot"`` (bright
             circular dots, grey centroid).
         half_window: corner window half-size, or dot window radius, px.
@@ -205,7 +207,7 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
     if not videos or not all(isinstance(v, Video) for v in videos):
         raise InputError("videos must be vgjax.io.Video objects (from vgjax.io.open_video), one per camera")
     C = len(videos)
-    uv0 = np.asarray(_checks.array("uv0", uv0, last=2))
+    uv0 = np.asarray(_checks.array("uv0", uv0, last=2, allow_nan=True))
     if uv0.ndim == 2:
         uv0 = uv0[None]
     if uv0.ndim != 3 or uv0.shape[0] != C:
@@ -213,6 +215,12 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
                          f"{tuple(uv0.shape)}")
     if kind not in ("corner", "dot"):
         raise InputError(f"kind must be 'corner' or 'dot', got {kind!r}")
+    seen0 = np.isfinite(uv0).all(axis=-1)  # (C, P)
+    if np.any(np.isnan(uv0).any(-1) & ~np.isnan(uv0).all(-1)):
+        raise InputError("uv0: a start position has one coordinate NaN; mark an unseen target with NaN in both")
+    unseen = np.nonzero(~seen0.any(axis=0))[0]
+    if unseen.size:
+        raise InputError(f"uv0: targets {unseen.tolist()} have no start position in any camera")
     lengths = [len(v) for v in videos]
     n_frames = min(lengths)
     if len(set(lengths)) > 1:
@@ -223,7 +231,8 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
         raise InputError(f"start must be in [0, {stop}), got {start}")
     for c, v in enumerate(videos):
         H, W = v.shape
-        outside = (uv0[c, :, 0] < 0) | (uv0[c, :, 0] > W - 1) | (uv0[c, :, 1] < 0) | (uv0[c, :, 1] > H - 1)
+        with np.errstate(invalid="ignore"):
+            outside = (uv0[c, :, 0] < 0) | (uv0[c, :, 0] > W - 1) | (uv0[c, :, 1] < 0) | (uv0[c, :, 1] > H - 1)
         if np.any(outside):
             raise InputError(f"uv0[{c}]: targets {np.nonzero(outside)[0].tolist()} lie outside the "
                              f"{W}x{H} frames of {v.path}")
@@ -243,19 +252,21 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
         uv, quality = state["uv"], state["quality"]
         resume_camera, resume_frame = int(state["camera"]), int(state["frame"])
     for c, video in enumerate(videos):
-        if c < resume_camera:
+        idx = np.nonzero(seen0[c])[0]  # the targets this camera sees at the start
+        if c < resume_camera or idx.size == 0:
             continue
+        start_c = uv0[c, idx]
         first_frame = video[start]
-        templates = _templates(first_frame, uv0[c], h)
-        shapes = detect.corner_shapes(first_frame, uv0[c], half_window=h)[0] if kind == "corner" else None
+        templates = _templates(first_frame, start_c, h)
+        shapes = detect.corner_shapes(first_frame, start_c, half_window=h)[0] if kind == "corner" else None
         if state is not None and c == resume_camera:
             last, coarse_pos = state["last"].copy(), state["coarse_pos"].copy()
             lost_for, gap = state["lost_for"].copy(), state["gap"].copy()
             first = resume_frame
         else:
-            last, coarse_pos = uv0[c].copy(), uv0[c].copy()
-            lost_for = np.zeros(P, int)  # frames since the coarse step last found each target
-            gap = np.zeros(P, int)  # frames since each target's last good (refined) position
+            last, coarse_pos = start_c.copy(), start_c.copy()
+            lost_for = np.zeros(idx.size, int)  # frames since the coarse step last found each target
+            gap = np.zeros(idx.size, int)  # frames since each target's last good (refined) position
             first = start
         for a, frames in video.chunks(chunk, first, stop):
             n = len(frames)
@@ -282,8 +293,8 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
                 ref = np.where(good[t][:, None], est[t], ref)
                 gap = np.where(good[t], 0, gap + 1)
             est[~good] = np.nan
-            uv[c, a - start:a - start + n] = est
-            quality[c, a - start:a - start + n] = np.where(good, q, np.nan)
+            uv[c][a - start:a - start + n, idx] = est
+            quality[c][a - start:a - start + n, idx] = np.where(good, q, np.nan)
             last = ref  # the next chunk starts from there
             if checkpoint is not None:
                 _save_checkpoint(checkpoint, fingerprint, uv=uv, quality=quality, camera=c, frame=a + n, last=last,
