@@ -1,6 +1,8 @@
 """Faults real footage has, and what each does to the identified frequencies and damping.
 
-Antenna preset (60 s, 150 fps, 0.1 px), the same seeds for every case. The joint fit
+Antenna preset (60 s, 150 fps, 0.1 px), the same seeds for every case. Model-matched:
+the pixels come from the modal model and true cameras the joint fit uses, so the ratios
+measure what each fault does, not accuracy outside the model. The joint fit
 starts from a perturbed truth (frequency +0.1 %, damping x1.5, shapes x1.05) so that
 this measures the estimator, not the start; two-stage runs on the data alone (a mode it
 misses counts as a failure, not in its RMSE).

@@ -20,7 +20,7 @@ def test_two_stage_damping_per_mode(seed):
     """Two-stage damping against the truth, mode by mode (30 s, 0.1 px). Modes 2-3 come
     out within 15 %, modes 4-5 within 50 % (biased high); the 0.21 Hz mode is biased
     several times high: 29 block rows at 150 fps span 0.19 s of its 4.8 s period (the
-    time-horizon limit of ERA; see GUIDE §2)."""
+    time-horizon limit of ERA)."""
     ex = simulate.antenna(noise_px=0.1, duration=30.0, seed=seed)
     modes, _ = vgjax.two_stage(ex.cameras, ex.uv, ex.fs)
     assert modes.n_modes == 5

@@ -276,7 +276,7 @@ def test_refine_batch_from_two_stage_results():
     for what in ("frequency", "damping"):
         np.testing.assert_allclose(np.asarray(getattr(vmapped.modes, what))[1], np.asarray(getattr(single.modes, what)),
                                    rtol=1e-7)
-        err = np.abs(np.asarray(getattr(vmapped.modes, what)) - exs[0].truth.__getattribute__(what))
+        err = np.abs(np.asarray(getattr(vmapped.modes, what)) - getattr(exs[0].truth, what))
         assert np.all(err < 5 * np.asarray(getattr(vmapped.modes, f"{what}_std")))
     with pytest.warns(vgjax.ConvergenceWarning, match="refine_batch: recording 0 did not converge"):
         vgjax.refine_batch(exs[0].cameras, uv, exs[0].fs, init, batch_size=2, max_steps=1)
@@ -300,10 +300,9 @@ def test_missed_mode_is_named():
     start = _perturbed(ex.truth, rel=2e-4).select(np.array([0, 1, 2, 4]))
     with pytest.warns(vgjax.ModelWarning, match=r"peak at 2\.2\d\d Hz that no fitted mode explains"):
         vgjax.refine(ex.cameras, ex.uv, ex.fs, start)
-    peaks = vgjax.joint.unexplained_peaks(np.moveaxis(np.nan_to_num(vgjax.residuals(
-        vgjax.refine(ex.cameras, ex.uv, ex.fs, _perturbed(ex.truth, rel=2e-4)), ex.uv, ex.fs)), 1, 0), ex.fs,
-        ex.truth.frequency, ex.truth.damping)
-    assert peaks.size == 0  # the complete model leaves white residuals
+    complete = vgjax.refine(ex.cameras, ex.uv, ex.fs, _perturbed(ex.truth, rel=2e-4))
+    res = np.moveaxis(vgjax.residuals(complete, ex.uv, ex.fs), 1, 0)  # (T, C, P, 2)
+    assert vgjax.joint.unexplained_peaks(res, ex.fs, ex.truth.frequency, ex.truth.damping).size == 0
 
 
 def test_crlb_matches_an_independent_fisher_matrix():

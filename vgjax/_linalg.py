@@ -73,7 +73,5 @@ def cho_solve(L, B):
 
 
 def spd_inverse(A):
-    """Inverse of symmetric positive definite ``A (..., d, d)``, with its Cholesky factor: ``(A^-1, L)``."""
-    L = cholesky(A)
-    eye = jnp.broadcast_to(jnp.eye(A.shape[-1], dtype=A.dtype), A.shape)
-    return cho_solve(L, eye), L
+    """Inverse of symmetric positive definite ``A (..., d, d)``, through its Cholesky factor."""
+    return cho_solve(cholesky(A), jnp.broadcast_to(jnp.eye(A.shape[-1], dtype=A.dtype), A.shape))

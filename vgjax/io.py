@@ -14,8 +14,8 @@ folder or a glob of png/tif/jpg/bmp), and video files through OpenCV (mp4, avi, 
 from __future__ import annotations
 
 import abc
-import os
 import glob
+import os
 import struct
 import warnings
 import xml.etree.ElementTree as ET

@@ -49,6 +49,7 @@ from vgjax import _checks, _linalg
 from vgjax.camera import Camera, project_points
 from vgjax.eigensystem import Modes
 from vgjax.errors import ConvergenceWarning, IllConditionedWarning, InputError, ModelWarning, ResolutionWarning
+from vgjax.pipeline import despike_with_warning
 from vgjax.triangulation import triangulate
 
 __all__ = ["Prior", "Fit", "refine", "refine_batch", "crlb", "residuals", "outlier_report", "unexplained_peaks",
@@ -481,7 +482,7 @@ def _covariance(U, W, V):
     ``D = diag S``), whose condition number does not depend on the parameters' units."""
     zeros_p, zeros_g = jnp.zeros(U.shape[:2]), jnp.zeros(V.shape[0])
     _, _, cho, UiW, S, _, _ = _schur_solve(U, W, V, zeros_p, zeros_g, 0.0)
-    Sinv, _ = _linalg.spd_inverse(S)
+    Sinv = _linalg.spd_inverse(S)
     Uinv = _linalg.cho_solve(cho, jnp.broadcast_to(jnp.eye(U.shape[1]), U.shape))
     var_p = jnp.diagonal(Uinv, axis1=1, axis2=2) + jnp.einsum("pij,jk,pik->pi", UiW, Sinv, UiW)
     d = 1.0 / jnp.sqrt(jnp.maximum(jnp.diagonal(S), jnp.finfo(S.dtype).tiny))
@@ -507,7 +508,7 @@ def _condition_number(scaled):
     """Condition number of the Jacobi-scaled reduced matrix (one eigenvalue decomposition,
     outside the compiled solve)."""
     xp = jnp if _checks.is_traced(scaled) else np
-    eig = xp.linalg.eigvalsh(scaled if xp is jnp else np.asarray(scaled))
+    eig = xp.linalg.eigvalsh(xp.asarray(scaled))
     return eig[-1] / xp.maximum(eig[0], eig[-1] * np.finfo(float).eps)
 
 
@@ -839,7 +840,8 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
             robust_scale_px = _checks.positive("robust_scale_px", robust_scale_px)
         if _checks.is_traced(uv):
             raise InputError("robust reweighting is not differentiable: use robust=None under jax.grad")
-    uv = _despiked(uv, despike_tracks, "refine")
+    if despike_tracks and not _checks.is_traced(uv):
+        uv = despike_with_warning(uv, "refine")
     cameras, uv, fs, layout, data = _prepare(cameras, uv, fs, init, prior, time_offsets, drift,
                                              noise_px=1.0 if noise_px is None else noise_px, intrinsics=intrinsics)
     if isinstance(init, Fit):
@@ -853,9 +855,9 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
         seen = np.isfinite(uv).all(-1) / float(data.noise_px) ** 2
         for _ in range(3):
             res = _pixel_residuals(sol.y, data, layout)
-            length = np.linalg.norm(res, axis=-1)
-            scale = robust_scale_px or 3.0 * np.median(length[seen > 0]) / _RAYLEIGH_MEDIAN
-            data = eqx.tree_at(lambda d: d.weight, data, jnp.asarray(_robust_weights(res, robust, scale) * seen))
+            scale = robust_scale_px or 3.0 * np.median(np.linalg.norm(res, axis=-1)[seen > 0]) / _RAYLEIGH_MEDIAN
+            weight = np.nan_to_num(_robust_weights(res, robust, scale)) * seen  # 0 where unobserved
+            data = eqx.tree_at(lambda d: d.weight, data, jnp.asarray(weight))
             sol = solve(sol.y, data)
             steps = steps + sol.n_steps
     if noise_px is None and (_checks.is_traced(sol.rms_px) or float(sol.rms_px) > _NOISE_FREE_PX):
@@ -863,17 +865,9 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
         steps = steps + sol.n_steps
     fit = _make_fit(sol, steps, cameras, layout)
     if not _checks.is_traced(fit.cost):
-        _warn_health(fit, uv, fs, max_steps=max_steps, robust=robust is not None, noise_px=noise_px)
+        _warn_health(fit, _pixel_residuals(sol.y, data, layout), fs, max_steps=max_steps, robust=robust is not None,
+                     noise_px=noise_px)
     return fit
-
-
-def _despiked(uv, despike_tracks: bool, what: str):
-    """``uv`` with its spikes set to NaN (Hampel filter) when asked and ``uv`` is concrete."""
-    if not despike_tracks or _checks.is_traced(uv):
-        return uv
-    from vgjax.pipeline import despike_with_warning
-
-    return despike_with_warning(_checks.array("uv", uv, ndim=4, last=2, allow_nan=True), what)
 
 
 #: Median of the length of a 2-D standard Gaussian vector (Rayleigh median, sqrt(2 ln 2)).
@@ -888,10 +882,10 @@ UNEXPLAINED_PEAK_RATIO = 30.0
 
 
 def _pixel_residuals(y, data: _Data, layout: _Layout):
-    """Unweighted residuals ``observed - model`` ``(C, T, P, 2)`` px (0 where unobserved)."""
+    """Unweighted residuals ``observed - model`` ``(C, T, P, 2)`` px (NaN where unobserved)."""
     res = np.moveaxis(np.asarray(_residuals_jit(y, data, layout)["obs"]), 0, 2)
     w = np.asarray(data.weight)[..., None]
-    return np.where(w > 0, res / np.sqrt(np.where(w > 0, w, 1.0)), 0.0)
+    return np.where(w > 0, res / np.sqrt(np.where(w > 0, w, 1.0)), np.nan)
 
 
 def unexplained_peaks(res, fs: float, frequency, damping=None, *, ratio: float = UNEXPLAINED_PEAK_RATIO):
@@ -933,10 +927,11 @@ def unexplained_peaks(res, fs: float, frequency, damping=None, *, ratio: float =
     return np.asarray(peaks)
 
 
-def _warn_health(fit: Fit, uv, fs: float, *, max_steps: int, robust: bool = False, noise_px=None,
+def _warn_health(fit: Fit, res, fs: float, *, max_steps: int, robust: bool = False, noise_px=None,
                  what: str = "refine") -> None:
-    """Say so when a fit did not converge, the data do not determine its parameters, the
-    residuals show something the model misses, or a damping is not resolved."""
+    """Say so when a fit did not converge, the data do not determine its parameters, its
+    pixel residuals ``res (C, T, P, 2)`` (NaN where unobserved) show something the model
+    misses, or a damping is not resolved."""
     if not fit.converged:
         warnings.warn(f"{what} did not converge (optimistix result {int(np.asarray(fit.result))}; "
                       f"{int(fit.n_steps)} steps over all solves, max_steps={max_steps} per solve); check "
@@ -947,8 +942,7 @@ def _warn_health(fit: Fit, uv, fs: float, *, max_steps: int, robust: bool = Fals
                       "poles, camera poses, offsets or intrinsics is not determined by the data (its standard "
                       "errors are not meaningful); fix cameras (prior='fixed'), drop intrinsics, or add data",
                       IllConditionedWarning, stacklevel=3)
-    res = residuals(fit, uv, fs)
-    rms = float(np.sqrt(np.nanmean(np.sum(res**2, axis=-1)) / 2))
+    rms = float(fit.rms_px)
     level = float(noise_px) if noise_px is not None else float(1.4826 * np.nanmedian(np.abs(res)))
     resolved = rms > _NOISE_FREE_PX  # noise-free data: the residuals are rounding, nothing to read in them
     if resolved and not robust and rms > MISFIT_RATIO * max(level, _NOISE_FREE_PX):
@@ -988,8 +982,7 @@ def residuals(fit: Fit, uv, fs: float):
     if layout.duration != lay.duration:
         raise InputError(f"uv: {uv.shape[1]} frames at {fs:g} Hz span {layout.duration:g} s, the fit's record "
                          f"{lay.duration:g} s")
-    res = _pixel_residuals(_params_from_fit(fit, layout, data), data, layout)
-    return np.where(np.isfinite(np.asarray(uv)), res, np.nan)
+    return _pixel_residuals(_params_from_fit(fit, layout, data), data, layout)
 
 
 def outlier_report(fit: Fit, uv, fs: float, *, top: int = 10) -> dict:
@@ -1043,7 +1036,8 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
     """
     uv = _checks.array("uv", uv, ndim=5, last=2, allow_nan=True)
     B = uv.shape[0]
-    uv = np.stack([_despiked(np.asarray(u), despike_tracks, f"refine_batch: recording {b}") for b, u in enumerate(uv)])
+    if despike_tracks:
+        uv = np.stack([despike_with_warning(u, f"refine_batch: recording {b}") for b, u in enumerate(uv)])
     if isinstance(init, (list, tuple)):
         if len(init) != B:
             raise InputError(f"init must hold one Modes per recording ({B}), got {len(init)}")
@@ -1072,9 +1066,12 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
         rms = jnp.where(sol.rms_px > _NOISE_FREE_PX, sol.rms_px, data.noise_px)
         sol = solve(sol.y, jax.vmap(_weighted_by_rms)(data, rms))
         steps = steps + sol.n_steps
-    fits = [_make_fit(jax.tree_util.tree_map(lambda a: a[b], sol), steps[b], cams, layout) for b in range(B)]
-    for b, fit in enumerate(fits):
-        _warn_health(fit, uv[b], fs_, max_steps=max_steps, noise_px=noise_px, what=f"refine_batch: recording {b}")
+    fits = []
+    for b in range(B):
+        sol_b = jax.tree_util.tree_map(lambda a: a[b], sol)
+        fits.append(_make_fit(sol_b, steps[b], cams, layout))
+        _warn_health(fits[-1], _pixel_residuals(sol_b.y, datas[b], layout), fs_, max_steps=max_steps,
+                     noise_px=noise_px, what=f"refine_batch: recording {b}")
     return stack(fits)
 
 

@@ -196,8 +196,6 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
     if not 0 <= int(start) < n_frames:
         raise InputError(f"start must be a frame index in [0, {n_frames}) (the videos hold {n_frames} frames), "
                          f"got {start}")
-    if kind not in ("corner", "dot"):
-        raise InputError(f"kind must be 'corner' or 'dot', got {kind!r}")
     if points is None and kind != "corner":
         raise InputError(f"targets of kind {kind!r} are not detected automatically (only corner targets are): give "
                          "their start pixels (--points / points =)")
@@ -256,7 +254,7 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
                          "less noisy record, or targets on the moving structure, is needed)")
     two = Results.from_two_stage(cameras, tracks.uv, tracks.fs, modes, X, times=tracks.times, settings=settings,
                                  inputs=inputs)
-    if not joint or modes.n_modes == 0:
+    if not joint:
         return two, None, diagram
     fit = vgjax.refine(cameras, tracks.uv, tracks.fs, modes, robust=robust)
     res = Results.from_fit(fit, tracks.uv, tracks.fs, times=tracks.times,

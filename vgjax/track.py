@@ -231,8 +231,7 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
         raise InputError(f"start must be in [0, {stop}), got {start}")
     for c, v in enumerate(videos):
         H, W = v.shape
-        with np.errstate(invalid="ignore"):
-            outside = (uv0[c, :, 0] < 0) | (uv0[c, :, 0] > W - 1) | (uv0[c, :, 1] < 0) | (uv0[c, :, 1] > H - 1)
+        outside = (uv0[c, :, 0] < 0) | (uv0[c, :, 0] > W - 1) | (uv0[c, :, 1] < 0) | (uv0[c, :, 1] > H - 1)
         if np.any(outside):
             raise InputError(f"uv0[{c}]: targets {np.nonzero(outside)[0].tolist()} lie outside the "
                              f"{W}x{H} frames of {v.path}")
