@@ -83,6 +83,7 @@ def test_cli_failures_are_one_line_exit_2_before_any_work(tmp_path):
         (("track", str(corrupt), "--max-targets", "-1", "-o", str(tmp_path / "t.npz")), "--max-targets"),
         (("track", str(corrupt), "--kind", "dot", "-o", str(tmp_path / "t.npz")), "--points"),
         (("track", str(corrupt), "--fs", "100", "-o", str(tmp_path / "t.npz")), "clip.mp4"),
+        (("track", str(folder), "-o", str(tmp_path / "t.npz")), "vgjax track --fs HZ"),  # flags, not fs=
         (("demo", "--duration", "x"), "invalid float value"),
         (("frobnicate",), "invalid choice"),
     ]
@@ -122,3 +123,29 @@ def test_project_start_beyond_the_video_is_an_input_error(tmp_path):
         assert "start must be a frame index in [0, 30)" in str(exc)
     else:
         raise AssertionError("start beyond the video was accepted")
+
+
+def test_demo_table_pairs_by_frequency_and_shape_and_says_not_converged(capsys):
+    """The issue's case: two-stage missed mode 1, the joint fit ran mode 4 to 0.210001 Hz and
+    did not converge. The table must not pair by position."""
+    import types
+
+    import numpy as np
+
+    truth = vgjax.simulate.antenna(duration=1.0).truth
+    modes = truth.modes.select(np.array([1, 2, 3, 4]))
+    shapes = np.asarray(modes.shapes)
+    fitted = vgjax.Modes(frequency=np.array([1.07, 1.26, 0.210001, 2.39]), damping=np.array([0.0014, 0.0, 0.003, 0.0026]),
+                         shapes=shapes, emac=np.ones(4), mpc=np.ones(4), frequency_std=np.full(4, 1e-5),
+                         damping_std=np.full(4, 1e-5))
+    fit = types.SimpleNamespace(modes=fitted, converged=False, n_steps=200)
+    rows = vgjax.cli._demo_table(truth, truth.modes, modes, fit)
+    lines = capsys.readouterr().out.splitlines()
+    row = {int(line.split("|")[0]): line for line in lines if line.strip()[:1].isdigit()}
+    assert row[1].count("not identified") == 4  # mode 1: neither method (the joint 0.21 Hz has mode 4's shape)
+    assert row[4].count("not identified") == 2 and "2.21003" not in row[4]  # two-stage has it, the joint fit lost it
+    assert rows[0]["two_stage_frequency_hz"] is None and rows[3]["joint_frequency_hz"] is None
+    assert rows[3]["two_stage_frequency_hz"] == float(modes.frequency[2])
+    assert any("joint also has 0.2100 Hz" in line for line in lines)
+    assert any("NOT CONVERGED" in line and "200 steps" in line for line in lines)
+    assert "joint*" in lines[2]

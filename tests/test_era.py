@@ -108,3 +108,20 @@ def test_bad_samples():
         vgjax.era(np.zeros(5), 50.0, 2)
     with pytest.raises(vgjax.InputError, match="must be real"):
         vgjax.era(np.zeros(50, complex), 50.0, 2)
+
+
+def test_pair_modes_by_frequency_and_shape():
+    """A missed mode is unpaired, and an estimate that ran to another mode's frequency is
+    not paired with that mode when its shape is a different one (the demo-table bug)."""
+    truth = vgjax.simulate.antenna(duration=1.0).truth.modes
+    assert vgjax.pair_modes(truth, truth).tolist() == [0, 1, 2, 3, 4]
+    picked = truth.select(np.array([4, 2, 1]))  # modes 1 and 4 missed, order scrambled
+    assert vgjax.pair_modes(picked, truth).tolist() == [-1, 2, 1, -1, 0]
+    shapes = np.asarray(truth.shapes)
+    ran_off = vgjax.Modes(frequency=np.array([1.07, 0.210001]), damping=np.array([0.0014, 0.003]),
+                          shapes=shapes[[1, 3]], emac=np.ones(2), mpc=np.ones(2))  # mode 4's shape at 0.21 Hz
+    assert vgjax.pair_modes(ran_off, truth).tolist() == [-1, 0, -1, -1, -1]
+    assert vgjax.pair_modes(ran_off, truth.frequency).tolist() == [1, 0, -1, -1, -1]  # frequency alone
+    with pytest.raises(vgjax.InputError, match="trailing shape"):
+        vgjax.pair_modes(ran_off, vgjax.Modes(frequency=np.ones(1), damping=np.zeros(1), shapes=np.ones((1, 3)),
+                                              emac=np.ones(1), mpc=np.ones(1)))

@@ -61,7 +61,8 @@ def test_track_then_identify_commands(footage, tmp_path, capsys):
     for f in (1.07, 1.26):  # the modes a 3 s record resolves (2.21 and 2.39 Hz are 0.5 cycle apart)
         assert np.min(np.abs(found / f - 1)) < 0.01
     for name in ("two_stage.json", "two_stage.csv", "joint.csv", "modes.uff", "stabilization.png",
-                 "mode_shapes.png", "mac_two_stage_vs_joint.png"):
+                 "mode_shapes.png", "mac_two_stage_vs_joint.png", "auto_mac.png", "mode_1.gif",
+                 f"mode_{joint.n_modes}.gif"):  # the files the README lists for `vgjax identify`
         assert (res / name).exists(), name
     assert not list(res.glob(".*"))
 

@@ -16,7 +16,7 @@ from vgjax.camera import Camera, load_cameras, save_cameras  # noqa: E402
 
 __version__ = "0.1.0"
 from vgjax.triangulation import triangulate, triangulation_angle  # noqa: E402
-from vgjax.eigensystem import Modes, era, mac  # noqa: E402
+from vgjax.eigensystem import Modes, era, mac, pair_modes  # noqa: E402
 from vgjax.stabilization_diagram import Stabilization, identify, stabilization  # noqa: E402
 from vgjax.next import next_correlations  # noqa: E402
 from vgjax.pipeline import two_stage  # noqa: E402
@@ -28,7 +28,7 @@ from vgjax import project  # noqa: E402
 __all__ = [
     "Camera", "load_cameras", "save_cameras",
     "triangulate", "triangulation_angle",
-    "Modes", "era", "mac", "Stabilization", "stabilization", "identify", "next_correlations",
+    "Modes", "era", "mac", "pair_modes", "Stabilization", "stabilization", "identify", "next_correlations",
     "two_stage", "Prior", "Fit", "refine", "refine_batch", "crlb", "residuals", "outlier_report",
     "Results",
     "calibrate", "io", "detect", "track", "simulate", "plot", "project", "VgjaxError", "InputError", "FileFormatError",

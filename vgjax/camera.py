@@ -96,7 +96,8 @@ def project_points(K: Float[Array, "3 3"], dist: Float[Array, "5"], rvec: Float[
     """Project world points ``(..., 3)`` (mm) to distorted pixels ``(..., 2)``.
 
     The pure-array form of :meth:`Camera.project` (for code that optimises the pose).
-    Same as ``cv2.projectPoints`` (Hartley & Zisserman 6.1 with OpenCV's distortion).
+    Hartley & Zisserman 6.1 with OpenCV's distortion: the same as ``cv2.projectPoints``
+    when ``K[0, 1] == 0`` (OpenCV ignores skew; this function applies it).
     """
     Xc = jnp.einsum("ij,...j->...i", rodrigues(rvec), X) + tvec
     xd, yd = distort(dist, Xc[..., 0] / Xc[..., 2], Xc[..., 1] / Xc[..., 2])
@@ -188,8 +189,11 @@ class Camera(eqx.Module):
     def project(self, X: Float[Array, "... 3"]) -> Float[Array, "... 2"]:
         """Project world points ``(..., 3)`` (mm) to distorted pixels ``(..., 2)``.
 
-        Agrees with ``cv2.projectPoints`` to 1e-9 px. Points behind the camera are not
-        flagged; that is the caller's business.
+        Agrees with ``cv2.projectPoints`` to 1e-9 px when ``K`` has no skew
+        (``K[0, 1] == 0``, as every OpenCV calibration gives): OpenCV ignores the skew term,
+        which this projection applies (``u = fx x + s y + cx``), so with skew the two differ
+        by ``s y`` pixels. Points behind the camera are not flagged; that is the caller's
+        business.
         """
         return project_points(self.K, self.dist, self.rvec, self.tvec, jnp.asarray(X))
 

@@ -40,6 +40,8 @@ def _demo(args) -> int:
 
     matplotlib.use("Agg")
 
+    import equinox as eqx
+
     import vgjax
     from vgjax import plot, simulate
 
@@ -58,13 +60,17 @@ def _demo(args) -> int:
     prog.step(f"simulating the antenna test ({args.duration:g} s at 150 fps, {what})")
     ex = simulate.antenna(noise_px=0.0 if args.from_images else noise, duration=args.duration, seed=args.seed)
     prog.done(f": {ex.uv.shape[2]} targets, {ex.uv.shape[1]} frames, {ex.uv.shape[0]} cameras")
-    cameras, uv, times, point = ex.cameras, ex.uv, None, 3  # point 3: the paper's point 4
-    truth_displacement = ex.truth.displacement
+    cameras, uv, times = ex.cameras, ex.uv, None
+    truth = ex.truth
+    order, rotation = np.arange(truth.X0.shape[0]), np.eye(3)  # tracked target -> truth target; world -> result frame
     if args.from_images:
-        cameras, tracks, point = _demo_images(ex, out, prog, noise)
+        cameras, tracks, order = _demo_images(ex, out, prog, noise)
         uv, times = tracks.uv, tracks.times
-        # calibrated world frame = camera 0's frame: the truth seen from there
-        truth_displacement = ex.truth.displacement @ np.asarray(ex.cameras[0].R).T
+        rotation = np.asarray(ex.cameras[0].R)  # calibrated world frame = camera 0's frame
+    truth_displacement = truth.displacement[:, order] @ rotation.T
+    truth_modes = truth.modes
+    truth_modes = eqx.tree_at(lambda m: m.shapes, truth_modes, np.asarray(truth_modes.shapes)[:, order] @ rotation.T)
+    point = int(np.nonzero(order == 3)[0][0]) if np.any(order == 3) else 0  # truth index 3: the paper's point 4
     prog.step("two-stage identification (triangulate, stabilization diagram, ERA)")
     modes, X, diagram = vgjax.two_stage(cameras, uv, ex.fs, return_diagram=True)
     prog.done(f": {modes.n_modes} modes")
@@ -73,36 +79,9 @@ def _demo(args) -> int:
                          f"{'% image noise' if args.from_images else 'px noise'}: a longer --duration or less --noise")
     prog.step("joint refinement of cameras and modes against the pixels")
     fit = vgjax.refine(cameras, uv, ex.fs, modes)
-    prog.done(f": {int(fit.n_steps)} steps, rms {float(fit.rms_px):.4f} px")
-    truth = ex.truth
-    paper = simulate.PAPER_TABLE1
-    nearest = [int(np.argmin(np.abs(np.asarray(modes.frequency) - f))) for f in truth.frequency]
-    found = [abs(float(modes.frequency[j]) / f - 1) < 0.05 for j, f in zip(nearest, truth.frequency)]
-    match = [j for j, ok in zip(nearest, found) if ok]
-    print()
-    print(f"{'':>4} | {'frequency [Hz]':^53} | {'damping ratio [%]':^59}")
-    print(f"{'mode':>4} | {'paper':>6} {'true':>7} {'2-stage':>9} {'err%':>7} {'joint':>9} {'± std':>8} {'err%':>7} | "
-          f"{'paper':>6} {'true':>6} {'2-stage':>8} {'err%':>7} {'joint':>8} {'± std':>8} {'err%':>7}")
-    rows = []
-    for i, (j, ok) in enumerate(zip(nearest, found)):
-        if not ok:
-            print(f"{i + 1:>4} | {paper['frequency'][i]:>6.2f} {truth.frequency[i]:>7.4f}   not identified "
-                  f"(record too short or too noisy for this mode) | {100 * paper['damping'][i]:>6.2f} "
-                  f"{100 * truth.damping[i]:>6.3f}")
-            continue
-        f2, z2 = float(modes.frequency[j]), float(modes.damping[j])
-        fj, zj = float(fit.modes.frequency[j]), float(fit.modes.damping[j])
-        sf, sz = float(fit.modes.frequency_std[j]), float(fit.modes.damping_std[j])
-        ef2, ez2 = 100 * (f2 / truth.frequency[i] - 1), 100 * (z2 / truth.damping[i] - 1)
-        efj, ezj = 100 * (fj / truth.frequency[i] - 1), 100 * (zj / truth.damping[i] - 1)
-        print(f"{i + 1:>4} | {paper['frequency'][i]:>6.2f} {truth.frequency[i]:>7.4f} {f2:>9.5f} {ef2:>7.3f} "
-              f"{fj:>9.6f} {sf:>8.1e} {efj:>7.4f} | {100 * paper['damping'][i]:>6.2f} {100 * truth.damping[i]:>6.3f} "
-              f"{100 * z2:>8.4f} {ez2:>7.1f} {100 * zj:>8.5f} {100 * sz:>8.5f} {ezj:>7.2f}")
-        rows.append({"mode": i + 1, "paper_frequency_hz": paper["frequency"][i], "true_frequency_hz": truth.frequency[i],
-                     "two_stage_frequency_hz": f2, "joint_frequency_hz": fj, "joint_frequency_std_hz": sf,
-                     "paper_damping_ratio": paper["damping"][i], "true_damping_ratio": truth.damping[i],
-                     "two_stage_damping_ratio": z2, "joint_damping_ratio": zj, "joint_damping_std": sz})
-    print()
+    prog.done(f": {int(fit.n_steps)} steps, rms {float(fit.rms_px):.4f} px"
+              + ("" if bool(fit.converged) else " (NOT CONVERGED)"))
+    rows = _demo_table(truth, truth_modes, modes, fit)
     prog.step("writing result files and plots")
     from vgjax.results import Results
 
@@ -113,20 +92,16 @@ def _demo(args) -> int:
     joint = Results.from_fit(fit, uv, ex.fs, times=times,
                              settings={**settings, "refine": "defaults, started from two-stage"})
     write_identification(out, two, joint, diagram, fmax=3.0)
-    truth_at_point = np.full_like(two.displacement, np.nan)
-    truth_at_point[:, point] = truth_displacement[:, 3]
-    plot.displacement(truth.time, two.displacement, point, truth=truth_at_point, path=out / "displacement_point4.png",
-                      title="Target 4 displacement (two-stage triangulation)")
-    plot.mac_matrix(joint.modes, path=out / "auto_mac.png", labels=("joint", "joint"))
-    true_found = (truth.frequency[np.asarray(found)], truth.damping[np.asarray(found)])
-    plot.compare([two.modes.select(match), joint.modes.select(match)], labels=["two-stage", "joint"],
-                 truth=true_found, path=out / "two_stage_vs_joint.png")
-    for i, j in enumerate(nearest):
-        if found[i]:
-            plot.mode_animation(joint.X0, joint.modes, j, out / f"mode_{i + 1}.gif")
+    plot.displacement(truth.time, two.displacement, point, truth=truth_displacement,
+                      path=out / "displacement_point4.png",
+                      title=f"target index {point} (the paper's point 4): two-stage triangulation against the truth")
+    plot.compare([_paired(m, vgjax.pair_modes(m, truth_modes)) for m in (two.modes, joint.modes)], labels=["two-stage", "joint"],
+                 truth=(truth.frequency, truth.damping), path=out / "two_stage_vs_joint.png")
     plt.close("all")
     doc = {"software": f"vgjax {vgjax.__version__}", "experiment": {**settings, "fs_hz": ex.fs},
-           "table": rows, "joint_rms_px": float(fit.rms_px), "joint_steps": int(fit.n_steps)}
+           "table": rows, "joint_rms_px": float(fit.rms_px), "joint_steps": int(fit.n_steps),
+           "joint_converged": bool(fit.converged), "pairing": "each method's modes paired with the true modes by "
+           "vgjax.pair_modes (frequency within 5 %, MAC >= 0.5); null: not identified"}
     atomic_write_text(out / "comparison.json", json.dumps(doc, indent=2, default=float) + "\n")
     prog.done()
     prog.step("done")
@@ -134,10 +109,82 @@ def _demo(args) -> int:
     return 0
 
 
+def _paired(modes, pairs):
+    """``modes`` reordered to the reference modes ``pairs`` index (NaN where -1), for plots."""
+    from vgjax.eigensystem import Modes
+
+    pairs = np.asarray(pairs)
+
+    def pick(a):
+        if a is None:
+            return None
+        a = np.asarray(a)
+        return np.where(pairs.reshape((-1,) + (1,) * (a.ndim - 1)) >= 0, a[np.maximum(pairs, 0)], np.nan)
+
+    return Modes(frequency=pick(modes.frequency), damping=pick(modes.damping), shapes=pick(modes.shapes),
+                 emac=pick(modes.emac), mpc=pick(modes.mpc), frequency_std=pick(modes.frequency_std),
+                 damping_std=pick(modes.damping_std))
+
+
+def _demo_table(truth, truth_modes, modes, fit) -> list[dict]:
+    """Print the demo's table (paper, truth, two-stage, joint) and return its rows.
+
+    Each method's modes are paired with the true ones by frequency and shape
+    (:func:`vgjax.pair_modes`), not by position: a missed mode reads "not identified", and
+    an estimate no true mode explains is listed below the table."""
+    import vgjax
+    from vgjax import simulate
+
+    paper = simulate.PAPER_TABLE1
+    p2, pj = vgjax.pair_modes(modes, truth_modes), vgjax.pair_modes(fit.modes, truth_modes)
+    converged = bool(fit.converged)
+    star = "" if converged else "*"
+    gap2, gapj = f"{'not identified':^17}", f"{'not identified':^26}"
+    print()
+    print(f"{'':>4} | {'frequency [Hz]':^58} | {'damping ratio [%]':^59}")
+    print(f"{'mode':>4} | {'paper':>6} {'true':>7} {'2-stage':>9} {'err%':>7} {'joint' + star:>9} {'± std':>8} "
+          f"{'err%':>7} | {'paper':>6} {'true':>6} {'2-stage':>8} {'err%':>7} {'joint' + star:>8} {'± std':>8} "
+          f"{'err%':>7}")
+    rows = []
+    for i in range(truth.frequency.size):
+        ft, zt = float(truth.frequency[i]), float(truth.damping[i])
+        row = {"mode": i + 1, "paper_frequency_hz": paper["frequency"][i], "true_frequency_hz": ft,
+               "paper_damping_ratio": paper["damping"][i], "true_damping_ratio": zt,
+               "two_stage_frequency_hz": None, "two_stage_damping_ratio": None, "joint_frequency_hz": None,
+               "joint_frequency_std_hz": None, "joint_damping_ratio": None, "joint_damping_std": None}
+        fcell2 = zcell2 = gap2
+        fcellj, zcellj = gapj, f"{'not identified':^25}"
+        if p2[i] >= 0:
+            f2, z2 = float(modes.frequency[p2[i]]), float(modes.damping[p2[i]])
+            fcell2 = f"{f2:>9.5f} {100 * (f2 / ft - 1):>7.3f}"
+            zcell2 = f"{100 * z2:>8.4f} {100 * (z2 / zt - 1):>7.1f} "
+            row.update(two_stage_frequency_hz=f2, two_stage_damping_ratio=z2)
+        if pj[i] >= 0:
+            j = pj[i]
+            fj, zj = float(fit.modes.frequency[j]), float(fit.modes.damping[j])
+            sf, sz = float(fit.modes.frequency_std[j]), float(fit.modes.damping_std[j])
+            fcellj = f"{fj:>9.6f} {sf:>8.1e} {100 * (fj / ft - 1):>7.4f}"
+            zcellj = f"{100 * zj:>8.5f} {100 * sz:>8.5f} {100 * (zj / zt - 1):>7.2f}"
+            row.update(joint_frequency_hz=fj, joint_frequency_std_hz=sf, joint_damping_ratio=zj, joint_damping_std=sz)
+        print(f"{i + 1:>4} | {paper['frequency'][i]:>6.2f} {ft:>7.4f} {fcell2} {fcellj} | "
+              f"{100 * paper['damping'][i]:>6.2f} {100 * zt:>6.3f} {zcell2}{zcellj}")
+        rows.append(row)
+    for name, m, pairs in (("two-stage", modes, p2), ("joint", fit.modes, pj)):
+        extra = [j for j in range(m.n_modes) if j not in set(pairs.tolist())]
+        if extra:
+            print(f"  {name} also has {', '.join(f'{float(m.frequency[j]):.4f} Hz' for j in extra)}: no true mode "
+                  "within 5 % in frequency with MAC >= 0.5")
+    if not converged:
+        print(f"  * joint fit NOT CONVERGED: it stopped after {int(fit.n_steps)} steps, before its convergence test; "
+              "its column is where the solver stopped, not the optimum")
+    print()
+    return rows
+
+
 def _demo_images(ex, out: Path, prog, noise_percent: float):
     """``vgjax demo --from-images``: calibrate on rendered board views, render the
-    recording, detect, match and track the targets. Returns ``(cameras, tracks, point)``
-    with ``point`` the tracked index of the paper's target 4."""
+    recording, detect, match and track the targets. Returns ``(cameras, tracks, order)``
+    with ``order[k]`` the truth index of tracked target ``k``."""
     import cv2
 
     from vgjax import calibrate, simulate, track
@@ -162,9 +209,10 @@ def _demo_images(ex, out: Path, prog, noise_percent: float):
     tracks = track.track(videos, uv0, progress=_ProgressLine("  tracking", stream=sys.stdout),
                          checkpoint=out / "tracks.checkpoint.npz")
     tracks.save(out / "tracks.npz")
-    point = int(np.argmin(np.linalg.norm(uv0[0] - videos[0].uv_true[0, 3], axis=1)))
+    uv_true = videos[0].uv_true[0]  # each tracked target's truth index, from camera 0's first frame
+    order = np.argmin(np.linalg.norm(uv0[0][:, None] - uv_true[None], axis=-1), axis=1)
     prog.done(f": {uv0.shape[1]} targets matched; {tracks.summary()}")
-    return cal.cameras, tracks, point
+    return cal.cameras, tracks, order
 
 
 def _length_mm(text: str, name: str) -> float:

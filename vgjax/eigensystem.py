@@ -35,7 +35,7 @@ from jaxtyping import Array, Complex, Float
 from vgjax import _checks
 from vgjax.errors import InputError
 
-__all__ = ["Modes", "era", "mac", "default_block_rows"]
+__all__ = ["Modes", "era", "mac", "pair_modes", "default_block_rows"]
 
 
 class Modes(eqx.Module):
@@ -161,6 +161,62 @@ def mac(phi_a, phi_b):
     num = xp.abs(xp.conj(a) @ b.T) ** 2
     den = xp.real(xp.sum(xp.conj(a) * a, 1))[:, None] * xp.real(xp.sum(xp.conj(b) * b, 1))[None, :]
     return num / den
+
+
+def pair_modes(modes, reference, *, frequency_tol: float = 0.05, min_mac: float = 0.5) -> np.ndarray:
+    """Pair estimated modes with reference modes by frequency and shape, one to one.
+
+    A pair is admissible when the frequencies differ by less than ``frequency_tol``
+    (relative) and, where both have shapes, their MAC is at least ``min_mac``. Admissible
+    pairs are taken best first (smallest relative frequency difference plus ``1 - MAC``),
+    each mode used once, so a fit that ran to another mode's frequency is not paired with
+    the mode it started from, and a missed mode reads as unpaired, not as its neighbour.
+
+    Args:
+        modes: the estimated :class:`Modes` (``n`` modes).
+        reference: the reference :class:`Modes` (``m`` modes, e.g. the truth, a finite-element
+            prediction or an earlier recording), or ``(m,)`` frequencies in Hz (then
+            frequency alone decides). Shapes must have the same trailing shape as ``modes``'.
+        frequency_tol: largest relative frequency difference of a pair.
+        min_mac: smallest MAC of a pair (:func:`mac`, NaN entries counted as zero).
+
+    Returns:
+        ``(m,)`` int array: for each reference mode the index of its estimated mode, or -1.
+
+    Example:
+        >>> import numpy as np, vgjax
+        >>> est = vgjax.Modes(frequency=np.array([1.0, 2.2]), damping=np.zeros(2), shapes=np.eye(2),
+        ...                   emac=np.ones(2), mpc=np.ones(2))
+        >>> vgjax.pair_modes(est, np.array([0.21, 1.01, 2.21])).tolist()
+        [-1, 0, 1]
+    """
+    f_est = np.asarray(modes.frequency, float).reshape(-1)
+    ref_shapes = getattr(reference, "shapes", None)
+    f_ref = np.asarray(getattr(reference, "frequency", reference), float).reshape(-1)
+    if not (frequency_tol > 0 and 0 <= min_mac <= 1):
+        raise InputError(f"frequency_tol must be > 0 and min_mac in [0, 1], got {frequency_tol!r} and {min_mac!r}")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        df = np.abs(f_est[None, :] / f_ref[:, None] - 1)
+    df = np.where(np.isfinite(df), df, np.inf)
+    if ref_shapes is not None and f_est.size and f_ref.size:
+        a, b = (np.nan_to_num(np.asarray(x)) for x in (ref_shapes, modes.shapes))
+        if a.shape[1:] != b.shape[1:]:
+            raise InputError(f"reference shapes {a.shape[1:]} and estimated shapes {b.shape[1:]} differ in their "
+                             "trailing shape: give the reference frequencies only, or matching shapes")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            M = np.nan_to_num(mac(a, b))
+    else:
+        M = np.ones_like(df)
+    score = np.where((df < frequency_tol) & (M >= min_mac), df + (1 - M), np.inf)
+    pairs = np.full(f_ref.size, -1)
+    used = np.zeros(f_est.size, bool)
+    for flat in np.argsort(score, axis=None):
+        i, j = np.unravel_index(flat, score.shape)
+        if not np.isfinite(score[i, j]):
+            break
+        if pairs[i] < 0 and not used[j]:
+            pairs[i], used[j] = j, True
+    return pairs
 
 
 HANKEL_ROWS = 1600

@@ -26,7 +26,7 @@ import numpy as np
 
 from vgjax.errors import FileFormatError, InputError
 
-__all__ = ["Video", "open_video", "image_files"]
+__all__ = ["Video", "open_video", "image_files", "is_image_sequence"]
 
 _IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".pgm"}
 _VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg"}
@@ -148,6 +148,16 @@ def open_video(path, *, fs: float | None = None) -> Video:
     if fs is not None:
         video.fs = float(fs)
     return video
+
+
+def is_image_sequence(path) -> bool:
+    """Whether :func:`open_video` reads ``path`` as an image sequence (a folder, a glob
+    pattern or one image file): the kind of recording that needs ``fs``."""
+    text = str(path)
+    p = Path(text)
+    if any(ch in text for ch in "*?[") and not p.exists():
+        return True
+    return p.is_dir() or (p.is_file() and p.suffix.lower() in _IMAGE_SUFFIXES)
 
 
 def image_files(folder) -> list[str]:

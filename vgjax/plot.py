@@ -24,31 +24,37 @@ def displacement(time, X, point: int, *, truth=None, path=None, title=None):
     """Displacement of one target in X, Y, Z against time, like Xu et al. (2014) Figs. 11–13.
 
     Args:
-        time: ``(T,)`` s. X: ``(T, P, 3)`` displacement, mm. point: target index (0-based).
-        truth: optional ``(T, P, 3)`` true displacement drawn behind.
+        time: ``(T,)`` s. X: ``(T, P, 3)`` displacement, mm. point: target index (0-based,
+            as in the arrays; the title says so).
+        truth: optional ``(T, P, 3)`` true displacement, drawn dashed on top of the
+            measurement so both stay visible.
+        title: default ``"target index {point}"``.
     """
     fig, axes = _figure(3, 1, figsize=(8, 6.5), sharex=True)
     for a, ax in enumerate(axes):
+        ax.plot(time, X[:, point, a], lw=1.2, color="tab:blue", label="measured")
         if truth is not None:
-            ax.plot(time, truth[:, point, a], color="0.6", lw=2.0, label="truth")
-        ax.plot(time, X[:, point, a], lw=0.8, label="measured")
+            ax.plot(time, truth[:, point, a], color="k", lw=0.8, ls=(0, (4, 3)), label="truth")
         ax.set_ylabel(f"{'XYZ'[a]} displacement [mm]")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right")
     axes[-1].set_xlabel("time [s]")
-    axes[0].set_title(title or f"Target {point + 1}")
+    axes[0].set_title(title or f"target index {point}")
     fig.tight_layout()
     return _finish(fig, path)
 
 
-def stabilization_diagram(diagram, *, modes=None, y=None, fmax=None, path=None):
+def stabilization_diagram(diagram, *, modes=None, y=None, fmax=None, units: str | None = None, path=None):
     """Stabilization diagram: poles per model order, stable ones highlighted.
 
     Args:
         diagram: a :class:`vgjax.Stabilization`.
-        modes: optional selected :class:`vgjax.Modes`, drawn as vertical lines.
-        y: optional ``(T, ...)`` data; its mean amplitude spectrum is drawn behind (log scale).
+        modes: optional selected :class:`vgjax.Modes`, drawn as dashed vertical lines.
+        y: optional ``(T, ...)`` data; the mean over channels of its single-sided
+            amplitude spectrum ``2 |FFT| / T`` is drawn behind (log scale, in the data's
+            units), its axis spanning the spectrum's top four decades.
         fmax: upper frequency limit, Hz.
+        units: the data's units for the spectrum's axis label, e.g. ``"mm"``.
     """
     fig, ax = _figure(figsize=(9, 5.5))
     K, M = diagram.frequency.shape
@@ -58,19 +64,21 @@ def stabilization_diagram(diagram, *, modes=None, y=None, fmax=None, path=None):
     fmax = fmax or float(np.nanmax(np.where(st, diagram.frequency, np.nan)) * 1.2 if st.any() else diagram.fs / 2)
     if y is not None:
         yy = np.asarray(y).reshape(len(y), -1)
-        spec = np.mean(np.abs(np.fft.rfft(yy - yy.mean(0), axis=0)), axis=1)
+        spec = 2.0 / len(yy) * np.mean(np.abs(np.fft.rfft(yy - yy.mean(0), axis=0)), axis=1)
         freqs = np.fft.rfftfreq(len(yy), 1 / diagram.fs)
         ax2 = ax.twinx()
-        keep = freqs <= fmax
+        keep = (freqs > 0) & (freqs <= fmax)
         ax2.semilogy(freqs[keep], spec[keep], color="0.75", lw=0.8, zorder=0)
-        ax2.set_ylabel("mean amplitude spectrum [data units]")
+        top = float(np.max(spec[keep])) if keep.any() and np.max(spec[keep]) > 0 else 1.0
+        ax2.set_ylim(top * 1e-4, top * 2.0)
+        ax2.set_ylabel(f"mean amplitude spectrum [{units or 'units of y'}]")
         ax.set_zorder(ax2.get_zorder() + 1)
         ax.patch.set_visible(False)
     ax.plot(diagram.frequency[v & ~st], orders[v & ~st], "x", color="tab:red", ms=4, alpha=0.5, label="unstable")
     ax.plot(diagram.frequency[st], orders[st], "o", mfc="none", color="tab:blue", ms=5, label="stable (f, ζ, MAC)")
     if modes is not None:
-        for f in np.asarray(modes.frequency):
-            ax.axvline(f, color="k", lw=0.8, ls="--")
+        for k, f in enumerate(np.asarray(modes.frequency)):
+            ax.axvline(f, color="k", lw=0.8, ls="--", label="selected modes" if k == 0 else None)
     ax.set_xlim(0, fmax)
     ax.set_xlabel("frequency [Hz]")
     ax.set_ylabel("model order")
@@ -130,27 +138,39 @@ def _mode_title(modes, i):
     return f"mode {i + 1}: {float(modes.frequency[i]):.3f} Hz, ζ = {100 * float(modes.damping[i]):.3f} %"
 
 
-def mode_shapes(X0, modes, *, scale: float | None = None, edges=None, path=None):
+def mode_shapes(X0, modes, *, scale: float | None = None, edges=None, imaginary: bool = False, path=None):
     """Mode shapes on the target geometry in 3D: undeformed (grey) and deformed (colour).
+
+    Each shape is normalised to unit peak (:meth:`vgjax.Modes.normalized`) and drawn with
+    its peak displacement ``scale`` mm, the figure's note says so: the drawn size is not
+    the measured amplitude.
 
     Args:
         X0: ``(P, 3)`` rest positions, mm. modes: :class:`vgjax.Modes` with shapes ``(n, P, 3)``.
         scale: drawn peak displacement, mm (default 15 % of the geometry's size).
         edges: ``(E, 2)`` target pairs joined by lines (default :func:`neighbour_edges`).
+        imaginary: also draw the imaginary part (orange, dashed): how far the mode is from
+            a real, proportionally damped one.
     """
     import matplotlib.pyplot as plt
 
     X0, lim, scale, edges = _mode_geometry(X0, scale, edges)
-    shapes = modes.normalized().real
+    shapes = np.nan_to_num(modes.normalized())
     n = shapes.shape[0]
     cols = min(n, 3)
     rows = int(np.ceil(n / cols))
-    fig = plt.figure(figsize=(4.2 * cols, 4.0 * rows))
+    fig = plt.figure(figsize=(4.2 * cols, 4.0 * rows + 0.4))
     for i in range(n):
         ax = fig.add_subplot(rows, cols, i + 1, projection="3d")
-        _mode_axes(ax, X0, X0 + scale * np.nan_to_num(shapes[i]), edges, lim)
+        _mode_axes(ax, X0, X0 + scale * shapes[i].real, edges, lim)
+        if imaginary:
+            for a, b in edges:
+                ax.plot(*(X0 + scale * shapes[i].imag)[[a, b]].T, color="tab:orange", lw=1.0, ls="--")
         ax.set_title(_mode_title(modes, i), fontsize=9)
-    fig.tight_layout()
+    fig.text(0.5, 0.005, f"shapes normalised to unit peak and drawn with a peak displacement of {scale:.3g} mm "
+             f"on the mm axes (not the measured amplitude); grey: rest geometry"
+             + ("; orange dashed: imaginary part" if imaginary else ""), ha="center", va="bottom", fontsize=8)
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
     return _finish(fig, path)
 
 
@@ -189,13 +209,15 @@ def mode_animation(X0, modes, mode: int, path, *, scale: float | None = None, fr
     return path
 
 
-def mac_matrix(modes_a, modes_b=None, *, labels=("", ""), path=None):
+def mac_matrix(modes_a, modes_b=None, *, labels=("", ""), title=None, path=None):
     """MAC matrix as a heat map with the values written in (auto-MAC without ``modes_b``).
 
     Args:
         modes_a, modes_b: :class:`vgjax.Modes` (or ``(n, ...)`` shape arrays); NaN entries
             (targets a method dropped) count as zero.
         labels: axis names, e.g. ``("two-stage", "joint")``.
+        title: default: what is compared, e.g. ``"MAC: two-stage modes vs joint modes"``
+            or ``"auto-MAC of the joint modes"``.
     """
     from vgjax.eigensystem import mac
 
@@ -216,7 +238,10 @@ def mac_matrix(modes_a, modes_b=None, *, labels=("", ""), path=None):
     ax.set_yticks(range(M.shape[0]), [f"{i + 1}" for i in range(M.shape[0])])
     ax.set_xlabel(f"{name_b or name_a} mode".strip())
     ax.set_ylabel(f"{name_a} mode".strip())
-    ax.set_title("auto-MAC" if modes_b is None else "MAC")
+    if title is None:
+        title = (f"auto-MAC of the {name_a} modes".replace("  ", " ") if modes_b is None
+                 else f"MAC: {name_a} modes vs {name_b} modes")
+    ax.set_title(title, fontsize=9)
     fig.colorbar(im, ax=ax, shrink=0.8, label="MAC")
     fig.tight_layout()
     return _finish(fig, path)
@@ -227,41 +252,63 @@ def compare(results, *, labels=None, truth=None, path=None):
 
     Args:
         results: list of :class:`vgjax.Results` or :class:`vgjax.Modes` (e.g. two-stage
-            and joint) holding the same modes in the same order; those without standard
-            errors get no bars.
+            and joint) holding the same modes in the same order (NaN for a mode a method
+            did not identify: marked "not identified"). Those without standard errors
+            (two-stage ERA gives none) get no bars, and their legend entry says so.
         labels: legend names (default: each result's ``method``).
-        truth: optional ``(frequency_hz, damping_ratio)`` arrays: then errors relative to
-            the truth are drawn, in percent (symmetric log scale).
+        truth: optional ``(frequency_hz, damping_ratio)`` arrays: then the absolute error
+            relative to the truth is drawn in percent on log axes, filled markers for
+            estimates above the truth and open ones below, with the axes spanning every
+            point (errors under 1e-6 % are drawn at 1e-6 % and marked as such).
     """
     labels = [getattr(r, "method", f"result {k + 1}") for k, r in enumerate(results)] if labels is None else labels
     results = [getattr(r, "modes", r) for r in results]
-    fig, axes = _figure(1, 2, figsize=(10, 4))
+    fig, axes = _figure(1, 2, figsize=(10, 4.2))
     width = 0.8 / len(results)
+    floor = 1e-6
+    colours = [f"C{k}" for k in range(len(results))]
     for k, m in enumerate(results):
         x = np.arange(m.n_modes) + (k - (len(results) - 1) / 2) * width
+        label = labels[k] + ("" if m.frequency_std is not None else " (no standard errors)")
         for ax, value, std, t in ((axes[0], m.frequency, m.frequency_std, None if truth is None else truth[0]),
                                   (axes[1], m.damping, m.damping_std, None if truth is None else truth[1])):
             v = np.asarray(value, float)
             s = None if std is None else np.asarray(std, float)
-            if t is not None:
-                t = np.asarray(t, float)[: len(v)]
-                v, s = 100 * (v / t - 1), None if s is None else 100 * s / t
-            ax.errorbar(x, v, yerr=s, fmt="o", ms=5, capsize=3, label=labels[k])
+            for i in np.nonzero(~np.isfinite(v))[0]:
+                ax.annotate("not\nidentified", (x[i], 0.02), xycoords=("data", "axes fraction"), ha="center",
+                            fontsize=7, color=colours[k])
+            if t is None:
+                ax.errorbar(x, v, yerr=s, fmt="o", ms=5, capsize=3, color=colours[k], label=label)
+                continue
+            t = np.asarray(t, float)[: len(v)]
+            err = 100 * (v / t - 1)
+            mag = np.maximum(np.abs(err), floor)
+            if s is not None:  # the standard error on the same axis: |error| below it is within 1 std
+                ax.plot(x, np.maximum(100 * s / t, floor), "_", ms=16, mew=2, color=colours[k],
+                        label=f"{labels[k]}: 1 standard error" if ax is axes[0] else None)
+            up, down = err >= 0, err < 0
+            ax.plot(x[up], mag[up], "o", ms=6, color=colours[k], label=label)
+            ax.plot(x[down], mag[down], "o", ms=6, mfc="white", color=colours[k])
+            for i in np.nonzero(np.abs(err) < floor)[0]:
+                ax.annotate(f"< {floor:g} %", (x[i], floor), textcoords="offset points", xytext=(0, 6),
+                            ha="center", fontsize=7)
     for ax, name in zip(axes, ("frequency", "damping ratio")):
         n = results[0].n_modes
         ax.set_xticks(range(n), [f"{i + 1}" for i in range(n)])
         ax.set_xlabel("mode")
-        ax.grid(alpha=0.3)
-        ax.margins(y=0.12)
+        ax.grid(alpha=0.3, which="both")
         if truth is not None:
-            ax.axhline(0, color="k", lw=0.8)
-            ax.set_yscale("symlog", linthresh=0.01 if name == "frequency" else 1.0)
-            ax.set_ylabel(f"{name} error [% of true]")
+            ax.set_yscale("log")
+            ax.set_ylabel(f"|{name} error| [% of true]")
         else:
+            ax.margins(y=0.12)
             ax.set_ylabel("frequency [Hz]" if name == "frequency" else "damping ratio [-]")
-    axes[0].legend()
-    axes[0].set_title("frequency (error bars: ±1 standard error)", fontsize=9)
-    axes[1].set_title("damping", fontsize=9)
+    if truth is not None:
+        axes[0].plot([], [], "o", color="0.4", label="above the truth")
+        axes[0].plot([], [], "o", mfc="white", color="0.4", label="below the truth")
+    axes[0].legend(fontsize=8)
+    axes[0].set_title("frequency (error bars: ±1 standard error)" if truth is None else "frequency", fontsize=9)
+    axes[1].set_title("damping ratio", fontsize=9)
     fig.tight_layout()
     return _finish(fig, path)
 

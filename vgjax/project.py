@@ -183,6 +183,10 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
     from vgjax.results import file_info
 
     paths = [os.fspath(v) for v in videos]
+    unrated = [p for p in paths if fs is None and io.is_image_sequence(p)]
+    if unrated:
+        raise InputError(f"{unrated[0]}: an image sequence carries no frame rate: give it (vgjax track --fs HZ, "
+                         "or fs = HZ in the project's [tracking] section)")
     opened = [io.open_video(p, fs=fs) for p in paths]
     if cameras is not None and len(cameras) != len(opened):
         raise InputError(f"{len(opened)} videos but {len(cameras)} cameras: give one video per camera")
@@ -263,9 +267,10 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
 
 
 def write_identification(out, two, joint, diagram, *, fmax=None) -> list[Path]:
-    """Write ``two_stage.*`` and ``joint.*`` (``.json``, ``.npz``, ``.csv``), ``modes.uff``
-    (the joint result, else the two-stage one), ``stabilization.png``, ``mode_shapes.png``
-    and, with a joint fit, ``mac_two_stage_vs_joint.png``. Returns the paths written."""
+    """Write ``two_stage.*`` and ``joint.*`` (``.json``, ``.npz``, ``.csv``), ``modes.uff``,
+    ``mode_shapes.png``, ``mode_1.gif`` ... and ``auto_mac.png`` (all of the joint result,
+    else of the two-stage one), ``stabilization.png`` and, with a joint fit,
+    ``mac_two_stage_vs_joint.png``. Returns the paths written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -281,11 +286,14 @@ def write_identification(out, two, joint, diagram, *, fmax=None) -> list[Path]:
     best = joint if joint is not None else two
     paths.append(best.save_uff(out / "modes.uff"))
     Y = np.nan_to_num(two.displacement)
-    plot.stabilization_diagram(diagram, modes=two.modes, y=Y, fmax=fmax, path=out / "stabilization.png")
+    plot.stabilization_diagram(diagram, modes=two.modes, y=Y, fmax=fmax, units="mm", path=out / "stabilization.png")
     paths.append(out / "stabilization.png")
     if best.n_modes:
         plot.mode_shapes(best.X0, best.modes, path=out / "mode_shapes.png")
-        paths.append(out / "mode_shapes.png")
+        plot.mac_matrix(best.modes, path=out / "auto_mac.png", labels=(best.method, best.method))
+        paths += [out / "mode_shapes.png", out / "auto_mac.png"]
+        for j in range(best.n_modes):
+            paths.append(plot.mode_animation(best.X0, best.modes, j, out / f"mode_{j + 1}.gif"))
     if joint is not None and joint.n_modes:
         plot.mac_matrix(two.modes, joint.modes, labels=("two-stage", "joint"), path=out / "mac_two_stage_vs_joint.png")
         paths.append(out / "mac_two_stage_vs_joint.png")
