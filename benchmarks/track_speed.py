@@ -20,7 +20,7 @@ from pathlib import Path
 import cv2
 import jax
 import numpy as np
-from _common import median_time, report
+from _common import load_average, median_time, report, run_times
 
 from vgjax import detect, io, simulate, track
 from vgjax.track import _coarse, _templates
@@ -41,7 +41,9 @@ Save Step : 1
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--runs", type=int, default=5, help="warm runs of track() per input")
     args = ap.parse_args()
+    load_start = load_average()
     T, P, fs = args.frames, 18, 150.0
     rng = np.random.default_rng(0)
     base = np.stack([np.linspace(60, 450, 6).repeat(3), np.tile([120.0, 256.0, 390.0], 6)], -1)
@@ -71,22 +73,26 @@ def main():
             t0 = time.perf_counter()
             tracks = track.track(video, start)
             cold = time.perf_counter() - t0
-            warm = median_time(lambda: track.track(video, start), 3, warmup=0)
+            runs = run_times(lambda: track.track(video, start), args.runs, warmup=0)
+            warm = float(np.median(runs))
             read = median_time(lambda: video[:T], 3)
             err = tracks.uv[0] - truth
             rms = float(np.sqrt(np.nanmean(np.sum(err**2, -1))))
             lost = int(np.isnan(err[..., 0]).sum())
-            rows.append([name, f"{T / warm:.0f}", f"{T / read:.0f}", f"{128 / coarse:.0f}", f"{128 / fit:.0f}",
+            rows.append([name, f"{T / warm:.0f} ({T / max(runs):.0f}–{T / min(runs):.0f})", f"{T / read:.0f}", f"{128 / coarse:.0f}", f"{128 / fit:.0f}",
                          f"{128 / full:.0f}", f"{rms:.4f}", f"{lost}", f"{cold:.1f}"])
-            data[name] = {"track_fps": T / warm, "read_fps": T / read, "rms_px": rms, "lost": lost, "first_call_s": cold}
-    data.update(coarse_fps=128 / coarse, fixed_shape_fit_fps=128 / fit, full_fit_fps=128 / full)
+            data[name] = {"track_fps": T / warm, "track_fps_runs": [T / r for r in runs], "read_fps": T / read, "rms_px": rms, "lost": lost, "first_call_s": cold}
+    data.update(coarse_fps=128 / coarse, fixed_shape_fit_fps=128 / fit, full_fit_fps=128 / full,
+                load_average_start=load_start)
     report("track_speed", "Tracking throughput",
-           f"Command: `python benchmarks/track_speed.py --frames {T}` ({T} frames of 512 × 512 px, {P} corner "
+           f"Command: `python benchmarks/track_speed.py --frames {T} --runs {args.runs}` ({T} frames of 512 × 512 px, {P} corner "
            "targets, one camera).",
-           ["input", "track() frames/s (warm, end to end)", "reading alone frames/s", "template matching frames/s",
+           ["input", f"track() frames/s (warm, end to end): median (range over {args.runs} runs)", "reading alone frames/s", "template matching frames/s",
             "subpixel fit, fixed shapes, frames/s", "full 7-parameter fit frames/s (refine_corners)",
             "RMS error [px]", "lost", "first call [s]"], rows,
-           "Warm figures: median of 3 runs; the first call includes compilation. Bar: 500 frames/s.", data)
+           f"Warm figures: track() median and range of {args.runs} runs, the stages' medians of 3; the first call "
+           f"includes compilation. Bar: 500 frames/s. Load average (1 min) {load_start:.2f} when the run "
+           "started.", data)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ import vgjax.cli
 
 def test_demo_writes_results(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert vgjax.cli.main(["demo", "--out", str(out), "--duration", "20"]) == 0
+    assert vgjax.cli.main(["demo", "--out", str(out), "--duration", "5"]) == 0
     text = capsys.readouterr().out
     assert "2-stage" in text and "joint" in text and "[5/5]" in text
     doc = json.loads((out / "comparison.json").read_text())

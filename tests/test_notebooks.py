@@ -1,4 +1,9 @@
-"""The research notebooks run top to bottom (small settings) and are committed without outputs."""
+"""The research notebooks run top to bottom (small settings) and are committed without outputs.
+
+With ``VGJAX_EXECUTED_NOTEBOOKS=DIR`` the executed notebooks are written to ``DIR``, where
+``docs/build.py`` takes them for the documentation site instead of executing them again."""
+
+import os
 
 from pathlib import Path
 
@@ -25,6 +30,10 @@ def test_notebook_runs(path, monkeypatch):
     from nbclient import NotebookClient
 
     monkeypatch.setenv("VGJAX_NOTEBOOK_QUICK", "1")
-    monkeypatch.setenv("MPLBACKEND", "Agg")
+    monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel's inline backend: figures become outputs
     book = nbformat.read(path, as_version=4)
     NotebookClient(book, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}).execute()
+    if os.environ.get("VGJAX_EXECUTED_NOTEBOOKS"):
+        folder = Path(os.environ["VGJAX_EXECUTED_NOTEBOOKS"])
+        folder.mkdir(parents=True, exist_ok=True)
+        nbformat.write(book, folder / path.name)

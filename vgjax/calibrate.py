@@ -230,10 +230,12 @@ def charuco(images, board: tuple[int, int] = (5, 7), square: float = 30.0, marke
     Args:
         images: as in :func:`chessboard`.
         board: squares ``(columns, rows)`` of the ChArUco board.
-        square, marker: square and marker side, mm.
+        square: square side, mm.
+        marker: marker side, mm.
         dictionary: the ArUco dictionary name in ``cv2.aruco`` (e.g. ``"DICT_4X4_50"``).
         min_corners: fewest ChArUco corners for a view to be used.
-        min_views, fix_aspect_ratio: as in :func:`chessboard`.
+        min_views: as in :func:`chessboard`.
+        fix_aspect_ratio: as in :func:`chessboard`.
 
     With several cameras, a view pair is used for the relative pose with the corners both
     cameras see.

@@ -89,7 +89,8 @@ def find_corners(image: Float[Array, "H W"], *, max_corners: int = 100, min_dist
         max_corners: keep at most this many, strongest first.
         min_distance: a maximum must be the largest response within this radius, px.
         threshold_rel: and at least this fraction of the frame's strongest response.
-        sigma, k: as in :func:`harris`.
+        sigma: as in :func:`harris`.
+        k: as in :func:`harris`.
 
     Returns:
         ``(N, 2)`` NumPy array of ``(u, v)`` pixel positions, strongest first.
@@ -395,7 +396,8 @@ def refine_dots(images: Float[Array, "... H W"], uv: Float[Array, "... N 2"], *,
     """Subpixel centres of circular dot targets: background-subtracted grey centroid.
 
     Args:
-        images, uv: as in :func:`refine_corners`.
+        images: as in :func:`refine_corners`.
+        uv: as in :func:`refine_corners`.
         radius: window radius, px: a little larger than the dot's radius.
         iterations: re-centre the window on the estimate this many times.
         dark: dark dots on a bright background (default: bright dots).

@@ -816,14 +816,14 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
         :class:`Fit`.
 
     Warns:
-        :class:`vgjax.ConvergenceWarning` when the solver stopped at ``max_steps``;
-        :class:`vgjax.IllConditionedWarning` when the data do not determine the global
-        parameters; :class:`vgjax.ModelWarning` when the residuals say the model misses
-        something: an rms far above the noise level (outliers, mis-tracks), or a peak
-        in the residual spectrum at a frequency no fitted mode explains (a missed mode;
-        the warning names the frequency); :class:`vgjax.ResolutionWarning` for each mode
-        whose damping the record does not resolve (negative, or its 95 % interval
-        includes 0).
+        ConvergenceWarning: the solver stopped at ``max_steps``.
+        IllConditionedWarning: the data do not determine the global parameters.
+        ModelWarning: the residuals say the model misses something: an rms far above
+            the noise level (outliers, mis-tracks), or a peak in the residual spectrum
+            at a frequency no fitted mode explains (a missed mode; the warning names the
+            frequency).
+        ResolutionWarning: a mode's damping is not resolved by the record (negative,
+            or its 95 % interval includes 0).
 
     Differentiable: with ``init`` a :class:`Fit`, ``jax.grad`` of any scalar function of
     the result flows to ``uv`` and to the cameras (intrinsics, distortion, the prior's
@@ -1027,7 +1027,8 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
             until the slowest recording of the group converges: this pays on an
             accelerator; on a CPU one at a time has the higher throughput
             (``benchmarks/two_stage_vs_joint.py`` times both).
-        Others as in :func:`refine` (no robust option here).
+
+    The other arguments are those of :func:`refine` (no robust option here).
 
     Returns:
         :class:`Fit` whose arrays carry a leading batch axis ``B``.

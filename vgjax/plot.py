@@ -182,9 +182,14 @@ def mode_animation(X0, modes, mode: int, path, *, scale: float | None = None, fr
     non-proportional (complex) modes show their travelling-wave part.
 
     Args:
-        X0: ``(P, 3)`` mm. modes: :class:`vgjax.Modes`. mode: index (0-based).
-        path: ``.gif`` file. scale: peak displacement drawn, mm (default 15 % of the size).
-        frames, fps: frames per cycle and playback rate.
+        X0: ``(P, 3)`` rest positions, mm.
+        modes: :class:`vgjax.Modes`.
+        mode: index (0-based).
+        path: ``.gif`` file.
+        scale: peak displacement drawn, mm (default 15 % of the size).
+        frames: frames per cycle.
+        fps: playback rate, frames/s.
+        edges: ``(E, 2)`` target pairs joined by lines (default :func:`neighbour_edges`).
     """
     import matplotlib.pyplot as plt
     from matplotlib.animation import FuncAnimation, PillowWriter
@@ -213,8 +218,9 @@ def mac_matrix(modes_a, modes_b=None, *, labels=("", ""), title=None, path=None)
     """MAC matrix as a heat map with the values written in (auto-MAC without ``modes_b``).
 
     Args:
-        modes_a, modes_b: :class:`vgjax.Modes` (or ``(n, ...)`` shape arrays); NaN entries
+        modes_a: :class:`vgjax.Modes` (or ``(n, ...)`` shape arrays); NaN entries
             (targets a method dropped) count as zero.
+        modes_b: the same for the other set (default: ``modes_a``).
         labels: axis names, e.g. ``("two-stage", "joint")``.
         title: default: what is compared, e.g. ``"MAC: two-stage modes vs joint modes"``
             or ``"auto-MAC of the joint modes"``.

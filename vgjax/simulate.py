@@ -41,10 +41,13 @@ class Truth:
     """What the simulator used. Lengths mm, times s.
 
     Attributes:
-        X0: ``(P, 3)`` rest positions; frequency ``(n,)`` Hz; damping ``(n,)`` ratio;
-        shapes: ``(n, P, 3)`` complex modal amplitudes; time: ``(T,)`` sample times;
-        displacement: ``(T, P, 3)`` displacement from ``X0``; time_offsets: ``(C,)`` s,
-        each camera's sampling delay (0 for synchronised cameras).
+        X0: ``(P, 3)`` rest positions.
+        frequency: ``(n,)`` Hz.
+        damping: ``(n,)`` ratio.
+        shapes: ``(n, P, 3)`` complex modal amplitudes.
+        time: ``(T,)`` sample times.
+        displacement: ``(T, P, 3)`` displacement from ``X0``.
+        time_offsets: ``(C,)`` s, each camera's sampling delay (0 for synchronised cameras).
     """
 
     X0: np.ndarray
@@ -278,7 +281,8 @@ def render_corners(shape, uv, *, angles=0.0, contrast: float = 100.0, background
         shape: ``(H, W)`` px.
         uv: ``(N, 2)`` corner positions ``(u, v)``, px (pixel centres at integers).
         angles: rotation of each corner's quadrants, rad (scalar or ``(N,)``).
-        contrast, background: grey levels.
+        contrast: grey levels between the dark and bright quadrants.
+        background: grey level of the dark quadrants.
         blur_px: standard deviation of the Gaussian blur, px.
         noise: standard deviation of additive Gaussian noise, grey levels.
 
@@ -398,8 +402,10 @@ def render(experiment: Experiment, camera: int = 0, *, kind: str = "corner", con
         experiment: from :func:`experiment` or :func:`antenna`.
         camera: index of the camera.
         kind: ``"corner"`` or ``"dot"``.
-        contrast, background: grey levels (dark quadrant = background, bright = background + contrast).
-        blur_px: Gaussian blur of the optics, px. noise: image noise, grey levels (std).
+        contrast: grey levels from dark to bright (bright = background + contrast).
+        background: grey level of the dark quadrants.
+        blur_px: Gaussian blur of the optics, px.
+        noise: image noise, grey levels (std).
         radius_px: corner pattern radius or dot radius, px.
         vignetting: relative brightness loss at the image corners (0 = none, 0.3 = 30 %).
         bit_depth: bits per pixel, 1..16 (uint8 up to 8, else uint16); the defaults

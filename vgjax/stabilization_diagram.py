@@ -144,10 +144,12 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
     Args:
         y: ``(T, ...)`` free-decay/impulse/correlation samples; trailing axes are channels.
         fs: sampling rate, Hz.
-        orders, block_rows, tol_*: as in :func:`stabilization`.
+        orders: as in :func:`stabilization`.
+        block_rows: as in :func:`stabilization`.
         frequency_range: ``(low, high)`` Hz; default ``(0, 0.45 fs)``.
         damping_range: ``(low, high)`` damping ratios accepted.
-        emac_min, mpc_min: indicator thresholds (pyyeti's defaults).
+        emac_min: lowest EMAC of a kept pole (pyyeti's default).
+        mpc_min: lowest MPC of a kept pole (pyyeti's default).
         min_fraction: fraction of the orders a mode must appear in.
         return_diagram: also return the :class:`Stabilization`.
 

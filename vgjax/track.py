@@ -193,7 +193,8 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
             from the target's last good position is marked lost.
         min_correlation: lowest normalised cross-correlation (-1..1) of the coarse step
             that counts as the target being found.
-        start, stop: frame range to track.
+        start: first frame to track.
+        stop: frame after the last one to track (default: the end).
         progress: optional callable ``progress(frames_done, frames_total)``.
         checkpoint: optional ``.npz`` path: the state is saved there (atomically) after
             every chunk, and a later call with the same videos and settings resumes from
@@ -341,8 +342,10 @@ def epipolar_distance(cam_a, cam_b, uv_a, uv_b) -> np.ndarray:
     """Symmetric epipolar distance (px) of every pair of pixels in two calibrated cameras.
 
     Args:
-        cam_a, cam_b: :class:`vgjax.Camera`. uv_a: ``(Na, 2)``, uv_b: ``(Nb, 2)`` px
-            (distortion removed first).
+        cam_a: :class:`vgjax.Camera` of ``uv_a``.
+        cam_b: :class:`vgjax.Camera` of ``uv_b``.
+        uv_a: ``(Na, 2)`` distorted pixels of camera a (the distortion is removed first).
+        uv_b: ``(Nb, 2)`` distorted pixels of camera b.
 
     Returns:
         ``(Na, Nb)``: mean distance of each point to the other's epipolar line, px.
