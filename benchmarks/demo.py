@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import report
+from _common import RESULTS, report
 
 STEP = re.compile(r"\[(\d+)/(\d+)\] (.*?) \.\.\..*?done in ([0-9.]+) s", re.S)
 
@@ -35,7 +35,8 @@ def run_demo(extra: list[str], duration: float) -> dict:
         steps = [{"step": m.group(3).split(" (")[0].split(";")[0], "s": float(m.group(4))}
                  for m in STEP.finditer(proc.stdout)]
         doc = json.loads((out / "comparison.json").read_text())
-    table = [line for line in proc.stdout.splitlines() if "|" in line or line.startswith("  ")]
+    table = [line for line in proc.stdout.splitlines()
+             if "|" in line or (line.startswith("  ") and "frames (" not in line)]  # not the progress lines
     return {"wall_s": wall, "steps": steps, "comparison": doc, "printed_table": table,
             "warnings": [line for line in proc.stderr.splitlines() if "warning" in line]}
 
@@ -49,11 +50,18 @@ def main():
     ap.add_argument("--runs", type=int, default=3, help="runs of `vgjax demo`")
     ap.add_argument("--from-images-runs", type=int, default=1, help="runs of `vgjax demo --from-images`")
     ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--rewrite", action="store_true", help="only rewrite demo.md from results/demo.json")
     args = ap.parse_args()
     kinds = {"vgjax demo": ([], args.runs), "vgjax demo --from-images": (["--from-images"], args.from_images_runs)}
     rows, data = [], {"duration_s": args.duration}
+    old = json.loads((RESULTS / "demo.json").read_text()) if args.rewrite else None
     for name, (extra, runs) in kinds.items():
-        done = [run_demo(extra, args.duration) for _ in range(runs)]
+        if old is not None:
+            done = old[name]
+            for r in done:
+                r["printed_table"] = [line for line in r["printed_table"] if "frames (" not in line]
+        else:
+            done = [run_demo(extra, args.duration) for _ in range(runs)]
         total = [r["wall_s"] for r in done]
         joint = [step_time(r, "joint refinement") for r in done]
         first = done[0]["comparison"]

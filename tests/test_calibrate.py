@@ -153,3 +153,23 @@ def test_control_points_input_errors(stereo):
         calibrate.control_points(planar, np.ones((8, 2)), cam)
     with pytest.raises(InputError, match="same points"):
         calibrate.control_points(np.ones((8, 3)), np.ones((7, 2)), cam)
+
+
+def test_vgjax_corner_refinement_on_real_boards():
+    """refine="vgjax" (OpenCV's detection, then the X-junction fit) on OpenCV's real stereo
+    pairs: a lower reprojection RMS than cornerSubPix, for every camera and the stereo pair
+    (benchmarks/calibration_opencv.py: 0.159 / 0.158 / 0.175 px against 0.409 / 0.459 / 0.448)."""
+    import glob
+
+    from helpers import DATA
+
+    left = sorted(glob.glob(str(DATA / "opencv_stereo_chessboard" / "left*.jpg")))
+    right = sorted(glob.glob(str(DATA / "opencv_stereo_chessboard" / "right*.jpg")))
+    ours = vgjax.calibrate.chessboard([left, right], board=(9, 6), square=30.0, refine="vgjax")
+    theirs = vgjax.calibrate.chessboard([left, right], board=(9, 6), square=30.0)
+    assert all(len(v) == 13 for v in ours.views)
+    for a, b in zip(ours.rms + ours.stereo_rms, theirs.rms + theirs.stereo_rms):
+        assert a < 0.8 * b, (a, b)
+    assert abs(float(np.linalg.norm(np.asarray(ours.cameras[1].center))) - 100.0) < 0.5
+    with pytest.raises(vgjax.InputError, match="refine"):
+        vgjax.calibrate.chessboard(left, refine="sharp")

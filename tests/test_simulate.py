@@ -143,3 +143,40 @@ def test_three_cameras_track_what_each_sees():
     assert np.sqrt(np.mean(np.sum((tracks.uv[seen] - truth[seen]) ** 2, -1))) < 0.02
     with pytest.raises(vgjax.InputError, match=r"targets \[4\] have no start position"):
         track.track(videos, np.where(np.arange(6)[None, :, None] == 4, np.nan, uv0), chunk=64)
+
+
+def test_render_corners_optical_is_another_image_formation_with_exact_truth():
+    """Sharp checker, area-integrated, PSF, photon/read noise, quantised: integer grey levels
+    inside the ADC's range, and the corner fit (which assumes an erf X-junction) still finds
+    the exact positions to a few hundredths of a pixel."""
+    from vgjax import detect
+
+    rng = np.random.default_rng(1)
+    uv = np.stack(np.meshgrid([20.0, 45.0, 70.0], [20.0, 45.0, 70.0]), -1).reshape(-1, 2) + rng.uniform(-0.5, 0.5, (9, 2))
+    img = simulate.render_corners_optical((90, 90), uv, angles=0.2, radius_px=7.0, bit_depth=12, seed=2)
+    assert img.dtype == np.float64 and np.all(img == np.round(img)) and 0 <= img.min() and img.max() <= 4095
+    quiet = simulate.render_corners_optical((90, 90), uv, angles=0.2, radius_px=7.0, electrons_per_dn=1e4,
+                                            read_noise_e=0.0, bit_depth=16, seed=2)  # nearly noise-free
+    assert len(np.unique(simulate.render_corners_optical((90, 90), uv, bit_depth=8, contrast=40.0,
+                                                         background=10.0))) <= 256
+    err = np.asarray(detect.refine_corners(quiet, np.round(uv))) - uv
+    assert np.sqrt(np.mean(np.sum(err**2, -1))) < 0.02
+    err = np.asarray(detect.refine_corners(img, np.round(uv))) - uv
+    assert np.sqrt(np.mean(np.sum(err**2, -1))) < 0.05
+    with pytest.raises(vgjax.InputError, match="bit_depth"):
+        simulate.render_corners_optical((20, 20), uv[:1], bit_depth=4)
+
+
+def test_calibrated_cameras_carry_a_board_calibrations_error():
+    """Camera 0 keeps its true pose; the board RMS comes out as asked; the errors left in
+    the intrinsics and the relative pose grow with it."""
+    ex = simulate.antenna(duration=0.2)
+    errors = []
+    for rms in (0.03, 0.3):
+        cams, info = simulate.calibrated_cameras(ex.cameras, rms, seed=4)
+        assert abs(info["stereo_rms"][0] / rms - 1) < 0.3 and all(abs(r / rms - 1) < 0.3 for r in info["rms"])
+        np.testing.assert_allclose(np.asarray(cams[0].R), np.asarray(ex.cameras[0].R), atol=1e-12)
+        np.testing.assert_allclose(np.asarray(cams[0].tvec), np.asarray(ex.cameras[0].tvec), atol=1e-9)
+        errors.append(float(np.linalg.norm(np.asarray(cams[1].center) - np.asarray(ex.cameras[1].center))))
+        assert cams[1].image_size == ex.cameras[1].image_size
+    assert errors[0] < errors[1] and errors[0] < 5.0

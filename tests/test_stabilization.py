@@ -74,3 +74,50 @@ def test_bad_input():
         vgjax.next_correlations(y, 300)
     with pytest.raises(vgjax.InputError, match="references"):
         vgjax.next_correlations(y, 10, references=[7])
+
+
+def test_decimate_signal_keeps_the_band_and_the_first_samples():
+    """Zero phase and unit gain in the pass band (a free decay keeps its first samples, the
+    ones that carry most of its energy); a component above the new Nyquist rate is removed."""
+    from vgjax.stabilization_diagram import decimate_signal
+
+    fs, q = 150.0, 10
+    t = np.arange(3000) / fs
+    slow = np.exp(-0.05 * t) * np.cos(2 * np.pi * 0.21 * t + 0.3) + 0.5 * np.exp(-0.3 * t) * np.sin(2 * np.pi * 2.4 * t)
+    fast = 0.2 * np.sin(2 * np.pi * 40.0 * t)  # far above the new Nyquist frequency (7.5 Hz)
+    y = np.stack([slow + fast, 2 * slow], axis=1)
+    out = decimate_signal(y, q)
+    assert out.shape == (300, 2)
+    np.testing.assert_allclose(out[:, 1], 2 * slow[::q], atol=4e-3)  # 0.2 % of the amplitude, ends included
+    # the 40 Hz component is gone (its reflection about the last sample leaves a step there, as filtfilt's)
+    np.testing.assert_allclose(out[:-10, 0], slow[:-10 * q:q], atol=4e-3)  # (the filter spans 10 samples)
+    assert decimate_signal(y, 1) is not None and np.array_equal(decimate_signal(y, 1), y)
+    with pytest.raises(vgjax.InputError, match="too few"):
+        decimate_signal(y[:50], q)
+
+
+def test_identify_chooses_the_time_horizon_on_the_antenna():
+    """The issue's case (150 fps, 0.21 Hz mode): at the full rate ERA's damping of mode 1 is
+    ten times the truth; decimate="auto" decimates 10x and brings every mode's damping
+    within 10 % (benchmarks/two_stage_horizon.py: 8 seeds)."""
+    ex = vgjax.simulate.antenna(noise_px=0.1, duration=60.0, seed=3)
+    modes, X, diagram = vgjax.two_stage(ex.cameras, ex.uv, ex.fs, return_diagram=True)
+    assert diagram.decimation == 10 and diagram.fs == 15.0 and diagram.block_rows == 29
+    assert diagram.settings()["era_horizon_s"] == pytest.approx(29 / 15.0)
+    pairs = vgjax.pair_modes(modes, ex.truth.modes)
+    assert np.all(pairs >= 0)
+    np.testing.assert_allclose(np.asarray(modes.damping)[pairs], ex.truth.damping, rtol=0.1)
+    np.testing.assert_allclose(np.asarray(modes.frequency)[pairs], ex.truth.frequency, rtol=1e-3)
+    full_rate = vgjax.two_stage(ex.cameras, ex.uv, ex.fs, decimate=None)[0]
+    assert float(full_rate.damping[0]) > 5 * ex.truth.damping[0]
+    Y = X - X.mean(0)
+    by_hand = vgjax.identify(Y, ex.fs, decimate=10, frequency_range=(0.1, 2.5))
+    assert by_hand.n_modes == 5
+    assert vgjax.identify(Y, ex.fs, frequency_range=(0.1, 2.5), return_diagram=True)[1].decimation == 10
+
+
+@pytest.mark.parametrize("bad", ["yes", 0, 2.5, True])
+def test_identify_bad_decimate(bad):
+    y, tr = decay_signal(noise=0.01)
+    with pytest.raises(vgjax.InputError, match="decimate"):
+        vgjax.identify(y, tr["fs"], decimate=bad)

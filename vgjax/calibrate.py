@@ -108,11 +108,17 @@ def _read_gray(path: str) -> np.ndarray:
     return img
 
 
-def _find_chessboard(img, board, window):
+def _find_chessboard(img, board, window, refine: str = "opencv"):
     found, corners = cv2.findChessboardCorners(img, board, flags=cv2.CALIB_CB_ADAPTIVE_THRESH
                                                | cv2.CALIB_CB_NORMALIZE_IMAGE)
     if not found:
         return None
+    if refine == "vgjax":  # the blurred X-junction fit instead of the gradient-orthogonality condition
+        from vgjax import detect
+
+        uv = np.asarray(detect.refine_corners(img.astype(np.float64), corners.reshape(-1, 2).astype(np.float64),
+                                              half_window=int(min(window))))
+        return uv if np.all(np.isfinite(uv)) else None
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
     return cv2.cornerSubPix(img, corners, window, (-1, -1), criteria).reshape(-1, 2).astype(np.float64)
 
@@ -185,7 +191,7 @@ def _calibrate(lists, detect, min_views: int, flags: int):
 
 def chessboard(images, board: tuple[int, int] = (9, 6), square: float = 30.0, *, fix_aspect_ratio: bool = False,
                zero_tangential: bool = False, fix_k3: bool = False, min_views: int = 3,
-               subpix_window: tuple[int, int] = (11, 11)) -> Calibration:
+               subpix_window: tuple[int, int] = (11, 11), refine: str = "opencv") -> Calibration:
     """Calibrate one or more cameras from chessboard images (Zhang's method, OpenCV).
 
     Args:
@@ -198,7 +204,12 @@ def chessboard(images, board: tuple[int, int] = (9, 6), square: float = 30.0, *,
         zero_tangential: ``p1 = p2 = 0`` (``CALIB_ZERO_TANGENT_DIST``).
         fix_k3: ``k3 = 0`` (``CALIB_FIX_K3``).
         min_views: fewest images with a detected board per camera (and per camera pair).
-        subpix_window: half-size ``(w, h)`` in px of ``cv2.cornerSubPix``'s search window.
+        subpix_window: half-size ``(w, h)`` in px of the subpixel step's window.
+        refine: the subpixel step after OpenCV's ``findChessboardCorners``: ``"opencv"``
+            (``cv2.cornerSubPix``, the gradient-orthogonality condition) or ``"vgjax"``
+            (:func:`vgjax.detect.refine_corners`, the least-squares fit of a blurred
+            X-junction, half window ``min(subpix_window)``).
+            ``benchmarks/calibration_opencv.py`` compares both on real boards.
 
     Returns:
         :class:`Calibration`; images where the board is not found are listed in
@@ -212,9 +223,11 @@ def chessboard(images, board: tuple[int, int] = (9, 6), square: float = 30.0, *,
     grid = np.zeros((rows * cols, 3))
     grid[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square
     window = tuple(int(w) for w in subpix_window)
+    if refine not in ("opencv", "vgjax"):
+        raise InputError(f"refine must be 'opencv' or 'vgjax', got {refine!r}")
 
     def detect(img):
-        corners = _find_chessboard(img, (cols, rows), window)
+        corners = _find_chessboard(img, (cols, rows), window, refine)
         return None if corners is None else (grid, corners, None)
 
     flags = ((cv2.CALIB_FIX_ASPECT_RATIO if fix_aspect_ratio else 0)

@@ -73,7 +73,8 @@ def _demo(args) -> int:
     point = int(np.nonzero(order == 3)[0][0]) if np.any(order == 3) else 0  # truth index 3: the paper's point 4
     prog.step("two-stage identification (triangulate, stabilization diagram, ERA)")
     modes, X, diagram = vgjax.two_stage(cameras, uv, ex.fs, return_diagram=True)
-    prog.done(f": {modes.n_modes} modes")
+    prog.done(f": {modes.n_modes} modes (ERA on the data decimated {diagram.decimation}x to {diagram.fs:g} Hz, "
+              f"{diagram.block_rows} block rows = {diagram.horizon_s:.2f} s)")
     if modes.n_modes == 0:
         raise InputError(f"two-stage identification found no modes in {args.duration:g} s at {noise:g} "
                          f"{'% image noise' if args.from_images else 'px noise'}: a longer --duration or less --noise")
@@ -86,7 +87,8 @@ def _demo(args) -> int:
     from vgjax.results import Results
 
     settings = {"preset": "antenna", "duration_s": args.duration, "seed": args.seed,
-                **({"image_noise_percent": noise, "from_images": True} if args.from_images else {"noise_px": noise})}
+                **({"image_noise_percent": noise, "from_images": True} if args.from_images else {"noise_px": noise}),
+                **diagram.settings()}
     two = Results.from_two_stage(cameras, uv, ex.fs, modes, X, times=times,
                                  settings={**settings, "two_stage": "defaults"})
     joint = Results.from_fit(fit, uv, ex.fs, times=times,
@@ -281,7 +283,7 @@ def _calibrate(args) -> int:
                                 dictionary=args.dictionary, fix_aspect_ratio=args.fix_aspect_ratio)
     else:
         cal = calibrate.chessboard(images, board=_board(args.board), square=square,
-                                   fix_aspect_ratio=args.fix_aspect_ratio)
+                                   fix_aspect_ratio=args.fix_aspect_ratio, refine=args.refine)
     print(cal.summary())
     cal.save(out)
     print(f"wrote {out} in {time.perf_counter() - t0:.1f} s")
@@ -372,6 +374,8 @@ def main(argv=None) -> int:
     cal.add_argument("--marker", help="ChArUco marker side (default 0.75 of the square)")
     cal.add_argument("--dictionary", default="DICT_4X4_50", help="ChArUco dictionary (default DICT_4X4_50)")
     cal.add_argument("--fix-aspect-ratio", action="store_true", help="fx = fy")
+    cal.add_argument("--refine", default="opencv", choices=["opencv", "vgjax"],
+                     help="chessboard corners' subpixel step: cv2.cornerSubPix (default) or vgjax's X-junction fit")
     cal.add_argument("-o", "--output", default="cameras.json", help="cameras file: .json, .yml or .xml")
     cal.set_defaults(run=_calibrate)
     trk = sub.add_parser("track", help="track targets through synchronised videos")

@@ -108,7 +108,8 @@ def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float =
         despike_tracks: drop mis-tracked observations first (default; :func:`despike`, a
             Hampel filter on each pixel track: deviations above 5 robust standard
             deviations and 1 px), with a warning saying how many. Clean tracks lose nothing.
-        **identify_options: passed to :func:`vgjax.identify` (orders, block_rows, thresholds...).
+        **identify_options: passed to :func:`vgjax.identify` (``decimate``: the ERA time
+            horizon, ``"auto"`` by default; orders, block_rows, thresholds...).
 
     Returns:
         ``(modes, X)``: :class:`vgjax.Modes` with ``shapes`` ``(n, P, 3)`` (mm), and the

@@ -50,7 +50,8 @@ def stabilization_diagram(diagram, *, modes=None, y=None, fmax=None, units: str 
     Args:
         diagram: a :class:`vgjax.Stabilization`.
         modes: optional selected :class:`vgjax.Modes`, drawn as dashed vertical lines.
-        y: optional ``(T, ...)`` data; the mean over channels of its single-sided
+        y: optional ``(T, ...)`` data, as given to :func:`vgjax.identify` (before its
+            decimation); the mean over channels of its single-sided
             amplitude spectrum ``2 |FFT| / T`` is drawn behind (log scale, in the data's
             units), its axis spanning the spectrum's top four decades.
         fmax: upper frequency limit, Hz.
@@ -65,7 +66,7 @@ def stabilization_diagram(diagram, *, modes=None, y=None, fmax=None, units: str 
     if y is not None:
         yy = np.asarray(y).reshape(len(y), -1)
         spec = 2.0 / len(yy) * np.mean(np.abs(np.fft.rfft(yy - yy.mean(0), axis=0)), axis=1)
-        freqs = np.fft.rfftfreq(len(yy), 1 / diagram.fs)
+        freqs = np.fft.rfftfreq(len(yy), 1 / (diagram.fs * diagram.decimation))  # y: the data given to identify
         ax2 = ax.twinx()
         keep = (freqs > 0) & (freqs <= fmax)
         ax2.semilogy(freqs[keep], spec[keep], color="0.75", lw=0.8, zorder=0)
@@ -82,7 +83,8 @@ def stabilization_diagram(diagram, *, modes=None, y=None, fmax=None, units: str 
     ax.set_xlim(0, fmax)
     ax.set_xlabel("frequency [Hz]")
     ax.set_ylabel("model order")
-    ax.set_title(f"ERA stabilization diagram ({diagram.block_rows} block rows)")
+    rate = "" if diagram.decimation == 1 else f", data decimated {diagram.decimation}× to {diagram.fs:g} Hz"
+    ax.set_title(f"ERA stabilization diagram ({diagram.block_rows} block rows = {diagram.horizon_s:.3g} s{rate})")
     ax.legend(loc="lower right")
     fig.tight_layout()
     return _finish(fig, path)

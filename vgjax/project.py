@@ -13,6 +13,7 @@ silently fall back to a default)::
     # board = [9, 6]                       # inner corners (ChArUco: squares)
     # square_mm = 30.0
     # charuco = false
+    # refine = "opencv"                    # chessboard corners' subpixel step, or "vgjax" (lower RMS on real boards)
 
     [tracking]
     videos = ["left.cih", "right.cih"]     # one per camera, synchronised
@@ -55,7 +56,7 @@ __all__ = ["load_project", "run_project", "track_videos", "identify_tracks", "wr
 _SCHEMA = {
     "": {"output": str, "calibration": dict, "tracking": dict, "identification": dict},
     "calibration": {"cameras": str, "images": list, "board": list, "square_mm": float, "charuco": bool,
-                    "marker_mm": float, "dictionary": str, "fix_aspect_ratio": bool},
+                    "marker_mm": float, "dictionary": str, "fix_aspect_ratio": bool, "refine": str},
     "tracking": {"videos": list, "fs": float, "points": str, "max_targets": int, "depth_range_mm": list,
                  "half_window": int, "chunk": int, "start": int, "stop": int, "kind": str},
     "identification": {"joint": bool, "robust": str, "fmax": float},
@@ -252,6 +253,7 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
         tracks = tracks.regularized()
         settings["dropped_frames"] = np.asarray(dropped).tolist()
     modes, X, diagram = vgjax.two_stage(cameras, tracks.uv, tracks.fs, return_diagram=True)
+    settings.update(diagram.settings())
     if modes.n_modes == 0:
         raise InputError(f"two-stage identification found no modes in {tracks.uv.shape[1]} frames of "
                          f"{tracks.uv.shape[2]} targets: no pole is stable in the stabilization diagram (a longer or "
@@ -329,7 +331,8 @@ def run_project(path, *, progress: bool = True, echo=print) -> dict:
                                        fix_aspect_ratio=cal.get("fix_aspect_ratio", False))
         else:
             result = calibrate.chessboard(cal["images"], board=board, square=square,
-                                          fix_aspect_ratio=cal.get("fix_aspect_ratio", False))
+                                          fix_aspect_ratio=cal.get("fix_aspect_ratio", False),
+                                          refine=cal.get("refine", "opencv"))
         echo(result.summary())
         cameras = result.cameras
         result.save(out / "cameras.json")

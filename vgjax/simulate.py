@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import cv2
 import jax
 import jax.numpy as jnp
 import jax.scipy.special
@@ -24,7 +25,7 @@ from vgjax.errors import InputError
 from vgjax.io import Video
 from vgjax.model import modal_response, motion
 
-__all__ = ["Truth", "Experiment", "experiment", "antenna", "look_at", "render_corners", "render_dots", "render", "render_board", "board_poses",
+__all__ = ["Truth", "Experiment", "experiment", "antenna", "look_at", "render_corners", "render_corners_optical", "render_dots", "render", "render_board", "board_poses", "calibrated_cameras",
            "RenderedVideo", "PAPER_TABLE1",
            "PAPER_N1", "PAPER_N2"]
 
@@ -309,6 +310,71 @@ def render_corners(shape, uv, *, angles=0.0, contrast: float = 100.0, background
     return img
 
 
+def render_corners_optical(shape, uv, *, angles=0.0, contrast: float = 2000.0, background: float = 400.0,
+                           psf_px: float = 0.8, supersample: int = 8, electrons_per_dn: float = 2.0,
+                           read_noise_e: float = 6.0, bit_depth: int = 12, radius_px: float | None = None,
+                           seed: int = 0) -> np.ndarray:
+    """Checkerboard corners through another image formation than :func:`render_corners`.
+
+    What :func:`vgjax.detect.refine_corners` fits is :func:`render_corners`'s model: an
+    erf x erf X-junction point-sampled at pixel centres. Accuracy measured on those images is
+    model-matched. This renderer forms the image another way, as a camera does:
+
+    1. a sharp printed checker (a step between dark and bright, no blur), sampled on a
+       ``supersample x supersample`` grid inside every pixel;
+    2. a Gaussian lens PSF of standard deviation ``psf_px`` applied on that fine grid;
+    3. area integration over each pixel (the mean of its sub-samples: a box pixel);
+    4. photon (Poisson) noise on the electrons, ``electrons_per_dn`` per grey level, and
+       Gaussian read noise of ``read_noise_e`` electrons;
+    5. quantisation to ``bit_depth`` bits (rounded, clipped to ``[0, 2^bits - 1]``).
+
+    The truth is exact: corner ``k`` is at ``uv[k]`` (pixel centres at integers).
+
+    Args:
+        shape: ``(H, W)`` px.
+        uv: ``(N, 2)`` corner positions ``(u, v)``, px.
+        angles: rotation of each corner's quadrants, rad (scalar or ``(N,)``).
+        contrast: grey levels (DN) between the dark and bright quadrants.
+        background: grey level (DN) of the dark quadrants.
+        psf_px: standard deviation of the Gaussian PSF, px (0: a perfect lens).
+        supersample: sub-samples per pixel side (at least 8 for area integration).
+        electrons_per_dn: conversion gain, e-/DN (photon noise: ``sqrt(DN / gain)`` DN).
+        read_noise_e: read noise, electrons (std).
+        bit_depth: ADC bits (8 to 16).
+        radius_px: as in :func:`render_corners` (patterns fade to grey beyond it).
+        seed: noise seed.
+
+    Returns:
+        ``(H, W)`` float64 image of integer grey levels.
+    """
+    H, W = (int(v) for v in shape)
+    S = int(supersample)
+    if S < 1 or not 8 <= int(bit_depth) <= 16 or electrons_per_dn <= 0 or read_noise_e < 0 or psf_px < 0:
+        raise InputError("render_corners_optical: supersample >= 1, bit_depth in 8..16, electrons_per_dn > 0, "
+                         f"read_noise_e >= 0 and psf_px >= 0 required, got {S}, {bit_depth}, {electrons_per_dn}, "
+                         f"{read_noise_e}, {psf_px}")
+    uv = np.atleast_2d(np.asarray(uv, dtype=np.float64))
+    angles = np.broadcast_to(np.asarray(angles, dtype=np.float64), (uv.shape[0],))
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    d2 = (u[None] - uv[:, 0, None, None]) ** 2 + (v[None] - uv[:, 1, None, None]) ** 2
+    nearest = np.repeat(np.repeat(np.argmin(d2, axis=0), S, axis=0), S, axis=1)  # per pixel, on the fine grid
+    vf, uf = np.meshgrid((np.arange(H * S) + 0.5) / S - 0.5, (np.arange(W * S) + 0.5) / S - 0.5,
+                         indexing="ij")  # sub-sample centres, px
+    du, dv = uf - uv[nearest, 0], vf - uv[nearest, 1]
+    c, s = np.cos(angles[nearest]), np.sin(angles[nearest])
+    pattern = 0.5 * np.sign(c * du + s * dv) * np.sign(-s * du + c * dv)
+    if radius_px is not None:
+        t = np.clip((np.sqrt(du**2 + dv**2) - radius_px) / 2.5, 0.0, 1.0)
+        pattern = pattern * 0.5 * (1.0 + np.cos(np.pi * t))
+    if psf_px > 0:
+        pattern = cv2.GaussianBlur(pattern, (0, 0), sigmaX=psf_px * S, sigmaY=psf_px * S,
+                                   borderType=cv2.BORDER_REFLECT)
+    ideal = background + contrast * (0.5 + pattern.reshape(H, S, W, S).mean(axis=(1, 3)))
+    rng = np.random.default_rng(seed)
+    electrons = rng.poisson(np.maximum(ideal, 0.0) * electrons_per_dn) + read_noise_e * rng.standard_normal(ideal.shape)
+    return np.clip(np.round(electrons / electrons_per_dn), 0, 2 ** int(bit_depth) - 1)
+
+
 def render_dots(shape, uv, *, radius_px: float = 3.0, contrast: float = 100.0, background: float = 50.0,
                 blur_px: float = 0.8, noise: float = 0.0, seed: int = 0) -> np.ndarray:
     """An image of bright circular dots at known subpixel centres, blurred by
@@ -470,6 +536,70 @@ def board_poses(n_views: int = 12, center=(0.0, 0.0, 0.0), seed: int = 0):
         R = np.asarray(rodrigues(jnp.array([tilt[0], tilt[1], rng.uniform(-0.3, 0.3)])))
         poses.append((R, np.asarray(center, float) + np.r_[rng.uniform(-150.0, 150.0, 2), rng.uniform(-100, 100)]))
     return poses
+
+
+def calibrated_cameras(cameras, board_rms_px: float, *, n_views: int = 12, board=(9, 6), square: float = 60.0,
+                       seed: int = 0) -> tuple[list[Camera], dict]:
+    """The cameras as a stereo calibration at a stated board RMS would give them.
+
+    The board corners of ``n_views`` poses (:func:`board_poses`) are projected through the
+    true ``cameras``, Gaussian noise is added to every corner (``board_rms_px / sqrt(2)``
+    per axis, so that the reprojection RMS OpenCV reports, a 2D figure, is close to
+    ``board_rms_px``), and
+    OpenCV calibrates as :func:`vgjax.calibrate.chessboard` does: Zhang per camera
+    (intrinsics and 5 distortion terms), then ``stereoCalibrate`` with the intrinsics fixed
+    for each camera's pose relative to camera 0. Camera 0 keeps its true pose (the world
+    frame registered to it exactly), the others get the calibrated relative pose on top of
+    it; so the errors are those a board calibration leaves: intrinsics, distortion and the
+    relative poses. No images are rendered (use :func:`render_board` and
+    :func:`vgjax.calibrate.chessboard` for that), so one draw takes a fraction of a second.
+
+    Args:
+        cameras: the true :class:`vgjax.Camera` list (``C >= 2``), with image sizes.
+        board_rms_px: the calibration's reprojection RMS (2D, as OpenCV reports it), px.
+        n_views: board poses. board: inner corners ``(columns, rows)``. square: mm.
+        seed: noise seed.
+
+    Returns:
+        ``(cameras, info)``: the calibrated cameras, and ``info`` with each camera's
+        reprojection ``rms`` and the ``stereo_rms`` (px).
+
+    Reference: Zhang 2000; OpenCV ``calibrateCamera`` / ``stereoCalibrate``.
+    """
+    from vgjax.camera import rotation_to_rvec
+
+    cameras = list(cameras)
+    if len(cameras) < 2 or not board_rms_px >= 0:
+        raise InputError(f"calibrated_cameras needs >= 2 cameras and board_rms_px >= 0, got {len(cameras)} and "
+                         f"{board_rms_px!r}")
+    rng = np.random.default_rng(seed)
+    cols, rows = board
+    grid = np.zeros((rows * cols, 3))
+    grid[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square
+    grid -= grid.mean(axis=0)
+    poses = board_poses(n_views, seed=seed)
+    obj = [grid.astype(np.float32)] * len(poses)
+    sigma = board_rms_px / np.sqrt(2.0)
+    seen = [[(np.asarray(cam.project(grid @ R.T + t)) + sigma * rng.standard_normal((len(grid), 2)))
+             .astype(np.float32) for R, t in poses] for cam in cameras]
+    intrinsics, rms = [], []
+    for cam, pts in zip(cameras, seen):
+        size = tuple(int(v) for v in cam.image_size)
+        err, K, dist = cv2.calibrateCamera(obj, pts, size, None, None)[:3]
+        intrinsics.append((K, dist.ravel()[:5]))
+        rms.append(float(err))
+    R0, t0 = np.asarray(cameras[0].R), np.asarray(cameras[0].tvec)
+    out = [Camera.from_opencv(*intrinsics[0], rotation_to_rvec(R0), t0, cameras[0].image_size)]
+    stereo = []
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 200, 1e-9)
+    for c in range(1, len(cameras)):
+        err, _, _, _, _, R, T, _, _ = cv2.stereoCalibrate(
+            obj, seen[0], seen[c], intrinsics[0][0], intrinsics[0][1], intrinsics[c][0], intrinsics[c][1],
+            tuple(int(v) for v in cameras[0].image_size), flags=cv2.CALIB_FIX_INTRINSIC, criteria=criteria)
+        out.append(Camera.from_opencv(*intrinsics[c], rotation_to_rvec(R @ R0), R @ t0 + T.ravel(),
+                                      cameras[c].image_size))
+        stereo.append(float(err))
+    return out, {"rms": rms, "stereo_rms": stereo}
 
 
 def render_board(camera: Camera, R, t, *, board=(9, 6), square: float = 60.0, blur_px: float = 0.7,

@@ -10,11 +10,17 @@ identification for operational modal analysis: a review"). :func:`identify` keep
 that are stable, consistent (EMAC and MPC above thresholds, as pyyeti's ERA defaults)
 and inside the damping range, clusters them by frequency and MAC, and returns one
 representative per cluster that recurs over enough orders.
+
+By default :func:`identify` first chooses the time horizon: at a high frame rate one
+Hankel block spans a small fraction of a slow mode's period (150 fps, 29 block rows:
+0.19 s against the 0.21 Hz mode's 4.8 s), which biases that mode's damping tenfold. It
+decimates the data (zero-phase anti-aliasing FIR) to a rate a few times the highest mode
+in range, so the same block rows span ten times as long.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import jax.numpy as jnp
 import numpy as np
@@ -22,7 +28,13 @@ import numpy as np
 from vgjax.eigensystem import Modes, _check_signal, _realize_jit, mac
 from vgjax.errors import InputError
 
-__all__ = ["Stabilization", "stabilization", "identify"]
+__all__ = ["Stabilization", "stabilization", "identify", "decimate_signal", "auto_decimation"]
+
+#: ``decimate="auto"`` keeps a rate of at least this many times the highest mode in range
+#: (the new Nyquist frequency at 3x it, well inside the anti-aliasing filter's pass band).
+AUTO_RATE_FACTOR = 6.0
+#: ... and at least this many samples.
+AUTO_MIN_SAMPLES = 300
 
 
 @dataclass(frozen=True)
@@ -39,7 +51,10 @@ class Stabilization:
         valid: ``(K, M)`` slot holds an oscillatory pole.
         stable_frequency, stable_damping, stable_shape: ``(K, M)`` flags against the previous order.
         singular_values: ``(max(orders),)`` leading singular values of ``H(0)``.
-        fs: sampling rate, Hz; block_rows: Hankel block rows used.
+        fs: sampling rate of the data ERA saw, Hz (after any decimation).
+        block_rows: Hankel block rows used.
+        decimation: factor by which :func:`identify` decimated the data first (1: none);
+            the data given to it were at ``fs * decimation``.
     """
 
     orders: np.ndarray
@@ -55,6 +70,18 @@ class Stabilization:
     singular_values: np.ndarray
     fs: float
     block_rows: int
+    decimation: int = 1
+
+    @property
+    def horizon_s(self) -> float:
+        """Time span of one Hankel block column, s: ``block_rows / fs``."""
+        return self.block_rows / self.fs
+
+    def settings(self) -> dict:
+        """The ERA horizon this diagram used, for a result's settings: decimation factor,
+        rate (Hz), block rows and their time span (s)."""
+        return {"era_decimation": int(self.decimation), "era_fs_hz": float(self.fs),
+                "era_block_rows": int(self.block_rows), "era_horizon_s": float(self.horizon_s)}
 
     @property
     def stable(self) -> np.ndarray:
@@ -128,10 +155,58 @@ def stabilization(y, fs: float, orders=None, *, block_rows: int | None = None, t
                          fs=float(fs), block_rows=r)
 
 
+def decimate_signal(y, q: int):
+    """Zero-phase anti-aliased decimation by an integer factor along axis 0.
+
+    A Hamming-windowed sinc low-pass FIR (``20 q + 1`` taps, cut-off at 0.8 of the new
+    Nyquist frequency) applied forwards without delay, the record extended at both ends by
+    point reflection (``2 y[0] - y[k]``, as ``scipy.signal.filtfilt``'s odd padding) so that
+    a free decay keeps its first samples; then every ``q``-th sample from sample 0, so the
+    time origin stays at the first sample.
+
+    Args:
+        y: ``(T, ...)`` samples, time along axis 0 (NaN not allowed).
+        q: decimation factor (1 returns ``y`` unchanged).
+
+    Returns:
+        ``(ceil(T / q), ...)`` NumPy array at ``fs / q``.
+
+    Reference: Oppenheim & Schafer, *Discrete-Time Signal Processing*, Sec. 4.6 and 7.5.
+    """
+    y = np.asarray(y, dtype=float)
+    q = int(q)
+    if q < 1:
+        raise InputError(f"decimate must be a positive integer factor, got {q}")
+    if q == 1:
+        return y
+    half = 10 * q
+    if y.shape[0] <= half:
+        raise InputError(f"y has {y.shape[0]} samples: too few to decimate by {q} (needs more than {half})")
+    n = np.arange(-half, half + 1)
+    taps = 0.8 / q * np.sinc(0.8 * n / q) * np.hamming(2 * half + 1)
+    taps /= taps.sum()
+    flat = y.reshape(y.shape[0], -1)
+    ext = np.concatenate([2 * flat[:1] - flat[half:0:-1], flat, 2 * flat[-1:] - flat[-2:-half - 2:-1]])
+    # filtered sample k is sum_j taps[j] ext[k + j]; only every q-th is needed
+    keep = np.arange(0, y.shape[0], q)
+    windows = keep[:, None] + np.arange(2 * half + 1)[None, :]
+    out = np.einsum("kj,kjc->kc", np.broadcast_to(taps, windows.shape), ext[windows])
+    return out.reshape(keep.size, *y.shape[1:])
+
+
+def auto_decimation(fs: float, n_samples: int, f_top_hz: float) -> int:
+    """The factor ``decimate="auto"`` uses: the largest that keeps the rate at least
+    ``AUTO_RATE_FACTOR`` (6) times ``f_top_hz`` and ``AUTO_MIN_SAMPLES`` (300) samples."""
+    if not (np.isfinite(f_top_hz) and f_top_hz > 0):
+        return 1
+    q = int(np.floor(fs / (AUTO_RATE_FACTOR * f_top_hz)))
+    return max(1, min(q, n_samples // AUTO_MIN_SAMPLES))
+
+
 def identify(y, fs: float, *, orders=None, block_rows: int | None = None, frequency_range=None,
              damping_range=(0.0, 0.2), emac_min: float = 0.5, mpc_min: float = 0.7, tol_frequency: float = 0.01,
              tol_damping: float = 0.05, tol_mac: float = 0.02, min_fraction: float = 0.3,
-             return_diagram: bool = False):
+             decimate: int | str | None = "auto", return_diagram: bool = False):
     """Automatic ERA: the physical modes, chosen from a stabilization diagram.
 
     A pole is a candidate when it is stable against the previous order (frequency,
@@ -140,6 +215,14 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
     and MAC >= ``1 - 5 tol_mac`` to the cluster's first member); a cluster that holds poles
     from at least ``min_fraction`` of the orders is a mode. Each mode is reported by its
     member nearest the cluster's median frequency and damping.
+
+    The time horizon comes first (``decimate="auto"``): the data are decimated
+    (:func:`decimate_signal`) to a rate of at least 6 times the highest frequency of interest, the
+    top of ``frequency_range`` or, without one, the highest mode a first pass at the full
+    rate finds. The same block rows then span ``q`` times as long, which removes most of
+    ERA's damping bias on slow modes (antenna preset, 150 fps, 0.21 Hz mode: ζ 0.29 % at
+    the full rate, 0.03 % after decimation by 10, true 0.03 %;
+    ``benchmarks/era_block_rows.py``). The diagram records the factor and the rate.
 
     Args:
         y: ``(T, ...)`` free-decay/impulse/correlation samples; trailing axes are channels.
@@ -151,11 +234,45 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
         emac_min: lowest EMAC of a kept pole (pyyeti's default).
         mpc_min: lowest MPC of a kept pole (pyyeti's default).
         min_fraction: fraction of the orders a mode must appear in.
+        decimate: ``"auto"`` (default), an integer factor, or None (1: the data as given).
         return_diagram: also return the :class:`Stabilization`.
 
     Returns:
-        :class:`vgjax.Modes` sorted by frequency (and the diagram if asked).
+        :class:`vgjax.Modes` sorted by frequency (and the diagram if asked). The shapes are
+        the modal amplitudes at the first sample, in the data's units, whatever the
+        decimation.
     """
+    options = dict(orders=orders, block_rows=block_rows, frequency_range=frequency_range,
+                   damping_range=damping_range, emac_min=emac_min, mpc_min=mpc_min, tol_frequency=tol_frequency,
+                   tol_damping=tol_damping, tol_mac=tol_mac, min_fraction=min_fraction)
+    fs = float(fs)
+    if decimate is None:
+        q = 1
+    elif isinstance(decimate, str):
+        if decimate != "auto":
+            raise InputError(f"decimate must be 'auto', a positive integer or None, got {decimate!r}")
+        n_samples = np.shape(y)[0]
+        if frequency_range is not None:
+            f_top = float(frequency_range[1])
+        else:
+            first = _identify(y, fs, **options)[0]
+            f_top = float(np.max(np.asarray(first.frequency))) if first.n_modes else np.nan
+        q = auto_decimation(fs, n_samples, f_top)
+    else:
+        if isinstance(decimate, bool) or not isinstance(decimate, (int, np.integer)) or decimate < 1:
+            raise InputError(f"decimate must be 'auto', a positive integer or None, got {decimate!r}")
+        q = int(decimate)
+    if q > 1:
+        _check_signal(y, fs, None, None)
+        y = decimate_signal(y, q)
+    modes, diagram = _identify(y, fs / q, **options)
+    diagram = replace(diagram, decimation=q)
+    return (modes, diagram) if return_diagram else modes
+
+
+def _identify(y, fs, *, orders, block_rows, frequency_range, damping_range, emac_min, mpc_min, tol_frequency,
+              tol_damping, tol_mac, min_fraction):
+    """:func:`identify` on the data as given: ``(modes, diagram)``."""
     diagram = stabilization(y, fs, orders, block_rows=block_rows, tol_frequency=tol_frequency,
                             tol_damping=tol_damping, tol_mac=tol_mac)
     lo, hi = (0.0, 0.45 * diagram.fs) if frequency_range is None else map(float, frequency_range)
@@ -189,5 +306,4 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
         score = np.abs(f / np.median(f) - 1) + np.abs(d / np.median(d) - 1) * tol_frequency / tol_damping
         picks.append(cl[int(np.argmin(score))])
     picks.sort(key=lambda kj: diagram.frequency[kj])
-    modes = diagram.modes_from([k for k, _ in picks], [j for _, j in picks])
-    return (modes, diagram) if return_diagram else modes
+    return diagram.modes_from([k for k, _ in picks], [j for _, j in picks]), diagram
