@@ -165,7 +165,7 @@ def plot(rows, path):
     matplotlib.use("Agg")
     from vgjax import plot as vplot
 
-    vplot.monte_carlo([r for r in rows if r["arm"] == "true cameras" and r["parameter"] != "shape"], path=path)
+    vplot.monte_carlo(rows, path=path)
 
 
 def fmt(r, v):

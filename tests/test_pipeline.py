@@ -17,23 +17,27 @@ def test_two_stage_antenna_frequencies():
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_two_stage_damping_per_mode(seed):
-    """Two-stage damping against the truth, mode by mode (30 s, 0.1 px). Modes 2-3 come
-    out within 15 %, modes 4-5 within 50 % (biased high); the 0.21 Hz mode is biased
-    several times high: 29 block rows at 150 fps span 0.19 s of its 4.8 s period (the
-    time-horizon limit of ERA)."""
+    """Two-stage damping against the truth, mode by mode (30 s, 0.1 px), with the default
+    ERA horizon (decimated 10x: 29 block rows span 1.9 s). Modes 2-5 come out within 5 %;
+    the 0.21 Hz mode, six periods long here, within 50 % (60 s over 8 seeds: mean within
+    1.2 %, benchmarks/two_stage_horizon.py). At the full rate (0.19 s of its 4.8 s
+    period) it is biased several times high."""
     ex = simulate.antenna(noise_px=0.1, duration=30.0, seed=seed)
     modes, _ = vgjax.two_stage(ex.cameras, ex.uv, ex.fs)
     assert modes.n_modes == 5
     np.testing.assert_allclose(np.asarray(modes.frequency), ex.truth.frequency, rtol=1e-3)
     ratio = np.asarray(modes.damping) / ex.truth.damping
-    assert np.all(np.abs(ratio[1:3] - 1) < 0.15), ratio
-    assert np.all(np.abs(ratio[3:] - 1) < 0.5), ratio
-    assert 1 < ratio[0] < 20, ratio
+    assert np.all(np.abs(ratio[1:] - 1) < 0.05), ratio
+    assert abs(ratio[0] - 1) < 0.5, ratio
+    full_rate, _ = vgjax.two_stage(ex.cameras, ex.uv, ex.fs, decimate=None)
+    assert float(full_rate.damping[0]) / ex.truth.damping[0] > 3
 
 
 def test_two_stage_survives_outliers_by_default():
     """1 % of the observations moved by 5-50 px: the default Hampel pass drops them (with
-    a warning), and two-stage finds every mode (without it: 2 wrong modes)."""
+    a warning), and two-stage finds every mode with its damping within 30 %. Without it the
+    decimation's low-pass still keeps the modes, but mode 1's damping comes out 4x the
+    truth (and at the full rate only 2 modes are found)."""
     ex = simulate.antenna(noise_px=0.1, duration=30.0, seed=3)
     rng = np.random.default_rng(7)
     uv = ex.uv.copy()
@@ -43,8 +47,10 @@ def test_two_stage_survives_outliers_by_default():
     with pytest.warns(vgjax.VgjaxWarning, match="dropped as spikes"):
         modes, _ = vgjax.two_stage(ex.cameras, uv, ex.fs)
     np.testing.assert_allclose(np.asarray(modes.frequency), ex.truth.frequency, rtol=1e-3)
+    assert np.all(np.abs(np.asarray(modes.damping) / ex.truth.damping - 1) < 0.3)
     undefended, _ = vgjax.two_stage(ex.cameras, uv, ex.fs, despike_tracks=False)
-    assert undefended.n_modes < 5
+    pairs = vgjax.pair_modes(undefended, ex.truth.modes)
+    assert np.any(pairs < 0) or np.max(np.abs(np.asarray(undefended.damping)[pairs] / ex.truth.damping - 1)) > 1.0
 
 
 def test_two_stage_with_gaps_drops_unusable_targets():

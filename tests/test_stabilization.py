@@ -121,3 +121,15 @@ def test_identify_bad_decimate(bad):
     y, tr = decay_signal(noise=0.01)
     with pytest.raises(vgjax.InputError, match="decimate"):
         vgjax.identify(y, tr["fs"], decimate=bad)
+
+
+def test_short_record_keeps_a_mode_the_decimated_data_lose():
+    """5 s of the antenna (one period of the 0.21 Hz mode): decimated 2x, ERA no longer
+    finds that mode; identify keeps it from its full-rate pass and says so."""
+    ex = vgjax.simulate.antenna(noise_px=0.1, duration=5.0, seed=0)
+    modes, _, diagram = vgjax.two_stage(ex.cameras, ex.uv, ex.fs, return_diagram=True)
+    assert diagram.decimation == 2 and len(diagram.kept_from_full_rate) == 1
+    assert abs(diagram.kept_from_full_rate[0] / 0.21 - 1) < 0.01
+    assert np.all(vgjax.pair_modes(modes, ex.truth.modes) >= 0)
+    assert np.all(np.diff(np.asarray(modes.frequency)) > 0)
+    assert diagram.settings()["era_modes_kept_from_full_rate_hz"] == list(diagram.kept_from_full_rate)

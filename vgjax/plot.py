@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from vgjax.errors import InputError
+
 __all__ = ["displacement", "stabilization_diagram", "mode_shapes", "mode_animation", "mac_matrix", "compare",
            "monte_carlo", "neighbour_edges"]
 
@@ -321,16 +323,23 @@ def compare(results, *, labels=None, truth=None, path=None):
     return _finish(fig, path)
 
 
-def monte_carlo(rows, *, path=None):
+def monte_carlo(rows, *, arm: str = "true cameras", path=None):
     """RMSE against pixel noise for two-stage and joint fits with the CRLB, and the joint
     fit's efficiency CRLB/MSE with its bootstrap interval.
 
     Args:
-        rows: the ``rows`` of ``benchmarks/results/two_stage_vs_joint.json`` (per noise
-            level, mode and parameter: ``two_stage_rmse``, ``joint_rmse``, ``crlb_std``,
-            ``efficiency`` with ``efficiency_lo``/``_hi``).
+        rows: the ``rows`` of ``benchmarks/results/two_stage_vs_joint.json``: dicts with
+            ``noise_px``, ``mode`` (1-based), ``parameter`` (``"frequency"``, ``"damping"``;
+            ``"shape"`` rows are skipped), ``true``, ``two_stage_rmse``, ``joint_rmse``,
+            ``crlb_std``, ``efficiency``, ``efficiency_lo``, ``efficiency_hi`` and, where the
+            Monte Carlo has several arms, ``arm``.
+        arm: which arm's rows to draw (rows without an ``arm`` key are always drawn).
     """
     from matplotlib.ticker import NullFormatter
+
+    rows = [r for r in rows if r.get("arm", arm) == arm and r["parameter"] in ("frequency", "damping")]
+    if not rows:
+        raise InputError(f"monte_carlo: no frequency or damping rows of arm {arm!r}")
 
     noise = np.array(sorted({r["noise_px"] for r in rows}))
     n = max(r["mode"] for r in rows)

@@ -25,7 +25,7 @@ from dataclasses import dataclass, replace
 import jax.numpy as jnp
 import numpy as np
 
-from vgjax.eigensystem import Modes, _check_signal, _realize_jit, mac
+from vgjax.eigensystem import Modes, _check_signal, _realize_jit, mac, pair_modes
 from vgjax.errors import InputError
 
 __all__ = ["Stabilization", "stabilization", "identify", "decimate_signal", "auto_decimation"]
@@ -55,6 +55,9 @@ class Stabilization:
         block_rows: Hankel block rows used.
         decimation: factor by which :func:`identify` decimated the data first (1: none);
             the data given to it were at ``fs * decimation``.
+        kept_from_full_rate: frequencies (Hz) of modes that :func:`identify` found at the
+            full rate but not in the decimated data (a short record loses samples), kept
+            from the full-rate pass (their damping carries the full rate's horizon bias).
     """
 
     orders: np.ndarray
@@ -71,6 +74,7 @@ class Stabilization:
     fs: float
     block_rows: int
     decimation: int = 1
+    kept_from_full_rate: tuple = ()
 
     @property
     def horizon_s(self) -> float:
@@ -81,7 +85,8 @@ class Stabilization:
         """The ERA horizon this diagram used, for a result's settings: decimation factor,
         rate (Hz), block rows and their time span (s)."""
         return {"era_decimation": int(self.decimation), "era_fs_hz": float(self.fs),
-                "era_block_rows": int(self.block_rows), "era_horizon_s": float(self.horizon_s)}
+                "era_block_rows": int(self.block_rows), "era_horizon_s": float(self.horizon_s),
+                "era_modes_kept_from_full_rate_hz": list(self.kept_from_full_rate)}
 
     @property
     def stable(self) -> np.ndarray:
@@ -222,7 +227,9 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
     rate finds. The same block rows then span ``q`` times as long, which removes most of
     ERA's damping bias on slow modes (antenna preset, 150 fps, 0.21 Hz mode: ζ 0.29 % at
     the full rate, 0.03 % after decimation by 10, true 0.03 %;
-    ``benchmarks/era_block_rows.py``). The diagram records the factor and the rate.
+    ``benchmarks/era_block_rows.py``). The diagram records the factor and the rate. A mode
+    the first pass found but the decimated data do not (a record only a few periods of
+    it long) is kept from the first pass, and the diagram lists it.
 
     Args:
         y: ``(T, ...)`` free-decay/impulse/correlation samples; trailing axes are channels.
@@ -246,18 +253,18 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
                    damping_range=damping_range, emac_min=emac_min, mpc_min=mpc_min, tol_frequency=tol_frequency,
                    tol_damping=tol_damping, tol_mac=tol_mac, min_fraction=min_fraction)
     fs = float(fs)
+    first = None
     if decimate is None:
         q = 1
     elif isinstance(decimate, str):
         if decimate != "auto":
             raise InputError(f"decimate must be 'auto', a positive integer or None, got {decimate!r}")
-        n_samples = np.shape(y)[0]
+        first = _identify(y, fs, **options)[0]
         if frequency_range is not None:
             f_top = float(frequency_range[1])
         else:
-            first = _identify(y, fs, **options)[0]
             f_top = float(np.max(np.asarray(first.frequency))) if first.n_modes else np.nan
-        q = auto_decimation(fs, n_samples, f_top)
+        q = auto_decimation(fs, np.shape(y)[0], f_top)
     else:
         if isinstance(decimate, bool) or not isinstance(decimate, (int, np.integer)) or decimate < 1:
             raise InputError(f"decimate must be 'auto', a positive integer or None, got {decimate!r}")
@@ -266,7 +273,16 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
         _check_signal(y, fs, None, None)
         y = decimate_signal(y, q)
     modes, diagram = _identify(y, fs / q, **options)
-    diagram = replace(diagram, decimation=q)
+    kept = np.zeros(0, int)
+    if first is not None and q > 1 and first.n_modes:  # a mode the shorter decimated record loses stays in
+        kept = np.nonzero(pair_modes(modes, first, frequency_tol=0.02) < 0)[0]
+        if kept.size:
+            extra = first.select(kept)
+            both = [jnp.concatenate([getattr(modes, k), getattr(extra, k)]) for k in
+                    ("frequency", "damping", "shapes", "emac", "mpc")]
+            modes = Modes(*both).select(np.argsort(np.asarray(both[0])))
+    diagram = replace(diagram, decimation=q,
+                      kept_from_full_rate=tuple(float(f) for f in np.asarray(first.frequency)[kept]) if kept.size else ())
     return (modes, diagram) if return_diagram else modes
 
 
