@@ -73,11 +73,7 @@ def main():
     data["short_record"] = {"damping": z, "damping_std": z_std, "crlb": float(bound), "warnings": said}
 
     out = simulate.antenna(noise_px=0.1, duration=30.0, seed=3)
-    rng = np.random.default_rng(7)
-    uv = out.uv.copy()
-    hit = rng.random(uv.shape[:3]) < 0.01
-    angle, size = rng.uniform(0, 2 * np.pi, hit.sum()), rng.uniform(5.0, 50.0, hit.sum())
-    uv[hit] += np.c_[np.cos(angle), np.sin(angle)] * size[:, None]
+    uv, _ = simulate.mistracks(out.uv, 7, fraction=0.01)
     (plain, _), _ = caught(lambda: vgjax.two_stage(out.cameras, uv, out.fs, despike_tracks=False))
     (default, _), said_two = caught(lambda: vgjax.two_stage(out.cameras, uv, out.fs))
     fit, said_joint = caught(lambda: vgjax.refine(out.cameras, uv, out.fs, default, despike_tracks=False))

@@ -67,12 +67,7 @@ def run_seed(seed, duration):
     uv_drop = clean.uv.copy()
     uv_drop[:, dropped] = np.nan
     uv_short = np.delete(clean.uv, dropped, axis=1)  # frames left out: the time axis is wrong after each
-    uv_out = clean.uv.copy()
-    C, _, P, _ = uv_out.shape
-    hit = rng.random((C, T, P)) < 0.01
-    angle = rng.uniform(0, 2 * np.pi, hit.sum())
-    size = rng.uniform(5.0, 50.0, hit.sum())
-    uv_out[hit] += np.c_[np.cos(angle), np.sin(angle)] * size[:, None]
+    uv_out, _ = simulate.mistracks(clean.uv, rng, fraction=0.01)
     cases = {"clean": (clean.uv, {}), "dropouts + occlusion": (holes.uv, {}),
              "dropped frames (NaN rows at true times)": (uv_drop, {}),
              "dropped frames left out (time axis wrong)": (uv_short, {}),

@@ -37,10 +37,9 @@ def main():
             times[arm].append(time.perf_counter() - t0)
             if dec == "auto":
                 chosen.add((diagram.decimation, diagram.fs, diagram.block_rows))
-            pairs = vgjax.pair_modes(modes, truth.modes)
-            f, z = np.asarray(modes.frequency), np.asarray(modes.damping)
-            est[arm]["f"].append(np.where(pairs >= 0, f[np.maximum(pairs, 0)], np.nan))
-            est[arm]["z"].append(np.where(pairs >= 0, z[np.maximum(pairs, 0)], np.nan))
+            paired = modes.take(vgjax.pair_modes(modes, truth.modes))
+            est[arm]["f"].append(paired.frequency)
+            est[arm]["z"].append(paired.damping)
     rows, data = [], {"seeds": args.seeds, "duration_s": args.duration, "auto_choice": sorted(chosen), "arms": {}}
     for arm in arms:
         Z = np.array(est[arm]["z"])

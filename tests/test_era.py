@@ -122,6 +122,9 @@ def test_pair_modes_by_frequency_and_shape():
                           shapes=shapes[[1, 3]], emac=np.ones(2), mpc=np.ones(2))  # mode 4's shape at 0.21 Hz
     assert vgjax.pair_modes(ran_off, truth).tolist() == [-1, 0, -1, -1, -1]
     assert vgjax.pair_modes(ran_off, truth.frequency).tolist() == [1, 0, -1, -1, -1]  # frequency alone
+    lined_up = ran_off.take(vgjax.pair_modes(ran_off, truth))  # NaN where a reference mode is unpaired
+    assert np.isnan(lined_up.frequency[[0, 2, 3, 4]]).all() and lined_up.frequency[1] == 1.07
+    assert lined_up.shapes.shape == (5, *shapes.shape[1:]) and np.isnan(lined_up.shapes[0]).all()
     with pytest.raises(vgjax.InputError, match="trailing shape"):
         vgjax.pair_modes(ran_off, vgjax.Modes(frequency=np.ones(1), damping=np.zeros(1), shapes=np.ones((1, 3)),
                                               emac=np.ones(1), mpc=np.ones(1)))

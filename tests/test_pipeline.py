@@ -39,11 +39,7 @@ def test_two_stage_survives_outliers_by_default():
     decimation's low-pass still keeps the modes, but mode 1's damping comes out 4x the
     truth (and at the full rate only 2 modes are found)."""
     ex = simulate.antenna(noise_px=0.1, duration=30.0, seed=3)
-    rng = np.random.default_rng(7)
-    uv = ex.uv.copy()
-    hit = rng.random(uv.shape[:3]) < 0.01
-    angle, size = rng.uniform(0, 2 * np.pi, hit.sum()), rng.uniform(5, 50, hit.sum())
-    uv[hit] += np.c_[np.cos(angle), np.sin(angle)] * size[:, None]
+    uv, _ = simulate.mistracks(ex.uv, 7, fraction=0.01)
     with pytest.warns(vgjax.VgjaxWarning, match="dropped as spikes"):
         modes, _ = vgjax.two_stage(ex.cameras, uv, ex.fs)
     np.testing.assert_allclose(np.asarray(modes.frequency), ex.truth.frequency, rtol=1e-3)

@@ -97,7 +97,7 @@ def _demo(args) -> int:
     plot.displacement(truth.time, two.displacement, point, truth=truth_displacement,
                       path=out / "displacement_point4.png",
                       title=f"target index {point} (the paper's point 4): two-stage triangulation against the truth")
-    plot.compare([_paired(m, vgjax.pair_modes(m, truth_modes)) for m in (two.modes, joint.modes)], labels=["two-stage", "joint"],
+    plot.compare([m.take(vgjax.pair_modes(m, truth_modes)) for m in (two.modes, joint.modes)], labels=["two-stage", "joint"],
                  truth=(truth.frequency, truth.damping), path=out / "two_stage_vs_joint.png")
     plt.close("all")
     doc = {"software": f"vgjax {vgjax.__version__}", "experiment": {**settings, "fs_hz": ex.fs},
@@ -109,23 +109,6 @@ def _demo(args) -> int:
     prog.step("done")
     prog.done(f"; total {time.perf_counter() - t_start:.1f} s; files in {out}")
     return 0
-
-
-def _paired(modes, pairs):
-    """``modes`` reordered to the reference modes ``pairs`` index (NaN where -1), for plots."""
-    from vgjax.eigensystem import Modes
-
-    pairs = np.asarray(pairs)
-
-    def pick(a):
-        if a is None:
-            return None
-        a = np.asarray(a)
-        return np.where(pairs.reshape((-1,) + (1,) * (a.ndim - 1)) >= 0, a[np.maximum(pairs, 0)], np.nan)
-
-    return Modes(frequency=pick(modes.frequency), damping=pick(modes.damping), shapes=pick(modes.shapes),
-                 emac=pick(modes.emac), mpc=pick(modes.mpc), frequency_std=pick(modes.frequency_std),
-                 damping_std=pick(modes.damping_std))
 
 
 def _demo_table(truth, truth_modes, modes, fit) -> list[dict]:

@@ -92,6 +92,24 @@ class Modes(eqx.Module):
         peak = np.where(peak == 0, 1.0, peak)
         return (flat / peak[:, None]).reshape(s.shape)
 
+    def take(self, index) -> "Modes":
+        """The modes at integer ``index``, where ``-1`` gives a mode of NaN (what
+        :func:`pair_modes` returns for an unpaired reference mode), as NumPy arrays: the
+        estimates lined up with the reference modes, for tables and plots."""
+        index = np.asarray(index, int)
+
+        def pick(a):
+            if a is None:
+                return None
+            a = np.asarray(a)
+            out = a[np.maximum(index, 0)].astype(np.result_type(a.dtype, np.float64))
+            out[index < 0] = np.nan
+            return out
+
+        return Modes(frequency=pick(self.frequency), damping=pick(self.damping), shapes=pick(self.shapes),
+                     emac=pick(self.emac), mpc=pick(self.mpc), frequency_std=pick(self.frequency_std),
+                     damping_std=pick(self.damping_std))
+
     def select(self, index) -> "Modes":
         """The modes at ``index`` (integer array, slice or boolean mask), as a new ``Modes``."""
         index = np.asarray(index) if not isinstance(index, slice) else index

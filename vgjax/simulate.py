@@ -25,7 +25,7 @@ from vgjax.errors import InputError
 from vgjax.io import Video
 from vgjax.model import modal_response, motion
 
-__all__ = ["Truth", "Experiment", "experiment", "antenna", "look_at", "render_corners", "render_corners_optical", "render_dots", "render", "render_board", "board_poses", "calibrated_cameras",
+__all__ = ["Truth", "Experiment", "experiment", "antenna", "look_at", "render_corners", "render_corners_optical", "render_dots", "render", "render_board", "board_poses", "calibrated_cameras", "mistracks",
            "RenderedVideo", "PAPER_TABLE1",
            "PAPER_N1", "PAPER_N2"]
 
@@ -102,6 +102,27 @@ def _modes_arrays(modes, P: int):
     if np.any(np.asarray(f) <= 0) or np.any(np.asarray(z) < 0) or np.any(np.asarray(z) >= 1):
         raise InputError("modes: frequencies must be > 0 Hz and damping ratios in [0, 1)")
     return np.asarray(f), np.asarray(z), s.astype(np.complex128)
+
+
+def mistracks(uv, rng, fraction: float = 0.01, size_px=(5.0, 50.0)):
+    """Mis-tracked observations: a random ``fraction`` of the (camera, frame, target)
+    observations moved by ``size_px[0]..size_px[1]`` px (uniform) in a random direction.
+
+    Args:
+        uv: ``(C, T, P, 2)`` tracks, px (not modified).
+        rng: a ``numpy.random.Generator`` or an integer seed.
+        fraction: share of the observations hit.
+        size_px: ``(smallest, largest)`` displacement, px.
+
+    Returns:
+        ``(uv_out, hit)``: the displaced copy and the ``(C, T, P)`` mask of what moved.
+    """
+    rng = np.random.default_rng(rng)
+    uv = np.array(uv, dtype=np.float64)
+    hit = rng.random(uv.shape[:3]) < fraction
+    angle, size = rng.uniform(0, 2 * np.pi, hit.sum()), rng.uniform(size_px[0], size_px[1], hit.sum())
+    uv[hit] += np.c_[np.cos(angle), np.sin(angle)] * size[:, None]
+    return uv, hit
 
 
 def _occlusion_mask(occlusions, C: int, T: int, P: int, fs: float) -> np.ndarray:

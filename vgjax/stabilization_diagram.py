@@ -195,7 +195,7 @@ def decimate_signal(y, q: int):
     # filtered sample k is sum_j taps[j] ext[k + j]; only every q-th is needed
     keep = np.arange(0, y.shape[0], q)
     windows = keep[:, None] + np.arange(2 * half + 1)[None, :]
-    out = np.einsum("kj,kjc->kc", np.broadcast_to(taps, windows.shape), ext[windows])
+    out = np.einsum("kjc,j->kc", ext[windows], taps)
     return out.reshape(keep.size, *y.shape[1:])
 
 
