@@ -19,6 +19,7 @@ import argparse
 import importlib
 import time
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -33,15 +34,20 @@ from vgjax import simulate
 def scipy_problem(ex, init):
     """Flat residual function, exact sparse Jacobian function, start and sparsity pattern
     of vgjax's joint problem."""
-    refine_mod = importlib.import_module("vgjax.joint")
-    cams, uv, fs, layout, data = refine_mod._prepare(ex.cameras, ex.uv, ex.fs, init, None, False, 0)
-    y0 = refine_mod._initial_params(cams, uv, fs, init, layout, data)
-    x0, unravel = jax.flatten_util.ravel_pytree(y0)
-    flat = lambda x: jax.flatten_util.ravel_pytree(refine_mod._residuals(unravel(x), data, layout))[0]  # noqa: E731
+    api = importlib.import_module("vgjax.joint.api")
+    schur = importlib.import_module("vgjax.joint.schur")
+    cams, uv, fs, layout, model = api._prepare(ex.cameras, ex.uv, ex.fs, init, None, False, 0)
+    y0 = api._initial_params(cams, uv, fs, init, layout, model)
+    # flat vector: the globals (poles, pose) first, then the targets' blocks
+    g0 = schur.global_vector(y0)
+    x0 = jnp.concatenate([g0, y0.local.reshape(-1)])
+    unravel = lambda x: eqx.tree_at(lambda p: p.local, schur.with_globals(y0, x[:g0.size]),  # noqa: E731
+                                    x[g0.size:].reshape(y0.local.shape))
+    flat = lambda x: jax.flatten_util.ravel_pytree(model.residuals(unravel(x)))[0]  # noqa: E731
     res = jax.jit(flat)
-    # ravel_pytree orders dict keys: poles, pose, targets; residuals: obs (P, C, T, 2), prior (C, 6)
-    n_poles, n_pose = y0["poles"].size, y0["pose"].size
-    P, dp = y0["targets"].shape
+    # residuals: obs (P, C, T, 2), then the prior (C, 6)
+    n_poles, n_pose = y0.poles.size, y0.extra["pose"].size
+    P, dp = y0.local.shape[0], y0.local[0].size
     C, T = uv.shape[0], uv.shape[1]
     n_global, per_target = n_poles + n_pose, C * T * 2
     n_obs, n_rows = P * per_target, P * per_target + C * 6

@@ -33,7 +33,7 @@ def decay_signal(n_samples=1500, fs=50.0, n_channels=6, seed=0, noise=0.0):
     z = np.array([0.004, 0.012, 0.02])
     psi = rng.standard_normal((3, n_channels)) + 0.05j * rng.standard_normal((3, n_channels))
     t = np.arange(n_samples) / fs
-    y = np.asarray(vgjax.model.modal_response(f, z, psi, t))
+    y = np.asarray(vgjax.joint.motion.modal_response(f, z, psi, t))
     y = y + noise * rng.standard_normal(y.shape)
     return y, {"frequency": f, "damping": z, "shapes": psi, "fs": fs}
 

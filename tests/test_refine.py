@@ -1,3 +1,4 @@
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -95,32 +96,33 @@ def test_bad_input():
 
 @pytest.mark.parametrize("time_offsets, prior, drift, intrinsics", [(True, None, 1, True), (False, "fixed", 0, False)])
 def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, drift, intrinsics):
-    """The analytic Schur blocks equal J^T J and J^T r of the autodiff Jacobian of the residuals."""
+    """The cameras model's analytic Schur blocks equal J^T J and J^T r of the dense autodiff
+    Jacobian of its residuals, and the generic per-block autodiff blocks any model gets."""
     import jax
 
-    from vgjax import joint as R
+    from vgjax.joint import api, schur
     ex = simulate.antenna(noise_px=0.1, duration=0.5, n_targets=3, time_offsets=[0.0, 1e-3], missing=0.1)
     init = _perturbed(ex.truth)
-    cams, uv, fs, layout, data = R._prepare(ex.cameras, ex.uv, ex.fs, init, prior, time_offsets, drift,
-                                            intrinsics=intrinsics)
-    y = R._initial_params(cams, uv, fs, init, layout, data)
-    y["targets"] = y["targets"] + 0.01
+    cams, uv, fs, layout, model = api._prepare(ex.cameras, ex.uv, ex.fs, init, prior, time_offsets, drift,
+                                               intrinsics=intrinsics)
+    params = api._initial_params(cams, uv, fs, init, layout, model)
+    params = eqx.tree_at(lambda p: p.local, params, params.local + 0.01)
     if intrinsics:
-        y["intr"] = y["intr"] * 1.001
-    U, W, V, bp, bg = R._normal_blocks(y, data, layout)
-    flat, unravel = jax.flatten_util.ravel_pytree(y)
-    res = lambda f: jax.flatten_util.ravel_pytree(R._residuals(unravel(f), data, layout))[0]  # noqa: E731
-    J = jax.jacfwd(res)(flat)
-    r = res(flat)
-    N = J.T @ J
-    b = J.T @ r
-    # ravel order (sorted keys): intr?, poles, pose?, targets, tau?
-    sizes = {k: y[k].size for k in sorted(y)}
-    offs = dict(zip(sizes, np.cumsum([0] + list(sizes.values()))[:-1]))
-    g_idx = np.concatenate([np.arange(offs[k], offs[k] + sizes[k]) for k in layout.global_shapes])
-    P, dp = y["targets"].shape
+        params = eqx.tree_at(lambda p: p.extra["intr"], params, params.extra["intr"] * 1.001)
+    U, W, V, bp, bg = model.normal_blocks(params)
+    for a, b in zip((U, W, V, bp, bg), schur.normal_blocks_autodiff(model, params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-6)
+    # dense: the globals as schur.global_vector orders them, then the local blocks
+    g0, P, (q, k) = schur.global_vector(params), params.local.shape[0], params.local.shape[1:]
+    unravel = lambda x: eqx.tree_at(lambda p: p.local, schur.with_globals(params, x[:g0.size]),  # noqa: E731
+                                    x[g0.size:].reshape(P, q, k))
+    res = lambda x: jax.flatten_util.ravel_pytree(model.residuals(unravel(x)))[0]  # noqa: E731
+    x0 = jnp.concatenate([g0, params.local.reshape(-1)])
+    J, r = jax.jacfwd(res)(x0), res(x0)
+    N, b = J.T @ J, J.T @ r
+    g_idx = np.arange(g0.size)
     for p in range(P):
-        t_idx = offs["targets"] + p * dp + np.arange(dp)
+        t_idx = g0.size + p * q * k + np.arange(q * k)
         np.testing.assert_allclose(np.asarray(U[p]), np.asarray(N[np.ix_(t_idx, t_idx)]), rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(np.asarray(W[p]), np.asarray(N[np.ix_(t_idx, g_idx)]), rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(np.asarray(bp[p]), np.asarray(b[t_idx]), rtol=1e-9, atol=1e-9)
@@ -350,7 +352,7 @@ def test_numerics_details():
     typed weights); residuals() reads what was fitted from Fit.layout, not from values."""
     import warnings
 
-    from vgjax import joint
+    from vgjax.joint import api as joint
 
     ex = simulate.antenna(noise_px=0.1, duration=2.0, n_targets=4)
     init = _perturbed(ex.truth)

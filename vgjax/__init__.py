@@ -21,7 +21,8 @@ from vgjax.stabilization_diagram import Stabilization, identify, stabilization  
 from vgjax.next import next_correlations  # noqa: E402
 from vgjax.pipeline import two_stage  # noqa: E402
 from vgjax import calibrate, detect, io, plot, simulate, track  # noqa: E402
-from vgjax.joint import Fit, Prior, crlb, outlier_report, refine, refine_batch, residuals  # noqa: E402
+from vgjax.joint import (Fit, Prior, crlb, crlb_signals, outlier_report, refine, refine_batch, refine_signals,  # noqa: E402
+                         residuals)
 from vgjax.results import Results  # noqa: E402
 from vgjax import project  # noqa: E402
 
@@ -29,7 +30,8 @@ __all__ = [
     "Camera", "load_cameras", "save_cameras",
     "triangulate", "triangulation_angle",
     "Modes", "era", "mac", "pair_modes", "Stabilization", "stabilization", "identify", "next_correlations",
-    "two_stage", "Prior", "Fit", "refine", "refine_batch", "crlb", "residuals", "outlier_report",
+    "two_stage", "Prior", "Fit", "refine", "refine_batch", "crlb", "refine_signals", "crlb_signals", "residuals",
+    "outlier_report",
     "Results",
     "calibrate", "io", "detect", "track", "simulate", "plot", "project", "VgjaxError", "InputError", "FileFormatError",
     "VgjaxWarning", "ConvergenceWarning", "IllConditionedWarning", "GeometryWarning", "ModelWarning", "ResolutionWarning",

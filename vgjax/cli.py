@@ -302,6 +302,10 @@ def _identify(args) -> int:
     from vgjax.results import file_info
     from vgjax.track import Tracks
 
+    if args.signals:
+        return _identify_signals(args)
+    if args.tracks is None or args.cameras is None:
+        raise InputError("identify needs a tracks file and --cameras (or --signals FILE for channels)")
     tracks = Tracks.load(args.tracks)
     cameras = vgjax.load_cameras(args.cameras)
     if len(cameras) != tracks.uv.shape[0]:
@@ -315,6 +319,27 @@ def _identify(args) -> int:
     if joint is not None:
         print(joint)
     write_identification(out, two, joint, diagram, fmax=args.fmax)
+    print(f"wrote results to {out} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _identify_signals(args) -> int:
+    from vgjax.io import load_signals
+    from vgjax.project import identify_signals, write_signal_identification
+    from vgjax.results import file_info
+
+    if args.tracks is not None or args.cameras is not None:
+        raise InputError("--signals takes no tracks file or --cameras")
+    y, fs, names = load_signals(args.signals, fs=args.fs)
+    out = output_folder(args.out, "--out")
+    t0 = time.perf_counter()
+    era, joint, diagram = identify_signals(y, fs, names=names, joint=not args.no_joint, robust=args.robust,
+                                           inputs={"signals": file_info(args.signals)},
+                                           settings={"command": "identify --signals"})
+    print(era)
+    if joint is not None:
+        print(joint)
+    write_signal_identification(out, era, joint, diagram, fmax=args.fmax)
     print(f"wrote results to {out} in {time.perf_counter() - t0:.1f} s")
     return 0
 
@@ -374,11 +399,15 @@ def main(argv=None) -> int:
     trk.add_argument("--quiet", action="store_true", help="no progress line")
     trk.add_argument("-o", "--output", default="tracks.npz", help="tracks file (.npz)")
     trk.set_defaults(run=_track)
-    ide = sub.add_parser("identify", help="two-stage, then joint identification of tracked targets")
-    ide.add_argument("tracks", help="tracks file from `vgjax track`")
-    ide.add_argument("--cameras", required=True, help="cameras file")
+    ide = sub.add_parser("identify", help="two-stage, then joint identification of tracked targets (or of "
+                                          "signals: ERA, then the maximum-likelihood fit)")
+    ide.add_argument("tracks", nargs="?", help="tracks file from `vgjax track`")
+    ide.add_argument("--cameras", help="cameras file (with a tracks file)")
+    ide.add_argument("--signals", metavar="FILE", help="channels instead of tracks: .csv columns (optional header, "
+                                                       "time column t) or .npz (array y)")
+    ide.add_argument("--fs", type=float, help="sampling rate of --signals, Hz (unless the file has a time column)")
     ide.add_argument("--out", default="vgjax-results", help="output folder (default vgjax-results)")
-    ide.add_argument("--no-joint", action="store_true", help="two-stage only")
+    ide.add_argument("--no-joint", action="store_true", help="two-stage (ERA) only")
     ide.add_argument("--robust", choices=["huber", "cauchy"], help="robust loss of the joint fit")
     ide.add_argument("--fmax", type=float, help="upper frequency of the stabilization plot, Hz")
     ide.set_defaults(run=_identify)

@@ -9,6 +9,9 @@ demand, so long recordings never sit in memory whole.
 Formats: Photron ``.cih``/``.cihx`` + ``.mraw`` (8, 12-bit packed and 16-bit), Phantom
 ``.cine`` (8/16-bit and 10/12-bit packed, monochrome, uncompressed), image sequences (a
 folder or a glob of png/tif/jpg/bmp), and video files through OpenCV (mp4, avi, ...).
+
+:func:`load_signals` reads channels that are not video (accelerometers, strain gauges)
+from ``.csv`` or ``.npz`` files of columns.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import numpy as np
 
 from vgjax.errors import FileFormatError, InputError
 
-__all__ = ["Video", "open_video", "image_files", "is_image_sequence"]
+__all__ = ["Video", "open_video", "image_files", "is_image_sequence", "load_signals"]
 
 _IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".pgm"}
 _VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg"}
@@ -482,3 +485,94 @@ class _OpenCVVideo(Video):
         return self._gray(frame)
 
 
+
+
+_TIME_COLUMNS = ("t", "time", "time_s", "t_s", "seconds")
+
+
+def load_signals(path, *, fs: float | None = None):
+    """Channels of a file of columns: accelerometers, strain gauges, displacements.
+
+    Args:
+        path: ``.csv`` (one column per channel; an optional header row of names; a column
+            named ``t``, ``time`` or ``time_s`` holds the sample times, s) or ``.npz``
+            (array ``y`` or ``signals`` ``(T, ...)``, or the file's only array; optional
+            scalar ``fs``). Empty CSV cells and NaN are missing samples.
+        fs: sampling rate, Hz; needed when the file has no time column or ``fs``.
+
+    Returns:
+        ``(y (T, ...), fs, names)``: the samples, the rate (Hz) and the channel names
+        (the CSV header, or ``ch0``, ``ch1``, ...).
+    """
+    path = Path(path)
+    name = os.fspath(path)
+    if not path.is_file():
+        raise InputError(f"signals file {name!r} does not exist")
+    times = None
+    if path.suffix.lower() == ".npz":
+        try:
+            with np.load(path) as z:
+                arrays = {k: z[k] for k in z.files}
+        except Exception as exc:
+            raise FileFormatError(f"signals file {name!r} is not a readable .npz ({exc})") from None
+        key = next((k for k in ("y", "signals") if k in arrays), None)
+        if key is None:
+            data = [k for k in arrays if k not in ("fs", "names", "t", "time")]
+            if len(data) != 1:
+                raise FileFormatError(f"signals file {name!r}: expected an array 'y' (or 'signals'), found {sorted(arrays)}")
+            key = data[0]
+        y = np.asarray(arrays[key], float)
+        if fs is None and "fs" in arrays:
+            fs = float(arrays["fs"])
+        times = arrays.get("t", arrays.get("time"))
+        names = [str(n) for n in arrays["names"]] if "names" in arrays else None
+    elif path.suffix.lower() in (".csv", ".txt"):
+        import csv
+
+        with open(path, newline="") as fh:
+            rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
+        if not rows:
+            raise FileFormatError(f"signals file {name!r} is empty")
+
+        def number(c):
+            try:
+                return float(c) if c.strip() else np.nan
+            except ValueError:
+                return None
+
+        header = None if all(number(c) is not None for c in rows[0]) else [c.strip() for c in rows[0]]
+        body = rows[1:] if header else rows
+        width = len(rows[0])
+        values = []
+        for i, r in enumerate(body):
+            v = [number(c) for c in r]
+            if len(v) != width or any(x is None for x in v):
+                raise FileFormatError(f"signals file {name!r}, row {i + 1 + bool(header)}: expected {width} numbers, "
+                                      f"got {r!r}")
+            values.append(v)
+        y = np.asarray(values, float).reshape(len(values), width)
+        names = header
+        if header:
+            tcol = [j for j, h in enumerate(header) if h.lower() in _TIME_COLUMNS]
+            if tcol:
+                times = y[:, tcol[0]]
+                y = np.delete(y, tcol[0], axis=1)
+                names = [h for j, h in enumerate(header) if j != tcol[0]]
+    else:
+        raise InputError(f"signals file {name!r} must be .csv or .npz")
+    if y.ndim == 1:
+        y = y[:, None]
+    if y.ndim < 2 or y.shape[0] < 8 or y.shape[1] == 0:
+        raise FileFormatError(f"signals file {name!r}: expected (T, channels) with T >= 8, got shape {y.shape}")
+    if fs is None and times is not None:
+        dt = np.diff(np.asarray(times, float))
+        if dt.size == 0 or not np.all(dt > 0) or not np.allclose(dt, dt.mean(), rtol=1e-3):
+            raise FileFormatError(f"signals file {name!r}: the time column is not evenly spaced; give --fs")
+        fs = 1.0 / float(dt.mean())
+    if fs is None:
+        raise InputError(f"signals file {name!r} has no time column or fs: give the sampling rate (--fs HZ)")
+    if not (np.isfinite(fs) and fs > 0):
+        raise InputError(f"fs must be a positive number, got {fs}")
+    if names is None or len(names) != int(np.prod(y.shape[1:])):
+        names = [f"ch{j}" for j in range(int(np.prod(y.shape[1:])))]
+    return y, float(fs), names

@@ -21,7 +21,7 @@ __all__ = ["two_stage", "fill_gaps", "despike"]
 
 
 def fill_gaps(X: np.ndarray, max_gap: int, min_fraction: float = 0.5):
-    """Fill NaN gaps in target histories ``(T, P, 3)`` by linear interpolation in time.
+    """Fill NaN gaps in target histories ``(T, P, k)`` (k = 3: positions) by linear interpolation in time.
 
     Gaps up to ``max_gap`` frames are interpolated (edges held at the nearest sample);
     a target with a longer gap, or with less than ``min_fraction`` of its frames, is
@@ -44,7 +44,7 @@ def fill_gaps(X: np.ndarray, max_gap: int, min_fraction: float = 0.5):
         if np.max(ends - starts) > max_gap:
             kept[p] = False
             continue
-        for a in range(3):
+        for a in range(X.shape[2]):
             X[bad, p, a] = np.interp(t[bad], t[ok], X[ok, p, a])
     return X, kept
 

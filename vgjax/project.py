@@ -51,7 +51,8 @@ from vgjax import _checks
 from vgjax._files import output_folder
 from vgjax.errors import FileFormatError, InputError
 
-__all__ = ["load_project", "run_project", "track_videos", "identify_tracks", "write_identification", "load_points"]
+__all__ = ["load_project", "run_project", "track_videos", "identify_tracks", "write_identification", "load_points",
+           "identify_signals", "write_signal_identification"]
 
 _SCHEMA = {
     "": {"output": str, "calibration": dict, "tracking": dict, "identification": dict},
@@ -266,6 +267,78 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
     res = Results.from_fit(fit, tracks.uv, tracks.fs, times=tracks.times,
                            settings={**settings, "robust": robust}, inputs=inputs)
     return two, res, diagram
+
+
+def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=None, settings=None, inputs=None):
+    """ERA (:func:`vgjax.identify`) on channels ``y (T, M)``, then (by default) the
+    maximum-likelihood refinement :func:`vgjax.refine_signals`.
+
+    Missing samples (NaN) are interpolated for ERA only (a channel with less than half its
+    samples is left out of ERA); the ML fit uses the samples as they are.
+
+    Returns:
+        ``(era, joint, diagram)``: :class:`vgjax.Results` (``observation="signals"``;
+        ``joint`` None when not asked) and the stabilization diagram.
+    """
+    import vgjax
+    from vgjax.results import Results
+
+    settings = dict(settings or {})
+    if names is not None:
+        settings["channels"] = list(names)
+    from vgjax.pipeline import fill_gaps
+
+    y = np.asarray(y, float).reshape(len(y), -1)
+    filled, kept = fill_gaps(y[:, :, None], max_gap=len(y))
+    if not kept.any():
+        raise InputError("signals: every channel misses more than half its samples")
+    modes, diagram = vgjax.identify(filled[:, kept, 0], fs, return_diagram=True)
+    if not kept.all():  # ERA's shapes on the kept channels; refine_signals solves every channel's amplitudes
+        shapes = np.full((modes.n_modes, y.shape[1]), np.nan + 0j)
+        shapes[:, kept] = np.asarray(modes.shapes)
+        modes = vgjax.Modes(frequency=modes.frequency, damping=modes.damping, shapes=shapes, emac=modes.emac,
+                            mpc=modes.mpc)
+        settings["channels_left_out_of_era"] = np.nonzero(~kept)[0].tolist()
+    settings.update(diagram.settings())
+    if modes.n_modes == 0:
+        raise InputError(f"ERA found no modes in {y.shape[0]} samples of {int(np.prod(y.shape[1:]))} channels: no pole "
+                         "is stable in the stabilization diagram (a longer or less noisy free-decay record is needed)")
+    offset = np.nanmean(y, axis=0)
+    era = Results(method="era", modes=modes, fs=float(fs), X0=offset, X=np.asarray(y, float),
+                  times=np.arange(len(y)) / fs, settings=settings, inputs=dict(inputs or {}), observation="signals",
+                  units="data")
+    if not joint:
+        return era, None, diagram
+    fit = vgjax.refine_signals(y, fs, modes, robust=robust)
+    res = Results.from_fit(fit, y, fs, settings={**settings, "robust": robust}, inputs=inputs)
+    return era, res, diagram
+
+
+def write_signal_identification(out, era, joint, diagram, *, fmax=None) -> list[Path]:
+    """Write ``era.*`` and ``joint.*`` (``.json``, ``.npz``, ``.csv``), ``stabilization.png``
+    and ``auto_mac.png`` of a signals identification. Returns the paths written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vgjax import plot
+
+    out = Path(out)
+    results = {"era": era} if joint is None else {"era": era, "joint": joint}
+    paths = []
+    for name, res in results.items():
+        paths += [*res.save(out / f"{name}.json"), res.save_csv(out / f"{name}.csv")]
+    best = joint if joint is not None else era
+    Y = np.nan_to_num(era.displacement)
+    plot.stabilization_diagram(diagram, modes=era.modes, y=Y, fmax=fmax, units="data units",
+                               path=out / "stabilization.png")
+    paths.append(out / "stabilization.png")
+    if best.n_modes:
+        plot.mac_matrix(best.modes, path=out / "auto_mac.png", labels=(best.method, best.method))
+        paths.append(out / "auto_mac.png")
+    plt.close("all")
+    return paths
 
 
 def write_identification(out, two, joint, diagram, *, fmax=None) -> list[Path]:

@@ -42,7 +42,8 @@ __all__ = ["Results", "file_info"]
 
 FORMAT = "vgjax-results"
 FORMAT_VERSION = 1
-METHODS = ("two-stage", "joint")
+METHODS = ("two-stage", "era", "joint")
+OBSERVATIONS = ("cameras", "image", "signals")
 _HASH_WHOLE_BELOW = 256 * 2**20  # bytes; bigger files: size + hash of the first and last 16 MiB
 
 
@@ -112,13 +113,17 @@ class Results:
     """Identified modes with what is needed to read, check and reproduce them.
 
     Attributes:
-        method: ``"two-stage"`` (triangulate, then ERA) or ``"joint"`` (:func:`vgjax.refine`).
+        method: ``"two-stage"`` (triangulate, then ERA), ``"era"`` (ERA on signals) or
+            ``"joint"`` (:func:`vgjax.refine`, :func:`vgjax.refine_signals`).
         modes: :class:`vgjax.Modes`, shapes ``(n, P, 3)`` complex modal amplitudes, mm
-            (standard errors ``frequency_std``/``damping_std`` for joint fits).
+            (standard errors ``frequency_std``/``damping_std`` for joint fits); ``(n, P, 2)``
+            px for one camera, ``(n, ...)`` in the data's units for signals.
         fs: frame rate, Hz.
-        X0: ``(P, 3)`` rest positions of the targets, mm (world frame).
+        X0: ``(P, 3)`` rest positions of the targets, mm (world frame); one camera:
+            ``(P, 2)`` px; signals: the channels' offsets.
         cameras: the cameras the result refers to (the refined ones for a joint fit).
-        X: ``(T, P, 3)`` triangulated target positions, mm (NaN where unseen), or None.
+        X: ``(T, P, 3)`` triangulated target positions, mm (NaN where unseen), or None;
+            one camera: the undistorted pixel tracks ``(T, P, 2)``; signals: the data ``(T, ...)``.
         times: ``(T,)`` frame times, s, first frame at 0.
         uv: ``(C, T, P, 2)`` the pixel tracks the fit used (NaN = missing), or None.
         X0_std: ``(P, 3)`` standard errors of ``X0`` (joint fits), mm, or None.
@@ -128,6 +133,9 @@ class Results:
         settings: the options the identification ran with.
         inputs: input files by role (``{"video_0": file_info(...), ...}``).
         software: versions of vgjax, JAX, NumPy and Python that made the result.
+        observation: ``"cameras"`` (3D, several cameras), ``"image"`` (one camera's image
+            plane) or ``"signals"`` (channels such as accelerometers). units: of the
+            shapes, ``X0`` and ``X`` (``"mm"``, ``"px"`` or as the data's file says).
     """
 
     method: str
@@ -143,19 +151,24 @@ class Results:
     settings: dict = dataclasses.field(default_factory=dict)
     inputs: dict = dataclasses.field(default_factory=dict)
     software: dict = dataclasses.field(default_factory=_software)
+    observation: str = "cameras"
+    units: str = "mm"
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise InputError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.observation not in OBSERVATIONS:
+            raise InputError(f"observation must be one of {OBSERVATIONS}, got {self.observation!r}")
         _checks.positive("fs", self.fs)
         X0 = np.asarray(self.X0, dtype=float)
-        if X0.ndim != 2 or X0.shape[1] != 3:
+        if self.observation == "cameras" and (X0.ndim != 2 or X0.shape[1] != 3):
             raise InputError(f"X0 must have shape (P, 3), got {X0.shape}")
         shapes = np.asarray(self.modes.shapes)
         if shapes.shape[1:] != X0.shape:
-            raise InputError(f"modes.shapes must have shape (n, P, 3) = (n, {X0.shape[0]}, 3), got {shapes.shape}")
+            raise InputError(f"modes.shapes must have shape (n, *X0.shape) = (n, {', '.join(map(str, X0.shape))}), "
+                             f"got {shapes.shape}")
         if self.X is not None and np.asarray(self.X).shape[1:] != X0.shape:
-            raise InputError(f"X must have shape (T, {X0.shape[0]}, 3), got {np.asarray(self.X).shape}")
+            raise InputError(f"X must have shape (T, {', '.join(map(str, X0.shape))}), got {np.asarray(self.X).shape}")
 
     # ----------------------------------------------------------------- construction
     @classmethod
@@ -179,16 +192,38 @@ class Results:
     @classmethod
     def from_fit(cls, fit, uv, fs: float, *, X=None, times=None, settings: dict | None = None,
                  inputs: dict | None = None) -> "Results":
-        """Wrap a :class:`vgjax.Fit` of :func:`vgjax.refine`.
+        """Wrap a :class:`vgjax.Fit` of :func:`vgjax.refine` or :func:`vgjax.refine_signals`.
 
         Args:
-            fit: the joint fit. uv: ``(C, T, P, 2)`` the tracks it was fitted to, px. fs: Hz.
+            fit: the joint fit. uv: ``(C, T, P, 2)`` the tracks it was fitted to, px (for
+                signals: the data ``(T, ...)``, kept as ``X``). fs: Hz.
             X: ``(T, P, 3)`` positions, mm; by default triangulated from ``uv`` with the
-                fit's refined cameras.
+                fit's refined cameras (one camera: the undistorted tracks).
         """
+        from vgjax.joint.api import _undistort
         from vgjax.triangulation import triangulate
 
+        observation = fit.layout.observation
         uv = None if uv is None else np.asarray(uv, float)
+        if observation != "cameras":
+            rms = np.asarray(fit.rms_px)
+            diagnostics = {"rms": rms.tolist(), "noise": np.asarray(fit.noise).tolist(),
+                           "cost": float(fit.cost), "n_steps": int(fit.n_steps), "converged": fit.converged,
+                           "solver_result": int(np.asarray(fit.result)),
+                           "condition_number": float(fit.condition_number)}
+            if uv is not None:
+                from vgjax.joint import outlier_report
+
+                diagnostics["residuals"] = outlier_report(fit, uv, fs, top=10)
+                X = (_undistort(fit.cameras[0], uv[0]) if observation == "image" else uv) if X is None else X
+            if observation == "image":
+                diagnostics["rms_px"] = float(rms.reshape(-1)[0])
+            return cls(method="joint", modes=fit.modes, fs=float(fs), X0=np.asarray(fit.X0), cameras=list(fit.cameras),
+                       X=None if X is None else np.asarray(X, float),
+                       times=None if X is None else (np.arange(len(X)) / fs if times is None else np.asarray(times)),
+                       uv=uv if observation == "image" else None, X0_std=np.asarray(fit.X0_std),
+                       diagnostics=diagnostics, settings=dict(settings or {}), inputs=dict(inputs or {}),
+                       observation=observation, units=fit.layout.units)
         if X is None and uv is not None:
             X = np.asarray(triangulate(fit.cameras, uv, refine_steps=2))
         diagnostics = {"rms_px": float(fit.rms_px), "cost_px2": float(fit.cost), "n_steps": int(fit.n_steps),
@@ -232,7 +267,9 @@ class Results:
         return rows
 
     def __str__(self) -> str:
-        head = f"{self.method} identification, {self.n_modes} modes, {len(self.X0)} targets, fs {self.fs:g} Hz"
+        what = {"cameras": f"{len(self.X0)} targets", "image": f"{len(self.X0)} points in one view",
+                "signals": f"{int(np.prod(np.shape(self.X0)))} channels"}[self.observation]
+        head = f"{self.method} identification, {self.n_modes} modes, {what}, fs {self.fs:g} Hz"
         lines = [head, f"{'mode':>4} {'f [Hz]':>10} {'± std':>9} {'ζ [%]':>9} {'± std':>9} {'EMAC':>6} {'MPC':>6}"]
         fmt = lambda v, spec: "—" if _missing(v) else format(v, spec)  # noqa: E731
         for r in self.table():
@@ -266,7 +303,8 @@ class Results:
         blob = npz_bytes(**self._arrays())
         m = self.modes
         doc = {"format": FORMAT, "format_version": FORMAT_VERSION, "method": self.method, "fs_hz": self.fs,
-               "n_modes": m.n_modes, "n_targets": int(len(self.X0)), "units": "mm, s, Hz, px; damping as a ratio",
+               "n_modes": m.n_modes, "n_targets": int(len(self.X0)), "observation": self.observation,
+               "units": f"shapes and X0 in {self.units}; s, Hz, px; damping as a ratio", "shape_units": self.units,
                "modes": self.table(),
                "standard_errors": {"frequency": m.frequency_std is not None, "damping": m.damping_std is not None},
                "diagnostics": self.diagnostics, "settings": self.settings,
@@ -311,7 +349,8 @@ class Results:
             return cls(method=doc["method"], modes=modes, fs=float(doc["fs_hz"]), X0=arrays["X0"], cameras=cameras,
                        X=arrays.get("X"), times=arrays.get("times"), uv=arrays.get("uv"), X0_std=arrays.get("X0_std"),
                        diagnostics=doc["diagnostics"], settings=doc["settings"], inputs=doc["inputs"],
-                       software=doc["software"])
+                       software=doc["software"], observation=doc.get("observation", "cameras"),
+                       units=doc.get("shape_units", "mm"))
         except FileFormatError:
             raise
         except OSError as exc:
@@ -352,6 +391,9 @@ class Results:
         import pyuff
 
         path = Path(path)
+        if self.observation != "cameras":
+            raise InputError(f"UFF export needs 3D mode shapes (several cameras); this result holds "
+                             f"{self.observation} shapes in {self.units}: use save_csv / save")
         if path.suffix.lower() not in (".uff", ".unv"):
             raise InputError(f"UFF path {os.fspath(path)!r} must end in .uff or .unv")
         now = datetime.datetime.now()

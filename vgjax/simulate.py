@@ -1,6 +1,6 @@
 """Synthetic experiments with known truth, and the seed paper's antenna preset.
 
-:func:`experiment` moves targets by the modal model (:mod:`vgjax.model`), projects them
+:func:`experiment` moves targets by the modal model (:mod:`vgjax.joint.motion`), projects them
 into every camera (:meth:`vgjax.Camera.project`) and adds Gaussian pixel noise.
 :func:`antenna` reproduces the test of Xu, Wang, Gao & Zhang (2014): a 750 mm reflector
 rim with 18 targets filmed by two cameras about 1.5 m away at 150 fps, with the modes of
@@ -23,7 +23,7 @@ from vgjax.camera import Camera
 from vgjax.eigensystem import Modes
 from vgjax.errors import InputError
 from vgjax.io import Video
-from vgjax.model import modal_response, motion
+from vgjax.joint.motion import modal_response, motion
 
 __all__ = ["Truth", "Experiment", "experiment", "antenna", "look_at", "render_corners", "render_corners_optical", "render_dots", "render", "render_board", "board_poses", "calibrated_cameras", "mistracks",
            "RenderedVideo", "PAPER_TABLE1",

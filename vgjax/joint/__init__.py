@@ -1,0 +1,28 @@
+"""The joint fit: the modal motion model fitted directly to the observations.
+
+The parts are the estimator's parts:
+
+- :mod:`vgjax.joint.motion`: modal superposition of damped exponentials plus polynomial
+  drift (also what :mod:`vgjax.simulate` moves targets with), and the parameter pytree.
+- :mod:`vgjax.joint.observe`: observation models (several calibrated cameras; signals,
+  which also cover one camera's image plane), each an ``eqx.Module``.
+- :mod:`vgjax.joint.schur`: the Schur-eliminated Levenberg–Marquardt descent for
+  optimistix, generic over any model whose residual blocks depend on one local block plus
+  the globals.
+- :mod:`vgjax.joint.stats`: covariance, standard errors, Cramér–Rao bound, health checks.
+- :mod:`vgjax.joint.api`: :func:`refine`, :func:`refine_batch`, :func:`crlb`,
+  :func:`refine_signals`, :func:`crlb_signals`, :func:`residuals`, :func:`outlier_report`.
+
+A fourth observation model is one subclass of :class:`vgjax.joint.observe.Observation`.
+"""
+
+from vgjax.joint.api import (Fit, Layout, crlb, crlb_signals, outlier_report, refine, refine_batch, refine_signals,
+                             residuals)
+from vgjax.joint.motion import Params
+from vgjax.joint.observe import Cameras, Observation, Prior, Signals
+from vgjax.joint.schur import SchurDescent
+from vgjax.joint.stats import ILL_CONDITIONED, MISFIT_RATIO, UNEXPLAINED_PEAK_RATIO, unexplained_peaks
+
+__all__ = ["Prior", "Fit", "Layout", "Params", "refine", "refine_batch", "crlb", "refine_signals", "crlb_signals",
+           "residuals", "outlier_report", "unexplained_peaks", "Observation", "Cameras", "Signals", "SchurDescent",
+           "ILL_CONDITIONED", "MISFIT_RATIO", "UNEXPLAINED_PEAK_RATIO"]

@@ -1,0 +1,906 @@
+"""Entry points of the joint fit: :func:`refine`, :func:`refine_batch`, :func:`crlb`,
+:func:`refine_signals`, :func:`crlb_signals`, :func:`residuals`, :func:`outlier_report`.
+
+Each validates its input, builds an observation model (:mod:`vgjax.joint.observe`) and
+the starting :class:`~vgjax.joint.motion.Params`, runs the Schur-eliminated
+Levenberg–Marquardt solve (:mod:`vgjax.joint.schur`) and its statistics
+(:mod:`vgjax.joint.stats`) in one compiled call, and returns a :class:`Fit`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, Float
+
+from vgjax import _checks
+from vgjax.camera import Camera
+from vgjax.eigensystem import Modes
+from vgjax.errors import InputError
+from vgjax.joint.motion import Params, coefficients, log_poles, split_coefficients, time_basis
+from vgjax.joint.observe import NOISE_FREE_PX, Cameras, Prior, Signals, camera_params
+from vgjax.joint.schur import global_slices, solve
+from vgjax.joint.stats import condition_number, covariance, linear_poles, modal_std, poles_to_modal, statistics, warn_health
+from vgjax.pipeline import despike_with_warning
+from vgjax.triangulation import triangulate
+
+__all__ = ["Fit", "Layout", "refine", "refine_batch", "crlb", "refine_signals", "crlb_signals", "residuals",
+           "outlier_report"]
+
+OBSERVATIONS = ("cameras", "image", "signals")
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What a fit estimated (static).
+
+    Attributes:
+        n_modes, n_cameras: sizes (``n_cameras`` 0 for signals). drift_degree: polynomial
+            drift per block. time_offsets, free_cameras, free_intrinsics: which camera
+            parameters were free. duration: record length, s.
+        observation: ``"cameras"`` (several calibrated cameras, 3D shapes in mm),
+            ``"image"`` (one camera, image-plane shapes in px) or ``"signals"`` (shapes in
+            the data's units). channel_shape: the data's channel axes (after time) for
+            ``"image"`` and ``"signals"``. units: the unit of the shapes and offsets.
+    """
+
+    n_modes: int
+    n_cameras: int
+    drift_degree: int
+    time_offsets: bool
+    free_cameras: bool
+    duration: float
+    free_intrinsics: bool = False
+    observation: str = "cameras"
+    channel_shape: tuple = ()
+    units: str = "mm"
+
+
+class Fit(eqx.Module):
+    """Result of :func:`refine` or :func:`refine_signals` (a pytree; :func:`refine_batch`
+    gives batched arrays).
+
+    Attributes:
+        modes: :class:`vgjax.Modes` with the standard errors ``frequency_std`` (Hz) and
+            ``damping_std``, in the order of ``init``'s modes (not re-sorted: mode ``i`` of
+            the fit is the refinement of mode ``i`` of the start). Shapes: ``(n, P, 3)`` mm
+            for several cameras; ``(n, P, 2)`` px in the (undistorted) image plane for one
+            camera; ``(n, ...)`` in the data's units for signals. The damping is fitted
+            positive (log decay rate) and its standard error is that of the decay rate
+            itself: where a record does not resolve it, the estimate may sit near 0 with an
+            error bar as large as the bound (a warning says so).
+        cameras: :class:`vgjax.Camera` list with the refined poses (the prior's centres
+            with ``prior="fixed"``); with ``refine(..., intrinsics=True)`` also the refined
+            fx, fy, cx, cy and distortion (the skew is kept). One camera: as given. Signals: empty.
+        X0: rest positions ``(P, 3)`` mm; one camera: ``(P, 2)`` px; signals: each
+            channel's offset, the data's channel shape. X0_std: their standard errors.
+        drift: ``(P, d, k)`` polynomial drift coefficients per block (in powers of
+            ``t / duration``; ``k`` = 3, 2 or the channels of a block).
+        time_offsets: ``(C,)`` s (camera 0: 0). time_offsets_std: ``(C,)`` s.
+        pose_std: ``(C, 6)`` standard errors of rotation vector (rad) and translation (mm).
+        intrinsics_std: ``(C, 9)`` standard errors of fx, fy, cx, cy (px) and k1, k2, p1,
+            p2, k3 (0 unless ``intrinsics=True``).
+        std: dict of all standard errors above, by name.
+        rms_px: RMS residual over the used observations: px for cameras (with
+            ``robust=``, weighted by the robust weights and normalised by their sum);
+            per channel in the data's units for signals (also as :attr:`rms`).
+        noise: the noise standard deviation the final weights assume: px for cameras;
+            per channel (the data's channel shape, the data's units) for one camera and signals.
+        cost: final objective, ``0.5 sum r^2 + 0.5 noise_px^2 sum q^2`` in px² over the
+            pixel residuals ``r`` and the prior's normalised residuals ``q``; for signals
+            ``0.5 sum (r / noise)^2``.
+        condition_number: of the reduced (Schur) normal matrix of the global parameters
+            (poles, poses, offsets, intrinsics), Jacobi-scaled; above about 1e10 some
+            combination of them is not determined by the data (a warning says so).
+        n_steps: solver steps (summed over the solves: the noise re-weighting and robust
+            rounds). result: optimistix result code of the last solve (0 = success).
+        layout: what was estimated (:class:`Layout`, static).
+    """
+
+    modes: Modes
+    cameras: list
+    X0: Array
+    X0_std: Array
+    drift: Array
+    time_offsets: Float[Array, "C"]
+    time_offsets_std: Float[Array, "C"]
+    pose_std: Float[Array, "C 6"]
+    intrinsics_std: Float[Array, "C 9"]
+    rms_px: Array
+    noise: Array
+    cost: Float[Array, ""]
+    condition_number: Float[Array, ""]
+    n_steps: Array
+    result: Array
+    layout: Layout = eqx.field(static=True)
+
+    @property
+    def std(self) -> dict:
+        return {"frequency": self.modes.frequency_std, "damping": self.modes.damping_std, "X0": self.X0_std,
+                "time_offsets": self.time_offsets_std, "pose": self.pose_std, "intrinsics": self.intrinsics_std}
+
+    @property
+    def rms(self):
+        """RMS residual: px for cameras, per channel in the data's units for signals."""
+        return self.rms_px
+
+    @property
+    def converged(self) -> bool:
+        return bool(np.all(np.asarray(self.result) == 0))
+
+
+class _Solution(eqx.Module):
+    """One solve of the joint model and its statistics at the optimum."""
+
+    params: Params
+    result: optx.RESULTS
+    n_steps: Array
+    cost: Array
+    rms: Array
+    cov_global: Array  # (dg, dg) covariance of the global parameters
+    var_local: Array  # (P, q k) variances of the local parameters
+    reduced_scaled: Array  # (dg, dg) Jacobi-scaled reduced normal matrix (its condition number)
+
+
+def _core(params0: Params, model, max_steps: int, rtol: float, atol: float) -> _Solution:
+    params, result, n_steps = solve(params0, model, max_steps, rtol, atol)
+    return _Solution(params, result, n_steps, *statistics(model, params))
+
+
+_core_jit = jax.jit(_core, static_argnames=("max_steps", "rtol", "atol"))
+_residuals_jit = jax.jit(lambda model, params: model.residuals(params)["obs"])
+
+
+def _core_batch(params, models, max_steps: int, rtol: float, atol: float, batch_size: int):
+    """:func:`_core` over a leading batch axis: ``batch_size`` recordings at a time are
+    vmapped (their solver loops run in lockstep), the groups run one after another."""
+    return jax.lax.map(lambda a: _core(*a, max_steps, rtol, atol), (params, models), batch_size=batch_size)
+
+
+_core_batch = jax.jit(_core_batch, static_argnames=("max_steps", "rtol", "atol", "batch_size"))
+
+
+# -- several cameras ----------------------------------------------------------------------
+def _init_modes(init, what: str = "init") -> Modes:
+    if isinstance(init, Fit):
+        init = init.modes
+    if not isinstance(init, Modes):
+        raise InputError(f"{what} must be a vgjax.Modes (from two_stage or identify) or a vgjax.Fit, "
+                         f"got {type(init).__name__}")
+    if init.n_modes == 0:
+        raise InputError(f"{what} has no modes: nothing to refine")
+    return init
+
+
+def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=1.0, intrinsics=False):
+    """Validate the inputs of the several-camera model; return ``(cameras, uv, fs, layout, model)``.
+    ``uv`` and the cameras may be JAX tracers (under ``jax.grad``): value checks are then skipped."""
+    cameras = _checks.cameras("cameras", cameras, min_count=1)
+    uv = _checks.array("uv", uv, ndim=4, last=2, allow_nan=True)
+    C, T, P, _ = uv.shape
+    if C != len(cameras):
+        raise InputError(f"uv must have shape (C, T, P, 2) with C = {len(cameras)} cameras, got {tuple(uv.shape)}")
+    fs = _checks.positive("fs", fs)
+    init = _init_modes(init)
+    if C >= 2 and tuple(np.shape(init.shapes)) != (init.n_modes, P, 3):
+        raise InputError(f"init.shapes must have shape (n, P, 3) = ({init.n_modes}, {P}, 3), "
+                         f"got {tuple(np.shape(init.shapes))}")
+    if not _checks.is_traced(uv):
+        uv = np.asarray(uv, float)  # a concrete jax.Array too: no weakly typed weights, no recompile
+    xp = jnp if _checks.is_traced(uv) else np
+    seen = xp.isfinite(uv).all(axis=-1)
+    if not _checks.is_traced(uv):
+        empty = np.nonzero(~np.asarray(seen).any(axis=(0, 1)))[0]
+        if empty.size:
+            raise InputError(f"uv: targets {empty.tolist()} have no observation in any camera; drop them first")
+    if time_offsets and C < 2:
+        raise InputError("time_offsets=True needs at least 2 cameras")
+    if intrinsics and C < 2:
+        raise InputError("intrinsics=True needs at least 2 cameras (one view does not determine them)")
+    free_cameras = not (isinstance(prior, str) and prior == "fixed")
+    prior = Prior() if prior is None or not free_cameras else prior
+    if not isinstance(prior, Prior):
+        raise InputError(f"prior must be a vgjax.Prior or 'fixed', got {prior!r}")
+    sqrt_info, intr_sqrt_info = prior.sqrt_info()
+    if not free_cameras:
+        sqrt_info = np.zeros(6)
+    drift_degree = int(_checks.nonnegative("drift", drift_degree))
+    noise_px = _checks.positive("noise_px", noise_px)
+    layout = Layout(n_modes=init.n_modes, n_cameras=C, drift_degree=drift_degree, time_offsets=bool(time_offsets),
+                    free_cameras=free_cameras, duration=T / fs, free_intrinsics=bool(intrinsics))
+    pose0, intr0 = camera_params(cameras)
+    model = Cameras(t=jnp.arange(T) / fs, drift_degree=drift_degree, duration=T / fs,
+                    uv=jnp.where(jnp.asarray(seen)[..., None], jnp.asarray(uv), 0.0),
+                    weight=jnp.asarray(seen / xp.asarray(noise_px**2, float)),
+                    K=jnp.stack([c.K for c in cameras]), dist=jnp.stack([c.dist for c in cameras]), pose0=pose0,
+                    prior_sqrt_info=jnp.asarray(sqrt_info), intr0=intr0, intr_sqrt_info=jnp.asarray(intr_sqrt_info),
+                    noise_px=jnp.asarray(noise_px, float), time_offsets=bool(time_offsets),
+                    free_cameras=free_cameras, free_intrinsics=bool(intrinsics))
+    return cameras, uv, fs, layout, model
+
+
+def _pack(frequency, damping, shapes, offset, drift_degree: int, extra: dict, drift=None) -> Params:
+    """Parameters from modal values (Hz, ratio, ``(n, P, k)``), offsets ``(P, k)`` and
+    optionally ``drift (P, d, k)``. Traceable (JAX in, JAX out)."""
+    offset = jnp.asarray(offset)
+    drift = jnp.zeros((offset.shape[0], drift_degree, offset.shape[1])) if drift is None else jnp.asarray(drift)
+    return Params(poles=log_poles(frequency, damping), local=coefficients(offset, shapes, drift), extra=extra)
+
+
+def _params_from_fit(fit: Fit, layout: Layout, model) -> Params:
+    """Start from an earlier :class:`Fit` of the same layout (all its parameters); no
+    triangulation, so this path is traceable."""
+    m = fit.modes
+    if fit.drift.shape[-2] != layout.drift_degree:
+        raise InputError(f"init: the Fit has drift degree {fit.drift.shape[-2]}, the fit was asked for "
+                         f"{layout.drift_degree}")
+    blocks = model.y.shape[1:] if isinstance(model, Signals) else None
+    shapes = m.shapes if blocks is None else jnp.reshape(m.shapes, (m.n_modes, *blocks))
+    offset = fit.X0 if blocks is None else jnp.reshape(fit.X0, blocks)
+    extra = {}
+    if isinstance(model, Cameras):
+        pose, intr = camera_params(fit.cameras)
+        extra = {"pose": pose, "tau": jnp.asarray(fit.time_offsets)[1:], "intr": intr}
+        extra = {k: extra[k] for k in model.extra0()}
+    return _pack(m.frequency, m.damping, shapes, offset, layout.drift_degree, extra, fit.drift)
+
+
+def _start_poles(init: Modes):
+    damping = np.clip(np.nan_to_num(np.asarray(init.damping, float)), 1e-5, 0.5)  # log decay rate: damping > 0
+    return np.asarray(init.frequency, float), damping
+
+
+def _initial_params(cameras, uv, fs, init: Modes, layout: Layout, model: Cameras) -> Params:
+    """Start from ``init``'s modes; ``X0`` from the triangulated tracks minus their modal motion."""
+    f, z = _start_poles(init)
+    shapes = np.nan_to_num(np.asarray(init.shapes))
+    params = _pack(f, z, shapes, jnp.zeros((uv.shape[2], 3)), layout.drift_degree, model.extra0())
+    modal = np.asarray(time_basis(params.poles, model.t, 0, layout.duration))[:, 1:]  # (T, 2n)
+    coeff = np.concatenate([shapes.real, shapes.imag], axis=0)  # (2n, P, 3)
+    X = np.asarray(triangulate(cameras, uv, refine_steps=1))
+    X0 = np.nanmedian(X - np.einsum("tk,kpa->tpa", modal, coeff), axis=0)
+    if np.isnan(X0).any():
+        raise InputError("uv: cannot place every target in 3D (each needs frames seen by two cameras)")
+    return eqx.tree_at(lambda p: p.local, params, params.local.at[:, 0, :].set(X0))
+
+
+def _make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras) -> Fit:
+    """The :class:`Fit` of a solve; ``n_steps`` summed over every solve that led to it."""
+    params, cov_g = sol.params, sol.cov_global
+    n = layout.n_modes
+    poles = linear_poles(params.poles)
+    f, z = poles_to_modal(poles)
+    block = global_slices(params)
+    f_std, z_std = modal_std(poles, cov_g[block["poles"], block["poles"]])
+    offset, shapes, drift = split_coefficients(params.local, n)
+    var = sol.var_local.reshape(params.local.shape)
+    offset_std = jnp.sqrt(var[:, 0, :])
+    diag_g = jnp.diagonal(cov_g)
+    C = layout.n_cameras
+    tau = tau_std = jnp.zeros(C)
+    pose_std, intr_std = jnp.zeros((C, 6)), jnp.zeros((C, 9))
+    if isinstance(model, Cameras):
+        if layout.free_cameras:
+            pose_std = jnp.sqrt(diag_g[block["pose"]]).reshape(C, 6)
+        if layout.time_offsets:
+            tau = jnp.concatenate([jnp.zeros(1), params.extra["tau"]])
+            tau_std = jnp.concatenate([jnp.zeros(1), jnp.sqrt(diag_g[block["tau"]])])
+        if layout.free_intrinsics:
+            intr_std = jnp.sqrt(diag_g[block["intr"]]).reshape(C, 9)
+        pose, _, K, dist = model.at(params.extra)
+        cameras = [Camera(K=K[i], dist=dist[i], rvec=pose[i, :3], tvec=pose[i, 3:], image_size=c.image_size)
+                   for i, c in enumerate(cameras)]
+        noise = model.noise_px
+    else:
+        cs = layout.channel_shape
+        shapes, offset, offset_std = shapes.reshape(n, *cs), offset.reshape(cs), offset_std.reshape(cs)
+        noise = model.noise.reshape(cs)
+        sol = eqx.tree_at(lambda s: s.rms, sol, sol.rms.reshape(cs))
+    modes = Modes(frequency=f, damping=z, shapes=shapes, emac=jnp.full(n, jnp.nan), mpc=jnp.full(n, jnp.nan),
+                  frequency_std=f_std, damping_std=z_std)
+    return Fit(modes=modes, cameras=list(cameras), X0=offset, X0_std=offset_std, drift=drift, time_offsets=tau,
+               time_offsets_std=tau_std, pose_std=pose_std, intrinsics_std=intr_std, rms_px=sol.rms, noise=noise,
+               cost=sol.cost, condition_number=condition_number(sol.reduced_scaled), n_steps=n_steps,
+               result=jnp.asarray(sol.result._value), layout=layout)
+
+
+def _robust_weights(res_norm, kind: str, scale: float):
+    """IRLS weights from residual lengths ``res_norm`` (any shape), per observation."""
+    r = res_norm / scale
+    if kind == "huber":
+        return np.where(r <= 1.0, 1.0, 1.0 / np.maximum(r, 1e-12))
+    if kind == "cauchy":
+        return 1.0 / (1.0 + r**2)
+    raise InputError(f"robust must be None, 'huber' or 'cauchy', got {kind!r}")
+
+
+#: Median of the length of a 2-D standard Gaussian vector (Rayleigh median, sqrt(2 ln 2)).
+_RAYLEIGH_MEDIAN = float(np.sqrt(2 * np.log(2)))
+#: Median of |x| for a standard Gaussian x.
+_HALF_NORMAL_MEDIAN = 0.6744897501960817
+
+
+def _check_robust(robust, robust_scale, name, traced):
+    if robust is None:
+        return robust_scale
+    _robust_weights(np.zeros(1), robust, 1.0)  # validate the name before any work
+    if robust_scale is not None:
+        robust_scale = _checks.positive(name, robust_scale)
+    if traced:
+        raise InputError("robust reweighting is not differentiable: use robust=None under jax.grad")
+    return robust_scale
+
+
+def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior: Prior | str | None = None,
+           robust: str | None = None, robust_scale_px: float | None = None, time_offsets: bool = False,
+           drift: int = 0, intrinsics: bool = False, noise_px: float | None = None, despike_tracks: bool = True,
+           max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10) -> Fit:
+    """Refine cameras and modes jointly against the 2D observations (maximum likelihood).
+
+    Every target moves as ``X_p(t) = X0_p + sum_r Re(psi_pr exp(lambda_r t)) [+ drift]``
+    (:mod:`vgjax.joint.motion`) and camera ``c`` sees ``uv_cp(t) = project_c(X_p(t + tau_c))``
+    (:class:`vgjax.joint.observe.Cameras`). Minimising the squared reprojection residuals
+    over camera poses, time offsets, poles, ``X0`` and ``psi`` is the maximum-likelihood
+    estimator under Gaussian pixel noise. The poses and ``X0`` are defined only up to a
+    similarity, so the extrinsics carry a Gaussian prior centred on the calibration (the gauge).
+
+    **One camera** (``cameras`` of length 1): a single view cannot resolve depth, so the
+    fit is made in the image plane: each target's pixel position (undistorted with the
+    camera's calibration) moves as ``x0_p + sum_r Re(psi_pr exp(lambda_r t))`` with
+    ``psi`` in px (:func:`refine_signals` with one noise level for both axes). Identifiable:
+    frequencies, damping ratios, and each mode's image-plane shape, the projection of its 3D
+    shape scaled by focal length over depth. Not identifiable, and never reported: the
+    depth component, shapes in mm (without a known depth), the camera pose. The
+    :class:`Fit` then has ``X0 (P, 2)`` and shapes ``(n, P, 2)`` in px, ``layout.observation
+    == "image"``; ``init``'s shapes may be anything (e.g. :func:`vgjax.identify` on the
+    pixel tracks): the fit starts from its frequencies and damping ratios.
+
+    Args:
+        cameras: ``C`` calibrated :class:`vgjax.Camera` (poses are the prior's centre).
+        uv: ``(C, T, P, 2)`` observed pixels; NaN marks a missing observation.
+        fs: frame rate, Hz.
+        init: starting :class:`vgjax.Modes` with ``shapes (n, P, 3)`` in mm (from
+            :func:`vgjax.two_stage`; NaN shapes start at 0, ``X0`` from the triangulated
+            tracks), or an earlier :class:`Fit` of the same recording layout (start from
+            all its parameters: warm restarts, and the differentiable path below).
+        prior: :class:`Prior` on the extrinsics (default ``Prior()``: 1e-3 rad, 1 mm), or
+            ``"fixed"`` to hold the cameras fixed. Either fixes the similarity gauge.
+        robust: ``None``, ``"huber"`` or ``"cauchy"``: iteratively reweighted least
+            squares (three reweighting rounds) on the residual length of each observation.
+        robust_scale_px: the loss's scale, px (> 0). Default: 3 × the noise standard
+            deviation estimated from the first fit's residual lengths (their median over
+            ``sqrt(2 ln 2)``, the median of a 2-D Gaussian residual's length).
+        time_offsets: also estimate each camera's sampling delay (camera 0 is the reference).
+        drift: degree of a polynomial drift per target and axis (0: none).
+        intrinsics: also refine each camera's fx, fy, cx, cy and distortion (k1, k2, p1,
+            p2, k3) under the prior's intrinsic standard deviations (default: fixed).
+        noise_px: standard deviation of the pixel noise, px, which weighs the observations
+            against the prior. Default: estimated, by a second solve from the first one's
+            optimum with ``noise_px`` = its ``rms_px`` (the maximum-likelihood weighting;
+            skipped for noise-free data, rms below 1e-6 px).
+        despike_tracks: first drop mis-tracked observations (default), as
+            :func:`vgjax.two_stage` does (:func:`vgjax.pipeline.despike`, a Hampel filter
+            on each pixel track), with a warning saying how many; skipped under
+            ``jax.grad`` (``uv`` traced).
+        max_steps: solver step limit.
+
+    Returns:
+        :class:`Fit`.
+
+    Warns:
+        ConvergenceWarning: the solver stopped at ``max_steps``.
+        IllConditionedWarning: the data do not determine the global parameters.
+        ModelWarning: the residuals say the model misses something: an rms far above
+            the noise level (outliers, mis-tracks), or a peak in the residual spectrum
+            at a frequency no fitted mode explains (a missed mode; the warning names the
+            frequency).
+        ResolutionWarning: a mode's damping is not resolved by the record (negative,
+            or its 95 % interval includes 0).
+
+    Differentiable: with ``init`` a :class:`Fit`, ``jax.grad`` of any scalar function of
+    the result flows to ``uv`` and to the cameras (intrinsics, distortion, the prior's
+    poses) through the solve, by the implicit function theorem at the optimum
+    (``optimistix.ImplicitAdjoint``; it forms the dense Hessian, so keep such problems
+    small). The robust option and the one-camera path are not differentiable.
+
+    Reference: maximum-likelihood motion-model fit (GUIDE §3); Schur elimination: Triggs
+    et al. 2000, "Bundle adjustment — a modern synthesis", Sec. 6.1; LM: Marquardt 1963;
+    spatiotemporal offsets: Vo, Narasimhan & Sheikh, CVPR 2016.
+    """
+    robust_scale_px = _check_robust(robust, robust_scale_px, "robust_scale_px", _checks.is_traced(uv))
+    cameras = _checks.cameras("cameras", cameras, min_count=1)
+    if len(cameras) == 1:
+        return _refine_one_view(cameras[0], uv, fs, init, robust=robust, robust_scale_px=robust_scale_px,
+                                time_offsets=time_offsets, drift=drift, intrinsics=intrinsics, noise_px=noise_px,
+                                despike_tracks=despike_tracks, max_steps=max_steps, rtol=rtol, atol=atol)
+    if despike_tracks and not _checks.is_traced(uv):
+        uv = despike_with_warning(_checks.array("uv", uv, ndim=4, last=2, allow_nan=True), "refine")
+    cameras, uv, fs, layout, model = _prepare(cameras, uv, fs, init, prior, time_offsets, drift,
+                                              noise_px=1.0 if noise_px is None else noise_px, intrinsics=intrinsics)
+    if isinstance(init, Fit):
+        params = _params_from_fit(init, layout, model)
+    else:
+        params = _initial_params(cameras, uv, fs, init, layout, model)
+    run = lambda p, m: _core_jit(p, m, int(max_steps), float(rtol), float(atol))  # noqa: E731
+    sol = run(params, model)
+    steps = sol.n_steps  # Fit.n_steps counts the steps of every solve below
+    if robust is not None:
+        seen = np.isfinite(uv).all(-1) / float(model.noise_px) ** 2
+        for _ in range(3):
+            res = model.unweighted(_residuals_jit(model, sol.params))
+            length = np.linalg.norm(res, axis=-1)
+            scale = robust_scale_px or 3.0 * np.median(length[seen > 0]) / _RAYLEIGH_MEDIAN
+            weight = np.nan_to_num(_robust_weights(length, robust, scale)) * seen  # 0 where unobserved
+            model = eqx.tree_at(lambda m: m.weight, model, jnp.asarray(weight))
+            sol = run(sol.params, model)
+            steps = steps + sol.n_steps
+    if noise_px is None and (_checks.is_traced(sol.rms) or float(sol.rms) > NOISE_FREE_PX):
+        model = model.reweighted(sol.rms)
+        sol = run(sol.params, model)
+        steps = steps + sol.n_steps
+    fit = _make_fit(sol, steps, model, layout, cameras)
+    if not _checks.is_traced(fit.cost):
+        _camera_health(fit, model, sol.params, fs, max_steps=max_steps, robust=robust is not None, noise_px=noise_px)
+    return fit
+
+
+def _camera_health(fit, model, params, fs, *, noise_px, what="refine", **kw):
+    """:func:`~vgjax.joint.stats.warn_health` on the pixel residuals of a cameras fit."""
+    res = model.unweighted(_residuals_jit(model, params))  # (C, T, P, 2)
+    rms = float(fit.rms_px)
+    warn_health(fit, np.moveaxis(res, 1, 0), fs, rms=rms, noise=noise_px, noise_free=rms <= NOISE_FREE_PX,
+                what=what, **kw)
+
+
+def _undistort(camera: Camera, uv):
+    """Pixels ``(T, P, 2)`` of ``camera`` with its lens distortion removed (ideal pinhole px)."""
+    import cv2
+
+    dist = np.asarray(camera.dist, float)
+    if not np.any(dist):
+        return uv
+    flat = uv.reshape(-1, 1, 2)
+    ok = np.isfinite(flat).all(-1)[:, 0]
+    out = np.full_like(flat, np.nan)
+    K = np.asarray(camera.K, float)
+    out[ok] = cv2.undistortPoints(flat[ok], K, dist, P=K)
+    return out.reshape(uv.shape)
+
+
+def _refine_one_view(camera, uv, fs, init, *, robust, robust_scale_px, time_offsets, drift, intrinsics, noise_px,
+                     despike_tracks, max_steps, rtol, atol) -> Fit:
+    uv = _checks.array("uv", uv, ndim=4, last=2, allow_nan=True)
+    if uv.shape[0] != 1:
+        raise InputError(f"uv must have shape (1, T, P, 2) for one camera, got {tuple(uv.shape)}")
+    if time_offsets:
+        raise InputError("time_offsets=True needs at least 2 cameras")
+    if intrinsics:
+        raise InputError("intrinsics=True needs at least 2 cameras (one view does not determine them)")
+    if _checks.is_traced(uv):
+        raise InputError("the one-camera fit is not differentiable: use two or more cameras under jax.grad")
+    if despike_tracks:
+        uv = despike_with_warning(np.asarray(uv), "refine")
+    y = _undistort(camera, np.asarray(uv[0], float))
+    if isinstance(init, Fit) and init.layout.observation != "image":
+        raise InputError("init: a Fit of another observation model; give its .modes")
+    return _refine_channels(y, fs, init, drift=drift, noise=noise_px, robust=robust, robust_scale=robust_scale_px,
+                            max_steps=max_steps, rtol=rtol, atol=atol, shared_noise=True, observation="image",
+                            cameras=[camera], units="px", what="refine")
+
+
+# -- signals ------------------------------------------------------------------------------
+def _blocks(channel_shape):
+    """``(P, k)`` blocks of a channel shape: the last axis groups channels, ``(M,)`` is ``M`` blocks of 1."""
+    if len(channel_shape) == 1:
+        return channel_shape[0], 1
+    return int(np.prod(channel_shape[:-1])), channel_shape[-1]
+
+
+def _signals_model(y, fs, drift_degree, noise, shared_noise, missing=None):
+    """``(layout-free model, seen mask)`` of data ``y (T, ...)``; ``noise`` broadcastable to the channels."""
+    T, cs = y.shape[0], y.shape[1:]
+    P, k = _blocks(cs)
+    yb = y.reshape(T, P, k)
+    seen = np.isfinite(yb) if missing is None else ~np.asarray(missing, bool).reshape(T, P, k)
+    noise = np.broadcast_to(np.asarray(noise, float), cs).reshape(P, k)
+    with np.errstate(invalid="ignore"):
+        spread = np.nanstd(np.where(seen, yb, np.nan), axis=0) if seen.any() else np.ones((P, k))
+    floor = 1e-9 * np.where(np.isfinite(spread) & (spread > 0), spread, 1.0)
+    model = Signals(t=jnp.arange(T) / fs, drift_degree=drift_degree, duration=T / fs,
+                    y=jnp.asarray(np.where(seen, yb, 0.0)), weight=jnp.asarray(seen / noise[None] ** 2),
+                    noise=jnp.asarray(noise), floor=jnp.asarray(floor), shared_noise=bool(shared_noise))
+    return model, seen
+
+
+def _linear_start(model: Signals, f, z, n_modes: int) -> Params:
+    """Parameters at the poles of ``(f, z)`` with every block's coefficients the weighted
+    linear least-squares fit given those poles (the model is linear in them)."""
+    poles = log_poles(f, z)
+    B = np.asarray(time_basis(poles, model.t, model.drift_degree, model.duration))  # (T, q)
+    w, yb = np.asarray(model.weight), np.asarray(model.y)  # (T, P, k)
+    N = np.einsum("tl,tpk,tm->pklm", B, w, B)
+    rhs = np.einsum("tl,tpk->pkl", B, w * yb)
+    ridge = 1e-12 * np.trace(N, axis1=-2, axis2=-1)[..., None, None] / N.shape[-1] + 1e-300
+    coeff = np.linalg.solve(N + ridge * np.eye(N.shape[-1]), rhs[..., None])[..., 0]  # (P, k, q)
+    return Params(poles=poles, local=jnp.asarray(np.moveaxis(coeff, 1, 2)), extra={})
+
+
+def _refine_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_steps, rtol, atol, shared_noise,
+                     observation, cameras, units, what) -> Fit:
+    """The signals model's fit (also one camera's image-plane fit)."""
+    fs = _checks.positive("fs", fs)
+    init = _init_modes(init)
+    drift = int(_checks.nonnegative("drift", drift))
+    T, cs = y.shape[0], y.shape[1:]
+    seen = np.isfinite(y)
+    empty = ~seen.any(axis=0)
+    if empty.any():
+        raise InputError(f"{'uv' if observation == 'image' else 'y'}: channels {np.argwhere(empty).tolist()} have "
+                         "no sample; drop them first")
+    fixed_noise = noise is not None
+    if fixed_noise:
+        noise = _checks.array("noise", noise)
+        try:
+            np.broadcast_to(noise, cs)
+        except ValueError:
+            raise InputError(f"noise must be a scalar or broadcast to the channels {cs}, got shape "
+                             f"{np.shape(noise)}") from None
+        if not np.all(noise > 0):
+            raise InputError("noise must be > 0 for every channel")
+        start_noise = noise
+    else:  # a first weighting that evens out the channels' scales; re-estimated below
+        with np.errstate(invalid="ignore"):
+            spread = np.nanstd(y, axis=0)
+        spread = np.where(spread > 0, spread, 1.0)
+        start_noise = np.full(cs, np.sqrt(np.mean(spread**2))) if shared_noise else spread
+    model, seen_b = _signals_model(y, fs, drift, start_noise, shared_noise)
+    layout = Layout(n_modes=init.n_modes, n_cameras=len(cameras), drift_degree=drift, time_offsets=False,
+                    free_cameras=False, duration=T / fs, observation=observation, channel_shape=tuple(cs),
+                    units=units)
+    if isinstance(init, Fit):
+        params = _params_from_fit(init, layout, model)
+    else:
+        params = _linear_start(model, *_start_poles(init), init.n_modes)
+    run = lambda p, m: _core_jit(p, m, int(max_steps), float(rtol), float(atol))  # noqa: E731
+    sol = run(params, model)
+    steps = sol.n_steps
+    rounds = 0 if fixed_noise else 2  # per-channel noise: alternate with the fit (the ML weights)
+    for _ in range(rounds):
+        model = model.reweighted(sol.rms)
+        sol = run(sol.params, model)
+        steps = steps + sol.n_steps
+    if robust is not None:
+        base = seen_b / np.asarray(model.noise)[None] ** 2
+        for _ in range(3):
+            res = model.unweighted(_residuals_jit(model, sol.params)) / np.asarray(model.noise)[None]  # in noise units
+            length = np.linalg.norm(res, axis=-1) if shared_noise else np.abs(res)
+            med = _RAYLEIGH_MEDIAN if shared_noise and res.shape[-1] == 2 else _HALF_NORMAL_MEDIAN
+            scale = (robust_scale / float(np.mean(np.asarray(model.noise))) if robust_scale
+                     else 3.0 * np.nanmedian(length[np.isfinite(length)]) / med)
+            w = np.nan_to_num(_robust_weights(length, robust, scale))
+            w = w[..., None] if shared_noise else w
+            model = eqx.tree_at(lambda m: m.weight, model, jnp.asarray(np.broadcast_to(w, base.shape) * base))
+            sol = run(sol.params, model)
+            steps = steps + sol.n_steps
+    fit = _make_fit(sol, steps, model, layout, cameras)
+    res = model.unweighted(_residuals_jit(model, sol.params)).reshape(T, *cs)  # data units
+    sigma = np.asarray(model.noise).reshape(cs)
+    res_n = res / sigma
+    rms_n = float(np.sqrt(np.nanmean(res_n**2)))
+    noise_free = bool(np.all(np.asarray(model.noise) <= np.asarray(model.floor) * 1.0001))
+    warn_health(fit, res_n, fs, rms=rms_n, noise=1.0 if fixed_noise else None, noise_free=noise_free,
+                max_steps=max_steps, robust=robust is not None, what=what, unit="noise std",
+                stacklevel=5 if observation == "image" else 4)
+    return fit
+
+
+def refine_signals(y, fs: float, init: Modes | Fit, *, drift: int = 0, noise=None, robust: str | None = None,
+                   robust_scale: float | None = None, max_steps: int = 100, rtol: float = 1e-10,
+                   atol: float = 1e-10) -> Fit:
+    """Maximum-likelihood refinement of ERA estimates on any channels.
+
+    Each channel is modelled as ``y_c(t) = y0_c + sum_r Re(psi_cr exp(lambda_r t))
+    [+ drift] + noise`` (:class:`vgjax.joint.observe.Signals`), with white Gaussian noise
+    of its own level per channel. The poles are shared by every channel; offsets, complex
+    amplitudes and drift are per channel. Minimising the weighted squared residuals is the
+    maximum-likelihood estimator; with the noise levels estimated (the default) the fit
+    alternates with the per-channel RMS (two re-weighting rounds). The model is linear in
+    the per-channel coefficients, so the start takes only ``init``'s frequencies and
+    damping ratios and solves the rest by linear least squares. Free-decay (or impulse)
+    records: ambient correlation functions (NExT) are not white-noise data, and the
+    standard errors then do not hold.
+
+    Args:
+        y: ``(T, ...)`` samples at ``fs``; trailing axes are channels: accelerometers or
+            strain gauges ``(T, M)``, one camera's pixel displacements ``(T, P, 2)``,
+            triangulated displacements ``(T, P, 3)``. NaN marks a missing sample. Channels
+            in the last axis (when there are two or more channel axes) form one block.
+        fs: sampling rate, Hz.
+        init: :class:`vgjax.Modes` (from :func:`vgjax.identify` on ``y``; its shapes are
+            not needed), or a :class:`Fit` of ``refine_signals`` on the same channels.
+        drift: degree of a polynomial drift per channel (0: none).
+        noise: noise standard deviation(s) in the data's units: a scalar, or an array
+            broadcasting to the channel shape. Default None: estimated per channel.
+        robust: ``None``, ``"huber"`` or ``"cauchy"``: three IRLS rounds on each sample's
+            residual in units of its channel's noise level.
+        robust_scale: the loss's scale in the data's units (default 3 × the robust noise level).
+        max_steps: solver step limit per solve.
+
+    Returns:
+        :class:`Fit` with ``modes`` (frequency Hz, damping, standard errors; shapes
+        ``(n, ...)`` complex amplitudes at t = 0 in the data's units), ``X0`` the
+        per-channel offsets, ``noise`` and ``rms_px`` per channel (the data's units),
+        ``layout.observation == "signals"``; no cameras.
+
+    Warns: as :func:`refine` (convergence, conditioning, residuals beyond the noise level
+    or with an unexplained spectral peak, unresolved damping).
+
+    Reference: ML estimation of damped sinusoids in white noise (Cramér–Rao bound: GUIDE
+    §3, :func:`crlb_signals`); Schur elimination: Triggs et al. 2000, Sec. 6.1.
+    """
+    y = _checks.array("y", y, min_ndim=2, allow_nan=True)
+    if _checks.is_traced(y):
+        raise InputError("refine_signals is not differentiable with respect to y")
+    y = np.asarray(y, float)
+    if y.shape[0] < 8:
+        raise InputError(f"y must have at least 8 samples along its first (time) axis, got {y.shape[0]}")
+    if isinstance(init, Fit) and init.layout.observation != "signals":
+        raise InputError("init: a Fit of another observation model; give its .modes")
+    return _refine_channels(y, fs, init, drift=drift, noise=noise, robust=robust,
+                            robust_scale=_check_robust(robust, robust_scale, "robust_scale", False),
+                            max_steps=max_steps, rtol=rtol, atol=atol, shared_noise=False, observation="signals",
+                            cameras=[], units="data", what="refine_signals")
+
+
+def crlb_signals(modes, fs: float, duration: float, noise, *, drift: int = 0, missing=None) -> dict:
+    """Cramér–Rao bound of :func:`refine_signals`'s parameters for one record.
+
+    The Fisher matrix is ``J^T J`` of the noise-weighted residuals at the true
+    parameters; its inverse (by the same Schur structure as the fit) is the bound. For one
+    mode in one channel it is the closed form of GUIDE §3 (``CRB(omega) = CRB(alpha) =
+    (2 sigma^2 / A^2) S0 / (S0 S2 - S1^2)`` per sample), up to the offset also fitted.
+
+    Args:
+        modes: :class:`vgjax.Modes` with shapes ``(n, ...)`` complex amplitudes in the data's
+            units (the channels' shape), or ``(frequency, damping, shapes)``.
+        fs: sampling rate, Hz. duration: record length, s.
+        noise: noise standard deviation, a scalar or broadcasting to the channel shape.
+        drift: degree of the polynomial drift the fit would also estimate.
+        missing: optional ``(T, ...)`` boolean mask of missing samples.
+
+    Returns:
+        dict of standard-deviation bounds: ``frequency`` (Hz), ``damping`` (ratio) and
+        ``offset`` (the channels' shape, the data's units).
+    """
+    if isinstance(modes, Modes):
+        f, z, s = modes.frequency, modes.damping, modes.shapes
+    else:
+        try:
+            f, z, s = modes
+        except (TypeError, ValueError):
+            raise InputError("modes must be a vgjax.Modes or (frequency, damping, shapes)") from None
+    f = _checks.array("modes.frequency", f, ndim=1)
+    z = _checks.array("modes.damping", z, ndim=1)
+    s = np.asarray(s)
+    if s.ndim < 2 or s.shape[0] != f.shape[0]:
+        raise InputError(f"modes.shapes must have shape (n, ...) with n = {f.shape[0]} modes, got {s.shape}")
+    fs = _checks.positive("fs", fs)
+    T = int(round(_checks.positive("duration", duration) * fs))
+    cs = s.shape[1:]
+    noise = _checks.array("noise", noise)
+    if not np.all(noise > 0):
+        raise InputError("noise must be > 0 for every channel")
+    drift = int(_checks.nonnegative("drift", drift))
+    y = np.ones((T, *cs))  # values unused: the Jacobian at the truth does not depend on them
+    model, _ = _signals_model(y, fs, drift, noise, False, missing=missing)
+    P, k = _blocks(cs)
+    params = _pack(f, z, jnp.asarray(s).reshape(f.shape[0], P, k), jnp.zeros((P, k)), drift, {})
+    cov_g, var_p, _ = covariance(model, params)
+    f_std, z_std = modal_std(linear_poles(params.poles), cov_g[: 2 * f.shape[0], : 2 * f.shape[0]])
+    offset = np.sqrt(np.asarray(var_p).reshape(params.local.shape)[:, 0, :]).reshape(cs)
+    return {"frequency": np.asarray(f_std), "damping": np.asarray(z_std), "offset": offset}
+
+
+# -- residuals, outliers, batches, bounds ------------------------------------------------
+def residuals(fit: Fit, uv, fs: float):
+    """Residuals ``observed - model`` of a fit (NaN where unobserved).
+
+    Args:
+        fit: a :class:`Fit`. uv: the observations it was fitted to (or new ones of the
+            same layout): ``(C, T, P, 2)`` px for :func:`refine`, ``(T, ...)`` for
+            :func:`refine_signals`. fs: sampling rate, Hz.
+
+    Returns:
+        ``(C, T, P, 2)`` px, or ``(T, ...)`` in the data's units for signals.
+    """
+    if not isinstance(fit, Fit):
+        raise InputError(f"fit must be a vgjax.Fit (from refine), got {type(fit).__name__}")
+    lay = fit.layout
+    if lay.observation == "cameras":
+        prior = None if lay.free_cameras else "fixed"
+        cameras, uv, fs, layout, model = _prepare(fit.cameras, uv, fs, fit, prior, lay.time_offsets,
+                                                  lay.drift_degree, intrinsics=lay.free_intrinsics)
+    else:
+        name = "uv" if lay.observation == "image" else "y"
+        y = _checks.array(name, uv, allow_nan=True)
+        if lay.observation == "image":
+            if y.ndim != 4 or y.shape[0] != 1:
+                raise InputError(f"uv must have shape (1, T, P, 2) for a one-camera fit, got {tuple(y.shape)}")
+            y = _undistort(fit.cameras[0], np.asarray(y[0], float))
+        if tuple(y.shape[1:]) != lay.channel_shape:
+            raise InputError(f"{name} must have channels {lay.channel_shape} as the fit, got {tuple(y.shape[1:])}")
+        fs = _checks.positive("fs", fs)
+        model, _ = _signals_model(np.asarray(y, float), fs, lay.drift_degree, 1.0, False)
+        layout = lay
+    if abs(model.duration - lay.duration) > 1e-9 * lay.duration:
+        raise InputError(f"{np.shape(uv)[-3 if lay.observation == 'cameras' else 0]} samples at {fs:g} Hz span "
+                         f"{model.duration:g} s, the fit's record {lay.duration:g} s")
+    res = model.unweighted(_residuals_jit(model, _params_from_fit(fit, layout, model)))
+    if lay.observation == "image":
+        return res[None]
+    return res if lay.observation == "cameras" else res.reshape(res.shape[0], *lay.channel_shape)
+
+
+def outlier_report(fit: Fit, uv, fs: float, *, top: int = 10) -> dict:
+    """Where a fit's residuals are largest: mis-tracked observations show up here.
+
+    Returns:
+        dict with ``largest``: the ``top`` observations by residual length, each
+        ``{"camera", "frame", "target", "residual_px"}`` (for signals ``{"frame",
+        "channel", "residual"}``, the channel as an index tuple); ``max_px`` and
+        ``rms_px``: ``(C, P)`` largest and RMS residual length per camera and target
+        (lists; per channel for signals: ``max`` and ``rms``); and ``robust_sigma_px``:
+        1.4826 × the median absolute residual component (the noise level an outlier-free
+        fit would show; per channel for signals, ``robust_sigma``).
+    """
+    r = residuals(fit, uv, fs)
+    if fit.layout.observation == "signals":
+        a = np.abs(r)
+        flat = np.where(np.isfinite(a), a, -1.0).reshape(len(a), -1)
+        order = np.argsort(flat.ravel())[::-1][: int(top)]
+        largest = []
+        for k in order:
+            if flat.ravel()[k] < 0:
+                break
+            t, c = np.unravel_index(k, flat.shape)
+            largest.append({"frame": int(t), "channel": [int(i) for i in np.unravel_index(c, r.shape[1:])],
+                            "residual": float(flat.ravel()[k])})
+        with np.errstate(invalid="ignore"):
+            return {"largest": largest, "max": np.nanmax(a, axis=0).tolist(),
+                    "rms": np.sqrt(np.nanmean(r**2, axis=0)).tolist(),
+                    "robust_sigma": (1.4826 * np.nanmedian(a, axis=0)).tolist()}
+    length = np.linalg.norm(r, axis=-1)  # (C, T, P)
+    flat = np.where(np.isfinite(length), length, -1.0).ravel()
+    order = np.argsort(flat)[::-1][: int(top)]
+    largest = []
+    for k in order:
+        if flat[k] < 0:
+            break
+        c, t, p = np.unravel_index(k, length.shape)
+        largest.append({"camera": int(c), "frame": int(t), "target": int(p), "residual_px": float(flat[k])})
+    with np.errstate(invalid="ignore"):
+        return {"largest": largest, "max_px": np.nanmax(length, axis=1).tolist(),
+                "rms_px": np.sqrt(np.nanmean(length**2, axis=1)).tolist(),
+                "robust_sigma_px": float(1.4826 * np.nanmedian(np.abs(r)))}
+
+
+def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior | str | None = None,
+                 time_offsets: bool = False, drift: int = 0, intrinsics: bool = False, noise_px: float | None = None,
+                 despike_tracks: bool = True, max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10,
+                 batch_size: int = 1) -> Fit:
+    """:func:`refine` over a batch of recordings of one layout, in one compiled call.
+
+    Args:
+        cameras: two or more calibrated cameras (the one-camera fit has no batch form).
+        uv: ``(B, C, T, P, 2)``.
+        init: a :class:`vgjax.Modes` whose arrays carry the batch axis, or a list of ``B``
+            Modes with the same number of modes (e.g. one :func:`vgjax.two_stage` result
+            per recording).
+        batch_size: recordings vmapped together (default 1: one after another inside the
+            one compiled call; ``None``: all at once). Vmapped solver loops run in lockstep
+            until the slowest recording of the group converges: this pays on an
+            accelerator; on a CPU one at a time has the higher throughput
+            (``benchmarks/two_stage_vs_joint.py`` times both).
+
+    The other arguments are those of :func:`refine` (no robust option here).
+
+    Returns:
+        :class:`Fit` whose arrays carry a leading batch axis ``B``.
+
+    Warns: as :func:`refine`, per recording (the message names it).
+    """
+    cameras = _checks.cameras("cameras", cameras, min_count=2)
+    uv = _checks.array("uv", uv, ndim=5, last=2, allow_nan=True)
+    B = uv.shape[0]
+    if despike_tracks:
+        uv = np.stack([despike_with_warning(u, f"refine_batch: recording {b}") for b, u in enumerate(uv)])
+    if isinstance(init, (list, tuple)):
+        if len(init) != B:
+            raise InputError(f"init must hold one Modes per recording ({B}), got {len(init)}")
+        if not all(isinstance(m, Modes) for m in init):
+            raise InputError("init must be a list of vgjax.Modes (from two_stage or identify)")
+        n = {m.n_modes for m in init}
+        if len(n) != 1:
+            raise InputError(f"init: every Modes must have the same number of modes, got {sorted(n)}")
+        init = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[m.select(slice(None)) for m in init])
+    if not isinstance(init, Modes) or np.ndim(init.frequency) != 2 or init.frequency.shape[0] != B:
+        raise InputError(f"init must be a list of {B} Modes or a Modes with batch axis {B}")
+    batch_size = B if batch_size is None else _checks.positive("batch_size", batch_size, integer=True)
+    starts, models = [], []
+    for b in range(B):
+        mb = jax.tree_util.tree_map(lambda a: a[b], init)
+        cams, _, fs_, layout, model = _prepare(cameras, uv[b], fs, mb, prior, time_offsets, drift,
+                                               noise_px=1.0 if noise_px is None else noise_px, intrinsics=intrinsics)
+        starts.append(_initial_params(cams, uv[b], fs_, mb, layout, model))
+        models.append(model)
+    stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
+    run = lambda p, m: _core_batch(p, m, int(max_steps), float(rtol), float(atol), min(batch_size, B))  # noqa: E731
+    model = stack(models)
+    sol = run(stack(starts), model)
+    steps = sol.n_steps
+    if noise_px is None:  # as in refine: second solve weighted by each recording's rms
+        rms = jnp.where(sol.rms > NOISE_FREE_PX, sol.rms, model.noise_px)
+        model = jax.vmap(lambda m, r: m.reweighted(r))(model, rms)
+        sol = run(sol.params, model)
+        steps = steps + sol.n_steps
+    fits = []
+    for b in range(B):
+        at = lambda a: a[b]  # noqa: E731
+        sol_b, model_b = jax.tree_util.tree_map(at, sol), jax.tree_util.tree_map(at, model)
+        fits.append(_make_fit(sol_b, steps[b], model_b, layout, cams))
+        _camera_health(fits[-1], model_b, sol_b.params, fs_, max_steps=max_steps, noise_px=noise_px,
+                       what=f"refine_batch: recording {b}")
+    return stack(fits)
+
+
+def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise_px: float, *,
+         prior: Prior | str | None = None, time_offsets: bool = False, intrinsics: bool = False, drift: int = 0,
+         missing=None) -> dict:
+    """Cramér–Rao bound of the joint model's parameters for one experiment design.
+
+    The Fisher matrix is ``J^T J / noise_px^2`` of the residuals at the true parameters
+    (plus the prior's information); its inverse, by the same Schur structure as the fit,
+    gives the bound. Args as :func:`vgjax.simulate.experiment`; ``drift`` is the degree of
+    the polynomial drift per target and axis that the fit would also estimate (its
+    coefficients at 0); ``missing`` is an optional ``(C, T, P)`` boolean mask of
+    unobserved samples. Differentiable in the cameras and ``X0`` (experiment design).
+
+    Returns:
+        dict of standard-deviation bounds: ``frequency`` (Hz), ``damping``, ``X0`` (mm),
+        ``time_offsets`` (s) and ``intrinsics`` ``(C, 9)`` when estimated.
+    """
+    from vgjax.simulate import _modes_arrays
+
+    cameras = _checks.cameras("cameras", cameras, min_count=2)
+    X0 = _checks.array("X0", X0, ndim=2, last=3)
+    f, z, s = _modes_arrays(modes, X0.shape[0])
+    fs = _checks.positive("fs", fs)
+    noise_px = _checks.positive("noise_px", noise_px)
+    T = int(round(_checks.positive("duration", duration) * fs))
+    C, P = len(cameras), X0.shape[0]
+    uv = np.ones((C, T, P, 2))  # values unused: the Jacobian at the truth does not depend on them
+    if missing is not None:
+        uv[np.asarray(missing, bool)] = np.nan
+    init = Modes(frequency=jnp.asarray(f), damping=jnp.asarray(z), shapes=jnp.asarray(s), emac=jnp.ones(f.size),
+                 mpc=jnp.ones(f.size))
+    # pixel weights 1/noise^2 make J^T J the Fisher information, prior included
+    _, _, _, layout, model = _prepare(cameras, uv, fs, init, prior, time_offsets, drift, noise_px=noise_px,
+                                      intrinsics=intrinsics)
+    params = _pack(f, z, s, jnp.asarray(X0), layout.drift_degree, model.extra0())
+    cov_g, var_p, _ = covariance(model, params)
+    block = global_slices(params)
+    f_std, z_std = modal_std(linear_poles(params.poles), cov_g[block["poles"], block["poles"]])
+    xp = jnp if _checks.is_traced(cov_g) else np
+    var_p = var_p.reshape(params.local.shape)
+    out = {"frequency": xp.asarray(f_std), "damping": xp.asarray(z_std), "X0": xp.sqrt(xp.asarray(var_p[:, 0, :]))}
+    if layout.time_offsets:
+        out["time_offsets"] = xp.concatenate([xp.zeros(1), xp.sqrt(xp.diag(xp.asarray(cov_g))[block["tau"]])])
+    if layout.free_intrinsics:
+        out["intrinsics"] = xp.sqrt(xp.diag(xp.asarray(cov_g))[block["intr"]]).reshape(C, 9)
+    return out

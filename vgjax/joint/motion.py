@@ -1,0 +1,99 @@
+"""The modal-superposition motion model shared by the simulator and the joint fit.
+
+Each block ``p`` (a target's 3D position, a point's image position, or a group of signal
+channels) moves as
+
+    ``x_p(t) = x0_p + sum_r Re(psi_pr exp(lambda_r t)) + sum_j a_pj (t / T)^j``
+
+with the continuous poles ``lambda_r = -zeta_r omega_r + i omega_r sqrt(1 - zeta_r^2)``
+(``omega = 2 pi f``, f in Hz), complex amplitudes ``psi_pr`` and an optional polynomial
+drift of degree ``d`` over the record length ``T``. In the fit the model is linear in the
+block coefficients ``(x0, Re psi, Im psi, a)`` given the poles: ``x_p(t) = B(t) c_p`` with
+the time basis :func:`time_basis` ``B (T, 1 + 2n + d)`` and ``c_p (1 + 2n + d, k)``.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Complex, Float
+
+__all__ = ["poles", "modal_response", "motion", "log_poles", "time_basis", "coefficients", "split_coefficients",
+           "Params"]
+
+
+def poles(frequency: Float[Array, "n"], damping: Float[Array, "n"]) -> Complex[Array, "n"]:
+    """Continuous poles (1/s) of modes with natural frequency (Hz) and damping ratio."""
+    omega = 2.0 * jnp.pi * jnp.asarray(frequency)
+    damping = jnp.asarray(damping)
+    return -damping * omega + 1j * omega * jnp.sqrt(1.0 - damping**2)
+
+
+def modal_response(frequency, damping, shapes: Complex[Array, "n ..."], t: Float[Array, "T"]):
+    """``sum_r Re(shapes_r exp(lambda_r t))``: ``(T, ...)`` for times ``t`` (s)."""
+    lam = poles(frequency, damping)
+    decay = jnp.exp(jnp.real(lam)[None, :] * t[:, None])
+    phase = jnp.imag(lam)[None, :] * t[:, None]
+    shapes = jnp.asarray(shapes, dtype=jnp.complex128)
+    flat = shapes.reshape(shapes.shape[0], -1)
+    out = (decay * jnp.cos(phase)) @ jnp.real(flat) - (decay * jnp.sin(phase)) @ jnp.imag(flat)
+    return out.reshape(t.shape[0], *shapes.shape[1:])
+
+
+def motion(X0: Float[Array, "P 3"], frequency, damping, shapes: Complex[Array, "n P 3"], t: Float[Array, "T"]):
+    """Target positions ``(T, P, 3)`` in mm at times ``t`` (s): ``X0`` plus the modal response."""
+    return jnp.asarray(X0)[None] + modal_response(frequency, damping, shapes, jnp.asarray(t))
+
+
+def log_poles(frequency, damping) -> Float[Array, "n 2"]:
+    """The fit's pole parameters ``(n, 2)``: log decay rate ``log(zeta omega)`` (1/s) and
+    damped circular frequency ``omega sqrt(1 - zeta^2)`` (rad/s)."""
+    wn = 2 * jnp.pi * jnp.asarray(frequency)
+    z = jnp.asarray(damping)
+    return jnp.stack([jnp.log(z * wn), wn * jnp.sqrt(1 - z**2)], axis=1)
+
+
+def time_basis(log_pole: Float[Array, "n 2"], t, drift_degree: int, duration: float):
+    """The model's time basis at times ``t (...,)`` s: ``(..., 1 + 2n + d)`` columns
+    ``1``, ``e^{-sigma t} cos(omega_d t)`` (n), ``-e^{-sigma t} sin(omega_d t)`` (n) and
+    ``(t / duration)^j``, j = 1..d. ``log_pole`` as :func:`log_poles` gives it."""
+    sigma = jnp.exp(log_pole[:, 0])
+    wd = log_pole[:, 1]
+    env = jnp.exp(-sigma * t[..., None])
+    cols = [jnp.ones(t.shape + (1,)), env * jnp.cos(wd * t[..., None]), -env * jnp.sin(wd * t[..., None])]
+    if drift_degree:
+        s = (t / duration)[..., None]
+        cols.append(s ** jnp.arange(1, drift_degree + 1))
+    return jnp.concatenate(cols, axis=-1)
+
+
+def coefficients(offset: Float[Array, "P k"], shapes: Complex[Array, "n P k"], drift: Float[Array, "P d k"]):
+    """Block coefficients ``(P, 1 + 2n + d, k)`` of :func:`time_basis`: rows ``x0``,
+    ``Re psi_r`` (n), ``Im psi_r`` (n), drift (d)."""
+    shapes = jnp.asarray(shapes)
+    return jnp.concatenate([jnp.asarray(offset)[:, None], jnp.moveaxis(shapes.real, 0, 1),
+                            jnp.moveaxis(shapes.imag, 0, 1), jnp.asarray(drift)], axis=1)
+
+
+def split_coefficients(coeffs: Float[Array, "... q k"], n_modes: int):
+    """Inverse of :func:`coefficients`: ``(offset (..., k), shapes (n, ..., k) complex,
+    drift (..., d, k))``; a leading batch axis is kept in front of ``n``."""
+    n = n_modes
+    shapes = coeffs[..., 1:1 + n, :] + 1j * coeffs[..., 1 + n:1 + 2 * n, :]
+    return coeffs[..., 0, :], jnp.moveaxis(shapes, -2, -3), coeffs[..., 1 + 2 * n:, :]
+
+
+class Params(eqx.Module):
+    """Parameters of the joint model (a pytree).
+
+    Attributes:
+        poles: ``(n, 2)`` per mode the log decay rate ``log(zeta omega)`` (1/s: a free
+            decay decays) and the damped circular frequency (rad/s).
+        local: ``(P, 1 + 2n + d, k)`` per block the coefficients of :func:`time_basis`.
+        extra: the global parameters the observation model owns, by name (camera poses,
+            time offsets, intrinsics; empty for plain signals).
+    """
+
+    poles: Float[Array, "n 2"]
+    local: Float[Array, "P q k"]
+    extra: dict

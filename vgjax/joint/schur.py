@@ -1,0 +1,222 @@
+"""Schur-eliminated Levenberg–Marquardt for models whose residual blocks each depend on
+one local block of parameters plus the globals (bundle-adjustment structure).
+
+The parameters are a :class:`vgjax.joint.motion.Params`: the poles and the observation
+model's own global parameters (``extra``) form the global vector, the poles first, then
+``extra`` by sorted name; ``local (P, q, k)`` holds one block per target, point or channel
+group. No residual couples two blocks, so the Gauss–Newton matrix is block-arrow:
+
+    ``N = [[U, W], [W^T, V]]``, ``U = blockdiag(U_p)``,
+
+and each block is eliminated by a Schur complement (Triggs et al. 2000, "Bundle
+adjustment — a modern synthesis", Sec. 6.1); only the small reduced system in the globals
+is solved densely. The block factorisations are plain XLA loops (:mod:`vgjax._linalg`):
+batched LAPACK kernels deadlock XLA's CPU thread pool when two run at once.
+
+An observation model supplies its normal blocks (:meth:`Observation.normal_blocks`); the
+default, :func:`normal_blocks_autodiff`, forms them from forward-mode Jacobians of one
+block's residuals at a time, so a new model needs no derivative code.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, PyTree, Scalar
+
+from vgjax import _linalg
+from vgjax.joint.motion import Params
+
+__all__ = ["SchurDescent", "solve", "normal_blocks_autodiff", "global_vector", "global_slices", "schur_solve"]
+
+
+def global_slices(params: Params) -> dict[str, slice]:
+    """Where ``poles`` and each entry of ``extra`` sit in the flat global vector."""
+    out, start = {}, 0
+    for key, value in [("poles", params.poles)] + [(k, params.extra[k]) for k in sorted(params.extra)]:
+        out[key] = slice(start, start + int(np.prod(np.shape(value))))
+        start = out[key].stop
+    return out
+
+
+def global_vector(params: Params):
+    """The globals as one vector ``(dg,)``: poles first, then ``extra`` by sorted name."""
+    return jnp.concatenate([params.poles.reshape(-1)] + [params.extra[k].reshape(-1) for k in sorted(params.extra)])
+
+
+def with_globals(params: Params, flat) -> Params:
+    """``params`` with its globals replaced by the flat vector ``flat (dg,)``."""
+    sl = global_slices(params)
+    extra = {k: flat[sl[k]].reshape(np.shape(v)) for k, v in params.extra.items()}
+    return Params(poles=flat[sl["poles"]].reshape(params.poles.shape), local=params.local, extra=extra)
+
+
+def normal_blocks_autodiff(model, params: Params):
+    """Gauss–Newton blocks of any observation model from its block residuals.
+
+    Returns ``(U (P, dp, dp), W (P, dp, dg), V (dg, dg), bp (P, dp), bg (dg,))`` with
+    ``dp = q k`` and ``b = J^T r`` for the residuals ``r`` of ``model.residuals`` (prior
+    terms included): one block's Jacobian ``(m, dp + dg)`` at a time (``lax.map``), so the
+    memory grows with one block's residuals, never with residuals × parameters.
+    """
+    g0 = global_vector(params)
+    q, k = params.local.shape[1:]
+
+    def block(args):
+        local_p, data_p = args
+
+        def r(x):
+            p = with_globals(params, x[q * k:])
+            return model.block_residual(x[:q * k].reshape(q, k), p.poles, p.extra, data_p).reshape(-1)
+
+        x = jnp.concatenate([local_p.reshape(-1), g0])
+        res = r(x)
+        J = jax.jacfwd(r)(x)
+        Jl, Jg = J[:, :q * k], J[:, q * k:]
+        return Jl.T @ Jl, Jl.T @ Jg, Jg.T @ Jg, Jl.T @ res, Jg.T @ res
+
+    U, W, Vp, bp, bgp = jax.lax.map(block, (params.local, model.block_data()))
+    V, bg = add_priors(model, params, jnp.sum(Vp, axis=0), jnp.sum(bgp, axis=0))
+    return U, W, V, bp, bg
+
+
+def add_priors(model, params: Params, V, bg):
+    """``V`` and ``bg`` with the Gaussian priors' terms: residuals ``(y - centre) s`` on an
+    ``extra`` entry have the Jacobian ``diag(s)``."""
+    sl = global_slices(params)
+    for key, centre, sqrt_info in model.prior_terms():
+        s = jnp.broadcast_to(sqrt_info, np.shape(centre)).reshape(-1)
+        V = V.at[sl[key], sl[key]].add(jnp.diag(s**2))
+        bg = bg.at[sl[key]].add(s * ((params.extra[key] - centre).reshape(-1) * s))
+    return V, bg
+
+
+def schur_solve(U, W, V, bp, bg, lam):
+    """Solve ``(N + lam diag(N)) x = b`` for the block-arrow normal matrix by eliminating
+    the blocks ``U``; returns ``(xp, xg, cho, UiW, S, Uib, rhs)``: the solution, the
+    blocks' Cholesky factors, ``U^-1 W``, the reduced matrix ``S`` of the global unknowns,
+    ``U^-1 bp`` and the reduced right side."""
+    dU = jnp.diagonal(U, axis1=1, axis2=2)
+    Ud = U + (lam * dU + 1e-12 * (1.0 + dU))[:, :, None] * jnp.eye(U.shape[1])
+    dV = jnp.diagonal(V)
+    Vd = V + jnp.diag(lam * dV + 1e-12 * (1.0 + dV))
+    cho = _linalg.cholesky(Ud)
+    UiWb = _linalg.cho_solve(cho, jnp.concatenate([W, bp[..., None]], axis=-1))
+    UiW, Uib = UiWb[..., :-1], UiWb[..., -1]  # (P, dp, dg), (P, dp)
+    S = Vd - jnp.einsum("pij,pik->jk", W, UiW)
+    rhs = bg - jnp.einsum("pij,pi->j", W, Uib)
+    xg = _linalg.cho_solve(_linalg.cholesky(S), rhs)
+    xp = Uib - jnp.einsum("pij,j->pi", UiW, xg)
+    return xp, xg, cho, UiW, S, Uib, rhs
+
+
+def _schur_solve_given(UiW, S, Uib, rhs, xg_fixed):
+    """The minimiser of the same quadratic model with the first ``k = xg_fixed.size``
+    global unknowns held at ``xg_fixed``: ``S_rr x_r = rhs_r - S_rk xg_fixed``."""
+    k = xg_fixed.size
+    if k == S.shape[0]:
+        xg = xg_fixed
+    else:
+        L = _linalg.cholesky(S[k:, k:])
+        xg = jnp.concatenate([xg_fixed, _linalg.cho_solve(L, rhs[k:] - S[k:, :k] @ xg_fixed)])
+    return Uib - jnp.einsum("pij,j->pi", UiW, xg), xg
+
+
+def pole_step_limits(n_modes: int, duration: float):
+    """Largest pole step ``(n, 2)`` (in log decay rate and damped frequency, rad/s) over
+    which the modal model stays close to linear over a record of ``duration`` s: the
+    damped frequency moves by at most a quarter cycle over the record
+    (``|d omega_d| T <= pi/2``) and the decay rate by at most a factor e."""
+    return jnp.stack([jnp.ones(n_modes), jnp.full(n_modes, jnp.pi / 2 / duration)], axis=1)
+
+
+#: Marquardt damping ``lam`` at optimistix's initial trust-region size 1: close to a plain
+#: Gauss-Newton step; rejected steps raise it (lam = _LAM0 / step size).
+_LAM0 = 1e-9
+#: Converged when the full Gauss-Newton step would lower the cost by less than this
+#: fraction of the cost per residual (the step is then ~1e-4 standard errors long).
+_GN_DECREASE_TOL = 1e-8
+
+
+class _SchurState(eqx.Module):
+    blocks: tuple
+    params: Params
+    at_floor: Array
+
+
+class SchurDescent(optx.AbstractDescent):
+    """Levenberg–Marquardt descent with Marquardt scaling, solved by Schur complement.
+
+    At each accepted point the Gauss–Newton blocks come from ``model.normal_blocks``; a
+    step of trust-region size ``s`` solves ``(J^T J + lam diag(J^T J)) dy = -J^T r`` with
+    ``lam = 1e-9 / s`` by eliminating every local block. Where a pole would move further
+    than the modal model stays near-linear (:func:`pole_step_limits`), that pole's step is
+    clipped to the limit and the other unknowns are solved again given the clipped poles.
+    Each accepted point also records whether the full Gauss–Newton step would lower the
+    cost by less than 1e-8 of the cost per residual: the solver stops there (besides
+    optimistix's Cauchy test) instead of trying steps below the rounding level of the cost.
+    Plugs into optimistix's ``AbstractGaussNewton`` in place of ``DampedNewtonDescent``.
+    """
+
+    model: eqx.Module
+
+    def init(self, y, f_info_struct):
+        blocks = jax.eval_shape(lambda: self.model.normal_blocks(y))
+        return _SchurState(jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), blocks), y,
+                           jnp.array(False))
+
+    def query(self, y, f_info, state):
+        blocks = self.model.normal_blocks(y)
+        U, W, V, bp, bg = blocks
+        xp, xg, *_ = schur_solve(U, W, V, bp, bg, 0.0)
+        gn_decrease = 0.5 * (jnp.sum(bp * xp) + jnp.dot(bg, xg))  # 0.5 b^T N^{-1} b
+        residual = jax.tree_util.tree_leaves(f_info.residual)
+        cost = 0.5 * sum(jnp.sum(r**2) for r in residual)
+        n_res = sum(r.size for r in residual)
+        return _SchurState(blocks, y, gn_decrease <= _GN_DECREASE_TOL * cost / n_res)
+
+    def step(self, step_size: Scalar, state: _SchurState):
+        U, W, V, bp, bg = state.blocks
+        pred = step_size > jnp.finfo(step_size.dtype).eps
+        lam = jnp.where(pred, _LAM0 / jnp.where(pred, step_size, 1.0), 1e12)
+        xp, xg, _, UiW, S, Uib, rhs = schur_solve(U, W, V, bp, bg, lam)
+        # b = J^T r with J = dr/dy, so the (damped) Gauss-Newton step is dy = -N^{-1} b
+        n = state.params.poles.shape[0]
+        limit = pole_step_limits(n, self.model.duration).reshape(-1)
+        xp_c, xg_c = _schur_solve_given(UiW, S, Uib, rhs, jnp.clip(xg[:2 * n], -limit, limit))
+        bounded = jnp.any(jnp.abs(xg[:2 * n]) > limit)
+        xp = jnp.where(bounded, xp_c, xp)
+        xg = jnp.where(bounded, xg_c, xg)
+        step = with_globals(state.params, -xg)
+        return eqx.tree_at(lambda p: p.local, step, -xp.reshape(state.params.local.shape)), optx.RESULTS.successful
+
+
+class _SchurLM(optx.AbstractGaussNewton):
+    rtol: float
+    atol: float
+    norm: Callable[[PyTree], Scalar]
+    descent: SchurDescent
+    search: optx.ClassicalTrustRegion
+    verbose: Callable[..., None]
+
+    def terminate(self, fn, y, args, options, state, tags):
+        """optimistix's Cauchy test, or the Gauss–Newton decrease below tolerance at ``y``."""
+        return state.terminate | state.descent_state.at_floor, state.result
+
+
+def solve(params0: Params, model, max_steps: int, rtol: float, atol: float):
+    """Minimise ``model.residuals`` from ``params0``: ``(params, result, n_steps)``.
+
+    The descent's copy of the model carries no tangents: derivatives with respect to the
+    observations and calibration flow through ``args`` by the implicit function theorem
+    (``optimistix.ImplicitAdjoint``)."""
+    solver = _SchurLM(rtol=rtol, atol=atol, norm=optx.max_norm, descent=SchurDescent(jax.lax.stop_gradient(model)),
+                      search=optx.ClassicalTrustRegion(), verbose=lambda **kw: None)
+    sol = optx.least_squares(lambda y, m: m.residuals(y), solver, jax.lax.stop_gradient(params0), args=model,
+                             max_steps=max_steps, throw=False, adjoint=optx.ImplicitAdjoint())
+    return sol.value, sol.result, sol.stats["num_steps"]

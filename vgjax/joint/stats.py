@@ -1,0 +1,188 @@
+"""Statistics of a joint fit for any observation model: covariance, standard errors,
+the Cramér–Rao bound, and the health checks that warn when a fit should not be trusted.
+
+The covariance is the inverse Gauss–Newton matrix times the residual variance per degree
+of freedom; at the truth with the noise-level weights it is the Cramér–Rao bound (the
+Fisher matrix ``J^T J``). Standard errors of the poles are computed in the decay rate
+itself, not its logarithm: the Fisher information about ``sigma`` stays finite as
+``sigma -> 0``, whereas that about ``log sigma`` vanishes there, and a delta-method error
+from it shrank with the estimate (a 2 s record gave ``zeta = 8e-14 ± 8e-8`` against a
+bound of 0.09). A record too short to resolve a light damping gives an estimate near 0
+with the bound's error bar.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vgjax import _checks, _linalg
+from vgjax.errors import ConvergenceWarning, IllConditionedWarning, ModelWarning, ResolutionWarning
+from vgjax.joint.motion import Params
+from vgjax.joint.schur import schur_solve
+
+__all__ = ["statistics", "covariance", "modal_std", "poles_to_modal", "unexplained_peaks", "warn_health",
+           "ILL_CONDITIONED", "MISFIT_RATIO", "UNEXPLAINED_PEAK_RATIO"]
+
+#: Jacobi-scaled condition number above which a fit's global parameters count as not determined.
+ILL_CONDITIONED = 1e10
+#: rms above this multiple of the noise level (given, or robust from the residuals) warns.
+MISFIT_RATIO = 1.5
+#: A residual-spectrum peak this many times the spectrum's median level, away from every
+#: fitted mode, warns as a missed mode.
+UNEXPLAINED_PEAK_RATIO = 30.0
+
+
+def covariance(model, params: Params):
+    """Inverse Gauss–Newton matrix of ``model`` at ``params`` with the poles in decay rate:
+    ``(cov_global (dg, dg), var_local (P, q k), reduced_scaled (dg, dg))``; at the truth
+    and with the noise-level weights this is the Cramér–Rao bound.
+
+    The global block is ``S^-1`` and the local variances are the diagonals of
+    ``U^-1 + U^-1 W S^-1 W^T U^-1`` (Triggs et al. 2000, Sec. 6.1); ``reduced_scaled`` is
+    the reduced (Schur) matrix ``S`` after Jacobi scaling (``D^-1/2 S D^-1/2``,
+    ``D = diag S``), whose condition number does not depend on the parameters' units.
+    """
+    U, W, V, _, _ = model.normal_blocks(params)
+    # J_sigma = J_log / sigma for the poles' first column (the poles lead the global vector)
+    n = params.poles.shape[0]
+    d = jnp.ones(V.shape[0]).at[: 2 * n: 2].set(jnp.exp(-params.poles[:, 0]))
+    W, V = W * d, V * d[:, None] * d[None, :]
+    zeros_p, zeros_g = jnp.zeros(U.shape[:2]), jnp.zeros(V.shape[0])
+    _, _, cho, UiW, S, _, _ = schur_solve(U, W, V, zeros_p, zeros_g, 0.0)
+    Sinv = _linalg.spd_inverse(S)
+    Uinv = _linalg.cho_solve(cho, jnp.broadcast_to(jnp.eye(U.shape[1]), U.shape))
+    var_p = jnp.diagonal(Uinv, axis1=1, axis2=2) + jnp.einsum("pij,jk,pik->pi", UiW, Sinv, UiW)
+    dS = 1.0 / jnp.sqrt(jnp.maximum(jnp.diagonal(S), jnp.finfo(S.dtype).tiny))
+    return Sinv, var_p, S * dS[:, None] * dS[None, :]
+
+
+def statistics(model, params: Params):
+    """``(cost, rms, cov_global, var_local, reduced_scaled)`` at the optimum ``params``:
+    the cost in the model's unit (:meth:`~vgjax.joint.observe.Observation.cost_unit`),
+    the residual RMS (:meth:`~vgjax.joint.observe.Observation.rms`) and the covariance
+    (:func:`covariance` × the residual variance per degree of freedom)."""
+    r = model.residuals(params)
+    obs = r["obs"]
+    cost = 0.5 * sum(jnp.sum(v**2) for v in jax.tree_util.tree_leaves(r)) * model.cost_unit()
+    cov_g, var_p, scaled = covariance(model, params)
+    n_par = params.local.size + cov_g.shape[0]
+    s2 = jnp.sum(obs**2) / jnp.maximum(model.n_observations() - n_par, 1.0)
+    return cost, model.rms(obs), s2 * cov_g, s2 * var_p, scaled
+
+
+def linear_poles(poles):
+    """``(log sigma, omega_d)`` → ``(sigma, omega_d)``, ``(n, 2)``."""
+    return jnp.stack([jnp.exp(poles[:, 0]), poles[:, 1]], axis=1)
+
+
+def condition_number(scaled):
+    """Condition number of the Jacobi-scaled reduced matrix (one eigenvalue decomposition,
+    outside the compiled solve)."""
+    xp = jnp if _checks.is_traced(scaled) else np
+    eig = xp.linalg.eigvalsh(xp.asarray(scaled))
+    return eig[-1] / xp.maximum(eig[0], eig[-1] * np.finfo(float).eps)
+
+
+def poles_to_modal(poles):
+    """Poles ``(n, 2)`` = (decay rate 1/s, damped frequency rad/s) → frequency (Hz), damping ratio."""
+    sigma = poles[:, 0]
+    wd = poles[:, 1]
+    wn = jnp.sqrt(sigma**2 + wd**2)
+    return wn / (2 * jnp.pi), sigma / wn
+
+
+def modal_std(poles, cov_poles):
+    """Delta-method standard errors of frequency (Hz) and damping from the covariance
+    ``(2n, 2n)`` of the poles ``(n, 2)`` in (decay rate, damped frequency)."""
+    J = jax.vmap(jax.jacfwd(lambda p: jnp.stack(poles_to_modal(p[None])).reshape(2)))(poles)  # (n, 2, 2)
+    n = poles.shape[0]
+    cov = cov_poles.reshape(n, 2, n, 2)[jnp.arange(n), :, jnp.arange(n), :]  # (n, 2, 2) diagonal blocks
+    var = jnp.einsum("nij,njk,nik->ni", J, cov, J)
+    return jnp.sqrt(var[:, 0]), jnp.sqrt(var[:, 1])
+
+
+def unexplained_peaks(res, fs: float, frequency, damping=None, *, ratio: float = UNEXPLAINED_PEAK_RATIO):
+    """Frequencies (Hz) where a residual spectrum holds a peak no fitted mode explains.
+
+    The Hann-windowed periodograms of every channel of ``res`` are averaged (zero-padded
+    8×, so that a peak is located to a fraction of ``1/T``). A peak is a local maximum
+    above ``ratio`` × the spectrum's median, above the drift band (``2/T``) and farther
+    than ``max(1/T, 3 ζ f)`` from every fitted frequency ``f`` (``T``: record length, s).
+
+    Args:
+        res: ``(T, ...)`` residual time histories (NaN or 0 where unobserved).
+        fs: sampling rate, Hz. frequency, damping: ``(n,)`` fitted modes (Hz, ratio).
+
+    Returns:
+        ``(k,)`` peak frequencies, Hz, strongest first.
+    """
+    r = np.nan_to_num(np.asarray(res, float)).reshape(np.shape(res)[0], -1)
+    n_t = r.shape[0]
+    if n_t < 16:
+        return np.zeros(0)
+    duration = n_t / fs
+    window = np.hanning(n_t)[:, None]
+    power = np.mean(np.abs(np.fft.rfft((r - r.mean(axis=0)) * window, n=8 * n_t, axis=0)) ** 2, axis=1)
+    freq = np.fft.rfftfreq(8 * n_t, 1.0 / fs)
+    floor = np.median(power)
+    if not floor > 0:
+        return np.zeros(0)
+    local_max = np.r_[False, (power[1:-1] > power[:-2]) & (power[1:-1] >= power[2:]), False]
+    candidate = local_max & (power > ratio * floor) & (freq > 2.0 / duration)
+    damping = np.zeros(np.size(frequency)) if damping is None else np.abs(np.asarray(damping, float))
+    for f, z in zip(np.atleast_1d(frequency), np.atleast_1d(damping)):
+        candidate &= np.abs(freq - f) > max(1.0 / duration, 3 * z * f)
+    order = np.nonzero(candidate)[0][np.argsort(power[candidate])[::-1]]
+    peaks = []
+    for k in order:
+        if all(abs(freq[k] - p) > 1.0 / duration for p in peaks):
+            peaks.append(float(freq[k]))
+    return np.asarray(peaks)
+
+
+def warn_health(fit, res, fs: float, *, rms: float, noise=None, noise_free: bool = False, max_steps: int,
+                robust: bool = False, what: str = "refine", unit: str = "px", stacklevel: int = 4) -> None:
+    """Say so when a fit did not converge, the data do not determine its parameters, its
+    residuals show something the model misses, or a damping is not resolved.
+
+    Args:
+        fit: the :class:`vgjax.Fit`. res: ``(T, ...)`` residuals, time first (NaN where
+            unobserved), in the unit that ``rms`` and ``noise`` share. rms: their RMS.
+        noise: the noise level the user gave (same unit), or None (then the robust
+            level of ``res``). noise_free: the data have no noise to read residuals in.
+        stacklevel: of the warnings, so that they name the user's call.
+    """
+    if not fit.converged:
+        warnings.warn(f"{what} did not converge (optimistix result {int(np.asarray(fit.result))}; "
+                      f"{int(fit.n_steps)} steps over all solves, max_steps={max_steps} per solve); check "
+                      "Fit.converged before using the estimates", ConvergenceWarning, stacklevel=stacklevel)
+    cond = float(fit.condition_number)
+    if not cond < ILL_CONDITIONED:
+        warnings.warn(f"{what}: the reduced normal matrix has condition number {cond:.1e}: some combination of "
+                      "the global parameters (poles, camera poses, offsets or intrinsics) is not determined by the "
+                      "data (its standard errors are not meaningful); fix cameras (prior='fixed'), drop intrinsics, "
+                      "or add data", IllConditionedWarning, stacklevel=stacklevel)
+    level = float(noise) if noise is not None else float(1.4826 * np.nanmedian(np.abs(res)))
+    level = max(level, np.finfo(float).tiny)
+    if not noise_free and not robust and rms > MISFIT_RATIO * level:
+        source = "the given noise" if noise is not None else "the robust noise level of the residuals"
+        warnings.warn(f"{what}: rms residual {rms:.3g} {unit} is {rms / level:.1f} x {source} ({level:.3g} {unit}): "
+                      "outliers or mis-tracks (see vgjax.outlier_report; despike the tracks or use robust='huber') "
+                      "or motion the model misses", ModelWarning, stacklevel=stacklevel)
+    m = fit.modes
+    peaks = () if noise_free else unexplained_peaks(res, fs, np.asarray(m.frequency), np.asarray(m.damping))
+    if len(peaks):
+        listed = ", ".join(f"{p:.3f}" for p in peaks[:5])
+        warnings.warn(f"{what}: the residual spectrum has a peak at {listed} Hz that no fitted mode explains: a "
+                      "mode missing from the start (identify with a wider frequency_range or higher orders, then "
+                      "refine from modes that include it)", ModelWarning, stacklevel=stacklevel)
+    z, z_std = np.asarray(m.damping), np.asarray(m.damping_std)
+    for i in np.nonzero(~(z > 1.96 * z_std))[0]:
+        warnings.warn(f"{what}: mode {i} ({float(m.frequency[i]):.4g} Hz): the record does not resolve its damping "
+                      f"(zeta = {100 * z[i]:.3g} % ± {100 * z_std[i]:.2g} %; a resolved damping is positive with "
+                      "its 95 % interval above 0); a longer record or lower noise is needed", ResolutionWarning,
+                      stacklevel=stacklevel)
