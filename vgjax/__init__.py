@@ -20,7 +20,7 @@ from vgjax.eigensystem import Modes, era, mac, pair_modes  # noqa: E402
 from vgjax.stabilization_diagram import Stabilization, identify, stabilization  # noqa: E402
 from vgjax.next import next_correlations  # noqa: E402
 from vgjax.pipeline import two_stage  # noqa: E402
-from vgjax import calibrate, detect, io, plot, simulate, track  # noqa: E402
+from vgjax import calibrate, detect, io, model, plot, simulate, track  # noqa: E402
 from vgjax.joint import (Fit, Prior, crlb, crlb_signals, outlier_report, refine, refine_batch, refine_signals,  # noqa: E402
                          residuals)
 from vgjax.results import Results  # noqa: E402

@@ -331,6 +331,33 @@ def render_corners(shape, uv, *, angles=0.0, contrast: float = 100.0, background
     return img
 
 
+def _sharp_checker(du, dv, angle, radius_px):
+    """A printed checker corner's pattern in [-0.5, 0.5] at offsets ``(du, dv)`` px from the
+    corner (a sharp step between the quadrants), faded to 0 over 2.5 px beyond ``radius_px``."""
+    c, s = np.cos(angle), np.sin(angle)
+    pattern = 0.5 * np.sign(c * du + s * dv) * np.sign(-s * du + c * dv)
+    if radius_px is not None:
+        t = np.clip((np.sqrt(du**2 + dv**2) - radius_px) / 2.5, 0.0, 1.0)
+        pattern = pattern * 0.5 * (1.0 + np.cos(np.pi * t))
+    return pattern
+
+
+#: Above this many electrons a pixel's photon count is drawn from the normal law of the same
+#: mean and variance (the Poisson law's relative skew there is below 3 %); below, from Poisson.
+_POISSON_NORMAL_E = 1000.0
+
+
+def _sensor(ideal, rng, electrons_per_dn, read_noise_e, bit_depth):
+    """Photon (Poisson) and read noise on an ideal image (DN), then quantisation to ``bit_depth`` bits."""
+    lam = np.maximum(ideal, 0.0) * electrons_per_dn
+    electrons = lam + np.sqrt(lam) * rng.standard_normal(lam.shape)
+    low = lam < _POISSON_NORMAL_E
+    if low.any():
+        electrons[low] = rng.poisson(lam[low])
+    electrons += read_noise_e * rng.standard_normal(lam.shape)
+    return np.clip(np.round(electrons / electrons_per_dn), 0, 2 ** int(bit_depth) - 1)
+
+
 def render_corners_optical(shape, uv, *, angles=0.0, contrast: float = 2000.0, background: float = 400.0,
                            psf_px: float = 0.8, supersample: int = 8, electrons_per_dn: float = 2.0,
                            read_noise_e: float = 6.0, bit_depth: int = 12, radius_px: float | None = None,
@@ -381,19 +408,12 @@ def render_corners_optical(shape, uv, *, angles=0.0, contrast: float = 2000.0, b
     nearest = np.repeat(np.repeat(np.argmin(d2, axis=0), S, axis=0), S, axis=1)  # per pixel, on the fine grid
     vf, uf = np.meshgrid((np.arange(H * S) + 0.5) / S - 0.5, (np.arange(W * S) + 0.5) / S - 0.5,
                          indexing="ij")  # sub-sample centres, px
-    du, dv = uf - uv[nearest, 0], vf - uv[nearest, 1]
-    c, s = np.cos(angles[nearest]), np.sin(angles[nearest])
-    pattern = 0.5 * np.sign(c * du + s * dv) * np.sign(-s * du + c * dv)
-    if radius_px is not None:
-        t = np.clip((np.sqrt(du**2 + dv**2) - radius_px) / 2.5, 0.0, 1.0)
-        pattern = pattern * 0.5 * (1.0 + np.cos(np.pi * t))
+    pattern = _sharp_checker(uf - uv[nearest, 0], vf - uv[nearest, 1], angles[nearest], radius_px)
     if psf_px > 0:
         pattern = cv2.GaussianBlur(pattern, (0, 0), sigmaX=psf_px * S, sigmaY=psf_px * S,
                                    borderType=cv2.BORDER_REFLECT)
     ideal = background + contrast * (0.5 + pattern.reshape(H, S, W, S).mean(axis=(1, 3)))
-    rng = np.random.default_rng(seed)
-    electrons = rng.poisson(np.maximum(ideal, 0.0) * electrons_per_dn) + read_noise_e * rng.standard_normal(ideal.shape)
-    return np.clip(np.round(electrons / electrons_per_dn), 0, 2 ** int(bit_depth) - 1)
+    return _sensor(ideal, np.random.default_rng(seed), electrons_per_dn, read_noise_e, bit_depth)
 
 
 def render_dots(shape, uv, *, radius_px: float = 3.0, contrast: float = 100.0, background: float = 50.0,
@@ -421,15 +441,18 @@ class RenderedVideo(Video):
     """
 
     def __init__(self, uv_true, visible, *, fs, image_size, kind, angles, contrast, background, blur_px, noise,
-                 radius_px, vignetting, bit_depth, seed, name):
+                 radius_px, vignetting, bit_depth, seed, name, formation="model", supersample=8,
+                 electrons_per_dn=2.0, read_noise_e=6.0):
         self.uv_true, self.visible, self.angles = uv_true, visible, angles
         self.kind, self.contrast, self.background, self.blur_px = kind, contrast, background, blur_px
         self.noise, self.radius_px, self.vignetting, self.seed = noise, radius_px, vignetting, seed
         self.path, self.fs, self.bit_depth = name, float(fs), int(bit_depth)
         self.shape = (int(image_size[1]), int(image_size[0]))
         self.dtype = np.dtype(np.uint8 if bit_depth <= 8 else np.uint16)
+        self.formation, self.supersample = formation, int(supersample)
+        self.electrons_per_dn, self.read_noise_e = float(electrons_per_dn), float(read_noise_e)
         self.meta = {"kind": kind, "contrast": contrast, "background": background, "blur_px": blur_px,
-                     "noise": noise, "vignetting": vignetting}
+                     "noise": noise, "vignetting": vignetting, "formation": formation}
         H, W = self.shape
         half = int(np.ceil(radius_px + 2.5 + 4 * blur_px)) if kind == "corner" else int(np.ceil(radius_px + 4 * blur_px))
         self._offsets = np.arange(-half, half + 1, dtype=np.float64)
@@ -450,7 +473,9 @@ class RenderedVideo(Video):
         dv = corner[:, 1, None] + self._offsets[None] - uv[show, 1, None]
         x, y = du[:, None, :], dv[:, :, None]  # (P, S, S) as (row v, column u)
         s2 = np.sqrt(2.0) * self.blur_px
-        if self.kind == "corner":
+        if self.formation == "optical":
+            patch = self.contrast * self._optical_patches(du, dv, self.angles[show])
+        elif self.kind == "corner":
             c, s = np.cos(self.angles[show])[:, None, None], np.sin(self.angles[show])[:, None, None]
             xr, yr = c * x + s * y, -s * x + c * y
             pattern = 0.5 * _erf(xr / s2) * _erf(yr / s2)
@@ -466,14 +491,36 @@ class RenderedVideo(Video):
             if a < e and b < f:
                 img[v0 + a:v0 + e, u0 + b:u0 + f] += patch[k, a:e, b:f]
         img *= self._gain
+        rng = np.random.default_rng((self.seed, i))
+        if self.formation == "optical":
+            return _sensor(img, rng, self.electrons_per_dn, self.read_noise_e, self.bit_depth).astype(self.dtype)
         if self.noise:
-            img += self.noise * np.random.default_rng((self.seed, i)).standard_normal(img.shape)
+            img += self.noise * rng.standard_normal(img.shape)
         return np.clip(np.round(img), 0, 2**self.bit_depth - 1).astype(self.dtype)
+
+    def _optical_patches(self, du, dv, angles):
+        """Corner windows ``(P, S, S)`` in [-0.5, 0.5] through :func:`render_corners_optical`'s image
+        formation: the sharp checker on a ``supersample``-fold grid, the lens PSF (std ``blur_px``) on
+        that grid, then the mean over each pixel; ``du``, ``dv`` ``(P, S)`` pixel offsets from the corner."""
+        n = self.supersample
+        sub = (np.arange(n) + 0.5) / n - 0.5  # sub-sample offsets inside a pixel
+        fu = (du[:, :, None] + sub).reshape(du.shape[0], -1).astype(np.float32)  # (P, S n)
+        fv = (dv[:, :, None] + sub).reshape(dv.shape[0], -1).astype(np.float32)
+        out = []
+        for k in range(du.shape[0]):
+            fine = _sharp_checker(fu[k][None, :], fv[k][:, None], np.float32(angles[k]), np.float32(self.radius_px))
+            if self.blur_px > 0:
+                fine = cv2.GaussianBlur(fine, (0, 0), sigmaX=self.blur_px * n, sigmaY=self.blur_px * n,
+                                        borderType=cv2.BORDER_CONSTANT)
+            m = du.shape[1]
+            out.append(fine.reshape(m, n, m, n).mean(axis=(1, 3)))
+        return np.asarray(out, dtype=np.float64).reshape(du.shape[0], du.shape[1], du.shape[1])
 
 
 def render(experiment: Experiment, camera: int = 0, *, kind: str = "corner", contrast: float = 2000.0,
            background: float = 1000.0, blur_px: float = 0.8, noise: float = 20.0, radius_px: float = 8.0,
-           vignetting: float = 0.0, bit_depth: int = 12, angles=None, seed: int = 0) -> RenderedVideo:
+           vignetting: float = 0.0, bit_depth: int = 12, angles=None, seed: int = 0, formation: str = "model",
+           supersample: int = 8, electrons_per_dn: float = 2.0, read_noise_e: float = 6.0) -> RenderedVideo:
     """Render one camera's view of a simulated experiment, lazily frame by frame.
 
     Each target is drawn at its exact projected position (the noise-free motion of the
@@ -499,6 +546,14 @@ def render(experiment: Experiment, camera: int = 0, *, kind: str = "corner", con
             (background 1000, contrast 2000, noise 20: 1 % of the contrast) suit 12 bits.
         angles: ``(P,)`` corner orientations, rad (default: fixed pseudo-random per target).
         seed: noise seed (frame ``i`` uses ``(seed, i)``: frames are reproducible in any order).
+        formation: ``"model"`` (default): the blurred erf x erf corner point-sampled at
+            pixel centres, the model :func:`vgjax.detect.refine_corners` fits (accuracy
+            measured on it is model-matched), plus Gaussian noise ``noise``. ``"optical"``
+            (corners only): another image formation, as :func:`render_corners_optical` —
+            a sharp printed checker on a ``supersample``-fold grid per pixel side, a
+            Gaussian PSF of std ``blur_px``, area integration over each pixel, then photon
+            noise (``electrons_per_dn`` e-/DN) and read noise (``read_noise_e`` e-) instead
+            of ``noise``, and quantisation.
 
     Returns:
         :class:`RenderedVideo`, a :class:`vgjax.io.Video` (``len``, ``video[i]``, ``fs``,
@@ -511,6 +566,12 @@ def render(experiment: Experiment, camera: int = 0, *, kind: str = "corner", con
         raise InputError(f"camera must be an index in [0, {C}), got {camera!r}")
     if kind not in ("corner", "dot"):
         raise InputError(f"kind must be 'corner' or 'dot', got {kind!r}")
+    if formation not in ("model", "optical"):
+        raise InputError(f"formation must be 'model' or 'optical', got {formation!r}")
+    if formation == "optical" and (kind != "corner" or int(supersample) < 1 or electrons_per_dn <= 0
+                                   or read_noise_e < 0):
+        raise InputError("formation='optical' renders corners with supersample >= 1, electrons_per_dn > 0 and "
+                         f"read_noise_e >= 0; got kind {kind!r}, {supersample}, {electrons_per_dn}, {read_noise_e}")
     if not (isinstance(bit_depth, (int, np.integer)) and 1 <= bit_depth <= 16):
         raise InputError(f"bit_depth must be an integer in [1, 16], got {bit_depth!r}")
     for name, value in (("contrast", contrast), ("blur_px", blur_px), ("radius_px", radius_px)):
@@ -537,7 +598,9 @@ def render(experiment: Experiment, camera: int = 0, *, kind: str = "corner", con
     return RenderedVideo(uv_true, visible, fs=experiment.fs, image_size=cam.image_size, kind=kind, angles=angles,
                          contrast=float(contrast), background=float(background), blur_px=float(blur_px),
                          noise=float(noise), radius_px=float(radius_px), vignetting=float(vignetting),
-                         bit_depth=int(bit_depth), seed=seed, name=f"rendered camera {camera}")
+                         bit_depth=int(bit_depth), seed=seed, name=f"rendered camera {camera}", formation=formation,
+                         supersample=int(supersample), electrons_per_dn=float(electrons_per_dn),
+                         read_noise_e=float(read_noise_e))
 
 
 def board_poses(n_views: int = 12, center=(0.0, 0.0, 0.0), seed: int = 0):

@@ -163,7 +163,8 @@ class Tracks:
         try:
             with np.load(path) as z:
                 uv, quality, times, fs = z["uv"], z["quality"], z["times"], float(z["fs"])
-        except (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile) as exc:
+            # NotImplementedError: zipfile meets a damaged header that claims a zip version it cannot read
+        except (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile, NotImplementedError) as exc:
             raise FileFormatError(f"{path}: not a vgjax tracks file ({type(exc).__name__}: {exc})") from None
         if uv.ndim != 4 or uv.shape[-1] != 2 or quality.shape != uv.shape[:3] or times.shape != uv.shape[1:2]:
             raise FileFormatError(f"{path}: inconsistent tracks file: uv {uv.shape}, quality {quality.shape}, "
@@ -321,7 +322,7 @@ def _load_checkpoint(path, fingerprint: str):
     try:
         with np.load(path) as z:
             state = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, NotImplementedError) as exc:
         raise FileFormatError(f"checkpoint {path}: unreadable ({exc}); delete it to start over") from None
     if str(state.get("fingerprint")) != fingerprint:
         raise InputError(f"checkpoint {path} belongs to another tracking run (other videos or settings); "
