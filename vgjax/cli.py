@@ -344,6 +344,25 @@ def _identify_signals(args) -> int:
     return 0
 
 
+def _batch(args) -> int:
+    from vgjax import batch
+
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers must be >= 1, got {args.workers}")
+    if args.scheduler and args.workers is not None:
+        raise InputError("--workers sizes the local cluster; an existing cluster (--scheduler) has its own workers")
+    recordings = args.recordings[0] if len(args.recordings) == 1 else args.recordings
+    campaign = batch.run(recordings, args.project, client=args.scheduler, out=args.out, workers=args.workers,
+                         reference=args.reference, progress=not args.quiet)
+    done = sum(r["status"] in ("ok", "skipped") for r in campaign.recordings)
+    skipped = sum(r["status"] == "skipped" for r in campaign.recordings)
+    print(f"{done}/{len(campaign.recordings)} recordings identified ({skipped} from an earlier run), "
+          f"{len(campaign.failed)} failed; wrote {campaign.files[0]} and {campaign.files[2]} in {campaign.seconds:.1f} s")
+    for r in campaign.failed:
+        print(f"  failed: {r['name']}: {r['error']}")
+    return 0
+
+
 def _run(args) -> int:
     t0 = time.perf_counter()
     done = run_project(args.project, progress=not args.quiet)
@@ -415,7 +434,20 @@ def main(argv=None) -> int:
     run.add_argument("project", help="project file (.toml); see vgjax.project")
     run.add_argument("--quiet", action="store_true", help="no progress line")
     run.set_defaults(run=_run)
-    for command in (demo, cal, trk, ide, run):  # `vgjax demo --debug` as well as `vgjax --debug demo`
+    bat = sub.add_parser("batch", help="many recordings with one project's settings, on Dask; resumable, with "
+                                       "a campaign table and trend plots")
+    bat.add_argument("recordings", nargs="+", help="a quoted glob, a folder of recordings, or recording paths "
+                                                    "(folders of videos, tracks .npz, signals .csv/.npz)")
+    bat.add_argument("--project", required=True, help="project file (.toml): [calibration] cameras, [tracking], "
+                                                      "[identification] settings")
+    bat.add_argument("--out", help="output folder (default: the project's output)")
+    bat.add_argument("--scheduler", metavar="ADDRESS", help="run on an existing Dask cluster (tcp://HOST:PORT)")
+    bat.add_argument("--workers", type=int, help="local cluster size (default: one worker per core)")
+    bat.add_argument("--reference", help="results file (.json) whose modes are tracked (default: the first "
+                                         "recording's)")
+    bat.add_argument("--quiet", action="store_true", help="no progress lines")
+    bat.set_defaults(run=_batch)
+    for command in (demo, cal, trk, ide, run, bat):  # `vgjax demo --debug` as well as `vgjax --debug demo`
         command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks on errors")
     args = parser.parse_args(argv)
     shown = warnings.showwarning

@@ -7,7 +7,7 @@ import numpy as np
 from vgjax.errors import InputError
 
 __all__ = ["displacement", "stabilization_diagram", "mode_shapes", "mode_animation", "mac_matrix", "compare",
-           "monte_carlo", "neighbour_edges"]
+           "monte_carlo", "trends", "neighbour_edges"]
 
 
 def _finish(fig, path):
@@ -380,5 +380,55 @@ def monte_carlo(rows, *, arm: str = "true cameras", path=None):
     for ax in axes:
         ax.set_xticks(noise, [f"{v:g}" for v in noise])
         ax.xaxis.set_minor_formatter(NullFormatter())
+    fig.tight_layout()
+    return _finish(fig, path)
+
+
+def trends(rows, *, path=None):
+    """Frequency (as the change from its reference mode's, %) and damping of each tracked
+    mode against the recording time, with the standard errors as error bars (a monitoring
+    campaign, :func:`vgjax.batch.run`).
+
+    Args:
+        rows: the table of :class:`vgjax.batch.Campaign` (dicts with ``time`` ISO 8601,
+            ``status``, ``mode``, ``reference_frequency_hz``, ``frequency_hz``,
+            ``frequency_std_hz``, ``damping_ratio``, ``damping_std``); failed recordings
+            are marked on the time axis.
+    """
+    import datetime
+
+    import matplotlib.dates as mdates
+    import matplotlib.pyplot as plt
+
+    fig, axes = _figure(2, 1, figsize=(9, 6.5), sharex=True)
+    ok = [r for r in rows if r.get("mode") is not None and r.get("frequency_hz") is not None
+          and np.isfinite(r["frequency_hz"])]
+    modes = sorted({r["mode"] for r in ok})
+    colours = plt.cm.viridis(np.linspace(0, 0.9, max(len(modes), 1)))
+    when = lambda r: datetime.datetime.fromisoformat(r["time"])  # noqa: E731
+    for k, mode in enumerate(modes):
+        sel = [r for r in ok if r["mode"] == mode]
+        t = [when(r) for r in sel]
+        ref = sel[0]["reference_frequency_hz"]
+        for ax, key, scale in ((axes[0], "frequency", 100.0 / ref), (axes[1], "damping", 100.0)):
+            value = np.array([r["frequency_hz"] - ref if key == "frequency" else r["damping_ratio"] for r in sel])
+            value = value * scale
+            std = [r["frequency_std_hz" if key == "frequency" else "damping_std"] for r in sel]
+            err = None if any(s is None for s in std) else np.array(std, float) * scale
+            ax.errorbar(t, value, yerr=err, fmt="o-", ms=3, capsize=2, color=colours[k],
+                        label=f"mode {mode} (reference {ref:.3g} Hz)")
+    failed = [when(r) for r in rows if r.get("status") == "error"]
+    for ax in axes:
+        for t in failed:
+            ax.axvline(t, color="r", lw=0.8, alpha=0.5)
+        ax.grid(True, alpha=0.3)
+    axes[0].set_ylabel("frequency change from the reference [%]")
+    axes[1].set_ylabel("damping ratio [%]")
+    axes[1].set_xlabel("recording time")
+    axes[0].set_title("tracked modes across recordings (error bars: reported standard errors; red lines: failed "
+                      "recordings)", fontsize=9)
+    if modes:
+        axes[0].legend(fontsize=8)
+    axes[1].xaxis.set_major_formatter(mdates.ConciseDateFormatter(mdates.AutoDateLocator()))
     fig.tight_layout()
     return _finish(fig, path)

@@ -79,8 +79,12 @@ def _check_section(name: str, table: dict, source: str) -> None:
             raise InputError(f"{source}: {where} {key} must be a {want.__name__}, got {type(value).__name__} {value!r}")
 
 
-def load_project(path) -> dict:
+def load_project(path, *, batch: bool = False) -> dict:
     """Read and check a project file; return its tables with paths made absolute.
+
+    With ``batch=True`` (:func:`vgjax.batch.run`) the recordings bring the data: no
+    ``[tracking] videos`` is needed, and ``[calibration]`` may be empty (signals) or name
+    a cameras file.
 
     Raises:
         FileFormatError: the file is missing or not valid TOML.
@@ -102,15 +106,19 @@ def load_project(path) -> dict:
     resolve = lambda p: os.fspath(base / p)  # noqa: E731
     config["output"] = resolve(config.get("output", "results"))
     cal, trk = config["calibration"], config["tracking"]
-    if ("cameras" in cal) == ("images" in cal):
+    if batch and "images" in cal:
+        raise InputError(f"{source}: [calibration] images: a batch uses a cameras file (calibrate once with "
+                         "vgjax calibrate); set cameras = FILE")
+    if ("cameras" in cal) == ("images" in cal) and not (batch and not cal):
         raise InputError(f"{source}: [calibration] needs either cameras (a cameras file) or images (board images)")
     if "cameras" in cal:
         cal["cameras"] = resolve(cal["cameras"])
-    else:
+    elif "images" in cal:
         cal["images"] = [resolve(p) for p in cal["images"]]
-    if "videos" not in trk or not trk["videos"]:
+    if not batch and ("videos" not in trk or not trk["videos"]):
         raise InputError(f"{source}: [tracking] videos must list one video per camera")
-    trk["videos"] = [resolve(p) for p in trk["videos"]]
+    if "videos" in trk:
+        trk["videos"] = [resolve(p) for p in trk["videos"]]
     if "points" in trk:
         trk["points"] = resolve(trk["points"])
     robust = config["identification"].get("robust")

@@ -1,0 +1,127 @@
+"""vgjax batch: many recordings on a Dask LocalCluster of 2 workers; resumable; mode tracking."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+from helpers import decay_signal
+
+import vgjax
+from vgjax import batch, simulate
+
+distributed = pytest.importorskip("distributed")
+
+
+@pytest.fixture(scope="module")
+def client():
+    import logging
+
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                       silence_logs=logging.ERROR)
+    c = distributed.Client(cluster)
+    yield c
+    c.close()
+    cluster.close()
+
+
+def _signals(folder, k):
+    """One recording: the same free decay of 3 modes on 4 channels, a new noise draw each."""
+    y, truth = decay_signal(n_samples=1000, fs=50.0, n_channels=4, seed=0)
+    y = y + 0.005 * np.random.default_rng(k).standard_normal(y.shape)
+    path = folder / f"acc_2026-03-0{k + 1}_120000.npz"
+    np.savez(path, y=y, fs=50.0)
+    return path, truth
+
+
+def test_campaign_of_signals_is_tracked_resumed_and_survives_a_bad_recording(tmp_path, client):
+    data = tmp_path / "data"
+    data.mkdir()
+    for k in range(3):
+        _, truth = _signals(data, k)
+    (data / "acc_2026-03-05_120000.csv").write_text("not,a\nsignal\n")
+    (tmp_path / "project.toml").write_text('output = "campaign"\n')
+    camp = batch.run(data, tmp_path / "project.toml", client=client, progress=False)
+    out = tmp_path / "campaign"
+    assert [r["status"] for r in camp.recordings] == ["ok", "ok", "ok", "error"]
+    assert "FileFormatError" in camp.failed[0]["error"]
+    rows = [r for r in camp.table if r["status"] == "ok"]
+    assert {r["mode"] for r in rows} == set(range(1, camp.reference.n_modes + 1))
+    for f in truth["frequency"]:  # every true mode tracked through every recording
+        tracked = [r for r in rows if abs(r["reference_frequency_hz"] - f) < 0.01]
+        assert len(tracked) == 3 and all(abs(r["frequency_hz"] - f) < 1e-3 and r["mac"] > 0.99 for r in tracked)
+        assert all(r["damping_std"] > 0 and r["converged"] for r in tracked)
+    for name in ("campaign.csv", "campaign.json", "trends.png"):
+        assert (out / name).is_file()
+    assert (out / "recordings" / "acc_2026-03-01_120000" / "joint.json").is_file()
+    assert not any(p.name.startswith(".") and "partial" in p.name for p in (out / "recordings").iterdir())
+    assert any((out / ".jax_cache").iterdir())  # the workers' shared compilation cache
+    header = (out / "campaign.csv").read_text().splitlines()[0].split(",")
+    assert header[:6] == ["recording", "time", "status", "mode", "reference_frequency_hz", "frequency_hz"]
+    # resumed: finished recordings are skipped, the bad one is tried again, a changed one is redone
+    stamp = (out / "recordings" / "acc_2026-03-02_120000" / "summary.json").stat().st_mtime_ns
+    _signals(data, 2)  # rewritten: new modification time
+    again = batch.run(data, tmp_path / "project.toml", client=client, progress=False)
+    assert [r["status"] for r in again.recordings] == ["skipped", "skipped", "ok", "error"]
+    assert (out / "recordings" / "acc_2026-03-02_120000" / "summary.json").stat().st_mtime_ns == stamp
+    doc = json.loads((out / "campaign.json").read_text())
+    assert len(doc["recordings"]) == 4
+
+
+def test_tracks_recordings_with_a_reference(tmp_path, client):
+    """Two-camera tracks files, the cameras from the project, modes tracked against a given reference."""
+    from vgjax.track import Tracks
+
+    data = tmp_path / "tracks"
+    data.mkdir()
+    for k in range(2):
+        ex = simulate.antenna(noise_px=0.1, duration=8.0, n_targets=6, seed=k)
+        T = ex.uv.shape[1]
+        Tracks(uv=ex.uv, quality=np.ones(ex.uv.shape[:3]), times=np.arange(T) / ex.fs,
+               fs=ex.fs).save(data / f"run_{k}.npz")
+    vgjax.save_cameras(tmp_path / "cameras.json", ex.cameras)
+    (tmp_path / "project.toml").write_text('output = "out"\n[calibration]\ncameras = "cameras.json"\n')
+    reference = vgjax.Modes(frequency=ex.truth.frequency, damping=ex.truth.damping, shapes=ex.truth.shapes,
+                            emac=np.ones(5), mpc=np.ones(5))
+    camp = batch.run(data, tmp_path / "project.toml", client=client, reference=reference, progress=False)
+    assert [r["status"] for r in camp.recordings] == ["ok", "ok"]
+    rows = camp.table
+    assert len(rows) == 2 * 5 and all(r["reference_frequency_hz"] == pytest.approx(f) for r, f in
+                                      zip(rows, np.tile(ex.truth.frequency, 2)))
+    found = [r for r in rows if np.isfinite(r["frequency_hz"])]
+    assert len(found) >= 8 and all(r["mac"] > 0.95 for r in found)
+
+
+def test_find_recordings_layouts(tmp_path):
+    # a folder of recording folders, each with one video per camera
+    for name in ("2026-01-02_080000", "2026-01-01_080000"):
+        (tmp_path / "camp" / name).mkdir(parents=True)
+        for cam in ("c0.cih", "c1.cih"):
+            (tmp_path / "camp" / name / cam).write_text("")
+    found = batch.find_recordings(tmp_path / "camp")
+    assert [r.name for r in found] == ["2026-01-01_080000", "2026-01-02_080000"]  # in time order
+    assert found[0].kind == "videos" and [os.path.basename(p) for p in found[0].paths] == ["c0.cih", "c1.cih"]
+    assert found[0].time == "2026-01-01T08:00:00"
+    one = batch.find_recordings(tmp_path / "camp" / "2026-01-01_080000")  # a recording folder itself
+    assert len(one) == 1 and one[0].kind == "videos"
+    assert len(batch.find_recordings(os.fspath(tmp_path / "camp" / "2026-01-0*"))) == 2
+    with pytest.raises(vgjax.InputError, match="does not exist"):
+        batch.find_recordings(tmp_path / "nothing")
+    with pytest.raises(vgjax.InputError, match="no file or folder matches"):
+        batch.find_recordings(os.fspath(tmp_path / "x*"))
+    (tmp_path / "dup").mkdir()
+    (tmp_path / "dup" / "a.csv").write_text("1\n")
+    (tmp_path / "dup" / "a.npz").write_text("")
+    with pytest.raises(vgjax.InputError, match="names must be unique"):
+        batch.find_recordings(tmp_path / "dup")
+
+
+def test_batch_cli_errors(tmp_path, capsys):
+    from vgjax.cli import main
+
+    (tmp_path / "p.toml").write_text('output = "o"\n[calibration]\nimages = ["a/*.png"]\n')
+    assert main(["batch", os.fspath(tmp_path), "--project", os.fspath(tmp_path / "p.toml")]) == 2
+    assert "a batch uses a cameras file" in capsys.readouterr().err
+    assert main(["batch", os.fspath(tmp_path), "--project", "p.toml", "--workers", "0"]) == 2
+    assert main(["batch", os.fspath(tmp_path), "--project", "p.toml", "--workers", "2",
+                 "--scheduler", "tcp://127.0.0.1:1"]) == 2

@@ -1,0 +1,463 @@
+"""Many recordings: one project's settings over a campaign, on Dask.
+
+Monitoring campaigns produce a recording an hour for months; parameter studies produce
+hundreds. :func:`run` processes every recording with the same ``project.toml`` settings
+(track, two-stage, joint fit, results files), one task per recording on a
+``dask.distributed`` cluster, then pairs the modes across recordings and writes one table
+and the trend plots:
+
+- ``OUT/recordings/NAME/``: each recording's results (``joint.json``/``.npz``/``.csv`` and
+  ``two_stage.*`` or ``era.*``, ``tracks.npz`` for videos) and ``summary.json``; the folder
+  appears whole or not at all (written under a temporary name, then renamed);
+- ``OUT/campaign.csv`` and ``campaign.json``: one row per recording and reference mode
+  (frequency, damping, their standard errors, MAC to the reference mode, rms,
+  convergence, time), and one row per failed recording with its error;
+- ``OUT/trends.png``: frequency and damping with their standard errors against the
+  recording time, one colour per reference mode.
+
+Resumable: a recording whose ``summary.json`` says it finished, for the same input files
+(size and modification time) and the same settings, is skipped; a failed one is tried
+again. One bad recording is reported in the table and the others go on.
+
+Engine: a ``LocalCluster`` sized to this machine (one single-threaded worker process per
+core) unless a ``client`` (or a scheduler address) is given; then the recordings run on
+that cluster, whose workers must see the same file system paths. Every task points JAX's
+persistent compilation cache at one folder (``OUT/.jax_cache`` unless configured), so a
+worker that starts after another has compiled the same layout loads the compiled code
+instead of compiling again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import glob
+import hashlib
+import json
+import os
+import re
+import shutil
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from vgjax._files import atomic_write_text, output_folder
+from vgjax.errors import InputError
+
+__all__ = ["Recording", "Campaign", "find_recordings", "run", "process_recording", "track_modes"]
+
+VIDEO_SUFFIXES = (".cih", ".cihx", ".cine", ".mp4", ".avi", ".mov", ".mkv")
+SIGNAL_SUFFIXES = (".csv", ".txt")
+_STAMP = re.compile(r"(\d{4})[-_]?(\d{2})[-_]?(\d{2})[T_ -]?(\d{2})[-_:]?(\d{2})[-_:]?(\d{2})")
+
+
+@dataclasses.dataclass(frozen=True)
+class Recording:
+    """One recording of a campaign.
+
+    Attributes:
+        name: unique name (the file or folder name without suffix).
+        kind: ``"videos"`` (one video per camera), ``"tracks"`` (a ``vgjax track`` file)
+            or ``"signals"`` (a ``.csv``/``.npz`` file of channels).
+        paths: the input files (videos in camera order, or the one file).
+        time: when it was recorded, ISO 8601: a ``YYYYMMDD_HHMMSS``-like stamp in the
+            name, else the newest input file's modification time.
+    """
+
+    name: str
+    kind: str
+    paths: tuple
+    time: str
+
+
+def _recording_time(name: str, paths) -> str:
+    m = _STAMP.search(name)
+    if m:
+        try:
+            return datetime.datetime(*map(int, m.groups())).isoformat()
+        except ValueError:
+            pass
+    newest = max(os.path.getmtime(p) for p in paths)
+    return datetime.datetime.fromtimestamp(newest).isoformat(timespec="seconds")
+
+
+def _npz_is_tracks(path) -> bool:
+    try:
+        with np.load(path) as z:
+            return "uv" in z.files
+    except Exception:  # unreadable: let the signals reader report it per recording
+        return False
+
+
+def _classify(path: Path) -> Recording | None:
+    """The recording a file or folder holds, or None."""
+    if path.is_file():
+        suffix = path.suffix.lower()
+        if suffix == ".npz":
+            kind = "tracks" if _npz_is_tracks(path) else "signals"
+        elif suffix in SIGNAL_SUFFIXES:
+            kind = "signals"
+        elif suffix in VIDEO_SUFFIXES:
+            kind = "videos"
+        else:
+            return None
+        paths = (os.fspath(path),)
+    elif path.is_dir():
+        files = sorted(p for p in path.iterdir() if not p.name.startswith("."))
+        videos = [p for p in files if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES]
+        sequences = [p for p in files if p.is_dir()]
+        others = [p for p in files if p.is_file() and p.suffix.lower() in (".npz",) + SIGNAL_SUFFIXES]
+        if videos:
+            kind, paths = "videos", tuple(os.fspath(p) for p in videos)
+        elif sequences and not others:  # one image folder per camera
+            kind, paths = "videos", tuple(os.fspath(p) for p in sequences)
+        elif len(others) == 1:
+            inner = _classify(others[0])
+            kind, paths = inner.kind, inner.paths
+        else:
+            return None
+    else:
+        return None
+    return Recording(name=path.stem if path.is_file() else path.name, kind=kind, paths=paths,
+                     time=_recording_time(path.name, paths))
+
+
+def find_recordings(recordings, *, exclude=None) -> list[Recording]:
+    """The recordings named by a glob pattern, a folder or a list of paths.
+
+    Args:
+        recordings: a glob pattern (``"campaign/2026-*"``); a folder whose entries are
+            recordings (sub-folders with one video per camera, or one tracks/signals
+            file each; or such files directly); or a list of such paths. A recording
+            folder holds the videos of one recording (``.cih``/``.cine``/video files, or
+            one image folder per camera, in camera order by name), or a single tracks
+            (``.npz`` with ``uv``) or signals (``.csv``, ``.npz``) file.
+        exclude: a folder whose contents are never recordings (the campaign's output).
+
+    Returns:
+        :class:`Recording` list sorted by recording time, then name.
+    """
+    if isinstance(recordings, (str, os.PathLike)):
+        text = os.fspath(recordings)
+        if any(c in text for c in "*?["):
+            entries = [Path(p) for p in sorted(glob.glob(text))]
+            if not entries:
+                raise InputError(f"recordings: no file or folder matches {text!r}")
+        elif Path(text).is_dir():  # one recording's videos, or a folder of recordings
+            folder = Path(text)
+            children = sorted(p for p in folder.iterdir() if not p.name.startswith("."))
+            if any(c.is_file() and c.suffix.lower() in VIDEO_SUFFIXES for c in children):
+                entries = [folder]
+            else:
+                entries = [c for c in children if _classify(c) is not None] or [folder]
+        elif Path(text).exists():
+            entries = [Path(text)]
+        else:
+            raise InputError(f"recordings: {text!r} does not exist")
+    else:
+        entries = [Path(p) for p in recordings]
+        if not entries:
+            raise InputError("recordings: the list is empty")
+    if exclude is not None:
+        skip = Path(exclude).resolve()
+        entries = [e for e in entries if not e.resolve().is_relative_to(skip)]
+    found, unknown = [], []
+    for entry in entries:
+        if not entry.exists():
+            raise InputError(f"recordings: {os.fspath(entry)!r} does not exist")
+        rec = _classify(entry)
+        (found if rec else unknown).append(rec or entry)
+    if unknown and not found:
+        raise InputError(f"recordings: {os.fspath(unknown[0])!r} holds no videos, tracks or signals file")
+    names = [r.name for r in found]
+    if len(set(names)) != len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise InputError(f"recordings: names must be unique, {dup} appear more than once")
+    return sorted(found, key=lambda r: (r.time, r.name))
+
+
+# -- one recording (runs on a worker) ----------------------------------------------------
+def _fingerprint(rec: Recording, config: dict) -> str:
+    """Input files (name, size, modification time) and the settings, hashed."""
+    files = [(os.fspath(p), os.path.getsize(p) if os.path.isfile(p) else 0, os.path.getmtime(p)) for p in rec.paths]
+    settings = {k: config[k] for k in ("calibration", "tracking", "identification")}
+    return hashlib.sha256(json.dumps([files, settings], sort_keys=True, default=str).encode()).hexdigest()
+
+
+def use_compilation_cache(cache_dir) -> None:
+    """Point JAX's persistent compilation cache at ``cache_dir`` (every compiled function kept)."""
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", os.fspath(cache_dir))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def _cameras(config):
+    import vgjax
+
+    cal = config["calibration"]
+    if "cameras" not in cal:
+        raise InputError("batch: recordings of videos or tracks need [calibration] cameras = FILE in the project "
+                         "(board images are calibrated once, with vgjax calibrate, not per recording)")
+    return vgjax.load_cameras(cal["cameras"])
+
+
+def _identify(rec: Recording, config: dict, folder: Path):
+    """Track (videos), identify, write the results into ``folder``; returns the best Results."""
+    from vgjax.io import load_signals
+    from vgjax.project import identify_signals, identify_tracks, track_videos
+    from vgjax.results import file_info
+    from vgjax.track import Tracks
+
+    trk, ide = config["tracking"], config["identification"]
+    inputs = {f"input_{k}": file_info(p) for k, p in enumerate(rec.paths) if os.path.isfile(p)}
+    settings = {"batch_recording": rec.name, "recording_time": rec.time}
+    joint = ide.get("joint", True)
+    if rec.kind == "signals":
+        y, fs, names = load_signals(rec.paths[0], fs=trk.get("fs"))
+        first, best, _ = identify_signals(y, fs, names=names, joint=joint, robust=ide.get("robust"),
+                                          settings=settings, inputs=inputs)
+        names_out = ("era", "joint")
+    else:
+        cameras = _cameras(config)
+        if rec.kind == "videos":
+            options = {k: trk[k] for k in ("fs", "max_targets", "depth_range_mm", "half_window", "chunk", "start",
+                                           "stop", "kind") if k in trk}
+            tracks, _ = track_videos(list(rec.paths), cameras=cameras, points=trk.get("points"), progress=False,
+                                     **options)
+            tracks.save(folder / "tracks.npz")
+        else:
+            tracks = Tracks.load(rec.paths[0])
+        first, best, _ = identify_tracks(tracks, cameras, joint=joint, robust=ide.get("robust"), settings=settings,
+                                         inputs=inputs)
+        names_out = ("two_stage", "joint")
+    for name, res in zip(names_out, (first, best)):
+        if res is not None:
+            res.save(folder / f"{name}.json")
+            res.save_csv(folder / f"{name}.csv")
+    return best if best is not None else first, names_out[1] if best is not None else names_out[0]
+
+
+def process_recording(rec: Recording, config: dict, out, *, cache_dir=None) -> dict:
+    """Process one recording into ``out/recordings/NAME`` (skipped when done before).
+
+    Returns:
+        the recording's summary: ``name``, ``time``, ``kind``, ``status`` (``"ok"``,
+        ``"skipped"`` for a result from an earlier run, or ``"error"`` with ``error``),
+        ``result`` (the results file, relative to ``out``), ``seconds``, ``warnings``,
+        ``worker`` (host and process).
+    """
+    out = Path(out)
+    folder = out / "recordings" / rec.name
+    summary_path = folder / "summary.json"
+    fingerprint = _fingerprint(rec, config)
+    if summary_path.is_file():
+        try:
+            done = json.loads(summary_path.read_text())
+        except ValueError:
+            done = {}
+        if done.get("status") == "ok" and done.get("fingerprint") == fingerprint:
+            return {**done, "status": "skipped"}
+    if cache_dir is not None:
+        use_compilation_cache(cache_dir)
+    base = {"name": rec.name, "time": rec.time, "kind": rec.kind, "paths": list(rec.paths),
+            "worker": f"{os.uname().nodename}:{os.getpid()}", "fingerprint": fingerprint}
+    tmp = folder.with_name(f".{rec.name}.partial-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            _, name = _identify(rec, config, tmp)
+            summary = {**base, "status": "ok", "result": f"recordings/{rec.name}/{name}.json"}
+        except Exception as exc:  # one bad recording must not stop the campaign: report it
+            summary = {**base, "status": "error", "error": f"{type(exc).__name__}: {exc}"}
+    summary["seconds"] = time.perf_counter() - t0
+    summary["warnings"] = sorted({f"{w.category.__name__}: {w.message}" for w in caught})
+    atomic_write_text(tmp / "summary.json", json.dumps(summary, indent=2) + "\n")
+    if folder.exists():
+        shutil.rmtree(folder)
+    os.replace(tmp, folder)  # the recording's folder appears whole
+    return summary
+
+
+# -- the campaign ------------------------------------------------------------------------
+@dataclasses.dataclass
+class Campaign:
+    """The outcome of :func:`run`.
+
+    Attributes:
+        recordings: one summary per recording (as :func:`process_recording` returns).
+        table: one row per recording and reference mode (``recording``, ``time``,
+            ``status``, ``mode``, ``reference_frequency_hz``, ``frequency_hz``,
+            ``frequency_std_hz``, ``damping_ratio``, ``damping_std``, ``mac``,
+            ``rms``, ``converged``, ``seconds``), and one row per failed recording
+            (``status="error"``, ``error``).
+        reference: the reference :class:`vgjax.Modes` the modes were paired with.
+        files: the files written.
+        seconds: wall time of the run.
+    """
+
+    recordings: list
+    table: list
+    reference: object
+    files: list
+    seconds: float
+
+    @property
+    def failed(self) -> list:
+        return [r for r in self.recordings if r["status"] == "error"]
+
+
+def track_modes(results, reference=None, *, frequency_tol: float = 0.05, min_mac: float = 0.5):
+    """Pair each recording's modes with a reference mode set (frequency and MAC).
+
+    Args:
+        results: ``[(summary, Results or None), ...]`` in time order.
+        reference: :class:`vgjax.Modes` (e.g. from an earlier campaign or a finite-element
+            model); default the first successful recording's modes.
+        frequency_tol, min_mac: as :func:`vgjax.pair_modes` (the MAC is used where the
+            shapes have the reference's shape).
+
+    Returns:
+        ``(rows, reference)``: the table rows of :class:`Campaign` and the reference used.
+    """
+    import vgjax
+
+    ok = [(s, r) for s, r in results if r is not None]
+    if reference is None and ok:
+        reference = ok[0][1].modes
+    rows = []
+    for summary, res in results:
+        head = {"recording": summary["name"], "time": summary["time"], "status": summary["status"],
+                "seconds": summary.get("seconds")}
+        if res is None:
+            rows.append({**head, "error": summary.get("error", "")})
+            continue
+        m = res.modes
+        same = np.shape(m.shapes)[1:] == np.shape(reference.shapes)[1:]
+        idx = vgjax.pair_modes(m, reference if same else np.asarray(reference.frequency),
+                               frequency_tol=frequency_tol, min_mac=min_mac)
+        p = m.take(idx)
+        macs = np.full(idx.size, np.nan)
+        if same:
+            M = np.abs(vgjax.mac(np.nan_to_num(np.asarray(p.shapes)).reshape(idx.size, -1),
+                                 np.asarray(reference.shapes).reshape(idx.size, -1)))
+            macs = np.where(idx >= 0, np.diag(M), np.nan)
+        diag = res.diagnostics
+        rms = diag.get("rms_px", diag.get("rms"))
+        for j in range(idx.size):
+            std = lambda a: None if a is None else float(np.asarray(a)[j])  # noqa: E731
+            rows.append({**head, "mode": j + 1, "reference_frequency_hz": float(reference.frequency[j]),
+                         "frequency_hz": float(p.frequency[j]), "frequency_std_hz": std(p.frequency_std),
+                         "damping_ratio": float(p.damping[j]), "damping_std": std(p.damping_std),
+                         "mac": float(macs[j]), "rms": rms if np.ndim(rms) == 0 else float(np.mean(rms)),
+                         "converged": diag.get("converged")})
+    return rows, reference
+
+
+_COLUMNS = ["recording", "time", "status", "mode", "reference_frequency_hz", "frequency_hz", "frequency_std_hz",
+            "damping_ratio", "damping_std", "mac", "rms", "converged", "seconds", "error"]
+
+
+def _write_table(rows, path: Path) -> None:
+    import csv
+    import io
+
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=_COLUMNS, lineterminator="\n", extrasaction="ignore")
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({k: "" if r.get(k) is None or (isinstance(r.get(k), float) and np.isnan(r[k])) else r[k]
+                         for k in _COLUMNS})
+    atomic_write_text(path, buffer.getvalue())
+
+
+def _client(client, workers):
+    """``(client, cluster we started or None)``."""
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise InputError("vgjax batch runs on dask.distributed: pip install 'vgjax[batch]'") from None
+    if client is None:
+        import logging
+
+        n = int(workers or os.cpu_count() or 1)
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
+        return Client(cluster), cluster
+    if isinstance(client, str):
+        return Client(client), None
+    return client, None
+
+
+def run(recordings, project, *, client=None, out=None, workers: int | None = None, reference=None,
+        cache_dir=None, progress: bool = True, echo=print) -> Campaign:
+    """Process many recordings with one project's settings on a Dask cluster.
+
+    Args:
+        recordings: what :func:`find_recordings` takes (glob, folder or list).
+        project: a project file (:func:`vgjax.project.load_project`; ``[tracking] videos``
+            and ``[calibration]`` board images are not needed: the recordings bring the
+            data, and videos or tracks need ``[calibration] cameras``), or its dict.
+        client: a ``dask.distributed.Client``, or a scheduler address
+            (``"tcp://host:8786"``); default a ``LocalCluster`` of ``workers``
+            single-threaded worker processes (default: one per core), closed at the end.
+        out: output folder (default the project's ``output``).
+        reference: reference modes to track: a :class:`vgjax.Modes`, a results file
+            (``.json`` of :class:`vgjax.Results`), or None (the first recording's modes).
+        cache_dir: JAX's persistent compilation cache for the workers (default
+            ``OUT/.jax_cache``; on a cluster, a folder every worker can read and write).
+        progress: print a progress line per finished recording.
+
+    Returns:
+        :class:`Campaign` (the table is also in ``OUT/campaign.csv`` and ``campaign.json``,
+        the trend plot in ``OUT/trends.png``).
+    """
+    from vgjax.project import load_project
+    from vgjax.results import Results
+
+    t_start = time.perf_counter()
+    config = project if isinstance(project, dict) else load_project(project, batch=True)
+    out = output_folder(out if out is not None else config["output"], "out")
+    recs = find_recordings(recordings, exclude=out)
+    if isinstance(reference, (str, os.PathLike)):
+        reference = Results.load(reference).modes
+    cache = Path(cache_dir) if cache_dir is not None else out / ".jax_cache"
+    cache.mkdir(parents=True, exist_ok=True)
+    client, cluster = _client(client, workers)
+    from dask.distributed import as_completed
+
+    summaries = {}
+    try:
+        futures = [client.submit(process_recording, r, config, os.fspath(out), cache_dir=os.fspath(cache),
+                                 key=f"vgjax-recording-{k}-{r.name}", pure=False) for k, r in enumerate(recs)]
+        for k, fut in enumerate(as_completed(futures), 1):
+            s = fut.result()
+            summaries[s["name"]] = s
+            if progress:
+                note = s.get("error", "") if s["status"] == "error" else f"{s['seconds']:.1f} s"
+                echo(f"batch: {k}/{len(recs)} recordings; {s['name']}: {s['status']} ({note})")
+    finally:
+        if cluster is not None:
+            client.close()
+            cluster.close()
+    ordered = [summaries[r.name] for r in recs]
+    results = [(s, Results.load(out / s["result"]) if s["status"] in ("ok", "skipped") else None) for s in ordered]
+    rows, reference = track_modes(results, reference)
+    files = [out / "campaign.csv", out / "campaign.json", out / "trends.png"]
+    _write_table(rows, files[0])
+    atomic_write_text(files[1], json.dumps({"recordings": ordered, "table": rows}, indent=2, default=str) + "\n")
+    from vgjax import plot
+
+    plot.trends(rows, path=files[2])
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
+    return Campaign(recordings=ordered, table=rows, reference=reference, files=files,
+                    seconds=time.perf_counter() - t_start)
+
