@@ -59,4 +59,5 @@ nav:
       - Simulation: api/simulate.md
       - Plots: api/plot.md
       - Projects and CLI: api/project.md
+      - Campaigns on Dask: api/batch.md
       - Errors and warnings: api/errors.md

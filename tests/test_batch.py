@@ -69,27 +69,26 @@ def test_campaign_of_signals_is_tracked_resumed_and_survives_a_bad_recording(tmp
 
 
 def test_tracks_recordings_with_a_reference(tmp_path, client):
-    """Two-camera tracks files, the cameras from the project, modes tracked against a given reference."""
+    """A two-camera tracks file, the cameras from the project, modes tracked against a given reference."""
     from vgjax.track import Tracks
 
     data = tmp_path / "tracks"
     data.mkdir()
-    for k in range(2):
-        ex = simulate.antenna(noise_px=0.1, duration=8.0, n_targets=6, seed=k)
-        T = ex.uv.shape[1]
-        Tracks(uv=ex.uv, quality=np.ones(ex.uv.shape[:3]), times=np.arange(T) / ex.fs,
-               fs=ex.fs).save(data / f"run_{k}.npz")
+    ex = simulate.antenna(noise_px=0.1, duration=8.0, n_targets=6, seed=1)
+    T = ex.uv.shape[1]
+    Tracks(uv=ex.uv, quality=np.ones(ex.uv.shape[:3]), times=np.arange(T) / ex.fs, fs=ex.fs).save(data / "run.npz")
     vgjax.save_cameras(tmp_path / "cameras.json", ex.cameras)
     (tmp_path / "project.toml").write_text('output = "out"\n[calibration]\ncameras = "cameras.json"\n')
     reference = vgjax.Modes(frequency=ex.truth.frequency, damping=ex.truth.damping, shapes=ex.truth.shapes,
                             emac=np.ones(5), mpc=np.ones(5))
     camp = batch.run(data, tmp_path / "project.toml", client=client, reference=reference, progress=False)
-    assert [r["status"] for r in camp.recordings] == ["ok", "ok"]
+    assert [r["status"] for r in camp.recordings] == ["ok"]
     rows = camp.table
-    assert len(rows) == 2 * 5 and all(r["reference_frequency_hz"] == pytest.approx(f) for r, f in
-                                      zip(rows, np.tile(ex.truth.frequency, 2)))
+    assert len(rows) == 5 and [r["reference_frequency_hz"] for r in rows] == pytest.approx(ex.truth.frequency)
     found = [r for r in rows if np.isfinite(r["frequency_hz"])]
-    assert len(found) >= 8 and all(r["mac"] > 0.95 for r in found)
+    assert len(found) >= 4 and all(r["mac"] > 0.95 and r["damping_std"] > 0 for r in found)
+    res = vgjax.Results.load(tmp_path / "out" / "recordings" / "run" / "joint.json")
+    assert res.method == "joint" and res.settings["batch_recording"] == "run"
 
 
 def test_find_recordings_layouts(tmp_path):

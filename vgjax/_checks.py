@@ -47,8 +47,10 @@ def array(name: str, x, *, ndim: int | None = None, min_ndim: int | None = None,
         raise InputError(f"{name} must have last axis of length {last}, got shape {shape}")
     if finite and not is_traced(arr):
         xp = jnp if isinstance(arr, jax.Array) else np  # check where the data live: no copies
-        bad = xp.isinf(arr) if allow_nan else ~xp.isfinite(arr)
-        if bool(bad.any()):
+        with jax.ensure_compile_time_eval():  # a concrete array inside a jit trace: check it now, not staged
+            bad = xp.isinf(arr) if allow_nan else ~xp.isfinite(arr)
+            found = bool(bad.any())
+        if found:
             what = "Inf" if allow_nan else "NaN or Inf"
             raise InputError(f"{name} contains {what} at {int(bad.sum())} of {arr.size} entries; "
                              + ("use NaN to mark missing values" if allow_nan else "all values must be finite"))

@@ -320,8 +320,9 @@ def track_modes(results, reference=None, *, frequency_tol: float = 0.05, min_mac
         results: ``[(summary, Results or None), ...]`` in time order.
         reference: :class:`vgjax.Modes` (e.g. from an earlier campaign or a finite-element
             model); default the first successful recording's modes.
-        frequency_tol, min_mac: as :func:`vgjax.pair_modes` (the MAC is used where the
-            shapes have the reference's shape).
+        frequency_tol: as :func:`vgjax.pair_modes`.
+        min_mac: as :func:`vgjax.pair_modes` (the MAC is used where the shapes have the
+            reference's shape).
 
     Returns:
         ``(rows, reference)``: the table rows of :class:`Campaign` and the reference used.

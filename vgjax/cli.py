@@ -363,6 +363,15 @@ def _batch(args) -> int:
     return 0
 
 
+def _design(args) -> int:
+    from vgjax.project import plan_test
+
+    t0 = time.perf_counter()
+    done = plan_test(args.project)
+    print(f"wrote {', '.join(str(f) for f in done['files'])} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
 def _run(args) -> int:
     t0 = time.perf_counter()
     done = run_project(args.project, progress=not args.quiet)
@@ -447,7 +456,11 @@ def main(argv=None) -> int:
                                          "recording's)")
     bat.add_argument("--quiet", action="store_true", help="no progress lines")
     bat.set_defaults(run=_batch)
-    for command in (demo, cal, trk, ide, run, bat):  # `vgjax demo --debug` as well as `vgjax --debug demo`
+    des = sub.add_parser("design", help="plan a test: camera layout, frame rate and record length that minimise "
+                                        "the damping bound for predicted modes")
+    des.add_argument("project", help="project file (.toml) with [calibration] cameras (the start) and [design]")
+    des.set_defaults(run=_design)
+    for command in (demo, cal, trk, ide, run, bat, des):  # `vgjax demo --debug` as well as `vgjax --debug demo`
         command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks on errors")
     args = parser.parse_args(argv)
     shown = warnings.showwarning

@@ -7,7 +7,7 @@ import numpy as np
 from vgjax.errors import InputError
 
 __all__ = ["displacement", "stabilization_diagram", "mode_shapes", "mode_animation", "mac_matrix", "compare",
-           "monte_carlo", "trends", "neighbour_edges"]
+           "monte_carlo", "trends", "layout", "design", "rate_duration", "neighbour_edges"]
 
 
 def _finish(fig, path):
@@ -430,5 +430,116 @@ def trends(rows, *, path=None):
     if modes:
         axes[0].legend(fontsize=8)
     axes[1].xaxis.set_major_formatter(mdates.ConciseDateFormatter(mdates.AutoDateLocator()))
+    fig.tight_layout()
+    return _finish(fig, path)
+
+
+def _frustum(ax, cam, depth, colour, label=None):
+    """Draw one camera as a pyramid from its centre to the image corners at ``depth`` mm."""
+    w, h = cam.image_size
+    K = np.asarray(cam.K)
+    R, C = np.asarray(cam.R), np.asarray(cam.center)
+    corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], float)
+    rays = np.linalg.solve(K, np.c_[corners, np.ones(4)].T).T * depth  # camera frame
+    world = rays @ R + C  # R^T x + C
+    for p in world:
+        ax.plot(*np.c_[C, p], color=colour, lw=0.8)
+    ring = np.r_[world, world[:1]]
+    ax.plot(ring[:, 0], ring[:, 1], ring[:, 2], color=colour, lw=1.2, label=label)
+
+
+def layout(cameras, X0, *, ax=None, colour="C0", label="cameras", rays: bool = True, path=None):
+    """Cameras as frusta, the targets and (optionally) the view rays from each camera to
+    each target, in 3D (mm, world frame).
+
+    Args:
+        cameras: :class:`vgjax.Camera` list with image sizes. X0: ``(P, 3)`` targets, mm.
+        ax: a 3D axes to draw into (default: a new figure).
+    """
+    X0 = np.asarray(X0, float)
+    if ax is None:
+        import matplotlib.pyplot as plt
+
+        fig = plt.figure(figsize=(6.5, 5.5))
+        ax = fig.add_subplot(projection="3d")
+    fig = ax.figure
+    depth = 0.25 * float(np.median([np.linalg.norm(np.asarray(c.center) - X0.mean(0)) for c in cameras]))
+    for k, cam in enumerate(cameras):
+        _frustum(ax, cam, depth, colour, label=label if k == 0 else None)
+        C = np.asarray(cam.center)
+        ax.text(*C, f" {k}", color=colour, fontsize=8)
+        if rays:
+            for x in X0:
+                ax.plot(*np.c_[C, x], color=colour, lw=0.3, alpha=0.3)
+    ax.scatter(X0[:, 0], X0[:, 1], X0[:, 2], s=8, color="k")
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.set_zlabel("z [mm]")
+    pts = np.r_[X0, [np.asarray(c.center) for c in cameras]]
+    mid, half = pts.mean(0), (pts.max(0) - pts.min(0)).max() / 2
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    return _finish(fig, path)
+
+
+def design(design, X0, *, path=None):
+    """A :class:`vgjax.design.Design`: the layout before (grey) and after (blue), and the
+    damping bound per mode before and after (relative to the predicted damping)."""
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(13, 5))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    layout(design.cameras_start, X0, ax=ax, colour="0.6", label="start", rays=False)
+    layout(design.cameras, X0, ax=ax, colour="C0", label="plan")
+    ax.legend(fontsize=8)
+    ax.set_title(f"camera layout (criterion {design.criterion!r}: {design.value_before:.3g} -> "
+                 f"{design.value_after:.3g})", fontsize=9)
+    ax2 = fig.add_subplot(1, 2, 2)
+    z_before, z_after = np.asarray(design.bound_before["damping"]), np.asarray(design.bound_after["damping"])
+    n = z_before.size
+    x = np.arange(n) + 1
+    ax2.bar(x - 0.2, 100 * z_before, width=0.4, color="0.6", label="start")
+    ax2.bar(x + 0.2, 100 * z_after, width=0.4, color="C0", label="plan")
+    for k in range(n):
+        ax2.text(x[k] + 0.2, 100 * z_after[k], f"{design.gain[k]:.2f}x", ha="center", va="bottom", fontsize=8)
+    ax2.set_xticks(x)
+    ax2.set_xlabel("mode")
+    ax2.set_ylabel("CRLB of the damping ratio [% points]")
+    ax2.set_yscale("log")
+    ax2.set_title("bound per mode (label: predicted gain, start / plan)", fontsize=9)
+    ax2.legend(fontsize=8)
+    ax2.grid(True, axis="y", which="both", alpha=0.3)
+    fig.tight_layout()
+    return _finish(fig, path)
+
+
+def rate_duration(table, *, path=None):
+    """The damping bound of every mode against the record length, one line per frame rate
+    (:func:`vgjax.design.choose_rate_and_duration`); relative to the predicted damping.
+
+    Args:
+        table: the dict :func:`vgjax.design.choose_rate_and_duration` returns.
+    """
+    import matplotlib.pyplot as plt
+
+    from matplotlib.ticker import NullFormatter
+
+    rel = np.asarray(table["relative_damping"])  # (R, D, n)
+    R, D, n = rel.shape
+    fig, axes = _figure(1, n, figsize=(3.2 * n, 3.4), sharey=True, squeeze=False)
+    colours = plt.cm.plasma(np.linspace(0, 0.8, R))
+    for k in range(n):
+        ax = axes[0, k]
+        for i in range(R):
+            ax.loglog(table["durations"], 100 * rel[i, :, k], "o-", color=colours[i], ms=3,
+                      label=f"{table['rates'][i]:g} fps")
+        ax.set_title(f"mode {k + 1}", fontsize=9)
+        ax.set_xlabel("record length [s]")
+        ax.set_xticks(table["durations"], [f"{d:g}" for d in table["durations"]])
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0, 0].set_ylabel("CRLB(ζ) / ζ [%]")
+    axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
     return _finish(fig, path)

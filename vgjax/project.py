@@ -52,15 +52,19 @@ from vgjax._files import output_folder
 from vgjax.errors import FileFormatError, InputError
 
 __all__ = ["load_project", "run_project", "track_videos", "identify_tracks", "write_identification", "load_points",
-           "identify_signals", "write_signal_identification"]
+           "identify_signals", "write_signal_identification", "plan_test"]
 
 _SCHEMA = {
-    "": {"output": str, "calibration": dict, "tracking": dict, "identification": dict},
+    "": {"output": str, "calibration": dict, "tracking": dict, "identification": dict, "design": dict},
     "calibration": {"cameras": str, "images": list, "board": list, "square_mm": float, "charuco": bool,
                     "marker_mm": float, "dictionary": str, "fix_aspect_ratio": bool, "refine": str},
     "tracking": {"videos": list, "fs": float, "points": str, "max_targets": int, "depth_range_mm": list,
                  "half_window": int, "chunk": int, "start": int, "stop": int, "kind": str},
     "identification": {"joint": bool, "robust": str, "fmax": float},
+    "design": {"prediction": str, "fs": float, "duration": float, "noise_px": float, "criterion": str,
+               "fixed": list, "steps": int, "starts": int, "margin_px": float, "min_depth_mm": float,
+               "min_angle_deg": float, "distance_mm": list, "min_separation_mm": float, "rates": list,
+               "durations": list},
 }
 
 
@@ -79,12 +83,14 @@ def _check_section(name: str, table: dict, source: str) -> None:
             raise InputError(f"{source}: {where} {key} must be a {want.__name__}, got {type(value).__name__} {value!r}")
 
 
-def load_project(path, *, batch: bool = False) -> dict:
+def load_project(path, *, batch: bool = False, design: bool = False) -> dict:
     """Read and check a project file; return its tables with paths made absolute.
 
     With ``batch=True`` (:func:`vgjax.batch.run`) the recordings bring the data: no
     ``[tracking] videos`` is needed, and ``[calibration]`` may be empty (signals) or name
-    a cameras file.
+    a cameras file. With ``design=True`` (``vgjax design``) the project plans a test:
+    ``[calibration] cameras`` is the starting layout and ``[design] prediction`` the
+    predicted modes; no videos.
 
     Raises:
         FileFormatError: the file is missing or not valid TOML.
@@ -100,7 +106,7 @@ def load_project(path, *, batch: bool = False) -> dict:
         raise FileFormatError(f"project file {os.fspath(path)!r} is not valid TOML: {exc}") from None
     source = os.fspath(path)
     _check_section("", config, source)
-    for name in ("calibration", "tracking", "identification"):
+    for name in ("calibration", "tracking", "identification", "design"):
         _check_section(name, config.setdefault(name, {}), source)
     base = path.resolve().parent
     resolve = lambda p: os.fspath(base / p)  # noqa: E731
@@ -115,7 +121,14 @@ def load_project(path, *, batch: bool = False) -> dict:
         cal["cameras"] = resolve(cal["cameras"])
     elif "images" in cal:
         cal["images"] = [resolve(p) for p in cal["images"]]
-    if not batch and ("videos" not in trk or not trk["videos"]):
+    if design:
+        if "cameras" not in cal:
+            raise InputError(f"{source}: [calibration] cameras must name the starting layout (a cameras file)")
+        if "prediction" not in config["design"]:
+            raise InputError(f"{source}: [design] prediction must name the predicted modes (.npz with X0, "
+                             "frequency, damping, shapes)")
+        config["design"]["prediction"] = resolve(config["design"]["prediction"])
+    elif not batch and ("videos" not in trk or not trk["videos"]):
         raise InputError(f"{source}: [tracking] videos must list one video per camera")
     if "videos" in trk:
         trk["videos"] = [resolve(p) for p in trk["videos"]]
@@ -432,3 +445,66 @@ def run_project(path, *, progress: bool = True, echo=print) -> dict:
     echo(str(joint if joint is not None else two))
     files += write_identification(out, two, joint, diagram, fmax=ide.get("fmax"))
     return {"cameras": cameras, "tracks": tracks, "two_stage": two, "joint": joint, "files": files}
+
+
+def plan_test(path, *, echo=print) -> dict:
+    """``vgjax design project.toml``: optimise the camera layout for the predicted modes
+    (:func:`vgjax.design.optimize_cameras`) and tabulate frame rate and record length
+    (:func:`vgjax.design.choose_rate_and_duration`); writes ``cameras_planned.json``,
+    ``design.json``, ``design.png`` and ``rate_duration.png`` into the output folder.
+
+    The prediction file (``.npz``) holds ``X0 (P, 3)`` mm, ``frequency (n,)`` Hz,
+    ``damping (n,)`` and ``shapes (n, P, 3)`` complex amplitudes, mm (a finite-element
+    model's modes scaled to the expected free decay).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import vgjax
+    from vgjax import design, plot
+    from vgjax._files import atomic_write_text
+
+    config = load_project(path, design=True)
+    out = output_folder(config["output"], "output")
+    d = config["design"]
+    try:
+        with np.load(d["prediction"]) as z:
+            X0, modes = z["X0"], {k: z[k] for k in ("frequency", "damping", "shapes")}
+    except (OSError, KeyError, ValueError) as exc:
+        raise FileFormatError(f"prediction file {d['prediction']!r}: expected an .npz with X0, frequency, damping, "
+                              f"shapes ({type(exc).__name__}: {exc})") from None
+    cameras = vgjax.load_cameras(config["calibration"]["cameras"])
+    defaults = design.Constraints()
+    constraints = design.Constraints(
+        margin_px=d.get("margin_px", defaults.margin_px), min_depth_mm=d.get("min_depth_mm", defaults.min_depth_mm),
+        min_angle_deg=d.get("min_angle_deg", defaults.min_angle_deg),
+        distance_mm=tuple(d.get("distance_mm", defaults.distance_mm)),
+        min_separation_mm=d.get("min_separation_mm", defaults.min_separation_mm))
+    fs, duration, noise = d.get("fs", 150.0), d.get("duration", 60.0), d.get("noise_px", 0.1)
+    echo(f"planning {len(cameras)} cameras for {len(modes['frequency'])} modes at {fs:g} fps, {duration:g} s, "
+         f"{noise:g} px")
+    plan = design.optimize_cameras(X0, modes, cameras, fs, duration, noise, criterion=d.get("criterion", "damping"),
+                                   fixed=d.get("fixed", ()), constraints=constraints, steps=d.get("steps", 60),
+                                   starts=d.get("starts", 4))
+    table = design.choose_rate_and_duration(X0, modes, plan.cameras, noise,
+                                            rates=d.get("rates", (fs / 2, fs, 2 * fs)),
+                                            durations=d.get("durations", (duration / 2, duration, 2 * duration)))
+    files = [out / "cameras_planned.json", out / "design.json", out / "design.png", out / "rate_duration.png"]
+    vgjax.save_cameras(files[0], plan.cameras)
+    summary = {"criterion": plan.criterion, "value_before": plan.value_before, "value_after": plan.value_after,
+               "damping_bound_before": plan.bound_before["damping"].tolist(),
+               "damping_bound_after": plan.bound_after["damping"].tolist(), "gain": plan.gain.tolist(),
+               "constraint_penalties": plan.active, "starts": plan.starts,
+               "rate_duration": {k: np.asarray(v).tolist() for k, v in table.items()},
+               "assumes": "white Gaussian pixel noise of noise_px at every target; the predicted modes; the "
+                          "cameras' intrinsics as given"}
+    atomic_write_text(files[1], json.dumps(summary, indent=2) + "\n")
+    plot.design(plan, X0, path=files[2])
+    plot.rate_duration(table, path=files[3])
+    plt.close("all")
+    for k, g in enumerate(plan.gain):
+        echo(f"mode {k + 1}: damping bound {100 * plan.bound_before['damping'][k]:.4f} -> "
+             f"{100 * plan.bound_after['damping'][k]:.4f} % points ({g:.2f}x)")
+    return {"design": plan, "table": table, "files": files}
