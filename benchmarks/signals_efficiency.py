@@ -25,7 +25,8 @@ far off they are.
 
 Efficiency = CRLB² / MSE per mode and parameter, with a 90 % bootstrap interval over
 seeds (2000 resamples); ERA's RMSE over refine_signals' RMSE likewise. Failures: seeds where
-a true mode is not paired (ERA missed it, or the fit ran away).
+a true mode is not paired (ERA missed it, or the fit ran away); the statistics use the seeds
+where both methods found every mode.
 
     python benchmarks/signals_efficiency.py [--seeds 100]
 """
@@ -203,7 +204,8 @@ def main():
             mode = {}
             for p, key in enumerate(("frequency", "damping")):
                 truth = arm["f"][r] if key == "frequency" else arm["z"][r]
-                ok = np.isfinite(est["ml"][:, p, r]) & np.isfinite(est["era"][:, p, r])
+                # seeds where both methods found every true mode (a missed mode biases the others)
+                ok = np.all(np.isfinite(est["ml"]), axis=(1, 2)) & np.all(np.isfinite(est["era"]), axis=(1, 2))
                 e_ml = est["ml"][ok, p, r] - truth
                 e_era = est["era"][ok, p, r] - truth
                 eff = bootstrap(e_ml, bound_=b[key][r])
@@ -236,7 +238,9 @@ def main():
     notes = (f"{args.seeds} seeds per arm, {data['wall_s'] / 60:.1f} min in all. Efficiency = CRLB²/MSE (1: the "
              "estimator reaches the bound), 90 % bootstrap interval over seeds; ERA over ML = RMSE of "
              "`identify` alone over RMSE of `identify` + `refine_signals` on the same records. Failures: seeds "
-             "with a true mode unpaired (ERA / ML). Single mode: crlb_signals gives "
+             "with a true mode unpaired (ERA / ML), left out of both methods' statistics (refine_signals refines "
+             "the modes it is given: a mode ERA missed stays missed, and its energy biases the others; the fit "
+             "warns of it as an unexplained spectral peak). Single mode: crlb_signals gives "
              f"{closed['damping'][0]:.4g} in damping and {closed['frequency'][0]:.4g} Hz, the closed form of GUIDE §3 "
              f"{closed['closed_form']['damping']:.4g} and {closed['closed_form']['frequency']:.4g} Hz (the fit also "
              "estimates an offset). The chain arm's noise is coloured (AR(1), 0.6) and quantised: its bound "

@@ -139,8 +139,10 @@ def test_missing_samples_and_given_noise():
 def test_refine_signals_rejects_bad_input():
     y, truth = noisy(0)
     start = truth_modes(truth)
-    with pytest.raises(vgjax.InputError, match="y must have"):
-        vgjax.refine_signals(y[:, 0], FS, start)
+    one = vgjax.refine_signals(y[:, 5], FS, start, noise=NOISE[5])  # (T,): one channel
+    assert one.modes.shapes.shape == (3, 1) and one.layout.channel_shape == (1,)
+    with pytest.raises(vgjax.InputError, match="at least 8 samples"):
+        vgjax.refine_signals(y[:5], FS, start)
     with pytest.raises(vgjax.InputError, match="noise must be a scalar or broadcast"):
         vgjax.refine_signals(y, FS, start, noise=np.ones(5))
     with pytest.raises(vgjax.InputError, match="noise must be > 0"):
@@ -240,8 +242,9 @@ def test_identify_signals_from_a_csv_file(tmp_path, capsys):
     assert joint.modes.frequency_std is not None and joint.diagnostics["converged"]
     found = np.asarray(joint.modes.frequency)
     assert all(np.min(np.abs(found - f)) < 1e-3 for f in truth["frequency"])
-    for name in ("era.csv", "joint.csv", "stabilization.png", "auto_mac.png"):
+    for name in ("era.csv", "joint.csv", "stabilization.png", "auto_mac.png", "mac_era_vs_joint.png"):
         assert (tmp_path / "out" / name).exists(), name
+    assert not (tmp_path / "out" / "modes.uff").exists()  # no 3D shapes
     plain = tmp_path / "plain.csv"
     plain.write_text("\n".join(",".join(f"{v:.8g}" for v in row) for row in y) + "\n")
     capsys.readouterr()

@@ -14,7 +14,7 @@ import numpy as np
 
 from vgjax._files import atomic_write_text, output_folder
 from vgjax.errors import InputError
-from vgjax.project import identify_tracks, run_project, track_videos, write_identification
+from vgjax.project import identify_signals, identify_tracks, run_project, track_videos, write_identification
 
 
 #: Shortest ``vgjax demo --duration``, s: a few periods of the 1-2.4 Hz modes (shorter
@@ -299,47 +299,36 @@ def _track(args) -> int:
 
 def _identify(args) -> int:
     import vgjax
+    from vgjax.io import load_signals
     from vgjax.results import file_info
     from vgjax.track import Tracks
 
     if args.signals:
-        return _identify_signals(args)
-    if args.tracks is None or args.cameras is None:
+        if args.tracks is not None or args.cameras is not None:
+            raise InputError("--signals takes no tracks file or --cameras")
+        y, fs, names = load_signals(args.signals, fs=args.fs)
+    elif args.tracks is None or args.cameras is None:
         raise InputError("identify needs a tracks file and --cameras (or --signals FILE for channels)")
-    tracks = Tracks.load(args.tracks)
-    cameras = vgjax.load_cameras(args.cameras)
-    if len(cameras) != tracks.uv.shape[0]:
-        raise InputError(f"{args.tracks} holds {tracks.uv.shape[0]} camera(s) but {args.cameras} has {len(cameras)}")
+    else:
+        tracks = Tracks.load(args.tracks)
+        cameras = vgjax.load_cameras(args.cameras)
+        if len(cameras) != tracks.uv.shape[0]:
+            raise InputError(f"{args.tracks} holds {tracks.uv.shape[0]} camera(s) but {args.cameras} has "
+                             f"{len(cameras)}")
     out = output_folder(args.out, "--out")
     t0 = time.perf_counter()
-    inputs = {"tracks": file_info(args.tracks), "cameras": file_info(args.cameras)}
-    two, joint, diagram = identify_tracks(tracks, cameras, joint=not args.no_joint, robust=args.robust,
-                                          inputs=inputs, settings={"command": "identify"})
+    options = dict(joint=not args.no_joint, robust=args.robust)
+    if args.signals:
+        two, joint, diagram = identify_signals(y, fs, names=names, inputs={"signals": file_info(args.signals)},
+                                               settings={"command": "identify --signals"}, **options)
+    else:
+        two, joint, diagram = identify_tracks(tracks, cameras, inputs={"tracks": file_info(args.tracks),
+                                                                       "cameras": file_info(args.cameras)},
+                                              settings={"command": "identify"}, **options)
     print(two)
     if joint is not None:
         print(joint)
     write_identification(out, two, joint, diagram, fmax=args.fmax)
-    print(f"wrote results to {out} in {time.perf_counter() - t0:.1f} s")
-    return 0
-
-
-def _identify_signals(args) -> int:
-    from vgjax.io import load_signals
-    from vgjax.project import identify_signals, write_signal_identification
-    from vgjax.results import file_info
-
-    if args.tracks is not None or args.cameras is not None:
-        raise InputError("--signals takes no tracks file or --cameras")
-    y, fs, names = load_signals(args.signals, fs=args.fs)
-    out = output_folder(args.out, "--out")
-    t0 = time.perf_counter()
-    era, joint, diagram = identify_signals(y, fs, names=names, joint=not args.no_joint, robust=args.robust,
-                                           inputs={"signals": file_info(args.signals)},
-                                           settings={"command": "identify --signals"})
-    print(era)
-    if joint is not None:
-        print(joint)
-    write_signal_identification(out, era, joint, diagram, fmax=args.fmax)
     print(f"wrote results to {out} in {time.perf_counter() - t0:.1f} s")
     return 0
 

@@ -31,8 +31,25 @@ silently fall back to a default)::
     # robust = "huber"                     # or "cauchy": for mis-tracked observations
     # fmax = 3.0                           # upper limit of the stabilization plot, Hz
 
+    [design]                               # vgjax design: plan a test (no videos needed)
+    # prediction = "fe_modes.npz"          # X0 (P, 3) mm, frequency (n,) Hz, damping (n,), shapes (n, P, 3) mm
+    # fs = 150.0                           # frame rate, duration (s) and tracking noise (px) to plan for
+    # duration = 60.0
+    # noise_px = 0.1
+    # criterion = "damping"                # or "damping-mean", "frequency", "d-optimal"
+    # fixed = [0]                          # cameras that stay where [calibration] cameras puts them
+    # steps = 60                           # BFGS steps per start
+    # starts = 4
+    # margin_px = 20.0                     # constraints: see vgjax.design.Constraints
+    # min_depth_mm = 100.0
+    # min_angle_deg = 10.0
+    # distance_mm = [300.0, 10000.0]
+    # min_separation_mm = 200.0
+    # rates = [75.0, 150.0, 300.0]         # the rate / record-length table
+    # durations = [30.0, 60.0, 120.0]
+
 Outputs in ``output``: ``cameras.json`` (when calibrated here), ``tracks.npz``, then as
-:func:`write_identification`. While tracking, ``tracks.checkpoint.npz`` holds the state
+:func:`write_identification`; for ``vgjax design``, as :func:`plan_test`. While tracking, ``tracks.checkpoint.npz`` holds the state
 after the last completed chunk: running the same project again resumes from there.
 """
 
@@ -52,7 +69,7 @@ from vgjax._files import output_folder
 from vgjax.errors import FileFormatError, InputError
 
 __all__ = ["load_project", "run_project", "track_videos", "identify_tracks", "write_identification", "load_points",
-           "identify_signals", "write_signal_identification", "plan_test"]
+           "identify_signals", "plan_test"]
 
 _SCHEMA = {
     "": {"output": str, "calibration": dict, "tracking": dict, "identification": dict, "design": dict},
@@ -335,9 +352,14 @@ def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=Non
     return era, res, diagram
 
 
-def write_signal_identification(out, era, joint, diagram, *, fmax=None) -> list[Path]:
-    """Write ``era.*`` and ``joint.*`` (``.json``, ``.npz``, ``.csv``), ``stabilization.png``
-    and ``auto_mac.png`` of a signals identification. Returns the paths written."""
+def write_identification(out, two, joint, diagram, *, fmax=None) -> list[Path]:
+    """Write ``two_stage.*`` and ``joint.*`` (``.json``, ``.npz``, ``.csv``), ``modes.uff``,
+    ``mode_shapes.png``, ``mode_1.gif`` ... and ``auto_mac.png`` (all of the joint result,
+    else of the two-stage one), ``stabilization.png`` and, with a joint fit,
+    ``mac_two_stage_vs_joint.png``. For signals (``two.observation == "signals"``, from
+    :func:`identify_signals`): ``era.*`` and ``joint.*``, ``stabilization.png``,
+    ``auto_mac.png`` and ``mac_era_vs_joint.png`` (no 3D shapes: no UFF, shape plots or
+    animations). Returns the paths written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -346,53 +368,31 @@ def write_signal_identification(out, era, joint, diagram, *, fmax=None) -> list[
     from vgjax import plot
 
     out = Path(out)
-    results = {"era": era} if joint is None else {"era": era, "joint": joint}
+    signals = two.observation == "signals"
+    first = "era" if signals else "two_stage"
+    results = {first: two} if joint is None else {first: two, "joint": joint}
     paths = []
     for name, res in results.items():
         paths += [*res.save(out / f"{name}.json"), res.save_csv(out / f"{name}.csv")]
-    best = joint if joint is not None else era
-    Y = np.nan_to_num(era.displacement)
-    plot.stabilization_diagram(diagram, modes=era.modes, y=Y, fmax=fmax, units="data units",
+    best = joint if joint is not None else two
+    if not signals:
+        paths.append(best.save_uff(out / "modes.uff"))
+    Y = np.nan_to_num(two.displacement)
+    plot.stabilization_diagram(diagram, modes=two.modes, y=Y, fmax=fmax, units="data units" if signals else "mm",
                                path=out / "stabilization.png")
     paths.append(out / "stabilization.png")
     if best.n_modes:
         plot.mac_matrix(best.modes, path=out / "auto_mac.png", labels=(best.method, best.method))
         paths.append(out / "auto_mac.png")
-    plt.close("all")
-    return paths
-
-
-def write_identification(out, two, joint, diagram, *, fmax=None) -> list[Path]:
-    """Write ``two_stage.*`` and ``joint.*`` (``.json``, ``.npz``, ``.csv``), ``modes.uff``,
-    ``mode_shapes.png``, ``mode_1.gif`` ... and ``auto_mac.png`` (all of the joint result,
-    else of the two-stage one), ``stabilization.png`` and, with a joint fit,
-    ``mac_two_stage_vs_joint.png``. Returns the paths written."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from vgjax import plot
-
-    out = Path(out)
-    results = {"two_stage": two} if joint is None else {"two_stage": two, "joint": joint}
-    paths = []
-    for name, res in results.items():
-        paths += [*res.save(out / f"{name}.json"), res.save_csv(out / f"{name}.csv")]
-    best = joint if joint is not None else two
-    paths.append(best.save_uff(out / "modes.uff"))
-    Y = np.nan_to_num(two.displacement)
-    plot.stabilization_diagram(diagram, modes=two.modes, y=Y, fmax=fmax, units="mm", path=out / "stabilization.png")
-    paths.append(out / "stabilization.png")
-    if best.n_modes:
-        plot.mode_shapes(best.X0, best.modes, path=out / "mode_shapes.png")
-        plot.mac_matrix(best.modes, path=out / "auto_mac.png", labels=(best.method, best.method))
-        paths += [out / "mode_shapes.png", out / "auto_mac.png"]
-        for j in range(best.n_modes):
-            paths.append(plot.mode_animation(best.X0, best.modes, j, out / f"mode_{j + 1}.gif"))
+        if not signals:
+            plot.mode_shapes(best.X0, best.modes, path=out / "mode_shapes.png")
+            paths.append(out / "mode_shapes.png")
+            for j in range(best.n_modes):
+                paths.append(plot.mode_animation(best.X0, best.modes, j, out / f"mode_{j + 1}.gif"))
     if joint is not None and joint.n_modes:
-        plot.mac_matrix(two.modes, joint.modes, labels=("two-stage", "joint"), path=out / "mac_two_stage_vs_joint.png")
-        paths.append(out / "mac_two_stage_vs_joint.png")
+        name = f"mac_{first}_vs_joint.png"
+        plot.mac_matrix(two.modes, joint.modes, labels=(two.method, "joint"), path=out / name)
+        paths.append(out / name)
     plt.close("all")
     return paths
 

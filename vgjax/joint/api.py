@@ -617,10 +617,11 @@ def refine_signals(y, fs: float, init: Modes | Fit, *, drift: int = 0, noise=Non
     standard errors then do not hold.
 
     Args:
-        y: ``(T, ...)`` samples at ``fs``; trailing axes are channels: accelerometers or
-            strain gauges ``(T, M)``, one camera's pixel displacements ``(T, P, 2)``,
-            triangulated displacements ``(T, P, 3)``. NaN marks a missing sample. Channels
-            in the last axis (when there are two or more channel axes) form one block.
+        y: ``(T, ...)`` samples at ``fs``; trailing axes are channels: one channel
+            ``(T,)``, accelerometers or strain gauges ``(T, M)``, one camera's pixel
+            displacements ``(T, P, 2)``, triangulated displacements ``(T, P, 3)``. NaN
+            marks a missing sample. Channels in the last axis (when there are two or more
+            channel axes) form one block.
         fs: sampling rate, Hz.
         init: :class:`vgjax.Modes` (from :func:`vgjax.identify` on ``y``; its shapes are
             not needed), or a :class:`Fit` of ``refine_signals`` on the same channels.
@@ -644,10 +645,12 @@ def refine_signals(y, fs: float, init: Modes | Fit, *, drift: int = 0, noise=Non
     Reference: ML estimation of damped sinusoids in white noise (Cramér–Rao bound: GUIDE
     §3, :func:`crlb_signals`); Schur elimination: Triggs et al. 2000, Sec. 6.1.
     """
-    y = _checks.array("y", y, min_ndim=2, allow_nan=True)
+    y = _checks.array("y", y, min_ndim=1, allow_nan=True)
     if _checks.is_traced(y):
         raise InputError("refine_signals is not differentiable with respect to y")
     y = np.asarray(y, float)
+    if y.ndim == 1:  # one channel
+        y = y[:, None]
     if y.shape[0] < 8:
         raise InputError(f"y must have at least 8 samples along its first (time) axis, got {y.shape[0]}")
     if isinstance(init, Fit) and init.layout.observation != "signals":
