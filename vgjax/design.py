@@ -19,12 +19,12 @@ calibration or a tracker will do on the day.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
 from vgjax import _checks
 from vgjax.camera import Camera, rodrigues, rotation_to_rvec
@@ -70,7 +70,8 @@ class Design:
         criterion: the scalarised bound's name; value_before, value_after: its value.
         bound_before, bound_after: :func:`vgjax.crlb` of the start and the plan
             (``frequency`` Hz and ``damping`` standard deviations per mode).
-        history: the criterion at each evaluation of the best start (line-search trials included).
+        history: the objective (log criterion + weighted penalties) after each accepted
+            BFGS step of the best start.
         starts: the final objective (log criterion + weighted penalties) of every start
             (the first starts from ``cameras0`` itself).
         active: each constraint's penalty at the plan (0: satisfied with room; > 0: at or
@@ -94,6 +95,23 @@ class Design:
         return np.asarray(self.bound_before["damping"]) / np.asarray(self.bound_after["damping"])
 
 
+@functools.partial(jax.jit, static_argnames=("fs", "duration", "noise_px"))
+def _bound(cameras, X0, f, z, s, fs: float, duration: float, noise_px: float) -> dict:
+    """:func:`bound` on validated arrays (traceable in the cameras, ``X0`` and the modes)."""
+    from vgjax.eigensystem import Modes
+    from vgjax.joint import api
+    from vgjax.joint.stats import covariance, linear_poles, modal_std
+
+    n, P = f.shape[0], X0.shape[0]
+    init = Modes(frequency=f, damping=z, shapes=s, emac=jnp.ones(n), mpc=jnp.ones(n))
+    uv = np.ones((len(cameras), int(round(duration * fs)), P, 2))  # values unused: the Jacobian at the truth
+    _, _, _, _, model = api._prepare(cameras, uv, fs, init, None, False, 0, noise_px=noise_px)
+    params = api._pack(f, z, s, X0, 0, model.extra0())
+    block = covariance(model, params)[0][: 2 * n, : 2 * n]
+    f_std, z_std = modal_std(linear_poles(params.poles), block)
+    return {"frequency": f_std, "damping": z_std, "poles_logdet": jnp.linalg.slogdet(block)[1]}
+
+
 def bound(cameras, X0, modes, fs: float, duration: float, noise_px: float) -> dict:
     """The joint fit's Cramér–Rao bound for one layout (as :func:`vgjax.crlb`, default prior)
     and ``poles_logdet``: log det of the covariance of the poles (decay rate, damped
@@ -102,21 +120,14 @@ def bound(cameras, X0, modes, fs: float, duration: float, noise_px: float) -> di
     Returns:
         dict: ``frequency`` (Hz) and ``damping`` ``(n,)`` standard-deviation bounds, ``poles_logdet``.
     """
-    from vgjax.eigensystem import Modes
-    from vgjax.joint import api
-    from vgjax.joint.stats import covariance, linear_poles, modal_std
     from vgjax.simulate import _modes_arrays
 
+    cameras = _checks.cameras("cameras", cameras, min_count=2)
+    X0 = _checks.array("X0", X0, ndim=2, last=3)
     f, z, s = _modes_arrays(modes, np.shape(X0)[0])
-    C, T, P = len(cameras), int(round(duration * fs)), np.shape(X0)[0]
-    init = Modes(frequency=jnp.asarray(f), damping=jnp.asarray(z), shapes=jnp.asarray(s), emac=jnp.ones(f.size),
-                 mpc=jnp.ones(f.size))
-    _, _, _, layout, model = api._prepare(cameras, np.ones((C, T, P, 2)), fs, init, None, False, 0, noise_px=noise_px)
-    params = api._pack(f, z, s, jnp.asarray(X0), 0, model.extra0())
-    cov_g = covariance(model, params)[0]
-    block = cov_g[: 2 * f.size, : 2 * f.size]
-    f_std, z_std = modal_std(linear_poles(params.poles), block)
-    return {"frequency": f_std, "damping": z_std, "poles_logdet": jnp.linalg.slogdet(block)[1]}
+    return _bound(cameras, jnp.asarray(X0), jnp.asarray(f), jnp.asarray(z), jnp.asarray(s),
+                  _checks.positive("fs", fs), _checks.positive("duration", duration),
+                  _checks.positive("noise_px", noise_px))
 
 
 def _poses(cameras):
@@ -187,6 +198,54 @@ def _criterion(b, modes_f, modes_z, name):
     return jnp.exp(b["poles_logdet"] / (4 * modes_f.size))
 
 
+def _objective(x, pose0, cameras0, X0, f, z, s, *, moving, fs, duration, noise_px, criterion, constraints, weight):
+    """``log criterion + weight × penalties`` of the layout whose moving cameras have poses
+    ``x (6 m,)`` (centre m, rotation vector rad), and the criterion itself (aux)."""
+    pose = pose0.at[np.asarray(moving)].set(x.reshape(-1, 6))
+    cams = _cameras_at(pose, cameras0)
+    crit = _criterion(_bound(cams, X0, f, z, s, fs, duration, noise_px), f, z, criterion)
+    return jnp.log(crit) + weight * sum(penalties(cams, X0, constraints).values()), crit
+
+
+_STATIC = ("moving", "fs", "duration", "noise_px", "criterion", "constraints", "weight")
+#: One compiled value-and-gradient per problem size, shared by every start and every call.
+_value_and_grad = jax.jit(jax.value_and_grad(_objective, has_aux=True), static_argnames=_STATIC)
+_objective_jit = jax.jit(_objective, static_argnames=_STATIC)
+
+
+def _bfgs(fun, x0, steps: int, max_step: float = 0.1):
+    """Minimise ``fun(x) -> (value, grad)`` by BFGS with an Armijo backtracking line search
+    (Nocedal & Wright 2006, Alg. 6.1 and 3.1); the first step is at most ``max_step`` long
+    in every coordinate (m or rad). Returns ``(x, value, history of accepted values)``."""
+    x = np.asarray(x0, float)
+    f, g = fun(x)
+    H = np.eye(x.size) * min(1.0, max_step / max(np.max(np.abs(g)), 1e-300))
+    history = [f]
+    for _ in range(steps):
+        p = -H @ g
+        if not g @ p < 0:  # not a descent direction: restart from the scaled gradient
+            H = np.eye(x.size) * min(1.0, max_step / max(np.max(np.abs(g)), 1e-300))
+            p = -H @ g
+        t = 1.0
+        while True:
+            f_new, g_new = fun(x + t * p)
+            if np.isfinite(f_new) and f_new <= f + 1e-4 * t * (g @ p):
+                break
+            t *= 0.5
+            if t < 1e-6:
+                return x, f, history
+        step, dg = t * p, g_new - g
+        if dg @ step > 1e-12:
+            rho = 1.0 / (dg @ step)
+            V = np.eye(x.size) - rho * np.outer(step, dg)
+            H = V @ H @ V.T + rho * np.outer(step, step)
+        x, f, g = x + step, f_new, g_new
+        history.append(f)
+        if np.max(np.abs(step)) < 1e-7 or np.max(np.abs(g)) < 1e-7:
+            break
+    return x, f, history
+
+
 def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration: float, noise_px: float, *,
                      criterion: str = "damping", fixed=(), constraints: Constraints | None = None, steps: int = 60,
                      starts: int = 4, jitter: float = 0.15, penalty_weight: float = 10.0, seed: int = 0) -> Design:
@@ -204,7 +263,8 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
             (the determinant of the poles' covariance, D-optimality).
         fixed: indices of cameras that stay where they are (the others move).
         constraints: :class:`Constraints` (default: ``Constraints()``).
-        steps: BFGS steps per start. starts: the start layout plus ``starts - 1`` jittered
+        steps: BFGS iterations per start (each one compiled value-and-gradient
+            evaluation, more in a line search). starts: the start layout plus ``starts - 1`` jittered
             copies (centres moved by ``jitter`` × their distance, then turned to look at
             the targets' centroid). penalty_weight: weight of the squared violations
             against the log of the criterion. seed: of the jitter.
@@ -237,30 +297,20 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
     moving = np.array([i not in fixed for i in range(len(cameras0))])
     pose0 = _poses(cameras0)
     modes_t = {"frequency": f, "damping": z, "shapes": s}
+    data = (pose0, list(cameras0), jnp.asarray(X0), jnp.asarray(f), jnp.asarray(z), jnp.asarray(s))
+    options = dict(moving=tuple(bool(m) for m in moving), fs=float(fs), duration=float(duration),
+                   noise_px=float(noise_px), criterion=criterion, constraints=constraints, weight=float(penalty_weight))
 
-    def value(pose, with_penalty=True):
-        cams = _cameras_at(pose, cameras0)
-        b = bound(cams, X0, modes_t, fs, duration, noise_px)
-        crit = _criterion(b, jnp.asarray(f), jnp.asarray(z), criterion)
-        if not with_penalty:
-            return crit
-        return jnp.log(crit) + penalty_weight * sum(penalties(cams, X0, constraints).values())
+    def fun(x):
+        (v, _), g = _value_and_grad(jnp.asarray(x), *data, **options)
+        return float(v), np.asarray(g)
 
-    history = []
-
-    def objective(x, _):
-        pose = pose0.at[moving].set(x.reshape(-1, 6))
-        v = value(pose)
-        jax.debug.callback(lambda a: history.append(float(a)), v)
-        return v
-
-    solver = optx.BFGS(rtol=1e-6, atol=1e-6)
     rng = np.random.default_rng(seed)
     centroid = X0.mean(axis=0)
     results = []
     for k in range(starts):
         if k == 0:
-            x0 = pose0[moving]
+            x0 = np.asarray(pose0)[moving]
         else:
             from vgjax.simulate import look_at
 
@@ -268,26 +318,25 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
             for i in np.nonzero(moving)[0]:
                 cam = cameras0[i]
                 centre = np.asarray(cam.center)
-                d = np.linalg.norm(centre - centroid)
-                centre = centre + jitter * d * rng.standard_normal(3)
-                c2 = look_at(np.asarray(cam.K), centre, centroid, up=np.asarray(cam.R)[1] * -1,
-                             image_size=cam.image_size, dist=np.asarray(cam.dist))
-                jittered.append(np.r_[centre / 1000.0, np.asarray(c2.rvec)])
-            x0 = jnp.asarray(np.array(jittered))
-        history.clear()
-        sol = optx.minimise(objective, solver, jnp.asarray(x0).reshape(-1), max_steps=steps, throw=False)
-        pose = pose0.at[moving].set(sol.value.reshape(-1, 6))
-        results.append((float(value(pose)), pose, list(history)))
+                centre = centre + jitter * np.linalg.norm(centre - centroid) * rng.standard_normal(3)
+                turned = look_at(np.asarray(cam.K), centre, centroid, up=-np.asarray(cam.R)[1],
+                                 image_size=cam.image_size, dist=np.asarray(cam.dist))
+                jittered.append(np.r_[centre / 1000.0, np.asarray(turned.rvec)])
+            x0 = np.array(jittered)
+        x, value, history = _bfgs(fun, x0.reshape(-1), steps)
+        results.append((value, np.asarray(pose0).copy(), history))
+        results[-1][1][moving] = x.reshape(-1, 6)
     best = min(range(starts), key=lambda k: results[k][0])
     _, pose, hist = results[best]
-    cams = _cameras_at(pose, cameras0)
+    crit = lambda q: float(_objective_jit(jnp.asarray(q)[moving].reshape(-1), *data, **options)[1])  # noqa: E731
+    cams = _cameras_at(jnp.asarray(pose), cameras0)
     cams = [Camera(K=c.K, dist=c.dist, rvec=np.asarray(c.rvec), tvec=np.asarray(c.tvec), image_size=c.image_size)
             for c in cams]
     before = {k: np.asarray(v) for k, v in bound(cameras0, X0, modes_t, fs, duration, noise_px).items()}
     after = {k: np.asarray(v) for k, v in bound(cams, X0, modes_t, fs, duration, noise_px).items()}
     pen = {k: float(v) for k, v in penalties(cams, X0, constraints).items()}
     return Design(cameras=cams, cameras_start=list(cameras0), criterion=criterion,
-                  value_before=float(value(pose0, False)), value_after=float(value(pose, False)),
+                  value_before=crit(pose0), value_after=crit(pose),
                   bound_before=before, bound_after=after, history=np.asarray(hist),
                   starts=[r[0] for r in results], active=pen)
 
