@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import vgjax
-from vgjax import design, plot, simulate
+from vgjax import design, simulate
 
 
 def small():

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vgjax import _checks
-from vgjax.camera import Camera, rodrigues, rotation_to_rvec
+from vgjax.camera import Camera, rodrigues
 from vgjax.errors import InputError
 
 __all__ = ["Constraints", "Design", "optimize_cameras", "choose_rate_and_duration", "bound", "CRITERIA"]
@@ -213,10 +213,11 @@ _value_and_grad = jax.jit(jax.value_and_grad(_objective, has_aux=True), static_a
 _objective_jit = jax.jit(_objective, static_argnames=_STATIC)
 
 
-def _bfgs(fun, x0, steps: int, max_step: float = 0.1):
+def _bfgs(fun, x0, steps: int, max_step: float = 0.1, ftol: float = 1e-6):
     """Minimise ``fun(x) -> (value, grad)`` by BFGS with an Armijo backtracking line search
     (Nocedal & Wright 2006, Alg. 6.1 and 3.1); the first step is at most ``max_step`` long
-    in every coordinate (m or rad). Returns ``(x, value, history of accepted values)``."""
+    in every coordinate (m or rad); stops when a step lowers the value by less than
+    ``ftol (1 + |value|)``. Returns ``(x, value, history of accepted values)``."""
     x = np.asarray(x0, float)
     f, g = fun(x)
     H = np.eye(x.size) * min(1.0, max_step / max(np.max(np.abs(g)), 1e-300))
@@ -239,9 +240,10 @@ def _bfgs(fun, x0, steps: int, max_step: float = 0.1):
             rho = 1.0 / (dg @ step)
             V = np.eye(x.size) - rho * np.outer(step, dg)
             H = V @ H @ V.T + rho * np.outer(step, step)
+        decrease = f - f_new
         x, f, g = x + step, f_new, g_new
         history.append(f)
-        if np.max(np.abs(step)) < 1e-7 or np.max(np.abs(g)) < 1e-7:
+        if decrease < ftol * (1.0 + abs(f)) or np.max(np.abs(g)) < 1e-7:
             break
     return x, f, history
 
@@ -324,14 +326,13 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
                 jittered.append(np.r_[centre / 1000.0, np.asarray(turned.rvec)])
             x0 = np.array(jittered)
         x, value, history = _bfgs(fun, x0.reshape(-1), steps)
-        results.append((value, np.asarray(pose0).copy(), history))
-        results[-1][1][moving] = x.reshape(-1, 6)
+        pose = np.asarray(pose0).copy()
+        pose[moving] = x.reshape(-1, 6)
+        results.append((value, pose, history))
     best = min(range(starts), key=lambda k: results[k][0])
     _, pose, hist = results[best]
     crit = lambda q: float(_objective_jit(jnp.asarray(q)[moving].reshape(-1), *data, **options)[1])  # noqa: E731
     cams = _cameras_at(jnp.asarray(pose), cameras0)
-    cams = [Camera(K=c.K, dist=c.dist, rvec=np.asarray(c.rvec), tvec=np.asarray(c.tvec), image_size=c.image_size)
-            for c in cams]
     before = {k: np.asarray(v) for k, v in bound(cameras0, X0, modes_t, fs, duration, noise_px).items()}
     after = {k: np.asarray(v) for k, v in bound(cams, X0, modes_t, fs, duration, noise_px).items()}
     pen = {k: float(v) for k, v in penalties(cams, X0, constraints).items()}
