@@ -6,8 +6,10 @@ apart), on the CPU and on the first GPU, and checks that both give the same numb
 (frequencies and damping ratios to 1e-6 relative, tracks to 1e-6 px). Without a GPU it
 says so and times the CPU only.
 
-    python benchmarks/gpu.py
+    python benchmarks/gpu.py [--duration 60]
 """
+
+import argparse
 
 import time
 
@@ -28,9 +30,9 @@ def timed(fn):
     return out, compile_s, float(np.median(times))
 
 
-def suite(device):
-    ex = simulate.antenna(noise_px=0.1, duration=60.0)
-    batch = [simulate.antenna(noise_px=0.1, duration=60.0, seed=s) for s in range(4)]
+def suite(device, duration):
+    ex = simulate.antenna(noise_px=0.1, duration=duration)
+    batch = [simulate.antenna(noise_px=0.1, duration=duration, seed=s) for s in range(4)]
     with jax.default_device(device):
         start, _ = vgjax.two_stage(ex.cameras, ex.uv, ex.fs)
         inits = [start] * len(batch)
@@ -47,14 +49,17 @@ def suite(device):
 
 
 def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=float, default=60.0, help="record length of the antenna preset, s")
+    args = ap.parse_args()
     try:
         gpu = jax.devices("gpu")[0]
     except RuntimeError:
         gpu = None
     cpu = jax.devices("cpu")[0]
-    results = {"cpu": suite(cpu)}
+    results = {"cpu": suite(cpu, args.duration)}
     if gpu is not None:
-        results["gpu"] = suite(gpu)
+        results["gpu"] = suite(gpu, args.duration)
     rows, agree = [], {}
     for name in ("triangulate", "refine", "refine_batch", "track"):
         c = results["cpu"][name]
@@ -75,9 +80,9 @@ def main():
     card = gpu.device_kind if gpu is not None else "none found"
     notes = ("Agreement (max relative difference of f and ζ; max |Δ| of positions mm / tracks px): "
              + (", ".join(f"{k} {v:.1e}" for k, v in agree.items()) if agree else "no GPU: not checked") + ".")
-    report("gpu", "vgjax on a GPU against the CPU", f"GPU: {card}. Antenna preset, 60 s at 150 fps, 0.1 px; "
+    report("gpu", "vgjax on a GPU against the CPU", f"GPU: {card}. Antenna preset, {args.duration:g} s at 150 fps, 0.1 px; "
            "refine_batch: 4 recordings, batch_size=4; tracking: 300 rendered frames, 2 cameras, 18 targets. "
-           "Command: `python benchmarks/gpu.py`.",
+           f"Command: `python benchmarks/gpu.py --duration {args.duration:g}`.",
            ["step", "CPU compile [s]", "CPU warm [s]", "GPU compile [s]", "GPU warm [s]", "CPU / GPU"], rows, notes,
            {"gpu": card, "agreement": agree,
             "times": {d: {k: {"compile_s": v[1], "warm_s": v[2]} for k, v in r.items()} for d, r in results.items()}})
