@@ -2,8 +2,10 @@
 
 For two structures, starting from a given layout:
 
-1. ``vgjax.design.optimize_cameras`` (criterion ``"damping"``, default constraints)
-   predicts the damping bound of every mode on the start layout and on the plan;
+1. ``vgjax.design.optimize_cameras`` (criterion ``"damping"``, default constraints, planned
+   on a 10 s record: the layout acts per frame, so the optimum hardly moves with the
+   record length) and the damping bound of every mode on the start layout and the plan
+   at the full record length;
 2. a Monte Carlo (``--seeds`` recordings per layout) on both layouts through what a
    user runs: ``vgjax.two_stage`` then ``vgjax.refine`` with default settings, both given
    calibrated cameras (``simulate.calibrated_cameras`` at 0.1 px board RMS, redrawn per
@@ -33,6 +35,10 @@ from _common import report
 
 import vgjax
 from vgjax import design, simulate
+
+
+#: Record length the layouts are planned on, s (the Monte Carlo uses each case's full length).
+PLAN_S = 10.0
 
 
 def beam_modes():
@@ -133,8 +139,13 @@ def main():
     rows, data = [], {"seeds": args.seeds, "cases": []}
     for c, (name, cams0, X0, modes, fs, duration) in enumerate(cases):
         t0 = time.perf_counter()
-        plan = design.optimize_cameras(X0, modes, cams0, fs, duration, 0.1, steps=40, starts=3)
+        # planned on a 10 s record: the layout's effect on the information is per frame, so the
+        # optimum hardly moves with the record length, and one evaluation costs a sixth
+        plan = design.optimize_cameras(X0, modes, cams0, fs, min(duration, PLAN_S), 0.1, steps=30, starts=3)
         t_plan = time.perf_counter() - t0
+        before = design.bound(cams0, X0, modes, fs, duration, 0.1)["damping"]
+        after = design.bound(plan.cameras, X0, modes, fs, duration, 0.1)["damping"]
+        plan.bound_before["damping"], plan.bound_after["damping"] = np.asarray(before), np.asarray(after)
         print(f"{name}: planned in {t_plan:.0f} s, predicted gains {np.round(plan.gain, 2)}", flush=True)
         err0, fail0 = monte_carlo(cams0, X0, modes, fs, duration, args.seeds, 70_000 + 1000 * c)
         err1, fail1 = monte_carlo(plan.cameras, X0, modes, fs, duration, args.seeds, 80_000 + 1000 * c)
@@ -164,7 +175,8 @@ def main():
                  f"{c['name']}: {np.round(c['centres_start'], 0).tolist()} -> {np.round(c['centres_plan'], 0).tolist()}"
                  for c in data["cases"]) + ".")
     report("design", "Experiment design: predicted against realised gain of the planned camera layout",
-           "optimize_cameras(criterion='damping', default constraints, 3 starts x 40 BFGS steps), then a Monte "
+           "optimize_cameras(criterion='damping', default constraints, 3 starts x 30 BFGS steps, planned on a "
+           f"{PLAN_S:g} s record; the bounds below are at the full record length), then a Monte "
            "Carlo on both layouts through two_stage + refine with calibrated cameras (0.1 px board RMS), 0.1 px "
            f"tracking noise. Command: `python benchmarks/design.py --seeds {args.seeds}`.",
            ["structure", "mode", "f [Hz]", "ζ [%]", "CRLB start / plan", "predicted gain", "RMSE start / plan",
