@@ -33,8 +33,6 @@ from vgjax.triangulation import triangulate
 __all__ = ["Fit", "Layout", "refine", "refine_batch", "crlb", "refine_signals", "crlb_signals", "residuals",
            "outlier_report"]
 
-OBSERVATIONS = ("cameras", "image", "signals")
-
 
 @dataclass(frozen=True)
 class Layout:
@@ -518,7 +516,7 @@ def _signals_model(y, fs, drift_degree, noise, shared_noise, missing=None):
     return model, seen
 
 
-def _linear_start(model: Signals, f, z, n_modes: int) -> Params:
+def _linear_start(model: Signals, f, z) -> Params:
     """Parameters at the poles of ``(f, z)`` with every block's coefficients the weighted
     linear least-squares fit given those poles (the model is linear in them)."""
     poles = log_poles(f, z)
@@ -566,7 +564,7 @@ def _refine_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_ste
     if isinstance(init, Fit):
         params = _params_from_fit(init, layout, model)
     else:
-        params = _linear_start(model, *_start_poles(init), init.n_modes)
+        params = _linear_start(model, *_start_poles(init))
     run = lambda p, m: _core_jit(p, m, int(max_steps), float(rtol), float(atol))  # noqa: E731
     sol = run(params, model)
     steps = sol.n_steps
