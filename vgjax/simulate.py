@@ -26,7 +26,7 @@ from vgjax.io import Video
 from vgjax.joint.motion import modal_response, motion
 
 __all__ = ["Truth", "Experiment", "experiment", "antenna", "look_at", "render_corners", "render_corners_optical", "render_dots", "render", "render_board", "board_poses", "calibrated_cameras", "mistracks",
-           "RenderedVideo", "PAPER_TABLE1",
+           "RenderedVideo", "SurfaceVideo", "render_surface", "PAPER_TABLE1",
            "PAPER_N1", "PAPER_N2"]
 
 #: The seed paper's Table 1 (ERA on the measured antenna): frequency Hz, damping ratio.
@@ -717,3 +717,152 @@ def render_board(camera: Camera, R, t, *, board=(9, 6), square: float = 60.0, bl
     img = np.where(depth > 0, img, 110.0)
     img = img + noise * np.random.default_rng(seed).standard_normal(img.shape)
     return np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+
+# ----------------------------------------------------------------------------- textured surfaces
+
+
+def _texture(pattern: str, size_mm, texel_mm: float, feature_mm: float, rng) -> np.ndarray:
+    """A ``(rows, cols)`` float32 raster in [0, 1] of a printed pattern on a plate of
+    ``size_mm = (width, height)``: ``"speckle"`` (random black disks of diameter
+    ``feature_mm`` on white, half covered) or ``"stripes"`` (sharp black/white stripes along
+    x, period ``2 feature_mm``)."""
+    cols, rows = (int(np.ceil(s / texel_mm)) + 1 for s in size_mm)
+    if pattern == "stripes":
+        y = (np.arange(rows) + 0.5) * texel_mm
+        line = (np.floor(y / feature_mm) % 2).astype(np.float32)
+        return np.repeat(line[:, None], cols, axis=1)
+    img = np.ones((rows, cols), np.float32)
+    r = 0.5 * feature_mm / texel_mm
+    n = int(0.7 * rows * cols / (np.pi * r * r))  # 1 - exp(-0.7) = half the plate dark
+    for x, y in zip(rng.uniform(0, cols, n), rng.uniform(0, rows, n)):
+        cv2.circle(img, (int(x * 16), int(y * 16)), int(r * 16), 0.0, -1, lineType=cv2.LINE_AA, shift=4)
+    return img
+
+
+class SurfaceVideo(Video):
+    """Frames of a textured plate (plane ``z = 0`` of the world, ``0 <= x <= width``,
+    ``0 <= y <= height`` mm) deforming by a displacement field, seen by one camera; rendered
+    on access by an image formation unlike the trackers' (see :func:`render_surface`).
+
+    :meth:`true_positions` gives the exact pixel track of the material points seen at given
+    pixels of the first frame.
+    """
+
+    def __init__(self, camera: Camera, displacement, *, n_frames, fs, pattern, size_mm, feature_mm, texel_mm,
+                 contrast, background, psf_px, supersample, electrons_per_dn, read_noise_e, bit_depth, seed):
+        self.camera, self.displacement = camera, displacement
+        self.n_frames, self.fs, self.bit_depth = int(n_frames), float(fs), int(bit_depth)
+        self.path = f"rendered {pattern} surface"
+        W, H = camera.image_size
+        self.shape = (int(H), int(W))
+        self.dtype = np.dtype(np.uint8 if bit_depth <= 8 else np.uint16)
+        self.size_mm, self.texel_mm = tuple(float(s) for s in size_mm), float(texel_mm)
+        self.contrast, self.background, self.psf_px = float(contrast), float(background), float(psf_px)
+        self.n, self.seed = int(supersample), seed
+        self.electrons_per_dn, self.read_noise_e = float(electrons_per_dn), float(read_noise_e)
+        self.meta = {"pattern": pattern, "size_mm": self.size_mm, "feature_mm": feature_mm, "psf_px": psf_px,
+                     "supersample": self.n, "electrons_per_dn": electrons_per_dn, "read_noise_e": read_noise_e}
+        self.texture = _texture(pattern, self.size_mm, self.texel_mm, float(feature_mm), np.random.default_rng(seed))
+        n = self.n
+        sub = (np.arange(W * n) + 0.5) / n - 0.5, (np.arange(H * n) + 0.5) / n - 0.5
+        uu, vv = np.meshgrid(*sub)
+        self._origin, self._rays = self._rays_of(np.stack([uu.ravel(), vv.ravel()], axis=1))
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    def _rays_of(self, uv):
+        """Camera centre (3,) and world directions ``(N, 3)`` of pixels ``uv (N, 2)`` (lens distortion removed)."""
+        cam = self.camera
+        x, y = (np.asarray(a) for a in cam.pixels_to_normalized(jnp.asarray(uv[:, 0]), jnp.asarray(uv[:, 1])))
+        R = np.asarray(cam.R)
+        return -R.T @ np.asarray(cam.tvec), np.stack([x, y, np.ones_like(x)], axis=1) @ R
+
+    def _material(self, origin, rays, t: float, iterations: int = 4):
+        """Plate coordinates ``(N, 2)`` mm of the material seen along each ray at time ``t``:
+        the fixed point of ``s = (ray ∩ {z = u_z(s)}) - u_xy(s)``."""
+        s = (origin[None, :2] - origin[2] / rays[:, 2:3] * rays[:, :2])
+        for _ in range(iterations):
+            u = np.asarray(self.displacement(s, t), dtype=np.float64)
+            depth = (u[:, 2] - origin[2]) / rays[:, 2]
+            s = origin[None, :2] + depth[:, None] * rays[:, :2] - u[:, :2]
+        return s
+
+    def ideal(self, i: int) -> np.ndarray:
+        """Frame ``i`` before the sensor: ``(H, W)`` float64 mean grey levels, DN."""
+        H, W = self.shape
+        n = self.n
+        s = self._material(self._origin, self._rays, i / self.fs).astype(np.float32)
+        maps = (s / np.float32(self.texel_mm) - 0.5).reshape(H * n, W * n, 2)
+        fine = cv2.remap(self.texture, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        if self.psf_px > 0:
+            fine = cv2.GaussianBlur(fine, (0, 0), sigmaX=self.psf_px * n, sigmaY=self.psf_px * n)
+        grey = fine.reshape(H, n, W, n).mean(axis=(1, 3), dtype=np.float64)
+        return self.background + self.contrast * grey
+
+    def _frame(self, i: int) -> np.ndarray:
+        rng = np.random.default_rng((self.seed, i))
+        return _sensor(self.ideal(i), rng, self.electrons_per_dn, self.read_noise_e, self.bit_depth).astype(self.dtype)
+
+    def noise_variance(self, i: int = 0) -> np.ndarray:
+        """``(H, W)`` variance of frame ``i``'s noise, DN² (photon + read noise + quantisation)."""
+        g = self.electrons_per_dn
+        return np.maximum(self.ideal(i), 0.0) / g + (self.read_noise_e / g) ** 2 + 1.0 / 12.0
+
+    def true_positions(self, uv0) -> np.ndarray:
+        """``(T, P, 2)`` exact pixels of the material points seen at ``uv0 (P, 2)`` in frame 0, px."""
+        uv0 = np.asarray(uv0, dtype=np.float64).reshape(-1, 2)
+        origin, rays = self._rays_of(uv0)
+        s0 = self._material(origin, rays, 0.0, iterations=12)
+        out = np.empty((len(self), len(uv0), 2))
+        for i in range(len(self)):
+            u = np.asarray(self.displacement(s0, i / self.fs), dtype=np.float64)
+            out[i] = np.asarray(self.camera.project(np.c_[s0 + u[:, :2], u[:, 2]]))
+        return out
+
+
+def render_surface(camera: Camera, displacement, n_frames: int, fs: float, *, pattern: str = "speckle",
+                   size_mm=(400.0, 100.0), feature_mm: float = 3.0, texel_mm: float | None = None,
+                   contrast: float = 2400.0, background: float = 300.0, psf_px: float = 0.8, supersample: int = 4,
+                   electrons_per_dn: float = 2.0, read_noise_e: float = 6.0, bit_depth: int = 12,
+                   seed: int = 0) -> SurfaceVideo:
+    """A video of a speckled or striped plate that deforms, with known motion: the image
+    formation is not a subset translation (the trackers' model) — a perspective camera, a
+    surface that bends and strains, each pixel the mean of ``supersample²`` rays through a
+    Gaussian lens PSF, photon and read noise, quantisation (as :func:`render_corners_optical`).
+
+    Args:
+        camera: the :class:`vgjax.Camera` that films the plate (its ``image_size`` is the frame size).
+        displacement: ``f(s (N, 2) mm, t s) -> (N, 3) mm``: the displacement of the plate's
+            material point ``s = (x, y)`` at time ``t`` (in-plane x, y and out-of-plane z).
+        n_frames: frames; fs: frame rate, Hz.
+        pattern: ``"speckle"`` (random black disks of diameter ``feature_mm``) or
+            ``"stripes"`` (black/white stripes along x, ``feature_mm`` wide).
+        size_mm: plate ``(width, height)``, mm.
+        texel_mm: the pattern's raster step, mm (default ``feature_mm / 8``).
+        contrast, background: white minus black, and black, mean grey levels, DN.
+        psf_px: the lens PSF's standard deviation, px.
+        supersample: rays per pixel along each axis.
+        electrons_per_dn, read_noise_e, bit_depth: the sensor (as :func:`render_corners_optical`).
+        seed: the pattern's and the noise's seed.
+
+    Returns:
+        :class:`SurfaceVideo` (a :class:`vgjax.io.Video`).
+    """
+    if pattern not in ("speckle", "stripes"):
+        raise InputError(f"pattern must be 'speckle' or 'stripes', got {pattern!r}")
+    if not callable(displacement):
+        raise InputError("displacement must be a function f(s (N, 2) mm, t s) -> (N, 3) mm")
+    if not isinstance(camera, Camera) or tuple(camera.image_size) == (0, 0):
+        raise InputError("camera must be a vgjax.Camera with its image_size set")
+    feature_mm = _checks.positive("feature_mm", feature_mm)
+    texel_mm = feature_mm / 8 if texel_mm is None else _checks.positive("texel_mm", texel_mm)
+    return SurfaceVideo(camera, displacement, n_frames=_checks.positive("n_frames", n_frames, integer=True),
+                        fs=_checks.positive("fs", fs), pattern=pattern, size_mm=size_mm, feature_mm=feature_mm,
+                        texel_mm=texel_mm, contrast=contrast, background=background,
+                        psf_px=_checks.nonnegative("psf_px", psf_px),
+                        supersample=_checks.positive("supersample", supersample, integer=True),
+                        electrons_per_dn=_checks.positive("electrons_per_dn", electrons_per_dn),
+                        read_noise_e=_checks.nonnegative("read_noise_e", read_noise_e),
+                        bit_depth=_checks.positive("bit_depth", bit_depth, integer=True), seed=seed)

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vgjax import _checks, detect
+from vgjax import _checks, detect, subsets
 from vgjax._files import atomic_savez
 from vgjax.errors import FileFormatError, InputError
 from vgjax.io import Video
@@ -101,21 +101,27 @@ class Tracks:
 
     Attributes:
         uv: ``(C, T, P, 2)`` pixel positions per camera, frame, target; NaN where lost.
-        quality: ``(C, T, P)`` quality score of each observation (contrast-to-noise of the
-            fitted target; NaN where lost).
+        quality: ``(C, T, P)`` quality score of each observation (targets: contrast-to-noise
+            of the fitted target; subsets: the zero-normalised cross-correlation with the
+            reference, 0..1; NaN where lost).
         times: ``(T,)`` frame times, s, from the first frame (camera 0's time stamps where
             its file has them).
         fs: frame rate, Hz.
+        std: ``(C, T, P, 2)`` standard uncertainty of each position from the image noise and
+            the subset's Hessian, px (subset methods; ``None`` for targets). In the 1-D mode
+            the component across the gradient is 0: it is not measured.
     """
 
     uv: np.ndarray
     quality: np.ndarray
     times: np.ndarray
     fs: float
+    std: np.ndarray | None = None
 
     def save(self, path) -> None:
-        """Write ``uv``, ``quality``, ``times`` and ``fs`` to an ``.npz`` file (atomically)."""
-        atomic_savez(path, uv=self.uv, quality=self.quality, times=self.times, fs=self.fs)
+        """Write ``uv``, ``quality``, ``times``, ``fs`` (and ``std``) to an ``.npz`` file (atomically)."""
+        extra = {} if self.std is None else {"std": self.std}
+        atomic_savez(path, uv=self.uv, quality=self.quality, times=self.times, fs=self.fs, **extra)
 
     def summary(self) -> str:
         """One line: targets, frames, cameras and the share of observations lost."""
@@ -154,7 +160,11 @@ class Tracks:
         uv = np.full((self.uv.shape[0], n, *self.uv.shape[2:]), np.nan)
         quality = np.full((self.quality.shape[0], n, self.quality.shape[2]), np.nan)
         uv[:, k - k[0]], quality[:, k - k[0]] = self.uv, self.quality
-        return Tracks(uv=uv, quality=quality, times=np.arange(n) / self.fs, fs=self.fs)
+        std = None
+        if self.std is not None:
+            std = np.full(uv.shape, np.nan)
+            std[:, k - k[0]] = self.std
+        return Tracks(uv=uv, quality=quality, times=np.arange(n) / self.fs, fs=self.fs, std=std)
 
     @classmethod
     def load(cls, path) -> "Tracks":
@@ -163,6 +173,7 @@ class Tracks:
         try:
             with np.load(path) as z:
                 uv, quality, times, fs = z["uv"], z["quality"], z["times"], float(z["fs"])
+                std = z["std"] if "std" in z.files else None
             # NotImplementedError: zipfile meets a damaged header that claims a zip version it cannot read
         except (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile, NotImplementedError) as exc:
             raise FileFormatError(f"{path}: not a vgjax tracks file ({type(exc).__name__}: {exc})") from None
@@ -171,44 +182,86 @@ class Tracks:
                                   f"times {times.shape} (expected (C, T, P, 2), (C, T, P), (T,))")
         if not (np.isfinite(fs) and fs > 0):
             raise FileFormatError(f"{path}: frame rate {fs} is not positive")
-        return cls(uv=uv.astype(float), quality=quality.astype(float), times=times.astype(float), fs=fs)
+        if std is not None and std.shape != uv.shape:
+            raise FileFormatError(f"{path}: inconsistent tracks file: std {std.shape} is not uv's {uv.shape}")
+        return cls(uv=uv.astype(float), quality=quality.astype(float), times=times.astype(float), fs=fs,
+                   std=None if std is None else std.astype(float))
 
 
-def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_window: int = 5,
-          chunk: int = 128, min_quality: float = 8.0, max_jump_px: float = 3.0, min_correlation: float = 0.5,
-          start: int = 0, stop: int | None = None, progress=None, checkpoint=None) -> Tracks:
-    """Track targets through synchronised videos.
+def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets", kind: str = "corner",
+          half_window: int = 5, subset=(11, 11), warp: str = "translation", direction="auto", search_px: int = 2,
+          interpolation: str = "bspline", reference_frames: int = 1, rereference_px: float = 1.0,
+          max_iterations: int = 20, chunk: int = 128, min_quality: float = 8.0, max_jump_px: float = 3.0,
+          min_correlation: float | None = None, start: int = 0, stop: int | None = None, progress=None,
+          checkpoint=None) -> Tracks:
+    """Track targets, or texture without targets, through synchronised videos.
+
+    ``method="targets"`` (default) follows checkerboard-corner targets or dots (this
+    module's tracker). ``"lk"`` (Lucas–Kanade, inverse-compositional Gauss–Newton on the
+    zero-normalised SSD, translation or affine warp, B-spline interpolation) and ``"sof"``
+    (Javh, Slavič & Boltežar 2017's simplified optical flow) follow ``subset``-sized windows
+    of any texture — stripes, speckle, natural surfaces (:mod:`vgjax.subsets`). With several
+    cameras, each view is tracked on its own: give matched points (:func:`match_targets`,
+    :func:`vgjax.subsets.match_subsets`), then triangulate as for targets.
 
     Args:
         videos: one :class:`vgjax.io.Video` per camera (or one video).
-        uv0: ``(C, P, 2)`` (or ``(P, 2)`` for one camera) target pixels in frame ``start``,
-            px, in the same target order for every camera (the target IDs). NaN where a
-            camera does not see a target (as :func:`match_targets` gives for cameras
-            beyond the second): that camera's track of it stays NaN.
-        kind: ``"corner"`` (checkerboard-corner targets, model fit) or ``"dot"`` (bright
-            circular dots, grey centroid).
-        half_window: corner window half-size, or dot window radius, px.
-        chunk: frames refined per vectorised call (memory: chunk × frame size).
+        uv0: ``(C, P, 2)`` (or ``(P, 2)`` for one camera) pixels in frame ``start``, px, in
+            the same order for every camera (the point IDs). NaN where a camera does not see
+            a point: that camera's track of it stays NaN. Subset methods with one camera:
+            ``None`` takes :func:`vgjax.subsets.select_points`' grid of well-textured
+            points (1-D precision for ``direction="gradient"``).
+        method: ``"targets"``, ``"lk"`` or ``"sof"``.
+        kind: targets: ``"corner"`` (checkerboard-corner targets, model fit) or ``"dot"``
+            (bright circular dots, grey centroid).
+        half_window: targets: corner window half-size, or dot window radius, px.
+        subset: subset methods: ``(h, w)`` odd window size, px (an int for a square).
+        warp: ``"lk"``: ``"translation"`` or ``"affine"`` (subsets that strain or rotate).
+        direction: subset methods: ``None`` solves both components; ``"gradient"`` only the
+            displacement along each subset's dominant gradient (the 1-D mode for stripes:
+            no drift along them); a ``(2,)`` unit vector fixes the direction. ``"auto"``:
+            ``"gradient"`` for ``"sof"``, ``None`` for ``"lk"``.
+        search_px: ``"lk"``: the coarse integer ZNCC search radius around the previous
+            frame's displacement, px (0: none; motion between frames beyond this is lost).
+        interpolation: ``"lk"``: ``"bspline"`` (cubic B-spline, prefiltered) or
+            ``"bicubic"`` (Keys' convolution, faster, more interpolation bias).
+        reference_frames: subset methods: the reference is the mean of this many frames
+            from ``start`` (less template noise; displacements are then relative to the
+            mean position over them).
+        rereference_px: ``"sof"``: a point whose displacement since its reference exceeds
+            this takes the current frame as its reference, px.
+        max_iterations: ``"lk"``: Gauss–Newton iterations per frame at most.
+        chunk: frames per vectorised call (memory: chunk × frame size).
         min_quality: corners with a lower quality score are marked lost (NaN).
-        max_jump_px: the coarse search radius per frame, px; a position further than this
-            from the target's last good position is marked lost.
-        min_correlation: lowest normalised cross-correlation (-1..1) of the coarse step
-            that counts as the target being found.
+        max_jump_px: targets: the coarse search radius per frame, px; a position further
+            than this from the target's last good position is marked lost.
+        min_correlation: lowest normalised cross-correlation (-1..1) that counts as found:
+            targets' coarse step (default 0.5), subsets' final match (default 0.8).
         start: first frame to track.
         stop: frame after the last one to track (default: the end).
         progress: optional callable ``progress(frames_done, frames_total)``.
-        checkpoint: optional ``.npz`` path: the state is saved there (atomically) after
-            every chunk, and a later call with the same videos and settings resumes from
-            the last completed chunk instead of starting over (interrupted runs). The file
-            is removed when tracking completes; one from a different run is an error.
+        checkpoint: targets: optional ``.npz`` path: the state is saved there (atomically)
+            after every chunk, and a later call with the same videos and settings resumes
+            from the last completed chunk instead of starting over (interrupted runs). The
+            file is removed when tracking completes; one from a different run is an error.
 
     Returns:
-        :class:`Tracks`.
+        :class:`Tracks` (with ``std`` for the subset methods).
     """
     videos = [videos] if isinstance(videos, Video) else list(videos)
     if not videos or not all(isinstance(v, Video) for v in videos):
         raise InputError("videos must be vgjax.io.Video objects (from vgjax.io.open_video), one per camera")
     C = len(videos)
+    if method not in ("targets", *subsets.METHODS):
+        raise InputError(f"method must be 'targets', 'lk' or 'sof', got {method!r}")
+    if uv0 is None:
+        if method == "targets" or C != 1:
+            raise InputError("uv0 is needed (the start pixels) except for one camera with method 'lk' or 'sof', "
+                             "where a grid of well-textured points is chosen")
+        direction1 = ("gradient" if method == "sof" else None) if isinstance(direction, str) and direction == "auto" \
+            else direction
+        uv0 = subsets.select_points(videos[0][start], subset=subset,
+                                    direction="gradient" if direction1 is not None else None)
     uv0 = np.asarray(_checks.array("uv0", uv0, last=2, allow_nan=True))
     if uv0.ndim == 2:
         uv0 = uv0[None]
@@ -238,6 +291,13 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
             raise InputError(f"uv0[{c}]: targets {np.nonzero(outside)[0].tolist()} lie outside the "
                              f"{W}x{H} frames of {v.path}")
     T, P = stop - start, uv0.shape[1]
+    if method != "targets":
+        return _track_subsets(videos, uv0, method=method, subset=subset, warp=warp, direction=direction,
+                              search_px=search_px, interpolation=interpolation, reference_frames=reference_frames,
+                              rereference_px=rereference_px, max_iterations=max_iterations, chunk=chunk,
+                              min_correlation=0.8 if min_correlation is None else min_correlation, start=start,
+                              stop=stop, progress=progress, checkpoint=checkpoint)
+    min_correlation = 0.5 if min_correlation is None else min_correlation
     h = int(_checks.positive("half_window", half_window, integer=True))
     chunk = int(_checks.positive("chunk", chunk, integer=True))
     search = int(np.ceil(_checks.positive("max_jump_px", max_jump_px))) + 1
@@ -306,6 +366,56 @@ def track(videos: Video | Sequence[Video], uv0, *, kind: str = "corner", half_wi
         Path(checkpoint).unlink(missing_ok=True)
     times = videos[0].times[start:stop] - videos[0].times[start]
     return Tracks(uv=uv, quality=quality, times=times, fs=float(videos[0].fs))
+
+
+def _track_subsets(videos, uv0, *, method, subset, warp, direction, search_px, interpolation, reference_frames,
+                   rereference_px, max_iterations, chunk, min_correlation, start, stop, progress, checkpoint) -> Tracks:
+    """:func:`track`'s subset methods: check their arguments, run :func:`vgjax.subsets.track_subsets`."""
+    if checkpoint is not None:
+        raise InputError(f"checkpoint is for method 'targets'; method {method!r} does not resume (give none)")
+    h, w = subsets._check_subset(subset)
+    if warp not in subsets.WARPS:
+        raise InputError(f"warp must be one of {subsets.WARPS}, got {warp!r}")
+    if method == "sof" and warp != "translation":
+        raise InputError("warp='affine' is for method 'lk' (the simplified optical flow is a translation)")
+    if isinstance(direction, str) and direction == "auto":
+        direction = "gradient" if method == "sof" else None
+    if direction is not None and not (isinstance(direction, str) and direction == "gradient"):
+        vec = np.asarray(_checks.array("direction", direction, ndim=1, last=2))
+        if np.linalg.norm(vec) == 0:
+            raise InputError("direction must be None, 'gradient' or a non-zero (2,) vector")
+        direction = vec
+    if direction is not None and warp == "affine":
+        raise InputError("direction (the 1-D mode) works with warp='translation' only")
+    if interpolation not in subsets.INTERPOLATIONS:
+        raise InputError(f"interpolation must be one of {subsets.INTERPOLATIONS}, got {interpolation!r}")
+    search_px = _checks.nonnegative("search_px", search_px)
+    if search_px != int(search_px):
+        raise InputError(f"search_px must be a whole number of pixels, got {search_px}")
+    search_px = int(search_px)
+    reference_frames = int(_checks.positive("reference_frames", reference_frames, integer=True))
+    if start + reference_frames > stop:
+        raise InputError(f"reference_frames = {reference_frames} is more than the {stop - start} frames tracked")
+    max_iterations = int(_checks.positive("max_iterations", max_iterations, integer=True))
+    rereference_px = float(_checks.positive("rereference_px", rereference_px))
+    chunk = int(_checks.positive("chunk", chunk, integer=True))
+    if not -1.0 <= float(min_correlation) <= 1.0:
+        raise InputError(f"min_correlation must lie in [-1, 1], got {min_correlation}")
+    for c, v in enumerate(videos):
+        H, W = v.shape
+        u, vv = uv0[c, :, 0], uv0[c, :, 1]
+        near = np.isfinite(u) & ((np.round(u) < (w - 1) // 2 + 1) | (np.round(u) > W - (w - 1) // 2 - 2)
+                                 | (np.round(vv) < (h - 1) // 2 + 1) | (np.round(vv) > H - (h - 1) // 2 - 2))
+        if np.any(near):
+            raise InputError(f"uv0[{c}]: points {np.nonzero(near)[0].tolist()[:10]} are too near the border of the "
+                             f"{W}x{H} frames for a {h}x{w} px subset")
+    uv, quality, std = subsets.track_subsets(
+        videos, uv0, method=method, subset=(h, w), warp=warp, direction=direction, search_px=search_px,
+        interpolation=interpolation, min_correlation=float(min_correlation), max_iterations=max_iterations,
+        reference_frames=reference_frames, rereference_px=rereference_px, chunk=chunk, start=start, stop=stop,
+        progress=progress)
+    times = videos[0].times[start:stop] - videos[0].times[start]
+    return Tracks(uv=uv, quality=quality, times=times, fs=float(videos[0].fs), std=std)
 
 
 def _save_checkpoint(path, fingerprint: str, **state) -> None:

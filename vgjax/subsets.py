@@ -1,0 +1,663 @@
+"""Target-less tracking: subsets of stripes, speckle or natural texture (a sparse DIC).
+
+The engine behind :func:`vgjax.track.track` with ``method="lk"`` or ``"sof"``. Every point
+is the centre of a ``subset = (h, w)`` window of the reference image (the first frame, or
+the mean of the first ``reference_frames``). Frames are streamed from the
+:mod:`vgjax.io` readers in chunks; inside a chunk the frames are a ``lax.scan`` and the
+points one ``vmap``, so thousands of points cost one compiled call per chunk.
+
+- ``"lk"``: Lucas–Kanade as inverse-compositional Gauss–Newton (Baker & Matthews 2004,
+  IJCV 56:221, §3.2) on the zero-normalised SSD (Pan et al. 2013, Exp. Mech. 53:1277:
+  robust to the light's offset and gain), with a translation or an affine warp. Each
+  frame starts from the previous frame's displacement, after a coarse integer ZNCC search
+  of ``search_px`` around it (large jumps); the current frame is sampled by cubic B-spline
+  interpolation (Unser 1999, IEEE SPM 16(6):22; prefiltered, 4×4 taps) or Keys' bicubic
+  convolution.
+- ``"sof"``: the simplified optical flow of Javh, Slavič & Boltežar (2017), MSSP 88:89:
+  one linearised step ``s = Σ g (I_ref − I) / Σ g²`` of the intensity change over the
+  subset against the reference's gradient ``g``, at fixed pixels (no interpolation). It
+  assumes motion well below a pixel; a point whose displacement since its reference
+  exceeds ``rereference_px`` takes the current frame as its new reference.
+- ``direction="gradient"``: the 1-D mode for stripe edges (and any edge): only the
+  displacement along each subset's dominant gradient direction is solved for. It avoids
+  the aperture problem — along a stripe the image does not change, and a 2-D solve drifts
+  there. The other component stays at its start value.
+
+Each observation also carries its standard uncertainty from the image noise and the
+subset's Hessian: ``std = sqrt(σ_e² diag(H⁻¹))`` with ``H = Σ ∇T ∇Tᵀ`` and ``σ_e²`` the
+fit's residual variance (both images' noise), px — the Cramér–Rao bound of a subset's
+translation in white noise.
+
+:func:`select_points` puts a grid (or Shi–Tomasi corners) in a region of interest and
+keeps the points whose predicted noise-limited precision is good enough;
+:func:`match_subsets` finds the same material points in further calibrated views along
+their epipolar curves (ZNCC, then an affine Lucas–Kanade refinement) for the stereo path.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vgjax import _checks
+from vgjax.errors import InputError
+
+__all__ = ["select_points", "image_noise_std", "match_subsets", "METHODS", "WARPS"]
+
+#: The target-less methods of :func:`vgjax.track.track`.
+METHODS = ("lk", "sof")
+#: Lucas–Kanade's warps.
+WARPS = ("translation", "affine")
+INTERPOLATIONS = ("bspline", "bicubic")
+#: Gauss–Newton stops when a step moves the subset less than this, px (the next step would
+#: be of its square: far below any image noise).
+_TOL_PX = 1e-3
+
+
+# ----------------------------------------------------------------------------- images
+
+
+def image_noise_std(frame) -> float:
+    """Standard deviation of a frame's white noise, grey levels (Immerkær 1996, CVIU 64:300:
+    the mean absolute response to the Laplacian-difference mask, which cancels edges and
+    smooth shading to first order).
+
+    Args:
+        frame: ``(H, W)`` image (any numeric dtype), ``H, W >= 3``.
+    """
+    img = np.asarray(frame, dtype=np.float64)
+    if img.ndim != 2 or min(img.shape) < 3:
+        raise InputError(f"frame must be an (H, W) image with H, W >= 3, got shape {img.shape}")
+    m = (img[:-2, :-2] - 2 * img[:-2, 1:-1] + img[:-2, 2:] - 2 * img[1:-1, :-2] + 4 * img[1:-1, 1:-1]
+         - 2 * img[1:-1, 2:] + img[2:, :-2] - 2 * img[2:, 1:-1] + img[2:, 2:])
+    return float(np.sqrt(np.pi / 2) / 6 * np.mean(np.abs(m)))
+
+
+def _gradients(image):
+    """Central-difference gradients ``(gx, gy)`` of an ``(H, W)`` image (one-sided at the edges)."""
+    gy, gx = np.gradient(np.asarray(image, dtype=np.float64))
+    return gx, gy
+
+
+def _subset_offsets(subset):
+    h, w = subset
+    return (h - 1) // 2, (w - 1) // 2
+
+
+def _structure(gx, gy, centres, subset):
+    """``(P, 2, 2)`` Hessians ``Σ ∇T ∇Tᵀ`` of the subsets centred on the integer ``centres (P, 2)``."""
+    hh, hw = _subset_offsets(subset)
+    out = np.empty((len(centres), 2, 2))
+    for k, (u, v) in enumerate(centres):
+        a = gx[v - hh:v + hh + 1, u - hw:u + hw + 1]
+        b = gy[v - hh:v + hh + 1, u - hw:u + hw + 1]
+        out[k] = [[np.sum(a * a), np.sum(a * b)], [np.sum(a * b), np.sum(b * b)]]
+    return out
+
+
+def _directions(hessians):
+    """``(P, 2)`` unit vectors of each Hessian's largest eigenvalue (the dominant gradient direction)."""
+    _, vecs = np.linalg.eigh(hessians)
+    n = vecs[..., :, -1]
+    return n * np.where(n[:, :1] + n[:, 1:] < 0, -1.0, 1.0)  # a stable sign: pointing right/down
+
+
+def _check_subset(subset) -> tuple[int, int]:
+    if isinstance(subset, (int, np.integer)):
+        subset = (int(subset), int(subset))
+    try:
+        h, w = (int(s) for s in subset)
+    except (TypeError, ValueError):
+        raise InputError(f"subset must be (h, w) odd pixel sizes, got {subset!r}") from None
+    if h < 3 or w < 3 or h % 2 == 0 or w % 2 == 0:
+        raise InputError(f"subset must be (h, w) with odd sizes >= 3 px, got {(h, w)}")
+    return h, w
+
+
+def _check_roi(roi, shape):
+    H, W = shape
+    if roi is None:
+        return 0, 0, W, H
+    try:
+        x, y, w, h = (int(round(float(r))) for r in roi)
+    except (TypeError, ValueError):
+        raise InputError(f"roi must be (x, y, width, height) px, got {roi!r}") from None
+    if w < 1 or h < 1 or x < 0 or y < 0 or x + w > W or y + h > H:
+        raise InputError(f"roi (x, y, width, height) = {(x, y, w, h)} must lie inside the {W}x{H} px frame")
+    return x, y, w, h
+
+
+def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = "grid",
+                  direction=None, max_std_px: float = 0.05, max_points: int = 2000) -> np.ndarray:
+    """Points to track without targets: a grid (or Shi–Tomasi corners) in a region of interest,
+    kept where the subset's texture promises a precise displacement.
+
+    A point is kept when its predicted noise-limited standard uncertainty
+    ``σ sqrt(2 diag(H⁻¹))`` (along its gradient direction with ``direction="gradient"``) is at
+    most ``max_std_px``, where ``σ`` is the frame's noise (:func:`image_noise_std`) and ``H``
+    the subset's gradient Hessian — the precision :func:`vgjax.track.track` will then report.
+    On stripes, a 2-D solve has no precision along the stripes: use ``direction="gradient"``.
+
+    Args:
+        frame: ``(H, W)`` reference frame.
+        roi: ``(x, y, width, height)`` px, default the whole frame (less a subset's margin).
+        grid: grid step, px (default: half the subset, so neighbouring subsets overlap by half).
+        subset: ``(h, w)`` odd subset size, px.
+        method: ``"grid"`` or ``"shi-tomasi"`` (``cv2.goodFeaturesToTrack``, at most
+            ``max_points``, ``grid`` apart).
+        direction: ``None`` (2-D) or ``"gradient"`` (the 1-D mode of :func:`vgjax.track.track`).
+        max_std_px: the worst predicted precision kept, px.
+        max_points: at most this many points (the most precise).
+
+    Returns:
+        ``(P, 2)`` pixel positions ``(u, v)``, px, on whole pixels, sorted by row then column.
+
+    Raises:
+        InputError: bad arguments, or no point in the ROI reaches ``max_std_px`` (the message
+            gives the best precision found).
+    """
+    import cv2
+
+    img = np.asarray(frame, dtype=np.float64)
+    if img.ndim != 2:
+        raise InputError(f"frame must be an (H, W) image, got shape {img.shape}")
+    h, w = _check_subset(subset)
+    hh, hw = _subset_offsets((h, w))
+    x, y, rw, rh = _check_roi(roi, img.shape)
+    step = max(1, (min(h, w) + 1) // 2) if grid is None else int(_checks.positive("grid", grid, integer=True))
+    if method not in ("grid", "shi-tomasi"):
+        raise InputError(f"method must be 'grid' or 'shi-tomasi', got {method!r}")
+    if direction not in (None, "gradient"):
+        raise InputError(f"direction must be None or 'gradient', got {direction!r}")
+    max_std_px = _checks.positive("max_std_px", max_std_px)
+    max_points = int(_checks.positive("max_points", max_points, integer=True))
+    H, W = img.shape
+    u_lo, u_hi = max(x, hw + 1), min(x + rw - 1, W - hw - 2)
+    v_lo, v_hi = max(y, hh + 1), min(y + rh - 1, H - hh - 2)
+    if u_lo > u_hi or v_lo > v_hi:
+        raise InputError(f"roi {(x, y, rw, rh)} leaves no room for a {h}x{w} px subset inside the {W}x{H} frame")
+    if method == "grid":
+        vv, uu = np.mgrid[v_lo:v_hi + 1:step, u_lo:u_hi + 1:step]
+        centres = np.stack([uu.ravel(), vv.ravel()], axis=1)
+    else:
+        crop = img[v_lo:v_hi + 1, u_lo:u_hi + 1].astype(np.float32)
+        found = cv2.goodFeaturesToTrack(crop, maxCorners=max_points, qualityLevel=0.01, minDistance=step,
+                                        blockSize=min(h, w) | 1)
+        if found is None:
+            raise InputError("no Shi-Tomasi corners in the roi: the texture has no corners (stripes?): use "
+                             "method='grid' with direction='gradient'")
+        centres = np.round(found.reshape(-1, 2)).astype(int) + [u_lo, v_lo]
+    gx, gy = _gradients(img)
+    Hs = _structure(gx, gy, centres, (h, w))
+    sigma = image_noise_std(img)
+    if direction == "gradient":
+        lam = np.linalg.eigvalsh(Hs)[:, -1]
+        std = sigma * np.sqrt(2.0 / np.maximum(lam, 1e-300))
+    else:
+        det = Hs[:, 0, 0] * Hs[:, 1, 1] - Hs[:, 0, 1] ** 2
+        worst = np.maximum(Hs[:, 0, 0], Hs[:, 1, 1]) / np.maximum(det, 1e-300)  # the larger diag of H^-1
+        std = sigma * np.sqrt(2.0 * worst)
+    keep = np.nonzero(std <= max_std_px)[0]
+    if keep.size == 0:
+        best = float(np.min(std)) if std.size else float("nan")
+        hint = "" if direction == "gradient" else "; on stripes use direction='gradient'"
+        raise InputError(f"no point of the roi reaches max_std_px = {max_std_px:g} px (the best predicted precision "
+                         f"is {best:.3g} px at noise {sigma:.3g} grey levels): raise max_std_px, enlarge the "
+                         f"subset or move the roi onto texture{hint}")
+    keep = keep[np.argsort(std[keep], kind="stable")[:max_points]]
+    pts = centres[keep]
+    order = np.lexsort((pts[:, 0], pts[:, 1]))
+    return pts[order].astype(np.float64)
+
+
+# ----------------------------------------------------------------------------- interpolation
+
+
+def _kernel_weights(f, interpolation: str):
+    """``(4,)`` weights of the taps at offsets -1, 0, 1, 2 for a sample at fraction ``f`` in [0, 1)."""
+    if interpolation == "bspline":  # cubic B-spline basis (on prefiltered coefficients)
+        return jnp.stack([(1 - f) ** 3 / 6, (3 * f**3 - 6 * f**2 + 4) / 6, (-3 * f**3 + 3 * f**2 + 3 * f + 1) / 6,
+                          f**3 / 6])
+    a = -0.5  # Keys (1981) cubic convolution
+
+    def near(s):
+        return (a + 2) * s**3 - (a + 3) * s**2 + 1
+
+    def far(s):
+        return a * s**3 - 5 * a * s**2 + 8 * a * s - 4 * a
+
+    return jnp.stack([far(1 + f), near(f), near(1 - f), far(2 - f)])
+
+
+def _prefilter(frames, interpolation: str):
+    """Interpolation coefficients of ``(n, H, W)`` frames: cubic B-spline prefilter (mirror
+    boundaries) for ``"bspline"``, the frames themselves for ``"bicubic"``."""
+    frames = np.asarray(frames, dtype=np.float64)
+    if interpolation != "bspline":
+        return frames
+    from scipy.ndimage import spline_filter
+
+    return np.stack([spline_filter(f, order=3, mode="mirror") for f in frames])
+
+
+def _sample_shifted(coeffs, corner, shift, size, interpolation: str):
+    """An ``size = (h, w)`` window of the image whose top-left pixel sits at ``corner + shift``
+    (``corner`` integer ``(u, v)`` in the padded image, ``shift (2,)`` real), by separable
+    4-tap interpolation: one integer slice and two 1-D filters."""
+    h, w = size
+    base = jnp.floor(shift)
+    f = shift - base
+    start = (corner + base).astype(jnp.int32) - 1
+    patch = jax.lax.dynamic_slice(coeffs, (start[1], start[0]), (h + 3, w + 3))
+    wx, wy = _kernel_weights(f[0], interpolation), _kernel_weights(f[1], interpolation)
+    rows = wy[0] * patch[0:h] + wy[1] * patch[1:h + 1] + wy[2] * patch[2:h + 2] + wy[3] * patch[3:h + 3]
+    return wx[0] * rows[:, 0:w] + wx[1] * rows[:, 1:w + 1] + wx[2] * rows[:, 2:w + 2] + wx[3] * rows[:, 3:w + 3]
+
+
+def _sample_points(coeffs, u, v, interpolation: str):
+    """The image at real positions ``u, v`` (any equal shapes, padded-image px), 4×4 taps."""
+    H, W = coeffs.shape
+    bu, bv = jnp.floor(u), jnp.floor(v)
+    wu = _kernel_weights(u - bu, interpolation)  # (4, ...)
+    wv = _kernel_weights(v - bv, interpolation)
+    iu = jnp.clip(bu.astype(jnp.int32)[None] + jnp.arange(-1, 3).reshape((4,) + (1,) * u.ndim), 0, W - 1)
+    iv = jnp.clip(bv.astype(jnp.int32)[None] + jnp.arange(-1, 3).reshape((4,) + (1,) * v.ndim), 0, H - 1)
+    taps = coeffs[iv[:, None], iu[None, :]]  # (4, 4, ...) rows x columns
+    return jnp.einsum("ij...,i...,j...->...", taps, wv, wu)
+
+
+# ----------------------------------------------------------------------------- per-point solvers
+
+
+def _znssd_residual(sample, templ_zm, templ_norm):
+    """Zero-normalised residual ``e`` (template units) and ZNCC of a sampled window."""
+    zm = sample - jnp.mean(sample)
+    norm = jnp.sqrt(jnp.sum(zm**2))
+    e = zm * (templ_norm / jnp.maximum(norm, 1e-12)) - templ_zm
+    zncc = jnp.sum(zm * templ_zm) / jnp.maximum(norm * templ_norm, 1e-12)
+    return e, zncc
+
+
+def _coarse_search(coeffs, corner, d0, templ_zm, templ_norm, size, search: int):
+    """Integer shift (-search..search)² around ``d0`` with the best ZNCC (whole-pixel samples)."""
+    h, w = size
+    base = jnp.round(d0)
+    start = (corner + base).astype(jnp.int32) - search
+    region = jax.lax.dynamic_slice(coeffs, (start[1], start[0]), (h + 2 * search, w + 2 * search))
+    shifts = jnp.arange(-search, search + 1)
+
+    def score(dv, du):
+        win = jax.lax.dynamic_slice(region, (dv + search, du + search), (h, w))
+        return _znssd_residual(win.ravel(), templ_zm, templ_norm)[1]
+
+    scores = jax.vmap(lambda dv: jax.vmap(lambda du: score(dv, du))(shifts))(shifts)
+    k = jnp.argmax(scores)
+    dv, du = shifts[k // (2 * search + 1)], shifts[k % (2 * search + 1)]
+    return d0 + jnp.array([du, dv], dtype=d0.dtype)
+
+
+def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, interpolation, max_iterations, tol):
+    """Inverse-compositional Gauss–Newton, translation warp, ZNSSD (per point).
+
+    ``grad (N, 2)`` template gradients, ``direction (2,)`` zeros for 2-D, else the unit
+    vector of the 1-D mode. Returns ``(d (2,), zncc, std (2,), converged)``."""
+    templ_zm = templ - jnp.mean(templ)
+    templ_norm = jnp.sqrt(jnp.sum(templ_zm**2))
+    one_d = jnp.any(direction != 0)
+    sd = jnp.where(one_d, (grad @ direction)[:, None] * direction[None, :], grad)  # (N, 2)
+    H = sd.T @ sd
+    H = jnp.where(one_d, H + jnp.outer(direction[::-1] * jnp.array([1.0, -1.0]),
+                                       direction[::-1] * jnp.array([1.0, -1.0])) * jnp.trace(H), H)
+    Hinv = jnp.linalg.inv(H)
+
+    def step(d):
+        e, zncc = _znssd_residual(_sample_shifted(coeffs, corner, d, size, interpolation).ravel(), templ_zm, templ_norm)
+        return Hinv @ (sd.T @ e), e, zncc
+
+    def body(state):
+        d, _, it = state
+        delta, _, _ = step(d)
+        return d - delta, jnp.max(jnp.abs(delta)), it + 1
+
+    d, last, it = jax.lax.while_loop(lambda s: (s[1] > tol) & (s[2] < max_iterations), body,
+                                     (d_start, jnp.inf, 0))
+    _, e, zncc = step(d)
+    n_params = jnp.where(one_d, 1.0, 2.0)
+    var_e = jnp.sum(e**2) / jnp.maximum(e.size - n_params - 2, 1)  # mean and gain taken by the normalisation
+    if_1d = jnp.abs(direction) * jnp.sqrt(var_e / jnp.maximum(jnp.sum((grad @ direction) ** 2), 1e-300))
+    std = jnp.where(one_d, if_1d, jnp.sqrt(var_e * jnp.diag(jnp.linalg.inv(sd.T @ sd + 1e-300 * jnp.eye(2)))))
+    return d, zncc, std, last <= tol
+
+
+def _affine_matrix(p):
+    """3×3 matrix of the affine warp ``x' = x + (p0 + p2 x + p3 y, p1 + p4 x + p5 y)``."""
+    return jnp.array([[1 + p[2], p[3], p[0]], [p[4], 1 + p[5], p[1]], [0.0, 0.0, 1.0]])
+
+
+def _lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_iterations, tol):
+    """Inverse-compositional Gauss–Newton, affine warp about the subset centre, ZNSSD (per point).
+    Returns ``(d (2,) translation of the centre, zncc, std (2,), converged)``."""
+    h, w = size
+    hh, hw = (h - 1) // 2, (w - 1) // 2
+    yy, xx = jnp.mgrid[-hh:hh + 1, -hw:hw + 1]
+    x, y = xx.ravel().astype(coeffs.dtype), yy.ravel().astype(coeffs.dtype)
+    gx, gy = grad[:, 0], grad[:, 1]
+    sd = jnp.stack([gx, gy, gx * x, gx * y, gy * x, gy * y], axis=1)  # (N, 6): dT/dp at p = 0
+    Hinv = jnp.linalg.inv(sd.T @ sd)
+    templ_zm = templ - jnp.mean(templ)
+    templ_norm = jnp.sqrt(jnp.sum(templ_zm**2))
+    centre = corner + jnp.array([hw, hh], dtype=coeffs.dtype)
+
+    def step(M):
+        u = centre[0] + M[0, 0] * x + M[0, 1] * y + M[0, 2]
+        v = centre[1] + M[1, 0] * x + M[1, 1] * y + M[1, 2]
+        e, zncc = _znssd_residual(_sample_points(coeffs, u, v, interpolation), templ_zm, templ_norm)
+        return Hinv @ (sd.T @ e), e, zncc
+
+    def body(state):
+        M, _, it = state
+        dp, _, _ = step(M)
+        M = M @ jnp.linalg.inv(_affine_matrix(dp))
+        return M, jnp.max(jnp.abs(dp[:2])) + jnp.max(jnp.abs(dp[2:])) * max(hh, hw), it + 1
+
+    M0 = jnp.eye(3).at[0, 2].set(d_start[0]).at[1, 2].set(d_start[1])
+    M, last, it = jax.lax.while_loop(lambda s: (s[1] > tol) & (s[2] < max_iterations), body, (M0, jnp.inf, 0))
+    _, e, zncc = step(M)
+    var_e = jnp.sum(e**2) / jnp.maximum(e.size - 8, 1)
+    std = jnp.sqrt(var_e * jnp.diag(Hinv)[:2])
+    return M[:2, 2], zncc, std, last <= tol
+
+
+# ----------------------------------------------------------------------------- chunk engines
+
+
+class _Setup:
+    """Per-camera templates, gradients and directions of the subsets (host arrays)."""
+
+    def __init__(self, reference, uv0, subset, direction, pad):
+        self.subset = subset
+        hh, hw = _subset_offsets(subset)
+        self.centres = np.round(uv0).astype(int)  # (P, 2) integer subset centres
+        self.offset = uv0 - self.centres  # each point's sub-pixel place in its subset
+        self.corners = self.centres - [hw, hh] + pad  # top-left pixel in the padded frame
+        ref = np.pad(np.asarray(reference, dtype=np.float64), 1, mode="edge")
+        gx, gy = _gradients(ref)
+        gx, gy = gx[1:-1, 1:-1], gy[1:-1, 1:-1]
+        rows = self.centres[:, 1, None] + np.arange(-hh, hh + 1)[None]
+        cols = self.centres[:, 0, None] + np.arange(-hw, hw + 1)[None]
+        take = (rows[:, :, None], cols[:, None, :])
+        self.templ = np.asarray(reference, dtype=np.float64)[take].reshape(len(uv0), -1)
+        self.grad = np.stack([gx[take].reshape(len(uv0), -1), gy[take].reshape(len(uv0), -1)], axis=-1)
+        hess = np.einsum("pni,pnj->pij", self.grad, self.grad)
+        if direction is None:
+            self.directions = np.zeros((len(uv0), 2))
+        elif isinstance(direction, str):
+            self.directions = _directions(hess)
+        else:
+            d = np.broadcast_to(np.asarray(direction, dtype=np.float64), (len(uv0), 2))
+            self.directions = d / np.linalg.norm(d, axis=1, keepdims=True)
+        self.hessians = hess
+
+
+@functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "max_iterations"))
+def _lk_chunk(coeffs, corners, templ, grad, directions, d_prev, min_correlation, tol, *, size, warp,
+              interpolation, search, max_iterations):
+    """Lucas–Kanade over a chunk of frames ``coeffs (n, Hp, Wp)``: scan over frames, vmap over
+    points. Returns per frame ``d (n, P, 2)``, ``zncc``, ``std``, ``good`` and the last state."""
+    corners_f = corners.astype(coeffs.dtype)
+
+    def point(frame, corner, T, G, n, d0):
+        templ_zm = T - jnp.mean(T)
+        start = d0 if search == 0 else _coarse_search(frame, corner, d0, templ_zm, jnp.sqrt(jnp.sum(templ_zm**2)),
+                                                      size, search)
+        if warp == "affine":
+            return _lk_affine(frame, corner, start, T, G, size, interpolation, max_iterations, tol)
+        return _lk_translation(frame, corner, start, T, G, n, size, interpolation, max_iterations, tol)
+
+    def frame_step(d_last, frame):
+        d, zncc, std, conv = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0))(frame, corners_f, templ, grad,
+                                                                            directions, d_last)
+        one_d = jnp.any(directions != 0, axis=1, keepdims=True)
+        d = jnp.where(one_d, jnp.sum(d * directions, axis=1, keepdims=True) * directions, d)
+        good = conv & (zncc >= min_correlation) & jnp.all(jnp.isfinite(d), axis=1)
+        return jnp.where(good[:, None], d, d_last), (d, zncc, std, good)  # a lost point restarts where last good
+
+    d_last, out = jax.lax.scan(frame_step, d_prev, coeffs)
+    return out, d_last
+
+
+@functools.partial(jax.jit, static_argnames=("size",))
+def _sof_chunk(frames, corners, templ, grad, directions, d_ref, rereference_px, *, size):
+    """Simplified optical flow over a chunk: ``frames (n, Hp, Wp)`` (no interpolation).
+    Carries each point's reference window, gradient and the displacement at its reference."""
+    h, w = size
+
+    def point(frame, corner, T, G, n, dref):
+        win = jax.lax.dynamic_slice(frame, (corner[1] - 1, corner[0] - 1), (h + 2, w + 2))
+        I = win[1:-1, 1:-1].ravel()
+        gy_c, gx_c = jnp.gradient(win)
+        G_here = jnp.stack([gx_c[1:-1, 1:-1].ravel(), gy_c[1:-1, 1:-1].ravel()], axis=1)
+        diff = T - I
+        one_d = jnp.any(n != 0)
+        gn = G @ n
+        s1 = jnp.sum(gn * diff) / jnp.maximum(jnp.sum(gn**2), 1e-300)
+        Hm = G.T @ G
+        s2 = jnp.linalg.solve(Hm + 1e-12 * jnp.trace(Hm) * jnp.eye(2), G.T @ diff)
+        s = jnp.where(one_d, s1 * n, s2)
+        resid = diff - G @ s
+        k = jnp.where(one_d, 1.0, 2.0)
+        var_e = jnp.sum(resid**2) / jnp.maximum(I.size - k, 1)
+        std = jnp.where(one_d, jnp.abs(n) * jnp.sqrt(var_e / jnp.maximum(jnp.sum(gn**2), 1e-300)),
+                        jnp.sqrt(var_e * jnp.diag(jnp.linalg.pinv(Hm))))
+        Tz, Iz = T - jnp.mean(T), I - jnp.mean(I)
+        zncc = jnp.sum(Tz * Iz) / jnp.maximum(jnp.sqrt(jnp.sum(Tz**2) * jnp.sum(Iz**2)), 1e-12)
+        return dref + s, std, zncc, I, G_here, jnp.max(jnp.abs(s))
+
+    def frame_step(carry, frame):
+        T, G, dref = carry
+        d, std, zncc, I, G_here, moved = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0))(
+            frame, corners, T, G, directions, dref)
+        renew = moved > rereference_px
+        T = jnp.where(renew[:, None], I, T)
+        G = jnp.where(renew[:, None, None], G_here, G)
+        dref = jnp.where(renew[:, None], d, dref)
+        return (T, G, dref), (d, zncc, std, jnp.all(jnp.isfinite(d), axis=1))
+
+    carry, out = jax.lax.scan(frame_step, (templ, grad, d_ref), frames)
+    return out, carry
+
+
+def _lk_chunk_with_search(coeffs, corners, templ, grad, directions, d_start, min_correlation, size, warp,
+                          interpolation, search, max_iterations):
+    """:func:`_lk_chunk` without the coarse search, then again with it for the points lost in
+    some frame of the chunk (a fast jump, an occlusion): the common case pays for no search."""
+    kw = dict(size=size, warp=warp, interpolation=interpolation, max_iterations=max_iterations)
+    out, d_last = _lk_chunk(coeffs, corners, templ, grad, directions, d_start, min_correlation, _TOL_PX, search=0,
+                            **kw)
+    if search == 0:
+        return out, d_last
+    lost = np.nonzero(~np.all(np.asarray(out[3]), axis=0))[0]
+    if lost.size == 0:
+        return out, d_last
+    bucket = 1 << int(np.ceil(np.log2(lost.size)))  # few compiled sizes
+    sel = jnp.asarray(np.r_[lost, np.full(bucket - lost.size, lost[0])])
+    again, d_again = _lk_chunk(coeffs, corners[sel], templ[sel], grad[sel], directions[sel], d_start[sel],
+                               min_correlation, _TOL_PX, search=search, **kw)
+    keep = jnp.asarray(lost)
+    n = lost.size
+    out = tuple(o.at[:, keep].set(a[:, :n]) for o, a in zip(out, again))
+    return out, d_last.at[keep].set(d_again[:n])
+
+
+def _pad_frames(frames, pad: int):
+    return np.pad(frames, ((0, 0), (pad, pad), (pad, pad)), mode="edge")
+
+
+def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, search_px: int, interpolation: str,
+                  min_correlation: float, max_iterations: int, reference_frames: int, rereference_px: float,
+                  chunk: int, start: int, stop: int, progress=None):
+    """The engine of :func:`vgjax.track.track` for ``method="lk" | "sof"`` (arguments checked
+    there). Returns ``(uv (C, T, P, 2), quality (C, T, P) ZNCC, std (C, T, P, 2))``."""
+    C, P = len(videos), uv0.shape[1]
+    T = stop - start
+    h, w = subset
+    pad = max(h, w) + int(search_px) + 4
+    uv = np.full((C, T, P, 2), np.nan)
+    quality = np.full((C, T, P), np.nan)
+    std = np.full((C, T, P, 2), np.nan)
+    chunk = min(chunk, T)
+    for c, video in enumerate(videos):
+        idx = np.nonzero(np.isfinite(uv0[c]).all(axis=1))[0]
+        if idx.size == 0:
+            continue
+        reference = np.mean(np.asarray(video[start:start + reference_frames], dtype=np.float64), axis=0)
+        setup = _Setup(reference, uv0[c, idx], subset, direction, pad)
+        corners = jnp.asarray(setup.corners, dtype=jnp.int32)
+        templ, grad = jnp.asarray(setup.templ), jnp.asarray(setup.grad)
+        directions = jnp.asarray(setup.directions)
+        d_last = jnp.zeros((idx.size, 2))
+        d_ref = jnp.zeros((idx.size, 2))
+        for a, frames in video.chunks(chunk, start, stop):
+            n = len(frames)
+            if n < chunk:  # one compiled shape for the whole video
+                frames = np.concatenate([frames, np.repeat(frames[-1:], chunk - n, axis=0)])
+            if method == "lk":
+                coeffs = jnp.asarray(_pad_frames(_prefilter(frames, interpolation), pad))
+                (d, zncc, s, good), d_last = _lk_chunk_with_search(coeffs, corners, templ, grad, directions, d_last,
+                                                                   min_correlation, subset, warp, interpolation,
+                                                                   int(search_px), int(max_iterations))
+            else:
+                padded = jnp.asarray(_pad_frames(np.asarray(frames, dtype=np.float64), pad))
+                (d, zncc, s, good), (templ, grad, d_ref) = _sof_chunk(padded, corners, templ, grad, directions,
+                                                                      d_ref, rereference_px, size=subset)
+            d, zncc, s, good = (np.array(x[:n]) for x in (d, zncc, s, good))
+            if method == "sof":
+                good &= zncc >= min_correlation
+            pos = uv0[c, idx][None] + d
+            pos[~good] = np.nan
+            uv[c, a - start:a - start + n, idx] = np.swapaxes(pos, 0, 1)
+            quality[c, a - start:a - start + n, idx] = np.where(good, zncc, np.nan).T
+            s = np.where(good[..., None], s, np.nan)
+            std[c, a - start:a - start + n, idx] = np.swapaxes(s, 0, 1)
+            if progress is not None:
+                progress(c * T + (a - start) + n, C * T)
+    return uv, quality, std
+
+
+# ----------------------------------------------------------------------------- stereo
+
+
+def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, min_correlation: float = 0.8,
+                  interpolation: str = "bspline") -> np.ndarray:
+    """Find camera 0's subsets in the other calibrated views along their epipolar curves.
+
+    For each point of camera 0, candidate pixels of camera ``c`` are the projections of its
+    viewing ray (lens distortion included) at depths in ``depth_range_mm`` (default: all
+    depths in front of both cameras), 0.5 px apart; the best ZNCC of the subset there is
+    refined to sub-pixel by an affine inverse-compositional Lucas–Kanade (the views see the
+    surface under different angles). A point is NaN in camera ``c`` where the best ZNCC is
+    below ``min_correlation`` or the refined match leaves the epipolar curve by over 1 px.
+
+    Args:
+        cameras: ``C >= 2`` calibrated :class:`vgjax.Camera`.
+        frames: one ``(H, W)`` frame per camera, taken at the same instant.
+        uv: ``(P, 2)`` points in camera 0 (e.g. :func:`select_points`), px.
+        subset: ``(h, w)`` odd subset size, px (larger than for tracking: views differ more
+            than frames).
+        depth_range_mm: optional ``(near, far)`` depth of the surface in camera 0, mm.
+        min_correlation: lowest ZNCC accepted.
+        interpolation: ``"bspline"`` or ``"bicubic"``.
+
+    Returns:
+        ``(C, P, 2)`` pixel positions: ``uv0`` for :func:`vgjax.track.track` (stereo path).
+    """
+    cameras = _checks.cameras("cameras", cameras, min_count=2)
+    if len(frames) != len(cameras):
+        raise InputError(f"frames must hold one (H, W) frame per camera ({len(cameras)}), got {len(frames)}")
+    imgs = [np.asarray(f, dtype=np.float64) for f in frames]
+    if any(f.ndim != 2 for f in imgs):
+        raise InputError("frames must be (H, W) images")
+    uv = np.asarray(_checks.array("uv", uv, ndim=2, last=2))
+    h, w = _check_subset(subset)
+    hh, hw = _subset_offsets((h, w))
+    if interpolation not in INTERPOLATIONS:
+        raise InputError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
+    P = len(uv)
+    out = np.full((len(cameras), P, 2), np.nan)
+    out[0] = uv
+    H0, W0 = imgs[0].shape
+    inside0 = (uv[:, 0] >= hw + 1) & (uv[:, 0] <= W0 - hw - 2) & (uv[:, 1] >= hh + 1) & (uv[:, 1] <= H0 - hh - 2)
+    cam0 = cameras[0]
+    x_n = np.asarray(cam0.undistort_pixels(uv))  # ideal pixels
+    rays = np.linalg.solve(np.asarray(cam0.K), np.c_[x_n, np.ones(P)].T).T  # camera-0 frame, z = 1
+    R0, t0 = np.asarray(cam0.R), np.asarray(cam0.tvec)
+    centre0 = -R0.T @ t0
+    if depth_range_mm is None:
+        base = max(float(np.linalg.norm(centre0 - (-np.asarray(c.R).T @ np.asarray(c.tvec)))) for c in cameras[1:])
+        depths = np.geomspace(0.05 * base, 200 * base, 4000)
+    else:
+        near, far = (float(v) for v in depth_range_mm)
+        if not 0 < near < far:
+            raise InputError(f"depth_range_mm must be (near, far) with 0 < near < far, got {depth_range_mm!r}")
+        depths = np.linspace(near, far, 2000)
+    setup = _Setup(imgs[0], uv[inside0], (h, w), None, 0)
+    for c in range(1, len(cameras)):
+        cam = cameras[c]
+        img = imgs[c]
+        H, W = img.shape
+        starts = np.full((P, 2), np.nan)
+        best_score = np.full(P, -np.inf)
+        for k, p in enumerate(np.nonzero(inside0)[0]):
+            X = centre0[None] + (R0.T @ (rays[p][:, None] * depths[None])).T  # (D, 3) world points on the ray
+            Xc = X @ np.asarray(cam.R).T + np.asarray(cam.tvec)
+            cand = np.asarray(cam.project(X))[Xc[:, 2] > 0]
+            ok = (cand[:, 0] >= hw + 1) & (cand[:, 0] <= W - hw - 2) & (cand[:, 1] >= hh + 1) & (cand[:, 1] <= H - hh - 2)
+            cand = cand[ok]
+            if len(cand) == 0:
+                continue
+            seg = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(cand, axis=0), axis=1))]
+            cand = np.stack([np.interp(np.arange(0, seg[-1] + 0.5, 0.5), seg, cand[:, i]) for i in range(2)], axis=1)
+            pix = np.unique(np.round(cand).astype(int), axis=0)
+            rows = pix[:, 1, None] + np.arange(-hh, hh + 1)[None]
+            cols = pix[:, 0, None] + np.arange(-hw, hw + 1)[None]
+            wins = img[rows[:, :, None], cols[:, None, :]].reshape(len(pix), -1)
+            T = setup.templ[k] - setup.templ[k].mean()
+            Wz = wins - wins.mean(axis=1, keepdims=True)
+            score = Wz @ T / np.maximum(np.linalg.norm(Wz, axis=1) * np.linalg.norm(T), 1e-12)
+            j = int(np.argmax(score))
+            best_score[p] = score[j]
+            starts[p] = pix[j]
+        found = np.nonzero(inside0 & (best_score >= min_correlation))[0]
+        if found.size == 0:
+            continue
+        pad = max(h, w) + 4
+        coeffs = jnp.asarray(_pad_frames(_prefilter(img[None], interpolation), pad)[0])
+        sel = np.searchsorted(np.nonzero(inside0)[0], found)
+        corners = np.round(starts[found]).astype(int) - [hw, hh] + pad
+        refine = jax.vmap(lambda cr, T, G: _lk_affine(coeffs, cr, jnp.zeros(2), T, G, (h, w), interpolation, 50,
+                                                      1e-4))
+        d, zncc, _, conv = refine(jnp.asarray(corners, dtype=jnp.float64), jnp.asarray(setup.templ[sel]),
+                                  jnp.asarray(setup.grad[sel]))
+        match = np.round(starts[found]) + np.asarray(d) + setup.offset[sel]
+        ok = np.asarray(conv) & (np.asarray(zncc) >= min_correlation)
+        dist = np.array([_epipolar_gap(cam0, cam, uv[q], m) for q, m in zip(found, match)])
+        ok &= dist <= 1.0
+        out[c, found[ok]] = match[ok]
+        if (~ok).any():
+            warnings.warn(f"match_subsets: {int((~ok).sum())} of {found.size} candidate matches in camera {c} "
+                          "failed the sub-pixel refinement or left the epipolar curve; they are NaN", stacklevel=2)
+    return out
+
+
+def _epipolar_gap(cam_a, cam_b, uv_a, uv_b) -> float:
+    """Distance (px) of ``uv_b`` from the epipolar line of ``uv_a`` in camera ``b`` (ideal pixels)."""
+    from vgjax.track import _fundamental
+
+    a = np.r_[np.asarray(cam_a.undistort_pixels(uv_a)), 1.0]
+    b = np.r_[np.asarray(cam_b.undistort_pixels(uv_b)), 1.0]
+    line = _fundamental(cam_a, cam_b) @ a
+    return float(abs(b @ line) / np.hypot(line[0], line[1]))
