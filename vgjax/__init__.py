@@ -20,7 +20,7 @@ from vgjax.eigensystem import Modes, era, mac, pair_modes  # noqa: E402
 from vgjax.stabilization_diagram import Stabilization, identify, stabilization  # noqa: E402
 from vgjax.next import next_correlations  # noqa: E402
 from vgjax.pipeline import two_stage  # noqa: E402
-from vgjax import calibrate, detect, io, model, plot, simulate, track  # noqa: E402
+from vgjax import calibrate, detect, io, model, plot, simulate, subsets, track  # noqa: E402
 from vgjax.joint import (Fit, Prior, crlb, crlb_signals, outlier_report, refine, refine_batch, refine_signals,  # noqa: E402
                          residuals)
 from vgjax.results import Results  # noqa: E402
@@ -33,6 +33,6 @@ __all__ = [
     "two_stage", "Prior", "Fit", "refine", "refine_batch", "crlb", "refine_signals", "crlb_signals", "residuals",
     "outlier_report",
     "Results",
-    "calibrate", "io", "detect", "track", "simulate", "plot", "project", "VgjaxError", "InputError", "FileFormatError",
+    "calibrate", "io", "detect", "track", "subsets", "simulate", "plot", "project", "VgjaxError", "InputError", "FileFormatError",
     "VgjaxWarning", "ConvergenceWarning", "IllConditionedWarning", "GeometryWarning", "ModelWarning", "ResolutionWarning",
 ]

@@ -611,10 +611,12 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
         H, W = img.shape
         starts = np.full((P, 2), np.nan)
         best_score = np.full(P, -np.inf)
-        for k, p in enumerate(np.nonzero(inside0)[0]):
-            X = centre0[None] + (R0.T @ (rays[p][:, None] * depths[None])).T  # (D, 3) world points on the ray
-            Xc = X @ np.asarray(cam.R).T + np.asarray(cam.tvec)
-            cand = np.asarray(cam.project(X))[Xc[:, 2] > 0]
+        todo = np.nonzero(inside0)[0]
+        X = centre0 + np.einsum("ij,pj,d->pdi", R0.T, rays[todo], depths)  # (P, D, 3) world points on the rays
+        in_front = (X @ np.asarray(cam.R).T + np.asarray(cam.tvec))[..., 2] > 0
+        curves = np.asarray(cam.project(X))
+        for k, p in enumerate(todo):
+            cand = curves[k][in_front[k]]
             ok = (cand[:, 0] >= hw + 1) & (cand[:, 0] <= W - hw - 2) & (cand[:, 1] >= hh + 1) & (cand[:, 1] <= H - hh - 2)
             cand = cand[ok]
             if len(cand) == 0:
@@ -638,14 +640,12 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
         coeffs = jnp.asarray(_pad_frames(_prefilter(img[None], interpolation), pad)[0])
         sel = np.searchsorted(np.nonzero(inside0)[0], found)
         corners = np.round(starts[found]).astype(int) - [hw, hh] + pad
-        refine = jax.vmap(lambda cr, T, G: _lk_affine(coeffs, cr, jnp.zeros(2), T, G, (h, w), interpolation, 50,
-                                                      1e-4))
-        d, zncc, _, conv = refine(jnp.asarray(corners, dtype=jnp.float64), jnp.asarray(setup.templ[sel]),
-                                  jnp.asarray(setup.grad[sel]))
+        d, zncc, _, conv = _refine_affine(coeffs, jnp.asarray(corners, dtype=jnp.float64),
+                                          jnp.asarray(setup.templ[sel]), jnp.asarray(setup.grad[sel]), size=(h, w),
+                                          interpolation=interpolation)
         match = np.round(starts[found]) + np.asarray(d) + setup.offset[sel]
         ok = np.asarray(conv) & (np.asarray(zncc) >= min_correlation)
-        dist = np.array([_epipolar_gap(cam0, cam, uv[q], m) for q, m in zip(found, match)])
-        ok &= dist <= 1.0
+        ok &= _epipolar_gap(cam0, cam, uv[found], match) <= 1.0
         out[c, found[ok]] = match[ok]
         if (~ok).any():
             warnings.warn(f"match_subsets: {int((~ok).sum())} of {found.size} candidate matches in camera {c} "
@@ -653,11 +653,18 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
     return out
 
 
-def _epipolar_gap(cam_a, cam_b, uv_a, uv_b) -> float:
-    """Distance (px) of ``uv_b`` from the epipolar line of ``uv_a`` in camera ``b`` (ideal pixels)."""
+@functools.partial(jax.jit, static_argnames=("size", "interpolation"))
+def _refine_affine(coeffs, corners, templ, grad, *, size, interpolation):
+    """Affine Lucas–Kanade of every subset from its integer start (``corners (P, 2)``) in one image."""
+    return jax.vmap(lambda cr, T, G: _lk_affine(coeffs, cr, jnp.zeros(2), T, G, size, interpolation, 50, _TOL_PX))(
+        corners, templ, grad)
+
+
+def _epipolar_gap(cam_a, cam_b, uv_a, uv_b) -> np.ndarray:
+    """``(P,)`` distances (px) of ``uv_b (P, 2)`` from the epipolar lines of ``uv_a (P, 2)`` in camera ``b``."""
     from vgjax.track import _fundamental
 
-    a = np.r_[np.asarray(cam_a.undistort_pixels(uv_a)), 1.0]
-    b = np.r_[np.asarray(cam_b.undistort_pixels(uv_b)), 1.0]
-    line = _fundamental(cam_a, cam_b) @ a
-    return float(abs(b @ line) / np.hypot(line[0], line[1]))
+    a = np.c_[np.asarray(cam_a.undistort_pixels(uv_a)), np.ones(len(uv_a))]
+    b = np.c_[np.asarray(cam_b.undistort_pixels(uv_b)), np.ones(len(uv_b))]
+    lines = a @ _fundamental(cam_a, cam_b).T
+    return np.abs(np.sum(b * lines, axis=1)) / np.hypot(lines[:, 0], lines[:, 1])

@@ -1,0 +1,164 @@
+"""Target-less tracking (vgjax.subsets through vgjax.track.track): rendered speckle and
+stripes with known motion (an image formation unlike the trackers' model), the stereo
+path, and the real pyidi clips."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import vgjax
+from vgjax import io, simulate, subsets, track
+from vgjax.errors import InputError
+
+DATA = Path(__file__).parent / "data" / "pyidi_beam_video"
+FS, N_FRAMES, SUBSET = 100.0, 24, (15, 15)
+K = np.array([[1000.0, 0.0, 80.0], [0.0, 1000.0, 32.0], [0.0, 0.0, 1.0]])
+
+
+def _bending(s, t):
+    """A plate 200 mm long, clamped at x = 0: in-plane sway and out-of-plane bending, mm."""
+    x = s[:, 0] / 200.0
+    return np.stack([0.3 * np.sin(2 * np.pi * 3 * t) * x, 0.3 * np.sin(2 * np.pi * 5 * t) * x**2,
+                     2.0 * np.sin(2 * np.pi * 5 * t) * x**2], axis=1)
+
+
+def _camera(dx=0.0):
+    return simulate.look_at(K, center=(100.0 + dx, 25.0, 1000.0), target=(100.0, 25.0, 0.0), up=(0.0, -1.0, 0.0),
+                            image_size=(160, 64))
+
+
+@pytest.fixture(scope="module")
+def speckle():
+    return simulate.render_surface(_camera(), _bending, N_FRAMES, FS, size_mm=(200, 50), feature_mm=2.0, seed=3)
+
+
+@pytest.fixture(scope="module")
+def stripes():
+    return simulate.render_surface(_camera(), _bending, N_FRAMES, FS, pattern="stripes", size_mm=(200, 50),
+                                   feature_mm=2.5, seed=4)
+
+
+def test_lk_on_speckle_reaches_its_reported_uncertainty(speckle):
+    uv0 = subsets.select_points(speckle[0], subset=SUBSET, grid=12)
+    tracks = track.track(speckle, uv0, method="lk", subset=SUBSET)
+    truth = speckle.true_positions(uv0)
+    assert tracks.uv.shape == (1, N_FRAMES, len(uv0), 2) and tracks.std.shape == tracks.uv.shape
+    assert not np.isnan(tracks.uv).any() and np.nanmin(tracks.quality) > 0.95
+    rms = np.sqrt(np.mean((tracks.uv[0] - truth) ** 2, axis=(0, 1)))
+    reported = np.median(tracks.std[0, 1:], axis=(0, 1))  # frame 0 is the reference itself
+    assert np.all(rms < 0.02)
+    assert np.all((rms / reported > 0.6) & (rms / reported < 1.6))  # the uncertainty is honest
+
+
+def test_affine_warp_and_bicubic_interpolation_also_track(speckle):
+    uv0 = subsets.select_points(speckle[0], subset=SUBSET, grid=24)
+    truth = speckle.true_positions(uv0)
+    for kw in ({"warp": "affine"}, {"interpolation": "bicubic"}):
+        tracks = track.track(speckle, uv0, method="lk", subset=SUBSET, **kw)
+        assert np.sqrt(np.mean((tracks.uv[0] - truth) ** 2)) < 0.03, kw
+
+
+def test_stripes_need_the_1d_mode(stripes):
+    with pytest.raises(InputError, match="direction='gradient'"):
+        subsets.select_points(stripes[0], subset=SUBSET, max_std_px=0.05)  # no 2-D precision on stripes
+    uv0 = subsets.select_points(stripes[0], subset=SUBSET, grid=12, direction="gradient")
+    truth = stripes.true_positions(uv0)
+    for method in ("lk", "sof"):
+        tracks = track.track(stripes, uv0, method=method, subset=SUBSET, direction="gradient")
+        along = np.abs(tracks.uv[0, ..., 1] - truth[..., 1])  # stripes along x: the gradient is vertical
+        assert np.sqrt(np.mean(along**2)) < (0.02 if method == "lk" else 0.06), method
+        # only along each subset's gradient (here within a degree of vertical): no drift along the stripes
+        assert np.max(np.abs(tracks.uv[0, ..., 0] - uv0[:, 0])) < 2e-3
+        assert np.all(tracks.std[0, 1:, :, 0] < 0.02 * tracks.std[0, 1:, :, 1])
+
+
+def test_sof_rereferences_large_motion():
+    """Motion of several px: the one-step flow re-references and still follows."""
+    def sway(s, t):
+        return np.stack([np.zeros(len(s)), 6.0 * np.sin(2 * np.pi * 2 * t) * np.ones(len(s)), np.zeros(len(s))], 1)
+
+    video = simulate.render_surface(_camera(), sway, 30, FS, pattern="stripes", size_mm=(200, 50), feature_mm=4.0,
+                                    seed=5)
+    uv0 = subsets.select_points(video[0], subset=SUBSET, grid=20, direction="gradient", roi=(20, 12, 120, 40))
+    truth = video.true_positions(uv0)
+    tracks = track.track(video, uv0, method="sof", subset=SUBSET, rereference_px=0.5)
+    assert np.ptp(truth[..., 1]) > 8
+    assert np.sqrt(np.nanmean((tracks.uv[0, ..., 1] - truth[..., 1]) ** 2)) < 0.3
+
+
+def test_coarse_search_recovers_a_jump():
+    """A sudden 4 px jump: Gauss-Newton alone loses it, the coarse ZNCC search finds it."""
+    def jump(s, t):
+        return np.stack([np.where(t >= 0.1, 4.0, 0.0) * np.ones(len(s)), np.zeros(len(s)), np.zeros(len(s))], 1)
+
+    video = simulate.render_surface(_camera(), jump, 16, FS, size_mm=(200, 50), feature_mm=2.0, seed=6)
+    uv0 = subsets.select_points(video[0], subset=SUBSET, grid=30, roi=(20, 12, 120, 40))
+    truth = video.true_positions(uv0)
+    tracks = track.track(video, uv0, method="lk", subset=SUBSET, search_px=6)
+    assert not np.isnan(tracks.uv).any()
+    assert np.max(np.abs(tracks.uv[0] - truth)) < 0.05
+
+
+def test_stereo_subsets_match_track_and_triangulate():
+    cameras = [_camera(-150.0), _camera(150.0)]
+    videos = [simulate.render_surface(c, _bending, 8, FS, size_mm=(200, 50), feature_mm=2.0, seed=3) for c in cameras]
+    pts = subsets.select_points(videos[0][0], subset=SUBSET, grid=12)
+    uv0 = subsets.match_subsets(cameras, [v[0] for v in videos], pts, subset=(21, 21))
+    seen = np.isfinite(uv0[1, :, 0])
+    assert seen.mean() > 0.5
+    material = videos[0]._material(*videos[0]._rays_of(pts[seen]), 0.0, iterations=12)
+    tracks = track.track(videos, uv0[:, seen], method="lk", subset=SUBSET)
+    truth = np.stack([v.true_positions(u) for v, u in zip(videos, uv0[:, seen])])
+    assert np.sqrt(np.nanmean((tracks.uv - truth) ** 2)) < 0.02
+    X = np.asarray(vgjax.triangulate(cameras, tracks.uv))  # (T, P, 3)
+    u = np.stack([_bending(material, k / FS) for k in range(8)])
+    X_true = np.concatenate([material[None] + u[..., :2], u[..., 2:]], axis=-1)
+    assert np.sqrt(np.mean((X - X_true) ** 2)) < 0.1  # mm, at 1 m with a 300 mm baseline
+
+
+@pytest.fixture(scope="module")
+def showcase():
+    return io.open_video(DATA / "data_showcase.cih")
+
+
+def test_real_striped_beam_lk_and_sof_agree(showcase):
+    """The pyidi showcase clip (real, 640x40 px, 75 frames): the 1-D LK and the SOF give the
+    same vertical displacements, point by point."""
+    uv0 = subsets.select_points(showcase[0], subset=(11, 11), direction="gradient", grid=40, roi=(20, 8, 600, 28))
+    lk = track.track(showcase, uv0, method="lk", subset=(11, 11), direction="gradient")
+    sof = track.track(showcase, uv0, method="sof", subset=(11, 11))
+    d_lk, d_sof = (t.uv[0, :, :, 1] - t.uv[0, :1, :, 1] for t in (lk, sof))
+    ok = ~np.isnan(d_lk).any(0) & ~np.isnan(d_sof).any(0)
+    assert ok.mean() > 0.9
+    r = [np.corrcoef(a, b)[0, 1] for a, b in zip(d_lk[:, ok].T, d_sof[:, ok].T)]
+    assert np.median(r) > 0.95
+    assert 0.1 < np.nanmax(np.abs(d_lk)) < 2.0  # sub-pixel vibration, as pyidi shows
+
+
+def test_tracks_with_std_round_trip_and_default_points(tmp_path, showcase):
+    tracks = track.track(showcase, method="sof", subset=(11, 11), stop=10)  # default: a grid of good points
+    assert tracks.uv.shape[2] > 50 and tracks.std is not None
+    tracks.save(tmp_path / "t.npz")
+    back = track.Tracks.load(tmp_path / "t.npz")
+    assert np.array_equal(back.std, tracks.std, equal_nan=True)
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"method": "dic"}, "method must be"),
+    ({"method": "lk", "subset": (10, 11)}, "odd sizes"),
+    ({"method": "sof", "warp": "affine"}, "warp='affine' is for method 'lk'"),
+    ({"method": "lk", "warp": "affine", "direction": "gradient"}, "warp='translation' only"),
+    ({"method": "lk", "checkpoint": "c.npz"}, "does not resume"),
+    ({"method": "lk", "search_px": 1.5}, "whole number"),
+])
+def test_bad_arguments_are_named(showcase, kw, message):
+    with pytest.raises(InputError, match=message):
+        track.track(showcase, [[100.0, 20.0]], **kw)
+
+
+def test_points_near_the_border_are_refused(showcase):
+    with pytest.raises(InputError, match="too near the border"):
+        track.track(showcase, [[3.0, 20.0]], method="lk", subset=(11, 11))
+    with pytest.raises(InputError, match="roi"):
+        subsets.select_points(showcase[0], roi=(600, 0, 100, 40))
