@@ -162,3 +162,32 @@ def test_points_near_the_border_are_refused(showcase):
         track.track(showcase, [[3.0, 20.0]], method="lk", subset=(11, 11))
     with pytest.raises(InputError, match="roi"):
         subsets.select_points(showcase[0], roi=(600, 0, 100, 40))
+
+
+def test_cli_one_view_target_less_track_then_identify(tmp_path, capsys):
+    """``vgjax track --method lk --direction gradient`` on the real Phantom clip, then
+    ``vgjax identify`` without cameras: the image-plane displacements as signals."""
+    import vgjax.cli
+
+    out = tmp_path / "t.npz"
+    clip = str(DATA / "data_small_cine.cine")
+    assert vgjax.cli.main(["track", clip, "--method", "lk", "--direction", "gradient", "--quiet", "-o", str(out)]) == 0
+    tracks = track.Tracks.load(out)
+    y, names = tracks.channels()
+    assert tracks.directions is not None and all(n.endswith("_n") for n in names) and y.shape[1] == len(names) > 5
+    assert vgjax.cli.main(["identify", str(out), "--out", str(tmp_path / "id")]) == 0
+    results = vgjax.Results.load(tmp_path / "id" / "joint.json")
+    assert results.observation == "signals" and results.modes.n_modes >= 1
+    assert vgjax.cli.main(["track", clip, "--method", "lk", "--roi", "1,2,3", "-o", str(out)]) == 2
+    assert "--roi must be X,Y,W,H" in capsys.readouterr().err
+
+
+def test_project_one_view_subsets_needs_no_calibration(tmp_path):
+    from vgjax.project import run_project
+
+    (tmp_path / "p.toml").write_text(
+        f'output = "out"\n[calibration]\n[tracking]\nvideos = ["{(DATA / "data_showcase.cih").as_posix()}"]\n'
+        'method = "sof"\nroi = [20, 8, 600, 28]\ngrid = 40\nsubset = [11, 11]\n')
+    result = run_project(tmp_path / "p.toml", progress=False, echo=lambda *a: None)
+    assert result["tracks"].uv.shape[:2] == (1, 75) and result["joint"].observation == "signals"
+    assert (tmp_path / "out" / "tracks.npz").exists() and (tmp_path / "out" / "joint.json").exists()

@@ -14,7 +14,7 @@ import numpy as np
 
 from vgjax._files import atomic_write_text, output_folder
 from vgjax.errors import InputError
-from vgjax.project import identify_signals, identify_tracks, run_project, track_videos, write_identification
+from vgjax.project import DIRECTIONS, identify_signals, identify_tracks, run_project, track_videos, write_identification
 
 
 #: Shortest ``vgjax demo --duration``, s: a few periods of the 1-2.4 Hz modes (shorter
@@ -219,6 +219,18 @@ def _length_mm(text: str, name: str) -> float:
     return value
 
 
+def _ints(text: str, name: str, counts) -> tuple[int, ...]:
+    """``"4,8,600,28"`` -> ``(4, 8, 600, 28)``; ``counts`` the numbers of values allowed."""
+    try:
+        values = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) not in counts:
+        form = {(4,): "X,Y,W,H (four whole pixels)", (1, 2): "H or H,W (odd whole pixels)"}[tuple(counts)]
+        raise InputError(f"{name} must be {form}, got {text!r}")
+    return values
+
+
 def _board(text: str) -> tuple[int, int]:
     try:
         cols, rows = (int(v) for v in text.lower().split("x"))
@@ -288,10 +300,17 @@ def _track(args) -> int:
         raise InputError(f"-o {args.output!r}: folder {str(out.parent)!r} does not exist")
     cameras = vgjax.load_cameras(args.cameras) if args.cameras else None
     t0 = time.perf_counter()
+    subset_method = args.method != "targets"
+    if not subset_method and (args.roi or args.grid or args.subset or args.direction):
+        raise InputError("--roi, --grid, --subset and --direction are for --method lk or sof (target-less)")
+    subset = _ints(args.subset, "--subset", (1, 2)) if args.subset else (11, 11)
+    options = dict(method=args.method, roi=_ints(args.roi, "--roi", (4,)) if args.roi else None, grid=args.grid,
+                   subset=subset * 2 if len(subset) == 1 else subset,
+                   direction=DIRECTIONS[args.direction or "auto"]) if subset_method else \
+        dict(checkpoint=out.with_name(out.stem + ".checkpoint.npz"))
     tracks, _ = track_videos(args.videos, cameras=cameras, points=args.points, fs=args.fs,
                              max_targets=args.max_targets, depth_range_mm=args.depth_range,
-                             half_window=args.half_window, kind=args.kind, progress=not args.quiet,
-                             checkpoint=out.with_name(out.stem + ".checkpoint.npz"))
+                             half_window=args.half_window, kind=args.kind, progress=not args.quiet, **options)
     tracks.save(out)
     print(f"{tracks.summary()}; wrote {out} in {time.perf_counter() - t0:.1f} s")
     return 0
@@ -307,10 +326,16 @@ def _identify(args) -> int:
         if args.tracks is not None or args.cameras is not None:
             raise InputError("--signals takes no tracks file or --cameras")
         y, fs, names = load_signals(args.signals, fs=args.fs)
-    elif args.tracks is None or args.cameras is None:
-        raise InputError("identify needs a tracks file and --cameras (or --signals FILE for channels)")
+    elif args.tracks is None:
+        raise InputError("identify needs a tracks file (with --cameras), or --signals FILE for channels")
     else:
         tracks = Tracks.load(args.tracks)
+        if args.cameras is None and tracks.uv.shape[0] != 1:
+            raise InputError(f"{args.tracks} holds {tracks.uv.shape[0]} cameras: give their --cameras file")
+    if not args.signals and args.cameras is None:  # one view, no cameras: its displacements are the signals
+        y, names = tracks.channels()
+        fs = tracks.fs
+    elif not args.signals:
         cameras = vgjax.load_cameras(args.cameras)
         if len(cameras) != tracks.uv.shape[0]:
             raise InputError(f"{args.tracks} holds {tracks.uv.shape[0]} camera(s) but {args.cameras} has "
@@ -318,9 +343,12 @@ def _identify(args) -> int:
     out = output_folder(args.out, "--out")
     t0 = time.perf_counter()
     options = dict(joint=not args.no_joint, robust=args.robust)
-    if args.signals:
-        two, joint, diagram = identify_signals(y, fs, names=names, inputs={"signals": file_info(args.signals)},
-                                               settings={"command": "identify --signals"}, **options)
+    if args.signals or args.cameras is None:
+        source = args.signals or args.tracks
+        two, joint, diagram = identify_signals(y, fs, names=names, inputs={"signals": file_info(source)},
+                                               settings={"command": "identify --signals" if args.signals else
+                                                         "identify (one view, image-plane displacements)"},
+                                               **options)
     else:
         two, joint, diagram = identify_tracks(tracks, cameras, inputs={"tracks": file_info(args.tracks),
                                                                        "cameras": file_info(args.cameras)},
@@ -413,13 +441,26 @@ def main(argv=None) -> int:
     trk.add_argument("--depth-range", type=float, nargs=2, metavar=("NEAR", "FAR"),
                      help="depth of the structure in camera 0, mm (helps the epipolar matching)")
     trk.add_argument("--half-window", type=int, default=5, help="target window half-size, px (default 5)")
+    trk.add_argument("--method", default="targets", choices=["targets", "lk", "sof"],
+                     help="targets (default), or target-less subsets: lk (Lucas-Kanade) or sof (simplified optical "
+                          "flow) for stripes, speckle, texture")
+    trk.add_argument("--roi", metavar="X,Y,W,H",
+                     help="lk/sof: where points are chosen in camera 0, px (default the whole frame)")
+    trk.add_argument("--grid", type=int, metavar="STEP", help="lk/sof: grid step of the points, px "
+                                                                  "(default half the subset)")
+    trk.add_argument("--subset", metavar="H[,W]",
+                     help="lk/sof: odd subset size, px (default 11)")
+    trk.add_argument("--direction", choices=sorted(DIRECTIONS),
+                     help="lk/sof: gradient = the 1-D mode for stripes, 2d = both components (default auto: "
+                          "sof 1-D, lk 2-D)")
     trk.add_argument("--quiet", action="store_true", help="no progress line")
     trk.add_argument("-o", "--output", default="tracks.npz", help="tracks file (.npz)")
     trk.set_defaults(run=_track)
     ide = sub.add_parser("identify", help="two-stage, then joint identification of tracked targets (or of "
                                           "signals: ERA, then the maximum-likelihood fit)")
     ide.add_argument("tracks", nargs="?", help="tracks file from `vgjax track`")
-    ide.add_argument("--cameras", help="cameras file (with a tracks file)")
+    ide.add_argument("--cameras", help="cameras file (with a tracks file; without, a one-camera tracks file is "
+                                        "identified as signals: its image-plane displacements, px)")
     ide.add_argument("--signals", metavar="FILE", help="channels instead of tracks: .csv columns (optional header, "
                                                        "time column t) or .npz (array y)")
     ide.add_argument("--fs", type=float, help="sampling rate of --signals, Hz (unless the file has a time column)")

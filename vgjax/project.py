@@ -22,6 +22,11 @@ silently fall back to a default)::
     # max_targets = 100
     # depth_range_mm = [1000.0, 2000.0]    # helps the epipolar matching
     # half_window = 5
+    # method = "targets"                   # or "lk", "sof": target-less subsets (stripes, speckle, texture)
+    # roi = [0, 0, 640, 40]                # x, y, width, height px: where subsets are chosen in camera 0
+    # grid = 6                             # their grid step, px
+    # subset = [11, 11]                    # subset size h, w px
+    # direction = "gradient"               # the 1-D mode for stripes, or "2d" (default "auto": "sof" 1-D, "lk" 2-D)
     # chunk = 128
     # start = 0
     # stop = 9000
@@ -71,12 +76,16 @@ from vgjax.errors import FileFormatError, InputError
 __all__ = ["load_project", "run_project", "track_videos", "identify_tracks", "write_identification", "load_points",
            "identify_signals", "plan_test"]
 
+#: ``direction`` as the CLI and project files spell it -> :func:`vgjax.track.track`'s argument.
+DIRECTIONS = {"auto": "auto", "gradient": "gradient", "2d": None}
+
 _SCHEMA = {
     "": {"output": str, "calibration": dict, "tracking": dict, "identification": dict, "design": dict},
     "calibration": {"cameras": str, "images": list, "board": list, "square_mm": float, "charuco": bool,
                     "marker_mm": float, "dictionary": str, "fix_aspect_ratio": bool, "refine": str},
     "tracking": {"videos": list, "fs": float, "points": str, "max_targets": int, "depth_range_mm": list,
-                 "half_window": int, "chunk": int, "start": int, "stop": int, "kind": str},
+                 "half_window": int, "chunk": int, "start": int, "stop": int, "kind": str, "method": str,
+                 "roi": list, "grid": int, "subset": list, "direction": str},
     "identification": {"joint": bool, "robust": str, "fmax": float},
     "design": {"prediction": str, "fs": float, "duration": float, "noise_px": float, "criterion": str,
                "fixed": list, "steps": int, "starts": int, "margin_px": float, "min_depth_mm": float,
@@ -132,8 +141,16 @@ def load_project(path, *, batch: bool = False, design: bool = False) -> dict:
     if batch and "images" in cal:
         raise InputError(f"{source}: [calibration] images: a batch uses a cameras file (calibrate once with "
                          "vgjax calibrate); set cameras = FILE")
-    if ("cameras" in cal) == ("images" in cal) and not (batch and not cal):
+    one_view_subsets = trk.get("method", "targets") != "targets" and len(trk.get("videos", [])) == 1
+    if ("cameras" in cal) == ("images" in cal) and not ((batch or one_view_subsets) and not cal):
         raise InputError(f"{source}: [calibration] needs either cameras (a cameras file) or images (board images)")
+    if trk.get("method", "targets") not in ("targets", "lk", "sof"):
+        raise InputError(f"{source}: [tracking] method must be 'targets', 'lk' or 'sof', got {trk['method']!r}")
+    if "direction" in trk:
+        if trk["direction"] not in DIRECTIONS:
+            raise InputError(f"{source}: [tracking] direction must be one of {sorted(DIRECTIONS)}, got "
+                             f"{trk['direction']!r}")
+        trk["direction"] = DIRECTIONS[trk["direction"]]
     if "cameras" in cal:
         cal["cameras"] = resolve(cal["cameras"])
     elif "images" in cal:
@@ -202,15 +219,23 @@ class _ProgressLine:
 
 def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int = 100, depth_range_mm=None,
                  half_window: int = 5, chunk: int = 128, start: int = 0, stop=None, kind: str = "corner",
+                 method: str = "targets", roi=None, grid=None, subset=(11, 11), direction="auto",
                  progress: bool = True, checkpoint=None):
-    """Open the videos, find the targets' start pixels, track them.
+    """Open the videos, find the start pixels (targets, or well-textured subsets), track them.
 
     Args:
         videos: one path per camera (any format of :func:`vgjax.io.open_video`).
-        cameras: calibrated cameras (needed to match detected targets between cameras).
-        points: ``(C, P, 2)`` start pixels, or a points file (:func:`load_points`); by
-            default targets are detected in the first frame of every camera
-            (:func:`vgjax.track.detect_targets`) and matched (:func:`vgjax.track.match_targets`).
+        cameras: calibrated cameras (needed to match points between cameras).
+        points: ``(C, P, 2)`` start pixels, or a points file (:func:`load_points`). By
+            default, for ``method="targets"``, targets are detected in the first frame of
+            every camera (:func:`vgjax.track.detect_targets`) and matched
+            (:func:`vgjax.track.match_targets`); for ``"lk"``/``"sof"``, a grid of
+            well-textured points is chosen in camera 0 (:func:`vgjax.subsets.select_points`
+            with ``roi``, ``grid``, ``subset``) and, with several cameras, found in the others
+            along epipolar curves (:func:`vgjax.subsets.match_subsets`).
+        method, subset, direction: as :func:`vgjax.track.track`.
+        roi: ``(x, y, width, height)`` px of camera 0 where points are chosen (subset methods).
+        grid: the points' grid step, px (subset methods; default half the subset).
         fs: frame rate for image folders, Hz. Others: as :func:`vgjax.track.track`.
         progress: print a progress line to stderr.
         checkpoint: resume file of :func:`vgjax.track.track` (an interrupted run given the
@@ -240,10 +265,31 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
     if not 0 <= int(start) < n_frames:
         raise InputError(f"start must be a frame index in [0, {n_frames}) (the videos hold {n_frames} frames), "
                          f"got {start}")
-    if points is None and kind != "corner":
+    subset_method = method in ("lk", "sof")
+    if points is None and kind != "corner" and not subset_method:
         raise InputError(f"targets of kind {kind!r} are not detected automatically (only corner targets are): give "
                          "their start pixels (--points / points =)")
-    if points is None:
+    if points is None and subset_method:
+        from vgjax import subsets
+
+        one_d = direction == "gradient" or (direction == "auto" and method == "sof")
+        first = [v[start] for v in opened]
+        pts = subsets.select_points(first[0], roi=roi, grid=grid, subset=subset,
+                                    direction="gradient" if one_d else None)
+        if len(opened) == 1:
+            uv0 = pts[None]
+        elif cameras is None:
+            raise InputError("matching subsets between cameras needs the calibrated cameras (--cameras), or give "
+                             "the start pixels (--points)")
+        else:
+            h, w = subsets._check_subset(subset)
+            uv0 = subsets.match_subsets(cameras, first, pts, subset=(max(h, 21), max(w, 21)),
+                                        depth_range_mm=depth_range_mm)
+            uv0 = uv0[:, np.isfinite(uv0[1:, :, 0]).any(axis=0)]  # seen by camera 0 and at least one other
+            if uv0.shape[1] == 0:
+                raise InputError(f"no subset of camera 0 was found in the other cameras' frame {start} (ZNCC along "
+                                 "the epipolar curves below 0.8): check the cameras file and the frames' sync")
+    elif points is None:
         detections = [track.detect_targets(v[start], max_targets=max_targets, half_window=half_window) for v in opened]
         if len(opened) == 1:
             uv0 = detections[0][None]
@@ -258,8 +304,10 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
         uv0 = load_points(points, len(opened))
     else:
         uv0 = np.asarray(points, dtype=float)
-    tracks = track.track(opened, uv0, kind=kind, half_window=half_window, chunk=chunk, start=start, stop=stop,
-                         progress=_ProgressLine("tracking") if progress else None, checkpoint=checkpoint)
+    options = dict(kind=kind, half_window=half_window, checkpoint=checkpoint) if not subset_method else \
+        dict(method=method, subset=subset, direction=direction)
+    tracks = track.track(opened, uv0, chunk=chunk, start=start, stop=stop,
+                         progress=_ProgressLine("tracking") if progress else None, **options)
     inputs = {f"video_{c}": file_info(p) for c, p in enumerate(paths) if Path(p).is_file()}
     return tracks, inputs
 
@@ -307,12 +355,19 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
     return two, res, diagram
 
 
+#: ERA (:func:`identify_signals`) takes at most one channel per this many samples: with more
+#: channels the block Hankel matrix is short and wide (and slow); the ML fit uses them all.
+ERA_SAMPLES_PER_CHANNEL = 8
+
+
 def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=None, settings=None, inputs=None):
     """ERA (:func:`vgjax.identify`) on channels ``y (T, M)``, then (by default) the
     maximum-likelihood refinement :func:`vgjax.refine_signals`.
 
     Missing samples (NaN) are interpolated for ERA only (a channel with less than half its
-    samples is left out of ERA); the ML fit uses the samples as they are.
+    samples is left out of ERA); the ML fit uses the samples as they are. With more than one
+    channel per :data:`ERA_SAMPLES_PER_CHANNEL` samples (a grid of tracked points on a short
+    clip), ERA takes the channels of largest RMS and the ML fit all of them.
 
     Returns:
         ``(era, joint, diagram)``: :class:`vgjax.Results` (``observation="signals"``;
@@ -330,6 +385,12 @@ def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=Non
     filled, kept = fill_gaps(y[:, :, None], max_gap=len(y))
     if not kept.any():
         raise InputError("signals: every channel misses more than half its samples")
+    cap = max(1, len(y) // ERA_SAMPLES_PER_CHANNEL)
+    if kept.sum() > cap:  # many channels, a short record (a grid of tracked points): ERA on the liveliest
+        rms = np.where(kept, np.nanstd(filled[:, :, 0], axis=0), -np.inf)
+        kept = np.zeros_like(kept)
+        kept[np.argsort(rms)[::-1][:cap]] = True
+        settings["era_channels"] = f"{cap} of {y.shape[1]} (the largest RMS; {len(y)} samples)"
     modes, diagram = vgjax.identify(filled[:, kept, 0], fs, return_diagram=True)
     if not kept.all():  # ERA's shapes on the kept channels; refine_signals solves every channel's amplitudes
         shapes = np.full((modes.n_modes, y.shape[1]), np.nan + 0j)
@@ -415,6 +476,8 @@ def run_project(path, *, progress: bool = True, echo=print) -> dict:
         cameras = vgjax.load_cameras(cal["cameras"])
         inputs["cameras"] = file_info(cal["cameras"])
         echo(f"cameras: {len(cameras)} from {cal['cameras']}")
+    elif not cal:  # one view, target-less: the image-plane displacements are identified as signals
+        cameras = None
     else:
         board = tuple(cal.get("board", (9, 6)))
         square = float(cal.get("square_mm", 30.0))
@@ -432,16 +495,23 @@ def run_project(path, *, progress: bool = True, echo=print) -> dict:
         result.save(out / "cameras.json")
         files.append(out / "cameras.json")
     options = {k: trk[k] for k in ("fs", "max_targets", "depth_range_mm", "half_window", "chunk", "start", "stop",
-                                   "kind") if k in trk}
+                                   "kind", "method", "roi", "grid", "subset", "direction") if k in trk}
+    subset_method = trk.get("method", "targets") != "targets"
     tracks, video_inputs = track_videos(trk["videos"], cameras=cameras, points=trk.get("points"), progress=progress,
-                                        checkpoint=out / "tracks.checkpoint.npz", **options)
+                                        checkpoint=None if subset_method else out / "tracks.checkpoint.npz",
+                                        **options)
     inputs.update(video_inputs)
     tracks.save(out / "tracks.npz")
     files.append(out / "tracks.npz")
     echo(f"tracks: {tracks.summary()}")
     settings = {"project": os.fspath(path), "tracking": {k: v for k, v in trk.items() if k != "videos"}}
-    two, joint, diagram = identify_tracks(tracks, cameras, joint=ide.get("joint", True), robust=ide.get("robust"),
-                                          settings=settings, inputs=inputs)
+    if tracks.uv.shape[0] == 1 and subset_method:  # one view: its image-plane displacements are the signals
+        y, names = tracks.channels()
+        two, joint, diagram = identify_signals(y, tracks.fs, names=names, joint=ide.get("joint", True),
+                                               robust=ide.get("robust"), settings=settings, inputs=inputs)
+    else:
+        two, joint, diagram = identify_tracks(tracks, cameras, joint=ide.get("joint", True),
+                                              robust=ide.get("robust"), settings=settings, inputs=inputs)
     echo(str(joint if joint is not None else two))
     files += write_identification(out, two, joint, diagram, fmax=ide.get("fmax"))
     return {"cameras": cameras, "tracks": tracks, "two_stage": two, "joint": joint, "files": files}

@@ -501,7 +501,8 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
                   min_correlation: float, max_iterations: int, reference_frames: int, rereference_px: float,
                   chunk: int, start: int, stop: int, progress=None):
     """The engine of :func:`vgjax.track.track` for ``method="lk" | "sof"`` (arguments checked
-    there). Returns ``(uv (C, T, P, 2), quality (C, T, P) ZNCC, std (C, T, P, 2))``."""
+    there). Returns ``(uv (C, T, P, 2), quality (C, T, P) ZNCC, std (C, T, P, 2), directions (C, P, 2))``
+    (directions zero for 2-D points)."""
     C, P = len(videos), uv0.shape[1]
     T = stop - start
     h, w = subset
@@ -509,6 +510,7 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
     uv = np.full((C, T, P, 2), np.nan)
     quality = np.full((C, T, P), np.nan)
     std = np.full((C, T, P, 2), np.nan)
+    directions_out = np.zeros((C, P, 2))
     chunk = min(chunk, T)
     for c, video in enumerate(videos):
         idx = np.nonzero(np.isfinite(uv0[c]).all(axis=1))[0]
@@ -516,6 +518,7 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
             continue
         reference = np.mean(np.asarray(video[start:start + reference_frames], dtype=np.float64), axis=0)
         setup = _Setup(reference, uv0[c, idx], subset, direction, pad)
+        directions_out[c, idx] = setup.directions
         corners = jnp.asarray(setup.corners, dtype=jnp.int32)
         templ, grad = jnp.asarray(setup.templ), jnp.asarray(setup.grad)
         directions = jnp.asarray(setup.directions)
@@ -545,7 +548,7 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
             std[c, a - start:a - start + n, idx] = np.swapaxes(s, 0, 1)
             if progress is not None:
                 progress(c * T + (a - start) + n, C * T)
-    return uv, quality, std
+    return uv, quality, std, directions_out
 
 
 # ----------------------------------------------------------------------------- stereo

@@ -110,6 +110,8 @@ class Tracks:
         std: ``(C, T, P, 2)`` standard uncertainty of each position from the image noise and
             the subset's Hessian, px (subset methods; ``None`` for targets). In the 1-D mode
             the component across the gradient is 0: it is not measured.
+        directions: ``(C, P, 2)`` unit vector along which each point's displacement was
+            solved in the 1-D mode (zeros where both components were), or ``None``.
     """
 
     uv: np.ndarray
@@ -117,17 +119,44 @@ class Tracks:
     times: np.ndarray
     fs: float
     std: np.ndarray | None = None
+    directions: np.ndarray | None = None
 
     def save(self, path) -> None:
         """Write ``uv``, ``quality``, ``times``, ``fs`` (and ``std``) to an ``.npz`` file (atomically)."""
-        extra = {} if self.std is None else {"std": self.std}
+        extra = {k: v for k, v in (("std", self.std), ("directions", self.directions)) if v is not None}
         atomic_savez(path, uv=self.uv, quality=self.quality, times=self.times, fs=self.fs, **extra)
 
     def summary(self) -> str:
         """One line: targets, frames, cameras and the share of observations lost."""
         C, T, P, _ = self.uv.shape
         lost = 100 * float(np.mean(np.isnan(self.uv[..., 0]))) if self.uv.size else 0.0
-        return f"{P} targets x {T} frames x {C} camera(s), {lost:.2f} % of observations lost"
+        what = "targets" if self.std is None else "points"
+        return f"{P} {what} x {T} frames x {C} camera(s), {lost:.2f} % of observations lost"
+
+    def channels(self, camera: int = 0):
+        """One camera's displacements as signal channels for :func:`vgjax.identify` and
+        :func:`vgjax.refine_signals`: ``(y (T, M) px, names)``, each point's displacement
+        from its first tracked position — one channel ``"p{k}_n"`` along its direction for
+        points tracked in the 1-D mode, else ``"p{k}_u"`` and ``"p{k}_v"`` — leaving out
+        channels that never move (``k`` is the point index)."""
+        C = self.uv.shape[0]
+        if not 0 <= int(camera) < C:
+            raise InputError(f"camera must be in [0, {C}), got {camera}")
+        uv = self.uv[int(camera)]
+        first = np.array([uv[np.argmax(np.isfinite(uv[:, p, 0])), p] for p in range(uv.shape[1])])
+        d = uv - first[None]
+        n = np.zeros((uv.shape[1], 2)) if self.directions is None else self.directions[int(camera)]
+        columns, names = [], []
+        for p in range(uv.shape[1]):
+            if np.any(n[p] != 0):
+                columns.append(d[:, p] @ n[p])
+                names.append(f"p{p}_n")
+            else:
+                columns += [d[:, p, 0], d[:, p, 1]]
+                names += [f"p{p}_u", f"p{p}_v"]
+        y = np.stack(columns, axis=1) if columns else np.zeros((len(d), 0))
+        moves = np.nanstd(y, axis=0) > 1e-9
+        return y[:, moves], [m for m, k in zip(names, moves) if k]
 
     def frame_numbers(self) -> np.ndarray:
         """``(T,)`` index of each frame on the uniform grid ``k / fs`` (from ``times``)."""
@@ -164,7 +193,8 @@ class Tracks:
         if self.std is not None:
             std = np.full(uv.shape, np.nan)
             std[:, k - k[0]] = self.std
-        return Tracks(uv=uv, quality=quality, times=np.arange(n) / self.fs, fs=self.fs, std=std)
+        return Tracks(uv=uv, quality=quality, times=np.arange(n) / self.fs, fs=self.fs, std=std,
+                      directions=self.directions)
 
     @classmethod
     def load(cls, path) -> "Tracks":
@@ -174,6 +204,7 @@ class Tracks:
             with np.load(path) as z:
                 uv, quality, times, fs = z["uv"], z["quality"], z["times"], float(z["fs"])
                 std = z["std"] if "std" in z.files else None
+                directions = z["directions"] if "directions" in z.files else None
             # NotImplementedError: zipfile meets a damaged header that claims a zip version it cannot read
         except (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile, NotImplementedError) as exc:
             raise FileFormatError(f"{path}: not a vgjax tracks file ({type(exc).__name__}: {exc})") from None
@@ -184,8 +215,11 @@ class Tracks:
             raise FileFormatError(f"{path}: frame rate {fs} is not positive")
         if std is not None and std.shape != uv.shape:
             raise FileFormatError(f"{path}: inconsistent tracks file: std {std.shape} is not uv's {uv.shape}")
+        if directions is not None and directions.shape != (uv.shape[0], uv.shape[2], 2):
+            raise FileFormatError(f"{path}: inconsistent tracks file: directions {directions.shape}, expected (C, P, 2)")
         return cls(uv=uv.astype(float), quality=quality.astype(float), times=times.astype(float), fs=fs,
-                   std=None if std is None else std.astype(float))
+                   std=None if std is None else std.astype(float),
+                   directions=None if directions is None else directions.astype(float))
 
 
 def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets", kind: str = "corner",
@@ -409,13 +443,13 @@ def _track_subsets(videos, uv0, *, method, subset, warp, direction, search_px, i
         if np.any(near):
             raise InputError(f"uv0[{c}]: points {np.nonzero(near)[0].tolist()[:10]} are too near the border of the "
                              f"{W}x{H} frames for a {h}x{w} px subset")
-    uv, quality, std = subsets.track_subsets(
+    uv, quality, std, directions = subsets.track_subsets(
         videos, uv0, method=method, subset=(h, w), warp=warp, direction=direction, search_px=search_px,
         interpolation=interpolation, min_correlation=float(min_correlation), max_iterations=max_iterations,
         reference_frames=reference_frames, rereference_px=rereference_px, chunk=chunk, start=start, stop=stop,
         progress=progress)
     times = videos[0].times[start:stop] - videos[0].times[start]
-    return Tracks(uv=uv, quality=quality, times=times, fs=float(videos[0].fs), std=std)
+    return Tracks(uv=uv, quality=quality, times=times, fs=float(videos[0].fs), std=std, directions=directions)
 
 
 def _save_checkpoint(path, fingerprint: str, **state) -> None:
