@@ -29,7 +29,7 @@ import numpy as np
 
 from vgjax.errors import FileFormatError, InputError
 
-__all__ = ["Video", "open_video", "image_files", "is_image_sequence", "load_signals"]
+__all__ = ["Video", "ArrayVideo", "open_video", "image_files", "is_image_sequence", "load_signals"]
 
 _IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".pgm"}
 _VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg"}
@@ -415,6 +415,42 @@ class _Cine(Video):
 
 
 # -- image sequences and ordinary video files ---------------------------------------------
+
+class ArrayVideo(Video):
+    """Frames already in memory (another reader's output, a simulation) as a :class:`Video`.
+
+    Args:
+        frames: ``(T, H, W)`` monochrome frames, any real dtype.
+        fs: frame rate, Hz.
+        name: what :attr:`path` and error messages call it.
+    """
+
+    def __init__(self, frames, fs: float, *, name: str = "frames in memory"):
+        arr = np.asarray(frames)
+        if arr.ndim != 3 or min(arr.shape) < 1 or not (np.issubdtype(arr.dtype, np.number) and
+                                                        not np.issubdtype(arr.dtype, np.complexfloating)):
+            raise InputError(f"frames must be a real (T, H, W) array of monochrome frames, got {arr.dtype} "
+                             f"{arr.shape}")
+        try:
+            fs = float(fs)
+        except (TypeError, ValueError):
+            fs = float("nan")
+        if not (np.isfinite(fs) and fs > 0):
+            raise InputError(f"fs must be a positive frame rate, Hz, got {fs!r}")
+        self._data, self.path, self.fs = arr, name, fs
+        self.shape, self.dtype = (int(arr.shape[1]), int(arr.shape[2])), arr.dtype
+        self.bit_depth = int(arr.dtype.itemsize * 8) if np.issubdtype(arr.dtype, np.integer) else 64
+        self.meta = {}
+
+    def __len__(self) -> int:
+        return self._data.shape[0]
+
+    def _frame(self, i: int) -> np.ndarray:
+        return self._data[i]
+
+    def _frames(self, indices) -> np.ndarray:
+        return self._data[list(indices)]
+
 
 class _ImageSequence(Video):
     def __init__(self, source: str, files: list[str], fs: float | None):
