@@ -233,15 +233,23 @@ def _kernel_weights(f, interpolation: str):
     return jnp.stack([far(1 + f), near(f), near(1 - f), far(2 - f)])
 
 
+#: The cubic B-spline's pole (Unser 1999, eq. 11): the prefilter's impulse response is
+#: ``-6 z / (1 - z²) z^|k|``, here truncated at ``|k| <= 10`` (the next tap is 5e-7 of the first).
+_BSPLINE_POLE = np.sqrt(3.0) - 2.0
+_BSPLINE_FIR = (-6 * _BSPLINE_POLE / (1 - _BSPLINE_POLE**2)) * _BSPLINE_POLE ** np.abs(np.arange(-10, 11))
+
+
 def _prefilter(frames, interpolation: str):
-    """Interpolation coefficients of ``(n, H, W)`` frames: cubic B-spline prefilter (mirror
-    boundaries) for ``"bspline"``, the frames themselves for ``"bicubic"``."""
+    """Interpolation coefficients of ``(n, H, W)`` frames as float64: the cubic B-spline
+    prefilter (mirror boundaries, a separable FIR) for ``"bspline"``, the frames themselves
+    for ``"bicubic"``."""
+    import cv2
+
     frames = np.asarray(frames, dtype=np.float64)
     if interpolation != "bspline":
         return frames
-    from scipy.ndimage import spline_filter
-
-    return np.stack([spline_filter(f, order=3, mode="mirror") for f in frames])
+    return np.stack([cv2.sepFilter2D(f, cv2.CV_64F, _BSPLINE_FIR, _BSPLINE_FIR, borderType=cv2.BORDER_REFLECT_101)
+                     for f in frames])
 
 
 def _sample_shifted(coeffs, corner, shift, size, interpolation: str):
@@ -330,7 +338,15 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
     var_e = jnp.sum(e**2) / jnp.maximum(e.size - n_params - 2, 1)  # mean and gain taken by the normalisation
     if_1d = jnp.abs(direction) * jnp.sqrt(var_e / jnp.maximum(jnp.sum((grad @ direction) ** 2), 1e-300))
     std = jnp.where(one_d, if_1d, jnp.sqrt(var_e * jnp.diag(jnp.linalg.inv(sd.T @ sd + 1e-300 * jnp.eye(2)))))
-    return d, zncc, std, last <= tol
+    return d, zncc, std, _converged(last, std, tol)
+
+
+def _converged(last_step, std, tol):
+    """A subset has converged when its last Gauss–Newton step was below ``tol`` px, or below a
+    quarter of its own noise-limited uncertainty (where the template and the frame differ,
+    e.g. in changing light, convergence is linear, and steps far inside the noise change
+    nothing that matters)."""
+    return last_step <= jnp.maximum(tol, 0.25 * jnp.max(std))
 
 
 def _affine_matrix(p):
@@ -369,7 +385,7 @@ def _lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_it
     _, e, zncc = step(M)
     var_e = jnp.sum(e**2) / jnp.maximum(e.size - 8, 1)
     std = jnp.sqrt(var_e * jnp.diag(Hinv)[:2])
-    return M[:2, 2], zncc, std, last <= tol
+    return M[:2, 2], zncc, std, _converged(last, std, tol)
 
 
 # ----------------------------------------------------------------------------- chunk engines
@@ -378,13 +394,16 @@ def _lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_it
 class _Setup:
     """Per-camera templates, gradients and directions of the subsets (host arrays)."""
 
-    def __init__(self, reference, uv0, subset, direction, pad):
+    def __init__(self, reference, uv0, subset, direction, pad, interpolation="bicubic"):
         self.subset = subset
         hh, hw = _subset_offsets(subset)
         self.centres = np.round(uv0).astype(int)  # (P, 2) integer subset centres
         self.offset = uv0 - self.centres  # each point's sub-pixel place in its subset
         self.corners = self.centres - [hw, hh] + pad  # top-left pixel in the padded frame
-        ref = np.pad(np.asarray(reference, dtype=np.float64), 1, mode="edge")
+        # the gradient of the interpolant at the pixels (consistent steps: quadratic convergence):
+        # central differences of the B-spline coefficients, or of the image (Keys' kernel; SOF)
+        coeffs = _prefilter(np.asarray(reference, dtype=np.float64)[None], interpolation)[0]
+        ref = np.pad(coeffs, 1, mode="edge")
         gx, gy = _gradients(ref)
         gx, gy = gx[1:-1, 1:-1], gy[1:-1, 1:-1]
         rows = self.centres[:, 1, None] + np.arange(-hh, hh + 1)[None]
@@ -404,30 +423,70 @@ class _Setup:
 
 
 @functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "max_iterations"))
-def _lk_chunk(coeffs, corners, templ, grad, directions, d_prev, min_correlation, tol, *, size, warp,
+def _lk_chunk(coeffs, corners, templ, grad, directions, state, min_correlation, tol, *, size, warp,
               interpolation, search, max_iterations):
     """Lucas–Kanade over a chunk of frames ``coeffs (n, Hp, Wp)``: scan over frames, vmap over
-    points. Returns per frame ``d (n, P, 2)``, ``zncc``, ``std``, ``good`` and the last state."""
+    points. ``state = (d, v)``: each point's last good displacement and its velocity per
+    frame, ``(P, 2)`` px; a frame starts at ``d + v`` (vibration is smooth at high frame
+    rates: fewer iterations). Returns per frame ``d (n, P, 2)``, ``zncc``, ``std``, ``good``
+    and the last state."""
     corners_f = corners.astype(coeffs.dtype)
+    point = functools.partial(_lk_point, size=size, warp=warp, interpolation=interpolation, search=search,
+                              max_iterations=max_iterations, tol=tol, min_correlation=min_correlation)
 
-    def point(frame, corner, T, G, n, d0):
-        templ_zm = T - jnp.mean(T)
-        start = d0 if search == 0 else _coarse_search(frame, corner, d0, templ_zm, jnp.sqrt(jnp.sum(templ_zm**2)),
-                                                      size, search)
-        if warp == "affine":
-            return _lk_affine(frame, corner, start, T, G, size, interpolation, max_iterations, tol)
-        return _lk_translation(frame, corner, start, T, G, n, size, interpolation, max_iterations, tol)
+    def frame_step(carry, frame):
+        d_last, v = carry
+        start = d_last + v
+        d, zncc, std, good = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0))(frame, corners_f, templ, grad,
+                                                                            directions, start)
+        ok = good[:, None]  # a lost point restarts where it was last good, at rest
+        return (jnp.where(ok, d, d_last), jnp.where(ok, d - d_last, 0.0)), (d, zncc, std, good, start)
 
-    def frame_step(d_last, frame):
-        d, zncc, std, conv = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0))(frame, corners_f, templ, grad,
-                                                                            directions, d_last)
-        one_d = jnp.any(directions != 0, axis=1, keepdims=True)
-        d = jnp.where(one_d, jnp.sum(d * directions, axis=1, keepdims=True) * directions, d)
-        good = conv & (zncc >= min_correlation) & jnp.all(jnp.isfinite(d), axis=1)
-        return jnp.where(good[:, None], d, d_last), (d, zncc, std, good)  # a lost point restarts where last good
+    state, out = jax.lax.scan(frame_step, state, coeffs)
+    return out, state
 
-    d_last, out = jax.lax.scan(frame_step, d_prev, coeffs)
-    return out, d_last
+
+def _lk_point(frame, corner, T, G, n, d0, *, size, warp, interpolation, search, max_iterations, tol,
+              min_correlation):
+    """One subset in one frame: coarse search (``search > 0``), then Gauss–Newton from there.
+    Returns ``(d (2,), zncc, std (2,), good)``; in the 1-D mode ``d`` lies along ``n``."""
+    templ_zm = T - jnp.mean(T)
+    start = d0 if search == 0 else _coarse_search(frame, corner, d0, templ_zm, jnp.sqrt(jnp.sum(templ_zm**2)),
+                                                  size, search)
+    if warp == "affine":
+        d, zncc, std, conv = _lk_affine(frame, corner, start, T, G, size, interpolation, max_iterations, tol)
+    else:
+        d, zncc, std, conv = _lk_translation(frame, corner, start, T, G, n, size, interpolation, max_iterations, tol)
+    d = jnp.where(jnp.any(n != 0), jnp.dot(d, n) * n, d)
+    return d, zncc, std, conv & (zncc >= min_correlation) & jnp.all(jnp.isfinite(d))
+
+
+#: Observations per call of the second pass (bounded memory; XLA on the CPU was seen to stall
+#: on a single batch of about 30 000 of them).
+_OBSERVATION_BLOCK = 8192
+#: How far (px) the second pass's Gauss–Newton may move a subset from its start, beyond the search.
+_SECOND_PASS_MARGIN = 4
+
+
+@functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "max_iterations"))
+def _lk_observations(coeffs, frame_index, corners, templ, grad, directions, starts, min_correlation, tol, *, size,
+                     warp, interpolation, search, max_iterations):
+    """Lucas–Kanade of single observations ``(frame_index[k], point k)`` of a chunk, all in
+    parallel (no frame-to-frame dependence): each in a window cut around its start."""
+    h, w = size
+    m = search + _SECOND_PASS_MARGIN
+    point = functools.partial(_lk_point, size=size, warp=warp, interpolation=interpolation, search=search,
+                              max_iterations=max_iterations, tol=tol, min_correlation=min_correlation)
+
+    def one(t, corner, T, G, n, d0):
+        origin = corner + jnp.round(d0).astype(corner.dtype) - m - 1  # the window's top-left in the frame
+        shape = (h + 2 * m + 3, w + 2 * m + 3)
+        window = jax.lax.dynamic_slice(coeffs, (t, origin[1], origin[0]), (1, *shape))[0]
+        d, zncc, std, good = point(window, (corner - origin).astype(coeffs.dtype), T, G, n, d0)
+        inside = jnp.all(origin >= 0) & (origin[0] + shape[1] <= coeffs.shape[2]) & (origin[1] + shape[0] <= coeffs.shape[1])
+        return d, zncc, std, good & inside  # (a window that dynamic_slice would shift is no answer)
+
+    return jax.vmap(one)(frame_index, corners, templ, grad, directions, starts)
 
 
 @functools.partial(jax.jit, static_argnames=("size",))
@@ -471,26 +530,54 @@ def _sof_chunk(frames, corners, templ, grad, directions, d_ref, rereference_px, 
     return out, carry
 
 
-def _lk_chunk_with_search(coeffs, corners, templ, grad, directions, d_start, min_correlation, size, warp,
-                          interpolation, search, max_iterations):
-    """:func:`_lk_chunk` without the coarse search, then again with it for the points lost in
-    some frame of the chunk (a fast jump, an occlusion): the common case pays for no search."""
-    kw = dict(size=size, warp=warp, interpolation=interpolation, max_iterations=max_iterations)
-    out, d_last = _lk_chunk(coeffs, corners, templ, grad, directions, d_start, min_correlation, _TOL_PX, search=0,
-                            **kw)
-    if search == 0:
-        return out, d_last
-    lost = np.nonzero(~np.all(np.asarray(out[3]), axis=0))[0]
-    if lost.size == 0:
-        return out, d_last
-    bucket = 1 << int(np.ceil(np.log2(lost.size)))  # few compiled sizes
-    sel = jnp.asarray(np.r_[lost, np.full(bucket - lost.size, lost[0])])
-    again, d_again = _lk_chunk(coeffs, corners[sel], templ[sel], grad[sel], directions[sel], d_start[sel],
-                               min_correlation, _TOL_PX, search=search, **kw)
-    keep = jnp.asarray(lost)
-    n = lost.size
-    out = tuple(o.at[:, keep].set(a[:, :n]) for o, a in zip(out, again))
-    return out, d_last.at[keep].set(d_again[:n])
+#: Gauss–Newton iterations of the first pass over all points (most converge in 2–4 from the
+#: previous frame's displacement); the points it loses get a second pass.
+_FIRST_PASS_ITERATIONS = 5
+
+
+def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, state, min_correlation, size, warp,
+                       interpolation, search, max_iterations):
+    """:func:`_lk_chunk` in two passes. First all points frame by frame with few iterations
+    and no coarse search; then the observations it lost (slow convergence, a fast jump, an
+    occlusion), each on its own and all in parallel, with ``max_iterations`` and the coarse
+    ``search``: from the first pass's estimate where it matched, else from its start. The
+    common case pays for neither, and one slow subset does not hold up the others."""
+    kw = dict(size=size, warp=warp, interpolation=interpolation)
+    first = min(_FIRST_PASS_ITERATIONS, max_iterations)
+    out, last = _lk_chunk(coeffs, corners, templ, grad, directions, state, min_correlation, _TOL_PX, search=0,
+                          max_iterations=first, **kw)
+    d, zncc, std, good, start = (np.array(x) for x in out)
+    if (search == 0 and first == max_iterations) or good.all():
+        return (d, zncc, std, good), last
+    t_lost, p_lost = np.nonzero(~good)
+    matched = zncc[t_lost, p_lost] >= min_correlation
+    # matched but not yet converged: more iterations from there; not matched: the coarse search from the start
+    for sel, search_here in ((matched, 0), (~matched, search)):
+        if not sel.any():
+            continue
+        for a in range(0, int(sel.sum()), _OBSERVATION_BLOCK):
+            t_sel, p_sel = t_lost[sel][a:a + _OBSERVATION_BLOCK], p_lost[sel][a:a + _OBSERVATION_BLOCK]
+            n = t_sel.size
+            bucket = 1 << int(np.ceil(np.log2(n)))  # few compiled sizes
+            t_pad = np.r_[t_sel, np.full(bucket - n, t_sel[0])]
+            p_pad = np.r_[p_sel, np.full(bucket - n, p_sel[0])]
+            d0 = d[t_pad, p_pad] if search_here == 0 else start[t_pad, p_pad]
+            again = _lk_observations(coeffs, jnp.asarray(t_pad, dtype=jnp.int32), corners[p_pad], templ[p_pad],
+                                     grad[p_pad], directions[p_pad], jnp.asarray(d0), min_correlation, _TOL_PX,
+                                     search=search_here, max_iterations=max_iterations, **kw)
+            for full, part in zip((d, zncc, std, good), again):
+                full[t_sel, p_sel] = np.asarray(part)[:n]
+    # the next chunk starts from each point's last good displacement (and its velocity, where the
+    # frame before it is good too)
+    T = good.shape[0]
+    last_good = T - 1 - np.argmax(good[::-1], axis=0)
+    seen = good.any(axis=0)
+    cols = np.arange(good.shape[1])
+    d_last = np.where(seen[:, None], d[last_good, cols], np.asarray(last[0]))
+    prev = np.maximum(last_good - 1, 0)
+    moving = seen & (last_good == T - 1) & (last_good > 0) & good[prev, cols]
+    v = np.where(moving[:, None], d[last_good, cols] - d[prev, cols], 0.0)
+    return (d, zncc, std, good), (jnp.asarray(d_last), jnp.asarray(v))
 
 
 def _pad_frames(frames, pad: int):
@@ -517,12 +604,12 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
         if idx.size == 0:
             continue
         reference = np.mean(np.asarray(video[start:start + reference_frames], dtype=np.float64), axis=0)
-        setup = _Setup(reference, uv0[c, idx], subset, direction, pad)
+        setup = _Setup(reference, uv0[c, idx], subset, direction, pad, interpolation if method == "lk" else "bicubic")
         directions_out[c, idx] = setup.directions
         corners = jnp.asarray(setup.corners, dtype=jnp.int32)
         templ, grad = jnp.asarray(setup.templ), jnp.asarray(setup.grad)
         directions = jnp.asarray(setup.directions)
-        d_last = jnp.zeros((idx.size, 2))
+        state = (jnp.zeros((idx.size, 2)), jnp.zeros((idx.size, 2)))  # LK: displacement, velocity per frame
         d_ref = jnp.zeros((idx.size, 2))
         for a, frames in video.chunks(chunk, start, stop):
             n = len(frames)
@@ -530,9 +617,9 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
                 frames = np.concatenate([frames, np.repeat(frames[-1:], chunk - n, axis=0)])
             if method == "lk":
                 coeffs = jnp.asarray(_pad_frames(_prefilter(frames, interpolation), pad))
-                (d, zncc, s, good), d_last = _lk_chunk_with_search(coeffs, corners, templ, grad, directions, d_last,
-                                                                   min_correlation, subset, warp, interpolation,
-                                                                   int(search_px), int(max_iterations))
+                (d, zncc, s, good), state = _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, state,
+                                                                min_correlation, subset, warp, interpolation,
+                                                                int(search_px), int(max_iterations))
             else:
                 padded = jnp.asarray(_pad_frames(np.asarray(frames, dtype=np.float64), pad))
                 (d, zncc, s, good), (templ, grad, d_ref) = _sof_chunk(padded, corners, templ, grad, directions,
@@ -607,7 +694,7 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
         if not 0 < near < far:
             raise InputError(f"depth_range_mm must be (near, far) with 0 < near < far, got {depth_range_mm!r}")
         depths = np.linspace(near, far, 2000)
-    setup = _Setup(imgs[0], uv[inside0], (h, w), None, 0)
+    setup = _Setup(imgs[0], uv[inside0], (h, w), None, 0, interpolation)
     for c in range(1, len(cameras)):
         cam = cameras[c]
         img = imgs[c]
