@@ -50,7 +50,7 @@ nav:
       - Rendered video to modes: notebooks/05_rendered_video_to_modes.ipynb
   - API reference:
       - Cameras and calibration: api/camera.md
-      - Video, detection, tracking: api/tracking.md
+      - Video, detection, tracking (targets and subsets): api/tracking.md
       - Triangulation: api/triangulation.md
       - ERA and mode selection: api/era.md
       - Two-stage pipeline: api/pipeline.md

@@ -208,7 +208,7 @@ def _cameras(config):
 def _identify(rec: Recording, config: dict, folder: Path):
     """Track (videos), identify, write the results into ``folder``; returns the best Results."""
     from vgjax.io import load_signals
-    from vgjax.project import identify_signals, identify_tracks, track_videos
+    from vgjax.project import identify_signals, identify_tracked, track_videos, tracking_options
     from vgjax.results import file_info
     from vgjax.track import Tracks
 
@@ -222,18 +222,18 @@ def _identify(rec: Recording, config: dict, folder: Path):
                                           settings=settings, inputs=inputs)
         names_out = ("era", "joint")
     else:
-        cameras = _cameras(config)
         if rec.kind == "videos":
-            options = {k: trk[k] for k in ("fs", "max_targets", "depth_range_mm", "half_window", "chunk", "start",
-                                           "stop", "kind") if k in trk}
+            one_view_subsets = len(rec.paths) == 1 and trk.get("method", "targets") != "targets"
+            cameras = None if one_view_subsets and "cameras" not in config["calibration"] else _cameras(config)
             tracks, _ = track_videos(list(rec.paths), cameras=cameras, points=trk.get("points"), progress=False,
-                                     **options)
+                                     **tracking_options(trk))
             tracks.save(folder / "tracks.npz")
         else:
             tracks = Tracks.load(rec.paths[0])
-        first, best, _ = identify_tracks(tracks, cameras, joint=joint, robust=ide.get("robust"), settings=settings,
-                                         inputs=inputs)
-        names_out = ("two_stage", "joint")
+            cameras = None if tracks.uv.shape[0] == 1 and "cameras" not in config["calibration"] else _cameras(config)
+        first, best, _ = identify_tracked(tracks, cameras, joint=joint, robust=ide.get("robust"), settings=settings,
+                                          inputs=inputs)
+        names_out = ("two_stage", "joint") if cameras is not None else ("era", "joint")
     for name, res in zip(names_out, (first, best)):
         if res is not None:
             res.save(folder / f"{name}.json")

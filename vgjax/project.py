@@ -73,7 +73,8 @@ from vgjax import _checks
 from vgjax._files import output_folder
 from vgjax.errors import FileFormatError, InputError
 
-__all__ = ["load_project", "run_project", "track_videos", "identify_tracks", "write_identification", "load_points",
+__all__ = ["load_project", "run_project", "track_videos", "tracking_options", "identify_tracks", "identify_tracked",
+           "write_identification", "load_points",
            "identify_signals", "plan_test"]
 
 #: ``direction`` as the CLI and project files spell it -> :func:`vgjax.track.track`'s argument.
@@ -312,6 +313,25 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
     return tracks, inputs
 
 
+def tracking_options(tracking: dict) -> dict:
+    """A project's ``[tracking]`` keys as :func:`track_videos` keyword arguments (less ``videos``, ``points``)."""
+    return {k: tracking[k] for k in ("fs", "max_targets", "depth_range_mm", "half_window", "chunk", "start", "stop",
+                                     "kind", "method", "roi", "grid", "subset", "direction") if k in tracking}
+
+
+def identify_tracked(tracks, cameras, *, joint: bool = True, robust=None, settings=None, inputs=None):
+    """:func:`identify_tracks`, or for one camera without calibrated cameras (``cameras``
+    None) :func:`identify_signals` on its image-plane displacements
+    (:meth:`vgjax.track.Tracks.channels`, px)."""
+    if cameras is None:
+        if tracks.uv.shape[0] != 1:
+            raise InputError(f"tracks of {tracks.uv.shape[0]} cameras need the calibrated cameras")
+        y, names = tracks.channels()
+        return identify_signals(y, tracks.fs, names=names, joint=joint, robust=robust, settings=settings,
+                                inputs=inputs)
+    return identify_tracks(tracks, cameras, joint=joint, robust=robust, settings=settings, inputs=inputs)
+
+
 def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, settings=None, inputs=None):
     """Two-stage identification of tracked pixels, then (by default) the joint fit.
 
@@ -494,24 +514,17 @@ def run_project(path, *, progress: bool = True, echo=print) -> dict:
         cameras = result.cameras
         result.save(out / "cameras.json")
         files.append(out / "cameras.json")
-    options = {k: trk[k] for k in ("fs", "max_targets", "depth_range_mm", "half_window", "chunk", "start", "stop",
-                                   "kind", "method", "roi", "grid", "subset", "direction") if k in trk}
     subset_method = trk.get("method", "targets") != "targets"
     tracks, video_inputs = track_videos(trk["videos"], cameras=cameras, points=trk.get("points"), progress=progress,
                                         checkpoint=None if subset_method else out / "tracks.checkpoint.npz",
-                                        **options)
+                                        **tracking_options(trk))
     inputs.update(video_inputs)
     tracks.save(out / "tracks.npz")
     files.append(out / "tracks.npz")
     echo(f"tracks: {tracks.summary()}")
     settings = {"project": os.fspath(path), "tracking": {k: v for k, v in trk.items() if k != "videos"}}
-    if tracks.uv.shape[0] == 1 and subset_method:  # one view: its image-plane displacements are the signals
-        y, names = tracks.channels()
-        two, joint, diagram = identify_signals(y, tracks.fs, names=names, joint=ide.get("joint", True),
-                                               robust=ide.get("robust"), settings=settings, inputs=inputs)
-    else:
-        two, joint, diagram = identify_tracks(tracks, cameras, joint=ide.get("joint", True),
-                                              robust=ide.get("robust"), settings=settings, inputs=inputs)
+    two, joint, diagram = identify_tracked(tracks, cameras, joint=ide.get("joint", True), robust=ide.get("robust"),
+                                           settings=settings, inputs=inputs)
     echo(str(joint if joint is not None else two))
     files += write_identification(out, two, joint, diagram, fmax=ide.get("fmax"))
     return {"cameras": cameras, "tracks": tracks, "two_stage": two, "joint": joint, "files": files}
