@@ -8,11 +8,13 @@ points one ``vmap``, so thousands of points cost one compiled call per chunk.
 
 - ``"lk"``: Lucas–Kanade as inverse-compositional Gauss–Newton (Baker & Matthews 2004,
   IJCV 56:221, §3.2) on the zero-normalised SSD (Pan et al. 2013, Exp. Mech. 53:1277:
-  robust to the light's offset and gain), with a translation or an affine warp. Each
-  frame starts from the previous frame's displacement, after a coarse integer ZNCC search
-  of ``search_px`` around it (large jumps); the current frame is sampled by cubic B-spline
-  interpolation (Unser 1999, IEEE SPM 16(6):22; prefiltered, 4×4 taps) or Keys' bicubic
-  convolution.
+  robust to the light's offset and gain), with a translation or an affine warp, in two
+  passes: all points frame by frame, each frame started from the previous displacement
+  plus its velocity, with a few iterations; then the observations that pass lost, each on
+  its own and all in parallel, with more iterations — or, where they no longer match, a
+  coarse integer ZNCC search of ``search_px`` first (large jumps). The current frame is
+  sampled by cubic B-spline interpolation (Unser 1999, IEEE SPM 16(6):22; prefiltered,
+  4×4 taps) or Keys' bicubic convolution.
 - ``"sof"``: the simplified optical flow of Javh, Slavič & Boltežar (2017), MSSP 88:89:
   one linearised step ``s = Σ g (I_ref − I) / Σ g²`` of the intensity change over the
   subset against the reference's gradient ``g``, at fixed pixels (no interpolation). It
@@ -419,7 +421,6 @@ class _Setup:
         else:
             d = np.broadcast_to(np.asarray(direction, dtype=np.float64), (len(uv0), 2))
             self.directions = d / np.linalg.norm(d, axis=1, keepdims=True)
-        self.hessians = hess
 
 
 @functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "max_iterations"))
