@@ -78,3 +78,19 @@ def test_design_rejects_bad_input():
     with pytest.raises(vgjax.InputError, match="image_size"):
         bare = [vgjax.Camera(K=c.K, rvec=c.rvec, tvec=c.tvec) for c in ex.cameras]
         design.optimize_cameras(ex.truth.X0, modes, bare, ex.fs, 3.0, 0.1)
+
+
+def test_a_lens_is_chosen_from_a_set():
+    """lenses=: each focal length gets its own layout; the plan takes the best, the fixed
+    camera keeps its lens, the bound before is the start's own."""
+    ex, modes = small()
+    f0 = float(ex.cameras[1].K[0, 0])
+    plan = design.optimize_cameras(ex.truth.X0, modes, ex.cameras, ex.fs, 3.0, 0.1, fixed=[0], steps=2, starts=1,
+                                   lenses=(0.8 * f0, 1.25 * f0))
+    assert plan.lens_px in (0.8 * f0, 1.25 * f0) and set(plan.by_lens) == {0.8 * f0, 1.25 * f0}
+    assert float(plan.cameras[1].K[0, 0]) == plan.lens_px
+    assert np.allclose(np.asarray(plan.cameras[0].K), np.asarray(ex.cameras[0].K))
+    start = design.bound(ex.cameras, ex.truth.X0, modes, ex.fs, 3.0, 0.1)
+    assert np.allclose(plan.bound_before["damping"], np.asarray(start["damping"]))
+    with pytest.raises(vgjax.InputError, match="lenses"):
+        design.optimize_cameras(ex.truth.X0, modes, ex.cameras, ex.fs, 3.0, 0.1, fixed=[0], lenses=(-1.0,))

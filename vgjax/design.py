@@ -76,6 +76,8 @@ class Design:
             (the first starts from ``cameras0`` itself).
         active: each constraint's penalty at the plan (0: satisfied with room; > 0: at or
             past its limit), by name.
+        lens_px: the focal length chosen from ``lenses`` (px; ``None`` when none was given).
+        by_lens: each lens's criterion after its own optimisation, by focal length (px).
     """
 
     cameras: list
@@ -88,6 +90,8 @@ class Design:
     history: np.ndarray
     starts: list
     active: dict
+    lens_px: float | None = None
+    by_lens: dict | None = None
 
     @property
     def gain(self) -> np.ndarray:
@@ -141,6 +145,14 @@ def _cameras_at(pose, template):
         centre, rvec = pose[k, :3] * 1000.0, pose[k, 3:]
         out.append(Camera(K=c.K, dist=c.dist, rvec=rvec, tvec=-rodrigues(rvec) @ centre, image_size=c.image_size))
     return out
+
+
+def _with_focal(camera, focal_px: float):
+    """``camera`` with its focal length set to ``focal_px`` (``fy`` scaled with ``fx``)."""
+    K = np.asarray(camera.K, dtype=float).copy()
+    K[1, 1] *= focal_px / K[0, 0]
+    K[0, 0] = focal_px
+    return Camera(K=K, dist=camera.dist, rvec=camera.rvec, tvec=camera.tvec, image_size=camera.image_size)
 
 
 def _hinge(x):
@@ -250,7 +262,8 @@ def _bfgs(fun, x0, steps: int, max_step: float = 0.1, ftol: float = 1e-6):
 
 def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration: float, noise_px: float, *,
                      criterion: str = "damping", fixed=(), constraints: Constraints | None = None, steps: int = 60,
-                     starts: int = 4, jitter: float = 0.15, penalty_weight: float = 10.0, seed: int = 0) -> Design:
+                     starts: int = 4, jitter: float = 0.15, penalty_weight: float = 10.0, seed: int = 0,
+                     lenses=None) -> Design:
     """Camera poses that minimise the joint fit's bound on damping (or frequency).
 
     Args:
@@ -270,6 +283,11 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
             copies (centres moved by ``jitter`` × their distance, then turned to look at
             the targets' centroid). penalty_weight: weight of the squared violations
             against the log of the criterion. seed: of the jitter.
+        lenses: optional focal lengths (px, on the cameras' sensors) to choose from: the
+            moving cameras get each in turn (``fy`` scaled with ``fx``), each lens its own
+            optimised layout, and the plan is the one with the lowest objective
+            (``Design.lens_px``, ``Design.by_lens``); the bound before is the start's, with
+            its own lens.
 
     Returns:
         :class:`Design`.
@@ -282,6 +300,24 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
     if criterion not in CRITERIA:
         raise InputError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
     cameras0 = _checks.cameras("cameras0", cameras0, min_count=2)
+    if lenses is not None:
+        focals = [_checks.positive("lenses", f) for f in np.atleast_1d(np.asarray(lenses, dtype=float))]
+        if not focals:
+            raise InputError("lenses must list at least one focal length, px")
+        kw = dict(criterion=criterion, fixed=fixed, constraints=constraints, steps=steps, starts=starts,
+                  jitter=jitter, penalty_weight=penalty_weight, seed=seed)
+        plans = {}
+        for focal in focals:
+            with_lens = [c if i in set(int(j) for j in fixed) else _with_focal(c, focal) for i, c in enumerate(cameras0)]
+            plans[focal] = optimize_cameras(X0, modes, with_lens, fs, duration, noise_px, **kw)
+        chosen = min(plans, key=lambda f: min(plans[f].starts))
+        plan = plans[chosen]
+        f_, z_, s_ = _modes_arrays(modes, np.shape(X0)[0])
+        before = {k: np.asarray(v) for k, v in bound(cameras0, X0, {"frequency": f_, "damping": z_, "shapes": s_},
+                                                     fs, duration, noise_px).items()}
+        return dataclasses.replace(plan, cameras_start=list(cameras0), bound_before=before,
+                                   value_before=float(_criterion(before, f_, z_, criterion)), lens_px=chosen,
+                                   by_lens={f: p.value_after for f, p in plans.items()})
     if any(c.image_size == (0, 0) for c in cameras0):
         raise InputError("cameras0: every camera needs its image_size (width, height) for the image constraint")
     X0 = np.asarray(_checks.array("X0", X0, ndim=2, last=3))

@@ -52,6 +52,7 @@ silently fall back to a default)::
     # min_separation_mm = 200.0
     # rates = [75.0, 150.0, 300.0]         # the rate / record-length table
     # durations = [30.0, 60.0, 120.0]
+    # lenses = [1000.0, 1400.0, 2000.0]    # focal lengths (px) to choose from for the moving cameras
 
 Outputs in ``output``: ``cameras.json`` (when calibrated here), ``tracks.npz``, then as
 :func:`write_identification`; for ``vgjax design``, as :func:`plan_test`. While tracking, ``tracks.checkpoint.npz`` holds the state
@@ -91,7 +92,7 @@ _SCHEMA = {
     "design": {"prediction": str, "fs": float, "duration": float, "noise_px": float, "criterion": str,
                "fixed": list, "steps": int, "starts": int, "margin_px": float, "min_depth_mm": float,
                "min_angle_deg": float, "distance_mm": list, "min_separation_mm": float, "rates": list,
-               "durations": list},
+               "durations": list, "lenses": list},
 }
 
 
@@ -570,7 +571,7 @@ def plan_test(path, *, echo=print) -> dict:
          f"{noise:g} px")
     plan = design.optimize_cameras(X0, modes, cameras, fs, duration, noise, criterion=d.get("criterion", "damping"),
                                    fixed=d.get("fixed", ()), constraints=constraints, steps=d.get("steps", 60),
-                                   starts=d.get("starts", 4))
+                                   starts=d.get("starts", 4), lenses=d.get("lenses"))
     table = design.choose_rate_and_duration(X0, modes, plan.cameras, noise,
                                             rates=d.get("rates", (fs / 2, fs, 2 * fs)),
                                             durations=d.get("durations", (duration / 2, duration, 2 * duration)))
@@ -579,7 +580,8 @@ def plan_test(path, *, echo=print) -> dict:
     summary = {"criterion": plan.criterion, "value_before": plan.value_before, "value_after": plan.value_after,
                "damping_bound_before": plan.bound_before["damping"].tolist(),
                "damping_bound_after": plan.bound_after["damping"].tolist(), "gain": plan.gain.tolist(),
-               "constraint_penalties": plan.active, "starts": plan.starts,
+               "constraint_penalties": plan.active, "starts": plan.starts, "lens_px": plan.lens_px,
+               "criterion_by_lens": None if plan.by_lens is None else {str(k): v for k, v in plan.by_lens.items()},
                "rate_duration": {k: np.asarray(v).tolist() for k, v in table.items()},
                "assumes": "white Gaussian pixel noise of noise_px at every target; the predicted modes; the "
                           "cameras' intrinsics as given"}
