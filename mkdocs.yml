@@ -48,6 +48,8 @@ nav:
       - Calibration from OpenCV's stereo images: notebooks/03_calibration_opencv_stereo.ipynb
       - NExT + ERA on ambient data: notebooks/04_ambient_next_era.ipynb
       - Rendered video to modes: notebooks/05_rendered_video_to_modes.ipynb
+      - Target-less tracking of a striped beam: notebooks/06_targetless_striped_beam.ipynb
+      - Planning a test: notebooks/07_planning_a_test.ipynb
   - API reference:
       - Cameras and calibration: api/camera.md
       - Video, detection, tracking (targets and subsets): api/tracking.md
