@@ -29,6 +29,7 @@ instead of compiling again.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import glob
@@ -186,6 +187,10 @@ def _fingerprint(rec: Recording, config: dict) -> str:
     return hashlib.sha256(json.dumps([files, settings], sort_keys=True, default=str).encode()).hexdigest()
 
 
+_CACHE_KEYS = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+               "jax_persistent_cache_min_entry_size_bytes")
+
+
 def use_compilation_cache(cache_dir) -> None:
     """Point JAX's persistent compilation cache at ``cache_dir`` (every compiled function kept)."""
     import jax
@@ -193,6 +198,24 @@ def use_compilation_cache(cache_dir) -> None:
     jax.config.update("jax_compilation_cache_dir", os.fspath(cache_dir))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+@contextlib.contextmanager
+def _compilation_cache(cache_dir):
+    """:func:`use_compilation_cache` for the duration of one task, then the process's own
+    settings back (a worker thread in the caller's process must not leave its cache on)."""
+    import jax
+    from jax._src import compilation_cache
+
+    old = {k: getattr(jax.config, k) for k in _CACHE_KEYS}
+    use_compilation_cache(cache_dir)
+    compilation_cache.reset_cache()
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            jax.config.update(k, v)
+        compilation_cache.reset_cache()
 
 
 def _cameras(config):
@@ -261,8 +284,12 @@ def process_recording(rec: Recording, config: dict, out, *, cache_dir=None) -> d
             done = {}
         if done.get("status") == "ok" and done.get("fingerprint") == fingerprint:
             return {**done, "status": "skipped"}
-    if cache_dir is not None:
-        use_compilation_cache(cache_dir)
+    with contextlib.nullcontext() if cache_dir is None else _compilation_cache(cache_dir):
+        return _process(rec, config, folder, fingerprint)
+
+
+def _process(rec: Recording, config: dict, folder: Path, fingerprint: str) -> dict:
+    """:func:`process_recording`'s work once it is not skipped."""
     base = {"name": rec.name, "time": rec.time, "kind": rec.kind, "paths": list(rec.paths),
             "worker": f"{os.uname().nodename}:{os.getpid()}", "fingerprint": fingerprint}
     tmp = folder.with_name(f".{rec.name}.partial-{os.getpid()}")
