@@ -235,7 +235,9 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
             well-textured points is chosen in camera 0 (:func:`vgjax.subsets.select_points`
             with ``roi``, ``grid``, ``subset``) and, with several cameras, found in the others
             along epipolar curves (:func:`vgjax.subsets.match_subsets`).
-        method, subset, direction: as :func:`vgjax.track.track`.
+        method: as :func:`vgjax.track.track`.
+        subset: as :func:`vgjax.track.track`.
+        direction: as :func:`vgjax.track.track`.
         roi: ``(x, y, width, height)`` px of camera 0 where points are chosen (subset methods).
         grid: the points' grid step, px (subset methods; default half the subset).
         fs: frame rate for image folders, Hz. Others: as :func:`vgjax.track.track`.

@@ -836,15 +836,19 @@ def render_surface(camera: Camera, displacement, n_frames: int, fs: float, *, pa
         camera: the :class:`vgjax.Camera` that films the plate (its ``image_size`` is the frame size).
         displacement: ``f(s (N, 2) mm, t s) -> (N, 3) mm``: the displacement of the plate's
             material point ``s = (x, y)`` at time ``t`` (in-plane x, y and out-of-plane z).
-        n_frames: frames; fs: frame rate, Hz.
+        n_frames: frames.
+        fs: frame rate, Hz.
         pattern: ``"speckle"`` (random black disks of diameter ``feature_mm``) or
             ``"stripes"`` (black/white stripes along x, ``feature_mm`` wide).
         size_mm: plate ``(width, height)``, mm.
         texel_mm: the pattern's raster step, mm (default ``feature_mm / 8``).
-        contrast, background: white minus black, and black, mean grey levels, DN.
+        contrast: white minus black, mean grey levels, DN.
+        background: black's mean grey level, DN.
         psf_px: the lens PSF's standard deviation, px.
         supersample: rays per pixel along each axis.
-        electrons_per_dn, read_noise_e, bit_depth: the sensor (as :func:`render_corners_optical`).
+        electrons_per_dn: the sensor's gain, e⁻ per DN (as :func:`render_corners_optical`).
+        read_noise_e: read noise, e⁻.
+        bit_depth: bits per pixel.
         seed: the pattern's and the noise's seed.
 
     Returns:
