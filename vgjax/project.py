@@ -276,7 +276,7 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
     if points is None and subset_method:
         from vgjax import subsets
 
-        one_d = direction == "gradient" or (direction == "auto" and method == "sof")
+        one_d = subsets.resolve_direction(method, direction) is not None
         first = [v[start] for v in opened]
         pts = subsets.select_points(first[0], roi=roi, grid=grid, subset=subset,
                                     direction="gradient" if one_d else None)

@@ -90,15 +90,17 @@ def _subset_offsets(subset):
     return (h - 1) // 2, (w - 1) // 2
 
 
-def _structure(gx, gy, centres, subset):
-    """``(P, 2, 2)`` Hessians ``Σ ∇T ∇Tᵀ`` of the subsets centred on the integer ``centres (P, 2)``."""
+def _windows(image, centres, subset) -> np.ndarray:
+    """``(P, h w)`` pixels of ``image`` in the subsets centred on the integer ``centres (P, 2)``."""
     hh, hw = _subset_offsets(subset)
-    out = np.empty((len(centres), 2, 2))
-    for k, (u, v) in enumerate(centres):
-        a = gx[v - hh:v + hh + 1, u - hw:u + hw + 1]
-        b = gy[v - hh:v + hh + 1, u - hw:u + hw + 1]
-        out[k] = [[np.sum(a * a), np.sum(a * b)], [np.sum(a * b), np.sum(b * b)]]
-    return out
+    rows = centres[:, 1, None] + np.arange(-hh, hh + 1)[None]
+    cols = centres[:, 0, None] + np.arange(-hw, hw + 1)[None]
+    return np.asarray(image)[rows[:, :, None], cols[:, None, :]].reshape(len(centres), -1)
+
+
+def _subset_gradients(gx, gy, centres, subset) -> np.ndarray:
+    """``(P, h w, 2)`` image gradients in each subset."""
+    return np.stack([_windows(gx, centres, subset), _windows(gy, centres, subset)], axis=-1)
 
 
 def _directions(hessians):
@@ -106,6 +108,14 @@ def _directions(hessians):
     _, vecs = np.linalg.eigh(hessians)
     n = vecs[..., :, -1]
     return n * np.where(n[:, :1] + n[:, 1:] < 0, -1.0, 1.0)  # a stable sign: pointing right/down
+
+
+def resolve_direction(method: str, direction):
+    """``direction="auto"`` as :func:`vgjax.track.track` reads it: ``"gradient"`` (the 1-D
+    mode) for ``"sof"``, ``None`` (2-D) for ``"lk"``; any other value as given."""
+    if isinstance(direction, str) and direction == "auto":
+        return "gradient" if method == "sof" else None
+    return direction
 
 
 def _check_subset(subset) -> tuple[int, int]:
@@ -193,8 +203,8 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
             raise InputError("no Shi-Tomasi corners in the roi: the texture has no corners (stripes?): use "
                              "method='grid' with direction='gradient'")
         centres = np.round(found.reshape(-1, 2)).astype(int) + [u_lo, v_lo]
-    gx, gy = _gradients(img)
-    Hs = _structure(gx, gy, centres, (h, w))
+    g = _subset_gradients(*_gradients(img), centres, (h, w))
+    Hs = np.einsum("pni,pnj->pij", g, g)
     sigma = image_noise_std(img)
     if direction == "gradient":
         lam = np.linalg.eigvalsh(Hs)[:, -1]
@@ -408,11 +418,8 @@ class _Setup:
         ref = np.pad(coeffs, 1, mode="edge")
         gx, gy = _gradients(ref)
         gx, gy = gx[1:-1, 1:-1], gy[1:-1, 1:-1]
-        rows = self.centres[:, 1, None] + np.arange(-hh, hh + 1)[None]
-        cols = self.centres[:, 0, None] + np.arange(-hw, hw + 1)[None]
-        take = (rows[:, :, None], cols[:, None, :])
-        self.templ = np.asarray(reference, dtype=np.float64)[take].reshape(len(uv0), -1)
-        self.grad = np.stack([gx[take].reshape(len(uv0), -1), gy[take].reshape(len(uv0), -1)], axis=-1)
+        self.templ = _windows(np.asarray(reference, dtype=np.float64), self.centres, subset)
+        self.grad = _subset_gradients(gx, gy, self.centres, subset)
         hess = np.einsum("pni,pnj->pij", self.grad, self.grad)
         if direction is None:
             self.directions = np.zeros((len(uv0), 2))
@@ -490,10 +497,11 @@ def _lk_observations(coeffs, frame_index, corners, templ, grad, directions, star
     return jax.vmap(one)(frame_index, corners, templ, grad, directions, starts)
 
 
-@functools.partial(jax.jit, static_argnames=("size",))
-def _sof_chunk(frames, corners, templ, grad, directions, d_ref, rereference_px, *, size):
+@functools.partial(jax.jit, static_argnames=("size", "one_d"))
+def _sof_chunk(frames, corners, templ, grad, directions, d_ref, rereference_px, *, size, one_d):
     """Simplified optical flow over a chunk: ``frames (n, Hp, Wp)`` (no interpolation).
-    Carries each point's reference window, gradient and the displacement at its reference."""
+    Carries each point's reference window, gradient and the displacement at its reference.
+    ``one_d``: every point in the 1-D mode (along ``directions``), else all in 2-D."""
     h, w = size
 
     def point(frame, corner, T, G, n, dref):
@@ -502,17 +510,17 @@ def _sof_chunk(frames, corners, templ, grad, directions, d_ref, rereference_px, 
         gy_c, gx_c = jnp.gradient(win)
         G_here = jnp.stack([gx_c[1:-1, 1:-1].ravel(), gy_c[1:-1, 1:-1].ravel()], axis=1)
         diff = T - I
-        one_d = jnp.any(n != 0)
-        gn = G @ n
-        s1 = jnp.sum(gn * diff) / jnp.maximum(jnp.sum(gn**2), 1e-300)
-        Hm = G.T @ G
-        s2 = jnp.linalg.solve(Hm + 1e-12 * jnp.trace(Hm) * jnp.eye(2), G.T @ diff)
-        s = jnp.where(one_d, s1 * n, s2)
-        resid = diff - G @ s
-        k = jnp.where(one_d, 1.0, 2.0)
-        var_e = jnp.sum(resid**2) / jnp.maximum(I.size - k, 1)
-        std = jnp.where(one_d, jnp.abs(n) * jnp.sqrt(var_e / jnp.maximum(jnp.sum(gn**2), 1e-300)),
-                        jnp.sqrt(var_e * jnp.diag(jnp.linalg.pinv(Hm))))
+        if one_d:
+            gn = G @ n
+            info = jnp.maximum(jnp.sum(gn**2), 1e-300)
+            s = jnp.sum(gn * diff) / info * n
+            var_e = jnp.sum((diff - G @ s) ** 2) / max(I.size - 1, 1)
+            std = jnp.abs(n) * jnp.sqrt(var_e / info)
+        else:
+            Hm = G.T @ G
+            s = jnp.linalg.solve(Hm + 1e-12 * jnp.trace(Hm) * jnp.eye(2), G.T @ diff)
+            var_e = jnp.sum((diff - G @ s) ** 2) / max(I.size - 2, 1)
+            std = jnp.sqrt(var_e * jnp.diag(jnp.linalg.pinv(Hm)))
         Tz, Iz = T - jnp.mean(T), I - jnp.mean(I)
         zncc = jnp.sum(Tz * Iz) / jnp.maximum(jnp.sqrt(jnp.sum(Tz**2) * jnp.sum(Iz**2)), 1e-12)
         return dref + s, std, zncc, I, G_here, jnp.max(jnp.abs(s))
@@ -624,7 +632,8 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
             else:
                 padded = jnp.asarray(_pad_frames(np.asarray(frames, dtype=np.float64), pad))
                 (d, zncc, s, good), (templ, grad, d_ref) = _sof_chunk(padded, corners, templ, grad, directions,
-                                                                      d_ref, rereference_px, size=subset)
+                                                                      d_ref, rereference_px, size=subset,
+                                                                      one_d=direction is not None)
             d, zncc, s, good = (np.array(x[:n]) for x in (d, zncc, s, good))
             if method == "sof":
                 good &= zncc >= min_correlation
@@ -715,9 +724,7 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
             seg = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(cand, axis=0), axis=1))]
             cand = np.stack([np.interp(np.arange(0, seg[-1] + 0.5, 0.5), seg, cand[:, i]) for i in range(2)], axis=1)
             pix = np.unique(np.round(cand).astype(int), axis=0)
-            rows = pix[:, 1, None] + np.arange(-hh, hh + 1)[None]
-            cols = pix[:, 0, None] + np.arange(-hw, hw + 1)[None]
-            wins = img[rows[:, :, None], cols[:, None, :]].reshape(len(pix), -1)
+            wins = _windows(img, pix, (h, w))
             T = setup.templ[k] - setup.templ[k].mean()
             Wz = wins - wins.mean(axis=1, keepdims=True)
             score = Wz @ T / np.maximum(np.linalg.norm(Wz, axis=1) * np.linalg.norm(T), 1e-12)

@@ -292,10 +292,8 @@ def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets",
         if method == "targets" or C != 1:
             raise InputError("uv0 is needed (the start pixels) except for one camera with method 'lk' or 'sof', "
                              "where a grid of well-textured points is chosen")
-        direction1 = ("gradient" if method == "sof" else None) if isinstance(direction, str) and direction == "auto" \
-            else direction
-        uv0 = subsets.select_points(videos[0][start], subset=subset,
-                                    direction="gradient" if direction1 is not None else None)
+        one_d = subsets.resolve_direction(method, direction) is not None
+        uv0 = subsets.select_points(videos[0][start], subset=subset, direction="gradient" if one_d else None)
     uv0 = np.asarray(_checks.array("uv0", uv0, last=2, allow_nan=True))
     if uv0.ndim == 2:
         uv0 = uv0[None]
@@ -412,8 +410,7 @@ def _track_subsets(videos, uv0, *, method, subset, warp, direction, search_px, i
         raise InputError(f"warp must be one of {subsets.WARPS}, got {warp!r}")
     if method == "sof" and warp != "translation":
         raise InputError("warp='affine' is for method 'lk' (the simplified optical flow is a translation)")
-    if isinstance(direction, str) and direction == "auto":
-        direction = "gradient" if method == "sof" else None
+    direction = subsets.resolve_direction(method, direction)
     if direction is not None and not (isinstance(direction, str) and direction == "gradient"):
         vec = np.asarray(_checks.array("direction", direction, ndim=1, last=2))
         if np.linalg.norm(vec) == 0:
