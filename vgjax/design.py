@@ -102,16 +102,12 @@ class Design:
 @functools.partial(jax.jit, static_argnames=("fs", "duration", "noise_px"))
 def _bound(cameras, X0, f, z, s, fs: float, duration: float, noise_px: float) -> dict:
     """:func:`bound` on validated arrays (traceable in the cameras, ``X0`` and the modes)."""
-    from vgjax.eigensystem import Modes
-    from vgjax.joint import api
-    from vgjax.joint.stats import covariance, linear_poles, modal_std
+    from vgjax.joint.api import _fisher_inverse
+    from vgjax.joint.stats import linear_poles, modal_std
 
-    n, P = f.shape[0], X0.shape[0]
-    init = Modes(frequency=f, damping=z, shapes=s, emac=jnp.ones(n), mpc=jnp.ones(n))
-    uv = np.ones((len(cameras), int(round(duration * fs)), P, 2))  # values unused: the Jacobian at the truth
-    _, _, _, _, model = api._prepare(cameras, uv, fs, init, None, False, 0, noise_px=noise_px)
-    params = api._pack(f, z, s, X0, 0, model.extra0())
-    block = covariance(model, params)[0][: 2 * n, : 2 * n]
+    params, _, cov_g, _ = _fisher_inverse(cameras, X0, f, z, s, fs, int(round(duration * fs)), noise_px)
+    n = f.shape[0]
+    block = cov_g[: 2 * n, : 2 * n]  # the poles lead the global unknowns
     f_std, z_std = modal_std(linear_poles(params.poles), block)
     return {"frequency": f_std, "damping": z_std, "poles_logdet": jnp.linalg.slogdet(block)[1]}
 

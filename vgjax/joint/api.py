@@ -884,17 +884,11 @@ def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise
     fs = _checks.positive("fs", fs)
     noise_px = _checks.positive("noise_px", noise_px)
     T = int(round(_checks.positive("duration", duration) * fs))
-    C, P = len(cameras), X0.shape[0]
-    uv = np.ones((C, T, P, 2))  # values unused: the Jacobian at the truth does not depend on them
-    if missing is not None:
-        uv[np.asarray(missing, bool)] = np.nan
-    init = Modes(frequency=jnp.asarray(f), damping=jnp.asarray(z), shapes=jnp.asarray(s), emac=jnp.ones(f.size),
-                 mpc=jnp.ones(f.size))
-    # pixel weights 1/noise^2 make J^T J the Fisher information, prior included
-    _, _, _, layout, model = _prepare(cameras, uv, fs, init, prior, time_offsets, drift, noise_px=noise_px,
-                                      intrinsics=intrinsics)
-    params = _pack(f, z, s, jnp.asarray(X0), layout.drift_degree, model.extra0())
-    cov_g, var_p, _ = covariance(model, params)
+    params, layout, cov_g, var_p = _fisher_inverse(cameras, jnp.asarray(X0), jnp.asarray(f), jnp.asarray(z),
+                                                   jnp.asarray(s), fs, T, noise_px, prior=prior,
+                                                   time_offsets=time_offsets, intrinsics=intrinsics, drift=drift,
+                                                   missing=missing)
+    C = len(cameras)
     block = global_slices(params)
     f_std, z_std = modal_std(linear_poles(params.poles), cov_g[block["poles"], block["poles"]])
     xp = jnp if _checks.is_traced(cov_g) else np
@@ -905,3 +899,21 @@ def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise
     if layout.free_intrinsics:
         out["intrinsics"] = xp.sqrt(xp.diag(xp.asarray(cov_g))[block["intr"]]).reshape(C, 9)
     return out
+
+
+def _fisher_inverse(cameras, X0, f, z, s, fs: float, T: int, noise_px: float, *, prior=None, time_offsets=False,
+                    intrinsics=False, drift=0, missing=None):
+    """The joint model at the true parameters of one design and the inverse of its Fisher
+    matrix: ``(params, layout, cov_global, var_local)`` (:func:`vgjax.joint.stats.covariance`
+    with the pixel weights ``1 / noise_px^2``, the prior's information included). Inputs
+    validated; traceable in the cameras, ``X0`` and the modes (:func:`crlb` and
+    :func:`vgjax.design.bound`)."""
+    uv = np.ones((len(cameras), T, X0.shape[0], 2))  # values unused: the Jacobian at the truth does not depend on them
+    if missing is not None:
+        uv[np.asarray(missing, bool)] = np.nan
+    init = Modes(frequency=f, damping=z, shapes=s, emac=jnp.ones(f.shape[0]), mpc=jnp.ones(f.shape[0]))
+    _, _, _, layout, model = _prepare(cameras, uv, fs, init, prior, time_offsets, drift, noise_px=noise_px,
+                                      intrinsics=intrinsics)
+    params = _pack(f, z, s, X0, layout.drift_degree, model.extra0())
+    cov_g, var_p, _ = covariance(model, params)
+    return params, layout, cov_g, var_p
