@@ -78,6 +78,31 @@ def test_near_parallel_rays_warn_with_the_angle():
         vgjax.two_stage(ex.cameras, ex.uv, ex.fs)
 
 
+def test_despike_keeps_a_mode_ringing_near_nyquist():
+    """A 3 px mode at 25 Hz filmed at 100 fps (4 samples per period, phase 0: every other
+    sample on the running median) departs from any 7-frame median by its amplitude; it is
+    vibration, not mis-tracks. Spikes of 20 px inside the ringing (8 x its amplitude) and of
+    2 px where the track is quiet are still dropped, and nothing else."""
+    rng = np.random.default_rng(1)
+    t = np.arange(3000) / 100.0
+    uv = np.zeros((1, t.size, 2, 2))
+    uv[0, :, :, 0] = (3.0 * np.exp(-0.5 * t) * np.sin(2 * np.pi * 25.0 * t))[:, None]
+    uv[0, :, :, 1] = (1.5 * np.exp(-0.7 * t) * np.sin(2 * np.pi * 23.3 * t + 0.4))[:, None]
+    uv += 0.05 * rng.standard_normal(uv.shape)
+    hit = np.zeros(uv.shape[:3], bool)
+    hit[0, [40, 75], 0] = True  # while it rings (amplitude ~2.4 px)
+    hit[0, [2000, 2600], 1] = True  # where the track is quiet
+    spiked = uv.copy()
+    spiked[0, [40, 75], 0, 0] += 20.0
+    spiked[0, [2000, 2600], 1, 1] -= 2.0
+    _, dropped = vgjax.pipeline.despike(uv)
+    assert not dropped.any()
+    _, dropped = vgjax.pipeline.despike(spiked)
+    np.testing.assert_array_equal(dropped, hit)
+    with pytest.raises(vgjax.InputError, match="block"):
+        vgjax.pipeline.despike(uv, block=2)
+
+
 def test_despike_drops_mistracks_only():
     ex = simulate.antenna(noise_px=0.1, duration=8.0, n_targets=6)
     uv = ex.uv.copy()

@@ -49,16 +49,25 @@ def fill_gaps(X: np.ndarray, max_gap: int, min_fraction: float = 0.5):
     return X, kept
 
 
-def despike(uv, *, window: int = 7, threshold: float = 5.0, min_px: float = 1.0):
+def despike(uv, *, window: int = 7, threshold: float = 5.0, min_px: float = 1.0, block: int = 16):
     """Drop mis-tracked observations: a Hampel filter on every pixel track.
 
     An observation is set to NaN where it deviates from the running median of its own
-    track (``window`` frames, centred) by more than ``threshold`` robust standard
-    deviations (1.4826 × the median absolute deviation from the running median, per
-    camera, target and coordinate) and by more than ``min_px``.
+    track (``window`` frames, centred) by more than ``min_px`` and by more than
+    ``threshold`` robust standard deviations. The standard deviation is the larger of the
+    track's (1.4826 × the median absolute deviation from the running median, per camera,
+    target and coordinate) and the local one (the 75th percentile of those deviations
+    within ``block`` frames, ÷ 1.15, the largest of the block and its two neighbours): a
+    vibration with few samples per period (a mode near the Nyquist frequency) departs from
+    any running median by its own amplitude, and while it rings that amplitude sets the
+    scale; a spike is measured against the noise where the track is quiet.
 
     Args:
         uv: ``(C, T, P, 2)`` pixel tracks, px (NaN = missing).
+        window: frames of the running median (odd, >= 3).
+        threshold: robust standard deviations a spike departs by.
+        min_px: pixels a spike departs by at least.
+        block: frames per block of the local scale (>= 4).
 
     Returns:
         ``(uv_clean, dropped)``: the tracks with the spikes set to NaN, and the ``(C, T, P)``
@@ -70,18 +79,38 @@ def despike(uv, *, window: int = 7, threshold: float = 5.0, min_px: float = 1.0)
     window = int(_checks.positive("window", window, integer=True))
     if window < 3 or window % 2 == 0:
         raise InputError(f"window must be an odd number of frames >= 3, got {window}")
+    block = int(_checks.positive("block", block, integer=True))
+    if block < 4:
+        raise InputError(f"block must be at least 4 frames, got {block}")
+    threshold = _checks.positive("threshold", threshold)
+    min_px = _checks.nonnegative("min_px", min_px)
+    C, T, P, _ = uv.shape
     half = window // 2
     # mirrored ends (not repeated ones): a spike in the first or last frame stays one sample of its window
     padded = np.pad(uv, ((0, 0), (half, half), (0, 0), (0, 0)), mode="reflect")
     runs = np.lib.stride_tricks.sliding_window_view(padded, window, axis=1)  # (C, T, P, 2, window)
+    n_blocks = -(-T // block)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows
-        median = np.nanmedian(runs, axis=-1)
-        deviation = np.abs(uv - median)
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows and blocks
+        deviation = np.abs(uv - np.nanmedian(runs, axis=-1))
         sigma = 1.4826 * np.nanmedian(deviation, axis=1, keepdims=True)
+        blocks = np.pad(deviation, ((0, 0), (0, n_blocks * block - T), (0, 0), (0, 0)), constant_values=np.nan)
+        local = _upper_quartile(blocks.reshape(C, n_blocks, block, P, 2), axis=2) / 1.1503
+    edge = np.full_like(local[:, :1], np.nan)
+    local = np.fmax(local, np.fmax(np.concatenate([edge, local[:, :-1]], 1), np.concatenate([local[:, 1:], edge], 1)))
+    sigma = np.fmax(sigma, np.repeat(local, block, axis=1)[:, :T])
     spike = np.any((deviation > threshold * sigma) & (deviation > min_px), axis=-1)
     uv[spike] = np.nan
     return uv, spike
+
+
+def _upper_quartile(x, axis: int):
+    """The 75th percentile (the nearest lower order statistic) along ``axis``, NaNs left
+    out (NaN where all are); a sort, several times faster than ``np.nanpercentile``."""
+    x = np.sort(x, axis=axis)  # NaNs sort last
+    n = np.sum(np.isfinite(x), axis=axis, keepdims=True)
+    q = np.take_along_axis(x, np.maximum((3 * (n - 1)) // 4, 0), axis=axis)
+    return np.where(n > 0, q, np.nan).squeeze(axis)
 
 
 def despike_with_warning(uv, what: str):
