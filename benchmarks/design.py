@@ -10,7 +10,16 @@ For two structures, starting from a given layout:
    user runs: ``vgjax.two_stage`` then ``vgjax.refine`` with default settings, both given
    calibrated cameras (``simulate.calibrated_cameras`` at 0.1 px board RMS, redrawn per
    recording), not the true ones; the realised joint RMSE ratio start / plan per mode,
-   with a 90 % bootstrap interval, against the predicted bound ratio.
+   with a 90 % bootstrap interval, against the predicted bound ratio;
+3. on the same recordings, the linearised ML estimate (one Gauss-Newton step from the
+   truth with the true cameras, the prior's centre drawn from the prior): its errors have
+   exactly the bound as covariance, so (a) its RMSE ratio on the same seeds shows how far
+   50 noise draws alone move a ratio, and (b) as a control variate,
+   ``mean(err^2 - lin^2) + CRLB^2`` estimates the realised mean square error without bias
+   and with a far smaller spread (``err`` and ``lin`` share the noise).
+
+The recordings follow the fitted motion model (modal superposition, Gaussian pixel noise);
+what is not the fitted model is the cameras (calibrated, not true) and the start (ERA).
 
 Structures:
 
@@ -30,11 +39,14 @@ import argparse
 import time
 import warnings
 
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 from _common import report
 
 import vgjax
 from vgjax import design, simulate
+from vgjax.joint import api, schur, stats
 
 
 #: Record length the layouts are planned on, s (the Monte Carlo uses each case's full length).
@@ -89,8 +101,39 @@ def beam_cameras():
             for x in (-500.0, 500.0)]
 
 
+@eqx.filter_jit
+def _linearised_poles(model, params, z_prior):
+    """One Gauss-Newton step from the true parameters with the prior's centre drawn from the
+    prior itself (``z_prior``: standard normal, one per prior entry): the linearised ML
+    estimate, whose covariance is exactly the inverse Fisher matrix the bound is made of."""
+    U, W, V, bp, bg = model.normal_blocks(params)
+    sl, k = schur.global_slices(params), 0
+    for key, centre, sqrt_info in model.prior_terms():
+        s = jnp.broadcast_to(sqrt_info, centre.shape).reshape(-1)
+        # residual (y - centre) s at y = truth, centre = truth + z / s: b = s r = -s z
+        bg = bg.at[sl[key]].add(-s * z_prior[k:k + s.size])
+        k += s.size
+    _, xg, *_ = schur.schur_solve(U, W, V, bp, bg, 0.0)
+    n = params.poles.shape[0]
+    return params.poles - xg[: 2 * n].reshape(n, 2)
+
+
+def linearised_damping_error(cameras, uv, fs, X0, modes, noise_px, rng):
+    """Damping error of the linearised ML estimate on the recording ``uv`` (true cameras):
+    its expectation of squares is the bound squared, so it serves as the control variate."""
+    f, z, s = (jnp.asarray(modes[k]) for k in ("frequency", "damping", "shapes"))
+    init = vgjax.Modes(frequency=f, damping=z, shapes=s, emac=jnp.ones(f.size), mpc=jnp.ones(f.size))
+    _, _, _, _, model = api._prepare(cameras, uv, fs, init, None, False, 0, noise_px=noise_px)
+    params = api._pack(f, z, s, jnp.asarray(X0), 0, model.extra0())
+    n_prior = sum(int(np.size(c)) for _, c, _ in model.prior_terms())
+    poles = _linearised_poles(model, params, jnp.asarray(rng.standard_normal(n_prior)))
+    return np.asarray(stats.poles_to_modal(stats.linear_poles(poles))[1]) - np.asarray(z)
+
+
 def monte_carlo(cameras, X0, modes, fs, duration, seeds, offset):
-    est, fails = [], 0
+    """Damping errors ``(n_ok, n)`` of two_stage + refine with calibrated cameras, the
+    linearised errors on the same recordings, and the number of failed recordings."""
+    est, lin, fails = [], [], 0
     truth_f, truth_z = np.asarray(modes["frequency"]), np.asarray(modes["damping"])
     for k in range(seeds):
         seed = offset + k
@@ -108,19 +151,35 @@ def monte_carlo(cameras, X0, modes, fs, duration, seeds, offset):
             fails += 1
             continue
         est.append(np.asarray(fit.modes.take(idx).damping))
-    return np.asarray(est) - truth_z, fails
+        lin.append(linearised_damping_error(cameras, ex.uv, fs, X0, modes, 0.1, np.random.default_rng(seed)))
+    return np.asarray(est) - truth_z, np.asarray(lin), fails
 
 
-def ratio_ci(err_a, err_b, rng, n_boot=2000):
-    """RMSE(a) / RMSE(b) per mode and its 90 % bootstrap interval (independent resampling)."""
-    r = np.sqrt(np.mean(err_a**2, 0) / np.mean(err_b**2, 0))
-    boots = []
-    for _ in range(n_boot):
-        a = err_a[rng.integers(0, len(err_a), len(err_a))]
-        b = err_b[rng.integers(0, len(err_b), len(err_b))]
-        boots.append(np.sqrt(np.mean(a**2, 0) / np.mean(b**2, 0)))
-    lo, hi = np.percentile(boots, [5, 95], axis=0)
-    return r, lo, hi
+def _mse(err, lin, bound):
+    """Plain mean square error per mode, and the control-variate one:
+    ``mean(err^2 - lin^2) + bound^2`` (unbiased because ``E[lin^2] = bound^2``)."""
+    return np.mean(err**2, 0), np.mean(err**2 - lin**2, 0) + bound**2
+
+
+def ratio_ci(a, b, rng, n_boot=2000):
+    """RMSE(start) / RMSE(plan) per mode, plain and with the control variate, each with its
+    90 % bootstrap interval (the recordings of each layout resampled, pairs kept).
+
+    ``a``, ``b``: ``(err, lin, bound)`` of the start and the plan. Returns two
+    ``(ratio, lo, hi)`` triples: plain, control variate."""
+    def ratios(ia, ib):
+        ma, ca = _mse(a[0][ia], a[1][ia], a[2])
+        mb, cb = _mse(b[0][ib], b[1][ib], b[2])
+        return np.sqrt(ma / mb), np.sqrt(np.maximum(ca, 0) / np.maximum(cb, 1e-300))
+
+    r = ratios(np.arange(len(a[0])), np.arange(len(b[0])))
+    boots = [ratios(rng.integers(0, len(a[0]), len(a[0])), rng.integers(0, len(b[0]), len(b[0])))
+             for _ in range(n_boot)]
+    out = []
+    for j in range(2):
+        lo, hi = np.percentile([bt[j] for bt in boots], [5, 95], axis=0)
+        out.append((r[j], lo, hi))
+    return out
 
 
 def main():
@@ -147,29 +206,48 @@ def main():
         after = design.bound(plan.cameras, X0, modes, fs, duration, 0.1)["damping"]
         plan.bound_before["damping"], plan.bound_after["damping"] = np.asarray(before), np.asarray(after)
         print(f"{name}: planned in {t_plan:.0f} s, predicted gains {np.round(plan.gain, 2)}", flush=True)
-        err0, fail0 = monte_carlo(cams0, X0, modes, fs, duration, args.seeds, 70_000 + 1000 * c)
-        err1, fail1 = monte_carlo(plan.cameras, X0, modes, fs, duration, args.seeds, 80_000 + 1000 * c)
-        r, lo, hi = ratio_ci(err0, err1, rng)
+        err0, lin0, fail0 = monte_carlo(cams0, X0, modes, fs, duration, args.seeds, 70_000 + 1000 * c)
+        err1, lin1, fail1 = monte_carlo(plan.cameras, X0, modes, fs, duration, args.seeds, 80_000 + 1000 * c)
+        b0, b1 = plan.bound_before["damping"], plan.bound_after["damping"]
+        (r, lo, hi), (rc, loc, hic) = ratio_ci((err0, lin0, b0), (err1, lin1, b1), rng)
+        mse0, cv0 = _mse(err0, lin0, b0)
+        mse1, cv1 = _mse(err1, lin1, b1)
+        lin_ratio = np.sqrt(np.mean(lin0**2, 0) / np.mean(lin1**2, 0))
         case = {"name": name, "fs": fs, "duration_s": duration, "plan_s": t_plan, "frequency": modes["frequency"],
-                "damping": modes["damping"], "bound_start": plan.bound_before["damping"],
-                "bound_plan": plan.bound_after["damping"], "predicted_gain": plan.gain, "realised_gain": r,
-                "realised_lo": lo, "realised_hi": hi, "rmse_start": np.sqrt(np.mean(err0**2, 0)),
-                "rmse_plan": np.sqrt(np.mean(err1**2, 0)), "failures_start": fail0, "failures_plan": fail1,
-                "n_start": len(err0), "n_plan": len(err1), "constraint_penalties": plan.active,
+                "damping": modes["damping"], "bound_start": b0, "bound_plan": b1, "predicted_gain": plan.gain,
+                "realised_gain": r, "realised_lo": lo, "realised_hi": hi, "realised_gain_cv": rc,
+                "realised_lo_cv": loc, "realised_hi_cv": hic, "linearised_gain_same_seeds": lin_ratio,
+                "rmse_start": np.sqrt(mse0), "rmse_plan": np.sqrt(mse1), "rmse_start_cv": np.sqrt(np.maximum(cv0, 0)),
+                "rmse_plan_cv": np.sqrt(np.maximum(cv1, 0)),
+                "rms_realised_minus_linearised_over_bound_start": np.sqrt(np.mean((err0 - lin0)**2, 0)) / b0,
+                "rms_realised_minus_linearised_over_bound_plan": np.sqrt(np.mean((err1 - lin1)**2, 0)) / b1,
+                "failures_start": fail0, "failures_plan": fail1, "n_start": len(err0), "n_plan": len(err1),
+                "constraint_penalties": plan.active,
                 "centres_start": [np.asarray(k.center).tolist() for k in cams0],
                 "centres_plan": [np.asarray(k.center).tolist() for k in plan.cameras]}
         data["cases"].append({k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v) for k, v in case.items()})
         for k in range(len(modes["frequency"])):
             inside = lo[k] <= plan.gain[k] <= hi[k]
+            inside_cv = loc[k] <= plan.gain[k] <= hic[k]
             rows.append([name, str(k + 1), f"{modes['frequency'][k]:.3g}", f"{100 * modes['damping'][k]:.3g}",
-                         f"{100 * plan.bound_before['damping'][k]:.3g} / {100 * plan.bound_after['damping'][k]:.3g}",
-                         f"{plan.gain[k]:.2f}", f"{100 * case['rmse_start'][k]:.3g} / {100 * case['rmse_plan'][k]:.3g}",
-                         f"{r[k]:.2f} [{lo[k]:.2f}, {hi[k]:.2f}]", "yes" if inside else "no"])
+                         f"{100 * b0[k]:.3g} / {100 * b1[k]:.3g}", f"{plan.gain[k]:.2f}",
+                         f"{100 * case['rmse_start'][k]:.3g} / {100 * case['rmse_plan'][k]:.3g}",
+                         f"{r[k]:.2f} [{lo[k]:.2f}, {hi[k]:.2f}]", f"{lin_ratio[k]:.2f}",
+                         f"{rc[k]:.2f} [{loc[k]:.2f}, {hic[k]:.2f}]",
+                         f"{'yes' if inside else 'no'} / {'yes' if inside_cv else 'no'}"])
     wall = (time.perf_counter() - t_start) / 60
     notes = (f"{args.seeds} recordings per layout and structure, {wall:.0f} min in all. Damping in % points. "
              "Predicted gain = CRLB(start) / CRLB(plan) at the true cameras; realised = RMSE(start) / RMSE(plan) "
-             "of the joint fit with calibrated cameras, 90 % bootstrap interval; 'inside' = the prediction lies in "
-             "it. Failures (a mode not identified, left out): " + "; ".join(
+             "of the joint fit with calibrated cameras, 90 % bootstrap interval. 'Linearised, same seeds' = the "
+             "same ratio for the linearised ML estimate (one Gauss-Newton step from the truth, true cameras, the "
+             "prior's centre drawn from the prior) on the same recordings: what an estimator exactly at the bound "
+             "would have shown on these noise draws. 'Control variate' = RMSE from mean(err^2 - lin^2) + CRLB^2 "
+             "(unbiased, since E[lin^2] = CRLB^2 exactly; its interval is narrow because err and lin share the "
+             "noise). 'inside' = the prediction lies in the plain / control-variate interval. RMS(err - lin) / "
+             "CRLB per mode, start and plan: " + "; ".join(
+                 f"{c['name']}: {np.round(c['rms_realised_minus_linearised_over_bound_start'], 3).tolist()}, "
+                 f"{np.round(c['rms_realised_minus_linearised_over_bound_plan'], 3).tolist()}"
+                 for c in data["cases"]) + ". Failures (a mode not identified, left out): " + "; ".join(
                  f"{c['name']}: start {c['failures_start']}, plan {c['failures_plan']}" for c in data["cases"])
              + ". Camera centres (mm), start -> plan: " + "; ".join(
                  f"{c['name']}: {np.round(c['centres_start'], 0).tolist()} -> {np.round(c['centres_plan'], 0).tolist()}"
@@ -180,7 +258,8 @@ def main():
            "Carlo on both layouts through two_stage + refine with calibrated cameras (0.1 px board RMS), 0.1 px "
            f"tracking noise. Command: `python benchmarks/design.py --seeds {args.seeds}`.",
            ["structure", "mode", "f [Hz]", "ζ [%]", "CRLB start / plan", "predicted gain", "RMSE start / plan",
-            "realised gain [90 %]", "inside"], rows, notes, data)
+            "realised gain [90 %]", "linearised, same seeds", "realised, control variate [90 %]",
+            "inside (plain / CV)"], rows, notes, data)
 
 
 if __name__ == "__main__":
