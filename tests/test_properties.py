@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 import vgjax
 
 CAMS = stereo_cameras(distorted=True)
-Y, TRUTH = decay_signal(n_samples=1500, fs=50.0, n_channels=6, seed=3)
+Y, TRUTH = decay_signal(n_samples=600, fs=50.0, n_channels=6, seed=3)
 REFERENCE = vgjax.era(Y, TRUTH["fs"], order=6)
 
 points = st.lists(st.tuples(st.floats(-250, 250), st.floats(-250, 250), st.floats(-120, 120)), min_size=16,
