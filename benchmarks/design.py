@@ -122,9 +122,7 @@ def linearised_damping_error(cameras, uv, fs, X0, modes, noise_px, rng):
     """Damping error of the linearised ML estimate on the recording ``uv`` (true cameras):
     its expectation of squares is the bound squared, so it serves as the control variate."""
     f, z, s = (jnp.asarray(modes[k]) for k in ("frequency", "damping", "shapes"))
-    init = vgjax.Modes(frequency=f, damping=z, shapes=s, emac=jnp.ones(f.size), mpc=jnp.ones(f.size))
-    _, _, _, _, model = api._prepare(cameras, uv, fs, init, None, False, 0, noise_px=noise_px)
-    params = api._pack(f, z, s, jnp.asarray(X0), 0, model.extra0())
+    params, _, model = api._model_at_truth(cameras, uv, fs, jnp.asarray(X0), f, z, s, noise_px)
     n_prior = sum(int(np.size(c)) for _, c, _ in model.prior_terms())
     poles = _linearised_poles(model, params, jnp.asarray(rng.standard_normal(n_prior)))
     return np.asarray(stats.poles_to_modal(stats.linear_poles(poles))[1]) - np.asarray(z)
@@ -202,13 +200,12 @@ def main():
         # optimum hardly moves with the record length, and one evaluation costs a sixth
         plan = design.optimize_cameras(X0, modes, cams0, fs, min(duration, PLAN_S), 0.1, steps=30, starts=3)
         t_plan = time.perf_counter() - t0
-        before = design.bound(cams0, X0, modes, fs, duration, 0.1)["damping"]
-        after = design.bound(plan.cameras, X0, modes, fs, duration, 0.1)["damping"]
-        plan.bound_before["damping"], plan.bound_after["damping"] = np.asarray(before), np.asarray(after)
+        b0 = np.asarray(design.bound(cams0, X0, modes, fs, duration, 0.1)["damping"])
+        b1 = np.asarray(design.bound(plan.cameras, X0, modes, fs, duration, 0.1)["damping"])
+        plan.bound_before["damping"], plan.bound_after["damping"] = b0, b1
         print(f"{name}: planned in {t_plan:.0f} s, predicted gains {np.round(plan.gain, 2)}", flush=True)
         err0, lin0, fail0 = monte_carlo(cams0, X0, modes, fs, duration, args.seeds, 70_000 + 1000 * c)
         err1, lin1, fail1 = monte_carlo(plan.cameras, X0, modes, fs, duration, args.seeds, 80_000 + 1000 * c)
-        b0, b1 = plan.bound_before["damping"], plan.bound_after["damping"]
         (r, lo, hi), (rc, loc, hic) = ratio_ci((err0, lin0, b0), (err1, lin1, b1), rng)
         mse0, cv0 = _mse(err0, lin0, b0)
         mse1, cv1 = _mse(err1, lin1, b1)

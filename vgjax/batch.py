@@ -218,11 +218,15 @@ def _compilation_cache(cache_dir):
         compilation_cache.reset_cache()
 
 
-def _cameras(config):
+def _cameras(config, one_view: bool = False):
+    """The project's cameras file, loaded; ``None`` for one view without one (its image-plane
+    displacements are then identified as signals)."""
     import vgjax
 
     cal = config["calibration"]
     if "cameras" not in cal:
+        if one_view:
+            return None
         raise InputError("batch: recordings of videos or tracks need [calibration] cameras = FILE in the project "
                          "(board images are calibrated once, with vgjax calibrate, not per recording)")
     return vgjax.load_cameras(cal["cameras"])
@@ -246,14 +250,13 @@ def _identify(rec: Recording, config: dict, folder: Path):
         names_out = ("era", "joint")
     else:
         if rec.kind == "videos":
-            one_view_subsets = len(rec.paths) == 1 and trk.get("method", "targets") != "targets"
-            cameras = None if one_view_subsets and "cameras" not in config["calibration"] else _cameras(config)
+            cameras = _cameras(config, one_view=len(rec.paths) == 1 and trk.get("method", "targets") != "targets")
             tracks, _ = track_videos(list(rec.paths), cameras=cameras, points=trk.get("points"), progress=False,
                                      **tracking_options(trk))
             tracks.save(folder / "tracks.npz")
         else:
             tracks = Tracks.load(rec.paths[0])
-            cameras = None if tracks.uv.shape[0] == 1 and "cameras" not in config["calibration"] else _cameras(config)
+            cameras = _cameras(config, one_view=tracks.uv.shape[0] == 1)
         first, best, _ = identify_tracked(tracks, cameras, joint=joint, robust=ide.get("robust"), settings=settings,
                                           inputs=inputs)
         names_out = ("two_stage", "joint") if cameras is not None else ("era", "joint")

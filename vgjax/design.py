@@ -302,15 +302,15 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
             raise InputError("lenses must list at least one focal length, px")
         kw = dict(criterion=criterion, fixed=fixed, constraints=constraints, steps=steps, starts=starts,
                   jitter=jitter, penalty_weight=penalty_weight, seed=seed)
+        stay = {int(j) for j in fixed}
         plans = {}
         for focal in focals:
-            with_lens = [c if i in set(int(j) for j in fixed) else _with_focal(c, focal) for i, c in enumerate(cameras0)]
+            with_lens = [c if i in stay else _with_focal(c, focal) for i, c in enumerate(cameras0)]
             plans[focal] = optimize_cameras(X0, modes, with_lens, fs, duration, noise_px, **kw)
         chosen = min(plans, key=lambda f: min(plans[f].starts))
         plan = plans[chosen]
-        f_, z_, s_ = _modes_arrays(modes, np.shape(X0)[0])
-        before = {k: np.asarray(v) for k, v in bound(cameras0, X0, {"frequency": f_, "damping": z_, "shapes": s_},
-                                                     fs, duration, noise_px).items()}
+        f_, z_, _ = _modes_arrays(modes, np.shape(X0)[0])
+        before = {k: np.asarray(v) for k, v in bound(cameras0, X0, modes, fs, duration, noise_px).items()}
         return dataclasses.replace(plan, cameras_start=list(cameras0), bound_before=before,
                                    value_before=float(_criterion(before, f_, z_, criterion)), lens_px=chosen,
                                    by_lens={f: p.value_after for f, p in plans.items()})

@@ -911,9 +911,19 @@ def _fisher_inverse(cameras, X0, f, z, s, fs: float, T: int, noise_px: float, *,
     uv = np.ones((len(cameras), T, X0.shape[0], 2))  # values unused: the Jacobian at the truth does not depend on them
     if missing is not None:
         uv[np.asarray(missing, bool)] = np.nan
+    params, layout, model = _model_at_truth(cameras, uv, fs, X0, f, z, s, noise_px, prior=prior,
+                                            time_offsets=time_offsets, intrinsics=intrinsics, drift=drift)
+    cov_g, var_p, _ = covariance(model, params)
+    return params, layout, cov_g, var_p
+
+
+def _model_at_truth(cameras, uv, fs: float, X0, f, z, s, noise_px: float, *, prior=None, time_offsets=False,
+                    intrinsics=False, drift=0):
+    """The joint model of the observations ``uv (C, T, P, 2)`` with pixel weights
+    ``1 / noise_px^2`` and its parameters at given values (``X0 (P, 3)`` mm; frequencies Hz,
+    damping ratios, shapes ``(n, P, 3)`` mm; the cameras at the prior's centre, zero drift):
+    ``(params, layout, model)``."""
     init = Modes(frequency=f, damping=z, shapes=s, emac=jnp.ones(f.shape[0]), mpc=jnp.ones(f.shape[0]))
     _, _, _, layout, model = _prepare(cameras, uv, fs, init, prior, time_offsets, drift, noise_px=noise_px,
                                       intrinsics=intrinsics)
-    params = _pack(f, z, s, X0, layout.drift_degree, model.extra0())
-    cov_g, var_p, _ = covariance(model, params)
-    return params, layout, cov_g, var_p
+    return _pack(f, z, s, X0, layout.drift_degree, model.extra0()), layout, model
