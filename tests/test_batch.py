@@ -91,6 +91,26 @@ def test_tracks_recordings_with_a_reference(tmp_path, client):
     assert res.method == "joint" and res.settings["batch_recording"] == "run"
 
 
+def test_one_camera_tracks_need_no_cameras_file(tmp_path):
+    """A one-camera tracks file in a project without [calibration]: its image-plane
+    displacements are identified as signals (ERA, then the joint fit in the image plane)."""
+    from vgjax.project import load_project
+    from vgjax.track import Tracks
+
+    ex = simulate.antenna(noise_px=0.1, duration=8.0, n_targets=6, seed=1)
+    uv = ex.uv[:1]
+    T = uv.shape[1]
+    Tracks(uv=uv, quality=np.ones(uv.shape[:3]), times=np.arange(T) / ex.fs, fs=ex.fs).save(tmp_path / "one.npz")
+    (tmp_path / "project.toml").write_text('output = "out"\n')
+    config = load_project(tmp_path / "project.toml", batch=True)
+    (rec,) = batch.find_recordings(tmp_path / "one.npz")
+    summary = batch.process_recording(rec, config, tmp_path / "out")
+    assert summary["status"] == "ok", summary
+    folder = tmp_path / "out" / "recordings" / "one"
+    assert (folder / "era.json").is_file() and not (folder / "two_stage.json").exists()
+    assert vgjax.Results.load(folder / "joint.json").observation == "signals"
+
+
 def test_find_recordings_layouts(tmp_path):
     # a folder of recording folders, each with one video per camera
     for name in ("2026-01-02_080000", "2026-01-01_080000"):
