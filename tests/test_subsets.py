@@ -28,15 +28,6 @@ def _camera(dx=0.0):
                             image_size=(160, 64))
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _release_compiled_programs():
-    """The trackers' compiled programs are large and used only here: free them afterwards."""
-    yield
-    import jax
-
-    jax.clear_caches()
-
-
 @pytest.fixture(scope="module")
 def speckle():
     return simulate.render_surface(_camera(), _bending, N_FRAMES, FS, size_mm=(200, 50), feature_mm=2.0, seed=3)
