@@ -11,9 +11,10 @@ import pytest  # noqa: E402
 
 @pytest.fixture(scope="module", autouse=True)
 def _release_compiled_programs():
-    """Free each module's compiled programs after it. The whole suite in one process holds
-    hundreds of XLA executables; the clean-clone CI died twice in an XLA compile late in the
-    suite (in test_subsets) though every module passes alone, and shared compiled functions
-    live within modules, not across them."""
+    """Free each module's compiled programs after it. Every XLA:CPU executable holds a few
+    memory maps (about 3.4, measured) until it is freed, and a process may hold at most
+    ``vm.max_map_count`` (65530 by default); the clean-clone CI died twice in an XLA compile
+    late in the suite though every module passes alone. Compiled functions are shared within
+    modules, not across them."""
     yield
     jax.clear_caches()
