@@ -32,10 +32,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float
 
-from vgjax import _checks
+from vgjax import _checks, _linalg
 from vgjax.errors import InputError
 
-__all__ = ["Modes", "era", "mac", "pair_modes", "default_block_rows"]
+__all__ = ["Modes", "era", "ssi_cov", "realize", "check_signal", "mac", "pair_modes", "default_block_rows", "METHODS"]
 
 
 class Modes(eqx.Module):
@@ -281,35 +281,32 @@ def _gram(y, r: int):
     return G[: r * m, : r * m], G[m:, : r * m]
 
 
-def _realize(y, fs, r: int, orders: tuple[int, ...]):
-    """ERA at every order in ``orders`` from one eigendecomposition.
+def _order_masks(orders, N: int, dtype):
+    """``(K, N)`` masks of the first ``orders[k]`` states (orders traced: one compile per ``K``, ``N``)."""
+    return (jnp.arange(N)[None, :] < jnp.asarray(orders)[:, None]).astype(dtype)
 
-    Returns a dict of arrays with a leading order axis and ``max(orders)//2`` mode slots,
-    sorted by frequency; ``valid`` marks slots that hold an oscillatory mode.
+
+def _modal_realization(A, O, x0, masks, m: int, r: int, fs):
+    """Modes of realisations at several orders: what ERA and SSI-cov share.
+
+    Args:
+        A: ``(K, N, N)`` state matrices, each zero outside its order's leading block.
+        O: ``(K, r m, N)`` observability matrices ``[C; C A; ...; C A^(r-1)]`` (masked alike).
+        x0: ``(K, N)`` initial states (ERA: the first Hankel column), or None (SSI-cov:
+            no initial state; the shapes are then ``C v`` scaled to unit peak).
+        masks: ``(K, N)`` 1 for the states of each order. m: channels. r: block rows of ``O``. fs: sampling rate, Hz.
+
+    Returns:
+        dict of ``(K, N // 2)`` arrays sorted by frequency (``shapes (K, N // 2, m)``);
+        ``valid`` marks slots that hold an oscillatory mode.
     """
-    T, m = y.shape
-    N = max(orders)
-    R0, R1 = _gram(y, r)
-    evals, evecs = jnp.linalg.eigh(R0)
-    sig = jnp.sqrt(jnp.clip(evals[::-1][:N], 1e-300))  # singular values of H0, descending
-    P = evecs[:, ::-1][:, :N]
-    G = P.T @ R1 @ P
-    h0 = y[:r].reshape(-1)
-    isq = 1.0 / jnp.sqrt(sig)
-    A_full = isq[:, None] * G * (isq / sig)[None, :]  # D^{-1/2} P^T R1 P D^{-3/2}
-    x0_full = isq * (P.T @ h0)  # D^{-1/2} P^T H0[:, 0]
-    O_full = P * jnp.sqrt(sig)[None, :]  # observability P D^{1/2}, (r m, N)
-
-    masks = jnp.stack([jnp.arange(N) < n for n in orders]).astype(y.dtype)  # (K, N)
-    A = A_full[None] * masks[:, :, None] * masks[:, None, :]
+    N = A.shape[-1]
     # Eigenvector derivatives are well defined here: every quantity we return is
     # invariant to the eigenvectors' scale and phase (phi q0, EMAC, MPC).
     z, V = jax.lax.linalg.eig(A, compute_left_eigenvectors=False, enable_eigvec_derivs=True)  # (K, N), (K, N, N)
     genuine = jnp.sum(jnp.abs(V) ** 2 * masks[:, :, None], axis=1) > 0.5  # eigvec lives in the first n states
-    x0 = (x0_full[None] * masks).astype(V.dtype)
-    q0 = jnp.linalg.solve(V, x0[..., None])[..., 0]  # modal initial state
-    O = (O_full[None] * masks[:, None, :]).astype(V.dtype) @ V  # (K, r m, N)
-    phi = O[:, :m]  # C V
+    Ov = O.astype(V.dtype) @ V  # (K, r m, N)
+    phi = Ov[:, :m]  # C V
     lam = jnp.log(z) * fs
     freq = jnp.abs(lam) / (2.0 * jnp.pi)
     damp = -jnp.real(lam) / jnp.abs(lam)
@@ -320,9 +317,14 @@ def _realize(y, fs, r: int, orders: tuple[int, ...]):
     take_cols = lambda a: jnp.take_along_axis(a, order_idx[:, None, :], axis=2)  # noqa: E731
     z_s = take(z)
     phi_s = take_cols(phi)  # (K, m, M)
-    shapes = 2.0 * phi_s * take(q0)[:, None, :]
+    if x0 is None:
+        peak = jnp.take_along_axis(phi_s, jnp.argmax(jnp.abs(phi_s), axis=1)[:, None, :], axis=1)
+        shapes = phi_s / jnp.where(peak == 0, 1.0, peak)
+    else:
+        q0 = jnp.linalg.solve(V, x0.astype(V.dtype)[..., None])[..., 0]  # modal initial state
+        shapes = 2.0 * phi_s * take(q0)[:, None, :]
     # EMAC from the observability matrix: identified last block row vs phi z^(r-1)
-    last = take_cols(O[:, (r - 1) * m:])
+    last = take_cols(Ov[:, (r - 1) * m:])
     pred = phi_s * (z_s ** (r - 1))[:, None, :]
     ratio = last / jnp.where(pred == 0, 1.0, pred)
     mag = jnp.abs(ratio)
@@ -337,16 +339,94 @@ def _realize(y, fs, r: int, orders: tuple[int, ...]):
     disc = jnp.sqrt(jnp.clip(tr**2 / 4 - det, 0.0))
     l1, l2 = tr / 2 + disc, tr / 2 - disc
     mpc = ((l1 - l2) / (l1 + l2)) ** 2
-    return {
-        "frequency": take(freq), "damping": take(damp), "shapes": jnp.swapaxes(shapes, 1, 2),
-        "emac": emac, "mpc": mpc, "valid": take(oscillatory), "singular_values": sig,
-    }
+    return {"frequency": take(freq), "damping": take(damp), "shapes": jnp.swapaxes(shapes, 1, 2),
+            "emac": emac, "mpc": mpc, "valid": take(oscillatory)}
 
 
-_realize_jit = jax.jit(_realize, static_argnames=("r", "orders"))
+def _realize(y, fs, orders, r: int, N: int):
+    """ERA at every order in ``orders (K,)`` (at most ``N``) from one eigendecomposition.
+
+    Returns a dict of arrays with a leading order axis and ``N // 2`` mode slots, sorted
+    by frequency (:func:`_modal_realization`), and ``singular_values (N,)``.
+    """
+    T, m = y.shape
+    R0, R1 = _gram(y, r)
+    evals, evecs = jnp.linalg.eigh(R0)
+    sig = jnp.sqrt(jnp.clip(evals[::-1][:N], 1e-300))  # singular values of H0, descending
+    P = evecs[:, ::-1][:, :N]
+    G = P.T @ R1 @ P
+    h0 = y[:r].reshape(-1)
+    isq = 1.0 / jnp.sqrt(sig)
+    A_full = isq[:, None] * G * (isq / sig)[None, :]  # D^{-1/2} P^T R1 P D^{-3/2}
+    x0_full = isq * (P.T @ h0)  # D^{-1/2} P^T H0[:, 0]
+    O_full = P * jnp.sqrt(sig)[None, :]  # observability P D^{1/2}, (r m, N)
+    masks = _order_masks(orders, N, y.dtype)  # (K, N)
+    A = A_full[None] * masks[:, :, None] * masks[:, None, :]
+    out = _modal_realization(A, O_full[None] * masks[:, None, :], x0_full[None] * masks, masks, m, r, fs)
+    return {**out, "singular_values": sig}
 
 
-def _check_signal(y, fs, orders, block_rows: int | None, name: str = "y"):
+def _correlations(y, n_lags: int):
+    """``R_k = sum_t y_(t+k) y_t^T / (T - k)``, ``k = 0 .. n_lags - 1``: ``(n_lags, m, m)``."""
+    T, m = y.shape
+    ypad = jnp.concatenate([y, jnp.zeros((n_lags, m), y.dtype)])
+    R = jax.lax.map(lambda k: jax.lax.dynamic_slice_in_dim(ypad, k, T).T @ y, jnp.arange(n_lags))
+    return R / (T - jnp.arange(n_lags))[:, None, None]
+
+
+def _realize_ssi(y, fs, orders, r: int, N: int):
+    """Covariance-driven SSI at every order in ``orders (K,)`` from one SVD.
+
+    The block Toeplitz matrix of output correlations ``T = [R_(r+a-b)]``, ``a, b = 0..r-1``
+    (``r m`` square), is factored ``T = U S V^T``; order ``n`` keeps ``O = U_n S_n^(1/2)``,
+    ``C = O[:m]`` and ``A = O_up^+ O_down`` (the shift structure of ``O``). Peeters & De
+    Roeck 1999, Sec. 3.
+    """
+    T_, m = y.shape
+    R = _correlations(y, 2 * r)
+    a = jnp.arange(r)
+    blocks = R[r + a[:, None] - a[None, :]]  # (r, r, m, m)
+    Tm = jnp.transpose(blocks, (0, 2, 1, 3)).reshape(r * m, r * m)
+    U, s, _ = jnp.linalg.svd(Tm, full_matrices=False)
+    sig = s[:N]
+    O_full = U[:, :N] * jnp.sqrt(sig)[None, :]
+    masks = _order_masks(orders, N, y.dtype)
+    O = O_full[None] * masks[:, None, :]  # (K, r m, N)
+    up, down = O[:, : (r - 1) * m], O[:, m:]
+    gram = jnp.einsum("kin,kil->knl", up, up) + jax.vmap(jnp.diag)(1.0 - masks)
+    A = _linalg.cho_solve(_linalg.cholesky(gram), jnp.einsum("kin,kil->knl", up, down))  # O_up^+ O_down
+    A = A * masks[:, :, None] * masks[:, None, :]
+    out = _modal_realization(A, O, None, masks, m, r, fs)
+    return {**out, "singular_values": sig}
+
+
+_REALIZE = {"era": jax.jit(_realize, static_argnames=("r", "N")),
+             "ssi-cov": jax.jit(_realize_ssi, static_argnames=("r", "N"))}
+#: Identification methods of :func:`realize`: ERA (free decays, impulse responses, NExT
+#: correlations) and covariance-driven SSI (ambient responses).
+METHODS = tuple(_REALIZE)
+
+
+def realize(y2, fs: float, orders: tuple[int, ...], block_rows: int, method: str = "era") -> dict:
+    """Modes of every model order from one decomposition (ERA or SSI-cov), compiled once
+    per data shape, block rows and number of orders.
+
+    Args:
+        y2: ``(T, m)`` samples (as :func:`check_signal` returns them). fs: Hz.
+        orders: model orders. block_rows: Hankel (ERA) or Toeplitz (SSI-cov) block rows.
+        method: ``"era"`` or ``"ssi-cov"``.
+
+    Returns:
+        dict of JAX arrays with a leading order axis and ``max(orders) // 2`` mode slots
+        sorted by frequency: ``frequency`` (Hz), ``damping``, ``shapes (K, M, m)``,
+        ``emac``, ``mpc``, ``valid``; and ``singular_values (max(orders),)``.
+    """
+    if method not in _REALIZE:
+        raise InputError(f"method must be one of {METHODS}, got {method!r}")
+    return _REALIZE[method](y2, fs, jnp.asarray(orders), r=int(block_rows), N=int(max(orders)))
+
+
+def check_signal(y, fs, orders, block_rows: int | None, name: str = "y"):
     """Validate ``y (T, ...)``, ``fs``, the model ``orders`` and ``block_rows``.
 
     ``orders=None`` picks ``2, 4, ..., min(60, T // 3)`` (capped by ``block_rows`` when given).
@@ -423,11 +503,55 @@ def era(y: Float[Array, "T ..."], fs: float, order: int, *, block_rows: int | No
         >>> round(float(m.frequency[0]), 6), round(float(m.damping[0]), 6)
         (2.0, 0.02)
     """
+    return _one_order(y, fs, order, block_rows, keep_all, "era")
+
+
+def ssi_cov(y: Float[Array, "T ..."], fs: float, order: int, *, block_rows: int | None = None,
+            keep_all: bool = False) -> Modes:
+    """Identify modes from ambient (output-only) responses by covariance-driven SSI at one order.
+
+    The output correlations ``R_k = E[y_(t+k) y_t^T]`` of a stationary response to broadband
+    excitation have the form ``C A^(k-1) G``, so the block Toeplitz matrix of
+    ``R_1 .. R_(2r-1)`` factors into an observability and a controllability matrix; its
+    SVD truncated to the order gives ``O``, then ``C = O[:m]`` and ``A = O_up^+ O_down``.
+
+    Args:
+        y: ``(T, ...)`` ambient responses; trailing axes are channels.
+        fs: sampling rate, Hz.
+        order: model order (state dimension, ``2 ×`` the number of modes), >= 2.
+        block_rows: Toeplitz block rows ``r`` (correlations up to lag ``2 r - 1``; default
+            :func:`default_block_rows`).
+        keep_all: as :func:`era`.
+
+    Returns:
+        :class:`Modes` sorted by frequency; ``shapes (n, ...)`` scaled to unit peak (an
+        ambient response fixes no amplitude); EMAC compares the observability matrix's last
+        block row with its prediction as in :func:`era`.
+
+    Reference: Peeters & De Roeck 1999, "Reference-based stochastic subspace identification
+    for output-only modal analysis", MSSP 13(6), Sec. 3; EMAC/MPC: Pappa et al. 1992.
+
+    Example:
+        >>> import numpy as np, vgjax
+        >>> rng = np.random.default_rng(0)
+        >>> z = np.exp((-0.02 * 2 * np.pi + 2j * np.pi) / 20.0)  # 1 Hz, 2 %, at 20 Hz
+        >>> x = np.zeros(20000, complex)
+        >>> for k in range(1, x.size):
+        ...     x[k] = z * x[k - 1] + rng.standard_normal()
+        >>> m = vgjax.ssi_cov(np.stack([x.real, 0.5 * x.real], 1), fs=20.0, order=2, block_rows=20)
+        >>> round(float(m.frequency[0]), 2)
+        1.0
+    """
+    return _one_order(y, fs, order, block_rows, keep_all, "ssi-cov")
+
+
+def _one_order(y, fs, order, block_rows, keep_all, method) -> Modes:
+    """:func:`era` or :func:`ssi_cov`."""
     order = _checks.positive("order", order, integer=True)
     if order < 2:
         raise InputError(f"order must be at least 2 (one mode), got {order}")
-    y2, channel_shape, fs, r, orders = _check_signal(y, fs, (order,), block_rows)
-    out = _realize_jit(y2, fs, r=r, orders=orders)
+    y2, channel_shape, fs, r, orders = check_signal(y, fs, (order,), block_rows)
+    out = realize(y2, fs, orders, r, method)
     out = {k: v[0] for k, v in out.items() if k != "singular_values"}
     valid = out.pop("valid")
     shapes = out.pop("shapes")

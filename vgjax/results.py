@@ -136,6 +136,11 @@ class Results:
         observation: ``"cameras"`` (3D, several cameras), ``"image"`` (one camera's image
             plane) or ``"signals"`` (channels such as accelerometers). units: of the
             shapes, ``X0`` and ``X`` (``"mm"``, ``"px"`` or as the data's file says).
+        std_kind: what the table's standard errors are: ``"robust"`` (sandwich, HAC),
+            ``"model"`` (inverse Fisher matrix), or None (none given: two-stage, ERA).
+            A joint fit's model-based ones are kept in ``diagnostics["model_std"]`` and
+            its residual checks in ``diagnostics["residual_checks"]``.
+        excitation: ``"free"`` (free decay) or ``"ambient"`` (stationary response).
     """
 
     method: str
@@ -153,6 +158,8 @@ class Results:
     software: dict = dataclasses.field(default_factory=_software)
     observation: str = "cameras"
     units: str = "mm"
+    std_kind: str | None = None
+    excitation: str = "free"
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -205,12 +212,17 @@ class Results:
 
         observation = fit.layout.observation
         uv = None if uv is None else np.asarray(uv, float)
+        checks = {"model_std": {k: np.asarray(v).tolist() for k, v in fit.model_std.items()},
+                  "robust_std": {k: np.asarray(v).tolist() for k, v in fit.robust_std.items()}}
+        if fit.diagnostics is not None:
+            checks["residual_checks"] = fit.diagnostics.summary()
+        kinds = {"std_kind": fit.layout.standard_errors, "excitation": fit.layout.excitation}
         if observation != "cameras":
             rms = np.asarray(fit.rms_px)
             diagnostics = {"rms": rms.tolist(), "noise": np.asarray(fit.noise).tolist(),
                            "cost": float(fit.cost), "n_steps": int(fit.n_steps), "converged": fit.converged,
                            "solver_result": int(np.asarray(fit.result)),
-                           "condition_number": float(fit.condition_number)}
+                           "condition_number": float(fit.condition_number), **checks}
             if uv is not None:
                 from vgjax.joint import outlier_report
 
@@ -223,7 +235,7 @@ class Results:
                        times=None if X is None else (np.arange(len(X)) / fs if times is None else np.asarray(times)),
                        uv=uv if observation == "image" else None, X0_std=np.asarray(fit.X0_std),
                        diagnostics=diagnostics, settings=dict(settings or {}), inputs=dict(inputs or {}),
-                       observation=observation, units=fit.layout.units)
+                       observation=observation, units=fit.layout.units, **kinds)
         if X is None and uv is not None:
             X = np.asarray(triangulate(fit.cameras, uv, refine_steps=2))
         diagnostics = {"rms_px": float(fit.rms_px), "cost_px2": float(fit.cost), "n_steps": int(fit.n_steps),
@@ -231,7 +243,7 @@ class Results:
                        "condition_number": float(fit.condition_number),
                        "time_offsets_s": np.asarray(fit.time_offsets).tolist(),
                        "time_offsets_std_s": np.asarray(fit.time_offsets_std).tolist(),
-                       "pose_std": np.asarray(fit.pose_std).tolist()}
+                       "pose_std": np.asarray(fit.pose_std).tolist(), **checks}
         if times is None and X is not None:
             times = np.arange(len(X)) / fs
         if uv is not None:
@@ -241,7 +253,7 @@ class Results:
         return cls(method="joint", modes=fit.modes, fs=float(fs), X0=np.asarray(fit.X0), cameras=list(fit.cameras),
                    X=None if X is None else np.asarray(X, float), times=None if times is None else np.asarray(times, float),
                    uv=uv, X0_std=np.asarray(fit.X0_std), diagnostics=diagnostics, settings=dict(settings or {}),
-                   inputs=dict(inputs or {}))
+                   inputs=dict(inputs or {}), **kinds)
 
     # ----------------------------------------------------------------- views
     @property
@@ -270,6 +282,10 @@ class Results:
         what = {"cameras": f"{len(self.X0)} targets", "image": f"{len(self.X0)} points in one view",
                 "signals": f"{int(np.prod(np.shape(self.X0)))} channels"}[self.observation]
         head = f"{self.method} identification, {self.n_modes} modes, {what}, fs {self.fs:g} Hz"
+        if self.excitation != "free":
+            head += f", {self.excitation} excitation"
+        if self.std_kind is not None:
+            head += f"; standard errors: {self.std_kind}"
         lines = [head, f"{'mode':>4} {'f [Hz]':>10} {'± std':>9} {'ζ [%]':>9} {'± std':>9} {'EMAC':>6} {'MPC':>6}"]
         fmt = lambda v, spec: "—" if _missing(v) else format(v, spec)  # noqa: E731
         for r in self.table():
@@ -306,7 +322,9 @@ class Results:
                "n_modes": m.n_modes, "n_targets": int(len(self.X0)), "observation": self.observation,
                "units": f"shapes and X0 in {self.units}; s, Hz, px; damping as a ratio", "shape_units": self.units,
                "modes": self.table(),
-               "standard_errors": {"frequency": m.frequency_std is not None, "damping": m.damping_std is not None},
+               "standard_errors": {"frequency": m.frequency_std is not None, "damping": m.damping_std is not None,
+                                   "kind": self.std_kind},
+               "excitation": self.excitation,
                "diagnostics": self.diagnostics, "settings": self.settings,
                "inputs": self.inputs, "software": self.software, "cameras": [c.to_dict() for c in self.cameras],
                "arrays": {"file": npz_path.name, "sha256": hashlib.sha256(blob).hexdigest()}}
@@ -350,7 +368,8 @@ class Results:
                        X=arrays.get("X"), times=arrays.get("times"), uv=arrays.get("uv"), X0_std=arrays.get("X0_std"),
                        diagnostics=doc["diagnostics"], settings=doc["settings"], inputs=doc["inputs"],
                        software=doc["software"], observation=doc.get("observation", "cameras"),
-                       units=doc.get("shape_units", "mm"))
+                       units=doc.get("shape_units", "mm"), std_kind=has_std.get("kind"),
+                       excitation=doc.get("excitation", "free"))
         except FileFormatError:
             raise
         except OSError as exc:
@@ -360,14 +379,17 @@ class Results:
                                   f"({type(exc).__name__}: {exc})") from None
 
     def save_csv(self, path) -> Path:
-        """The modal table as CSV (one row per mode; damping as a ratio; empty cells for missing values)."""
+        """The modal table as CSV (one row per mode; damping as a ratio; empty cells for missing
+        values; the columns ``excitation`` and ``standard_errors`` say what the fit assumed and
+        which standard errors the table holds: ``robust``, ``model`` or empty for none)."""
         rows = self.table()
         buffer = io.StringIO()
-        writer = csv.DictWriter(buffer, fieldnames=["method", *rows[0]] if rows else ["method", "mode"],
-                                lineterminator="\n")
+        head = ["method", "excitation", "standard_errors"]
+        writer = csv.DictWriter(buffer, fieldnames=[*head, *rows[0]] if rows else [*head, "mode"], lineterminator="\n")
         writer.writeheader()
         for r in rows:
-            writer.writerow({"method": self.method, **{k: "" if _missing(v) else v for k, v in r.items()}})
+            writer.writerow({"method": self.method, "excitation": self.excitation,
+                             "standard_errors": self.std_kind or "", **{k: "" if _missing(v) else v for k, v in r.items()}})
         atomic_write_text(Path(path), buffer.getvalue())
         return Path(path)
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass, replace
 import jax.numpy as jnp
 import numpy as np
 
-from vgjax.eigensystem import Modes, _check_signal, _realize_jit, mac, pair_modes
+from vgjax.eigensystem import Modes, check_signal, mac, pair_modes, realize
 from vgjax.errors import InputError
 
 __all__ = ["Stabilization", "stabilization", "identify", "decimate_signal", "auto_decimation"]
@@ -58,6 +58,7 @@ class Stabilization:
         kept_from_full_rate: frequencies (Hz) of modes that :func:`identify` found at the
             full rate but not in the decimated data (a short record loses samples), kept
             from the full-rate pass (their damping carries the full rate's horizon bias).
+        method: ``"era"`` or ``"ssi-cov"``.
     """
 
     orders: np.ndarray
@@ -75,6 +76,7 @@ class Stabilization:
     block_rows: int
     decimation: int = 1
     kept_from_full_rate: tuple = ()
+    method: str = "era"
 
     @property
     def horizon_s(self) -> float:
@@ -84,7 +86,7 @@ class Stabilization:
     def settings(self) -> dict:
         """The ERA horizon this diagram used, for a result's settings: decimation factor,
         rate (Hz), block rows and their time span (s)."""
-        return {"era_decimation": int(self.decimation), "era_fs_hz": float(self.fs),
+        return {"era_method": self.method, "era_decimation": int(self.decimation), "era_fs_hz": float(self.fs),
                 "era_block_rows": int(self.block_rows), "era_horizon_s": float(self.horizon_s),
                 "era_modes_kept_from_full_rate_hz": list(self.kept_from_full_rate)}
 
@@ -129,25 +131,28 @@ def _stability_flags(freq, damp, shapes, valid, tol_frequency, tol_damping, tol_
 
 
 def stabilization(y, fs: float, orders=None, *, block_rows: int | None = None, tol_frequency: float = 0.01,
-                  tol_damping: float = 0.05, tol_mac: float = 0.02) -> Stabilization:
-    """ERA at many model orders from one decomposition: a stabilization diagram.
+                  tol_damping: float = 0.05, tol_mac: float = 0.02, method: str = "era") -> Stabilization:
+    """ERA (or SSI-cov) at many model orders from one decomposition: a stabilization diagram.
 
     Args:
-        y: ``(T, ...)`` free-decay/impulse/correlation samples; trailing axes are channels.
+        y: ``(T, ...)`` free-decay/impulse/correlation samples (ERA) or ambient responses
+            (SSI-cov); trailing axes are channels.
         fs: sampling rate, Hz.
         orders: model orders (state dimensions); default ``2, 4, ..., min(60, limit)``.
         block_rows: Hankel block rows (default from the channel count and the top order).
         tol_frequency: relative frequency change allowed between neighbouring orders.
         tol_damping: relative damping change allowed.
         tol_mac: ``1 - MAC`` allowed.
+        method: ``"era"`` (:func:`vgjax.era`) or ``"ssi-cov"`` (:func:`vgjax.ssi_cov`).
 
     Returns:
         :class:`Stabilization`.
 
-    Reference: Juang & Pappa 1985 (ERA); Peeters & De Roeck 2001 (stability criteria).
+    Reference: Juang & Pappa 1985 (ERA); Peeters & De Roeck 1999 (SSI-cov); Peeters & De
+    Roeck 2001 (stability criteria).
     """
-    y2, channel_shape, fs, r, orders = _check_signal(y, fs, orders, block_rows)
-    out = {k: np.asarray(v) for k, v in _realize_jit(y2, fs, r=r, orders=orders).items()}
+    y2, channel_shape, fs, r, orders = check_signal(y, fs, orders, block_rows)
+    out = {k: np.asarray(v) for k, v in realize(y2, fs, orders, r, method).items()}
     valid = out["valid"]
     nan = np.where(valid, 0.0, np.nan)
     K, M = valid.shape
@@ -157,7 +162,7 @@ def stabilization(y, fs: float, orders=None, *, block_rows: int | None = None, t
     return Stabilization(orders=np.asarray(orders), frequency=freq, damping=damp, shapes=shapes,
                          emac=out["emac"] + nan, mpc=out["mpc"] + nan, valid=valid, stable_frequency=sf,
                          stable_damping=sd, stable_shape=ss, singular_values=out["singular_values"],
-                         fs=float(fs), block_rows=r)
+                         fs=float(fs), block_rows=r, method=method)
 
 
 def decimate_signal(y, q: int):
@@ -270,7 +275,7 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
             raise InputError(f"decimate must be 'auto', a positive integer or None, got {decimate!r}")
         q = int(decimate)
     if q > 1:
-        _check_signal(y, fs, None, None)
+        check_signal(y, fs, None, None)
         y = decimate_signal(y, q)
     modes, diagram = _identify(y, fs / q, **options)
     kept = np.zeros(0, int)

@@ -10,7 +10,7 @@ Levenberg–Marquardt solve (:mod:`vgjax.joint.schur`) and its statistics
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import equinox as eqx
 import jax
@@ -26,7 +26,9 @@ from vgjax.errors import InputError
 from vgjax.joint.motion import Params, coefficients, log_poles, split_coefficients, time_basis
 from vgjax.joint.observe import NOISE_FREE_PX, Cameras, Prior, Signals, camera_params
 from vgjax.joint.schur import global_slices, solve
-from vgjax.joint.stats import condition_number, covariance, linear_poles, modal_std, poles_to_modal, statistics, warn_health
+from vgjax.joint.diagnostics import Diagnostics, residual_diagnostics
+from vgjax.joint.stats import (condition_number, covariance, linear_poles, modal_std, poles_to_modal, robust_covariance,
+                               statistics, time_scores, warn_health)
 from vgjax.pipeline import despike_with_warning
 from vgjax.triangulation import triangulate
 
@@ -58,6 +60,8 @@ class Layout:
     observation: str = "cameras"
     channel_shape: tuple = ()
     units: str = "mm"
+    standard_errors: str = "robust"
+    excitation: str = "free"
 
 
 class Fit(eqx.Module):
@@ -66,7 +70,7 @@ class Fit(eqx.Module):
 
     Attributes:
         modes: :class:`vgjax.Modes` with the standard errors ``frequency_std`` (Hz) and
-            ``damping_std``, in the order of ``init``'s modes (not re-sorted: mode ``i`` of
+            ``damping_std`` (robust: see below), in the order of ``init``'s modes (not re-sorted: mode ``i`` of
             the fit is the refinement of mode ``i`` of the start). Shapes: ``(n, P, 3)`` mm
             for several cameras; ``(n, P, 2)`` px in the (undistorted) image plane for one
             camera; ``(n, ...)`` in the data's units for signals. The damping is fitted
@@ -98,6 +102,23 @@ class Fit(eqx.Module):
             combination of them is not determined by the data (a warning says so).
         n_steps: solver steps (summed over the solves: the noise re-weighting and robust
             rounds). result: optimistix result code of the last solve (0 = success).
+        model_std: ``{"frequency", "damping"}`` ``(n,)`` the model-based standard errors:
+            the inverse Gauss–Newton (Fisher) matrix times the residual variance. They
+            are the Cramér–Rao bound at the estimate and hold only when the residuals are
+            white noise and the model is right.
+        robust_std: ``{"frequency", "damping"}`` ``(n,)`` the sandwich (Huber–White)
+            standard errors, ``S^-1 Omega S^-1`` with ``Omega`` the long-run covariance of
+            the per-sample scores (Newey–West, Andrews' data-chosen bandwidth, VAR(1)
+            prewhitening; :func:`vgjax.joint.stats.robust_covariance`). They hold for
+            coloured (autocorrelated) or heteroskedastic noise, too. **What ``modes`` and
+            the camera standard errors report** (``layout.standard_errors == "robust"``):
+            in white noise the two agree (a few per cent), in coloured noise the
+            model-based ones are too small (``benchmarks/uncertainty.py``). Under
+            ``jax.grad`` the model-based ones are reported (NaN here). ``X0_std`` is
+            model-based.
+        diagnostics: :class:`vgjax.joint.diagnostics.Diagnostics`, the residuals' whiteness
+            (Ljung–Box per channel), normality and spectral structure (None under
+            ``jax.grad``); a ``ModelWarning`` names the channels whose residuals are not white.
         layout: what was estimated (:class:`Layout`, static).
     """
 
@@ -116,6 +137,9 @@ class Fit(eqx.Module):
     condition_number: Float[Array, ""]
     n_steps: Array
     result: Array
+    model_std: dict
+    robust_std: dict
+    diagnostics: Diagnostics | None
     layout: Layout = eqx.field(static=True)
 
     @property
@@ -268,14 +292,31 @@ def _initial_params(cameras, uv, fs, init: Modes, layout: Layout, model: Cameras
     return eqx.tree_at(lambda p: p.local, params, params.local.at[:, 0, :].set(X0))
 
 
-def _make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras) -> Fit:
-    """The :class:`Fit` of a solve; ``n_steps`` summed over every solve that led to it."""
-    params, cov_g = sol.params, sol.cov_global
+_scores_jit = jax.jit(time_scores)
+
+
+def _make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras, fs: float) -> Fit:
+    """The :class:`Fit` of a solve; ``n_steps`` summed over every solve that led to it.
+
+    Outside ``jax.grad`` (``sol`` concrete) the globals' covariance is the robust sandwich
+    (:func:`~vgjax.joint.stats.robust_covariance`) and the residuals are checked
+    (:func:`~vgjax.joint.diagnostics.residual_diagnostics`); traced, the model-based one."""
+    params = sol.params
     n = layout.n_modes
     poles = linear_poles(params.poles)
     f, z = poles_to_modal(poles)
     block = global_slices(params)
-    f_std, z_std = modal_std(poles, cov_g[block["poles"], block["poles"]])
+    f_model, z_model = modal_std(poles, sol.cov_global[block["poles"], block["poles"]])
+    traced = _checks.is_traced(sol.cost)
+    if traced:
+        cov_g, bandwidth, diagnostics = sol.cov_global, jnp.nan, None
+        f_robust, z_robust = jnp.full(n, jnp.nan), jnp.full(n, jnp.nan)
+    else:
+        e, S_inv, prior = _scores_jit(model, params)
+        cov_g, bandwidth = robust_covariance(e, S_inv, prior, columns=block["poles"])
+        cov_g = jnp.asarray(cov_g)
+        f_robust, z_robust = modal_std(poles, cov_g[block["poles"], block["poles"]])
+    layout = replace(layout, standard_errors="model" if traced else "robust")
     offset, shapes, drift = split_coefficients(params.local, n)
     var = sol.var_local.reshape(params.local.shape)
     offset_std = jnp.sqrt(var[:, 0, :])
@@ -300,12 +341,18 @@ def _make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras) -> Fit:
         shapes, offset, offset_std = shapes.reshape(n, *cs), offset.reshape(cs), offset_std.reshape(cs)
         noise = model.noise.reshape(cs)
         sol = eqx.tree_at(lambda s: s.rms, sol, sol.rms.reshape(cs))
+    if not traced:
+        res = model.unweighted(_residuals_jit(model, params))
+        res = np.moveaxis(res, 1, 0) if isinstance(model, Cameras) else res.reshape(res.shape[0], *layout.channel_shape)
+        diagnostics = residual_diagnostics(res, fs, np.asarray(f), np.asarray(z), bandwidth=bandwidth)
+    f_std, z_std = (f_model, z_model) if traced else (f_robust, z_robust)
     modes = Modes(frequency=f, damping=z, shapes=shapes, emac=jnp.full(n, jnp.nan), mpc=jnp.full(n, jnp.nan),
                   frequency_std=f_std, damping_std=z_std)
     return Fit(modes=modes, cameras=list(cameras), X0=offset, X0_std=offset_std, drift=drift, time_offsets=tau,
                time_offsets_std=tau_std, pose_std=pose_std, intrinsics_std=intr_std, rms_px=sol.rms, noise=noise,
                cost=sol.cost, condition_number=condition_number(sol.reduced_scaled), n_steps=n_steps,
-               result=jnp.asarray(sol.result._value), layout=layout)
+               result=jnp.asarray(sol.result._value), model_std={"frequency": f_model, "damping": z_model},
+               robust_std={"frequency": f_robust, "damping": z_robust}, diagnostics=diagnostics, layout=layout)
 
 
 def _robust_weights(res_norm, kind: str, scale: float):
@@ -442,7 +489,7 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
         model = model.reweighted(sol.rms)
         sol = run(sol.params, model)
         steps = steps + sol.n_steps
-    fit = _make_fit(sol, steps, model, layout, cameras)
+    fit = _make_fit(sol, steps, model, layout, cameras, fs)
     if not _checks.is_traced(fit.cost):
         _camera_health(fit, model, sol.params, fs, max_steps=max_steps, robust=robust is not None, noise_px=noise_px)
     return fit
@@ -586,7 +633,7 @@ def _refine_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_ste
             model = eqx.tree_at(lambda m: m.weight, model, jnp.asarray(np.broadcast_to(w, base.shape) * base))
             sol = run(sol.params, model)
             steps = steps + sol.n_steps
-    fit = _make_fit(sol, steps, model, layout, cameras)
+    fit = _make_fit(sol, steps, model, layout, cameras, fs)
     res = model.unweighted(_residuals_jit(model, sol.params)).reshape(T, *cs)  # data units
     sigma = np.asarray(model.noise).reshape(cs)
     res_n = res / sigma
@@ -854,7 +901,7 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
     for b in range(B):
         at = lambda a: a[b]  # noqa: E731
         sol_b, model_b = jax.tree_util.tree_map(at, sol), jax.tree_util.tree_map(at, model)
-        fits.append(_make_fit(sol_b, steps[b], model_b, layout, cams))
+        fits.append(_make_fit(sol_b, steps[b], model_b, layout, cams, fs_))
         _camera_health(fits[-1], model_b, sol_b.params, fs_, max_steps=max_steps, noise_px=noise_px,
                        what=f"refine_batch: recording {b}")
     return stack(fits)

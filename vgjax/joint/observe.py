@@ -77,11 +77,14 @@ class Observation(eqx.Module):
     Attributes:
         t: ``(T,)`` sample times, s. drift_degree: polynomial drift per block (static).
         duration: record length, s (static; the drift's time unit and the pole step limit).
+        time_axis: the axis of :meth:`block_residual`'s output that is time (class
+            constant; the robust covariance groups the residuals by sample time).
     """
 
     t: Float[Array, "T"]
     drift_degree: int = eqx.field(static=True)
     duration: float = eqx.field(static=True)
+    time_axis = 0
 
     @abc.abstractmethod
     def block_data(self):
@@ -188,6 +191,7 @@ class Cameras(Observation):
     time_offsets: bool = eqx.field(static=True)
     free_cameras: bool = eqx.field(static=True)
     free_intrinsics: bool = eqx.field(static=True)
+    time_axis = 1  # block residuals (C, T, 2)
 
     @property
     def n_cameras(self) -> int:

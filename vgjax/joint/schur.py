@@ -32,7 +32,8 @@ from jaxtyping import Array, PyTree, Scalar
 from vgjax import _linalg
 from vgjax.joint.motion import Params
 
-__all__ = ["SchurDescent", "solve", "normal_blocks_autodiff", "global_vector", "global_slices", "schur_solve"]
+__all__ = ["SchurDescent", "solve", "normal_blocks_autodiff", "block_jacobian", "global_vector", "global_slices",
+           "schur_solve", "prior_information"]
 
 
 def global_slices(params: Params) -> dict[str, slice]:
@@ -64,25 +65,36 @@ def normal_blocks_autodiff(model, params: Params):
     terms included): one block's Jacobian ``(m, dp + dg)`` at a time (``lax.map``), so the
     memory grows with one block's residuals, never with residuals × parameters.
     """
-    g0 = global_vector(params)
     q, k = params.local.shape[1:]
 
     def block(args):
-        local_p, data_p = args
-
-        def r(x):
-            p = with_globals(params, x[q * k:])
-            return model.block_residual(x[:q * k].reshape(q, k), p.poles, p.extra, data_p).reshape(-1)
-
-        x = jnp.concatenate([local_p.reshape(-1), g0])
-        res = r(x)
-        J = jax.jacfwd(r)(x)
+        res, J = block_jacobian(model, params, *args)
+        res, J = res.reshape(-1), J.reshape(-1, J.shape[-1])
         Jl, Jg = J[:, :q * k], J[:, q * k:]
         return Jl.T @ Jl, Jl.T @ Jg, Jg.T @ Jg, Jl.T @ res, Jg.T @ res
 
     U, W, Vp, bp, bgp = jax.lax.map(block, (params.local, model.block_data()))
     V, bg = add_priors(model, params, jnp.sum(Vp, axis=0), jnp.sum(bgp, axis=0))
     return U, W, V, bp, bg
+
+
+def block_jacobian(model, params: Params, local_p, data_p):
+    """One block's weighted residuals and their Jacobian, time first.
+
+    Returns ``(res (T, ...), J (T, ..., q k + dg))``: the residuals of
+    :meth:`~vgjax.joint.observe.Observation.block_residual` with the model's time axis moved
+    to the front, and their derivatives with respect to the block's coefficients (flat,
+    ``(q, k)`` row-major) and then the globals (:func:`global_vector`)."""
+    g0 = global_vector(params)
+    q, k = params.local.shape[1:]
+
+    def r(x):
+        p = with_globals(params, x[q * k:])
+        out = model.block_residual(x[:q * k].reshape(q, k), p.poles, p.extra, data_p)
+        return jnp.moveaxis(out, model.time_axis, 0)
+
+    x = jnp.concatenate([local_p.reshape(-1), g0])
+    return r(x), jax.jacfwd(r)(x)
 
 
 def add_priors(model, params: Params, V, bg):
@@ -94,6 +106,17 @@ def add_priors(model, params: Params, V, bg):
         V = V.at[sl[key], sl[key]].add(jnp.diag(s**2))
         bg = bg.at[sl[key]].add(s * ((params.extra[key] - centre).reshape(-1) * s))
     return V, bg
+
+
+def prior_information(model, params: Params):
+    """``(dg, dg)`` the Gaussian priors' information ``diag(1/sigma^2)`` on the globals."""
+    sl = global_slices(params)
+    dg = max(v.stop for v in sl.values())
+    P = jnp.zeros((dg, dg))
+    for key, centre, sqrt_info in model.prior_terms():
+        s = jnp.broadcast_to(sqrt_info, np.shape(centre)).reshape(-1)
+        P = P.at[sl[key], sl[key]].add(jnp.diag(s**2))
+    return P
 
 
 def schur_solve(U, W, V, bp, bg, lam):

@@ -22,9 +22,10 @@ import numpy as np
 from vgjax import _checks, _linalg
 from vgjax.errors import ConvergenceWarning, IllConditionedWarning, ModelWarning, ResolutionWarning
 from vgjax.joint.motion import Params
-from vgjax.joint.schur import schur_solve
+from vgjax.joint.schur import block_jacobian, prior_information, schur_solve
 
-__all__ = ["statistics", "covariance", "modal_std", "poles_to_modal", "unexplained_peaks", "warn_health",
+__all__ = ["statistics", "covariance", "time_scores", "long_run_covariance", "andrews_bandwidth",
+           "robust_covariance", "modal_std", "poles_to_modal", "unexplained_peaks", "warn_health",
            "ILL_CONDITIONED", "MISFIT_RATIO", "UNEXPLAINED_PEAK_RATIO"]
 
 #: Jacobi-scaled condition number above which a fit's global parameters count as not determined.
@@ -34,6 +35,13 @@ MISFIT_RATIO = 1.5
 #: A residual-spectrum peak this many times the spectrum's median level, away from every
 #: fitted mode, warns as a missed mode.
 UNEXPLAINED_PEAK_RATIO = 30.0
+
+
+def _decay_rate_scale(params: Params, dg: int):
+    """``(dg,)`` factors that turn derivatives in ``log sigma`` into derivatives in ``sigma``
+    (the poles' first column; the poles lead the global vector)."""
+    n = params.poles.shape[0]
+    return jnp.ones(dg).at[: 2 * n: 2].set(jnp.exp(-params.poles[:, 0]))
 
 
 def covariance(model, params: Params):
@@ -47,9 +55,7 @@ def covariance(model, params: Params):
     ``D = diag S``), whose condition number does not depend on the parameters' units.
     """
     U, W, V, _, _ = model.normal_blocks(params)
-    # J_sigma = J_log / sigma for the poles' first column (the poles lead the global vector)
-    n = params.poles.shape[0]
-    d = jnp.ones(V.shape[0]).at[: 2 * n: 2].set(jnp.exp(-params.poles[:, 0]))
+    d = _decay_rate_scale(params, V.shape[0])  # J_sigma = J_log / sigma
     W, V = W * d, V * d[:, None] * d[None, :]
     zeros_p, zeros_g = jnp.zeros(U.shape[:2]), jnp.zeros(V.shape[0])
     _, _, cho, UiW, S, _, _ = schur_solve(U, W, V, zeros_p, zeros_g, 0.0)
@@ -58,6 +64,121 @@ def covariance(model, params: Params):
     var_p = jnp.diagonal(Uinv, axis1=1, axis2=2) + jnp.einsum("pij,jk,pik->pi", UiW, Sinv, UiW)
     dS = 1.0 / jnp.sqrt(jnp.maximum(jnp.diagonal(S), jnp.finfo(S.dtype).tiny))
     return Sinv, var_p, S * dS[:, None] * dS[None, :]
+
+
+def time_scores(model, params: Params):
+    """Each sample time's contribution to the globals' estimating equations.
+
+    The fit solves ``J^T r = 0``; to first order the globals' error is ``-S^-1 sum_t e_t``
+    with the efficient scores ``e_t = sum_p (J_gpt^T r_pt - W_p^T U_p^-1 J_lpt^T r_pt)``
+    (the local blocks eliminated as in the solve; Triggs et al. 2000, Sec. 6.1), so
+    ``cov = S^-1 Omega S^-1`` with ``Omega`` the long-run covariance of ``e_t`` plus the
+    priors' information. Poles in decay rate, as :func:`covariance`.
+
+    Returns:
+        ``(e (T, dg), S_inv (dg, dg), prior (dg, dg))``.
+    """
+    U, W, V, _, _ = model.normal_blocks(params)
+    dg = V.shape[0]
+    d = _decay_rate_scale(params, dg)
+    W, V = W * d, V * d[:, None] * d[None, :]
+    _, _, _, UiW, S, _, _ = schur_solve(U, W, V, jnp.zeros(U.shape[:2]), jnp.zeros(dg), 0.0)
+    dp = params.local.shape[1] * params.local.shape[2]
+    T = model.t.shape[0]
+
+    def one_block(acc, args):
+        local_p, data_p, UiW_p = args
+        res, J = block_jacobian(model, params, local_p, data_p)
+        g = jnp.einsum("tci,tc->ti", J.reshape(T, -1, J.shape[-1]), res.reshape(T, -1))  # (T, dp + dg)
+        return acc + g[:, dp:] * d - g[:, :dp] @ UiW_p, None
+
+    e, _ = jax.lax.scan(one_block, jnp.zeros((T, dg)), (params.local, model.block_data(), UiW))
+    return e, _linalg.spd_inverse(S), prior_information(model, params) * d[:, None] * d[None, :]
+
+
+#: Bandwidths (lags) above this count as 'the scores are not short-memory': clipped, and said.
+MAX_BANDWIDTH_FRACTION = 0.25
+
+
+def andrews_bandwidth(e, columns=None) -> float:
+    """Data-chosen Bartlett bandwidth (lags) for the long-run covariance of ``e (T, d)``.
+
+    Andrews (1991, Econometrica 59(3), Eq. 6.4 with the AR(1) plug-in of Sec. 6): each
+    column (standardised) is fitted by an AR(1) with coefficient ``rho_a`` and innovation
+    variance ``s_a^2``; ``alpha = sum 4 rho^2 s^4 / ((1 - rho)^6 (1 + rho)^2) /
+    sum s^4 / (1 - rho)^4`` and the bandwidth is ``1.1447 (alpha T)^(1/3)``.
+
+    Args:
+        e: ``(T, d)`` scores (time first). columns: the columns that choose the bandwidth
+            (default all); columns that are identically zero are skipped.
+
+    Returns:
+        The bandwidth ``S`` (lags ``l < S`` get the Bartlett weight ``1 - l / S``), at least 1.
+    """
+    e = np.asarray(e, float)
+    x = e if columns is None else e[:, columns]
+    scale = np.sqrt(np.mean(x**2, axis=0))
+    x = x[:, scale > 0] / scale[scale > 0]
+    if x.shape[1] == 0 or x.shape[0] < 4:
+        return 1.0
+    rho = np.clip(np.sum(x[1:] * x[:-1], axis=0) / np.sum(x[:-1] ** 2, axis=0), -0.97, 0.97)
+    s2 = np.var(x[1:] - rho * x[:-1], axis=0)
+    alpha = np.sum(4 * rho**2 * s2**2 / ((1 - rho) ** 6 * (1 + rho) ** 2)) / np.sum(s2**2 / (1 - rho) ** 4)
+    return float(max(1.0, 1.1447 * (alpha * x.shape[0]) ** (1 / 3)))
+
+
+def long_run_covariance(e, *, bandwidth=None, columns=None, prewhiten: bool = True):
+    """Heteroskedasticity- and autocorrelation-consistent long-run covariance of the sum of ``e``.
+
+    ``Omega = Gamma_0 + sum_(l < S) (1 - l / S) (Gamma_l + Gamma_l^T)``, ``Gamma_l = sum_t
+    e_t e_(t-l)^T`` (Newey & West 1987, Bartlett kernel), with ``S`` from
+    :func:`andrews_bandwidth` unless given. With ``prewhiten`` the scores are first
+    filtered by a VAR(1), ``u_t = e_t - A e_(t-1)``, the kernel estimate is made on ``u``
+    and recoloured, ``(I - A)^-1 Omega_u (I - A)^-T`` (Andrews & Monahan 1992,
+    Econometrica 60(4)): far less bias for persistent (coloured) residuals.
+
+    Args:
+        e: ``(T, d)`` per-sample scores. bandwidth: lags, or None (data-chosen).
+        columns: the columns that choose the bandwidth (default all).
+
+    Returns:
+        ``(Omega (d, d), bandwidth)``.
+    """
+    e = np.asarray(e, float)
+    T, d = e.shape
+    A = np.zeros((d, d))
+    if prewhiten and T > 4 * d:
+        active = np.sqrt(np.mean(e**2, axis=0)) > 0
+        a = e[:, active]
+        lagged = a[:-1].T @ a[:-1]
+        A_a = np.linalg.lstsq(lagged, a[:-1].T @ a[1:], rcond=1e-12)[0].T  # e_t ≈ A e_(t-1)
+        sv = np.linalg.svd(A_a, compute_uv=False)
+        if sv.size and sv[0] > 0.97:  # Andrews & Monahan's adjustment: keep I - A invertible
+            U_, s_, Vt_ = np.linalg.svd(A_a)
+            A_a = U_ @ np.diag(np.minimum(s_, 0.97)) @ Vt_
+        A[np.ix_(active, active)] = A_a
+        u = e[1:] - e[:-1] @ A.T
+    else:
+        u = e
+    S = andrews_bandwidth(u, columns) if bandwidth is None else float(bandwidth)
+    S = min(S, max(1.0, MAX_BANDWIDTH_FRACTION * len(u)))
+    Om = u.T @ u
+    for lag in range(1, int(np.ceil(S))):
+        G = u[lag:].T @ u[:-lag]
+        Om += (1.0 - lag / S) * (G + G.T)
+    if prewhiten and T > 4 * d:
+        B = np.linalg.inv(np.eye(d) - A)
+        Om = B @ Om @ B.T
+    return Om, S
+
+
+def robust_covariance(e, S_inv, prior, *, columns=None, prewhiten: bool = True):
+    """Sandwich (Huber–White) covariance ``S^-1 (Omega + P) S^-1`` of the globals from the
+    scores of :func:`time_scores`, the middle term HAC (:func:`long_run_covariance`) plus the
+    priors' information ``P``. Returns ``(cov (dg, dg), bandwidth)``."""
+    Om, S = long_run_covariance(e, columns=columns, prewhiten=prewhiten)
+    S_inv = np.asarray(S_inv)
+    return S_inv @ (Om + np.asarray(prior)) @ S_inv, S
 
 
 def statistics(model, params: Params):
@@ -180,9 +301,22 @@ def warn_health(fit, res, fs: float, *, rms: float, noise=None, noise_free: bool
         warnings.warn(f"{what}: the residual spectrum has a peak at {listed} Hz that no fitted mode explains: a "
                       "mode missing from the start (identify with a wider frequency_range or higher orders, then "
                       "refine from modes that include it)", ModelWarning, stacklevel=stacklevel)
+    diag = fit.diagnostics
+    if diag is not None and not noise_free and diag.n_not_white:
+        bad = np.argwhere(~np.asarray(diag.white))
+        axes = "(camera, target, axis)" if fit.layout.observation == "cameras" else "(0-based channel index)"
+        listed = ", ".join(str(tuple(int(i) for i in b)) if b.size > 1 else str(int(b[0])) for b in bad[:6])
+        listed += ", ..." if len(bad) > 6 else ""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            inflation = np.nanmax(np.asarray(fit.robust_std["damping"]) / np.asarray(fit.model_std["damping"]))
+        warnings.warn(f"{what}: the residuals of {len(bad)} of {np.size(diag.white)} channels are not white "
+                      f"(Ljung-Box over {diag.lags} lags, family-wise level 1 %): {axes} {listed}; coloured noise, "
+                      "drift or motion the model misses. The standard errors reported are the robust (HAC sandwich) "
+                      f"ones, up to {inflation:.2g} x the model-based ones (Fit.model_std), which do not hold here",
+                      ModelWarning, stacklevel=stacklevel)
     z, z_std = np.asarray(m.damping), np.asarray(m.damping_std)
     for i in np.nonzero(~(z > 1.96 * z_std))[0]:
-        warnings.warn(f"{what}: mode {i} ({float(m.frequency[i]):.4g} Hz): the record does not resolve its damping "
+        warnings.warn(f"{what}: mode {i + 1} ({float(m.frequency[i]):.4g} Hz): the record does not resolve its damping "
                       f"(zeta = {100 * z[i]:.3g} % ± {100 * z_std[i]:.2g} %; a resolved damping is positive with "
                       "its 95 % interval above 0); a longer record or lower noise is needed", ResolutionWarning,
                       stacklevel=stacklevel)

@@ -1,0 +1,170 @@
+"""Residual diagnostics of a fit: is what the model leaves over white, Gaussian noise?
+
+The standard errors of a least-squares fit are its claim about its own accuracy; the
+model-based ones (the inverse Fisher matrix) hold only when the residuals are white noise.
+Every fit therefore checks, per channel (a camera's pixel axis of one target, or one signal):
+
+- **whiteness**: the Ljung–Box statistic ``Q = N (N + 2) sum_(k=1..h) rho_k^2 / (N - k)``
+  over ``h = min(20, N // 10)`` lags, ``chi^2_h`` under white residuals (Ljung & Box 1978,
+  Biometrika 65(2)); a channel is *not white* when its p-value is below
+  ``WHITENESS_LEVEL / channels`` (Bonferroni over the channels);
+- **normality**: skewness, excess kurtosis and the Jarque–Bera p-value
+  (``JB = N/6 (S^2 + K^2/4)``, ``chi^2_2``; Jarque & Bera 1980);
+- **structure in the residual spectrum**: the largest peak of the channels' mean
+  periodogram away from every fitted mode, and its height over the spectrum's median.
+
+Which standard errors a fit reports, and why, is said in :class:`vgjax.Fit`.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import numpy as np
+from jaxtyping import Array
+
+__all__ = ["Diagnostics", "residual_diagnostics", "ljung_box", "WHITENESS_LEVEL", "MAX_LAGS"]
+
+#: Family-wise level of the whiteness test over all channels of a fit.
+WHITENESS_LEVEL = 0.01
+#: The Ljung–Box test uses lags 1 .. min(MAX_LAGS, N // 10).
+MAX_LAGS = 20
+
+
+class Diagnostics(eqx.Module):
+    """Residual checks of one fit (a pytree: batched fits stack them).
+
+    Attributes:
+        ljung_box: Ljung–Box ``Q`` per channel (the data's channel shape; for several
+            cameras ``(C, P, 2)``: camera, target, pixel axis).
+        ljung_box_p: its p-value (``chi^2_lags``).
+        lags: the lags the test summed, ``1 .. lags`` (static).
+        white: per channel, whiteness not rejected at ``WHITENESS_LEVEL / channels``.
+        autocorrelation: lag-1 autocorrelation per channel.
+        skewness, excess_kurtosis: per channel; jarque_bera_p: the normality test's p-value.
+        peak_hz: the largest peak of the residual spectrum away from the fitted modes, Hz
+            (NaN: none above the drift band). peak_ratio: its height over the median level.
+        bandwidth: lags of the long-run (HAC) covariance behind the robust standard errors.
+    """
+
+    ljung_box: Array
+    ljung_box_p: Array
+    white: Array
+    autocorrelation: Array
+    skewness: Array
+    excess_kurtosis: Array
+    jarque_bera_p: Array
+    peak_hz: Array
+    peak_ratio: Array
+    bandwidth: Array
+    lags: int = eqx.field(static=True)
+
+    @property
+    def n_not_white(self) -> int:
+        return int(np.sum(~np.asarray(self.white)))
+
+    def summary(self) -> dict:
+        """Plain numbers for a results file."""
+        white = np.asarray(self.white)
+        p = np.asarray(self.ljung_box_p, float)
+        return {"ljung_box_lags": int(self.lags), "channels": int(white.size),
+                "channels_not_white": int(np.sum(~white)),
+                "not_white": [list(map(int, i)) for i in np.argwhere(~white)][:50],
+                "ljung_box_p_min": float(np.nanmin(p)) if p.size else None,
+                "autocorrelation_lag1_median": float(np.nanmedian(np.asarray(self.autocorrelation))),
+                "excess_kurtosis_median": float(np.nanmedian(np.asarray(self.excess_kurtosis))),
+                "jarque_bera_p_min": float(np.nanmin(np.asarray(self.jarque_bera_p))),
+                "residual_peak_hz": float(self.peak_hz), "residual_peak_ratio": float(self.peak_ratio),
+                "hac_bandwidth_lags": float(self.bandwidth)}
+
+
+def ljung_box(res, lags: int | None = None):
+    """Ljung–Box whiteness statistic per channel.
+
+    Args:
+        res: ``(N, ...)`` residuals, time first; NaN where missing (left out of the sums).
+        lags: ``h`` (default ``min(MAX_LAGS, N // 10)``, at least 1).
+
+    Returns:
+        ``(Q, p, rho_1, h)``: ``Q`` and its ``chi^2_h`` p-value per channel, the lag-1
+        autocorrelation per channel, and ``h``.
+
+    Reference: Ljung & Box 1978, "On a measure of lack of fit in time series models".
+    """
+    r = np.asarray(res, float)
+    N = r.shape[0]
+    h = int(lags) if lags is not None else max(1, min(MAX_LAGS, N // 10))
+    flat = r.reshape(N, -1)
+    seen = np.isfinite(flat)
+    with np.errstate(invalid="ignore"):
+        x = np.where(seen, flat - np.nanmean(np.where(seen, flat, np.nan), axis=0), 0.0)
+    n = seen.sum(axis=0).astype(float)
+    c0 = np.sum(x**2, axis=0)
+    Q = np.zeros(flat.shape[1])
+    rho1 = np.full(flat.shape[1], np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for k in range(1, h + 1):
+            rho = np.sum(x[k:] * x[:-k], axis=0) / c0
+            if k == 1:
+                rho1 = rho
+            Q += rho**2 / np.maximum(n - k, 1.0)
+        Q = n * (n + 2) * Q
+    p = np.asarray(jax.scipy.special.gammaincc(h / 2.0, np.nan_to_num(Q) / 2.0))
+    shape = r.shape[1:]
+    return Q.reshape(shape), np.where(c0 > 0, p, np.nan).reshape(shape), rho1.reshape(shape), h
+
+
+def _spectrum_peak(res, fs: float, frequency, damping):
+    """``(peak_hz, ratio)``: the largest local maximum of the mean residual periodogram
+    above the drift band and away from every fitted mode (as
+    :func:`vgjax.joint.stats.unexplained_peaks`), and its height over the median."""
+    r = np.nan_to_num(np.asarray(res, float)).reshape(np.shape(res)[0], -1)
+    N = r.shape[0]
+    if N < 16:
+        return np.nan, np.nan
+    duration = N / fs
+    power = np.mean(np.abs(np.fft.rfft((r - r.mean(axis=0)) * np.hanning(N)[:, None], n=8 * N, axis=0)) ** 2, axis=1)
+    freq = np.fft.rfftfreq(8 * N, 1.0 / fs)
+    floor = np.median(power)
+    if not floor > 0:
+        return np.nan, np.nan
+    keep = np.r_[False, (power[1:-1] > power[:-2]) & (power[1:-1] >= power[2:]), False] & (freq > 2.0 / duration)
+    for f, z in zip(np.atleast_1d(frequency), np.abs(np.nan_to_num(np.atleast_1d(damping)))):
+        keep &= np.abs(freq - f) > max(1.0 / duration, 3 * z * f)
+    if not keep.any():
+        return np.nan, np.nan
+    k = np.nonzero(keep)[0][np.argmax(power[keep])]
+    return float(freq[k]), float(power[k] / floor)
+
+
+def residual_diagnostics(res, fs: float, frequency=(), damping=(), *, bandwidth: float = np.nan,
+                         lags: int | None = None) -> Diagnostics:
+    """Whiteness, normality and spectral checks of a fit's residuals.
+
+    Args:
+        res: ``(N, ...)`` residuals (observed - model), time first, in any unit; NaN
+            where unobserved. The trailing axes are the channels.
+        fs: sampling rate, Hz. frequency, damping: ``(n,)`` the fitted modes (Hz, ratio),
+            kept out of the spectral check. bandwidth: the HAC bandwidth to record.
+        lags: Ljung–Box lags (default ``min(20, N // 10)``).
+
+    Returns:
+        :class:`Diagnostics`.
+    """
+    r = np.asarray(res, float)
+    Q, p, rho1, h = ljung_box(r, lags)
+    flat = r.reshape(r.shape[0], -1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        x = flat - np.nanmean(flat, axis=0)
+        n = np.sum(np.isfinite(x), axis=0)
+        m2 = np.nanmean(x**2, axis=0)
+        skew = np.nanmean(x**3, axis=0) / m2**1.5
+        kurt = np.nanmean(x**4, axis=0) / m2**2 - 3.0
+        jb = n / 6.0 * (skew**2 + kurt**2 / 4.0)
+    level = WHITENESS_LEVEL / max(int(np.size(p)), 1)
+    peak_hz, peak_ratio = _spectrum_peak(r, fs, frequency, damping)
+    shape = r.shape[1:]
+    return Diagnostics(ljung_box=Q, ljung_box_p=p, white=~(p < level), autocorrelation=rho1,
+                       skewness=skew.reshape(shape), excess_kurtosis=kurt.reshape(shape),
+                       jarque_bera_p=np.exp(-np.nan_to_num(jb) / 2.0).reshape(shape), peak_hz=np.asarray(peak_hz),
+                       peak_ratio=np.asarray(peak_ratio), bandwidth=np.asarray(float(bandwidth)), lags=h)
