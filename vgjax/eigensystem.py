@@ -238,18 +238,23 @@ def pair_modes(modes, reference, *, frequency_tol: float = 0.05, min_mac: float 
 
 
 HANKEL_ROWS = 1600
+#: SSI-cov's Toeplitz matrix is kept near this many rows (its SVD is of the full square matrix).
+TOEPLITZ_ROWS = 400
 
 
-def default_block_rows(n_channels: int, max_order: int, n_samples: int) -> int:
-    """Block rows ``r`` of the Hankel matrix for ``m`` channels.
+def default_block_rows(n_channels: int, max_order: int, n_samples: int, method: str = "era") -> int:
+    """Block rows ``r`` of the Hankel (ERA) or Toeplitz (SSI-cov) matrix for ``m`` channels.
 
-    As many as keep the Gram matrix near ``HANKEL_ROWS`` (1600) rows, because a longer
+    ERA: as many as keep the Gram matrix near ``HANKEL_ROWS`` (1600) rows, because a longer
     row span lowers ERA's damping bias on slow modes (antenna preset, 0.1 px: the 0.21 Hz
     mode's damping comes out 18 % with 10 block rows, 0.31 % with 29, 0.12 % with 40, true
     0.03 %; ``benchmarks/era_block_rows.py``) while the eigendecomposition stays well under
-    a second; at least ``3 max_order / m`` so the order fits, at most a third of the record.
+    a second. SSI-cov (the start of the ambient fit, which does not inherit its bias): near
+    ``TOEPLITZ_ROWS`` (400) rows (KOMA's shear-frame example uses 50 block rows of 5
+    channels). At least ``3 max_order / m`` so the order fits, at most a third of the record.
     """
-    r = max(HANKEL_ROWS // n_channels, math.ceil(3 * max_order / n_channels), 2)
+    rows = TOEPLITZ_ROWS if method == "ssi-cov" else HANKEL_ROWS
+    r = max(rows // n_channels, math.ceil(3 * max_order / n_channels), 2)
     return max(2, min(r, n_samples // 3))
 
 
@@ -426,7 +431,7 @@ def realize(y2, fs: float, orders: tuple[int, ...], block_rows: int, method: str
     return _REALIZE[method](y2, fs, jnp.asarray(orders), r=int(block_rows), N=int(max(orders)))
 
 
-def check_signal(y, fs, orders, block_rows: int | None, name: str = "y"):
+def check_signal(y, fs, orders, block_rows: int | None, name: str = "y", method: str = "era"):
     """Validate ``y (T, ...)``, ``fs``, the model ``orders`` and ``block_rows``.
 
     ``orders=None`` picks ``2, 4, ..., min(60, T // 3)`` (capped by ``block_rows`` when given).
@@ -464,7 +469,7 @@ def check_signal(y, fs, orders, block_rows: int | None, name: str = "y"):
     if not orders or orders[0] < 2:
         raise InputError(f"orders must be integers >= 2, got {orders!r}")
     order_max = orders[-1]
-    r = default_block_rows(m, order_max, T) if block_rows is None else block_rows
+    r = default_block_rows(m, order_max, T, method) if block_rows is None else block_rows
     if T - r < r:
         raise InputError(f"{name} has {T} samples: too short for block_rows={r} (needs at least {2 * r})")
     if order_max > min(r * m, T - r):
@@ -550,7 +555,7 @@ def _one_order(y, fs, order, block_rows, keep_all, method) -> Modes:
     order = _checks.positive("order", order, integer=True)
     if order < 2:
         raise InputError(f"order must be at least 2 (one mode), got {order}")
-    y2, channel_shape, fs, r, orders = check_signal(y, fs, (order,), block_rows)
+    y2, channel_shape, fs, r, orders = check_signal(y, fs, (order,), block_rows, method=method)
     out = realize(y2, fs, orders, r, method)
     out = {k: v[0] for k, v in out.items() if k != "singular_values"}
     valid = out.pop("valid")

@@ -27,6 +27,7 @@ import numpy as np
 
 from vgjax.eigensystem import Modes, check_signal, mac, pair_modes, realize
 from vgjax.errors import InputError
+from vgjax.excitation import ExcitationCheck, check_excitation, classify_excitation
 
 __all__ = ["Stabilization", "stabilization", "identify", "decimate_signal", "auto_decimation"]
 
@@ -59,6 +60,9 @@ class Stabilization:
             full rate but not in the decimated data (a short record loses samples), kept
             from the full-rate pass (their damping carries the full rate's horizon bias).
         method: ``"era"`` or ``"ssi-cov"``.
+        excitation: ``"free"`` or ``"ambient"``, as :func:`identify` took the record.
+        excitation_check: the :class:`vgjax.excitation.ExcitationCheck` behind an
+            ``excitation="auto"`` decision (None when the excitation was given).
     """
 
     orders: np.ndarray
@@ -77,6 +81,8 @@ class Stabilization:
     decimation: int = 1
     kept_from_full_rate: tuple = ()
     method: str = "era"
+    excitation: str = "free"
+    excitation_check: ExcitationCheck | None = None
 
     @property
     def horizon_s(self) -> float:
@@ -86,9 +92,12 @@ class Stabilization:
     def settings(self) -> dict:
         """The ERA horizon this diagram used, for a result's settings: decimation factor,
         rate (Hz), block rows and their time span (s)."""
-        return {"era_method": self.method, "era_decimation": int(self.decimation), "era_fs_hz": float(self.fs),
-                "era_block_rows": int(self.block_rows), "era_horizon_s": float(self.horizon_s),
-                "era_modes_kept_from_full_rate_hz": list(self.kept_from_full_rate)}
+        out = {"era_method": self.method, "era_decimation": int(self.decimation), "era_fs_hz": float(self.fs),
+               "era_block_rows": int(self.block_rows), "era_horizon_s": float(self.horizon_s),
+               "era_modes_kept_from_full_rate_hz": list(self.kept_from_full_rate), "excitation": self.excitation}
+        if self.excitation_check is not None:
+            out["excitation_check"] = self.excitation_check.to_dict()
+        return out
 
     @property
     def stable(self) -> np.ndarray:
@@ -151,7 +160,7 @@ def stabilization(y, fs: float, orders=None, *, block_rows: int | None = None, t
     Reference: Juang & Pappa 1985 (ERA); Peeters & De Roeck 1999 (SSI-cov); Peeters & De
     Roeck 2001 (stability criteria).
     """
-    y2, channel_shape, fs, r, orders = check_signal(y, fs, orders, block_rows)
+    y2, channel_shape, fs, r, orders = check_signal(y, fs, orders, block_rows, method=method)
     out = {k: np.asarray(v) for k, v in realize(y2, fs, orders, r, method).items()}
     valid = out["valid"]
     nan = np.where(valid, 0.0, np.nan)
@@ -216,8 +225,15 @@ def auto_decimation(fs: float, n_samples: int, f_top_hz: float) -> int:
 def identify(y, fs: float, *, orders=None, block_rows: int | None = None, frequency_range=None,
              damping_range=(0.0, 0.2), emac_min: float = 0.5, mpc_min: float = 0.7, tol_frequency: float = 0.01,
              tol_damping: float = 0.05, tol_mac: float = 0.02, min_fraction: float = 0.3,
-             decimate: int | str | None = "auto", return_diagram: bool = False):
-    """Automatic ERA: the physical modes, chosen from a stabilization diagram.
+             decimate: int | str | None = "auto", excitation: str = "auto", return_diagram: bool = False):
+    """Automatic modal identification: the physical modes, chosen from a stabilization diagram.
+
+    **The excitation decides the method**: a free decay (or impulse response, or NExT
+    correlations) is identified by ERA, an ambient (stationary, output-only) response by
+    covariance-driven SSI (:func:`vgjax.ssi_cov`). ``excitation="auto"`` (default) decides
+    from the data (:func:`vgjax.excitation.classify_excitation` on the modes of a first
+    ERA pass: a free decay's band-passed envelope is a smooth exponential, an ambient
+    response's fades at random); the diagram records the decision and its statistic.
 
     A pole is a candidate when it is stable against the previous order (frequency,
     damping and MAC), has EMAC >= ``emac_min`` and MPC >= ``mpc_min`` and a damping ratio
@@ -237,7 +253,7 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
     it long) is kept from the first pass, and the diagram lists it.
 
     Args:
-        y: ``(T, ...)`` free-decay/impulse/correlation samples; trailing axes are channels.
+        y: ``(T, ...)`` samples; trailing axes are channels.
         fs: sampling rate, Hz.
         orders: as in :func:`stabilization`.
         block_rows: as in :func:`stabilization`.
@@ -247,37 +263,48 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
         mpc_min: lowest MPC of a kept pole (pyyeti's default).
         min_fraction: fraction of the orders a mode must appear in.
         decimate: ``"auto"`` (default), an integer factor, or None (1: the data as given).
+        excitation: ``"auto"`` (default), ``"free"`` (ERA) or ``"ambient"`` (SSI-cov).
         return_diagram: also return the :class:`Stabilization`.
 
     Returns:
-        :class:`vgjax.Modes` sorted by frequency (and the diagram if asked). The shapes are
-        the modal amplitudes at the first sample, in the data's units, whatever the
-        decimation.
+        :class:`vgjax.Modes` sorted by frequency (and the diagram if asked). ERA's shapes
+        are the modal amplitudes at the first sample, in the data's units, whatever the
+        decimation; SSI-cov's are scaled to unit peak.
     """
     options = dict(orders=orders, block_rows=block_rows, frequency_range=frequency_range,
                    damping_range=damping_range, emac_min=emac_min, mpc_min=mpc_min, tol_frequency=tol_frequency,
                    tol_damping=tol_damping, tol_mac=tol_mac, min_fraction=min_fraction)
     fs = float(fs)
-    first = None
+    check_excitation(excitation)
+    if decimate is not None and not (isinstance(decimate, str) and decimate == "auto") and (
+            isinstance(decimate, (bool, str)) or not isinstance(decimate, (int, np.integer)) or decimate < 1):
+        raise InputError(f"decimate must be 'auto', a positive integer or None, got {decimate!r}")
+    first, check = None, None
+    if excitation == "auto":
+        first = _identify(y, fs, method="era", **options)[0]
+        if first.n_modes == 0:
+            first = _identify(y, fs, method="ssi-cov", **options)[0]
+        check = classify_excitation(y, fs, np.asarray(first.frequency), np.asarray(first.damping))
+        excitation = check.kind
+    method = "ssi-cov" if excitation == "ambient" else "era"
+    if decimate == "auto" and (first is None or method == "ssi-cov"):
+        first = _identify(y, fs, method=method, **options)[0]
     if decimate is None:
         q = 1
     elif isinstance(decimate, str):
-        if decimate != "auto":
-            raise InputError(f"decimate must be 'auto', a positive integer or None, got {decimate!r}")
-        first = _identify(y, fs, **options)[0]
         if frequency_range is not None:
             f_top = float(frequency_range[1])
         else:
             f_top = float(np.max(np.asarray(first.frequency))) if first.n_modes else np.nan
         q = auto_decimation(fs, np.shape(y)[0], f_top)
     else:
-        if isinstance(decimate, bool) or not isinstance(decimate, (int, np.integer)) or decimate < 1:
-            raise InputError(f"decimate must be 'auto', a positive integer or None, got {decimate!r}")
         q = int(decimate)
+    if not (isinstance(decimate, str) and decimate == "auto"):
+        first = None  # no full-rate pass to keep modes from
     if q > 1:
         check_signal(y, fs, None, None)
         y = decimate_signal(y, q)
-    modes, diagram = _identify(y, fs / q, **options)
+    modes, diagram = _identify(y, fs / q, method=method, **options)
     kept = np.zeros(0, int)
     if first is not None and q > 1 and first.n_modes:  # a mode the shorter decimated record loses stays in
         kept = np.nonzero(pair_modes(modes, first, frequency_tol=0.02) < 0)[0]
@@ -286,16 +313,16 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
             both = [jnp.concatenate([getattr(modes, k), getattr(extra, k)]) for k in
                     ("frequency", "damping", "shapes", "emac", "mpc")]
             modes = Modes(*both).select(np.argsort(np.asarray(both[0])))
-    diagram = replace(diagram, decimation=q,
+    diagram = replace(diagram, decimation=q, excitation=excitation, excitation_check=check,
                       kept_from_full_rate=tuple(float(f) for f in np.asarray(first.frequency)[kept]) if kept.size else ())
     return (modes, diagram) if return_diagram else modes
 
 
 def _identify(y, fs, *, orders, block_rows, frequency_range, damping_range, emac_min, mpc_min, tol_frequency,
-              tol_damping, tol_mac, min_fraction):
-    """:func:`identify` on the data as given: ``(modes, diagram)``."""
+              tol_damping, tol_mac, min_fraction, method):
+    """:func:`identify` on the data as given, one method: ``(modes, diagram)``."""
     diagram = stabilization(y, fs, orders, block_rows=block_rows, tol_frequency=tol_frequency,
-                            tol_damping=tol_damping, tol_mac=tol_mac)
+                            tol_damping=tol_damping, tol_mac=tol_mac, method=method)
     lo, hi = (0.0, 0.45 * diagram.fs) if frequency_range is None else map(float, frequency_range)
     dlo, dhi = map(float, damping_range)
     with np.errstate(invalid="ignore"):

@@ -10,23 +10,26 @@ Levenberg–Marquardt solve (:mod:`vgjax.joint.schur`) and its statistics
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
-from jaxtyping import Array, Float
+from jaxtyping import Array
 
 from vgjax import _checks
 from vgjax.camera import Camera
 from vgjax.eigensystem import Modes
 from vgjax.errors import InputError
 from vgjax.joint.motion import Params, coefficients, log_poles, split_coefficients, time_basis
-from vgjax.joint.observe import NOISE_FREE_PX, Cameras, Prior, Signals, camera_params
+from vgjax.joint.observe import NOISE_FREE_PX, Cameras, Prior, Signals, camera_params, channel_blocks
 from vgjax.joint.schur import global_slices, solve
-from vgjax.joint.diagnostics import Diagnostics, residual_diagnostics
+from vgjax.excitation import check_excitation, classify_excitation
+from vgjax.joint import ambient
+from vgjax.joint.diagnostics import residual_diagnostics
+from vgjax.joint.fit import Fit, Layout
 from vgjax.joint.stats import (condition_number, covariance, linear_poles, modal_std, poles_to_modal, robust_covariance,
                                statistics, time_scores, warn_health)
 from vgjax.pipeline import despike_with_warning
@@ -34,127 +37,6 @@ from vgjax.triangulation import triangulate
 
 __all__ = ["Fit", "Layout", "refine", "refine_batch", "crlb", "refine_signals", "crlb_signals", "residuals",
            "outlier_report"]
-
-
-@dataclass(frozen=True)
-class Layout:
-    """What a fit estimated (static).
-
-    Attributes:
-        n_modes, n_cameras: sizes (``n_cameras`` 0 for signals). drift_degree: polynomial
-            drift per block. time_offsets, free_cameras, free_intrinsics: which camera
-            parameters were free. duration: record length, s.
-        observation: ``"cameras"`` (several calibrated cameras, 3D shapes in mm),
-            ``"image"`` (one camera, image-plane shapes in px) or ``"signals"`` (shapes in
-            the data's units). channel_shape: the data's channel axes (after time) for
-            ``"image"`` and ``"signals"``. units: the unit of the shapes and offsets.
-    """
-
-    n_modes: int
-    n_cameras: int
-    drift_degree: int
-    time_offsets: bool
-    free_cameras: bool
-    duration: float
-    free_intrinsics: bool = False
-    observation: str = "cameras"
-    channel_shape: tuple = ()
-    units: str = "mm"
-    standard_errors: str = "robust"
-    excitation: str = "free"
-
-
-class Fit(eqx.Module):
-    """Result of :func:`refine` or :func:`refine_signals` (a pytree; :func:`refine_batch`
-    gives batched arrays).
-
-    Attributes:
-        modes: :class:`vgjax.Modes` with the standard errors ``frequency_std`` (Hz) and
-            ``damping_std`` (robust: see below), in the order of ``init``'s modes (not re-sorted: mode ``i`` of
-            the fit is the refinement of mode ``i`` of the start). Shapes: ``(n, P, 3)`` mm
-            for several cameras; ``(n, P, 2)`` px in the (undistorted) image plane for one
-            camera; ``(n, ...)`` in the data's units for signals. The damping is fitted
-            positive (log decay rate) and its standard error is that of the decay rate
-            itself: where a record does not resolve it, the estimate may sit near 0 with an
-            error bar as large as the bound (a warning says so).
-        cameras: :class:`vgjax.Camera` list with the refined poses (the prior's centres
-            with ``prior="fixed"``); with ``refine(..., intrinsics=True)`` also the refined
-            fx, fy, cx, cy and distortion (the skew is kept). One camera: as given. Signals: empty.
-        X0: rest positions ``(P, 3)`` mm; one camera: ``(P, 2)`` px; signals: each
-            channel's offset, the data's channel shape. X0_std: their standard errors.
-        drift: ``(P, d, k)`` polynomial drift coefficients per block (in powers of
-            ``t / duration``; ``k`` = 3, 2 or the channels of a block).
-        time_offsets: ``(C,)`` s (camera 0: 0). time_offsets_std: ``(C,)`` s.
-        pose_std: ``(C, 6)`` standard errors of rotation vector (rad) and translation (mm).
-        intrinsics_std: ``(C, 9)`` standard errors of fx, fy, cx, cy (px) and k1, k2, p1,
-            p2, k3 (0 unless ``intrinsics=True``).
-        std: dict of all standard errors above, by name.
-        rms_px: RMS residual over the used observations: px for cameras (with
-            ``robust=``, weighted by the robust weights and normalised by their sum);
-            per channel in the data's units for signals (also as :attr:`rms`).
-        noise: the noise standard deviation the final weights assume: px for cameras;
-            per channel (the data's channel shape, the data's units) for one camera and signals.
-        cost: final objective, ``0.5 sum r^2 + 0.5 noise_px^2 sum q^2`` in px² over the
-            pixel residuals ``r`` and the prior's normalised residuals ``q``; for signals
-            ``0.5 sum (r / noise)^2``.
-        condition_number: of the reduced (Schur) normal matrix of the global parameters
-            (poles, poses, offsets, intrinsics), Jacobi-scaled; above about 1e10 some
-            combination of them is not determined by the data (a warning says so).
-        n_steps: solver steps (summed over the solves: the noise re-weighting and robust
-            rounds). result: optimistix result code of the last solve (0 = success).
-        model_std: ``{"frequency", "damping"}`` ``(n,)`` the model-based standard errors:
-            the inverse Gauss–Newton (Fisher) matrix times the residual variance. They
-            are the Cramér–Rao bound at the estimate and hold only when the residuals are
-            white noise and the model is right.
-        robust_std: ``{"frequency", "damping"}`` ``(n,)`` the sandwich (Huber–White)
-            standard errors, ``S^-1 Omega S^-1`` with ``Omega`` the long-run covariance of
-            the per-sample scores (Newey–West, Andrews' data-chosen bandwidth, VAR(1)
-            prewhitening; :func:`vgjax.joint.stats.robust_covariance`). They hold for
-            coloured (autocorrelated) or heteroskedastic noise, too. **What ``modes`` and
-            the camera standard errors report** (``layout.standard_errors == "robust"``):
-            in white noise the two agree (a few per cent), in coloured noise the
-            model-based ones are too small (``benchmarks/uncertainty.py``). Under
-            ``jax.grad`` the model-based ones are reported (NaN here). ``X0_std`` is
-            model-based.
-        diagnostics: :class:`vgjax.joint.diagnostics.Diagnostics`, the residuals' whiteness
-            (Ljung–Box per channel), normality and spectral structure (None under
-            ``jax.grad``); a ``ModelWarning`` names the channels whose residuals are not white.
-        layout: what was estimated (:class:`Layout`, static).
-    """
-
-    modes: Modes
-    cameras: list
-    X0: Array
-    X0_std: Array
-    drift: Array
-    time_offsets: Float[Array, "C"]
-    time_offsets_std: Float[Array, "C"]
-    pose_std: Float[Array, "C 6"]
-    intrinsics_std: Float[Array, "C 9"]
-    rms_px: Array
-    noise: Array
-    cost: Float[Array, ""]
-    condition_number: Float[Array, ""]
-    n_steps: Array
-    result: Array
-    model_std: dict
-    robust_std: dict
-    diagnostics: Diagnostics | None
-    layout: Layout = eqx.field(static=True)
-
-    @property
-    def std(self) -> dict:
-        return {"frequency": self.modes.frequency_std, "damping": self.modes.damping_std, "X0": self.X0_std,
-                "time_offsets": self.time_offsets_std, "pose": self.pose_std, "intrinsics": self.intrinsics_std}
-
-    @property
-    def rms(self):
-        """RMS residual: px for cameras, per channel in the data's units for signals."""
-        return self.rms_px
-
-    @property
-    def converged(self) -> bool:
-        return bool(np.all(np.asarray(self.result) == 0))
 
 
 class _Solution(eqx.Module):
@@ -540,17 +422,10 @@ def _refine_one_view(camera, uv, fs, init, *, robust, robust_scale_px, time_offs
 
 
 # -- signals ------------------------------------------------------------------------------
-def _blocks(channel_shape):
-    """``(P, k)`` blocks of a channel shape: the last axis groups channels, ``(M,)`` is ``M`` blocks of 1."""
-    if len(channel_shape) == 1:
-        return channel_shape[0], 1
-    return int(np.prod(channel_shape[:-1])), channel_shape[-1]
-
-
 def _signals_model(y, fs, drift_degree, noise, shared_noise, missing=None):
     """``(layout-free model, seen mask)`` of data ``y (T, ...)``; ``noise`` broadcastable to the channels."""
     T, cs = y.shape[0], y.shape[1:]
-    P, k = _blocks(cs)
+    P, k = channel_blocks(cs)
     yb = y.reshape(T, P, k)
     seen = np.isfinite(yb) if missing is None else ~np.asarray(missing, bool).reshape(T, P, k)
     noise = np.broadcast_to(np.asarray(noise, float), cs).reshape(P, k)
@@ -576,9 +451,19 @@ def _linear_start(model: Signals, f, z) -> Params:
     return Params(poles=poles, local=jnp.asarray(np.moveaxis(coeff, 1, 2)), extra={})
 
 
+def excitation_kind(excitation: str, y, fs: float, init: Modes) -> str:
+    """``"free"`` or ``"ambient"``: as given, or for ``"auto"`` decided from the data at the
+    start's modes (:func:`vgjax.excitation.classify_excitation`)."""
+    check_excitation(excitation)
+    if excitation != "auto":
+        return excitation
+    return classify_excitation(y, fs, np.asarray(init.frequency), np.asarray(init.damping)).kind
+
+
 def _refine_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_steps, rtol, atol, shared_noise,
-                     observation, cameras, units, what) -> Fit:
-    """The signals model's fit (also one camera's image-plane fit)."""
+                     observation, cameras, units, what, excitation="free", response="displacement") -> Fit:
+    """The signals model's fit (also one camera's image-plane fit); ambient records go to
+    :func:`vgjax.joint.ambient.refine_channels`."""
     fs = _checks.positive("fs", fs)
     init = _init_modes(init)
     drift = int(_checks.nonnegative("drift", drift))
@@ -588,6 +473,17 @@ def _refine_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_ste
     if empty.any():
         raise InputError(f"{'uv' if observation == 'image' else 'y'}: channels {np.argwhere(empty).tolist()} have "
                          "no sample; drop them first")
+    if excitation_kind(excitation, y, fs, init) == "ambient":
+        if noise is not None or robust is not None:
+            raise InputError(f"{what}: noise= and robust= belong to the free-decay fit; the ambient fit estimates the "
+                             "noise in each band and its standard errors are robust already (excitation='ambient')")
+        fit = ambient.refine_channels(y, fs, init, shared_noise=shared_noise, observation=observation,
+                                      cameras=cameras, units=units, response=response)
+        with np.errstate(invalid="ignore"):
+            data = (y - np.nanmean(y, axis=0)) / np.asarray(fit.noise)
+        warn_health(fit, data, fs, rms=0.0, max_steps=max_steps, what=what, unit="noise std",
+                    stacklevel=5 if observation == "image" else 4)
+        return fit
     fixed_noise = noise is not None
     if fixed_noise:
         noise = _checks.array("noise", noise)
@@ -646,20 +542,30 @@ def _refine_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_ste
 
 
 def refine_signals(y, fs: float, init: Modes | Fit, *, drift: int = 0, noise=None, robust: str | None = None,
-                   robust_scale: float | None = None, max_steps: int = 100, rtol: float = 1e-10,
-                   atol: float = 1e-10) -> Fit:
-    """Maximum-likelihood refinement of ERA estimates on any channels.
+                   robust_scale: float | None = None, excitation: str = "auto", response: str = "displacement",
+                   max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10) -> Fit:
+    """Maximum-likelihood refinement of ERA (or SSI-cov) estimates on any channels.
 
-    Each channel is modelled as ``y_c(t) = y0_c + sum_r Re(psi_cr exp(lambda_r t))
-    [+ drift] + noise`` (:class:`vgjax.joint.observe.Signals`), with white Gaussian noise
-    of its own level per channel. The poles are shared by every channel; offsets, complex
-    amplitudes and drift are per channel. Minimising the weighted squared residuals is the
-    maximum-likelihood estimator; with the noise levels estimated (the default) the fit
-    alternates with the per-channel RMS (two re-weighting rounds). The model is linear in
-    the per-channel coefficients, so the start takes only ``init``'s frequencies and
-    damping ratios and solves the rest by linear least squares. Free-decay (or impulse)
-    records: ambient correlation functions (NExT) are not white-noise data, and the
-    standard errors then do not hold.
+    **Free decays** (``excitation="free"``, or ``"auto"`` deciding so): each channel is
+    modelled as ``y_c(t) = y0_c + sum_r Re(psi_cr exp(lambda_r t)) [+ drift] + noise``
+    (:class:`vgjax.joint.observe.Signals`), with white Gaussian noise of its own level per
+    channel. The poles are shared by every channel; offsets, complex amplitudes and drift
+    are per channel. Minimising the weighted squared residuals is the maximum-likelihood
+    estimator; with the noise levels estimated (the default) the fit alternates with the
+    per-channel RMS (two re-weighting rounds). The model is linear in the per-channel
+    coefficients, so the start takes only ``init``'s frequencies and damping ratios and
+    solves the rest by linear least squares.
+
+    **Ambient (output-only) records** (``excitation="ambient"``, or ``"auto"`` deciding
+    so): the stochastic modal model, maximum likelihood in the frequency domain band by
+    band around the modes (:mod:`vgjax.joint.ambient`: Whittle likelihood, Au's fast
+    Bayesian FFT model with real shapes, a Hermitian modal-force density and a noise
+    density per channel and band). A free-decay fit of an ambient record gives standard
+    errors that mean nothing; ``"auto"`` keeps that from happening silently
+    (:func:`vgjax.excitation.classify_excitation`, recorded in ``layout.excitation``).
+
+    The reported standard errors are the robust (sandwich) ones; the model-based ones are
+    in ``Fit.model_std``, the residual checks in ``Fit.diagnostics`` (see :class:`Fit`).
 
     Args:
         y: ``(T, ...)`` samples at ``fs``; trailing axes are channels: one channel
@@ -676,19 +582,26 @@ def refine_signals(y, fs: float, init: Modes | Fit, *, drift: int = 0, noise=Non
         robust: ``None``, ``"huber"`` or ``"cauchy"``: three IRLS rounds on each sample's
             residual in units of its channel's noise level.
         robust_scale: the loss's scale in the data's units (default 3 × the robust noise level).
+        excitation: ``"auto"`` (default), ``"free"`` or ``"ambient"``.
+        response: what an ambient record measures, ``"displacement"`` (default),
+            ``"velocity"`` or ``"acceleration"`` (the modal transfer function's power of
+            ``i omega``; free decays do not need it).
         max_steps: solver step limit per solve.
 
     Returns:
         :class:`Fit` with ``modes`` (frequency Hz, damping, standard errors; shapes
-        ``(n, ...)`` complex amplitudes at t = 0 in the data's units), ``X0`` the
-        per-channel offsets, ``noise`` and ``rms_px`` per channel (the data's units),
+        ``(n, ...)`` complex amplitudes at t = 0 in the data's units for a free decay, real
+        and scaled to unit peak for an ambient record), ``X0`` the per-channel offsets
+        (means), ``noise`` and ``rms_px`` per channel (the data's units),
         ``layout.observation == "signals"``; no cameras.
 
     Warns: as :func:`refine` (convergence, conditioning, residuals beyond the noise level
     or with an unexplained spectral peak, unresolved damping).
 
     Reference: ML estimation of damped sinusoids in white noise (Cramér–Rao bound: GUIDE
-    §3, :func:`crlb_signals`); Schur elimination: Triggs et al. 2000, Sec. 6.1.
+    §3, :func:`crlb_signals`); Schur elimination: Triggs et al. 2000, Sec. 6.1; robust
+    covariance: Newey & West 1987, Andrews 1991, Andrews & Monahan 1992; ambient: Whittle
+    1953, Au 2011 (MSSP 25(7)), Au 2012 (MSSP 26).
     """
     y = _checks.array("y", y, min_ndim=1, allow_nan=True)
     if _checks.is_traced(y):
@@ -703,7 +616,8 @@ def refine_signals(y, fs: float, init: Modes | Fit, *, drift: int = 0, noise=Non
     return _refine_channels(y, fs, init, drift=drift, noise=noise, robust=robust,
                             robust_scale=_check_robust(robust, robust_scale, "robust_scale", False),
                             max_steps=max_steps, rtol=rtol, atol=atol, shared_noise=False, observation="signals",
-                            cameras=[], units="data", what="refine_signals")
+                            cameras=[], units="data", what="refine_signals", excitation=excitation,
+                            response=response)
 
 
 def crlb_signals(modes, fs: float, duration: float, noise, *, drift: int = 0, missing=None) -> dict:
@@ -747,7 +661,7 @@ def crlb_signals(modes, fs: float, duration: float, noise, *, drift: int = 0, mi
     drift = int(_checks.nonnegative("drift", drift))
     y = np.ones((T, *cs))  # values unused: the Jacobian at the truth does not depend on them
     model, _ = _signals_model(y, fs, drift, noise, False, missing=missing)
-    P, k = _blocks(cs)
+    P, k = channel_blocks(cs)
     params = _pack(f, z, jnp.asarray(s).reshape(f.shape[0], P, k), jnp.zeros((P, k)), drift, {})
     cov_g, var_p, _ = covariance(model, params)
     f_std, z_std = modal_std(linear_poles(params.poles), cov_g[: 2 * f.shape[0], : 2 * f.shape[0]])

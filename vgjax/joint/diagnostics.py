@@ -13,6 +13,13 @@ Every fit therefore checks, per channel (a camera's pixel axis of one target, or
 - **structure in the residual spectrum**: the largest peak of the channels' mean
   periodogram away from every fitted mode, and its height over the spectrum's median.
 
+For an ambient fit (:mod:`vgjax.joint.ambient`) the "residuals" are the FFT ordinates in
+the fitted bands standardised by the fitted spectrum, ``|Y_ck|^2 / E_cc(f_k)``, which are
+independent unit exponentials when the spectral model holds: the whiteness test runs along
+frequency (a misfit of the band's spectral shape correlates neighbouring ordinates),
+normality is that of the record itself, and the spectral peak is the largest one of the
+record's spectrum away from every fitted mode (a mode not fitted).
+
 Which standard errors a fit reports, and why, is said in :class:`vgjax.Fit`.
 """
 
@@ -23,7 +30,7 @@ import jax
 import numpy as np
 from jaxtyping import Array
 
-__all__ = ["Diagnostics", "residual_diagnostics", "ljung_box", "WHITENESS_LEVEL", "MAX_LAGS"]
+__all__ = ["Diagnostics", "residual_diagnostics", "spectral_diagnostics", "ljung_box", "WHITENESS_LEVEL", "MAX_LAGS"]
 
 #: Family-wise level of the whiteness test over all channels of a fit.
 WHITENESS_LEVEL = 0.01
@@ -137,6 +144,41 @@ def _spectrum_peak(res, fs: float, frequency, damping):
     return float(freq[k]), float(power[k] / floor)
 
 
+def _normality(x):
+    """Skewness, excess kurtosis and Jarque–Bera p-value per channel of ``x (N, ...)``."""
+    flat = np.asarray(x, float).reshape(np.shape(x)[0], -1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = flat - np.nanmean(flat, axis=0)
+        n = np.sum(np.isfinite(d), axis=0)
+        m2 = np.nanmean(d**2, axis=0)
+        skew = np.nanmean(d**3, axis=0) / m2**1.5
+        kurt = np.nanmean(d**4, axis=0) / m2**2 - 3.0
+        jb = n / 6.0 * (skew**2 + kurt**2 / 4.0)
+    shape = np.shape(x)[1:]
+    return skew.reshape(shape), kurt.reshape(shape), np.exp(-np.nan_to_num(jb) / 2.0).reshape(shape)
+
+
+def spectral_diagnostics(standardized, data, fs: float, frequency=(), damping=()) -> Diagnostics:
+    """Checks of an ambient (spectral) fit.
+
+    Args:
+        standardized: ``(K, ...)`` the fitted bands' FFT ordinates standardised channel by
+            channel by the fitted spectrum (unit exponentials when the model holds), in
+            order of frequency. data: ``(T, ...)`` the record. fs: Hz.
+        frequency, damping: ``(n,)`` the fitted modes.
+
+    Returns:
+        :class:`Diagnostics` (``bandwidth`` NaN: the ordinates are independent).
+    """
+    Q, p, rho1, h = ljung_box(np.asarray(standardized, float) - 1.0)
+    skew, kurt, jb = _normality(data)
+    level = WHITENESS_LEVEL / max(int(np.size(p)), 1)
+    peak_hz, peak_ratio = _spectrum_peak(data, fs, frequency, damping)
+    return Diagnostics(ljung_box=Q, ljung_box_p=p, white=~(p < level), autocorrelation=rho1, skewness=skew,
+                       excess_kurtosis=kurt, jarque_bera_p=jb, peak_hz=np.asarray(peak_hz),
+                       peak_ratio=np.asarray(peak_ratio), bandwidth=np.asarray(np.nan), lags=h)
+
+
 def residual_diagnostics(res, fs: float, frequency=(), damping=(), *, bandwidth: float = np.nan,
                          lags: int | None = None) -> Diagnostics:
     """Whiteness, normality and spectral checks of a fit's residuals.
@@ -153,18 +195,9 @@ def residual_diagnostics(res, fs: float, frequency=(), damping=(), *, bandwidth:
     """
     r = np.asarray(res, float)
     Q, p, rho1, h = ljung_box(r, lags)
-    flat = r.reshape(r.shape[0], -1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        x = flat - np.nanmean(flat, axis=0)
-        n = np.sum(np.isfinite(x), axis=0)
-        m2 = np.nanmean(x**2, axis=0)
-        skew = np.nanmean(x**3, axis=0) / m2**1.5
-        kurt = np.nanmean(x**4, axis=0) / m2**2 - 3.0
-        jb = n / 6.0 * (skew**2 + kurt**2 / 4.0)
+    skew, kurt, jb = _normality(r)
     level = WHITENESS_LEVEL / max(int(np.size(p)), 1)
     peak_hz, peak_ratio = _spectrum_peak(r, fs, frequency, damping)
-    shape = r.shape[1:]
-    return Diagnostics(ljung_box=Q, ljung_box_p=p, white=~(p < level), autocorrelation=rho1,
-                       skewness=skew.reshape(shape), excess_kurtosis=kurt.reshape(shape),
-                       jarque_bera_p=np.exp(-np.nan_to_num(jb) / 2.0).reshape(shape), peak_hz=np.asarray(peak_hz),
+    return Diagnostics(ljung_box=Q, ljung_box_p=p, white=~(p < level), autocorrelation=rho1, skewness=skew,
+                       excess_kurtosis=kurt, jarque_bera_p=jb, peak_hz=np.asarray(peak_hz),
                        peak_ratio=np.asarray(peak_ratio), bandwidth=np.asarray(float(bandwidth)), lags=h)

@@ -33,7 +33,7 @@ from vgjax.camera import project_points
 from vgjax.joint.motion import Params, time_basis
 from vgjax.joint.schur import add_priors, global_slices, normal_blocks_autodiff
 
-__all__ = ["Observation", "Cameras", "Signals", "Prior", "NOISE_FREE_PX"]
+__all__ = ["Observation", "Cameras", "Signals", "Prior", "NOISE_FREE_PX", "channel_blocks"]
 
 #: Below this rms (px) camera data count as noise-free: the weighting against the prior is kept.
 NOISE_FREE_PX = 1e-6
@@ -335,6 +335,14 @@ class Cameras(Observation):
 
 
 # -- the channels are the motion ---------------------------------------------------------
+def channel_blocks(channel_shape) -> tuple[int, int]:
+    """``(P, k)`` blocks of a channel shape: the last axis groups channels (one block of
+    ``k``), a flat ``(M,)`` is ``M`` blocks of 1."""
+    if len(channel_shape) == 1:
+        return channel_shape[0], 1
+    return int(np.prod(channel_shape[:-1])), channel_shape[-1]
+
+
 class Signals(Observation):
     """Channels that measure the motion directly: ``y_pa(t) = x_pa(t) + noise``.
 

@@ -296,9 +296,11 @@ def warn_health(fit, res, fs: float, *, rms: float, noise=None, noise_free: bool
                       "or motion the model misses", ModelWarning, stacklevel=stacklevel)
     m = fit.modes
     peaks = () if noise_free else unexplained_peaks(res, fs, np.asarray(m.frequency), np.asarray(m.damping))
+    ambient = fit.layout.excitation == "ambient"
     if len(peaks):
         listed = ", ".join(f"{p:.3f}" for p in peaks[:5])
-        warnings.warn(f"{what}: the residual spectrum has a peak at {listed} Hz that no fitted mode explains: a "
+        warnings.warn(f"{what}: the {'record' if ambient else 'residual'} spectrum has a peak at {listed} Hz that "
+                      "no fitted mode explains: a "
                       "mode missing from the start (identify with a wider frequency_range or higher orders, then "
                       "refine from modes that include it)", ModelWarning, stacklevel=stacklevel)
     diag = fit.diagnostics
@@ -309,11 +311,19 @@ def warn_health(fit, res, fs: float, *, rms: float, noise=None, noise_free: bool
         listed += ", ..." if len(bad) > 6 else ""
         with np.errstate(invalid="ignore", divide="ignore"):
             inflation = np.nanmax(np.asarray(fit.robust_std["damping"]) / np.asarray(fit.model_std["damping"]))
-        warnings.warn(f"{what}: the residuals of {len(bad)} of {np.size(diag.white)} channels are not white "
-                      f"(Ljung-Box over {diag.lags} lags, family-wise level 1 %): {axes} {listed}; coloured noise, "
-                      "drift or motion the model misses. The standard errors reported are the robust (HAC sandwich) "
-                      f"ones, up to {inflation:.2g} x the model-based ones (Fit.model_std), which do not hold here",
-                      ModelWarning, stacklevel=stacklevel)
+        if ambient:
+            warnings.warn(f"{what}: in {len(bad)} of {np.size(diag.white)} channels the fitted spectrum misses "
+                          f"structure in the bands (Ljung-Box of the standardised FFT ordinates along frequency, "
+                          f"{diag.lags} lags, family-wise level 1 %): {axes} {listed}; a mode or a coloured "
+                          "excitation the model misses. The standard errors reported are the robust (sandwich) "
+                          f"ones, up to {inflation:.2g} x the model-based ones (Fit.model_std)", ModelWarning,
+                          stacklevel=stacklevel)
+        else:
+            warnings.warn(f"{what}: the residuals of {len(bad)} of {np.size(diag.white)} channels are not white "
+                          f"(Ljung-Box over {diag.lags} lags, family-wise level 1 %): {axes} {listed}; coloured "
+                          "noise, drift or motion the model misses. The standard errors reported are the robust "
+                          f"(HAC sandwich) ones, up to {inflation:.2g} x the model-based ones (Fit.model_std), "
+                          "which do not hold here", ModelWarning, stacklevel=stacklevel)
     z, z_std = np.asarray(m.damping), np.asarray(m.damping_std)
     for i in np.nonzero(~(z > 1.96 * z_std))[0]:
         warnings.warn(f"{what}: mode {i + 1} ({float(m.frequency[i]):.4g} Hz): the record does not resolve its damping "

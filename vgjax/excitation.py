@@ -1,0 +1,162 @@
+"""Free decay or ambient response? A decision from the data, before the model is chosen.
+
+A free decay is deterministic: band-passed around one of its modes it is a damped
+sinusoid whose envelope is a smooth exponential, ``log e(t) = a - sigma t``, however light
+the damping. An ambient (stationary, randomly excited) response band-passed around a mode
+is a narrow-band random process: its envelope fades and swells at random (a Rayleigh
+amplitude; ``log e`` has a standard deviation of about 0.56 once the record spans several
+correlation times ``1 / (zeta omega)``). The statistic is, per mode, the scatter of the
+log-envelope about a quadratic trend (an exponential decay, or one whose damping changes
+smoothly with amplitude), over the part of the record where the envelope stands at least
+``SNR_FLOOR`` times above the band's noise, less the scatter that noise alone gives there;
+the record is ambient when any mode's exceeds ``AMBIENT_SCATTER``. Free decays give
+0.00–0.04 (white or AR(1) noise, light or heavy damping, 0.1–1 noise-to-amplitude), the
+KOMA shear frame's ambient records 0.2–0.6 (``tests/test_excitation.py``).
+
+A record much shorter than a mode's correlation time looks like a free decay to this test,
+and to any other: its damping cannot be identified as ambient data either.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vgjax.errors import InputError
+
+__all__ = ["ExcitationCheck", "classify_excitation", "EXCITATIONS", "AMBIENT_SCATTER", "SNR_FLOOR"]
+
+#: What ``excitation=`` accepts.
+EXCITATIONS = ("free", "ambient", "auto")
+#: Log-envelope scatter (beyond the noise's share) above which a mode counts as ambiently excited.
+AMBIENT_SCATTER = 0.1
+#: Envelope samples below this multiple of the band's noise envelope are left out.
+SNR_FLOOR = 4.0
+
+
+@dataclass(frozen=True)
+class ExcitationCheck:
+    """The outcome of :func:`classify_excitation`.
+
+    Attributes:
+        kind: ``"free"`` or ``"ambient"``.
+        frequency_hz: ``(n,)`` the modes tested. scatter: ``(n,)`` standard deviation of
+            each mode's log-envelope about its straight-line fit (NaN: too few samples
+            above the noise, or a neighbour inside its band).
+        statistic: the largest scatter; threshold: :data:`AMBIENT_SCATTER`.
+    """
+
+    kind: str
+    frequency_hz: np.ndarray
+    scatter: np.ndarray
+    statistic: float
+    threshold: float = AMBIENT_SCATTER
+
+    def describe(self) -> str:
+        """One line for the user."""
+        if not np.isfinite(self.statistic):
+            return f"excitation: {self.kind} (no mode could be tested: taken as a free decay)"
+        rel = ">" if self.kind == "ambient" else "<="
+        return (f"excitation: {self.kind} (largest log-envelope scatter {self.statistic:.2f} {rel} {self.threshold:g}, "
+                f"{int(np.sum(np.isfinite(self.scatter)))} mode band(s) tested)")
+
+    def to_dict(self) -> dict:
+        return {"excitation": self.kind, "envelope_scatter": [None if not np.isfinite(v) else float(v)
+                                                              for v in self.scatter],
+                "tested_frequencies_hz": [float(f) for f in self.frequency_hz],
+                "statistic": None if not np.isfinite(self.statistic) else float(self.statistic),
+                "threshold": self.threshold}
+
+
+def check_excitation(excitation) -> str:
+    """Validate an ``excitation=`` argument."""
+    if excitation not in EXCITATIONS:
+        raise InputError(f"excitation must be one of {EXCITATIONS}, got {excitation!r}")
+    return excitation
+
+
+def _smoothed_periodogram(x, fs: float):
+    """``(freq, psd)``: the channels' Hann-windowed periodograms, each normalised to unit
+    power, summed, and smoothed over ``max(3, T // 2000)`` bins (Daniell): the peaks keep
+    the record's own resolution, ``1 / T``."""
+    T = x.shape[0]
+    P = np.abs(np.fft.rfft((x - x.mean(axis=0)) * np.hanning(T)[:, None], axis=0)) ** 2
+    P = (P / np.maximum(P.sum(axis=0), np.finfo(float).tiny)).sum(axis=1)
+    k = max(3, T // 2000) | 1
+    return np.fft.rfftfreq(T, 1.0 / fs), np.convolve(P, np.ones(k) / k, mode="same")
+
+
+def _half_power_width(freq, psd, f: float) -> float:
+    """Half the width (Hz) at half the height of the spectral peak nearest ``f``."""
+    df = freq[1] - freq[0]
+    k = int(np.clip(np.round(f / df), 1, len(freq) - 2))
+    lo_, hi_ = max(1, k - 2), min(len(freq) - 1, k + 3)
+    k = lo_ + int(np.argmax(psd[lo_:hi_]))
+    half = psd[k] / 2
+    left, right = k, k
+    while left > 0 and psd[left] > half:
+        left -= 1
+    while right < len(psd) - 1 and psd[right] > half:
+        right += 1
+    return max(0.5 * (right - left) * df, df)
+
+
+def classify_excitation(y, fs: float, frequency, damping=None) -> ExcitationCheck:
+    """Decide whether ``y`` is a free decay or an ambient response.
+
+    Args:
+        y: ``(T, ...)`` samples (NaN are treated as 0 after removing each channel's mean).
+        fs: sampling rate, Hz. frequency: ``(n,)`` the modes to test, Hz (e.g. a first
+            identification). Each is band-passed by a Gaussian of standard deviation the
+            half-power half-width of its peak in the record's smoothed spectrum (at least
+            ``2 / T``; at most a quarter of the distance to the next tested mode): its impulse
+            response does not ring, and a free decay's exponential envelope stays
+            exponential through it. Candidates inside a stronger one's peak are the same
+            mode (a first pass on ambient data often splits one).
+        damping: unused (kept for callers that have it); the widths come from the data.
+
+    Returns:
+        :class:`ExcitationCheck`.
+    """
+    x = np.asarray(y, float).reshape(np.shape(y)[0], -1)
+    T = x.shape[0]
+    with np.errstate(invalid="ignore"):
+        x = np.nan_to_num(x - np.nanmean(x, axis=0))
+    f = np.atleast_1d(np.asarray(frequency, float))
+    f = f[np.isfinite(f) & (f > 0) & (f < 0.5 * fs)]
+    if T < 64 or f.size == 0:
+        return ExcitationCheck("free", f, np.full(f.shape, np.nan), np.nan)
+    duration = T / fs
+    wf, psd = _smoothed_periodogram(x, fs)
+    width = np.array([_half_power_width(wf, psd, fr) for fr in f])  # from the data, not the start's damping
+    order = np.argsort(-np.interp(f, wf, psd))  # strongest first; a candidate inside a stronger one's peak is the same
+    tested = []
+    for r in order:
+        if all(abs(f[r] - f[j]) > 2 * max(width[r], width[j]) for j in tested):
+            tested.append(r)
+    tested.sort(key=lambda r: f[r])
+    f, width = f[tested], width[tested]
+    scatter = np.full(f.shape, np.nan)
+    F = np.fft.fft(x, axis=0)
+    freq = np.fft.fftfreq(T, 1.0 / fs)
+    floor = np.median(np.abs(F[1: T // 2]) ** 2, axis=0)  # (m,) the broadband level per channel
+    t_all = np.arange(T) / fs
+    for r in range(f.size):
+        gap = np.min(np.abs(np.delete(f, r) - f[r])) if f.size > 1 else np.inf
+        sd = min(max(width[r], 2.0 / duration), gap / 4.0)  # Gaussian band-pass, standard deviation in Hz
+        gain = np.exp(-0.5 * ((freq - f[r]) / sd) ** 2) * (freq > 0)
+        c = int(np.argmax(np.sum(np.abs(F * gain[:, None]) ** 2, axis=0)))  # where the mode is strongest
+        env = np.abs(np.fft.ifft(2 * F[:, c] * gain))
+        noise_env = 2.0 * np.sqrt(floor[c] * np.sum(gain**2)) / T  # rms envelope of band-passed broadband level
+        settle = 3.0 / (2 * np.pi * sd)  # the filter's impulse response, 3 standard deviations
+        keep = (env > SNR_FLOOR * noise_env) & (t_all > settle) & (t_all < duration - settle)
+        if keep.sum() < max(16, 0.1 * T) or settle > 0.25 * duration:
+            continue
+        t, le = t_all[keep], np.log(env[keep])
+        trend = np.polyval(np.polyfit(t, le, 2), t)  # exponential decay, or a smooth change of damping
+        noise_var = np.mean((noise_env / env[keep]) ** 2) / 2  # what the noise alone scatters log e by
+        scatter[r] = float(np.sqrt(max(np.var(le - trend) - noise_var, 0.0)))
+    stat = float(np.nanmax(scatter)) if np.isfinite(scatter).any() else np.nan
+    kind = "ambient" if np.isfinite(stat) and stat > AMBIENT_SCATTER else "free"
+    return ExcitationCheck(kind, f, scatter, stat)
