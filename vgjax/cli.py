@@ -14,6 +14,7 @@ import numpy as np
 
 from vgjax._files import atomic_write_text, output_folder
 from vgjax.errors import InputError
+from vgjax.excitation import EXCITATIONS
 from vgjax.project import DIRECTIONS, identify_signals, identify_tracks, run_project, track_videos, write_identification
 
 
@@ -342,17 +343,19 @@ def _identify(args) -> int:
                              f"{len(cameras)}")
     out = output_folder(args.out, "--out")
     t0 = time.perf_counter()
-    options = dict(joint=not args.no_joint, robust=args.robust)
+    options = dict(joint=not args.no_joint, robust=args.robust, excitation=args.excitation)
     if args.signals or args.cameras is None:
         source = args.signals or args.tracks
         two, joint, diagram = identify_signals(y, fs, names=names, inputs={"signals": file_info(source)},
                                                settings={"command": "identify --signals" if args.signals else
                                                          "identify (one view, image-plane displacements)"},
-                                               **options)
+                                               response=args.response, **options)
     else:
         two, joint, diagram = identify_tracks(tracks, cameras, inputs={"tracks": file_info(args.tracks),
                                                                        "cameras": file_info(args.cameras)},
                                               settings={"command": "identify"}, **options)
+    check = diagram.excitation_check
+    print(check.describe() if check is not None else f"excitation: {diagram.excitation} (as given)")
     print(two)
     if joint is not None:
         print(joint)
@@ -466,7 +469,13 @@ def main(argv=None) -> int:
     ide.add_argument("--fs", type=float, help="sampling rate of --signals, Hz (unless the file has a time column)")
     ide.add_argument("--out", default="vgjax-results", help="output folder (default vgjax-results)")
     ide.add_argument("--no-joint", action="store_true", help="two-stage (ERA) only")
-    ide.add_argument("--robust", choices=["huber", "cauchy"], help="robust loss of the joint fit")
+    ide.add_argument("--robust", choices=["huber", "cauchy"], help="robust loss of the joint fit (free decays)")
+    ide.add_argument("--excitation", default="auto", choices=list(EXCITATIONS),
+                     help="free (free decay: ERA, then the deterministic modal fit), ambient (output-only, "
+                          "stationary: SSI-cov, then the spectral maximum-likelihood fit), or auto (default: "
+                          "decided from the data, and printed)")
+    ide.add_argument("--response", default="displacement", choices=["displacement", "velocity", "acceleration"],
+                     help="what ambient signals measure (default displacement; accelerometers: acceleration)")
     ide.add_argument("--fmax", type=float, help="upper frequency of the stabilization plot, Hz")
     ide.set_defaults(run=_identify)
     run = sub.add_parser("run", help="calibrate, track and identify as a project file says")

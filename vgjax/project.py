@@ -73,6 +73,8 @@ import numpy as np
 from vgjax import _checks
 from vgjax._files import output_folder
 from vgjax.errors import FileFormatError, InputError
+from vgjax.excitation import EXCITATIONS
+from vgjax.joint.ambient import RESPONSES
 
 __all__ = ["load_project", "run_project", "track_videos", "tracking_options", "identify_tracks", "identify_tracked",
            "write_identification", "load_points",
@@ -88,7 +90,7 @@ _SCHEMA = {
     "tracking": {"videos": list, "fs": float, "points": str, "max_targets": int, "depth_range_mm": list,
                  "half_window": int, "chunk": int, "start": int, "stop": int, "kind": str, "method": str,
                  "roi": list, "grid": int, "subset": list, "direction": str},
-    "identification": {"joint": bool, "robust": str, "fmax": float},
+    "identification": {"joint": bool, "robust": str, "fmax": float, "excitation": str, "response": str},
     "design": {"prediction": str, "fs": float, "duration": float, "noise_px": float, "criterion": str,
                "fixed": list, "steps": int, "starts": int, "margin_px": float, "min_depth_mm": float,
                "min_angle_deg": float, "distance_mm": list, "min_separation_mm": float, "rates": list,
@@ -173,6 +175,13 @@ def load_project(path, *, batch: bool = False, design: bool = False) -> dict:
     robust = config["identification"].get("robust")
     if robust not in (None, "huber", "cauchy"):
         raise InputError(f"{source}: [identification] robust must be 'huber' or 'cauchy', got {robust!r}")
+    excitation = config["identification"].get("excitation", "auto")
+    if excitation not in EXCITATIONS:
+        raise InputError(f"{source}: [identification] excitation must be one of {list(EXCITATIONS)}, got "
+                         f"{excitation!r}")
+    response = config["identification"].get("response", "displacement")
+    if response not in RESPONSES:
+        raise InputError(f"{source}: [identification] response must be one of {list(RESPONSES)}, got {response!r}")
     return config
 
 
@@ -322,7 +331,8 @@ def tracking_options(tracking: dict) -> dict:
                                      "kind", "method", "roi", "grid", "subset", "direction") if k in tracking}
 
 
-def identify_tracked(tracks, cameras, *, joint: bool = True, robust=None, settings=None, inputs=None):
+def identify_tracked(tracks, cameras, *, joint: bool = True, robust=None, settings=None, inputs=None,
+                     excitation: str = "auto"):
     """:func:`identify_tracks`, or for one camera without calibrated cameras (``cameras``
     None) :func:`identify_signals` on its image-plane displacements
     (:meth:`vgjax.track.Tracks.channels`, px)."""
@@ -331,11 +341,13 @@ def identify_tracked(tracks, cameras, *, joint: bool = True, robust=None, settin
             raise InputError(f"tracks of {tracks.uv.shape[0]} cameras need the calibrated cameras")
         y, names = tracks.channels()
         return identify_signals(y, tracks.fs, names=names, joint=joint, robust=robust, settings=settings,
-                                inputs=inputs)
-    return identify_tracks(tracks, cameras, joint=joint, robust=robust, settings=settings, inputs=inputs)
+                                inputs=inputs, excitation=excitation)
+    return identify_tracks(tracks, cameras, joint=joint, robust=robust, settings=settings, inputs=inputs,
+                           excitation=excitation)
 
 
-def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, settings=None, inputs=None):
+def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, settings=None, inputs=None,
+                    excitation: str = "auto"):
     """Two-stage identification of tracked pixels, then (by default) the joint fit.
 
     Args:
@@ -344,6 +356,8 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
             NaN observations at their true times (:meth:`~vgjax.track.Tracks.regularized`),
             with a warning; both fits then see the right time axis.
         cameras: the calibrated cameras, one per camera of ``tracks.uv``.
+        excitation: ``"auto"`` (default: decided from the triangulated motion), ``"free"``
+            or ``"ambient"``, for both the two-stage start and the joint fit.
 
     Returns:
         ``(two_stage, joint, diagram)``: :class:`vgjax.Results` (``joint`` None when not
@@ -362,78 +376,75 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
                       stacklevel=2)
         tracks = tracks.regularized()
         settings["dropped_frames"] = np.asarray(dropped).tolist()
-    modes, X, diagram = vgjax.two_stage(cameras, tracks.uv, tracks.fs, return_diagram=True)
+    modes, X, diagram = vgjax.two_stage(cameras, tracks.uv, tracks.fs, return_diagram=True, excitation=excitation)
     settings.update(diagram.settings())
     if modes.n_modes == 0:
         raise InputError(f"two-stage identification found no modes in {tracks.uv.shape[1]} frames of "
                          f"{tracks.uv.shape[2]} targets: no pole is stable in the stabilization diagram (a longer or "
                          "less noisy record, or targets on the moving structure, is needed)")
     two = Results.from_two_stage(cameras, tracks.uv, tracks.fs, modes, X, times=tracks.times, settings=settings,
-                                 inputs=inputs)
+                                 inputs=inputs, excitation=diagram.excitation)
     if not joint:
         return two, None, diagram
-    fit = vgjax.refine(cameras, tracks.uv, tracks.fs, modes, robust=robust)
+    ambient = diagram.excitation == "ambient"
+    robust = None if ambient else robust
+    fit = vgjax.refine(cameras, tracks.uv, tracks.fs, modes, robust=robust, excitation=diagram.excitation)
     res = Results.from_fit(fit, tracks.uv, tracks.fs, times=tracks.times,
                            settings={**settings, "robust": robust}, inputs=inputs)
     return two, res, diagram
 
 
-#: ERA (:func:`identify_signals`) takes at most one channel per this many samples: with more
-#: channels the block Hankel matrix is short and wide (and slow); the ML fit uses them all.
-ERA_SAMPLES_PER_CHANNEL = 8
+def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=None, settings=None, inputs=None,
+                     excitation: str = "auto", response: str = "displacement"):
+    """:func:`vgjax.identify` on channels ``y (T, M)``, then (by default) the
+    maximum-likelihood refinement :func:`vgjax.refine_signals`, for the excitation
+    ``identify`` decided (``excitation="auto"``) or was given.
 
-
-def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=None, settings=None, inputs=None):
-    """ERA (:func:`vgjax.identify`) on channels ``y (T, M)``, then (by default) the
-    maximum-likelihood refinement :func:`vgjax.refine_signals`.
-
-    Missing samples (NaN) are interpolated for ERA only (a channel with less than half its
-    samples is left out of ERA); the ML fit uses the samples as they are. With more than one
-    channel per :data:`ERA_SAMPLES_PER_CHANNEL` samples (a grid of tracked points on a short
-    clip), ERA takes the channels of largest RMS and the ML fit all of them.
+    Missing samples (NaN) are interpolated for the identification only (a channel with less
+    than half its samples is left out of it); the ML fit uses the samples as they are (the
+    ambient fit interpolates them). ``robust`` applies to free decays (an ambient fit's
+    standard errors are robust already; it is then ignored, and the settings say so).
 
     Returns:
-        ``(era, joint, diagram)``: :class:`vgjax.Results` (``observation="signals"``;
-        ``joint`` None when not asked) and the stabilization diagram.
+        ``(start, joint, diagram)``: :class:`vgjax.Results` (``observation="signals"``;
+        ``start`` of method ``"era"`` or ``"ssi-cov"``; ``joint`` None when not asked) and
+        the stabilization diagram.
     """
     import vgjax
+    from vgjax.pipeline import fill_gaps
     from vgjax.results import Results
 
     settings = dict(settings or {})
     if names is not None:
         settings["channels"] = list(names)
-    from vgjax.pipeline import fill_gaps
-
     y = np.asarray(y, float).reshape(len(y), -1)
     filled, kept = fill_gaps(y[:, :, None], max_gap=len(y))
     if not kept.any():
         raise InputError("signals: every channel misses more than half its samples")
-    cap = max(1, len(y) // ERA_SAMPLES_PER_CHANNEL)
-    if kept.sum() > cap:  # many channels, a short record (a grid of tracked points): ERA on the liveliest
-        rms = np.where(kept, np.nanstd(filled[:, :, 0], axis=0), -np.inf)
-        kept = np.zeros_like(kept)
-        kept[np.argsort(rms)[::-1][:cap]] = True
-        settings["era_channels"] = f"{cap} of {y.shape[1]} (the largest RMS; {len(y)} samples)"
-    modes, diagram = vgjax.identify(filled[:, kept, 0], fs, return_diagram=True)
-    if not kept.all():  # ERA's shapes on the kept channels; refine_signals solves every channel's amplitudes
+    modes, diagram = vgjax.identify(filled[:, kept, 0], fs, excitation=excitation, return_diagram=True)
+    if not kept.all():  # shapes on the kept channels; refine_signals solves every channel's
         shapes = np.full((modes.n_modes, y.shape[1]), np.nan + 0j)
         shapes[:, kept] = np.asarray(modes.shapes)
         modes = vgjax.Modes(frequency=modes.frequency, damping=modes.damping, shapes=shapes, emac=modes.emac,
                             mpc=modes.mpc)
-        settings["channels_left_out_of_era"] = np.nonzero(~kept)[0].tolist()
+        settings["channels_left_out_of_identification"] = np.nonzero(~kept)[0].tolist()
     settings.update(diagram.settings())
     if modes.n_modes == 0:
-        raise InputError(f"ERA found no modes in {y.shape[0]} samples of {int(np.prod(y.shape[1:]))} channels: no pole "
-                         "is stable in the stabilization diagram (a longer or less noisy free-decay record is needed)")
+        raise InputError(f"{diagram.method.upper()} found no modes in {y.shape[0]} samples of "
+                         f"{int(np.prod(y.shape[1:]))} channels: no pole is stable in the stabilization diagram "
+                         "(a longer or less noisy record is needed)")
     offset = np.nanmean(y, axis=0)
-    era = Results(method="era", modes=modes, fs=float(fs), X0=offset, X=np.asarray(y, float),
-                  times=np.arange(len(y)) / fs, settings=settings, inputs=dict(inputs or {}), observation="signals",
-                  units="data")
+    start = Results(method="ssi-cov" if diagram.method == "ssi-cov" else "era", modes=modes, fs=float(fs), X0=offset,
+                    X=np.asarray(y, float), times=np.arange(len(y)) / fs, settings=settings,
+                    inputs=dict(inputs or {}), observation="signals", units="data", excitation=diagram.excitation)
     if not joint:
-        return era, None, diagram
-    fit = vgjax.refine_signals(y, fs, modes, robust=robust)
-    res = Results.from_fit(fit, y, fs, settings={**settings, "robust": robust}, inputs=inputs)
-    return era, res, diagram
+        return start, None, diagram
+    ambient = diagram.excitation == "ambient"
+    fit = vgjax.refine_signals(y, fs, modes, robust=None if ambient else robust, excitation=diagram.excitation,
+                               response=response)
+    res = Results.from_fit(fit, y, fs, settings={**settings, "robust": None if ambient else robust,
+                                                 "response": response}, inputs=inputs)
+    return start, res, diagram
 
 
 def write_identification(out, two, joint, diagram, *, fmax=None) -> list[Path]:
@@ -441,9 +452,10 @@ def write_identification(out, two, joint, diagram, *, fmax=None) -> list[Path]:
     ``mode_shapes.png``, ``mode_1.gif`` ... and ``auto_mac.png`` (all of the joint result,
     else of the two-stage one), ``stabilization.png`` and, with a joint fit,
     ``mac_two_stage_vs_joint.png``. For signals (``two.observation == "signals"``, from
-    :func:`identify_signals`): ``era.*`` and ``joint.*``, ``stabilization.png``,
-    ``auto_mac.png`` and ``mac_era_vs_joint.png`` (no 3D shapes: no UFF, shape plots or
-    animations). Returns the paths written."""
+    :func:`identify_signals`): ``era.*`` (``ssi_cov.*`` for an ambient record) and
+    ``joint.*``, ``stabilization.png``, ``auto_mac.png`` and ``mac_era_vs_joint.png``
+    (``mac_ssi_cov_vs_joint.png``; no 3D shapes: no UFF, shape plots or animations).
+    Returns the paths written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -453,7 +465,7 @@ def write_identification(out, two, joint, diagram, *, fmax=None) -> list[Path]:
 
     out = Path(out)
     signals = two.observation == "signals"
-    first = "era" if signals else "two_stage"
+    first = two.method.replace("-", "_") if signals else "two_stage"
     results = {first: two} if joint is None else {first: two, "joint": joint}
     paths = []
     for name, res in results.items():
@@ -527,7 +539,9 @@ def run_project(path, *, progress: bool = True, echo=print) -> dict:
     echo(f"tracks: {tracks.summary()}")
     settings = {"project": os.fspath(path), "tracking": {k: v for k, v in trk.items() if k != "videos"}}
     two, joint, diagram = identify_tracked(tracks, cameras, joint=ide.get("joint", True), robust=ide.get("robust"),
-                                           settings=settings, inputs=inputs)
+                                           settings=settings, inputs=inputs, excitation=ide.get("excitation", "auto"))
+    check = diagram.excitation_check
+    echo(check.describe() if check is not None else f"excitation: {diagram.excitation} (as given)")
     echo(str(joint if joint is not None else two))
     files += write_identification(out, two, joint, diagram, fmax=ide.get("fmax"))
     return {"cameras": cameras, "tracks": tracks, "two_stage": two, "joint": joint, "files": files}

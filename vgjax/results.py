@@ -42,7 +42,7 @@ __all__ = ["Results", "file_info"]
 
 FORMAT = "vgjax-results"
 FORMAT_VERSION = 1
-METHODS = ("two-stage", "era", "joint")
+METHODS = ("two-stage", "era", "ssi-cov", "joint")
 OBSERVATIONS = ("cameras", "image", "signals")
 _HASH_WHOLE_BELOW = 256 * 2**20  # bytes; bigger files: size + hash of the first and last 16 MiB
 
@@ -113,8 +113,9 @@ class Results:
     """Identified modes with what is needed to read, check and reproduce them.
 
     Attributes:
-        method: ``"two-stage"`` (triangulate, then ERA), ``"era"`` (ERA on signals) or
-            ``"joint"`` (:func:`vgjax.refine`, :func:`vgjax.refine_signals`).
+        method: ``"two-stage"`` (triangulate, then ERA or SSI-cov), ``"era"`` (ERA on
+            signals), ``"ssi-cov"`` (SSI-cov on ambient signals) or ``"joint"``
+            (:func:`vgjax.refine`, :func:`vgjax.refine_signals`).
         modes: :class:`vgjax.Modes`, shapes ``(n, P, 3)`` complex modal amplitudes, mm
             (standard errors ``frequency_std``/``damping_std`` for joint fits); ``(n, P, 2)``
             px for one camera, ``(n, ...)`` in the data's units for signals.
@@ -180,13 +181,14 @@ class Results:
     # ----------------------------------------------------------------- construction
     @classmethod
     def from_two_stage(cls, cameras, uv, fs: float, modes: Modes, X, *, times=None, settings: dict | None = None,
-                       inputs: dict | None = None) -> "Results":
+                       inputs: dict | None = None, excitation: str = "free") -> "Results":
         """Wrap the output ``(modes, X)`` of :func:`vgjax.two_stage`.
 
         Args:
             cameras: the calibrated cameras. uv: ``(C, T, P, 2)`` tracks, px. fs: Hz.
             modes: shapes ``(n, P, 3)`` mm. X: ``(T, P, 3)`` triangulated positions, mm.
             times: ``(T,)`` s (default ``k / fs``). settings, inputs: recorded as given.
+            excitation: ``"free"`` or ``"ambient"``, as the identification took the record.
         """
         X = np.asarray(X, dtype=float)
         with np.errstate(invalid="ignore"):
@@ -194,7 +196,7 @@ class Results:
         return cls(method="two-stage", modes=modes, fs=float(fs), X0=X0, cameras=list(cameras), X=X,
                    times=np.arange(len(X)) / fs if times is None else np.asarray(times, float),
                    uv=None if uv is None else np.asarray(uv, float), settings=dict(settings or {}),
-                   inputs=dict(inputs or {}))
+                   inputs=dict(inputs or {}), excitation=excitation)
 
     @classmethod
     def from_fit(cls, fit, uv, fs: float, *, X=None, times=None, settings: dict | None = None,

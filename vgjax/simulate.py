@@ -24,8 +24,11 @@ from vgjax.eigensystem import Modes
 from vgjax.errors import InputError
 from vgjax.io import Video
 from vgjax.joint.motion import modal_response, motion
+from vgjax.simulate_structural import (Structure, StructuralRecord, ambient_response, free_response,
+                                       modal_ambient_motion, shear_frame)
 
-__all__ = ["Truth", "Experiment", "experiment", "antenna", "look_at", "render_corners", "render_corners_optical", "render_dots", "render", "render_board", "board_poses", "calibrated_cameras", "mistracks",
+__all__ = ["Truth", "Experiment", "experiment", "ambient_experiment", "antenna", "Structure", "StructuralRecord",
+           "shear_frame", "ambient_response", "free_response", "modal_ambient_motion", "look_at", "render_corners", "render_corners_optical", "render_dots", "render", "render_board", "board_poses", "calibrated_cameras", "mistracks",
            "RenderedVideo", "SurfaceVideo", "render_surface", "PAPER_TABLE1",
            "PAPER_N1", "PAPER_N2"]
 
@@ -196,6 +199,36 @@ def experiment(cameras, X0, modes, fs: float, duration: float, noise_px: float, 
         uv[_occlusion_mask(occlusions, *uv.shape[:3], fs)] = np.nan
     truth = Truth(X0=np.asarray(X0), frequency=f, damping=z, shapes=s, time=t, displacement=disp,
                   time_offsets=np.asarray(offsets, dtype=float))
+    return Experiment(cameras=cameras, uv=uv, fs=fs, truth=truth, noise_px=noise_px)
+
+
+def ambient_experiment(cameras, X0, modes, fs: float, duration: float, noise_px: float, rms_mm,
+                       seed: int = 0) -> Experiment:
+    """Simulate an ambient (randomly excited, stationary) recording by synchronised cameras.
+
+    Each mode's coordinate is an independent white-noise-driven oscillator, sampled exactly
+    (:func:`vgjax.simulate_structural.modal_ambient_motion`); ``X(t) = X0 + sum_r
+    Re(shapes_r) q_r(t)`` with ``std(q_r) = rms_mm[r] / max |shapes_r|``. Args as
+    :func:`experiment`; ``rms_mm (n,)`` each mode's largest standard deviation of motion, mm.
+
+    Returns:
+        :class:`Experiment` (``truth.shapes`` the real shapes as given).
+    """
+    cameras = _checks.cameras("cameras", cameras)
+    X0 = _checks.array("X0", X0, ndim=2, last=3)
+    f, z, s = _modes_arrays(modes, X0.shape[0])
+    fs = _checks.positive("fs", fs)
+    duration = _checks.positive("duration", duration)
+    noise_px = _checks.nonnegative("noise_px", noise_px)
+    real = np.real(s)
+    peak = np.abs(real).reshape(len(f), -1).max(axis=1)
+    disp = modal_ambient_motion(f, z, real, fs, duration, np.asarray(rms_mm, float) / peak, seed=seed)
+    T = disp.shape[0]
+    rng = np.random.default_rng(seed + 1_000_003)
+    uv = np.stack([np.asarray(cam.project(X0 + disp)) for cam in cameras])
+    uv += noise_px * rng.standard_normal(uv.shape)
+    truth = Truth(X0=np.asarray(X0), frequency=f, damping=z, shapes=real.astype(complex), time=np.arange(T) / fs,
+                  displacement=disp, time_offsets=np.zeros(len(cameras)))
     return Experiment(cameras=cameras, uv=uv, fs=fs, truth=truth, noise_px=noise_px)
 
 

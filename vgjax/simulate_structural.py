@@ -21,7 +21,7 @@ import numpy as np
 from vgjax.eigensystem import Modes
 from vgjax.errors import InputError
 
-__all__ = ["Structure", "shear_frame", "ambient_response", "free_response", "StructuralRecord"]
+__all__ = ["Structure", "shear_frame", "ambient_response", "free_response", "StructuralRecord", "modal_ambient_motion"]
 
 
 @dataclass(frozen=True)
@@ -152,3 +152,39 @@ def free_response(structure: Structure, fs: float, duration: float, u0, *, v0=No
     clean = x[:, :n]
     return StructuralRecord(y=clean + rng.standard_normal(clean.shape) * noise, clean=clean, fs=float(fs),
                             truth=structure.modes(), noise_std=np.array(noise))
+
+
+def modal_ambient_motion(frequency, damping, shapes, fs: float, duration: float, rms, *, seed: int = 0):
+    """Stationary motion of independent modes, each a single-degree-of-freedom oscillator
+    ``q'' + 2 zeta omega q' + omega^2 q = w(t)`` driven by white noise and sampled exactly.
+
+    Args:
+        frequency, damping: ``(n,)`` Hz and ratio. shapes: ``(n, ...)`` real mode shapes.
+        fs: Hz. duration: s. rms: ``(n,)`` each modal coordinate's standard deviation (the
+            motion of mode ``r`` is ``shapes[r] q_r(t)`` with ``std(q_r) = rms[r]``).
+        seed: random seed.
+
+    Returns:
+        ``(T, ...)`` displacement (the units of ``shapes`` × ``rms``).
+    """
+    f, z = np.atleast_1d(np.asarray(frequency, float)), np.atleast_1d(np.asarray(damping, float))
+    shapes = np.real(np.asarray(shapes))
+    rms = np.broadcast_to(np.asarray(rms, float), f.shape)
+    T = int(round(duration * fs))
+    rng = np.random.default_rng(seed)
+    q = np.empty((T, f.size))
+    for r in range(f.size):
+        w = 2 * np.pi * f[r]
+        A = np.array([[0.0, 1.0], [-w**2, -2 * z[r] * w]])
+        Ad, Qd = _discretize(A, np.array([[0.0], [1.0]]), np.eye(1), fs)
+        P = _stationary(Ad, Qd)
+        scale = rms[r] / np.sqrt(P[0, 0])
+        L = np.linalg.cholesky(Qd + 1e-18 * np.trace(Qd) * np.eye(2))
+        noise = rng.standard_normal((T, 2)) @ L.T
+        x = np.linalg.cholesky(P) @ rng.standard_normal(2)
+        for k in range(T):
+            if k:
+                x = Ad @ x + noise[k]
+            q[k, r] = x[0]
+        q[:, r] *= scale
+    return np.einsum("tr,r...->t...", q, shapes)

@@ -20,17 +20,22 @@ in range, so the same block rows span ten times as long.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, replace
 
 import jax.numpy as jnp
 import numpy as np
 
 from vgjax.eigensystem import Modes, check_signal, mac, pair_modes, realize
-from vgjax.errors import InputError
+from vgjax import _checks
+from vgjax.errors import InputError, VgjaxWarning
 from vgjax.excitation import ExcitationCheck, check_excitation, classify_excitation
 
 __all__ = ["Stabilization", "stabilization", "identify", "decimate_signal", "auto_decimation"]
 
+#: With more channels than one per this many samples (a grid of tracked points on a short
+#: clip) :func:`identify` works on the leading principal components, this many samples each.
+SAMPLES_PER_CHANNEL = 8
 #: ``decimate="auto"`` keeps a rate of at least this many times the highest mode in range
 #: (the new Nyquist frequency at 3x it, well inside the anti-aliasing filter's pass band).
 AUTO_RATE_FACTOR = 6.0
@@ -63,6 +68,8 @@ class Stabilization:
         excitation: ``"free"`` or ``"ambient"``, as :func:`identify` took the record.
         excitation_check: the :class:`vgjax.excitation.ExcitationCheck` behind an
             ``excitation="auto"`` decision (None when the excitation was given).
+        principal_components: with more channels than the record supports, the number of
+            leading principal components :func:`identify` worked on (0: the channels).
     """
 
     orders: np.ndarray
@@ -83,6 +90,7 @@ class Stabilization:
     method: str = "era"
     excitation: str = "free"
     excitation_check: ExcitationCheck | None = None
+    principal_components: int = 0
 
     @property
     def horizon_s(self) -> float:
@@ -94,7 +102,8 @@ class Stabilization:
         rate (Hz), block rows and their time span (s)."""
         out = {"era_method": self.method, "era_decimation": int(self.decimation), "era_fs_hz": float(self.fs),
                "era_block_rows": int(self.block_rows), "era_horizon_s": float(self.horizon_s),
-               "era_modes_kept_from_full_rate_hz": list(self.kept_from_full_rate), "excitation": self.excitation}
+               "era_modes_kept_from_full_rate_hz": list(self.kept_from_full_rate), "excitation": self.excitation,
+               "era_principal_components": int(self.principal_components)}
         if self.excitation_check is not None:
             out["excitation_check"] = self.excitation_check.to_dict()
         return out
@@ -253,7 +262,10 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
     it long) is kept from the first pass, and the diagram lists it.
 
     Args:
-        y: ``(T, ...)`` samples; trailing axes are channels.
+        y: ``(T, ...)`` samples; trailing axes are channels. With more channels than one
+            per ``SAMPLES_PER_CHANNEL`` (8) samples (a grid of tracked points on a short
+            clip) the identification runs on that many leading principal components and the
+            shapes are mapped back to every channel (a warning says so).
         fs: sampling rate, Hz.
         orders: as in :func:`stabilization`.
         block_rows: as in :func:`stabilization`.
@@ -276,6 +288,23 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
                    tol_damping=tol_damping, tol_mac=tol_mac, min_fraction=min_fraction)
     fs = float(fs)
     check_excitation(excitation)
+    y_in = _checks.array("y", y, min_ndim=1)
+    T, channel_shape = y_in.shape[0], tuple(y_in.shape[1:])
+    m = int(np.prod(channel_shape))
+    cap = max(1, T // SAMPLES_PER_CHANNEL)
+    if m > cap and not _checks.is_traced(y_in):  # a grid of points on a short clip: its principal components
+        flat = np.asarray(y_in, float).reshape(T, m)
+        basis = np.linalg.svd(flat - flat.mean(axis=0), full_matrices=False)[2][:cap].T  # (m, cap)
+        warnings.warn(f"identify: {m} channels on {T} samples: identified on their {cap} principal components "
+                      f"(one per {SAMPLES_PER_CHANNEL} samples); the shapes are mapped back to every channel",
+                      VgjaxWarning, stacklevel=2)
+        modes, diagram = identify(flat @ basis, fs, decimate=decimate, excitation=excitation, return_diagram=True,
+                                  **options)
+        shapes = (np.asarray(modes.shapes) @ basis.T).reshape(modes.n_modes, *channel_shape)
+        modes = Modes(frequency=modes.frequency, damping=modes.damping, shapes=jnp.asarray(shapes), emac=modes.emac,
+                      mpc=modes.mpc)
+        diagram = replace(diagram, principal_components=cap)
+        return (modes, diagram) if return_diagram else modes
     if decimate is not None and not (isinstance(decimate, str) and decimate == "auto") and (
             isinstance(decimate, (bool, str)) or not isinstance(decimate, (int, np.integer)) or decimate < 1):
         raise InputError(f"decimate must be 'auto', a positive integer or None, got {decimate!r}")

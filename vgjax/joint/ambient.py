@@ -478,3 +478,121 @@ def refine_channels(y, fs: float, init, *, shared_noise: bool, observation: str,
                robust_std={"frequency": jnp.asarray(out["frequency_std_robust"]),
                            "damping": jnp.asarray(out["damping_std_robust"])},
                diagnostics=diagnostics, layout=layout)
+
+
+def _static_adjustment(cameras, uv_mean, uv_mean_std, X0_start, prior):
+    """Rest positions and camera poses from the tracks' means (a bundle adjustment under the
+    prior on the poses): ``(X0 (P, 3) mm, X0_std (P, 3), pose (C, 6), pose_std (C, 6), converged)``."""
+    import optimistix as optx
+
+    from vgjax.camera import project_points
+    from vgjax.joint.observe import camera_params
+
+    pose0, _ = camera_params(cameras)
+    K = jnp.stack([c.K for c in cameras])
+    dist = jnp.stack([c.dist for c in cameras])
+    seen = np.isfinite(uv_mean).all(-1)
+    target = jnp.asarray(np.where(seen[..., None], uv_mean, 0.0))
+    weight = jnp.asarray(np.where(seen[..., None], 1.0 / np.where(np.isfinite(uv_mean_std), uv_mean_std, 1.0), 0.0))
+    free = prior is not None
+    sqrt_info = jnp.asarray(prior.sqrt_info()[0]) if free else jnp.zeros(6)
+
+    def residuals(params, _):
+        X0, pose = params
+        pose = pose if free else pose0
+        uv = jax.vmap(lambda k, d, p: project_points(k, d, p[:3], p[3:], X0))(K, dist, pose)  # (C, P, 2)
+        return (target - uv) * weight, (pose - pose0) * sqrt_info
+
+    solver = optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10)
+    sol = optx.least_squares(residuals, solver, (jnp.asarray(X0_start), pose0), max_steps=200, throw=False)
+    X0, pose = sol.value
+    J = jax.jacfwd(lambda x: jnp.concatenate([r.reshape(-1) for r in residuals((x[:-pose.size].reshape(X0.shape),
+                                                                                   x[-pose.size:].reshape(pose.shape)),
+                                                                                  None)]))
+    x = jnp.concatenate([X0.reshape(-1), pose.reshape(-1)])
+    Jm = np.asarray(J(x))
+    cov = np.linalg.pinv(Jm.T @ Jm)
+    var = np.maximum(np.diag(cov), 0)
+    pose_std = np.sqrt(var[-pose.size:]).reshape(pose.shape) if free else np.zeros(pose.shape)
+    return (np.asarray(X0), np.sqrt(var[:X0.size]).reshape(X0.shape), np.asarray(pose if free else pose0), pose_std,
+            bool(sol.result == optx.RESULTS.successful))
+
+
+def refine_cameras(cameras, uv, fs: float, init, *, prior, response: str = "displacement"):
+    """The ambient joint fit of several cameras' pixel tracks ``uv (C, T, P, 2)``.
+
+    The rest positions and the camera poses come from the tracks' means (a bundle
+    adjustment under the poses' prior, the means weighted by their standard errors from the
+    tracks' spectra near 0 Hz); the modes from the pixel fluctuations by the band
+    likelihood with ``Phi = J Psi``, ``J (2 C P, 3 P)`` the projection Jacobian of every
+    target at its rest position and ``Psi`` the 3D shapes (mm), one noise density per camera
+    and band. Returns a :class:`vgjax.Fit` (``layout.excitation == "ambient"``; shapes
+    ``(n, P, 3)`` real, unit peak)."""
+    import warnings
+
+    from vgjax.camera import Camera, project_points
+    from vgjax.eigensystem import Modes
+    from vgjax.joint.diagnostics import spectral_diagnostics
+    from vgjax.joint.fit import Fit, Layout
+    from vgjax.triangulation import triangulate
+
+    C, T, P, _ = uv.shape
+    seen = np.isfinite(uv).all(-1)  # (C, T, P)
+    with np.errstate(invalid="ignore"):
+        uv_mean = np.nanmean(np.where(seen[..., None], uv, np.nan), axis=1)  # (C, P, 2)
+    observed = seen.mean(axis=1) >= 0.5  # (C, P): a channel the spectral fit uses
+    flat = np.moveaxis(uv, 1, 0).reshape(T, C * P * 2)
+    use = np.repeat(observed.reshape(-1), 2)
+    y2, filled = fill_missing(flat[:, use])
+    if filled:
+        warnings.warn(f"refine: {filled} missing observations were interpolated for the ambient (spectral) fit",
+                      stacklevel=3)
+    _, Yall = fourier_ordinates(y2, fs)
+    low = np.mean(np.abs(Yall[: max(1, min(8, len(Yall)))]) ** 2, axis=0)  # spectral density near 0 Hz
+    mean_std = np.full(C * P * 2, np.nan)
+    mean_std[use] = np.sqrt(low * fs / T)
+    X_start = np.nanmedian(np.asarray(triangulate(cameras, uv, refine_steps=1)), axis=0)
+    X0, X0_std, pose, pose_std, static_ok = _static_adjustment(cameras, uv_mean, mean_std.reshape(C, P, 2), X_start,
+                                                               prior)
+    K = jnp.stack([c.K for c in cameras])
+    dist = jnp.stack([c.dist for c in cameras])
+    Jp = np.asarray(jax.vmap(lambda k, d, p: jax.vmap(jax.jacfwd(lambda x: project_points(k, d, p[:3], p[3:], x)))(
+        jnp.asarray(X0)))(K, dist, jnp.asarray(pose)))  # (C, P, 2, 3)
+    Jmap = np.zeros((C, P, 2, P, 3))
+    Jmap[:, np.arange(P), :, np.arange(P), :] = np.moveaxis(Jp, 1, 0)
+    Jmap = Jmap.reshape(C * P * 2, P * 3)[use]
+    group = np.repeat(np.arange(C), P * 2)[use]
+    shapes0 = np.asarray(init.shapes).reshape(init.n_modes, -1)
+    out = fit_record(y2, fs, np.asarray(init.frequency), np.asarray(init.damping), shapes0, Jmap=Jmap, group=group,
+                     groups=C, response=response)
+    n = init.n_modes
+    density = np.mean([b["noise_density"] for b in out["fits"]], axis=0)  # (C,)
+    noise_px = float(np.sqrt(np.mean(density) * fs))
+    modes = Modes(frequency=jnp.asarray(out["frequency"]), damping=jnp.asarray(out["damping"]),
+                  shapes=jnp.asarray(out["shapes"].reshape(n, P, 3) + 0j), emac=jnp.full(n, jnp.nan),
+                  mpc=jnp.full(n, jnp.nan), frequency_std=jnp.asarray(out["frequency_std_robust"]),
+                  damping_std=jnp.asarray(out["damping_std_robust"]))
+    standardized = np.concatenate([b["standardized"] for b in out["fits"]])  # (K, used channels)
+    std_full = np.full((len(standardized), C * P * 2), np.nan)
+    std_full[:, use] = standardized
+    data = np.full((T, C * P * 2), np.nan)
+    data[:, use] = y2
+    diagnostics = spectral_diagnostics(std_full.reshape(-1, C, P, 2)[:, :, :, :],
+                                       np.moveaxis(data.reshape(T, C, P, 2), 0, 0), fs, out["frequency"],
+                                       out["damping"])
+    refined = [Camera(K=c.K, dist=c.dist, rvec=jnp.asarray(pose[i, :3]), tvec=jnp.asarray(pose[i, 3:]),
+                      image_size=c.image_size) for i, c in enumerate(cameras)]
+    layout = Layout(n_modes=n, n_cameras=C, drift_degree=0, time_offsets=False, free_cameras=prior is not None,
+                    duration=T / fs, standard_errors="robust", excitation="ambient",
+                    bands_hz=tuple((b.lo_hz, b.hi_hz) for b in out["bands"]))
+    converged = out["converged"] and static_ok
+    return Fit(modes=modes, cameras=refined, X0=jnp.asarray(X0), X0_std=jnp.asarray(X0_std),
+               drift=jnp.zeros((P, 0, 3)), time_offsets=jnp.zeros(C), time_offsets_std=jnp.zeros(C),
+               pose_std=jnp.asarray(pose_std), intrinsics_std=jnp.zeros((C, 9)), rms_px=jnp.asarray(noise_px),
+               noise=jnp.asarray(noise_px), cost=jnp.asarray(out["nll"]),
+               condition_number=jnp.asarray(out["condition_number"]), n_steps=jnp.asarray(out["n_steps"]),
+               result=jnp.asarray(0 if converged else 1),
+               model_std={"frequency": jnp.asarray(out["frequency_std"]), "damping": jnp.asarray(out["damping_std"])},
+               robust_std={"frequency": jnp.asarray(out["frequency_std_robust"]),
+                           "damping": jnp.asarray(out["damping_std_robust"])},
+               diagnostics=diagnostics, layout=layout)

@@ -267,7 +267,8 @@ def _check_robust(robust, robust_scale, name, traced):
 def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior: Prior | str | None = None,
            robust: str | None = None, robust_scale_px: float | None = None, time_offsets: bool = False,
            drift: int = 0, intrinsics: bool = False, noise_px: float | None = None, despike_tracks: bool = True,
-           max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10) -> Fit:
+           excitation: str = "auto", response: str = "displacement", max_steps: int = 100, rtol: float = 1e-10,
+           atol: float = 1e-10) -> Fit:
     """Refine cameras and modes jointly against the 2D observations (maximum likelihood).
 
     Every target moves as ``X_p(t) = X0_p + sum_r Re(psi_pr exp(lambda_r t)) [+ drift]``
@@ -315,6 +316,15 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
             :func:`vgjax.two_stage` does (:func:`vgjax.pipeline.despike`, a Hampel filter
             on each pixel track), with a warning saying how many; skipped under
             ``jax.grad`` (``uv`` traced).
+        excitation: ``"auto"`` (default: decided from the triangulated motion,
+            :func:`vgjax.excitation.classify_excitation`), ``"free"`` (the free-decay model
+            above) or ``"ambient"``: the stochastic modal model of a stationary response
+            fitted in the frequency domain with the camera projection as the measurement
+            model (:func:`vgjax.joint.ambient.refine_cameras`: rest positions and poses from
+            the tracks' means under the prior, the modes from the pixel fluctuations; shapes
+            real, unit peak). Under ``jax.grad`` the free-decay model is used.
+        response: what the ambient record's channels measure (``"displacement"`` for
+            tracked pixels).
         max_steps: solver step limit.
 
     Returns:
@@ -342,12 +352,20 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
     """
     robust_scale_px = _check_robust(robust, robust_scale_px, "robust_scale_px", _checks.is_traced(uv))
     cameras = _checks.cameras("cameras", cameras, min_count=1)
+    check_excitation(excitation)
     if len(cameras) == 1:
         return _refine_one_view(cameras[0], uv, fs, init, robust=robust, robust_scale_px=robust_scale_px,
                                 time_offsets=time_offsets, drift=drift, intrinsics=intrinsics, noise_px=noise_px,
-                                despike_tracks=despike_tracks, max_steps=max_steps, rtol=rtol, atol=atol)
+                                despike_tracks=despike_tracks, max_steps=max_steps, rtol=rtol, atol=atol,
+                                excitation=excitation, response=response)
     if despike_tracks and not _checks.is_traced(uv):
         uv = despike_with_warning(_checks.array("uv", uv, ndim=4, last=2, allow_nan=True), "refine")
+    if excitation != "free" and not _checks.is_traced(uv):
+        fit = _refine_cameras_ambient(cameras, uv, fs, init, prior=prior, robust=robust, time_offsets=time_offsets,
+                                      intrinsics=intrinsics, noise_px=noise_px, excitation=excitation,
+                                      response=response, max_steps=max_steps)
+        if fit is not None:
+            return fit
     cameras, uv, fs, layout, model = _prepare(cameras, uv, fs, init, prior, time_offsets, drift,
                                               noise_px=1.0 if noise_px is None else noise_px, intrinsics=intrinsics)
     if isinstance(init, Fit):
@@ -377,6 +395,36 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
     return fit
 
 
+def _refine_cameras_ambient(cameras, uv, fs, init, *, prior, robust, time_offsets, intrinsics, noise_px, excitation,
+                            response, max_steps):
+    """The ambient branch of :func:`refine` (None: the record is a free decay, fit it as one)."""
+    uv = _checks.array("uv", uv, ndim=4, last=2, allow_nan=True)
+    if uv.shape[0] != len(cameras):
+        raise InputError(f"uv must have shape (C, T, P, 2) with C = {len(cameras)} cameras, got {tuple(uv.shape)}")
+    fs = _checks.positive("fs", fs)
+    init = _init_modes(init)
+    uv = np.asarray(uv, float)
+    if excitation == "auto":
+        X = np.asarray(triangulate(cameras, uv, refine_steps=1))
+        with np.errstate(invalid="ignore"):
+            excitation = excitation_kind("auto", X - np.nanmean(X, axis=0), fs, init)
+    if excitation == "free":
+        return None
+    if robust is not None or time_offsets or intrinsics or noise_px is not None:
+        raise InputError("refine: robust=, time_offsets=, intrinsics= and noise_px= belong to the free-decay fit; the "
+                         "ambient fit (excitation='ambient') estimates the noise per camera and band and its standard "
+                         "errors are robust already")
+    free_cameras = not (isinstance(prior, str) and prior == "fixed")
+    if free_cameras and not (prior is None or isinstance(prior, Prior)):
+        raise InputError(f"prior must be a vgjax.Prior or 'fixed', got {prior!r}")
+    fit = ambient.refine_cameras(cameras, uv, fs, init, prior=(prior or Prior()) if free_cameras else None,
+                                 response=response)
+    with np.errstate(invalid="ignore"):
+        data = np.moveaxis(uv - np.nanmean(uv, axis=1, keepdims=True), 1, 0) / float(fit.noise)
+    warn_health(fit, data, fs, rms=0.0, max_steps=max_steps, what="refine", stacklevel=5)
+    return fit
+
+
 def _camera_health(fit, model, params, fs, *, noise_px, what="refine", **kw):
     """:func:`~vgjax.joint.stats.warn_health` on the pixel residuals of a cameras fit."""
     res = model.unweighted(_residuals_jit(model, params))  # (C, T, P, 2)
@@ -401,7 +449,7 @@ def _undistort(camera: Camera, uv):
 
 
 def _refine_one_view(camera, uv, fs, init, *, robust, robust_scale_px, time_offsets, drift, intrinsics, noise_px,
-                     despike_tracks, max_steps, rtol, atol) -> Fit:
+                     despike_tracks, max_steps, rtol, atol, excitation, response) -> Fit:
     uv = _checks.array("uv", uv, ndim=4, last=2, allow_nan=True)
     if uv.shape[0] != 1:
         raise InputError(f"uv must have shape (1, T, P, 2) for one camera, got {tuple(uv.shape)}")
@@ -418,7 +466,7 @@ def _refine_one_view(camera, uv, fs, init, *, robust, robust_scale_px, time_offs
         raise InputError("init: a Fit of another observation model; give its .modes")
     return _refine_channels(y, fs, init, drift=drift, noise=noise_px, robust=robust, robust_scale=robust_scale_px,
                             max_steps=max_steps, rtol=rtol, atol=atol, shared_noise=True, observation="image",
-                            cameras=[camera], units="px", what="refine")
+                            cameras=[camera], units="px", what="refine", excitation=excitation, response=response)
 
 
 # -- signals ------------------------------------------------------------------------------
