@@ -144,3 +144,56 @@ def test_batch_cli_errors(tmp_path, capsys):
     assert main(["batch", os.fspath(tmp_path), "--project", "p.toml", "--workers", "0"]) == 2
     assert main(["batch", os.fspath(tmp_path), "--project", "p.toml", "--workers", "2",
                  "--scheduler", "tcp://127.0.0.1:1"]) == 2
+
+
+class _CrashPlugin(distributed.WorkerPlugin):
+    """In every worker process (restarted ones too), ``batch._identify`` logs each call and
+    kills its process for recordings named ``crash*`` (a segfault or the OOM killer)."""
+
+    def __init__(self, log):
+        self.log = os.fspath(log)
+
+    def setup(self, worker):
+        import time
+
+        from vgjax import batch as worker_batch
+
+        real, log = worker_batch._identify, self.log
+
+        def identify(rec, config, folder):
+            with open(log, "a") as fh:
+                fh.write(f"{rec.name}\n")
+            if rec.name.startswith("crash"):
+                time.sleep(0.5)  # some work first, as a real crash would
+                os._exit(1)
+            return real(rec, config, folder)
+
+        worker_batch._identify = identify
+
+
+def test_a_recording_that_kills_its_worker_fails_and_the_campaign_finishes(tmp_path):
+    import sys
+
+    import cloudpickle
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "a_2026-03-01_120000.csv").write_text("not,a\nsignal\n")  # fails properly, at once
+    (data / "crash_2026-03-02_120000.csv").write_text("t,x\n")
+    (tmp_path / "project.toml").write_text('output = "out"\n')
+    cluster = batch.local_cluster(1, allowed_failures=0)  # one try: a fast test
+    try:
+        with distributed.Client(cluster) as client:
+            client.register_plugin(_CrashPlugin(tmp_path / "calls.log"))
+            camp = batch.run(data, tmp_path / "project.toml", client=client, progress=False)
+    finally:
+        cluster.close()
+    assert [r["status"] for r in camp.recordings] == ["error", "error"]
+    assert "FileFormatError" in camp.recordings[0]["error"]
+    assert "worker process died" in camp.recordings[1]["error"]
+    calls = (tmp_path / "calls.log").read_text().split()
+    assert calls.count("a_2026-03-01_120000") == 1  # not re-queued when the worker died
+    assert calls.count("crash_2026-03-02_120000") == 1
+    assert not [p.name for p in (tmp_path / "out" / "recordings").iterdir() if "partial" in p.name]
+    assert "crash_2026-03-02_120000" in (tmp_path / "out" / "campaign.csv").read_text()

@@ -17,7 +17,9 @@ and the trend plots:
 
 Resumable: a recording whose ``summary.json`` says it finished, for the same input files
 (size and modification time) and the same settings, is skipped; a failed one is tried
-again. One bad recording is reported in the table and the others go on.
+again. One bad recording is reported in the table and the others go on; so is one whose
+task kills its worker process (a crash, the out-of-memory killer) on every try (two on the
+local cluster: :data:`ALLOWED_FAILURES`), and its temporary folder is removed.
 
 Engine: a ``LocalCluster`` sized to this machine (one single-threaded worker process per
 core) unless a ``client`` (or a scheduler address) is given; then the recordings run on
@@ -47,10 +49,13 @@ import numpy as np
 from vgjax._files import atomic_write_text, output_folder
 from vgjax.errors import InputError
 
-__all__ = ["Recording", "Campaign", "find_recordings", "run", "process_recording", "track_modes"]
+__all__ = ["Recording", "Campaign", "find_recordings", "run", "process_recording", "track_modes", "local_cluster"]
 
 VIDEO_SUFFIXES = (".cih", ".cihx", ".cine", ".mp4", ".avi", ".mov", ".mkv")
 SIGNAL_SUFFIXES = (".csv", ".txt")
+#: How often a recording's task may kill its worker process before it is reported as failed
+#: (``distributed.scheduler.allowed-failures`` of the local cluster; another cluster has its own).
+ALLOWED_FAILURES = 1
 _STAMP = re.compile(r"(\d{4})[-_]?(\d{2})[-_]?(\d{2})[T_ -]?(\d{2})[-_:]?(\d{2})[-_:]?(\d{2})")
 
 
@@ -408,18 +413,61 @@ def _write_table(rows, path: Path) -> None:
     atomic_write_text(path, buffer.getvalue())
 
 
+def _remove_partials(out: Path, name: str = "*") -> None:
+    """Remove the temporary folders of recording ``name`` (default every recording's) that
+    a task left behind: its worker died, or the run was interrupted."""
+    for tmp in (out / "recordings").glob(f".{name}.partial-*"):
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _outcome(future, rec: Recording, out: Path) -> dict:
+    """The summary of a finished task; a task that did not return one (its worker process
+    died on every try: a crash, or the out-of-memory killer) is a failed recording. The
+    future is released at once, so that a worker dying later does not make the scheduler
+    compute a recording again whose result was already taken."""
+    from dask.distributed import KilledWorker
+
+    try:
+        return future.result()
+    except KilledWorker:
+        error = ("KilledWorker: the worker process died while processing it, on every try (a crash such as a "
+                 "segmentation fault, or out of memory); the workers' logs say more")
+    except Exception as exc:  # anything process_recording did not catch (e.g. a task that cannot be unpickled)
+        error = f"{type(exc).__name__}: {exc}"
+    finally:
+        future.release()
+    _remove_partials(out, glob.escape(rec.name))
+    return {"name": rec.name, "time": rec.time, "kind": rec.kind, "paths": list(rec.paths), "status": "error",
+            "error": error, "seconds": None, "warnings": []}
+
+
+def local_cluster(workers: int | None = None, *, allowed_failures: int = ALLOWED_FAILURES):
+    """The ``dask.distributed.LocalCluster`` :func:`run` starts: ``workers`` (default one
+    per core) worker processes of one thread each, every recording in a process of its own
+    at a time. A recording whose task kills its worker process is tried again
+    ``allowed_failures`` times, then fails (``KilledWorker``); the scheduler hands a
+    worker one task at a time (``worker-saturation`` 1), so a dying worker takes no queued
+    recording down with it."""
+    import logging
+
+    import dask
+    from dask.distributed import LocalCluster
+
+    n = int(workers or os.cpu_count() or 1)
+    with dask.config.set({"distributed.scheduler.allowed-failures": int(allowed_failures),
+                          "distributed.scheduler.worker-saturation": 1.0}):
+        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                            silence_logs=logging.ERROR)
+
+
 def _client(client, workers):
     """``(client, cluster we started or None)``."""
     try:
-        from dask.distributed import Client, LocalCluster
+        from dask.distributed import Client
     except ImportError:
         raise InputError("vgjax batch runs on dask.distributed: pip install 'vgjax[batch]'") from None
     if client is None:
-        import logging
-
-        n = int(workers or os.cpu_count() or 1)
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR)
+        cluster = local_cluster(workers)
         return Client(cluster), cluster
     if isinstance(client, str):
         return Client(client), None
@@ -465,10 +513,10 @@ def run(recordings, project, *, client=None, out=None, workers: int | None = Non
 
     summaries = {}
     try:
-        futures = [client.submit(process_recording, r, config, os.fspath(out), cache_dir=os.fspath(cache),
-                                 key=f"vgjax-recording-{k}-{r.name}", pure=False) for k, r in enumerate(recs)]
-        for k, fut in enumerate(as_completed(futures), 1):
-            s = fut.result()
+        futures = {client.submit(process_recording, r, config, os.fspath(out), cache_dir=os.fspath(cache),
+                                 key=f"vgjax-recording-{k}-{r.name}", pure=False): r for k, r in enumerate(recs)}
+        for k, fut in enumerate(as_completed(list(futures)), 1):
+            s = _outcome(fut, futures.pop(fut), out)
             summaries[s["name"]] = s
             if progress:
                 note = s.get("error", "") if s["status"] == "error" else f"{s['seconds']:.1f} s"
