@@ -5,7 +5,7 @@ import os
 
 import numpy as np
 import pytest
-from helpers import decay_signal
+from helpers import decay_signal, stereo_cameras
 
 import vgjax
 from vgjax import batch, simulate
@@ -25,10 +25,10 @@ def client():
     cluster.close()
 
 
-def _signals(folder, k):
+def _signals(folder, k, seed=None):
     """One recording: the same free decay of 3 modes on 4 channels, a new noise draw each."""
     y, truth = decay_signal(n_samples=1000, fs=50.0, n_channels=4, seed=0)
-    y = y + 0.005 * np.random.default_rng(k).standard_normal(y.shape)
+    y = y + 0.005 * np.random.default_rng(k if seed is None else seed).standard_normal(y.shape)
     path = folder / f"acc_2026-03-0{k + 1}_120000.npz"
     np.savez(path, y=y, fs=50.0)
     return path, truth
@@ -60,7 +60,7 @@ def test_campaign_of_signals_is_tracked_resumed_and_survives_a_bad_recording(tmp
     assert header[:6] == ["recording", "time", "status", "mode", "reference_frequency_hz", "frequency_hz"]
     # resumed: finished recordings are skipped, the bad one is tried again, a changed one is redone
     stamp = (out / "recordings" / "acc_2026-03-02_120000" / "summary.json").stat().st_mtime_ns
-    _signals(data, 2)  # rewritten: new modification time
+    _signals(data, 2, seed=10)  # rewritten: new samples
     again = batch.run(data, tmp_path / "project.toml", client=client, progress=False)
     assert [r["status"] for r in again.recordings] == ["skipped", "skipped", "ok", "error"]
     assert (out / "recordings" / "acc_2026-03-02_120000" / "summary.json").stat().st_mtime_ns == stamp
@@ -197,3 +197,40 @@ def test_a_recording_that_kills_its_worker_fails_and_the_campaign_finishes(tmp_p
     assert calls.count("crash_2026-03-02_120000") == 1
     assert not [p.name for p in (tmp_path / "out" / "recordings").iterdir() if "partial" in p.name]
     assert "crash_2026-03-02_120000" in (tmp_path / "out" / "campaign.csv").read_text()
+
+
+def test_a_result_is_redone_when_what_it_depends_on_changes(tmp_path, monkeypatch):
+    """The cameras file rewritten, an image-folder frame replaced in place (same size and
+    modification time), another vgjax version: each makes a finished recording stale."""
+    import cv2
+
+    from vgjax.project import load_project
+
+    calls = []
+    monkeypatch.setattr(batch, "_identify", lambda rec, config, folder: calls.append(rec.name) or (None, "era"))
+    rec_dir = tmp_path / "2026-03-01_120000"
+    for cam in ("c0", "c1"):
+        (rec_dir / cam).mkdir(parents=True)
+        for i in range(3):
+            cv2.imwrite(os.fspath(rec_dir / cam / f"{i:03d}.png"), np.full((8, 8), 10 * i, np.uint8))
+    cameras = stereo_cameras()
+    vgjax.save_cameras(tmp_path / "cameras.json", cameras)
+    (tmp_path / "project.toml").write_text('output = "out"\n[calibration]\ncameras = "cameras.json"\n'
+                                           '[tracking]\nfs = 100.0\n')
+    config = load_project(tmp_path / "project.toml", batch=True)
+    (rec,) = batch.find_recordings(rec_dir)
+    status = lambda: batch.process_recording(rec, config, tmp_path / "out")["status"]  # noqa: E731
+    assert [status(), status()] == ["ok", "skipped"]
+    longer = [vgjax.Camera(K=np.asarray(c.K) * np.array([[1.1], [1.1], [1.0]]), dist=c.dist, rvec=c.rvec,
+                           tvec=c.tvec, image_size=c.image_size) for c in cameras]
+    vgjax.save_cameras(tmp_path / "cameras.json", longer)  # 10 % longer focal lengths
+    assert [status(), status()] == ["ok", "skipped"]
+    frame = rec_dir / "c1" / "001.png"
+    st = frame.stat()
+    cv2.imwrite(os.fspath(frame), np.full((8, 8), 11, np.uint8))  # same size, the old times put back
+    assert frame.stat().st_size == st.st_size
+    os.utime(frame, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert [status(), status()] == ["ok", "skipped"]
+    monkeypatch.setattr(vgjax, "__version__", vgjax.__version__ + ".post1")
+    assert [status(), status()] == ["ok", "skipped"]
+    assert len(calls) == 4

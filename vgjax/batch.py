@@ -15,8 +15,10 @@ and the trend plots:
 - ``OUT/trends.png``: frequency and damping with their standard errors against the
   recording time, one colour per reference mode.
 
-Resumable: a recording whose ``summary.json`` says it finished, for the same input files
-(size and modification time) and the same settings, is skipped; a failed one is tried
+Resumable: a recording whose ``summary.json`` says it finished, from input files of the
+same contents (its videos, every image of an image folder, tracks or signals file, and the
+project's cameras and points files: SHA-256), with the same settings and the same vgjax
+version, is skipped; a failed one is tried
 again. One bad recording is reported in the table and the others go on; so is one whose
 task kills its worker process (a crash, the out-of-memory killer) on every try (two on the
 local cluster: :data:`ALLOWED_FAILURES`), and its temporary folder is removed.
@@ -185,11 +187,45 @@ def find_recordings(recordings, *, exclude=None) -> list[Recording]:
 
 
 # -- one recording (runs on a worker) ----------------------------------------------------
+def _input_files(rec: Recording, config: dict) -> list[str]:
+    """Every file a recording's result is computed from: its videos (a Photron header's
+    ``.mraw`` too; every image of an image folder) or its tracks/signals file, and the
+    project's cameras and points files."""
+    from vgjax.io import image_files
+
+    files = []
+    for p in rec.paths:
+        path = Path(p)
+        if path.is_dir():
+            files += image_files(path)
+            continue
+        files.append(os.fspath(path))
+        if path.suffix.lower() in (".cih", ".cihx") and path.with_suffix(".mraw").is_file():
+            files.append(os.fspath(path.with_suffix(".mraw")))
+    for section, key in (("calibration", "cameras"), ("tracking", "points")):
+        if key in config[section]:
+            files.append(config[section][key])
+    return files
+
+
+def _sha256(path) -> str:
+    """SHA-256 of a file's whole contents (about a second per GB)."""
+    try:
+        with open(path, "rb") as fh:
+            return hashlib.file_digest(fh, "sha256").hexdigest()
+    except OSError as exc:
+        raise InputError(f"input file {os.fspath(path)!r} cannot be read: {exc.strerror or exc}") from None
+
+
 def _fingerprint(rec: Recording, config: dict) -> str:
-    """Input files (name, size, modification time) and the settings, hashed."""
-    files = [(os.fspath(p), os.path.getsize(p) if os.path.isfile(p) else 0, os.path.getmtime(p)) for p in rec.paths]
+    """What a recording's result depends on, hashed: the contents of every input file
+    (:func:`_input_files`, by name), the settings and the vgjax version."""
+    import vgjax
+
+    files = [(os.fspath(p), _sha256(p)) for p in _input_files(rec, config)]
     settings = {k: config[k] for k in ("calibration", "tracking", "identification")}
-    return hashlib.sha256(json.dumps([files, settings], sort_keys=True, default=str).encode()).hexdigest()
+    doc = {"files": files, "settings": settings, "vgjax": vgjax.__version__}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
 
 
 _CACHE_KEYS = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
