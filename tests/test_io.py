@@ -125,3 +125,56 @@ def test_image_sequence_and_video_file(tmp_path):
     (tmp_path / "broken.avi").write_bytes(b"RIFF0000AVI junk")
     with pytest.raises(FileFormatError, match="broken.avi"):
         io.open_video(tmp_path / "broken.avi")
+
+
+def _columns(path, fs=100.0, n=64, sep=",", header=True, bad=None):
+    """A signals file of a time column and two channels at ``fs``; ``bad``: a cell's text."""
+    t = np.arange(n) / fs
+    y = np.c_[np.sin(2 * np.pi * 3 * t), np.cos(2 * np.pi * 5 * t)]
+    rows = [[f"{v:.9g}" for v in (t[k], *y[k])] for k in range(n)]
+    if bad is not None:
+        rows[5][2] = bad
+    lines = ([sep.join(["t", "a", "b"])] if header else []) + [sep.join(r) for r in rows]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_load_signals_says_what_it_cannot_read_right(tmp_path):
+    from vgjax.errors import FileFormatError, InputError
+    from vgjax.io import load_signals
+
+    path = _columns(tmp_path / "acc.csv")
+    assert load_signals(path, fs=100.0)[1] == 100.0  # --fs agreeing with the time column
+    with pytest.raises(InputError, match=r"fs = 1000 Hz.*time column.*100 Hz"):
+        load_signals(path, fs=1000.0)  # 10x the time column's rate
+    np.savez(tmp_path / "acc.npz", y=np.zeros((64, 2)), fs=100.0)
+    with pytest.raises(InputError, match=r"fs = 10 Hz.*100 Hz"):
+        load_signals(tmp_path / "acc.npz", fs=10.0)
+    for cell in ("inf", "-Infinity"):
+        with pytest.raises(InputError, match=r"acc_inf.csv.*row 7, column 'b'.*Inf"):
+            load_signals(_columns(tmp_path / "acc_inf.csv", bad=cell))
+    np.savez(tmp_path / "inf.npz", y=np.r_[np.zeros((63, 2)), [[np.inf, 0.0]]], fs=100.0)
+    with pytest.raises(InputError, match=r"inf.npz.*Inf"):
+        load_signals(tmp_path / "inf.npz")
+    binary = tmp_path / "binary.csv"
+    binary.write_bytes(bytes(range(256)) * 8)
+    with pytest.raises(FileFormatError, match=r"binary.csv.*not a text file"):
+        load_signals(binary)
+    for suffix, sep in ((".txt", " "), (".asc", "\t"), (".txt", ";")):
+        y, fs, names = load_signals(_columns(tmp_path / f"acc{suffix}", sep=sep))
+        assert y.shape == (64, 2) and fs == pytest.approx(100.0) and names == ["a", "b"]
+    y, fs, names = load_signals(_columns(tmp_path / "plain.asc", sep="  ", header=False), fs=50.0)
+    assert y.shape == (64, 3) and names == ["ch0", "ch1", "ch2"]
+    (tmp_path / "acc.dat").write_text("1\n")
+    with pytest.raises(InputError, match=r"\.csv.*\.txt.*\.asc.*\.npz"):
+        load_signals(tmp_path / "acc.dat")
+
+
+def test_inf_in_signals_is_an_input_error_on_the_era_only_path(tmp_path):
+    from vgjax.errors import InputError
+    from vgjax.project import identify_signals
+
+    y = np.sin(np.arange(400)[:, None] * np.array([0.3, 0.5]))
+    y[100, 1] = np.inf
+    with pytest.raises(InputError, match="Inf"):
+        identify_signals(y, 50.0, joint=False)

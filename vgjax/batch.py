@@ -50,11 +50,11 @@ import numpy as np
 
 from vgjax._files import atomic_write_text, output_folder
 from vgjax.errors import InputError
+from vgjax.io import SIGNAL_TEXT_SUFFIXES
 
 __all__ = ["Recording", "Campaign", "find_recordings", "run", "process_recording", "track_modes", "local_cluster"]
 
 VIDEO_SUFFIXES = (".cih", ".cihx", ".cine", ".mp4", ".avi", ".mov", ".mkv")
-SIGNAL_SUFFIXES = (".csv", ".txt")
 #: How often a recording's task may kill its worker process before it is reported as failed
 #: (``distributed.scheduler.allowed-failures`` of the local cluster; another cluster has its own).
 ALLOWED_FAILURES = 1
@@ -68,7 +68,7 @@ class Recording:
     Attributes:
         name: unique name (the file or folder name without suffix).
         kind: ``"videos"`` (one video per camera), ``"tracks"`` (a ``vgjax track`` file)
-            or ``"signals"`` (a ``.csv``/``.npz`` file of channels).
+            or ``"signals"`` (a ``.csv``/``.txt``/``.asc``/``.npz`` file of channels).
         paths: the input files (videos in camera order, or the one file).
         time: when it was recorded, ISO 8601: a ``YYYYMMDD_HHMMSS``-like stamp in the
             name, else the newest input file's modification time.
@@ -105,7 +105,7 @@ def _classify(path: Path) -> Recording | None:
         suffix = path.suffix.lower()
         if suffix == ".npz":
             kind = "tracks" if _npz_is_tracks(path) else "signals"
-        elif suffix in SIGNAL_SUFFIXES:
+        elif suffix in SIGNAL_TEXT_SUFFIXES:
             kind = "signals"
         elif suffix in VIDEO_SUFFIXES:
             kind = "videos"
@@ -116,7 +116,7 @@ def _classify(path: Path) -> Recording | None:
         files = sorted(p for p in path.iterdir() if not p.name.startswith("."))
         videos = [p for p in files if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES]
         sequences = [p for p in files if p.is_dir()]
-        others = [p for p in files if p.is_file() and p.suffix.lower() in (".npz",) + SIGNAL_SUFFIXES]
+        others = [p for p in files if p.is_file() and p.suffix.lower() in (".npz",) + SIGNAL_TEXT_SUFFIXES]
         if videos:
             kind, paths = "videos", tuple(os.fspath(p) for p in videos)
         elif sequences and not others:  # one image folder per camera
@@ -141,7 +141,7 @@ def find_recordings(recordings, *, exclude=None) -> list[Recording]:
             file each; or such files directly); or a list of such paths. A recording
             folder holds the videos of one recording (``.cih``/``.cine``/video files, or
             one image folder per camera, in camera order by name), or a single tracks
-            (``.npz`` with ``uv``) or signals (``.csv``, ``.npz``) file.
+            (``.npz`` with ``uv``) or signals (``.csv``, ``.txt``, ``.asc``, ``.npz``) file.
         exclude: a folder whose contents are never recordings (the campaign's output).
 
     Returns:

@@ -461,9 +461,10 @@ def main(argv=None) -> int:
     ide.add_argument("tracks", nargs="?", help="tracks file from `vgjax track`")
     ide.add_argument("--cameras", help="cameras file (with a tracks file; without, a one-camera tracks file is "
                                         "identified as signals: its image-plane displacements, px)")
-    ide.add_argument("--signals", metavar="FILE", help="channels instead of tracks: .csv columns (optional header, "
-                                                       "time column t) or .npz (array y)")
-    ide.add_argument("--fs", type=float, help="sampling rate of --signals, Hz (unless the file has a time column)")
+    ide.add_argument("--signals", metavar="FILE", help="channels instead of tracks: columns in .csv, .txt or .asc "
+                                                       "(optional header, time column t) or .npz (array y)")
+    ide.add_argument("--fs", type=float, help="sampling rate of --signals, Hz (needed unless the file has a time column "
+                                              "or fs; where it has one, --fs must agree with it)")
     ide.add_argument("--out", default="vgjax-results", help="output folder (default vgjax-results)")
     ide.add_argument("--no-joint", action="store_true", help="two-stage (ERA) only")
     ide.add_argument("--robust", choices=["huber", "cauchy"], help="robust loss of the joint fit")
@@ -476,7 +477,7 @@ def main(argv=None) -> int:
     bat = sub.add_parser("batch", help="many recordings with one project's settings, on Dask; resumable, with "
                                        "a campaign table and trend plots")
     bat.add_argument("recordings", nargs="+", help="a quoted glob, a folder of recordings, or recording paths "
-                                                    "(folders of videos, tracks .npz, signals .csv/.npz)")
+                                                    "(folders of videos, tracks .npz, signals .csv/.txt/.asc/.npz)")
     bat.add_argument("--project", required=True, help="project file (.toml): [calibration] cameras, [tracking], "
                                                       "[identification] settings")
     bat.add_argument("--out", help="output folder (default: the project's output)")

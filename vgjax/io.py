@@ -524,28 +524,90 @@ class _OpenCVVideo(Video):
 
 
 _TIME_COLUMNS = ("t", "time", "time_s", "t_s", "seconds")
+#: Text files of columns :func:`load_signals` reads (comma, semicolon, tab or space separated).
+SIGNAL_TEXT_SUFFIXES = (".csv", ".txt", ".asc")
+#: Every kind of file :func:`load_signals` reads.
+SIGNAL_SUFFIXES = SIGNAL_TEXT_SUFFIXES + (".npz",)
+#: Largest relative difference between a given ``fs`` and the rate a file states (its time
+#: column or ``fs``) that is not a contradiction (a time column printed to 6 digits).
+FS_RTOL = 1e-3
+
+
+def _text_columns(path: Path, name: str):
+    """``(header or None, values (T, W))`` of a text file of columns: an optional header row,
+    comma-, semicolon-, tab- or space-separated; ``#`` lines are comments; an empty cell or
+    NaN is a missing sample."""
+    import csv
+
+    raw = path.read_bytes()
+    if b"\x00" in raw:
+        raise FileFormatError(f"signals file {name!r} is not a text file of columns (it holds binary data)")
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        text = raw.decode("latin-1")  # an 8-bit code page (a logger's header); the numbers are ASCII
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise FileFormatError(f"signals file {name!r} is empty")
+    sep = next((c for c in (";", "\t", ",") if c in lines[0]), None)
+    rows = [ln.split() for ln in lines] if sep is None else list(csv.reader(lines, delimiter=sep))
+
+    def number(c):
+        try:
+            return float(c) if c.strip() else np.nan
+        except ValueError:
+            return None
+
+    header = None if all(number(c) is not None for c in rows[0]) else [c.strip() for c in rows[0]]
+    body = rows[1:] if header else rows
+    width = len(rows[0])
+    values = np.empty((len(body), width))
+    for i, r in enumerate(body):
+        v = [number(c) for c in r]
+        if len(v) != width or any(x is None for x in v):
+            raise FileFormatError(f"signals file {name!r}, row {i + 1 + bool(header)}: expected {width} numbers, "
+                                  f"got {r!r}")
+        values[i] = v
+    bad = np.argwhere(np.isinf(values))
+    if bad.size:
+        i, j = bad[0]
+        column = repr(header[j]) if header else str(j + 1)
+        raise InputError(f"signals file {name!r}, row {i + 1 + bool(header)}, column {column}: {body[i][j].strip()!r} "
+                         "is Inf; leave the cell empty or write NaN for a missing sample")
+    return header, values
 
 
 def load_signals(path, *, fs: float | None = None):
     """Channels of a file of columns: accelerometers, strain gauges, displacements.
 
     Args:
-        path: ``.csv`` (one column per channel; an optional header row of names; a column
-            named ``t``, ``time`` or ``time_s`` holds the sample times, s) or ``.npz``
-            (array ``y`` or ``signals`` ``(T, ...)``, or the file's only array; optional
-            scalar ``fs``). Empty CSV cells and NaN are missing samples.
-        fs: sampling rate, Hz; needed when the file has no time column or ``fs``.
+        path: a text file of columns, ``.csv``, ``.txt`` or ``.asc`` (comma-, semicolon-,
+            tab- or space-separated; one column per channel; an optional header row of names;
+            ``#`` lines are comments; a column named ``t``, ``time`` or ``time_s`` holds the
+            sample times, s), or ``.npz`` (array ``y`` or ``signals`` ``(T, ...)``, or the
+            file's only array; optional scalar ``fs``, Hz, or times ``t``, s). Empty cells and
+            NaN are missing samples; Inf is an error.
+        fs: sampling rate, Hz; needed when the file has no time column or ``fs``. Where the
+            file states a rate, ``fs`` must agree with it (within :data:`FS_RTOL`).
 
     Returns:
         ``(y (T, ...), fs, names)``: the samples, the rate (Hz) and the channel names
         (the CSV header, or ``ch0``, ``ch1``, ...).
+
+    Raises:
+        InputError: an unknown kind of file, Inf in the samples, no rate, or ``fs``
+            contradicting the file's.
+        FileFormatError: the file is not what its suffix says (binary, ragged rows, ...).
     """
     path = Path(path)
     name = os.fspath(path)
     if not path.is_file():
         raise InputError(f"signals file {name!r} does not exist")
-    times = None
-    if path.suffix.lower() == ".npz":
+    if fs is not None and not (np.isfinite(fs) and fs > 0):
+        raise InputError(f"fs must be a positive sampling rate in Hz, got {fs}")
+    times, stated = None, None  # the file's time column; its fs
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
         try:
             with np.load(path) as z:
                 arrays = {k: z[k] for k in z.files}
@@ -558,35 +620,15 @@ def load_signals(path, *, fs: float | None = None):
                 raise FileFormatError(f"signals file {name!r}: expected an array 'y' (or 'signals'), found {sorted(arrays)}")
             key = data[0]
         y = np.asarray(arrays[key], float)
-        if fs is None and "fs" in arrays:
-            fs = float(arrays["fs"])
+        if np.isinf(y).any():
+            raise InputError(f"signals file {name!r}: array {key!r} holds Inf at {int(np.isinf(y).sum())} of {y.size} "
+                             "entries; use NaN for a missing sample")
+        if "fs" in arrays:
+            stated = float(arrays["fs"])
         times = arrays.get("t", arrays.get("time"))
         names = [str(n) for n in arrays["names"]] if "names" in arrays else None
-    elif path.suffix.lower() in (".csv", ".txt"):
-        import csv
-
-        with open(path, newline="") as fh:
-            rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
-        if not rows:
-            raise FileFormatError(f"signals file {name!r} is empty")
-
-        def number(c):
-            try:
-                return float(c) if c.strip() else np.nan
-            except ValueError:
-                return None
-
-        header = None if all(number(c) is not None for c in rows[0]) else [c.strip() for c in rows[0]]
-        body = rows[1:] if header else rows
-        width = len(rows[0])
-        values = []
-        for i, r in enumerate(body):
-            v = [number(c) for c in r]
-            if len(v) != width or any(x is None for x in v):
-                raise FileFormatError(f"signals file {name!r}, row {i + 1 + bool(header)}: expected {width} numbers, "
-                                      f"got {r!r}")
-            values.append(v)
-        y = np.asarray(values, float).reshape(len(values), width)
+    elif suffix in SIGNAL_TEXT_SUFFIXES:
+        header, y = _text_columns(path, name)
         names = header
         if header:
             tcol = [j for j, h in enumerate(header) if h.lower() in _TIME_COLUMNS]
@@ -595,20 +637,31 @@ def load_signals(path, *, fs: float | None = None):
                 y = np.delete(y, tcol[0], axis=1)
                 names = [h for j, h in enumerate(header) if j != tcol[0]]
     else:
-        raise InputError(f"signals file {name!r} must be .csv or .npz")
+        raise InputError(f"signals file {name!r}: unknown kind {suffix or '(no suffix)'!r}; expected columns in "
+                         f"{', '.join(SIGNAL_TEXT_SUFFIXES)} or an {SIGNAL_SUFFIXES[-1]} of arrays")
     if y.ndim == 1:
         y = y[:, None]
     if y.ndim < 2 or y.shape[0] < 8 or y.shape[1] == 0:
         raise FileFormatError(f"signals file {name!r}: expected (T, channels) with T >= 8, got shape {y.shape}")
-    if fs is None and times is not None:
-        dt = np.diff(np.asarray(times, float))
-        if dt.size == 0 or not np.all(dt > 0) or not np.allclose(dt, dt.mean(), rtol=1e-3):
-            raise FileFormatError(f"signals file {name!r}: the time column is not evenly spaced; give --fs")
-        fs = 1.0 / float(dt.mean())
+    if times is not None:
+        t = np.asarray(times, float)
+        dt = np.diff(t)
+        if dt.size == 0 or not np.all(dt > 0):
+            raise FileFormatError(f"signals file {name!r}: the time column does not increase")
+        if stated is None and fs is None and not np.allclose(dt, dt.mean(), rtol=FS_RTOL):
+            raise FileFormatError(f"signals file {name!r}: the time column is not evenly spaced; give --fs (the "
+                                  "samples are then taken as evenly spaced at that rate)")
+        stated, where = (dt.size / float(t[-1] - t[0]), "its time column") if stated is None else (stated, "its fs")
+    else:
+        where = "its fs"
+    if fs is not None and stated is not None and abs(fs / stated - 1) > FS_RTOL:
+        raise InputError(f"fs = {fs:g} Hz (--fs) contradicts signals file {name!r}: {where} says {stated:g} Hz; "
+                         "leave fs out, or correct the file")
+    fs = fs if fs is not None else stated
     if fs is None:
         raise InputError(f"signals file {name!r} has no time column or fs: give the sampling rate (--fs HZ)")
     if not (np.isfinite(fs) and fs > 0):
-        raise InputError(f"fs must be a positive number, got {fs}")
+        raise InputError(f"signals file {name!r}: its sampling rate must be a positive number, got {fs}")
     if names is None or len(names) != int(np.prod(y.shape[1:])):
         names = [f"ch{j}" for j in range(int(np.prod(y.shape[1:])))]
     return y, float(fs), names

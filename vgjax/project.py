@@ -387,7 +387,7 @@ def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=Non
     """ERA (:func:`vgjax.identify`) on channels ``y (T, M)``, then (by default) the
     maximum-likelihood refinement :func:`vgjax.refine_signals`.
 
-    Missing samples (NaN) are interpolated for ERA only (a channel with less than half its
+    Missing samples (NaN) are interpolated for ERA only (Inf is an :class:`~vgjax.errors.InputError`) (a channel with less than half its
     samples is left out of ERA); the ML fit uses the samples as they are. With more than one
     channel per :data:`ERA_SAMPLES_PER_CHANNEL` samples (a grid of tracked points on a short
     clip), ERA takes the channels of largest RMS and the ML fit all of them.
@@ -404,7 +404,7 @@ def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=Non
         settings["channels"] = list(names)
     from vgjax.pipeline import fill_gaps
 
-    y = np.asarray(y, float).reshape(len(y), -1)
+    y = np.asarray(_checks.array("y", y, min_ndim=1, allow_nan=True)).reshape(len(y), -1)  # Inf: an error, not a gap
     filled, kept = fill_gaps(y[:, :, None], max_gap=len(y))
     if not kept.any():
         raise InputError("signals: every channel misses more than half its samples")
