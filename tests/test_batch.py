@@ -234,3 +234,153 @@ def test_a_result_is_redone_when_what_it_depends_on_changes(tmp_path, monkeypatc
     monkeypatch.setattr(vgjax, "__version__", vgjax.__version__ + ".post1")
     assert [status(), status()] == ["ok", "skipped"]
     assert len(calls) == 4
+
+
+@pytest.fixture
+def threads():
+    """An in-process cluster (one worker of two threads): its tasks see this process's monkeypatches."""
+    import logging
+
+    cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None,
+                                       silence_logs=logging.ERROR)
+    c = distributed.Client(cluster)
+    yield c
+    c.close()
+    cluster.close()
+
+
+def _csv_recordings(folder, *names):
+    folder.mkdir()
+    for name in names:
+        (folder / f"{name}.csv").write_text("t,x\n")
+    (folder.parent / "project.toml").write_text('output = "out"\n')
+    return folder.parent / "project.toml"
+
+
+def test_concurrent_tasks_in_one_process_keep_their_own_warnings(tmp_path, monkeypatch):
+    """Warnings are process-global: two recordings in two threads of one worker process
+    must not swap them (one recording at a time per process)."""
+    import time
+    import warnings
+    from concurrent.futures import ThreadPoolExecutor
+
+    def identify(rec, config, folder):
+        if rec.name == "a":
+            time.sleep(0.3)
+            warnings.warn("from a", UserWarning)
+        else:
+            time.sleep(0.6)
+        return None, "era"
+
+    monkeypatch.setattr(batch, "_identify", identify)
+    _csv_recordings(tmp_path / "data", "a", "b")
+    recs = {r.name: r for r in batch.find_recordings(tmp_path / "data")}
+    with ThreadPoolExecutor(2) as pool:
+        first = pool.submit(batch.process_recording, recs["a"], {"calibration": {}, "tracking": {},
+                                                                  "identification": {}}, tmp_path / "out")
+        time.sleep(0.1)
+        second = pool.submit(batch.process_recording, recs["b"], {"calibration": {}, "tracking": {},
+                                                                   "identification": {}}, tmp_path / "out")
+        summaries = first.result(), second.result()
+    assert [s["warnings"] for s in summaries] == [["UserWarning: from a"], []]
+
+
+def test_the_old_result_survives_a_failed_replacement(tmp_path, monkeypatch):
+    """Between removing a recording's old folder and renaming the new one into place, a
+    failure (a crash, a full disk) must not lose the old result."""
+    real_replace = os.replace
+    monkeypatch.setattr(batch, "_identify", lambda rec, config, folder: (None, "era"))
+    _csv_recordings(tmp_path / "data", "a")
+    (rec,) = batch.find_recordings(tmp_path / "data")
+    config = {"calibration": {}, "tracking": {}, "identification": {}}
+    assert batch.process_recording(rec, config, tmp_path / "out")["status"] == "ok"
+    folder = tmp_path / "out" / "recordings" / "a"
+    old = (folder / "summary.json").read_text()
+    (rec.paths and open(rec.paths[0], "a")).write("0,1\n")  # changed: redone
+
+    def failing(src, dst):
+        if ".partial" in os.path.basename(src):
+            raise OSError(28, "No space left on device")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(batch.os, "replace", failing)
+    with pytest.raises(OSError, match="No space"):
+        batch.process_recording(rec, config, tmp_path / "out")
+    monkeypatch.setattr(batch.os, "replace", real_replace)
+    assert (folder / "summary.json").read_text() == old
+
+
+def test_ctrl_c_removes_the_temporary_folders_and_the_lock(tmp_path, monkeypatch, threads):
+    import _thread
+    import threading
+    import time
+
+    started = threading.Event()
+
+    def identify(rec, config, folder):
+        started.set()
+        time.sleep(1.5)
+        return None, "era"
+
+    monkeypatch.setattr(batch, "_identify", identify)
+    project = _csv_recordings(tmp_path / "data", "a")
+    threading.Thread(target=lambda: started.wait(30) and _thread.interrupt_main(), daemon=True).start()
+    with pytest.raises(KeyboardInterrupt):
+        batch.run(tmp_path / "data", project, client=threads, progress=False)
+    recordings = tmp_path / "out" / "recordings"
+    assert not [p.name for p in recordings.iterdir() if "partial" in p.name]
+    with batch.campaign_lock(tmp_path / "out"):  # released
+        pass
+
+
+def test_one_output_folder_is_one_campaign_at_a_time(tmp_path, threads):
+    project = _csv_recordings(tmp_path / "data", "a")
+    with batch.campaign_lock(tmp_path / "out"):
+        with pytest.raises(vgjax.InputError, match=r"out.*in use by another vgjax batch"):
+            batch.run(tmp_path / "data", project, client=threads, progress=False)
+
+
+def test_a_reference_must_be_a_results_file(tmp_path):
+    project = _csv_recordings(tmp_path / "data", "a")
+    (tmp_path / "modes.csv").write_text("mode,frequency_hz\n1,2.0\n")
+    with pytest.raises(vgjax.InputError, match=r"^reference '.*modes\.csv': expected a results file \(\.json"):
+        batch.run(tmp_path / "data", project, reference=tmp_path / "modes.csv", progress=False)
+
+
+def test_batch_cli_exit_status_and_warnings_of_failed_recordings(tmp_path, capsys, monkeypatch, threads):
+    import warnings
+
+    import dask
+
+    from vgjax.cli import main
+
+    def identify(rec, config, folder):
+        warnings.warn(f"odd {rec.name}", UserWarning)
+        raise vgjax.InputError(f"{rec.name} is bad")
+
+    monkeypatch.setattr(batch, "_identify", identify)
+    project = _csv_recordings(tmp_path / "data", "a")
+    assert main(["batch", os.fspath(tmp_path / "data"), "--project", os.fspath(project), "--quiet",
+                 "--scheduler", threads.scheduler.address]) == 3  # some recordings failed
+    assert "failed: a: InputError: a is bad" in capsys.readouterr().out
+    header, row = (tmp_path / "out" / "campaign.csv").read_text().splitlines()
+    assert header.split(",")[-1] == "warnings" and row.endswith("UserWarning: odd a")
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
+        assert main(["batch", os.fspath(tmp_path / "data"), "--project", os.fspath(project),
+                     "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("vgjax: error: --scheduler tcp://127.0.0.1:1") and err.count("\n") == 1
+
+
+def test_ctrl_c_is_one_line_in_the_cli(tmp_path, capsys, monkeypatch):
+    from vgjax.cli import main
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(batch, "run", interrupted)
+    try:
+        status = main(["batch", os.fspath(tmp_path), "--project", "p.toml"])
+    except KeyboardInterrupt:
+        pytest.fail("KeyboardInterrupt escaped vgjax.cli.main")
+    assert status == 130 and capsys.readouterr().err == "vgjax: interrupted\n"

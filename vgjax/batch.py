@@ -42,6 +42,7 @@ import json
 import os
 import re
 import shutil
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -52,7 +53,8 @@ from vgjax._files import atomic_write_text, output_folder
 from vgjax.errors import InputError
 from vgjax.io import SIGNAL_TEXT_SUFFIXES
 
-__all__ = ["Recording", "Campaign", "find_recordings", "run", "process_recording", "track_modes", "local_cluster"]
+__all__ = ["Recording", "Campaign", "find_recordings", "run", "process_recording", "track_modes", "local_cluster",
+           "campaign_lock"]
 
 VIDEO_SUFFIXES = (".cih", ".cihx", ".cine", ".mp4", ".avi", ".mov", ".mkv")
 #: How often a recording's task may kill its worker process before it is reported as failed
@@ -308,8 +310,44 @@ def _identify(rec: Recording, config: dict, folder: Path):
     return best if best is not None else first, names_out[1] if best is not None else names_out[0]
 
 
+#: One recording at a time in a process: warnings are recorded per process (Python has one
+#: list of filters and one ``showwarning``) and JAX's configuration is per process, so two
+#: recordings in two threads of one worker would swap warnings and compilation caches.
+_ONE_RECORDING_PER_PROCESS = threading.Lock()
+
+
+@contextlib.contextmanager
+def _thread_warnings():
+    """Record, as ``"Category: message"`` strings, the warnings this thread issues (every
+    one, not only the first from each place); other threads' warnings go where they went."""
+    me, caught = threading.get_ident(), []
+    with warnings.catch_warnings():  # restores the filters and showwarning on the way out
+        warnings.simplefilter("always")
+        outside = warnings.showwarning
+
+        def show(message, category, filename, lineno, file=None, line=None):
+            if threading.get_ident() == me:
+                caught.append(f"{category.__name__}: {message}")
+            else:
+                outside(message, category, filename, lineno, file, line)
+
+        warnings.showwarning = show
+        yield caught
+
+
 def process_recording(rec: Recording, config: dict, out, *, cache_dir=None) -> dict:
     """Process one recording into ``out/recordings/NAME`` (skipped when done before).
+
+    One recording runs at a time in a process (the others wait): its warnings and JAX
+    settings are its own. The folder is replaced whole: the new result is written under a
+    temporary name, the old folder renamed aside, the new one renamed into place, the old
+    one removed; an old folder left aside by a crash is put back the next time.
+
+    Args:
+        rec: the :class:`Recording`.
+        config: the project's settings (:func:`vgjax.project.load_project` with ``batch=True``).
+        out: the campaign's output folder.
+        cache_dir: JAX's persistent compilation cache for this task (None: as configured).
 
     Returns:
         the recording's summary: ``name``, ``time``, ``kind``, ``status`` (``"ok"``,
@@ -319,17 +357,48 @@ def process_recording(rec: Recording, config: dict, out, *, cache_dir=None) -> d
     """
     out = Path(out)
     folder = out / "recordings" / rec.name
-    summary_path = folder / "summary.json"
-    fingerprint = _fingerprint(rec, config)
-    if summary_path.is_file():
+    with _ONE_RECORDING_PER_PROCESS:
+        _put_back(folder)
+        fingerprint = _fingerprint(rec, config)
         try:
-            done = json.loads(summary_path.read_text())
-        except ValueError:
+            done = json.loads((folder / "summary.json").read_text())
+        except (OSError, ValueError):
             done = {}
-        if done.get("status") == "ok" and done.get("fingerprint") == fingerprint:
+        if isinstance(done, dict) and done.get("status") == "ok" and done.get("fingerprint") == fingerprint:
             return {**done, "status": "skipped"}
-    with contextlib.nullcontext() if cache_dir is None else _compilation_cache(cache_dir):
-        return _process(rec, config, folder, fingerprint)
+        with contextlib.nullcontext() if cache_dir is None else _compilation_cache(cache_dir):
+            return _process(rec, config, folder, fingerprint)
+
+
+def _aside(folder: Path) -> Path:
+    """Where :func:`_install` keeps a recording's old folder until the new one is in place."""
+    return folder.with_name(f".{folder.name}.old-{os.getpid()}")
+
+
+def _put_back(folder: Path) -> None:
+    """Undo a crash between :func:`_install`'s two renames: the old folder set aside goes
+    back if no new one took its place; else it is removed."""
+    for old in sorted(folder.parent.glob(f".{glob.escape(folder.name)}.old-*")):
+        if folder.exists():
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(old, folder)
+
+
+def _install(tmp: Path, folder: Path) -> None:
+    """Rename the finished ``tmp`` into ``folder``: the old folder is renamed aside first
+    and removed last, so that a whole result (old or new) exists at every moment."""
+    old = _aside(folder)
+    if folder.exists():
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(folder, old)
+    try:
+        os.replace(tmp, folder)
+    except BaseException:
+        if old.exists() and not folder.exists():
+            os.replace(old, folder)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def _process(rec: Recording, config: dict, folder: Path, fingerprint: str) -> dict:
@@ -340,19 +409,16 @@ def _process(rec: Recording, config: dict, folder: Path, fingerprint: str) -> di
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     t0 = time.perf_counter()
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    with _thread_warnings() as caught:
         try:
             _, name = _identify(rec, config, tmp)
             summary = {**base, "status": "ok", "result": f"recordings/{rec.name}/{name}.json"}
         except Exception as exc:  # one bad recording must not stop the campaign: report it
             summary = {**base, "status": "error", "error": f"{type(exc).__name__}: {exc}"}
     summary["seconds"] = time.perf_counter() - t0
-    summary["warnings"] = sorted({f"{w.category.__name__}: {w.message}" for w in caught})
+    summary["warnings"] = sorted(set(caught))
     atomic_write_text(tmp / "summary.json", json.dumps(summary, indent=2) + "\n")
-    if folder.exists():
-        shutil.rmtree(folder)
-    os.replace(tmp, folder)  # the recording's folder appears whole
+    _install(tmp, folder)
     return summary
 
 
@@ -366,8 +432,8 @@ class Campaign:
         table: one row per recording and reference mode (``recording``, ``time``,
             ``status``, ``mode``, ``reference_frequency_hz``, ``frequency_hz``,
             ``frequency_std_hz``, ``damping_ratio``, ``damping_std``, ``mac``,
-            ``rms``, ``converged``, ``seconds``), and one row per failed recording
-            (``status="error"``, ``error``).
+            ``rms``, ``converged``, ``seconds``, ``warnings``: the recording's, joined
+            by ``"; "``), and one row per failed recording (``status="error"``, ``error``).
         reference: the reference :class:`vgjax.Modes` the modes were paired with.
         files: the files written.
         seconds: wall time of the run.
@@ -406,7 +472,7 @@ def track_modes(results, reference=None, *, frequency_tol: float = 0.05, min_mac
     rows = []
     for summary, res in results:
         head = {"recording": summary["name"], "time": summary["time"], "status": summary["status"],
-                "seconds": summary.get("seconds")}
+                "seconds": summary.get("seconds"), "warnings": "; ".join(summary.get("warnings") or [])}
         if res is None:
             rows.append({**head, "error": summary.get("error", "")})
             continue
@@ -433,7 +499,7 @@ def track_modes(results, reference=None, *, frequency_tol: float = 0.05, min_mac
 
 
 _COLUMNS = ["recording", "time", "status", "mode", "reference_frequency_hz", "frequency_hz", "frequency_std_hz",
-            "damping_ratio", "damping_std", "mac", "rms", "converged", "seconds", "error"]
+            "damping_ratio", "damping_std", "mac", "rms", "converged", "seconds", "error", "warnings"]
 
 
 def _write_table(rows, path: Path) -> None:
@@ -497,17 +563,23 @@ def local_cluster(workers: int | None = None, *, allowed_failures: int = ALLOWED
 
 
 def _client(client, workers):
-    """``(client, cluster we started or None)``."""
+    """``(client, what to close at the end)``: the client and cluster we started, the
+    client we connected to a scheduler's address, nothing of a client given."""
     try:
         from dask.distributed import Client
     except ImportError:
         raise InputError("vgjax batch runs on dask.distributed: pip install 'vgjax[batch]'") from None
     if client is None:
         cluster = local_cluster(workers)
-        return Client(cluster), cluster
+        c = Client(cluster)
+        return c, [c, cluster]
     if isinstance(client, str):
-        return Client(client), None
-    return client, None
+        try:
+            c = Client(client)
+        except OSError as exc:  # refused, or no answer within distributed.comm.timeouts.connect
+            raise InputError(f"--scheduler {client}: no Dask scheduler answers at that address ({exc})") from None
+        return c, [c]
+    return client, []
 
 
 def run(recordings, project, *, client=None, out=None, workers: int | None = None, reference=None,
@@ -529,9 +601,17 @@ def run(recordings, project, *, client=None, out=None, workers: int | None = Non
             ``OUT/.jax_cache``; on a cluster, a folder every worker can read and write).
         progress: print a progress line per finished recording.
 
+    One run at a time per output folder (:func:`campaign_lock`). Interrupted (Ctrl-C,
+    ``KeyboardInterrupt``), it cancels the recordings not yet done, removes their temporary
+    folders and re-raises; finished recordings keep their results (a rerun skips them).
+
     Returns:
         :class:`Campaign` (the table is also in ``OUT/campaign.csv`` and ``campaign.json``,
         the trend plot in ``OUT/trends.png``).
+
+    Raises:
+        InputError: no recordings, a bad project or reference, the output folder in use by
+            another run, or a scheduler address that does not answer.
     """
     from vgjax.project import load_project
     from vgjax.results import Results
@@ -540,39 +620,95 @@ def run(recordings, project, *, client=None, out=None, workers: int | None = Non
     config = project if isinstance(project, dict) else load_project(project, batch=True)
     out = output_folder(out if out is not None else config["output"], "out")
     recs = find_recordings(recordings, exclude=out)
-    if isinstance(reference, (str, os.PathLike)):
-        reference = Results.load(reference).modes
+    reference = _reference(reference)
     cache = Path(cache_dir) if cache_dir is not None else out / ".jax_cache"
-    cache.mkdir(parents=True, exist_ok=True)
-    client, cluster = _client(client, workers)
-    from dask.distributed import as_completed
+    with campaign_lock(out):
+        _remove_partials(out)  # left by a run that was killed
+        cache.mkdir(parents=True, exist_ok=True)
+        client, ours = _client(client, workers)
+        summaries = {}
+        futures, interrupted = {}, False
+        try:
+            from dask.distributed import as_completed
 
-    summaries = {}
-    try:
-        futures = {client.submit(process_recording, r, config, os.fspath(out), cache_dir=os.fspath(cache),
-                                 key=f"vgjax-recording-{k}-{r.name}", pure=False): r for k, r in enumerate(recs)}
-        for k, fut in enumerate(as_completed(list(futures)), 1):
-            s = _outcome(fut, futures.pop(fut), out)
-            summaries[s["name"]] = s
-            if progress:
-                note = s.get("error", "") if s["status"] == "error" else f"{s['seconds']:.1f} s"
-                echo(f"batch: {k}/{len(recs)} recordings; {s['name']}: {s['status']} ({note})")
-    finally:
-        if cluster is not None:
-            client.close()
-            cluster.close()
-    ordered = [summaries[r.name] for r in recs]
-    results = [(s, Results.load(out / s["result"]) if s["status"] in ("ok", "skipped") else None) for s in ordered]
-    rows, reference = track_modes(results, reference)
-    files = [out / "campaign.csv", out / "campaign.json", out / "trends.png"]
-    _write_table(rows, files[0])
-    atomic_write_text(files[1], json.dumps({"recordings": ordered, "table": rows}, indent=2, default=str) + "\n")
-    from vgjax import plot
+            futures = {client.submit(process_recording, r, config, os.fspath(out), cache_dir=os.fspath(cache),
+                                     key=f"vgjax-recording-{k}-{r.name}", pure=False): r for k, r in enumerate(recs)}
+            for k, fut in enumerate(as_completed(list(futures)), 1):
+                s = _outcome(fut, futures.pop(fut), out)
+                summaries[s["name"]] = s
+                if progress:
+                    note = s.get("error", "") if s["status"] == "error" else f"{s['seconds']:.1f} s"
+                    echo(f"batch: {k}/{len(recs)} recordings; {s['name']}: {s['status']} ({note})")
+        except KeyboardInterrupt:  # Ctrl-C: stop the recordings not yet done, leave no temporary folders
+            interrupted = True
+            client.cancel(list(futures))
+            raise
+        finally:
+            for c in ours:
+                c.close()
+            if interrupted:
+                _remove_partials(out)
+        ordered = [summaries[r.name] for r in recs]
+        results = [(s, Results.load(out / s["result"]) if s["status"] in ("ok", "skipped") else None)
+                   for s in ordered]
+        rows, reference = track_modes(results, reference)
+        files = [out / "campaign.csv", out / "campaign.json", out / "trends.png"]
+        _write_table(rows, files[0])
+        atomic_write_text(files[1], json.dumps({"recordings": ordered, "table": rows}, indent=2, default=str) + "\n")
+        from vgjax import plot
 
-    plot.trends(rows, path=files[2])
-    import matplotlib.pyplot as plt
+        plot.trends(rows, path=files[2])
+        import matplotlib.pyplot as plt
 
-    plt.close("all")
+        plt.close("all")
     return Campaign(recordings=ordered, table=rows, reference=reference, files=files,
                     seconds=time.perf_counter() - t_start)
 
+
+def _reference(reference):
+    """:func:`run`'s ``reference``: modes as given, or a results file's."""
+    if not isinstance(reference, (str, os.PathLike)):
+        return reference
+    from vgjax.results import Results
+
+    path = Path(reference)
+    if path.suffix.lower() not in ("", ".json"):
+        raise InputError(f"reference {os.fspath(path)!r}: expected a results file (.json, as vgjax identify and "
+                         "vgjax batch write it; their .csv is a table to read, without the mode shapes)")
+    return Results.load(path).modes
+
+
+#: The file in a campaign's output folder that :func:`campaign_lock` locks.
+LOCK_FILE = ".vgjax-batch.lock"
+
+
+@contextlib.contextmanager
+def campaign_lock(out):
+    """Hold the lock of a campaign's output folder ``out`` (an exclusive ``flock`` of
+    ``OUT/.vgjax-batch.lock``, released when the process ends, however it ends): a second
+    :func:`run` on the same folder is an :class:`~vgjax.errors.InputError` instead of
+    redoing every recording beside the first. (No lock where ``fcntl`` is missing: Windows.)"""
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    path = output_folder(out, "out") / LOCK_FILE
+    fh = open(path, "a+")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.seek(0)
+        holder = fh.read().strip() or "another process"
+        fh.close()
+        raise InputError(f"output folder {os.fspath(out)!r} is in use by another vgjax batch ({holder}): wait for it "
+                         "to finish, or give another --out") from None
+    try:
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"process {os.getpid()} on {os.uname().nodename}\n")
+        fh.flush()
+        yield
+    finally:
+        fcntl.flock(fh, fcntl.LOCK_UN)
+        fh.close()

@@ -22,6 +22,12 @@ from vgjax.project import DIRECTIONS, identify_signals, identify_tracks, run_pro
 MIN_DEMO_DURATION_S = 3.0
 
 
+#: ``vgjax batch``'s exit status when some recordings failed (the others' results are written).
+BATCH_FAILED = 3
+#: Exit status after Ctrl-C (128 + SIGINT, as shells report it).
+INTERRUPTED = 130
+
+
 class _Progress:
     def __init__(self, total: int):
         self.total, self.i, self.t0 = total, 0, time.perf_counter()
@@ -377,7 +383,7 @@ def _batch(args) -> int:
           f"{len(campaign.failed)} failed; wrote {campaign.files[0]} and {campaign.files[2]} in {campaign.seconds:.1f} s")
     for r in campaign.failed:
         print(f"  failed: {r['name']}: {r['error']}")
-    return 0
+    return BATCH_FAILED if campaign.failed else 0
 
 
 def _design(args) -> int:
@@ -475,7 +481,9 @@ def main(argv=None) -> int:
     run.add_argument("--quiet", action="store_true", help="no progress line")
     run.set_defaults(run=_run)
     bat = sub.add_parser("batch", help="many recordings with one project's settings, on Dask; resumable, with "
-                                       "a campaign table and trend plots")
+                                       "a campaign table and trend plots",
+                         epilog=f"exit status: 0 when every recording was identified, {BATCH_FAILED} when some failed "
+                                "(the table lists them), 2 for a usage error")
     bat.add_argument("recordings", nargs="+", help="a quoted glob, a folder of recordings, or recording paths "
                                                     "(folders of videos, tracks .npz, signals .csv/.txt/.asc/.npz)")
     bat.add_argument("--project", required=True, help="project file (.toml): [calibration] cameras, [tracking], "
@@ -500,6 +508,11 @@ def main(argv=None) -> int:
             f"vgjax: warning: {message} ({category.__name__})", file=sys.stderr)
     try:
         return args.run(args)
+    except KeyboardInterrupt:
+        if args.debug:
+            traceback.print_exc()
+        print("vgjax: interrupted", file=sys.stderr)
+        return INTERRUPTED
     except InputError as exc:
         if args.debug:
             traceback.print_exc()
