@@ -94,3 +94,27 @@ def test_a_lens_is_chosen_from_a_set():
     assert np.allclose(plan.bound_before["damping"], np.asarray(start["damping"]))
     with pytest.raises(vgjax.InputError, match="lenses"):
         design.optimize_cameras(ex.truth.X0, modes, ex.cameras, ex.fs, 3.0, 0.1, fixed=[0], lenses=(-1.0,))
+
+
+def test_constraints_from_lists_and_one_compiled_bound_for_every_noise_level():
+    """Constraints as a TOML file or a user writes them (lists) work; the noise level and
+    the constraint values are traced, not compiled in: another value is no recompile. (The
+    problem is the first test's: its compiled functions serve here.)"""
+    ex, modes = small()
+    c = design.Constraints(distance_mm=[300, 2000], floor=([0, -1, 0], -5000), keep_out=(np.zeros(3), [1, 1, 1]))
+    assert c == design.Constraints(distance_mm=(300.0, 2000.0), floor=((0.0, -1.0, 0.0), -5000.0),
+                                   keep_out=((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)))
+    with pytest.raises(vgjax.InputError, match=r"distance_mm must be \(near, far\)"):
+        design.Constraints(distance_mm=[2000, 300])
+    kw = dict(fixed=[0], steps=1, starts=1)
+    design.optimize_cameras(ex.truth.X0, modes, ex.cameras, ex.fs, 3.0, 0.1,
+                            constraints=design.Constraints(distance_mm=[300, 2000]), **kw)
+    compiled = design._value_and_grad._cache_size()
+    design.optimize_cameras(ex.truth.X0, modes, ex.cameras, ex.fs, 3.0, 0.3,
+                            constraints=design.Constraints(distance_mm=(500.0, 3000.0)), **kw)
+    assert design._value_and_grad._cache_size() == compiled
+    design.bound(ex.cameras, ex.truth.X0, modes, ex.fs, 3.0, 0.1)  # = vgjax.crlb: the first test
+    compiled = design._bound._cache_size()
+    low, high = (design.bound(ex.cameras, ex.truth.X0, modes, ex.fs, 3.0, noise)["damping"] for noise in (0.05, 0.4))
+    assert design._bound._cache_size() == compiled
+    assert np.all(high > 7 * low)  # nearly 8x: the bound scales with the noise, less the camera prior's share

@@ -29,6 +29,7 @@ import numpy as np
 from vgjax import _checks
 from vgjax.camera import Camera, rodrigues
 from vgjax.errors import InputError
+from vgjax.joint import Prior
 
 __all__ = ["Constraints", "Design", "optimize_cameras", "choose_rate_and_duration", "bound", "CRITERIA"]
 
@@ -58,6 +59,62 @@ class Constraints:
     min_separation_mm: float = 200.0
     floor: tuple | None = None
     keep_out: tuple | None = None
+
+    def __post_init__(self):  # checked, and held as floats and tuples of floats (lists and arrays welcome)
+        def vector(name, value):
+            v = np.asarray(value, dtype=float) if np.ndim(value) == 1 else np.full(0, np.nan)
+            if v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise InputError(f"Constraints: {name} must be 3 finite numbers, got {value!r}")
+            return tuple(float(x) for x in v)
+
+        for name in ("margin_px", "min_depth_mm", "min_angle_deg", "min_separation_mm"):
+            object.__setattr__(self, name, _checks.nonnegative(f"Constraints: {name}", getattr(self, name)))
+        d = np.asarray(self.distance_mm, dtype=float) if np.ndim(self.distance_mm) == 1 else np.full(0, np.nan)
+        if d.shape != (2,) or not (0 <= d[0] < d[1] < np.inf):
+            raise InputError(f"Constraints: distance_mm must be (near, far) with 0 <= near < far, mm, got "
+                             f"{self.distance_mm!r}")
+        object.__setattr__(self, "distance_mm", (float(d[0]), float(d[1])))
+        if self.floor is not None:
+            normal, offset = self.floor
+            if not np.any(vector("floor normal", normal)):
+                raise InputError(f"Constraints: the floor normal must not be zero, got {normal!r}")
+            object.__setattr__(self, "floor", (vector("floor normal", normal), float(offset)))
+        if self.keep_out is not None:
+            low, high = (vector("keep_out corner", c) for c in self.keep_out)
+            if not all(a < b for a, b in zip(low, high)):
+                raise InputError(f"Constraints: keep_out must be (low, high) corners with low < high, got "
+                                 f"{self.keep_out!r}")
+            object.__setattr__(self, "keep_out", (low, high))
+
+
+def _constraints_flatten(c: Constraints):
+    return (c.margin_px, c.min_depth_mm, c.min_angle_deg, c.distance_mm, c.min_separation_mm, c.floor,
+            c.keep_out), None
+
+
+def _constraints_unflatten(_, children) -> Constraints:
+    c = object.__new__(Constraints)  # traced values: no __post_init__ checks
+    for field, value in zip(("margin_px", "min_depth_mm", "min_angle_deg", "distance_mm", "min_separation_mm",
+                             "floor", "keep_out"), children):
+        object.__setattr__(c, field, value)
+    return c
+
+
+#: Constraints are a pytree of their values: compiled once per layout, not once per value.
+jax.tree_util.register_pytree_node(Constraints, _constraints_flatten, _constraints_unflatten)
+
+
+@dataclasses.dataclass(frozen=True)
+class _NoiseScaledPrior(Prior):
+    """The default camera prior with its square-root information times ``noise_px`` (a
+    tracer): with unit pixel weights it gives ``noise_px² ×`` the Fisher matrix at
+    ``noise_px``, so the bound is traced in the noise (one compile for every level)."""
+
+    noise_px: object = 1.0
+
+    def sqrt_info(self):
+        pose, intr = super().sqrt_info()
+        return jnp.asarray(pose) * self.noise_px, jnp.asarray(intr) * self.noise_px
 
 
 @dataclasses.dataclass
@@ -99,15 +156,19 @@ class Design:
         return np.asarray(self.bound_before["damping"]) / np.asarray(self.bound_after["damping"])
 
 
-@functools.partial(jax.jit, static_argnames=("fs", "duration", "noise_px"))
-def _bound(cameras, X0, f, z, s, fs: float, duration: float, noise_px: float) -> dict:
-    """:func:`bound` on validated arrays (traceable in the cameras, ``X0`` and the modes)."""
+@functools.partial(jax.jit, static_argnames=("fs", "duration"))
+def _bound(cameras, X0, f, z, s, fs: float, duration: float, noise_px) -> dict:
+    """:func:`bound` on validated arrays (traceable in the cameras, ``X0``, the modes and
+    the noise level; the record's length in samples, ``fs`` and ``duration``, is compiled in)."""
     from vgjax.joint.api import _fisher_inverse
     from vgjax.joint.stats import linear_poles, modal_std
 
-    params, _, cov_g, _ = _fisher_inverse(cameras, X0, f, z, s, fs, int(round(duration * fs)), noise_px)
+    # Fisher(noise) = J'J / noise² + Q'Q (Q: the camera prior) = (J'J + noise² Q'Q) / noise²:
+    # unit pixel weights, the prior scaled by the noise, the covariance times noise²
+    params, _, cov_g, _ = _fisher_inverse(cameras, X0, f, z, s, fs, int(round(duration * fs)), 1.0,
+                                          prior=_NoiseScaledPrior(noise_px=noise_px))
     n = f.shape[0]
-    block = cov_g[: 2 * n, : 2 * n]  # the poles lead the global unknowns
+    block = noise_px**2 * cov_g[: 2 * n, : 2 * n]  # the poles lead the global unknowns
     f_std, z_std = modal_std(linear_poles(params.poles), block)
     return {"frequency": f_std, "damping": z_std, "poles_logdet": jnp.linalg.slogdet(block)[1]}
 
@@ -184,7 +245,7 @@ def penalties(cameras, X0, constraints: Constraints) -> dict:
     out["separation"] = sep
     out["angle"] = jnp.sum(_hinge(c.min_angle_deg - jnp.max(jnp.stack(angle), axis=0))) if angle else 0.0
     if c.floor is not None:
-        n, off = jnp.asarray(c.floor[0], float), float(c.floor[1])
+        n, off = jnp.asarray(c.floor[0], float), c.floor[1]
         out["floor"] = jnp.sum(_hinge((off - centres @ n / jnp.linalg.norm(n)) / 100.0))
     if c.keep_out is not None:
         lo, hi = jnp.asarray(c.keep_out[0], float), jnp.asarray(c.keep_out[1], float)
@@ -215,7 +276,7 @@ def _objective(x, pose0, cameras0, X0, f, z, s, *, moving, fs, duration, noise_p
     return jnp.log(crit) + weight * sum(penalties(cams, X0, constraints).values()), crit
 
 
-_STATIC = ("moving", "fs", "duration", "noise_px", "criterion", "constraints", "weight")
+_STATIC = ("moving", "fs", "duration", "criterion")
 #: One compiled value-and-gradient per problem size, shared by every start and every call.
 _value_and_grad = jax.jit(jax.value_and_grad(_objective, has_aux=True), static_argnames=_STATIC)
 _objective_jit = jax.jit(_objective, static_argnames=_STATIC)
@@ -325,7 +386,9 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
     fixed = sorted({int(i) for i in fixed})
     if any(not 0 <= i < len(cameras0) for i in fixed) or len(fixed) == len(cameras0):
         raise InputError(f"fixed must name some (not all) of the {len(cameras0)} cameras by index, got {fixed}")
-    constraints = constraints or Constraints()
+    constraints = Constraints() if constraints is None else constraints
+    if not isinstance(constraints, Constraints):
+        raise InputError(f"constraints must be a vgjax.design.Constraints, got {type(constraints).__name__}")
     steps = _checks.positive("steps", steps, integer=True)
     starts = _checks.positive("starts", starts, integer=True)
     moving = np.array([i not in fixed for i in range(len(cameras0))])
