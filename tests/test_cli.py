@@ -2,6 +2,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 import vgjax
 import vgjax.cli
 
@@ -149,3 +151,26 @@ def test_demo_table_pairs_by_frequency_and_shape_and_says_not_converged(capsys):
     assert any("joint also has 0.2100 Hz" in line for line in lines)
     assert any("NOT CONVERGED" in line and "200 steps" in line for line in lines)
     assert "joint*" in lines[2]
+
+
+def test_track_says_where_the_frame_rate_comes_from(tmp_path, capsys):
+    """A container's rate (an mp4 saying 29.97 fps for a 600 fps clip) is printed before
+    tracking, and --fs says it overrides the file's rate."""
+    import cv2
+    import numpy as np
+
+    from vgjax.cli import main
+
+    path = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 29.97, (32, 24), isColor=False)
+    for _ in range(10):
+        writer.write(np.full((24, 32), 128, np.uint8))
+    writer.release()
+    assert main(["track", str(path), "-o", str(tmp_path / "t.npz"), "--quiet"]) == 2  # blank: no targets
+    out = capsys.readouterr().out
+    assert "clip.avi: 10 frames of 32x24 px at 29.97 fps from the video's container" in out and "--fs" in out
+    assert main(["track", str(path), "--fs", "600", "-o", str(tmp_path / "t.npz"), "--quiet"]) == 2
+    assert "at 600 fps as given" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["track", "--help"])
+    assert "for a video file it overrides the rate the file states" in " ".join(capsys.readouterr().out.split())

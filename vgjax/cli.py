@@ -316,7 +316,8 @@ def _track(args) -> int:
         dict(checkpoint=out.with_name(out.stem + ".checkpoint.npz"))
     tracks, _ = track_videos(args.videos, cameras=cameras, points=args.points, fs=args.fs,
                              max_targets=args.max_targets, depth_range_mm=args.depth_range,
-                             half_window=args.half_window, kind=args.kind, progress=not args.quiet, **options)
+                             half_window=args.half_window, kind=args.kind, progress=not args.quiet, echo=print,
+                             **options)
     tracks.save(out)
     print(f"{tracks.summary()}; wrote {out} in {time.perf_counter() - t0:.1f} s")
     return 0
@@ -441,7 +442,9 @@ def main(argv=None) -> int:
     trk.add_argument("videos", nargs="+", metavar="VIDEO", help="one video per camera (.cih/.cine/video/image folder)")
     trk.add_argument("--cameras", help="cameras file (to match detected targets between cameras)")
     trk.add_argument("--points", help="start pixels (C, P, 2) as .json or .npy; default: detect and match")
-    trk.add_argument("--fs", type=float, help="frame rate, Hz (image folders carry none)")
+    trk.add_argument("--fs", type=float, help="frame rate, Hz: needed for image folders (they carry none); for a "
+                                              "video file it overrides the rate the file states (a container's "
+                                              "rate is often a playback rate, not the camera's)")
     trk.add_argument("--kind", default="corner", choices=["corner", "dot"], help="target kind (default corner)")
     trk.add_argument("--max-targets", type=int, default=100, help="at most this many detected targets")
     trk.add_argument("--depth-range", type=float, nargs=2, metavar=("NEAR", "FAR"),

@@ -45,10 +45,14 @@ class Video(abc.ABC):
         dtype: NumPy dtype of the frames.
         bit_depth: significant bits per pixel.
         meta: the header fields as read (format-specific, for reference).
+        rate_source: where ``fs`` comes from, in words (``"from the file's header"``,
+            ``"from the video's container"``, ``"as given"``): a container's rate is often
+            a playback rate, not the camera's.
     """
 
     path: str
     fs: float
+    rate_source: str = "from the file's header"
     shape: tuple[int, int]
     dtype: np.dtype
     bit_depth: int
@@ -149,7 +153,7 @@ def open_video(path, *, fs: float | None = None) -> Video:
             raise FileFormatError(f"{text}: unknown video format {suffix!r}; expected .cih/.cihx/.mraw, .cine, "
                                   f"an image folder or pattern, or one of {sorted(_VIDEO_SUFFIXES)}")
     if fs is not None:
-        video.fs = float(fs)
+        video.fs, video.rate_source = float(fs), "as given"
     return video
 
 
@@ -373,6 +377,7 @@ class _Cine(Video):
             if self._times is None:
                 raise FileFormatError(f"{path}: the header holds no frame rate and no time stamps")
             self.fs = float(1.0 / np.median(np.diff(self._times)))
+            self.rate_source = "from the frames' time stamps"
 
     @staticmethod
     def _time_stamps(mm, start, stop, count):
@@ -419,6 +424,8 @@ class _Cine(Video):
 class ArrayVideo(Video):
     """Frames already in memory (another reader's output, a simulation) as a :class:`Video`.
 
+    Its ``rate_source`` is ``"as given"``.
+
     Args:
         frames: ``(T, H, W)`` monochrome frames, any real dtype.
         fs: frame rate, Hz.
@@ -437,7 +444,7 @@ class ArrayVideo(Video):
             fs = float("nan")
         if not (np.isfinite(fs) and fs > 0):
             raise InputError(f"fs must be a positive frame rate, Hz, got {fs!r}")
-        self._data, self.path, self.fs = arr, name, fs
+        self._data, self.path, self.fs, self.rate_source = arr, name, fs, "as given"
         self.shape, self.dtype = (int(arr.shape[1]), int(arr.shape[2])), arr.dtype
         self.bit_depth = int(arr.dtype.itemsize * 8) if np.issubdtype(arr.dtype, np.integer) else 64
         self.meta = {}
@@ -458,7 +465,7 @@ class _ImageSequence(Video):
             raise FileFormatError(f"{source}: no images ({', '.join(sorted(_IMAGE_SUFFIXES))}) found")
         if fs is None:
             raise InputError(f"{source}: an image sequence carries no frame rate; pass fs= (Hz)")
-        self.path, self._files, self.fs = source, files, float(fs)
+        self.path, self._files, self.fs, self.rate_source = source, files, float(fs), "as given"
         first = self._read(files[0])
         self.shape, self.dtype = first.shape, first.dtype
         self.bit_depth = 8 * first.dtype.itemsize
@@ -492,6 +499,7 @@ class _OpenCVVideo(Video):
         if not cap.isOpened():
             raise FileFormatError(f"{path}: OpenCV cannot open this video (corrupt, or no decoder for it)")
         self.path, self._cap, self._next = str(path), cap, 0
+        self.rate_source = "from the video's container"
         self._n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
         self.fs = float(cap.get(cv2.CAP_PROP_FPS))
         ok, frame = cap.read()

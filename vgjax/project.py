@@ -222,7 +222,7 @@ class _ProgressLine:
 def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int = 100, depth_range_mm=None,
                  half_window: int = 5, chunk: int = 128, start: int = 0, stop=None, kind: str = "corner",
                  method: str = "targets", roi=None, grid=None, subset=(11, 11), direction="auto",
-                 progress: bool = True, checkpoint=None):
+                 progress: bool = True, checkpoint=None, echo=None):
     """Open the videos, find the start pixels (targets, or well-textured subsets), track them.
 
     Args:
@@ -244,6 +244,8 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
         progress: print a progress line to stderr.
         checkpoint: resume file of :func:`vgjax.track.track` (an interrupted run given the
             same inputs and checkpoint continues from its last completed chunk).
+        echo: called with one line per video (its frames, size and frame rate, and where the
+            rate comes from: :attr:`vgjax.io.Video.rate_source`) before tracking; None: quiet.
 
     Returns:
         ``(tracks, inputs)``: :class:`vgjax.track.Tracks` and the input files' :func:`vgjax.results.file_info`.
@@ -257,6 +259,13 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
         raise InputError(f"{unrated[0]}: an image sequence carries no frame rate: give it (vgjax track --fs HZ, "
                          "or fs = HZ in the project's [tracking] section)")
     opened = [io.open_video(p, fs=fs) for p in paths]
+    if echo is not None:  # the rate decides every frequency: say where it comes from before the long part
+        for c, v in enumerate(opened):
+            hint = "" if fs is not None else " (--fs overrides it" + (
+                ": a container often states a playback rate, not the camera's)" if "container" in v.rate_source
+                else ")")
+            echo(f"camera {c}: {v.path}: {len(v)} frames of {v.shape[1]}x{v.shape[0]} px at {v.fs:g} fps "
+                 f"{v.rate_source}{hint}")
     if cameras is not None and len(cameras) != len(opened):
         raise InputError(f"{len(opened)} videos but {len(cameras)} cameras: give one video per camera")
     if cameras is not None:
@@ -520,7 +529,7 @@ def run_project(path, *, progress: bool = True, echo=print) -> dict:
     subset_method = trk.get("method", "targets") != "targets"
     tracks, video_inputs = track_videos(trk["videos"], cameras=cameras, points=trk.get("points"), progress=progress,
                                         checkpoint=None if subset_method else out / "tracks.checkpoint.npz",
-                                        **tracking_options(trk))
+                                        echo=echo, **tracking_options(trk))
     inputs.update(video_inputs)
     tracks.save(out / "tracks.npz")
     files.append(out / "tracks.npz")
