@@ -384,3 +384,12 @@ def test_ctrl_c_is_one_line_in_the_cli(tmp_path, capsys, monkeypatch):
     except KeyboardInterrupt:
         pytest.fail("KeyboardInterrupt escaped vgjax.cli.main")
     assert status == 130 and capsys.readouterr().err == "vgjax: interrupted\n"
+
+
+def test_batch_reports_its_start_and_each_recording(tmp_path, monkeypatch, threads):
+    monkeypatch.setattr(batch, "_identify", lambda rec, config, folder: (_ for _ in ()).throw(vgjax.InputError("x")))
+    project = _csv_recordings(tmp_path / "data", "a", "b")
+    lines = []
+    batch.run(tmp_path / "data", project, client=threads, echo=lines.append)
+    assert lines[0].startswith("batch: 2 recordings on 1 worker(s) (2 threads)")
+    assert len(lines) == 3 and all(line.startswith(f"batch: {k}/2 recordings") for k, line in enumerate(lines[1:], 1))

@@ -118,3 +118,11 @@ def test_constraints_from_lists_and_one_compiled_bound_for_every_noise_level():
     low, high = (design.bound(ex.cameras, ex.truth.X0, modes, ex.fs, 3.0, noise)["damping"] for noise in (0.05, 0.4))
     assert design._bound._cache_size() == compiled
     assert np.all(high > 7 * low)  # nearly 8x: the bound scales with the noise, less the camera prior's share
+
+
+def test_optimize_cameras_reports_each_start():
+    ex, modes = small()
+    lines = []
+    design.optimize_cameras(ex.truth.X0, modes, ex.cameras, ex.fs, 3.0, 0.1, fixed=[0], steps=1, starts=2,
+                            progress=lines.append)
+    assert len(lines) == 2 and lines[0].startswith("start 1/2:") and lines[1].startswith("start 2/2:")

@@ -251,3 +251,12 @@ def test_identify_signals_from_a_csv_file(tmp_path, capsys):
     assert main(["identify", "--signals", str(plain)]) == 2
     assert "give the sampling rate (--fs HZ)" in capsys.readouterr().err
     assert main(["identify", "--signals", str(plain), "--fs", "50", "--cameras", "c.json"]) == 2
+
+
+def test_identify_reports_its_steps(tmp_path, capsys):
+    from vgjax.project import identify_signals
+
+    y, _ = noisy(0)
+    lines = []
+    identify_signals(y[:600], FS, joint=False, echo=lines.append)
+    assert lines[0] == "ERA on 6 channels of 600 samples ..." and lines[1].startswith("  ")

@@ -599,7 +599,7 @@ def run(recordings, project, *, client=None, out=None, workers: int | None = Non
             (``.json`` of :class:`vgjax.Results`), or None (the first recording's modes).
         cache_dir: JAX's persistent compilation cache for the workers (default
             ``OUT/.jax_cache``; on a cluster, a folder every worker can read and write).
-        progress: print a progress line per finished recording.
+        progress: print (``echo``) a line at the start and one per finished recording.
 
     One run at a time per output folder (:func:`campaign_lock`). Interrupted (Ctrl-C,
     ``KeyboardInterrupt``), it cancels the recordings not yet done, removes their temporary
@@ -631,6 +631,10 @@ def run(recordings, project, *, client=None, out=None, workers: int | None = Non
         try:
             from dask.distributed import as_completed
 
+            if progress:
+                nthreads = client.nthreads()
+                echo(f"batch: {len(recs)} recordings on {len(nthreads)} worker(s) ({sum(nthreads.values())} threads); "
+                     f"results in {out}")
             futures = {client.submit(process_recording, r, config, os.fspath(out), cache_dir=os.fspath(cache),
                                      key=f"vgjax-recording-{k}-{r.name}", pure=False): r for k, r in enumerate(recs)}
             for k, fut in enumerate(as_completed(list(futures)), 1):

@@ -349,7 +349,7 @@ def _identify(args) -> int:
                              f"{len(cameras)}")
     out = output_folder(args.out, "--out")
     t0 = time.perf_counter()
-    options = dict(joint=not args.no_joint, robust=args.robust)
+    options = dict(joint=not args.no_joint, robust=args.robust, echo=None if args.quiet else print)
     if args.signals or args.cameras is None:
         source = args.signals or args.tracks
         two, joint, diagram = identify_signals(y, fs, names=names, inputs={"signals": file_info(source)},
@@ -478,6 +478,7 @@ def main(argv=None) -> int:
     ide.add_argument("--no-joint", action="store_true", help="two-stage (ERA) only")
     ide.add_argument("--robust", choices=["huber", "cauchy"], help="robust loss of the joint fit")
     ide.add_argument("--fmax", type=float, help="upper frequency of the stabilization plot, Hz")
+    ide.add_argument("--quiet", action="store_true", help="no progress lines")
     ide.set_defaults(run=_identify)
     run = sub.add_parser("run", help="calibrate, track and identify as a project file says")
     run.add_argument("project", help="project file (.toml); see vgjax.project")

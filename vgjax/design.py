@@ -320,7 +320,7 @@ def _bfgs(fun, x0, steps: int, max_step: float = 0.1, ftol: float = 1e-6):
 def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration: float, noise_px: float, *,
                      criterion: str = "damping", fixed=(), constraints: Constraints | None = None, steps: int = 60,
                      starts: int = 4, jitter: float = 0.15, penalty_weight: float = 10.0, seed: int = 0,
-                     lenses=None) -> Design:
+                     lenses=None, progress=None) -> Design:
     """Camera poses that minimise the joint fit's bound on damping (or frequency).
 
     Args:
@@ -345,6 +345,8 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
             optimised layout, and the plan is the one with the lowest objective
             (``Design.lens_px``, ``Design.by_lens``); the bound before is the start's, with
             its own lens.
+        progress: called with a line after each start (its objective and steps; with
+            ``lenses``, the lens first); None: quiet.
 
     Returns:
         :class:`Design`.
@@ -367,7 +369,8 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
         plans = {}
         for focal in focals:
             with_lens = [c if i in stay else _with_focal(c, focal) for i, c in enumerate(cameras0)]
-            plans[focal] = optimize_cameras(X0, modes, with_lens, fs, duration, noise_px, **kw)
+            said = None if progress is None else lambda line, f=focal: progress(f"lens {f:g} px: {line}")
+            plans[focal] = optimize_cameras(X0, modes, with_lens, fs, duration, noise_px, progress=said, **kw)
         chosen = min(plans, key=lambda f: min(plans[f].starts))
         plan = plans[chosen]
         f_, z_, _ = _modes_arrays(modes, np.shape(X0)[0])
@@ -421,6 +424,8 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
                 jittered.append(np.r_[centre / 1000.0, np.asarray(turned.rvec)])
             x0 = np.array(jittered)
         x, value, history = _bfgs(fun, x0.reshape(-1), steps)
+        if progress is not None:
+            progress(f"start {k + 1}/{starts}: objective {value:.4g} after {len(history) - 1} BFGS steps")
         pose = np.asarray(pose0).copy()
         pose[moving] = x.reshape(-1, 6)
         results.append((value, pose, history))
@@ -438,12 +443,13 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
 
 
 def choose_rate_and_duration(X0, modes, cameras, noise_px: float, *, rates=(50.0, 100.0, 150.0, 300.0),
-                             durations=(10.0, 30.0, 60.0, 120.0)) -> dict:
+                             durations=(10.0, 30.0, 60.0, 120.0), progress=None) -> dict:
     """The damping and frequency bounds of every mode over a grid of frame rates and record lengths.
 
     Args:
         X0, modes, cameras, noise_px: as :func:`optimize_cameras` (the layout as planned).
         rates: frame rates, Hz. durations: record lengths, s.
+        progress: called with a line after each rate's row of bounds; None: quiet.
 
     Returns:
         dict with ``rates`` ``(R,)``, ``durations`` ``(D,)``, ``damping`` and ``frequency``
@@ -464,5 +470,7 @@ def choose_rate_and_duration(X0, modes, cameras, noise_px: float, *, rates=(50.0
         for j, T in enumerate(durations):
             b = bound(cameras, X0, {"frequency": f, "damping": z, "shapes": s}, fs, T, noise_px)
             damping[i, j], frequency[i, j] = b["damping"], b["frequency"]
+        if progress is not None:
+            progress(f"{i + 1}/{rates.size} rates: {fs:g} fps done")
     return {"rates": rates, "durations": durations, "damping": damping, "frequency": frequency,
             "relative_damping": damping / z}

@@ -61,6 +61,7 @@ after the last completed chunk: running the same project again resumes from ther
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
@@ -219,6 +220,20 @@ class _ProgressLine:
             print(text, file=self.stream, flush=True)
 
 
+@contextlib.contextmanager
+def _step(echo, what: str):
+    """``echo("WHAT ...")`` before a long step and ``echo("  done in T s; NOTES")`` after it
+    (``echo`` None: quiet); the body appends its notes to the list it is given."""
+    notes = []
+    if echo is None:
+        yield notes
+        return
+    echo(f"{what} ...")
+    t0 = time.perf_counter()
+    yield notes
+    echo(f"  done in {time.perf_counter() - t0:.1f} s" + "".join(f"; {n}" for n in notes))
+
+
 def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int = 100, depth_range_mm=None,
                  half_window: int = 5, chunk: int = 128, start: int = 0, stop=None, kind: str = "corner",
                  method: str = "targets", roi=None, grid=None, subset=(11, 11), direction="auto",
@@ -331,7 +346,7 @@ def tracking_options(tracking: dict) -> dict:
                                      "kind", "method", "roi", "grid", "subset", "direction") if k in tracking}
 
 
-def identify_tracked(tracks, cameras, *, joint: bool = True, robust=None, settings=None, inputs=None):
+def identify_tracked(tracks, cameras, *, joint: bool = True, robust=None, settings=None, inputs=None, echo=None):
     """:func:`identify_tracks`, or for one camera without calibrated cameras (``cameras``
     None) :func:`identify_signals` on its image-plane displacements
     (:meth:`vgjax.track.Tracks.channels`, px)."""
@@ -340,11 +355,11 @@ def identify_tracked(tracks, cameras, *, joint: bool = True, robust=None, settin
             raise InputError(f"tracks of {tracks.uv.shape[0]} cameras need the calibrated cameras")
         y, names = tracks.channels()
         return identify_signals(y, tracks.fs, names=names, joint=joint, robust=robust, settings=settings,
-                                inputs=inputs)
-    return identify_tracks(tracks, cameras, joint=joint, robust=robust, settings=settings, inputs=inputs)
+                                inputs=inputs, echo=echo)
+    return identify_tracks(tracks, cameras, joint=joint, robust=robust, settings=settings, inputs=inputs, echo=echo)
 
 
-def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, settings=None, inputs=None):
+def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, settings=None, inputs=None, echo=None):
     """Two-stage identification of tracked pixels, then (by default) the joint fit.
 
     Args:
@@ -353,6 +368,9 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
             NaN observations at their true times (:meth:`~vgjax.track.Tracks.regularized`),
             with a warning; both fits then see the right time axis.
         cameras: the calibrated cameras, one per camera of ``tracks.uv``.
+        joint: refine by the joint fit (:func:`vgjax.refine`, with loss ``robust``).
+        settings, inputs: recorded in the results (:class:`vgjax.Results`).
+        echo: called with a line before and after each step (two-stage, joint fit); None: quiet.
 
     Returns:
         ``(two_stage, joint, diagram)``: :class:`vgjax.Results` (``joint`` None when not
@@ -371,7 +389,11 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
                       stacklevel=2)
         tracks = tracks.regularized()
         settings["dropped_frames"] = np.asarray(dropped).tolist()
-    modes, X, diagram = vgjax.two_stage(cameras, tracks.uv, tracks.fs, return_diagram=True)
+    C, T, P, _ = np.shape(tracks.uv)
+    with _step(echo, f"two-stage identification (triangulation, ERA) of {P} targets in {C} cameras, {T} frames") \
+            as notes:
+        modes, X, diagram = vgjax.two_stage(cameras, tracks.uv, tracks.fs, return_diagram=True)
+        notes.append(f"{modes.n_modes} modes")
     settings.update(diagram.settings())
     if modes.n_modes == 0:
         raise InputError(f"two-stage identification found no modes in {tracks.uv.shape[1]} frames of "
@@ -381,7 +403,9 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
                                  inputs=inputs)
     if not joint:
         return two, None, diagram
-    fit = vgjax.refine(cameras, tracks.uv, tracks.fs, modes, robust=robust)
+    with _step(echo, f"joint fit of the cameras and {modes.n_modes} modes against the pixels") as notes:
+        fit = vgjax.refine(cameras, tracks.uv, tracks.fs, modes, robust=robust)
+        notes.append(f"{int(fit.n_steps)} steps, rms {float(fit.rms_px):.4g} px")
     res = Results.from_fit(fit, tracks.uv, tracks.fs, times=tracks.times,
                            settings={**settings, "robust": robust}, inputs=inputs)
     return two, res, diagram
@@ -392,7 +416,8 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
 ERA_SAMPLES_PER_CHANNEL = 8
 
 
-def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=None, settings=None, inputs=None):
+def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=None, settings=None, inputs=None,
+                     echo=None):
     """ERA (:func:`vgjax.identify`) on channels ``y (T, M)``, then (by default) the
     maximum-likelihood refinement :func:`vgjax.refine_signals`.
 
@@ -400,6 +425,12 @@ def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=Non
     samples is left out of ERA); the ML fit uses the samples as they are. With more than one
     channel per :data:`ERA_SAMPLES_PER_CHANNEL` samples (a grid of tracked points on a short
     clip), ERA takes the channels of largest RMS and the ML fit all of them.
+
+    Args:
+        y: ``(T, M)`` samples (any unit; NaN: missing). fs: sampling rate, Hz.
+        names: the channels' names. joint, robust: the ML fit and its loss.
+        settings, inputs: recorded in the results (:class:`vgjax.Results`).
+        echo: called with a line before and after each step (ERA, the ML fit); None: quiet.
 
     Returns:
         ``(era, joint, diagram)``: :class:`vgjax.Results` (``observation="signals"``;
@@ -423,7 +454,9 @@ def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=Non
         kept = np.zeros_like(kept)
         kept[np.argsort(rms)[::-1][:cap]] = True
         settings["era_channels"] = f"{cap} of {y.shape[1]} (the largest RMS; {len(y)} samples)"
-    modes, diagram = vgjax.identify(filled[:, kept, 0], fs, return_diagram=True)
+    with _step(echo, f"ERA on {int(kept.sum())} channels of {len(y)} samples") as notes:
+        modes, diagram = vgjax.identify(filled[:, kept, 0], fs, return_diagram=True)
+        notes.append(f"{modes.n_modes} modes")
     if not kept.all():  # ERA's shapes on the kept channels; refine_signals solves every channel's amplitudes
         shapes = np.full((modes.n_modes, y.shape[1]), np.nan + 0j)
         shapes[:, kept] = np.asarray(modes.shapes)
@@ -440,7 +473,9 @@ def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=Non
                   units="data")
     if not joint:
         return era, None, diagram
-    fit = vgjax.refine_signals(y, fs, modes, robust=robust)
+    with _step(echo, f"maximum-likelihood fit of {modes.n_modes} modes to {y.shape[1]} channels") as notes:
+        fit = vgjax.refine_signals(y, fs, modes, robust=robust)
+        notes.append(f"{int(fit.n_steps)} steps")
     res = Results.from_fit(fit, y, fs, settings={**settings, "robust": robust}, inputs=inputs)
     return era, res, diagram
 
@@ -536,7 +571,7 @@ def run_project(path, *, progress: bool = True, echo=print) -> dict:
     echo(f"tracks: {tracks.summary()}")
     settings = {"project": os.fspath(path), "tracking": {k: v for k, v in trk.items() if k != "videos"}}
     two, joint, diagram = identify_tracked(tracks, cameras, joint=ide.get("joint", True), robust=ide.get("robust"),
-                                           settings=settings, inputs=inputs)
+                                           settings=settings, inputs=inputs, echo=echo if progress else None)
     echo(str(joint if joint is not None else two))
     files += write_identification(out, two, joint, diagram, fmax=ide.get("fmax"))
     return {"cameras": cameras, "tracks": tracks, "two_stage": two, "joint": joint, "files": files}
@@ -580,12 +615,17 @@ def plan_test(path, *, echo=print) -> dict:
     fs, duration, noise = d.get("fs", 150.0), d.get("duration", 60.0), d.get("noise_px", 0.1)
     echo(f"planning {len(cameras)} cameras for {len(modes['frequency'])} modes at {fs:g} fps, {duration:g} s, "
          f"{noise:g} px")
-    plan = design.optimize_cameras(X0, modes, cameras, fs, duration, noise, criterion=d.get("criterion", "damping"),
-                                   fixed=d.get("fixed", ()), constraints=constraints, steps=d.get("steps", 60),
-                                   starts=d.get("starts", 4), lenses=d.get("lenses"))
-    table = design.choose_rate_and_duration(X0, modes, plan.cameras, noise,
-                                            rates=d.get("rates", (fs / 2, fs, 2 * fs)),
-                                            durations=d.get("durations", (duration / 2, duration, 2 * duration)))
+    indent = lambda line: echo(f"  {line}")  # noqa: E731
+    with _step(echo, f"optimising the layout: {d.get('starts', 4)} starts of up to {d.get('steps', 60)} BFGS steps "
+                     "(the first compiles the bound's gradient)"):
+        plan = design.optimize_cameras(X0, modes, cameras, fs, duration, noise, criterion=d.get("criterion", "damping"),
+                                       fixed=d.get("fixed", ()), constraints=constraints, steps=d.get("steps", 60),
+                                       starts=d.get("starts", 4), lenses=d.get("lenses"), progress=indent)
+    with _step(echo, "the bound over frame rates and record lengths"):
+        table = design.choose_rate_and_duration(X0, modes, plan.cameras, noise,
+                                                rates=d.get("rates", (fs / 2, fs, 2 * fs)),
+                                                durations=d.get("durations", (duration / 2, duration, 2 * duration)),
+                                                progress=indent)
     files = [out / "cameras_planned.json", out / "design.json", out / "design.png", out / "rate_duration.png"]
     vgjax.save_cameras(files[0], plan.cameras)
     summary = {"criterion": plan.criterion, "value_before": plan.value_before, "value_after": plan.value_after,
