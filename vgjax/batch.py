@@ -18,14 +18,17 @@ and the trend plots:
 Resumable: a recording whose ``summary.json`` says it finished, from input files of the
 same contents (its videos, every image of an image folder, tracks or signals file, and the
 project's cameras and points files: SHA-256), with the same settings and the same vgjax
-version, is skipped; a failed one is tried
-again. One bad recording is reported in the table and the others go on; so is one whose
-task kills its worker process (a crash, the out-of-memory killer) on every try (two on the
-local cluster: :data:`ALLOWED_FAILURES`), and its temporary folder is removed.
+version, is skipped; a failed one is tried again. One bad recording is reported in the
+table and the others go on; so is one whose task kills its worker process (a crash, the
+out-of-memory killer) on every try (on the local cluster, 1 + :data:`ALLOWED_FAILURES`
+tries), and its temporary folder is removed. One run at a time per output folder (a lock).
 
 Engine: a ``LocalCluster`` sized to this machine (one single-threaded worker process per
 core) unless a ``client`` (or a scheduler address) is given; then the recordings run on
-that cluster, whose workers must see the same file system paths. Every task points JAX's
+that cluster, whose workers must see the same file system paths. A process runs one
+recording at a time (warnings and JAX's configuration are per process, so two recordings
+in two threads would mix them): on a cluster of multi-threaded workers the extra threads
+wait, and one thread per worker process uses the cores best. Every task points JAX's
 persistent compilation cache at one folder (``OUT/.jax_cache`` unless configured), so a
 worker that starts after another has compiled the same layout loads the compiled code
 instead of compiling again.
