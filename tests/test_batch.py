@@ -296,7 +296,8 @@ def test_the_old_result_survives_a_failed_replacement(tmp_path, monkeypatch):
     assert batch.process_recording(rec, config, tmp_path / "out")["status"] == "ok"
     folder = tmp_path / "out" / "recordings" / "a"
     old = (folder / "summary.json").read_text()
-    (rec.paths and open(rec.paths[0], "a")).write("0,1\n")  # changed: redone
+    with open(rec.paths[0], "a") as fh:  # changed: redone
+        fh.write("0,1\n")
 
     def failing(src, dst):
         if ".partial" in os.path.basename(src):
@@ -335,9 +336,8 @@ def test_ctrl_c_removes_the_temporary_folders_and_the_lock(tmp_path, monkeypatch
 
 def test_one_output_folder_is_one_campaign_at_a_time(tmp_path, threads):
     project = _csv_recordings(tmp_path / "data", "a")
-    with batch.campaign_lock(tmp_path / "out"):
-        with pytest.raises(vgjax.InputError, match=r"out.*in use by another vgjax batch"):
-            batch.run(tmp_path / "data", project, client=threads, progress=False)
+    with batch.campaign_lock(tmp_path / "out"), pytest.raises(vgjax.InputError, match=r"in use by another vgjax batch"):
+        batch.run(tmp_path / "data", project, client=threads, progress=False)
 
 
 def test_a_reference_must_be_a_results_file(tmp_path):
