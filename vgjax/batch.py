@@ -15,13 +15,20 @@ and the trend plots:
 - ``OUT/trends.png``: frequency and damping with their standard errors against the
   recording time, one colour per reference mode.
 
-Resumable: a recording whose ``summary.json`` says it finished, for the same input files
-(size and modification time) and the same settings, is skipped; a failed one is tried
-again. One bad recording is reported in the table and the others go on.
+Resumable: a recording whose ``summary.json`` says it finished, from input files of the
+same contents (its videos, every image of an image folder, tracks or signals file, and the
+project's cameras and points files: SHA-256), with the same settings and the same vgjax
+version, is skipped; a failed one is tried again. One bad recording is reported in the
+table and the others go on; so is one whose task kills its worker process (a crash, the
+out-of-memory killer) on every try (on the local cluster, 1 + :data:`ALLOWED_FAILURES`
+tries), and its temporary folder is removed. One run at a time per output folder (a lock).
 
 Engine: a ``LocalCluster`` sized to this machine (one single-threaded worker process per
 core) unless a ``client`` (or a scheduler address) is given; then the recordings run on
-that cluster, whose workers must see the same file system paths. Every task points JAX's
+that cluster, whose workers must see the same file system paths. A process runs one
+recording at a time (warnings and JAX's configuration are per process, so two recordings
+in two threads would mix them): on a cluster of multi-threaded workers the extra threads
+wait, and one thread per worker process uses the cores best. Every task points JAX's
 persistent compilation cache at one folder (``OUT/.jax_cache`` unless configured), so a
 worker that starts after another has compiled the same layout loads the compiled code
 instead of compiling again.
@@ -38,6 +45,7 @@ import json
 import os
 import re
 import shutil
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -46,11 +54,15 @@ import numpy as np
 
 from vgjax._files import atomic_write_text, output_folder
 from vgjax.errors import InputError
+from vgjax.io import SIGNAL_TEXT_SUFFIXES
 
-__all__ = ["Recording", "Campaign", "find_recordings", "run", "process_recording", "track_modes"]
+__all__ = ["Recording", "Campaign", "find_recordings", "run", "process_recording", "track_modes", "local_cluster",
+           "campaign_lock"]
 
 VIDEO_SUFFIXES = (".cih", ".cihx", ".cine", ".mp4", ".avi", ".mov", ".mkv")
-SIGNAL_SUFFIXES = (".csv", ".txt")
+#: How often a recording's task may kill its worker process before it is reported as failed
+#: (``distributed.scheduler.allowed-failures`` of the local cluster; another cluster has its own).
+ALLOWED_FAILURES = 1
 _STAMP = re.compile(r"(\d{4})[-_]?(\d{2})[-_]?(\d{2})[T_ -]?(\d{2})[-_:]?(\d{2})[-_:]?(\d{2})")
 
 
@@ -61,7 +73,7 @@ class Recording:
     Attributes:
         name: unique name (the file or folder name without suffix).
         kind: ``"videos"`` (one video per camera), ``"tracks"`` (a ``vgjax track`` file)
-            or ``"signals"`` (a ``.csv``/``.npz`` file of channels).
+            or ``"signals"`` (a ``.csv``/``.txt``/``.asc``/``.npz`` file of channels).
         paths: the input files (videos in camera order, or the one file).
         time: when it was recorded, ISO 8601: a ``YYYYMMDD_HHMMSS``-like stamp in the
             name, else the newest input file's modification time.
@@ -98,7 +110,7 @@ def _classify(path: Path) -> Recording | None:
         suffix = path.suffix.lower()
         if suffix == ".npz":
             kind = "tracks" if _npz_is_tracks(path) else "signals"
-        elif suffix in SIGNAL_SUFFIXES:
+        elif suffix in SIGNAL_TEXT_SUFFIXES:
             kind = "signals"
         elif suffix in VIDEO_SUFFIXES:
             kind = "videos"
@@ -109,7 +121,7 @@ def _classify(path: Path) -> Recording | None:
         files = sorted(p for p in path.iterdir() if not p.name.startswith("."))
         videos = [p for p in files if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES]
         sequences = [p for p in files if p.is_dir()]
-        others = [p for p in files if p.is_file() and p.suffix.lower() in (".npz",) + SIGNAL_SUFFIXES]
+        others = [p for p in files if p.is_file() and p.suffix.lower() in (".npz",) + SIGNAL_TEXT_SUFFIXES]
         if videos:
             kind, paths = "videos", tuple(os.fspath(p) for p in videos)
         elif sequences and not others:  # one image folder per camera
@@ -134,7 +146,7 @@ def find_recordings(recordings, *, exclude=None) -> list[Recording]:
             file each; or such files directly); or a list of such paths. A recording
             folder holds the videos of one recording (``.cih``/``.cine``/video files, or
             one image folder per camera, in camera order by name), or a single tracks
-            (``.npz`` with ``uv``) or signals (``.csv``, ``.npz``) file.
+            (``.npz`` with ``uv``) or signals (``.csv``, ``.txt``, ``.asc``, ``.npz``) file.
         exclude: a folder whose contents are never recordings (the campaign's output).
 
     Returns:
@@ -180,11 +192,45 @@ def find_recordings(recordings, *, exclude=None) -> list[Recording]:
 
 
 # -- one recording (runs on a worker) ----------------------------------------------------
+def _input_files(rec: Recording, config: dict) -> list[str]:
+    """Every file a recording's result is computed from: its videos (a Photron header's
+    ``.mraw`` too; every image of an image folder) or its tracks/signals file, and the
+    project's cameras and points files."""
+    from vgjax.io import image_files
+
+    files = []
+    for p in rec.paths:
+        path = Path(p)
+        if path.is_dir():
+            files += image_files(path)
+            continue
+        files.append(os.fspath(path))
+        if path.suffix.lower() in (".cih", ".cihx") and path.with_suffix(".mraw").is_file():
+            files.append(os.fspath(path.with_suffix(".mraw")))
+    for section, key in (("calibration", "cameras"), ("tracking", "points")):
+        if key in config[section]:
+            files.append(config[section][key])
+    return files
+
+
+def _sha256(path) -> str:
+    """SHA-256 of a file's whole contents (about a second per GB)."""
+    try:
+        with open(path, "rb") as fh:
+            return hashlib.file_digest(fh, "sha256").hexdigest()
+    except OSError as exc:
+        raise InputError(f"input file {os.fspath(path)!r} cannot be read: {exc.strerror or exc}") from None
+
+
 def _fingerprint(rec: Recording, config: dict) -> str:
-    """Input files (name, size, modification time) and the settings, hashed."""
-    files = [(os.fspath(p), os.path.getsize(p) if os.path.isfile(p) else 0, os.path.getmtime(p)) for p in rec.paths]
+    """What a recording's result depends on, hashed: the contents of every input file
+    (:func:`_input_files`, by name), the settings and the vgjax version."""
+    import vgjax
+
+    files = [(os.fspath(p), _sha256(p)) for p in _input_files(rec, config)]
     settings = {k: config[k] for k in ("calibration", "tracking", "identification")}
-    return hashlib.sha256(json.dumps([files, settings], sort_keys=True, default=str).encode()).hexdigest()
+    doc = {"files": files, "settings": settings, "vgjax": vgjax.__version__}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
 
 
 _CACHE_KEYS = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
@@ -267,8 +313,44 @@ def _identify(rec: Recording, config: dict, folder: Path):
     return best if best is not None else first, names_out[1] if best is not None else names_out[0]
 
 
+#: One recording at a time in a process: warnings are recorded per process (Python has one
+#: list of filters and one ``showwarning``) and JAX's configuration is per process, so two
+#: recordings in two threads of one worker would swap warnings and compilation caches.
+_ONE_RECORDING_PER_PROCESS = threading.Lock()
+
+
+@contextlib.contextmanager
+def _thread_warnings():
+    """Record, as ``"Category: message"`` strings, the warnings this thread issues (every
+    one, not only the first from each place); other threads' warnings go where they went."""
+    me, caught = threading.get_ident(), []
+    with warnings.catch_warnings():  # restores the filters and showwarning on the way out
+        warnings.simplefilter("always")
+        outside = warnings.showwarning
+
+        def show(message, category, filename, lineno, file=None, line=None):
+            if threading.get_ident() == me:
+                caught.append(f"{category.__name__}: {message}")
+            else:
+                outside(message, category, filename, lineno, file, line)
+
+        warnings.showwarning = show
+        yield caught
+
+
 def process_recording(rec: Recording, config: dict, out, *, cache_dir=None) -> dict:
     """Process one recording into ``out/recordings/NAME`` (skipped when done before).
+
+    One recording runs at a time in a process (the others wait): its warnings and JAX
+    settings are its own. The folder is replaced whole: the new result is written under a
+    temporary name, the old folder renamed aside, the new one renamed into place, the old
+    one removed; an old folder left aside by a crash is put back the next time.
+
+    Args:
+        rec: the :class:`Recording`.
+        config: the project's settings (:func:`vgjax.project.load_project` with ``batch=True``).
+        out: the campaign's output folder.
+        cache_dir: JAX's persistent compilation cache for this task (None: as configured).
 
     Returns:
         the recording's summary: ``name``, ``time``, ``kind``, ``status`` (``"ok"``,
@@ -278,17 +360,48 @@ def process_recording(rec: Recording, config: dict, out, *, cache_dir=None) -> d
     """
     out = Path(out)
     folder = out / "recordings" / rec.name
-    summary_path = folder / "summary.json"
-    fingerprint = _fingerprint(rec, config)
-    if summary_path.is_file():
+    with _ONE_RECORDING_PER_PROCESS:
+        _put_back(folder)
+        fingerprint = _fingerprint(rec, config)
         try:
-            done = json.loads(summary_path.read_text())
-        except ValueError:
+            done = json.loads((folder / "summary.json").read_text())
+        except (OSError, ValueError):
             done = {}
-        if done.get("status") == "ok" and done.get("fingerprint") == fingerprint:
+        if isinstance(done, dict) and done.get("status") == "ok" and done.get("fingerprint") == fingerprint:
             return {**done, "status": "skipped"}
-    with contextlib.nullcontext() if cache_dir is None else _compilation_cache(cache_dir):
-        return _process(rec, config, folder, fingerprint)
+        with contextlib.nullcontext() if cache_dir is None else _compilation_cache(cache_dir):
+            return _process(rec, config, folder, fingerprint)
+
+
+def _aside(folder: Path) -> Path:
+    """Where :func:`_install` keeps a recording's old folder until the new one is in place."""
+    return folder.with_name(f".{folder.name}.old-{os.getpid()}")
+
+
+def _put_back(folder: Path) -> None:
+    """Undo a crash between :func:`_install`'s two renames: the old folder set aside goes
+    back if no new one took its place; else it is removed."""
+    for old in sorted(folder.parent.glob(f".{glob.escape(folder.name)}.old-*")):
+        if folder.exists():
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(old, folder)
+
+
+def _install(tmp: Path, folder: Path) -> None:
+    """Rename the finished ``tmp`` into ``folder``: the old folder is renamed aside first
+    and removed last, so that a whole result (old or new) exists at every moment."""
+    old = _aside(folder)
+    if folder.exists():
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(folder, old)
+    try:
+        os.replace(tmp, folder)
+    except BaseException:
+        if old.exists() and not folder.exists():
+            os.replace(old, folder)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def _process(rec: Recording, config: dict, folder: Path, fingerprint: str) -> dict:
@@ -299,19 +412,16 @@ def _process(rec: Recording, config: dict, folder: Path, fingerprint: str) -> di
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     t0 = time.perf_counter()
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    with _thread_warnings() as caught:
         try:
             _, name = _identify(rec, config, tmp)
             summary = {**base, "status": "ok", "result": f"recordings/{rec.name}/{name}.json"}
         except Exception as exc:  # one bad recording must not stop the campaign: report it
             summary = {**base, "status": "error", "error": f"{type(exc).__name__}: {exc}"}
     summary["seconds"] = time.perf_counter() - t0
-    summary["warnings"] = sorted({f"{w.category.__name__}: {w.message}" for w in caught})
+    summary["warnings"] = sorted(set(caught))
     atomic_write_text(tmp / "summary.json", json.dumps(summary, indent=2) + "\n")
-    if folder.exists():
-        shutil.rmtree(folder)
-    os.replace(tmp, folder)  # the recording's folder appears whole
+    _install(tmp, folder)
     return summary
 
 
@@ -325,8 +435,8 @@ class Campaign:
         table: one row per recording and reference mode (``recording``, ``time``,
             ``status``, ``mode``, ``reference_frequency_hz``, ``frequency_hz``,
             ``frequency_std_hz``, ``damping_ratio``, ``damping_std``, ``mac``,
-            ``rms``, ``converged``, ``seconds``), and one row per failed recording
-            (``status="error"``, ``error``).
+            ``rms``, ``converged``, ``seconds``, ``warnings``: the recording's, joined
+            by ``"; "``), and one row per failed recording (``status="error"``, ``error``).
         reference: the reference :class:`vgjax.Modes` the modes were paired with.
         files: the files written.
         seconds: wall time of the run.
@@ -365,7 +475,7 @@ def track_modes(results, reference=None, *, frequency_tol: float = 0.05, min_mac
     rows = []
     for summary, res in results:
         head = {"recording": summary["name"], "time": summary["time"], "status": summary["status"],
-                "seconds": summary.get("seconds")}
+                "seconds": summary.get("seconds"), "warnings": "; ".join(summary.get("warnings") or [])}
         if res is None:
             rows.append({**head, "error": summary.get("error", "")})
             continue
@@ -392,7 +502,7 @@ def track_modes(results, reference=None, *, frequency_tol: float = 0.05, min_mac
 
 
 _COLUMNS = ["recording", "time", "status", "mode", "reference_frequency_hz", "frequency_hz", "frequency_std_hz",
-            "damping_ratio", "damping_std", "mac", "rms", "converged", "seconds", "error"]
+            "damping_ratio", "damping_std", "mac", "rms", "converged", "seconds", "error", "warnings"]
 
 
 def _write_table(rows, path: Path) -> None:
@@ -408,22 +518,71 @@ def _write_table(rows, path: Path) -> None:
     atomic_write_text(path, buffer.getvalue())
 
 
-def _client(client, workers):
-    """``(client, cluster we started or None)``."""
+def _remove_partials(out: Path, name: str = "*") -> None:
+    """Remove the temporary folders of recording ``name`` (default every recording's) that
+    a task left behind: its worker died, or the run was interrupted."""
+    for tmp in (out / "recordings").glob(f".{name}.partial-*"):
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _outcome(future, rec: Recording, out: Path) -> dict:
+    """The summary of a finished task; a task that did not return one (its worker process
+    died on every try: a crash, or the out-of-memory killer) is a failed recording. The
+    future is released at once, so that a worker dying later does not make the scheduler
+    compute a recording again whose result was already taken."""
+    from dask.distributed import KilledWorker
+
     try:
-        from dask.distributed import Client, LocalCluster
+        return future.result()
+    except KilledWorker:
+        error = ("KilledWorker: the worker process died while processing it, on every try (a crash such as a "
+                 "segmentation fault, or out of memory); the workers' logs say more")
+    except Exception as exc:  # anything process_recording did not catch (e.g. a task that cannot be unpickled)
+        error = f"{type(exc).__name__}: {exc}"
+    finally:
+        future.release()
+    _remove_partials(out, glob.escape(rec.name))
+    return {"name": rec.name, "time": rec.time, "kind": rec.kind, "paths": list(rec.paths), "status": "error",
+            "error": error, "seconds": None, "warnings": []}
+
+
+def local_cluster(workers: int | None = None, *, allowed_failures: int = ALLOWED_FAILURES):
+    """The ``dask.distributed.LocalCluster`` :func:`run` starts: ``workers`` (default one
+    per core) worker processes of one thread each, every recording in a process of its own
+    at a time. A recording whose task kills its worker process is tried again
+    ``allowed_failures`` times, then fails (``KilledWorker``); the scheduler hands a
+    worker one task at a time (``worker-saturation`` 1), so a dying worker takes no queued
+    recording down with it."""
+    import logging
+
+    import dask
+    from dask.distributed import LocalCluster
+
+    n = int(workers or os.cpu_count() or 1)
+    with dask.config.set({"distributed.scheduler.allowed-failures": int(allowed_failures),
+                          "distributed.scheduler.worker-saturation": 1.0}):
+        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                            silence_logs=logging.ERROR)
+
+
+def _client(client, workers):
+    """``(client, what to close at the end)``: the client and cluster we started, the
+    client we connected to a scheduler's address, nothing of a client given."""
+    try:
+        from dask.distributed import Client
     except ImportError:
         raise InputError("vgjax batch runs on dask.distributed: pip install 'vgjax[batch]'") from None
     if client is None:
-        import logging
-
-        n = int(workers or os.cpu_count() or 1)
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR)
-        return Client(cluster), cluster
+        cluster = local_cluster(workers)
+        c = Client(cluster)
+        return c, [c, cluster]
     if isinstance(client, str):
-        return Client(client), None
-    return client, None
+        try:
+            c = Client(client)
+        except OSError as exc:  # refused, or no answer within distributed.comm.timeouts.connect
+            raise InputError(f"--scheduler {client}: no Dask scheduler answers at that address ({exc})") from None
+        return c, [c]
+    return client, []
 
 
 def run(recordings, project, *, client=None, out=None, workers: int | None = None, reference=None,
@@ -443,11 +602,19 @@ def run(recordings, project, *, client=None, out=None, workers: int | None = Non
             (``.json`` of :class:`vgjax.Results`), or None (the first recording's modes).
         cache_dir: JAX's persistent compilation cache for the workers (default
             ``OUT/.jax_cache``; on a cluster, a folder every worker can read and write).
-        progress: print a progress line per finished recording.
+        progress: print (``echo``) a line at the start and one per finished recording.
+
+    One run at a time per output folder (:func:`campaign_lock`). Interrupted (Ctrl-C,
+    ``KeyboardInterrupt``), it cancels the recordings not yet done, removes their temporary
+    folders and re-raises; finished recordings keep their results (a rerun skips them).
 
     Returns:
         :class:`Campaign` (the table is also in ``OUT/campaign.csv`` and ``campaign.json``,
         the trend plot in ``OUT/trends.png``).
+
+    Raises:
+        InputError: no recordings, a bad project or reference, the output folder in use by
+            another run, or a scheduler address that does not answer.
     """
     from vgjax.project import load_project
     from vgjax.results import Results
@@ -456,39 +623,99 @@ def run(recordings, project, *, client=None, out=None, workers: int | None = Non
     config = project if isinstance(project, dict) else load_project(project, batch=True)
     out = output_folder(out if out is not None else config["output"], "out")
     recs = find_recordings(recordings, exclude=out)
-    if isinstance(reference, (str, os.PathLike)):
-        reference = Results.load(reference).modes
+    reference = _reference(reference)
     cache = Path(cache_dir) if cache_dir is not None else out / ".jax_cache"
-    cache.mkdir(parents=True, exist_ok=True)
-    client, cluster = _client(client, workers)
-    from dask.distributed import as_completed
+    with campaign_lock(out):
+        _remove_partials(out)  # left by a run that was killed
+        cache.mkdir(parents=True, exist_ok=True)
+        client, ours = _client(client, workers)
+        summaries = {}
+        futures, interrupted = {}, False
+        try:
+            from dask.distributed import as_completed
 
-    summaries = {}
-    try:
-        futures = [client.submit(process_recording, r, config, os.fspath(out), cache_dir=os.fspath(cache),
-                                 key=f"vgjax-recording-{k}-{r.name}", pure=False) for k, r in enumerate(recs)]
-        for k, fut in enumerate(as_completed(futures), 1):
-            s = fut.result()
-            summaries[s["name"]] = s
             if progress:
-                note = s.get("error", "") if s["status"] == "error" else f"{s['seconds']:.1f} s"
-                echo(f"batch: {k}/{len(recs)} recordings; {s['name']}: {s['status']} ({note})")
-    finally:
-        if cluster is not None:
-            client.close()
-            cluster.close()
-    ordered = [summaries[r.name] for r in recs]
-    results = [(s, Results.load(out / s["result"]) if s["status"] in ("ok", "skipped") else None) for s in ordered]
-    rows, reference = track_modes(results, reference)
-    files = [out / "campaign.csv", out / "campaign.json", out / "trends.png"]
-    _write_table(rows, files[0])
-    atomic_write_text(files[1], json.dumps({"recordings": ordered, "table": rows}, indent=2, default=str) + "\n")
-    from vgjax import plot
+                nthreads = client.nthreads()
+                echo(f"batch: {len(recs)} recordings on {len(nthreads)} worker(s) ({sum(nthreads.values())} threads); "
+                     f"results in {out}")
+            futures = {client.submit(process_recording, r, config, os.fspath(out), cache_dir=os.fspath(cache),
+                                     key=f"vgjax-recording-{k}-{r.name}", pure=False): r for k, r in enumerate(recs)}
+            for k, fut in enumerate(as_completed(list(futures)), 1):
+                s = _outcome(fut, futures.pop(fut), out)
+                summaries[s["name"]] = s
+                if progress:
+                    note = s.get("error", "") if s["status"] == "error" else f"{s['seconds']:.1f} s"
+                    echo(f"batch: {k}/{len(recs)} recordings; {s['name']}: {s['status']} ({note})")
+        except KeyboardInterrupt:  # Ctrl-C: stop the recordings not yet done, leave no temporary folders
+            interrupted = True
+            client.cancel(list(futures))
+            raise
+        finally:
+            for c in ours:
+                c.close()
+            if interrupted:
+                _remove_partials(out)
+        ordered = [summaries[r.name] for r in recs]
+        results = [(s, Results.load(out / s["result"]) if s["status"] in ("ok", "skipped") else None)
+                   for s in ordered]
+        rows, reference = track_modes(results, reference)
+        files = [out / "campaign.csv", out / "campaign.json", out / "trends.png"]
+        _write_table(rows, files[0])
+        atomic_write_text(files[1], json.dumps({"recordings": ordered, "table": rows}, indent=2, default=str) + "\n")
+        from vgjax import plot
 
-    plot.trends(rows, path=files[2])
-    import matplotlib.pyplot as plt
+        plot.trends(rows, path=files[2])
+        import matplotlib.pyplot as plt
 
-    plt.close("all")
+        plt.close("all")
     return Campaign(recordings=ordered, table=rows, reference=reference, files=files,
                     seconds=time.perf_counter() - t_start)
 
+
+def _reference(reference):
+    """:func:`run`'s ``reference``: modes as given, or a results file's."""
+    if not isinstance(reference, (str, os.PathLike)):
+        return reference
+    from vgjax.results import Results
+
+    path = Path(reference)
+    if path.suffix.lower() not in ("", ".json"):
+        raise InputError(f"reference {os.fspath(path)!r}: expected a results file (.json, as vgjax identify and "
+                         "vgjax batch write it; their .csv is a table to read, without the mode shapes)")
+    return Results.load(path).modes
+
+
+#: The file in a campaign's output folder that :func:`campaign_lock` locks.
+LOCK_FILE = ".vgjax-batch.lock"
+
+
+@contextlib.contextmanager
+def campaign_lock(out):
+    """Hold the lock of a campaign's output folder ``out`` (an exclusive ``flock`` of
+    ``OUT/.vgjax-batch.lock``, released when the process ends, however it ends): a second
+    :func:`run` on the same folder is an :class:`~vgjax.errors.InputError` instead of
+    redoing every recording beside the first. (No lock where ``fcntl`` is missing: Windows.)"""
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    path = output_folder(out, "out") / LOCK_FILE
+    fh = open(path, "a+")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.seek(0)
+        holder = fh.read().strip() or "another process"
+        fh.close()
+        raise InputError(f"output folder {os.fspath(out)!r} is in use by another vgjax batch ({holder}): wait for it "
+                         "to finish, or give another --out") from None
+    try:
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"process {os.getpid()} on {os.uname().nodename}\n")
+        fh.flush()
+        yield
+    finally:
+        fcntl.flock(fh, fcntl.LOCK_UN)
+        fh.close()

@@ -23,6 +23,12 @@ from vgjax.project import DIRECTIONS, identify_signals, identify_tracks, run_pro
 MIN_DEMO_DURATION_S = 3.0
 
 
+#: ``vgjax batch``'s exit status when some recordings failed (the others' results are written).
+BATCH_FAILED = 3
+#: Exit status after Ctrl-C (128 + SIGINT, as shells report it).
+INTERRUPTED = 130
+
+
 class _Progress:
     def __init__(self, total: int):
         self.total, self.i, self.t0 = total, 0, time.perf_counter()
@@ -311,7 +317,8 @@ def _track(args) -> int:
         dict(checkpoint=out.with_name(out.stem + ".checkpoint.npz"))
     tracks, _ = track_videos(args.videos, cameras=cameras, points=args.points, fs=args.fs,
                              max_targets=args.max_targets, depth_range_mm=args.depth_range,
-                             half_window=args.half_window, kind=args.kind, progress=not args.quiet, **options)
+                             half_window=args.half_window, kind=args.kind, progress=not args.quiet, echo=print,
+                             **options)
     tracks.save(out)
     print(f"{tracks.summary()}; wrote {out} in {time.perf_counter() - t0:.1f} s")
     return 0
@@ -343,7 +350,8 @@ def _identify(args) -> int:
                              f"{len(cameras)}")
     out = output_folder(args.out, "--out")
     t0 = time.perf_counter()
-    options = dict(joint=not args.no_joint, robust=args.robust, excitation=args.excitation)
+    options = dict(joint=not args.no_joint, robust=args.robust, excitation=args.excitation,
+                   echo=None if args.quiet else print)
     if args.signals or args.cameras is None:
         source = args.signals or args.tracks
         two, joint, diagram = identify_signals(y, fs, names=names, inputs={"signals": file_info(source)},
@@ -380,7 +388,7 @@ def _batch(args) -> int:
           f"{len(campaign.failed)} failed; wrote {campaign.files[0]} and {campaign.files[2]} in {campaign.seconds:.1f} s")
     for r in campaign.failed:
         print(f"  failed: {r['name']}: {r['error']}")
-    return 0
+    return BATCH_FAILED if campaign.failed else 0
 
 
 def _design(args) -> int:
@@ -438,7 +446,9 @@ def main(argv=None) -> int:
     trk.add_argument("videos", nargs="+", metavar="VIDEO", help="one video per camera (.cih/.cine/video/image folder)")
     trk.add_argument("--cameras", help="cameras file (to match detected targets between cameras)")
     trk.add_argument("--points", help="start pixels (C, P, 2) as .json or .npy; default: detect and match")
-    trk.add_argument("--fs", type=float, help="frame rate, Hz (image folders carry none)")
+    trk.add_argument("--fs", type=float, help="frame rate, Hz: needed for image folders (they carry none); for a "
+                                              "video file it overrides the rate the file states (a container's "
+                                              "rate is often a playback rate, not the camera's)")
     trk.add_argument("--kind", default="corner", choices=["corner", "dot"], help="target kind (default corner)")
     trk.add_argument("--max-targets", type=int, default=100, help="at most this many detected targets")
     trk.add_argument("--depth-range", type=float, nargs=2, metavar=("NEAR", "FAR"),
@@ -464,9 +474,10 @@ def main(argv=None) -> int:
     ide.add_argument("tracks", nargs="?", help="tracks file from `vgjax track`")
     ide.add_argument("--cameras", help="cameras file (with a tracks file; without, a one-camera tracks file is "
                                         "identified as signals: its image-plane displacements, px)")
-    ide.add_argument("--signals", metavar="FILE", help="channels instead of tracks: .csv columns (optional header, "
-                                                       "time column t) or .npz (array y)")
-    ide.add_argument("--fs", type=float, help="sampling rate of --signals, Hz (unless the file has a time column)")
+    ide.add_argument("--signals", metavar="FILE", help="channels instead of tracks: columns in .csv, .txt or .asc "
+                                                       "(optional header, time column t) or .npz (array y)")
+    ide.add_argument("--fs", type=float, help="sampling rate of --signals, Hz (needed unless the file has a time column "
+                                              "or fs; where it has one, --fs must agree with it)")
     ide.add_argument("--out", default="vgjax-results", help="output folder (default vgjax-results)")
     ide.add_argument("--no-joint", action="store_true", help="two-stage (ERA) only")
     ide.add_argument("--robust", choices=["huber", "cauchy"], help="robust loss of the joint fit (free decays)")
@@ -477,15 +488,18 @@ def main(argv=None) -> int:
     ide.add_argument("--response", default="displacement", choices=["displacement", "velocity", "acceleration"],
                      help="what ambient signals measure (default displacement; accelerometers: acceleration)")
     ide.add_argument("--fmax", type=float, help="upper frequency of the stabilization plot, Hz")
+    ide.add_argument("--quiet", action="store_true", help="no progress lines")
     ide.set_defaults(run=_identify)
     run = sub.add_parser("run", help="calibrate, track and identify as a project file says")
     run.add_argument("project", help="project file (.toml); see vgjax.project")
     run.add_argument("--quiet", action="store_true", help="no progress line")
     run.set_defaults(run=_run)
     bat = sub.add_parser("batch", help="many recordings with one project's settings, on Dask; resumable, with "
-                                       "a campaign table and trend plots")
+                                       "a campaign table and trend plots",
+                         epilog=f"exit status: 0 when every recording was identified, {BATCH_FAILED} when some failed "
+                                "(the table lists them), 2 for a usage error")
     bat.add_argument("recordings", nargs="+", help="a quoted glob, a folder of recordings, or recording paths "
-                                                    "(folders of videos, tracks .npz, signals .csv/.npz)")
+                                                    "(folders of videos, tracks .npz, signals .csv/.txt/.asc/.npz)")
     bat.add_argument("--project", required=True, help="project file (.toml): [calibration] cameras, [tracking], "
                                                       "[identification] settings")
     bat.add_argument("--out", help="output folder (default: the project's output)")
@@ -508,6 +522,11 @@ def main(argv=None) -> int:
             f"vgjax: warning: {message} ({category.__name__})", file=sys.stderr)
     try:
         return args.run(args)
+    except KeyboardInterrupt:
+        if args.debug:
+            traceback.print_exc()
+        print("vgjax: interrupted", file=sys.stderr)
+        return INTERRUPTED
     except InputError as exc:
         if args.debug:
             traceback.print_exc()

@@ -61,6 +61,7 @@ after the last completed chunk: running the same project again resumes from ther
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
@@ -228,10 +229,24 @@ class _ProgressLine:
             print(text, file=self.stream, flush=True)
 
 
+@contextlib.contextmanager
+def _step(echo, what: str):
+    """``echo("WHAT ...")`` before a long step and ``echo("  done in T s; NOTES")`` after it
+    (``echo`` None: quiet); the body appends its notes to the list it is given."""
+    notes = []
+    if echo is None:
+        yield notes
+        return
+    echo(f"{what} ...")
+    t0 = time.perf_counter()
+    yield notes
+    echo(f"  done in {time.perf_counter() - t0:.1f} s" + "".join(f"; {n}" for n in notes))
+
+
 def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int = 100, depth_range_mm=None,
                  half_window: int = 5, chunk: int = 128, start: int = 0, stop=None, kind: str = "corner",
                  method: str = "targets", roi=None, grid=None, subset=(11, 11), direction="auto",
-                 progress: bool = True, checkpoint=None):
+                 progress: bool = True, checkpoint=None, echo=None):
     """Open the videos, find the start pixels (targets, or well-textured subsets), track them.
 
     Args:
@@ -253,6 +268,8 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
         progress: print a progress line to stderr.
         checkpoint: resume file of :func:`vgjax.track.track` (an interrupted run given the
             same inputs and checkpoint continues from its last completed chunk).
+        echo: called with one line per video (its frames, size and frame rate, and where the
+            rate comes from: :attr:`vgjax.io.Video.rate_source`) before tracking; None: quiet.
 
     Returns:
         ``(tracks, inputs)``: :class:`vgjax.track.Tracks` and the input files' :func:`vgjax.results.file_info`.
@@ -266,6 +283,13 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
         raise InputError(f"{unrated[0]}: an image sequence carries no frame rate: give it (vgjax track --fs HZ, "
                          "or fs = HZ in the project's [tracking] section)")
     opened = [io.open_video(p, fs=fs) for p in paths]
+    if echo is not None:  # the rate decides every frequency: say where it comes from before the long part
+        for c, v in enumerate(opened):
+            hint = "" if fs is not None else " (--fs overrides it" + (
+                ": a container often states a playback rate, not the camera's)" if "container" in v.rate_source
+                else ")")
+            echo(f"camera {c}: {v.path}: {len(v)} frames of {v.shape[1]}x{v.shape[0]} px at {v.fs:g} fps "
+                 f"{v.rate_source}{hint}")
     if cameras is not None and len(cameras) != len(opened):
         raise InputError(f"{len(opened)} videos but {len(cameras)} cameras: give one video per camera")
     if cameras is not None:
@@ -332,7 +356,7 @@ def tracking_options(tracking: dict) -> dict:
 
 
 def identify_tracked(tracks, cameras, *, joint: bool = True, robust=None, settings=None, inputs=None,
-                     excitation: str = "auto"):
+                     excitation: str = "auto", echo=None):
     """:func:`identify_tracks`, or for one camera without calibrated cameras (``cameras``
     None) :func:`identify_signals` on its image-plane displacements
     (:meth:`vgjax.track.Tracks.channels`, px)."""
@@ -341,13 +365,13 @@ def identify_tracked(tracks, cameras, *, joint: bool = True, robust=None, settin
             raise InputError(f"tracks of {tracks.uv.shape[0]} cameras need the calibrated cameras")
         y, names = tracks.channels()
         return identify_signals(y, tracks.fs, names=names, joint=joint, robust=robust, settings=settings,
-                                inputs=inputs, excitation=excitation)
+                                inputs=inputs, excitation=excitation, echo=echo)
     return identify_tracks(tracks, cameras, joint=joint, robust=robust, settings=settings, inputs=inputs,
-                           excitation=excitation)
+                           excitation=excitation, echo=echo)
 
 
 def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, settings=None, inputs=None,
-                    excitation: str = "auto"):
+                    excitation: str = "auto", echo=None):
     """Two-stage identification of tracked pixels, then (by default) the joint fit.
 
     Args:
@@ -356,8 +380,11 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
             NaN observations at their true times (:meth:`~vgjax.track.Tracks.regularized`),
             with a warning; both fits then see the right time axis.
         cameras: the calibrated cameras, one per camera of ``tracks.uv``.
+        joint: refine by the joint fit (:func:`vgjax.refine`, with loss ``robust``: free decays).
         excitation: ``"auto"`` (default: decided from the triangulated motion), ``"free"``
             or ``"ambient"``, for both the two-stage start and the joint fit.
+        settings, inputs: recorded in the results (:class:`vgjax.Results`).
+        echo: called with a line before and after each step (two-stage, joint fit); None: quiet.
 
     Returns:
         ``(two_stage, joint, diagram)``: :class:`vgjax.Results` (``joint`` None when not
@@ -376,7 +403,11 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
                       stacklevel=2)
         tracks = tracks.regularized()
         settings["dropped_frames"] = np.asarray(dropped).tolist()
-    modes, X, diagram = vgjax.two_stage(cameras, tracks.uv, tracks.fs, return_diagram=True, excitation=excitation)
+    C, T, P, _ = np.shape(tracks.uv)
+    with _step(echo, f"two-stage identification (triangulation, ERA or SSI-cov) of {P} targets in {C} cameras, "
+                     f"{T} frames") as notes:
+        modes, X, diagram = vgjax.two_stage(cameras, tracks.uv, tracks.fs, return_diagram=True, excitation=excitation)
+        notes.append(f"{modes.n_modes} modes, {diagram.excitation} excitation")
     settings.update(diagram.settings())
     if modes.n_modes == 0:
         raise InputError(f"two-stage identification found no modes in {tracks.uv.shape[1]} frames of "
@@ -388,22 +419,33 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
         return two, None, diagram
     ambient = diagram.excitation == "ambient"
     robust = None if ambient else robust
-    fit = vgjax.refine(cameras, tracks.uv, tracks.fs, modes, robust=robust, excitation=diagram.excitation)
+    with _step(echo, f"joint fit of the cameras and {modes.n_modes} modes against the pixels") as notes:
+        fit = vgjax.refine(cameras, tracks.uv, tracks.fs, modes, robust=robust, excitation=diagram.excitation)
+        notes.append(f"{int(fit.n_steps)} steps, rms {float(fit.rms_px):.4g} px")
     res = Results.from_fit(fit, tracks.uv, tracks.fs, times=tracks.times,
                            settings={**settings, "robust": robust}, inputs=inputs)
     return two, res, diagram
 
 
 def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=None, settings=None, inputs=None,
-                     excitation: str = "auto", response: str = "displacement"):
+                     excitation: str = "auto", response: str = "displacement", echo=None):
     """:func:`vgjax.identify` on channels ``y (T, M)``, then (by default) the
     maximum-likelihood refinement :func:`vgjax.refine_signals`, for the excitation
     ``identify`` decided (``excitation="auto"``) or was given.
 
-    Missing samples (NaN) are interpolated for the identification only (a channel with less
-    than half its samples is left out of it); the ML fit uses the samples as they are (the
-    ambient fit interpolates them). ``robust`` applies to free decays (an ambient fit's
-    standard errors are robust already; it is then ignored, and the settings say so).
+    Missing samples (NaN) are interpolated for the identification only (Inf is an
+    :class:`~vgjax.errors.InputError`; a channel with less than half its samples is left out
+    of it); the ML fit uses the samples as they are (the ambient fit interpolates them).
+    ``robust`` applies to free decays (an ambient fit's standard errors are robust already;
+    it is then ignored, and the settings say so).
+
+    Args:
+        y: ``(T, M)`` samples (any unit; NaN: missing). fs: sampling rate, Hz.
+        names: the channels' names. joint, robust: the ML fit and its loss (free decays).
+        settings, inputs: recorded in the results (:class:`vgjax.Results`).
+        excitation: ``"auto"`` (default), ``"free"`` or ``"ambient"`` (:func:`vgjax.identify`).
+        response: what ambient channels measure (:func:`vgjax.refine_signals`).
+        echo: called with a line before and after each step (identification, the ML fit); None: quiet.
 
     Returns:
         ``(start, joint, diagram)``: :class:`vgjax.Results` (``observation="signals"``;
@@ -417,11 +459,13 @@ def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=Non
     settings = dict(settings or {})
     if names is not None:
         settings["channels"] = list(names)
-    y = np.asarray(y, float).reshape(len(y), -1)
+    y = np.asarray(_checks.array("y", y, min_ndim=1, allow_nan=True)).reshape(len(y), -1)  # Inf: an error, not a gap
     filled, kept = fill_gaps(y[:, :, None], max_gap=len(y))
     if not kept.any():
         raise InputError("signals: every channel misses more than half its samples")
-    modes, diagram = vgjax.identify(filled[:, kept, 0], fs, excitation=excitation, return_diagram=True)
+    with _step(echo, f"identification (ERA or SSI-cov) on {int(kept.sum())} channels of {len(y)} samples") as notes:
+        modes, diagram = vgjax.identify(filled[:, kept, 0], fs, excitation=excitation, return_diagram=True)
+        notes.append(f"{modes.n_modes} modes, {diagram.excitation} excitation")
     if not kept.all():  # shapes on the kept channels; refine_signals solves every channel's
         shapes = np.full((modes.n_modes, y.shape[1]), np.nan + 0j)
         shapes[:, kept] = np.asarray(modes.shapes)
@@ -440,8 +484,10 @@ def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=Non
     if not joint:
         return start, None, diagram
     ambient = diagram.excitation == "ambient"
-    fit = vgjax.refine_signals(y, fs, modes, robust=None if ambient else robust, excitation=diagram.excitation,
-                               response=response)
+    with _step(echo, f"maximum-likelihood fit of {modes.n_modes} modes to {y.shape[1]} channels") as notes:
+        fit = vgjax.refine_signals(y, fs, modes, robust=None if ambient else robust, excitation=diagram.excitation,
+                                   response=response)
+        notes.append(f"{int(fit.n_steps)} steps")
     res = Results.from_fit(fit, y, fs, settings={**settings, "robust": None if ambient else robust,
                                                  "response": response}, inputs=inputs)
     return start, res, diagram
@@ -532,14 +578,15 @@ def run_project(path, *, progress: bool = True, echo=print) -> dict:
     subset_method = trk.get("method", "targets") != "targets"
     tracks, video_inputs = track_videos(trk["videos"], cameras=cameras, points=trk.get("points"), progress=progress,
                                         checkpoint=None if subset_method else out / "tracks.checkpoint.npz",
-                                        **tracking_options(trk))
+                                        echo=echo, **tracking_options(trk))
     inputs.update(video_inputs)
     tracks.save(out / "tracks.npz")
     files.append(out / "tracks.npz")
     echo(f"tracks: {tracks.summary()}")
     settings = {"project": os.fspath(path), "tracking": {k: v for k, v in trk.items() if k != "videos"}}
     two, joint, diagram = identify_tracked(tracks, cameras, joint=ide.get("joint", True), robust=ide.get("robust"),
-                                           settings=settings, inputs=inputs, excitation=ide.get("excitation", "auto"))
+                                           settings=settings, inputs=inputs, excitation=ide.get("excitation", "auto"),
+                                           echo=echo if progress else None)
     check = diagram.excitation_check
     echo(check.describe() if check is not None else f"excitation: {diagram.excitation} (as given)")
     echo(str(joint if joint is not None else two))
@@ -585,12 +632,17 @@ def plan_test(path, *, echo=print) -> dict:
     fs, duration, noise = d.get("fs", 150.0), d.get("duration", 60.0), d.get("noise_px", 0.1)
     echo(f"planning {len(cameras)} cameras for {len(modes['frequency'])} modes at {fs:g} fps, {duration:g} s, "
          f"{noise:g} px")
-    plan = design.optimize_cameras(X0, modes, cameras, fs, duration, noise, criterion=d.get("criterion", "damping"),
-                                   fixed=d.get("fixed", ()), constraints=constraints, steps=d.get("steps", 60),
-                                   starts=d.get("starts", 4), lenses=d.get("lenses"))
-    table = design.choose_rate_and_duration(X0, modes, plan.cameras, noise,
-                                            rates=d.get("rates", (fs / 2, fs, 2 * fs)),
-                                            durations=d.get("durations", (duration / 2, duration, 2 * duration)))
+    indent = lambda line: echo(f"  {line}")  # noqa: E731
+    with _step(echo, f"optimising the layout: {d.get('starts', 4)} starts of up to {d.get('steps', 60)} BFGS steps "
+                     "(the first compiles the bound's gradient)"):
+        plan = design.optimize_cameras(X0, modes, cameras, fs, duration, noise, criterion=d.get("criterion", "damping"),
+                                       fixed=d.get("fixed", ()), constraints=constraints, steps=d.get("steps", 60),
+                                       starts=d.get("starts", 4), lenses=d.get("lenses"), progress=indent)
+    with _step(echo, "the bound over frame rates and record lengths"):
+        table = design.choose_rate_and_duration(X0, modes, plan.cameras, noise,
+                                                rates=d.get("rates", (fs / 2, fs, 2 * fs)),
+                                                durations=d.get("durations", (duration / 2, duration, 2 * duration)),
+                                                progress=indent)
     files = [out / "cameras_planned.json", out / "design.json", out / "design.png", out / "rate_duration.png"]
     vgjax.save_cameras(files[0], plan.cameras)
     summary = {"criterion": plan.criterion, "value_before": plan.value_before, "value_after": plan.value_after,
