@@ -16,9 +16,10 @@ from vgjax.camera import Camera, load_cameras, save_cameras  # noqa: E402
 
 __version__ = "0.1.0"
 from vgjax.triangulation import triangulate, triangulation_angle  # noqa: E402
-from vgjax.eigensystem import Modes, era, mac, pair_modes  # noqa: E402
+from vgjax.eigensystem import Modes, era, mac, pair_modes, ssi_cov  # noqa: E402
 from vgjax.stabilization_diagram import Stabilization, identify, stabilization  # noqa: E402
 from vgjax.next import next_correlations  # noqa: E402
+from vgjax.excitation import classify_excitation  # noqa: E402
 from vgjax.pipeline import two_stage  # noqa: E402
 from vgjax import calibrate, detect, io, model, plot, simulate, subsets, track  # noqa: E402
 from vgjax.joint import (Fit, Prior, crlb, crlb_signals, outlier_report, refine, refine_batch, refine_signals,  # noqa: E402
@@ -29,7 +30,8 @@ from vgjax import project  # noqa: E402
 __all__ = [
     "Camera", "load_cameras", "save_cameras",
     "triangulate", "triangulation_angle",
-    "Modes", "era", "mac", "pair_modes", "Stabilization", "stabilization", "identify", "next_correlations",
+    "Modes", "era", "ssi_cov", "mac", "pair_modes", "Stabilization", "stabilization", "identify", "next_correlations",
+    "classify_excitation",
     "two_stage", "Prior", "Fit", "refine", "refine_batch", "crlb", "refine_signals", "crlb_signals", "residuals",
     "outlier_report",
     "Results",

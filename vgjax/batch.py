@@ -292,8 +292,9 @@ def _identify(rec: Recording, config: dict, folder: Path):
     if rec.kind == "signals":
         y, fs, names = load_signals(rec.paths[0], fs=trk.get("fs"))
         first, best, _ = identify_signals(y, fs, names=names, joint=joint, robust=ide.get("robust"),
-                                          settings=settings, inputs=inputs)
-        names_out = ("era", "joint")
+                                          settings=settings, inputs=inputs, excitation=ide.get("excitation", "auto"),
+                                          response=ide.get("response", "displacement"))
+        names_out = (first.method.replace("-", "_"), "joint")
     else:
         if rec.kind == "videos":
             cameras = _cameras(config, one_view=len(rec.paths) == 1 and trk.get("method", "targets") != "targets")
@@ -304,8 +305,8 @@ def _identify(rec: Recording, config: dict, folder: Path):
             tracks = Tracks.load(rec.paths[0])
             cameras = _cameras(config, one_view=tracks.uv.shape[0] == 1)
         first, best, _ = identify_tracked(tracks, cameras, joint=joint, robust=ide.get("robust"), settings=settings,
-                                          inputs=inputs)
-        names_out = ("two_stage", "joint") if cameras is not None else ("era", "joint")
+                                          inputs=inputs, excitation=ide.get("excitation", "auto"))
+        names_out = ("two_stage", "joint") if cameras is not None else (first.method.replace("-", "_"), "joint")
     for name, res in zip(names_out, (first, best)):
         if res is not None:
             res.save(folder / f"{name}.json")

@@ -14,7 +14,9 @@ the record is ambient when any mode's exceeds ``AMBIENT_SCATTER``. Free decays g
 KOMA shear frame's ambient records 0.2–0.6 (``tests/test_excitation.py``).
 
 A record much shorter than a mode's correlation time looks like a free decay to this test,
-and to any other: its damping cannot be identified as ambient data either.
+and to any other: its damping cannot be identified as ambient data either. At 6
+correlation times (the shear frame's 120 s) 7 of 8 records were taken as ambient; from 15
+(300 s), every one tried.
 """
 
 from __future__ import annotations

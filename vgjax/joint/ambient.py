@@ -20,7 +20,8 @@ log-likelihood of the band is the Whittle likelihood
 (Whittle 1953; for modal identification the fast Bayesian FFT method, Au 2011, MSSP
 25(7), and Au 2012, MSSP 26, for close modes). Each band is its own small problem: the
 frequencies, damping ratios, shapes, ``S`` and ``s_e`` of its modes, minimised by a damped
-Newton method with the exact Hessian (JAX), ``Phi`` normalised by fixing its largest
+Newton method (the Hessian by central differences of the exact JAX gradient), ``Phi``
+normalised by fixing its largest
 start component to 1. The covariance is the inverse Hessian (the Fisher information of a
 correct model); the robust one is the sandwich with the per-ordinate scores (the
 ordinates are independent, so no lag window is needed). ``Sigma`` is evaluated through
@@ -40,6 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vgjax.camera import project_points
 from vgjax.errors import InputError
 
 __all__ = ["AmbientBand", "fourier_ordinates", "bands_from_modes", "fit_band", "BAND_HALF_WIDTH", "RESPONSES"]
@@ -182,66 +184,82 @@ def _band_value(theta, data, q: int, nb: int, groups: int):
     return jnp.sum(_ordinate_nll(theta, *data, q, nb, groups))
 
 
-def _band_value_grad_hessian(theta, data, q: int, nb: int, groups: int):
-    """Value, gradient and Hessian in one forward-over-reverse pass."""
-    def grad_value(th):
-        value, grad = jax.value_and_grad(_band_value)(th, data, q, nb, groups)
-        return grad, value
-
-    def column(v):
-        (grad, value), (hv, _) = jax.jvp(grad_value, (theta,), (v,))
-        return grad, value, hv
-
-    grad, value, H = jax.vmap(column)(jnp.eye(theta.shape[0], dtype=theta.dtype))
-    return value[0], grad[0], H
+def _band_values(thetas, data, q: int, nb: int, groups: int):
+    """``(B, K)`` per-ordinate negative log-likelihoods at ``B`` parameter vectors."""
+    return jax.vmap(lambda th: _ordinate_nll(th, *data, q, nb, groups))(thetas)
 
 
-def _band_scores(theta, data, q: int, nb: int, groups: int):
-    """``(K, p)`` each ordinate's score (gradient of its negative log-likelihood)."""
-    return jax.jacrev(_ordinate_nll)(theta, *data, q, nb, groups)
+def _band_grads(thetas, data, q: int, nb: int, groups: int):
+    """``(B,)`` values and ``(B, p)`` gradients at ``B`` parameter vectors."""
+    return jax.vmap(lambda th: jax.value_and_grad(_band_value)(th, data, q, nb, groups))(thetas)
 
 
 _static = ("q", "nb", "groups")
 _unpack_jit = jax.jit(_unpack, static_argnums=(1, 2, 3))
-_band_value_jit = jax.jit(_band_value, static_argnames=_static)
-_band_vgh_jit = jax.jit(_band_value_grad_hessian, static_argnames=_static)
-_band_scores_jit = jax.jit(_band_scores, static_argnames=_static)
+_band_values_jit = jax.jit(_band_values, static_argnames=_static)
+_band_grads_jit = jax.jit(_band_grads, static_argnames=_static)
+
+
+def _steps(theta):
+    """Central-difference steps: the cube root of the rounding level, relative."""
+    return 1e-5 * np.maximum(1.0, np.abs(theta))
+
+
+def _value_grad_hessian(theta, data, statics):
+    """Value, gradient and Hessian (central differences of the exact gradient: one compiled
+    vmapped gradient, far cheaper to compile than forward-over-reverse; relative error ~1e-9)."""
+    h = _steps(theta)
+    E = np.diag(h)
+    pts = np.concatenate([theta[None], theta + E, theta - E])
+    values, grads = (np.asarray(a) for a in _band_grads_jit(jnp.asarray(pts), data, **statics))
+    p = theta.size
+    H = (grads[1:1 + p] - grads[1 + p:]) / (2 * h[:, None])
+    return float(values[0]), grads[0], 0.5 * (H + H.T)
+
+
+def _ordinate_scores(theta, data, statics, K: int):
+    """``(K, p)`` each ordinate's score, by central differences of the per-ordinate values."""
+    h = _steps(theta)
+    E = np.diag(h)
+    vals = np.asarray(_band_values_jit(jnp.asarray(np.concatenate([theta + E, theta - E])), data, **statics))
+    p = theta.size
+    return ((vals[:p] - vals[p:]) / (2 * h[:, None])).T[:K]
 
 
 def _newton(theta, data, q: int, nb: int, groups: int):
-    """Damped Newton with the exact Hessian (Levenberg's damping on its diagonal): a step
-    is taken when it lowers the negative log-likelihood, the damping falls after a success
-    and grows after a failure; converged when the Newton decrement ``-g^T step`` is below
-    1e-9 with little damping. Returns ``(theta, value, hessian, steps, converged)``."""
+    """Damped Newton with the Hessian (Levenberg's damping on its diagonal): a step is taken
+    when it lowers the negative log-likelihood, the damping falls after a success and grows
+    after a failure; converged when the Newton decrement ``-g^T step`` is below 1e-8 with
+    little damping, or the step no longer moves the value. Returns ``(theta, value,
+    hessian, steps, converged)``."""
     statics = dict(q=q, nb=nb, groups=groups)
     mu, steps, converged = 1e-3, 0, False
-    value, g, H = (np.asarray(a) for a in _band_vgh_jit(theta, data, **statics))
-    while steps < _MAX_NEWTON_STEPS:
+    theta = np.asarray(theta, float)
+    value, g, H = _value_grad_hessian(theta, data, statics)
+    while steps < _MAX_NEWTON_STEPS and not converged:
         steps += 1
         scale = np.maximum(np.abs(np.diag(H)), 1e-12 * np.max(np.abs(np.diag(H))))
-        accepted = False
         while mu < 1e16:
             try:
-                step = -np.linalg.solve(np.linalg.cholesky(H + mu * np.diag(scale)).T,
-                                        np.linalg.solve(np.linalg.cholesky(H + mu * np.diag(scale)), g))
+                L = np.linalg.cholesky(H + mu * np.diag(scale))
             except np.linalg.LinAlgError:
                 mu *= 8.0
                 continue
-            new = float(_band_value_jit(theta + step, data, **statics))
+            step = -np.linalg.solve(L.T, np.linalg.solve(L, g))
+            trial = np.broadcast_to(theta + step, (2 * theta.size, theta.size))  # the batch the scores compile
+            new = float(np.asarray(_band_values_jit(jnp.asarray(trial), data, **statics))[0].sum())
             if np.isfinite(new) and new <= value:
-                accepted = True
                 break
             mu *= 8.0
-        if not accepted:
-            break
+        else:
+            break  # no step lowers the value: at the optimum to rounding
         decrement = -float(g @ step)
+        change = value - new
         theta = theta + step
-        value, g, H = (np.asarray(a) for a in _band_vgh_jit(theta, data, **statics))
-        if decrement < 1e-9 and mu < 1e-2:
-            converged = True
-            break
+        value, g, H = _value_grad_hessian(theta, data, statics)
+        converged = (decrement < 1e-8 and mu < 1e-2) or change <= 1e-13 * max(1.0, abs(value))
         mu = max(mu / 4.0, 1e-12)
-    return theta, float(value), H, steps, converged
+    return theta, value, H, steps, converged
 
 
 def _bucket(K: int) -> int:
@@ -305,7 +323,7 @@ def fit_band(Y, freq, band: AmbientBand, f0, z0, psi0, *, Jmap, group, groups: i
     data = (jnp.asarray(Yp), jnp.asarray(omega), jnp.asarray(weight), jnp.asarray(Jmap, float), jnp.asarray(group),
             jnp.asarray(ref))
     theta, value, H, steps, converged = _newton(theta0, data, q, nb, groups)
-    scores = np.asarray(_band_scores_jit(theta, data, q=q, nb=nb, groups=groups))[:K]
+    scores = _ordinate_scores(theta, data, dict(q=q, nb=nb, groups=groups), K)
     Hs = H / np.sqrt(np.outer(np.abs(np.diag(H)), np.abs(np.diag(H))))
     eig = np.linalg.eigvalsh(0.5 * (Hs + Hs.T))
     cond = eig[-1] / max(eig[0], eig[-1] * np.finfo(float).eps) if eig[0] > 0 else np.inf
@@ -480,42 +498,48 @@ def refine_channels(y, fs: float, init, *, shared_noise: bool, observation: str,
                diagnostics=diagnostics, layout=layout)
 
 
-def _static_adjustment(cameras, uv_mean, uv_mean_std, X0_start, prior):
-    """Rest positions and camera poses from the tracks' means (a bundle adjustment under the
-    prior on the poses): ``(X0 (P, 3) mm, X0_std (P, 3), pose (C, 6), pose_std (C, 6), converged)``."""
-    import optimistix as optx
+def _projection_residuals(x, target, weight, K, dist, pose0, sqrt_info, n_points: int, free: bool):
+    """Weighted residuals of the targets' mean pixels and of the pose prior, flat."""
+    X0 = x[: 3 * n_points].reshape(n_points, 3)
+    pose = x[3 * n_points:].reshape(pose0.shape) if free else pose0
+    uv = jax.vmap(lambda k, d, p: project_points(k, d, p[:3], p[3:], X0))(K, dist, pose)  # (C, P, 2)
+    return jnp.concatenate([((target - uv) * weight).reshape(-1), ((pose - pose0) * sqrt_info).reshape(-1)])
 
-    from vgjax.camera import project_points
+
+_projection_jacobian = jax.jit(lambda x, *a, n_points, free: (_projection_residuals(x, *a, n_points, free),
+                                                              jax.jacfwd(_projection_residuals)(x, *a, n_points, free)),
+                               static_argnames=("n_points", "free"))
+
+
+def _static_adjustment(cameras, uv_mean, uv_mean_std, X0_start, prior):
+    """Rest positions and camera poses from the tracks' means: Gauss–Newton on the mean
+    pixels (weighted by their standard errors) under the prior on the poses.
+
+    Returns ``(X0 (P, 3) mm, X0_std (P, 3), pose (C, 6), pose_std (C, 6), converged)``."""
     from vgjax.joint.observe import camera_params
 
     pose0, _ = camera_params(cameras)
-    K = jnp.stack([c.K for c in cameras])
-    dist = jnp.stack([c.dist for c in cameras])
+    P = X0_start.shape[0]
     seen = np.isfinite(uv_mean).all(-1)
-    target = jnp.asarray(np.where(seen[..., None], uv_mean, 0.0))
-    weight = jnp.asarray(np.where(seen[..., None], 1.0 / np.where(np.isfinite(uv_mean_std), uv_mean_std, 1.0), 0.0))
+    std = np.where(np.isfinite(uv_mean_std) & (uv_mean_std > 0), uv_mean_std, 1.0)
     free = prior is not None
-    sqrt_info = jnp.asarray(prior.sqrt_info()[0]) if free else jnp.zeros(6)
-
-    def residuals(params, _):
-        X0, pose = params
-        pose = pose if free else pose0
-        uv = jax.vmap(lambda k, d, p: project_points(k, d, p[:3], p[3:], X0))(K, dist, pose)  # (C, P, 2)
-        return (target - uv) * weight, (pose - pose0) * sqrt_info
-
-    solver = optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10)
-    sol = optx.least_squares(residuals, solver, (jnp.asarray(X0_start), pose0), max_steps=200, throw=False)
-    X0, pose = sol.value
-    J = jax.jacfwd(lambda x: jnp.concatenate([r.reshape(-1) for r in residuals((x[:-pose.size].reshape(X0.shape),
-                                                                                   x[-pose.size:].reshape(pose.shape)),
-                                                                                  None)]))
-    x = jnp.concatenate([X0.reshape(-1), pose.reshape(-1)])
-    Jm = np.asarray(J(x))
-    cov = np.linalg.pinv(Jm.T @ Jm)
-    var = np.maximum(np.diag(cov), 0)
-    pose_std = np.sqrt(var[-pose.size:]).reshape(pose.shape) if free else np.zeros(pose.shape)
-    return (np.asarray(X0), np.sqrt(var[:X0.size]).reshape(X0.shape), np.asarray(pose if free else pose0), pose_std,
-            bool(sol.result == optx.RESULTS.successful))
+    args = (jnp.asarray(np.where(seen[..., None], uv_mean, 0.0)), jnp.asarray(np.where(seen[..., None], 1.0 / std, 0.0)),
+            jnp.stack([c.K for c in cameras]), jnp.stack([c.dist for c in cameras]), pose0,
+            jnp.asarray(prior.sqrt_info()[0] if free else np.zeros(6)))
+    x = np.concatenate([np.asarray(X0_start, float).reshape(-1), np.asarray(pose0).reshape(-1) if free else []])
+    converged = False
+    for _ in range(50):
+        r, J = (np.asarray(a) for a in _projection_jacobian(jnp.asarray(x), *args, n_points=P, free=free))
+        step = np.linalg.lstsq(J, -r, rcond=None)[0]
+        x = x + step
+        if np.max(np.abs(step) / np.maximum(1.0, np.abs(x))) < 1e-12:
+            converged = True
+            break
+    r, J = (np.asarray(a) for a in _projection_jacobian(jnp.asarray(x), *args, n_points=P, free=free))
+    var = np.maximum(np.diag(np.linalg.pinv(J.T @ J)), 0)
+    pose = x[3 * P:].reshape(-1, 6) if free else np.asarray(pose0)
+    pose_std = np.sqrt(var[3 * P:]).reshape(-1, 6) if free else np.zeros_like(pose)
+    return x[:3 * P].reshape(P, 3), np.sqrt(var[:3 * P]).reshape(P, 3), pose, pose_std, converged
 
 
 def refine_cameras(cameras, uv, fs: float, init, *, prior, response: str = "displacement"):
@@ -530,7 +554,7 @@ def refine_cameras(cameras, uv, fs: float, init, *, prior, response: str = "disp
     ``(n, P, 3)`` real, unit peak)."""
     import warnings
 
-    from vgjax.camera import Camera, project_points
+    from vgjax.camera import Camera
     from vgjax.eigensystem import Modes
     from vgjax.joint.diagnostics import spectral_diagnostics
     from vgjax.joint.fit import Fit, Layout

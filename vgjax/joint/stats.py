@@ -32,8 +32,8 @@ __all__ = ["statistics", "covariance", "time_scores", "long_run_covariance", "an
 ILL_CONDITIONED = 1e10
 #: rms above this multiple of the noise level (given, or robust from the residuals) warns.
 MISFIT_RATIO = 1.5
-#: A residual-spectrum peak this many times the spectrum's median level, away from every
-#: fitted mode, warns as a missed mode.
+#: A residual-spectrum peak this many times the spectrum's local median level, away from
+#: every fitted mode, warns as a missed mode.
 UNEXPLAINED_PEAK_RATIO = 30.0
 
 
@@ -226,17 +226,32 @@ def modal_std(poles, cov_poles):
     return jnp.sqrt(var[:, 0]), jnp.sqrt(var[:, 1])
 
 
-def unexplained_peaks(res, fs: float, frequency, damping=None, *, ratio: float = UNEXPLAINED_PEAK_RATIO):
+def _local_level(power, half_width: int):
+    """The spectrum's running median over ``± half_width`` bins (evaluated every quarter
+    window and interpolated): its level around each frequency, coloured or not."""
+    n = power.size
+    step = max(1, half_width // 4)
+    centres = np.arange(0, n, step)
+    level = np.array([np.median(power[max(0, c - half_width):c + half_width + 1]) for c in centres])
+    return np.interp(np.arange(n), centres, level)
+
+
+def unexplained_peaks(res, fs: float, frequency, damping=None, *, ratio: float = UNEXPLAINED_PEAK_RATIO,
+                      bands=(), segments: int = 1):
     """Frequencies (Hz) where a residual spectrum holds a peak no fitted mode explains.
 
     The Hann-windowed periodograms of every channel of ``res`` are averaged (zero-padded
-    8×, so that a peak is located to a fraction of ``1/T``). A peak is a local maximum
-    above ``ratio`` × the spectrum's median, above the drift band (``2/T``) and farther
-    than ``max(1/T, 3 ζ f)`` from every fitted frequency ``f`` (``T``: record length, s).
+    8×, so that a peak is located to a fraction of ``1/T``; with ``segments > 1`` a Welch
+    average over that many half-overlapping segments instead, for a stationary record whose
+    raw periodogram scatters). A peak is a local maximum above ``ratio`` × the spectrum's
+    running median over ``± 10/T`` (its local level, so that coloured residuals are not
+    taken for peaks), above the drift band (``2/T``), farther than ``max(1/T, 3 ζ f)`` from every
+    fitted frequency ``f`` (``T``: record length, s) and outside every ``(lo, hi)`` of ``bands``.
 
     Args:
         res: ``(T, ...)`` residual time histories (NaN or 0 where unobserved).
         fs: sampling rate, Hz. frequency, damping: ``(n,)`` fitted modes (Hz, ratio).
+        bands: ``((lo, hi), ...)`` Hz already explained (an ambient fit's bands).
 
     Returns:
         ``(k,)`` peak frequencies, Hz, strongest first.
@@ -246,17 +261,27 @@ def unexplained_peaks(res, fs: float, frequency, damping=None, *, ratio: float =
     if n_t < 16:
         return np.zeros(0)
     duration = n_t / fs
-    window = np.hanning(n_t)[:, None]
-    power = np.mean(np.abs(np.fft.rfft((r - r.mean(axis=0)) * window, n=8 * n_t, axis=0)) ** 2, axis=1)
-    freq = np.fft.rfftfreq(8 * n_t, 1.0 / fs)
-    floor = np.median(power)
-    if not floor > 0:
+    if segments > 1:
+        L = max(16, 2 * n_t // (segments + 1))
+        starts = range(0, n_t - L + 1, max(1, L // 2))
+        w = np.hanning(L)[:, None]
+        power = np.mean(sum(np.abs(np.fft.rfft((r[a:a + L] - r[a:a + L].mean(axis=0)) * w, n=8 * L, axis=0)) ** 2
+                            for a in starts), axis=1)
+        freq = np.fft.rfftfreq(8 * L, 1.0 / fs)
+    else:
+        window = np.hanning(n_t)[:, None]
+        power = np.mean(np.abs(np.fft.rfft((r - r.mean(axis=0)) * window, n=8 * n_t, axis=0)) ** 2, axis=1)
+        freq = np.fft.rfftfreq(8 * n_t, 1.0 / fs)
+    floor = _local_level(power, max(4, int(round(10.0 / duration / (freq[1] - freq[0])))))
+    if not np.all(floor > 0):
         return np.zeros(0)
     local_max = np.r_[False, (power[1:-1] > power[:-2]) & (power[1:-1] >= power[2:]), False]
     candidate = local_max & (power > ratio * floor) & (freq > 2.0 / duration)
     damping = np.zeros(np.size(frequency)) if damping is None else np.abs(np.asarray(damping, float))
     for f, z in zip(np.atleast_1d(frequency), np.atleast_1d(damping)):
         candidate &= np.abs(freq - f) > max(1.0 / duration, 3 * z * f)
+    for lo, hi in bands:
+        candidate &= (freq < lo) | (freq > hi)
     order = np.nonzero(candidate)[0][np.argsort(power[candidate])[::-1]]
     peaks = []
     for k in order:
@@ -295,8 +320,9 @@ def warn_health(fit, res, fs: float, *, rms: float, noise=None, noise_free: bool
                       "outliers or mis-tracks (see vgjax.outlier_report; despike the tracks or use robust='huber') "
                       "or motion the model misses", ModelWarning, stacklevel=stacklevel)
     m = fit.modes
-    peaks = () if noise_free else unexplained_peaks(res, fs, np.asarray(m.frequency), np.asarray(m.damping))
     ambient = fit.layout.excitation == "ambient"
+    peaks = () if noise_free else unexplained_peaks(res, fs, np.asarray(m.frequency), np.asarray(m.damping),
+                                                    bands=fit.layout.bands_hz, segments=16 if ambient else 1)
     if len(peaks):
         listed = ", ".join(f"{p:.3f}" for p in peaks[:5])
         warnings.warn(f"{what}: the {'record' if ambient else 'residual'} spectrum has a peak at {listed} Hz that "
