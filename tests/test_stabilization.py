@@ -133,3 +133,71 @@ def test_short_record_keeps_a_mode_the_decimated_data_lose():
     assert np.all(vgjax.pair_modes(modes, ex.truth.modes) >= 0)
     assert np.all(np.diff(np.asarray(modes.frequency)) > 0)
     assert diagram.settings()["era_modes_kept_from_full_rate_hz"] == list(diagram.kept_from_full_rate)
+
+
+def _two_modes(duration=60.0, phase_step=0.0, noise=0.01, seed=0):
+    """Two decaying modes (1.3, 2.9 Hz) on 3 channels at 50 Hz, 1 % noise; ``phase_step``
+    rad between neighbouring channels makes the shapes complex (non-proportional damping,
+    or channels sampled at offsets)."""
+    from vgjax.joint.motion import modal_response
+
+    psi = np.array([[1.0, 0.7, -0.5], [0.6, -0.8, 0.9]]) * np.exp(1j * phase_step * np.arange(3))[None]
+    t = np.arange(int(duration * 50.0)) / 50.0
+    y = np.asarray(modal_response(np.array([1.3, 2.9]), np.array([0.01, 0.02]), psi, t))
+    return y + noise * np.random.default_rng(seed).standard_normal(y.shape)
+
+
+@pytest.mark.parametrize("phase_step", [0.0, 0.3, 0.6])
+def test_complex_modes_are_kept_and_no_noise_pole_is_a_mode(phase_step):
+    """Complex shapes (MPC 0.4) were dropped by MPC >= 0.7 (no mode at 0.6 rad); a clean
+    60 s record gained a noise mode at 3.1 Hz (stable over the high orders, EMAC 0.51, MPC
+    0.75): the modal energy over the noise tells it apart."""
+    m, d = vgjax.identify(_two_modes(phase_step=phase_step), 50.0, return_diagram=True)
+    np.testing.assert_allclose(np.asarray(m.frequency), [1.3, 2.9], rtol=2e-3)
+    assert np.all(np.asarray(m.mpc) < 0.6) == (phase_step == 0.6)
+    assert any(r["reason"] == "energy" for r in d.rejected) or phase_step > 0  # high-order noise was stable
+    assert 0.2e-4 < d.noise_variance < 2e-4  # 1 % noise, 1e-4; decimated by 2 with a 0.8-Nyquist low-pass: 0.4e-4
+
+
+def test_a_stable_pole_rejected_by_a_shape_criterion_is_reported():
+    y = _two_modes(phase_step=0.6)
+    with pytest.warns(vgjax.ModelWarning, match=r"stable pole at 1\.3 Hz .* MPC 0\.\d+ is below 0\.7"):
+        m = vgjax.identify(y, 50.0, mpc_min=0.7)
+    assert m.n_modes == 0
+
+
+@pytest.mark.parametrize("flaw", ["offset", "duplicate", "dead", "drift"])
+def test_sensor_flaws_give_no_spurious_mode(flaw):
+    y = _two_modes(duration=30.0)
+    t = np.arange(len(y)) / 50.0
+    y = {"offset": y + [5.0, -3.0, 10.0], "duplicate": np.c_[y, y[:, 0]], "dead": np.c_[y, np.zeros(len(y))],
+         "drift": y + np.outer(t / t[-1], [2.0, -1.0, 0.5])}[flaw]
+    m = vgjax.identify(y, 50.0)
+    np.testing.assert_allclose(np.asarray(m.frequency), [1.3, 2.9], rtol=2e-3)
+    if flaw == "drift":
+        with pytest.warns(vgjax.ModelWarning, match="residuals drift"):
+            vgjax.refine_signals(y, 50.0, m)
+
+
+def test_more_channels_than_a_short_clip_supports():
+    """1118 channels, 300 samples (a grid of points on a short clip): identify works on
+    the leading principal components, says so, and maps the shapes back."""
+    rng = np.random.default_rng(4)
+    y = _two_modes(duration=6.0, noise=0.0)[:, :2] @ rng.standard_normal((2, 1118)) + 0.01 * rng.standard_normal(
+        (300, 1118))
+    with pytest.warns(vgjax.VgjaxWarning, match="1118 channels on 300 samples: identified on their 37 principal"):
+        m, d = vgjax.identify(y, 50.0, return_diagram=True)
+    np.testing.assert_allclose(np.asarray(m.frequency), [1.3, 2.9], rtol=5e-3)
+    assert m.shapes.shape == (2, 1118) and d.principal_components == 37
+
+
+def test_warnings_number_modes_as_the_tables_do():
+    from vgjax.joint.motion import modal_response
+
+    t = np.arange(200) / 50.0  # 4 s of a 0.1 %-damped mode: its damping is not resolved
+    y = np.asarray(modal_response(np.array([1.3]), np.array([0.001]), np.array([[1.0, 0.5]]) + 0j, t))
+    y = y + 0.2 * np.random.default_rng(1).standard_normal(y.shape)
+    start = vgjax.Modes(frequency=np.array([1.3]), damping=np.array([0.001]), shapes=np.ones((1, 2)) + 0j,
+                        emac=np.ones(1), mpc=np.ones(1))
+    with pytest.warns(vgjax.ResolutionWarning, match=r"mode 1 \(1\.3"):
+        vgjax.refine_signals(y, 50.0, start, excitation="free")

@@ -352,11 +352,16 @@ def _realize(y, fs, orders, r: int, N: int):
     """ERA at every order in ``orders (K,)`` (at most ``N``) from one eigendecomposition.
 
     Returns a dict of arrays with a leading order axis and ``N // 2`` mode slots, sorted
-    by frequency (:func:`_modal_realization`), and ``singular_values (N,)``.
+    by frequency (:func:`_modal_realization`), ``singular_values (N,)`` and
+    ``noise_variance`` (per sample and channel, from the Hankel matrix's eigenvalues beyond
+    the ``N`` kept: their mean is ``sigma^2 max(r m, c)`` for white noise, ``c = T - r``).
     """
     T, m = y.shape
     R0, R1 = _gram(y, r)
     evals, evecs = jnp.linalg.eigh(R0)
+    rank = min(r * m, T - r)
+    tail = evals[::-1][N:rank]
+    noise_variance = jnp.mean(tail) / max(r * m, T - r) if rank > N else jnp.asarray(jnp.nan)
     sig = jnp.sqrt(jnp.clip(evals[::-1][:N], 1e-300))  # singular values of H0, descending
     P = evecs[:, ::-1][:, :N]
     G = P.T @ R1 @ P
@@ -368,7 +373,7 @@ def _realize(y, fs, orders, r: int, N: int):
     masks = _order_masks(orders, N, y.dtype)  # (K, N)
     A = A_full[None] * masks[:, :, None] * masks[:, None, :]
     out = _modal_realization(A, O_full[None] * masks[:, None, :], x0_full[None] * masks, masks, m, r, fs)
-    return {**out, "singular_values": sig}
+    return {**out, "singular_values": sig, "noise_variance": noise_variance}
 
 
 def _correlations(y, n_lags: int):
@@ -402,7 +407,7 @@ def _realize_ssi(y, fs, orders, r: int, N: int):
     A = _linalg.cho_solve(_linalg.cholesky(gram), jnp.einsum("kin,kil->knl", up, down))  # O_up^+ O_down
     A = A * masks[:, :, None] * masks[:, None, :]
     out = _modal_realization(A, O, None, masks, m, r, fs)
-    return {**out, "singular_values": sig}
+    return {**out, "singular_values": sig, "noise_variance": jnp.asarray(jnp.nan)}
 
 
 _REALIZE = {"era": jax.jit(_realize, static_argnames=("r", "N")),
@@ -557,7 +562,7 @@ def _one_order(y, fs, order, block_rows, keep_all, method) -> Modes:
         raise InputError(f"order must be at least 2 (one mode), got {order}")
     y2, channel_shape, fs, r, orders = check_signal(y, fs, (order,), block_rows, method=method)
     out = realize(y2, fs, orders, r, method)
-    out = {k: v[0] for k, v in out.items() if k != "singular_values"}
+    out = {k: v[0] for k, v in out.items() if k not in ("singular_values", "noise_variance")}
     valid = out.pop("valid")
     shapes = out.pop("shapes")
     shapes = jnp.reshape(shapes, (shapes.shape[0], *channel_shape))

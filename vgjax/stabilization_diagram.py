@@ -28,11 +28,15 @@ import numpy as np
 
 from vgjax.eigensystem import Modes, check_signal, mac, pair_modes, realize
 from vgjax import _checks
-from vgjax.errors import InputError, VgjaxWarning
+from vgjax.errors import InputError, ModelWarning, VgjaxWarning
 from vgjax.excitation import ExcitationCheck, check_excitation, classify_excitation
 
 __all__ = ["Stabilization", "stabilization", "identify", "decimate_signal", "auto_decimation"]
 
+#: A stable pole whose free decay carries less energy than this many noise samples
+#: (``E_r / sigma^2``; fitting a sinusoid to white noise alone gives about ``2 ln(T m)``) is
+#: noise modelled by a high order, not a mode (ERA only: SSI-cov fixes no amplitude).
+MIN_MODAL_ENERGY = 100.0
 #: With more channels than one per this many samples (a grid of tracked points on a short
 #: clip) :func:`identify` works on the leading principal components, this many samples each.
 SAMPLES_PER_CHANNEL = 8
@@ -70,6 +74,10 @@ class Stabilization:
             ``excitation="auto"`` decision (None when the excitation was given).
         principal_components: with more channels than the record supports, the number of
             leading principal components :func:`identify` worked on (0: the channels).
+        noise_variance: ERA's noise level per sample and channel (NaN for SSI-cov).
+        n_samples: samples of the data the diagram was made from.
+        rejected: the stable poles :func:`identify` did not keep, one dict each (frequency
+            Hz, damping, EMAC, MPC, modal energy over the noise, reason).
     """
 
     orders: np.ndarray
@@ -91,6 +99,9 @@ class Stabilization:
     excitation: str = "free"
     excitation_check: ExcitationCheck | None = None
     principal_components: int = 0
+    noise_variance: float = float("nan")
+    n_samples: int = 0
+    rejected: tuple = ()
 
     @property
     def horizon_s(self) -> float:
@@ -103,7 +114,8 @@ class Stabilization:
         out = {"era_method": self.method, "era_decimation": int(self.decimation), "era_fs_hz": float(self.fs),
                "era_block_rows": int(self.block_rows), "era_horizon_s": float(self.horizon_s),
                "era_modes_kept_from_full_rate_hz": list(self.kept_from_full_rate), "excitation": self.excitation,
-               "era_principal_components": int(self.principal_components)}
+               "era_principal_components": int(self.principal_components),
+               "rejected_poles": [dict(r) for r in self.rejected]}
         if self.excitation_check is not None:
             out["excitation_check"] = self.excitation_check.to_dict()
         return out
@@ -180,7 +192,8 @@ def stabilization(y, fs: float, orders=None, *, block_rows: int | None = None, t
     return Stabilization(orders=np.asarray(orders), frequency=freq, damping=damp, shapes=shapes,
                          emac=out["emac"] + nan, mpc=out["mpc"] + nan, valid=valid, stable_frequency=sf,
                          stable_damping=sd, stable_shape=ss, singular_values=out["singular_values"],
-                         fs=float(fs), block_rows=r, method=method)
+                         fs=float(fs), block_rows=r, method=method, noise_variance=float(out["noise_variance"]),
+                         n_samples=int(y2.shape[0]))
 
 
 def decimate_signal(y, q: int):
@@ -232,7 +245,7 @@ def auto_decimation(fs: float, n_samples: int, f_top_hz: float) -> int:
 
 
 def identify(y, fs: float, *, orders=None, block_rows: int | None = None, frequency_range=None,
-             damping_range=(0.0, 0.2), emac_min: float = 0.5, mpc_min: float = 0.7, tol_frequency: float = 0.01,
+             damping_range=(0.0, 0.2), emac_min: float = 0.5, mpc_min: float = 0.0, tol_frequency: float = 0.01,
              tol_damping: float = 0.05, tol_mac: float = 0.02, min_fraction: float = 0.3,
              decimate: int | str | None = "auto", excitation: str = "auto", return_diagram: bool = False):
     """Automatic modal identification: the physical modes, chosen from a stabilization diagram.
@@ -245,11 +258,17 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
     response's fades at random); the diagram records the decision and its statistic.
 
     A pole is a candidate when it is stable against the previous order (frequency,
-    damping and MAC), has EMAC >= ``emac_min`` and MPC >= ``mpc_min`` and a damping ratio
-    inside ``damping_range``. Candidates are clustered (frequency within ``tol_frequency``
-    and MAC >= ``1 - 5 tol_mac`` to the cluster's first member); a cluster that holds poles
-    from at least ``min_fraction`` of the orders is a mode. Each mode is reported by its
-    member nearest the cluster's median frequency and damping.
+    damping and MAC) with a damping ratio inside ``damping_range``. Candidates are
+    clustered (frequency within ``tol_frequency`` and MAC >= ``1 - 5 tol_mac`` to the
+    cluster's first member); a cluster that holds poles from at least ``min_fraction`` of the
+    orders is a mode when (ERA) its free decay carries at least ``MIN_MODAL_ENERGY`` (100)
+    noise samples' energy — the noise a high order models is stable across orders too, and
+    with few channels its shapes are, so this is what tells it from a mode — and its median
+    EMAC >= ``emac_min`` and MPC >= ``mpc_min``. MPC is no filter by default: complex modes
+    (non-proportional damping, rolling shutter, channels sampled at offsets) are physical.
+    A stable cluster rejected by EMAC or MPC is named in a ``ModelWarning``; every rejected
+    one is listed in ``diagram.rejected``. Each mode is reported by its member nearest the
+    cluster's median frequency and damping.
 
     The time horizon comes first (``decimate="auto"``): the data are decimated
     (:func:`decimate_signal`) to a rate of at least 6 times the highest frequency of interest, the
@@ -271,8 +290,8 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
         block_rows: as in :func:`stabilization`.
         frequency_range: ``(low, high)`` Hz; default ``(0, 0.45 fs)``.
         damping_range: ``(low, high)`` damping ratios accepted.
-        emac_min: lowest EMAC of a kept pole (pyyeti's default).
-        mpc_min: lowest MPC of a kept pole (pyyeti's default).
+        emac_min: lowest median EMAC of a kept mode (pyyeti's default).
+        mpc_min: lowest median MPC of a kept mode (default 0: none; pyyeti's is 0.7).
         min_fraction: fraction of the orders a mode must appear in.
         decimate: ``"auto"`` (default), an integer factor, or None (1: the data as given).
         excitation: ``"auto"`` (default), ``"free"`` (ERA) or ``"ambient"`` (SSI-cov).
@@ -344,19 +363,40 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
             modes = Modes(*both).select(np.argsort(np.asarray(both[0])))
     diagram = replace(diagram, decimation=q, excitation=excitation, excitation_check=check,
                       kept_from_full_rate=tuple(float(f) for f in np.asarray(first.frequency)[kept]) if kept.size else ())
+    final = np.asarray(modes.frequency)
+    for r in diagram.rejected:
+        if r["reason"] in ("EMAC", "MPC") and not np.any(np.abs(final - r["frequency_hz"])
+                                                        <= 2 * tol_frequency * r["frequency_hz"]):
+            limit = emac_min if r["reason"] == "EMAC" else mpc_min
+            warnings.warn(f"identify: a stable pole at {r['frequency_hz']:.4g} Hz (damping {100 * r['damping']:.3g} %, "
+                          f"in {r['orders']} orders) was not kept: its {r['reason']} {r[r['reason'].lower()]:.2f} is "
+                          f"below {limit:g}; lower {r['reason'].lower()}_min to keep it", ModelWarning, stacklevel=2)
     return (modes, diagram) if return_diagram else modes
+
+
+def modal_energy(diagram: Stabilization, k, j):
+    """The free decay's energy of the pole at ``(k, j)`` over ERA's noise variance:
+    ``sum_t ||Re(shape e^(lambda t))||^2 / sigma^2 ~ ||shape||^2 (1 - |z|^(2T)) / (2 (1 - |z|^2) sigma^2)``
+    (NaN for SSI-cov)."""
+    if not np.isfinite(diagram.noise_variance) or diagram.noise_variance <= 0:
+        return np.nan
+    z_abs = np.exp(-diagram.damping[k, j] * 2 * np.pi * diagram.frequency[k, j] / diagram.fs)
+    amp2 = float(np.sum(np.abs(diagram.shapes[k, j]) ** 2))
+    decay = diagram.n_samples if z_abs >= 1 else (1 - z_abs ** (2 * diagram.n_samples)) / (1 - z_abs**2)
+    return 0.5 * amp2 * decay / diagram.noise_variance
 
 
 def _identify(y, fs, *, orders, block_rows, frequency_range, damping_range, emac_min, mpc_min, tol_frequency,
               tol_damping, tol_mac, min_fraction, method):
-    """:func:`identify` on the data as given, one method: ``(modes, diagram)``."""
+    """:func:`identify` on the data as given, one method: ``(modes, diagram)``. The stable
+    poles that recur over enough orders but fail the modal energy, EMAC or MPC test are
+    listed in ``diagram.rejected``."""
     diagram = stabilization(y, fs, orders, block_rows=block_rows, tol_frequency=tol_frequency,
                             tol_damping=tol_damping, tol_mac=tol_mac, method=method)
     lo, hi = (0.0, 0.45 * diagram.fs) if frequency_range is None else map(float, frequency_range)
     dlo, dhi = map(float, damping_range)
     with np.errstate(invalid="ignore"):
-        cand = (diagram.valid & diagram.stable & (diagram.emac >= emac_min) & (diagram.mpc >= mpc_min)
-                & (diagram.damping >= dlo) & (diagram.damping <= dhi)
+        cand = (diagram.valid & diagram.stable & (diagram.damping >= dlo) & (diagram.damping <= dhi)
                 & (diagram.frequency >= lo) & (diagram.frequency <= hi))
     ks, js = np.nonzero(cand)
     order = np.argsort(diagram.frequency[ks, js])
@@ -374,13 +414,28 @@ def _identify(y, fs, *, orders, block_rows, frequency_range, damping_range, emac
         else:
             clusters.append([(k, j)])
     n_orders = len(diagram.orders)
-    picks = []
+    picks, rejected = [], []
     for cl in clusters:
         if len({k for k, _ in cl}) < max(2, min_fraction * n_orders):
             continue
         f = np.array([diagram.frequency[k, j] for k, j in cl])
         d = np.array([diagram.damping[k, j] for k, j in cl])
         score = np.abs(f / np.median(f) - 1) + np.abs(d / np.median(d) - 1) * tol_frequency / tol_damping
-        picks.append(cl[int(np.argmin(score))])
+        k, j = cl[int(np.argmin(score))]
+        emac = float(np.median([diagram.emac[a, b] for a, b in cl]))
+        mpc = float(np.median([diagram.mpc[a, b] for a, b in cl]))
+        energy = modal_energy(diagram, k, j)
+        reason = ("energy" if energy < MIN_MODAL_ENERGY else "EMAC" if not emac >= emac_min
+                  else "MPC" if not mpc >= mpc_min else None)
+        if reason is None:
+            picks.append((k, j))
+        else:
+            rejected.append({"frequency_hz": float(diagram.frequency[k, j]), "damping": float(diagram.damping[k, j]),
+                             "emac": emac, "mpc": mpc, "energy_over_noise": None if np.isnan(energy) else energy,
+                             "orders": len({a for a, _ in cl}), "reason": reason})
     picks.sort(key=lambda kj: diagram.frequency[kj])
+    kept_f = np.array([diagram.frequency[kj] for kj in picks])
+    rejected = [r for r in rejected  # a second cluster of a kept mode (its shape drifted over orders) is no news
+                if not np.any(np.abs(kept_f - r["frequency_hz"]) <= 2 * tol_frequency * r["frequency_hz"])]
+    diagram = replace(diagram, rejected=tuple(rejected))
     return diagram.modes_from([k for k, _ in picks], [j for _, j in picks]), diagram

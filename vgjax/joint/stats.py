@@ -323,6 +323,13 @@ def warn_health(fit, res, fs: float, *, rms: float, noise=None, noise_free: bool
     ambient = fit.layout.excitation == "ambient"
     peaks = () if noise_free else unexplained_peaks(res, fs, np.asarray(m.frequency), np.asarray(m.damping),
                                                     bands=fit.layout.bands_hz, segments=16 if ambient else 1)
+    duration = np.shape(res)[0] / fs
+    slow = np.asarray(peaks)[np.asarray(peaks) < 5.0 / duration] if len(peaks) else np.zeros(0)
+    peaks = np.asarray(peaks)[np.asarray(peaks) >= 5.0 / duration] if len(peaks) else peaks
+    if slow.size and not ambient:
+        warnings.warn(f"{what}: the residuals drift (their spectrum peaks at {', '.join(f'{p:.3g}' for p in slow[:3])} "
+                      f"Hz, below 5 / T = {5 / duration:.3g} Hz): a slow drift the fit does not model; refine with "
+                      "drift=1 or 2 (a polynomial per channel)", ModelWarning, stacklevel=stacklevel)
     if len(peaks):
         listed = ", ".join(f"{p:.3f}" for p in peaks[:5])
         warnings.warn(f"{what}: the {'record' if ambient else 'residual'} spectrum has a peak at {listed} Hz that "
