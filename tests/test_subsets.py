@@ -117,6 +117,50 @@ def test_stereo_subsets_match_track_and_triangulate():
     assert np.sqrt(np.mean((X - X_true) ** 2)) < 0.1  # mm, at 1 m with a 300 mm baseline
 
 
+def _still(s, t):
+    return np.zeros((len(s), 3))
+
+
+def _stripes_pair(cameras):
+    """One frame per camera of the still striped plate (a coarse render: only the match is tested)."""
+    return [simulate.render_surface(c, _still, 1, FS, pattern="stripes", size_mm=(200, 50), feature_mm=2.5, seed=4,
+                                    supersample=2)[0] for c in cameras]
+
+
+def _true_match(cameras, pts):
+    """Camera 1's pixels of the still plate's material points seen at ``pts`` in camera 0."""
+    origin = np.asarray(-cameras[0].R.T @ cameras[0].tvec)
+    x, y = (np.asarray(a) for a in cameras[0].pixels_to_normalized(pts[:, 0], pts[:, 1]))
+    rays = np.stack([x, y, np.ones_like(x)], axis=1) @ np.asarray(cameras[0].R)
+    X = origin + (-origin[2] / rays[:, 2:3]) * rays  # on the plate z = 0
+    return np.asarray(cameras[1].project(X))
+
+
+def test_stereo_matching_on_stripes_is_unique_or_nan():
+    """Stripes along the epipolar lines (a horizontal baseline): every depth looks alike,
+    so no point has a unique match; across them (a vertical baseline) the stripes repeat
+    along the curve: ambiguous, until a depth range leaves one stripe period."""
+    cameras = [_camera(-150.0), _camera(150.0)]
+    frames = _stripes_pair(cameras)
+    pts = subsets.select_points(frames[0], subset=SUBSET, grid=12, direction="gradient")
+    with pytest.warns(UserWarning, match="ambiguous"):
+        uv0 = subsets.match_subsets(cameras, frames, pts, subset=(21, 21))
+    err = np.linalg.norm(uv0[1] - _true_match(cameras, pts), axis=1)
+    assert np.all(err[np.isfinite(err)] < 0.5)  # no confident wrong match (before: 14 of 21 were 24-128 px off)
+    vertical = [simulate.look_at(K, center=(100.0, 25.0 + dy, 1000.0), target=(100.0, 25.0, 0.0), up=(0.0, -1.0, 0.0),
+                                 image_size=(160, 64)) for dy in (-30.0, 30.0)]
+    frames = _stripes_pair(vertical)
+    pts = subsets.select_points(frames[0], subset=SUBSET, grid=12, direction="gradient", roi=(30, 12, 100, 40))
+    with pytest.warns(UserWarning, match="ambiguous"):
+        uv0, reasons = subsets.match_subsets(vertical, frames, pts, subset=(21, 21), return_reasons=True)
+    assert np.all(np.isnan(uv0[1]) == (reasons[1] != "")[:, None]) and "ambiguous" in set(reasons[1])
+    err = np.linalg.norm(uv0[1] - _true_match(vertical, pts), axis=1)
+    assert np.all(err[np.isfinite(err)] < 0.5)
+    uv0 = subsets.match_subsets(vertical, frames, pts, subset=(21, 21), depth_range_mm=(995.0, 1005.0))
+    err = np.linalg.norm(uv0[1] - _true_match(vertical, pts), axis=1)
+    assert np.isfinite(err).mean() > 0.8 and np.all(err[np.isfinite(err)] < 0.1)
+
+
 @pytest.fixture(scope="module")
 def showcase():
     return io.open_video(DATA / "data_showcase.cih")

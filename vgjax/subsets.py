@@ -46,6 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vgjax import _checks
+from vgjax.camera import project_points, undistort
 from vgjax.errors import InputError
 
 __all__ = ["select_points", "image_noise_std", "match_subsets", "METHODS", "WARPS"]
@@ -651,16 +652,61 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
 # ----------------------------------------------------------------------------- stereo
 
 
+#: The absolute part of the ambiguity test of subset matches (:func:`vgjax.track.ambiguous_match`
+#: on the cost ``1 - ZNCC``): a second peak along the epipolar curve whose ZNCC is within
+#: ``1 - 2 (1 - best) - margin`` of 1 makes the match ambiguous.
+ZNCC_AMBIGUITY_MARGIN = 0.1
+#: Why :func:`match_subsets` left a point NaN in a camera (its ``return_reasons``), and what to do.
+MATCH_REASONS = {
+    "border": "too near camera 0's border for the subset",
+    "outside": "the epipolar curve (in depth_range_mm) does not cross the frame",
+    "low correlation": "the best ZNCC along the epipolar curve is below min_correlation",
+    "ambiguous": "a second ZNCC peak along the epipolar curve is nearly as high as the best (stripes or a "
+                 "repeated texture along it): give depth_range_mm, a baseline across the stripes, or the pixels",
+    "refinement": "the sub-pixel refinement did not converge or lost the correlation",
+    "epipolar": "the refined match left the epipolar curve by over 1 px",
+}
+
+
+def _unique_peak(score, arc, *, gate: float, peak_px: float):
+    """Index of the best of ZNCC ``score (N,)`` at arc positions ``arc (N,)`` (px) along an
+    epipolar curve, or the reason it is no match: ``(index, "")`` or ``(-1, reason)``.
+
+    The best peak is the contiguous run of candidates around the maximum (at most
+    ``peak_px`` from it) that :func:`vgjax.track.ambiguous_match` finds as good as the
+    best; any other candidate that good is a second peak (or the run is a ridge longer than
+    a peak): ambiguous."""
+    from vgjax.track import ambiguous_match
+
+    cost = 1.0 - score
+    j = int(np.argmax(score))
+    if not cost[j] <= gate:
+        return -1, "low correlation"
+    close = ambiguous_match(cost[j], cost, gate=gate, margin=ZNCC_AMBIGUITY_MARGIN)
+    lo = hi = j
+    while lo > 0 and close[lo - 1] and arc[j] - arc[lo - 1] <= peak_px:
+        lo -= 1
+    while hi < len(cost) - 1 and close[hi + 1] and arc[hi + 1] - arc[j] <= peak_px:
+        hi += 1
+    close[lo:hi + 1] = False
+    return (-1, "ambiguous") if close.any() else (j, "")
+
+
 def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, min_correlation: float = 0.8,
-                  interpolation: str = "bspline") -> np.ndarray:
+                  interpolation: str = "bspline", return_reasons: bool = False):
     """Find camera 0's subsets in the other calibrated views along their epipolar curves.
 
     For each point of camera 0, candidate pixels of camera ``c`` are the projections of its
     viewing ray (lens distortion included) at depths in ``depth_range_mm`` (default: all
-    depths in front of both cameras), 0.5 px apart; the best ZNCC of the subset there is
-    refined to sub-pixel by an affine inverse-compositional Lucas–Kanade (the views see the
-    surface under different angles). A point is NaN in camera ``c`` where the best ZNCC is
-    below ``min_correlation`` or the refined match leaves the epipolar curve by over 1 px.
+    depths in front of both cameras), 0.5 px apart along the curve; the best ZNCC of the
+    subset there is refined to sub-pixel by an affine inverse-compositional Lucas–Kanade
+    (the views see the surface under different angles). A point is NaN in camera ``c``,
+    with a reason (:data:`MATCH_REASONS`; a warning per camera counts them), where the best
+    ZNCC is below ``min_correlation``; where the match is not unique: a second peak along
+    the curve (or a ridge along it) is not clearly worse than the best
+    (:func:`vgjax.track.ambiguous_match` on ``1 - ZNCC``, the rule of
+    :func:`vgjax.track.match_targets`): stripes along the curve, or repeating across it;
+    or where the refined match failed or left the epipolar curve by over 1 px.
 
     Args:
         cameras: ``C >= 2`` calibrated :class:`vgjax.Camera`.
@@ -668,12 +714,19 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
         uv: ``(P, 2)`` points in camera 0 (e.g. :func:`select_points`), px.
         subset: ``(h, w)`` odd subset size, px (larger than for tracking: views differ more
             than frames).
-        depth_range_mm: optional ``(near, far)`` depth of the surface in camera 0, mm.
+        depth_range_mm: optional ``(near, far)`` depth of the surface in camera 0, mm (a
+            range shorter than the texture's period along the curve makes stripes unique).
         min_correlation: lowest ZNCC accepted.
         interpolation: ``"bspline"`` or ``"bicubic"``.
+        return_reasons: also return why each point is NaN.
 
     Returns:
-        ``(C, P, 2)`` pixel positions: ``uv0`` for :func:`vgjax.track.track` (stereo path).
+        ``(C, P, 2)`` pixel positions: ``uv0`` for :func:`vgjax.track.track` (stereo path);
+        with ``return_reasons`` also ``(C, P)`` strings, ``""`` where matched, else a key of
+        :data:`MATCH_REASONS`.
+
+    Reference: Sutton, Orteu & Schreier 2009, *Image Correlation for Shape, Motion and
+    Deformation Measurements*, Sec. 6 (stereo matching along epipolar lines).
     """
     cameras = _checks.cameras("cameras", cameras, min_count=2)
     if len(frames) != len(cameras):
@@ -686,13 +739,19 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
     hh, hw = _subset_offsets((h, w))
     if interpolation not in INTERPOLATIONS:
         raise InputError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
+    if not -1.0 <= float(min_correlation) <= 1.0:
+        raise InputError(f"min_correlation must lie in [-1, 1], got {min_correlation}")
+    gate = 1.0 - float(min_correlation)
+    peak_px = max(2.0, min(h, w) / 4)  # the widest ZNCC peak of one texture feature taken as one peak
     P = len(uv)
     out = np.full((len(cameras), P, 2), np.nan)
     out[0] = uv
+    reasons = np.full((len(cameras), P), "", dtype=object)
     H0, W0 = imgs[0].shape
     inside0 = (uv[:, 0] >= hw + 1) & (uv[:, 0] <= W0 - hw - 2) & (uv[:, 1] >= hh + 1) & (uv[:, 1] <= H0 - hh - 2)
+    reasons[1:, ~inside0] = "border"
     cam0 = cameras[0]
-    x_n = np.asarray(cam0.undistort_pixels(uv))  # ideal pixels
+    x_n = _ideal_pixels(cam0, uv)
     rays = np.linalg.solve(np.asarray(cam0.K), np.c_[x_n, np.ones(P)].T).T  # camera-0 frame, z = 1
     R0, t0 = np.asarray(cam0.R), np.asarray(cam0.tvec)
     centre0 = -R0.T @ t0
@@ -705,50 +764,62 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
             raise InputError(f"depth_range_mm must be (near, far) with 0 < near < far, got {depth_range_mm!r}")
         depths = np.linspace(near, far, 2000)
     setup = _Setup(imgs[0], uv[inside0], (h, w), None, 0, interpolation)
+    todo = np.nonzero(inside0)[0]
     for c in range(1, len(cameras)):
         cam = cameras[c]
         img = imgs[c]
         H, W = img.shape
         starts = np.full((P, 2), np.nan)
-        best_score = np.full(P, -np.inf)
-        todo = np.nonzero(inside0)[0]
         X = centre0 + np.einsum("ij,pj,d->pdi", R0.T, rays[todo], depths)  # (P, D, 3) world points on the rays
         in_front = (X @ np.asarray(cam.R).T + np.asarray(cam.tvec))[..., 2] > 0
-        curves = np.asarray(cam.project(X))
+        curves = np.asarray(_project_kernel(cam.K, cam.dist, cam.rvec, cam.tvec, jnp.asarray(X)))
         for k, p in enumerate(todo):
             cand = curves[k][in_front[k]]
             ok = (cand[:, 0] >= hw + 1) & (cand[:, 0] <= W - hw - 2) & (cand[:, 1] >= hh + 1) & (cand[:, 1] <= H - hh - 2)
             cand = cand[ok]
             if len(cand) == 0:
+                reasons[c, p] = "outside"
                 continue
             seg = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(cand, axis=0), axis=1))]
-            cand = np.stack([np.interp(np.arange(0, seg[-1] + 0.5, 0.5), seg, cand[:, i]) for i in range(2)], axis=1)
-            pix = np.unique(np.round(cand).astype(int), axis=0)
+            arc = np.arange(0, seg[-1] + 0.5, 0.5)
+            cand = np.stack([np.interp(arc, seg, cand[:, i]) for i in range(2)], axis=1)
+            pix = np.round(cand).astype(int)
+            new = np.r_[True, np.any(pix[1:] != pix[:-1], axis=1)]  # each pixel once, in order along the curve
+            pix, arc = pix[new], arc[new]
             wins = _windows(img, pix, (h, w))
             T = setup.templ[k] - setup.templ[k].mean()
             Wz = wins - wins.mean(axis=1, keepdims=True)
             score = Wz @ T / np.maximum(np.linalg.norm(Wz, axis=1) * np.linalg.norm(T), 1e-12)
-            j = int(np.argmax(score))
-            best_score[p] = score[j]
-            starts[p] = pix[j]
-        found = np.nonzero(inside0 & (best_score >= min_correlation))[0]
-        if found.size == 0:
-            continue
-        pad = max(h, w) + 4
-        coeffs = jnp.asarray(_pad_frames(_prefilter(img[None], interpolation), pad)[0])
-        sel = np.searchsorted(np.nonzero(inside0)[0], found)
-        corners = np.round(starts[found]).astype(int) - [hw, hh] + pad
-        d, zncc, _, conv = _refine_affine(coeffs, jnp.asarray(corners, dtype=jnp.float64),
-                                          jnp.asarray(setup.templ[sel]), jnp.asarray(setup.grad[sel]), size=(h, w),
-                                          interpolation=interpolation)
-        match = np.round(starts[found]) + np.asarray(d) + setup.offset[sel]
-        ok = np.asarray(conv) & (np.asarray(zncc) >= min_correlation)
-        ok &= _epipolar_gap(cam0, cam, uv[found], match) <= 1.0
-        out[c, found[ok]] = match[ok]
-        if (~ok).any():
-            warnings.warn(f"match_subsets: {int((~ok).sum())} of {found.size} candidate matches in camera {c} "
-                          "failed the sub-pixel refinement or left the epipolar curve; they are NaN", stacklevel=2)
-    return out
+            j, reasons[c, p] = _unique_peak(score, arc, gate=gate, peak_px=peak_px)
+            if j >= 0:
+                starts[p] = pix[j]
+        found = np.nonzero(inside0 & np.isfinite(starts[:, 0]))[0]
+        if found.size:
+            pad = max(h, w) + 4
+            coeffs = jnp.asarray(_pad_frames(_prefilter(img[None], interpolation), pad)[0])
+            sel = np.searchsorted(todo, found)
+            n_pad = -(-sel.size // _MATCH_BLOCK) * _MATCH_BLOCK
+            padded = np.r_[sel, np.full(n_pad - sel.size, sel[0])]  # whole blocks: one compiled size
+            corners = np.round(starts[todo[padded]]).astype(int) - [hw, hh] + pad
+            parts = [_refine_affine(coeffs, jnp.asarray(corners[b:b + _MATCH_BLOCK], dtype=jnp.float64),
+                                    jnp.asarray(setup.templ[padded[b:b + _MATCH_BLOCK]]),
+                                    jnp.asarray(setup.grad[padded[b:b + _MATCH_BLOCK]]), size=(h, w),
+                                    interpolation=interpolation) for b in range(0, n_pad, _MATCH_BLOCK)]
+            d, zncc, _, conv = (np.concatenate([np.asarray(part[i]) for part in parts])[:sel.size] for i in range(4))
+            match = np.round(starts[found]) + d + setup.offset[sel]
+            refined = conv & (zncc >= min_correlation)
+            on_curve = _epipolar_gap(cam0, cam, uv[found], match) <= 1.0
+            reasons[c, found[~refined]] = "refinement"
+            reasons[c, found[refined & ~on_curve]] = "epipolar"
+            ok = refined & on_curve
+            out[c, found[ok]] = match[ok]
+        lost = {r: int(np.sum(reasons[c] == r)) for r in MATCH_REASONS if np.any(reasons[c] == r)}
+        if lost:
+            listed = "; ".join(f"{n} {r} ({MATCH_REASONS[r]})" for r, n in lost.items())
+            warnings.warn(f"match_subsets: {sum(lost.values())} of {P} points have no match in camera {c} (NaN): "
+                          f"{listed}", stacklevel=2)
+    reasons = reasons.astype(str)
+    return (out, reasons) if return_reasons else out
 
 
 @functools.partial(jax.jit, static_argnames=("size", "interpolation"))
@@ -758,11 +829,35 @@ def _refine_affine(coeffs, corners, templ, grad, *, size, interpolation):
         corners, templ, grad)
 
 
+#: Subsets per call of the stereo refinement (one compiled size).
+_MATCH_BLOCK = 64
+
+
+_project_kernel = jax.jit(project_points)
+
+
+@jax.jit
+def _ideal_pixels_kernel(K, dist, uv):
+    yd = (uv[:, 1] - K[1, 2]) / K[1, 1]
+    xd = (uv[:, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
+    x, y = undistort(dist, xd, yd)
+    return jnp.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=-1)
+
+
+def _ideal_pixels(camera, uv) -> np.ndarray:
+    """:meth:`vgjax.Camera.undistort_pixels` of ``uv (P, 2)``, compiled once per power-of-two size."""
+    n = len(uv)
+    if n == 0:
+        return np.zeros((0, 2))
+    padded = np.concatenate([uv, np.repeat(uv[:1], (1 << int(np.ceil(np.log2(n)))) - n, axis=0)])
+    return np.asarray(_ideal_pixels_kernel(camera.K, camera.dist, jnp.asarray(padded, dtype=jnp.float64)))[:n]
+
+
 def _epipolar_gap(cam_a, cam_b, uv_a, uv_b) -> np.ndarray:
     """``(P,)`` distances (px) of ``uv_b (P, 2)`` from the epipolar lines of ``uv_a (P, 2)`` in camera ``b``."""
-    from vgjax.track import _fundamental
+    from vgjax.track import fundamental_matrix
 
-    a = np.c_[np.asarray(cam_a.undistort_pixels(uv_a)), np.ones(len(uv_a))]
-    b = np.c_[np.asarray(cam_b.undistort_pixels(uv_b)), np.ones(len(uv_b))]
-    lines = a @ _fundamental(cam_a, cam_b).T
+    a = np.c_[_ideal_pixels(cam_a, uv_a), np.ones(len(uv_a))]
+    b = np.c_[_ideal_pixels(cam_b, uv_b), np.ones(len(uv_b))]
+    lines = a @ fundamental_matrix(cam_a, cam_b).T
     return np.abs(np.sum(b * lines, axis=1)) / np.hypot(lines[:, 0], lines[:, 1])

@@ -471,8 +471,12 @@ def _load_checkpoint(path, fingerprint: str):
     return state
 
 
-def _fundamental(cam_a, cam_b) -> np.ndarray:
-    """Fundamental matrix ``F`` with ``u_b^T F u_a = 0`` for ideal (undistorted) pixels."""
+def fundamental_matrix(cam_a, cam_b) -> np.ndarray:
+    """Fundamental matrix ``F (3, 3)`` with ``u_b^T F u_a = 0`` for ideal (undistorted)
+    pixels ``u_a`` of camera a and ``u_b`` of camera b (homogeneous, px).
+
+    Reference: Hartley & Zisserman 2004, Sec. 9.2 (``F = K_b^-T [t]x R K_a^-1``).
+    """
     Ra, Rb = np.asarray(cam_a.R), np.asarray(cam_b.R)
     R = Rb @ Ra.T
     t = np.asarray(cam_b.tvec) - R @ np.asarray(cam_a.tvec)
@@ -496,7 +500,7 @@ def epipolar_distance(cam_a, cam_b, uv_a, uv_b) -> np.ndarray:
     """
     a = np.asarray(cam_a.undistort_pixels(np.asarray(uv_a, float)))
     b = np.asarray(cam_b.undistort_pixels(np.asarray(uv_b, float)))
-    F = _fundamental(cam_a, cam_b)
+    F = fundamental_matrix(cam_a, cam_b)
     ha, hb = np.c_[a, np.ones(len(a))], np.c_[b, np.ones(len(b))]
     lines_b = ha @ F.T  # (Na, 3): epipolar lines in camera b
     lines_a = hb @ F  # (Nb, 3): epipolar lines in camera a
@@ -506,6 +510,32 @@ def epipolar_distance(cam_a, cam_b, uv_a, uv_b) -> np.ndarray:
     return 0.5 * (d_a + d_b)
 
 
+#: A rival target within this many px (plus twice the best's epipolar distance) of the best is
+#: as likely (:func:`ambiguous_match`).
+TARGET_AMBIGUITY_MARGIN_PX = 0.2
+
+
+def ambiguous_match(best_cost, rival_cost, *, gate: float, margin: float):
+    """Whether a rival candidate of a match is not clearly worse than the best one: it
+    passes the acceptance ``gate`` itself (``rival_cost <= gate``) and its cost is below
+    ``2 best_cost + margin``. Costs are lower-is-better: the epipolar distance (px) of
+    :func:`match_targets`, ``1 - ZNCC`` of :func:`vgjax.subsets.match_subsets`. A match
+    with such a rival cannot be told from it (points on one epipolar line; stripes or a
+    repeated texture along an epipolar curve) and is left out rather than guessed.
+
+    Args:
+        best_cost: the best candidate's cost (scalar or array).
+        rival_cost: the rival's cost (broadcasts with ``best_cost``).
+        gate: the largest cost accepted as a match.
+        margin: the absolute part of the closeness test, in the cost's unit.
+
+    Returns:
+        bool (array): the rival makes the match ambiguous.
+    """
+    rival_cost = np.asarray(rival_cost, dtype=float)
+    return (rival_cost <= gate) & (rival_cost < 2.0 * np.asarray(best_cost, dtype=float) + margin)
+
+
 def match_targets(cameras, detections, *, max_distance_px: float = 2.0, depth_range_mm=None):
     """Match targets detected in each camera into one target list (stable IDs across cameras).
 
@@ -513,7 +543,7 @@ def match_targets(cameras, detections, *, max_distance_px: float = 2.0, depth_ra
     candidate when its symmetric epipolar distance is below ``max_distance_px`` and (with
     ``depth_range_mm``) its triangulated point lies at a depth in that range in camera 0;
     pairs are taken in order of distance, each detection once. A camera-0 target whose
-    second-best candidate is not clearly worse (distance below ``2 best + 0.2`` px: points
+    second-best candidate is not clearly worse (:func:`ambiguous_match`: distance below ``2 best + 0.2`` px: points
     on one epipolar line, e.g. a ring seen side on) is ambiguous: with a third camera, the
     one candidate whose triangulated point projects within ``max_distance_px`` of a
     detection in every further camera is taken; otherwise the target is left out with a
@@ -568,7 +598,7 @@ def match_targets(cameras, detections, *, max_distance_px: float = 2.0, depth_ra
             continue
         best, second = row[order[0]], row[order[1]] if len(order) > 1 else np.inf
         choice = int(order[0])
-        if second <= gate and second < 2.0 * best + 0.2:  # several candidates on the epipolar line
+        if ambiguous_match(best, second, gate=gate, margin=TARGET_AMBIGUITY_MARGIN_PX):  # several on the line
             candidates = [int(j) for j in order if row[j] <= gate]
             if len(cameras) == 2:
                 ambiguous.append(int(i))
