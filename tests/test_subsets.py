@@ -70,7 +70,42 @@ def test_stripes_need_the_1d_mode(stripes):
         assert np.sqrt(np.mean(along**2)) < (0.02 if method == "lk" else 0.06), method
         # only along each subset's gradient (here within a degree of vertical): no drift along the stripes
         assert np.max(np.abs(tracks.uv[0, ..., 0] - uv0[:, 0])) < 2e-3
-        assert np.all(tracks.std[0, 1:, :, 0] < 0.02 * tracks.std[0, 1:, :, 1])
+
+
+def test_1d_mode_marks_the_across_component_unmeasured(stripes):
+    """The 1-D mode measures along the gradient only: the std across is inf (it was a
+    finite ~5e-6 px, read downstream as a measurement of zero motion), along it is finite,
+    and the reference frame is no more certain than the others (its residual is 0)."""
+    uv0 = subsets.select_points(stripes[0], subset=SUBSET, grid=24, direction="gradient")
+    for method in ("lk", "sof"):
+        tracks = track.track(stripes, uv0, method=method, subset=SUBSET, direction="gradient", stop=8)
+        along, across = tracks.std[0, ..., 0], tracks.std[0, ..., 1]
+        assert np.all(np.isposinf(across)), method
+        assert np.all(np.isfinite(along) & (along > 0)), method
+        assert np.all(along[0] >= 0.5 * np.median(along[1:], axis=0)), method
+
+
+def _diagonal_stripes(seed):
+    """Frames of stripes running down to the right (gradient at -45°, the sign convention's
+    boundary), moving slightly, with white noise."""
+    rng = np.random.default_rng(seed)
+    v, u = np.mgrid[0:48, 0:64].astype(float)
+    frames = [100 + 60 * np.sin(2 * np.pi * ((u - 0.2 * k) - v) / 9.0) + rng.normal(0, 1.0, u.shape) for k in range(3)]
+    return io.ArrayVideo(np.stack(frames), FS)
+
+
+def test_1d_direction_signs_can_be_kept_across_recordings():
+    """Near -45° the gradient's sign convention flips with the noise: track warns, and an
+    earlier recording's directions, given back, keep every sign."""
+    uv0 = np.stack(np.meshgrid(np.arange(12.0, 53.0, 8.0), np.arange(12.0, 37.0, 8.0)), -1).reshape(-1, 2)
+    with pytest.warns(UserWarning, match="sign convention"):
+        first = track.track(_diagonal_stripes(1), uv0, method="lk", subset=SUBSET, direction="gradient")
+    again = track.track(_diagonal_stripes(2), uv0, method="lk", subset=SUBSET, direction=first.directions)
+    np.testing.assert_allclose(again.directions, first.directions, atol=1e-12)
+    y1, y2 = first.channels()[0], again.channels()[0]
+    assert np.all(np.sign(y1[-1]) == np.sign(y2[-1]))  # the same motion reads with the same sign
+    with pytest.raises(InputError, match="per point"):
+        track.track(_diagonal_stripes(2), uv0, method="lk", subset=SUBSET, direction=first.directions[:, :3])
 
 
 def test_sof_rereferences_large_motion():

@@ -23,12 +23,15 @@ points one ``vmap``, so thousands of points cost one compiled call per chunk.
 - ``direction="gradient"``: the 1-D mode for stripe edges (and any edge): only the
   displacement along each subset's dominant gradient direction is solved for. It avoids
   the aperture problem — along a stripe the image does not change, and a 2-D solve drifts
-  there. The other component stays at its start value.
+  there. The other component stays at its start value and is not measured: its standard
+  uncertainty is ``inf``.
 
 Each observation also carries its standard uncertainty from the image noise and the
 subset's Hessian: ``std = sqrt(σ_e² diag(H⁻¹))`` with ``H = Σ ∇T ∇Tᵀ`` and ``σ_e²`` the
 fit's residual variance (both images' noise), px — the Cramér–Rao bound of a subset's
-translation in white noise.
+translation in white noise; in the 1-D mode ``(σ_e / sqrt(nᵀ H n), inf)``: along the
+direction ``n`` and across it. A reference frame (residual 0) gets ``1/sqrt 2`` of its
+point's median (one image's noise).
 
 :func:`select_points` puts a grid (or Shi–Tomasi corners) in a region of interest and
 keeps the points whose predicted noise-limited precision is good enough;
@@ -104,11 +107,21 @@ def _subset_gradients(gx, gy, centres, subset) -> np.ndarray:
     return np.stack([_windows(gx, centres, subset), _windows(gy, centres, subset)], axis=-1)
 
 
+#: The 1-D mode's sign convention: a gradient direction ``n`` is taken with ``n_x + n_y >= 0``
+#: (pointing right or down). Within this many degrees of its boundary (-45°, i.e. stripes
+#: running down to the right) the sign may differ between recordings: :func:`track_subsets` warns.
+SIGN_BOUNDARY_DEG = 2.0
+
+
 def _directions(hessians):
-    """``(P, 2)`` unit vectors of each Hessian's largest eigenvalue (the dominant gradient direction)."""
+    """``(P, 2)`` unit vectors of each Hessian's largest eigenvalue (the dominant gradient
+    direction), signed by the 1-D convention (:data:`SIGN_BOUNDARY_DEG`), and ``(P,)``
+    whether each lies within :data:`SIGN_BOUNDARY_DEG` of the convention's boundary."""
     _, vecs = np.linalg.eigh(hessians)
     n = vecs[..., :, -1]
-    return n * np.where(n[:, :1] + n[:, 1:] < 0, -1.0, 1.0)  # a stable sign: pointing right/down
+    along = (n[:, 0] + n[:, 1]) / np.sqrt(2.0)  # cosine of the angle to (1, 1)/sqrt 2
+    near = np.abs(along) < np.sin(np.radians(SIGN_BOUNDARY_DEG))
+    return n * np.where(along < 0, -1.0, 1.0)[:, None], near
 
 
 def resolve_direction(method: str, direction):
@@ -349,17 +362,23 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
     _, e, zncc = step(d)
     n_params = jnp.where(one_d, 1.0, 2.0)
     var_e = jnp.sum(e**2) / jnp.maximum(e.size - n_params - 2, 1)  # mean and gain taken by the normalisation
-    if_1d = jnp.abs(direction) * jnp.sqrt(var_e / jnp.maximum(jnp.sum((grad @ direction) ** 2), 1e-300))
+    if_1d = _along_and_across(jnp.sqrt(var_e / jnp.maximum(jnp.sum((grad @ direction) ** 2), 1e-300)))
     std = jnp.where(one_d, if_1d, jnp.sqrt(var_e * jnp.diag(jnp.linalg.inv(sd.T @ sd + 1e-300 * jnp.eye(2)))))
     return d, zncc, std, _converged(last, std, tol)
+
+
+def _along_and_across(std_along):
+    """The ``(2,)`` standard uncertainty of a 1-D observation: along its direction, and
+    ``inf`` across it (the component across stays at its start value: not measured)."""
+    return jnp.stack([std_along, jnp.inf])
 
 
 def _converged(last_step, std, tol):
     """A subset has converged when its last Gauss–Newton step was below ``tol`` px, or below a
     quarter of its own noise-limited uncertainty (where the template and the frame differ,
     e.g. in changing light, convergence is linear, and steps far inside the noise change
-    nothing that matters)."""
-    return last_step <= jnp.maximum(tol, 0.25 * jnp.max(std))
+    nothing that matters; the 1-D mode's ``inf`` across is left out)."""
+    return last_step <= jnp.maximum(tol, 0.25 * jnp.max(jnp.where(jnp.isfinite(std), std, 0.0)))
 
 
 def _affine_matrix(p):
@@ -422,13 +441,17 @@ class _Setup:
         self.templ = _windows(np.asarray(reference, dtype=np.float64), self.centres, subset)
         self.grad = _subset_gradients(gx, gy, self.centres, subset)
         hess = np.einsum("pni,pnj->pij", self.grad, self.grad)
+        self.near_sign_boundary = np.zeros(len(uv0), bool)  # gradient directions whose sign may flip
         if direction is None:
             self.directions = np.zeros((len(uv0), 2))
-        elif isinstance(direction, str):
-            self.directions = _directions(hess)
         else:
-            d = np.broadcast_to(np.asarray(direction, dtype=np.float64), (len(uv0), 2))
-            self.directions = d / np.linalg.norm(d, axis=1, keepdims=True)
+            given = isinstance(direction, str) or np.asarray(direction).size == 0
+            d = np.zeros((len(uv0), 2)) if given else np.broadcast_to(np.asarray(direction, float), (len(uv0), 2))
+            norm = np.linalg.norm(d, axis=1, keepdims=True)
+            grad_dir, near = _directions(hess)
+            free = norm[:, 0] == 0  # "gradient", or a zero row of given directions: the gradient's
+            self.directions = np.where(free[:, None], grad_dir, d / np.where(norm > 0, norm, 1.0))
+            self.near_sign_boundary = free & near
 
 
 @functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "max_iterations"))
@@ -516,7 +539,7 @@ def _sof_chunk(frames, corners, templ, grad, directions, d_ref, rereference_px, 
             info = jnp.maximum(jnp.sum(gn**2), 1e-300)
             s = jnp.sum(gn * diff) / info * n
             var_e = jnp.sum((diff - G @ s) ** 2) / max(I.size - 1, 1)
-            std = jnp.abs(n) * jnp.sqrt(var_e / info)
+            std = _along_and_across(jnp.sqrt(var_e / info))
         else:
             Hm = G.T @ G
             s = jnp.linalg.solve(Hm + 1e-12 * jnp.trace(Hm) * jnp.eye(2), G.T @ diff)
@@ -614,8 +637,15 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
         if idx.size == 0:
             continue
         reference = np.mean(np.asarray(video[start:start + reference_frames], dtype=np.float64), axis=0)
-        setup = _Setup(reference, uv0[c, idx], subset, direction, pad, interpolation if method == "lk" else "bicubic")
+        given = direction if direction is None or isinstance(direction, str) else direction[c, idx]
+        setup = _Setup(reference, uv0[c, idx], subset, given, pad, interpolation if method == "lk" else "bicubic")
         directions_out[c, idx] = setup.directions
+        if setup.near_sign_boundary.any():
+            warnings.warn(f"track: camera {c}: points {idx[setup.near_sign_boundary].tolist()[:10]} have gradient "
+                          f"directions within {SIGN_BOUNDARY_DEG:g} deg of -45 deg, where the 1-D mode's sign "
+                          "convention (n_x + n_y >= 0) flips: the sign of their displacement may differ between "
+                          "recordings; give direction= (e.g. an earlier recording's Tracks.directions) to keep it",
+                          stacklevel=3)
         corners = jnp.asarray(setup.corners, dtype=jnp.int32)
         templ, grad = jnp.asarray(setup.templ), jnp.asarray(setup.grad)
         directions = jnp.asarray(setup.directions)
@@ -646,7 +676,18 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
             std[c, a - start:a - start + n, idx] = np.swapaxes(s, 0, 1)
             if progress is not None:
                 progress(c * T + (a - start) + n, C * T)
-    return uv, quality, std, directions_out
+    return uv, quality, _floor_reference_std(std), directions_out
+
+
+def _floor_reference_std(std):
+    """``std (C, T, P, 2)`` with each observation at least ``1/sqrt 2`` of its point's median
+    over the record: a reference frame matches its own template (residual 0, so a std of
+    0) though its position carries one image's noise — half the variance of the others',
+    whose residuals hold two images' noise. NaN (lost) stays NaN, inf stays inf."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # points lost in every frame
+        typical = np.nanmedian(std, axis=1, keepdims=True)
+    return np.maximum(std, typical / np.sqrt(2.0))
 
 
 # ----------------------------------------------------------------------------- stereo

@@ -108,8 +108,12 @@ class Tracks:
             its file has them).
         fs: frame rate, Hz.
         std: ``(C, T, P, 2)`` standard uncertainty of each position from the image noise and
-            the subset's Hessian, px (subset methods; ``None`` for targets). In the 1-D mode
-            the component across the gradient is 0: it is not measured.
+            the subset's Hessian, px (subset methods; ``None`` for targets): of ``u`` and
+            ``v``; for a point tracked in the 1-D mode (``directions`` non-zero), along its
+            direction and across it — ``inf`` across: that component of ``uv`` stays at
+            its start value, it is not measured. :func:`vgjax.triangulate`,
+            :func:`vgjax.two_stage` and :func:`vgjax.refine` read it with ``directions``
+            (``uv_std=``, ``directions=``).
         directions: ``(C, P, 2)`` unit vector along which each point's displacement was
             solved in the 1-D mode (zeros where both components were), or ``None``.
     """
@@ -253,8 +257,11 @@ def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets",
         warp: ``"lk"``: ``"translation"`` or ``"affine"`` (subsets that strain or rotate).
         direction: subset methods: ``None`` solves both components; ``"gradient"`` only the
             displacement along each subset's dominant gradient (the 1-D mode for stripes:
-            no drift along them); a ``(2,)`` unit vector fixes the direction. ``"auto"``:
-            ``"gradient"`` for ``"sof"``, ``None`` for ``"lk"``.
+            no drift along them; the sign convention is ``n_x + n_y >= 0``, and points
+            within 2° of its boundary warn); a ``(2,)`` unit vector fixes the direction;
+            ``(P, 2)`` or ``(C, P, 2)`` fix it per point (an earlier recording's
+            :attr:`Tracks.directions`: the same signs in every recording; a zero row takes
+            that point's gradient). ``"auto"``: ``"gradient"`` for ``"sof"``, ``None`` for ``"lk"``.
         search_px: ``"lk"``: the coarse integer ZNCC search radius around the previous
             frame's displacement, px (0: none; motion between frames beyond this is lost).
         interpolation: ``"lk"``: ``"bspline"`` (cubic B-spline, prefiltered) or
@@ -412,10 +419,14 @@ def _track_subsets(videos, uv0, *, method, subset, warp, direction, search_px, i
         raise InputError("warp='affine' is for method 'lk' (the simplified optical flow is a translation)")
     direction = subsets.resolve_direction(method, direction)
     if direction is not None and not (isinstance(direction, str) and direction == "gradient"):
-        vec = np.asarray(_checks.array("direction", direction, ndim=1, last=2))
-        if np.linalg.norm(vec) == 0:
+        vec = np.asarray(_checks.array("direction", direction, last=2))
+        C, P = uv0.shape[:2]
+        if vec.ndim not in (1, 2, 3) or (vec.ndim > 1 and vec.shape[-2] != P) or (vec.ndim == 3 and len(vec) != C):
+            raise InputError(f"direction must be None, 'gradient', a (2,) vector, or ({P}, 2) / ({C}, {P}, 2) per "
+                             f"point (e.g. an earlier recording's Tracks.directions), got shape {vec.shape}")
+        if vec.ndim == 1 and np.linalg.norm(vec) == 0:
             raise InputError("direction must be None, 'gradient' or a non-zero (2,) vector")
-        direction = vec
+        direction = np.broadcast_to(vec, (C, P, 2))
     if direction is not None and warp == "affine":
         raise InputError("direction (the 1-D mode) works with warp='translation' only")
     if interpolation not in subsets.INTERPOLATIONS:
