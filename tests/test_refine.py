@@ -94,17 +94,27 @@ def test_bad_input():
         vgjax.refine(ex.cameras, ex.uv, ex.fs, init, prior=0.1)
 
 
-@pytest.mark.parametrize("time_offsets, prior, drift, intrinsics", [(True, None, 1, True), (False, "fixed", 0, False)])
-def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, drift, intrinsics):
+@pytest.mark.parametrize("time_offsets, prior, drift, intrinsics, one_d",
+                         [(True, None, 1, True, False), (False, "fixed", 0, False, False), (False, None, 0, False, True)])
+def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, drift, intrinsics, one_d):
     """The cameras model's analytic Schur blocks equal J^T J and J^T r of the dense autodiff
-    Jacobian of its residuals, and the generic per-block autodiff blocks any model gets."""
+    Jacobian of its residuals, and the generic per-block autodiff blocks any model gets
+    (also with per-observation uncertainties and 1-D directions)."""
     import jax
 
     from vgjax.joint import api, schur
     ex = simulate.antenna(noise_px=0.1, duration=0.5, n_targets=3, time_offsets=[0.0, 1e-3], missing=0.1)
     init = _perturbed(ex.truth)
+    kw = {}
+    if one_d:
+        rng = np.random.default_rng(0)
+        angle = rng.uniform(0, np.pi, ex.uv.shape[0:1] + ex.uv.shape[2:3])
+        directions = np.stack([np.cos(angle), np.sin(angle)], -1) * (rng.random(angle.shape) < 0.5)[..., None]
+        std = rng.uniform(0.05, 0.2, ex.uv.shape)
+        std[..., 1] = np.where(np.any(directions != 0, -1)[:, None], np.inf, std[..., 1])
+        kw = dict(uv_std=std, directions=directions)
     cams, uv, fs, layout, model = api._prepare(ex.cameras, ex.uv, ex.fs, init, prior, time_offsets, drift,
-                                               intrinsics=intrinsics)
+                                               intrinsics=intrinsics, **kw)
     params = api._initial_params(cams, uv, fs, init, layout, model)
     params = eqx.tree_at(lambda p: p.local, params, params.local + 0.01)
     if intrinsics:
@@ -128,6 +138,47 @@ def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, d
         np.testing.assert_allclose(np.asarray(bp[p]), np.asarray(b[t_idx]), rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(np.asarray(V), np.asarray(N[np.ix_(g_idx, g_idx)]), rtol=1e-9, atol=1e-6)
     np.testing.assert_allclose(np.asarray(bg), np.asarray(b[g_idx]), rtol=1e-9, atol=1e-9)
+
+
+def _stripes_along_x(noise_px=0.01):
+    """Targets on a plate with stripes along world x, filmed by two cameras one above the
+    other (no roll) and tracked in the 1-D mode: each camera measures v only, u stays at its
+    start. Mode 0 sways along x (and a little in z), mode 1 bends in y and z."""
+    K = np.array([[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]])
+    cams = [simulate.look_at(K, (0.0, dy, 1500.0)) for dy in (-400.0, 400.0)]
+    X0 = np.array([[-200.0, -60.0, 0.0], [-70.0, 50.0, 0.0], [60.0, -40.0, 0.0], [190.0, 70.0, 0.0]])
+    shapes = np.zeros((2, 4, 3), complex)
+    shapes[0, :, 0], shapes[0, :, 2] = 2.0, 0.3 * np.linspace(-1, 1, 4)
+    shapes[1, :, 1], shapes[1, :, 2] = 0.5 * np.linspace(0.5, 1, 4), 1.5 * np.linspace(0.2, 1, 4) * (1 + 0.3j)
+    modes = vgjax.Modes(frequency=jnp.array([3.1, 7.3]), damping=jnp.array([0.02, 0.03]), shapes=jnp.asarray(shapes),
+                        emac=jnp.ones(2), mpc=jnp.ones(2))
+    ex = simulate.experiment(cams, X0, modes, 100.0, 3.0, noise_px)
+    uv = ex.uv.copy()
+    uv[..., 0] = uv[:, :1, :, 0]  # frozen: not measured
+    std = np.stack([np.full(uv.shape[:-1], noise_px), np.full(uv.shape[:-1], np.inf)], -1)
+    return ex, uv, std, np.broadcast_to([0.0, 1.0], (2, 4, 2))
+
+
+def test_one_d_tracks_are_one_equation_per_camera():
+    """1-D tracks in a stereo fit: the frozen component across the stripes is not a
+    measurement of zero motion. Unweighted, the fit reads mode 0's x-sway as nearly none;
+    with uv_std and directions the motion along x is undetermined (NaN, with a warning) and
+    the measured components are right."""
+    ex, uv, std, directions = _stripes_along_x()
+    init = ex.truth.modes
+    frozen = std.copy()
+    frozen[..., 1] = 0.01  # the frozen component as a measurement (of no motion), as the unweighted fit reads it
+    old = vgjax.refine(ex.cameras, uv, ex.fs, init, uv_std=frozen, directions=directions)
+    assert np.max(np.abs(np.asarray(old.modes.shapes)[0, :, 0] - 2.0)) > 1.0  # a confident wrong answer
+    with pytest.warns(vgjax.IllConditionedWarning, match="along x"):
+        fit = vgjax.refine(ex.cameras, uv, ex.fs, init, uv_std=std, directions=directions)
+    shapes = np.asarray(fit.modes.shapes)
+    assert np.isnan(shapes[..., 0]).all() and np.isinf(np.asarray(fit.X0_std)[:, 0]).all()
+    np.testing.assert_allclose(shapes[..., 1:], ex.truth.shapes[..., 1:], atol=0.05)
+    np.testing.assert_allclose(np.asarray(fit.modes.frequency), ex.truth.frequency, rtol=3e-3)
+    assert fit.converged and 0.8 < float(fit.rms_px) / 0.01 < 1.2  # the noise level of the measured component
+    with pytest.raises(vgjax.InputError, match="not both"):
+        vgjax.refine(ex.cameras, uv, ex.fs, init, uv_std=std, noise_px=0.01)
 
 
 def test_gradient_through_the_solve_matches_finite_differences():
@@ -371,3 +422,21 @@ def test_numerics_details():
     # the robust scale is 3 sigma from the Rayleigh median of the 2-D residual lengths
     length = np.linalg.norm(np.random.default_rng(0).normal(0.0, 0.1, (200000, 2)), axis=1)
     assert np.median(length) / joint._RAYLEIGH_MEDIAN == pytest.approx(0.1, rel=0.01)
+
+
+def test_identify_tracks_weighs_by_the_tracks_uncertainty():
+    """The pipeline from Tracks (project.identify_tracks: two-stage, then refine) passes
+    Tracks.std and Tracks.directions on: 1-D stereo tracks give NaN along the stripes in
+    both results (with warnings), never the frozen component's "no motion"."""
+    from vgjax.project import identify_tracks
+    from vgjax.track import Tracks
+
+    ex, uv, std, directions = _stripes_along_x()
+    tracks = Tracks(uv=uv, quality=np.ones(uv.shape[:3]), times=np.arange(uv.shape[1]) / ex.fs, fs=ex.fs, std=std,
+                    directions=np.array(directions))
+    with pytest.warns(vgjax.IllConditionedWarning, match="along x"):
+        two, joint, _ = identify_tracks(tracks, ex.cameras)
+    for result in (two, joint):
+        shapes = np.asarray(result.modes.shapes)
+        assert shapes.shape == (2, 4, 3) and np.isnan(shapes[..., 0]).all() and np.isfinite(shapes[..., 1:]).all()
+    np.testing.assert_allclose(np.sort(np.asarray(joint.modes.frequency)), ex.truth.frequency, rtol=3e-3)

@@ -9,7 +9,7 @@ import numpy as np
 
 from vgjax import _checks
 from vgjax.eigensystem import Modes
-from vgjax.errors import GeometryWarning, InputError, VgjaxWarning
+from vgjax.errors import GeometryWarning, IllConditionedWarning, InputError, VgjaxWarning
 from vgjax.stabilization_diagram import identify
 from vgjax.triangulation import triangulate, triangulation_angle
 
@@ -123,7 +123,7 @@ def despike_with_warning(uv, what: str):
 
 
 def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float = 0.5, return_diagram: bool = False,
-              despike_tracks: bool = True, **identify_options):
+              despike_tracks: bool = True, uv_std=None, directions=None, **identify_options):
     """Triangulate the tracks, remove the static positions, identify the modes by ERA.
 
     Args:
@@ -137,13 +137,21 @@ def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float =
         despike_tracks: drop mis-tracked observations first (default; :func:`despike`, a
             Hampel filter on each pixel track: deviations above 5 robust standard
             deviations and 1 px), with a warning saying how many. Clean tracks lose nothing.
+        uv_std: optional ``(C, T, P, 2)`` standard uncertainty of each observation, px, and
+        directions: optional ``(C, P, 2)`` directions of the 1-D mode
+            (:attr:`vgjax.track.Tracks.std`, :attr:`~vgjax.track.Tracks.directions`): the
+            triangulation weighs each observation by them (:func:`vgjax.triangulate`). A
+            coordinate of a target that they leave undetermined in every frame (1-D tracks
+            in two cameras: motion along the stripes) is NaN in ``X`` and in the shapes,
+            left out of ERA, with a warning.
         **identify_options: passed to :func:`vgjax.identify` (``decimate``: the ERA time
             horizon, ``"auto"`` by default; orders, block_rows, thresholds...).
 
     Returns:
         ``(modes, X)``: :class:`vgjax.Modes` with ``shapes`` ``(n, P, 3)`` (mm), and the
         triangulated positions ``X`` ``(T, P, 3)`` (mm, NaN where unseen); with
-        ``return_diagram`` also the diagram (channels: the kept targets × 3 axes).
+        ``return_diagram`` also the diagram (channels: the kept targets × 3 axes, less the
+        undetermined coordinates).
 
     Reference: Xu, Wang, Gao & Zhang 2014 (the seed paper's pipeline).
     """
@@ -154,7 +162,20 @@ def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float =
     fs = _checks.positive("fs", fs)
     if despike_tracks:
         uv = despike_with_warning(uv, "two_stage")
-    X = np.asarray(triangulate(cameras, uv, refine_steps=refine_steps))
+    X = np.asarray(triangulate(cameras, uv, refine_steps=refine_steps, uv_std=uv_std, directions=directions))
+    # coordinates that no frame determines (the rest of the target placed): out of ERA, NaN in the shapes
+    undetermined = np.isnan(X).all(axis=0) & np.isfinite(X).any(axis=(0, 2))[:, None]  # (P, 3)
+    if undetermined.any():
+        warnings.warn(f"two_stage: the observations do not determine the motion of targets "
+                      f"{np.nonzero(undetermined.any(axis=1))[0].tolist()[:10]} along "
+                      f"{', '.join(sorted({'xyz'[i] for i in np.nonzero(undetermined.any(axis=0))[0]}))} (1-D tracks "
+                      "give one equation per camera: motion along stripes is not seen); their shapes are NaN there",
+                      IllConditionedWarning, stacklevel=2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # targets never seen
+            rest = np.nanmedian(np.asarray(triangulate(cameras, uv, refine_steps=refine_steps)), axis=0)
+        placed = (np.isfinite(X) | undetermined[None]).all(axis=2)  # (T, P): the determined coordinates are
+        X = np.where(undetermined[None] & placed[..., None], rest[None], X)  # at rest, for the gap filling only
     Xf, kept = fill_gaps(X, max_gap=max(1, int(round(max_gap * fs))))
     if not kept.any():
         raise InputError("uv: no target is seen by two cameras in enough frames to identify modes")
@@ -168,9 +189,16 @@ def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float =
                       f"{MIN_TRIANGULATION_ANGLE_DEG:g} deg) for targets {narrow.tolist()}; their depth motion is "
                       "poorly resolved (wider camera baseline?)", GeometryWarning, stacklevel=2)
     Y = Xf[:, kept] - Xf[:, kept].mean(axis=0)
-    modes, diagram = identify(Y, fs, return_diagram=True, **identify_options)
+    measured = ~undetermined[kept]  # (P_kept, 3)
+    modes, diagram = identify(Y if measured.all() else Y[:, measured], fs, return_diagram=True, **identify_options)
     shapes = np.full((modes.n_modes, X.shape[1], 3), np.nan + 0j)
-    shapes[:, kept] = np.asarray(modes.shapes)
+    if measured.all():
+        shapes[:, kept] = np.asarray(modes.shapes)
+    else:
+        block = np.full((modes.n_modes, *measured.shape), np.nan + 0j)
+        block[:, measured] = np.asarray(modes.shapes)
+        shapes[:, kept] = block
+        X = np.where(undetermined[None], np.nan, X)
     modes = Modes(frequency=modes.frequency, damping=modes.damping, shapes=jnp.asarray(shapes),
                   emac=modes.emac, mpc=modes.mpc)
     return (modes, X, diagram) if return_diagram else (modes, X)

@@ -342,7 +342,9 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
         tracks: :class:`vgjax.track.Tracks` (or anything with ``uv``, ``fs``, ``times``).
             Frames missing from the time stamps (dropped by the camera) are put back as
             NaN observations at their true times (:meth:`~vgjax.track.Tracks.regularized`),
-            with a warning; both fits then see the right time axis.
+            with a warning; both fits then see the right time axis. Target-less tracks of
+            several cameras weigh each observation by ``tracks.std`` (with
+            ``tracks.directions``: the 1-D mode measures one component per camera).
         cameras: the calibrated cameras, one per camera of ``tracks.uv``.
 
     Returns:
@@ -362,7 +364,11 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
                       stacklevel=2)
         tracks = tracks.regularized()
         settings["dropped_frames"] = np.asarray(dropped).tolist()
-    modes, X, diagram = vgjax.two_stage(cameras, tracks.uv, tracks.fs, return_diagram=True)
+    # per-observation uncertainties of target-less tracks (the 1-D mode: one component per camera)
+    weights = {}
+    if getattr(tracks, "std", None) is not None and tracks.uv.shape[0] >= 2:
+        weights = dict(uv_std=tracks.std, directions=getattr(tracks, "directions", None))
+    modes, X, diagram = vgjax.two_stage(cameras, tracks.uv, tracks.fs, return_diagram=True, **weights)
     settings.update(diagram.settings())
     if modes.n_modes == 0:
         raise InputError(f"two-stage identification found no modes in {tracks.uv.shape[1]} frames of "
@@ -372,8 +378,9 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
                                  inputs=inputs)
     if not joint:
         return two, None, diagram
-    fit = vgjax.refine(cameras, tracks.uv, tracks.fs, modes, robust=robust)
-    res = Results.from_fit(fit, tracks.uv, tracks.fs, times=tracks.times,
+    fit = vgjax.refine(cameras, tracks.uv, tracks.fs, modes, robust=robust, **weights)
+    X_fit = np.asarray(vgjax.triangulate(fit.cameras, tracks.uv, refine_steps=2, **weights)) if weights else None
+    res = Results.from_fit(fit, tracks.uv, tracks.fs, X=X_fit, times=tracks.times,
                            settings={**settings, "robust": robust}, inputs=inputs)
     return two, res, diagram
 

@@ -26,6 +26,7 @@ import json
 import math
 import os
 import platform
+import warnings
 from pathlib import Path
 
 import jax
@@ -182,7 +183,8 @@ class Results:
             times: ``(T,)`` s (default ``k / fs``). settings, inputs: recorded as given.
         """
         X = np.asarray(X, dtype=float)
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a coordinate NaN in every frame (undetermined)
             X0 = np.nanmean(X, axis=0) if np.isfinite(X).any() else np.full(X.shape[1:], np.nan)
         return cls(method="two-stage", modes=modes, fs=float(fs), X0=X0, cameras=list(cameras), X=X,
                    times=np.arange(len(X)) / fs if times is None else np.asarray(times, float),

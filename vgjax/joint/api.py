@@ -28,7 +28,7 @@ from vgjax.joint.observe import NOISE_FREE_PX, Cameras, Prior, Signals, camera_p
 from vgjax.joint.schur import global_slices, solve
 from vgjax.joint.stats import condition_number, covariance, linear_poles, modal_std, poles_to_modal, statistics, warn_health
 from vgjax.pipeline import despike_with_warning
-from vgjax.triangulation import triangulate
+from vgjax.triangulation import pixel_sqrt_information, triangulate, undetermined_coordinates
 
 __all__ = ["Fit", "Layout", "refine", "refine_batch", "crlb", "refine_signals", "crlb_signals", "residuals",
            "outlier_report"]
@@ -176,9 +176,12 @@ def _init_modes(init, what: str = "init") -> Modes:
     return init
 
 
-def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=1.0, intrinsics=False):
+def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=1.0, intrinsics=False, uv_std=None,
+             directions=None):
     """Validate the inputs of the several-camera model; return ``(cameras, uv, fs, layout, model)``.
-    ``uv`` and the cameras may be JAX tracers (under ``jax.grad``): value checks are then skipped."""
+    ``uv`` and the cameras may be JAX tracers (under ``jax.grad``): value checks are then skipped.
+    With ``uv_std`` (and ``directions``) the model whitens each observation
+    (:func:`_whitening`) and ``noise_px`` is their typical level."""
     cameras = _checks.cameras("cameras", cameras, min_count=1)
     uv = _checks.array("uv", uv, ndim=4, last=2, allow_nan=True)
     C, T, P, _ = uv.shape
@@ -209,6 +212,11 @@ def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=
     if not free_cameras:
         sqrt_info = np.zeros(6)
     drift_degree = int(_checks.nonnegative("drift", drift_degree))
+    whiten = None
+    if uv_std is not None:
+        whiten, noise_px = _whitening(uv_std, directions, uv.shape, np.asarray(seen))
+    elif directions is not None:
+        raise InputError("directions needs uv_std (the uncertainty along and across each direction)")
     noise_px = _checks.positive("noise_px", noise_px)
     layout = Layout(n_modes=init.n_modes, n_cameras=C, drift_degree=drift_degree, time_offsets=bool(time_offsets),
                     free_cameras=free_cameras, duration=T / fs, free_intrinsics=bool(intrinsics))
@@ -219,8 +227,22 @@ def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=
                     K=jnp.stack([c.K for c in cameras]), dist=jnp.stack([c.dist for c in cameras]), pose0=pose0,
                     prior_sqrt_info=jnp.asarray(sqrt_info), intr0=intr0, intr_sqrt_info=jnp.asarray(intr_sqrt_info),
                     noise_px=jnp.asarray(noise_px, float), time_offsets=bool(time_offsets),
-                    free_cameras=free_cameras, free_intrinsics=bool(intrinsics))
+                    free_cameras=free_cameras, free_intrinsics=bool(intrinsics), whiten=whiten)
     return cameras, uv, fs, layout, model
+
+
+def _whitening(uv_std, directions, shape, seen):
+    """``(whiten (C, T, P, 2, 2), noise_px)`` of :class:`~vgjax.joint.observe.Cameras` from
+    per-observation uncertainties: ``noise_px`` is their typical level (the root of the
+    mean information per measured component, over the observations ``seen``), ``whiten``
+    the square-root information relative to it."""
+    L = np.asarray(pixel_sqrt_information(uv_std, directions, shape=shape))
+    L = np.where(seen[..., None, None], L, 0.0)
+    info = np.sum(L**2, axis=-1)  # (C, T, P, 2) per row
+    if not np.any(info > 0):
+        raise InputError("uv_std: no observed component has a finite uncertainty")
+    noise_px = float(np.sqrt(np.sum(info > 0) / np.sum(info)))
+    return jnp.asarray(L * noise_px), noise_px
 
 
 def _pack(frequency, damping, shapes, offset, drift_degree: int, extra: dict, drift=None) -> Params:
@@ -241,6 +263,9 @@ def _params_from_fit(fit: Fit, layout: Layout, model) -> Params:
     blocks = model.y.shape[1:] if isinstance(model, Signals) else None
     shapes = m.shapes if blocks is None else jnp.reshape(m.shapes, (m.n_modes, *blocks))
     offset = fit.X0 if blocks is None else jnp.reshape(fit.X0, blocks)
+    if isinstance(model, Cameras) and not _checks.is_traced(shapes):  # NaN: motion the fit held (undetermined)
+        shapes, drift = jnp.nan_to_num(shapes), jnp.nan_to_num(fit.drift)
+        fit = eqx.tree_at(lambda f: f.drift, fit, drift)
     extra = {}
     if isinstance(model, Cameras):
         pose, intr = camera_params(fit.cameras)
@@ -338,7 +363,7 @@ def _check_robust(robust, robust_scale, name, traced):
 def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior: Prior | str | None = None,
            robust: str | None = None, robust_scale_px: float | None = None, time_offsets: bool = False,
            drift: int = 0, intrinsics: bool = False, noise_px: float | None = None, despike_tracks: bool = True,
-           max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10) -> Fit:
+           max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10, uv_std=None, directions=None) -> Fit:
     """Refine cameras and modes jointly against the 2D observations (maximum likelihood).
 
     Every target moves as ``X_p(t) = X0_p + sum_r Re(psi_pr exp(lambda_r t)) [+ drift]``
@@ -387,13 +412,25 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
             on each pixel track), with a warning saying how many; skipped under
             ``jax.grad`` (``uv`` traced).
         max_steps: solver step limit.
+        uv_std: optional ``(C, T, P, 2)`` standard uncertainty of each observation, px
+            (:attr:`vgjax.track.Tracks.std`; two or more cameras): each pixel component is
+            weighted by its own ``1/std²`` (:func:`vgjax.triangulation.pixel_sqrt_information`),
+            ``inf`` for a component not measured (weight 0). Their common scale is still
+            estimated from the residuals (as with ``noise_px=None``, which it replaces).
+        directions: optional ``(C, P, 2)`` unit vectors of points tracked in the 1-D mode
+            (:attr:`vgjax.track.Tracks.directions`; zeros for 2-D points): ``uv_std`` is then
+            along and across each direction, and such a point gives one equation per camera.
+            Where the cameras' equations leave a target's motion along some coordinate
+            undetermined (two cameras in the 1-D mode: motion along the stripes), its mode
+            shapes are NaN there and its ``X0_std`` is inf, with a warning.
 
     Returns:
         :class:`Fit`.
 
     Warns:
         ConvergenceWarning: the solver stopped at ``max_steps``.
-        IllConditionedWarning: the data do not determine the global parameters.
+        IllConditionedWarning: the data do not determine the global parameters, or (with
+            ``uv_std``) the motion of some targets along some coordinates.
         ModelWarning: the residuals say the model misses something: an rms far above
             the noise level (outliers, mis-tracks), or a peak in the residual spectrum
             at a frequency no fitted mode explains (a missed mode; the warning names the
@@ -413,6 +450,11 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
     """
     robust_scale_px = _check_robust(robust, robust_scale_px, "robust_scale_px", _checks.is_traced(uv))
     cameras = _checks.cameras("cameras", cameras, min_count=1)
+    if uv_std is not None and noise_px is not None:
+        raise InputError("give uv_std (each observation's uncertainty) or noise_px (one level for all), not both")
+    if uv_std is not None and len(cameras) == 1:
+        raise InputError("uv_std is for two or more cameras; one camera's 1-D tracks are signals: "
+                         "Tracks.channels() and refine_signals")
     if len(cameras) == 1:
         return _refine_one_view(cameras[0], uv, fs, init, robust=robust, robust_scale_px=robust_scale_px,
                                 time_offsets=time_offsets, drift=drift, intrinsics=intrinsics, noise_px=noise_px,
@@ -420,11 +462,15 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
     if despike_tracks and not _checks.is_traced(uv):
         uv = despike_with_warning(_checks.array("uv", uv, ndim=4, last=2, allow_nan=True), "refine")
     cameras, uv, fs, layout, model = _prepare(cameras, uv, fs, init, prior, time_offsets, drift,
-                                              noise_px=1.0 if noise_px is None else noise_px, intrinsics=intrinsics)
+                                              noise_px=1.0 if noise_px is None else noise_px, intrinsics=intrinsics,
+                                              uv_std=uv_std, directions=directions)
     if isinstance(init, Fit):
         params = _params_from_fit(init, layout, model)
     else:
         params = _initial_params(cameras, uv, fs, init, layout, model)
+    undetermined = None
+    if model.whiten is not None and not _checks.is_traced(uv):
+        model, undetermined = _hold_undetermined(model, params)
     run = lambda p, m: _core_jit(p, m, int(max_steps), float(rtol), float(atol))  # noqa: E731
     sol = run(params, model)
     steps = sol.n_steps  # Fit.n_steps counts the steps of every solve below
@@ -432,7 +478,7 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
         seen = np.isfinite(uv).all(-1) / float(model.noise_px) ** 2
         for _ in range(3):
             res = model.unweighted(_residuals_jit(model, sol.params))
-            length = np.linalg.norm(res, axis=-1)
+            length = np.sqrt(np.nansum(res**2, axis=-1))  # a component not measured (NaN) adds nothing
             scale = robust_scale_px or 3.0 * np.median(length[seen > 0]) / _RAYLEIGH_MEDIAN
             weight = np.nan_to_num(_robust_weights(length, robust, scale)) * seen  # 0 where unobserved
             model = eqx.tree_at(lambda m: m.weight, model, jnp.asarray(weight))
@@ -443,9 +489,42 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
         sol = run(sol.params, model)
         steps = steps + sol.n_steps
     fit = _make_fit(sol, steps, model, layout, cameras)
+    if undetermined is not None and undetermined.any():
+        fit = _mark_undetermined(fit, undetermined)
     if not _checks.is_traced(fit.cost):
         _camera_health(fit, model, sol.params, fs, max_steps=max_steps, robust=robust is not None, noise_px=noise_px)
     return fit
+
+
+def _hold_undetermined(model: Cameras, params: Params):
+    """The model with each target's coordinates that its observations do not determine
+    (:func:`vgjax.triangulation.undetermined_coordinates` of
+    :meth:`~vgjax.joint.observe.Cameras.position_information` at the start) held at their
+    start: no unknown of the fit moves along a direction nothing constrains (it would trade
+    against the camera poses). Returns ``(model, undetermined (P, 3))``."""
+    und = undetermined_coordinates(model.position_information(params))
+    hold = np.where(und, np.asarray(params.local[:, 0, :]), np.nan)
+    return eqx.tree_at(lambda m: m.hold, model, jnp.asarray(hold), is_leaf=lambda x: x is None), und
+
+
+def _mark_undetermined(fit: Fit, und) -> Fit:
+    """``fit`` with NaN mode shapes and drift, and inf ``X0_std``, in the coordinates
+    ``und (P, 3)`` that the observations do not determine, with a warning."""
+    import warnings
+
+    from vgjax.errors import IllConditionedWarning
+
+    shapes = np.where(und[None], np.nan, np.asarray(fit.modes.shapes))
+    drift = np.where(und[:, None, :], np.nan, np.asarray(fit.drift))
+    X0_std = np.where(und, np.inf, np.asarray(fit.X0_std))
+    targets = np.nonzero(und.any(axis=1))[0]
+    axes = sorted({"xyz"[i] for i in np.nonzero(und.any(axis=0))[0]})
+    warnings.warn(f"refine: the observations do not determine the motion of targets {targets.tolist()[:10]}"
+                  f"{' ...' if targets.size > 10 else ''} along {', '.join(axes)} (1-D tracks give one equation per "
+                  "camera: motion along stripes is not seen); their mode shapes are NaN there and X0_std inf",
+                  IllConditionedWarning, stacklevel=3)
+    return eqx.tree_at(lambda f: (f.modes.shapes, f.drift, f.X0_std), fit,
+                       (jnp.asarray(shapes), jnp.asarray(drift), jnp.asarray(X0_std)))
 
 
 def _camera_health(fit, model, params, fs, *, noise_px, what="refine", **kw):

@@ -164,11 +164,20 @@ class Cameras(Observation):
     unless the cameras are fixed, ``tau (C-1,)`` (s, camera 0 the reference) with time
     offsets, and ``intr (C, 9)`` (fx fy cx cy px, k1 k2 p1 p2 k3) with free intrinsics,
     each under its Gaussian prior around the calibration. Residuals are weighted by
-    ``1 / noise_px^2`` (times robust weights) against the priors' unit-variance terms.
+    ``1 / noise_px^2`` (times robust weights) against the priors' unit-variance terms; with
+    ``whiten`` each observation's residual is first multiplied by its own ``(2, 2)`` matrix
+    (per-observation uncertainties; the 1-D mode's one equation per camera).
 
     Attributes:
         uv: ``(C, T, P, 2)`` observed pixels, 0 where missing.
         weight: ``(C, T, P)`` ``1 / noise_px^2`` where observed (times robust weights), else 0.
+        whiten: ``None`` or ``(C, T, P, 2, 2)``: each observation's square-root information
+            relative to ``noise_px`` (:func:`vgjax.triangulation.pixel_sqrt_information`
+            times ``noise_px``; a zero row for a component not measured). The residual is
+            ``sqrt(weight) whiten (uv - projection)``.
+        hold: ``None`` or ``(P, 3)``: NaN where a target's coordinate moves with the model,
+            else the value it is held at (a coordinate the observations do not determine:
+            its motion and rest position are no unknowns of the fit).
         K, dist, pose0, intr0: the calibration (pose as rvec, tvec; intrinsics as fx fy cx cy
             k1 k2 p1 p2 k3).
         prior_sqrt_info: ``(6,)`` the pose prior's ``1/sigma`` (0: no prior).
@@ -188,6 +197,8 @@ class Cameras(Observation):
     time_offsets: bool = eqx.field(static=True)
     free_cameras: bool = eqx.field(static=True)
     free_intrinsics: bool = eqx.field(static=True)
+    whiten: Float[Array, "C T P 2 2"] | None = None
+    hold: Float[Array, "P 3"] | None = None
 
     @property
     def n_cameras(self) -> int:
@@ -222,37 +233,62 @@ class Cameras(Observation):
         return pose, tau, K, dist
 
     def block_data(self):
-        return jnp.moveaxis(self.uv, 2, 0), jnp.moveaxis(self.weight, 2, 0)  # (P, C, T, 2), (P, C, T)
+        # (P, C, T, 2), (P, C, T), (P, C, T, 2, 2) or None
+        whiten = None if self.whiten is None else jnp.moveaxis(self.whiten, 2, 0)
+        return jnp.moveaxis(self.uv, 2, 0), jnp.moveaxis(self.weight, 2, 0), whiten, self.hold
 
     def block_residual(self, coeffs, poles, extra, data_p):
         """Weighted residuals ``(C, T, 2)`` of one target."""
         pose, tau, K, dist = self.at(extra)
-        uv_p, w_p = data_p
+        uv_p, w_p, L_p, hold_p = data_p
         res = []
         for c in range(self.n_cameras):
-            X = time_basis(poles, self.t + tau[c], self.drift_degree, self.duration) @ coeffs
-            res.append((uv_p[c] - _project(K[c], dist[c], pose[c], X)) * jnp.sqrt(w_p[c])[:, None])
+            X = _held(hold_p, time_basis(poles, self.t + tau[c], self.drift_degree, self.duration) @ coeffs)
+            r = _whitened(L_p, c, uv_p[c] - _project(K[c], dist[c], pose[c], X))
+            res.append(r * jnp.sqrt(w_p[c])[:, None])
         return jnp.stack(res)
 
+    def _row_scale(self):
+        """``(C, T, P, 2)`` squared norms of the whitening rows (1 for plain weights)."""
+        if self.whiten is None:
+            return jnp.ones(self.uv.shape)
+        return jnp.sum(self.whiten**2, axis=-1)
+
     def rms(self, obs):
-        """Weight-normalised RMS pixel residual (px): the plain RMS without robust weights."""
-        return jnp.sqrt(jnp.sum(obs**2) / (2.0 * jnp.sum(self.weight)))
+        """Weight-normalised RMS pixel residual (px): the plain RMS without robust weights
+        (with ``whiten``: the residuals relative to each observation's uncertainty, in
+        units of ``noise_px``)."""
+        return jnp.sqrt(jnp.sum(obs**2) / jnp.sum(self.weight[..., None] * self._row_scale()))
 
     def reweighted(self, rms):
         scale = jnp.maximum(rms, NOISE_FREE_PX) / self.noise_px
         return eqx.tree_at(lambda m: (m.weight, m.noise_px), self, (self.weight / scale**2, self.noise_px * scale))
 
     def n_observations(self):
-        return 2.0 * jnp.sum(self.weight > 0)
+        return jnp.sum((self.weight[..., None] > 0) & (self._row_scale() > 0)).astype(float)
 
     def cost_unit(self):
         return self.noise_px**2  # px^2
 
     def unweighted(self, obs):
-        """Residuals ``observed - model`` ``(C, T, P, 2)`` px (NaN where unobserved) from ``obs (P, C, T, 2)``."""
+        """Residuals ``observed - model`` ``(C, T, P, 2)`` px (NaN where unobserved) from
+        ``obs (P, C, T, 2)``; with ``whiten``, along each observation's own axes (``u, v``,
+        or along and across a 1-D direction) and NaN for a component not measured."""
         res = np.moveaxis(np.asarray(obs), 0, 2)
-        w = np.asarray(self.weight)[..., None]
+        w = np.asarray(self.weight)[..., None] * np.asarray(self._row_scale())
         return np.where(w > 0, res / np.sqrt(np.where(w > 0, w, 1.0)), np.nan)
+
+    def position_information(self, params: Params):
+        """``(P, 3, 3)`` information that the weighted observations hold on each target's
+        position, at its rest position (the projection Jacobians at ``X0``; the motion
+        is small): singular where they leave a direction in space unconstrained (1-D
+        observations, e.g. motion along stripes)."""
+        pose, _, K, dist = self.at(params.extra)
+        X0 = params.local[:, 0, :]  # (P, 3): the offsets lead the coefficients
+        jac = jax.vmap(lambda Kc, dc, pc: jax.vmap(jax.jacfwd(lambda x: _project(Kc, dc, pc, x)))(X0))(K, dist, pose)
+        L = jnp.ones(self.uv.shape[:3] + (1, 1)) * jnp.eye(2) if self.whiten is None else self.whiten
+        info = jnp.einsum("ctp,ctpki,ctpkj->cpij", self.weight, L, L)  # (C, P, 2, 2) summed over time
+        return jnp.einsum("cpia,cpij,cpjb->pab", jac, info, jac)
 
     def normal_blocks(self, params: Params):
         """Gauss–Newton blocks from the separable target Jacobian.
@@ -291,7 +327,7 @@ class Cameras(Observation):
         intr = intrinsics_vector(K, dist)
 
         def one(args):
-            coeffs, uv_p, w_p = args  # (q, 3), (C, T, 2), (C, T)
+            coeffs, uv_p, w_p, L_p, hold_p = args  # (q, 3), (C, T, 2), (C, T), (C, T, 2, 2) or None, (3,) or None
             q = coeffs.shape[0]
             U = jnp.zeros((q, 3, q, 3))
             W = jnp.zeros((q, 3, dg))
@@ -299,10 +335,13 @@ class Cameras(Observation):
             bp = jnp.zeros((q, 3))
             bg = jnp.zeros(dg)
             for c in range(C):
-                X = Bs[c] @ coeffs
+                X = _held(hold_p, Bs[c] @ coeffs)
                 uvh, Jpose, PX, Jintr = project_jac_v(intr[c], K[c], pose[c], X)
+                if hold_p is not None:  # a held coordinate does not depend on the coefficients
+                    PX = PX * jnp.isnan(hold_p)
+                Jpose, PX, Jintr = (_whitened(L_p, c, J) for J in (Jpose, PX, Jintr))
                 sw = jnp.sqrt(w_p[c])[:, None, None]
-                r = (uv_p[c] - uvh) * sw[..., 0]  # (T, 2)
+                r = _whitened(L_p, c, uv_p[c] - uvh) * sw[..., 0]  # (T, 2)
                 Pw = PX * sw  # (T, 2, 3)
                 Jg = jnp.zeros((X.shape[0], 2, dg))
                 Jg = Jg.at[:, :, cols["poles"]].set(-jnp.einsum("tia,tkg,ka->tig", Pw, dBs[c], coeffs))
@@ -324,10 +363,20 @@ class Cameras(Observation):
             d = 3 * q
             return U.reshape(d, d), W.reshape(d, dg), V, bp.reshape(d), bg
 
-        uv_t, w_t = self.block_data()
-        U, W, Vp, bp, bgp = jax.lax.map(one, (params.local, uv_t, w_t))
+        U, W, Vp, bp, bgp = jax.lax.map(one, (params.local, *self.block_data()))
         V, bg = add_priors(self, params, jnp.sum(Vp, axis=0), jnp.sum(bgp, axis=0))
         return U, W, V, bp, bg
+
+
+def _held(hold_p, X):
+    """``X (T, 3)`` with the coordinates that ``hold_p (3,)`` holds (not NaN) at their values."""
+    return X if hold_p is None else jnp.where(jnp.isnan(hold_p), X, hold_p)
+
+
+def _whitened(L_p, c, a):
+    """``a (T, 2, ...)`` of camera ``c`` times its observations' whitening ``L_p[c] (T, 2, 2)``
+    (unchanged where the model has none)."""
+    return a if L_p is None else jnp.einsum("tij,tj...->ti...", L_p[c], a)
 
 
 # -- the channels are the motion ---------------------------------------------------------
