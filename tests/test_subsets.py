@@ -51,6 +51,35 @@ def test_lk_on_speckle_reaches_its_reported_uncertainty(speckle):
     assert np.all((rms / reported > 0.6) & (rms / reported < 1.6))  # the uncertainty is honest
 
 
+def test_noise_estimate_is_not_fooled_by_fine_speckle():
+    """Immerkær's Laplacian read fine speckle as noise (about 2x the true level here, 5.81
+    for a true 2.0 in the issue); the estimate takes the image's highest frequencies too,
+    where the lens leaves only noise."""
+    for feature_mm, kw in ((1.0, {}), (2.0, dict(contrast=200.0, background=50.0, electrons_per_dn=50.0,
+                                                 read_noise_e=10.0))):
+        video = simulate.render_surface(_camera(), _bending, 1, FS, size_mm=(200, 50), feature_mm=feature_mm, seed=3,
+                                        supersample=2, **kw)
+        true = np.sqrt(np.mean(video.noise_variance(0)))
+        assert abs(subsets.image_noise_std(video[0]) / true - 1) < 0.12, feature_mm
+
+
+def test_predicted_precision_is_the_trackers(speckle, stripes):
+    """select_points predicts the std the tracker then reports (one formula, the tracker's
+    gradients): it was 2-4x pessimistic, and max_std_px rejected good points; a perfectly
+    flat (saturated) subset has no precision, not a perfect one."""
+    for video, direction in ((speckle, None), (stripes, "gradient")):
+        uv0, predicted = subsets.select_points(video[0], subset=SUBSET, grid=24, direction=direction, return_std=True)
+        tracks = track.track(video, uv0, method="lk", subset=SUBSET, direction=direction, stop=6)
+        with np.errstate(invalid="ignore"):  # inf / inf across the 1-D direction
+            ratio = np.median(tracks.std[0, 1:], axis=0) / predicted
+        measured = np.isfinite(ratio)
+        assert np.all(measured == np.isfinite(predicted)) and np.all((ratio[measured] > 0.7) & (ratio[measured] < 1.4))
+    frame = np.asarray(speckle[0], dtype=float)
+    frame[:, :70] = 4095.0  # saturated: perfectly flat
+    uv0, predicted = subsets.select_points(frame, subset=SUBSET, grid=12, return_std=True)
+    assert np.all(uv0[:, 0] > 70 - SUBSET[1] // 2) and np.all(np.isfinite(predicted))
+
+
 def test_affine_warp_and_bicubic_interpolation_also_track(speckle):
     uv0 = subsets.select_points(speckle[0], subset=SUBSET, grid=24)
     truth = speckle.true_positions(uv0)
@@ -120,6 +149,47 @@ def test_sof_rereferences_large_motion():
     tracks = track.track(video, uv0, method="sof", subset=SUBSET, rereference_px=0.5)
     assert np.ptp(truth[..., 1]) > 8
     assert np.sqrt(np.nanmean((tracks.uv[0, ..., 1] - truth[..., 1]) ** 2)) < 0.3
+
+
+def test_affine_start_off_the_pixel_grid_follows_the_strain():
+    """A point a fraction of a pixel off its subset's centre moves with the subset's affine
+    warp, not only with its centre (under a 4 % strain the unwarped offset cost up to 0.03 px)."""
+    def strain(s, t):
+        e = 0.04 * min(t * FS, 1.0)  # 4 % from frame 1 on
+        return np.stack([e * (s[:, 0] - 100.0), e * (s[:, 1] - 25.0), np.zeros(len(s))], axis=1)
+
+    video = simulate.render_surface(_camera(), strain, 2, FS, size_mm=(200, 50), feature_mm=2.0, seed=8)
+    grid = subsets.select_points(video[0], subset=SUBSET, grid=14, roi=(20, 12, 120, 40))
+    uv0 = grid + np.array([0.45, -0.45])  # off the pixel grid
+    tracks = track.track(video, uv0, method="lk", subset=SUBSET, warp="affine")
+    bias = np.mean(tracks.uv[0, 1] - video.true_positions(uv0)[1], axis=0)
+    assert np.all(np.abs(bias) < 0.006), bias  # (0.018, -0.018) before
+
+
+def test_sof_gain_and_large_motion():
+    """The simplified flow's gradient is the B-spline's exact derivative: central
+    differences overstated small displacements (by 27 % here against Lucas–Kanade on the
+    same frames; the renderer's own staircase of ±0.015 px at 4x supersampling makes both
+    read 13 % high at 0.1 px). Its reference follows larger motion by shifting the first
+    reference (no error accumulates): 1.5 px is tracked to 0.015 px with the default
+    rereference_px (before: 43 % of the observations lost, 0.07 px on the rest)."""
+    def sway(amplitude, hz):
+        def f(s, t):
+            return np.stack([np.zeros(len(s)), amplitude * np.sin(2 * np.pi * hz * t) * np.ones(len(s)),
+                             np.zeros(len(s))], 1)
+        return f
+
+    small = simulate.render_surface(_camera(), sway(0.1, 7.0), 16, FS, pattern="stripes", size_mm=(200, 50),
+                                    feature_mm=2.5, seed=5)
+    uv0 = subsets.select_points(small[0], subset=SUBSET, grid=20, direction="gradient", roi=(20, 12, 120, 40))
+    lk, sof = (track.track(small, uv0, method=m, subset=SUBSET, direction="gradient").uv[0, ..., 1] - uv0[:, 1]
+               for m in ("lk", "sof"))
+    assert abs(np.sum(sof * lk) / np.sum(lk**2) - 1) < 0.02
+    large = simulate.render_surface(_camera(), sway(1.5, 2.5), 24, FS, pattern="stripes", size_mm=(200, 50),
+                                    feature_mm=2.5, seed=5)
+    truth = large.true_positions(uv0)[..., 1] - uv0[:, 1]
+    d = track.track(large, uv0, method="sof", subset=SUBSET).uv[0, ..., 1] - uv0[:, 1]
+    assert np.isfinite(d).all() and np.sqrt(np.mean((d - truth) ** 2)) < 0.025
 
 
 def test_coarse_search_recovers_a_jump():

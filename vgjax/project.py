@@ -279,7 +279,8 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
         one_d = subsets.resolve_direction(method, direction) is not None
         first = [v[start] for v in opened]
         pts = subsets.select_points(first[0], roi=roi, grid=grid, subset=subset,
-                                    direction="gradient" if one_d else None)
+                                    direction="gradient" if one_d else None,
+                                    interpolation="bspline")  # the default LK's, and the flow's gradients
         if len(opened) == 1:
             uv0 = pts[None]
         elif cameras is None:

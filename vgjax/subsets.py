@@ -17,9 +17,14 @@ points one ``vmap``, so thousands of points cost one compiled call per chunk.
   4×4 taps) or Keys' bicubic convolution.
 - ``"sof"``: the simplified optical flow of Javh, Slavič & Boltežar (2017), MSSP 88:89:
   one linearised step ``s = Σ g (I_ref − I) / Σ g²`` of the intensity change over the
-  subset against the reference's gradient ``g``, at fixed pixels (no interpolation). It
-  assumes motion well below a pixel; a point whose displacement since its reference
-  exceeds ``rereference_px`` takes the current frame as its new reference.
+  subset against the reference's gradient ``g``, at fixed pixels (no interpolation of the
+  frames). ``g`` is the cubic B-spline's derivative, the exact one of a band-limited image
+  (central differences, low at high spatial frequencies, overstated displacements by
+  ~12 %). It assumes motion well below a pixel (for a texture of angular frequency ``ω``
+  the step reads ``sin(ω u)/ω`` for ``u``): a point whose displacement since its reference
+  exceeds ``rereference_px`` (default 0.25 px: a gain error below ~1.5 % for 5 px stripes)
+  takes the first reference shifted there (B-spline interpolation) as its new reference,
+  so no reference's error adds up.
 - ``direction="gradient"``: the 1-D mode for stripe edges (and any edge): only the
   displacement along each subset's dominant gradient direction is solved for. It avoids
   the aperture problem — along a stripe the image does not change, and a 2-D solve drifts
@@ -52,7 +57,8 @@ from vgjax import _checks
 from vgjax.camera import project_points, undistort
 from vgjax.errors import InputError
 
-__all__ = ["select_points", "image_noise_std", "match_subsets", "METHODS", "WARPS"]
+__all__ = ["select_points", "image_noise_std", "noise_limited_std", "gradient_noise_floor", "match_subsets", "METHODS",
+           "WARPS"]
 
 #: The target-less methods of :func:`vgjax.track.track`.
 METHODS = ("lk", "sof")
@@ -68,9 +74,13 @@ _TOL_PX = 1e-3
 
 
 def image_noise_std(frame) -> float:
-    """Standard deviation of a frame's white noise, grey levels (Immerkær 1996, CVIU 64:300:
-    the mean absolute response to the Laplacian-difference mask, which cancels edges and
-    smooth shading to first order).
+    """Standard deviation of a frame's white noise, grey levels: the smaller of two
+    estimates that texture can only inflate. Immerkær's (1996, CVIU 64:300): the mean
+    absolute response to the Laplacian-difference mask, which cancels edges and smooth
+    shading to first order but reads fine texture (speckle of a few pixels) as noise; and
+    the spectral one: the median of the periodogram (a Tukey window) over the highest
+    spatial frequencies, ``|f_x|, |f_y| >= 0.4`` cycles/px, where a lens-blurred image holds
+    only noise (the median of an exponential variable is ``ln 2`` times its mean).
 
     Args:
         frame: ``(H, W)`` image (any numeric dtype), ``H, W >= 3``.
@@ -80,13 +90,97 @@ def image_noise_std(frame) -> float:
         raise InputError(f"frame must be an (H, W) image with H, W >= 3, got shape {img.shape}")
     m = (img[:-2, :-2] - 2 * img[:-2, 1:-1] + img[:-2, 2:] - 2 * img[1:-1, :-2] + 4 * img[1:-1, 1:-1]
          - 2 * img[1:-1, 2:] + img[2:, :-2] - 2 * img[2:, 1:-1] + img[2:, 2:])
-    return float(np.sqrt(np.pi / 2) / 6 * np.mean(np.abs(m)))
+    laplacian = float(np.sqrt(np.pi / 2) / 6 * np.mean(np.abs(m)))
+    return min(laplacian, _spectral_noise_std(img))
+
+
+def _spectral_noise_std(img) -> float:
+    """The spectral estimate of :func:`image_noise_std` (inf for images too small for it)."""
+    H, W = img.shape
+    fy, fx = np.abs(np.fft.fftfreq(H))[:, None], np.abs(np.fft.fftfreq(W))[None, :]
+    corner = (fx >= 0.4) & (fy >= 0.4)
+    if corner.sum() < 64:
+        return float("inf")
+    window = np.outer(_tukey(H), _tukey(W))
+    power = np.abs(np.fft.fft2((img - img.mean()) * window)) ** 2 / np.sum(window**2)
+    return float(np.sqrt(np.median(power[corner]) / np.log(2)))
+
+
+def _tukey(n: int, alpha: float = 0.2) -> np.ndarray:
+    """A Tukey (tapered cosine) window of ``n`` samples, a fraction ``alpha`` tapered."""
+    x = np.arange(n) / max(n - 1, 1)
+    edge = alpha / 2
+    w = np.ones(n)
+    lo, hi = x < edge, x > 1 - edge
+    w[lo] = 0.5 * (1 + np.cos(np.pi * (x[lo] / edge - 1)))
+    w[hi] = 0.5 * (1 + np.cos(np.pi * ((x[hi] - 1) / edge + 1)))
+    return w
 
 
 def _gradients(image):
     """Central-difference gradients ``(gx, gy)`` of an ``(H, W)`` image (one-sided at the edges)."""
     gy, gx = np.gradient(np.asarray(image, dtype=np.float64))
     return gx, gy
+
+
+def _interpolant_gradients(image, interpolation: str):
+    """``(gx, gy)`` of the tracker's interpolant of ``image`` at its pixels, exactly:
+    for ``"bspline"`` the derivative of the cubic B-spline at its knots, a 1-D filter along
+    each axis (:data:`_BSPLINE_DERIVATIVE`: the prefilter and the coefficients' central
+    difference; across, the spline's sampling undoes the prefilter); for ``"bicubic"``
+    (Keys' kernel, whose derivative at the knots is the central difference) the image's
+    central differences."""
+    import cv2
+
+    img = np.asarray(image, dtype=np.float64)
+    if interpolation != "bspline":
+        return _gradients(img)
+    one = np.ones(1)
+    return (cv2.sepFilter2D(img, cv2.CV_64F, _BSPLINE_DERIVATIVE, one, borderType=cv2.BORDER_REFLECT_101),
+            cv2.sepFilter2D(img, cv2.CV_64F, one, _BSPLINE_DERIVATIVE, borderType=cv2.BORDER_REFLECT_101))
+
+
+def noise_limited_std(hessians, noise_var, directions=None, noise_floor=0.0):
+    """Standard uncertainty of a subset's translation in white noise (its Cramér–Rao bound):
+    ``sqrt(noise_var diag(H⁻¹))``, or in the 1-D mode along a unit direction ``n``
+    ``(sqrt(noise_var / nᵀ H n), inf)`` (along and across: the component across is not
+    measured), with ``H`` the texture's Hessian: the template's, less the expected part of
+    its own noise, ``noise_floor I`` (noise in the template looks like texture, but it
+    does not move with the surface: along stripes it promised a precision that was not
+    there). A subset whose Hessian is singular (flat, or a straight edge in 2-D) has
+    ``inf``, not 0. The one formula of :func:`select_points`' prediction and of the
+    trackers' reported ``std``.
+
+    Args:
+        hessians: ``(..., 2, 2)`` ``Σ ∇T ∇Tᵀ`` over each subset, grey levels²/px².
+        noise_var: ``(...)`` variance of the residual, grey levels² (the tracker's fitted
+            one; for a prediction ``2 σ²``: the template's and the frame's noise).
+        directions: optional ``(..., 2)`` unit vectors of the 1-D mode (zeros: 2-D).
+        noise_floor: ``(...)`` the template noise's expected share of each diagonal
+            entry: pixels × its noise variance × the gradient filter's noise gain
+            (:func:`gradient_noise_floor`).
+
+    Returns:
+        ``(..., 2)`` px: of ``u`` and ``v``, or along and across ``directions``.
+
+    Reference: Pan, Xie & Wang 2010, Appl. Opt. 49:5501 (DIC displacement error in noise);
+    Kay 1993, *Fundamentals of Statistical Signal Processing*, Sec. 3.
+    """
+    H = jnp.asarray(hessians)
+    h00, h01, h11 = H[..., 0, 0] - noise_floor, H[..., 0, 1], H[..., 1, 1] - noise_floor
+    H = jnp.stack([jnp.stack([h00, h01], -1), jnp.stack([h01, h11], -1)], -2)
+    det, trace = h00 * h11 - h01**2, h00 + h11
+    regular = (det > 1e-12 * trace**2) & (trace > 0)
+    safe = jnp.where(regular, det, 1.0)
+    two_d = jnp.stack([jnp.where(regular, jnp.sqrt(noise_var * h11 / safe), jnp.inf),
+                       jnp.where(regular, jnp.sqrt(noise_var * h00 / safe), jnp.inf)], axis=-1)
+    if directions is None:
+        return two_d
+    n = jnp.asarray(directions)
+    info = jnp.einsum("...i,...ij,...j->...", n, H, n)
+    along = jnp.where(info > 0, jnp.sqrt(noise_var / jnp.where(info > 0, info, 1.0)), jnp.inf)
+    one_d = jnp.stack([along, jnp.full_like(along, jnp.inf)], axis=-1)
+    return jnp.where(jnp.any(n != 0, axis=-1)[..., None], one_d, two_d)
 
 
 def _subset_offsets(subset):
@@ -158,15 +252,19 @@ def _check_roi(roi, shape):
 
 
 def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = "grid",
-                  direction=None, max_std_px: float = 0.05, max_points: int = 2000) -> np.ndarray:
+                  direction=None, max_std_px: float = 0.05, max_points: int = 2000, interpolation: str = "bspline",
+                  noise_std=None, return_std: bool = False) -> np.ndarray:
     """Points to track without targets: a grid (or Shi–Tomasi corners) in a region of interest,
     kept where the subset's texture promises a precise displacement.
 
-    A point is kept when its predicted noise-limited standard uncertainty
-    ``σ sqrt(2 diag(H⁻¹))`` (along its gradient direction with ``direction="gradient"``) is at
-    most ``max_std_px``, where ``σ`` is the frame's noise (:func:`image_noise_std`) and ``H``
-    the subset's gradient Hessian — the precision :func:`vgjax.track.track` will then report.
-    On stripes, a 2-D solve has no precision along the stripes: use ``direction="gradient"``.
+    A point is kept when its predicted noise-limited standard uncertainty (the larger
+    component; along its gradient direction with ``direction="gradient"``) is at most
+    ``max_std_px``: :func:`noise_limited_std` of the subset's Hessian ``H`` of the
+    tracker's own gradients (``interpolation``) with the residual variance ``2 σ²`` of a
+    frame against its reference, ``σ`` the frame's noise (:func:`image_noise_std`) — the
+    formula and the gradients with which :func:`vgjax.track.track` then reports ``std``.
+    A flat subset (a saturated area) has no precision and is never kept. On stripes, a
+    2-D solve has no precision along the stripes: use ``direction="gradient"``.
 
     Args:
         frame: ``(H, W)`` reference frame.
@@ -178,9 +276,16 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
         direction: ``None`` (2-D) or ``"gradient"`` (the 1-D mode of :func:`vgjax.track.track`).
         max_std_px: the worst predicted precision kept, px.
         max_points: at most this many points (the most precise).
+        interpolation: the tracker's: ``"bspline"`` (Lucas–Kanade's default) or
+            ``"bicubic"`` (its Keys' kernel); the simplified optical flow's gradients are
+            the B-spline's.
+        noise_std: the frames' noise, grey levels (default: :func:`image_noise_std` of ``frame``).
+        return_std: also return the predicted ``std``.
 
     Returns:
-        ``(P, 2)`` pixel positions ``(u, v)``, px, on whole pixels, sorted by row then column.
+        ``(P, 2)`` pixel positions ``(u, v)``, px, on whole pixels, sorted by row then
+        column; with ``return_std`` also their predicted ``(P, 2)`` std, px (of ``u`` and
+        ``v``, or along and across the gradient, as :attr:`vgjax.track.Tracks.std`).
 
     Raises:
         InputError: bad arguments, or no point in the ROI reaches ``max_std_px`` (the message
@@ -201,6 +306,9 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
         raise InputError(f"direction must be None or 'gradient', got {direction!r}")
     max_std_px = _checks.positive("max_std_px", max_std_px)
     max_points = int(_checks.positive("max_points", max_points, integer=True))
+    if interpolation not in INTERPOLATIONS:
+        raise InputError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
+    sigma = image_noise_std(img) if noise_std is None else _checks.positive("noise_std", noise_std)
     H, W = img.shape
     u_lo, u_hi = max(x, hw + 1), min(x + rw - 1, W - hw - 2)
     v_lo, v_hi = max(y, hh + 1), min(y + rh - 1, H - hh - 2)
@@ -217,16 +325,11 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
             raise InputError("no Shi-Tomasi corners in the roi: the texture has no corners (stripes?): use "
                              "method='grid' with direction='gradient'")
         centres = np.round(found.reshape(-1, 2)).astype(int) + [u_lo, v_lo]
-    g = _subset_gradients(*_gradients(img), centres, (h, w))
+    g = _subset_gradients(*_interpolant_gradients(img, interpolation), centres, (h, w))
     Hs = np.einsum("pni,pnj->pij", g, g)
-    sigma = image_noise_std(img)
-    if direction == "gradient":
-        lam = np.linalg.eigvalsh(Hs)[:, -1]
-        std = sigma * np.sqrt(2.0 / np.maximum(lam, 1e-300))
-    else:
-        det = Hs[:, 0, 0] * Hs[:, 1, 1] - Hs[:, 0, 1] ** 2
-        worst = np.maximum(Hs[:, 0, 0], Hs[:, 1, 1]) / np.maximum(det, 1e-300)  # the larger diag of H^-1
-        std = sigma * np.sqrt(2.0 * worst)
+    n = _directions(Hs)[0] if direction == "gradient" else None
+    stds = np.asarray(noise_limited_std(Hs, 2.0 * sigma**2, n, gradient_noise_floor(h * w, sigma**2, interpolation)))
+    std = stds[:, 0] if direction == "gradient" else stds.max(axis=1)
     keep = np.nonzero(std <= max_std_px)[0]
     if keep.size == 0:
         best = float(np.min(std)) if std.size else float("nan")
@@ -235,9 +338,9 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
                          f"is {best:.3g} px at noise {sigma:.3g} grey levels): raise max_std_px, enlarge the "
                          f"subset or move the roi onto texture{hint}")
     keep = keep[np.argsort(std[keep], kind="stable")[:max_points]]
-    pts = centres[keep]
-    order = np.lexsort((pts[:, 0], pts[:, 1]))
-    return pts[order].astype(np.float64)
+    keep = keep[np.lexsort((centres[keep, 0], centres[keep, 1]))]
+    pts = centres[keep].astype(np.float64)
+    return (pts, stds[keep]) if return_std else pts
 
 
 # ----------------------------------------------------------------------------- interpolation
@@ -263,6 +366,21 @@ def _kernel_weights(f, interpolation: str):
 #: ``-6 z / (1 - z²) z^|k|``, here truncated at ``|k| <= 10`` (the next tap is 5e-7 of the first).
 _BSPLINE_POLE = np.sqrt(3.0) - 2.0
 _BSPLINE_FIR = (-6 * _BSPLINE_POLE / (1 - _BSPLINE_POLE**2)) * _BSPLINE_POLE ** np.abs(np.arange(-10, 11))
+#: The interpolating cubic B-spline's derivative at its knots as a correlation kernel of the
+#: samples along one axis (23 taps): the prefilter, then the coefficients' central difference.
+#: Within 5 % of the ideal derivative up to 0.25 cycles/px (the central difference: 36 % low there).
+_BSPLINE_DERIVATIVE = np.convolve(_BSPLINE_FIR, [-0.5, 0.0, 0.5])
+#: White noise's variance gain of each interpolation's gradient filter (the sum of its squared taps).
+_GRADIENT_NOISE_GAIN = {"bspline": float(np.sum(_BSPLINE_DERIVATIVE**2)), "bicubic": 0.5}
+
+
+def gradient_noise_floor(n_pixels, noise_var, interpolation: str):
+    """The share of a subset's gradient Hessian's diagonal that its own white noise gives,
+    on average: ``n_pixels × noise_var × gain``, ``gain`` the noise gain of the
+    interpolation's gradient filter (0.5 for central differences, 1.39 for the B-spline's
+    derivative). Args: ``n_pixels`` in the subset, ``noise_var`` the template's noise
+    variance (grey levels²), ``interpolation`` ``"bspline"`` or ``"bicubic"``."""
+    return n_pixels * noise_var * _GRADIENT_NOISE_GAIN[interpolation]
 
 
 def _prefilter(frames, interpolation: str):
@@ -362,15 +480,9 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
     _, e, zncc = step(d)
     n_params = jnp.where(one_d, 1.0, 2.0)
     var_e = jnp.sum(e**2) / jnp.maximum(e.size - n_params - 2, 1)  # mean and gain taken by the normalisation
-    if_1d = _along_and_across(jnp.sqrt(var_e / jnp.maximum(jnp.sum((grad @ direction) ** 2), 1e-300)))
-    std = jnp.where(one_d, if_1d, jnp.sqrt(var_e * jnp.diag(jnp.linalg.inv(sd.T @ sd + 1e-300 * jnp.eye(2)))))
+    # the template's noise: half the residual's (one of the two images)
+    std = noise_limited_std(grad.T @ grad, var_e, direction, gradient_noise_floor(e.size, var_e / 2, interpolation))
     return d, zncc, std, _converged(last, std, tol)
-
-
-def _along_and_across(std_along):
-    """The ``(2,)`` standard uncertainty of a 1-D observation: along its direction, and
-    ``inf`` across it (the component across stays at its start value: not measured)."""
-    return jnp.stack([std_along, jnp.inf])
 
 
 def _converged(last_step, std, tol):
@@ -388,7 +500,8 @@ def _affine_matrix(p):
 
 def _lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_iterations, tol):
     """Inverse-compositional Gauss–Newton, affine warp about the subset centre, ZNSSD (per point).
-    Returns ``(d (2,) translation of the centre, zncc, std (2,), converged)``."""
+    Returns ``(d (2,) translation of the centre, zncc, std (2,), converged, A (2, 2))``, ``A``
+    the warp's linear part (a point at ``x`` from the centre moves by ``d + (A - I) x``)."""
     h, w = size
     hh, hw = (h - 1) // 2, (w - 1) // 2
     yy, xx = jnp.mgrid[-hh:hh + 1, -hw:hw + 1]
@@ -417,7 +530,7 @@ def _lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_it
     _, e, zncc = step(M)
     var_e = jnp.sum(e**2) / jnp.maximum(e.size - 8, 1)
     std = jnp.sqrt(var_e * jnp.diag(Hinv)[:2])
-    return M[:2, 2], zncc, std, _converged(last, std, tol)
+    return M[:2, 2], zncc, std, _converged(last, std, tol), M[:2, :2]
 
 
 # ----------------------------------------------------------------------------- chunk engines
@@ -432,14 +545,9 @@ class _Setup:
         self.centres = np.round(uv0).astype(int)  # (P, 2) integer subset centres
         self.offset = uv0 - self.centres  # each point's sub-pixel place in its subset
         self.corners = self.centres - [hw, hh] + pad  # top-left pixel in the padded frame
-        # the gradient of the interpolant at the pixels (consistent steps: quadratic convergence):
-        # central differences of the B-spline coefficients, or of the image (Keys' kernel; SOF)
-        coeffs = _prefilter(np.asarray(reference, dtype=np.float64)[None], interpolation)[0]
-        ref = np.pad(coeffs, 1, mode="edge")
-        gx, gy = _gradients(ref)
-        gx, gy = gx[1:-1, 1:-1], gy[1:-1, 1:-1]
+        # the gradient of the interpolant at the pixels (consistent steps: quadratic convergence)
         self.templ = _windows(np.asarray(reference, dtype=np.float64), self.centres, subset)
-        self.grad = _subset_gradients(gx, gy, self.centres, subset)
+        self.grad = _subset_gradients(*_interpolant_gradients(reference, interpolation), self.centres, subset)
         hess = np.einsum("pni,pnj->pij", self.grad, self.grad)
         self.near_sign_boundary = np.zeros(len(uv0), bool)  # gradient directions whose sign may flip
         if direction is None:
@@ -455,10 +563,11 @@ class _Setup:
 
 
 @functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "max_iterations"))
-def _lk_chunk(coeffs, corners, templ, grad, directions, state, min_correlation, tol, *, size, warp,
+def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, tol, *, size, warp,
               interpolation, search, max_iterations):
     """Lucas–Kanade over a chunk of frames ``coeffs (n, Hp, Wp)``: scan over frames, vmap over
-    points. ``state = (d, v)``: each point's last good displacement and its velocity per
+    points (``offsets (P, 2)``: each point's place in its subset, px, from its centre).
+    ``state = (d, v)``: each point's last good displacement and its velocity per
     frame, ``(P, 2)`` px; a frame starts at ``d + v`` (vibration is smooth at high frame
     rates: fewer iterations). Returns per frame ``d (n, P, 2)``, ``zncc``, ``std``, ``good``
     and the last state."""
@@ -469,8 +578,8 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, state, min_correlation, 
     def frame_step(carry, frame):
         d_last, v = carry
         start = d_last + v
-        d, zncc, std, good = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0))(frame, corners_f, templ, grad,
-                                                                            directions, start)
+        d, zncc, std, good = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0, 0))(frame, corners_f, templ, grad,
+                                                                               directions, offsets, start)
         ok = good[:, None]  # a lost point restarts where it was last good, at rest
         return (jnp.where(ok, d, d_last), jnp.where(ok, d - d_last, 0.0)), (d, zncc, std, good, start)
 
@@ -478,15 +587,17 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, state, min_correlation, 
     return out, state
 
 
-def _lk_point(frame, corner, T, G, n, d0, *, size, warp, interpolation, search, max_iterations, tol,
+def _lk_point(frame, corner, T, G, n, offset, d0, *, size, warp, interpolation, search, max_iterations, tol,
               min_correlation):
     """One subset in one frame: coarse search (``search > 0``), then Gauss–Newton from there.
-    Returns ``(d (2,), zncc, std (2,), good)``; in the 1-D mode ``d`` lies along ``n``."""
+    Returns ``(d (2,), zncc, std (2,), good)`` of the point at ``offset`` from the subset's
+    centre (the affine warp moves it by its linear part too); in the 1-D mode ``d`` lies along ``n``."""
     templ_zm = T - jnp.mean(T)
     start = d0 if search == 0 else _coarse_search(frame, corner, d0, templ_zm, jnp.sqrt(jnp.sum(templ_zm**2)),
                                                   size, search)
     if warp == "affine":
-        d, zncc, std, conv = _lk_affine(frame, corner, start, T, G, size, interpolation, max_iterations, tol)
+        d, zncc, std, conv, A = _lk_affine(frame, corner, start, T, G, size, interpolation, max_iterations, tol)
+        d = d + (A - jnp.eye(2)) @ offset
     else:
         d, zncc, std, conv = _lk_translation(frame, corner, start, T, G, n, size, interpolation, max_iterations, tol)
     d = jnp.where(jnp.any(n != 0), jnp.dot(d, n) * n, d)
@@ -501,8 +612,8 @@ _SECOND_PASS_MARGIN = 4
 
 
 @functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "max_iterations"))
-def _lk_observations(coeffs, frame_index, corners, templ, grad, directions, starts, min_correlation, tol, *, size,
-                     warp, interpolation, search, max_iterations):
+def _lk_observations(coeffs, frame_index, corners, templ, grad, directions, offsets, starts, min_correlation, tol, *,
+                     size, warp, interpolation, search, max_iterations):
     """Lucas–Kanade of single observations ``(frame_index[k], point k)`` of a chunk, all in
     parallel (no frame-to-frame dependence): each in a window cut around its start."""
     h, w = size
@@ -510,52 +621,63 @@ def _lk_observations(coeffs, frame_index, corners, templ, grad, directions, star
     point = functools.partial(_lk_point, size=size, warp=warp, interpolation=interpolation, search=search,
                               max_iterations=max_iterations, tol=tol, min_correlation=min_correlation)
 
-    def one(t, corner, T, G, n, d0):
+    def one(t, corner, T, G, n, offset, d0):
         origin = corner + jnp.round(d0).astype(corner.dtype) - m - 1  # the window's top-left in the frame
         shape = (h + 2 * m + 3, w + 2 * m + 3)
         window = jax.lax.dynamic_slice(coeffs, (t, origin[1], origin[0]), (1, *shape))[0]
-        d, zncc, std, good = point(window, (corner - origin).astype(coeffs.dtype), T, G, n, d0)
+        d, zncc, std, good = point(window, (corner - origin).astype(coeffs.dtype), T, G, n, offset, d0)
         inside = jnp.all(origin >= 0) & (origin[0] + shape[1] <= coeffs.shape[2]) & (origin[1] + shape[0] <= coeffs.shape[1])
         return d, zncc, std, good & inside  # (a window that dynamic_slice would shift is no answer)
 
-    return jax.vmap(one)(frame_index, corners, templ, grad, directions, starts)
+    return jax.vmap(one)(frame_index, corners, templ, grad, directions, offsets, starts)
 
 
 @functools.partial(jax.jit, static_argnames=("size", "one_d"))
-def _sof_chunk(frames, corners, templ, grad, directions, d_ref, rereference_px, *, size, one_d):
+def _sof_chunk(frames, reference, corners, templ, grad, directions, d_ref, rereference_px, *, size, one_d):
     """Simplified optical flow over a chunk: ``frames (n, Hp, Wp)`` (no interpolation).
-    Carries each point's reference window, gradient and the displacement at its reference.
+    Carries each point's reference window ``templ``, its gradient and the displacement at
+    its reference. A point whose displacement since its reference exceeds
+    ``rereference_px`` takes the first reference shifted to its current displacement as its
+    new one: ``reference = (coeffs, gx, gy)`` are the B-spline coefficients of the padded
+    first reference and of its gradients, sampled there — the new reference carries no
+    error of its own (taking the current frame instead let every reference's error add up).
     ``one_d``: every point in the 1-D mode (along ``directions``), else all in 2-D."""
     h, w = size
+    ref_coeffs, ref_gx, ref_gy = reference
 
     def point(frame, corner, T, G, n, dref):
-        win = jax.lax.dynamic_slice(frame, (corner[1] - 1, corner[0] - 1), (h + 2, w + 2))
-        I = win[1:-1, 1:-1].ravel()
-        gy_c, gx_c = jnp.gradient(win)
-        G_here = jnp.stack([gx_c[1:-1, 1:-1].ravel(), gy_c[1:-1, 1:-1].ravel()], axis=1)
+        I = jax.lax.dynamic_slice(frame, (corner[1], corner[0]), (h, w)).ravel()
         diff = T - I
+        Hm = G.T @ G
         if one_d:
             gn = G @ n
-            info = jnp.maximum(jnp.sum(gn**2), 1e-300)
-            s = jnp.sum(gn * diff) / info * n
+            s = jnp.sum(gn * diff) / jnp.maximum(jnp.sum(gn**2), 1e-300) * n
             var_e = jnp.sum((diff - G @ s) ** 2) / max(I.size - 1, 1)
-            std = _along_and_across(jnp.sqrt(var_e / info))
         else:
-            Hm = G.T @ G
             s = jnp.linalg.solve(Hm + 1e-12 * jnp.trace(Hm) * jnp.eye(2), G.T @ diff)
             var_e = jnp.sum((diff - G @ s) ** 2) / max(I.size - 2, 1)
-            std = jnp.sqrt(var_e * jnp.diag(jnp.linalg.pinv(Hm)))
+        std = noise_limited_std(Hm, var_e, n if one_d else None, gradient_noise_floor(I.size, var_e / 2, "bspline"))
         Tz, Iz = T - jnp.mean(T), I - jnp.mean(I)
         zncc = jnp.sum(Tz * Iz) / jnp.maximum(jnp.sqrt(jnp.sum(Tz**2) * jnp.sum(Iz**2)), 1e-12)
-        return dref + s, std, zncc, I, G_here, jnp.max(jnp.abs(s))
+        return dref + s, std, zncc, jnp.max(jnp.abs(s))
+
+    def shifted(corner, d):
+        """The first reference's window and gradients where the material at the subset sits now."""
+        def sample(image):
+            return _sample_shifted(image, corner.astype(image.dtype), -d, size, "bspline").ravel()
+
+        return sample(ref_coeffs), jnp.stack([sample(ref_gx), sample(ref_gy)], axis=1)
 
     def frame_step(carry, frame):
         T, G, dref = carry
-        d, std, zncc, I, G_here, moved = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0))(
-            frame, corners, T, G, directions, dref)
-        renew = moved > rereference_px
-        T = jnp.where(renew[:, None], I, T)
-        G = jnp.where(renew[:, None, None], G_here, G)
+        d, std, zncc, moved = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0))(frame, corners, T, G, directions, dref)
+        renew = moved > rereference_px  # (NaN: never)
+
+        def renewed(_):
+            T_new, G_new = jax.vmap(shifted)(corners, jnp.where(renew[:, None], d, 0.0))
+            return jnp.where(renew[:, None], T_new, T), jnp.where(renew[:, None, None], G_new, G)
+
+        T, G = jax.lax.cond(jnp.any(renew), renewed, lambda _: (T, G), None)  # (rare: only then sample)
         dref = jnp.where(renew[:, None], d, dref)
         return (T, G, dref), (d, zncc, std, jnp.all(jnp.isfinite(d), axis=1))
 
@@ -568,7 +690,7 @@ def _sof_chunk(frames, corners, templ, grad, directions, d_ref, rereference_px, 
 _FIRST_PASS_ITERATIONS = 5
 
 
-def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, state, min_correlation, size, warp,
+def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, size, warp,
                        interpolation, search, max_iterations):
     """:func:`_lk_chunk` in two passes. First all points frame by frame with few iterations
     and no coarse search; then the observations it lost (slow convergence, a fast jump, an
@@ -577,8 +699,8 @@ def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, state, min_corr
     common case pays for neither, and one slow subset does not hold up the others."""
     kw = dict(size=size, warp=warp, interpolation=interpolation)
     first = min(_FIRST_PASS_ITERATIONS, max_iterations)
-    out, last = _lk_chunk(coeffs, corners, templ, grad, directions, state, min_correlation, _TOL_PX, search=0,
-                          max_iterations=first, **kw)
+    out, last = _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, _TOL_PX,
+                          search=0, max_iterations=first, **kw)
     d, zncc, std, good, start = (np.array(x) for x in out)
     if (search == 0 and first == max_iterations) or good.all():
         return (d, zncc, std, good), last
@@ -596,7 +718,8 @@ def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, state, min_corr
             p_pad = np.r_[p_sel, np.full(bucket - n, p_sel[0])]
             d0 = d[t_pad, p_pad] if search_here == 0 else start[t_pad, p_pad]
             again = _lk_observations(coeffs, jnp.asarray(t_pad, dtype=jnp.int32), corners[p_pad], templ[p_pad],
-                                     grad[p_pad], directions[p_pad], jnp.asarray(d0), min_correlation, _TOL_PX,
+                                     grad[p_pad], directions[p_pad], offsets[p_pad], jnp.asarray(d0),
+                                     min_correlation, _TOL_PX,
                                      search=search_here, max_iterations=max_iterations, **kw)
             for full, part in zip((d, zncc, std, good), again):
                 full[t_sel, p_sel] = np.asarray(part)[:n]
@@ -638,7 +761,8 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
             continue
         reference = np.mean(np.asarray(video[start:start + reference_frames], dtype=np.float64), axis=0)
         given = direction if direction is None or isinstance(direction, str) else direction[c, idx]
-        setup = _Setup(reference, uv0[c, idx], subset, given, pad, interpolation if method == "lk" else "bicubic")
+        # the simplified flow samples no frame, but its gradients are the B-spline's (the exact derivative)
+        setup = _Setup(reference, uv0[c, idx], subset, given, pad, interpolation if method == "lk" else "bspline")
         directions_out[c, idx] = setup.directions
         if setup.near_sign_boundary.any():
             warnings.warn(f"track: camera {c}: points {idx[setup.near_sign_boundary].tolist()[:10]} have gradient "
@@ -648,23 +772,26 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
                           stacklevel=3)
         corners = jnp.asarray(setup.corners, dtype=jnp.int32)
         templ, grad = jnp.asarray(setup.templ), jnp.asarray(setup.grad)
-        directions = jnp.asarray(setup.directions)
+        directions, offsets = jnp.asarray(setup.directions), jnp.asarray(setup.offset)
         state = (jnp.zeros((idx.size, 2)), jnp.zeros((idx.size, 2)))  # LK: displacement, velocity per frame
         d_ref = jnp.zeros((idx.size, 2))
+        if method == "sof":  # the first reference and its gradients, to shift it where the motion has gone
+            ref_images = np.stack([reference, *_interpolant_gradients(reference, "bspline")])
+            shifted_refs = tuple(jnp.asarray(_pad_frames(_prefilter(ref_images, "bspline"), pad)))
         for a, frames in video.chunks(chunk, start, stop):
             n = len(frames)
             if n < chunk:  # one compiled shape for the whole video
                 frames = np.concatenate([frames, np.repeat(frames[-1:], chunk - n, axis=0)])
             if method == "lk":
                 coeffs = jnp.asarray(_pad_frames(_prefilter(frames, interpolation), pad))
-                (d, zncc, s, good), state = _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, state,
+                (d, zncc, s, good), state = _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
                                                                 min_correlation, subset, warp, interpolation,
                                                                 int(search_px), int(max_iterations))
             else:
                 padded = jnp.asarray(_pad_frames(np.asarray(frames, dtype=np.float64), pad))
-                (d, zncc, s, good), (templ, grad, d_ref) = _sof_chunk(padded, corners, templ, grad, directions,
-                                                                      d_ref, rereference_px, size=subset,
-                                                                      one_d=direction is not None)
+                (d, zncc, s, good), (templ, grad, d_ref) = _sof_chunk(padded, shifted_refs, corners, templ, grad,
+                                                                      directions, d_ref, rereference_px,
+                                                                      size=subset, one_d=direction is not None)
             d, zncc, s, good = (np.array(x[:n]) for x in (d, zncc, s, good))
             if method == "sof":
                 good &= zncc >= min_correlation
@@ -846,8 +973,9 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
                                     jnp.asarray(setup.templ[padded[b:b + _MATCH_BLOCK]]),
                                     jnp.asarray(setup.grad[padded[b:b + _MATCH_BLOCK]]), size=(h, w),
                                     interpolation=interpolation) for b in range(0, n_pad, _MATCH_BLOCK)]
-            d, zncc, _, conv = (np.concatenate([np.asarray(part[i]) for part in parts])[:sel.size] for i in range(4))
-            match = np.round(starts[found]) + d + setup.offset[sel]
+            d, zncc, _, conv, A = (np.concatenate([np.asarray(part[i]) for part in parts])[:sel.size]
+                                   for i in range(5))
+            match = np.round(starts[found]) + d + np.einsum("pij,pj->pi", A, setup.offset[sel])  # the warped offset
             refined = conv & (zncc >= min_correlation)
             on_curve = _epipolar_gap(cam0, cam, uv[found], match) <= 1.0
             reasons[c, found[~refined]] = "refinement"

@@ -228,7 +228,7 @@ class Tracks:
 
 def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets", kind: str = "corner",
           half_window: int = 5, subset=(11, 11), warp: str = "translation", direction="auto", search_px: int = 2,
-          interpolation: str = "bspline", reference_frames: int = 1, rereference_px: float = 1.0,
+          interpolation: str = "bspline", reference_frames: int = 1, rereference_px: float = 0.25,
           max_iterations: int = 20, chunk: int = 128, min_quality: float = 8.0, max_jump_px: float = 3.0,
           min_correlation: float | None = None, start: int = 0, stop: int | None = None, progress=None,
           checkpoint=None) -> Tracks:
@@ -270,7 +270,10 @@ def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets",
             from ``start`` (less template noise; displacements are then relative to the
             mean position over them).
         rereference_px: ``"sof"``: a point whose displacement since its reference exceeds
-            this takes the current frame as its reference, px.
+            this takes the first reference shifted to its displacement as its new
+            reference, px (the flow is linearised: its gain error grows as ``(ω u)²/6``
+            for a texture of angular frequency ``ω``, 26 % at 1 px on 5 px stripes; 1.4 %
+            at the default 0.25 px).
         max_iterations: ``"lk"``: Gauss–Newton iterations per frame at most.
         chunk: frames per vectorised call (memory: chunk × frame size).
         min_quality: corners with a lower quality score are marked lost (NaN).
@@ -300,7 +303,8 @@ def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets",
             raise InputError("uv0 is needed (the start pixels) except for one camera with method 'lk' or 'sof', "
                              "where a grid of well-textured points is chosen")
         one_d = subsets.resolve_direction(method, direction) is not None
-        uv0 = subsets.select_points(videos[0][start], subset=subset, direction="gradient" if one_d else None)
+        uv0 = subsets.select_points(videos[0][start], subset=subset, direction="gradient" if one_d else None,
+                                    interpolation=interpolation if method == "lk" else "bspline")
     uv0 = np.asarray(_checks.array("uv0", uv0, last=2, allow_nan=True))
     if uv0.ndim == 2:
         uv0 = uv0[None]
