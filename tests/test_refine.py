@@ -1,3 +1,5 @@
+import warnings
+
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -168,7 +170,9 @@ def test_one_d_tracks_are_one_equation_per_camera():
     init = ex.truth.modes
     frozen = std.copy()
     frozen[..., 1] = 0.01  # the frozen component as a measurement (of no motion), as the unweighted fit reads it
-    old = vgjax.refine(ex.cameras, uv, ex.fs, init, uv_std=frozen, directions=directions)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", vgjax.ModelWarning)  # it misfits, as it should
+        old = vgjax.refine(ex.cameras, uv, ex.fs, init, uv_std=frozen, directions=directions)
     assert np.max(np.abs(np.asarray(old.modes.shapes)[0, :, 0] - 2.0)) > 1.0  # a confident wrong answer
     with pytest.warns(vgjax.IllConditionedWarning, match="along x"):
         fit = vgjax.refine(ex.cameras, uv, ex.fs, init, uv_std=std, directions=directions)

@@ -11,7 +11,7 @@ from vgjax import _checks
 from vgjax.eigensystem import Modes
 from vgjax.errors import GeometryWarning, IllConditionedWarning, InputError, VgjaxWarning
 from vgjax.stabilization_diagram import identify
-from vgjax.triangulation import triangulate, triangulation_angle
+from vgjax.triangulation import triangulate, triangulation_angle, undetermined_message
 
 #: Triangulation angle (degrees) below which two_stage warns: depth is then resolved
 #: roughly 1/sin(angle) times worse than the image-plane position.
@@ -166,11 +166,7 @@ def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float =
     # coordinates that no frame determines (the rest of the target placed): out of ERA, NaN in the shapes
     undetermined = np.isnan(X).all(axis=0) & np.isfinite(X).any(axis=(0, 2))[:, None]  # (P, 3)
     if undetermined.any():
-        warnings.warn(f"two_stage: the observations do not determine the motion of targets "
-                      f"{np.nonzero(undetermined.any(axis=1))[0].tolist()[:10]} along "
-                      f"{', '.join(sorted({'xyz'[i] for i in np.nonzero(undetermined.any(axis=0))[0]}))} (1-D tracks "
-                      "give one equation per camera: motion along stripes is not seen); their shapes are NaN there",
-                      IllConditionedWarning, stacklevel=2)
+        warnings.warn(undetermined_message("two_stage", undetermined), IllConditionedWarning, stacklevel=2)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # targets never seen
             rest = np.nanmedian(np.asarray(triangulate(cameras, uv, refine_steps=refine_steps)), axis=0)

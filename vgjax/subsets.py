@@ -553,8 +553,8 @@ class _Setup:
         if direction is None:
             self.directions = np.zeros((len(uv0), 2))
         else:
-            given = isinstance(direction, str) or np.asarray(direction).size == 0
-            d = np.zeros((len(uv0), 2)) if given else np.broadcast_to(np.asarray(direction, float), (len(uv0), 2))
+            gradient = isinstance(direction, str)  # "gradient"; else given directions, (2,) or (P, 2)
+            d = np.zeros((len(uv0), 2)) if gradient else np.broadcast_to(np.asarray(direction, float), (len(uv0), 2))
             norm = np.linalg.norm(d, axis=1, keepdims=True)
             grad_dir, near = _directions(hess)
             free = norm[:, 0] == 0  # "gradient", or a zero row of given directions: the gradient's

@@ -27,7 +27,8 @@ from vgjax.camera import Camera, distort, rodrigues
 from vgjax.camera import undistort as undistort_normalized
 from vgjax.errors import InputError
 
-__all__ = ["triangulate", "triangulation_angle", "pixel_sqrt_information", "undetermined_coordinates"]
+__all__ = ["triangulate", "triangulation_angle", "pixel_sqrt_information", "undetermined_coordinates",
+           "undetermined_message"]
 
 #: Relative ridge of the weighted solve (:func:`triangulate` with ``uv_std``): it holds the
 #: component along a direction the observations do not constrain at its unweighted value.
@@ -98,6 +99,17 @@ def undetermined_coordinates(information) -> np.ndarray:
     m = (M[..., 0, 0], M[..., 0, 1], M[..., 0, 2], M[..., 1, 1], M[..., 1, 2], M[..., 2, 2])
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.stack(_undetermined(m), axis=-1)
+
+
+def undetermined_message(what: str, undetermined) -> str:
+    """The warning that ``what`` (a function's name) gives for the targets' coordinates
+    ``undetermined (P, 3)`` (bool) that its observations do not determine."""
+    und = np.asarray(undetermined, bool)
+    targets = np.nonzero(und.any(axis=1))[0]
+    axes = ", ".join("xyz"[i] for i in np.nonzero(und.any(axis=0))[0])
+    listed = f"{targets.tolist()[:10]}{' ...' if targets.size > 10 else ''}"
+    return (f"{what}: the observations do not determine the motion of targets {listed} along {axes} (1-D tracks "
+            "give one equation per camera: motion along stripes is not seen); their mode shapes are NaN there")
 
 
 def pixel_sqrt_information(uv_std, directions=None, *, shape=None):

@@ -9,6 +9,7 @@ Levenberg–Marquardt solve (:mod:`vgjax.joint.schur`) and its statistics
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -22,13 +23,13 @@ from jaxtyping import Array, Float
 from vgjax import _checks
 from vgjax.camera import Camera
 from vgjax.eigensystem import Modes
-from vgjax.errors import InputError
+from vgjax.errors import IllConditionedWarning, InputError
 from vgjax.joint.motion import Params, coefficients, log_poles, split_coefficients, time_basis
 from vgjax.joint.observe import NOISE_FREE_PX, Cameras, Prior, Signals, camera_params
 from vgjax.joint.schur import global_slices, solve
 from vgjax.joint.stats import condition_number, covariance, linear_poles, modal_std, poles_to_modal, statistics, warn_health
 from vgjax.pipeline import despike_with_warning
-from vgjax.triangulation import pixel_sqrt_information, triangulate, undetermined_coordinates
+from vgjax.triangulation import pixel_sqrt_information, triangulate, undetermined_coordinates, undetermined_message
 
 __all__ = ["Fit", "Layout", "refine", "refine_batch", "crlb", "refine_signals", "crlb_signals", "residuals",
            "outlier_report"]
@@ -510,19 +511,10 @@ def _hold_undetermined(model: Cameras, params: Params):
 def _mark_undetermined(fit: Fit, und) -> Fit:
     """``fit`` with NaN mode shapes and drift, and inf ``X0_std``, in the coordinates
     ``und (P, 3)`` that the observations do not determine, with a warning."""
-    import warnings
-
-    from vgjax.errors import IllConditionedWarning
-
     shapes = np.where(und[None], np.nan, np.asarray(fit.modes.shapes))
     drift = np.where(und[:, None, :], np.nan, np.asarray(fit.drift))
     X0_std = np.where(und, np.inf, np.asarray(fit.X0_std))
-    targets = np.nonzero(und.any(axis=1))[0]
-    axes = sorted({"xyz"[i] for i in np.nonzero(und.any(axis=0))[0]})
-    warnings.warn(f"refine: the observations do not determine the motion of targets {targets.tolist()[:10]}"
-                  f"{' ...' if targets.size > 10 else ''} along {', '.join(axes)} (1-D tracks give one equation per "
-                  "camera: motion along stripes is not seen); their mode shapes are NaN there and X0_std inf",
-                  IllConditionedWarning, stacklevel=3)
+    warnings.warn(undetermined_message("refine", und) + " and X0_std inf", IllConditionedWarning, stacklevel=3)
     return eqx.tree_at(lambda f: (f.modes.shapes, f.drift, f.X0_std), fit,
                        (jnp.asarray(shapes), jnp.asarray(drift), jnp.asarray(X0_std)))
 
