@@ -51,6 +51,35 @@ def test_lk_on_speckle_reaches_its_reported_uncertainty(speckle):
     assert np.all((rms / reported > 0.6) & (rms / reported < 1.6))  # the uncertainty is honest
 
 
+def test_noise_estimate_is_not_fooled_by_fine_speckle():
+    """Immerkær's Laplacian read fine speckle as noise (about 2x the true level here, 5.81
+    for a true 2.0 in the issue); the estimate takes the image's highest frequencies too,
+    where the lens leaves only noise."""
+    for feature_mm, kw in ((1.0, {}), (2.0, dict(contrast=200.0, background=50.0, electrons_per_dn=50.0,
+                                                 read_noise_e=10.0))):
+        video = simulate.render_surface(_camera(), _bending, 1, FS, size_mm=(200, 50), feature_mm=feature_mm, seed=3,
+                                        supersample=2, **kw)
+        true = np.sqrt(np.mean(video.noise_variance(0)))
+        assert abs(subsets.image_noise_std(video[0]) / true - 1) < 0.12, feature_mm
+
+
+def test_predicted_precision_is_the_trackers(speckle, stripes):
+    """select_points predicts the std the tracker then reports (one formula, the tracker's
+    gradients): it was 2-4x pessimistic, and max_std_px rejected good points; a perfectly
+    flat (saturated) subset has no precision, not a perfect one."""
+    for video, direction in ((speckle, None), (stripes, "gradient")):
+        uv0, predicted = subsets.select_points(video[0], subset=SUBSET, grid=24, direction=direction, return_std=True)
+        tracks = track.track(video, uv0, method="lk", subset=SUBSET, direction=direction, stop=6)
+        with np.errstate(invalid="ignore"):  # inf / inf across the 1-D direction
+            ratio = np.median(tracks.std[0, 1:], axis=0) / predicted
+        measured = np.isfinite(ratio)
+        assert np.all(measured == np.isfinite(predicted)) and np.all((ratio[measured] > 0.7) & (ratio[measured] < 1.4))
+    frame = np.asarray(speckle[0], dtype=float)
+    frame[:, :70] = 4095.0  # saturated: perfectly flat
+    uv0, predicted = subsets.select_points(frame, subset=SUBSET, grid=12, return_std=True)
+    assert np.all(uv0[:, 0] > 70 - SUBSET[1] // 2) and np.all(np.isfinite(predicted))
+
+
 def test_affine_warp_and_bicubic_interpolation_also_track(speckle):
     uv0 = subsets.select_points(speckle[0], subset=SUBSET, grid=24)
     truth = speckle.true_positions(uv0)
@@ -70,7 +99,42 @@ def test_stripes_need_the_1d_mode(stripes):
         assert np.sqrt(np.mean(along**2)) < (0.02 if method == "lk" else 0.06), method
         # only along each subset's gradient (here within a degree of vertical): no drift along the stripes
         assert np.max(np.abs(tracks.uv[0, ..., 0] - uv0[:, 0])) < 2e-3
-        assert np.all(tracks.std[0, 1:, :, 0] < 0.02 * tracks.std[0, 1:, :, 1])
+
+
+def test_1d_mode_marks_the_across_component_unmeasured(stripes):
+    """The 1-D mode measures along the gradient only: the std across is inf (it was a
+    finite ~5e-6 px, read downstream as a measurement of zero motion), along it is finite,
+    and the reference frame is no more certain than the others (its residual is 0)."""
+    uv0 = subsets.select_points(stripes[0], subset=SUBSET, grid=24, direction="gradient")
+    for method in ("lk", "sof"):
+        tracks = track.track(stripes, uv0, method=method, subset=SUBSET, direction="gradient", stop=8)
+        along, across = tracks.std[0, ..., 0], tracks.std[0, ..., 1]
+        assert np.all(np.isposinf(across)), method
+        assert np.all(np.isfinite(along) & (along > 0)), method
+        assert np.all(along[0] >= 0.5 * np.median(along[1:], axis=0)), method
+
+
+def _diagonal_stripes(seed):
+    """Frames of stripes running down to the right (gradient at -45°, the sign convention's
+    boundary), moving slightly, with white noise."""
+    rng = np.random.default_rng(seed)
+    v, u = np.mgrid[0:48, 0:64].astype(float)
+    frames = [100 + 60 * np.sin(2 * np.pi * ((u - 0.2 * k) - v) / 9.0) + rng.normal(0, 1.0, u.shape) for k in range(3)]
+    return io.ArrayVideo(np.stack(frames), FS)
+
+
+def test_1d_direction_signs_can_be_kept_across_recordings():
+    """Near -45° the gradient's sign convention flips with the noise: track warns, and an
+    earlier recording's directions, given back, keep every sign."""
+    uv0 = np.stack(np.meshgrid(np.arange(12.0, 53.0, 8.0), np.arange(12.0, 37.0, 8.0)), -1).reshape(-1, 2)
+    with pytest.warns(UserWarning, match="sign convention"):
+        first = track.track(_diagonal_stripes(1), uv0, method="lk", subset=SUBSET, direction="gradient")
+    again = track.track(_diagonal_stripes(2), uv0, method="lk", subset=SUBSET, direction=first.directions)
+    np.testing.assert_allclose(again.directions, first.directions, atol=1e-12)
+    y1, y2 = first.channels()[0], again.channels()[0]
+    assert np.all(np.sign(y1[-1]) == np.sign(y2[-1]))  # the same motion reads with the same sign
+    with pytest.raises(InputError, match="per point"):
+        track.track(_diagonal_stripes(2), uv0, method="lk", subset=SUBSET, direction=first.directions[:, :3])
 
 
 def test_sof_rereferences_large_motion():
@@ -85,6 +149,47 @@ def test_sof_rereferences_large_motion():
     tracks = track.track(video, uv0, method="sof", subset=SUBSET, rereference_px=0.5)
     assert np.ptp(truth[..., 1]) > 8
     assert np.sqrt(np.nanmean((tracks.uv[0, ..., 1] - truth[..., 1]) ** 2)) < 0.3
+
+
+def test_affine_start_off_the_pixel_grid_follows_the_strain():
+    """A point a fraction of a pixel off its subset's centre moves with the subset's affine
+    warp, not only with its centre (under a 4 % strain the unwarped offset cost up to 0.03 px)."""
+    def strain(s, t):
+        e = 0.04 * min(t * FS, 1.0)  # 4 % from frame 1 on
+        return np.stack([e * (s[:, 0] - 100.0), e * (s[:, 1] - 25.0), np.zeros(len(s))], axis=1)
+
+    video = simulate.render_surface(_camera(), strain, 2, FS, size_mm=(200, 50), feature_mm=2.0, seed=8)
+    grid = subsets.select_points(video[0], subset=SUBSET, grid=14, roi=(20, 12, 120, 40))
+    uv0 = grid + np.array([0.45, -0.45])  # off the pixel grid
+    tracks = track.track(video, uv0, method="lk", subset=SUBSET, warp="affine")
+    bias = np.mean(tracks.uv[0, 1] - video.true_positions(uv0)[1], axis=0)
+    assert np.all(np.abs(bias) < 0.006), bias  # (0.018, -0.018) before
+
+
+def test_sof_gain_and_large_motion():
+    """The simplified flow's gradient is the B-spline's exact derivative: central
+    differences overstated small displacements (by 27 % here against Lucas–Kanade on the
+    same frames; the renderer's own staircase of ±0.015 px at 4x supersampling makes both
+    read 13 % high at 0.1 px). Its reference follows larger motion by shifting the first
+    reference (no error accumulates): 1.5 px is tracked to 0.015 px with the default
+    rereference_px (before: 43 % of the observations lost, 0.07 px on the rest)."""
+    def sway(amplitude, hz):
+        def f(s, t):
+            return np.stack([np.zeros(len(s)), amplitude * np.sin(2 * np.pi * hz * t) * np.ones(len(s)),
+                             np.zeros(len(s))], 1)
+        return f
+
+    small = simulate.render_surface(_camera(), sway(0.1, 7.0), 16, FS, pattern="stripes", size_mm=(200, 50),
+                                    feature_mm=2.5, seed=5)
+    uv0 = subsets.select_points(small[0], subset=SUBSET, grid=20, direction="gradient", roi=(20, 12, 120, 40))
+    lk, sof = (track.track(small, uv0, method=m, subset=SUBSET, direction="gradient").uv[0, ..., 1] - uv0[:, 1]
+               for m in ("lk", "sof"))
+    assert abs(np.sum(sof * lk) / np.sum(lk**2) - 1) < 0.02
+    large = simulate.render_surface(_camera(), sway(1.5, 2.5), 24, FS, pattern="stripes", size_mm=(200, 50),
+                                    feature_mm=2.5, seed=5)
+    truth = large.true_positions(uv0)[..., 1] - uv0[:, 1]
+    d = track.track(large, uv0, method="sof", subset=SUBSET).uv[0, ..., 1] - uv0[:, 1]
+    assert np.isfinite(d).all() and np.sqrt(np.mean((d - truth) ** 2)) < 0.025
 
 
 def test_coarse_search_recovers_a_jump():
@@ -115,6 +220,50 @@ def test_stereo_subsets_match_track_and_triangulate():
     u = np.stack([_bending(material, k / FS) for k in range(8)])
     X_true = np.concatenate([material[None] + u[..., :2], u[..., 2:]], axis=-1)
     assert np.sqrt(np.mean((X - X_true) ** 2)) < 0.1  # mm, at 1 m with a 300 mm baseline
+
+
+def _still(s, t):
+    return np.zeros((len(s), 3))
+
+
+def _stripes_pair(cameras):
+    """One frame per camera of the still striped plate (a coarse render: only the match is tested)."""
+    return [simulate.render_surface(c, _still, 1, FS, pattern="stripes", size_mm=(200, 50), feature_mm=2.5, seed=4,
+                                    supersample=2)[0] for c in cameras]
+
+
+def _true_match(cameras, pts):
+    """Camera 1's pixels of the still plate's material points seen at ``pts`` in camera 0."""
+    origin = np.asarray(-cameras[0].R.T @ cameras[0].tvec)
+    x, y = (np.asarray(a) for a in cameras[0].pixels_to_normalized(pts[:, 0], pts[:, 1]))
+    rays = np.stack([x, y, np.ones_like(x)], axis=1) @ np.asarray(cameras[0].R)
+    X = origin + (-origin[2] / rays[:, 2:3]) * rays  # on the plate z = 0
+    return np.asarray(cameras[1].project(X))
+
+
+def test_stereo_matching_on_stripes_is_unique_or_nan():
+    """Stripes along the epipolar lines (a horizontal baseline): every depth looks alike,
+    so no point has a unique match; across them (a vertical baseline) the stripes repeat
+    along the curve: ambiguous, until a depth range leaves one stripe period."""
+    cameras = [_camera(-150.0), _camera(150.0)]
+    frames = _stripes_pair(cameras)
+    pts = subsets.select_points(frames[0], subset=SUBSET, grid=12, direction="gradient")
+    with pytest.warns(UserWarning, match="ambiguous"):
+        uv0 = subsets.match_subsets(cameras, frames, pts, subset=(21, 21))
+    err = np.linalg.norm(uv0[1] - _true_match(cameras, pts), axis=1)
+    assert np.all(err[np.isfinite(err)] < 0.5)  # no confident wrong match (before: 14 of 21 were 24-128 px off)
+    vertical = [simulate.look_at(K, center=(100.0, 25.0 + dy, 1000.0), target=(100.0, 25.0, 0.0), up=(0.0, -1.0, 0.0),
+                                 image_size=(160, 64)) for dy in (-30.0, 30.0)]
+    frames = _stripes_pair(vertical)
+    pts = subsets.select_points(frames[0], subset=SUBSET, grid=12, direction="gradient", roi=(30, 12, 100, 40))
+    with pytest.warns(UserWarning, match="ambiguous"):
+        uv0, reasons = subsets.match_subsets(vertical, frames, pts, subset=(21, 21), return_reasons=True)
+    assert np.all(np.isnan(uv0[1]) == (reasons[1] != "")[:, None]) and "ambiguous" in set(reasons[1])
+    err = np.linalg.norm(uv0[1] - _true_match(vertical, pts), axis=1)
+    assert np.all(err[np.isfinite(err)] < 0.5)
+    uv0 = subsets.match_subsets(vertical, frames, pts, subset=(21, 21), depth_range_mm=(995.0, 1005.0))
+    err = np.linalg.norm(uv0[1] - _true_match(vertical, pts), axis=1)
+    assert np.isfinite(err).mean() > 0.8 and np.all(err[np.isfinite(err)] < 0.1)
 
 
 @pytest.fixture(scope="module")

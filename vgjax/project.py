@@ -312,7 +312,8 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
         one_d = subsets.resolve_direction(method, direction) is not None
         first = [v[start] for v in opened]
         pts = subsets.select_points(first[0], roi=roi, grid=grid, subset=subset,
-                                    direction="gradient" if one_d else None)
+                                    direction="gradient" if one_d else None,
+                                    interpolation="bspline")  # the default LK's, and the flow's gradients
         if len(opened) == 1:
             uv0 = pts[None]
         elif cameras is None:
@@ -378,7 +379,9 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
         tracks: :class:`vgjax.track.Tracks` (or anything with ``uv``, ``fs``, ``times``).
             Frames missing from the time stamps (dropped by the camera) are put back as
             NaN observations at their true times (:meth:`~vgjax.track.Tracks.regularized`),
-            with a warning; both fits then see the right time axis.
+            with a warning; both fits then see the right time axis. Target-less tracks of
+            several cameras weigh each observation by ``tracks.std`` (with
+            ``tracks.directions``: the 1-D mode measures one component per camera).
         cameras: the calibrated cameras, one per camera of ``tracks.uv``.
         joint: refine by the joint fit (:func:`vgjax.refine`, with loss ``robust``: free decays).
         excitation: ``"auto"`` (default: decided from the triangulated motion), ``"free"``
@@ -403,10 +406,15 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
                       stacklevel=2)
         tracks = tracks.regularized()
         settings["dropped_frames"] = np.asarray(dropped).tolist()
+    # per-observation uncertainties of target-less tracks (the 1-D mode: one component per camera)
+    weights = {}
+    if getattr(tracks, "std", None) is not None and tracks.uv.shape[0] >= 2:
+        weights = dict(uv_std=tracks.std, directions=getattr(tracks, "directions", None))
     C, T, P, _ = np.shape(tracks.uv)
     with _step(echo, f"two-stage identification (triangulation, ERA or SSI-cov) of {P} targets in {C} cameras, "
                      f"{T} frames") as notes:
-        modes, X, diagram = vgjax.two_stage(cameras, tracks.uv, tracks.fs, return_diagram=True, excitation=excitation)
+        modes, X, diagram = vgjax.two_stage(cameras, tracks.uv, tracks.fs, return_diagram=True, excitation=excitation,
+                                            **weights)
         notes.append(f"{modes.n_modes} modes, {diagram.excitation} excitation")
     settings.update(diagram.settings())
     if modes.n_modes == 0:
@@ -419,10 +427,13 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
         return two, None, diagram
     ambient = diagram.excitation == "ambient"
     robust = None if ambient else robust
+    fit_weights = {} if ambient else weights  # the ambient (spectral) fit weighs each camera by its noise level
     with _step(echo, f"joint fit of the cameras and {modes.n_modes} modes against the pixels") as notes:
-        fit = vgjax.refine(cameras, tracks.uv, tracks.fs, modes, robust=robust, excitation=diagram.excitation)
+        fit = vgjax.refine(cameras, tracks.uv, tracks.fs, modes, robust=robust, excitation=diagram.excitation,
+                           **fit_weights)
         notes.append(f"{int(fit.n_steps)} steps, rms {float(fit.rms_px):.4g} px")
-    res = Results.from_fit(fit, tracks.uv, tracks.fs, times=tracks.times,
+    X_fit = np.asarray(vgjax.triangulate(fit.cameras, tracks.uv, refine_steps=2, **weights)) if weights else None
+    res = Results.from_fit(fit, tracks.uv, tracks.fs, X=X_fit, times=tracks.times,
                            settings={**settings, "robust": robust}, inputs=inputs)
     return two, res, diagram
 

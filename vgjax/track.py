@@ -108,8 +108,12 @@ class Tracks:
             its file has them).
         fs: frame rate, Hz.
         std: ``(C, T, P, 2)`` standard uncertainty of each position from the image noise and
-            the subset's Hessian, px (subset methods; ``None`` for targets). In the 1-D mode
-            the component across the gradient is 0: it is not measured.
+            the subset's Hessian, px (subset methods; ``None`` for targets): of ``u`` and
+            ``v``; for a point tracked in the 1-D mode (``directions`` non-zero), along its
+            direction and across it — ``inf`` across: that component of ``uv`` stays at
+            its start value, it is not measured. :func:`vgjax.triangulate`,
+            :func:`vgjax.two_stage` and :func:`vgjax.refine` read it with ``directions``
+            (``uv_std=``, ``directions=``).
         directions: ``(C, P, 2)`` unit vector along which each point's displacement was
             solved in the 1-D mode (zeros where both components were), or ``None``.
     """
@@ -224,7 +228,7 @@ class Tracks:
 
 def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets", kind: str = "corner",
           half_window: int = 5, subset=(11, 11), warp: str = "translation", direction="auto", search_px: int = 2,
-          interpolation: str = "bspline", reference_frames: int = 1, rereference_px: float = 1.0,
+          interpolation: str = "bspline", reference_frames: int = 1, rereference_px: float = 0.25,
           max_iterations: int = 20, chunk: int = 128, min_quality: float = 8.0, max_jump_px: float = 3.0,
           min_correlation: float | None = None, start: int = 0, stop: int | None = None, progress=None,
           checkpoint=None) -> Tracks:
@@ -253,8 +257,11 @@ def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets",
         warp: ``"lk"``: ``"translation"`` or ``"affine"`` (subsets that strain or rotate).
         direction: subset methods: ``None`` solves both components; ``"gradient"`` only the
             displacement along each subset's dominant gradient (the 1-D mode for stripes:
-            no drift along them); a ``(2,)`` unit vector fixes the direction. ``"auto"``:
-            ``"gradient"`` for ``"sof"``, ``None`` for ``"lk"``.
+            no drift along them; the sign convention is ``n_x + n_y >= 0``, and points
+            within 2° of its boundary warn); a ``(2,)`` unit vector fixes the direction;
+            ``(P, 2)`` or ``(C, P, 2)`` fix it per point (an earlier recording's
+            :attr:`Tracks.directions`: the same signs in every recording; a zero row takes
+            that point's gradient). ``"auto"``: ``"gradient"`` for ``"sof"``, ``None`` for ``"lk"``.
         search_px: ``"lk"``: the coarse integer ZNCC search radius around the previous
             frame's displacement, px (0: none; motion between frames beyond this is lost).
         interpolation: ``"lk"``: ``"bspline"`` (cubic B-spline, prefiltered) or
@@ -263,7 +270,10 @@ def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets",
             from ``start`` (less template noise; displacements are then relative to the
             mean position over them).
         rereference_px: ``"sof"``: a point whose displacement since its reference exceeds
-            this takes the current frame as its reference, px.
+            this takes the first reference shifted to its displacement as its new
+            reference, px (the flow is linearised: its gain error grows as ``(ω u)²/6``
+            for a texture of angular frequency ``ω``, 26 % at 1 px on 5 px stripes; 1.4 %
+            at the default 0.25 px).
         max_iterations: ``"lk"``: Gauss–Newton iterations per frame at most.
         chunk: frames per vectorised call (memory: chunk × frame size).
         min_quality: corners with a lower quality score are marked lost (NaN).
@@ -293,7 +303,8 @@ def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets",
             raise InputError("uv0 is needed (the start pixels) except for one camera with method 'lk' or 'sof', "
                              "where a grid of well-textured points is chosen")
         one_d = subsets.resolve_direction(method, direction) is not None
-        uv0 = subsets.select_points(videos[0][start], subset=subset, direction="gradient" if one_d else None)
+        uv0 = subsets.select_points(videos[0][start], subset=subset, direction="gradient" if one_d else None,
+                                    interpolation=interpolation if method == "lk" else "bspline")
     uv0 = np.asarray(_checks.array("uv0", uv0, last=2, allow_nan=True))
     if uv0.ndim == 2:
         uv0 = uv0[None]
@@ -412,10 +423,14 @@ def _track_subsets(videos, uv0, *, method, subset, warp, direction, search_px, i
         raise InputError("warp='affine' is for method 'lk' (the simplified optical flow is a translation)")
     direction = subsets.resolve_direction(method, direction)
     if direction is not None and not (isinstance(direction, str) and direction == "gradient"):
-        vec = np.asarray(_checks.array("direction", direction, ndim=1, last=2))
-        if np.linalg.norm(vec) == 0:
+        vec = np.asarray(_checks.array("direction", direction, last=2))
+        C, P = uv0.shape[:2]
+        if vec.ndim not in (1, 2, 3) or (vec.ndim > 1 and vec.shape[-2] != P) or (vec.ndim == 3 and len(vec) != C):
+            raise InputError(f"direction must be None, 'gradient', a (2,) vector, or ({P}, 2) / ({C}, {P}, 2) per "
+                             f"point (e.g. an earlier recording's Tracks.directions), got shape {vec.shape}")
+        if vec.ndim == 1 and np.linalg.norm(vec) == 0:
             raise InputError("direction must be None, 'gradient' or a non-zero (2,) vector")
-        direction = vec
+        direction = np.broadcast_to(vec, (C, P, 2))
     if direction is not None and warp == "affine":
         raise InputError("direction (the 1-D mode) works with warp='translation' only")
     if interpolation not in subsets.INTERPOLATIONS:
@@ -471,8 +486,12 @@ def _load_checkpoint(path, fingerprint: str):
     return state
 
 
-def _fundamental(cam_a, cam_b) -> np.ndarray:
-    """Fundamental matrix ``F`` with ``u_b^T F u_a = 0`` for ideal (undistorted) pixels."""
+def fundamental_matrix(cam_a, cam_b) -> np.ndarray:
+    """Fundamental matrix ``F (3, 3)`` with ``u_b^T F u_a = 0`` for ideal (undistorted)
+    pixels ``u_a`` of camera a and ``u_b`` of camera b (homogeneous, px).
+
+    Reference: Hartley & Zisserman 2004, Sec. 9.2 (``F = K_b^-T [t]x R K_a^-1``).
+    """
     Ra, Rb = np.asarray(cam_a.R), np.asarray(cam_b.R)
     R = Rb @ Ra.T
     t = np.asarray(cam_b.tvec) - R @ np.asarray(cam_a.tvec)
@@ -496,7 +515,7 @@ def epipolar_distance(cam_a, cam_b, uv_a, uv_b) -> np.ndarray:
     """
     a = np.asarray(cam_a.undistort_pixels(np.asarray(uv_a, float)))
     b = np.asarray(cam_b.undistort_pixels(np.asarray(uv_b, float)))
-    F = _fundamental(cam_a, cam_b)
+    F = fundamental_matrix(cam_a, cam_b)
     ha, hb = np.c_[a, np.ones(len(a))], np.c_[b, np.ones(len(b))]
     lines_b = ha @ F.T  # (Na, 3): epipolar lines in camera b
     lines_a = hb @ F  # (Nb, 3): epipolar lines in camera a
@@ -506,6 +525,32 @@ def epipolar_distance(cam_a, cam_b, uv_a, uv_b) -> np.ndarray:
     return 0.5 * (d_a + d_b)
 
 
+#: A rival target within this many px (plus twice the best's epipolar distance) of the best is
+#: as likely (:func:`ambiguous_match`).
+TARGET_AMBIGUITY_MARGIN_PX = 0.2
+
+
+def ambiguous_match(best_cost, rival_cost, *, gate: float, margin: float):
+    """Whether a rival candidate of a match is not clearly worse than the best one: it
+    passes the acceptance ``gate`` itself (``rival_cost <= gate``) and its cost is below
+    ``2 best_cost + margin``. Costs are lower-is-better: the epipolar distance (px) of
+    :func:`match_targets`, ``1 - ZNCC`` of :func:`vgjax.subsets.match_subsets`. A match
+    with such a rival cannot be told from it (points on one epipolar line; stripes or a
+    repeated texture along an epipolar curve) and is left out rather than guessed.
+
+    Args:
+        best_cost: the best candidate's cost (scalar or array).
+        rival_cost: the rival's cost (broadcasts with ``best_cost``).
+        gate: the largest cost accepted as a match.
+        margin: the absolute part of the closeness test, in the cost's unit.
+
+    Returns:
+        bool (array): the rival makes the match ambiguous.
+    """
+    rival_cost = np.asarray(rival_cost, dtype=float)
+    return (rival_cost <= gate) & (rival_cost < 2.0 * np.asarray(best_cost, dtype=float) + margin)
+
+
 def match_targets(cameras, detections, *, max_distance_px: float = 2.0, depth_range_mm=None):
     """Match targets detected in each camera into one target list (stable IDs across cameras).
 
@@ -513,7 +558,7 @@ def match_targets(cameras, detections, *, max_distance_px: float = 2.0, depth_ra
     candidate when its symmetric epipolar distance is below ``max_distance_px`` and (with
     ``depth_range_mm``) its triangulated point lies at a depth in that range in camera 0;
     pairs are taken in order of distance, each detection once. A camera-0 target whose
-    second-best candidate is not clearly worse (distance below ``2 best + 0.2`` px: points
+    second-best candidate is not clearly worse (:func:`ambiguous_match`: distance below ``2 best + 0.2`` px: points
     on one epipolar line, e.g. a ring seen side on) is ambiguous: with a third camera, the
     one candidate whose triangulated point projects within ``max_distance_px`` of a
     detection in every further camera is taken; otherwise the target is left out with a
@@ -568,7 +613,7 @@ def match_targets(cameras, detections, *, max_distance_px: float = 2.0, depth_ra
             continue
         best, second = row[order[0]], row[order[1]] if len(order) > 1 else np.inf
         choice = int(order[0])
-        if second <= gate and second < 2.0 * best + 0.2:  # several candidates on the epipolar line
+        if ambiguous_match(best, second, gate=gate, margin=TARGET_AMBIGUITY_MARGIN_PX):  # several on the line
             candidates = [int(j) for j in order if row[j] <= gate]
             if len(cameras) == 2:
                 ambiguous.append(int(i))
