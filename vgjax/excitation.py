@@ -8,15 +8,17 @@ amplitude; ``log e`` has a standard deviation of about 0.56 once the record span
 correlation times ``1 / (zeta omega)``). The statistic is, per mode, the scatter of the
 log-envelope about a quadratic trend (an exponential decay, or one whose damping changes
 smoothly with amplitude), over the part of the record where the envelope stands at least
-``SNR_FLOOR`` times above the band's noise, less the scatter that noise alone gives there;
-the record is ambient when any mode's exceeds ``AMBIENT_SCATTER``. Free decays give
-0.00–0.04 (white or AR(1) noise, light or heavy damping, 0.1–1 noise-to-amplitude), the
-KOMA shear frame's ambient records 0.2–0.6 (``tests/test_excitation.py``).
+``SNR_FLOOR`` times above the band's noise (the spectrum's median 4 to 12 filter widths
+away: coloured noise is judged at its level there), less the scatter that noise alone gives;
+the record is ambient when any mode's exceeds ``AMBIENT_SCATTER``. Free decays give 0.00
+(white or AR(1) noise, light or heavy damping, amplitude-dependent damping, 0.1–1
+noise-to-amplitude), the KOMA shear frame's 300 s ambient records 0.16–0.6, the Heritage
+Court Tower's 0.3–0.4 (``tests/test_ambient.py``).
 
 A record much shorter than a mode's correlation time looks like a free decay to this test,
 and to any other: its damping cannot be identified as ambient data either. At 6
-correlation times (the shear frame's 120 s) 7 of 8 records were taken as ambient; from 15
-(300 s), every one tried.
+correlation times (the shear frame's 120 s) 6 of 8 records were taken as ambient; at 15
+(300 s) 20 of 20; free decays in AR(1) noise (0.85) with drift, 0 of 100 (all 0.00).
 """
 
 from __future__ import annotations
@@ -142,15 +144,18 @@ def classify_excitation(y, fs: float, frequency, damping=None) -> ExcitationChec
     scatter = np.full(f.shape, np.nan)
     F = np.fft.fft(x, axis=0)
     freq = np.fft.fftfreq(T, 1.0 / fs)
-    floor = np.median(np.abs(F[1: T // 2]) ** 2, axis=0)  # (m,) the broadband level per channel
+    power = np.abs(F) ** 2
+    broadband = np.median(power[1: T // 2], axis=0)  # (m,) per channel
     t_all = np.arange(T) / fs
     for r in range(f.size):
         gap = np.min(np.abs(np.delete(f, r) - f[r])) if f.size > 1 else np.inf
         sd = min(max(width[r], 2.0 / duration), gap / 4.0)  # Gaussian band-pass, standard deviation in Hz
         gain = np.exp(-0.5 * ((freq - f[r]) / sd) ** 2) * (freq > 0)
-        c = int(np.argmax(np.sum(np.abs(F * gain[:, None]) ** 2, axis=0)))  # where the mode is strongest
+        c = int(np.argmax(np.sum(power * gain[:, None] ** 2, axis=0)))  # where the mode is strongest
         env = np.abs(np.fft.ifft(2 * F[:, c] * gain))
-        noise_env = 2.0 * np.sqrt(floor[c] * np.sum(gain**2)) / T  # rms envelope of band-passed broadband level
+        ring = (np.abs(freq - f[r]) > 4 * sd) & (np.abs(freq - f[r]) < 12 * sd) & (freq > 0)
+        floor = np.median(power[ring, c]) if ring.sum() >= 16 else broadband[c]  # the noise level near the band
+        noise_env = 2.0 * np.sqrt(floor * np.sum(gain**2)) / T  # rms envelope of the band-passed noise
         settle = 3.0 / (2 * np.pi * sd)  # the filter's impulse response, 3 standard deviations
         keep = (env > SNR_FLOOR * noise_env) & (t_all > settle) & (t_all < duration - settle)
         if keep.sum() < max(16, 0.1 * T) or settle > 0.25 * duration:
