@@ -6,7 +6,8 @@ Cases (every record a new seed; vgjax with its defaults: ``identify`` then
 ``refine_signals`` / ``two_stage`` then ``refine``, ``excitation="auto"``; modes paired with
 the truth by ``vgjax.pair_modes``):
 
-- ``free_ar1``: free decays in coloured noise with drift. 3 channels, 1.3 / 2.9 Hz, damping
+- ``free_ar1``: free decays in coloured noise with drift (the first 25 records also by the
+  moving-block bootstrap, :func:`vgjax.block_bootstrap`, the check on the robust errors). 3 channels, 1.3 / 2.9 Hz, damping
   1 / 1 %, amplitudes 0.12–0.64, 30 s at 50 Hz; AR(1) noise (coefficient 0.85, innovation
   0.03: std 0.057) plus a random quadratic drift per channel (coefficients N(0, 0.05)). Not
   the fitted model (white noise, no drift).
@@ -52,6 +53,8 @@ from vgjax.joint.motion import modal_response
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data"
 CASES = ("free_ar1", "free_nonlinear", "ambient_frame", "ambient_stereo", "real")
+#: Records of free_ar1 that are also bootstrapped (100 moving-block resamples each).
+N_BOOTSTRAP_RECORDS = 25
 Z95 = 1.959964
 
 
@@ -151,8 +154,16 @@ def free_ar1(n_records: int):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             fit = vgjax.refine_signals(y, fs, vgjax.identify(y, fs))
-        rows.append(_collect(fit, truth))
-    return {"rows": rows, "summary": _summary(rows, f, z), "truth": {"frequency": f.tolist(), "damping": z.tolist()}}
+        extra = {}
+        if s < N_BOOTSTRAP_RECORDS and fit.layout.excitation == "free":  # the check on the robust errors
+            idx = vgjax.pair_modes(fit.modes, truth, frequency_tol=0.05, min_mac=0.0)
+            boot = vgjax.block_bootstrap(fit, y, fs, n_resamples=100, seed=s)
+            for key, name in (("f", "frequency"), ("z", "damping")):
+                extra[f"{key}_bootstrap"] = np.where(idx >= 0, boot[name][np.maximum(idx, 0)], np.nan)
+        rows.append(_collect(fit, truth, extra))
+    boot_rows = [r for r in rows if "f_bootstrap" in r]
+    return {"rows": rows, "summary": _summary(rows, f, z), "truth": {"frequency": f.tolist(), "damping": z.tolist()},
+            "bootstrap_summary": _summary(boot_rows, f, z, kinds=("std", "bootstrap"))}
 
 
 def _nonlinear_decay(f, z0, amp, kappa, fs, T, sub=20):
@@ -206,7 +217,7 @@ def free_nonlinear(n_records: int):
             "small_amplitude": {"frequency": f.tolist(), "damping": z0.tolist()}}
 
 
-def ambient_frame(n_records: int, with_peer: bool = True):
+def ambient_frame(n_records: int, with_peer: bool = True, peer_records: int | None = None):
     structure = simulate.shear_frame()
     truth = structure.modes()
     f, z = np.asarray(truth.frequency), np.asarray(truth.damping)
@@ -225,7 +236,7 @@ def ambient_frame(n_records: int, with_peer: bool = True):
             fit = vgjax.refine_signals(rec.y, rec.fs, vgjax.identify(rec.y, rec.fs))
         times["vgjax"].append(time.perf_counter() - t0)
         rows.append(_collect(fit, truth))
-        if peer is not None:
+        if peer is not None and s < (n_records if peer_records is None else peer_records):
             out = peer(rec.y, rec.fs, f)
             times["pyoma2"].append(out["seconds"])
             peer_rows.append({"f": out["frequency"], "z": out["damping"], "f_std": out["frequency_std"],
@@ -237,6 +248,7 @@ def ambient_frame(n_records: int, with_peer: bool = True):
         result["pyoma2_rows"] = peer_rows
         result["pyoma2_summary"] = _summary(peer_rows, f, z, kinds=("std",))
         result["pyoma2_settings"] = out["settings"]
+        result["same_records_vgjax_summary"] = _summary(rows[:len(peer_rows)], f, z)
     return result
 
 
@@ -360,6 +372,12 @@ def write(results, n_records):
                          "—" if p is None or p["rmse"] is None else f"{p['rmse']:.3g}"])
     notes = ["Coverage: the share of records whose 95 % interval (estimate ± 1.96 std) contains the truth, with its "
              "90 % Wilson interval; 'reported' is what Fit.modes carries, 'model-based' Fit.model_std."]
+    if "bootstrap_summary" in results.get("free_ar1", {}):
+        notes.append("Moving-block bootstrap check (vgjax.block_bootstrap, 100 resamples, first "
+                     f"{N_BOOTSTRAP_RECORDS} records of free_ar1): " + "; ".join(
+                         f"mode {e['mode']} {e['parameter']}: RMSE {e['rmse']:.3g}, mean reported std "
+                         f"{e['std']['mean_std']:.3g}, mean bootstrap std {e['bootstrap']['mean_std']:.3g}, bootstrap "
+                         f"coverage {_cov(e, 'bootstrap')}" for e in results["free_ar1"]["bootstrap_summary"]))
     if "free_nonlinear" in results:
         small = {(e["mode"], e["parameter"]): e for e in results["free_nonlinear"]["summary_small_amplitude"]}
         notes.append("Amplitude-dependent damping: truth = the pseudo-true value (the fit of the noise-free record, "
@@ -372,6 +390,11 @@ def write(results, n_records):
             notes.append(f"{case}: excitation taken as " + ", ".join(
                 f"{k} {sum(x['excitation'] == k for x in r)}" for k in ("free", "ambient")) +
                 f" of {len(r)}; residual whiteness rejected in {sum(x['not_white'] > 0 for x in r)} fits.")
+    if "same_records_vgjax_summary" in results.get("ambient_frame", {}):
+        n_peer = len(results["ambient_frame"]["pyoma2_rows"])
+        notes.append(f"pyOMA2 ran on the first {n_peer} ambient_frame records; vgjax on the same {n_peer}: " + "; ".join(
+            f"mode {e['mode']} {e['parameter']}: RMSE {e['rmse']:.3g}, coverage {_cov(e)}"
+            for e in results["ambient_frame"]["same_records_vgjax_summary"]))
     if "ambient_frame" in results and results["ambient_frame"].get("pyoma2_settings"):
         notes.append(f"pyOMA2 settings: {results['ambient_frame']['pyoma2_settings']}; median seconds per record: "
                      f"{results['ambient_frame']['seconds_median']}.")
@@ -404,6 +427,8 @@ def main():
     parser.add_argument("--records", type=int, default=100)
     parser.add_argument("--cases", default=",".join(CASES))
     parser.add_argument("--merge", action="store_true", help="add to the existing results file (other cases kept)")
+    parser.add_argument("--peer-records", type=int, help="pyOMA2 on the first this many ambient_frame records only "
+                                                         "(about 75 s each on 2 cores)")
     args = parser.parse_args()
     cases = args.cases.split(",")
     results = {}
@@ -419,6 +444,8 @@ def main():
         t0 = time.perf_counter()
         if case == "real":
             results[case] = real(peer)
+        elif case == "ambient_frame":
+            results[case] = ambient_frame(args.records, peer_records=args.peer_records)
         else:
             results[case] = globals()[case](args.records)
         print(f"{case}: {time.perf_counter() - t0:.0f} s", flush=True)

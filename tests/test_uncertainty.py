@@ -122,3 +122,19 @@ def test_results_files_say_which_standard_errors_they_hold(tmp_path):
     assert back.std_kind == "robust" and "standard errors: robust" in str(back)
     header = res.save_csv(tmp_path / "fit.csv").read_text().splitlines()[0]
     assert header.startswith("method,excitation,standard_errors,")
+
+
+def test_the_block_bootstrap_agrees_with_the_robust_standard_errors():
+    """The check on the sandwich: resampling the residuals in blocks (their correlation
+    kept) and refitting spreads the estimates as the robust standard errors say, not as
+    the model-based ones."""
+    y = record(0, 0.85)
+    fit = fits(0.85, 1)[0]
+    boot = vgjax.block_bootstrap(fit, y, FS, n_resamples=40, seed=1)
+    assert boot["converged"] >= 38 and boot["block_length"] >= 12
+    for key in ("frequency", "damping"):
+        ratio = boot[key] / np.asarray(fit.robust_std[key])
+        assert np.all((ratio > 0.6) & (ratio < 1.7)), (key, ratio)
+    assert boot["damping"][0] > 1.5 * float(fit.model_std["damping"][0])
+    with pytest.raises(vgjax.InputError, match="free-decay Fit of vgjax.refine_signals"):
+        vgjax.block_bootstrap(fit.modes, y, FS)

@@ -22,8 +22,8 @@ from vgjax.next import next_correlations  # noqa: E402
 from vgjax.excitation import classify_excitation  # noqa: E402
 from vgjax.pipeline import two_stage  # noqa: E402
 from vgjax import calibrate, detect, io, model, plot, simulate, subsets, track  # noqa: E402
-from vgjax.joint import (Fit, Prior, crlb, crlb_signals, outlier_report, refine, refine_batch, refine_signals,  # noqa: E402
-                         residuals)
+from vgjax.joint import (Fit, Prior, block_bootstrap, crlb, crlb_signals, outlier_report, refine,  # noqa: E402
+                         refine_batch, refine_signals, residuals)
 from vgjax.results import Results  # noqa: E402
 from vgjax import project  # noqa: E402
 
@@ -33,6 +33,7 @@ __all__ = [
     "Modes", "era", "ssi_cov", "mac", "pair_modes", "Stabilization", "stabilization", "identify", "next_correlations",
     "classify_excitation",
     "two_stage", "Prior", "Fit", "refine", "refine_batch", "crlb", "refine_signals", "crlb_signals", "residuals",
+    "block_bootstrap",
     "outlier_report",
     "Results",
     "calibrate", "io", "detect", "track", "subsets", "simulate", "plot", "project", "VgjaxError", "InputError", "FileFormatError",

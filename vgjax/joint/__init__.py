@@ -9,7 +9,12 @@ The parts are the estimator's parts:
 - :mod:`vgjax.joint.schur`: the Schur-eliminated Levenberg–Marquardt descent for
   optimistix, generic over any model whose residual blocks depend on one local block plus
   the globals.
-- :mod:`vgjax.joint.stats`: covariance, standard errors, Cramér–Rao bound, health checks.
+- :mod:`vgjax.joint.stats`: covariance (model-based and robust), Cramér–Rao bound, health checks.
+- :mod:`vgjax.joint.diagnostics`: residual whiteness, normality, spectral structure.
+- :mod:`vgjax.joint.ambient`: the stochastic modal model of ambient records, fitted band by
+  band in the frequency domain (signals and stereo pixels).
+- :mod:`vgjax.joint.bootstrap`: the moving-block bootstrap that checks the robust errors.
+- :mod:`vgjax.joint.fit`: :class:`Fit` and :class:`Layout`.
 - :mod:`vgjax.joint.api`: :func:`refine`, :func:`refine_batch`, :func:`crlb`,
   :func:`refine_signals`, :func:`crlb_signals`, :func:`residuals`, :func:`outlier_report`.
 
@@ -18,6 +23,8 @@ A fourth observation model is one subclass of :class:`vgjax.joint.observe.Observ
 
 from vgjax.joint.api import (Fit, Layout, crlb, crlb_signals, outlier_report, refine, refine_batch, refine_signals,
                              residuals)
+from vgjax.joint.bootstrap import block_bootstrap
+from vgjax.joint.diagnostics import Diagnostics
 from vgjax.joint.motion import Params
 from vgjax.joint.observe import Cameras, Observation, Prior, Signals
 from vgjax.joint.schur import SchurDescent
@@ -25,4 +32,4 @@ from vgjax.joint.stats import ILL_CONDITIONED, MISFIT_RATIO, UNEXPLAINED_PEAK_RA
 
 __all__ = ["Prior", "Fit", "Layout", "Params", "refine", "refine_batch", "crlb", "refine_signals", "crlb_signals",
            "residuals", "outlier_report", "unexplained_peaks", "Observation", "Cameras", "Signals", "SchurDescent",
-           "ILL_CONDITIONED", "MISFIT_RATIO", "UNEXPLAINED_PEAK_RATIO"]
+           "ILL_CONDITIONED", "MISFIT_RATIO", "UNEXPLAINED_PEAK_RATIO", "block_bootstrap", "Diagnostics"]

@@ -24,7 +24,8 @@ Newton method (the Hessian by central differences of the exact JAX gradient), ``
 normalised by fixing its largest
 start component to 1. The covariance is the inverse Hessian (the Fisher information of a
 correct model); the robust one is the sandwich with the per-ordinate scores (the
-ordinates are independent, so no lag window is needed). ``Sigma`` is evaluated through
+ordinates are independent, so no lag window is needed), times ``K / (K - p)`` for the
+band's ``K`` ordinates and ``p`` parameters (MacKinnon & White 1985's HC1). ``Sigma`` is evaluated through
 ``D^-1/2 Phi = Q R`` so that each ordinate costs an ``n_b x n_b`` Hermitian factorisation
 (plain XLA loops, no LAPACK call).
 
@@ -328,7 +329,7 @@ def fit_band(Y, freq, band: AmbientBand, f0, z0, psi0, *, Jmap, group, groups: i
     eig = np.linalg.eigvalsh(0.5 * (Hs + Hs.T))
     cond = eig[-1] / max(eig[0], eig[-1] * np.finfo(float).eps) if eig[0] > 0 else np.inf
     cov = np.linalg.pinv(H, hermitian=True)
-    cov_r = cov @ (scores.T @ scores) @ cov
+    cov_r = cov @ (scores.T @ scores) @ cov * K / max(K - theta.size, 1)  # sandwich, small-sample factor (HC1)
     f, z, psi, S, s_e = (np.asarray(a) for a in _unpack_jit(jnp.asarray(theta), nb, d, groups, jnp.asarray(ref)))
     idx = np.ravel(np.stack([np.arange(nb), nb + np.arange(nb)], axis=1))  # (log f, log zeta) of each mode
     # standardised ordinates: |Y_c|^2 / E_cc per channel, the model's diagonal
@@ -444,6 +445,10 @@ def refine_channels(y, fs: float, init, *, shared_noise: bool, observation: str,
     """The ambient fit of channels ``y (T, ...)`` (signals, or one camera's undistorted
     pixels with one noise level): a :class:`vgjax.Fit` with ``layout.excitation == "ambient"``.
 
+    The reported standard errors are the likelihood's own (inverse Hessian: Au's posterior
+    covariance), which covered the truth as they should over independent records where the
+    per-ordinate sandwich (``Fit.robust_std``, from tens of ordinates per band) did not
+    quite (``benchmarks/results/uncertainty.md``).
     ``X0`` are the channel means (standard errors from the spectrum near 0 Hz), ``noise``
     and ``rms_px`` the fitted measurement-noise standard deviation per channel (the
     band-averaged density times ``fs``), shapes real and scaled to unit peak, ``cost`` the
@@ -478,14 +483,14 @@ def refine_channels(y, fs: float, init, *, shared_noise: bool, observation: str,
     f, z = out["frequency"], out["damping"]
     modes = Modes(frequency=jnp.asarray(f), damping=jnp.asarray(z), shapes=jnp.asarray(out["shapes"].reshape(n, *cs) + 0j),
                   emac=jnp.full(n, jnp.nan), mpc=jnp.full(n, jnp.nan),
-                  frequency_std=jnp.asarray(out["frequency_std_robust"]),
-                  damping_std=jnp.asarray(out["damping_std_robust"]))
+                  frequency_std=jnp.asarray(out["frequency_std"]),
+                  damping_std=jnp.asarray(out["damping_std"]))
     standardized = np.concatenate([b["standardized"] for b in out["fits"]]).reshape(-1, *cs)
     diagnostics = spectral_diagnostics(standardized, y2.reshape(T, *cs), fs, f, z)
     P, k = channel_blocks(cs)
     C = len(cameras)
     layout = Layout(n_modes=n, n_cameras=C, drift_degree=0, time_offsets=False, free_cameras=False, duration=T / fs,
-                    observation=observation, channel_shape=cs, units=units, standard_errors="robust",
+                    observation=observation, channel_shape=cs, units=units, standard_errors="model",
                     excitation="ambient", bands_hz=tuple((b.lo_hz, b.hi_hz) for b in out["bands"]))
     return Fit(modes=modes, cameras=list(cameras), X0=jnp.asarray(X0), X0_std=jnp.asarray(X0_std),
                drift=jnp.zeros((P, 0, k)), time_offsets=jnp.zeros(C), time_offsets_std=jnp.zeros(C),
@@ -594,8 +599,8 @@ def refine_cameras(cameras, uv, fs: float, init, *, prior, response: str = "disp
     noise_px = float(np.sqrt(np.mean(density) * fs))
     modes = Modes(frequency=jnp.asarray(out["frequency"]), damping=jnp.asarray(out["damping"]),
                   shapes=jnp.asarray(out["shapes"].reshape(n, P, 3) + 0j), emac=jnp.full(n, jnp.nan),
-                  mpc=jnp.full(n, jnp.nan), frequency_std=jnp.asarray(out["frequency_std_robust"]),
-                  damping_std=jnp.asarray(out["damping_std_robust"]))
+                  mpc=jnp.full(n, jnp.nan), frequency_std=jnp.asarray(out["frequency_std"]),
+                  damping_std=jnp.asarray(out["damping_std"]))
     standardized = np.concatenate([b["standardized"] for b in out["fits"]])  # (K, used channels)
     std_full = np.full((len(standardized), C * P * 2), np.nan)
     std_full[:, use] = standardized
@@ -607,7 +612,7 @@ def refine_cameras(cameras, uv, fs: float, init, *, prior, response: str = "disp
     refined = [Camera(K=c.K, dist=c.dist, rvec=jnp.asarray(pose[i, :3]), tvec=jnp.asarray(pose[i, 3:]),
                       image_size=c.image_size) for i, c in enumerate(cameras)]
     layout = Layout(n_modes=n, n_cameras=C, drift_degree=0, time_offsets=False, free_cameras=prior is not None,
-                    duration=T / fs, standard_errors="robust", excitation="ambient",
+                    duration=T / fs, standard_errors="model", excitation="ambient",
                     bands_hz=tuple((b.lo_hz, b.hi_hz) for b in out["bands"]))
     converged = out["converged"] and static_ok
     return Fit(modes=modes, cameras=refined, X0=jnp.asarray(X0), X0_std=jnp.asarray(X0_std),

@@ -684,8 +684,10 @@ def refine_signals(y, fs: float, init: Modes | Fit, *, drift: int = 0, noise=Non
     errors that mean nothing; ``"auto"`` keeps that from happening silently
     (:func:`vgjax.excitation.classify_excitation`, recorded in ``layout.excitation``).
 
-    The reported standard errors are the robust (sandwich) ones; the model-based ones are
-    in ``Fit.model_std``, the residual checks in ``Fit.diagnostics`` (see :class:`Fit`).
+    The reported standard errors are the robust (sandwich, HAC) ones for free decays and the
+    likelihood's own for ambient records, as their coverage over independent records decided;
+    both kinds are in ``Fit.model_std`` / ``Fit.robust_std``, the residual checks in
+    ``Fit.diagnostics`` (see :class:`Fit`).
 
     Args:
         y: ``(T, ...)`` samples at ``fs``; trailing axes are channels: one channel

@@ -83,19 +83,22 @@ class Fit(eqx.Module):
         n_steps: solver steps (summed over the solves: the noise re-weighting and robust
             rounds). result: optimistix result code of the last solve (0 = success).
         model_std: ``{"frequency", "damping"}`` ``(n,)`` the model-based standard errors:
-            the inverse Gauss–Newton (Fisher) matrix times the residual variance. They
-            are the Cramér–Rao bound at the estimate and hold only when the residuals are
-            white noise and the model is right.
+            the inverse Gauss–Newton (Fisher) matrix times the residual variance (ambient
+            fits: the inverse Hessian of the band likelihood). They are the Cramér–Rao bound
+            at the estimate and hold when the model is right (free decays: white noise).
         robust_std: ``{"frequency", "damping"}`` ``(n,)`` the sandwich (Huber–White)
             standard errors, ``S^-1 Omega S^-1`` with ``Omega`` the long-run covariance of
             the per-sample scores (Newey–West, Andrews' data-chosen bandwidth, VAR(1)
-            prewhitening; :func:`vgjax.joint.stats.robust_covariance`). They hold for
-            coloured (autocorrelated) or heteroskedastic noise, too. **What ``modes`` and
-            the camera standard errors report** (``layout.standard_errors == "robust"``):
-            in white noise the two agree (a few per cent), in coloured noise the
-            model-based ones are too small (``benchmarks/uncertainty.py``). Under
-            ``jax.grad`` the model-based ones are reported (NaN here). ``X0_std`` is
-            model-based.
+            prewhitening; :func:`vgjax.joint.stats.robust_covariance`; ambient fits: the
+            per-ordinate scores). They hold for coloured (autocorrelated) or
+            heteroskedastic noise, too.
+            **What ``modes`` and the camera standard errors report**
+            (``layout.standard_errors``), chosen by their coverage over independent records
+            (``benchmarks/results/uncertainty.md``): for free decays the robust ones (in white
+            noise the two agree within a few per cent, in coloured noise the model-based ones
+            are too small); for ambient fits the likelihood's own (its sandwich, from tens of
+            ordinates per band, covered less well). Under ``jax.grad`` the model-based ones
+            (NaN here). ``X0_std`` is model-based.
         diagnostics: :class:`vgjax.joint.diagnostics.Diagnostics`, the residuals' whiteness
             (Ljung–Box per channel), normality and spectral structure (None under
             ``jax.grad``); a ``ModelWarning`` names the channels whose residuals are not white.

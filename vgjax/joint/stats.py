@@ -348,8 +348,8 @@ def warn_health(fit, res, fs: float, *, rms: float, noise=None, noise_free: bool
             warnings.warn(f"{what}: in {len(bad)} of {np.size(diag.white)} channels the fitted spectrum misses "
                           f"structure in the bands (Ljung-Box of the standardised FFT ordinates along frequency, "
                           f"{diag.lags} lags, family-wise level 1 %): {axes} {listed}; a mode or a coloured "
-                          "excitation the model misses. The standard errors reported are the robust (sandwich) "
-                          f"ones, up to {inflation:.2g} x the model-based ones (Fit.model_std)", ModelWarning,
+                          "excitation the model misses; the standard errors reported are the likelihood's own, the "
+                          f"sandwich ones (Fit.robust_std) are up to {inflation:.2g} x them", ModelWarning,
                           stacklevel=stacklevel)
         else:
             warnings.warn(f"{what}: the residuals of {len(bad)} of {np.size(diag.white)} channels are not white "
