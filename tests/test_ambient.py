@@ -3,8 +3,6 @@ maximum-likelihood fit on signals and on stereo pixels, and the real Heritage Co
 records (issue: an ambient estimator)."""
 
 import functools
-import subprocess
-import sys
 import warnings
 
 import numpy as np
@@ -102,6 +100,7 @@ def test_the_ambient_fit_refuses_free_decay_options():
         vgjax.refine_signals(rec.y, rec.fs, start, excitation="stationary")
 
 
+@pytest.mark.slow
 def test_stereo_cameras_ambient_fit():
     """An ambient recording by two cameras: the joint spectral fit with the projection as
     the measurement model recovers the modes (within 4 standard errors) and 3D shapes."""
@@ -127,6 +126,7 @@ def test_stereo_cameras_ambient_fit():
     assert fit.cameras[0].image_size == ex.cameras[0].image_size and np.all(np.asarray(fit.pose_std) > 0)
 
 
+@pytest.mark.slow
 def test_heritage_court_tower_setups_agree_within_their_standard_errors():
     """Two setups of a real building, minutes apart, with different sensor layouts: each
     mode both find agrees in frequency and damping within 3 combined standard errors."""
@@ -151,12 +151,17 @@ def test_heritage_court_tower_setups_agree_within_their_standard_errors():
                 assert abs(d) < 3 * s, (key, float(b.frequency[j]), d / s)
 
 
-def test_cli_identify_prints_its_excitation_decision(tmp_path):
+@pytest.mark.slow
+def test_cli_identify_prints_its_excitation_decision(tmp_path, capsys):
+    import vgjax.cli
+
     rec = frame_record(2, 600.0)
     path = tmp_path / "frame.csv"
     np.savetxt(path, rec.y, delimiter=",", header=",".join(f"floor{i + 1}" for i in range(5)), comments="")
-    out = subprocess.run([sys.executable, "-m", "vgjax.cli", "identify", "--signals", str(path), "--fs", "12",
-                          "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=600)
-    assert out.returncode == 0, out.stderr
-    assert "excitation: ambient" in out.stdout and "ssi-cov identification" in out.stdout
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        code = vgjax.cli.main(["identify", "--signals", str(path), "--fs", "12", "--out", str(tmp_path / "out")])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    assert "excitation: ambient" in out.out and "ssi-cov identification" in out.out
     assert (tmp_path / "out" / "ssi_cov.json").exists() and (tmp_path / "out" / "joint.json").exists()

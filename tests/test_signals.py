@@ -259,4 +259,5 @@ def test_identify_reports_its_steps(tmp_path, capsys):
     y, _ = noisy(0)
     lines = []
     identify_signals(y[:600], FS, joint=False, echo=lines.append)
-    assert lines[0] == "ERA on 6 channels of 600 samples ..." and lines[1].startswith("  ")
+    assert lines[0].endswith(" on 6 channels of 600 samples ...") and lines[1].startswith("  ")
+    assert "by ERA, free excitation" in lines[1]

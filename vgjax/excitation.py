@@ -16,7 +16,10 @@ noise-to-amplitude), the KOMA shear frame's 300 s ambient records 0.16–0.6, th
 Court Tower's 0.3–0.4 (``tests/test_ambient.py``).
 
 A record much shorter than a mode's correlation time looks like a free decay to this test,
-and to any other: its damping cannot be identified as ambient data either. At 6
+and to any other: its damping cannot be identified as ambient data either. A band whose
+usable envelope is shorter than ``MIN_SPAN`` filter time constants, or whose filter is wider
+than a quarter of its frequency (no envelope: a few cycles), is not tested; a record
+with no testable band is taken as a free decay (and says so). At 6
 correlation times (the shear frame's 120 s) 6 of 8 records were taken as ambient; at 15
 (300 s) 20 of 20; free decays in AR(1) noise (0.85) with drift, 0 of 100 (all 0.00).
 """
@@ -34,9 +37,12 @@ __all__ = ["ExcitationCheck", "classify_excitation", "EXCITATIONS", "AMBIENT_SCA
 #: What ``excitation=`` accepts.
 EXCITATIONS = ("free", "ambient", "auto")
 #: Log-envelope scatter (beyond the noise's share) above which a mode counts as ambiently excited.
-AMBIENT_SCATTER = 0.1
+AMBIENT_SCATTER = 0.05
 #: Envelope samples below this multiple of the band's noise envelope are left out.
 SNR_FLOOR = 4.0
+#: A band is tested only where its usable envelope spans this many of the band-pass
+#: filter's time constants ``1 / (2 pi width)`` (fewer values are not independent).
+MIN_SPAN = 4.0
 
 
 @dataclass(frozen=True)
@@ -106,7 +112,7 @@ def _half_power_width(freq, psd, f: float) -> float:
     return max(0.5 * (right - left) * df, df)
 
 
-def classify_excitation(y, fs: float, frequency, damping=None) -> ExcitationCheck:
+def classify_excitation(y, fs: float, frequency, damping=None, *, neighbours=None) -> ExcitationCheck:
     """Decide whether ``y`` is a free decay or an ambient response.
 
     Args:
@@ -114,11 +120,14 @@ def classify_excitation(y, fs: float, frequency, damping=None) -> ExcitationChec
         fs: sampling rate, Hz. frequency: ``(n,)`` the modes to test, Hz (e.g. a first
             identification). Each is band-passed by a Gaussian of standard deviation the
             half-power half-width of its peak in the record's smoothed spectrum (at least
-            ``2 / T``; at most a quarter of the distance to the next tested mode): its impulse
+            ``2 / T``; at most a quarter of the distance to the next candidate more than
+            ``1 / T`` away, so that no two modes beat in one band): its impulse
             response does not ring, and a free decay's exponential envelope stays
-            exponential through it. Candidates inside a stronger one's peak are the same
-            mode (a first pass on ambient data often splits one).
+            exponential through it. Two candidates the spectrum resolves without a dip
+            between them are one mode (a first pass on ambient data often splits one).
         damping: unused (kept for callers that have it); the widths come from the data.
+        neighbours: optional ``(k,)`` further modes, Hz (e.g. another identification's),
+            not tested but bounding the bands as the candidates do.
 
     Returns:
         :class:`ExcitationCheck`.
@@ -134,13 +143,27 @@ def classify_excitation(y, fs: float, frequency, damping=None) -> ExcitationChec
     duration = T / fs
     wf, psd = _smoothed_periodogram(x, fs)
     width = np.array([_half_power_width(wf, psd, fr) for fr in f])  # from the data, not the start's damping
-    order = np.argsort(-np.interp(f, wf, psd))  # strongest first; a candidate inside a stronger one's peak is the same
+    resolution = (max(3, T // 2000) + 2) / duration  # the smoothed periodogram's (smoothing + Hann lobe), Hz
+    order = np.argsort(-np.interp(f, wf, psd))  # strongest first
     tested = []
     for r in order:
-        if all(abs(f[r] - f[j]) > 2 * max(width[r], width[j]) for j in tested):
+        same = False
+        for j in tested:
+            lo_, hi_ = sorted((f[r], f[j]))
+            if hi_ - lo_ <= 1.0 / duration:
+                same = True  # one pole found twice
+            elif hi_ - lo_ > resolution:  # resolvable: two modes only if the spectrum dips between them
+                between = psd[(wf >= lo_) & (wf <= hi_)]
+                same = between.size > 0 and between.min() > 0.5 * min(np.interp(lo_, wf, psd), np.interp(hi_, wf, psd))
+            if same:
+                break
+        if not same:
             tested.append(r)
     tested.sort(key=lambda r: f[r])
     f, width = f[tested], width[tested]
+    others = f  # the distinct candidates (and the neighbours) bound each other's bands: no two modes beat in one
+    if neighbours is not None:
+        others = np.concatenate([f, np.atleast_1d(np.asarray(neighbours, float))])
     scatter = np.full(f.shape, np.nan)
     F = np.fft.fft(x, axis=0)
     freq = np.fft.fftfreq(T, 1.0 / fs)
@@ -148,7 +171,9 @@ def classify_excitation(y, fs: float, frequency, damping=None) -> ExcitationChec
     broadband = np.median(power[1: T // 2], axis=0)  # (m,) per channel
     t_all = np.arange(T) / fs
     for r in range(f.size):
-        gap = np.min(np.abs(np.delete(f, r) - f[r])) if f.size > 1 else np.inf
+        apart = np.abs(others - f[r])
+        apart = apart[apart > 1.0 / duration]
+        gap = np.min(apart) if apart.size else np.inf
         sd = min(max(width[r], 2.0 / duration), gap / 4.0)  # Gaussian band-pass, standard deviation in Hz
         gain = np.exp(-0.5 * ((freq - f[r]) / sd) ** 2) * (freq > 0)
         c = int(np.argmax(np.sum(power * gain[:, None] ** 2, axis=0)))  # where the mode is strongest
@@ -156,10 +181,10 @@ def classify_excitation(y, fs: float, frequency, damping=None) -> ExcitationChec
         ring = (np.abs(freq - f[r]) > 4 * sd) & (np.abs(freq - f[r]) < 12 * sd) & (freq > 0)
         floor = np.median(power[ring, c]) if ring.sum() >= 16 else broadband[c]  # the noise level near the band
         noise_env = 2.0 * np.sqrt(floor * np.sum(gain**2)) / T  # rms envelope of the band-passed noise
-        settle = 3.0 / (2 * np.pi * sd)  # the filter's impulse response, 3 standard deviations
-        keep = (env > SNR_FLOOR * noise_env) & (t_all > settle) & (t_all < duration - settle)
-        if keep.sum() < max(16, 0.1 * T) or settle > 0.25 * duration:
-            continue
+        tau = 1.0 / (2 * np.pi * sd)  # the filter's impulse response: its standard deviation, s
+        keep = (env > SNR_FLOOR * noise_env) & (t_all > 3 * tau) & (t_all < duration - 3 * tau)
+        if keep.sum() < max(16, 0.1 * T) or keep.sum() / fs < MIN_SPAN * tau or sd > f[r] / 4:
+            continue  # too few independent envelope values, or a band too wide for an envelope
         t, le = t_all[keep], np.log(env[keep])
         trend = np.polyval(np.polyfit(t, le, 2), t)  # exponential decay, or a smooth change of damping
         noise_var = np.mean((noise_env / env[keep]) ** 2) / 2  # what the noise alone scatters log e by

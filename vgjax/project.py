@@ -474,9 +474,10 @@ def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=Non
     filled, kept = fill_gaps(y[:, :, None], max_gap=len(y))
     if not kept.any():
         raise InputError("signals: every channel misses more than half its samples")
-    with _step(echo, f"identification (ERA or SSI-cov) on {int(kept.sum())} channels of {len(y)} samples") as notes:
+    what = {"free": "ERA", "ambient": "SSI-cov"}.get(excitation, "ERA or SSI-cov (as the excitation decides)")
+    with _step(echo, f"{what} on {int(kept.sum())} channels of {len(y)} samples") as notes:
         modes, diagram = vgjax.identify(filled[:, kept, 0], fs, excitation=excitation, return_diagram=True)
-        notes.append(f"{modes.n_modes} modes, {diagram.excitation} excitation")
+        notes.append(f"{modes.n_modes} modes by {diagram.method.upper()}, {diagram.excitation} excitation")
     if not kept.all():  # shapes on the kept channels; refine_signals solves every channel's
         shapes = np.full((modes.n_modes, y.shape[1]), np.nan + 0j)
         shapes[:, kept] = np.asarray(modes.shapes)

@@ -254,8 +254,9 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
     correlations) is identified by ERA, an ambient (stationary, output-only) response by
     covariance-driven SSI (:func:`vgjax.ssi_cov`). ``excitation="auto"`` (default) decides
     from the data (:func:`vgjax.excitation.classify_excitation` on the modes of a first
-    ERA pass: a free decay's band-passed envelope is a smooth exponential, an ambient
-    response's fades at random); the diagram records the decision and its statistic.
+    ERA pass, and of an SSI-cov pass when ERA's look free: a free decay's band-passed
+    envelope is a smooth exponential, an ambient response's fades at random); the diagram
+    records the decision and its statistic.
 
     A pole is a candidate when it is stable against the previous order (frequency,
     damping and MAC) with a damping ratio inside ``damping_range``. Candidates are
@@ -313,7 +314,8 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
     cap = max(1, T // SAMPLES_PER_CHANNEL)
     if m > cap and not _checks.is_traced(y_in):  # a grid of points on a short clip: its principal components
         flat = np.asarray(y_in, float).reshape(T, m)
-        basis = np.linalg.svd(flat - flat.mean(axis=0), full_matrices=False)[2][:cap].T  # (m, cap)
+        flat = flat - flat.mean(axis=0)  # the offsets are no motion (and would lead the components)
+        basis = np.linalg.svd(flat, full_matrices=False)[2][:cap].T  # (m, cap)
         warnings.warn(f"identify: {m} channels on {T} samples: identified on their {cap} principal components "
                       f"(one per {SAMPLES_PER_CHANNEL} samples); the shapes are mapped back to every channel",
                       VgjaxWarning, stacklevel=2)
@@ -328,11 +330,13 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
             isinstance(decimate, (bool, str)) or not isinstance(decimate, (int, np.integer)) or decimate < 1):
         raise InputError(f"decimate must be 'auto', a positive integer or None, got {decimate!r}")
     first, check = None, None
-    if excitation == "auto":
-        first = _identify(y, fs, method="era", **options)[0]
-        if first.n_modes == 0:
-            first = _identify(y, fs, method="ssi-cov", **options)[0]
+    if excitation == "auto":  # ERA's modes, then (if they look free) SSI-cov's: ERA on ambient data can miss the
+        first = _identify(y, fs, method="era", **options)[0]  # strongest modes, and a free decay is free to both
         check = classify_excitation(y, fs, np.asarray(first.frequency), np.asarray(first.damping))
+        if check.kind == "free":
+            ssi = _identify(y, fs, method="ssi-cov", **options)[0]
+            second = classify_excitation(y, fs, np.asarray(ssi.frequency), neighbours=np.asarray(first.frequency))
+            check = second if second.kind == "ambient" or not np.isfinite(check.statistic) else check
         excitation = check.kind
     method = "ssi-cov" if excitation == "ambient" else "era"
     if decimate == "auto" and (first is None or method == "ssi-cov"):
