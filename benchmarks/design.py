@@ -122,7 +122,7 @@ def linearised_damping_error(cameras, uv, fs, X0, modes, noise_px, rng):
     """Damping error of the linearised ML estimate on the recording ``uv`` (true cameras):
     its expectation of squares is the bound squared, so it serves as the control variate."""
     f, z, s = (jnp.asarray(modes[k]) for k in ("frequency", "damping", "shapes"))
-    params, _, model = api._model_at_truth(cameras, uv, fs, jnp.asarray(X0), f, z, s, noise_px)
+    params, _, model = api.model_at_truth(cameras, uv, fs, jnp.asarray(X0), f, z, s, noise_px)
     n_prior = sum(int(np.size(c)) for _, c, _ in model.prior_terms())
     poles = _linearised_poles(model, params, jnp.asarray(rng.standard_normal(n_prior)))
     return np.asarray(stats.poles_to_modal(stats.linear_poles(poles))[1]) - np.asarray(z)

@@ -180,7 +180,7 @@ def _demo_images(ex, out: Path, prog, noise_percent: float):
     import cv2
 
     from vgjax import calibrate, simulate, track
-    from vgjax.project import _ProgressLine
+    from vgjax.project import ProgressLine
 
     prog.step("rendering 12 chessboard views per camera; Zhang and stereo calibration")
     folder = out / "board_views"
@@ -198,7 +198,7 @@ def _demo_images(ex, out: Path, prog, noise_percent: float):
     print(flush=True)
     videos = [simulate.render(ex, c, noise=20.0 * noise_percent) for c in range(len(ex.cameras))]
     uv0 = track.match_targets(cal.cameras, [track.detect_targets(v[0]) for v in videos])
-    tracks = track.track(videos, uv0, progress=_ProgressLine("  tracking", stream=sys.stdout),
+    tracks = track.track(videos, uv0, progress=ProgressLine("  tracking", stream=sys.stdout),
                          checkpoint=out / "tracks.checkpoint.npz")
     tracks.save(out / "tracks.npz")
     uv_true = videos[0].uv_true[0]  # each tracked target's truth index, from camera 0's first frame

@@ -160,12 +160,12 @@ class Design:
 def _bound(cameras, X0, f, z, s, fs: float, duration: float, noise_px) -> dict:
     """:func:`bound` on validated arrays (traceable in the cameras, ``X0``, the modes and
     the noise level; the record's length in samples, ``fs`` and ``duration``, is compiled in)."""
-    from vgjax.joint.api import _fisher_inverse
+    from vgjax.joint.api import fisher_inverse
     from vgjax.joint.stats import linear_poles, modal_std
 
     # Fisher(noise) = J'J / noise² + Q'Q (Q: the camera prior) = (J'J + noise² Q'Q) / noise²:
     # unit pixel weights, the prior scaled by the noise, the covariance times noise²
-    params, _, cov_g, _ = _fisher_inverse(cameras, X0, f, z, s, fs, int(round(duration * fs)), 1.0,
+    params, _, cov_g, _ = fisher_inverse(cameras, X0, f, z, s, fs, int(round(duration * fs)), 1.0,
                                           prior=_NoiseScaledPrior(noise_px=noise_px))
     n = f.shape[0]
     block = noise_px**2 * cov_g[: 2 * n, : 2 * n]  # the poles lead the global unknowns
@@ -181,11 +181,11 @@ def bound(cameras, X0, modes, fs: float, duration: float, noise_px: float) -> di
     Returns:
         dict: ``frequency`` (Hz) and ``damping`` ``(n,)`` standard-deviation bounds, ``poles_logdet``.
     """
-    from vgjax.simulate import _modes_arrays
+    from vgjax.eigensystem import modal_arrays
 
     cameras = _checks.cameras("cameras", cameras, min_count=2)
     X0 = _checks.array("X0", X0, ndim=2, last=3)
-    f, z, s = _modes_arrays(modes, np.shape(X0)[0])
+    f, z, s = modal_arrays(modes, np.shape(X0)[0])
     return _bound(cameras, jnp.asarray(X0), jnp.asarray(f), jnp.asarray(z), jnp.asarray(s),
                   _checks.positive("fs", fs), _checks.positive("duration", duration),
                   _checks.positive("noise_px", noise_px))
@@ -354,7 +354,7 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
     Reference: Cramér–Rao bound of the joint model (:func:`vgjax.crlb`); optimal
     experiment design (Pukelsheim, *Optimal Design of Experiments*, 1993, Ch. 6).
     """
-    from vgjax.simulate import _modes_arrays
+    from vgjax.eigensystem import modal_arrays
 
     if criterion not in CRITERIA:
         raise InputError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
@@ -373,7 +373,7 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
             plans[focal] = optimize_cameras(X0, modes, with_lens, fs, duration, noise_px, progress=said, **kw)
         chosen = min(plans, key=lambda f: min(plans[f].starts))
         plan = plans[chosen]
-        f_, z_, _ = _modes_arrays(modes, np.shape(X0)[0])
+        f_, z_, _ = modal_arrays(modes, np.shape(X0)[0])
         before = {k: np.asarray(v) for k, v in bound(cameras0, X0, modes, fs, duration, noise_px).items()}
         return dataclasses.replace(plan, cameras_start=list(cameras0), bound_before=before,
                                    value_before=float(_criterion(before, f_, z_, criterion)), lens_px=chosen,
@@ -381,7 +381,7 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
     if any(c.image_size == (0, 0) for c in cameras0):
         raise InputError("cameras0: every camera needs its image_size (width, height) for the image constraint")
     X0 = np.asarray(_checks.array("X0", X0, ndim=2, last=3))
-    f, z, s = _modes_arrays(modes, X0.shape[0])
+    f, z, s = modal_arrays(modes, X0.shape[0])
     if np.any(z <= 0):
         raise InputError("modes: damping guesses must be > 0 (the criterion is relative to them)")
     fs, duration = _checks.positive("fs", fs), _checks.positive("duration", duration)
@@ -457,11 +457,11 @@ def choose_rate_and_duration(X0, modes, cameras, noise_px: float, *, rates=(50.0
         For slow, lightly damped modes the record length matters most: the bound falls
         steeply until the record spans a few decay times ``1 / (ζ ω)``.
     """
-    from vgjax.simulate import _modes_arrays
+    from vgjax.eigensystem import modal_arrays
 
     cameras = _checks.cameras("cameras", cameras, min_count=2)
     X0 = np.asarray(_checks.array("X0", X0, ndim=2, last=3))
-    f, z, s = _modes_arrays(modes, X0.shape[0])
+    f, z, s = modal_arrays(modes, X0.shape[0])
     rates = np.asarray([_checks.positive("rates", r) for r in np.atleast_1d(rates)])
     durations = np.asarray([_checks.positive("durations", d) for d in np.atleast_1d(durations)])
     damping = np.zeros((rates.size, durations.size, f.size))

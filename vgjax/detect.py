@@ -32,7 +32,7 @@ from vgjax.errors import InputError
 __all__ = ["harris", "find_corners", "refine_corners", "refine_dots", "corner_shapes", "fit_corner_windows"]
 
 
-def _gaussian_kernel(sigma: float) -> np.ndarray:
+def gaussian_kernel(sigma: float) -> np.ndarray:
     radius = max(1, int(np.ceil(3.0 * sigma)))
     x = np.arange(-radius, radius + 1, dtype=np.float64)
     g = np.exp(-0.5 * (x / sigma) ** 2)
@@ -56,7 +56,7 @@ def _harris(images, sigma: float, k: float):
     one = np.array([1.0])
     Ix = _filter_rows_cols(images, d, one)
     Iy = _filter_rows_cols(images, one, d)
-    g = _gaussian_kernel(sigma)
+    g = gaussian_kernel(sigma)
     Sxx = _filter_rows_cols(Ix * Ix, g, g)
     Syy = _filter_rows_cols(Iy * Iy, g, g)
     Sxy = _filter_rows_cols(Ix * Iy, g, g)

@@ -15,7 +15,7 @@ Reference: Harris & Stephens 1988; Xu et al. 2014, Eqs. (6)–(7); kornia's
 
 from __future__ import annotations
 
-from vgjax.detect import _gaussian_kernel
+from vgjax.detect import gaussian_kernel
 from vgjax.errors import InputError
 
 __all__ = ["harris", "find_corners"]
@@ -55,7 +55,7 @@ def harris(images, *, sigma: float = 1.5, k: float = 0.04):
     opts = dict(dtype=x.dtype, device=x.device)
     d = torch.tensor([[-0.5, 0.0, 0.5]], **opts)  # the (-1, 0, 1) kernel, scaled to a derivative
     one = torch.ones((1, 1), **opts)
-    g = torch.tensor(_gaussian_kernel(float(sigma))[None], **opts)
+    g = torch.tensor(gaussian_kernel(float(sigma))[None], **opts)
     sep = kornia.filters.filter2d_separable
     Ix = sep(x, d, one, border_type="replicate")
     Iy = sep(x, one, d, border_type="replicate")

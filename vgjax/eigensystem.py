@@ -25,6 +25,7 @@ first; MPC measures the collinearity of the real and imaginary parts of the shap
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import equinox as eqx
 import jax
@@ -35,7 +36,7 @@ from jaxtyping import Array, Complex, Float
 from vgjax import _checks, _linalg
 from vgjax.errors import InputError
 
-__all__ = ["Modes", "era", "ssi_cov", "realize", "check_signal", "mac", "pair_modes", "default_block_rows", "METHODS"]
+__all__ = ["Modes", "modal_arrays", "era", "ssi_cov", "realize", "check_signal", "mac", "pair_modes", "default_block_rows", "METHODS"]
 
 
 class Modes(eqx.Module):
@@ -161,6 +162,37 @@ class Modes(eqx.Module):
 
     def __str__(self) -> str:
         return self.table()
+
+
+def modal_arrays(modes, P: int):
+    """``(frequency (n,) Hz, damping (n,), shapes (n, P, 3) complex mm)`` of ``modes`` (a
+    :class:`Modes` or a mapping with those keys: an experiment's modes, a finite-element
+    prediction), validated: frequencies > 0, damping in [0, 1), finite shapes of ``P`` targets.
+    The one reader of a modal model for the simulator, the bounds and the design."""
+    if isinstance(modes, Modes):
+        f, z, s = modes.frequency, modes.damping, modes.shapes
+    elif isinstance(modes, Mapping):
+        missing = [k for k in ("frequency", "damping", "shapes") if k not in modes]
+        if missing:
+            raise InputError(f"modes mapping is missing {missing}; expected frequency (Hz), damping (ratio), "
+                             "shapes (n, P, 3) mm")
+        f, z, s = modes["frequency"], modes["damping"], modes["shapes"]
+    else:
+        raise InputError(f"modes must be a vgjax.Modes or a mapping, got {type(modes).__name__}")
+    f = _checks.array("modes.frequency", f, ndim=1)
+    z = _checks.array("modes.damping", z, ndim=1)
+    s = np.asarray(s)
+    if np.iscomplexobj(s):
+        if not np.all(np.isfinite(s)):
+            raise InputError("modes.shapes contains NaN or Inf")
+    else:
+        s = _checks.array("modes.shapes", s)
+    if s.shape != (f.size, P, 3) or z.size != f.size:
+        raise InputError(f"modes: frequency and damping must be (n,) and shapes (n, P, 3) with P = {P}; got "
+                         f"{f.shape}, {z.shape}, {s.shape}")
+    if np.any(np.asarray(f) <= 0) or np.any(np.asarray(z) < 0) or np.any(np.asarray(z) >= 1):
+        raise InputError("modes: frequencies must be > 0 Hz and damping ratios in [0, 1)")
+    return np.asarray(f), np.asarray(z), s.astype(np.complex128)
 
 
 def mac(phi_a, phi_b):

@@ -206,7 +206,7 @@ def load_points(path, n_cameras: int) -> np.ndarray:
     return uv
 
 
-class _ProgressLine:
+class ProgressLine:
     """``label: done/total (pct, rate)``: rewritten in place on a terminal (every ~0.5 s),
     one line per 10 % otherwise (logs, notebooks)."""
 
@@ -320,7 +320,7 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
             raise InputError("matching subsets between cameras needs the calibrated cameras (--cameras), or give "
                              "the start pixels (--points)")
         else:
-            h, w = subsets._check_subset(subset)
+            h, w = subsets.check_subset(subset)
             uv0 = subsets.match_subsets(cameras, first, pts, subset=(max(h, 21), max(w, 21)),
                                         depth_range_mm=depth_range_mm)
             uv0 = uv0[:, np.isfinite(uv0[1:, :, 0]).any(axis=0)]  # seen by camera 0 and at least one other
@@ -345,7 +345,7 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
     options = dict(kind=kind, half_window=half_window, checkpoint=checkpoint) if not subset_method else \
         dict(method=method, subset=subset, direction=direction)
     tracks = track.track(opened, uv0, chunk=chunk, start=start, stop=stop,
-                         progress=_ProgressLine("tracking") if progress else None, **options)
+                         progress=ProgressLine("tracking") if progress else None, **options)
     inputs = {f"video_{c}": file_info(p) for c, p in enumerate(paths) if Path(p).is_file()}
     return tracks, inputs
 

@@ -211,7 +211,6 @@ class Results:
             X: ``(T, P, 3)`` positions, mm; by default triangulated from ``uv`` with the
                 fit's refined cameras (one camera: the undistorted tracks).
         """
-        from vgjax.joint.api import _undistort
         from vgjax.triangulation import triangulate
 
         observation = fit.layout.observation
@@ -231,7 +230,8 @@ class Results:
                 from vgjax.joint import outlier_report
 
                 diagnostics["residuals"] = outlier_report(fit, uv, fs, top=10)
-                X = (_undistort(fit.cameras[0], uv[0]) if observation == "image" else uv) if X is None else X
+                if X is None:  # one camera: the undistorted tracks
+                    X = np.asarray(fit.cameras[0].undistort_pixels(uv[0])) if observation == "image" else uv
             if observation == "image":
                 diagnostics["rms_px"] = float(rms.reshape(-1)[0])
             return cls(method="joint", modes=fit.modes, fs=float(fs), X0=np.asarray(fit.X0), cameras=list(fit.cameras),

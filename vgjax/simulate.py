@@ -20,7 +20,7 @@ import numpy as np
 
 from vgjax import _checks
 from vgjax.camera import Camera
-from vgjax.eigensystem import Modes
+from vgjax.eigensystem import Modes, modal_arrays
 from vgjax.errors import InputError
 from vgjax.io import Video
 from vgjax.joint.motion import modal_response, motion
@@ -78,33 +78,6 @@ class Experiment:
     fs: float
     truth: Truth
     noise_px: float
-
-
-def _modes_arrays(modes, P: int):
-    if isinstance(modes, Modes):
-        f, z, s = modes.frequency, modes.damping, modes.shapes
-    elif isinstance(modes, Mapping):
-        missing = [k for k in ("frequency", "damping", "shapes") if k not in modes]
-        if missing:
-            raise InputError(f"modes mapping is missing {missing}; expected frequency (Hz), damping (ratio), "
-                             "shapes (n, P, 3) mm")
-        f, z, s = modes["frequency"], modes["damping"], modes["shapes"]
-    else:
-        raise InputError(f"modes must be a vgjax.Modes or a mapping, got {type(modes).__name__}")
-    f = _checks.array("modes.frequency", f, ndim=1)
-    z = _checks.array("modes.damping", z, ndim=1)
-    s = np.asarray(s)
-    if np.iscomplexobj(s):
-        if not np.all(np.isfinite(s)):
-            raise InputError("modes.shapes contains NaN or Inf")
-    else:
-        s = _checks.array("modes.shapes", s)
-    if s.shape != (f.size, P, 3) or z.size != f.size:
-        raise InputError(f"modes: frequency and damping must be (n,) and shapes (n, P, 3) with P = {P}; got "
-                         f"{f.shape}, {z.shape}, {s.shape}")
-    if np.any(np.asarray(f) <= 0) or np.any(np.asarray(z) < 0) or np.any(np.asarray(z) >= 1):
-        raise InputError("modes: frequencies must be > 0 Hz and damping ratios in [0, 1)")
-    return np.asarray(f), np.asarray(z), s.astype(np.complex128)
 
 
 def mistracks(uv, rng, fraction: float = 0.01, size_px=(5.0, 50.0)):
@@ -171,7 +144,7 @@ def experiment(cameras, X0, modes, fs: float, duration: float, noise_px: float, 
     """
     cameras = _checks.cameras("cameras", cameras)
     X0 = _checks.array("X0", X0, ndim=2, last=3)
-    f, z, s = _modes_arrays(modes, X0.shape[0])
+    f, z, s = modal_arrays(modes, X0.shape[0])
     fs = _checks.positive("fs", fs)
     duration = _checks.positive("duration", duration)
     noise_px = _checks.nonnegative("noise_px", noise_px)
@@ -216,7 +189,7 @@ def ambient_experiment(cameras, X0, modes, fs: float, duration: float, noise_px:
     """
     cameras = _checks.cameras("cameras", cameras)
     X0 = _checks.array("X0", X0, ndim=2, last=3)
-    f, z, s = _modes_arrays(modes, X0.shape[0])
+    f, z, s = modal_arrays(modes, X0.shape[0])
     fs = _checks.positive("fs", fs)
     duration = _checks.positive("duration", duration)
     noise_px = _checks.nonnegative("noise_px", noise_px)

@@ -226,7 +226,7 @@ def resolve_direction(method: str, direction):
     return direction
 
 
-def _check_subset(subset) -> tuple[int, int]:
+def check_subset(subset) -> tuple[int, int]:
     if isinstance(subset, (int, np.integer)):
         subset = (int(subset), int(subset))
     try:
@@ -296,7 +296,7 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
     img = np.asarray(frame, dtype=np.float64)
     if img.ndim != 2:
         raise InputError(f"frame must be an (H, W) image, got shape {img.shape}")
-    h, w = _check_subset(subset)
+    h, w = check_subset(subset)
     hh, hw = _subset_offsets((h, w))
     x, y, rw, rh = _check_roi(roi, img.shape)
     step = max(1, (min(h, w) + 1) // 2) if grid is None else int(_checks.positive("grid", grid, integer=True))
@@ -903,7 +903,7 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
     if any(f.ndim != 2 for f in imgs):
         raise InputError("frames must be (H, W) images")
     uv = np.asarray(_checks.array("uv", uv, ndim=2, last=2))
-    h, w = _check_subset(subset)
+    h, w = check_subset(subset)
     hh, hw = _subset_offsets((h, w))
     if interpolation not in INTERPOLATIONS:
         raise InputError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")

@@ -416,7 +416,7 @@ def _track_subsets(videos, uv0, *, method, subset, warp, direction, search_px, i
     """:func:`track`'s subset methods: check their arguments, run :func:`vgjax.subsets.track_subsets`."""
     if checkpoint is not None:
         raise InputError(f"checkpoint is for method 'targets'; method {method!r} does not resume (give none)")
-    h, w = subsets._check_subset(subset)
+    h, w = subsets.check_subset(subset)
     if warp not in subsets.WARPS:
         raise InputError(f"warp must be one of {subsets.WARPS}, got {warp!r}")
     if method == "sof" and warp != "translation":

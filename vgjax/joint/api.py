@@ -505,21 +505,6 @@ def _camera_health(fit, model, params, fs, *, noise_px, what="refine", **kw):
                 what=what, **kw)
 
 
-def _undistort(camera: Camera, uv):
-    """Pixels ``(T, P, 2)`` of ``camera`` with its lens distortion removed (ideal pinhole px)."""
-    import cv2
-
-    dist = np.asarray(camera.dist, float)
-    if not np.any(dist):
-        return uv
-    flat = uv.reshape(-1, 1, 2)
-    ok = np.isfinite(flat).all(-1)[:, 0]
-    out = np.full_like(flat, np.nan)
-    K = np.asarray(camera.K, float)
-    out[ok] = cv2.undistortPoints(flat[ok], K, dist, P=K)
-    return out.reshape(uv.shape)
-
-
 def _refine_one_view(camera, uv, fs, init, *, robust, robust_scale_px, time_offsets, drift, intrinsics, noise_px,
                      despike_tracks, max_steps, rtol, atol, excitation, response) -> Fit:
     uv = _checks.array("uv", uv, ndim=4, last=2, allow_nan=True)
@@ -533,7 +518,7 @@ def _refine_one_view(camera, uv, fs, init, *, robust, robust_scale_px, time_offs
         raise InputError("the one-camera fit is not differentiable: use two or more cameras under jax.grad")
     if despike_tracks:
         uv = despike_with_warning(np.asarray(uv), "refine")
-    y = _undistort(camera, np.asarray(uv[0], float))
+    y = np.asarray(camera.undistort_pixels(np.asarray(uv[0], float)))
     if isinstance(init, Fit) and init.layout.observation != "image":
         raise InputError("init: a Fit of another observation model; give its .modes")
     return _refine_channels(y, fs, init, drift=drift, noise=noise_px, robust=robust, robust_scale=robust_scale_px,
@@ -816,7 +801,7 @@ def residuals(fit: Fit, uv, fs: float):
         if lay.observation == "image":
             if y.ndim != 4 or y.shape[0] != 1:
                 raise InputError(f"uv must have shape (1, T, P, 2) for a one-camera fit, got {tuple(y.shape)}")
-            y = _undistort(fit.cameras[0], np.asarray(y[0], float))
+            y = np.asarray(fit.cameras[0].undistort_pixels(np.asarray(y[0], float)))
         if tuple(y.shape[1:]) != lay.channel_shape:
             raise InputError(f"{name} must have channels {lay.channel_shape} as the fit, got {tuple(y.shape[1:])}")
         fs = _checks.positive("fs", fs)
@@ -959,15 +944,15 @@ def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise
         dict of standard-deviation bounds: ``frequency`` (Hz), ``damping``, ``X0`` (mm),
         ``time_offsets`` (s) and ``intrinsics`` ``(C, 9)`` when estimated.
     """
-    from vgjax.simulate import _modes_arrays
+    from vgjax.eigensystem import modal_arrays
 
     cameras = _checks.cameras("cameras", cameras, min_count=2)
     X0 = _checks.array("X0", X0, ndim=2, last=3)
-    f, z, s = _modes_arrays(modes, X0.shape[0])
+    f, z, s = modal_arrays(modes, X0.shape[0])
     fs = _checks.positive("fs", fs)
     noise_px = _checks.positive("noise_px", noise_px)
     T = int(round(_checks.positive("duration", duration) * fs))
-    params, layout, cov_g, var_p = _fisher_inverse(cameras, jnp.asarray(X0), jnp.asarray(f), jnp.asarray(z),
+    params, layout, cov_g, var_p = fisher_inverse(cameras, jnp.asarray(X0), jnp.asarray(f), jnp.asarray(z),
                                                    jnp.asarray(s), fs, T, noise_px, prior=prior,
                                                    time_offsets=time_offsets, intrinsics=intrinsics, drift=drift,
                                                    missing=missing)
@@ -984,7 +969,7 @@ def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise
     return out
 
 
-def _fisher_inverse(cameras, X0, f, z, s, fs: float, T: int, noise_px: float, *, prior=None, time_offsets=False,
+def fisher_inverse(cameras, X0, f, z, s, fs: float, T: int, noise_px: float, *, prior=None, time_offsets=False,
                     intrinsics=False, drift=0, missing=None):
     """The joint model at the true parameters of one design and the inverse of its Fisher
     matrix: ``(params, layout, cov_global, var_local)`` (:func:`vgjax.joint.stats.covariance`
@@ -994,13 +979,13 @@ def _fisher_inverse(cameras, X0, f, z, s, fs: float, T: int, noise_px: float, *,
     uv = np.ones((len(cameras), T, X0.shape[0], 2))  # values unused: the Jacobian at the truth does not depend on them
     if missing is not None:
         uv[np.asarray(missing, bool)] = np.nan
-    params, layout, model = _model_at_truth(cameras, uv, fs, X0, f, z, s, noise_px, prior=prior,
+    params, layout, model = model_at_truth(cameras, uv, fs, X0, f, z, s, noise_px, prior=prior,
                                             time_offsets=time_offsets, intrinsics=intrinsics, drift=drift)
     cov_g, var_p, _ = covariance(model, params)
     return params, layout, cov_g, var_p
 
 
-def _model_at_truth(cameras, uv, fs: float, X0, f, z, s, noise_px: float, *, prior=None, time_offsets=False,
+def model_at_truth(cameras, uv, fs: float, X0, f, z, s, noise_px: float, *, prior=None, time_offsets=False,
                     intrinsics=False, drift=0):
     """The joint model of the observations ``uv (C, T, P, 2)`` with pixel weights
     ``1 / noise_px^2`` and its parameters at given values (``X0 (P, 3)`` mm; frequencies Hz,
