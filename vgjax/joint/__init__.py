@@ -15,14 +15,17 @@ The parts are the estimator's parts:
   band in the frequency domain (signals and stereo pixels).
 - :mod:`vgjax.joint.bootstrap`: the moving-block bootstrap that checks the robust errors.
 - :mod:`vgjax.joint.fit`: :class:`Fit` and :class:`Layout`.
-- :mod:`vgjax.joint.api`: :func:`refine`, :func:`refine_batch`, :func:`crlb`,
-  :func:`refine_signals`, :func:`crlb_signals`, :func:`residuals`, :func:`outlier_report`.
+- :mod:`vgjax.joint.solve`: the compiled solve and its statistics, shared by every model.
+- :mod:`vgjax.joint.api`: the camera entry points :func:`refine`, :func:`refine_batch`,
+  :func:`crlb`, :func:`residuals`, :func:`outlier_report`.
+- :mod:`vgjax.joint.signals`: :func:`refine_signals` and :func:`crlb_signals`.
 
 A fourth observation model is one subclass of :class:`vgjax.joint.observe.Observation`.
 """
 
-from vgjax.joint.api import (Fit, Layout, crlb, crlb_signals, outlier_report, refine, refine_batch, refine_signals,
-                             residuals)
+from vgjax.joint.api import crlb, outlier_report, refine, refine_batch, residuals
+from vgjax.joint.fit import Fit, Layout
+from vgjax.joint.signals import crlb_signals, refine_signals
 from vgjax.joint.bootstrap import block_bootstrap
 from vgjax.joint.diagnostics import Diagnostics
 from vgjax.joint.motion import Params

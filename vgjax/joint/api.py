@@ -1,5 +1,7 @@
-"""Entry points of the joint fit: :func:`refine`, :func:`refine_batch`, :func:`crlb`,
-:func:`refine_signals`, :func:`crlb_signals`, :func:`residuals`, :func:`outlier_report`.
+"""Entry points of the joint fit on calibrated cameras: :func:`refine`, :func:`refine_batch`,
+:func:`crlb`, :func:`residuals`, :func:`outlier_report` (:func:`refine_signals` and
+:func:`crlb_signals` are in :mod:`vgjax.joint.signals`; one camera's image plane is fitted
+there as signals).
 
 Each validates its input, builds an observation model (:mod:`vgjax.joint.observe`) and
 the starting :class:`~vgjax.joint.motion.Params`, runs the Schur-eliminated
@@ -11,78 +13,34 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
-from dataclasses import replace
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
-from jaxtyping import Array
 
 from vgjax import _checks
 from vgjax.camera import Camera
 from vgjax.eigensystem import Modes
 from vgjax.errors import IllConditionedWarning, InputError
-from vgjax.joint.motion import Params, coefficients, log_poles, split_coefficients, time_basis
-from vgjax.joint.observe import NOISE_FREE_PX, Cameras, Prior, Signals, camera_params, channel_blocks
-from vgjax.joint.schur import global_slices, solve
-from vgjax.excitation import check_excitation, classify_excitation
+from vgjax.joint.motion import Params, time_basis
+from vgjax.joint.observe import NOISE_FREE_PX, Cameras, Prior, camera_params
+from vgjax.joint.schur import global_slices
+from vgjax.excitation import check_excitation
 from vgjax.joint import ambient
-from vgjax.joint.diagnostics import residual_diagnostics
 from vgjax.joint.fit import Fit, Layout
-from vgjax.joint.stats import (condition_number, covariance, linear_poles, modal_std, poles_to_modal, robust_covariance,
-                               statistics, time_scores, warn_health)
+from vgjax.joint.stats import covariance, linear_poles, modal_std, warn_health
 from vgjax.pipeline import despike_with_warning
 from vgjax.triangulation import pixel_sqrt_information, triangulate, undetermined_coordinates, undetermined_message
 
-__all__ = ["Fit", "Layout", "refine", "refine_batch", "crlb", "refine_signals", "crlb_signals", "residuals",
-           "outlier_report"]
+from vgjax.joint.signals import _refine_channels, _signals_model, excitation_kind
+from vgjax.joint.solve import (_RAYLEIGH_MEDIAN, _check_robust, _core_batch, _core_jit, _init_modes, _make_fit, _pack,
+                               _params_from_fit, _residuals_jit, _robust_weights, _start_poles)
 
-
-class _Solution(eqx.Module):
-    """One solve of the joint model and its statistics at the optimum."""
-
-    params: Params
-    result: optx.RESULTS
-    n_steps: Array
-    cost: Array
-    rms: Array
-    cov_global: Array  # (dg, dg) covariance of the global parameters
-    var_local: Array  # (P, q k) variances of the local parameters
-    reduced_scaled: Array  # (dg, dg) Jacobi-scaled reduced normal matrix (its condition number)
-
-
-def _core(params0: Params, model, max_steps: int, rtol: float, atol: float) -> _Solution:
-    params, result, n_steps = solve(params0, model, max_steps, rtol, atol)
-    return _Solution(params, result, n_steps, *statistics(model, params))
-
-
-_core_jit = jax.jit(_core, static_argnames=("max_steps", "rtol", "atol"))
-_residuals_jit = jax.jit(lambda model, params: model.residuals(params)["obs"])
-
-
-def _core_batch(params, models, max_steps: int, rtol: float, atol: float, batch_size: int):
-    """:func:`_core` over a leading batch axis: ``batch_size`` recordings at a time are
-    vmapped (their solver loops run in lockstep), the groups run one after another."""
-    return jax.lax.map(lambda a: _core(*a, max_steps, rtol, atol), (params, models), batch_size=batch_size)
-
-
-_core_batch = jax.jit(_core_batch, static_argnames=("max_steps", "rtol", "atol", "batch_size"))
+__all__ = ["refine", "refine_batch", "crlb", "residuals", "outlier_report"]
 
 
 # -- several cameras ----------------------------------------------------------------------
-def _init_modes(init, what: str = "init") -> Modes:
-    if isinstance(init, Fit):
-        init = init.modes
-    if not isinstance(init, Modes):
-        raise InputError(f"{what} must be a vgjax.Modes (from two_stage or identify) or a vgjax.Fit, "
-                         f"got {type(init).__name__}")
-    if init.n_modes == 0:
-        raise InputError(f"{what} has no modes: nothing to refine")
-    return init
-
-
 def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=1.0, intrinsics=False, uv_std=None,
              directions=None):
     """Validate the inputs of the several-camera model; return ``(cameras, uv, fs, layout, model)``.
@@ -152,40 +110,6 @@ def _whitening(uv_std, directions, shape, seen):
     return jnp.asarray(L * noise_px), noise_px
 
 
-def _pack(frequency, damping, shapes, offset, drift_degree: int, extra: dict, drift=None) -> Params:
-    """Parameters from modal values (Hz, ratio, ``(n, P, k)``), offsets ``(P, k)`` and
-    optionally ``drift (P, d, k)``. Traceable (JAX in, JAX out)."""
-    offset = jnp.asarray(offset)
-    drift = jnp.zeros((offset.shape[0], drift_degree, offset.shape[1])) if drift is None else jnp.asarray(drift)
-    return Params(poles=log_poles(frequency, damping), local=coefficients(offset, shapes, drift), extra=extra)
-
-
-def _params_from_fit(fit: Fit, layout: Layout, model) -> Params:
-    """Start from an earlier :class:`Fit` of the same layout (all its parameters); no
-    triangulation, so this path is traceable."""
-    m = fit.modes
-    if fit.drift.shape[-2] != layout.drift_degree:
-        raise InputError(f"init: the Fit has drift degree {fit.drift.shape[-2]}, the fit was asked for "
-                         f"{layout.drift_degree}")
-    blocks = model.y.shape[1:] if isinstance(model, Signals) else None
-    shapes = m.shapes if blocks is None else jnp.reshape(m.shapes, (m.n_modes, *blocks))
-    offset = fit.X0 if blocks is None else jnp.reshape(fit.X0, blocks)
-    if isinstance(model, Cameras) and not _checks.is_traced(shapes):  # NaN: motion the fit held (undetermined)
-        shapes, drift = jnp.nan_to_num(shapes), jnp.nan_to_num(fit.drift)
-        fit = eqx.tree_at(lambda f: f.drift, fit, drift)
-    extra = {}
-    if isinstance(model, Cameras):
-        pose, intr = camera_params(fit.cameras)
-        extra = {"pose": pose, "tau": jnp.asarray(fit.time_offsets)[1:], "intr": intr}
-        extra = {k: extra[k] for k in model.extra0()}
-    return _pack(m.frequency, m.damping, shapes, offset, layout.drift_degree, extra, fit.drift)
-
-
-def _start_poles(init: Modes):
-    damping = np.clip(np.nan_to_num(np.asarray(init.damping, float)), 1e-5, 0.5)  # log decay rate: damping > 0
-    return np.asarray(init.frequency, float), damping
-
-
 def _initial_params(cameras, uv, fs, init: Modes, layout: Layout, model: Cameras) -> Params:
     """Start from ``init``'s modes; ``X0`` from the triangulated tracks minus their modal motion."""
     f, z = _start_poles(init)
@@ -198,96 +122,6 @@ def _initial_params(cameras, uv, fs, init: Modes, layout: Layout, model: Cameras
     if np.isnan(X0).any():
         raise InputError("uv: cannot place every target in 3D (each needs frames seen by two cameras)")
     return eqx.tree_at(lambda p: p.local, params, params.local.at[:, 0, :].set(X0))
-
-
-_scores_jit = jax.jit(time_scores)
-
-
-def _make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras, fs: float) -> Fit:
-    """The :class:`Fit` of a solve; ``n_steps`` summed over every solve that led to it.
-
-    Outside ``jax.grad`` (``sol`` concrete) the globals' covariance is the robust sandwich
-    (:func:`~vgjax.joint.stats.robust_covariance`) and the residuals are checked
-    (:func:`~vgjax.joint.diagnostics.residual_diagnostics`); traced, the model-based one."""
-    params = sol.params
-    n = layout.n_modes
-    poles = linear_poles(params.poles)
-    f, z = poles_to_modal(poles)
-    block = global_slices(params)
-    f_model, z_model = modal_std(poles, sol.cov_global[block["poles"], block["poles"]])
-    traced = _checks.is_traced(sol.cost)
-    if traced:
-        cov_g, bandwidth, diagnostics = sol.cov_global, jnp.nan, None
-        f_robust, z_robust = jnp.full(n, jnp.nan), jnp.full(n, jnp.nan)
-    else:
-        e, S_inv, prior = _scores_jit(model, params)
-        cov_g, bandwidth = robust_covariance(e, S_inv, prior, columns=block["poles"])
-        cov_g = jnp.asarray(cov_g)
-        f_robust, z_robust = modal_std(poles, cov_g[block["poles"], block["poles"]])
-    layout = replace(layout, standard_errors="model" if traced else "robust")
-    offset, shapes, drift = split_coefficients(params.local, n)
-    var = sol.var_local.reshape(params.local.shape)
-    offset_std = jnp.sqrt(var[:, 0, :])
-    diag_g = jnp.diagonal(cov_g)
-    C = layout.n_cameras
-    tau = tau_std = jnp.zeros(C)
-    pose_std, intr_std = jnp.zeros((C, 6)), jnp.zeros((C, 9))
-    if isinstance(model, Cameras):
-        if layout.free_cameras:
-            pose_std = jnp.sqrt(diag_g[block["pose"]]).reshape(C, 6)
-        if layout.time_offsets:
-            tau = jnp.concatenate([jnp.zeros(1), params.extra["tau"]])
-            tau_std = jnp.concatenate([jnp.zeros(1), jnp.sqrt(diag_g[block["tau"]])])
-        if layout.free_intrinsics:
-            intr_std = jnp.sqrt(diag_g[block["intr"]]).reshape(C, 9)
-        pose, _, K, dist = model.at(params.extra)
-        cameras = [Camera(K=K[i], dist=dist[i], rvec=pose[i, :3], tvec=pose[i, 3:], image_size=c.image_size)
-                   for i, c in enumerate(cameras)]
-        noise = model.noise_px
-    else:
-        cs = layout.channel_shape
-        shapes, offset, offset_std = shapes.reshape(n, *cs), offset.reshape(cs), offset_std.reshape(cs)
-        noise = model.noise.reshape(cs)
-        sol = eqx.tree_at(lambda s: s.rms, sol, sol.rms.reshape(cs))
-    if not traced:
-        res = model.unweighted(_residuals_jit(model, params))
-        res = np.moveaxis(res, 1, 0) if isinstance(model, Cameras) else res.reshape(res.shape[0], *layout.channel_shape)
-        diagnostics = residual_diagnostics(res, fs, np.asarray(f), np.asarray(z), bandwidth=bandwidth)
-    f_std, z_std = (f_model, z_model) if traced else (f_robust, z_robust)
-    modes = Modes(frequency=f, damping=z, shapes=shapes, emac=jnp.full(n, jnp.nan), mpc=jnp.full(n, jnp.nan),
-                  frequency_std=f_std, damping_std=z_std)
-    return Fit(modes=modes, cameras=list(cameras), X0=offset, X0_std=offset_std, drift=drift, time_offsets=tau,
-               time_offsets_std=tau_std, pose_std=pose_std, intrinsics_std=intr_std, rms_px=sol.rms, noise=noise,
-               cost=sol.cost, condition_number=condition_number(sol.reduced_scaled), n_steps=n_steps,
-               result=jnp.asarray(sol.result._value), model_std={"frequency": f_model, "damping": z_model},
-               robust_std={"frequency": f_robust, "damping": z_robust}, diagnostics=diagnostics, layout=layout)
-
-
-def _robust_weights(res_norm, kind: str, scale: float):
-    """IRLS weights from residual lengths ``res_norm`` (any shape), per observation."""
-    r = res_norm / scale
-    if kind == "huber":
-        return np.where(r <= 1.0, 1.0, 1.0 / np.maximum(r, 1e-12))
-    if kind == "cauchy":
-        return 1.0 / (1.0 + r**2)
-    raise InputError(f"robust must be None, 'huber' or 'cauchy', got {kind!r}")
-
-
-#: Median of the length of a 2-D standard Gaussian vector (Rayleigh median, sqrt(2 ln 2)).
-_RAYLEIGH_MEDIAN = float(np.sqrt(2 * np.log(2)))
-#: Median of |x| for a standard Gaussian x.
-_HALF_NORMAL_MEDIAN = 0.6744897501960817
-
-
-def _check_robust(robust, robust_scale, name, traced):
-    if robust is None:
-        return robust_scale
-    _robust_weights(np.zeros(1), robust, 1.0)  # validate the name before any work
-    if robust_scale is not None:
-        robust_scale = _checks.positive(name, robust_scale)
-    if traced:
-        raise InputError("robust reweighting is not differentiable: use robust=None under jax.grad")
-    return robust_scale
 
 
 def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior: Prior | str | None = None,
@@ -526,254 +360,6 @@ def _refine_one_view(camera, uv, fs, init, *, robust, robust_scale_px, time_offs
                             cameras=[camera], units="px", what="refine", excitation=excitation, response=response)
 
 
-# -- signals ------------------------------------------------------------------------------
-def _signals_model(y, fs, drift_degree, noise, shared_noise, missing=None):
-    """``(layout-free model, seen mask)`` of data ``y (T, ...)``; ``noise`` broadcastable to the channels."""
-    T, cs = y.shape[0], y.shape[1:]
-    P, k = channel_blocks(cs)
-    yb = y.reshape(T, P, k)
-    seen = np.isfinite(yb) if missing is None else ~np.asarray(missing, bool).reshape(T, P, k)
-    noise = np.broadcast_to(np.asarray(noise, float), cs).reshape(P, k)
-    with np.errstate(invalid="ignore"):
-        spread = np.nanstd(np.where(seen, yb, np.nan), axis=0) if seen.any() else np.ones((P, k))
-    floor = 1e-9 * np.where(np.isfinite(spread) & (spread > 0), spread, 1.0)
-    model = Signals(t=jnp.arange(T) / fs, drift_degree=drift_degree, duration=T / fs,
-                    y=jnp.asarray(np.where(seen, yb, 0.0)), weight=jnp.asarray(seen / noise[None] ** 2),
-                    noise=jnp.asarray(noise), floor=jnp.asarray(floor), shared_noise=bool(shared_noise))
-    return model, seen
-
-
-def _linear_start(model: Signals, f, z) -> Params:
-    """Parameters at the poles of ``(f, z)`` with every block's coefficients the weighted
-    linear least-squares fit given those poles (the model is linear in them)."""
-    poles = log_poles(f, z)
-    B = np.asarray(time_basis(poles, model.t, model.drift_degree, model.duration))  # (T, q)
-    w, yb = np.asarray(model.weight), np.asarray(model.y)  # (T, P, k)
-    N = np.einsum("tl,tpk,tm->pklm", B, w, B)
-    rhs = np.einsum("tl,tpk->pkl", B, w * yb)
-    ridge = 1e-12 * np.trace(N, axis1=-2, axis2=-1)[..., None, None] / N.shape[-1] + 1e-300
-    coeff = np.linalg.solve(N + ridge * np.eye(N.shape[-1]), rhs[..., None])[..., 0]  # (P, k, q)
-    return Params(poles=poles, local=jnp.asarray(np.moveaxis(coeff, 1, 2)), extra={})
-
-
-def excitation_kind(excitation: str, y, fs: float, init: Modes) -> str:
-    """``"free"`` or ``"ambient"``: as given, or for ``"auto"`` decided from the data at the
-    start's modes (:func:`vgjax.excitation.classify_excitation`)."""
-    check_excitation(excitation)
-    if excitation != "auto":
-        return excitation
-    return classify_excitation(y, fs, np.asarray(init.frequency), np.asarray(init.damping)).kind
-
-
-def _refine_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_steps, rtol, atol, shared_noise,
-                     observation, cameras, units, what, excitation="free", response="displacement") -> Fit:
-    """The signals model's fit (also one camera's image-plane fit); ambient records go to
-    :func:`vgjax.joint.ambient.refine_channels`."""
-    fs = _checks.positive("fs", fs)
-    init = _init_modes(init)
-    drift = int(_checks.nonnegative("drift", drift))
-    T, cs = y.shape[0], y.shape[1:]
-    seen = np.isfinite(y)
-    empty = ~seen.any(axis=0)
-    if empty.any():
-        raise InputError(f"{'uv' if observation == 'image' else 'y'}: channels {np.argwhere(empty).tolist()} have "
-                         "no sample; drop them first")
-    if excitation_kind(excitation, y, fs, init) == "ambient":
-        if noise is not None or robust is not None:
-            raise InputError(f"{what}: noise= and robust= belong to the free-decay fit; the ambient fit estimates the "
-                             "noise in each band and its standard errors are robust already (excitation='ambient')")
-        fit = ambient.refine_channels(y, fs, init, shared_noise=shared_noise, observation=observation,
-                                      cameras=cameras, units=units, response=response)
-        with np.errstate(invalid="ignore"):
-            data = (y - np.nanmean(y, axis=0)) / np.asarray(fit.noise)
-        warn_health(fit, data, fs, rms=0.0, max_steps=max_steps, what=what, unit="noise std",
-                    stacklevel=5 if observation == "image" else 4)
-        return fit
-    fixed_noise = noise is not None
-    if fixed_noise:
-        noise = _checks.array("noise", noise)
-        try:
-            np.broadcast_to(noise, cs)
-        except ValueError:
-            raise InputError(f"noise must be a scalar or broadcast to the channels {cs}, got shape "
-                             f"{np.shape(noise)}") from None
-        if not np.all(noise > 0):
-            raise InputError("noise must be > 0 for every channel")
-        start_noise = noise
-    else:  # a first weighting that evens out the channels' scales; re-estimated below
-        with np.errstate(invalid="ignore"):
-            spread = np.nanstd(y, axis=0)
-        spread = np.where(spread > 0, spread, 1.0)
-        start_noise = np.full(cs, np.sqrt(np.mean(spread**2))) if shared_noise else spread
-    model, seen_b = _signals_model(y, fs, drift, start_noise, shared_noise)
-    layout = Layout(n_modes=init.n_modes, n_cameras=len(cameras), drift_degree=drift, time_offsets=False,
-                    free_cameras=False, duration=T / fs, observation=observation, channel_shape=tuple(cs),
-                    units=units)
-    if isinstance(init, Fit):
-        params = _params_from_fit(init, layout, model)
-    else:
-        params = _linear_start(model, *_start_poles(init))
-    run = lambda p, m: _core_jit(p, m, int(max_steps), float(rtol), float(atol))  # noqa: E731
-    sol = run(params, model)
-    steps = sol.n_steps
-    rounds = 0 if fixed_noise else 2  # per-channel noise: alternate with the fit (the ML weights)
-    for _ in range(rounds):
-        model = model.reweighted(sol.rms)
-        sol = run(sol.params, model)
-        steps = steps + sol.n_steps
-    if robust is not None:
-        base = seen_b / np.asarray(model.noise)[None] ** 2
-        for _ in range(3):
-            res = model.unweighted(_residuals_jit(model, sol.params)) / np.asarray(model.noise)[None]  # in noise units
-            length = np.linalg.norm(res, axis=-1) if shared_noise else np.abs(res)
-            med = _RAYLEIGH_MEDIAN if shared_noise and res.shape[-1] == 2 else _HALF_NORMAL_MEDIAN
-            scale = (robust_scale / float(np.mean(np.asarray(model.noise))) if robust_scale
-                     else 3.0 * np.nanmedian(length[np.isfinite(length)]) / med)
-            w = np.nan_to_num(_robust_weights(length, robust, scale))
-            w = w[..., None] if shared_noise else w
-            model = eqx.tree_at(lambda m: m.weight, model, jnp.asarray(np.broadcast_to(w, base.shape) * base))
-            sol = run(sol.params, model)
-            steps = steps + sol.n_steps
-    fit = _make_fit(sol, steps, model, layout, cameras, fs)
-    res = model.unweighted(_residuals_jit(model, sol.params)).reshape(T, *cs)  # data units
-    sigma = np.asarray(model.noise).reshape(cs)
-    res_n = res / sigma
-    rms_n = float(np.sqrt(np.nanmean(res_n**2)))
-    noise_free = bool(np.all(np.asarray(model.noise) <= np.asarray(model.floor) * 1.0001))
-    warn_health(fit, res_n, fs, rms=rms_n, noise=1.0 if fixed_noise else None, noise_free=noise_free,
-                max_steps=max_steps, robust=robust is not None, what=what, unit="noise std",
-                stacklevel=5 if observation == "image" else 4)
-    return fit
-
-
-def refine_signals(y, fs: float, init: Modes | Fit, *, drift: int = 0, noise=None, robust: str | None = None,
-                   robust_scale: float | None = None, excitation: str = "auto", response: str = "displacement",
-                   max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10) -> Fit:
-    """Maximum-likelihood refinement of ERA (or SSI-cov) estimates on any channels.
-
-    **Free decays** (``excitation="free"``, or ``"auto"`` deciding so): each channel is
-    modelled as ``y_c(t) = y0_c + sum_r Re(psi_cr exp(lambda_r t)) [+ drift] + noise``
-    (:class:`vgjax.joint.observe.Signals`), with white Gaussian noise of its own level per
-    channel. The poles are shared by every channel; offsets, complex amplitudes and drift
-    are per channel. Minimising the weighted squared residuals is the maximum-likelihood
-    estimator; with the noise levels estimated (the default) the fit alternates with the
-    per-channel RMS (two re-weighting rounds). The model is linear in the per-channel
-    coefficients, so the start takes only ``init``'s frequencies and damping ratios and
-    solves the rest by linear least squares.
-
-    **Ambient (output-only) records** (``excitation="ambient"``, or ``"auto"`` deciding
-    so): the stochastic modal model, maximum likelihood in the frequency domain band by
-    band around the modes (:mod:`vgjax.joint.ambient`: Whittle likelihood, Au's fast
-    Bayesian FFT model with real shapes, a Hermitian modal-force density and a noise
-    density per channel and band). A free-decay fit of an ambient record gives standard
-    errors that mean nothing; ``"auto"`` keeps that from happening silently
-    (:func:`vgjax.excitation.classify_excitation`, recorded in ``layout.excitation``).
-
-    The reported standard errors are the robust (sandwich, HAC) ones for free decays and the
-    likelihood's own for ambient records, as their coverage over independent records decided;
-    both kinds are in ``Fit.model_std`` / ``Fit.robust_std``, the residual checks in
-    ``Fit.diagnostics`` (see :class:`Fit`).
-
-    Args:
-        y: ``(T, ...)`` samples at ``fs``; trailing axes are channels: one channel
-            ``(T,)``, accelerometers or strain gauges ``(T, M)``, one camera's pixel
-            displacements ``(T, P, 2)``, triangulated displacements ``(T, P, 3)``. NaN
-            marks a missing sample. Channels in the last axis (when there are two or more
-            channel axes) form one block.
-        fs: sampling rate, Hz.
-        init: :class:`vgjax.Modes` (from :func:`vgjax.identify` on ``y``; its shapes are
-            not needed), or a :class:`Fit` of ``refine_signals`` on the same channels.
-        drift: degree of a polynomial drift per channel (0: none).
-        noise: noise standard deviation(s) in the data's units: a scalar, or an array
-            broadcasting to the channel shape. Default None: estimated per channel.
-        robust: ``None``, ``"huber"`` or ``"cauchy"``: three IRLS rounds on each sample's
-            residual in units of its channel's noise level.
-        robust_scale: the loss's scale in the data's units (default 3 × the robust noise level).
-        excitation: ``"auto"`` (default), ``"free"`` or ``"ambient"``.
-        response: what an ambient record measures, ``"displacement"`` (default),
-            ``"velocity"`` or ``"acceleration"`` (the modal transfer function's power of
-            ``i omega``; free decays do not need it).
-        max_steps: solver step limit per solve.
-
-    Returns:
-        :class:`Fit` with ``modes`` (frequency Hz, damping, standard errors; shapes
-        ``(n, ...)`` complex amplitudes at t = 0 in the data's units for a free decay, real
-        and scaled to unit peak for an ambient record), ``X0`` the per-channel offsets
-        (means), ``noise`` and ``rms_px`` per channel (the data's units),
-        ``layout.observation == "signals"``; no cameras.
-
-    Warns: as :func:`refine` (convergence, conditioning, residuals beyond the noise level
-    or with an unexplained spectral peak, unresolved damping).
-
-    Reference: ML estimation of damped sinusoids in white noise (Cramér–Rao bound: GUIDE
-    §3, :func:`crlb_signals`); Schur elimination: Triggs et al. 2000, Sec. 6.1; robust
-    covariance: Newey & West 1987, Andrews 1991, Andrews & Monahan 1992; ambient: Whittle
-    1953, Au 2011 (MSSP 25(7)), Au 2012 (MSSP 26).
-    """
-    y = _checks.array("y", y, min_ndim=1, allow_nan=True)
-    if _checks.is_traced(y):
-        raise InputError("refine_signals is not differentiable with respect to y")
-    y = np.asarray(y, float)
-    if y.ndim == 1:  # one channel
-        y = y[:, None]
-    if y.shape[0] < 8:
-        raise InputError(f"y must have at least 8 samples along its first (time) axis, got {y.shape[0]}")
-    if isinstance(init, Fit) and init.layout.observation != "signals":
-        raise InputError("init: a Fit of another observation model; give its .modes")
-    return _refine_channels(y, fs, init, drift=drift, noise=noise, robust=robust,
-                            robust_scale=_check_robust(robust, robust_scale, "robust_scale", False),
-                            max_steps=max_steps, rtol=rtol, atol=atol, shared_noise=False, observation="signals",
-                            cameras=[], units="data", what="refine_signals", excitation=excitation,
-                            response=response)
-
-
-def crlb_signals(modes, fs: float, duration: float, noise, *, drift: int = 0, missing=None) -> dict:
-    """Cramér–Rao bound of :func:`refine_signals`'s parameters for one record.
-
-    The Fisher matrix is ``J^T J`` of the noise-weighted residuals at the true
-    parameters; its inverse (by the same Schur structure as the fit) is the bound. For one
-    mode in one channel it is the closed form of GUIDE §3 (``CRB(omega) = CRB(alpha) =
-    (2 sigma^2 / A^2) S0 / (S0 S2 - S1^2)`` per sample), up to the offset also fitted.
-
-    Args:
-        modes: :class:`vgjax.Modes` with shapes ``(n, ...)`` complex amplitudes in the data's
-            units (the channels' shape), or ``(frequency, damping, shapes)``.
-        fs: sampling rate, Hz. duration: record length, s.
-        noise: noise standard deviation, a scalar or broadcasting to the channel shape.
-        drift: degree of the polynomial drift the fit would also estimate.
-        missing: optional ``(T, ...)`` boolean mask of missing samples.
-
-    Returns:
-        dict of standard-deviation bounds: ``frequency`` (Hz), ``damping`` (ratio) and
-        ``offset`` (the channels' shape, the data's units).
-    """
-    if isinstance(modes, Modes):
-        f, z, s = modes.frequency, modes.damping, modes.shapes
-    else:
-        try:
-            f, z, s = modes
-        except (TypeError, ValueError):
-            raise InputError("modes must be a vgjax.Modes or (frequency, damping, shapes)") from None
-    f = _checks.array("modes.frequency", f, ndim=1)
-    z = _checks.array("modes.damping", z, ndim=1)
-    s = np.asarray(s)
-    if s.ndim < 2 or s.shape[0] != f.shape[0]:
-        raise InputError(f"modes.shapes must have shape (n, ...) with n = {f.shape[0]} modes, got {s.shape}")
-    fs = _checks.positive("fs", fs)
-    T = int(round(_checks.positive("duration", duration) * fs))
-    cs = s.shape[1:]
-    noise = _checks.array("noise", noise)
-    if not np.all(noise > 0):
-        raise InputError("noise must be > 0 for every channel")
-    drift = int(_checks.nonnegative("drift", drift))
-    y = np.ones((T, *cs))  # values unused: the Jacobian at the truth does not depend on them
-    model, _ = _signals_model(y, fs, drift, noise, False, missing=missing)
-    P, k = channel_blocks(cs)
-    params = _pack(f, z, jnp.asarray(s).reshape(f.shape[0], P, k), jnp.zeros((P, k)), drift, {})
-    cov_g, var_p, _ = covariance(model, params)
-    f_std, z_std = modal_std(linear_poles(params.poles), cov_g[: 2 * f.shape[0], : 2 * f.shape[0]])
-    offset = np.sqrt(np.asarray(var_p).reshape(params.local.shape)[:, 0, :]).reshape(cs)
-    return {"frequency": np.asarray(f_std), "damping": np.asarray(z_std), "offset": offset}
 
 
 # -- residuals, outliers, batches, bounds ------------------------------------------------

@@ -44,7 +44,8 @@ def block_bootstrap(fit: Fit, y, fs: float, *, n_resamples: int = 200, block_len
 
     Reference: Künsch 1989; Lahiri 2003.
     """
-    from vgjax.joint.api import _core_batch, _params_from_fit, _residuals_jit, _signals_model
+    from vgjax.joint.signals import _signals_model
+    from vgjax.joint.solve import _core_batch, _params_from_fit, _residuals_jit
 
     if not isinstance(fit, Fit) or fit.layout.observation != "signals" or fit.layout.excitation != "free":
         raise InputError("block_bootstrap takes a free-decay Fit of vgjax.refine_signals")
