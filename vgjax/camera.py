@@ -26,7 +26,7 @@ from vgjax import _checks
 from vgjax._files import atomic_write_text, temporary_path
 from vgjax.errors import FileFormatError, InputError
 
-__all__ = ["Camera", "project_points", "rodrigues", "load_cameras", "save_cameras"]
+__all__ = ["Camera", "project_points", "rodrigues", "look_at", "load_cameras", "save_cameras"]
 
 
 def rodrigues(rvec: Float[Array, "... 3"]) -> Float[Array, "... 3 3"]:
@@ -257,6 +257,20 @@ class Camera(eqx.Module):
 
 # -- files ----------------------------------------------------------------------------
 _OPENCV_SUFFIXES = {".yml", ".yaml", ".xml"}
+
+
+def look_at(K, center, target=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0), image_size=(640, 480), dist=None) -> Camera:
+    """A camera at ``center`` (mm) looking at ``target`` (mm) with world ``up`` pointing up
+    in the image; ``K`` ``(3, 3)`` px, ``image_size`` ``(width, height)`` px, ``dist`` the
+    OpenCV distortion (None: none)."""
+    C = np.asarray(center, float)
+    fwd = np.asarray(target, float) - C
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, np.asarray(up, float))
+    right /= np.linalg.norm(right)
+    down = np.cross(fwd, right)
+    R = np.stack([right, down, fwd])
+    return Camera(K=K, dist=dist, rvec=rotation_to_rvec(R), tvec=-R @ C, image_size=image_size)
 
 
 def _suffix(path) -> str:

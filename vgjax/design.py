@@ -412,7 +412,7 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
         if k == 0:
             x0 = np.asarray(pose0)[moving]
         else:
-            from vgjax.simulate import look_at
+            from vgjax.camera import look_at
 
             jittered = []
             for i in np.nonzero(moving)[0]:
