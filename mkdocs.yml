@@ -42,6 +42,7 @@ plugins:
             filters: public
 nav:
   - Home: index.md
+  - Architecture: architecture.md
   - Notebooks:
       - The seed paper's antenna test: notebooks/01_seed_paper_antenna.ipynb
       - Joint fit against the Cramér–Rao bound: notebooks/02_joint_refinement.ipynb

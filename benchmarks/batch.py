@@ -29,7 +29,7 @@ from _common import report
 
 import vgjax
 from vgjax import batch, simulate
-from vgjax.track import Tracks
+from vgjax.tracking import Tracks
 
 
 def make_campaign(folder: Path, n: int, duration: float):

@@ -23,7 +23,8 @@ import cv2
 import numpy as np
 from _common import median_time, report
 
-from vgjax import detect, simulate
+from vgjax import simulate
+from vgjax.tracking import detect
 
 GRID = np.stack(np.meshgrid(np.arange(20.0, 240.0, 20.0), np.arange(20.0, 240.0, 20.0)), -1).reshape(-1, 2)
 CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-6)

@@ -18,7 +18,7 @@ import numpy as np
 from _common import report, run_times
 
 import vgjax
-from vgjax import simulate, track
+from vgjax import simulate, tracking
 
 
 def timed(fn):
@@ -44,7 +44,7 @@ def suite(device, duration):
         short = simulate.antenna(noise_px=0.0, duration=2.0)
         videos = [simulate.render(short, c) for c in range(2)]
         uv0 = np.stack([v.uv_true[0] for v in videos])
-        out["track"] = timed(lambda: track.track(videos, uv0).uv)
+        out["track"] = timed(lambda: tracking.track(videos, uv0).uv)
     return out
 
 

@@ -2,7 +2,7 @@
 
 1. **Real clips** (`tests/data/pyidi_beam_video`: the Photron showcase clip of a striped
    beam, 640 × 40 px, 75 frames; the Phantom clip, 256 × 32 px, 235 frames). The points are
-   a grid on the stripes' edges (`vgjax.subsets.select_points(..., direction="gradient")`),
+   a grid on the stripes' edges (`vgjax.tracking.select_points(..., direction="gradient")`),
    the same for both tools. Subsets as pyidi's defaults: LK 9 × 9 (its `roi_size`), SOF
    3 × 3 (its `subset_size`) with the reference the mean of the first 10 frames (its
    showcase's `reference_range=(0, 10)`). The agreement of the vertical displacement (the
@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 from _common import report, run_times
 
-from vgjax import io, simulate, subsets, track
+from vgjax import io, simulate, tracking
 
 DATA = Path(__file__).parent.parent / "tests" / "data" / "pyidi_beam_video"
 
@@ -58,7 +58,7 @@ def _pyidi_run(video, points, method: str, processes: int = 1):
 
 def _vgjax_run(video, points, method: str, direction):
     kw = dict(subset=(9, 9)) if method == "lk" else dict(subset=(3, 3), reference_frames=10)
-    tracks = track.track(video, points, method=method, direction=direction, **kw)
+    tracks = tracking.track(video, points, method=method, direction=direction, **kw)
     return np.swapaxes(tracks.uv[0] - points[None], 0, 1), tracks  # (P, T, 2) displacement from the start
 
 
@@ -144,7 +144,7 @@ def main():
             warnings.simplefilter("ignore")
             vj = io.open_video(DATA / name)
         vp = pyidi.VideoReader(str(DATA / name))
-        points = subsets.select_points(vj[0], subset=(9, 9), direction="gradient")
+        points = tracking.select_points(vj[0], subset=(9, 9), direction="gradient")
         speed, disp = _speeds(vp, vj, points, args.repeats)
         agree = {}
         for ours, theirs in (("vgjax LK 1-D", "pyidi LK (numba, 1 process)"), ("vgjax LK 2-D", "pyidi LK (numba, 1 process)"),
@@ -172,7 +172,7 @@ def main():
         vj = io.ArrayVideo(frames, video.fs, name=f"rendered {pattern}")
         with tempfile.TemporaryDirectory() as root:
             vp = pyidi.VideoReader(frames, root=root, fps=video.fs)
-            points = subsets.select_points(frames[0], subset=(9, 9), direction=direction, grid=6,
+            points = tracking.select_points(frames[0], subset=(9, 9), direction=direction, grid=6,
                                            roi=(8, 8, 304, 80))
             speed, disp = _speeds(vp, vj, points, max(2, args.repeats // 2), stripes=direction is not None)
         truth = np.swapaxes(video.true_positions(points) - points[None], 0, 1)  # (P, T, 2)

@@ -4,7 +4,7 @@ Rendered 16-bit frames (`vgjax.simulate.render_corners`, 0.8 px blur, 1 % noise)
 targets moving 2 px peak at 1.3 Hz, 150 fps, written to a temporary folder twice: as a
 PNG sequence and as a Photron MRAW recording (16-bit, with its .cih header: the raw
 format of high-speed cameras), each read back through `vgjax.io.open_video`. Reported per
-format: warm frames per second of `vgjax.track.track` end to end (reading and decoding
+format: warm frames per second of `vgjax.tracking.track` end to end (reading and decoding
 included), of reading alone, and of the two tracking steps alone on a 128-frame chunk in
 memory (template matching; subpixel fit with fixed corner shapes), the RMS error against
 the truth and the number of lost observations. The issue's bar is 500 frames/s.
@@ -22,8 +22,9 @@ import jax
 import numpy as np
 from _common import load_average, median_time, report, run_times
 
-from vgjax import detect, io, simulate, track
-from vgjax.track import _coarse, _templates
+from vgjax import io, simulate, tracking
+from vgjax.tracking import detect
+from vgjax.tracking.targets import _coarse, _templates
 
 CIH = """#Camera Information Header
 Record Rate(fps) : {fs:g}
@@ -71,9 +72,9 @@ def main():
         for name, video in (("PNG sequence", io.open_video(folder / "png", fs=fs)),
                             ("MRAW 16-bit", io.open_video(folder / "rec.cih"))):
             t0 = time.perf_counter()
-            tracks = track.track(video, start)
+            tracks = tracking.track(video, start)
             cold = time.perf_counter() - t0
-            runs = run_times(lambda: track.track(video, start), args.runs, warmup=0)
+            runs = run_times(lambda: tracking.track(video, start), args.runs, warmup=0)
             warm = float(np.median(runs))
             read = median_time(lambda: video[:T], 3)
             err = tracks.uv[0] - truth

@@ -8,7 +8,7 @@ noise. Here nothing the estimators see comes from their own model:
   sub-pixel grid, a Gaussian lens PSF of 0.8 px, area integration over each pixel, photon
   noise at 2 e-/DN and 6 e- read noise, 12-bit quantisation);
 - the targets are detected in frame 0, matched between the cameras along epipolar lines
-  and tracked by `vgjax.track.track` (the pixel noise and any tracker bias are what the
+  and tracked by `vgjax.tracking.track` (the pixel noise and any tracker bias are what the
   tracker makes of those images);
 - both methods get calibrated cameras (`simulate.calibrated_cameras`, board RMS 0.1 px),
   not the true ones.
@@ -30,7 +30,7 @@ from _common import report
 from two_stage_vs_joint import bootstrap_efficiency
 
 import vgjax
-from vgjax import simulate, track
+from vgjax import simulate, tracking
 
 
 def one(seed: int, duration: float):
@@ -38,8 +38,8 @@ def one(seed: int, duration: float):
     cams, info = simulate.calibrated_cameras(ex.cameras, 0.1, seed=seed)
     videos = [simulate.render(ex, c, formation="optical", seed=seed) for c in range(len(ex.cameras))]
     t0 = time.perf_counter()
-    uv0 = track.match_targets(cams, [track.detect_targets(v[0]) for v in videos])
-    tracks = track.track(videos, uv0)
+    uv0 = tracking.match_targets(cams, [tracking.detect_targets(v[0]) for v in videos])
+    tracks = tracking.track(videos, uv0)
     t_track = time.perf_counter() - t0
     # tracking error against the exact positions (targets in camera 0's detection order)
     order = np.argmin(np.linalg.norm(uv0[0][:, None] - videos[0].uv_true[0][None], axis=-1), axis=1)

@@ -70,7 +70,7 @@ def test_campaign_of_signals_is_tracked_resumed_and_survives_a_bad_recording(tmp
 
 def test_tracks_recordings_with_a_reference(tmp_path, client):
     """A two-camera tracks file, the cameras from the project, modes tracked against a given reference."""
-    from vgjax.track import Tracks
+    from vgjax.tracking import Tracks
 
     data = tmp_path / "tracks"
     data.mkdir()
@@ -95,7 +95,7 @@ def test_one_camera_tracks_need_no_cameras_file(tmp_path):
     """A one-camera tracks file in a project without [calibration]: its image-plane
     displacements are identified as signals (ERA, then the joint fit in the image plane)."""
     from vgjax.project import load_project
-    from vgjax.track import Tracks
+    from vgjax.tracking import Tracks
 
     ex = simulate.antenna(noise_px=0.1, duration=8.0, n_targets=6, seed=1)
     uv = ex.uv[:1]

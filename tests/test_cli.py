@@ -60,7 +60,7 @@ def test_demo_from_images(tmp_path, capsys):
     assert "[7/7]" in text and "18 targets matched" in text and "baseline 800." in text
     cams = vgjax.load_cameras(out / "cameras.json")
     assert len(cams) == 2 and len(list((out / "board_views").glob("*.png"))) == 24
-    tracks = vgjax.track.Tracks.load(out / "tracks.npz")
+    tracks = vgjax.tracking.Tracks.load(out / "tracks.npz")
     assert tracks.uv.shape == (2, 450, 18, 2) and not (out / "tracks.checkpoint.npz").exists()
     joint = vgjax.Results.load(out / "joint.json")
     assert joint.n_modes >= 2 and joint.settings["from_images"]
@@ -98,7 +98,7 @@ def test_cli_failures_are_one_line_exit_2_before_any_work(tmp_path):
     proc = _cli("demo", "--duration", "1", "--debug")  # --debug after the command; a user error still exits 2
     assert proc.returncode == 2 and "Traceback" in proc.stderr
     # a record in which two-stage finds no modes: an error before any result file is written
-    tracks = vgjax.track.Tracks(uv=np.random.default_rng(0).normal(300, 0.1, (2, 400, 6, 2)),
+    tracks = vgjax.tracking.Tracks(uv=np.random.default_rng(0).normal(300, 0.1, (2, 400, 6, 2)),
                                 quality=np.ones((2, 400, 6)), times=np.arange(400) / 150.0, fs=150.0)
     tracks.save(tmp_path / "noise.npz")
     vgjax.save_cameras(tmp_path / "cams.json", vgjax.simulate.antenna(duration=1.0, n_targets=6).cameras)

@@ -4,7 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from vgjax import detect, simulate
+from vgjax import simulate
+from vgjax.tracking import detect
 from vgjax.errors import InputError
 
 GRID = np.stack(np.meshgrid(np.arange(20.0, 120.0, 20.0), np.arange(20.0, 120.0, 20.0)), -1).reshape(-1, 2)

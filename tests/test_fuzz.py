@@ -14,7 +14,7 @@ import vgjax
 from vgjax import io
 from vgjax.errors import InputError
 from vgjax.project import load_project
-from vgjax.track import Tracks
+from vgjax.tracking import Tracks
 
 from helpers import DATA, stereo_cameras
 

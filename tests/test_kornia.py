@@ -6,7 +6,8 @@ import os
 import numpy as np
 import pytest
 
-from vgjax import detect, simulate
+from vgjax import simulate
+from vgjax.tracking import detect
 from vgjax.errors import InputError
 
 if os.environ.get("VGJAX_REQUIRE_KORNIA") == "1":
@@ -16,7 +17,7 @@ else:
     pytest.importorskip("kornia")
     torch = pytest.importorskip("torch")
 
-from vgjax import detect_kornia  # noqa: E402
+from vgjax.tracking import detect_kornia  # noqa: E402
 
 
 def _frames():

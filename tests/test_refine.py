@@ -433,7 +433,7 @@ def test_identify_tracks_weighs_by_the_tracks_uncertainty():
     Tracks.std and Tracks.directions on: 1-D stereo tracks give NaN along the stripes in
     both results (with warnings), never the frozen component's "no motion"."""
     from vgjax.project import identify_tracks
-    from vgjax.track import Tracks
+    from vgjax.tracking import Tracks
 
     ex, uv, std, directions = _stripes_along_x()
     tracks = Tracks(uv=uv, quality=np.ones(uv.shape[:3]), times=np.arange(uv.shape[1]) / ex.fs, fs=ex.fs, std=std,

@@ -87,7 +87,7 @@ def test_occlusion_hides_exactly_its_window():
 def test_render_experiment_tracks_to_truth_with_occlusion():
     """Rendered frames of the antenna test: tracking recovers the exact pixels, and an
     occluded target is missing exactly while it is hidden, then re-acquired."""
-    from vgjax import track
+    from vgjax import tracking
 
     ex = simulate.antenna(noise_px=0.0, duration=0.8, n_targets=6, occlusions=[(0, [2], 0.2, 0.4)])
     videos = [simulate.render(ex, c, vignetting=0.2) for c in range(2)]
@@ -97,14 +97,14 @@ def test_render_experiment_tracks_to_truth_with_occlusion():
     truth = np.stack([v.uv_true for v in videos])
     np.testing.assert_allclose(truth, np.asarray([c.project(ex.truth.X0 + ex.truth.displacement)
                                                   for c in ex.cameras]), atol=1e-9)
-    tracks = track.track(videos, np.round(truth[:, 0]), chunk=64)
+    tracks = tracking.track(videos, np.round(truth[:, 0]), chunk=64)
     lost = np.isnan(tracks.uv[..., 0])
     np.testing.assert_array_equal(lost, np.isnan(ex.uv[..., 0]))
     err = tracks.uv - truth
     assert np.sqrt(np.nanmean(np.sum(err**2, -1))) < 0.02  # 1 % image noise
     dots = simulate.render(ex, 1, kind="dot", radius_px=3.0, bit_depth=8, background=40, contrast=200, noise=2)
     assert dots[0].dtype == np.uint8
-    est = vgjax.detect.refine_dots(dots[0].astype(float), truth[1, 0] + 0.4, radius=6)
+    est = vgjax.tracking.detect.refine_dots(dots[0].astype(float), truth[1, 0] + 0.4, radius=6)
     np.testing.assert_allclose(est, truth[1, 0], atol=0.05)
 
 
@@ -126,7 +126,7 @@ def test_three_cameras_track_what_each_sees():
     """A camera beyond the second that misses a target at the start (NaN in uv0, as
     match_targets gives it) tracks the others; its track of that target stays NaN, and
     two-stage then uses the two views that have it."""
-    from vgjax import track
+    from vgjax import tracking
 
     cams = [simulate.look_at(simulate.PAPER_N1, c, image_size=(640, 480))
             for c in [(-400.0, 0.0, 1450.0), (400.0, 0.0, 1450.0), (0.0, 350.0, 1500.0)]]
@@ -135,21 +135,21 @@ def test_three_cameras_track_what_each_sees():
     truth = np.stack([v.uv_true for v in videos])
     uv0 = np.round(truth[:, 0])
     uv0[2, 4] = np.nan  # camera 2 did not see target 4
-    tracks = track.track(videos, uv0, chunk=64)
+    tracks = tracking.track(videos, uv0, chunk=64)
     assert np.all(np.isnan(tracks.uv[2, :, 4]))
     seen = np.ones(tracks.uv.shape[:3], bool)
     seen[2, :, 4] = False
     assert not np.isnan(tracks.uv[seen]).any()
     assert np.sqrt(np.mean(np.sum((tracks.uv[seen] - truth[seen]) ** 2, -1))) < 0.02
     with pytest.raises(vgjax.InputError, match=r"targets \[4\] have no start position"):
-        track.track(videos, np.where(np.arange(6)[None, :, None] == 4, np.nan, uv0), chunk=64)
+        tracking.track(videos, np.where(np.arange(6)[None, :, None] == 4, np.nan, uv0), chunk=64)
 
 
 def test_render_corners_optical_is_another_image_formation_with_exact_truth():
     """Sharp checker, area-integrated, PSF, photon/read noise, quantised: integer grey levels
     inside the ADC's range, and the corner fit (which assumes an erf X-junction) still finds
     the exact positions to a few hundredths of a pixel."""
-    from vgjax import detect
+    from vgjax.tracking import detect
 
     rng = np.random.default_rng(1)
     uv = np.stack(np.meshgrid([20.0, 45.0, 70.0], [20.0, 45.0, 70.0]), -1).reshape(-1, 2) + rng.uniform(-0.5, 0.5, (9, 2))

@@ -1,4 +1,4 @@
-"""Target-less tracking (vgjax.subsets through vgjax.track.track): rendered speckle and
+"""Target-less tracking (vgjax.tracking.subsets through vgjax.tracking.track): rendered speckle and
 stripes with known motion (an image formation unlike the trackers' model), the stereo
 path, and the real pyidi clips."""
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import vgjax
-from vgjax import io, simulate, subsets, track
+from vgjax import io, simulate, tracking
 from vgjax.errors import InputError
 
 DATA = Path(__file__).parent / "data" / "pyidi_beam_video"
@@ -40,8 +40,8 @@ def stripes():
 
 
 def test_lk_on_speckle_reaches_its_reported_uncertainty(speckle):
-    uv0 = subsets.select_points(speckle[0], subset=SUBSET, grid=12)
-    tracks = track.track(speckle, uv0, method="lk", subset=SUBSET)
+    uv0 = tracking.select_points(speckle[0], subset=SUBSET, grid=12)
+    tracks = tracking.track(speckle, uv0, method="lk", subset=SUBSET)
     truth = speckle.true_positions(uv0)
     assert tracks.uv.shape == (1, N_FRAMES, len(uv0), 2) and tracks.std.shape == tracks.uv.shape
     assert not np.isnan(tracks.uv).any() and np.nanmin(tracks.quality) > 0.95
@@ -60,7 +60,7 @@ def test_noise_estimate_is_not_fooled_by_fine_speckle():
         video = simulate.render_surface(_camera(), _bending, 1, FS, size_mm=(200, 50), feature_mm=feature_mm, seed=3,
                                         supersample=2, **kw)
         true = np.sqrt(np.mean(video.noise_variance(0)))
-        assert abs(subsets.image_noise_std(video[0]) / true - 1) < 0.12, feature_mm
+        assert abs(tracking.image_noise_std(video[0]) / true - 1) < 0.12, feature_mm
 
 
 def test_predicted_precision_is_the_trackers(speckle, stripes):
@@ -68,33 +68,33 @@ def test_predicted_precision_is_the_trackers(speckle, stripes):
     gradients): it was 2-4x pessimistic, and max_std_px rejected good points; a perfectly
     flat (saturated) subset has no precision, not a perfect one."""
     for video, direction in ((speckle, None), (stripes, "gradient")):
-        uv0, predicted = subsets.select_points(video[0], subset=SUBSET, grid=24, direction=direction, return_std=True)
-        tracks = track.track(video, uv0, method="lk", subset=SUBSET, direction=direction, stop=6)
+        uv0, predicted = tracking.select_points(video[0], subset=SUBSET, grid=24, direction=direction, return_std=True)
+        tracks = tracking.track(video, uv0, method="lk", subset=SUBSET, direction=direction, stop=6)
         with np.errstate(invalid="ignore"):  # inf / inf across the 1-D direction
             ratio = np.median(tracks.std[0, 1:], axis=0) / predicted
         measured = np.isfinite(ratio)
         assert np.all(measured == np.isfinite(predicted)) and np.all((ratio[measured] > 0.7) & (ratio[measured] < 1.4))
     frame = np.asarray(speckle[0], dtype=float)
     frame[:, :70] = 4095.0  # saturated: perfectly flat
-    uv0, predicted = subsets.select_points(frame, subset=SUBSET, grid=12, return_std=True)
+    uv0, predicted = tracking.select_points(frame, subset=SUBSET, grid=12, return_std=True)
     assert np.all(uv0[:, 0] > 70 - SUBSET[1] // 2) and np.all(np.isfinite(predicted))
 
 
 def test_affine_warp_and_bicubic_interpolation_also_track(speckle):
-    uv0 = subsets.select_points(speckle[0], subset=SUBSET, grid=24)
+    uv0 = tracking.select_points(speckle[0], subset=SUBSET, grid=24)
     truth = speckle.true_positions(uv0)
     for kw in ({"warp": "affine"}, {"interpolation": "bicubic"}):
-        tracks = track.track(speckle, uv0, method="lk", subset=SUBSET, **kw)
+        tracks = tracking.track(speckle, uv0, method="lk", subset=SUBSET, **kw)
         assert np.sqrt(np.mean((tracks.uv[0] - truth) ** 2)) < 0.03, kw
 
 
 def test_stripes_need_the_1d_mode(stripes):
     with pytest.raises(InputError, match="direction='gradient'"):
-        subsets.select_points(stripes[0], subset=SUBSET, max_std_px=0.05)  # no 2-D precision on stripes
-    uv0 = subsets.select_points(stripes[0], subset=SUBSET, grid=12, direction="gradient")
+        tracking.select_points(stripes[0], subset=SUBSET, max_std_px=0.05)  # no 2-D precision on stripes
+    uv0 = tracking.select_points(stripes[0], subset=SUBSET, grid=12, direction="gradient")
     truth = stripes.true_positions(uv0)
     for method in ("lk", "sof"):
-        tracks = track.track(stripes, uv0, method=method, subset=SUBSET, direction="gradient")
+        tracks = tracking.track(stripes, uv0, method=method, subset=SUBSET, direction="gradient")
         along = np.abs(tracks.uv[0, ..., 1] - truth[..., 1])  # stripes along x: the gradient is vertical
         assert np.sqrt(np.mean(along**2)) < (0.02 if method == "lk" else 0.06), method
         # only along each subset's gradient (here within a degree of vertical): no drift along the stripes
@@ -105,9 +105,9 @@ def test_1d_mode_marks_the_across_component_unmeasured(stripes):
     """The 1-D mode measures along the gradient only: the std across is inf (it was a
     finite ~5e-6 px, read downstream as a measurement of zero motion), along it is finite,
     and the reference frame is no more certain than the others (its residual is 0)."""
-    uv0 = subsets.select_points(stripes[0], subset=SUBSET, grid=24, direction="gradient")
+    uv0 = tracking.select_points(stripes[0], subset=SUBSET, grid=24, direction="gradient")
     for method in ("lk", "sof"):
-        tracks = track.track(stripes, uv0, method=method, subset=SUBSET, direction="gradient", stop=8)
+        tracks = tracking.track(stripes, uv0, method=method, subset=SUBSET, direction="gradient", stop=8)
         along, across = tracks.std[0, ..., 0], tracks.std[0, ..., 1]
         assert np.all(np.isposinf(across)), method
         assert np.all(np.isfinite(along) & (along > 0)), method
@@ -128,13 +128,13 @@ def test_1d_direction_signs_can_be_kept_across_recordings():
     earlier recording's directions, given back, keep every sign."""
     uv0 = np.stack(np.meshgrid(np.arange(12.0, 53.0, 8.0), np.arange(12.0, 37.0, 8.0)), -1).reshape(-1, 2)
     with pytest.warns(UserWarning, match="sign convention"):
-        first = track.track(_diagonal_stripes(1), uv0, method="lk", subset=SUBSET, direction="gradient")
-    again = track.track(_diagonal_stripes(2), uv0, method="lk", subset=SUBSET, direction=first.directions)
+        first = tracking.track(_diagonal_stripes(1), uv0, method="lk", subset=SUBSET, direction="gradient")
+    again = tracking.track(_diagonal_stripes(2), uv0, method="lk", subset=SUBSET, direction=first.directions)
     np.testing.assert_allclose(again.directions, first.directions, atol=1e-12)
     y1, y2 = first.channels()[0], again.channels()[0]
     assert np.all(np.sign(y1[-1]) == np.sign(y2[-1]))  # the same motion reads with the same sign
     with pytest.raises(InputError, match="per point"):
-        track.track(_diagonal_stripes(2), uv0, method="lk", subset=SUBSET, direction=first.directions[:, :3])
+        tracking.track(_diagonal_stripes(2), uv0, method="lk", subset=SUBSET, direction=first.directions[:, :3])
 
 
 def test_sof_rereferences_large_motion():
@@ -144,9 +144,9 @@ def test_sof_rereferences_large_motion():
 
     video = simulate.render_surface(_camera(), sway, 30, FS, pattern="stripes", size_mm=(200, 50), feature_mm=4.0,
                                     seed=5)
-    uv0 = subsets.select_points(video[0], subset=SUBSET, grid=20, direction="gradient", roi=(20, 12, 120, 40))
+    uv0 = tracking.select_points(video[0], subset=SUBSET, grid=20, direction="gradient", roi=(20, 12, 120, 40))
     truth = video.true_positions(uv0)
-    tracks = track.track(video, uv0, method="sof", subset=SUBSET, rereference_px=0.5)
+    tracks = tracking.track(video, uv0, method="sof", subset=SUBSET, rereference_px=0.5)
     assert np.ptp(truth[..., 1]) > 8
     assert np.sqrt(np.nanmean((tracks.uv[0, ..., 1] - truth[..., 1]) ** 2)) < 0.3
 
@@ -159,9 +159,9 @@ def test_affine_start_off_the_pixel_grid_follows_the_strain():
         return np.stack([e * (s[:, 0] - 100.0), e * (s[:, 1] - 25.0), np.zeros(len(s))], axis=1)
 
     video = simulate.render_surface(_camera(), strain, 2, FS, size_mm=(200, 50), feature_mm=2.0, seed=8)
-    grid = subsets.select_points(video[0], subset=SUBSET, grid=14, roi=(20, 12, 120, 40))
+    grid = tracking.select_points(video[0], subset=SUBSET, grid=14, roi=(20, 12, 120, 40))
     uv0 = grid + np.array([0.45, -0.45])  # off the pixel grid
-    tracks = track.track(video, uv0, method="lk", subset=SUBSET, warp="affine")
+    tracks = tracking.track(video, uv0, method="lk", subset=SUBSET, warp="affine")
     bias = np.mean(tracks.uv[0, 1] - video.true_positions(uv0)[1], axis=0)
     assert np.all(np.abs(bias) < 0.006), bias  # (0.018, -0.018) before
 
@@ -181,14 +181,14 @@ def test_sof_gain_and_large_motion():
 
     small = simulate.render_surface(_camera(), sway(0.1, 7.0), 16, FS, pattern="stripes", size_mm=(200, 50),
                                     feature_mm=2.5, seed=5)
-    uv0 = subsets.select_points(small[0], subset=SUBSET, grid=20, direction="gradient", roi=(20, 12, 120, 40))
-    lk, sof = (track.track(small, uv0, method=m, subset=SUBSET, direction="gradient").uv[0, ..., 1] - uv0[:, 1]
+    uv0 = tracking.select_points(small[0], subset=SUBSET, grid=20, direction="gradient", roi=(20, 12, 120, 40))
+    lk, sof = (tracking.track(small, uv0, method=m, subset=SUBSET, direction="gradient").uv[0, ..., 1] - uv0[:, 1]
                for m in ("lk", "sof"))
     assert abs(np.sum(sof * lk) / np.sum(lk**2) - 1) < 0.02
     large = simulate.render_surface(_camera(), sway(1.5, 2.5), 24, FS, pattern="stripes", size_mm=(200, 50),
                                     feature_mm=2.5, seed=5)
     truth = large.true_positions(uv0)[..., 1] - uv0[:, 1]
-    d = track.track(large, uv0, method="sof", subset=SUBSET).uv[0, ..., 1] - uv0[:, 1]
+    d = tracking.track(large, uv0, method="sof", subset=SUBSET).uv[0, ..., 1] - uv0[:, 1]
     assert np.isfinite(d).all() and np.sqrt(np.mean((d - truth) ** 2)) < 0.025
 
 
@@ -198,9 +198,9 @@ def test_coarse_search_recovers_a_jump():
         return np.stack([np.where(t >= 0.1, 4.0, 0.0) * np.ones(len(s)), np.zeros(len(s)), np.zeros(len(s))], 1)
 
     video = simulate.render_surface(_camera(), jump, 16, FS, size_mm=(200, 50), feature_mm=2.0, seed=6)
-    uv0 = subsets.select_points(video[0], subset=SUBSET, grid=30, roi=(20, 12, 120, 40))
+    uv0 = tracking.select_points(video[0], subset=SUBSET, grid=30, roi=(20, 12, 120, 40))
     truth = video.true_positions(uv0)
-    tracks = track.track(video, uv0, method="lk", subset=SUBSET, search_px=6)
+    tracks = tracking.track(video, uv0, method="lk", subset=SUBSET, search_px=6)
     assert not np.isnan(tracks.uv).any()
     assert np.max(np.abs(tracks.uv[0] - truth)) < 0.05
 
@@ -208,12 +208,12 @@ def test_coarse_search_recovers_a_jump():
 def test_stereo_subsets_match_track_and_triangulate():
     cameras = [_camera(-150.0), _camera(150.0)]
     videos = [simulate.render_surface(c, _bending, 8, FS, size_mm=(200, 50), feature_mm=2.0, seed=3) for c in cameras]
-    pts = subsets.select_points(videos[0][0], subset=SUBSET, grid=12)
-    uv0 = subsets.match_subsets(cameras, [v[0] for v in videos], pts, subset=(21, 21))
+    pts = tracking.select_points(videos[0][0], subset=SUBSET, grid=12)
+    uv0 = tracking.match_subsets(cameras, [v[0] for v in videos], pts, subset=(21, 21))
     seen = np.isfinite(uv0[1, :, 0])
     assert seen.mean() > 0.5
     material = videos[0]._material(*videos[0]._rays_of(pts[seen]), 0.0, iterations=12)
-    tracks = track.track(videos, uv0[:, seen], method="lk", subset=SUBSET)
+    tracks = tracking.track(videos, uv0[:, seen], method="lk", subset=SUBSET)
     truth = np.stack([v.true_positions(u) for v, u in zip(videos, uv0[:, seen])])
     assert np.sqrt(np.nanmean((tracks.uv - truth) ** 2)) < 0.02
     X = np.asarray(vgjax.triangulate(cameras, tracks.uv))  # (T, P, 3)
@@ -247,21 +247,21 @@ def test_stereo_matching_on_stripes_is_unique_or_nan():
     along the curve: ambiguous, until a depth range leaves one stripe period."""
     cameras = [_camera(-150.0), _camera(150.0)]
     frames = _stripes_pair(cameras)
-    pts = subsets.select_points(frames[0], subset=SUBSET, grid=12, direction="gradient")
+    pts = tracking.select_points(frames[0], subset=SUBSET, grid=12, direction="gradient")
     with pytest.warns(UserWarning, match="ambiguous"):
-        uv0 = subsets.match_subsets(cameras, frames, pts, subset=(21, 21))
+        uv0 = tracking.match_subsets(cameras, frames, pts, subset=(21, 21))
     err = np.linalg.norm(uv0[1] - _true_match(cameras, pts), axis=1)
     assert np.all(err[np.isfinite(err)] < 0.5)  # no confident wrong match (before: 14 of 21 were 24-128 px off)
     vertical = [simulate.look_at(K, center=(100.0, 25.0 + dy, 1000.0), target=(100.0, 25.0, 0.0), up=(0.0, -1.0, 0.0),
                                  image_size=(160, 64)) for dy in (-30.0, 30.0)]
     frames = _stripes_pair(vertical)
-    pts = subsets.select_points(frames[0], subset=SUBSET, grid=12, direction="gradient", roi=(30, 12, 100, 40))
+    pts = tracking.select_points(frames[0], subset=SUBSET, grid=12, direction="gradient", roi=(30, 12, 100, 40))
     with pytest.warns(UserWarning, match="ambiguous"):
-        uv0, reasons = subsets.match_subsets(vertical, frames, pts, subset=(21, 21), return_reasons=True)
+        uv0, reasons = tracking.match_subsets(vertical, frames, pts, subset=(21, 21), return_reasons=True)
     assert np.all(np.isnan(uv0[1]) == (reasons[1] != "")[:, None]) and "ambiguous" in set(reasons[1])
     err = np.linalg.norm(uv0[1] - _true_match(vertical, pts), axis=1)
     assert np.all(err[np.isfinite(err)] < 0.5)
-    uv0 = subsets.match_subsets(vertical, frames, pts, subset=(21, 21), depth_range_mm=(995.0, 1005.0))
+    uv0 = tracking.match_subsets(vertical, frames, pts, subset=(21, 21), depth_range_mm=(995.0, 1005.0))
     err = np.linalg.norm(uv0[1] - _true_match(vertical, pts), axis=1)
     assert np.isfinite(err).mean() > 0.8 and np.all(err[np.isfinite(err)] < 0.1)
 
@@ -274,9 +274,9 @@ def showcase():
 def test_real_striped_beam_lk_and_sof_agree(showcase):
     """The pyidi showcase clip (real, 640x40 px, 75 frames): the 1-D LK and the SOF give the
     same vertical displacements, point by point."""
-    uv0 = subsets.select_points(showcase[0], subset=(11, 11), direction="gradient", grid=40, roi=(20, 8, 600, 28))
-    lk = track.track(showcase, uv0, method="lk", subset=(11, 11), direction="gradient")
-    sof = track.track(showcase, uv0, method="sof", subset=(11, 11))
+    uv0 = tracking.select_points(showcase[0], subset=(11, 11), direction="gradient", grid=40, roi=(20, 8, 600, 28))
+    lk = tracking.track(showcase, uv0, method="lk", subset=(11, 11), direction="gradient")
+    sof = tracking.track(showcase, uv0, method="sof", subset=(11, 11))
     d_lk, d_sof = (t.uv[0, :, :, 1] - t.uv[0, :1, :, 1] for t in (lk, sof))
     ok = ~np.isnan(d_lk).any(0) & ~np.isnan(d_sof).any(0)
     assert ok.mean() > 0.9
@@ -286,10 +286,10 @@ def test_real_striped_beam_lk_and_sof_agree(showcase):
 
 
 def test_tracks_with_std_round_trip_and_default_points(tmp_path, showcase):
-    tracks = track.track(showcase, method="sof", subset=(11, 11), stop=10)  # default: a grid of good points
+    tracks = tracking.track(showcase, method="sof", subset=(11, 11), stop=10)  # default: a grid of good points
     assert tracks.uv.shape[2] > 50 and tracks.std is not None
     tracks.save(tmp_path / "t.npz")
-    back = track.Tracks.load(tmp_path / "t.npz")
+    back = tracking.Tracks.load(tmp_path / "t.npz")
     assert np.array_equal(back.std, tracks.std, equal_nan=True)
 
 
@@ -303,14 +303,14 @@ def test_tracks_with_std_round_trip_and_default_points(tmp_path, showcase):
 ])
 def test_bad_arguments_are_named(showcase, kw, message):
     with pytest.raises(InputError, match=message):
-        track.track(showcase, [[100.0, 20.0]], **kw)
+        tracking.track(showcase, [[100.0, 20.0]], **kw)
 
 
 def test_points_near_the_border_are_refused(showcase):
     with pytest.raises(InputError, match="too near the border"):
-        track.track(showcase, [[3.0, 20.0]], method="lk", subset=(11, 11))
+        tracking.track(showcase, [[3.0, 20.0]], method="lk", subset=(11, 11))
     with pytest.raises(InputError, match="roi"):
-        subsets.select_points(showcase[0], roi=(600, 0, 100, 40))
+        tracking.select_points(showcase[0], roi=(600, 0, 100, 40))
 
 
 def test_cli_one_view_target_less_track_then_identify(tmp_path, capsys):
@@ -321,7 +321,7 @@ def test_cli_one_view_target_less_track_then_identify(tmp_path, capsys):
     out = tmp_path / "t.npz"
     clip = str(DATA / "data_small_cine.cine")
     assert vgjax.cli.main(["track", clip, "--method", "lk", "--direction", "gradient", "--quiet", "-o", str(out)]) == 0
-    tracks = track.Tracks.load(out)
+    tracks = tracking.Tracks.load(out)
     y, names = tracks.channels()
     assert tracks.directions is not None and all(n.endswith("_n") for n in names) and y.shape[1] == len(names) > 5
     assert vgjax.cli.main(["identify", str(out), "--out", str(tmp_path / "id")]) == 0

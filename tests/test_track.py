@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from vgjax import io, simulate, track
+from vgjax import io, simulate, tracking
 from vgjax.errors import FileFormatError, InputError
 
 T, FS = 40, 150.0
@@ -31,7 +31,7 @@ def test_tracks_two_cameras_with_an_occlusion(tmp_path):
     truth = np.stack([_motion(), _motion((3.2, -1.7))])
     videos = [_write_sequence(tmp_path / "cam0", truth[0], occlude=(12, 20)), _write_sequence(tmp_path / "cam1", truth[1])]
     done = []
-    tracks = track.track(videos, np.round(truth[:, 0]), chunk=16, progress=lambda i, n: done.append((i, n)))
+    tracks = tracking.track(videos, np.round(truth[:, 0]), chunk=16, progress=lambda i, n: done.append((i, n)))
     assert tracks.uv.shape == (2, T, 3, 2) and tracks.quality.shape == (2, T, 3)
     lost = np.isnan(tracks.uv[..., 0])
     assert lost[0, 12:20, 1].all() and lost.sum() == 8  # occluded frames only; re-acquired after
@@ -41,7 +41,7 @@ def test_tracks_two_cameras_with_an_occlusion(tmp_path):
     np.testing.assert_allclose(tracks.times, np.arange(T) / FS)
     assert done[-1] == (2 * T, 2 * T)
     tracks.save(tmp_path / "tracks.npz")
-    back = track.Tracks.load(tmp_path / "tracks.npz")
+    back = tracking.Tracks.load(tmp_path / "tracks.npz")
     np.testing.assert_array_equal(back.uv, tracks.uv)
     assert back.fs == FS
 
@@ -49,23 +49,23 @@ def test_tracks_two_cameras_with_an_occlusion(tmp_path):
 def test_track_input_errors(tmp_path):
     video = _write_sequence(tmp_path / "cam", _motion())
     with pytest.raises(InputError, match="uv0 must be"):
-        track.track([video, video], np.zeros((3, 2)))
+        tracking.track([video, video], np.zeros((3, 2)))
     with pytest.raises(InputError, match="outside"):
-        track.track(video, [[500.0, 10.0]])
+        tracking.track(video, [[500.0, 10.0]])
     with pytest.raises(InputError, match="kind"):
-        track.track(video, BASE, kind="blob")
+        tracking.track(video, BASE, kind="blob")
     with pytest.raises(InputError, match="Video"):
-        track.track(["not a video"], BASE)
+        tracking.track(["not a video"], BASE)
     (tmp_path / "bad.npz").write_bytes(b"junk")
     with pytest.raises(FileFormatError, match="bad.npz"):
-        track.Tracks.load(tmp_path / "bad.npz")
+        tracking.Tracks.load(tmp_path / "bad.npz")
 
 
 def test_dropped_frames_go_back_on_the_time_grid():
     T_, P = 10, 3
     uv = np.arange(2 * T_ * P * 2, dtype=float).reshape(2, T_, P, 2)
     keep = np.array([0, 1, 2, 4, 5, 6, 7, 9])  # frames 3 and 8 dropped by the camera
-    tracks = track.Tracks(uv=uv[:, keep], quality=np.ones((2, len(keep), P)), times=keep / FS, fs=FS)
+    tracks = tracking.Tracks(uv=uv[:, keep], quality=np.ones((2, len(keep), P)), times=keep / FS, fs=FS)
     np.testing.assert_array_equal(tracks.dropped_frames, [3, 8])
     reg = tracks.regularized()
     assert reg.uv.shape == (2, T_, P, 2)
@@ -73,7 +73,7 @@ def test_dropped_frames_go_back_on_the_time_grid():
     assert np.isnan(reg.uv[:, [3, 8]]).all()
     np.testing.assert_allclose(reg.times, np.arange(T_) / FS)
     assert tracks.regularized().regularized() is not tracks and reg.regularized() is reg
-    bad = track.Tracks(uv=uv[:, :3], quality=np.ones((2, 3, P)), times=np.array([0.0, 1.4, 3.0]) / FS, fs=FS)
+    bad = tracking.Tracks(uv=uv[:, :3], quality=np.ones((2, 3, P)), times=np.array([0.0, 1.4, 3.0]) / FS, fs=FS)
     with pytest.raises(InputError, match="grid"):
         bad.regularized()
 
@@ -81,7 +81,7 @@ def test_dropped_frames_go_back_on_the_time_grid():
 def test_interrupted_tracking_resumes_from_the_last_chunk(tmp_path):
     truth = np.stack([_motion(), _motion((3.2, -1.7))])
     videos = [_write_sequence(tmp_path / "cam0", truth[0]), _write_sequence(tmp_path / "cam1", truth[1])]
-    full = track.track(videos, np.round(truth[:, 0]), chunk=16)
+    full = tracking.track(videos, np.round(truth[:, 0]), chunk=16)
     checkpoint = tmp_path / "tracking.ckpt.npz"
 
     class Interrupt(Exception):
@@ -94,15 +94,31 @@ def test_interrupted_tracking_resumes_from_the_last_chunk(tmp_path):
         return progress
 
     with pytest.raises(Interrupt):  # stopped in camera 1, after two of its chunks
-        track.track(videos, np.round(truth[:, 0]), chunk=16, checkpoint=checkpoint, progress=stop_after(T + 32))
+        tracking.track(videos, np.round(truth[:, 0]), chunk=16, checkpoint=checkpoint, progress=stop_after(T + 32))
     assert checkpoint.exists()
     seen = []
-    resumed = track.track(videos, np.round(truth[:, 0]), chunk=16, checkpoint=checkpoint,
+    resumed = tracking.track(videos, np.round(truth[:, 0]), chunk=16, checkpoint=checkpoint,
                           progress=lambda d, n: seen.append(d))
     assert seen[0] == T + 32 + 8  # the first call after resuming reports camera 1's third chunk (8 frames)
     np.testing.assert_array_equal(resumed.uv, full.uv)
     assert not checkpoint.exists()
     with pytest.raises(Interrupt):
-        track.track(videos, np.round(truth[:, 0]), chunk=16, checkpoint=checkpoint, progress=stop_after(16))
+        tracking.track(videos, np.round(truth[:, 0]), chunk=16, checkpoint=checkpoint, progress=stop_after(16))
     with pytest.raises(InputError, match="another tracking run"):
-        track.track(videos, np.round(truth[:, 0]), chunk=8, checkpoint=checkpoint)
+        tracking.track(videos, np.round(truth[:, 0]), chunk=8, checkpoint=checkpoint)
+
+
+def test_old_module_names_work_for_one_release_with_a_deprecation_warning():
+    import importlib
+    import sys
+
+    import vgjax
+
+    for name in ("track", "subsets", "detect"):
+        sys.modules.pop(f"vgjax.{name}", None)
+        with pytest.warns(DeprecationWarning, match=f"vgjax.{name} is deprecated"):
+            old = importlib.import_module(f"vgjax.{name}")
+        assert set(old.__all__) <= set(dir(old))
+    assert vgjax.track.track is vgjax.tracking.track and vgjax.track.Tracks is vgjax.tracking.Tracks
+    assert vgjax.subsets.match_subsets is vgjax.tracking.match_subsets
+    assert vgjax.detect.harris is vgjax.tracking.detect.harris

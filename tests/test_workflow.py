@@ -7,7 +7,7 @@ import pytest
 
 import vgjax
 import vgjax.cli
-from vgjax import simulate, track
+from vgjax import simulate, tracking
 from vgjax.errors import InputError
 from vgjax.project import load_project
 
@@ -33,14 +33,14 @@ def footage(tmp_path_factory):
 def test_detect_and_match_targets_between_cameras(footage):
     root, ex, truth = footage
     videos = [vgjax.io.open_video(root / f"cam{c}", fs=150.0) for c in range(2)]
-    detections = [track.detect_targets(v[0]) for v in videos]
+    detections = [tracking.detect_targets(v[0]) for v in videos]
     assert [len(d) for d in detections] == [N_TARGETS, N_TARGETS]
-    uv0 = track.match_targets(ex.cameras, detections)
+    uv0 = tracking.match_targets(ex.cameras, detections)
     assert uv0.shape == (2, N_TARGETS, 2)
     ids = [np.argmin(np.linalg.norm(truth[c, 0][None] - uv0[c][:, None], axis=-1), axis=1) for c in range(2)]
     np.testing.assert_array_equal(ids[0], ids[1])  # the same physical target in both cameras
     np.testing.assert_allclose(uv0, truth[:, 0][:, ids[0]], atol=0.05)
-    D = track.epipolar_distance(ex.cameras[0], ex.cameras[1], truth[0, 0], truth[1, 0])
+    D = tracking.epipolar_distance(ex.cameras[0], ex.cameras[1], truth[0, 0], truth[1, 0])
     assert np.diag(D).max() < 1e-9 and np.all(D + np.eye(N_TARGETS) * 1e9 > 0.1)
 
 
@@ -51,7 +51,7 @@ def test_track_then_identify_commands(footage, tmp_path, capsys):
             "--fs", "150", "-o", str(out)]
     assert vgjax.cli.main(argv) == 0
     assert f"{N_TARGETS} targets" in capsys.readouterr().out
-    tracks = track.Tracks.load(out)
+    tracks = tracking.Tracks.load(out)
     assert tracks.uv.shape == (2, int(DURATION * 150), N_TARGETS, 2) and not np.isnan(tracks.uv).any()
     res = tmp_path / "res"
     assert vgjax.cli.main(["identify", str(out), "--cameras", str(root / "cameras.json"), "--out", str(res)]) == 0
@@ -121,9 +121,9 @@ def test_third_camera_decides_epipolar_ambiguity():
     dets = [np.asarray(c.project(X)) for c in cams]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        two = track.match_targets(cams[:2], dets[:2])
+        two = tracking.match_targets(cams[:2], dets[:2])
     assert two.shape[1] < 3 and any("epipolar" in str(w.message) for w in caught)
-    three = track.match_targets(cams, [dets[0], dets[1][::-1], dets[2]])  # camera 1 in another order
+    three = tracking.match_targets(cams, [dets[0], dets[1][::-1], dets[2]])  # camera 1 in another order
     assert three.shape == (3, 3, 2)
     for p in range(3):
         k = int(np.argmin(np.linalg.norm(dets[0] - three[0, p], axis=1)))

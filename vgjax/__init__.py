@@ -21,7 +21,7 @@ from vgjax.stabilization_diagram import Stabilization, identify, stabilization  
 from vgjax.next import next_correlations  # noqa: E402
 from vgjax.excitation import classify_excitation  # noqa: E402
 from vgjax.pipeline import two_stage  # noqa: E402
-from vgjax import calibrate, detect, io, model, plot, simulate, subsets, track  # noqa: E402
+from vgjax import calibrate, io, model, plot, simulate, tracking  # noqa: E402
 from vgjax.joint import (Fit, Prior, block_bootstrap, crlb, crlb_signals, outlier_report, refine,  # noqa: E402
                          refine_batch, refine_signals, residuals)
 from vgjax.results import Results  # noqa: E402
@@ -36,6 +36,17 @@ __all__ = [
     "block_bootstrap",
     "outlier_report",
     "Results",
-    "calibrate", "io", "detect", "track", "subsets", "simulate", "plot", "project", "VgjaxError", "InputError", "FileFormatError",
+    "calibrate", "io", "tracking", "simulate", "plot", "project", "VgjaxError", "InputError", "FileFormatError",
     "VgjaxWarning", "ConvergenceWarning", "IllConditionedWarning", "GeometryWarning", "ModelWarning", "ResolutionWarning",
 ]
+
+#: Modules moved into :mod:`vgjax.tracking`; the old names work for one release (with a DeprecationWarning).
+_MOVED = ("track", "subsets", "detect", "detect_kornia")
+
+
+def __getattr__(name):
+    if name in _MOVED:
+        import importlib
+
+        return importlib.import_module(f"vgjax.{name}")
+    raise AttributeError(f"module 'vgjax' has no attribute {name!r}")

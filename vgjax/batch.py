@@ -283,7 +283,7 @@ def _identify(rec: Recording, config: dict, folder: Path):
     from vgjax.io import load_signals
     from vgjax.project import identify_signals, identify_tracked, track_videos, tracking_options
     from vgjax.results import file_info
-    from vgjax.track import Tracks
+    from vgjax.tracking import Tracks
 
     trk, ide = config["tracking"], config["identification"]
     inputs = {f"input_{k}": file_info(p) for k, p in enumerate(rec.paths) if os.path.isfile(p)}

@@ -114,7 +114,7 @@ def _find_chessboard(img, board, window, refine: str = "opencv"):
     if not found:
         return None
     if refine == "vgjax":  # the blurred X-junction fit instead of the gradient-orthogonality condition
-        from vgjax import detect
+        from vgjax.tracking import detect
 
         uv = np.asarray(detect.refine_corners(img.astype(np.float64), corners.reshape(-1, 2).astype(np.float64),
                                               half_window=int(min(window))))
@@ -207,7 +207,7 @@ def chessboard(images, board: tuple[int, int] = (9, 6), square: float = 30.0, *,
         subpix_window: half-size ``(w, h)`` in px of the subpixel step's window.
         refine: the subpixel step after OpenCV's ``findChessboardCorners``: ``"opencv"``
             (``cv2.cornerSubPix``, the gradient-orthogonality condition) or ``"vgjax"``
-            (:func:`vgjax.detect.refine_corners`, the least-squares fit of a blurred
+            (:func:`vgjax.tracking.detect.refine_corners`, the least-squares fit of a blurred
             X-junction, half window ``min(subpix_window)``).
             ``benchmarks/calibration_opencv.py`` compares both on real boards.
 

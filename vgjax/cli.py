@@ -179,7 +179,7 @@ def _demo_images(ex, out: Path, prog, noise_percent: float):
     with ``order[k]`` the truth index of tracked target ``k``."""
     import cv2
 
-    from vgjax import calibrate, simulate, track
+    from vgjax import calibrate, simulate, tracking
     from vgjax.project import ProgressLine
 
     prog.step("rendering 12 chessboard views per camera; Zhang and stereo calibration")
@@ -197,8 +197,8 @@ def _demo_images(ex, out: Path, prog, noise_percent: float):
     prog.step("rendering the frames; detecting the targets in frame 0, matching them, tracking")
     print(flush=True)
     videos = [simulate.render(ex, c, noise=20.0 * noise_percent) for c in range(len(ex.cameras))]
-    uv0 = track.match_targets(cal.cameras, [track.detect_targets(v[0]) for v in videos])
-    tracks = track.track(videos, uv0, progress=ProgressLine("  tracking", stream=sys.stdout),
+    uv0 = tracking.match_targets(cal.cameras, [tracking.detect_targets(v[0]) for v in videos])
+    tracks = tracking.track(videos, uv0, progress=ProgressLine("  tracking", stream=sys.stdout),
                          checkpoint=out / "tracks.checkpoint.npz")
     tracks.save(out / "tracks.npz")
     uv_true = videos[0].uv_true[0]  # each tracked target's truth index, from camera 0's first frame
@@ -328,7 +328,7 @@ def _identify(args) -> int:
     import vgjax
     from vgjax.io import load_signals
     from vgjax.results import file_info
-    from vgjax.track import Tracks
+    from vgjax.tracking import Tracks
 
     if args.signals:
         if args.tracks is not None or args.cameras is not None:

@@ -139,7 +139,7 @@ def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float =
             deviations and 1 px), with a warning saying how many. Clean tracks lose nothing.
         uv_std: optional ``(C, T, P, 2)`` standard uncertainty of each observation, px, and
         directions: optional ``(C, P, 2)`` directions of the 1-D mode
-            (:attr:`vgjax.track.Tracks.std`, :attr:`~vgjax.track.Tracks.directions`): the
+            (:attr:`vgjax.tracking.Tracks.std`, :attr:`~vgjax.tracking.Tracks.directions`): the
             triangulation weighs each observation by them (:func:`vgjax.triangulate`). A
             coordinate of a target that they leave undetermined in every frame (1-D tracks
             in two cameras: motion along the stripes) is NaN in ``X`` and in the shapes,

@@ -81,7 +81,7 @@ __all__ = ["load_project", "run_project", "track_videos", "tracking_options", "i
            "write_identification", "load_points",
            "identify_signals", "plan_test"]
 
-#: ``direction`` as the CLI and project files spell it -> :func:`vgjax.track.track`'s argument.
+#: ``direction`` as the CLI and project files spell it -> :func:`vgjax.tracking.track`'s argument.
 DIRECTIONS = {"auto": "auto", "gradient": "gradient", "2d": None}
 
 _SCHEMA = {
@@ -254,27 +254,27 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
         cameras: calibrated cameras (needed to match points between cameras).
         points: ``(C, P, 2)`` start pixels, or a points file (:func:`load_points`). By
             default, for ``method="targets"``, targets are detected in the first frame of
-            every camera (:func:`vgjax.track.detect_targets`) and matched
-            (:func:`vgjax.track.match_targets`); for ``"lk"``/``"sof"``, a grid of
-            well-textured points is chosen in camera 0 (:func:`vgjax.subsets.select_points`
+            every camera (:func:`vgjax.tracking.detect_targets`) and matched
+            (:func:`vgjax.tracking.match_targets`); for ``"lk"``/``"sof"``, a grid of
+            well-textured points is chosen in camera 0 (:func:`vgjax.tracking.select_points`
             with ``roi``, ``grid``, ``subset``) and, with several cameras, found in the others
-            along epipolar curves (:func:`vgjax.subsets.match_subsets`).
-        method: as :func:`vgjax.track.track`.
-        subset: as :func:`vgjax.track.track`.
-        direction: as :func:`vgjax.track.track`.
+            along epipolar curves (:func:`vgjax.tracking.match_subsets`).
+        method: as :func:`vgjax.tracking.track`.
+        subset: as :func:`vgjax.tracking.track`.
+        direction: as :func:`vgjax.tracking.track`.
         roi: ``(x, y, width, height)`` px of camera 0 where points are chosen (subset methods).
         grid: the points' grid step, px (subset methods; default half the subset).
-        fs: frame rate for image folders, Hz. Others: as :func:`vgjax.track.track`.
+        fs: frame rate for image folders, Hz. Others: as :func:`vgjax.tracking.track`.
         progress: print a progress line to stderr.
-        checkpoint: resume file of :func:`vgjax.track.track` (an interrupted run given the
+        checkpoint: resume file of :func:`vgjax.tracking.track` (an interrupted run given the
             same inputs and checkpoint continues from its last completed chunk).
         echo: called with one line per video (its frames, size and frame rate, and where the
             rate comes from: :attr:`vgjax.io.Video.rate_source`) before tracking; None: quiet.
 
     Returns:
-        ``(tracks, inputs)``: :class:`vgjax.track.Tracks` and the input files' :func:`vgjax.results.file_info`.
+        ``(tracks, inputs)``: :class:`vgjax.tracking.Tracks` and the input files' :func:`vgjax.results.file_info`.
     """
-    from vgjax import io, track
+    from vgjax import io, tracking
     from vgjax.results import file_info
 
     paths = [os.fspath(v) for v in videos]
@@ -307,13 +307,13 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
         raise InputError(f"targets of kind {kind!r} are not detected automatically (only corner targets are): give "
                          "their start pixels (--points / points =)")
     if points is None and subset_method:
-        from vgjax import subsets
+        from vgjax.tracking import subsets
 
         one_d = subsets.resolve_direction(method, direction) is not None
         first = [v[start] for v in opened]
-        pts = subsets.select_points(first[0], roi=roi, grid=grid, subset=subset,
-                                    direction="gradient" if one_d else None,
-                                    interpolation="bspline")  # the default LK's, and the flow's gradients
+        pts = tracking.select_points(first[0], roi=roi, grid=grid, subset=subset,
+                                     direction="gradient" if one_d else None,
+                                     interpolation="bspline")  # the default LK's, and the flow's gradients
         if len(opened) == 1:
             uv0 = pts[None]
         elif cameras is None:
@@ -321,21 +321,21 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
                              "the start pixels (--points)")
         else:
             h, w = subsets.check_subset(subset)
-            uv0 = subsets.match_subsets(cameras, first, pts, subset=(max(h, 21), max(w, 21)),
-                                        depth_range_mm=depth_range_mm)
+            uv0 = tracking.match_subsets(cameras, first, pts, subset=(max(h, 21), max(w, 21)),
+                                         depth_range_mm=depth_range_mm)
             uv0 = uv0[:, np.isfinite(uv0[1:, :, 0]).any(axis=0)]  # seen by camera 0 and at least one other
             if uv0.shape[1] == 0:
                 raise InputError(f"no subset of camera 0 was found in the other cameras' frame {start} (ZNCC along "
                                  "the epipolar curves below 0.8): check the cameras file and the frames' sync")
     elif points is None:
-        detections = [track.detect_targets(v[start], max_targets=max_targets, half_window=half_window) for v in opened]
+        detections = [tracking.detect_targets(v[start], max_targets=max_targets, half_window=half_window) for v in opened]
         if len(opened) == 1:
             uv0 = detections[0][None]
         elif cameras is None:
             raise InputError("matching detected targets between cameras needs the calibrated cameras "
                              "(--cameras), or give the start pixels (--points)")
         else:
-            uv0 = track.match_targets(cameras, detections, depth_range_mm=depth_range_mm)
+            uv0 = tracking.match_targets(cameras, detections, depth_range_mm=depth_range_mm)
         if uv0.shape[1] == 0:
             raise InputError(f"no targets found in frame {start} of {paths[0]} (or none matched between cameras)")
     elif isinstance(points, (str, os.PathLike)):
@@ -344,7 +344,7 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
         uv0 = np.asarray(points, dtype=float)
     options = dict(kind=kind, half_window=half_window, checkpoint=checkpoint) if not subset_method else \
         dict(method=method, subset=subset, direction=direction)
-    tracks = track.track(opened, uv0, chunk=chunk, start=start, stop=stop,
+    tracks = tracking.track(opened, uv0, chunk=chunk, start=start, stop=stop,
                          progress=ProgressLine("tracking") if progress else None, **options)
     inputs = {f"video_{c}": file_info(p) for c, p in enumerate(paths) if Path(p).is_file()}
     return tracks, inputs
@@ -360,7 +360,7 @@ def identify_tracked(tracks, cameras, *, joint: bool = True, robust=None, settin
                      excitation: str = "auto", echo=None):
     """:func:`identify_tracks`, or for one camera without calibrated cameras (``cameras``
     None) :func:`identify_signals` on its image-plane displacements
-    (:meth:`vgjax.track.Tracks.channels`, px)."""
+    (:meth:`vgjax.tracking.Tracks.channels`, px)."""
     if cameras is None:
         if tracks.uv.shape[0] != 1:
             raise InputError(f"tracks of {tracks.uv.shape[0]} cameras need the calibrated cameras")
@@ -376,9 +376,9 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
     """Two-stage identification of tracked pixels, then (by default) the joint fit.
 
     Args:
-        tracks: :class:`vgjax.track.Tracks` (or anything with ``uv``, ``fs``, ``times``).
+        tracks: :class:`vgjax.tracking.Tracks` (or anything with ``uv``, ``fs``, ``times``).
             Frames missing from the time stamps (dropped by the camera) are put back as
-            NaN observations at their true times (:meth:`~vgjax.track.Tracks.regularized`),
+            NaN observations at their true times (:meth:`~vgjax.tracking.Tracks.regularized`),
             with a warning; both fits then see the right time axis. Target-less tracks of
             several cameras weigh each observation by ``tracks.std`` (with
             ``tracks.directions``: the 1-D mode measures one component per camera).
@@ -386,7 +386,8 @@ def identify_tracks(tracks, cameras, *, joint: bool = True, robust=None, setting
         joint: refine by the joint fit (:func:`vgjax.refine`, with loss ``robust``: free decays).
         excitation: ``"auto"`` (default: decided from the triangulated motion), ``"free"``
             or ``"ambient"``, for both the two-stage start and the joint fit.
-        settings, inputs: recorded in the results (:class:`vgjax.Results`).
+        settings: recorded in the results (:class:`vgjax.Results`).
+        inputs: the input files' descriptions, recorded in the results.
         echo: called with a line before and after each step (two-stage, joint fit); None: quiet.
 
     Returns:
@@ -452,8 +453,10 @@ def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=Non
 
     Args:
         y: ``(T, M)`` samples (any unit; NaN: missing). fs: sampling rate, Hz.
-        names: the channels' names. joint, robust: the ML fit and its loss (free decays).
-        settings, inputs: recorded in the results (:class:`vgjax.Results`).
+        names: the channels' names.
+        joint: run the ML fit. robust: its loss (free decays).
+        settings: recorded in the results (:class:`vgjax.Results`).
+        inputs: the input files' descriptions, recorded in the results.
         excitation: ``"auto"`` (default), ``"free"`` or ``"ambient"`` (:func:`vgjax.identify`).
         response: what ambient channels measure (:func:`vgjax.refine_signals`).
         echo: called with a line before and after each step (identification, the ML fit); None: quiet.

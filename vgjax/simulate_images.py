@@ -104,7 +104,7 @@ def render_corners_optical(shape, uv, *, angles=0.0, contrast: float = 2000.0, b
                            seed: int = 0) -> np.ndarray:
     """Checkerboard corners through another image formation than :func:`render_corners`.
 
-    What :func:`vgjax.detect.refine_corners` fits is :func:`render_corners`'s model: an
+    What :func:`vgjax.tracking.detect.refine_corners` fits is :func:`render_corners`'s model: an
     erf x erf X-junction point-sampled at pixel centres. Accuracy measured on those images is
     model-matched. This renderer forms the image another way, as a camera does:
 
@@ -287,7 +287,7 @@ def render(experiment, camera: int = 0, *, kind: str = "corner", contrast: float
         angles: ``(P,)`` corner orientations, rad (default: fixed pseudo-random per target).
         seed: noise seed (frame ``i`` uses ``(seed, i)``: frames are reproducible in any order).
         formation: ``"model"`` (default): the blurred erf x erf corner point-sampled at
-            pixel centres, the model :func:`vgjax.detect.refine_corners` fits (accuracy
+            pixel centres, the model :func:`vgjax.tracking.detect.refine_corners` fits (accuracy
             measured on it is model-matched), plus Gaussian noise ``noise``. ``"optical"``
             (corners only): another image formation, as :func:`render_corners_optical` —
             a sharp printed checker on a ``supersample``-fold grid per pixel side, a

@@ -159,7 +159,9 @@ def modal_ambient_motion(frequency, damping, shapes, fs: float, duration: float,
     ``q'' + 2 zeta omega q' + omega^2 q = w(t)`` driven by white noise and sampled exactly.
 
     Args:
-        frequency, damping: ``(n,)`` Hz and ratio. shapes: ``(n, ...)`` real mode shapes.
+        frequency: ``(n,)`` Hz.
+        damping: ``(n,)`` ratio.
+        shapes: ``(n, ...)`` real mode shapes.
         fs: Hz. duration: s. rms: ``(n,)`` each modal coordinate's standard deviation (the
             motion of mode ``r`` is ``shapes[r] q_r(t)`` with ``std(q_r) = rms[r]``).
         seed: random seed.

@@ -85,7 +85,7 @@ def undetermined_coordinates(information) -> np.ndarray:
     """Which coordinates of a point an information (normal) matrix leaves undetermined.
 
     A point seen only along some image directions (the 1-D mode of
-    :func:`vgjax.track.track`: one equation per camera) has a direction ``e`` in space
+    :func:`vgjax.tracking.track`: one equation per camera) has a direction ``e`` in space
     that nothing constrains; coordinate ``i`` is undetermined where ``|e_i| > 1e-3`` (or
     where the information along a direction is below 1e-6 of its mean eigenvalue).
 
@@ -118,16 +118,16 @@ def pixel_sqrt_information(uv_std, directions=None, *, shape=None):
     Each observation's residual ``L (uv - model)`` has unit variance per row, ``L (2, 2)``
     in 1/px. Where ``directions`` is zero (or not given) the rows are the image axes:
     ``L = diag(1 / uv_std)``. Where it is a unit vector ``n`` (the 1-D mode of
-    :func:`vgjax.track.track`) the rows are ``n / uv_std[0]`` and ``n⊥ / uv_std[1]``: the
+    :func:`vgjax.tracking.track`) the rows are ``n / uv_std[0]`` and ``n⊥ / uv_std[1]``: the
     observation measures the position along ``n`` (one equation, not two); an
     ``inf`` standard uncertainty (the component across ``n`` in the 1-D mode) gives a zero
     row, and so does NaN (a missing observation).
 
     Args:
-        uv_std: ``(..., 2)`` standard uncertainties, px (as :attr:`vgjax.track.Tracks.std`):
+        uv_std: ``(..., 2)`` standard uncertainties, px (as :attr:`vgjax.tracking.Tracks.std`):
             positive, ``inf`` where not measured, NaN where missing.
         directions: optional unit vectors, ``(..., 2)`` broadcastable to ``uv_std``, or
-            ``(C, P, 2)`` for ``uv_std (C, T, P, 2)`` (as :attr:`vgjax.track.Tracks.directions`).
+            ``(C, P, 2)`` for ``uv_std (C, T, P, 2)`` (as :attr:`vgjax.tracking.Tracks.directions`).
         shape: the observations' shape ``(..., 2)`` that ``uv_std`` must have (checked).
 
     Returns:
@@ -363,11 +363,11 @@ def triangulate(cameras: list[Camera], uv: Float[Array, "C ... 2"], *, refine_st
         refine_steps: Gauss–Newton steps on the reprojection error after the linear
             solution (0: the linear DLT solution only; 2–3 reach the optimum in practice).
         uv_std: optional ``(C, ..., 2)`` standard uncertainty of each observation, px
-            (:attr:`vgjax.track.Tracks.std`): along the image axes, or along and across
+            (:attr:`vgjax.tracking.Tracks.std`): along the image axes, or along and across
             ``directions`` where given; ``inf`` where a component is not measured.
         directions: optional ``(C, P, 2)`` (for ``uv (C, T, P, 2)``) or ``(C, ..., 2)``
             unit vectors of the 1-D mode, zeros for 2-D points
-            (:attr:`vgjax.track.Tracks.directions`); only with ``uv_std``.
+            (:attr:`vgjax.tracking.Tracks.directions`); only with ``uv_std``.
 
     Returns:
         ``(..., 3)`` world points in mm; NaN where fewer than two cameras see the point or

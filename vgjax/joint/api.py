@@ -187,12 +187,12 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
             tracked pixels).
         max_steps: solver step limit.
         uv_std: optional ``(C, T, P, 2)`` standard uncertainty of each observation, px
-            (:attr:`vgjax.track.Tracks.std`; two or more cameras): each pixel component is
+            (:attr:`vgjax.tracking.Tracks.std`; two or more cameras): each pixel component is
             weighted by its own ``1/std²`` (:func:`vgjax.triangulation.pixel_sqrt_information`),
             ``inf`` for a component not measured (weight 0). Their common scale is still
             estimated from the residuals (as with ``noise_px=None``, which it replaces).
         directions: optional ``(C, P, 2)`` unit vectors of points tracked in the 1-D mode
-            (:attr:`vgjax.track.Tracks.directions`; zeros for 2-D points): ``uv_std`` is then
+            (:attr:`vgjax.tracking.Tracks.directions`; zeros for 2-D points): ``uv_std`` is then
             along and across each direction, and such a point gives one equation per camera.
             Where the cameras' equations leave a target's motion along some coordinate
             undetermined (two cameras in the 1-D mode: motion along the stripes), its mode

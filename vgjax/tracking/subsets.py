@@ -1,0 +1,696 @@
+"""Target-less tracking: subsets of stripes, speckle or natural texture (a sparse DIC).
+
+The engine behind :func:`vgjax.tracking.track` with ``method="lk"`` or ``"sof"``. Every point
+is the centre of a ``subset = (h, w)`` window of the reference image (the first frame, or
+the mean of the first ``reference_frames``). Frames are streamed from the
+:mod:`vgjax.io` readers in chunks; inside a chunk the frames are a ``lax.scan`` and the
+points one ``vmap``, so thousands of points cost one compiled call per chunk.
+
+- ``"lk"``: Lucas–Kanade as inverse-compositional Gauss–Newton (Baker & Matthews 2004,
+  IJCV 56:221, §3.2) on the zero-normalised SSD (Pan et al. 2013, Exp. Mech. 53:1277:
+  robust to the light's offset and gain), with a translation or an affine warp, in two
+  passes: all points frame by frame, each frame started from the previous displacement
+  plus its velocity, with a few iterations; then the observations that pass lost, each on
+  its own and all in parallel, with more iterations — or, where they no longer match, a
+  coarse integer ZNCC search of ``search_px`` first (large jumps). The current frame is
+  sampled by cubic B-spline interpolation (Unser 1999, IEEE SPM 16(6):22; prefiltered,
+  4×4 taps) or Keys' bicubic convolution.
+- ``"sof"``: the simplified optical flow of Javh, Slavič & Boltežar (2017), MSSP 88:89:
+  one linearised step ``s = Σ g (I_ref − I) / Σ g²`` of the intensity change over the
+  subset against the reference's gradient ``g``, at fixed pixels (no interpolation of the
+  frames). ``g`` is the cubic B-spline's derivative, the exact one of a band-limited image
+  (central differences, low at high spatial frequencies, overstated displacements by
+  ~12 %). It assumes motion well below a pixel (for a texture of angular frequency ``ω``
+  the step reads ``sin(ω u)/ω`` for ``u``): a point whose displacement since its reference
+  exceeds ``rereference_px`` (default 0.25 px: a gain error below ~1.5 % for 5 px stripes)
+  takes the first reference shifted there (B-spline interpolation) as its new reference,
+  so no reference's error adds up.
+- ``direction="gradient"``: the 1-D mode for stripe edges (and any edge): only the
+  displacement along each subset's dominant gradient direction is solved for. It avoids
+  the aperture problem — along a stripe the image does not change, and a 2-D solve drifts
+  there. The other component stays at its start value and is not measured: its standard
+  uncertainty is ``inf``.
+
+Each observation also carries its standard uncertainty from the image noise and the
+subset's Hessian: ``std = sqrt(σ_e² diag(H⁻¹))`` with ``H = Σ ∇T ∇Tᵀ`` and ``σ_e²`` the
+fit's residual variance (both images' noise), px — the Cramér–Rao bound of a subset's
+translation in white noise; in the 1-D mode ``(σ_e / sqrt(nᵀ H n), inf)``: along the
+direction ``n`` and across it. A reference frame (residual 0) gets ``1/sqrt 2`` of its
+point's median (one image's noise).
+
+:func:`select_points` puts a grid (or Shi–Tomasi corners) in a region of interest and
+keeps the points whose predicted noise-limited precision is good enough;
+:func:`match_subsets` finds the same material points in further calibrated views along
+their epipolar curves (ZNCC, then an affine Lucas–Kanade refinement) for the stereo path.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vgjax import _checks
+from vgjax.camera import project_points
+from vgjax.errors import InputError
+from vgjax.tracking.precision import (_BSPLINE_FIR, _interpolant_gradients, gradient_noise_floor,
+                                      image_noise_std, noise_limited_std)
+
+__all__ = ["select_points", "image_noise_std", "noise_limited_std", "gradient_noise_floor", "track_subsets", "METHODS",
+           "WARPS", "INTERPOLATIONS"]
+
+#: The target-less methods of :func:`vgjax.tracking.track`.
+METHODS = ("lk", "sof")
+#: Lucas–Kanade's warps.
+WARPS = ("translation", "affine")
+INTERPOLATIONS = ("bspline", "bicubic")
+#: Gauss–Newton stops when a step moves the subset less than this, px (the next step would
+#: be of its square: far below any image noise).
+_TOL_PX = 1e-3
+
+
+# ----------------------------------------------------------------------------- images
+
+
+def _subset_offsets(subset):
+    h, w = subset
+    return (h - 1) // 2, (w - 1) // 2
+
+
+def _windows(image, centres, subset) -> np.ndarray:
+    """``(P, h w)`` pixels of ``image`` in the subsets centred on the integer ``centres (P, 2)``."""
+    hh, hw = _subset_offsets(subset)
+    rows = centres[:, 1, None] + np.arange(-hh, hh + 1)[None]
+    cols = centres[:, 0, None] + np.arange(-hw, hw + 1)[None]
+    return np.asarray(image)[rows[:, :, None], cols[:, None, :]].reshape(len(centres), -1)
+
+
+def _subset_gradients(gx, gy, centres, subset) -> np.ndarray:
+    """``(P, h w, 2)`` image gradients in each subset."""
+    return np.stack([_windows(gx, centres, subset), _windows(gy, centres, subset)], axis=-1)
+
+
+#: The 1-D mode's sign convention: a gradient direction ``n`` is taken with ``n_x + n_y >= 0``
+#: (pointing right or down). Within this many degrees of its boundary (-45°, i.e. stripes
+#: running down to the right) the sign may differ between recordings: :func:`track_subsets` warns.
+SIGN_BOUNDARY_DEG = 2.0
+
+
+def _directions(hessians):
+    """``(P, 2)`` unit vectors of each Hessian's largest eigenvalue (the dominant gradient
+    direction), signed by the 1-D convention (:data:`SIGN_BOUNDARY_DEG`), and ``(P,)``
+    whether each lies within :data:`SIGN_BOUNDARY_DEG` of the convention's boundary."""
+    _, vecs = np.linalg.eigh(hessians)
+    n = vecs[..., :, -1]
+    along = (n[:, 0] + n[:, 1]) / np.sqrt(2.0)  # cosine of the angle to (1, 1)/sqrt 2
+    near = np.abs(along) < np.sin(np.radians(SIGN_BOUNDARY_DEG))
+    return n * np.where(along < 0, -1.0, 1.0)[:, None], near
+
+
+def resolve_direction(method: str, direction):
+    """``direction="auto"`` as :func:`vgjax.tracking.track` reads it: ``"gradient"`` (the 1-D
+    mode) for ``"sof"``, ``None`` (2-D) for ``"lk"``; any other value as given."""
+    if isinstance(direction, str) and direction == "auto":
+        return "gradient" if method == "sof" else None
+    return direction
+
+
+def check_subset(subset) -> tuple[int, int]:
+    if isinstance(subset, (int, np.integer)):
+        subset = (int(subset), int(subset))
+    try:
+        h, w = (int(s) for s in subset)
+    except (TypeError, ValueError):
+        raise InputError(f"subset must be (h, w) odd pixel sizes, got {subset!r}") from None
+    if h < 3 or w < 3 or h % 2 == 0 or w % 2 == 0:
+        raise InputError(f"subset must be (h, w) with odd sizes >= 3 px, got {(h, w)}")
+    return h, w
+
+
+def _check_roi(roi, shape):
+    H, W = shape
+    if roi is None:
+        return 0, 0, W, H
+    try:
+        x, y, w, h = (int(round(float(r))) for r in roi)
+    except (TypeError, ValueError):
+        raise InputError(f"roi must be (x, y, width, height) px, got {roi!r}") from None
+    if w < 1 or h < 1 or x < 0 or y < 0 or x + w > W or y + h > H:
+        raise InputError(f"roi (x, y, width, height) = {(x, y, w, h)} must lie inside the {W}x{H} px frame")
+    return x, y, w, h
+
+
+def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = "grid",
+                  direction=None, max_std_px: float = 0.05, max_points: int = 2000, interpolation: str = "bspline",
+                  noise_std=None, return_std: bool = False) -> np.ndarray:
+    """Points to track without targets: a grid (or Shi–Tomasi corners) in a region of interest,
+    kept where the subset's texture promises a precise displacement.
+
+    A point is kept when its predicted noise-limited standard uncertainty (the larger
+    component; along its gradient direction with ``direction="gradient"``) is at most
+    ``max_std_px``: :func:`noise_limited_std` of the subset's Hessian ``H`` of the
+    tracker's own gradients (``interpolation``) with the residual variance ``2 σ²`` of a
+    frame against its reference, ``σ`` the frame's noise (:func:`image_noise_std`) — the
+    formula and the gradients with which :func:`vgjax.tracking.track` then reports ``std``.
+    A flat subset (a saturated area) has no precision and is never kept. On stripes, a
+    2-D solve has no precision along the stripes: use ``direction="gradient"``.
+
+    Args:
+        frame: ``(H, W)`` reference frame.
+        roi: ``(x, y, width, height)`` px, default the whole frame (less a subset's margin).
+        grid: grid step, px (default: half the subset, so neighbouring subsets overlap by half).
+        subset: ``(h, w)`` odd subset size, px.
+        method: ``"grid"`` or ``"shi-tomasi"`` (``cv2.goodFeaturesToTrack``, at most
+            ``max_points``, ``grid`` apart).
+        direction: ``None`` (2-D) or ``"gradient"`` (the 1-D mode of :func:`vgjax.tracking.track`).
+        max_std_px: the worst predicted precision kept, px.
+        max_points: at most this many points (the most precise).
+        interpolation: the tracker's: ``"bspline"`` (Lucas–Kanade's default) or
+            ``"bicubic"`` (its Keys' kernel); the simplified optical flow's gradients are
+            the B-spline's.
+        noise_std: the frames' noise, grey levels (default: :func:`image_noise_std` of ``frame``).
+        return_std: also return the predicted ``std``.
+
+    Returns:
+        ``(P, 2)`` pixel positions ``(u, v)``, px, on whole pixels, sorted by row then
+        column; with ``return_std`` also their predicted ``(P, 2)`` std, px (of ``u`` and
+        ``v``, or along and across the gradient, as :attr:`vgjax.tracking.Tracks.std`).
+
+    Raises:
+        InputError: bad arguments, or no point in the ROI reaches ``max_std_px`` (the message
+            gives the best precision found).
+    """
+    import cv2
+
+    img = np.asarray(frame, dtype=np.float64)
+    if img.ndim != 2:
+        raise InputError(f"frame must be an (H, W) image, got shape {img.shape}")
+    h, w = check_subset(subset)
+    hh, hw = _subset_offsets((h, w))
+    x, y, rw, rh = _check_roi(roi, img.shape)
+    step = max(1, (min(h, w) + 1) // 2) if grid is None else int(_checks.positive("grid", grid, integer=True))
+    if method not in ("grid", "shi-tomasi"):
+        raise InputError(f"method must be 'grid' or 'shi-tomasi', got {method!r}")
+    if direction not in (None, "gradient"):
+        raise InputError(f"direction must be None or 'gradient', got {direction!r}")
+    max_std_px = _checks.positive("max_std_px", max_std_px)
+    max_points = int(_checks.positive("max_points", max_points, integer=True))
+    if interpolation not in INTERPOLATIONS:
+        raise InputError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
+    sigma = image_noise_std(img) if noise_std is None else _checks.positive("noise_std", noise_std)
+    H, W = img.shape
+    u_lo, u_hi = max(x, hw + 1), min(x + rw - 1, W - hw - 2)
+    v_lo, v_hi = max(y, hh + 1), min(y + rh - 1, H - hh - 2)
+    if u_lo > u_hi or v_lo > v_hi:
+        raise InputError(f"roi {(x, y, rw, rh)} leaves no room for a {h}x{w} px subset inside the {W}x{H} frame")
+    if method == "grid":
+        vv, uu = np.mgrid[v_lo:v_hi + 1:step, u_lo:u_hi + 1:step]
+        centres = np.stack([uu.ravel(), vv.ravel()], axis=1)
+    else:
+        crop = img[v_lo:v_hi + 1, u_lo:u_hi + 1].astype(np.float32)
+        found = cv2.goodFeaturesToTrack(crop, maxCorners=max_points, qualityLevel=0.01, minDistance=step,
+                                        blockSize=min(h, w) | 1)
+        if found is None:
+            raise InputError("no Shi-Tomasi corners in the roi: the texture has no corners (stripes?): use "
+                             "method='grid' with direction='gradient'")
+        centres = np.round(found.reshape(-1, 2)).astype(int) + [u_lo, v_lo]
+    g = _subset_gradients(*_interpolant_gradients(img, interpolation), centres, (h, w))
+    Hs = np.einsum("pni,pnj->pij", g, g)
+    n = _directions(Hs)[0] if direction == "gradient" else None
+    stds = np.asarray(noise_limited_std(Hs, 2.0 * sigma**2, n, gradient_noise_floor(h * w, sigma**2, interpolation)))
+    std = stds[:, 0] if direction == "gradient" else stds.max(axis=1)
+    keep = np.nonzero(std <= max_std_px)[0]
+    if keep.size == 0:
+        best = float(np.min(std)) if std.size else float("nan")
+        hint = "" if direction == "gradient" else "; on stripes use direction='gradient'"
+        raise InputError(f"no point of the roi reaches max_std_px = {max_std_px:g} px (the best predicted precision "
+                         f"is {best:.3g} px at noise {sigma:.3g} grey levels): raise max_std_px, enlarge the "
+                         f"subset or move the roi onto texture{hint}")
+    keep = keep[np.argsort(std[keep], kind="stable")[:max_points]]
+    keep = keep[np.lexsort((centres[keep, 0], centres[keep, 1]))]
+    pts = centres[keep].astype(np.float64)
+    return (pts, stds[keep]) if return_std else pts
+
+
+# ----------------------------------------------------------------------------- interpolation
+
+
+def _kernel_weights(f, interpolation: str):
+    """``(4,)`` weights of the taps at offsets -1, 0, 1, 2 for a sample at fraction ``f`` in [0, 1)."""
+    if interpolation == "bspline":  # cubic B-spline basis (on prefiltered coefficients)
+        return jnp.stack([(1 - f) ** 3 / 6, (3 * f**3 - 6 * f**2 + 4) / 6, (-3 * f**3 + 3 * f**2 + 3 * f + 1) / 6,
+                          f**3 / 6])
+    a = -0.5  # Keys (1981) cubic convolution
+
+    def near(s):
+        return (a + 2) * s**3 - (a + 3) * s**2 + 1
+
+    def far(s):
+        return a * s**3 - 5 * a * s**2 + 8 * a * s - 4 * a
+
+    return jnp.stack([far(1 + f), near(f), near(1 - f), far(2 - f)])
+
+
+def _prefilter(frames, interpolation: str):
+    """Interpolation coefficients of ``(n, H, W)`` frames as float64: the cubic B-spline
+    prefilter (mirror boundaries, a separable FIR) for ``"bspline"``, the frames themselves
+    for ``"bicubic"``."""
+    import cv2
+
+    frames = np.asarray(frames, dtype=np.float64)
+    if interpolation != "bspline":
+        return frames
+    return np.stack([cv2.sepFilter2D(f, cv2.CV_64F, _BSPLINE_FIR, _BSPLINE_FIR, borderType=cv2.BORDER_REFLECT_101)
+                     for f in frames])
+
+
+def _sample_shifted(coeffs, corner, shift, size, interpolation: str):
+    """An ``size = (h, w)`` window of the image whose top-left pixel sits at ``corner + shift``
+    (``corner`` integer ``(u, v)`` in the padded image, ``shift (2,)`` real), by separable
+    4-tap interpolation: one integer slice and two 1-D filters."""
+    h, w = size
+    base = jnp.floor(shift)
+    f = shift - base
+    start = (corner + base).astype(jnp.int32) - 1
+    patch = jax.lax.dynamic_slice(coeffs, (start[1], start[0]), (h + 3, w + 3))
+    wx, wy = _kernel_weights(f[0], interpolation), _kernel_weights(f[1], interpolation)
+    rows = wy[0] * patch[0:h] + wy[1] * patch[1:h + 1] + wy[2] * patch[2:h + 2] + wy[3] * patch[3:h + 3]
+    return wx[0] * rows[:, 0:w] + wx[1] * rows[:, 1:w + 1] + wx[2] * rows[:, 2:w + 2] + wx[3] * rows[:, 3:w + 3]
+
+
+def _sample_points(coeffs, u, v, interpolation: str):
+    """The image at real positions ``u, v`` (any equal shapes, padded-image px), 4×4 taps."""
+    H, W = coeffs.shape
+    bu, bv = jnp.floor(u), jnp.floor(v)
+    wu = _kernel_weights(u - bu, interpolation)  # (4, ...)
+    wv = _kernel_weights(v - bv, interpolation)
+    iu = jnp.clip(bu.astype(jnp.int32)[None] + jnp.arange(-1, 3).reshape((4,) + (1,) * u.ndim), 0, W - 1)
+    iv = jnp.clip(bv.astype(jnp.int32)[None] + jnp.arange(-1, 3).reshape((4,) + (1,) * v.ndim), 0, H - 1)
+    taps = coeffs[iv[:, None], iu[None, :]]  # (4, 4, ...) rows x columns
+    return jnp.einsum("ij...,i...,j...->...", taps, wv, wu)
+
+
+# ----------------------------------------------------------------------------- per-point solvers
+
+
+def _znssd_residual(sample, templ_zm, templ_norm):
+    """Zero-normalised residual ``e`` (template units) and ZNCC of a sampled window."""
+    zm = sample - jnp.mean(sample)
+    norm = jnp.sqrt(jnp.sum(zm**2))
+    e = zm * (templ_norm / jnp.maximum(norm, 1e-12)) - templ_zm
+    zncc = jnp.sum(zm * templ_zm) / jnp.maximum(norm * templ_norm, 1e-12)
+    return e, zncc
+
+
+def _coarse_search(coeffs, corner, d0, templ_zm, templ_norm, size, search: int):
+    """Integer shift (-search..search)² around ``d0`` with the best ZNCC (whole-pixel samples)."""
+    h, w = size
+    base = jnp.round(d0)
+    start = (corner + base).astype(jnp.int32) - search
+    region = jax.lax.dynamic_slice(coeffs, (start[1], start[0]), (h + 2 * search, w + 2 * search))
+    shifts = jnp.arange(-search, search + 1)
+
+    def score(dv, du):
+        win = jax.lax.dynamic_slice(region, (dv + search, du + search), (h, w))
+        return _znssd_residual(win.ravel(), templ_zm, templ_norm)[1]
+
+    scores = jax.vmap(lambda dv: jax.vmap(lambda du: score(dv, du))(shifts))(shifts)
+    k = jnp.argmax(scores)
+    dv, du = shifts[k // (2 * search + 1)], shifts[k % (2 * search + 1)]
+    return d0 + jnp.array([du, dv], dtype=d0.dtype)
+
+
+def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, interpolation, max_iterations, tol):
+    """Inverse-compositional Gauss–Newton, translation warp, ZNSSD (per point).
+
+    ``grad (N, 2)`` template gradients, ``direction (2,)`` zeros for 2-D, else the unit
+    vector of the 1-D mode. Returns ``(d (2,), zncc, std (2,), converged)``."""
+    templ_zm = templ - jnp.mean(templ)
+    templ_norm = jnp.sqrt(jnp.sum(templ_zm**2))
+    one_d = jnp.any(direction != 0)
+    sd = jnp.where(one_d, (grad @ direction)[:, None] * direction[None, :], grad)  # (N, 2)
+    H = sd.T @ sd
+    H = jnp.where(one_d, H + jnp.outer(direction[::-1] * jnp.array([1.0, -1.0]),
+                                       direction[::-1] * jnp.array([1.0, -1.0])) * jnp.trace(H), H)
+    Hinv = jnp.linalg.inv(H)
+
+    def step(d):
+        e, zncc = _znssd_residual(_sample_shifted(coeffs, corner, d, size, interpolation).ravel(), templ_zm, templ_norm)
+        return Hinv @ (sd.T @ e), e, zncc
+
+    def body(state):
+        d, _, it = state
+        delta, _, _ = step(d)
+        return d - delta, jnp.max(jnp.abs(delta)), it + 1
+
+    d, last, it = jax.lax.while_loop(lambda s: (s[1] > tol) & (s[2] < max_iterations), body,
+                                     (d_start, jnp.inf, 0))
+    _, e, zncc = step(d)
+    n_params = jnp.where(one_d, 1.0, 2.0)
+    var_e = jnp.sum(e**2) / jnp.maximum(e.size - n_params - 2, 1)  # mean and gain taken by the normalisation
+    # the template's noise: half the residual's (one of the two images)
+    std = noise_limited_std(grad.T @ grad, var_e, direction, gradient_noise_floor(e.size, var_e / 2, interpolation))
+    return d, zncc, std, _converged(last, std, tol)
+
+
+def _converged(last_step, std, tol):
+    """A subset has converged when its last Gauss–Newton step was below ``tol`` px, or below a
+    quarter of its own noise-limited uncertainty (where the template and the frame differ,
+    e.g. in changing light, convergence is linear, and steps far inside the noise change
+    nothing that matters; the 1-D mode's ``inf`` across is left out)."""
+    return last_step <= jnp.maximum(tol, 0.25 * jnp.max(jnp.where(jnp.isfinite(std), std, 0.0)))
+
+
+def _affine_matrix(p):
+    """3×3 matrix of the affine warp ``x' = x + (p0 + p2 x + p3 y, p1 + p4 x + p5 y)``."""
+    return jnp.array([[1 + p[2], p[3], p[0]], [p[4], 1 + p[5], p[1]], [0.0, 0.0, 1.0]])
+
+
+def _lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_iterations, tol):
+    """Inverse-compositional Gauss–Newton, affine warp about the subset centre, ZNSSD (per point).
+    Returns ``(d (2,) translation of the centre, zncc, std (2,), converged, A (2, 2))``, ``A``
+    the warp's linear part (a point at ``x`` from the centre moves by ``d + (A - I) x``)."""
+    h, w = size
+    hh, hw = (h - 1) // 2, (w - 1) // 2
+    yy, xx = jnp.mgrid[-hh:hh + 1, -hw:hw + 1]
+    x, y = xx.ravel().astype(coeffs.dtype), yy.ravel().astype(coeffs.dtype)
+    gx, gy = grad[:, 0], grad[:, 1]
+    sd = jnp.stack([gx, gy, gx * x, gx * y, gy * x, gy * y], axis=1)  # (N, 6): dT/dp at p = 0
+    Hinv = jnp.linalg.inv(sd.T @ sd)
+    templ_zm = templ - jnp.mean(templ)
+    templ_norm = jnp.sqrt(jnp.sum(templ_zm**2))
+    centre = corner + jnp.array([hw, hh], dtype=coeffs.dtype)
+
+    def step(M):
+        u = centre[0] + M[0, 0] * x + M[0, 1] * y + M[0, 2]
+        v = centre[1] + M[1, 0] * x + M[1, 1] * y + M[1, 2]
+        e, zncc = _znssd_residual(_sample_points(coeffs, u, v, interpolation), templ_zm, templ_norm)
+        return Hinv @ (sd.T @ e), e, zncc
+
+    def body(state):
+        M, _, it = state
+        dp, _, _ = step(M)
+        M = M @ jnp.linalg.inv(_affine_matrix(dp))
+        return M, jnp.max(jnp.abs(dp[:2])) + jnp.max(jnp.abs(dp[2:])) * max(hh, hw), it + 1
+
+    M0 = jnp.eye(3).at[0, 2].set(d_start[0]).at[1, 2].set(d_start[1])
+    M, last, it = jax.lax.while_loop(lambda s: (s[1] > tol) & (s[2] < max_iterations), body, (M0, jnp.inf, 0))
+    _, e, zncc = step(M)
+    var_e = jnp.sum(e**2) / jnp.maximum(e.size - 8, 1)
+    std = jnp.sqrt(var_e * jnp.diag(Hinv)[:2])
+    return M[:2, 2], zncc, std, _converged(last, std, tol), M[:2, :2]
+
+
+# ----------------------------------------------------------------------------- chunk engines
+
+
+class _Setup:
+    """Per-camera templates, gradients and directions of the subsets (host arrays)."""
+
+    def __init__(self, reference, uv0, subset, direction, pad, interpolation="bicubic"):
+        self.subset = subset
+        hh, hw = _subset_offsets(subset)
+        self.centres = np.round(uv0).astype(int)  # (P, 2) integer subset centres
+        self.offset = uv0 - self.centres  # each point's sub-pixel place in its subset
+        self.corners = self.centres - [hw, hh] + pad  # top-left pixel in the padded frame
+        # the gradient of the interpolant at the pixels (consistent steps: quadratic convergence)
+        self.templ = _windows(np.asarray(reference, dtype=np.float64), self.centres, subset)
+        self.grad = _subset_gradients(*_interpolant_gradients(reference, interpolation), self.centres, subset)
+        hess = np.einsum("pni,pnj->pij", self.grad, self.grad)
+        self.near_sign_boundary = np.zeros(len(uv0), bool)  # gradient directions whose sign may flip
+        if direction is None:
+            self.directions = np.zeros((len(uv0), 2))
+        else:
+            gradient = isinstance(direction, str)  # "gradient"; else given directions, (2,) or (P, 2)
+            d = np.zeros((len(uv0), 2)) if gradient else np.broadcast_to(np.asarray(direction, float), (len(uv0), 2))
+            norm = np.linalg.norm(d, axis=1, keepdims=True)
+            grad_dir, near = _directions(hess)
+            free = norm[:, 0] == 0  # "gradient", or a zero row of given directions: the gradient's
+            self.directions = np.where(free[:, None], grad_dir, d / np.where(norm > 0, norm, 1.0))
+            self.near_sign_boundary = free & near
+
+
+@functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "max_iterations"))
+def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, tol, *, size, warp,
+              interpolation, search, max_iterations):
+    """Lucas–Kanade over a chunk of frames ``coeffs (n, Hp, Wp)``: scan over frames, vmap over
+    points (``offsets (P, 2)``: each point's place in its subset, px, from its centre).
+    ``state = (d, v)``: each point's last good displacement and its velocity per
+    frame, ``(P, 2)`` px; a frame starts at ``d + v`` (vibration is smooth at high frame
+    rates: fewer iterations). Returns per frame ``d (n, P, 2)``, ``zncc``, ``std``, ``good``
+    and the last state."""
+    corners_f = corners.astype(coeffs.dtype)
+    point = functools.partial(_lk_point, size=size, warp=warp, interpolation=interpolation, search=search,
+                              max_iterations=max_iterations, tol=tol, min_correlation=min_correlation)
+
+    def frame_step(carry, frame):
+        d_last, v = carry
+        start = d_last + v
+        d, zncc, std, good = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0, 0))(frame, corners_f, templ, grad,
+                                                                               directions, offsets, start)
+        ok = good[:, None]  # a lost point restarts where it was last good, at rest
+        return (jnp.where(ok, d, d_last), jnp.where(ok, d - d_last, 0.0)), (d, zncc, std, good, start)
+
+    state, out = jax.lax.scan(frame_step, state, coeffs)
+    return out, state
+
+
+def _lk_point(frame, corner, T, G, n, offset, d0, *, size, warp, interpolation, search, max_iterations, tol,
+              min_correlation):
+    """One subset in one frame: coarse search (``search > 0``), then Gauss–Newton from there.
+    Returns ``(d (2,), zncc, std (2,), good)`` of the point at ``offset`` from the subset's
+    centre (the affine warp moves it by its linear part too); in the 1-D mode ``d`` lies along ``n``."""
+    templ_zm = T - jnp.mean(T)
+    start = d0 if search == 0 else _coarse_search(frame, corner, d0, templ_zm, jnp.sqrt(jnp.sum(templ_zm**2)),
+                                                  size, search)
+    if warp == "affine":
+        d, zncc, std, conv, A = _lk_affine(frame, corner, start, T, G, size, interpolation, max_iterations, tol)
+        d = d + (A - jnp.eye(2)) @ offset
+    else:
+        d, zncc, std, conv = _lk_translation(frame, corner, start, T, G, n, size, interpolation, max_iterations, tol)
+    d = jnp.where(jnp.any(n != 0), jnp.dot(d, n) * n, d)
+    return d, zncc, std, conv & (zncc >= min_correlation) & jnp.all(jnp.isfinite(d))
+
+
+#: Observations per call of the second pass (bounded memory; XLA on the CPU was seen to stall
+#: on a single batch of about 30 000 of them).
+_OBSERVATION_BLOCK = 8192
+#: How far (px) the second pass's Gauss–Newton may move a subset from its start, beyond the search.
+_SECOND_PASS_MARGIN = 4
+
+
+@functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "max_iterations"))
+def _lk_observations(coeffs, frame_index, corners, templ, grad, directions, offsets, starts, min_correlation, tol, *,
+                     size, warp, interpolation, search, max_iterations):
+    """Lucas–Kanade of single observations ``(frame_index[k], point k)`` of a chunk, all in
+    parallel (no frame-to-frame dependence): each in a window cut around its start."""
+    h, w = size
+    m = search + _SECOND_PASS_MARGIN
+    point = functools.partial(_lk_point, size=size, warp=warp, interpolation=interpolation, search=search,
+                              max_iterations=max_iterations, tol=tol, min_correlation=min_correlation)
+
+    def one(t, corner, T, G, n, offset, d0):
+        origin = corner + jnp.round(d0).astype(corner.dtype) - m - 1  # the window's top-left in the frame
+        shape = (h + 2 * m + 3, w + 2 * m + 3)
+        window = jax.lax.dynamic_slice(coeffs, (t, origin[1], origin[0]), (1, *shape))[0]
+        d, zncc, std, good = point(window, (corner - origin).astype(coeffs.dtype), T, G, n, offset, d0)
+        inside = jnp.all(origin >= 0) & (origin[0] + shape[1] <= coeffs.shape[2]) & (origin[1] + shape[0] <= coeffs.shape[1])
+        return d, zncc, std, good & inside  # (a window that dynamic_slice would shift is no answer)
+
+    return jax.vmap(one)(frame_index, corners, templ, grad, directions, offsets, starts)
+
+
+@functools.partial(jax.jit, static_argnames=("size", "one_d"))
+def _sof_chunk(frames, reference, corners, templ, grad, directions, d_ref, rereference_px, *, size, one_d):
+    """Simplified optical flow over a chunk: ``frames (n, Hp, Wp)`` (no interpolation).
+    Carries each point's reference window ``templ``, its gradient and the displacement at
+    its reference. A point whose displacement since its reference exceeds
+    ``rereference_px`` takes the first reference shifted to its current displacement as its
+    new one: ``reference = (coeffs, gx, gy)`` are the B-spline coefficients of the padded
+    first reference and of its gradients, sampled there — the new reference carries no
+    error of its own (taking the current frame instead let every reference's error add up).
+    ``one_d``: every point in the 1-D mode (along ``directions``), else all in 2-D."""
+    h, w = size
+    ref_coeffs, ref_gx, ref_gy = reference
+
+    def point(frame, corner, T, G, n, dref):
+        I = jax.lax.dynamic_slice(frame, (corner[1], corner[0]), (h, w)).ravel()
+        diff = T - I
+        Hm = G.T @ G
+        if one_d:
+            gn = G @ n
+            s = jnp.sum(gn * diff) / jnp.maximum(jnp.sum(gn**2), 1e-300) * n
+            var_e = jnp.sum((diff - G @ s) ** 2) / max(I.size - 1, 1)
+        else:
+            s = jnp.linalg.solve(Hm + 1e-12 * jnp.trace(Hm) * jnp.eye(2), G.T @ diff)
+            var_e = jnp.sum((diff - G @ s) ** 2) / max(I.size - 2, 1)
+        std = noise_limited_std(Hm, var_e, n if one_d else None, gradient_noise_floor(I.size, var_e / 2, "bspline"))
+        Tz, Iz = T - jnp.mean(T), I - jnp.mean(I)
+        zncc = jnp.sum(Tz * Iz) / jnp.maximum(jnp.sqrt(jnp.sum(Tz**2) * jnp.sum(Iz**2)), 1e-12)
+        return dref + s, std, zncc, jnp.max(jnp.abs(s))
+
+    def shifted(corner, d):
+        """The first reference's window and gradients where the material at the subset sits now."""
+        def sample(image):
+            return _sample_shifted(image, corner.astype(image.dtype), -d, size, "bspline").ravel()
+
+        return sample(ref_coeffs), jnp.stack([sample(ref_gx), sample(ref_gy)], axis=1)
+
+    def frame_step(carry, frame):
+        T, G, dref = carry
+        d, std, zncc, moved = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0))(frame, corners, T, G, directions, dref)
+        renew = moved > rereference_px  # (NaN: never)
+
+        def renewed(_):
+            T_new, G_new = jax.vmap(shifted)(corners, jnp.where(renew[:, None], d, 0.0))
+            return jnp.where(renew[:, None], T_new, T), jnp.where(renew[:, None, None], G_new, G)
+
+        T, G = jax.lax.cond(jnp.any(renew), renewed, lambda _: (T, G), None)  # (rare: only then sample)
+        dref = jnp.where(renew[:, None], d, dref)
+        return (T, G, dref), (d, zncc, std, jnp.all(jnp.isfinite(d), axis=1))
+
+    carry, out = jax.lax.scan(frame_step, (templ, grad, d_ref), frames)
+    return out, carry
+
+
+#: Gauss–Newton iterations of the first pass over all points (most converge in 2–4 from the
+#: previous frame's displacement); the points it loses get a second pass.
+_FIRST_PASS_ITERATIONS = 5
+
+
+def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, size, warp,
+                       interpolation, search, max_iterations):
+    """:func:`_lk_chunk` in two passes. First all points frame by frame with few iterations
+    and no coarse search; then the observations it lost (slow convergence, a fast jump, an
+    occlusion), each on its own and all in parallel, with ``max_iterations`` and the coarse
+    ``search``: from the first pass's estimate where it matched, else from its start. The
+    common case pays for neither, and one slow subset does not hold up the others."""
+    kw = dict(size=size, warp=warp, interpolation=interpolation)
+    first = min(_FIRST_PASS_ITERATIONS, max_iterations)
+    out, last = _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, _TOL_PX,
+                          search=0, max_iterations=first, **kw)
+    d, zncc, std, good, start = (np.array(x) for x in out)
+    if (search == 0 and first == max_iterations) or good.all():
+        return (d, zncc, std, good), last
+    t_lost, p_lost = np.nonzero(~good)
+    matched = zncc[t_lost, p_lost] >= min_correlation
+    # matched but not yet converged: more iterations from there; not matched: the coarse search from the start
+    for sel, search_here in ((matched, 0), (~matched, search)):
+        if not sel.any():
+            continue
+        for a in range(0, int(sel.sum()), _OBSERVATION_BLOCK):
+            t_sel, p_sel = t_lost[sel][a:a + _OBSERVATION_BLOCK], p_lost[sel][a:a + _OBSERVATION_BLOCK]
+            n = t_sel.size
+            bucket = 1 << int(np.ceil(np.log2(n)))  # few compiled sizes
+            t_pad = np.r_[t_sel, np.full(bucket - n, t_sel[0])]
+            p_pad = np.r_[p_sel, np.full(bucket - n, p_sel[0])]
+            d0 = d[t_pad, p_pad] if search_here == 0 else start[t_pad, p_pad]
+            again = _lk_observations(coeffs, jnp.asarray(t_pad, dtype=jnp.int32), corners[p_pad], templ[p_pad],
+                                     grad[p_pad], directions[p_pad], offsets[p_pad], jnp.asarray(d0),
+                                     min_correlation, _TOL_PX,
+                                     search=search_here, max_iterations=max_iterations, **kw)
+            for full, part in zip((d, zncc, std, good), again):
+                full[t_sel, p_sel] = np.asarray(part)[:n]
+    # the next chunk starts from each point's last good displacement (and its velocity, where the
+    # frame before it is good too)
+    T = good.shape[0]
+    last_good = T - 1 - np.argmax(good[::-1], axis=0)
+    seen = good.any(axis=0)
+    cols = np.arange(good.shape[1])
+    d_last = np.where(seen[:, None], d[last_good, cols], np.asarray(last[0]))
+    prev = np.maximum(last_good - 1, 0)
+    moving = seen & (last_good == T - 1) & (last_good > 0) & good[prev, cols]
+    v = np.where(moving[:, None], d[last_good, cols] - d[prev, cols], 0.0)
+    return (d, zncc, std, good), (jnp.asarray(d_last), jnp.asarray(v))
+
+
+def _pad_frames(frames, pad: int):
+    return np.pad(frames, ((0, 0), (pad, pad), (pad, pad)), mode="edge")
+
+
+def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, search_px: int, interpolation: str,
+                  min_correlation: float, max_iterations: int, reference_frames: int, rereference_px: float,
+                  chunk: int, start: int, stop: int, progress=None):
+    """The engine of :func:`vgjax.tracking.track` for ``method="lk" | "sof"`` (arguments checked
+    there). Returns ``(uv (C, T, P, 2), quality (C, T, P) ZNCC, std (C, T, P, 2), directions (C, P, 2))``
+    (directions zero for 2-D points)."""
+    C, P = len(videos), uv0.shape[1]
+    T = stop - start
+    h, w = subset
+    pad = max(h, w) + int(search_px) + 4
+    uv = np.full((C, T, P, 2), np.nan)
+    quality = np.full((C, T, P), np.nan)
+    std = np.full((C, T, P, 2), np.nan)
+    directions_out = np.zeros((C, P, 2))
+    chunk = min(chunk, T)
+    for c, video in enumerate(videos):
+        idx = np.nonzero(np.isfinite(uv0[c]).all(axis=1))[0]
+        if idx.size == 0:
+            continue
+        reference = np.mean(np.asarray(video[start:start + reference_frames], dtype=np.float64), axis=0)
+        given = direction if direction is None or isinstance(direction, str) else direction[c, idx]
+        # the simplified flow samples no frame, but its gradients are the B-spline's (the exact derivative)
+        setup = _Setup(reference, uv0[c, idx], subset, given, pad, interpolation if method == "lk" else "bspline")
+        directions_out[c, idx] = setup.directions
+        if setup.near_sign_boundary.any():
+            warnings.warn(f"track: camera {c}: points {idx[setup.near_sign_boundary].tolist()[:10]} have gradient "
+                          f"directions within {SIGN_BOUNDARY_DEG:g} deg of -45 deg, where the 1-D mode's sign "
+                          "convention (n_x + n_y >= 0) flips: the sign of their displacement may differ between "
+                          "recordings; give direction= (e.g. an earlier recording's Tracks.directions) to keep it",
+                          stacklevel=3)
+        corners = jnp.asarray(setup.corners, dtype=jnp.int32)
+        templ, grad = jnp.asarray(setup.templ), jnp.asarray(setup.grad)
+        directions, offsets = jnp.asarray(setup.directions), jnp.asarray(setup.offset)
+        state = (jnp.zeros((idx.size, 2)), jnp.zeros((idx.size, 2)))  # LK: displacement, velocity per frame
+        d_ref = jnp.zeros((idx.size, 2))
+        if method == "sof":  # the first reference and its gradients, to shift it where the motion has gone
+            ref_images = np.stack([reference, *_interpolant_gradients(reference, "bspline")])
+            shifted_refs = tuple(jnp.asarray(_pad_frames(_prefilter(ref_images, "bspline"), pad)))
+        for a, frames in video.chunks(chunk, start, stop):
+            n = len(frames)
+            if n < chunk:  # one compiled shape for the whole video
+                frames = np.concatenate([frames, np.repeat(frames[-1:], chunk - n, axis=0)])
+            if method == "lk":
+                coeffs = jnp.asarray(_pad_frames(_prefilter(frames, interpolation), pad))
+                (d, zncc, s, good), state = _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
+                                                                min_correlation, subset, warp, interpolation,
+                                                                int(search_px), int(max_iterations))
+            else:
+                padded = jnp.asarray(_pad_frames(np.asarray(frames, dtype=np.float64), pad))
+                (d, zncc, s, good), (templ, grad, d_ref) = _sof_chunk(padded, shifted_refs, corners, templ, grad,
+                                                                      directions, d_ref, rereference_px,
+                                                                      size=subset, one_d=direction is not None)
+            d, zncc, s, good = (np.array(x[:n]) for x in (d, zncc, s, good))
+            if method == "sof":
+                good &= zncc >= min_correlation
+            pos = uv0[c, idx][None] + d
+            pos[~good] = np.nan
+            uv[c, a - start:a - start + n, idx] = np.swapaxes(pos, 0, 1)
+            quality[c, a - start:a - start + n, idx] = np.where(good, zncc, np.nan).T
+            s = np.where(good[..., None], s, np.nan)
+            std[c, a - start:a - start + n, idx] = np.swapaxes(s, 0, 1)
+            if progress is not None:
+                progress(c * T + (a - start) + n, C * T)
+    return uv, quality, _floor_reference_std(std), directions_out
+
+
+def _floor_reference_std(std):
+    """``std (C, T, P, 2)`` with each observation at least ``1/sqrt 2`` of its point's median
+    over the record: a reference frame matches its own template (residual 0, so a std of
+    0) though its position carries one image's noise — half the variance of the others',
+    whose residuals hold two images' noise. NaN (lost) stays NaN, inf stays inf."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # points lost in every frame
+        typical = np.nanmedian(std, axis=1, keepdims=True)
+    return np.maximum(std, typical / np.sqrt(2.0))
+
+
+# ----------------------------------------------------------------------------- stereo
+
+
+_project_kernel = jax.jit(project_points)
+
+
