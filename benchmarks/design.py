@@ -198,7 +198,7 @@ def main():
         t0 = time.perf_counter()
         # planned on a 10 s record: the layout's effect on the information is per frame, so the
         # optimum hardly moves with the record length, and one evaluation costs a sixth
-        plan = design.optimize_cameras(X0, modes, cams0, fs, min(duration, PLAN_S), 0.1, steps=30, starts=3)
+        plan = design.optimize_cameras(cams0, X0, modes, fs, min(duration, PLAN_S), 0.1, steps=30, starts=3)
         t_plan = time.perf_counter() - t0
         b0 = np.asarray(design.bound(cams0, X0, modes, fs, duration, 0.1)["damping"])
         b1 = np.asarray(design.bound(plan.cameras, X0, modes, fs, duration, 0.1)["damping"])

@@ -72,12 +72,12 @@ def test_penalties_flag_each_broken_constraint():
 def test_design_rejects_bad_input():
     ex, modes = small()
     with pytest.raises(vgjax.InputError, match="criterion must be one of"):
-        design.optimize_cameras(ex.truth.X0, modes, ex.cameras, ex.fs, 3.0, 0.1, criterion="best")
+        design.optimize_cameras(ex.cameras, ex.truth.X0, modes, ex.fs, 3.0, 0.1, criterion="best")
     with pytest.raises(vgjax.InputError, match="fixed must name some"):
-        design.optimize_cameras(ex.truth.X0, modes, ex.cameras, ex.fs, 3.0, 0.1, fixed=(0, 1))
+        design.optimize_cameras(ex.cameras, ex.truth.X0, modes, ex.fs, 3.0, 0.1, fixed=(0, 1))
     with pytest.raises(vgjax.InputError, match="image_size"):
         bare = [vgjax.Camera(K=c.K, rvec=c.rvec, tvec=c.tvec) for c in ex.cameras]
-        design.optimize_cameras(ex.truth.X0, modes, bare, ex.fs, 3.0, 0.1)
+        design.optimize_cameras(bare, ex.truth.X0, modes, ex.fs, 3.0, 0.1)
 
 
 def test_a_lens_is_chosen_from_a_set():
@@ -85,7 +85,7 @@ def test_a_lens_is_chosen_from_a_set():
     camera keeps its lens, the bound before is the start's own."""
     ex, modes = small()
     f0 = float(ex.cameras[1].K[0, 0])
-    plan = design.optimize_cameras(ex.truth.X0, modes, ex.cameras, ex.fs, 3.0, 0.1, fixed=[0], steps=2, starts=1,
+    plan = design.optimize_cameras(ex.cameras, ex.truth.X0, modes, ex.fs, 3.0, 0.1, fixed=[0], steps=2, starts=1,
                                    lenses=(0.8 * f0, 1.25 * f0))
     assert plan.lens_px in (0.8 * f0, 1.25 * f0) and set(plan.by_lens) == {0.8 * f0, 1.25 * f0}
     assert float(plan.cameras[1].K[0, 0]) == plan.lens_px
@@ -93,7 +93,7 @@ def test_a_lens_is_chosen_from_a_set():
     start = design.bound(ex.cameras, ex.truth.X0, modes, ex.fs, 3.0, 0.1)
     assert np.allclose(plan.bound_before["damping"], np.asarray(start["damping"]))
     with pytest.raises(vgjax.InputError, match="lenses"):
-        design.optimize_cameras(ex.truth.X0, modes, ex.cameras, ex.fs, 3.0, 0.1, fixed=[0], lenses=(-1.0,))
+        design.optimize_cameras(ex.cameras, ex.truth.X0, modes, ex.fs, 3.0, 0.1, fixed=[0], lenses=(-1.0,))
 
 
 def test_constraints_from_lists_and_one_compiled_bound_for_every_noise_level():
@@ -107,10 +107,10 @@ def test_constraints_from_lists_and_one_compiled_bound_for_every_noise_level():
     with pytest.raises(vgjax.InputError, match=r"distance_mm must be \(near, far\)"):
         design.Constraints(distance_mm=[2000, 300])
     kw = dict(fixed=[0], steps=1, starts=1)
-    design.optimize_cameras(ex.truth.X0, modes, ex.cameras, ex.fs, 3.0, 0.1,
+    design.optimize_cameras(ex.cameras, ex.truth.X0, modes, ex.fs, 3.0, 0.1,
                             constraints=design.Constraints(distance_mm=[300, 2000]), **kw)
     compiled = design._value_and_grad._cache_size()
-    design.optimize_cameras(ex.truth.X0, modes, ex.cameras, ex.fs, 3.0, 0.3,
+    design.optimize_cameras(ex.cameras, ex.truth.X0, modes, ex.fs, 3.0, 0.3,
                             constraints=design.Constraints(distance_mm=(500.0, 3000.0)), **kw)
     assert design._value_and_grad._cache_size() == compiled
     design.bound(ex.cameras, ex.truth.X0, modes, ex.fs, 3.0, 0.1)  # = vgjax.crlb: the first test
@@ -123,6 +123,21 @@ def test_constraints_from_lists_and_one_compiled_bound_for_every_noise_level():
 def test_optimize_cameras_reports_each_start():
     ex, modes = small()
     lines = []
-    design.optimize_cameras(ex.truth.X0, modes, ex.cameras, ex.fs, 3.0, 0.1, fixed=[0], steps=1, starts=2,
+    design.optimize_cameras(ex.cameras, ex.truth.X0, modes, ex.fs, 3.0, 0.1, fixed=[0], steps=1, starts=2,
                             progress=lines.append)
     assert len(lines) == 2 and lines[0].startswith("start 1/2:") and lines[1].startswith("start 2/2:")
+
+
+def test_every_experiment_function_takes_cameras_first_and_the_old_order_still_works():
+    """(cameras, X0, modes, fs, duration, noise_px) as in vgjax.crlb; the old (X0, modes,
+    cameras, ...) of the planning functions is deprecated, not broken."""
+    ex, modes = small()
+    new = design.choose_rate_and_duration(ex.cameras, ex.truth.X0, modes, 0.1, rates=(50.0,), durations=(2.0,))
+    with pytest.warns(DeprecationWarning, match=r"the order is now \(cameras, X0, modes"):
+        old = design.choose_rate_and_duration(ex.truth.X0, modes, ex.cameras, 0.1, rates=(50.0,), durations=(2.0,))
+    np.testing.assert_array_equal(old["damping"], new["damping"])
+    bound = vgjax.crlb(ex.cameras, ex.truth.X0, modes, 50.0, 2.0, noise_px=0.1)
+    np.testing.assert_allclose(new["damping"][0, 0], np.asarray(bound["damping"]), rtol=1e-6)
+    with pytest.warns(DeprecationWarning):
+        plan = design.optimize_cameras(ex.truth.X0, modes, ex.cameras, ex.fs, 3.0, 0.1, fixed=[0], steps=1, starts=1)
+    assert len(plan.cameras) == 2

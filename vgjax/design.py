@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import warnings
 from collections.abc import Sequence
 
 import jax
@@ -317,18 +318,37 @@ def _bfgs(fun, x0, steps: int, max_step: float = 0.1, ftol: float = 1e-6):
     return x, f, history
 
 
-def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration: float, noise_px: float, *,
+def _is_cameras(value) -> bool:
+    return isinstance(value, Camera) or (isinstance(value, Sequence) and not isinstance(value, (str, bytes))
+                                         and len(value) > 0 and all(isinstance(c, Camera) for c in value))
+
+
+def _experiment_order(what: str, first, second, third):
+    """``(cameras, X0, modes)`` from arguments in the package's order, or in the old
+    ``(X0, modes, cameras)`` one (kept for one release, with a ``DeprecationWarning``)."""
+    if not _is_cameras(first) and _is_cameras(third):
+        warnings.warn(f"{what}(X0, modes, cameras, ...) is deprecated: the order is now (cameras, X0, modes, ...), "
+                      "as in vgjax.crlb and design.bound", DeprecationWarning, stacklevel=3)
+        return third, first, second
+    return first, second, third
+
+
+def optimize_cameras(cameras0: Sequence[Camera], X0, modes, fs: float, duration: float, noise_px: float, *,
                      criterion: str = "damping", fixed=(), constraints: Constraints | None = None, steps: int = 60,
                      starts: int = 4, jitter: float = 0.15, penalty_weight: float = 10.0, seed: int = 0,
                      lenses=None, progress=None) -> Design:
     """Camera poses that minimise the joint fit's bound on damping (or frequency).
 
+    The arguments come in the package's order for an experiment, ``(cameras, X0, modes,
+    fs, duration, noise_px)`` (the old ``(X0, modes, cameras0, ...)`` works for one release,
+    with a ``DeprecationWarning``).
+
     Args:
+        cameras0: the starting layout (intrinsics, image sizes and the starting poses).
         X0: ``(P, 3)`` target positions, mm (from the finite-element model or a survey).
         modes: the predicted modes (:class:`vgjax.Modes` or a mapping of ``frequency`` Hz,
             ``damping`` ratio, ``shapes`` ``(n, P, 3)`` complex amplitudes in mm: the free
             decay's expected size).
-        cameras0: the starting layout (intrinsics, image sizes and the starting poses).
         fs: frame rate, Hz. duration: record length, s. noise_px: tracking noise, px.
         criterion: ``"damping"`` (the worst mode's CRLB(ζ)/ζ, as a smooth 8-norm),
             ``"damping-mean"``, ``"frequency"`` (worst CRLB(f)/f) or ``"d-optimal"``
@@ -356,6 +376,7 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
     """
     from vgjax.eigensystem import modal_arrays
 
+    cameras0, X0, modes = _experiment_order("optimize_cameras", cameras0, X0, modes)
     if criterion not in CRITERIA:
         raise InputError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
     cameras0 = _checks.cameras("cameras0", cameras0, min_count=2)
@@ -370,7 +391,7 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
         for focal in focals:
             with_lens = [c if i in stay else _with_focal(c, focal) for i, c in enumerate(cameras0)]
             said = None if progress is None else lambda line, f=focal: progress(f"lens {f:g} px: {line}")
-            plans[focal] = optimize_cameras(X0, modes, with_lens, fs, duration, noise_px, progress=said, **kw)
+            plans[focal] = optimize_cameras(with_lens, X0, modes, fs, duration, noise_px, progress=said, **kw)
         chosen = min(plans, key=lambda f: min(plans[f].starts))
         plan = plans[chosen]
         f_, z_, _ = modal_arrays(modes, np.shape(X0)[0])
@@ -442,12 +463,15 @@ def optimize_cameras(X0, modes, cameras0: Sequence[Camera], fs: float, duration:
                   starts=[r[0] for r in results], active=pen)
 
 
-def choose_rate_and_duration(X0, modes, cameras, noise_px: float, *, rates=(50.0, 100.0, 150.0, 300.0),
+def choose_rate_and_duration(cameras, X0, modes, noise_px: float, *, rates=(50.0, 100.0, 150.0, 300.0),
                              durations=(10.0, 30.0, 60.0, 120.0), progress=None) -> dict:
     """The damping and frequency bounds of every mode over a grid of frame rates and record lengths.
 
+    Arguments in the package's order, ``(cameras, X0, modes, noise_px)`` (the old ``(X0,
+    modes, cameras, noise_px)`` works for one release, with a ``DeprecationWarning``).
+
     Args:
-        X0, modes, cameras, noise_px: as :func:`optimize_cameras` (the layout as planned).
+        cameras, X0, modes, noise_px: as :func:`optimize_cameras` (the layout as planned).
         rates: frame rates, Hz. durations: record lengths, s.
         progress: called with a line after each rate's row of bounds; None: quiet.
 
@@ -459,6 +483,7 @@ def choose_rate_and_duration(X0, modes, cameras, noise_px: float, *, rates=(50.0
     """
     from vgjax.eigensystem import modal_arrays
 
+    cameras, X0, modes = _experiment_order("choose_rate_and_duration", cameras, X0, modes)
     cameras = _checks.cameras("cameras", cameras, min_count=2)
     X0 = np.asarray(_checks.array("X0", X0, ndim=2, last=3))
     f, z, s = modal_arrays(modes, X0.shape[0])

@@ -650,11 +650,11 @@ def plan_test(path, *, echo=print) -> dict:
     indent = lambda line: echo(f"  {line}")  # noqa: E731
     with _step(echo, f"optimising the layout: {d.get('starts', 4)} starts of up to {d.get('steps', 60)} BFGS steps "
                      "(the first compiles the bound's gradient)"):
-        plan = design.optimize_cameras(X0, modes, cameras, fs, duration, noise, criterion=d.get("criterion", "damping"),
+        plan = design.optimize_cameras(cameras, X0, modes, fs, duration, noise, criterion=d.get("criterion", "damping"),
                                        fixed=d.get("fixed", ()), constraints=constraints, steps=d.get("steps", 60),
                                        starts=d.get("starts", 4), lenses=d.get("lenses"), progress=indent)
     with _step(echo, "the bound over frame rates and record lengths"):
-        table = design.choose_rate_and_duration(X0, modes, plan.cameras, noise,
+        table = design.choose_rate_and_duration(plan.cameras, X0, modes, noise,
                                                 rates=d.get("rates", (fs / 2, fs, 2 * fs)),
                                                 durations=d.get("durations", (duration / 2, duration, 2 * duration)),
                                                 progress=indent)
