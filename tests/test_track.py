@@ -122,3 +122,14 @@ def test_old_module_names_work_for_one_release_with_a_deprecation_warning():
     assert vgjax.track.track is vgjax.tracking.track and vgjax.track.Tracks is vgjax.tracking.Tracks
     assert vgjax.subsets.match_subsets is vgjax.tracking.match_subsets
     assert vgjax.detect.harris is vgjax.tracking.detect.harris
+
+
+def test_quality_is_read_by_what_it_is():
+    from vgjax.tracking import Tracks
+
+    quality = np.full((1, 3, 2), 0.9)
+    targets = Tracks(uv=np.zeros((1, 3, 2, 2)), quality=quality, times=np.arange(3.0), fs=1.0)
+    points = Tracks(uv=np.zeros((1, 3, 2, 2)), quality=quality, times=np.arange(3.0), fs=1.0,
+                    std=np.full((1, 3, 2, 2), 0.01))
+    assert targets.contrast_to_noise is quality and targets.zncc is None
+    assert points.zncc is quality and points.contrast_to_noise is None

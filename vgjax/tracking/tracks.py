@@ -23,7 +23,8 @@ class Tracks:
         uv: ``(C, T, P, 2)`` pixel positions per camera, frame, target; NaN where lost.
         quality: ``(C, T, P)`` quality score of each observation (targets: contrast-to-noise
             of the fitted target; subsets: the zero-normalised cross-correlation with the
-            reference, 0..1; NaN where lost).
+            reference, 0..1; NaN where lost). Read it by what it is:
+            :attr:`contrast_to_noise` and :attr:`zncc`.
         times: ``(T,)`` frame times, s, from the first frame (camera 0's time stamps where
             its file has them).
         fs: frame rate, Hz.
@@ -44,6 +45,18 @@ class Tracks:
     fs: float
     std: np.ndarray | None = None
     directions: np.ndarray | None = None
+
+    @property
+    def contrast_to_noise(self) -> np.ndarray | None:
+        """``(C, T, P)`` contrast-to-noise ratio of each fitted target (target tracking;
+        None for subsets)."""
+        return self.quality if self.std is None else None
+
+    @property
+    def zncc(self) -> np.ndarray | None:
+        """``(C, T, P)`` zero-normalised cross-correlation of each subset with its
+        reference, 0..1 (subset tracking; None for targets)."""
+        return None if self.std is None else self.quality
 
     def save(self, path) -> None:
         """Write ``uv``, ``quality``, ``times``, ``fs`` (and ``std``) to an ``.npz`` file (atomically)."""
