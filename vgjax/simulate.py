@@ -120,6 +120,13 @@ def _occlusion_mask(occlusions, C: int, T: int, P: int, fs: float) -> np.ndarray
     return hidden
 
 
+def _experiment_args(cameras, X0, modes, fs, duration, noise_px):
+    """The validated ``(cameras, X0, (f, z, s), fs, duration, noise_px)`` of an experiment."""
+    X0 = _checks.array("X0", X0, ndim=2, last=3)
+    return (_checks.cameras("cameras", cameras), X0, modal_arrays(modes, X0.shape[0]), _checks.positive("fs", fs),
+            _checks.positive("duration", duration), _checks.nonnegative("noise_px", noise_px))
+
+
 def experiment(cameras, X0, modes, fs: float, duration: float, noise_px: float, missing: float = 0.0,
                seed: int = 0, *, time_offsets=None, occlusions=()) -> Experiment:
     """Simulate a free-decay recording by synchronised cameras.
@@ -142,12 +149,7 @@ def experiment(cameras, X0, modes, fs: float, duration: float, noise_px: float, 
     Returns:
         :class:`Experiment` with ``uv (C, T, P, 2)``.
     """
-    cameras = _checks.cameras("cameras", cameras)
-    X0 = _checks.array("X0", X0, ndim=2, last=3)
-    f, z, s = modal_arrays(modes, X0.shape[0])
-    fs = _checks.positive("fs", fs)
-    duration = _checks.positive("duration", duration)
-    noise_px = _checks.nonnegative("noise_px", noise_px)
+    cameras, X0, (f, z, s), fs, duration, noise_px = _experiment_args(cameras, X0, modes, fs, duration, noise_px)
     missing = _checks.nonnegative("missing", missing)
     if missing >= 1:
         raise InputError(f"missing must be a fraction in [0, 1), got {missing}")
@@ -187,12 +189,7 @@ def ambient_experiment(cameras, X0, modes, fs: float, duration: float, noise_px:
     Returns:
         :class:`Experiment` (``truth.shapes`` the real shapes as given).
     """
-    cameras = _checks.cameras("cameras", cameras)
-    X0 = _checks.array("X0", X0, ndim=2, last=3)
-    f, z, s = modal_arrays(modes, X0.shape[0])
-    fs = _checks.positive("fs", fs)
-    duration = _checks.positive("duration", duration)
-    noise_px = _checks.nonnegative("noise_px", noise_px)
+    cameras, X0, (f, z, s), fs, duration, noise_px = _experiment_args(cameras, X0, modes, fs, duration, noise_px)
     real = np.real(s)
     peak = np.abs(real).reshape(len(f), -1).max(axis=1)
     disp = modal_ambient_motion(f, z, real, fs, duration, np.asarray(rms_mm, float) / peak, seed=seed)
