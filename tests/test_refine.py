@@ -344,7 +344,7 @@ def test_short_record_damping_error_stays_honest():
     an error bar at the bound (not one that shrinks with the estimate) and the fit says so."""
     ex = simulate.antenna(noise_px=0.1, duration=2.0, n_targets=6, seed=1)
     bound = vgjax.crlb(ex.cameras, ex.truth.X0, ex.truth.modes, ex.fs, 2.0, 0.1)
-    with pytest.warns(vgjax.ResolutionWarning, match=r"mode 0 \(0\.2\d* Hz\): the record does not resolve"):
+    with pytest.warns(vgjax.ResolutionWarning, match=r"mode 1 \(0\.2\d* Hz\): the record does not resolve"):
         fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, ex.truth.modes)
     z_std = np.asarray(fit.modes.damping_std)
     np.testing.assert_allclose(z_std, bound["damping"], rtol=0.3)  # every mode near its bound (log sigma: 1e-6 of it)

@@ -32,7 +32,8 @@ import numpy as np
 
 from vgjax.errors import InputError
 
-__all__ = ["ExcitationCheck", "classify_excitation", "EXCITATIONS", "AMBIENT_SCATTER", "SNR_FLOOR"]
+__all__ = ["ExcitationCheck", "classify_excitation", "EXCITATIONS", "AMBIENT_SCATTER", "SNR_FLOOR",
+           "MIN_CORRELATION_TIMES"]
 
 #: What ``excitation=`` accepts.
 EXCITATIONS = ("free", "ambient", "auto")
@@ -40,6 +41,9 @@ EXCITATIONS = ("free", "ambient", "auto")
 AMBIENT_SCATTER = 0.05
 #: Envelope samples below this multiple of the band's noise envelope are left out.
 SNR_FLOOR = 4.0
+#: With the modes' damping given, a band is tested only where the record spans this many of
+#: its mode's correlation times ``1 / (2 pi zeta f)``.
+MIN_CORRELATION_TIMES = 3.0
 #: A band is tested only where its usable envelope spans this many of the band-pass
 #: filter's time constants ``1 / (2 pi width)`` (fewer values are not independent).
 MIN_SPAN = 4.0
@@ -125,7 +129,11 @@ def classify_excitation(y, fs: float, frequency, damping=None, *, neighbours=Non
             response does not ring, and a free decay's exponential envelope stays
             exponential through it. Two candidates the spectrum resolves without a dip
             between them are one mode (a first pass on ambient data often splits one).
-        damping: unused (kept for callers that have it); the widths come from the data.
+        damping: optional ``(n,)`` the modes' damping ratios (e.g. the first
+            identification's): a band is tested only where the record spans at least
+            ``MIN_CORRELATION_TIMES`` of its mode's correlation times ``1 / (2 pi zeta f)``
+            (a shorter record cannot show random fading, and a beat with an unresolved
+            neighbour would read as one). The filter widths come from the data.
         neighbours: optional ``(k,)`` further modes, Hz (e.g. another identification's),
             not tested but bounding the bands as the candidates do.
 
@@ -137,7 +145,9 @@ def classify_excitation(y, fs: float, frequency, damping=None, *, neighbours=Non
     with np.errstate(invalid="ignore"):
         x = np.nan_to_num(x - np.nanmean(x, axis=0))
     f = np.atleast_1d(np.asarray(frequency, float))
-    f = f[np.isfinite(f) & (f > 0) & (f < 0.5 * fs)]
+    zeta = np.full(f.shape, np.nan) if damping is None else np.broadcast_to(np.asarray(damping, float), f.shape)
+    valid = np.isfinite(f) & (f > 0) & (f < 0.5 * fs)
+    f, zeta = f[valid], zeta[valid]
     if T < 64 or f.size == 0:
         return ExcitationCheck("free", f, np.full(f.shape, np.nan), np.nan)
     duration = T / fs
@@ -160,7 +170,7 @@ def classify_excitation(y, fs: float, frequency, damping=None, *, neighbours=Non
         if not same:
             tested.append(r)
     tested.sort(key=lambda r: f[r])
-    f, width = f[tested], width[tested]
+    f, width, zeta = f[tested], width[tested], zeta[tested]
     others = f  # the distinct candidates (and the neighbours) bound each other's bands: no two modes beat in one
     if neighbours is not None:
         others = np.concatenate([f, np.atleast_1d(np.asarray(neighbours, float))])
@@ -185,6 +195,8 @@ def classify_excitation(y, fs: float, frequency, damping=None, *, neighbours=Non
         keep = (env > SNR_FLOOR * noise_env) & (t_all > 3 * tau) & (t_all < duration - 3 * tau)
         if keep.sum() < max(16, 0.1 * T) or keep.sum() / fs < MIN_SPAN * tau or sd > f[r] / 4:
             continue  # too few independent envelope values, or a band too wide for an envelope
+        if zeta[r] > 0 and duration * 2 * np.pi * zeta[r] * f[r] < MIN_CORRELATION_TIMES:
+            continue  # shorter than a few correlation times: fading cannot be told from a beat
         t, le = t_all[keep], np.log(env[keep])
         trend = np.polyval(np.polyfit(t, le, 2), t)  # exponential decay, or a smooth change of damping
         noise_var = np.mean((noise_env / env[keep]) ** 2) / 2  # what the noise alone scatters log e by

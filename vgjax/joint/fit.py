@@ -94,9 +94,11 @@ class Fit(eqx.Module):
             heteroskedastic noise, too.
             **What ``modes`` and the camera standard errors report**
             (``layout.standard_errors``), chosen by their coverage over independent records
-            (``benchmarks/results/uncertainty.md``): for free decays the robust ones (in white
-            noise the two agree within a few per cent, in coloured noise the model-based ones
-            are too small); for ambient fits the likelihood's own (its sandwich, from tens of
+            (``benchmarks/results/uncertainty.md``): for free decays the robust ones, floored at
+            the model-based ones (in white noise the two agree within a few per cent, in
+            coloured noise the model-based ones are too small; on a short record the
+            sandwich's own sampling error can put it below the Cramér–Rao bound, which no
+            estimator beats); for ambient fits the likelihood's own (its sandwich, from tens of
             ordinates per band, covered less well). Under ``jax.grad`` the model-based ones
             (NaN here). ``X0_std`` is model-based.
         diagnostics: :class:`vgjax.joint.diagnostics.Diagnostics`, the residuals' whiteness

@@ -15,13 +15,12 @@ import numpy as np
 from vgjax import _checks
 from vgjax.eigensystem import Modes
 from vgjax.errors import InputError
-from vgjax.joint.motion import Params, log_poles, time_basis
-from vgjax.joint.observe import Signals, channel_blocks
 from vgjax.excitation import check_excitation, classify_excitation
 from vgjax.joint import ambient
 from vgjax.joint.fit import Fit, Layout
-from vgjax.joint.stats import (covariance, linear_poles, modal_std, warn_health)
-
+from vgjax.joint.motion import Params, log_poles, time_basis
+from vgjax.joint.observe import Signals, channel_blocks
+from vgjax.joint.stats import covariance, linear_poles, modal_std, unexplained_peaks, warn_health
 from vgjax.joint.solve import (_HALF_NORMAL_MEDIAN, _RAYLEIGH_MEDIAN, _check_robust, _core_jit, _init_modes, _make_fit,
                                _pack, _params_from_fit, _residuals_jit, _robust_weights, _start_poles)
 
@@ -59,11 +58,16 @@ def _linear_start(model: Signals, f, z) -> Params:
 
 def excitation_kind(excitation: str, y, fs: float, init: Modes) -> str:
     """``"free"`` or ``"ambient"``: as given, or for ``"auto"`` decided from the data at the
-    start's modes (:func:`vgjax.excitation.classify_excitation`)."""
+    start's modes (:func:`vgjax.excitation.classify_excitation`). Spectral peaks of the
+    data that the start lacks (:func:`vgjax.joint.stats.unexplained_peaks`) bound the
+    tested bands as the start's modes do: a missed mode next to a found one would beat
+    in its band, and a free decay would read as ambient."""
     check_excitation(excitation)
     if excitation != "auto":
         return excitation
-    return classify_excitation(y, fs, np.asarray(init.frequency), np.asarray(init.damping)).kind
+    frequency, damping = np.asarray(init.frequency), np.asarray(init.damping)
+    missed = unexplained_peaks(y, fs, frequency, damping)
+    return classify_excitation(y, fs, frequency, damping, neighbours=missed).kind
 
 
 def _refine_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_steps, rtol, atol, shared_noise,

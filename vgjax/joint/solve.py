@@ -162,7 +162,9 @@ def _make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras, fs: float
         res = model.unweighted(_residuals_jit(model, params))
         res = np.moveaxis(res, 1, 0) if isinstance(model, Cameras) else res.reshape(res.shape[0], *layout.channel_shape)
         diagnostics = residual_diagnostics(res, fs, np.asarray(f), np.asarray(z), bandwidth=bandwidth)
-    f_std, z_std = (f_model, z_model) if traced else (f_robust, z_robust)
+    # reported: the robust errors, never below the model-based ones (the Cramér–Rao bound at the estimate: no
+    # estimator's spread is smaller; the sandwich's own sampling error can take it there on short records)
+    f_std, z_std = (f_model, z_model) if traced else (jnp.maximum(f_robust, f_model), jnp.maximum(z_robust, z_model))
     modes = Modes(frequency=f, damping=z, shapes=shapes, emac=jnp.full(n, jnp.nan), mpc=jnp.full(n, jnp.nan),
                   frequency_std=f_std, damping_std=z_std)
     return Fit(modes=modes, cameras=list(cameras), X0=offset, X0_std=offset_std, drift=drift, time_offsets=tau,
