@@ -134,7 +134,7 @@ def _summary(rows, f_true, z_true, prefix=("f", "z"), kinds=("std", "model", "ro
 
 
 # -- cases ---------------------------------------------------------------------------------
-def free_ar1(n_records: int):
+def free_ar1(n_records: int, n_bootstrap: int = N_BOOTSTRAP_RECORDS):
     fs, T = 50.0, 1500
     f, z = np.array([1.3, 2.9]), np.array([0.01, 0.01])
     rng0 = np.random.default_rng(0)
@@ -155,7 +155,7 @@ def free_ar1(n_records: int):
             warnings.simplefilter("ignore")
             fit = vgjax.refine_signals(y, fs, vgjax.identify(y, fs))
         extra = {}
-        if s < N_BOOTSTRAP_RECORDS and fit.layout.excitation == "free":  # the check on the robust errors
+        if s < n_bootstrap and fit.layout.excitation == "free":  # the check on the robust errors
             idx = vgjax.pair_modes(fit.modes, truth, frequency_tol=0.05, min_mac=0.0)
             boot = vgjax.block_bootstrap(fit, y, fs, n_resamples=100, seed=s)
             for key, name in (("f", "frequency"), ("z", "damping")):
@@ -163,7 +163,7 @@ def free_ar1(n_records: int):
         rows.append(_collect(fit, truth, extra))
     boot_rows = [r for r in rows if "f_bootstrap" in r]
     return {"rows": rows, "summary": _summary(rows, f, z), "truth": {"frequency": f.tolist(), "damping": z.tolist()},
-            "bootstrap_summary": _summary(boot_rows, f, z, kinds=("std", "bootstrap"))}
+            "bootstrap_summary": _summary(boot_rows, f, z, kinds=("std", "bootstrap")), "bootstrap_records": len(boot_rows)}
 
 
 def _nonlinear_decay(f, z0, amp, kappa, fs, T, sub=20):
@@ -374,7 +374,7 @@ def write(results, n_records):
              "90 % Wilson interval; 'reported' is what Fit.modes carries, 'model-based' Fit.model_std."]
     if "bootstrap_summary" in results.get("free_ar1", {}):
         notes.append("Moving-block bootstrap check (vgjax.block_bootstrap, 100 resamples, first "
-                     f"{N_BOOTSTRAP_RECORDS} records of free_ar1): " + "; ".join(
+                     f"{results['free_ar1'].get('bootstrap_records', N_BOOTSTRAP_RECORDS)} records of free_ar1): " + "; ".join(
                          f"mode {e['mode']} {e['parameter']}: RMSE {e['rmse']:.3g}, mean reported std "
                          f"{e['std']['mean_std']:.3g}, mean bootstrap std {e['bootstrap']['mean_std']:.3g}, bootstrap "
                          f"coverage {_cov(e, 'bootstrap')}" for e in results["free_ar1"]["bootstrap_summary"]))
@@ -426,6 +426,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--records", type=int, default=100)
     parser.add_argument("--cases", default=",".join(CASES))
+    parser.add_argument("--bootstrap-records", type=int, default=N_BOOTSTRAP_RECORDS,
+                        help="free_ar1 records also bootstrapped (100 resamples each)")
     parser.add_argument("--merge", action="store_true", help="add to the existing results file (other cases kept)")
     parser.add_argument("--peer-records", type=int, help="pyOMA2 on the first this many ambient_frame records only "
                                                          "(about 75 s each on 2 cores)")
@@ -446,6 +448,8 @@ def main():
             results[case] = real(peer)
         elif case == "ambient_frame":
             results[case] = ambient_frame(args.records, peer_records=args.peer_records)
+        elif case == "free_ar1":
+            results[case] = free_ar1(args.records, args.bootstrap_records)
         else:
             results[case] = globals()[case](args.records)
         print(f"{case}: {time.perf_counter() - t0:.0f} s", flush=True)
