@@ -68,6 +68,7 @@ def test_campaign_of_signals_is_tracked_resumed_and_survives_a_bad_recording(tmp
     assert len(doc["recordings"]) == 4
 
 
+@pytest.mark.slow
 def test_tracks_recordings_with_a_reference(tmp_path, client):
     """A two-camera tracks file, the cameras from the project, modes tracked against a given reference."""
     from vgjax.tracking import Tracks

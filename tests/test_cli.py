@@ -8,6 +8,7 @@ import vgjax
 import vgjax.cli
 
 
+@pytest.mark.slow
 def test_demo_writes_results(tmp_path, capsys):
     out = tmp_path / "demo"
     assert vgjax.cli.main(["demo", "--out", str(out), "--duration", "5"]) == 0
@@ -52,6 +53,7 @@ def test_calibrate_command(tmp_path, capsys):
     assert "--square" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_demo_from_images(tmp_path, capsys):
     """Calibration on rendered board views, rendered frames, detection, matching, tracking, both fits."""
     out = tmp_path / "demo"

@@ -13,6 +13,7 @@ def small():
     return ex, modes
 
 
+@pytest.mark.slow
 def test_planned_layout_lowers_the_bound_within_the_constraints(tmp_path, capsys):
     """`vgjax design project.toml` as a test engineer runs it: predicted modes in, planned
     cameras, the bound per mode and the rate/record-length table out."""

@@ -22,6 +22,7 @@ def _labels_have_units(fig, skip=("mode", "model order")):  # counts need no uni
                 assert UNIT.search(label), f"axis label without unit: {label!r}"
 
 
+@pytest.mark.slow
 def test_static_figures_saved_with_units(tmp_path):
     ex, two, joint = small_identification()
     Y = two.displacement

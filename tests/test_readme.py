@@ -57,6 +57,7 @@ def test_readme_has_what_this_test_runs():
         assert any(old in text for text in PYTHON), f"README no longer contains {old!r}: update SMALLER"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("index", range(len(PYTHON)), ids=lambda i: f"block{i + 1}")
 def test_python_block_runs(index, readme_folder):
     import matplotlib

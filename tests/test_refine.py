@@ -185,6 +185,7 @@ def test_one_d_tracks_are_one_equation_per_camera():
         vgjax.refine(ex.cameras, uv, ex.fs, init, uv_std=std, noise_px=0.01)
 
 
+@pytest.mark.slow
 def test_gradient_through_the_solve_matches_finite_differences():
     """d(refined damping, frequency)/d(pixels, focal length) by the implicit adjoint vs central differences."""
     import jax
@@ -318,6 +319,7 @@ def test_dropouts_and_occlusion_keep_frequency_error_within_twice_complete():
     assert np.all(ratio < 2.0), ratio
 
 
+@pytest.mark.slow
 def test_refine_batch_from_two_stage_results():
     """As users run it: ERA estimates of each recording refined in one call (this hung,
     vmapped or not, in jaxlib's batched LAPACK kernels on 2 cores); vmapped groups stop

@@ -44,6 +44,7 @@ def test_detect_and_match_targets_between_cameras(footage):
     assert np.diag(D).max() < 1e-9 and np.all(D + np.eye(N_TARGETS) * 1e9 > 0.1)
 
 
+@pytest.mark.slow
 def test_track_then_identify_commands(footage, tmp_path, capsys):
     root, ex, truth = footage
     out = tmp_path / "tracks.npz"
