@@ -16,7 +16,6 @@ and the ratio is reported as the median with its range over the rounds. scipy st
 """
 
 import argparse
-import importlib
 import time
 
 import equinox as eqx
@@ -29,15 +28,14 @@ from _common import load_average, report
 
 import vgjax
 from vgjax import simulate
+from vgjax.joint import schur
 
 
 def scipy_problem(ex, init):
     """Flat residual function, exact sparse Jacobian function, start and sparsity pattern
     of vgjax's joint problem."""
-    api = importlib.import_module("vgjax.joint.api")
-    schur = importlib.import_module("vgjax.joint.schur")
-    cams, uv, fs, layout, model = api._prepare(ex.cameras, ex.uv, ex.fs, init, None, False, 0)
-    y0 = api._initial_params(cams, uv, fs, init, layout, model)
+    model, y0, _ = vgjax.joint.joint_problem(ex.cameras, ex.uv, ex.fs, init)
+    uv = np.asarray(ex.uv)
     # flat vector: the globals (poles, pose) first, then the targets' blocks
     g0 = schur.global_vector(y0)
     x0 = jnp.concatenate([g0, y0.local.reshape(-1)])

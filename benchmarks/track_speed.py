@@ -24,7 +24,7 @@ from _common import load_average, median_time, report, run_times
 
 from vgjax import io, simulate, tracking
 from vgjax.tracking import detect
-from vgjax.tracking.targets import _coarse, _templates
+from vgjax.tracking.targets import coarse_search, target_templates
 
 CIH = """#Camera Information Header
 Record Rate(fps) : {fs:g}
@@ -63,9 +63,9 @@ def main():
         (folder / "rec.cih").write_text(CIH.format(fs=fs, T=T, W=512, H=512), encoding="latin-1")
         (folder / "rec.mraw").write_bytes(frames.astype(">u2").tobytes())
         chunk = frames[:128]
-        templates = _templates(chunk[0], start, 5)
-        coarse = median_time(lambda: _coarse(chunk, templates, start, 4, 0.5, np.zeros(P, int)), 3)
-        seeds = _coarse(chunk, templates, start, 4, 0.5, np.zeros(P, int))[0]
+        templates = target_templates(chunk[0], start, 5)
+        coarse = median_time(lambda: coarse_search(chunk, templates, start, 4, 0.5, np.zeros(P, int)), 3)
+        seeds = coarse_search(chunk, templates, start, 4, 0.5, np.zeros(P, int))[0]
         shapes = detect.corner_shapes(chunk[0], start)[0]
         fit = median_time(lambda: detect.fit_corner_windows(chunk, seeds, shapes), 3)
         full = median_time(lambda: jax.block_until_ready(detect.refine_corners(chunk, seeds, return_quality=True)), 3)

@@ -418,16 +418,24 @@ def test_numerics_details():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, init, noise_px=0.1)
-        compiled = joint._core_jit._cache_size()
+        compiled = joint.core_jit._cache_size()
         again = vgjax.refine(ex.cameras, jnp.asarray(ex.uv), ex.fs, init, noise_px=0.1)
-    assert joint._core_jit._cache_size() == compiled
+    assert joint.core_jit._cache_size() == compiled
     np.testing.assert_array_equal(np.asarray(again.modes.damping), np.asarray(fit.modes.damping))
     assert fit.layout.time_offsets is False and fit.layout.n_cameras == 2
     r = vgjax.residuals(fit, ex.uv, ex.fs)
     assert r.shape == ex.uv.shape and np.sqrt(np.nanmean(r**2)) == pytest.approx(float(fit.rms_px), rel=1e-6)
+    # joint_problem is the problem refine solves: its residuals at the fit are the fit's (whitened by noise_px)
+    from vgjax.joint.solve import params_from_fit
+
+    model, start, layout = vgjax.joint.joint_problem(ex.cameras, ex.uv, ex.fs, init, noise_px=0.1)
+    at_fit = np.asarray(model.residuals(params_from_fit(fit, layout, model))["obs"]) * 0.1
+    assert at_fit.shape == (4, 2, ex.uv.shape[1], 2)
+    assert np.sqrt(np.mean(at_fit**2)) == pytest.approx(float(fit.rms_px), rel=1e-6)
+    assert np.sqrt(np.mean(np.asarray(model.residuals(start)["obs"]) ** 2)) * 0.1 > 1.05 * float(fit.rms_px)
     # the robust scale is 3 sigma from the Rayleigh median of the 2-D residual lengths
     length = np.linalg.norm(np.random.default_rng(0).normal(0.0, 0.1, (200000, 2)), axis=1)
-    assert np.median(length) / joint._RAYLEIGH_MEDIAN == pytest.approx(0.1, rel=0.01)
+    assert np.median(length) / joint.RAYLEIGH_MEDIAN == pytest.approx(0.1, rel=0.01)
 
 
 def test_identify_tracks_weighs_by_the_tracks_uncertainty():

@@ -17,13 +17,14 @@ The parts are the estimator's parts:
 - :mod:`vgjax.joint.fit`: :class:`Fit` and :class:`Layout`.
 - :mod:`vgjax.joint.solve`: the compiled solve and its statistics, shared by every model.
 - :mod:`vgjax.joint.api`: the camera entry points :func:`refine`, :func:`refine_batch`,
-  :func:`crlb`, :func:`residuals`, :func:`outlier_report`.
+  :func:`crlb`, :func:`residuals`, :func:`outlier_report`, and :func:`joint_problem` (the
+  least-squares problem itself, for another solver).
 - :mod:`vgjax.joint.signals`: :func:`refine_signals` and :func:`crlb_signals`.
 
 A fourth observation model is one subclass of :class:`vgjax.joint.observe.Observation`.
 """
 
-from vgjax.joint.api import crlb, outlier_report, refine, refine_batch, residuals
+from vgjax.joint.api import crlb, joint_problem, outlier_report, refine, refine_batch, residuals
 from vgjax.joint.fit import Fit, Layout
 from vgjax.joint.signals import crlb_signals, refine_signals
 from vgjax.joint.bootstrap import block_bootstrap
@@ -35,4 +36,5 @@ from vgjax.joint.stats import ILL_CONDITIONED, MISFIT_RATIO, UNEXPLAINED_PEAK_RA
 
 __all__ = ["Prior", "Fit", "Layout", "Params", "refine", "refine_batch", "crlb", "refine_signals", "crlb_signals",
            "residuals", "outlier_report", "unexplained_peaks", "Observation", "Cameras", "Signals", "SchurDescent",
-           "ILL_CONDITIONED", "MISFIT_RATIO", "UNEXPLAINED_PEAK_RATIO", "block_bootstrap", "Diagnostics"]
+           "ILL_CONDITIONED", "MISFIT_RATIO", "UNEXPLAINED_PEAK_RATIO", "block_bootstrap", "Diagnostics",
+           "joint_problem"]

@@ -33,11 +33,11 @@ from vgjax.joint.stats import covariance, linear_poles, modal_std, warn_health
 from vgjax.pipeline import despike_with_warning
 from vgjax.triangulation import pixel_sqrt_information, triangulate, undetermined_coordinates, undetermined_message
 
-from vgjax.joint.signals import _refine_channels, _signals_model, excitation_kind
-from vgjax.joint.solve import (_RAYLEIGH_MEDIAN, _check_robust, _core_batch, _core_jit, _init_modes, _make_fit, _pack,
-                               _params_from_fit, _residuals_jit, _robust_weights, _start_poles)
+from vgjax.joint.signals import fit_channels, signals_model, excitation_kind
+from vgjax.joint.solve import (RAYLEIGH_MEDIAN, check_robust, core_batch, core_jit, init_modes, make_fit, pack_params,
+                               params_from_fit, residuals_jit, robust_weights, start_poles)
 
-__all__ = ["refine", "refine_batch", "crlb", "residuals", "outlier_report"]
+__all__ = ["refine", "refine_batch", "crlb", "residuals", "outlier_report", "joint_problem"]
 
 
 # -- several cameras ----------------------------------------------------------------------
@@ -53,7 +53,7 @@ def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=
     if C != len(cameras):
         raise InputError(f"uv must have shape (C, T, P, 2) with C = {len(cameras)} cameras, got {tuple(uv.shape)}")
     fs = _checks.positive("fs", fs)
-    init = _init_modes(init)
+    init = init_modes(init)
     if C >= 2 and tuple(np.shape(init.shapes)) != (init.n_modes, P, 3):
         raise InputError(f"init.shapes must have shape (n, P, 3) = ({init.n_modes}, {P}, 3), "
                          f"got {tuple(np.shape(init.shapes))}")
@@ -112,9 +112,9 @@ def _whitening(uv_std, directions, shape, seen):
 
 def _initial_params(cameras, uv, fs, init: Modes, layout: Layout, model: Cameras) -> Params:
     """Start from ``init``'s modes; ``X0`` from the triangulated tracks minus their modal motion."""
-    f, z = _start_poles(init)
+    f, z = start_poles(init)
     shapes = np.nan_to_num(np.asarray(init.shapes))
-    params = _pack(f, z, shapes, jnp.zeros((uv.shape[2], 3)), layout.drift_degree, model.extra0())
+    params = pack_params(f, z, shapes, jnp.zeros((uv.shape[2], 3)), layout.drift_degree, model.extra0())
     modal = np.asarray(time_basis(params.poles, model.t, 0, layout.duration))[:, 1:]  # (T, 2n)
     coeff = np.concatenate([shapes.real, shapes.imag], axis=0)  # (2n, P, 3)
     X = np.asarray(triangulate(cameras, uv, refine_steps=1))
@@ -222,7 +222,7 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
     et al. 2000, "Bundle adjustment — a modern synthesis", Sec. 6.1; LM: Marquardt 1963;
     spatiotemporal offsets: Vo, Narasimhan & Sheikh, CVPR 2016.
     """
-    robust_scale_px = _check_robust(robust, robust_scale_px, "robust_scale_px", _checks.is_traced(uv))
+    robust_scale_px = check_robust(robust, robust_scale_px, "robust_scale_px", _checks.is_traced(uv))
     cameras = _checks.cameras("cameras", cameras, min_count=1)
     check_excitation(excitation)
     if uv_std is not None and noise_px is not None:
@@ -247,22 +247,22 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
                                               noise_px=1.0 if noise_px is None else noise_px, intrinsics=intrinsics,
                                               uv_std=uv_std, directions=directions)
     if isinstance(init, Fit):
-        params = _params_from_fit(init, layout, model)
+        params = params_from_fit(init, layout, model)
     else:
         params = _initial_params(cameras, uv, fs, init, layout, model)
     undetermined = None
     if model.whiten is not None and not _checks.is_traced(uv):
         model, undetermined = _hold_undetermined(model, params)
-    run = lambda p, m: _core_jit(p, m, int(max_steps), float(rtol), float(atol))  # noqa: E731
+    run = lambda p, m: core_jit(p, m, int(max_steps), float(rtol), float(atol))  # noqa: E731
     sol = run(params, model)
     steps = sol.n_steps  # Fit.n_steps counts the steps of every solve below
     if robust is not None:
         seen = np.isfinite(uv).all(-1) / float(model.noise_px) ** 2
         for _ in range(3):
-            res = model.unweighted(_residuals_jit(model, sol.params))
+            res = model.unweighted(residuals_jit(model, sol.params))
             length = np.sqrt(np.nansum(res**2, axis=-1))  # a component not measured (NaN) adds nothing
-            scale = robust_scale_px or 3.0 * np.median(length[seen > 0]) / _RAYLEIGH_MEDIAN
-            weight = np.nan_to_num(_robust_weights(length, robust, scale)) * seen  # 0 where unobserved
+            scale = robust_scale_px or 3.0 * np.median(length[seen > 0]) / RAYLEIGH_MEDIAN
+            weight = np.nan_to_num(robust_weights(length, robust, scale)) * seen  # 0 where unobserved
             model = eqx.tree_at(lambda m: m.weight, model, jnp.asarray(weight))
             sol = run(sol.params, model)
             steps = steps + sol.n_steps
@@ -270,7 +270,7 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
         model = model.reweighted(sol.rms)
         sol = run(sol.params, model)
         steps = steps + sol.n_steps
-    fit = _make_fit(sol, steps, model, layout, cameras, fs)
+    fit = make_fit(sol, steps, model, layout, cameras, fs)
     if undetermined is not None and undetermined.any():
         fit = _mark_undetermined(fit, undetermined)
     if not _checks.is_traced(fit.cost):
@@ -285,7 +285,7 @@ def _refine_cameras_ambient(cameras, uv, fs, init, *, prior, robust, time_offset
     if uv.shape[0] != len(cameras):
         raise InputError(f"uv must have shape (C, T, P, 2) with C = {len(cameras)} cameras, got {tuple(uv.shape)}")
     fs = _checks.positive("fs", fs)
-    init = _init_modes(init)
+    init = init_modes(init)
     uv = np.asarray(uv, float)
     if excitation == "auto":
         X = np.asarray(triangulate(cameras, uv, refine_steps=1))
@@ -333,7 +333,7 @@ def _mark_undetermined(fit: Fit, und) -> Fit:
 
 def _camera_health(fit, model, params, fs, *, noise_px, what="refine", **kw):
     """:func:`~vgjax.joint.stats.warn_health` on the pixel residuals of a cameras fit."""
-    res = model.unweighted(_residuals_jit(model, params))  # (C, T, P, 2)
+    res = model.unweighted(residuals_jit(model, params))  # (C, T, P, 2)
     rms = float(fit.rms_px)
     warn_health(fit, np.moveaxis(res, 1, 0), fs, rms=rms, noise=noise_px, noise_free=rms <= NOISE_FREE_PX,
                 what=what, **kw)
@@ -355,7 +355,7 @@ def _refine_one_view(camera, uv, fs, init, *, robust, robust_scale_px, time_offs
     y = np.asarray(camera.undistort_pixels(np.asarray(uv[0], float)))
     if isinstance(init, Fit) and init.layout.observation != "image":
         raise InputError("init: a Fit of another observation model; give its .modes")
-    return _refine_channels(y, fs, init, drift=drift, noise=noise_px, robust=robust, robust_scale=robust_scale_px,
+    return fit_channels(y, fs, init, drift=drift, noise=noise_px, robust=robust, robust_scale=robust_scale_px,
                             max_steps=max_steps, rtol=rtol, atol=atol, shared_noise=True, observation="image",
                             cameras=[camera], units="px", what="refine", excitation=excitation, response=response)
 
@@ -391,12 +391,12 @@ def residuals(fit: Fit, uv, fs: float):
         if tuple(y.shape[1:]) != lay.channel_shape:
             raise InputError(f"{name} must have channels {lay.channel_shape} as the fit, got {tuple(y.shape[1:])}")
         fs = _checks.positive("fs", fs)
-        model, _ = _signals_model(np.asarray(y, float), fs, lay.drift_degree, 1.0, False)
+        model, _ = signals_model(np.asarray(y, float), fs, lay.drift_degree, 1.0, False)
         layout = lay
     if abs(model.duration - lay.duration) > 1e-9 * lay.duration:
         raise InputError(f"{np.shape(uv)[-3 if lay.observation == 'cameras' else 0]} samples at {fs:g} Hz span "
                          f"{model.duration:g} s, the fit's record {lay.duration:g} s")
-    res = model.unweighted(_residuals_jit(model, _params_from_fit(fit, layout, model)))
+    res = model.unweighted(residuals_jit(model, params_from_fit(fit, layout, model)))
     if lay.observation == "image":
         return res[None]
     return res if lay.observation == "cameras" else res.reshape(res.shape[0], *lay.channel_shape)
@@ -495,7 +495,7 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
         starts.append(_initial_params(cams, uv[b], fs_, mb, layout, model))
         models.append(model)
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
-    run = lambda p, m: _core_batch(p, m, int(max_steps), float(rtol), float(atol), min(batch_size, B))  # noqa: E731
+    run = lambda p, m: core_batch(p, m, int(max_steps), float(rtol), float(atol), min(batch_size, B))  # noqa: E731
     model = stack(models)
     sol = run(stack(starts), model)
     steps = sol.n_steps
@@ -508,7 +508,7 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
     for b in range(B):
         at = lambda a: a[b]  # noqa: E731
         sol_b, model_b = jax.tree_util.tree_map(at, sol), jax.tree_util.tree_map(at, model)
-        fits.append(_make_fit(sol_b, steps[b], model_b, layout, cams, fs_))
+        fits.append(make_fit(sol_b, steps[b], model_b, layout, cams, fs_))
         _camera_health(fits[-1], model_b, sol_b.params, fs_, max_steps=max_steps, noise_px=noise_px,
                        what=f"refine_batch: recording {b}")
     return stack(fits)
@@ -555,6 +555,30 @@ def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise
     return out
 
 
+def joint_problem(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior: Prior | str | None = None,
+                  time_offsets: bool = False, drift: int = 0, noise_px: float = 1.0):
+    """The least-squares problem :func:`refine` solves, for running another solver on it.
+
+    Args:
+        cameras: ``C`` :class:`~vgjax.Camera` (the prior's centre).
+        uv: ``(C, T, P, 2)`` tracks, px (NaN where unseen).
+        fs: frame rate, Hz.
+        init: starting :class:`~vgjax.Modes` (shapes ``(n, P, 3)`` mm) or a :class:`Fit`.
+        prior, time_offsets, drift, noise_px: as in :func:`refine`.
+
+    Returns:
+        ``(model, params0, layout)``: ``model.residuals(params)`` is the pytree of whitened
+        residuals (observations ``(P, C, T, 2)``, then the cameras' prior rows), ``params0``
+        the :class:`~vgjax.joint.motion.Params` :func:`refine` starts from (``X0`` from the
+        triangulated tracks minus their modal motion), ``layout`` the :class:`Layout` that
+        maps them to modes. Without the robust loss and the despiking that :func:`refine` adds.
+
+    Reference: the joint model of GUIDE §2 (modal superposition projected by the cameras).
+    """
+    cameras, uv, fs, layout, model = _prepare(cameras, uv, fs, init, prior, time_offsets, drift, noise_px=noise_px)
+    return model, _initial_params(cameras, uv, fs, init_modes(init), layout, model), layout
+
+
 def fisher_inverse(cameras, X0, f, z, s, fs: float, T: int, noise_px: float, *, prior=None, time_offsets=False,
                     intrinsics=False, drift=0, missing=None):
     """The joint model at the true parameters of one design and the inverse of its Fisher
@@ -580,4 +604,4 @@ def model_at_truth(cameras, uv, fs: float, X0, f, z, s, noise_px: float, *, prio
     init = Modes(frequency=f, damping=z, shapes=s, emac=jnp.ones(f.shape[0]), mpc=jnp.ones(f.shape[0]))
     _, _, _, layout, model = _prepare(cameras, uv, fs, init, prior, time_offsets, drift, noise_px=noise_px,
                                       intrinsics=intrinsics)
-    return _pack(f, z, s, X0, layout.drift_degree, model.extra0()), layout, model
+    return pack_params(f, z, s, X0, layout.drift_degree, model.extra0()), layout, model

@@ -44,8 +44,8 @@ def block_bootstrap(fit: Fit, y, fs: float, *, n_resamples: int = 200, block_len
 
     Reference: Künsch 1989; Lahiri 2003.
     """
-    from vgjax.joint.signals import _signals_model
-    from vgjax.joint.solve import _core_batch, _params_from_fit, _residuals_jit
+    from vgjax.joint.signals import signals_model
+    from vgjax.joint.solve import core_batch, params_from_fit, residuals_jit
 
     if not isinstance(fit, Fit) or fit.layout.observation != "signals" or fit.layout.excitation != "free":
         raise InputError("block_bootstrap takes a free-decay Fit of vgjax.refine_signals")
@@ -54,9 +54,9 @@ def block_bootstrap(fit: Fit, y, fs: float, *, n_resamples: int = 200, block_len
     T = y.shape[0]
     if tuple(y.shape[1:]) != fit.layout.channel_shape:
         raise InputError(f"y must have channels {fit.layout.channel_shape} as the fit, got {tuple(y.shape[1:])}")
-    model, seen = _signals_model(y, fs, fit.layout.drift_degree, np.asarray(fit.noise), False)
-    params = _params_from_fit(fit, fit.layout, model)
-    res = model.unweighted(_residuals_jit(model, params))  # (T, P, k), NaN where missing
+    model, seen = signals_model(y, fs, fit.layout.drift_degree, np.asarray(fit.noise), False)
+    params = params_from_fit(fit, fit.layout, model)
+    res = model.unweighted(residuals_jit(model, params))  # (T, P, k), NaN where missing
     fitted = np.asarray(model.y) - np.nan_to_num(res)
     bandwidth = float(fit.diagnostics.bandwidth) if fit.diagnostics is not None else 1.0
     L = int(block_length) if block_length is not None else max(math.ceil(T ** (1 / 3)),
@@ -73,7 +73,7 @@ def block_bootstrap(fit: Fit, y, fs: float, *, n_resamples: int = 200, block_len
     models = jax.tree_util.tree_map(lambda *a: jnp.stack(a),
                                     *[eqx.tree_at(lambda m: m.y, model, jnp.asarray(s)) for s in samples])
     starts = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (len(samples), *jnp.shape(a))), params)
-    sol = _core_batch(starts, models, int(max_steps), 1e-10, 1e-10, min(int(batch_size), len(samples)))
+    sol = core_batch(starts, models, int(max_steps), 1e-10, 1e-10, min(int(batch_size), len(samples)))
     f, z = jax.vmap(lambda p: poles_to_modal(linear_poles(p)))(sol.params.poles)
     ok = np.asarray(sol.result._value) == 0
     f, z = np.asarray(f)[ok], np.asarray(z)[ok]

@@ -21,13 +21,13 @@ from vgjax.joint.fit import Fit, Layout
 from vgjax.joint.motion import Params, log_poles, time_basis
 from vgjax.joint.observe import Signals, channel_blocks
 from vgjax.joint.stats import covariance, linear_poles, modal_std, unexplained_peaks, warn_health
-from vgjax.joint.solve import (_HALF_NORMAL_MEDIAN, _RAYLEIGH_MEDIAN, _check_robust, _core_jit, _init_modes, _make_fit,
-                               _pack, _params_from_fit, _residuals_jit, _robust_weights, _start_poles)
+from vgjax.joint.solve import (HALF_NORMAL_MEDIAN, RAYLEIGH_MEDIAN, check_robust, core_jit, init_modes, make_fit,
+                               pack_params, params_from_fit, residuals_jit, robust_weights, start_poles)
 
 __all__ = ["refine_signals", "crlb_signals"]
 
 
-def _signals_model(y, fs, drift_degree, noise, shared_noise, missing=None):
+def signals_model(y, fs, drift_degree, noise, shared_noise, missing=None):
     """``(layout-free model, seen mask)`` of data ``y (T, ...)``; ``noise`` broadcastable to the channels."""
     T, cs = y.shape[0], y.shape[1:]
     P, k = channel_blocks(cs)
@@ -70,12 +70,12 @@ def excitation_kind(excitation: str, y, fs: float, init: Modes) -> str:
     return classify_excitation(y, fs, frequency, damping, neighbours=missed).kind
 
 
-def _refine_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_steps, rtol, atol, shared_noise,
+def fit_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_steps, rtol, atol, shared_noise,
                      observation, cameras, units, what, excitation="free", response="displacement") -> Fit:
     """The signals model's fit (also one camera's image-plane fit); ambient records go to
     :func:`vgjax.joint.ambient.refine_channels`."""
     fs = _checks.positive("fs", fs)
-    init = _init_modes(init)
+    init = init_modes(init)
     drift = int(_checks.nonnegative("drift", drift))
     T, cs = y.shape[0], y.shape[1:]
     seen = np.isfinite(y)
@@ -110,15 +110,15 @@ def _refine_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_ste
             spread = np.nanstd(y, axis=0)
         spread = np.where(spread > 0, spread, 1.0)
         start_noise = np.full(cs, np.sqrt(np.mean(spread**2))) if shared_noise else spread
-    model, seen_b = _signals_model(y, fs, drift, start_noise, shared_noise)
+    model, seen_b = signals_model(y, fs, drift, start_noise, shared_noise)
     layout = Layout(n_modes=init.n_modes, n_cameras=len(cameras), drift_degree=drift, time_offsets=False,
                     free_cameras=False, duration=T / fs, observation=observation, channel_shape=tuple(cs),
                     units=units)
     if isinstance(init, Fit):
-        params = _params_from_fit(init, layout, model)
+        params = params_from_fit(init, layout, model)
     else:
-        params = _linear_start(model, *_start_poles(init))
-    run = lambda p, m: _core_jit(p, m, int(max_steps), float(rtol), float(atol))  # noqa: E731
+        params = _linear_start(model, *start_poles(init))
+    run = lambda p, m: core_jit(p, m, int(max_steps), float(rtol), float(atol))  # noqa: E731
     sol = run(params, model)
     steps = sol.n_steps
     rounds = 0 if fixed_noise else 2  # per-channel noise: alternate with the fit (the ML weights)
@@ -129,18 +129,18 @@ def _refine_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_ste
     if robust is not None:
         base = seen_b / np.asarray(model.noise)[None] ** 2
         for _ in range(3):
-            res = model.unweighted(_residuals_jit(model, sol.params)) / np.asarray(model.noise)[None]  # in noise units
+            res = model.unweighted(residuals_jit(model, sol.params)) / np.asarray(model.noise)[None]  # in noise units
             length = np.linalg.norm(res, axis=-1) if shared_noise else np.abs(res)
-            med = _RAYLEIGH_MEDIAN if shared_noise and res.shape[-1] == 2 else _HALF_NORMAL_MEDIAN
+            med = RAYLEIGH_MEDIAN if shared_noise and res.shape[-1] == 2 else HALF_NORMAL_MEDIAN
             scale = (robust_scale / float(np.mean(np.asarray(model.noise))) if robust_scale
                      else 3.0 * np.nanmedian(length[np.isfinite(length)]) / med)
-            w = np.nan_to_num(_robust_weights(length, robust, scale))
+            w = np.nan_to_num(robust_weights(length, robust, scale))
             w = w[..., None] if shared_noise else w
             model = eqx.tree_at(lambda m: m.weight, model, jnp.asarray(np.broadcast_to(w, base.shape) * base))
             sol = run(sol.params, model)
             steps = steps + sol.n_steps
-    fit = _make_fit(sol, steps, model, layout, cameras, fs)
-    res = model.unweighted(_residuals_jit(model, sol.params)).reshape(T, *cs)  # data units
+    fit = make_fit(sol, steps, model, layout, cameras, fs)
+    res = model.unweighted(residuals_jit(model, sol.params)).reshape(T, *cs)  # data units
     sigma = np.asarray(model.noise).reshape(cs)
     res_n = res / sigma
     rms_n = float(np.sqrt(np.nanmean(res_n**2)))
@@ -225,8 +225,8 @@ def refine_signals(y, fs: float, init: Modes | Fit, *, drift: int = 0, noise=Non
         raise InputError(f"y must have at least 8 samples along its first (time) axis, got {y.shape[0]}")
     if isinstance(init, Fit) and init.layout.observation != "signals":
         raise InputError("init: a Fit of another observation model; give its .modes")
-    return _refine_channels(y, fs, init, drift=drift, noise=noise, robust=robust,
-                            robust_scale=_check_robust(robust, robust_scale, "robust_scale", False),
+    return fit_channels(y, fs, init, drift=drift, noise=noise, robust=robust,
+                            robust_scale=check_robust(robust, robust_scale, "robust_scale", False),
                             max_steps=max_steps, rtol=rtol, atol=atol, shared_noise=False, observation="signals",
                             cameras=[], units="data", what="refine_signals", excitation=excitation,
                             response=response)
@@ -272,9 +272,9 @@ def crlb_signals(modes, fs: float, duration: float, noise, *, drift: int = 0, mi
         raise InputError("noise must be > 0 for every channel")
     drift = int(_checks.nonnegative("drift", drift))
     y = np.ones((T, *cs))  # values unused: the Jacobian at the truth does not depend on them
-    model, _ = _signals_model(y, fs, drift, noise, False, missing=missing)
+    model, _ = signals_model(y, fs, drift, noise, False, missing=missing)
     P, k = channel_blocks(cs)
-    params = _pack(f, z, jnp.asarray(s).reshape(f.shape[0], P, k), jnp.zeros((P, k)), drift, {})
+    params = pack_params(f, z, jnp.asarray(s).reshape(f.shape[0], P, k), jnp.zeros((P, k)), drift, {})
     cov_g, var_p, _ = covariance(model, params)
     f_std, z_std = modal_std(linear_poles(params.poles), cov_g[: 2 * f.shape[0], : 2 * f.shape[0]])
     offset = np.sqrt(np.asarray(var_p).reshape(params.local.shape)[:, 0, :]).reshape(cs)

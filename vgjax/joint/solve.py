@@ -1,10 +1,11 @@
 """The solve shared by every observation model of the joint fit: the Schur-eliminated
-Levenberg–Marquardt run and its statistics in one compiled call (:func:`_core`, batched
-:func:`_core_batch`), the start and result conversions between :class:`~vgjax.eigensystem.Modes`,
+Levenberg–Marquardt run and its statistics in one compiled call (:func:`core_jit`, batched
+:func:`core_batch`), the start and result conversions between :class:`~vgjax.eigensystem.Modes`,
 :class:`~vgjax.joint.motion.Params` and :class:`~vgjax.joint.fit.Fit` (model-based and
 robust standard errors, residual diagnostics), and the IRLS weights of the robust losses.
-Private to :mod:`vgjax.joint`: the entry points are in :mod:`vgjax.joint.api` and
-:mod:`vgjax.joint.signals`.
+Internal to :mod:`vgjax.joint`: its names carry no underscore because
+:mod:`vgjax.joint.api`, :mod:`vgjax.joint.signals` and :mod:`vgjax.joint.bootstrap` build on
+them, but they are not user API (``__all__`` is empty; the entry points are in those modules).
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ from vgjax.joint.fit import Fit, Layout
 from vgjax.joint.stats import (condition_number, linear_poles, modal_std, poles_to_modal, robust_covariance,
                                statistics, time_scores)
 
+__all__: list[str] = []
+
 
 class _Solution(eqx.Module):
     """One solve of the joint model and its statistics at the optimum."""
@@ -49,22 +52,22 @@ def _core(params0: Params, model, max_steps: int, rtol: float, atol: float) -> _
     return _Solution(params, result, n_steps, *statistics(model, params))
 
 
-_core_jit = jax.jit(_core, static_argnames=("max_steps", "rtol", "atol"))
+core_jit = jax.jit(_core, static_argnames=("max_steps", "rtol", "atol"))
 
 
-_residuals_jit = jax.jit(lambda model, params: model.residuals(params)["obs"])
+residuals_jit = jax.jit(lambda model, params: model.residuals(params)["obs"])
 
 
-def _core_batch(params, models, max_steps: int, rtol: float, atol: float, batch_size: int):
+def core_batch(params, models, max_steps: int, rtol: float, atol: float, batch_size: int):
     """:func:`_core` over a leading batch axis: ``batch_size`` recordings at a time are
     vmapped (their solver loops run in lockstep), the groups run one after another."""
     return jax.lax.map(lambda a: _core(*a, max_steps, rtol, atol), (params, models), batch_size=batch_size)
 
 
-_core_batch = jax.jit(_core_batch, static_argnames=("max_steps", "rtol", "atol", "batch_size"))
+core_batch = jax.jit(core_batch, static_argnames=("max_steps", "rtol", "atol", "batch_size"))
 
 
-def _init_modes(init, what: str = "init") -> Modes:
+def init_modes(init, what: str = "init") -> Modes:
     if isinstance(init, Fit):
         init = init.modes
     if not isinstance(init, Modes):
@@ -75,7 +78,7 @@ def _init_modes(init, what: str = "init") -> Modes:
     return init
 
 
-def _pack(frequency, damping, shapes, offset, drift_degree: int, extra: dict, drift=None) -> Params:
+def pack_params(frequency, damping, shapes, offset, drift_degree: int, extra: dict, drift=None) -> Params:
     """Parameters from modal values (Hz, ratio, ``(n, P, k)``), offsets ``(P, k)`` and
     optionally ``drift (P, d, k)``. Traceable (JAX in, JAX out)."""
     offset = jnp.asarray(offset)
@@ -83,7 +86,7 @@ def _pack(frequency, damping, shapes, offset, drift_degree: int, extra: dict, dr
     return Params(poles=log_poles(frequency, damping), local=coefficients(offset, shapes, drift), extra=extra)
 
 
-def _params_from_fit(fit: Fit, layout: Layout, model) -> Params:
+def params_from_fit(fit: Fit, layout: Layout, model) -> Params:
     """Start from an earlier :class:`Fit` of the same layout (all its parameters); no
     triangulation, so this path is traceable."""
     m = fit.modes
@@ -101,10 +104,10 @@ def _params_from_fit(fit: Fit, layout: Layout, model) -> Params:
         pose, intr = camera_params(fit.cameras)
         extra = {"pose": pose, "tau": jnp.asarray(fit.time_offsets)[1:], "intr": intr}
         extra = {k: extra[k] for k in model.extra0()}
-    return _pack(m.frequency, m.damping, shapes, offset, layout.drift_degree, extra, fit.drift)
+    return pack_params(m.frequency, m.damping, shapes, offset, layout.drift_degree, extra, fit.drift)
 
 
-def _start_poles(init: Modes):
+def start_poles(init: Modes):
     damping = np.clip(np.nan_to_num(np.asarray(init.damping, float)), 1e-5, 0.5)  # log decay rate: damping > 0
     return np.asarray(init.frequency, float), damping
 
@@ -112,7 +115,7 @@ def _start_poles(init: Modes):
 _scores_jit = jax.jit(time_scores)
 
 
-def _make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras, fs: float) -> Fit:
+def make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras, fs: float) -> Fit:
     """The :class:`Fit` of a solve; ``n_steps`` summed over every solve that led to it.
 
     Outside ``jax.grad`` (``sol`` concrete) the globals' covariance is the robust sandwich
@@ -159,7 +162,7 @@ def _make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras, fs: float
         noise = model.noise.reshape(cs)
         sol = eqx.tree_at(lambda s: s.rms, sol, sol.rms.reshape(cs))
     if not traced:
-        res = model.unweighted(_residuals_jit(model, params))
+        res = model.unweighted(residuals_jit(model, params))
         res = np.moveaxis(res, 1, 0) if isinstance(model, Cameras) else res.reshape(res.shape[0], *layout.channel_shape)
         diagnostics = residual_diagnostics(res, fs, np.asarray(f), np.asarray(z), bandwidth=bandwidth)
     # reported: the robust errors, never below the model-based ones (the Cramér–Rao bound at the estimate: no
@@ -174,7 +177,7 @@ def _make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras, fs: float
                robust_std={"frequency": f_robust, "damping": z_robust}, diagnostics=diagnostics, layout=layout)
 
 
-def _robust_weights(res_norm, kind: str, scale: float):
+def robust_weights(res_norm, kind: str, scale: float):
     """IRLS weights from residual lengths ``res_norm`` (any shape), per observation."""
     r = res_norm / scale
     if kind == "huber":
@@ -185,17 +188,17 @@ def _robust_weights(res_norm, kind: str, scale: float):
 
 
 #: Median of the length of a 2-D standard Gaussian vector (Rayleigh median, sqrt(2 ln 2)).
-_RAYLEIGH_MEDIAN = float(np.sqrt(2 * np.log(2)))
+RAYLEIGH_MEDIAN = float(np.sqrt(2 * np.log(2)))
 
 
 #: Median of |x| for a standard Gaussian x.
-_HALF_NORMAL_MEDIAN = 0.6744897501960817
+HALF_NORMAL_MEDIAN = 0.6744897501960817
 
 
-def _check_robust(robust, robust_scale, name, traced):
+def check_robust(robust, robust_scale, name, traced):
     if robust is None:
         return robust_scale
-    _robust_weights(np.zeros(1), robust, 1.0)  # validate the name before any work
+    robust_weights(np.zeros(1), robust, 1.0)  # validate the name before any work
     if robust_scale is not None:
         robust_scale = _checks.positive(name, robust_scale)
     if traced:

@@ -19,8 +19,8 @@ import numpy as np
 from vgjax import _checks
 from vgjax.camera import undistort
 from vgjax.errors import InputError
-from vgjax.tracking.subsets import (_TOL_PX, INTERPOLATIONS, _lk_affine, _pad_frames, _prefilter, _project_kernel,
-                                    _Setup, _subset_offsets, _windows, check_subset)
+from vgjax.tracking.subsets import (TOL_PX, INTERPOLATIONS, lk_affine, pad_frames, interpolation_coefficients, project_kernel,
+                                    SubsetSetup, subset_offsets, subset_windows, check_subset)
 
 __all__ = ["fundamental_matrix", "epipolar_distance", "ambiguous_match", "match_targets", "match_subsets",
            "TARGET_AMBIGUITY_MARGIN_PX", "ZNCC_AMBIGUITY_MARGIN", "MATCH_REASONS"]
@@ -264,7 +264,7 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
         raise InputError("frames must be (H, W) images")
     uv = np.asarray(_checks.array("uv", uv, ndim=2, last=2))
     h, w = check_subset(subset)
-    hh, hw = _subset_offsets((h, w))
+    hh, hw = subset_offsets((h, w))
     if interpolation not in INTERPOLATIONS:
         raise InputError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
     if not -1.0 <= float(min_correlation) <= 1.0:
@@ -291,7 +291,7 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
         if not 0 < near < far:
             raise InputError(f"depth_range_mm must be (near, far) with 0 < near < far, got {depth_range_mm!r}")
         depths = np.linspace(near, far, 2000)
-    setup = _Setup(imgs[0], uv[inside0], (h, w), None, 0, interpolation)
+    setup = SubsetSetup(imgs[0], uv[inside0], (h, w), None, 0, interpolation)
     todo = np.nonzero(inside0)[0]
     for c in range(1, len(cameras)):
         cam = cameras[c]
@@ -300,7 +300,7 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
         starts = np.full((P, 2), np.nan)
         X = centre0 + np.einsum("ij,pj,d->pdi", R0.T, rays[todo], depths)  # (P, D, 3) world points on the rays
         in_front = (X @ np.asarray(cam.R).T + np.asarray(cam.tvec))[..., 2] > 0
-        curves = np.asarray(_project_kernel(cam.K, cam.dist, cam.rvec, cam.tvec, jnp.asarray(X)))
+        curves = np.asarray(project_kernel(cam.K, cam.dist, cam.rvec, cam.tvec, jnp.asarray(X)))
         for k, p in enumerate(todo):
             cand = curves[k][in_front[k]]
             ok = (cand[:, 0] >= hw + 1) & (cand[:, 0] <= W - hw - 2) & (cand[:, 1] >= hh + 1) & (cand[:, 1] <= H - hh - 2)
@@ -314,7 +314,7 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
             pix = np.round(cand).astype(int)
             new = np.r_[True, np.any(pix[1:] != pix[:-1], axis=1)]  # each pixel once, in order along the curve
             pix, arc = pix[new], arc[new]
-            wins = _windows(img, pix, (h, w))
+            wins = subset_windows(img, pix, (h, w))
             T = setup.templ[k] - setup.templ[k].mean()
             Wz = wins - wins.mean(axis=1, keepdims=True)
             score = Wz @ T / np.maximum(np.linalg.norm(Wz, axis=1) * np.linalg.norm(T), 1e-12)
@@ -324,7 +324,7 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
         found = np.nonzero(inside0 & np.isfinite(starts[:, 0]))[0]
         if found.size:
             pad = max(h, w) + 4
-            coeffs = jnp.asarray(_pad_frames(_prefilter(img[None], interpolation), pad)[0])
+            coeffs = jnp.asarray(pad_frames(interpolation_coefficients(img[None], interpolation), pad)[0])
             sel = np.searchsorted(todo, found)
             n_pad = -(-sel.size // _MATCH_BLOCK) * _MATCH_BLOCK
             padded = np.r_[sel, np.full(n_pad - sel.size, sel[0])]  # whole blocks: one compiled size
@@ -353,7 +353,7 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
 @functools.partial(jax.jit, static_argnames=("size", "interpolation"))
 def _refine_affine(coeffs, corners, templ, grad, *, size, interpolation):
     """Affine Lucas–Kanade of every subset from its integer start (``corners (P, 2)``) in one image."""
-    return jax.vmap(lambda cr, T, G: _lk_affine(coeffs, cr, jnp.zeros(2), T, G, size, interpolation, 50, _TOL_PX))(
+    return jax.vmap(lambda cr, T, G: lk_affine(coeffs, cr, jnp.zeros(2), T, G, size, interpolation, 50, TOL_PX))(
         corners, templ, grad)
 
 #: Subsets per call of the stereo refinement (one compiled size).

@@ -65,12 +65,12 @@ def image_noise_std(frame) -> float:
 #: ``-6 z / (1 - z²) z^|k|``, here truncated at ``|k| <= 10`` (the next tap is 5e-7 of the first).
 _BSPLINE_POLE = np.sqrt(3.0) - 2.0
 
-_BSPLINE_FIR = (-6 * _BSPLINE_POLE / (1 - _BSPLINE_POLE**2)) * _BSPLINE_POLE ** np.abs(np.arange(-10, 11))
+BSPLINE_FIR = (-6 * _BSPLINE_POLE / (1 - _BSPLINE_POLE**2)) * _BSPLINE_POLE ** np.abs(np.arange(-10, 11))
 
 #: The interpolating cubic B-spline's derivative at its knots as a correlation kernel of the
 #: samples along one axis (23 taps): the prefilter, then the coefficients' central difference.
 #: Within 5 % of the ideal derivative up to 0.25 cycles/px (the central difference: 36 % low there).
-_BSPLINE_DERIVATIVE = np.convolve(_BSPLINE_FIR, [-0.5, 0.0, 0.5])
+_BSPLINE_DERIVATIVE = np.convolve(BSPLINE_FIR, [-0.5, 0.0, 0.5])
 
 #: White noise's variance gain of each interpolation's gradient filter (the sum of its squared taps).
 _GRADIENT_NOISE_GAIN = {"bspline": float(np.sum(_BSPLINE_DERIVATIVE**2)), "bicubic": 0.5}
@@ -80,7 +80,7 @@ def _gradients(image):
     gy, gx = np.gradient(np.asarray(image, dtype=np.float64))
     return gx, gy
 
-def _interpolant_gradients(image, interpolation: str):
+def interpolant_gradients(image, interpolation: str):
     """``(gx, gy)`` of the tracker's interpolant of ``image`` at its pixels, exactly:
     for ``"bspline"`` the derivative of the cubic B-spline at its knots, a 1-D filter along
     each axis (:data:`_BSPLINE_DERIVATIVE`: the prefilter and the coefficients' central

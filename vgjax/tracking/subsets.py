@@ -56,7 +56,7 @@ import numpy as np
 from vgjax import _checks
 from vgjax.camera import project_points
 from vgjax.errors import InputError
-from vgjax.tracking.precision import (_BSPLINE_FIR, _interpolant_gradients, gradient_noise_floor,
+from vgjax.tracking.precision import (BSPLINE_FIR, interpolant_gradients, gradient_noise_floor,
                                       image_noise_std, noise_limited_std)
 
 __all__ = ["select_points", "image_noise_std", "noise_limited_std", "gradient_noise_floor", "track_subsets", "METHODS",
@@ -69,20 +69,20 @@ WARPS = ("translation", "affine")
 INTERPOLATIONS = ("bspline", "bicubic")
 #: Gauss–Newton stops when a step moves the subset less than this, px (the next step would
 #: be of its square: far below any image noise).
-_TOL_PX = 1e-3
+TOL_PX = 1e-3
 
 
 # ----------------------------------------------------------------------------- images
 
 
-def _subset_offsets(subset):
+def subset_offsets(subset):
     h, w = subset
     return (h - 1) // 2, (w - 1) // 2
 
 
-def _windows(image, centres, subset) -> np.ndarray:
+def subset_windows(image, centres, subset) -> np.ndarray:
     """``(P, h w)`` pixels of ``image`` in the subsets centred on the integer ``centres (P, 2)``."""
-    hh, hw = _subset_offsets(subset)
+    hh, hw = subset_offsets(subset)
     rows = centres[:, 1, None] + np.arange(-hh, hh + 1)[None]
     cols = centres[:, 0, None] + np.arange(-hw, hw + 1)[None]
     return np.asarray(image)[rows[:, :, None], cols[:, None, :]].reshape(len(centres), -1)
@@ -90,7 +90,7 @@ def _windows(image, centres, subset) -> np.ndarray:
 
 def _subset_gradients(gx, gy, centres, subset) -> np.ndarray:
     """``(P, h w, 2)`` image gradients in each subset."""
-    return np.stack([_windows(gx, centres, subset), _windows(gy, centres, subset)], axis=-1)
+    return np.stack([subset_windows(gx, centres, subset), subset_windows(gy, centres, subset)], axis=-1)
 
 
 #: The 1-D mode's sign convention: a gradient direction ``n`` is taken with ``n_x + n_y >= 0``
@@ -189,7 +189,7 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
     if img.ndim != 2:
         raise InputError(f"frame must be an (H, W) image, got shape {img.shape}")
     h, w = check_subset(subset)
-    hh, hw = _subset_offsets((h, w))
+    hh, hw = subset_offsets((h, w))
     x, y, rw, rh = _check_roi(roi, img.shape)
     step = max(1, (min(h, w) + 1) // 2) if grid is None else int(_checks.positive("grid", grid, integer=True))
     if method not in ("grid", "shi-tomasi"):
@@ -217,7 +217,7 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
             raise InputError("no Shi-Tomasi corners in the roi: the texture has no corners (stripes?): use "
                              "method='grid' with direction='gradient'")
         centres = np.round(found.reshape(-1, 2)).astype(int) + [u_lo, v_lo]
-    g = _subset_gradients(*_interpolant_gradients(img, interpolation), centres, (h, w))
+    g = _subset_gradients(*interpolant_gradients(img, interpolation), centres, (h, w))
     Hs = np.einsum("pni,pnj->pij", g, g)
     n = _directions(Hs)[0] if direction == "gradient" else None
     stds = np.asarray(noise_limited_std(Hs, 2.0 * sigma**2, n, gradient_noise_floor(h * w, sigma**2, interpolation)))
@@ -254,7 +254,7 @@ def _kernel_weights(f, interpolation: str):
     return jnp.stack([far(1 + f), near(f), near(1 - f), far(2 - f)])
 
 
-def _prefilter(frames, interpolation: str):
+def interpolation_coefficients(frames, interpolation: str):
     """Interpolation coefficients of ``(n, H, W)`` frames as float64: the cubic B-spline
     prefilter (mirror boundaries, a separable FIR) for ``"bspline"``, the frames themselves
     for ``"bicubic"``."""
@@ -263,7 +263,7 @@ def _prefilter(frames, interpolation: str):
     frames = np.asarray(frames, dtype=np.float64)
     if interpolation != "bspline":
         return frames
-    return np.stack([cv2.sepFilter2D(f, cv2.CV_64F, _BSPLINE_FIR, _BSPLINE_FIR, borderType=cv2.BORDER_REFLECT_101)
+    return np.stack([cv2.sepFilter2D(f, cv2.CV_64F, BSPLINE_FIR, BSPLINE_FIR, borderType=cv2.BORDER_REFLECT_101)
                      for f in frames])
 
 
@@ -369,7 +369,7 @@ def _affine_matrix(p):
     return jnp.array([[1 + p[2], p[3], p[0]], [p[4], 1 + p[5], p[1]], [0.0, 0.0, 1.0]])
 
 
-def _lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_iterations, tol):
+def lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_iterations, tol):
     """Inverse-compositional Gauss–Newton, affine warp about the subset centre, ZNSSD (per point).
     Returns ``(d (2,) translation of the centre, zncc, std (2,), converged, A (2, 2))``, ``A``
     the warp's linear part (a point at ``x`` from the centre moves by ``d + (A - I) x``)."""
@@ -407,18 +407,18 @@ def _lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_it
 # ----------------------------------------------------------------------------- chunk engines
 
 
-class _Setup:
+class SubsetSetup:
     """Per-camera templates, gradients and directions of the subsets (host arrays)."""
 
     def __init__(self, reference, uv0, subset, direction, pad, interpolation="bicubic"):
         self.subset = subset
-        hh, hw = _subset_offsets(subset)
+        hh, hw = subset_offsets(subset)
         self.centres = np.round(uv0).astype(int)  # (P, 2) integer subset centres
         self.offset = uv0 - self.centres  # each point's sub-pixel place in its subset
         self.corners = self.centres - [hw, hh] + pad  # top-left pixel in the padded frame
         # the gradient of the interpolant at the pixels (consistent steps: quadratic convergence)
-        self.templ = _windows(np.asarray(reference, dtype=np.float64), self.centres, subset)
-        self.grad = _subset_gradients(*_interpolant_gradients(reference, interpolation), self.centres, subset)
+        self.templ = subset_windows(np.asarray(reference, dtype=np.float64), self.centres, subset)
+        self.grad = _subset_gradients(*interpolant_gradients(reference, interpolation), self.centres, subset)
         hess = np.einsum("pni,pnj->pij", self.grad, self.grad)
         self.near_sign_boundary = np.zeros(len(uv0), bool)  # gradient directions whose sign may flip
         if direction is None:
@@ -467,7 +467,7 @@ def _lk_point(frame, corner, T, G, n, offset, d0, *, size, warp, interpolation, 
     start = d0 if search == 0 else _coarse_search(frame, corner, d0, templ_zm, jnp.sqrt(jnp.sum(templ_zm**2)),
                                                   size, search)
     if warp == "affine":
-        d, zncc, std, conv, A = _lk_affine(frame, corner, start, T, G, size, interpolation, max_iterations, tol)
+        d, zncc, std, conv, A = lk_affine(frame, corner, start, T, G, size, interpolation, max_iterations, tol)
         d = d + (A - jnp.eye(2)) @ offset
     else:
         d, zncc, std, conv = _lk_translation(frame, corner, start, T, G, n, size, interpolation, max_iterations, tol)
@@ -570,7 +570,7 @@ def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
     common case pays for neither, and one slow subset does not hold up the others."""
     kw = dict(size=size, warp=warp, interpolation=interpolation)
     first = min(_FIRST_PASS_ITERATIONS, max_iterations)
-    out, last = _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, _TOL_PX,
+    out, last = _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, TOL_PX,
                           search=0, max_iterations=first, **kw)
     d, zncc, std, good, start = (np.array(x) for x in out)
     if (search == 0 and first == max_iterations) or good.all():
@@ -590,7 +590,7 @@ def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
             d0 = d[t_pad, p_pad] if search_here == 0 else start[t_pad, p_pad]
             again = _lk_observations(coeffs, jnp.asarray(t_pad, dtype=jnp.int32), corners[p_pad], templ[p_pad],
                                      grad[p_pad], directions[p_pad], offsets[p_pad], jnp.asarray(d0),
-                                     min_correlation, _TOL_PX,
+                                     min_correlation, TOL_PX,
                                      search=search_here, max_iterations=max_iterations, **kw)
             for full, part in zip((d, zncc, std, good), again):
                 full[t_sel, p_sel] = np.asarray(part)[:n]
@@ -607,7 +607,7 @@ def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
     return (d, zncc, std, good), (jnp.asarray(d_last), jnp.asarray(v))
 
 
-def _pad_frames(frames, pad: int):
+def pad_frames(frames, pad: int):
     return np.pad(frames, ((0, 0), (pad, pad), (pad, pad)), mode="edge")
 
 
@@ -633,7 +633,7 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
         reference = np.mean(np.asarray(video[start:start + reference_frames], dtype=np.float64), axis=0)
         given = direction if direction is None or isinstance(direction, str) else direction[c, idx]
         # the simplified flow samples no frame, but its gradients are the B-spline's (the exact derivative)
-        setup = _Setup(reference, uv0[c, idx], subset, given, pad, interpolation if method == "lk" else "bspline")
+        setup = SubsetSetup(reference, uv0[c, idx], subset, given, pad, interpolation if method == "lk" else "bspline")
         directions_out[c, idx] = setup.directions
         if setup.near_sign_boundary.any():
             warnings.warn(f"track: camera {c}: points {idx[setup.near_sign_boundary].tolist()[:10]} have gradient "
@@ -647,19 +647,19 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
         state = (jnp.zeros((idx.size, 2)), jnp.zeros((idx.size, 2)))  # LK: displacement, velocity per frame
         d_ref = jnp.zeros((idx.size, 2))
         if method == "sof":  # the first reference and its gradients, to shift it where the motion has gone
-            ref_images = np.stack([reference, *_interpolant_gradients(reference, "bspline")])
-            shifted_refs = tuple(jnp.asarray(_pad_frames(_prefilter(ref_images, "bspline"), pad)))
+            ref_images = np.stack([reference, *interpolant_gradients(reference, "bspline")])
+            shifted_refs = tuple(jnp.asarray(pad_frames(interpolation_coefficients(ref_images, "bspline"), pad)))
         for a, frames in video.chunks(chunk, start, stop):
             n = len(frames)
             if n < chunk:  # one compiled shape for the whole video
                 frames = np.concatenate([frames, np.repeat(frames[-1:], chunk - n, axis=0)])
             if method == "lk":
-                coeffs = jnp.asarray(_pad_frames(_prefilter(frames, interpolation), pad))
+                coeffs = jnp.asarray(pad_frames(interpolation_coefficients(frames, interpolation), pad))
                 (d, zncc, s, good), state = _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
                                                                 min_correlation, subset, warp, interpolation,
                                                                 int(search_px), int(max_iterations))
             else:
-                padded = jnp.asarray(_pad_frames(np.asarray(frames, dtype=np.float64), pad))
+                padded = jnp.asarray(pad_frames(np.asarray(frames, dtype=np.float64), pad))
                 (d, zncc, s, good), (templ, grad, d_ref) = _sof_chunk(padded, shifted_refs, corners, templ, grad,
                                                                       directions, d_ref, rereference_px,
                                                                       size=subset, one_d=direction is not None)
@@ -691,6 +691,6 @@ def _floor_reference_std(std):
 # ----------------------------------------------------------------------------- stereo
 
 
-_project_kernel = jax.jit(project_points)
+project_kernel = jax.jit(project_points)
 
 

@@ -36,7 +36,7 @@ from vgjax.tracking.tracks import Tracks
 __all__ = ["track", "detect_targets"]
 
 
-def _templates(frame, uv, h: int):
+def target_templates(frame, uv, h: int):
     """``(P, 2h+1, 2h+1)`` float32 patches of ``frame`` centred on the rounded ``uv``."""
     pad = np.pad(frame.astype(np.float32), h + 1, mode="edge")
     centre = np.round(uv).astype(int) + h + 1
@@ -53,7 +53,7 @@ def _parabolic_peak(a: float, b: float, c: float) -> float:
     return 0.5 * (a - c) / curvature if curvature < 0 else 0.0
 
 
-def _coarse(frames, templates, seeds, search: int, min_correlation: float, lost_for):
+def coarse_search(frames, templates, seeds, search: int, min_correlation: float, lost_for):
     """Frame-by-frame template matching: ``(n, P, 2)`` positions and ``(n, P)`` found flags.
 
     Each target is searched within ``search`` px of its previous found position (of the
@@ -231,7 +231,7 @@ def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets",
             continue
         start_c = uv0[c, idx]
         first_frame = video[start]
-        templates = _templates(first_frame, start_c, h)
+        templates = target_templates(first_frame, start_c, h)
         shapes = detect.corner_shapes(first_frame, start_c, half_window=h)[0] if kind == "corner" else None
         if state is not None and c == resume_camera:
             last, coarse_pos = state["last"].copy(), state["coarse_pos"].copy()
@@ -244,7 +244,7 @@ def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets",
             first = start
         for a, frames in video.chunks(chunk, first, stop):
             n = len(frames)
-            seeds, found = _coarse(frames, templates, coarse_pos, search, min_correlation, lost_for)
+            seeds, found = coarse_search(frames, templates, coarse_pos, search, min_correlation, lost_for)
             coarse_pos = np.where(np.isfinite(seeds[-1]), seeds[-1], coarse_pos) if n else coarse_pos
             for t in range(n):  # frames where a target was not found: start at its last found place
                 seeds[t] = np.where(found[t][:, None], seeds[t], seeds[t - 1] if t else last)
