@@ -88,6 +88,10 @@ def test_cli_failures_are_one_line_exit_2_before_any_work(tmp_path):
         (("track", str(corrupt), "--kind", "dot", "-o", str(tmp_path / "t.npz")), "--points"),
         (("track", str(corrupt), "--fs", "100", "-o", str(tmp_path / "t.npz")), "clip.mp4"),
         (("track", str(folder), "-o", str(tmp_path / "t.npz")), "vgjax track --fs HZ"),  # flags, not fs=
+        (("track", str(corrupt), "--method", "sof", "--warp", "affine", "-o", str(tmp_path / "t.npz")),
+         "--warp is a setting of method 'lk'"),  # every option reachable, named as the flag
+        (("track", str(corrupt), "--half-window", "7", "--method", "lk", "-o", str(tmp_path / "t.npz")),
+         "--half-window is a setting of method 'targets'"),
         (("demo", "--duration", "x"), "invalid float value"),
         (("frobnicate",), "invalid choice"),
     ]

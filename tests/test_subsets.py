@@ -296,7 +296,10 @@ def test_tracks_with_std_round_trip_and_default_points(tmp_path, showcase):
 @pytest.mark.parametrize("kw, message", [
     ({"method": "dic"}, "method must be"),
     ({"method": "lk", "subset": (10, 11)}, "odd sizes"),
-    ({"method": "sof", "warp": "affine"}, "warp='affine' is for method 'lk'"),
+    ({"method": "sof", "warp": "affine"}, "warp is a setting of method 'lk', not of 'sof'"),
+    ({"method": "lk", "half_window": 7}, "half_window is a setting of method 'targets'"),
+    ({"method": "targets", "subset": 21}, "subset is a setting of the target-less methods"),
+    ({"method": "lk", "options": tracking.TargetOptions()}, "options must be a vgjax.tracking.SubsetOptions"),
     ({"method": "lk", "warp": "affine", "direction": "gradient"}, "warp='translation' only"),
     ({"method": "lk", "checkpoint": "c.npz"}, "does not resume"),
     ({"method": "lk", "search_px": 1.5}, "whole number"),
@@ -304,6 +307,17 @@ def test_tracks_with_std_round_trip_and_default_points(tmp_path, showcase):
 def test_bad_arguments_are_named(showcase, kw, message):
     with pytest.raises(InputError, match=message):
         tracking.track(showcase, [[100.0, 20.0]], **kw)
+
+
+def test_options_object_and_keywords_are_one_setting(showcase):
+    """track(options=SubsetOptions(...)) is track(**fields); keywords at their defaults leave
+    the options as they are, keywords away from them replace their fields."""
+    opts = tracking.SubsetOptions(subset=15, search_px=0)
+    a = tracking.track(showcase, [[100.0, 20.0]], method="lk", options=opts, stop=6)
+    b = tracking.track(showcase, [[100.0, 20.0]], method="lk", subset=(15, 15), search_px=0, stop=6)
+    np.testing.assert_array_equal(a.uv, b.uv)
+    assert tracking.method_options("lk", opts, subset=(11, 11)).subset == (15, 15)  # at the default: kept
+    assert tracking.method_options("lk", opts, subset=21).subset == (21, 21)
 
 
 def test_points_near_the_border_are_refused(showcase):

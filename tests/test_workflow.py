@@ -87,6 +87,9 @@ def test_project_file_errors(tmp_path, capsys):
         load_project(bad)
     assert vgjax.cli.main(["run", str(bad)]) == 2
     assert "half_windw" in capsys.readouterr().err
+    bad.write_text('[calibration]\ncameras = "c.json"\n[tracking]\nvideos = ["a"]\nmethod = "lk"\nsearch_px = -1\n')
+    with pytest.raises(InputError, match=r"p.toml: \[tracking\] search_px must be"):  # every option reachable
+        load_project(bad)
     bad.write_text('[calibration]\ncameras = "c.json"\n[tracking]\nvideos = ["a"]\nchunk = "big"\n')
     with pytest.raises(InputError, match="chunk must be a int"):
         load_project(bad)

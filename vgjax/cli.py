@@ -292,6 +292,11 @@ def _calibrate(args) -> int:
     return 0
 
 
+#: ``vgjax track`` flags that are fields of the methods' options (TargetOptions, SubsetOptions).
+_TRACK_SETTINGS = ("kind", "half_window", "max_jump_px", "min_quality", "min_correlation", "reference_frames", "warp",
+                   "search_px", "interpolation", "max_iterations", "rereference_px")
+
+
 def _track(args) -> int:
     import vgjax
 
@@ -300,7 +305,7 @@ def _track(args) -> int:
         raise InputError(f"-o {args.output!r}: the tracks file must end in .npz")
     if args.max_targets < 1:
         raise InputError(f"--max-targets must be a positive number of targets, got {args.max_targets}")
-    if args.kind != "corner" and not args.points:
+    if args.kind not in (None, "corner") and not args.points:
         raise InputError(f"--kind {args.kind} targets are not detected automatically (only corner targets are): "
                          "give their start pixels with --points")
     if not out.absolute().parent.is_dir():
@@ -308,17 +313,25 @@ def _track(args) -> int:
     cameras = vgjax.load_cameras(args.cameras) if args.cameras else None
     t0 = time.perf_counter()
     subset_method = args.method != "targets"
-    if not subset_method and (args.roi or args.grid or args.subset or args.direction):
-        raise InputError("--roi, --grid, --subset and --direction are for --method lk or sof (target-less)")
-    subset = _ints(args.subset, "--subset", (1, 2)) if args.subset else (11, 11)
-    options = dict(method=args.method, roi=_ints(args.roi, "--roi", (4,)) if args.roi else None, grid=args.grid,
-                   subset=subset * 2 if len(subset) == 1 else subset,
-                   direction=DIRECTIONS[args.direction or "auto"]) if subset_method else \
-        dict(checkpoint=out.with_name(out.stem + ".checkpoint.npz"))
+    if not subset_method and (args.roi or args.grid):
+        raise InputError("--roi and --grid are for --method lk or sof (target-less)")
+    settings = {name: getattr(args, name) for name in _TRACK_SETTINGS if getattr(args, name) is not None}
+    if args.subset:
+        subset = _ints(args.subset, "--subset", (1, 2))
+        settings["subset"] = subset * 2 if len(subset) == 1 else subset
+    if args.direction:
+        settings["direction"] = DIRECTIONS[args.direction]
+    try:  # the method's settings, named as the flags
+        options = vgjax.tracking.method_options(args.method, **settings)
+    except InputError as exc:
+        name = str(exc).split(" ", 1)[0]
+        raise InputError(f"--{name.replace('_', '-')} {str(exc).split(' ', 1)[1]}" if name in settings
+                         else str(exc)) from None
     tracks, _ = track_videos(args.videos, cameras=cameras, points=args.points, fs=args.fs,
-                             max_targets=args.max_targets, depth_range_mm=args.depth_range,
-                             half_window=args.half_window, kind=args.kind, progress=not args.quiet, echo=print,
-                             **options)
+                             max_targets=args.max_targets, depth_range_mm=args.depth_range, method=args.method,
+                             roi=_ints(args.roi, "--roi", (4,)) if args.roi else None, grid=args.grid,
+                             options=options, progress=not args.quiet, echo=print,
+                             checkpoint=None if subset_method else out.with_name(out.stem + ".checkpoint.npz"))
     tracks.save(out)
     print(f"{tracks.summary()}; wrote {out} in {time.perf_counter() - t0:.1f} s")
     return 0
@@ -449,11 +462,16 @@ def main(argv=None) -> int:
     trk.add_argument("--fs", type=float, help="frame rate, Hz: needed for image folders (they carry none); for a "
                                               "video file it overrides the rate the file states (a container's "
                                               "rate is often a playback rate, not the camera's)")
-    trk.add_argument("--kind", default="corner", choices=["corner", "dot"], help="target kind (default corner)")
+    trk.add_argument("--kind", choices=["corner", "dot"], help="targets: target kind (default corner)")
     trk.add_argument("--max-targets", type=int, default=100, help="at most this many detected targets")
     trk.add_argument("--depth-range", type=float, nargs=2, metavar=("NEAR", "FAR"),
                      help="depth of the structure in camera 0, mm (helps the epipolar matching)")
-    trk.add_argument("--half-window", type=int, default=5, help="target window half-size, px (default 5)")
+    trk.add_argument("--half-window", type=int, help="targets: target window half-size, px (default 5)")
+    trk.add_argument("--max-jump-px", type=float, help="targets: coarse search radius per frame, px (default 3)")
+    trk.add_argument("--min-quality", type=float, help="targets: lowest corner quality (contrast-to-noise) kept "
+                                                       "(default 8)")
+    trk.add_argument("--min-correlation", type=float, help="lowest correlation that counts as found (default "
+                                                           "0.5 targets' coarse step, 0.8 subsets' ZNCC)")
     trk.add_argument("--method", default="targets", choices=["targets", "lk", "sof"],
                      help="targets (default), or target-less subsets: lk (Lucas-Kanade) or sof (simplified optical "
                           "flow) for stripes, speckle, texture")
@@ -466,6 +484,15 @@ def main(argv=None) -> int:
     trk.add_argument("--direction", choices=sorted(DIRECTIONS),
                      help="lk/sof: gradient = the 1-D mode for stripes, 2d = both components (default auto: "
                           "sof 1-D, lk 2-D)")
+    trk.add_argument("--reference-frames", type=int, help="lk/sof: mean of this many frames as the reference "
+                                                          "(default 1)")
+    trk.add_argument("--warp", choices=["translation", "affine"], help="lk: subset warp (default translation)")
+    trk.add_argument("--search-px", type=int, help="lk: coarse ZNCC search radius, px (default 2; 0: none)")
+    trk.add_argument("--interpolation", choices=["bspline", "bicubic"], help="lk: image interpolation "
+                                                                            "(default bspline)")
+    trk.add_argument("--max-iterations", type=int, help="lk: Gauss-Newton iterations per frame (default 20)")
+    trk.add_argument("--rereference-px", type=float, help="sof: displacement that takes a new reference, px "
+                                                          "(default 0.25)")
     trk.add_argument("--quiet", action="store_true", help="no progress line")
     trk.add_argument("-o", "--output", default="tracks.npz", help="tracks file (.npz)")
     trk.set_defaults(run=_track)

@@ -27,6 +27,9 @@ silently fall back to a default)::
     # grid = 6                             # their grid step, px
     # subset = [11, 11]                    # subset size h, w px
     # direction = "gradient"               # the 1-D mode for stripes, or "2d" (default "auto": "sof" 1-D, "lk" 2-D)
+    # ... and every other field of vgjax.tracking.TargetOptions (kind, max_jump_px, min_quality,
+    # min_correlation) or SubsetOptions (reference_frames, warp, search_px, interpolation,
+    # max_iterations, rereference_px) by the same name
     # chunk = 128
     # start = 0
     # stop = 9000
@@ -62,6 +65,7 @@ after the last completed chunk: running the same project again resumes from ther
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import sys
@@ -90,7 +94,9 @@ _SCHEMA = {
                     "marker_mm": float, "dictionary": str, "fix_aspect_ratio": bool, "refine": str},
     "tracking": {"videos": list, "fs": float, "points": str, "max_targets": int, "depth_range_mm": list,
                  "half_window": int, "chunk": int, "start": int, "stop": int, "kind": str, "method": str,
-                 "roi": list, "grid": int, "subset": list, "direction": str},
+                 "roi": list, "grid": int, "subset": list, "direction": str, "max_jump_px": float,
+                 "min_quality": float, "min_correlation": float, "reference_frames": int, "warp": str,
+                 "search_px": int, "interpolation": str, "max_iterations": int, "rereference_px": float},
     "identification": {"joint": bool, "robust": str, "fmax": float, "excitation": str, "response": str},
     "design": {"prediction": str, "fs": float, "duration": float, "noise_px": float, "criterion": str,
                "fixed": list, "steps": int, "starts": int, "margin_px": float, "min_depth_mm": float,
@@ -156,6 +162,12 @@ def load_project(path, *, batch: bool = False, design: bool = False) -> dict:
             raise InputError(f"{source}: [tracking] direction must be one of {sorted(DIRECTIONS)}, got "
                              f"{trk['direction']!r}")
         trk["direction"] = DIRECTIONS[trk["direction"]]
+    from vgjax.tracking import method_options
+
+    try:  # the method's settings, checked here so that the message names the file
+        method_options(trk.get("method", "targets"), **_method_settings(trk))
+    except InputError as exc:
+        raise InputError(f"{source}: [tracking] {exc}") from None
     if "cameras" in cal:
         cal["cameras"] = resolve(cal["cameras"])
     elif "images" in cal:
@@ -244,9 +256,8 @@ def _step(echo, what: str):
 
 
 def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int = 100, depth_range_mm=None,
-                 half_window: int = 5, chunk: int = 128, start: int = 0, stop=None, kind: str = "corner",
-                 method: str = "targets", roi=None, grid=None, subset=(11, 11), direction="auto",
-                 progress: bool = True, checkpoint=None, echo=None):
+                 chunk: int = 128, start: int = 0, stop=None, method: str = "targets", roi=None, grid=None,
+                 options=None, progress: bool = True, checkpoint=None, echo=None, **settings):
     """Open the videos, find the start pixels (targets, or well-textured subsets), track them.
 
     Args:
@@ -260,8 +271,9 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
             with ``roi``, ``grid``, ``subset``) and, with several cameras, found in the others
             along epipolar curves (:func:`vgjax.tracking.match_subsets`).
         method: as :func:`vgjax.tracking.track`.
-        subset: as :func:`vgjax.tracking.track`.
-        direction: as :func:`vgjax.tracking.track`.
+        options: the method's :class:`vgjax.tracking.TargetOptions` / :class:`~vgjax.tracking.SubsetOptions`.
+        **settings: their fields by name (``half_window``, ``kind``, ``subset``, ``direction``,
+            ``warp``, ...), replacing those of ``options`` (:func:`vgjax.tracking.method_options`).
         roi: ``(x, y, width, height)`` px of camera 0 where points are chosen (subset methods).
         grid: the points' grid step, px (subset methods; default half the subset).
         fs: frame rate for image folders, Hz. Others: as :func:`vgjax.tracking.track`.
@@ -277,6 +289,7 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
     from vgjax import io, tracking
     from vgjax.results import file_info
 
+    opts = tracking.method_options(method, options, **settings)
     paths = [os.fspath(v) for v in videos]
     unrated = [p for p in paths if fs is None and io.is_image_sequence(p)]
     if unrated:
@@ -303,15 +316,15 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
         raise InputError(f"start must be a frame index in [0, {n_frames}) (the videos hold {n_frames} frames), "
                          f"got {start}")
     subset_method = method in ("lk", "sof")
-    if points is None and kind != "corner" and not subset_method:
-        raise InputError(f"targets of kind {kind!r} are not detected automatically (only corner targets are): give "
-                         "their start pixels (--points / points =)")
+    if points is None and not subset_method and opts.kind != "corner":
+        raise InputError(f"targets of kind {opts.kind!r} are not detected automatically (only corner targets are): "
+                         "give their start pixels (--points / points =)")
     if points is None and subset_method:
         from vgjax.tracking import subsets
 
-        one_d = subsets.resolve_direction(method, direction) is not None
+        one_d = subsets.resolve_direction(method, opts.direction) is not None
         first = [v[start] for v in opened]
-        pts = tracking.select_points(first[0], roi=roi, grid=grid, subset=subset,
+        pts = tracking.select_points(first[0], roi=roi, grid=grid, subset=opts.subset,
                                      direction="gradient" if one_d else None,
                                      interpolation="bspline")  # the default LK's, and the flow's gradients
         if len(opened) == 1:
@@ -320,7 +333,7 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
             raise InputError("matching subsets between cameras needs the calibrated cameras (--cameras), or give "
                              "the start pixels (--points)")
         else:
-            h, w = subsets.check_subset(subset)
+            h, w = opts.subset
             uv0 = tracking.match_subsets(cameras, first, pts, subset=(max(h, 21), max(w, 21)),
                                          depth_range_mm=depth_range_mm)
             uv0 = uv0[:, np.isfinite(uv0[1:, :, 0]).any(axis=0)]  # seen by camera 0 and at least one other
@@ -328,7 +341,8 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
                 raise InputError(f"no subset of camera 0 was found in the other cameras' frame {start} (ZNCC along "
                                  "the epipolar curves below 0.8): check the cameras file and the frames' sync")
     elif points is None:
-        detections = [tracking.detect_targets(v[start], max_targets=max_targets, half_window=half_window) for v in opened]
+        detections = [tracking.detect_targets(v[start], max_targets=max_targets, half_window=opts.half_window)
+                      for v in opened]
         if len(opened) == 1:
             uv0 = detections[0][None]
         elif cameras is None:
@@ -342,18 +356,24 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
         uv0 = load_points(points, len(opened))
     else:
         uv0 = np.asarray(points, dtype=float)
-    options = dict(kind=kind, half_window=half_window, checkpoint=checkpoint) if not subset_method else \
-        dict(method=method, subset=subset, direction=direction)
-    tracks = tracking.track(opened, uv0, chunk=chunk, start=start, stop=stop,
-                         progress=ProgressLine("tracking") if progress else None, **options)
+    tracks = tracking.track(opened, uv0, method=method, options=opts, chunk=chunk, start=start, stop=stop,
+                            progress=ProgressLine("tracking") if progress else None, checkpoint=checkpoint)
     inputs = {f"video_{c}": file_info(p) for c, p in enumerate(paths) if Path(p).is_file()}
     return tracks, inputs
 
 
+def _method_settings(tracking: dict) -> dict:
+    """The ``[tracking]`` keys that are fields of the methods' options."""
+    from vgjax.tracking import SubsetOptions, TargetOptions
+
+    fields = {f.name for cls in (TargetOptions, SubsetOptions) for f in dataclasses.fields(cls)}
+    return {k: v for k, v in tracking.items() if k in fields}
+
+
 def tracking_options(tracking: dict) -> dict:
     """A project's ``[tracking]`` keys as :func:`track_videos` keyword arguments (less ``videos``, ``points``)."""
-    return {k: tracking[k] for k in ("fs", "max_targets", "depth_range_mm", "half_window", "chunk", "start", "stop",
-                                     "kind", "method", "roi", "grid", "subset", "direction") if k in tracking}
+    return {k: tracking[k] for k in ("fs", "max_targets", "depth_range_mm", "chunk", "start", "stop", "method",
+                                     "roi", "grid") if k in tracking} | _method_settings(tracking)
 
 
 def identify_tracked(tracks, cameras, *, joint: bool = True, robust=None, settings=None, inputs=None,

@@ -34,8 +34,8 @@ from vgjax.pipeline import despike_with_warning
 from vgjax.triangulation import pixel_sqrt_information, triangulate, undetermined_coordinates, undetermined_message
 
 from vgjax.joint.signals import fit_channels, signals_model, excitation_kind
-from vgjax.joint.solve import (RAYLEIGH_MEDIAN, check_robust, core_batch, core_jit, init_modes, make_fit, pack_params,
-                               params_from_fit, residuals_jit, robust_weights, start_poles)
+from vgjax.joint.solve import (RAYLEIGH_MEDIAN, check_robust, core_batch, core_jit, init_modes, irls, make_fit,
+                               pack_params, params_from_fit, residuals_jit, start_poles)
 
 __all__ = ["refine", "refine_batch", "crlb", "residuals", "outlier_report", "joint_problem"]
 
@@ -256,16 +256,11 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
     run = lambda p, m: core_jit(p, m, int(max_steps), float(rtol), float(atol))  # noqa: E731
     sol = run(params, model)
     steps = sol.n_steps  # Fit.n_steps counts the steps of every solve below
-    if robust is not None:
-        seen = np.isfinite(uv).all(-1) / float(model.noise_px) ** 2
-        for _ in range(3):
-            res = model.unweighted(residuals_jit(model, sol.params))
-            length = np.sqrt(np.nansum(res**2, axis=-1))  # a component not measured (NaN) adds nothing
-            scale = robust_scale_px or 3.0 * np.median(length[seen > 0]) / RAYLEIGH_MEDIAN
-            weight = np.nan_to_num(robust_weights(length, robust, scale)) * seen  # 0 where unobserved
-            model = eqx.tree_at(lambda m: m.weight, model, jnp.asarray(weight))
-            sol = run(sol.params, model)
-            steps = steps + sol.n_steps
+    if robust is not None:  # a component not measured (NaN) adds nothing to the length
+        length = lambda p: np.sqrt(np.nansum(model.unweighted(residuals_jit(model, p)) ** 2, axis=-1))  # noqa: E731
+        sol, model, more = irls(run, sol, model, length, np.isfinite(uv).all(-1) / float(model.noise_px) ** 2,
+                                robust, robust_scale_px, RAYLEIGH_MEDIAN)
+        steps = steps + more
     if noise_px is None and (_checks.is_traced(sol.rms) or float(sol.rms) > NOISE_FREE_PX):
         model = model.reweighted(sol.rms)
         sol = run(sol.params, model)

@@ -8,7 +8,6 @@ camera's image-plane tracks), :func:`refine_signals` and its bound :func:`crlb_s
 from __future__ import annotations
 
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
@@ -21,8 +20,8 @@ from vgjax.joint.fit import Fit, Layout
 from vgjax.joint.motion import Params, log_poles, time_basis
 from vgjax.joint.observe import Signals, channel_blocks
 from vgjax.joint.stats import covariance, linear_poles, modal_std, unexplained_peaks, warn_health
-from vgjax.joint.solve import (HALF_NORMAL_MEDIAN, RAYLEIGH_MEDIAN, check_robust, core_jit, init_modes, make_fit,
-                               pack_params, params_from_fit, residuals_jit, robust_weights, start_poles)
+from vgjax.joint.solve import (HALF_NORMAL_MEDIAN, RAYLEIGH_MEDIAN, check_robust, core_jit, init_modes, irls,
+                               make_fit, pack_params, params_from_fit, residuals_jit, start_poles)
 
 __all__ = ["refine_signals", "crlb_signals"]
 
@@ -126,19 +125,14 @@ def fit_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_steps, 
         model = model.reweighted(sol.rms)
         sol = run(sol.params, model)
         steps = steps + sol.n_steps
-    if robust is not None:
-        base = seen_b / np.asarray(model.noise)[None] ** 2
-        for _ in range(3):
-            res = model.unweighted(residuals_jit(model, sol.params)) / np.asarray(model.noise)[None]  # in noise units
-            length = np.linalg.norm(res, axis=-1) if shared_noise else np.abs(res)
-            med = RAYLEIGH_MEDIAN if shared_noise and res.shape[-1] == 2 else HALF_NORMAL_MEDIAN
-            scale = (robust_scale / float(np.mean(np.asarray(model.noise))) if robust_scale
-                     else 3.0 * np.nanmedian(length[np.isfinite(length)]) / med)
-            w = np.nan_to_num(robust_weights(length, robust, scale))
-            w = w[..., None] if shared_noise else w
-            model = eqx.tree_at(lambda m: m.weight, model, jnp.asarray(np.broadcast_to(w, base.shape) * base))
-            sol = run(sol.params, model)
-            steps = steps + sol.n_steps
+    if robust is not None:  # lengths in noise units: per sample (shared noise) or per channel
+        noise_b = np.asarray(model.noise)[None]
+        unit = lambda p: model.unweighted(residuals_jit(model, p)) / noise_b  # noqa: E731
+        length = (lambda p: np.linalg.norm(unit(p), axis=-1)) if shared_noise else (lambda p: np.abs(unit(p)))
+        med = RAYLEIGH_MEDIAN if shared_noise and noise_b.shape[-1] == 2 else HALF_NORMAL_MEDIAN
+        scale = robust_scale / float(np.mean(noise_b)) if robust_scale else None
+        sol, model, more = irls(run, sol, model, length, seen_b / noise_b**2, robust, scale, med)
+        steps = steps + more
     fit = make_fit(sol, steps, model, layout, cameras, fs)
     res = model.unweighted(residuals_jit(model, sol.params)).reshape(T, *cs)  # data units
     sigma = np.asarray(model.noise).reshape(cs)

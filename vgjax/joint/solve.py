@@ -187,6 +187,42 @@ def robust_weights(res_norm, kind: str, scale: float):
     raise InputError(f"robust must be None, 'huber' or 'cauchy', got {kind!r}")
 
 
+def irls(run, sol, model, lengths, base, loss: str, scale, median: float, rounds: int = 3):
+    """Iteratively reweighted least squares for the robust losses (Huber 1981; Holland &
+    Welsch 1977): ``rounds`` more solves, each weighted by ``base × w(length / scale)`` of the
+    previous solve's residual ``lengths``. The one IRLS loop of every observation model.
+
+    Args:
+        run: ``run(params, model) -> solution`` (the compiled solve).
+        sol: the unweighted solve to start from.
+        model: its observation model (its ``weight`` is replaced).
+        lengths: ``lengths(params) -> array``: residual lengths, ``base``'s shape, or without
+            its last axis (one weight for all components of an observation).
+        base: the weights without the loss (``1 / σ²`` where observed, 0 elsewhere).
+        loss: ``"huber"`` or ``"cauchy"``.
+        scale: the loss's scale in the units of ``lengths``; None: three robust standard
+            deviations, ``3 × median(length) / median`` over the observed residuals.
+        median: the median of the length of a standard Gaussian residual
+            (:data:`RAYLEIGH_MEDIAN` for 2-D lengths, :data:`HALF_NORMAL_MEDIAN` for 1-D).
+
+    Returns:
+        ``(solution, model, steps)``: the last solve, its model, the solver steps taken.
+    """
+    base = np.asarray(base, float)
+    steps = 0
+    for _ in range(rounds):
+        length = np.asarray(lengths(sol.params))
+        per_observation = length.ndim < base.ndim
+        seen = (base > 0).any(-1) if per_observation else base > 0
+        s = scale or 3.0 * np.median(length[seen & np.isfinite(length)]) / median
+        w = np.nan_to_num(robust_weights(length, loss, s))
+        w = np.broadcast_to(w[..., None] if per_observation else w, base.shape)
+        model = eqx.tree_at(lambda m: m.weight, model, jnp.asarray(w * base))
+        sol = run(sol.params, model)
+        steps = steps + sol.n_steps
+    return sol, model, steps
+
+
 #: Median of the length of a 2-D standard Gaussian vector (Rayleigh median, sqrt(2 ln 2)).
 RAYLEIGH_MEDIAN = float(np.sqrt(2 * np.log(2)))
 

@@ -19,8 +19,9 @@ import numpy as np
 from vgjax import _checks
 from vgjax.camera import undistort
 from vgjax.errors import InputError
-from vgjax.tracking.subsets import (TOL_PX, INTERPOLATIONS, lk_affine, pad_frames, interpolation_coefficients, project_kernel,
-                                    SubsetSetup, subset_offsets, subset_windows, check_subset)
+from vgjax.tracking.subsets import (INTERPOLATIONS, TOL_PX, SubsetSetup, check_subset, inside_frame,
+                                    interpolation_coefficients, lk_affine, pad_frames, project_kernel, subset_offsets,
+                                    subset_windows)
 
 __all__ = ["fundamental_matrix", "epipolar_distance", "ambiguous_match", "match_targets", "match_subsets",
            "TARGET_AMBIGUITY_MARGIN_PX", "ZNCC_AMBIGUITY_MARGIN", "MATCH_REASONS"]
@@ -275,8 +276,7 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
     out = np.full((len(cameras), P, 2), np.nan)
     out[0] = uv
     reasons = np.full((len(cameras), P), "", dtype=object)
-    H0, W0 = imgs[0].shape
-    inside0 = (uv[:, 0] >= hw + 1) & (uv[:, 0] <= W0 - hw - 2) & (uv[:, 1] >= hh + 1) & (uv[:, 1] <= H0 - hh - 2)
+    inside0 = inside_frame(uv, imgs[0].shape, (h, w))
     reasons[1:, ~inside0] = "border"
     cam0 = cameras[0]
     x_n = _ideal_pixels(cam0, uv)
@@ -303,8 +303,7 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
         curves = np.asarray(project_kernel(cam.K, cam.dist, cam.rvec, cam.tvec, jnp.asarray(X)))
         for k, p in enumerate(todo):
             cand = curves[k][in_front[k]]
-            ok = (cand[:, 0] >= hw + 1) & (cand[:, 0] <= W - hw - 2) & (cand[:, 1] >= hh + 1) & (cand[:, 1] <= H - hh - 2)
-            cand = cand[ok]
+            cand = cand[inside_frame(cand, (H, W), (h, w))]
             if len(cand) == 0:
                 reasons[c, p] = "outside"
                 continue

@@ -80,6 +80,18 @@ def subset_offsets(subset):
     return (h - 1) // 2, (w - 1) // 2
 
 
+def inside_frame(uv, shape, subset) -> np.ndarray:
+    """``(P,)`` True where the ``(h, w)`` subset centred on the rounded ``uv (P, 2)`` px lies
+    inside an ``(H, W)`` frame with the one-pixel margin the interpolation and the
+    gradients need (the one border test of the trackers, the point selection and the matching;
+    NaN rows are False)."""
+    hh, hw = subset_offsets(subset)
+    H, W = shape
+    with np.errstate(invalid="ignore"):
+        u, v = np.round(np.asarray(uv, float)[..., 0]), np.round(np.asarray(uv, float)[..., 1])
+        return (u >= hw + 1) & (u <= W - hw - 2) & (v >= hh + 1) & (v <= H - hh - 2)
+
+
 def subset_windows(image, centres, subset) -> np.ndarray:
     """``(P, h w)`` pixels of ``image`` in the subsets centred on the integer ``centres (P, 2)``."""
     hh, hw = subset_offsets(subset)
@@ -296,6 +308,12 @@ def _sample_points(coeffs, u, v, interpolation: str):
 # ----------------------------------------------------------------------------- per-point solvers
 
 
+def _zero_mean(templ):
+    """``(templ - mean, its norm)``: the template side of :func:`_znssd_residual`."""
+    templ_zm = templ - jnp.mean(templ)
+    return templ_zm, jnp.sqrt(jnp.sum(templ_zm**2))
+
+
 def _znssd_residual(sample, templ_zm, templ_norm):
     """Zero-normalised residual ``e`` (template units) and ZNCC of a sampled window."""
     zm = sample - jnp.mean(sample)
@@ -328,8 +346,7 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
 
     ``grad (N, 2)`` template gradients, ``direction (2,)`` zeros for 2-D, else the unit
     vector of the 1-D mode. Returns ``(d (2,), zncc, std (2,), converged)``."""
-    templ_zm = templ - jnp.mean(templ)
-    templ_norm = jnp.sqrt(jnp.sum(templ_zm**2))
+    templ_zm, templ_norm = _zero_mean(templ)
     one_d = jnp.any(direction != 0)
     sd = jnp.where(one_d, (grad @ direction)[:, None] * direction[None, :], grad)  # (N, 2)
     H = sd.T @ sd
@@ -373,15 +390,13 @@ def lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_ite
     """Inverse-compositional Gauss–Newton, affine warp about the subset centre, ZNSSD (per point).
     Returns ``(d (2,) translation of the centre, zncc, std (2,), converged, A (2, 2))``, ``A``
     the warp's linear part (a point at ``x`` from the centre moves by ``d + (A - I) x``)."""
-    h, w = size
-    hh, hw = (h - 1) // 2, (w - 1) // 2
+    hh, hw = subset_offsets(size)
     yy, xx = jnp.mgrid[-hh:hh + 1, -hw:hw + 1]
     x, y = xx.ravel().astype(coeffs.dtype), yy.ravel().astype(coeffs.dtype)
     gx, gy = grad[:, 0], grad[:, 1]
     sd = jnp.stack([gx, gy, gx * x, gx * y, gy * x, gy * y], axis=1)  # (N, 6): dT/dp at p = 0
     Hinv = jnp.linalg.inv(sd.T @ sd)
-    templ_zm = templ - jnp.mean(templ)
-    templ_norm = jnp.sqrt(jnp.sum(templ_zm**2))
+    templ_zm, templ_norm = _zero_mean(templ)
     centre = corner + jnp.array([hw, hh], dtype=coeffs.dtype)
 
     def step(M):
@@ -463,9 +478,7 @@ def _lk_point(frame, corner, T, G, n, offset, d0, *, size, warp, interpolation, 
     """One subset in one frame: coarse search (``search > 0``), then Gauss–Newton from there.
     Returns ``(d (2,), zncc, std (2,), good)`` of the point at ``offset`` from the subset's
     centre (the affine warp moves it by its linear part too); in the 1-D mode ``d`` lies along ``n``."""
-    templ_zm = T - jnp.mean(T)
-    start = d0 if search == 0 else _coarse_search(frame, corner, d0, templ_zm, jnp.sqrt(jnp.sum(templ_zm**2)),
-                                                  size, search)
+    start = d0 if search == 0 else _coarse_search(frame, corner, d0, *_zero_mean(T), size, search)
     if warp == "affine":
         d, zncc, std, conv, A = lk_affine(frame, corner, start, T, G, size, interpolation, max_iterations, tol)
         d = d + (A - jnp.eye(2)) @ offset
