@@ -63,6 +63,28 @@ def test_grad_matches_finite_differences():
         assert float(jnp.vdot(g, direction)) == pytest.approx(float(fd), rel=1e-4)
 
 
+def test_short_record_of_many_channels_takes_the_hankel_svd():
+    """More Hankel rows than columns: ERA factors the Hankel matrix itself (``c`` columns)
+    instead of its ``(r m)²`` Gram matrix; the same poles, shapes and noise estimate, and the
+    gradient through the SVD is finite."""
+    from vgjax import eigensystem
+
+    y, tr = decay_signal(n_samples=200, n_channels=40, noise=0.01)
+    r, orders = 20, jnp.asarray([6, 10])
+    assert r * 40 > 200 - r
+    a, b = (eigensystem._REALIZE["era"](jnp.asarray(y), tr["fs"], orders, r=r, N=10, direct=d) for d in (True, False))
+    valid = np.asarray(a["valid"])
+    np.testing.assert_array_equal(valid, np.asarray(b["valid"]))
+    for key in ("frequency", "damping", "emac", "mpc"):
+        np.testing.assert_allclose(np.asarray(a[key])[valid], np.asarray(b[key])[valid], rtol=1e-7, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(a["shapes"])[valid], np.asarray(b["shapes"])[valid], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(float(a["noise_variance"]), float(b["noise_variance"]), rtol=1e-6)
+    m = vgjax.era(y, tr["fs"], 6, block_rows=r)
+    np.testing.assert_allclose(np.asarray(m.frequency), tr["frequency"], rtol=1e-3)
+    g = jax.grad(lambda y: vgjax.era(y, tr["fs"], 6, block_rows=r).damping[0])(jnp.asarray(y))
+    assert np.isfinite(np.asarray(g)).all()
+
+
 def test_jit_of_era_core():
     y, tr = decay_signal(n_samples=300, n_channels=2)
     f = jax.jit(lambda y: vgjax.era(y, tr["fs"], 6).frequency)

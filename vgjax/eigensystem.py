@@ -342,8 +342,7 @@ def _modal_realization(A, O, x0, masks, m: int, r: int, fs):
     # invariant to the eigenvectors' scale and phase (phi q0, EMAC, MPC).
     z, V = jax.lax.linalg.eig(A, compute_left_eigenvectors=False, enable_eigvec_derivs=True)  # (K, N), (K, N, N)
     genuine = jnp.sum(jnp.abs(V) ** 2 * masks[:, :, None], axis=1) > 0.5  # eigvec lives in the first n states
-    Ov = O.astype(V.dtype) @ V  # (K, r m, N)
-    phi = Ov[:, :m]  # C V
+    phi = O[:, :m].astype(V.dtype) @ V  # C V (K, m, N): only the first and last block rows of O V are used
     lam = jnp.log(z) * fs
     freq = jnp.abs(lam) / (2.0 * jnp.pi)
     damp = -jnp.real(lam) / jnp.abs(lam)
@@ -361,7 +360,7 @@ def _modal_realization(A, O, x0, masks, m: int, r: int, fs):
         q0 = jnp.linalg.solve(V, x0.astype(V.dtype)[..., None])[..., 0]  # modal initial state
         shapes = 2.0 * phi_s * take(q0)[:, None, :]
     # EMAC from the observability matrix: identified last block row vs phi z^(r-1)
-    last = take_cols(Ov[:, (r - 1) * m:])
+    last = take_cols(O[:, (r - 1) * m:].astype(V.dtype) @ V)
     pred = phi_s * (z_s ** (r - 1))[:, None, :]
     ratio = last / jnp.where(pred == 0, 1.0, pred)
     mag = jnp.abs(ratio)
@@ -380,8 +379,21 @@ def _modal_realization(A, O, x0, masks, m: int, r: int, fs):
             "emac": emac, "mpc": mpc, "valid": take(oscillatory)}
 
 
-def _realize(y, fs, orders, r: int, N: int):
-    """ERA at every order in ``orders (K,)`` (at most ``N``) from one eigendecomposition.
+def _hankel(y, r: int, shift: int):
+    """Block Hankel matrix ``(r m, T - r)`` of ``y (T, m)``: block ``(i, k)`` is ``y[i + k + shift]``."""
+    T, m = y.shape
+    idx = jnp.arange(r)[:, None] + jnp.arange(T - r)[None, :] + shift
+    return jnp.transpose(y[idx], (0, 2, 1)).reshape(r * m, T - r)
+
+
+def _realize(y, fs, orders, r: int, N: int, direct: bool):
+    """ERA at every order in ``orders (K,)`` (at most ``N``) from one decomposition.
+
+    The left singular vectors ``P`` and values of the Hankel matrix ``H0`` come from the
+    eigendecomposition of the smaller of its two Gram matrices: ``H0 H0^T``, ``(r m)²``
+    (long records: :func:`_gram`), or, with ``direct`` (more rows than the ``c = T - r``
+    columns: short records of many channels), ``H0^T H0``, ``c²``, with ``P = H0 V S^-1``;
+    the same numbers.
 
     Returns a dict of arrays with a leading order axis and ``N // 2`` mode slots, sorted
     by frequency (:func:`_modal_realization`), ``singular_values (N,)`` and
@@ -389,14 +401,24 @@ def _realize(y, fs, orders, r: int, N: int):
     the ``N`` kept: their mean is ``sigma^2 max(r m, c)`` for white noise, ``c = T - r``).
     """
     T, m = y.shape
-    R0, R1 = _gram(y, r)
-    evals, evecs = jnp.linalg.eigh(R0)
     rank = min(r * m, T - r)
-    tail = evals[::-1][N:rank]
+    if direct:
+        H0 = _hankel(y, r, 0)
+        evals, evecs = jnp.linalg.eigh(H0.T @ H0)
+        evals_desc = evals[::-1]
+        V = evecs[:, ::-1][:, :N]
+        s = jnp.sqrt(jnp.clip(evals_desc[:N], 1e-300))
+        P = (H0 @ V) / s[None, :]
+        G = P.T @ (_hankel(y, r, 1) @ (V * s[None, :]))  # P^T H1 H0^T P, with H0^T P = V S
+    else:
+        R0, R1 = _gram(y, r)
+        evals, evecs = jnp.linalg.eigh(R0)
+        evals_desc = evals[::-1]
+        P = evecs[:, ::-1][:, :N]
+        G = P.T @ R1 @ P
+    tail = evals_desc[N:rank]
     noise_variance = jnp.mean(tail) / max(r * m, T - r) if rank > N else jnp.asarray(jnp.nan)
-    sig = jnp.sqrt(jnp.clip(evals[::-1][:N], 1e-300))  # singular values of H0, descending
-    P = evecs[:, ::-1][:, :N]
-    G = P.T @ R1 @ P
+    sig = jnp.sqrt(jnp.clip(evals_desc[:N], 1e-300))  # singular values of H0, descending
     h0 = y[:r].reshape(-1)
     isq = 1.0 / jnp.sqrt(sig)
     A_full = isq[:, None] * G * (isq / sig)[None, :]  # D^{-1/2} P^T R1 P D^{-3/2}
@@ -416,11 +438,12 @@ def _correlations(y, n_lags: int):
     return R / (T - jnp.arange(n_lags))[:, None, None]
 
 
-def _realize_ssi(y, fs, orders, r: int, N: int):
+def _realize_ssi(y, fs, orders, r: int, N: int, direct: bool = False):
     """Covariance-driven SSI at every order in ``orders (K,)`` from one SVD.
 
     The block Toeplitz matrix of output correlations ``T = [R_(r+a-b)]``, ``a, b = 0..r-1``
-    (``r m`` square), is factored ``T = U S V^T``; order ``n`` keeps ``O = U_n S_n^(1/2)``,
+    (``r m`` square), is factored ``T = U S V^T`` (``U``, ``S`` from the eigendecomposition
+    of ``T T^T``); order ``n`` keeps ``O = U_n S_n^(1/2)``,
     ``C = O[:m]`` and ``A = O_up^+ O_down`` (the shift structure of ``O``). Peeters & De
     Roeck 1999, Sec. 3.
     """
@@ -429,9 +452,9 @@ def _realize_ssi(y, fs, orders, r: int, N: int):
     a = jnp.arange(r)
     blocks = R[r + a[:, None] - a[None, :]]  # (r, r, m, m)
     Tm = jnp.transpose(blocks, (0, 2, 1, 3)).reshape(r * m, r * m)
-    U, s, _ = jnp.linalg.svd(Tm, full_matrices=False)
-    sig = s[:N]
-    O_full = U[:, :N] * jnp.sqrt(sig)[None, :]
+    evals, evecs = jnp.linalg.eigh(Tm @ Tm.T)  # its left singular vectors and values (the SVD's, in less time)
+    sig = jnp.sqrt(jnp.clip(evals[::-1][:N], 1e-300))
+    O_full = evecs[:, ::-1][:, :N] * jnp.sqrt(sig)[None, :]
     masks = _order_masks(orders, N, y.dtype)
     O = O_full[None] * masks[:, None, :]  # (K, r m, N)
     up, down = O[:, : (r - 1) * m], O[:, m:]
@@ -442,8 +465,8 @@ def _realize_ssi(y, fs, orders, r: int, N: int):
     return {**out, "singular_values": sig, "noise_variance": jnp.asarray(jnp.nan)}
 
 
-_REALIZE = {"era": jax.jit(_realize, static_argnames=("r", "N")),
-             "ssi-cov": jax.jit(_realize_ssi, static_argnames=("r", "N"))}
+_REALIZE = {"era": jax.jit(_realize, static_argnames=("r", "N", "direct")),
+             "ssi-cov": jax.jit(_realize_ssi, static_argnames=("r", "N", "direct"))}
 #: Identification methods of :func:`realize`: ERA (free decays, impulse responses, NExT
 #: correlations) and covariance-driven SSI (ambient responses).
 METHODS = tuple(_REALIZE)
@@ -465,7 +488,9 @@ def realize(y2, fs: float, orders: tuple[int, ...], block_rows: int, method: str
     """
     if method not in _REALIZE:
         raise InputError(f"method must be one of {METHODS}, got {method!r}")
-    return _REALIZE[method](y2, fs, jnp.asarray(orders), r=int(block_rows), N=int(max(orders)))
+    T, m = y2.shape
+    r = int(block_rows)
+    return _REALIZE[method](y2, fs, jnp.asarray(orders), r=r, N=int(max(orders)), direct=r * m > T - r)
 
 
 def check_signal(y, fs, orders, block_rows: int | None, name: str = "y", method: str = "era"):

@@ -315,7 +315,7 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
     if m > cap and not _checks.is_traced(y_in):  # a grid of points on a short clip: its principal components
         flat = np.asarray(y_in, float).reshape(T, m)
         flat = flat - flat.mean(axis=0)  # the offsets are no motion (and would lead the components)
-        basis = np.linalg.svd(flat, full_matrices=False)[2][:cap].T  # (m, cap)
+        basis = _principal_directions(flat, cap)  # (m, cap)
         warnings.warn(f"identify: {m} channels on {T} samples: identified on their {cap} principal components "
                       f"(one per {SAMPLES_PER_CHANNEL} samples); the shapes are mapped back to every channel",
                       VgjaxWarning, stacklevel=2)
@@ -329,18 +329,25 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
     if decimate is not None and not (isinstance(decimate, str) and decimate == "auto") and (
             isinstance(decimate, (bool, str)) or not isinstance(decimate, (int, np.integer)) or decimate < 1):
         raise InputError(f"decimate must be 'auto', a positive integer or None, got {decimate!r}")
+    full_rate = {}  # method -> (modes, diagram) of y as given: each computed once
+
+    def at_full_rate(method, y=y, fs=fs):  # the data as given (bound now: y is decimated below)
+        if method not in full_rate:
+            full_rate[method] = _identify(y, fs, method=method, **options)
+        return full_rate[method]
+
     first, check = None, None
     if excitation == "auto":  # ERA's modes, then (if they look free) SSI-cov's: ERA on ambient data can miss the
-        first = _identify(y, fs, method="era", **options)[0]  # strongest modes, and a free decay is free to both
+        first = at_full_rate("era")[0]  # strongest modes, and a free decay is free to both
         check = classify_excitation(y, fs, np.asarray(first.frequency), np.asarray(first.damping))
         if check.kind == "free":
-            ssi = _identify(y, fs, method="ssi-cov", **options)[0]
+            ssi = at_full_rate("ssi-cov")[0]
             second = classify_excitation(y, fs, np.asarray(ssi.frequency), neighbours=np.asarray(first.frequency))
             check = second if second.kind == "ambient" or not np.isfinite(check.statistic) else check
         excitation = check.kind
     method = "ssi-cov" if excitation == "ambient" else "era"
     if decimate == "auto" and (first is None or method == "ssi-cov"):
-        first = _identify(y, fs, method=method, **options)[0]
+        first = at_full_rate(method)[0]
     if decimate is None:
         q = 1
     elif isinstance(decimate, str):
@@ -356,7 +363,7 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
     if q > 1:
         check_signal(y, fs, None, None)
         y = decimate_signal(y, q)
-    modes, diagram = _identify(y, fs / q, method=method, **options)
+    modes, diagram = at_full_rate(method) if q == 1 else _identify(y, fs / q, method=method, **options)
     kept = np.zeros(0, int)
     if first is not None and q > 1 and first.n_modes:  # a mode the shorter decimated record loses stays in
         kept = np.nonzero(pair_modes(modes, first, frequency_tol=0.02) < 0)[0]
@@ -376,6 +383,17 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
                           f"in {r['orders']} orders) was not kept: its {r['reason']} {r[r['reason'].lower()]:.2f} is "
                           f"below {limit:g}; lower {r['reason'].lower()}_min to keep it", ModelWarning, stacklevel=2)
     return (modes, diagram) if return_diagram else modes
+
+
+def _principal_directions(flat, k: int) -> np.ndarray:
+    """``(m, k)`` orthonormal leading right singular vectors of ``flat (T, m)``, ``T < m``: from
+    the eigendecomposition of the ``(T, T)`` Gram matrix (a fraction of the SVD's time), or
+    the SVD itself where the Gram matrix is too close to singular for the ``k`` kept."""
+    evals, U = np.linalg.eigh(flat @ flat.T)
+    top = np.argsort(evals)[::-1][:k]
+    if evals[top[-1]] > 1e-8 * evals[top[0]] > 0:
+        return flat.T @ (U[:, top] / np.sqrt(evals[top]))
+    return np.linalg.svd(flat, full_matrices=False)[2][:k].T
 
 
 def modal_energy(diagram: Stabilization, k, j):
