@@ -559,7 +559,10 @@ def joint_problem(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *
         uv: ``(C, T, P, 2)`` tracks, px (NaN where unseen).
         fs: frame rate, Hz.
         init: starting :class:`~vgjax.Modes` (shapes ``(n, P, 3)`` mm) or a :class:`Fit`.
-        prior, time_offsets, drift, noise_px: as in :func:`refine`.
+        prior: as in :func:`refine`.
+        time_offsets: as in :func:`refine`.
+        drift: as in :func:`refine`.
+        noise_px: as in :func:`refine` (the residuals are divided by it), px.
 
     Returns:
         ``(model, params0, layout)``: ``model.residuals(params)`` is the pytree of whitened

@@ -218,9 +218,18 @@ def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets",
             points (1-D precision for ``direction="gradient"``).
         method: ``"targets"``, ``"lk"`` or ``"sof"``.
         options: the method's :class:`TargetOptions` / :class:`SubsetOptions` (default: their defaults).
-        kind, half_window, max_jump_px, min_quality: targets: the fields of :class:`TargetOptions`.
-        subset, direction, reference_frames, warp, search_px, interpolation, max_iterations,
-            rereference_px: subset methods: the fields of :class:`SubsetOptions`.
+        kind: targets: :attr:`TargetOptions.kind`.
+        half_window: targets: :attr:`TargetOptions.half_window`, px.
+        max_jump_px: targets: :attr:`TargetOptions.max_jump_px`, px.
+        min_quality: targets: :attr:`TargetOptions.min_quality`.
+        subset: subset methods: :attr:`SubsetOptions.subset`, px.
+        direction: subset methods: :attr:`SubsetOptions.direction`.
+        reference_frames: subset methods: :attr:`SubsetOptions.reference_frames`.
+        warp: ``"lk"``: :attr:`SubsetOptions.warp`.
+        search_px: ``"lk"``: :attr:`SubsetOptions.search_px`, px.
+        interpolation: ``"lk"``: :attr:`SubsetOptions.interpolation`.
+        max_iterations: ``"lk"``: :attr:`SubsetOptions.max_iterations`.
+        rereference_px: ``"sof"``: :attr:`SubsetOptions.rereference_px`, px.
         min_correlation: lowest normalised cross-correlation (-1..1) that counts as found:
             targets' coarse step (default 0.5), subsets' final match (default 0.8).
         chunk: frames per vectorised call (memory: chunk × frame size).

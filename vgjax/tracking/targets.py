@@ -105,7 +105,11 @@ def track_targets(videos: Sequence[Video], uv0, options, *, chunk: int, start: i
         videos: ``C`` :class:`vgjax.io.Video`.
         uv0: ``(C, P, 2)`` start pixels in frame ``start``, px (NaN where a camera does not see a target).
         options: :class:`vgjax.tracking.TargetOptions`.
-        chunk, start, stop, progress, checkpoint: as :func:`vgjax.tracking.track`.
+        chunk: frames per vectorised call (as :func:`vgjax.tracking.track`).
+        start: first frame tracked.
+        stop: frame after the last one tracked.
+        progress: optional ``progress(frames_done, frames_total)``.
+        checkpoint: optional resume file (as :func:`vgjax.tracking.track`).
 
     Returns:
         :class:`Tracks` (``quality``: the corner fit's contrast-to-noise, or the dots' score).
