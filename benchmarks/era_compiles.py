@@ -89,20 +89,23 @@ def main():
         colds.append(json.loads(out.stdout.strip().splitlines()[-1]))
     y = signal()
     H0 = hankel_of_identify(y)
-    warm, svd = [], []
+    warm, free, svd = [], [], []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for _ in range(args.rounds):  # interleaved: both sides see the same machine load
             warm.append(median_time(lambda: vgjax.identify(y, FS), args.repeats))
+            free.append(median_time(lambda: vgjax.identify(y, FS, excitation="free"), args.repeats))
             svd.append(median_time(lambda: np.linalg.svd(H0, full_matrices=False), args.repeats))
-    ratio = np.array(warm) / np.array(svd)
+    ratio, ratio_free = np.array(warm) / np.array(svd), np.array(free) / np.array(svd)
     found = colds[0]["frequency"]
     rows = [["cold identify (fresh process)", f"{min(c['seconds'] for c in colds):.1f}–{max(c['seconds'] for c in colds):.1f} s",
              f"{min(c['compilations'] for c in colds)}–{max(c['compilations'] for c in colds)} compilations, "
              f"{min(c['compile_seconds'] for c in colds):.1f}–{max(c['compile_seconds'] for c in colds):.1f} s compiling"],
             ["warm identify", f"{min(warm):.3f}–{max(warm):.3f} s", "median of each round"],
+            ["warm identify(excitation='free')", f"{min(free):.3f}–{max(free):.3f} s", "ERA only: no SSI-cov check pass"],
             [f"NumPy SVD of its Hankel matrix {H0.shape[0]} × {H0.shape[1]}", f"{min(svd):.3f}–{max(svd):.3f} s", ""],
-            ["warm identify / NumPy SVD", f"{ratio.min():.1f}–{ratio.max():.1f}×", f"goal ≤ 3×; {args.rounds} rounds"]]
+            ["warm identify / NumPy SVD", f"{ratio.min():.1f}–{ratio.max():.1f}×", f"goal ≤ 3×; {args.rounds} rounds"],
+            ["warm identify(excitation='free') / NumPy SVD", f"{ratio_free.min():.1f}–{ratio_free.max():.1f}×", ""]]
     notes = (f"Modes found: {', '.join(f'{f:.3f}' for f in found)} Hz (true {', '.join(f'{f:g}' for f in TRUE_FREQUENCY)}). "
              "identify with its defaults (excitation='auto': ERA, the excitation check, SSI-cov's check pass; "
              "decimate='auto'); each decomposition is compiled once per data shape and reused for every order, "
@@ -111,8 +114,8 @@ def main():
     report("era_compiles", "identify on 300 samples × 1000 channels: compilations and warm time",
            f"`python benchmarks/era_compiles.py --rounds {args.rounds} --repeats {args.repeats}`.",
            ["what", "time", "notes"], rows, notes,
-           {"cold": colds, "warm_seconds": warm, "svd_seconds": svd, "hankel_shape": list(H0.shape),
-            "ratio": ratio.tolist()})
+           {"cold": colds, "warm_seconds": warm, "warm_free_seconds": free, "svd_seconds": svd, "hankel_shape": list(H0.shape),
+            "ratio": ratio.tolist(), "ratio_free": ratio_free.tolist()})
 
 
 if __name__ == "__main__":
