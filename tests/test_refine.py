@@ -433,6 +433,11 @@ def test_numerics_details():
     assert at_fit.shape == (4, 2, ex.uv.shape[1], 2)
     assert np.sqrt(np.mean(at_fit**2)) == pytest.approx(float(fit.rms_px), rel=1e-6)
     assert np.sqrt(np.mean(np.asarray(model.residuals(start)["obs"]) ** 2)) * 0.1 > 1.05 * float(fit.rms_px)
+    model, start, _ = vgjax.joint.joint_problem(ex.cameras, ex.uv, ex.fs, fit, noise_px=0.1)  # a Fit: all of it
+    assert np.sqrt(np.mean(np.asarray(model.residuals(start)["obs"]) ** 2)) * 0.1 == pytest.approx(float(fit.rms_px),
+                                                                                                  rel=1e-6)
+    with pytest.raises(vgjax.InputError, match="at least 2 cameras"):
+        vgjax.joint.joint_problem(ex.cameras[:1], ex.uv[:1], ex.fs, init)
     # the robust scale is 3 sigma from the Rayleigh median of the 2-D residual lengths
     length = np.linalg.norm(np.random.default_rng(0).normal(0.0, 0.1, (200000, 2)), axis=1)
     assert np.median(length) / joint.RAYLEIGH_MEDIAN == pytest.approx(0.1, rel=0.01)

@@ -201,3 +201,17 @@ def test_warnings_number_modes_as_the_tables_do():
                         emac=np.ones(1), mpc=np.ones(1))
     with pytest.warns(vgjax.ResolutionWarning, match=r"mode 1 \(1\.3"):
         vgjax.refine_signals(y, 50.0, start, excitation="free")
+
+
+def test_principal_directions_from_either_gram_matrix_are_the_svds():
+    """identify's channel reduction: the leading right singular vectors from the smaller Gram
+    matrix, whether the samples or the channels are fewer, span what the SVD's span."""
+    from vgjax.stabilization_diagram import _principal_directions
+
+    rng = np.random.default_rng(1)
+    for T, m in ((60, 200), (300, 80)):
+        flat = rng.normal(size=(T, 5)) @ rng.normal(size=(5, m)) * 10 + rng.normal(size=(T, m))
+        V = _principal_directions(flat, 8)
+        ref = np.linalg.svd(flat, full_matrices=False)[2][:8].T
+        np.testing.assert_allclose(V.T @ V, np.eye(8), atol=1e-8)
+        np.testing.assert_allclose(np.abs(np.sum(V * ref, axis=0)), 1.0, atol=1e-6)  # the same vectors up to sign

@@ -318,6 +318,12 @@ def test_options_object_and_keywords_are_one_setting(showcase):
     np.testing.assert_array_equal(a.uv, b.uv)
     assert tracking.method_options("lk", opts, subset=(11, 11)).subset == (15, 15)  # at the default: kept
     assert tracking.method_options("lk", opts, subset=21).subset == (21, 21)
+    # what a user wrote (CLI flags, project keys) counts whatever its value
+    with pytest.raises(InputError, match="subset is a setting of the target-less methods"):
+        tracking.method_options("targets", explicit=True, subset=(11, 11))
+    with pytest.raises(InputError, match="search_px is a setting of method 'lk'"):
+        tracking.method_options("sof", explicit=True, search_px=2)
+    assert tracking.method_options("lk", kind=np.str_("corner")).subset == (11, 11)  # a NumPy string is a string
 
 
 def test_points_near_the_border_are_refused(showcase):

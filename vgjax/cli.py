@@ -322,7 +322,7 @@ def _track(args) -> int:
     if args.direction:
         settings["direction"] = DIRECTIONS[args.direction]
     try:  # the method's settings, named as the flags
-        options = vgjax.tracking.method_options(args.method, **settings)
+        options = vgjax.tracking.method_options(args.method, explicit=True, **settings)
     except InputError as exc:
         name = str(exc).split(" ", 1)[0]
         raise InputError(f"--{name.replace('_', '-')} {str(exc).split(' ', 1)[1]}" if name in settings

@@ -165,7 +165,7 @@ def load_project(path, *, batch: bool = False, design: bool = False) -> dict:
     from vgjax.tracking import method_options
 
     try:  # the method's settings, checked here so that the message names the file
-        method_options(trk.get("method", "targets"), **_method_settings(trk))
+        method_options(trk.get("method", "targets"), explicit=True, **_method_settings(trk))
     except InputError as exc:
         raise InputError(f"{source}: [tracking] {exc}") from None
     if "cameras" in cal:
@@ -326,7 +326,7 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
         first = [v[start] for v in opened]
         pts = tracking.select_points(first[0], roi=roi, grid=grid, subset=opts.subset,
                                      direction="gradient" if one_d else None,
-                                     interpolation="bspline")  # the default LK's, and the flow's gradients
+                                     interpolation=opts.interpolation if method == "lk" else "bspline")  # the tracker's
         if len(opened) == 1:
             uv0 = pts[None]
         elif cameras is None:

@@ -386,13 +386,14 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
 
 
 def _principal_directions(flat, k: int) -> np.ndarray:
-    """``(m, k)`` orthonormal leading right singular vectors of ``flat (T, m)``, ``T < m``: from
-    the eigendecomposition of the ``(T, T)`` Gram matrix (a fraction of the SVD's time), or
-    the SVD itself where the Gram matrix is too close to singular for the ``k`` kept."""
-    evals, U = np.linalg.eigh(flat @ flat.T)
+    """``(m, k)`` orthonormal leading right singular vectors of ``flat (T, m)``: from the
+    eigendecomposition of the smaller Gram matrix (``(T, T)`` or ``(m, m)``; a fraction of
+    the SVD's time), or the SVD itself where it is too close to singular for the ``k`` kept."""
+    T, m = flat.shape
+    evals, U = np.linalg.eigh(flat @ flat.T if T < m else flat.T @ flat)
     top = np.argsort(evals)[::-1][:k]
     if evals[top[-1]] > 1e-8 * evals[top[0]] > 0:
-        return flat.T @ (U[:, top] / np.sqrt(evals[top]))
+        return flat.T @ (U[:, top] / np.sqrt(evals[top])) if T < m else U[:, top]
     return np.linalg.svd(flat, full_matrices=False)[2][:k].T
 
 

@@ -558,7 +558,8 @@ def joint_problem(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *
         cameras: ``C`` :class:`~vgjax.Camera` (the prior's centre).
         uv: ``(C, T, P, 2)`` tracks, px (NaN where unseen).
         fs: frame rate, Hz.
-        init: starting :class:`~vgjax.Modes` (shapes ``(n, P, 3)`` mm) or a :class:`Fit`.
+        init: starting :class:`~vgjax.Modes` (shapes ``(n, P, 3)`` mm) or a :class:`Fit` (all
+            its parameters, as :func:`refine` starts from it).
         prior: as in :func:`refine`.
         time_offsets: as in :func:`refine`.
         drift: as in :func:`refine`.
@@ -573,8 +574,13 @@ def joint_problem(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *
 
     Reference: the joint model of GUIDE §2 (modal superposition projected by the cameras).
     """
+    if len(_checks.cameras("cameras", cameras, min_count=1)) < 2:
+        raise InputError("joint_problem needs at least 2 cameras (refine fits one view's pixels as signals: "
+                         "vgjax.refine_signals)")
     cameras, uv, fs, layout, model = _prepare(cameras, uv, fs, init, prior, time_offsets, drift, noise_px=noise_px)
-    return model, _initial_params(cameras, uv, fs, init_modes(init), layout, model), layout
+    start = params_from_fit(init, layout, model) if isinstance(init, Fit) else \
+        _initial_params(cameras, uv, fs, init_modes(init), layout, model)
+    return model, start, layout
 
 
 def fisher_inverse(cameras, X0, f, z, s, fs: float, T: int, noise_px: float, *, prior=None, time_offsets=False,

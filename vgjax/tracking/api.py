@@ -144,11 +144,12 @@ def _fields(cls) -> dict:
 
 def _differs(value, default) -> bool:
     if isinstance(value, str) or isinstance(default, str) or value is None or default is None:
-        return not (type(value) is type(default) and value == default)
+        return not (isinstance(value, str) and isinstance(default, str) and value == default
+                    or value is None and default is None)
     return not np.array_equal(np.asarray(value), np.asarray(default))
 
 
-def method_options(method: str, options=None, **settings) -> TargetOptions | SubsetOptions:
+def method_options(method: str, options=None, *, explicit: bool = False, **settings) -> TargetOptions | SubsetOptions:
     """The settings of one tracking method: ``options`` (or the defaults) with ``settings``
     (field names of :class:`TargetOptions` / :class:`SubsetOptions`) replacing fields.
 
@@ -157,7 +158,8 @@ def method_options(method: str, options=None, **settings) -> TargetOptions | Sub
     given (its default differs between the methods). A given setting of another method is
     an :class:`~vgjax.InputError` naming it; so is a :class:`SubsetOptions` field that only
     the other subset method reads (``warp`` for ``"sof"``, ``rereference_px`` for ``"lk"``)
-    away from its default.
+    away from its default. With ``explicit=True`` every setting counts as given, whatever
+    its value (what a user wrote: the CLI's flags, a project's keys).
     """
     if method not in METHODS:
         raise InputError(f"method must be one of {METHODS}, got {method!r}")
@@ -173,7 +175,7 @@ def method_options(method: str, options=None, **settings) -> TargetOptions | Sub
             raise InputError(f"{name} is not a tracking setting (those of method {method!r}: {', '.join(own)})")
         if name == "min_correlation" and value is None:
             continue
-        if name == "min_correlation" or _differs(value, own.get(name, theirs.get(name))):
+        if explicit or name == "min_correlation" or _differs(value, own.get(name, theirs.get(name))):
             given[name] = value
     for name in given:
         if name not in own:
@@ -183,8 +185,10 @@ def method_options(method: str, options=None, **settings) -> TargetOptions | Sub
     opts = dataclasses.replace(options or cls(), **{k: v for k, v in given.items() if k in own})
     if cls is SubsetOptions:
         for name, only in _ONLY.items():
-            if only != method and _differs(getattr(opts, name), own[name]):
+            if only != method and (name in given if explicit else _differs(getattr(opts, name), own[name])):
                 raise InputError(f"{name} is a setting of method {only!r}, not of {method!r}")
+        if opts.warp == "affine" and subsets.resolve_direction(method, opts.direction) is not None:
+            raise InputError("direction (the 1-D mode) works with warp='translation' only")
     return opts
 
 
@@ -254,8 +258,6 @@ def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets",
                           rereference_px=rereference_px, min_correlation=min_correlation)
     C = len(videos)
     direction = subsets.resolve_direction(method, opts.direction) if method != "targets" else None
-    if method != "targets" and direction is not None and opts.warp == "affine":
-        raise InputError("direction (the 1-D mode) works with warp='translation' only")
     if uv0 is None:
         if method == "targets" or C != 1:
             raise InputError("uv0 is needed (the start pixels) except for one camera with method 'lk' or 'sof', "
