@@ -313,7 +313,7 @@ def test_the_old_result_survives_a_failed_replacement(tmp_path, monkeypatch):
 
 
 def test_ctrl_c_removes_the_temporary_folders_and_the_lock(tmp_path, monkeypatch, threads):
-    import _thread
+    import signal
     import threading
     import time
 
@@ -326,7 +326,9 @@ def test_ctrl_c_removes_the_temporary_folders_and_the_lock(tmp_path, monkeypatch
 
     monkeypatch.setattr(batch, "_identify", identify)
     project = _csv_recordings(tmp_path / "data", "a")
-    threading.Thread(target=lambda: started.wait(30) and _thread.interrupt_main(), daemon=True).start()
+    # a real SIGINT (as Ctrl-C sends), not _thread.interrupt_main(): that one only sets a flag, which the main
+    # thread reads at its next bytecode, so a wait inside the scheduler could outlast the whole recording
+    threading.Thread(target=lambda: started.wait(30) and os.kill(os.getpid(), signal.SIGINT), daemon=True).start()
     with pytest.raises(KeyboardInterrupt):
         batch.run(tmp_path / "data", project, client=threads, progress=False)
     recordings = tmp_path / "out" / "recordings"
