@@ -45,7 +45,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from _common import RESULTS, machine, report
+from _common import RESULTS, report
 
 import vgjax
 from vgjax import simulate
@@ -280,7 +280,6 @@ def _newmark_poles(structure, fs):
     h = 1.0 / fs
     out = []
     for w2 in np.sort(lam.real):
-        w = np.sqrt(w2)
         c = structure.C[0, 0] / structure.M[0, 0]  # C = c M (KOMA's frame)
         # u_(k+1), v_(k+1), a_(k+1) from the modal SDOF u'' + c u' + w^2 u = 0 (free part)
         A1 = np.array([[1 + 0.25 * h**2 * w2, 0.25 * h**2 * c], [0.5 * h * w2, 1 + 0.5 * h * c]])

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float
 
-from vgjax import _checks, _linalg
+from vgjax import _checks, linalg
 from vgjax.errors import InputError
 
 __all__ = ["Modes", "modal_arrays", "era", "ssi_cov", "realize", "check_signal", "mac", "pair_modes", "default_block_rows", "METHODS"]
@@ -438,7 +438,7 @@ def _correlations(y, n_lags: int):
     return R / (T - jnp.arange(n_lags))[:, None, None]
 
 
-def _realize_ssi(y, fs, orders, r: int, N: int, direct: bool = False):
+def _realize_ssi(y, fs, orders, r: int, N: int):
     """Covariance-driven SSI at every order in ``orders (K,)`` from one SVD.
 
     The block Toeplitz matrix of output correlations ``T = [R_(r+a-b)]``, ``a, b = 0..r-1``
@@ -459,14 +459,14 @@ def _realize_ssi(y, fs, orders, r: int, N: int, direct: bool = False):
     O = O_full[None] * masks[:, None, :]  # (K, r m, N)
     up, down = O[:, : (r - 1) * m], O[:, m:]
     gram = jnp.einsum("kin,kil->knl", up, up) + jax.vmap(jnp.diag)(1.0 - masks)
-    A = _linalg.cho_solve(_linalg.cholesky(gram), jnp.einsum("kin,kil->knl", up, down))  # O_up^+ O_down
+    A = linalg.cho_solve(linalg.cholesky(gram), jnp.einsum("kin,kil->knl", up, down))  # O_up^+ O_down
     A = A * masks[:, :, None] * masks[:, None, :]
     out = _modal_realization(A, O, None, masks, m, r, fs)
     return {**out, "singular_values": sig, "noise_variance": jnp.asarray(jnp.nan)}
 
 
 _REALIZE = {"era": jax.jit(_realize, static_argnames=("r", "N", "direct")),
-             "ssi-cov": jax.jit(_realize_ssi, static_argnames=("r", "N", "direct"))}
+             "ssi-cov": jax.jit(_realize_ssi, static_argnames=("r", "N"))}
 #: Identification methods of :func:`realize`: ERA (free decays, impulse responses, NExT
 #: correlations) and covariance-driven SSI (ambient responses).
 METHODS = tuple(_REALIZE)
@@ -490,7 +490,8 @@ def realize(y2, fs: float, orders: tuple[int, ...], block_rows: int, method: str
         raise InputError(f"method must be one of {METHODS}, got {method!r}")
     T, m = y2.shape
     r = int(block_rows)
-    return _REALIZE[method](y2, fs, jnp.asarray(orders), r=r, N=int(max(orders)), direct=r * m > T - r)
+    direct = {"direct": r * m > T - r} if method == "era" else {}  # ERA: the smaller Gram matrix of its Hankel
+    return _REALIZE[method](y2, fs, jnp.asarray(orders), r=r, N=int(max(orders)), **direct)
 
 
 def check_signal(y, fs, orders, block_rows: int | None, name: str = "y", method: str = "era"):

@@ -351,8 +351,8 @@ def _refine_one_view(camera, uv, fs, init, *, robust, robust_scale_px, time_offs
     if isinstance(init, Fit) and init.layout.observation != "image":
         raise InputError("init: a Fit of another observation model; give its .modes")
     return fit_channels(y, fs, init, drift=drift, noise=noise_px, robust=robust, robust_scale=robust_scale_px,
-                            max_steps=max_steps, rtol=rtol, atol=atol, shared_noise=True, observation="image",
-                            cameras=[camera], units="px", what="refine", excitation=excitation, response=response)
+                        max_steps=max_steps, rtol=rtol, atol=atol, shared_noise=True, observation="image",
+                        cameras=[camera], units="px", what="refine", excitation=excitation, response=response)
 
 
 
@@ -568,9 +568,9 @@ def joint_problem(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *
     Returns:
         ``(model, params0, layout)``: ``model.residuals(params)`` is the pytree of whitened
         residuals (observations ``(P, C, T, 2)``, then the cameras' prior rows), ``params0``
-        the :class:`~vgjax.joint.motion.Params` :func:`refine` starts from (``X0`` from the
-        triangulated tracks minus their modal motion), ``layout`` the :class:`Layout` that
-        maps them to modes. Without the robust loss and the despiking that :func:`refine` adds.
+        the :class:`~vgjax.joint.motion.Params` :func:`refine` starts from (a Fit's own
+        parameters; from Modes, ``X0`` from the triangulated tracks minus their modal
+        motion), ``layout`` the :class:`Layout` that maps them to modes. Without the robust loss and the despiking that :func:`refine` adds.
 
     Reference: the joint model of GUIDE §2 (modal superposition projected by the cameras).
     """

@@ -10,7 +10,7 @@ group. No residual couples two blocks, so the Gauss–Newton matrix is block-arr
 
 and each block is eliminated by a Schur complement (Triggs et al. 2000, "Bundle
 adjustment — a modern synthesis", Sec. 6.1); only the small reduced system in the globals
-is solved densely. The block factorisations are plain XLA loops (:mod:`vgjax._linalg`):
+is solved densely. The block factorisations are plain XLA loops (:mod:`vgjax.linalg`):
 batched LAPACK kernels deadlock XLA's CPU thread pool when two run at once.
 
 An observation model supplies its normal blocks (:meth:`Observation.normal_blocks`); the
@@ -29,7 +29,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, PyTree, Scalar
 
-from vgjax import _linalg
+from vgjax import linalg
 from vgjax.joint.motion import Params
 
 __all__ = ["SchurDescent", "solve", "normal_blocks_autodiff", "block_jacobian", "global_vector", "global_slices",
@@ -128,12 +128,12 @@ def schur_solve(U, W, V, bp, bg, lam):
     Ud = U + (lam * dU + 1e-12 * (1.0 + dU))[:, :, None] * jnp.eye(U.shape[1])
     dV = jnp.diagonal(V)
     Vd = V + jnp.diag(lam * dV + 1e-12 * (1.0 + dV))
-    cho = _linalg.cholesky(Ud)
-    UiWb = _linalg.cho_solve(cho, jnp.concatenate([W, bp[..., None]], axis=-1))
+    cho = linalg.cholesky(Ud)
+    UiWb = linalg.cho_solve(cho, jnp.concatenate([W, bp[..., None]], axis=-1))
     UiW, Uib = UiWb[..., :-1], UiWb[..., -1]  # (P, dp, dg), (P, dp)
     S = Vd - jnp.einsum("pij,pik->jk", W, UiW)
     rhs = bg - jnp.einsum("pij,pi->j", W, Uib)
-    xg = _linalg.cho_solve(_linalg.cholesky(S), rhs)
+    xg = linalg.cho_solve(linalg.cholesky(S), rhs)
     xp = Uib - jnp.einsum("pij,j->pi", UiW, xg)
     return xp, xg, cho, UiW, S, Uib, rhs
 
@@ -145,8 +145,8 @@ def _schur_solve_given(UiW, S, Uib, rhs, xg_fixed):
     if k == S.shape[0]:
         xg = xg_fixed
     else:
-        L = _linalg.cholesky(S[k:, k:])
-        xg = jnp.concatenate([xg_fixed, _linalg.cho_solve(L, rhs[k:] - S[k:, :k] @ xg_fixed)])
+        L = linalg.cholesky(S[k:, k:])
+        xg = jnp.concatenate([xg_fixed, linalg.cho_solve(L, rhs[k:] - S[k:, :k] @ xg_fixed)])
     return Uib - jnp.einsum("pij,j->pi", UiW, xg), xg
 
 

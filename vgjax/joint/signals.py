@@ -220,10 +220,10 @@ def refine_signals(y, fs: float, init: Modes | Fit, *, drift: int = 0, noise=Non
     if isinstance(init, Fit) and init.layout.observation != "signals":
         raise InputError("init: a Fit of another observation model; give its .modes")
     return fit_channels(y, fs, init, drift=drift, noise=noise, robust=robust,
-                            robust_scale=check_robust(robust, robust_scale, "robust_scale", False),
-                            max_steps=max_steps, rtol=rtol, atol=atol, shared_noise=False, observation="signals",
-                            cameras=[], units="data", what="refine_signals", excitation=excitation,
-                            response=response)
+                        robust_scale=check_robust(robust, robust_scale, "robust_scale", False),
+                        max_steps=max_steps, rtol=rtol, atol=atol, shared_noise=False, observation="signals",
+                        cameras=[], units="data", what="refine_signals", excitation=excitation,
+                        response=response)
 
 
 def crlb_signals(modes, fs: float, duration: float, noise, *, drift: int = 0, missing=None) -> dict:

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vgjax import _checks, _linalg
+from vgjax import _checks, linalg
 from vgjax.errors import ConvergenceWarning, IllConditionedWarning, ModelWarning, ResolutionWarning
 from vgjax.joint.motion import Params
 from vgjax.joint.schur import block_jacobian, prior_information, schur_solve
@@ -59,8 +59,8 @@ def covariance(model, params: Params):
     W, V = W * d, V * d[:, None] * d[None, :]
     zeros_p, zeros_g = jnp.zeros(U.shape[:2]), jnp.zeros(V.shape[0])
     _, _, cho, UiW, S, _, _ = schur_solve(U, W, V, zeros_p, zeros_g, 0.0)
-    Sinv = _linalg.spd_inverse(S)
-    Uinv = _linalg.cho_solve(cho, jnp.broadcast_to(jnp.eye(U.shape[1]), U.shape))
+    Sinv = linalg.spd_inverse(S)
+    Uinv = linalg.cho_solve(cho, jnp.broadcast_to(jnp.eye(U.shape[1]), U.shape))
     var_p = jnp.diagonal(Uinv, axis1=1, axis2=2) + jnp.einsum("pij,jk,pik->pi", UiW, Sinv, UiW)
     dS = 1.0 / jnp.sqrt(jnp.maximum(jnp.diagonal(S), jnp.finfo(S.dtype).tiny))
     return Sinv, var_p, S * dS[:, None] * dS[None, :]
@@ -93,7 +93,7 @@ def time_scores(model, params: Params):
         return acc + g[:, dp:] * d - g[:, :dp] @ UiW_p, None
 
     e, _ = jax.lax.scan(one_block, jnp.zeros((T, dg)), (params.local, model.block_data(), UiW))
-    return e, _linalg.spd_inverse(S), prior_information(model, params) * d[:, None] * d[None, :]
+    return e, linalg.spd_inverse(S), prior_information(model, params) * d[:, None] * d[None, :]
 
 
 #: Bandwidths (lags) above this count as 'the scores are not short-memory': clipped, and said.

@@ -173,16 +173,15 @@ def method_options(method: str, options=None, *, explicit: bool = False, **setti
     for name, value in settings.items():
         if name not in own and name not in theirs:
             raise InputError(f"{name} is not a tracking setting (those of method {method!r}: {', '.join(own)})")
-        if name == "min_correlation" and value is None:
+        if name == "min_correlation" and value is None or not (
+                explicit or name == "min_correlation" or _differs(value, own.get(name, theirs.get(name)))):
             continue
-        if explicit or name == "min_correlation" or _differs(value, own.get(name, theirs.get(name))):
-            given[name] = value
-    for name in given:
         if name not in own:
             owner = "the target-less methods 'lk' and 'sof'" if cls is TargetOptions else "method 'targets'"
             raise InputError(f"{name} is a setting of {owner}, not of method {method!r} "
                              f"(vgjax.tracking.{cls.__name__}: {', '.join(own)})")
-    opts = dataclasses.replace(options or cls(), **{k: v for k, v in given.items() if k in own})
+        given[name] = value
+    opts = dataclasses.replace(options or cls(), **given)
     if cls is SubsetOptions:
         for name, only in _ONLY.items():
             if only != method and (name in given if explicit else _differs(getattr(opts, name), own[name])):

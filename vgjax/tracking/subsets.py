@@ -87,8 +87,9 @@ def inside_frame(uv, shape, subset) -> np.ndarray:
     NaN rows are False)."""
     hh, hw = subset_offsets(subset)
     H, W = shape
+    uv = np.round(np.asarray(uv, float))
+    u, v = uv[..., 0], uv[..., 1]
     with np.errstate(invalid="ignore"):
-        u, v = np.round(np.asarray(uv, float)[..., 0]), np.round(np.asarray(uv, float)[..., 1])
         return (u >= hw + 1) & (u <= W - hw - 2) & (v >= hh + 1) & (v <= H - hh - 2)
 
 
