@@ -326,11 +326,15 @@ def test_ctrl_c_removes_the_temporary_folders_and_the_lock(tmp_path, monkeypatch
 
     monkeypatch.setattr(batch, "_identify", identify)
     project = _csv_recordings(tmp_path / "data", "a")
-    # a real SIGINT (as Ctrl-C sends), not _thread.interrupt_main(): that one only sets a flag, which the main
-    # thread reads at its next bytecode, so a wait inside the scheduler could outlast the whole recording
-    threading.Thread(target=lambda: started.wait(30) and os.kill(os.getpid(), signal.SIGINT), daemon=True).start()
-    with pytest.raises(KeyboardInterrupt):
-        batch.run(tmp_path / "data", project, client=threads, progress=False)
+    # a real SIGINT (as Ctrl-C sends) to Python's own handler: a process started in the background without job
+    # control (nohup, `cmd &` in a script) inherits SIGINT ignored, and Python then installs no KeyboardInterrupt
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        threading.Thread(target=lambda: started.wait(30) and os.kill(os.getpid(), signal.SIGINT), daemon=True).start()
+        with pytest.raises(KeyboardInterrupt):
+            batch.run(tmp_path / "data", project, client=threads, progress=False)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     recordings = tmp_path / "out" / "recordings"
     assert not [p.name for p in recordings.iterdir() if "partial" in p.name]
     with batch.campaign_lock(tmp_path / "out"):  # released
