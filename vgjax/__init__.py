@@ -21,7 +21,7 @@ from vgjax.stabilization_diagram import Stabilization, identify, stabilization  
 from vgjax.next import next_correlations  # noqa: E402
 from vgjax.excitation import classify_excitation  # noqa: E402
 from vgjax.pipeline import two_stage  # noqa: E402
-from vgjax import calibrate, io, model, plot, simulate, tracking  # noqa: E402
+from vgjax import calibrate, fullfield, io, model, plot, simulate, tracking  # noqa: E402
 from vgjax.joint import (Fit, Prior, block_bootstrap, crlb, crlb_signals, outlier_report, refine,  # noqa: E402
                          refine_batch, refine_signals, residuals)
 from vgjax.results import Results  # noqa: E402
@@ -36,7 +36,7 @@ __all__ = [
     "block_bootstrap",
     "outlier_report",
     "Results",
-    "calibrate", "io", "tracking", "simulate", "plot", "project", "VgjaxError", "InputError", "FileFormatError",
+    "calibrate", "io", "tracking", "fullfield", "simulate", "plot", "project", "VgjaxError", "InputError", "FileFormatError",
     "VgjaxWarning", "ConvergenceWarning", "IllConditionedWarning", "GeometryWarning", "ModelWarning", "ResolutionWarning",
 ]
 

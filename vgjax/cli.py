@@ -420,6 +420,31 @@ def _run(args) -> int:
     return 0
 
 
+def _fullfield(args) -> int:
+    from vgjax import fullfield
+    from vgjax.io import open_video
+
+    if not args.factor > 1:
+        raise InputError(f"--factor must be > 1, got {args.factor:g}")
+    roi = _ints(args.roi, "--roi", (4,)) if args.roi else None
+    out = output_folder(args.out, "--out")
+    t0 = time.perf_counter()
+    video = open_video(args.video, fs=args.fs)
+    print(f"{video.path}: {len(video)} frames of {video.shape[1]}x{video.shape[0]} px at {video.fs:g} fps "
+          f"({video.rate_source})", flush=True)
+    echo = (lambda line: None) if args.quiet else (lambda line: print(line + " ...", flush=True))
+    result = fullfield.modes(video, roi=roi, excitation=args.excitation, wavelength_px=args.wavelength,
+                             max_channels=args.max_channels, echo=echo)
+    print(result)
+    files = [*result.save(out / "modes.json"), result.save_csv(out / "modes.csv")]
+    for k in range(1, result.n_modes + 1):
+        echo(f"mode {k}: shape image and magnified video (x{args.factor:g})")
+        files.append(fullfield.mode_shape_image(result, k, out / f"mode_{k}_shape.png"))
+        files.append(fullfield.magnify(video, result, k, args.factor, out / f"mode_{k}_magnified.mp4"))
+    print(f"wrote {len(files)} files to {out} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (``vgjax: error: ...``, exit 2), like every other error."""
 
@@ -540,7 +565,21 @@ def main(argv=None) -> int:
                                         "the damping bound for predicted modes")
     des.add_argument("project", help="project file (.toml) with [calibration] cameras (the start) and [design]")
     des.set_defaults(run=_design)
-    for command in (demo, cal, trk, ide, run, bat, des):  # `vgjax demo --debug` as well as `vgjax --debug demo`
+    ful = sub.add_parser("fullfield", help="full-field modes of one video: a displacement at every pixel, "
+                                           "mode-shape maps and magnified videos")
+    ful.add_argument("video", metavar="VIDEO", help="the video (.cih/.cine/video file/image folder)")
+    ful.add_argument("--fs", type=float, help="frame rate, Hz: needed for image folders; for a video file it "
+                                              "overrides the rate the file states")
+    ful.add_argument("--roi", metavar="X,Y,W,H", help="the region processed, px (default the whole frame)")
+    ful.add_argument("--excitation", choices=EXCITATIONS, default="auto",
+                     help="free decay or ambient response (default auto: decided from the data)")
+    ful.add_argument("--wavelength", type=float, default=8.0, help="the phase filters' wavelength, px (default 8)")
+    ful.add_argument("--max-channels", type=int, default=400, help="pixels identified as channels (default 400)")
+    ful.add_argument("--factor", type=float, default=20.0, help="magnification of each mode's video (default 20)")
+    ful.add_argument("--out", default="vgjax-fullfield", help="output folder (default: vgjax-fullfield)")
+    ful.add_argument("--quiet", action="store_true", help="no progress lines")
+    ful.set_defaults(run=_fullfield)
+    for command in (demo, cal, trk, ide, run, bat, des, ful):  # `vgjax demo --debug` as well as `vgjax --debug demo`
         command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks on errors")
     args = parser.parse_args(argv)
     shown = warnings.showwarning
