@@ -51,6 +51,7 @@ nav:
       - Rendered video to modes: notebooks/05_rendered_video_to_modes.ipynb
       - Target-less tracking of a striped beam: notebooks/06_targetless_striped_beam.ipynb
       - Planning a test: notebooks/07_planning_a_test.ipynb
+      - Full-field modes and a magnified video: notebooks/08_fullfield_modes.ipynb
   - API reference:
       - Cameras and calibration: api/camera.md
       - Video, detection, tracking (targets and subsets): api/tracking.md
@@ -58,6 +59,7 @@ nav:
       - ERA and mode selection: api/era.md
       - Two-stage pipeline: api/pipeline.md
       - Joint fit: api/joint.md
+      - Full-field modes and magnified videos: api/fullfield.md
       - Results and files: api/results.md
       - Simulation: api/simulate.md
       - Plots: api/plot.md

@@ -206,8 +206,11 @@ def modes(video, fs: float | None = None, *, roi=None, excitation: str = "auto",
         roi: ``(x, y, w, h)`` px region (default the whole frame).
         excitation: ``"auto"`` (default), ``"free"`` or ``"ambient"`` (:func:`vgjax.identify`).
         max_channels: pixels identified as channels (a grid over the measured ones).
-        wavelength_px, orientations, smoothing_px, noise_grey, min_snr: the dense
-            displacement's settings (:func:`vgjax.fullfield.displacement`).
+        wavelength_px: the phase filters' wavelength, px (:func:`vgjax.fullfield.displacement`).
+        orientations: filter directions over 180°.
+        smoothing_px: amplitude-weighted smoothing, px (default ``wavelength_px / 4``).
+        noise_grey: image noise, grey levels (default estimated from the first frames).
+        min_snr: lowest filter amplitude over its noise for a measured pixel.
         chunk_frames: frames per chunk (memory: about ``10 x chunk_frames x h x w`` x 4 bytes).
         response: what an ambient record measures (:func:`vgjax.refine_signals`).
         echo: called with a line before each step (e.g. ``print``); None: quiet.

@@ -24,6 +24,7 @@ in float32 (complex64 FFTs: the rounding, ~1e-5 px, is far below the noise).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import jax
@@ -217,11 +218,48 @@ def field_setup(reference_frame, *, roi=None, wavelength_px: float = 8.0, orient
                       kernels=jnp.asarray(kernels), reference=jnp.asarray(Rk.astype(np.complex64)))
 
 
-def _blur(a, sigma):
-    import cv2
+def _gaussian_spectrum(shape, sigma):
+    """The DFT of a unit-sum Gaussian of ``sigma`` px on a grid ``shape``."""
+    ky = np.fft.fftfreq(shape[0])[:, None] * 2 * np.pi
+    kx = np.fft.fftfreq(shape[1])[None, :] * 2 * np.pi
+    return np.exp(-0.5 * sigma**2 * (kx**2 + ky**2))
 
-    return cv2.GaussianBlur(np.asarray(a, np.float64), (0, 0), sigmaX=sigma, sigmaY=sigma,
-                            borderType=cv2.BORDER_REFLECT)
+
+def _padding(sigma) -> int:
+    return int(np.ceil(3 * sigma))
+
+
+def _blur(a, sigma):
+    """Gaussian blur of ``a (..., h, w)`` with zeros beyond the edge (a zero-padded FFT)."""
+    p = _padding(sigma)
+    h, w = np.shape(a)[-2:]
+    padded = np.pad(np.asarray(a, np.float64), [(0, 0)] * (np.ndim(a) - 2) + [(p, p), (p, p)])
+    out = np.real(np.fft.ifft2(np.fft.fft2(padded) * _gaussian_spectrum((h + 2 * p, w + 2 * p), sigma)))
+    return out[..., p:p + h, p:p + w]
+
+
+def _local_fit_matrix(weights, directions, sigma):
+    """``(A (h, w, 2, 2), supported (h, w))`` of the local fit ``u = A sum_j G w_j n_j d_j``."""
+    w = np.where(weights > 0, weights, 0.0)
+    nx, ny = np.nan_to_num(directions[..., 0]), np.nan_to_num(directions[..., 1])
+    sxx, sxy, syy = _blur(np.stack([w * nx * nx, w * nx * ny, w * ny * ny]), sigma)
+    det = sxx * syy - sxy**2
+    disc = np.sqrt(np.maximum((sxx - syy) ** 2 / 4 + sxy**2, 0.0))
+    big, small = (sxx + syy) / 2 + disc, (sxx + syy) / 2 - disc
+    tiny = 1e-9 * max(float(big.max()), 1e-300)
+    has_xy = np.abs(sxy) > tiny  # the main eigenvector (unit), for the 1-D case
+    ex = np.where(has_xy, sxy, np.where(sxx >= syy, 1.0, 0.0))
+    ey = np.where(has_xy, big - sxx, np.where(sxx >= syy, 0.0, 1.0))
+    norm = np.maximum(np.hypot(ex, ey), 1e-300)
+    ex, ey = ex / norm, ey / norm
+    two_d = small > 0.1 * np.maximum(big, 1e-300)
+    supported = big > tiny
+    inv = np.stack([np.stack([syy, -sxy], -1), np.stack([-sxy, sxx], -1)], -2) / np.where(two_d, det, 1.0)[..., None,
+                                                                                                          None]
+    along = np.stack([np.stack([ex * ex, ex * ey], -1), np.stack([ey * ex, ey * ey], -1)], -2) / np.where(
+        supported, big, 1.0)[..., None, None]
+    A = np.where(two_d[..., None, None], inv, along)
+    return np.where(supported[..., None, None], A, 0.0), supported
 
 
 def local_vectors(weights, directions, sigma: float):
@@ -241,59 +279,51 @@ def local_vectors(weights, directions, sigma: float):
     Returns:
         ``fit(d (B, h, w)) -> (B, h, w, 2)`` (NaN in ``d`` where the weight is 0 is ignored).
     """
+    A, _ = _local_fit_matrix(weights, directions, sigma)
     w = np.where(weights > 0, weights, 0.0)
-    nx, ny = np.nan_to_num(directions[..., 0]), np.nan_to_num(directions[..., 1])
-    sxx, sxy, syy = _blur(w * nx * nx, sigma), _blur(w * nx * ny, sigma), _blur(w * ny * ny, sigma)
-    det = sxx * syy - sxy**2
-    disc = np.sqrt(np.maximum((sxx - syy) ** 2 / 4 + sxy**2, 0.0))
-    big, small = (sxx + syy) / 2 + disc, (sxx + syy) / 2 - disc
-    tiny = 1e-9 * max(float(big.max()), 1e-300)
-    # the main eigenvector (unit), for the 1-D case
-    has_xy = np.abs(sxy) > tiny
-    ex = np.where(has_xy, sxy, np.where(sxx >= syy, 1.0, 0.0))
-    ey = np.where(has_xy, big - sxx, np.where(sxx >= syy, 0.0, 1.0))
-    norm = np.maximum(np.hypot(ex, ey), 1e-300)
-    ex, ey = ex / norm, ey / norm
-    two_d = small > 0.1 * np.maximum(big, 1e-300)
-    supported = big > tiny
-    safe_det = np.where(two_d, det, 1.0)
+    n = np.nan_to_num(directions)
 
     def fit(d):
-        out = np.zeros((*np.shape(d), 2), np.float64)
-        for b, di in enumerate(d):
-            v = np.where(w > 0, di, 0.0) * w
-            bx, by = _blur(v * nx, sigma), _blur(v * ny, sigma)
-            along = (ex * bx + ey * by) / np.where(supported, big, 1.0)
-            out[b, ..., 0] = np.where(two_d, (syy * bx - sxy * by) / safe_det, along * ex)
-            out[b, ..., 1] = np.where(two_d, (sxx * by - sxy * bx) / safe_det, along * ey)
-        out[:, ~supported] = 0.0
-        return out
+        v = np.where(w > 0, np.asarray(d, np.float64), 0.0) * w
+        b = np.moveaxis(_blur(v[:, None] * np.moveaxis(n, -1, 0)[None], sigma), 1, -1)  # (B, h, w, 2)
+        return np.einsum("hwij,bhwj->bhwi", A, b)
 
     return fit
 
 
-def _smoother(setup_valid, amplitude, directions, sigma):
-    """``smooth(d (B, h, w)) -> (B, h, w)``: each pixel's ``n_i . u_i`` of the amplitude-weighted
-    local fit (:func:`local_vectors`). Averaging the scalar projections themselves would mix
-    directions and shrink the displacement."""
-    fit = local_vectors(np.where(setup_valid, amplitude**2, 0.0), directions, sigma)
-    nx, ny = np.nan_to_num(directions[..., 0]), np.nan_to_num(directions[..., 1])
+def _smoothing(setup_valid, amplitude, directions, sigma):
+    """What the compiled chunk needs for the smoothing: each pixel reports ``n_i . u_i`` of the
+    amplitude-weighted local fit (:func:`local_vectors`) = ``c_i . blur(w d n)`` with
+    ``c_i = A_i n_i`` (averaging the scalar projections themselves would mix directions and
+    shrink the displacement). Returns (w (h, w), w n as complex (h, w), c as complex (h, w),
+    the padded Gaussian spectrum, the padding)."""
+    w = np.where(setup_valid, amplitude**2, 0.0)
+    A, _ = _local_fit_matrix(w, directions, sigma)
+    n = np.nan_to_num(directions)
+    c = np.einsum("hwij,hwj->hwi", A, n)
+    p = _padding(sigma)
+    spectrum = _gaussian_spectrum((n.shape[0] + 2 * p, n.shape[1] + 2 * p), sigma)
+    return (jnp.asarray(w, jnp.float32), jnp.asarray((n[..., 0] + 1j * n[..., 1]) * w, jnp.complex64),
+            jnp.asarray(c[..., 0] + 1j * c[..., 1], jnp.complex64), jnp.asarray(spectrum, jnp.float32), p)
 
-    def smooth(d):
-        u = fit(d)
-        return np.where(setup_valid[None], nx * u[..., 0] + ny * u[..., 1], np.nan).astype(np.float32)
 
-    return smooth
-
-
-@jax.jit
-def _chunk_phase(frames, kernels, orientation, previous, phase0):
-    """Kept responses of frames (B, h, w) and their accumulated phase change (B, h, w) from the reference."""
+@functools.partial(jax.jit, static_argnames=("padding",))
+def _chunk_displacement(frames, kernels, orientation, previous, phase0, scale, smoothing, padding):
+    """One chunk: the kept responses of frames (B, h, w), their accumulated phase change from the
+    reference, and the displacement (B, h, w) px (smoothed when ``smoothing`` is given)."""
     R = _responses(frames, kernels)
     Rk = jnp.take_along_axis(R, orientation[None, None], axis=1)[:, 0]
     chain = jnp.concatenate([previous[None], Rk], axis=0)
-    steps = jnp.angle(chain[1:] * jnp.conj(chain[:-1]))
-    return Rk[-1], phase0 + jnp.cumsum(steps, axis=0)
+    phase = phase0 + jnp.cumsum(jnp.angle(chain[1:] * jnp.conj(chain[:-1])), axis=0)
+    d = phase * scale[None]
+    if smoothing is not None:
+        w, wn, c, spectrum = smoothing
+        p = padding
+        z = jnp.pad(jnp.where(w[None] > 0, d, 0.0) * wn[None], ((0, 0), (p, p), (p, p)))
+        b = jnp.fft.ifft2(jnp.fft.fft2(z) * spectrum[None])[:, p:p + d.shape[1], p:p + d.shape[2]]
+        d = jnp.where(jnp.isfinite(scale)[None], jnp.real(c)[None] * jnp.real(b) + jnp.imag(c)[None] * jnp.imag(b),
+                      jnp.nan)
+    return Rk[-1], phase[-1], d
 
 
 def displacement_chunks(video, setup: FieldSetup, *, chunk_frames: int = 64, start: int = 0,
@@ -304,7 +334,8 @@ def displacement_chunks(video, setup: FieldSetup, *, chunk_frames: int = 64, sta
         video: a :class:`vgjax.io.Video` or ``(T, H, W)`` frames.
         setup: :class:`FieldSetup` of the reference frame (:func:`field_setup`).
         chunk_frames: frames per chunk.
-        start, stop: the frames processed (default all); the reference is ``setup``'s.
+        start: the first frame processed (the reference is ``setup``'s).
+        stop: one past the last frame processed (default all).
 
     Yields:
         ``(first index, (n, h, w) float32 displacement along setup.directions, px; NaN where
@@ -317,20 +348,20 @@ def displacement_chunks(video, setup: FieldSetup, *, chunk_frames: int = 64, sta
     previous, phase = setup.reference, jnp.zeros(setup.reference.shape, jnp.float32)
     scale = np.where(setup.valid, -1.0 / np.where(setup.valid, setup.phase_gradient, 1.0), np.nan).astype(np.float32)
     stop = n if stop is None else min(int(stop), n)
-    smooth = (_smoother(setup.valid, setup.amplitude, setup.directions, setup.smoothing_px)
-              if setup.smoothing_px > 0 else None)
+    chunk_frames = max(1, min(chunk_frames, stop - int(start)))  # a short clip: one chunk, no padding
+    smoothing, padding = None, 0
+    if setup.smoothing_px > 0:
+        *smoothing, padding = _smoothing(setup.valid, setup.amplitude, setup.directions, setup.smoothing_px)
+        smoothing = tuple(smoothing)
+    scale = jnp.asarray(scale)
     for a in range(int(start), stop, chunk_frames):
         b = min(a + chunk_frames, stop)
         block = np.asarray(frames[a:b])[:, y:y + h, x:x + w]
         if b - a < chunk_frames:  # one compiled size: pad the last chunk
             block = np.concatenate([block, np.repeat(block[-1:], chunk_frames - (b - a), axis=0)])
-        last, acc = _chunk_phase(jnp.asarray(block), setup.kernels, orientation, previous, phase)
-        acc = np.asarray(acc)[:b - a]
-        previous, phase = (last, jnp.asarray(acc[-1])) if b - a == chunk_frames else (None, None)
-        d = acc * scale[None]
-        if smooth is not None:
-            d = smooth(d)
-        yield a, d
+        previous, phase, d = _chunk_displacement(jnp.asarray(block), setup.kernels, orientation, previous, phase,
+                                                 scale, smoothing, padding)
+        yield a, np.asarray(d)[:b - a]
 
 
 def displacement(video, *, roi=None, wavelength_px: float = 8.0, orientations: int = 4,
