@@ -40,7 +40,7 @@ stereo matching of rendered plates
 accepted and accepted points off the true correspondence by more than 0.5 px, for stripes
 (every depth alike along the epipolar curve, or the pattern repeating along it) and speckle.
 
-    python benchmarks/reliability.py [--seeds 8] [--duration 60] [--signal-seeds 20] [--part all|antenna|signals]
+    python benchmarks/reliability.py [--seeds 8] [--duration 60] [--signal-seeds 20] [--part all|antenna|signals|matching]
 """
 
 import argparse
@@ -250,8 +250,10 @@ def signals_part(n_seeds):
            ["case", "how it is handled", "both modes found", "modes not in the data", "above Nyquist",
             "f ratio", "ζ ratio", "f coverage", "ζ coverage", "warned"], rows, notes,
            {"cases": data, "seeds": n_seeds})
+
+
+def matching_part(n_patterns):
     t1 = time.perf_counter()
-    n_patterns = max(1, n_seeds // 5)
     rows, data = [], []
     for name, per_seed in matching_cases(n_patterns).items():
         acc, wrong, total = (sum(v[k] for v in per_seed) for k in range(3))
@@ -262,7 +264,8 @@ def signals_part(n_seeds):
            "match_subsets (defaults: 21 px subsets, ZNCC >= 0.8, a match that is not unique is NaN with the reason "
            "'ambiguous') on still rendered plates (render_surface: perspective, PSF, photon and read noise), two "
            "cameras at 1 m, 160 x 64 px, 15 px subsets selected on a 12 px grid (select_points, direction="
-           f"'gradient'), {n_patterns} pattern seeds. Command: as the signals part; {time.perf_counter() - t1:.0f} s.",
+           f"'gradient'), {n_patterns} pattern seeds. Command: `python benchmarks/reliability.py --part matching "
+           f"--signal-seeds {5 * n_patterns}`; {time.perf_counter() - t1:.0f} s.",
            ["case", "points accepted", "accepted but > 0.5 px off", "worst accepted error, px"], rows,
            "Stripes along the baseline: every depth looks alike along the epipolar curve. Across it: the stripes "
            "repeat along the curve, unique only once a depth range leaves one period.", {"cases": data, "pattern_seeds": n_patterns})
@@ -273,11 +276,13 @@ def main():
     ap.add_argument("--seeds", type=int, default=8)
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--signal-seeds", type=int, default=20)
-    ap.add_argument("--part", choices=("all", "antenna", "signals"), default="all")
+    ap.add_argument("--part", choices=("all", "antenna", "signals", "matching"), default="all")
     args = ap.parse_args()
     if args.part in ("all", "signals"):
         signals_part(args.signal_seeds)
-    if args.part == "signals":
+    if args.part in ("all", "signals", "matching"):
+        matching_part(max(1, args.signal_seeds // 5))
+    if args.part in ("signals", "matching"):
         return
     t0 = time.perf_counter()
     runs = []

@@ -181,3 +181,21 @@ def test_chunks_and_the_reference_frame_do_not_change_the_field(video):
     both = c.setup.valid & np.isfinite(a[10])
     shift = a[:, both] - a[10, both][None] - c.displacement[:, both]
     assert np.median(np.abs(shift)) < 0.02
+
+
+@pytest.mark.parametrize("pattern", ["stripes", "speckle"])
+def test_rendered_plates_move_as_far_as_they_are_displaced(pattern):
+    """Sub-pixel shifts of a still plate, noise-free frames: the measured shift over the true one.
+    Sampling a sharp pattern at 1/4 px made stripes move 1.59x too far below 0.02 px (speckle
+    0.96x); the renderer now band-limits the pattern to its rays first."""
+    shifts = np.array([0.0, 0.005, 0.02, 0.08, 0.3])
+    camera = simulate.look_at(K, center=(100.0, 25.0, 1000.0), target=(100.0, 25.0, 0.0), up=(0.0, -1.0, 0.0),
+                              image_size=(160, 64))
+    video = simulate.render_surface(camera, lambda s, t: np.c_[0 * s[:, 0], 0 * s[:, 0] + shifts[round(t * FS)],
+                                                               0 * s[:, 0]],
+                                    len(shifts), FS, pattern=pattern, size_mm=(200, 50), feature_mm=2.5, seed=4)
+    frames = np.stack([video.ideal(i) for i in range(len(shifts))])
+    field = fullfield.displacement(frames, fs=FS, noise_grey=1.0, smoothing_px=0)
+    valid = field.setup.valid
+    gain = field.displacement[1:, valid] / (shifts[1:, None] * field.setup.directions[valid][None, :, 1])
+    np.testing.assert_allclose(np.median(gain, axis=1), 1.0, atol=0.015)

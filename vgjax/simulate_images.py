@@ -424,6 +424,17 @@ class SurfaceVideo(Video):
         sub = (np.arange(W * n) + 0.5) / n - 0.5, (np.arange(H * n) + 0.5) / n - 0.5
         uu, vv = np.meshgrid(*sub)
         self._origin, self._rays = self._rays_of(np.stack([uu.ravel(), vv.ravel()], axis=1))
+        # band-limit the printed pattern to the rays' spacing on the plate before sampling it (part of
+        # the lens blur, taken out of the PSF applied after): a sharp pattern sampled at 1/n px aliases,
+        # and its image then moves in steps (on stripes, motion under ~0.02 px came out 1.5x too large)
+        s = self._material(self._origin, self._rays[[0, 1, W * n]], 0.0)
+        ray_mm = 0.5 * (np.linalg.norm(s[1] - s[0]) + np.linalg.norm(s[2] - s[0]))
+        pre_px = min(3.0 / n, self.psf_px)  # three ray spacings, px
+        self._psf_after_px = float(np.sqrt(max(self.psf_px**2 - pre_px**2, 0.0)))
+        if pre_px > 0:
+            sigma = pre_px * n * ray_mm / self.texel_mm  # texels
+            self.texture = cv2.GaussianBlur(self.texture, (0, 0), sigmaX=sigma, sigmaY=sigma,
+                                            borderType=cv2.BORDER_REPLICATE)
 
     def __len__(self) -> int:
         return self.n_frames
@@ -452,8 +463,8 @@ class SurfaceVideo(Video):
         s = self._material(self._origin, self._rays, i / self.fs).astype(np.float32)
         maps = (s / np.float32(self.texel_mm) - 0.5).reshape(H * n, W * n, 2)
         fine = cv2.remap(self.texture, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        if self.psf_px > 0:
-            fine = cv2.GaussianBlur(fine, (0, 0), sigmaX=self.psf_px * n, sigmaY=self.psf_px * n)
+        if self._psf_after_px > 0:
+            fine = cv2.GaussianBlur(fine, (0, 0), sigmaX=self._psf_after_px * n, sigmaY=self._psf_after_px * n)
         grey = fine.reshape(H, n, W, n).mean(axis=(1, 3), dtype=np.float64)
         return self.background + self.contrast * grey
 
@@ -487,6 +498,10 @@ def render_surface(camera: Camera, displacement, n_frames: int, fs: float, *, pa
     formation is not a subset translation (the trackers' model) — a perspective camera, a
     surface that bends and strains, each pixel the mean of ``supersample²`` rays through a
     Gaussian lens PSF, photon and read noise, quantisation (as :func:`render_corners_optical`).
+    Part of the PSF (up to three ray spacings) band-limits the printed pattern before the rays
+    sample it, the rest blurs the sampled image: a sharp pattern sampled at ``1/supersample`` px
+    aliases and its image moves in steps (stripes moved 1.6x too far at 0.01 px without it;
+    with it, within 1.5 % from 0.005 to 0.3 px: ``tests/test_fullfield.py``).
 
     Args:
         camera: the :class:`vgjax.Camera` that films the plate (its ``image_size`` is the frame size).
