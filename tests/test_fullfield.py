@@ -141,11 +141,31 @@ def test_bad_input_is_named(video):
         fullfield.modes(np.full((30, 32, 32), 100.0), fs=50.0, noise_grey=1.0)
 
 
-def test_cli_fullfield(video, tmp_path):
-    folder = tmp_path / "frames"
-    folder.mkdir()
+@pytest.fixture(scope="module")
+def image_folder(video, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("frames")
     for i in range(N_FRAMES):
         cv2.imwrite(str(folder / f"f{i:04d}.png"), video[i])
+    return folder
+
+
+def test_project_fullfield_section(image_folder, tmp_path):
+    project = tmp_path / "project.toml"
+    project.write_text(f'output = "out"\n[tracking]\nvideos = ["{image_folder.as_posix()}"]\nfs = {FS}\n'
+                       '[fullfield]\nroi = [4, 4, 152, 56]\nfactor = 5.0\n')
+    lines = []
+    done = vgjax.project.run_project(project, echo=lines.append)
+    names = {p.name for p in done["files"]}
+    assert {"modes.json", "modes.npz", "modes.csv", "mode_1_shape.png", "mode_2_magnified.mp4"} <= names
+    back = fullfield.FieldModes.load(tmp_path / "out" / "fullfield" / "modes.json")
+    assert back.roi == (4, 4, 152, 56) and back.n_modes == 2 and any("full-field modes" in line for line in lines)
+    project.write_text(project.read_text().replace("factor = 5.0", "factr = 5.0"))
+    with pytest.raises(InputError, match=r"project.toml: unknown key 'factr' in \[fullfield\]"):
+        vgjax.project.run_project(project)
+
+
+def test_cli_fullfield(image_folder, tmp_path):
+    folder = image_folder
     out = tmp_path / "out"
     run = subprocess.run([sys.executable, "-m", "vgjax.cli", "fullfield", str(folder), "--fs", str(FS), "--out",
                           str(out), "--factor", "10"], check=False, capture_output=True, text=True)

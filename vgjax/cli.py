@@ -421,27 +421,16 @@ def _run(args) -> int:
 
 
 def _fullfield(args) -> int:
-    from vgjax import fullfield
-    from vgjax.io import open_video
+    from vgjax.project import write_full_field
 
     if not args.factor > 1:
         raise InputError(f"--factor must be > 1, got {args.factor:g}")
     roi = _ints(args.roi, "--roi", (4,)) if args.roi else None
-    out = output_folder(args.out, "--out")
     t0 = time.perf_counter()
-    video = open_video(args.video, fs=args.fs)
-    print(f"{video.path}: {len(video)} frames of {video.shape[1]}x{video.shape[0]} px at {video.fs:g} fps "
-          f"({video.rate_source})", flush=True)
-    echo = (lambda line: None) if args.quiet else (lambda line: print(line + " ...", flush=True))
-    result = fullfield.modes(video, roi=roi, excitation=args.excitation, wavelength_px=args.wavelength,
-                             max_channels=args.max_channels, echo=echo)
-    print(result)
-    files = [*result.save(out / "modes.json"), result.save_csv(out / "modes.csv")]
-    for k in range(1, result.n_modes + 1):
-        echo(f"mode {k}: shape image and magnified video (x{args.factor:g})")
-        files.append(fullfield.mode_shape_image(result, k, out / f"mode_{k}_shape.png"))
-        files.append(fullfield.magnify(video, result, k, args.factor, out / f"mode_{k}_magnified.mp4"))
-    print(f"wrote {len(files)} files to {out} in {time.perf_counter() - t0:.1f} s")
+    files = write_full_field(args.video, args.out, fs=args.fs, roi=roi, excitation=args.excitation,
+                             wavelength_px=args.wavelength, max_channels=args.max_channels, factor=args.factor,
+                             echo=print if not args.quiet else None)
+    print(f"wrote {len(files)} files to {args.out} in {time.perf_counter() - t0:.1f} s")
     return 0
 
 

@@ -39,6 +39,12 @@ silently fall back to a default)::
     # robust = "huber"                     # or "cauchy": for mis-tracked observations
     # fmax = 3.0                           # upper limit of the stabilization plot, Hz
 
+    [fullfield]                            # vgjax run also writes full-field modes of the first video
+    # roi = [0, 0, 640, 40]                # x, y, width, height px (default the whole frame)
+    # wavelength_px = 8.0                  # and orientations, smoothing_px, min_snr, max_channels:
+    # factor = 20.0                        # vgjax.fullfield.modes; the magnification of each mode's video
+    # (with one video, no [calibration] and no [tracking] method, only the full-field modes are made)
+
     [design]                               # vgjax design: plan a test (no videos needed)
     # prediction = "fe_modes.npz"          # X0 (P, 3) mm, frequency (n,) Hz, damping (n,), shapes (n, P, 3) mm
     # fs = 150.0                           # frame rate, duration (s) and tracking noise (px) to plan for
@@ -82,14 +88,15 @@ from vgjax.excitation import EXCITATIONS
 from vgjax.joint.ambient import RESPONSES
 
 __all__ = ["load_project", "run_project", "track_videos", "tracking_options", "identify_tracks", "identify_tracked",
-           "write_identification", "load_points",
+           "write_identification", "write_full_field", "load_points",
            "identify_signals", "plan_test"]
 
 #: ``direction`` as the CLI and project files spell it -> :func:`vgjax.tracking.track`'s argument.
 DIRECTIONS = {"auto": "auto", "gradient": "gradient", "2d": None}
 
 _SCHEMA = {
-    "": {"output": str, "calibration": dict, "tracking": dict, "identification": dict, "design": dict},
+    "": {"output": str, "calibration": dict, "tracking": dict, "identification": dict, "design": dict,
+         "fullfield": dict},
     "calibration": {"cameras": str, "images": list, "board": list, "square_mm": float, "charuco": bool,
                     "marker_mm": float, "dictionary": str, "fix_aspect_ratio": bool, "refine": str},
     "tracking": {"videos": list, "fs": float, "points": str, "max_targets": int, "depth_range_mm": list,
@@ -98,6 +105,8 @@ _SCHEMA = {
                  "min_quality": float, "min_correlation": float, "reference_frames": int, "warp": str,
                  "search_px": int, "interpolation": str, "max_iterations": int, "rereference_px": float},
     "identification": {"joint": bool, "robust": str, "fmax": float, "excitation": str, "response": str},
+    "fullfield": {"roi": list, "wavelength_px": float, "orientations": int, "smoothing_px": float, "min_snr": float,
+                  "max_channels": int, "factor": float},
     "design": {"prediction": str, "fs": float, "duration": float, "noise_px": float, "criterion": str,
                "fixed": list, "steps": int, "starts": int, "margin_px": float, "min_depth_mm": float,
                "min_angle_deg": float, "distance_mm": list, "min_separation_mm": float, "rates": list,
@@ -145,6 +154,8 @@ def load_project(path, *, batch: bool = False, design: bool = False) -> dict:
     _check_section("", config, source)
     for name in ("calibration", "tracking", "identification", "design"):
         _check_section(name, config.setdefault(name, {}), source)
+    if "fullfield" in config:
+        _check_section("fullfield", config["fullfield"], source)
     base = path.resolve().parent
     resolve = lambda p: os.fspath(base / p)  # noqa: E731
     config["output"] = resolve(config.get("output", "results"))
@@ -152,8 +163,12 @@ def load_project(path, *, batch: bool = False, design: bool = False) -> dict:
     if batch and "images" in cal:
         raise InputError(f"{source}: [calibration] images: a batch uses a cameras file (calibrate once with "
                          "vgjax calibrate); set cameras = FILE")
-    one_view_subsets = trk.get("method", "targets") != "targets" and len(trk.get("videos", [])) == 1
-    if ("cameras" in cal) == ("images" in cal) and not ((batch or one_view_subsets) and not cal):
+    one_view = len(trk.get("videos", [])) == 1
+    one_view_subsets = trk.get("method", "targets") != "targets" and one_view
+    fullfield_only = "fullfield" in config and one_view and not cal and trk.get("method", "targets") == "targets"
+    if fullfield_only and batch:
+        raise InputError(f"{source}: [fullfield] is for vgjax run (a campaign tracks and identifies)")
+    if ("cameras" in cal) == ("images" in cal) and not ((batch or one_view_subsets or fullfield_only) and not cal):
         raise InputError(f"{source}: [calibration] needs either cameras (a cameras file) or images (board images)")
     if trk.get("method", "targets") not in ("targets", "lk", "sof"):
         raise InputError(f"{source}: [tracking] method must be 'targets', 'lk' or 'sof', got {trk['method']!r}")
@@ -611,6 +626,11 @@ def run_project(path, *, progress: bool = True, echo=print) -> dict:
         result.save(out / "cameras.json")
         files.append(out / "cameras.json")
     subset_method = trk.get("method", "targets") != "targets"
+    if cameras is None and not subset_method:  # [fullfield] alone (load_project allowed it)
+        files += write_full_field(trk["videos"][0], out / "fullfield", fs=trk.get("fs"),
+                                  excitation=ide.get("excitation", "auto"), echo=echo if progress else None,
+                                  **config["fullfield"])
+        return {"cameras": None, "tracks": None, "two_stage": None, "joint": None, "files": files}
     tracks, video_inputs = track_videos(trk["videos"], cameras=cameras, points=trk.get("points"), progress=progress,
                                         checkpoint=None if subset_method else out / "tracks.checkpoint.npz",
                                         echo=echo, **tracking_options(trk))
@@ -626,7 +646,57 @@ def run_project(path, *, progress: bool = True, echo=print) -> dict:
     echo(check.describe() if check is not None else f"excitation: {diagram.excitation} (as given)")
     echo(str(joint if joint is not None else two))
     files += write_identification(out, two, joint, diagram, fmax=ide.get("fmax"))
+    if "fullfield" in config:
+        files += write_full_field(trk["videos"][0], out / "fullfield", fs=trk.get("fs"),
+                                  excitation=ide.get("excitation", "auto"), echo=echo if progress else None,
+                                  **config["fullfield"])
     return {"cameras": cameras, "tracks": tracks, "two_stage": two, "joint": joint, "files": files}
+
+
+def write_full_field(video, out, *, fs=None, roi=None, excitation: str = "auto", wavelength_px: float = 8.0,
+                     orientations: int = 4, smoothing_px=None, min_snr: float = 10.0, max_channels: int = 400,
+                     factor: float = 20.0, echo=print) -> list[Path]:
+    """``vgjax fullfield`` and a project's ``[fullfield]``: :func:`vgjax.fullfield.modes` of
+    one video, written to ``out``: ``modes.json``/``.npz``/``.csv``, and per mode
+    ``mode_K_shape.png`` and ``mode_K_magnified.mp4`` (``factor`` times the mode's motion).
+
+    Args:
+        video: the video's path (a :func:`vgjax.io.open_video` source).
+        out: the output folder (made if missing).
+        fs: frame rate, Hz (needed for image folders; overrides a file's rate).
+        roi: ``(x, y, w, h)`` px. excitation: ``"auto"``, ``"free"`` or ``"ambient"``.
+        wavelength_px: the phase filters' wavelength, px.
+        orientations: the filters' directions over 180°.
+        smoothing_px: the amplitude-weighted smoothing, px (default a quarter wavelength).
+        min_snr: lowest filter amplitude over its noise for a measured pixel.
+        max_channels: pixels identified as channels.
+        factor: the magnification (> 1).
+        echo: called with each progress line; None: quiet.
+
+    Returns:
+        The paths written.
+    """
+    from vgjax import fullfield
+    from vgjax.io import open_video
+
+    factor = float(factor)
+    if not factor > 1:
+        raise InputError(f"factor must be > 1 (the magnification), got {factor:g}")
+    say = echo or (lambda line: None)
+    out = output_folder(out, "output")
+    video = open_video(video, fs=fs)
+    say(f"{video.path}: {len(video)} frames of {video.shape[1]}x{video.shape[0]} px at {video.fs:g} fps "
+        f"({video.rate_source})")
+    result = fullfield.modes(video, roi=roi, excitation=excitation, wavelength_px=wavelength_px,
+                             orientations=orientations, smoothing_px=smoothing_px, min_snr=min_snr,
+                             max_channels=max_channels, echo=None if echo is None else (lambda line: say(line + " ...")))
+    say(str(result))
+    files = [*result.save(out / "modes.json"), result.save_csv(out / "modes.csv")]
+    for k in range(1, result.n_modes + 1):
+        say(f"mode {k}: shape image and magnified video (x{factor:g}) ...")
+        files.append(fullfield.mode_shape_image(result, k, out / f"mode_{k}_shape.png"))
+        files.append(fullfield.magnify(video, result, k, factor, out / f"mode_{k}_magnified.mp4"))
+    return files
 
 
 def plan_test(path, *, echo=print) -> dict:
