@@ -127,6 +127,12 @@ def test_magnified_video_and_shape_image(video, result, tmp_path):
         fullfield.magnify(video, result, 3, 20.0, tmp_path / "m3.mp4")
     with pytest.raises(InputError, match=r"\.mp4 or \.gif"):
         fullfield.magnify(video, result, 1, 20.0, tmp_path / "m1.avi")
+    with pytest.raises(InputError, match="factor must be > 1"):
+        fullfield.magnify(video, result, 1, 0.5, tmp_path / "m1.mp4")
+    with pytest.raises(InputError, match="not the recording"):
+        fullfield.magnify(vgjax.io.ArrayVideo(video[:][:, :, ::-1], FS), result, 1, 20.0, tmp_path / "m1.mp4")
+    with pytest.raises(InputError, match="mode must be an integer"):
+        fullfield.magnify(video, result, True, 20.0, tmp_path / "m1.mp4")
     assert not list(tmp_path.glob(".m*"))  # no temporary file left
 
 
@@ -139,6 +145,13 @@ def test_bad_input_is_named(video):
         fullfield.displacement(np.zeros((5, 32, 32)))
     with pytest.raises(InputError, match="no pixel"):
         fullfield.modes(np.full((30, 32, 32), 100.0), fs=50.0, noise_grey=1.0)
+    with pytest.raises(InputError, match="reference_frame must be an integer"):
+        fullfield.displacement(video, reference_frame=2.5)
+    with pytest.raises(InputError, match="frames_for_noise"):
+        fullfield.field_setup(video[0], frames_for_noise=video[0])
+    # frames scaled to [0, 1]: the noise is not floored at a grey level's quantisation
+    scaled = fullfield.field_setup(video[0] / 4095.0, frames_for_noise=video[0:16] / 4095.0)
+    assert scaled.valid.mean() > 0.5
 
 
 @pytest.fixture(scope="module")
@@ -197,10 +210,11 @@ def test_chunks_and_the_reference_frame_do_not_change_the_field(video):
     np.testing.assert_allclose(a, b, atol=1e-5, equal_nan=True)
     c = fullfield.displacement(frames, fs=FS, reference_frame=10, chunk_frames=16)
     assert np.max(np.abs(c.displacement[10][c.setup.valid])) < 1e-4
-    # from another reference the field differs by the reference's displacement (and the filters' pixels)
+    # from another reference the field differs by the reference's displacement (and the filters' pixels),
+    # frame by frame, before the reference too (those frames run backwards from it)
     both = c.setup.valid & np.isfinite(a[10])
     shift = a[:, both] - a[10, both][None] - c.displacement[:, both]
-    assert np.median(np.abs(shift)) < 0.02
+    assert np.all(np.median(np.abs(shift), axis=1) < 0.02)
 
 
 @pytest.mark.parametrize("pattern", ["stripes", "speckle"])

@@ -683,8 +683,8 @@ def write_full_field(video, out, *, fs=None, roi=None, excitation: str = "auto",
     if not factor > 1:
         raise InputError(f"factor must be > 1 (the magnification), got {factor:g}")
     say = echo or (lambda line: None)
+    video = open_video(video, fs=fs)  # before the output folder: a bad video leaves nothing behind
     out = output_folder(out, "output")
-    video = open_video(video, fs=fs)
     say(f"{video.path}: {len(video)} frames of {video.shape[1]}x{video.shape[0]} px at {video.fs:g} fps "
         f"({video.rate_source})")
     result = fullfield.modes(video, roi=roi, excitation=excitation, wavelength_px=wavelength_px,

@@ -87,7 +87,7 @@ class FieldModes:
 
     def mode_index(self, mode) -> int:
         """The 0-based index of ``mode`` (1-based, as the tables), checked."""
-        if not isinstance(mode, (int, np.integer)) or not 1 <= int(mode) <= self.n_modes:
+        if isinstance(mode, bool) or not isinstance(mode, (int, np.integer)) or not 1 <= int(mode) <= self.n_modes:
             raise InputError(f"mode must be an integer from 1 to {self.n_modes}, got {mode!r}")
         return int(mode) - 1
 
@@ -158,6 +158,9 @@ class FieldModes:
             raise FileFormatError(f"full-field file {os.fspath(json_path)!r} is not valid JSON ({exc})") from None
         if not isinstance(doc, dict) or doc.get("format") != FORMAT:
             raise FileFormatError(f"{os.fspath(json_path)!r} is not a vgjax full-field modes file")
+        if doc.get("format_version", 0) > FORMAT_VERSION:
+            raise FileFormatError(f"full-field file {os.fspath(json_path)!r} has format version "
+                                  f"{doc['format_version']}; this vgjax reads up to {FORMAT_VERSION}")
         try:
             npz_path = json_path.with_name(doc["arrays"]["file"])
             blob = npz_path.read_bytes()
@@ -169,6 +172,11 @@ class FieldModes:
             opt = lambda k: None if a[k].ndim == 0 else a[k]
             m = Modes(frequency=a["frequency"], damping=a["damping"], shapes=a["shapes"], emac=a["emac"],
                       mpc=a["mpc"], frequency_std=opt("frequency_std"), damping_std=opt("damping_std"))
+            n, (h, w) = len(a["frequency"]), tuple(doc["roi_px"][3:1:-1])
+            if a["maps"].shape != (n, h, w) or a["directions"].shape != (h, w, 2) or a["coordinates"].shape[1:] != (n,):
+                raise ValueError(f"arrays of inconsistent shapes: maps {a['maps'].shape}, directions "
+                                 f"{a['directions'].shape}, coordinates {a['coordinates'].shape} for {n} modes "
+                                 f"on a {w}x{h} px region")
             return cls(modes=m, maps=a["maps"], maps_std=a["maps_std"], directions=a["directions"],
                        reference=a["reference"], coordinates=a["coordinates"], channels_uv=a["channels_uv"],
                        std_px=a["std_px"], roi=tuple(doc["roi_px"]), fs=float(doc["fs_hz"]),
@@ -197,7 +205,7 @@ def _channel_grid(valid, max_channels):
 def modes(video, fs: float | None = None, *, roi=None, excitation: str = "auto", max_channels: int = 400,
           wavelength_px: float = 8.0, orientations: int = 4, smoothing_px: float | None = None,
           noise_grey: float | None = None, min_snr: float = 10.0, chunk_frames: int = 64,
-          response: str = "displacement", echo=None) -> FieldModes:
+          echo=None) -> FieldModes:
     """Modes of a video with a mode shape at every measured pixel.
 
     Args:
@@ -211,8 +219,8 @@ def modes(video, fs: float | None = None, *, roi=None, excitation: str = "auto",
         smoothing_px: amplitude-weighted smoothing, px (default ``wavelength_px / 4``).
         noise_grey: image noise, grey levels (default estimated from the first frames).
         min_snr: lowest filter amplitude over its noise for a measured pixel.
-        chunk_frames: frames per chunk (memory: about ``10 x chunk_frames x h x w`` x 4 bytes).
-        response: what an ambient record measures (:func:`vgjax.refine_signals`).
+        chunk_frames: frames per chunk (memory: about ``(2 orientations + 6) x chunk_frames x h x w``
+            x 4 bytes).
         echo: called with a line before each step (e.g. ``print``); None: quiet.
 
     Returns:
@@ -255,8 +263,7 @@ def modes(video, fs: float | None = None, *, roi=None, excitation: str = "auto",
     if found.n_modes == 0:
         raise InputError(f"video: no mode found in {n} frames of {len(grid)} pixels (no pole is stable in the "
                          "stabilization diagram; a longer or less noisy record is needed)")
-    kind = "ambient" if excitation == "ambient" else "free" if excitation == "free" else None
-    fit = vgjax.refine_signals(channels, rate, found, excitation=kind or "auto", response=response)
+    fit = vgjax.refine_signals(channels, rate, found, excitation=excitation)  # the field is a displacement
     kind = fit.layout.excitation
     m = fit.modes
     t = np.arange(n) / rate
@@ -279,7 +286,8 @@ def modes(video, fs: float | None = None, *, roi=None, excitation: str = "auto",
         flat = np.nan_to_num(d.reshape(len(d), -1).astype(np.float64))
         Btd += basis[a:a + len(d)].T @ flat
         dd += np.sum(flat**2, axis=0)
-    cov = np.linalg.inv(BtB)
+    scale = np.sqrt(np.diag(BtB))  # Jacobi-scaled: close or strongly damped poles make B^T B ill-conditioned
+    cov = np.linalg.pinv(BtB / np.outer(scale, scale), hermitian=True) / np.outer(scale, scale)
     coef = cov @ Btd
     rss = np.maximum(dd - np.sum(coef * Btd, axis=0), 0.0)
     s2 = rss / max(n - k, 1)
@@ -296,7 +304,7 @@ def modes(video, fs: float | None = None, *, roi=None, excitation: str = "auto",
     maps_std[:, mask] = np.nan
     settings = {"wavelength_px": setup.wavelength_px, "orientations": int(orientations),
                 "smoothing_px": setup.smoothing_px, "noise_grey": setup.noise_grey, "min_snr": float(min_snr),
-                "max_channels": max_channels, "excitation_asked": excitation, "response": response,
+                "max_channels": max_channels, "excitation_asked": excitation,
                 "pixels_measured": int(valid.sum()), "frames": int(n)}
     ref = np.asarray(frames[0], np.float32)[y0:y0 + h, x0:x0 + w]
     return FieldModes(modes=m, maps=maps.reshape(r, h, w).astype(np.complex64),

@@ -16,7 +16,8 @@ phase by ``sigma ||g|| / (sqrt 2 A)``, so one frame's displacement about the pix
 has the standard deviation ``sigma ||g|| / (sqrt 2 A |grad phi0|)`` px (the reference
 frame's own error is a constant per pixel). Pixels where the amplitude is below
 ``min_snr`` times the noise, where the phase gradient is far from the filter's band (a
-phase singularity), or within two filter widths of the image's edge are NaN.
+phase singularity), or within two filter widths of the region's edge are NaN (the region
+is reflected at its edge for the filters: no wrap-around).
 
 Frames are processed in chunks (:func:`displacement_chunks`), jit-compiled per chunk size,
 in float32 (complex64 FFTs: the rounding, ~1e-5 px, is far below the noise).
@@ -52,7 +53,7 @@ class FieldSetup:
         amplitude: ``(h, w)`` the kept filter's amplitude in the reference frame, grey levels.
         noise_grey: the image noise standard deviation used, grey levels.
         std_px: ``(h, w)`` standard deviation of one frame's displacement about the pixel's
-            mean, px (after the smoothing; NaN where unmeasured).
+            mean, px, before the smoothing (an upper bound after it; NaN where unmeasured).
         valid: ``(h, w)`` bool, where a displacement is measured.
         smoothing_px: the amplitude-weighted smoothing's standard deviation, px (0: none).
     """
@@ -104,8 +105,29 @@ def video_frames(video):
 
     if isinstance(video, Video):
         return video, len(video), float(video.fs)
-    frames = _checks.array("video", video, ndim=3)
-    return np.asarray(frames), frames.shape[0], None
+    if isinstance(video, _Reversed):
+        return video, len(video), None
+    frames = np.asarray(video)  # as given (uint8 / uint16 stay so: the chunks are converted one at a time)
+    if frames.ndim != 3 or frames.dtype.kind not in "iuf":
+        raise InputError(f"video must be a vgjax.io.Video or (T, H, W) frames of grey levels, got "
+                         f"{type(video).__name__} of shape {np.shape(video)}")
+    return frames, frames.shape[0], None
+
+
+class _Reversed:
+    """Frames ``last, last - 1, ..., 0`` of a video, read chunk by chunk (the pass before a reference)."""
+
+    def __init__(self, frames, last: int):
+        self.frames, self.last = frames, int(last)
+
+    def __len__(self):
+        return self.last + 1
+
+    def __getitem__(self, index):
+        if isinstance(index, (int, np.integer)):
+            return self.frames[self.last - int(index)]
+        a, b, _ = index.indices(len(self))
+        return np.asarray(self.frames[self.last - b + 1:self.last - a + 1])[::-1]
 
 
 def _check_roi(roi, shape):
@@ -137,12 +159,23 @@ def _kernels(shape, wavelength, sigma, orientations):
     return np.asarray(spectra, np.complex64), dirs
 
 
-@jax.jit
-def _responses(frames, kernels):
-    """(B, K, h, w) complex64 filter outputs of frames (B, h, w)."""
+def _pad(sigma) -> int:
+    """The reflected border around the region for the filters (no wrap-around of the FFT)."""
+    return int(np.ceil(2 * sigma))
+
+
+def _spectrum(frames, p):
+    """fft2 of frames (B, h, w), mean removed, reflected by ``p`` px on every side (float32)."""
     f = frames.astype(jnp.float32)
-    f = f - jnp.mean(f, axis=(1, 2), keepdims=True)
-    return jnp.fft.ifft2(jnp.fft.fft2(f)[:, None] * kernels[None])
+    f = jnp.pad(f - jnp.mean(f, axis=(1, 2), keepdims=True), ((0, 0), (p, p), (p, p)), mode="reflect")
+    return jnp.fft.fft2(f)
+
+
+@functools.partial(jax.jit, static_argnames=("p",))
+def _responses(frames, kernels, p):
+    """(B, K, h, w) complex64 filter outputs of frames (B, h, w); ``kernels`` at the padded size."""
+    h, w = frames.shape[1:]
+    return jnp.fft.ifft2(_spectrum(frames, p)[:, None] * kernels[None])[..., p:p + h, p:p + w]
 
 
 def field_setup(reference_frame, *, roi=None, wavelength_px: float = 8.0, orientations: int = 4,
@@ -158,7 +191,9 @@ def field_setup(reference_frame, *, roi=None, wavelength_px: float = 8.0, orient
         smoothing_px: standard deviation of the amplitude-weighted Gaussian smoothing of the
             displacement, px (default ``wavelength_px / 4``; 0: none).
         noise_grey: image noise standard deviation, grey levels (default: estimated from
-            ``frames_for_noise``: 1.4826 MAD of frame differences / sqrt 2 over the ROI).
+            ``frames_for_noise``: 1.4826 MAD of frame differences / sqrt 2 over the ROI, at
+            least the quantisation's 1/sqrt 12 for integer frames; motion between the frames
+            adds to it, so fast motion makes it pessimistic).
         min_snr: lowest filter amplitude over its noise for a pixel to be measured.
         frames_for_noise: ``(n >= 2, H, W)`` frames for the noise estimate.
 
@@ -168,7 +203,9 @@ def field_setup(reference_frame, *, roi=None, wavelength_px: float = 8.0, orient
     Reference: Fleet & Jepson 1990 (IJCV 5(1)), phase gradient as the local frequency;
     Wadhwa et al. 2013 (ACM TOG 32(4)).
     """
-    ref = _checks.array("reference_frame", reference_frame, ndim=2)
+    ref = np.asarray(reference_frame)
+    if ref.ndim != 2 or ref.dtype.kind not in "iuf" or not np.all(np.isfinite(ref)):
+        raise InputError(f"reference_frame must be one (H, W) frame of finite grey levels, got shape {ref.shape}")
     x, y, w, h = _check_roi(roi, ref.shape)
     wavelength = _checks.positive("wavelength_px", wavelength_px)
     if wavelength < 3:
@@ -180,29 +217,36 @@ def field_setup(reference_frame, *, roi=None, wavelength_px: float = 8.0, orient
     if noise_grey is None:
         if frames_for_noise is None or len(frames_for_noise) < 2:
             raise InputError("noise_grey: give the image noise (grey levels), or at least two frames to estimate it")
-        f = np.asarray(frames_for_noise, np.float64)[:, y:y + h, x:x + w]
+        frames = np.asarray(frames_for_noise)
+        if frames.ndim != 3 or frames.shape[1:] != ref.shape:
+            raise InputError(f"frames_for_noise must be (n >= 2, {ref.shape[0]}, {ref.shape[1]}) frames like the "
+                             f"reference, got shape {frames.shape}")
+        f = frames[:, y:y + h, x:x + w].astype(np.float64)
         diff = np.diff(f, axis=0).ravel()
         noise_grey = float(1.4826 * np.median(np.abs(diff - np.median(diff))) / np.sqrt(2))
-        noise_grey = max(noise_grey, 1.0 / np.sqrt(12.0))  # quantisation at least
+        if frames.dtype.kind in "iu":
+            noise_grey = max(noise_grey, 1.0 / np.sqrt(12.0))  # whole grey levels: quantisation at least
     noise_grey = _checks.positive("noise_grey", noise_grey)
-    kernels, _ = _kernels((h, w), wavelength, sigma, orientations)
-    R = np.asarray(_responses(jnp.asarray(ref[None, y:y + h, x:x + w]), jnp.asarray(kernels))[0])
+    p = _pad(sigma)
+    kernels, _ = _kernels((h + 2 * p, w + 2 * p), wavelength, sigma, orientations)
+    roi_ref = np.asarray(ref[y:y + h, x:x + w], np.float32)
+    R = np.asarray(_responses(jnp.asarray(roi_ref[None]), jnp.asarray(kernels), p)[0])
     A = np.abs(R)
     k = np.argmax(A, axis=0)
     Rk = np.take_along_axis(R, k[None], axis=0)[0]
     Ak = np.abs(Rk)
     # the spatial phase gradient of the kept response: Im(conj(R) dR/dx) / |R|^2
-    fy = np.fft.fftfreq(h)[:, None] * 2 * np.pi
-    fx = np.fft.fftfreq(w)[None, :] * 2 * np.pi
-    F = np.fft.fft2(ref[y:y + h, x:x + w] - ref[y:y + h, x:x + w].mean())
+    F = np.asarray(_spectrum(jnp.asarray(roi_ref[None]), p)[0])
+    fy = np.fft.fftfreq(h + 2 * p)[:, None] * 2 * np.pi
+    fx = np.fft.fftfreq(w + 2 * p)[None, :] * 2 * np.pi
     grad = []
-    for kx, ky in ((fx, 0 * fy), (0 * fx, fy)):
-        dR = np.fft.ifft2(F[None] * kernels * (1j * (kx + ky))[None])
+    for derivative in (1j * fx + 0 * fy, 1j * fy + 0 * fx):
+        dR = np.fft.ifft2(F[None] * kernels * derivative[None])[:, p:p + h, p:p + w]
         dRk = np.take_along_axis(dR, k[None], axis=0)[0]
         grad.append(np.imag(np.conj(Rk) * dRk) / np.maximum(Ak, 1e-12) ** 2)
     grad = np.stack(grad, axis=-1)
     g_norm = np.linalg.norm(grad, axis=-1)
-    filter_norm = float(np.sqrt(np.sum(np.abs(kernels[0]) ** 2) / (h * w)))  # ||g||: Parseval
+    filter_norm = float(np.sqrt(np.sum(np.abs(kernels[0]) ** 2) / kernels[0].size))  # ||g||: Parseval
     omega = 2 * np.pi / wavelength
     margin = int(np.ceil(2 * sigma))
     inside = np.zeros((h, w), bool)
@@ -307,11 +351,15 @@ def _smoothing(setup_valid, amplitude, directions, sigma):
             jnp.asarray(c[..., 0] + 1j * c[..., 1], jnp.complex64), jnp.asarray(spectrum, jnp.float32), p)
 
 
+def _pad_of(kernels, frames):
+    return (kernels.shape[-1] - frames.shape[-1]) // 2
+
+
 @functools.partial(jax.jit, static_argnames=("padding",))
 def _chunk_displacement(frames, kernels, orientation, previous, phase0, scale, smoothing, padding):
     """One chunk: the kept responses of frames (B, h, w), their accumulated phase change from the
     reference, and the displacement (B, h, w) px (smoothed when ``smoothing`` is given)."""
-    R = _responses(frames, kernels)
+    R = _responses(frames, kernels, _pad_of(kernels, frames))
     Rk = jnp.take_along_axis(R, orientation[None, None], axis=1)[:, 0]
     chain = jnp.concatenate([previous[None], Rk], axis=0)
     phase = phase0 + jnp.cumsum(jnp.angle(chain[1:] * jnp.conj(chain[:-1])), axis=0)
@@ -343,11 +391,16 @@ def displacement_chunks(video, setup: FieldSetup, *, chunk_frames: int = 64, sta
     """
     frames, n, _ = video_frames(video)
     chunk_frames = _checks.positive("chunk_frames", chunk_frames, integer=True)
-    x, y, w, h = setup.roi
     orientation = jnp.asarray(setup.orientation)
     previous, phase = setup.reference, jnp.zeros(setup.reference.shape, jnp.float32)
     scale = np.where(setup.valid, -1.0 / np.where(setup.valid, setup.phase_gradient, 1.0), np.nan).astype(np.float32)
     stop = n if stop is None else min(int(stop), n)
+    if not 0 <= int(start) < stop:
+        raise InputError(f"start must be in [0, stop = {stop}), got {start}")
+    x, y, w, h = setup.roi
+    H, W = np.asarray(frames[0]).shape
+    if x + w > W or y + h > H:
+        raise InputError(f"video: {W}x{H} px frames do not hold the setup's region {setup.roi}")
     chunk_frames = max(1, min(chunk_frames, stop - int(start)))  # a short clip: one chunk, no padding
     smoothing, padding = None, 0
     if setup.smoothing_px > 0:
@@ -356,7 +409,7 @@ def displacement_chunks(video, setup: FieldSetup, *, chunk_frames: int = 64, sta
     scale = jnp.asarray(scale)
     for a in range(int(start), stop, chunk_frames):
         b = min(a + chunk_frames, stop)
-        block = np.asarray(frames[a:b])[:, y:y + h, x:x + w]
+        block = np.asarray(frames[a:b])[:, y:y + h, x:x + w].astype(np.float32)
         if b - a < chunk_frames:  # one compiled size: pad the last chunk
             block = np.concatenate([block, np.repeat(block[-1:], chunk_frames - (b - a), axis=0)])
         previous, phase, d = _chunk_displacement(jnp.asarray(block), setup.kernels, orientation, previous, phase,
@@ -396,9 +449,10 @@ def displacement(video, *, roi=None, wavelength_px: float = 8.0, orientations: i
         raise InputError("fs: give the frame rate (Hz) for frames in an array")
     if n < 2:
         raise InputError(f"video: at least 2 frames are needed, got {n}")
+    if isinstance(reference_frame, bool) or not isinstance(reference_frame, (int, np.integer)) \
+            or not 0 <= reference_frame < n:
+        raise InputError(f"reference_frame must be an integer in [0, {n}), got {reference_frame!r}")
     ref = int(reference_frame)
-    if not 0 <= ref < n:
-        raise InputError(f"reference_frame must be in [0, {n}), got {reference_frame}")
     setup = field_setup(np.asarray(frames[ref]), roi=roi, wavelength_px=wavelength_px, orientations=orientations,
                         smoothing_px=smoothing_px, noise_grey=noise_grey, min_snr=min_snr,
                         frames_for_noise=None if noise_grey is not None else np.asarray(frames[0:min(n, 16)]))
@@ -407,7 +461,7 @@ def displacement(video, *, roi=None, wavelength_px: float = 8.0, orientations: i
         parts.append(d)
     forward = np.concatenate(parts) if parts else np.zeros((0, *setup.valid.shape), np.float32)
     if ref > 0:  # frames before the reference: run backwards from it
-        back = [d[::-1] for _, d in displacement_chunks(frames[ref::-1], setup, chunk_frames=chunk_frames)]
-        backward = np.concatenate(back)[::-1][:-1]
+        back = [d for _, d in displacement_chunks(_Reversed(frames, ref), setup, chunk_frames=chunk_frames)]
+        backward = np.concatenate(back)[::-1][:-1]  # frames 0 .. ref - 1
         forward = np.concatenate([backward, forward])
     return DisplacementField(displacement=forward, setup=setup, fs=float(rate))
