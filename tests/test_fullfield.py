@@ -162,6 +162,7 @@ def image_folder(video, tmp_path_factory):
     return folder
 
 
+@pytest.mark.slow
 def test_project_fullfield_section(image_folder, tmp_path):
     project = tmp_path / "project.toml"
     project.write_text(f'output = "out"\n[tracking]\nvideos = ["{image_folder.as_posix()}"]\nfs = {FS}\n'
@@ -177,6 +178,7 @@ def test_project_fullfield_section(image_folder, tmp_path):
         vgjax.project.run_project(project)
 
 
+@pytest.mark.slow
 def test_cli_fullfield(image_folder, tmp_path):
     folder = image_folder
     out = tmp_path / "out"
