@@ -106,15 +106,15 @@ def test_bad_input():
 
 
 def test_missing_value_check_tells_overflow_from_nan_and_inf():
-    from vgjax import _checks
+    from vgjax import validation
 
     huge = np.full((2, 3, 2), 1e308)  # finite, but its sum overflows
-    assert _checks.with_missing("uv", huge)[1] is True
+    assert validation.with_missing("uv", huge)[1] is True
     huge[0, 1, 0] = np.nan
-    assert _checks.with_missing("uv", huge)[1] is False
+    assert validation.with_missing("uv", huge)[1] is False
     huge[0, 1, 0] = np.inf
     with pytest.raises(vgjax.InputError, match="uv contains Inf"):
-        _checks.with_missing("uv", huge)
+        validation.with_missing("uv", huge)
 
 
 def _one_d(cams, X, seed=2, across_px=5.0):

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.camera import Camera, project_points, rotation_to_rvec, save_cameras
 from vgjax.errors import FileFormatError, InputError
 from vgjax.io import image_files
@@ -218,7 +218,7 @@ def chessboard(images, board: tuple[int, int] = (9, 6), square: float = 30.0, *,
     Reference: Zhang 2000; OpenCV ``calibrateCamera``/``stereoCalibrate``.
     """
     cols, rows = _board_shape(board)
-    square = _checks.positive("square", square)
+    square = validation.positive("square", square)
     lists = _image_lists(images)
     grid = np.zeros((rows * cols, 3))
     grid[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square
@@ -232,7 +232,7 @@ def chessboard(images, board: tuple[int, int] = (9, 6), square: float = 30.0, *,
 
     flags = ((cv2.CALIB_FIX_ASPECT_RATIO if fix_aspect_ratio else 0)
              | (cv2.CALIB_ZERO_TANGENT_DIST if zero_tangential else 0) | (cv2.CALIB_FIX_K3 if fix_k3 else 0))
-    return _calibrate(lists, detect, int(_checks.positive("min_views", min_views, integer=True)), flags)
+    return _calibrate(lists, detect, int(validation.positive("min_views", min_views, integer=True)), flags)
 
 
 def charuco(images, board: tuple[int, int] = (5, 7), square: float = 30.0, marker: float = 22.5, *,
@@ -256,8 +256,8 @@ def charuco(images, board: tuple[int, int] = (5, 7), square: float = 30.0, marke
     Reference: Garrido-Jurado et al. 2014 (ArUco); OpenCV ``CharucoDetector``.
     """
     cols, rows = _board_shape(board)
-    square = _checks.positive("square", square)
-    marker = _checks.positive("marker", marker)
+    square = validation.positive("square", square)
+    marker = validation.positive("marker", marker)
     if marker >= square:
         raise InputError(f"marker ({marker}) must be smaller than square ({square})")
     if not hasattr(cv2.aruco, dictionary):
@@ -276,7 +276,7 @@ def charuco(images, board: tuple[int, int] = (5, 7), square: float = 30.0, marke
         return chess[ids], corners.reshape(-1, 2).astype(np.float64), ids
 
     flags = cv2.CALIB_FIX_ASPECT_RATIO if fix_aspect_ratio else 0
-    return _calibrate(lists, detect, int(_checks.positive("min_views", min_views, integer=True)), flags)
+    return _calibrate(lists, detect, int(validation.positive("min_views", min_views, integer=True)), flags)
 
 
 def _board_shape(board):
@@ -361,8 +361,8 @@ def control_points(X, uv, camera: Camera, *, refine: bool = True) -> tuple[Camer
     Reference: Xu et al. 2014, Sec. 1.2: linear least squares for the 11 entries of
     ``M`` with ``m34 = 1``, then ``R`` made orthonormal; Hartley & Zisserman 7.2.
     """
-    X = _checks.array("X", X, ndim=2, last=3)
-    uv = _checks.array("uv", uv, ndim=2, last=2)
+    X = validation.array("X", X, ndim=2, last=3)
+    uv = validation.array("uv", uv, ndim=2, last=2)
     if X.shape[0] != uv.shape[0]:
         raise InputError(f"X and uv must hold the same points, got {X.shape[0]} and {uv.shape[0]}")
     if X.shape[0] < 6:

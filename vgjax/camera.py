@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax._files import atomic_write_text, temporary_path
 from vgjax.errors import FileFormatError, InputError
 
@@ -128,17 +128,17 @@ class Camera(eqx.Module):
     image_size: tuple[int, int] = eqx.field(static=True)
 
     def __init__(self, K, dist=None, rvec=None, tvec=None, image_size=(0, 0)):
-        K = _checks.array("K", K)
+        K = validation.array("K", K)
         if tuple(K.shape) != (3, 3):
             raise InputError(f"K must be a 3x3 intrinsic matrix, got shape {tuple(K.shape)}")
-        dist = np.zeros(5) if dist is None else _checks.array("dist", dist)
+        dist = np.zeros(5) if dist is None else validation.array("dist", dist)
         if dist.size > 5 or dist.size < 4:
             raise InputError(f"dist must hold 4 or 5 coefficients (k1, k2, p1, p2[, k3]), got {dist.size}")
         dist = jnp.ravel(dist)
         if dist.size == 4:
             dist = jnp.concatenate([dist, jnp.zeros(1)])
-        rvec = np.zeros(3) if rvec is None else _checks.array("rvec", rvec)
-        tvec = np.zeros(3) if tvec is None else _checks.array("tvec", tvec)
+        rvec = np.zeros(3) if rvec is None else validation.array("rvec", rvec)
+        tvec = np.zeros(3) if tvec is None else validation.array("tvec", tvec)
         if np.size(rvec) != 3:
             raise InputError(f"rvec must be a rotation vector of 3 numbers, got shape {tuple(np.shape(rvec))}")
         if np.size(tvec) != 3:
@@ -287,7 +287,7 @@ def save_cameras(path, cameras) -> None:
     FileStorage with ``camera_count`` and per camera ``camera_<i>_K``, ``_dist``, ``_rvec``,
     ``_tvec``, ``_image_width``, ``_image_height`` (tvec in mm).
     """
-    cameras = _checks.cameras("cameras", cameras)
+    cameras = validation.cameras("cameras", cameras)
     path = Path(path)
     suffix = _suffix(path)
     if suffix == ".json":

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.camera import Camera, rodrigues
 from vgjax.errors import InputError
 from vgjax.joint import Prior
@@ -69,7 +69,7 @@ class Constraints:
             return tuple(float(x) for x in v)
 
         for name in ("margin_px", "min_depth_mm", "min_angle_deg", "min_separation_mm"):
-            object.__setattr__(self, name, _checks.nonnegative(f"Constraints: {name}", getattr(self, name)))
+            object.__setattr__(self, name, validation.nonnegative(f"Constraints: {name}", getattr(self, name)))
         d = np.asarray(self.distance_mm, dtype=float) if np.ndim(self.distance_mm) == 1 else np.full(0, np.nan)
         if d.shape != (2,) or not (0 <= d[0] < d[1] < np.inf):
             raise InputError(f"Constraints: distance_mm must be (near, far) with 0 <= near < far, mm, got "
@@ -184,12 +184,12 @@ def bound(cameras, X0, modes, fs: float, duration: float, noise_px: float) -> di
     """
     from vgjax.eigensystem import modal_arrays
 
-    cameras = _checks.cameras("cameras", cameras, min_count=2)
-    X0 = _checks.array("X0", X0, ndim=2, last=3)
+    cameras = validation.cameras("cameras", cameras, min_count=2)
+    X0 = validation.array("X0", X0, ndim=2, last=3)
     f, z, s = modal_arrays(modes, np.shape(X0)[0])
     return _bound(cameras, jnp.asarray(X0), jnp.asarray(f), jnp.asarray(z), jnp.asarray(s),
-                  _checks.positive("fs", fs), _checks.positive("duration", duration),
-                  _checks.positive("noise_px", noise_px))
+                  validation.positive("fs", fs), validation.positive("duration", duration),
+                  validation.positive("noise_px", noise_px))
 
 
 def _poses(cameras):
@@ -379,9 +379,9 @@ def optimize_cameras(cameras0: Sequence[Camera], X0, modes, fs: float, duration:
     cameras0, X0, modes = _experiment_order("optimize_cameras", cameras0, X0, modes)
     if criterion not in CRITERIA:
         raise InputError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
-    cameras0 = _checks.cameras("cameras0", cameras0, min_count=2)
+    cameras0 = validation.cameras("cameras0", cameras0, min_count=2)
     if lenses is not None:
-        focals = [_checks.positive("lenses", f) for f in np.atleast_1d(np.asarray(lenses, dtype=float))]
+        focals = [validation.positive("lenses", f) for f in np.atleast_1d(np.asarray(lenses, dtype=float))]
         if not focals:
             raise InputError("lenses must list at least one focal length, px")
         kw = dict(criterion=criterion, fixed=fixed, constraints=constraints, steps=steps, starts=starts,
@@ -401,20 +401,20 @@ def optimize_cameras(cameras0: Sequence[Camera], X0, modes, fs: float, duration:
                                    by_lens={f: p.value_after for f, p in plans.items()})
     if any(c.image_size == (0, 0) for c in cameras0):
         raise InputError("cameras0: every camera needs its image_size (width, height) for the image constraint")
-    X0 = np.asarray(_checks.array("X0", X0, ndim=2, last=3))
+    X0 = np.asarray(validation.array("X0", X0, ndim=2, last=3))
     f, z, s = modal_arrays(modes, X0.shape[0])
     if np.any(z <= 0):
         raise InputError("modes: damping guesses must be > 0 (the criterion is relative to them)")
-    fs, duration = _checks.positive("fs", fs), _checks.positive("duration", duration)
-    noise_px = _checks.positive("noise_px", noise_px)
+    fs, duration = validation.positive("fs", fs), validation.positive("duration", duration)
+    noise_px = validation.positive("noise_px", noise_px)
     fixed = sorted({int(i) for i in fixed})
     if any(not 0 <= i < len(cameras0) for i in fixed) or len(fixed) == len(cameras0):
         raise InputError(f"fixed must name some (not all) of the {len(cameras0)} cameras by index, got {fixed}")
     constraints = Constraints() if constraints is None else constraints
     if not isinstance(constraints, Constraints):
         raise InputError(f"constraints must be a vgjax.design.Constraints, got {type(constraints).__name__}")
-    steps = _checks.positive("steps", steps, integer=True)
-    starts = _checks.positive("starts", starts, integer=True)
+    steps = validation.positive("steps", steps, integer=True)
+    starts = validation.positive("starts", starts, integer=True)
     moving = np.array([i not in fixed for i in range(len(cameras0))])
     pose0 = _poses(cameras0)
     modes_t = {"frequency": f, "damping": z, "shapes": s}
@@ -484,11 +484,11 @@ def choose_rate_and_duration(cameras, X0, modes, noise_px: float, *, rates=(50.0
     from vgjax.eigensystem import modal_arrays
 
     cameras, X0, modes = _experiment_order("choose_rate_and_duration", cameras, X0, modes)
-    cameras = _checks.cameras("cameras", cameras, min_count=2)
-    X0 = np.asarray(_checks.array("X0", X0, ndim=2, last=3))
+    cameras = validation.cameras("cameras", cameras, min_count=2)
+    X0 = np.asarray(validation.array("X0", X0, ndim=2, last=3))
     f, z, s = modal_arrays(modes, X0.shape[0])
-    rates = np.asarray([_checks.positive("rates", r) for r in np.atleast_1d(rates)])
-    durations = np.asarray([_checks.positive("durations", d) for d in np.atleast_1d(durations)])
+    rates = np.asarray([validation.positive("rates", r) for r in np.atleast_1d(rates)])
+    durations = np.asarray([validation.positive("durations", d) for d in np.atleast_1d(durations)])
     damping = np.zeros((rates.size, durations.size, f.size))
     frequency = np.zeros_like(damping)
     for i, fs in enumerate(rates):

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float
 
-from vgjax import _checks, linalg
+from vgjax import validation, linalg
 from vgjax.errors import InputError
 
 __all__ = ["Modes", "modal_arrays", "era", "ssi_cov", "realize", "check_signal", "mac", "pair_modes", "default_block_rows", "METHODS"]
@@ -179,14 +179,14 @@ def modal_arrays(modes, P: int):
         f, z, s = modes["frequency"], modes["damping"], modes["shapes"]
     else:
         raise InputError(f"modes must be a vgjax.Modes or a mapping, got {type(modes).__name__}")
-    f = _checks.array("modes.frequency", f, ndim=1)
-    z = _checks.array("modes.damping", z, ndim=1)
+    f = validation.array("modes.frequency", f, ndim=1)
+    z = validation.array("modes.damping", z, ndim=1)
     s = np.asarray(s)
     if np.iscomplexobj(s):
         if not np.all(np.isfinite(s)):
             raise InputError("modes.shapes contains NaN or Inf")
     else:
-        s = _checks.array("modes.shapes", s)
+        s = validation.array("modes.shapes", s)
     if s.shape != (f.size, P, 3) or z.size != f.size:
         raise InputError(f"modes: frequency and damping must be (n,) and shapes (n, P, 3) with P = {P}; got "
                          f"{f.shape}, {z.shape}, {s.shape}")
@@ -500,7 +500,7 @@ def check_signal(y, fs, orders, block_rows: int | None, name: str = "y", method:
     ``orders=None`` picks ``2, 4, ..., min(60, T // 3)`` (capped by ``block_rows`` when given).
     Returns ``(y2d (T, m), channel_shape, fs, r, orders)``.
     """
-    y = _checks.array(name, y, min_ndim=1)
+    y = validation.array(name, y, min_ndim=1)
     if y.ndim == 1:
         y = y[:, None]
     channel_shape = tuple(y.shape[1:])
@@ -509,7 +509,7 @@ def check_signal(y, fs, orders, block_rows: int | None, name: str = "y", method:
     m = y2.shape[1]
     if m == 0:
         raise InputError(f"{name} has no channels: shape {tuple(y.shape)}")
-    fs = _checks.positive("fs", fs)
+    fs = validation.positive("fs", fs)
     if 2 * m > T:
         hint = " (or time is not axis 0: pass y.T)" if m > T else ""
         raise InputError(f"{name} has shape {tuple(y.shape)}: {T} samples are too few for {m} channels (ERA needs "
@@ -517,7 +517,7 @@ def check_signal(y, fs, orders, block_rows: int | None, name: str = "y", method:
     if T < 8:
         raise InputError(f"{name} must hold at least 8 samples along axis 0 (time), got {T}")
     if block_rows is not None:
-        block_rows = _checks.positive("block_rows", block_rows, integer=True)
+        block_rows = validation.positive("block_rows", block_rows, integer=True)
         if block_rows < 2:
             raise InputError(f"block_rows must be at least 2, got {block_rows}")
     if orders is None:
@@ -615,7 +615,7 @@ def ssi_cov(y: Float[Array, "T ..."], fs: float, order: int, *, block_rows: int 
 
 def _one_order(y, fs, order, block_rows, keep_all, method) -> Modes:
     """:func:`era` or :func:`ssi_cov`."""
-    order = _checks.positive("order", order, integer=True)
+    order = validation.positive("order", order, integer=True)
     if order < 2:
         raise InputError(f"order must be at least 2 (one mode), got {order}")
     y2, channel_shape, fs, r, orders = check_signal(y, fs, (order,), block_rows, method=method)
@@ -624,7 +624,7 @@ def _one_order(y, fs, order, block_rows, keep_all, method) -> Modes:
     valid = out.pop("valid")
     shapes = out.pop("shapes")
     shapes = jnp.reshape(shapes, (shapes.shape[0], *channel_shape))
-    traced = _checks.is_traced(y2)
+    traced = validation.is_traced(y2)
     if not traced and not keep_all:
         keep = np.asarray(valid)
         return Modes(frequency=out["frequency"][keep], damping=out["damping"][keep], shapes=shapes[keep],

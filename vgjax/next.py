@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.errors import InputError
 
 __all__ = ["next_correlations"]
@@ -55,13 +55,13 @@ def next_correlations(y: Float[Array, "T m"], max_lag: int, *, references=None, 
         >>> R.shape
         (50, 3, 3)
     """
-    y = _checks.array("y", y, min_ndim=1)
+    y = validation.array("y", y, min_ndim=1)
     if y.ndim == 1:
         y = y[:, None]
     if y.ndim != 2:
         raise InputError(f"y must have shape (T, m), got {tuple(y.shape)}")
     T, m = y.shape
-    max_lag = _checks.positive("max_lag", max_lag, integer=True)
+    max_lag = validation.positive("max_lag", max_lag, integer=True)
     if max_lag >= T:
         raise InputError(f"max_lag must be smaller than the record length {T}, got {max_lag}")
     if references is None:

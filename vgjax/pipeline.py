@@ -7,7 +7,7 @@ import warnings
 import jax.numpy as jnp
 import numpy as np
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.eigensystem import Modes
 from vgjax.errors import GeometryWarning, IllConditionedWarning, InputError, VgjaxWarning
 from vgjax.stabilization_diagram import identify
@@ -75,15 +75,15 @@ def despike(uv, *, window: int = 7, threshold: float = 5.0, min_px: float = 1.0,
 
     Reference: Hampel 1974; Pearson 2002 ("Outliers in process modeling and identification").
     """
-    uv = np.array(_checks.array("uv", uv, ndim=4, last=2, allow_nan=True))
-    window = int(_checks.positive("window", window, integer=True))
+    uv = np.array(validation.array("uv", uv, ndim=4, last=2, allow_nan=True))
+    window = int(validation.positive("window", window, integer=True))
     if window < 3 or window % 2 == 0:
         raise InputError(f"window must be an odd number of frames >= 3, got {window}")
-    block = int(_checks.positive("block", block, integer=True))
+    block = int(validation.positive("block", block, integer=True))
     if block < 4:
         raise InputError(f"block must be at least 4 frames, got {block}")
-    threshold = _checks.positive("threshold", threshold)
-    min_px = _checks.nonnegative("min_px", min_px)
+    threshold = validation.positive("threshold", threshold)
+    min_px = validation.nonnegative("min_px", min_px)
     C, T, P, _ = uv.shape
     half = window // 2
     # mirrored ends (not repeated ones): a spike in the first or last frame stays one sample of its window
@@ -155,11 +155,11 @@ def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float =
 
     Reference: Xu, Wang, Gao & Zhang 2014 (the seed paper's pipeline).
     """
-    cameras = _checks.cameras("cameras", cameras, min_count=2)
-    uv = _checks.array("uv", uv, ndim=4, last=2, allow_nan=True)
+    cameras = validation.cameras("cameras", cameras, min_count=2)
+    uv = validation.array("uv", uv, ndim=4, last=2, allow_nan=True)
     if uv.shape[0] != len(cameras):
         raise InputError(f"uv must have shape (C, T, P, 2) with C = {len(cameras)}, got {tuple(uv.shape)}")
-    fs = _checks.positive("fs", fs)
+    fs = validation.positive("fs", fs)
     if despike_tracks:
         uv = despike_with_warning(uv, "two_stage")
     X = np.asarray(triangulate(cameras, uv, refine_steps=refine_steps, uv_std=uv_std, directions=directions))

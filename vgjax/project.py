@@ -81,7 +81,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax._files import output_folder
 from vgjax.errors import FileFormatError, InputError
 from vgjax.excitation import EXCITATIONS
@@ -325,7 +325,7 @@ def track_videos(videos, *, cameras=None, points=None, fs=None, max_targets: int
             if cam.image_size != (0, 0) and tuple(cam.image_size) != (video.shape[1], video.shape[0]):
                 raise InputError(f"camera {c} was calibrated for {cam.image_size[0]}x{cam.image_size[1]} px images "
                                  f"but {video.path} has {video.shape[1]}x{video.shape[0]} px frames: wrong cameras file?")
-    max_targets = _checks.positive("max_targets", max_targets, integer=True)
+    max_targets = validation.positive("max_targets", max_targets, integer=True)
     n_frames = min(len(v) for v in opened)
     if not 0 <= int(start) < n_frames:
         raise InputError(f"start must be a frame index in [0, {n_frames}) (the videos hold {n_frames} frames), "
@@ -508,7 +508,7 @@ def identify_signals(y, fs: float, *, names=None, joint: bool = True, robust=Non
     settings = dict(settings or {})
     if names is not None:
         settings["channels"] = list(names)
-    y = np.asarray(_checks.array("y", y, min_ndim=1, allow_nan=True)).reshape(len(y), -1)  # Inf: an error, not a gap
+    y = np.asarray(validation.array("y", y, min_ndim=1, allow_nan=True)).reshape(len(y), -1)  # Inf: an error, not a gap
     filled, kept = fill_gaps(y[:, :, None], max_gap=len(y))
     if not kept.any():
         raise InputError("signals: every channel misses more than half its samples")

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax._files import atomic_write_bytes, atomic_write_text, npz_bytes, temporary_path
 from vgjax.camera import Camera
 from vgjax.eigensystem import Modes
@@ -168,7 +168,7 @@ class Results:
             raise InputError(f"method must be one of {METHODS}, got {self.method!r}")
         if self.observation not in OBSERVATIONS:
             raise InputError(f"observation must be one of {OBSERVATIONS}, got {self.observation!r}")
-        _checks.positive("fs", self.fs)
+        validation.positive("fs", self.fs)
         X0 = np.asarray(self.X0, dtype=float)
         if self.observation == "cameras" and (X0.ndim != 2 or X0.shape[1] != 3):
             raise InputError(f"X0 must have shape (P, 3), got {X0.shape}")

@@ -17,7 +17,7 @@ import cv2
 import jax.numpy as jnp
 import numpy as np
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.camera import Camera, look_at
 from vgjax.eigensystem import Modes, modal_arrays
 from vgjax.errors import InputError
@@ -122,9 +122,9 @@ def _occlusion_mask(occlusions, C: int, T: int, P: int, fs: float) -> np.ndarray
 
 def _experiment_args(cameras, X0, modes, fs, duration, noise_px):
     """The validated ``(cameras, X0, (f, z, s), fs, duration, noise_px)`` of an experiment."""
-    X0 = _checks.array("X0", X0, ndim=2, last=3)
-    return (_checks.cameras("cameras", cameras), X0, modal_arrays(modes, X0.shape[0]), _checks.positive("fs", fs),
-            _checks.positive("duration", duration), _checks.nonnegative("noise_px", noise_px))
+    X0 = validation.array("X0", X0, ndim=2, last=3)
+    return (validation.cameras("cameras", cameras), X0, modal_arrays(modes, X0.shape[0]), validation.positive("fs", fs),
+            validation.positive("duration", duration), validation.nonnegative("noise_px", noise_px))
 
 
 def experiment(cameras, X0, modes, fs: float, duration: float, noise_px: float, missing: float = 0.0,
@@ -150,13 +150,13 @@ def experiment(cameras, X0, modes, fs: float, duration: float, noise_px: float, 
         :class:`Experiment` with ``uv (C, T, P, 2)``.
     """
     cameras, X0, (f, z, s), fs, duration, noise_px = _experiment_args(cameras, X0, modes, fs, duration, noise_px)
-    missing = _checks.nonnegative("missing", missing)
+    missing = validation.nonnegative("missing", missing)
     if missing >= 1:
         raise InputError(f"missing must be a fraction in [0, 1), got {missing}")
     T = int(round(duration * fs))
     if T < 2:
         raise InputError(f"duration x fs gives {T} frames; need at least 2")
-    offsets = np.zeros(len(cameras)) if time_offsets is None else _checks.array("time_offsets", time_offsets, ndim=1)
+    offsets = np.zeros(len(cameras)) if time_offsets is None else validation.array("time_offsets", time_offsets, ndim=1)
     if offsets.size != len(cameras):
         raise InputError(f"time_offsets must have one entry per camera ({len(cameras)}), got {offsets.size}")
     t = np.arange(T) / fs

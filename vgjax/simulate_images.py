@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import jax.scipy.special
 import numpy as np
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.camera import Camera
 from vgjax.errors import InputError
 from vgjax.io import Video
@@ -317,9 +317,9 @@ def render(experiment, camera: int = 0, *, kind: str = "corner", contrast: float
     if not (isinstance(bit_depth, (int, np.integer)) and 1 <= bit_depth <= 16):
         raise InputError(f"bit_depth must be an integer in [1, 16], got {bit_depth!r}")
     for name, value in (("contrast", contrast), ("blur_px", blur_px), ("radius_px", radius_px)):
-        _checks.positive(name, value)
+        validation.positive(name, value)
     for name, value in (("background", background), ("noise", noise), ("vignetting", vignetting)):
-        _checks.nonnegative(name, value)
+        validation.nonnegative(name, value)
     if vignetting >= 1:
         raise InputError(f"vignetting must be a fraction in [0, 1), got {vignetting}")
     if background + contrast > 2**bit_depth - 1:
@@ -531,13 +531,13 @@ def render_surface(camera: Camera, displacement, n_frames: int, fs: float, *, pa
         raise InputError("displacement must be a function f(s (N, 2) mm, t s) -> (N, 3) mm")
     if not isinstance(camera, Camera) or tuple(camera.image_size) == (0, 0):
         raise InputError("camera must be a vgjax.Camera with its image_size set")
-    feature_mm = _checks.positive("feature_mm", feature_mm)
-    texel_mm = feature_mm / 8 if texel_mm is None else _checks.positive("texel_mm", texel_mm)
-    return SurfaceVideo(camera, displacement, n_frames=_checks.positive("n_frames", n_frames, integer=True),
-                        fs=_checks.positive("fs", fs), pattern=pattern, size_mm=size_mm, feature_mm=feature_mm,
+    feature_mm = validation.positive("feature_mm", feature_mm)
+    texel_mm = feature_mm / 8 if texel_mm is None else validation.positive("texel_mm", texel_mm)
+    return SurfaceVideo(camera, displacement, n_frames=validation.positive("n_frames", n_frames, integer=True),
+                        fs=validation.positive("fs", fs), pattern=pattern, size_mm=size_mm, feature_mm=feature_mm,
                         texel_mm=texel_mm, contrast=contrast, background=background,
-                        psf_px=_checks.nonnegative("psf_px", psf_px),
-                        supersample=_checks.positive("supersample", supersample, integer=True),
-                        electrons_per_dn=_checks.positive("electrons_per_dn", electrons_per_dn),
-                        read_noise_e=_checks.nonnegative("read_noise_e", read_noise_e),
-                        bit_depth=_checks.positive("bit_depth", bit_depth, integer=True), seed=seed)
+                        psf_px=validation.nonnegative("psf_px", psf_px),
+                        supersample=validation.positive("supersample", supersample, integer=True),
+                        electrons_per_dn=validation.positive("electrons_per_dn", electrons_per_dn),
+                        read_noise_e=validation.nonnegative("read_noise_e", read_noise_e),
+                        bit_depth=validation.positive("bit_depth", bit_depth, integer=True), seed=seed)

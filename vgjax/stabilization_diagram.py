@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vgjax.eigensystem import Modes, check_signal, mac, pair_modes, realize
-from vgjax import _checks
+from vgjax import validation
 from vgjax.errors import InputError, ModelWarning, VgjaxWarning
 from vgjax.excitation import ExcitationCheck, check_excitation, classify_excitation
 
@@ -308,11 +308,11 @@ def identify(y, fs: float, *, orders=None, block_rows: int | None = None, freque
                    tol_damping=tol_damping, tol_mac=tol_mac, min_fraction=min_fraction)
     fs = float(fs)
     check_excitation(excitation)
-    y_in = _checks.array("y", y, min_ndim=1)
+    y_in = validation.array("y", y, min_ndim=1)
     T, channel_shape = y_in.shape[0], tuple(y_in.shape[1:])
     m = int(np.prod(channel_shape))
     cap = max(1, T // SAMPLES_PER_CHANNEL)
-    if m > cap and not _checks.is_traced(y_in):  # a grid of points on a short clip: its principal components
+    if m > cap and not validation.is_traced(y_in):  # a grid of points on a short clip: its principal components
         flat = np.asarray(y_in, float).reshape(T, m)
         flat = flat - flat.mean(axis=0)  # the offsets are no motion (and would lead the components)
         basis = _principal_directions(flat, cap)  # (m, cap)

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.camera import Camera, distort, rodrigues
 from vgjax.camera import undistort as undistort_normalized
 from vgjax.errors import InputError
@@ -136,16 +136,16 @@ def pixel_sqrt_information(uv_std, directions=None, *, shape=None):
     Raises:
         InputError: wrong shapes, a zero or negative uncertainty, a non-finite direction.
     """
-    std = _checks.array("uv_std", uv_std, last=2, finite=False)
+    std = validation.array("uv_std", uv_std, last=2, finite=False)
     if shape is not None and tuple(std.shape) != tuple(shape):
         raise InputError(f"uv_std must have the shape of uv {tuple(shape)}, got {tuple(std.shape)}")
     xp = jnp if isinstance(std, jax.Array) else np
-    if not _checks.is_traced(std) and bool(xp.any(std <= 0)):
+    if not validation.is_traced(std) and bool(xp.any(std <= 0)):
         raise InputError("uv_std must be positive (inf: a component not measured; NaN: a missing observation)")
     inv = xp.where(xp.isfinite(std), 1.0 / xp.where(xp.isfinite(std), std, 1.0), 0.0)  # (..., 2) 1/px
     if directions is None:
         return inv[..., :, None] * xp.eye(2)
-    n = _checks.array("directions", directions, last=2)
+    n = validation.array("directions", directions, last=2)
     if n.ndim == std.ndim - 1 and std.ndim >= 3:  # (C, P, 2) for (C, T, P, 2): the same in every frame
         n = n[:, None]
     try:
@@ -387,17 +387,17 @@ def triangulate(cameras: list[Camera], uv: Float[Array, "C ... 2"], *, refine_st
         >>> np.round(np.asarray(vgjax.triangulate(cams, uv)), 6).tolist()
         [[10.0, 20.0, 1500.0]]
     """
-    cameras = _checks.cameras("cameras", cameras, min_count=2)
-    uv, complete = _checks.with_missing("uv", uv, min_ndim=2, last=2)
+    cameras = validation.cameras("cameras", cameras, min_count=2)
+    uv, complete = validation.with_missing("uv", uv, min_ndim=2, last=2)
     if uv.shape[0] != len(cameras):
         raise InputError(f"uv must have shape (C, ..., 2) with C = {len(cameras)} cameras on axis 0, "
                          f"got shape {tuple(uv.shape)}")
-    refine_steps = int(_checks.nonnegative("refine_steps", refine_steps))
+    refine_steps = int(validation.nonnegative("refine_steps", refine_steps))
     if uv_std is None and directions is not None:
         raise InputError("directions needs uv_std (the uncertainty along and across each direction)")
     sqrt_info = None if uv_std is None else jnp.asarray(pixel_sqrt_information(uv_std, directions, shape=uv.shape))
     K, dist, rvec, tvec = _stack_cameras(cameras)
-    undistort = _checks.is_traced(dist) or bool(np.any(np.asarray(dist) != 0))
+    undistort = validation.is_traced(dist) or bool(np.any(np.asarray(dist) != 0))
     if isinstance(uv, np.ndarray):
         uv = jax.device_put(uv)  # explicitly: 3x faster than jit's conversion of a NumPy argument
     return _triangulate_kernel(K, dist, rvec, tvec, uv, sqrt_info, undistort=undistort, refine_steps=refine_steps,
@@ -409,8 +409,8 @@ def triangulation_angle(cameras: list[Camera], X: Float[Array, "... 3"]) -> Floa
 
     Small angles (a few degrees) mean poor depth resolution.
     """
-    cameras = _checks.cameras("cameras", cameras, min_count=2)
-    X = jnp.asarray(_checks.array("X", X, last=3, allow_nan=True))
+    cameras = validation.cameras("cameras", cameras, min_count=2)
+    X = jnp.asarray(validation.array("X", X, last=3, allow_nan=True))
     rays = [X - c.center for c in cameras]
     rays = [r / jnp.linalg.norm(r, axis=-1, keepdims=True) for r in rays]
     best = jnp.zeros(X.shape[:-1])

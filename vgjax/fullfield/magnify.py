@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax._files import temporary_path
 from vgjax.errors import InputError
 from vgjax.fullfield.modes import FieldModes
@@ -54,7 +54,7 @@ def magnify(video, result: FieldModes, mode: int, factor: float, path, *, frames
     if not isinstance(result, FieldModes):
         raise InputError(f"result must be a vgjax.fullfield.FieldModes, got {type(result).__name__}")
     r = result.mode_index(mode)
-    factor = _checks.positive("factor", factor)
+    factor = validation.positive("factor", factor)
     if not factor > 1:
         raise InputError(f"factor must be > 1 (the mode's motion times factor), got {factor:g}")
     path = Path(path)
@@ -77,7 +77,7 @@ def magnify(video, result: FieldModes, mode: int, factor: float, path, *, frames
         index = np.asarray(list(frames) if not isinstance(frames, np.ndarray) else frames)
         if index.ndim != 1 or index.size == 0 or index.dtype.kind not in "iu" or index.min() < 0 or index.max() >= n:
             raise InputError(f"frames must be a non-empty 1-D sequence of integer frame indices in [0, {n})")
-    fps = min(result.fs, 30.0) if playback_fps is None else _checks.positive("playback_fps", playback_fps)
+    fps = min(result.fs, 30.0) if playback_fps is None else validation.positive("playback_fps", playback_fps)
     # the mode's 2-D motion: each pixel measures its map along its own direction; the local fit
     # (inverse-variance weights, a Gaussian of two wavelengths) gives the vector a warp needs (moving
     # each pixel along its own direction would tear the texture where directions differ)

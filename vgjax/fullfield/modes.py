@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax._files import atomic_write_bytes, atomic_write_text, npz_bytes
 from vgjax.eigensystem import Modes
 from vgjax.errors import FileFormatError, InputError
@@ -237,12 +237,12 @@ def modes(video, fs: float | None = None, *, roi=None, excitation: str = "auto",
 
     say = echo or (lambda line: None)
     frames, n, video_fs = video_frames(video)
-    rate = video_fs if fs is None else _checks.positive("fs", fs)
+    rate = video_fs if fs is None else validation.positive("fs", fs)
     if rate is None:
         raise InputError("fs: give the frame rate (Hz) for frames in an array")
     if excitation not in ("auto", "free", "ambient"):
         raise InputError(f"excitation must be 'auto', 'free' or 'ambient', got {excitation!r}")
-    max_channels = _checks.positive("max_channels", max_channels, integer=True)
+    max_channels = validation.positive("max_channels", max_channels, integer=True)
     if n < 20:
         raise InputError(f"video: {n} frames are too few to identify modes (at least 20)")
     setup = field_setup(np.asarray(frames[0]), roi=roi, wavelength_px=wavelength_px, orientations=orientations,

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.errors import InputError
 
 __all__ = ["DisplacementField", "FieldSetup", "displacement", "displacement_chunks", "field_setup"]
@@ -207,13 +207,13 @@ def field_setup(reference_frame, *, roi=None, wavelength_px: float = 8.0, orient
     if ref.ndim != 2 or ref.dtype.kind not in "iuf" or not np.all(np.isfinite(ref)):
         raise InputError(f"reference_frame must be one (H, W) frame of finite grey levels, got shape {ref.shape}")
     x, y, w, h = _check_roi(roi, ref.shape)
-    wavelength = _checks.positive("wavelength_px", wavelength_px)
+    wavelength = validation.positive("wavelength_px", wavelength_px)
     if wavelength < 3:
         raise InputError(f"wavelength_px must be >= 3 px (above the sampling limit), got {wavelength_px}")
-    orientations = _checks.positive("orientations", orientations, integer=True)
+    orientations = validation.positive("orientations", orientations, integer=True)
     sigma = 0.5 * wavelength
-    smoothing = wavelength / 4 if smoothing_px is None else _checks.nonnegative("smoothing_px", smoothing_px)
-    min_snr = _checks.positive("min_snr", min_snr)
+    smoothing = wavelength / 4 if smoothing_px is None else validation.nonnegative("smoothing_px", smoothing_px)
+    min_snr = validation.positive("min_snr", min_snr)
     if noise_grey is None:
         if frames_for_noise is None or len(frames_for_noise) < 2:
             raise InputError("noise_grey: give the image noise (grey levels), or at least two frames to estimate it")
@@ -226,7 +226,7 @@ def field_setup(reference_frame, *, roi=None, wavelength_px: float = 8.0, orient
         noise_grey = float(1.4826 * np.median(np.abs(diff - np.median(diff))) / np.sqrt(2))
         if frames.dtype.kind in "iu":
             noise_grey = max(noise_grey, 1.0 / np.sqrt(12.0))  # whole grey levels: quantisation at least
-    noise_grey = _checks.positive("noise_grey", noise_grey)
+    noise_grey = validation.positive("noise_grey", noise_grey)
     p = _pad(sigma)
     kernels, _ = _kernels((h + 2 * p, w + 2 * p), wavelength, sigma, orientations)
     roi_ref = np.asarray(ref[y:y + h, x:x + w], np.float32)
@@ -390,7 +390,7 @@ def displacement_chunks(video, setup: FieldSetup, *, chunk_frames: int = 64, sta
         unmeasured)``.
     """
     frames, n, _ = video_frames(video)
-    chunk_frames = _checks.positive("chunk_frames", chunk_frames, integer=True)
+    chunk_frames = validation.positive("chunk_frames", chunk_frames, integer=True)
     orientation = jnp.asarray(setup.orientation)
     previous, phase = setup.reference, jnp.zeros(setup.reference.shape, jnp.float32)
     scale = np.where(setup.valid, -1.0 / np.where(setup.valid, setup.phase_gradient, 1.0), np.nan).astype(np.float32)
@@ -444,7 +444,7 @@ def displacement(video, *, roi=None, wavelength_px: float = 8.0, orientations: i
     Reference: Fleet & Jepson 1990; Wadhwa et al. 2013; module docstring for the noise.
     """
     frames, n, video_fs = video_frames(video)
-    rate = video_fs if fs is None else _checks.positive("fs", fs)
+    rate = video_fs if fs is None else validation.positive("fs", fs)
     if rate is None:
         raise InputError("fs: give the frame rate (Hz) for frames in an array")
     if n < 2:

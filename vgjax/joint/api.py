@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.camera import Camera
 from vgjax.eigensystem import Modes
 from vgjax.errors import IllConditionedWarning, InputError
@@ -47,21 +47,21 @@ def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=
     ``uv`` and the cameras may be JAX tracers (under ``jax.grad``): value checks are then skipped.
     With ``uv_std`` (and ``directions``) the model whitens each observation
     (:func:`_whitening`) and ``noise_px`` is their typical level."""
-    cameras = _checks.cameras("cameras", cameras, min_count=1)
-    uv = _checks.array("uv", uv, ndim=4, last=2, allow_nan=True)
+    cameras = validation.cameras("cameras", cameras, min_count=1)
+    uv = validation.array("uv", uv, ndim=4, last=2, allow_nan=True)
     C, T, P, _ = uv.shape
     if C != len(cameras):
         raise InputError(f"uv must have shape (C, T, P, 2) with C = {len(cameras)} cameras, got {tuple(uv.shape)}")
-    fs = _checks.positive("fs", fs)
+    fs = validation.positive("fs", fs)
     init = init_modes(init)
     if C >= 2 and tuple(np.shape(init.shapes)) != (init.n_modes, P, 3):
         raise InputError(f"init.shapes must have shape (n, P, 3) = ({init.n_modes}, {P}, 3), "
                          f"got {tuple(np.shape(init.shapes))}")
-    if not _checks.is_traced(uv):
+    if not validation.is_traced(uv):
         uv = np.asarray(uv, float)  # a concrete jax.Array too: no weakly typed weights, no recompile
-    xp = jnp if _checks.is_traced(uv) else np
+    xp = jnp if validation.is_traced(uv) else np
     seen = xp.isfinite(uv).all(axis=-1)
-    if not _checks.is_traced(uv):
+    if not validation.is_traced(uv):
         empty = np.nonzero(~np.asarray(seen).any(axis=(0, 1)))[0]
         if empty.size:
             raise InputError(f"uv: targets {empty.tolist()} have no observation in any camera; drop them first")
@@ -76,13 +76,13 @@ def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=
     sqrt_info, intr_sqrt_info = prior.sqrt_info()
     if not free_cameras:
         sqrt_info = np.zeros(6)
-    drift_degree = int(_checks.nonnegative("drift", drift_degree))
+    drift_degree = int(validation.nonnegative("drift", drift_degree))
     whiten = None
     if uv_std is not None:
         whiten, noise_px = _whitening(uv_std, directions, uv.shape, np.asarray(seen))
     elif directions is not None:
         raise InputError("directions needs uv_std (the uncertainty along and across each direction)")
-    noise_px = _checks.positive("noise_px", noise_px)
+    noise_px = validation.positive("noise_px", noise_px)
     layout = Layout(n_modes=init.n_modes, n_cameras=C, drift_degree=drift_degree, time_offsets=bool(time_offsets),
                     free_cameras=free_cameras, duration=T / fs, free_intrinsics=bool(intrinsics))
     pose0, intr0 = camera_params(cameras)
@@ -222,8 +222,8 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
     et al. 2000, "Bundle adjustment — a modern synthesis", Sec. 6.1; LM: Marquardt 1963;
     spatiotemporal offsets: Vo, Narasimhan & Sheikh, CVPR 2016.
     """
-    robust_scale_px = check_robust(robust, robust_scale_px, "robust_scale_px", _checks.is_traced(uv))
-    cameras = _checks.cameras("cameras", cameras, min_count=1)
+    robust_scale_px = check_robust(robust, robust_scale_px, "robust_scale_px", validation.is_traced(uv))
+    cameras = validation.cameras("cameras", cameras, min_count=1)
     check_excitation(excitation)
     if uv_std is not None and noise_px is not None:
         raise InputError("give uv_std (each observation's uncertainty) or noise_px (one level for all), not both")
@@ -235,9 +235,9 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
                                 time_offsets=time_offsets, drift=drift, intrinsics=intrinsics, noise_px=noise_px,
                                 despike_tracks=despike_tracks, max_steps=max_steps, rtol=rtol, atol=atol,
                                 excitation=excitation, response=response)
-    if despike_tracks and not _checks.is_traced(uv):
-        uv = despike_with_warning(_checks.array("uv", uv, ndim=4, last=2, allow_nan=True), "refine")
-    if excitation != "free" and not _checks.is_traced(uv):
+    if despike_tracks and not validation.is_traced(uv):
+        uv = despike_with_warning(validation.array("uv", uv, ndim=4, last=2, allow_nan=True), "refine")
+    if excitation != "free" and not validation.is_traced(uv):
         fit = _refine_cameras_ambient(cameras, uv, fs, init, prior=prior, robust=robust, time_offsets=time_offsets,
                                       intrinsics=intrinsics, noise_px=noise_px, excitation=excitation,
                                       response=response, max_steps=max_steps, weighted=uv_std is not None)
@@ -251,7 +251,7 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
     else:
         params = _initial_params(cameras, uv, fs, init, layout, model)
     undetermined = None
-    if model.whiten is not None and not _checks.is_traced(uv):
+    if model.whiten is not None and not validation.is_traced(uv):
         model, undetermined = _hold_undetermined(model, params)
     run = lambda p, m: core_jit(p, m, int(max_steps), float(rtol), float(atol))  # noqa: E731
     sol = run(params, model)
@@ -261,14 +261,14 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
         sol, model, more = irls(run, sol, model, length, np.isfinite(uv).all(-1) / float(model.noise_px) ** 2,
                                 robust, robust_scale_px, RAYLEIGH_MEDIAN)
         steps = steps + more
-    if noise_px is None and (_checks.is_traced(sol.rms) or float(sol.rms) > NOISE_FREE_PX):
+    if noise_px is None and (validation.is_traced(sol.rms) or float(sol.rms) > NOISE_FREE_PX):
         model = model.reweighted(sol.rms)
         sol = run(sol.params, model)
         steps = steps + sol.n_steps
     fit = make_fit(sol, steps, model, layout, cameras, fs)
     if undetermined is not None and undetermined.any():
         fit = _mark_undetermined(fit, undetermined)
-    if not _checks.is_traced(fit.cost):
+    if not validation.is_traced(fit.cost):
         _camera_health(fit, model, sol.params, fs, max_steps=max_steps, robust=robust is not None, noise_px=noise_px)
     return fit
 
@@ -276,10 +276,10 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
 def _refine_cameras_ambient(cameras, uv, fs, init, *, prior, robust, time_offsets, intrinsics, noise_px, excitation,
                             response, max_steps, weighted):
     """The ambient branch of :func:`refine` (None: the record is a free decay, fit it as one)."""
-    uv = _checks.array("uv", uv, ndim=4, last=2, allow_nan=True)
+    uv = validation.array("uv", uv, ndim=4, last=2, allow_nan=True)
     if uv.shape[0] != len(cameras):
         raise InputError(f"uv must have shape (C, T, P, 2) with C = {len(cameras)} cameras, got {tuple(uv.shape)}")
-    fs = _checks.positive("fs", fs)
+    fs = validation.positive("fs", fs)
     init = init_modes(init)
     uv = np.asarray(uv, float)
     if excitation == "auto":
@@ -336,14 +336,14 @@ def _camera_health(fit, model, params, fs, *, noise_px, what="refine", **kw):
 
 def _refine_one_view(camera, uv, fs, init, *, robust, robust_scale_px, time_offsets, drift, intrinsics, noise_px,
                      despike_tracks, max_steps, rtol, atol, excitation, response) -> Fit:
-    uv = _checks.array("uv", uv, ndim=4, last=2, allow_nan=True)
+    uv = validation.array("uv", uv, ndim=4, last=2, allow_nan=True)
     if uv.shape[0] != 1:
         raise InputError(f"uv must have shape (1, T, P, 2) for one camera, got {tuple(uv.shape)}")
     if time_offsets:
         raise InputError("time_offsets=True needs at least 2 cameras")
     if intrinsics:
         raise InputError("intrinsics=True needs at least 2 cameras (one view does not determine them)")
-    if _checks.is_traced(uv):
+    if validation.is_traced(uv):
         raise InputError("the one-camera fit is not differentiable: use two or more cameras under jax.grad")
     if despike_tracks:
         uv = despike_with_warning(np.asarray(uv), "refine")
@@ -378,14 +378,14 @@ def residuals(fit: Fit, uv, fs: float):
                                                   lay.drift_degree, intrinsics=lay.free_intrinsics)
     else:
         name = "uv" if lay.observation == "image" else "y"
-        y = _checks.array(name, uv, allow_nan=True)
+        y = validation.array(name, uv, allow_nan=True)
         if lay.observation == "image":
             if y.ndim != 4 or y.shape[0] != 1:
                 raise InputError(f"uv must have shape (1, T, P, 2) for a one-camera fit, got {tuple(y.shape)}")
             y = np.asarray(fit.cameras[0].undistort_pixels(np.asarray(y[0], float)))
         if tuple(y.shape[1:]) != lay.channel_shape:
             raise InputError(f"{name} must have channels {lay.channel_shape} as the fit, got {tuple(y.shape[1:])}")
-        fs = _checks.positive("fs", fs)
+        fs = validation.positive("fs", fs)
         model, _ = signals_model(np.asarray(y, float), fs, lay.drift_degree, 1.0, False)
         layout = lay
     if abs(model.duration - lay.duration) > 1e-9 * lay.duration:
@@ -465,8 +465,8 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
 
     Warns: as :func:`refine`, per recording (the message names it).
     """
-    cameras = _checks.cameras("cameras", cameras, min_count=2)
-    uv = _checks.array("uv", uv, ndim=5, last=2, allow_nan=True)
+    cameras = validation.cameras("cameras", cameras, min_count=2)
+    uv = validation.array("uv", uv, ndim=5, last=2, allow_nan=True)
     B = uv.shape[0]
     if despike_tracks:
         uv = np.stack([despike_with_warning(u, f"refine_batch: recording {b}") for b, u in enumerate(uv)])
@@ -481,7 +481,7 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
         init = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[m.select(slice(None)) for m in init])
     if not isinstance(init, Modes) or np.ndim(init.frequency) != 2 or init.frequency.shape[0] != B:
         raise InputError(f"init must be a list of {B} Modes or a Modes with batch axis {B}")
-    batch_size = B if batch_size is None else _checks.positive("batch_size", batch_size, integer=True)
+    batch_size = B if batch_size is None else validation.positive("batch_size", batch_size, integer=True)
     starts, models = [], []
     for b in range(B):
         mb = jax.tree_util.tree_map(lambda a: a[b], init)
@@ -527,12 +527,12 @@ def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise
     """
     from vgjax.eigensystem import modal_arrays
 
-    cameras = _checks.cameras("cameras", cameras, min_count=2)
-    X0 = _checks.array("X0", X0, ndim=2, last=3)
+    cameras = validation.cameras("cameras", cameras, min_count=2)
+    X0 = validation.array("X0", X0, ndim=2, last=3)
     f, z, s = modal_arrays(modes, X0.shape[0])
-    fs = _checks.positive("fs", fs)
-    noise_px = _checks.positive("noise_px", noise_px)
-    T = int(round(_checks.positive("duration", duration) * fs))
+    fs = validation.positive("fs", fs)
+    noise_px = validation.positive("noise_px", noise_px)
+    T = int(round(validation.positive("duration", duration) * fs))
     params, layout, cov_g, var_p = fisher_inverse(cameras, jnp.asarray(X0), jnp.asarray(f), jnp.asarray(z),
                                                    jnp.asarray(s), fs, T, noise_px, prior=prior,
                                                    time_offsets=time_offsets, intrinsics=intrinsics, drift=drift,
@@ -540,7 +540,7 @@ def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise
     C = len(cameras)
     block = global_slices(params)
     f_std, z_std = modal_std(linear_poles(params.poles), cov_g[block["poles"], block["poles"]])
-    xp = jnp if _checks.is_traced(cov_g) else np
+    xp = jnp if validation.is_traced(cov_g) else np
     var_p = var_p.reshape(params.local.shape)
     out = {"frequency": xp.asarray(f_std), "damping": xp.asarray(z_std), "X0": xp.sqrt(xp.asarray(var_p[:, 0, :]))}
     if layout.time_offsets:
@@ -574,7 +574,7 @@ def joint_problem(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *
 
     Reference: the joint model of GUIDE §2 (modal superposition projected by the cameras).
     """
-    if len(_checks.cameras("cameras", cameras, min_count=1)) < 2:
+    if len(validation.cameras("cameras", cameras, min_count=1)) < 2:
         raise InputError("joint_problem needs at least 2 cameras (refine fits one view's pixels as signals: "
                          "vgjax.refine_signals)")
     cameras, uv, fs, layout, model = _prepare(cameras, uv, fs, init, prior, time_offsets, drift, noise_px=noise_px)

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.camera import project_points
 from vgjax.joint.motion import Params, time_basis
 from vgjax.joint.schur import add_priors, global_slices, normal_blocks_autodiff
@@ -61,7 +61,7 @@ class Prior:
     def sqrt_info(self):
         """``1/sigma`` of the pose ``(6,)`` and of the intrinsics ``(9,)`` (fx fy cx cy k1 k2 p1 p2 k3)."""
         for name in ("rotation_rad", "translation_mm", "focal_px", "principal_px", "distortion"):
-            _checks.positive(f"prior.{name}", getattr(self, name))
+            validation.positive(f"prior.{name}", getattr(self, name))
         pose = np.r_[np.full(3, 1 / self.rotation_rad), np.full(3, 1 / self.translation_mm)]
         intr = np.r_[np.full(2, 1 / self.focal_px), np.full(2, 1 / self.principal_px), np.full(5, 1 / self.distortion)]
         return pose, intr

@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.eigensystem import Modes
 from vgjax.errors import InputError
 from vgjax.excitation import check_excitation, classify_excitation
@@ -73,9 +73,9 @@ def fit_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_steps, 
                      observation, cameras, units, what, excitation="free", response="displacement") -> Fit:
     """The signals model's fit (also one camera's image-plane fit); ambient records go to
     :func:`vgjax.joint.ambient.refine_channels`."""
-    fs = _checks.positive("fs", fs)
+    fs = validation.positive("fs", fs)
     init = init_modes(init)
-    drift = int(_checks.nonnegative("drift", drift))
+    drift = int(validation.nonnegative("drift", drift))
     T, cs = y.shape[0], y.shape[1:]
     seen = np.isfinite(y)
     empty = ~seen.any(axis=0)
@@ -95,7 +95,7 @@ def fit_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_steps, 
         return fit
     fixed_noise = noise is not None
     if fixed_noise:
-        noise = _checks.array("noise", noise)
+        noise = validation.array("noise", noise)
         try:
             np.broadcast_to(noise, cs)
         except ValueError:
@@ -209,8 +209,8 @@ def refine_signals(y, fs: float, init: Modes | Fit, *, drift: int = 0, noise=Non
     covariance: Newey & West 1987, Andrews 1991, Andrews & Monahan 1992; ambient: Whittle
     1953, Au 2011 (MSSP 25(7)), Au 2012 (MSSP 26).
     """
-    y = _checks.array("y", y, min_ndim=1, allow_nan=True)
-    if _checks.is_traced(y):
+    y = validation.array("y", y, min_ndim=1, allow_nan=True)
+    if validation.is_traced(y):
         raise InputError("refine_signals is not differentiable with respect to y")
     y = np.asarray(y, float)
     if y.ndim == 1:  # one channel
@@ -253,18 +253,18 @@ def crlb_signals(modes, fs: float, duration: float, noise, *, drift: int = 0, mi
             f, z, s = modes
         except (TypeError, ValueError):
             raise InputError("modes must be a vgjax.Modes or (frequency, damping, shapes)") from None
-    f = _checks.array("modes.frequency", f, ndim=1)
-    z = _checks.array("modes.damping", z, ndim=1)
+    f = validation.array("modes.frequency", f, ndim=1)
+    z = validation.array("modes.damping", z, ndim=1)
     s = np.asarray(s)
     if s.ndim < 2 or s.shape[0] != f.shape[0]:
         raise InputError(f"modes.shapes must have shape (n, ...) with n = {f.shape[0]} modes, got {s.shape}")
-    fs = _checks.positive("fs", fs)
-    T = int(round(_checks.positive("duration", duration) * fs))
+    fs = validation.positive("fs", fs)
+    T = int(round(validation.positive("duration", duration) * fs))
     cs = s.shape[1:]
-    noise = _checks.array("noise", noise)
+    noise = validation.array("noise", noise)
     if not np.all(noise > 0):
         raise InputError("noise must be > 0 for every channel")
-    drift = int(_checks.nonnegative("drift", drift))
+    drift = int(validation.nonnegative("drift", drift))
     y = np.ones((T, *cs))  # values unused: the Jacobian at the truth does not depend on them
     model, _ = signals_model(y, fs, drift, noise, False, missing=missing)
     P, k = channel_blocks(cs)

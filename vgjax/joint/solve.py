@@ -19,7 +19,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.camera import Camera
 from vgjax.eigensystem import Modes
 from vgjax.errors import InputError
@@ -96,7 +96,7 @@ def params_from_fit(fit: Fit, layout: Layout, model) -> Params:
     blocks = model.y.shape[1:] if isinstance(model, Signals) else None
     shapes = m.shapes if blocks is None else jnp.reshape(m.shapes, (m.n_modes, *blocks))
     offset = fit.X0 if blocks is None else jnp.reshape(fit.X0, blocks)
-    if isinstance(model, Cameras) and not _checks.is_traced(shapes):  # NaN: motion the fit held (undetermined)
+    if isinstance(model, Cameras) and not validation.is_traced(shapes):  # NaN: motion the fit held (undetermined)
         shapes, drift = jnp.nan_to_num(shapes), jnp.nan_to_num(fit.drift)
         fit = eqx.tree_at(lambda f: f.drift, fit, drift)
     extra = {}
@@ -127,7 +127,7 @@ def make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras, fs: float)
     f, z = poles_to_modal(poles)
     block = global_slices(params)
     f_model, z_model = modal_std(poles, sol.cov_global[block["poles"], block["poles"]])
-    traced = _checks.is_traced(sol.cost)
+    traced = validation.is_traced(sol.cost)
     if traced:
         cov_g, bandwidth, diagnostics = sol.cov_global, jnp.nan, None
         f_robust, z_robust = jnp.full(n, jnp.nan), jnp.full(n, jnp.nan)
@@ -236,7 +236,7 @@ def check_robust(robust, robust_scale, name, traced):
         return robust_scale
     robust_weights(np.zeros(1), robust, 1.0)  # validate the name before any work
     if robust_scale is not None:
-        robust_scale = _checks.positive(name, robust_scale)
+        robust_scale = validation.positive(name, robust_scale)
     if traced:
         raise InputError("robust reweighting is not differentiable: use robust=None under jax.grad")
     return robust_scale

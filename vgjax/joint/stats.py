@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vgjax import _checks, linalg
+from vgjax import validation, linalg
 from vgjax.errors import ConvergenceWarning, IllConditionedWarning, ModelWarning, ResolutionWarning
 from vgjax.joint.motion import Params
 from vgjax.joint.schur import block_jacobian, prior_information, schur_solve
@@ -203,7 +203,7 @@ def linear_poles(poles):
 def condition_number(scaled):
     """Condition number of the Jacobi-scaled reduced matrix (one eigenvalue decomposition,
     outside the compiled solve)."""
-    xp = jnp if _checks.is_traced(scaled) else np
+    xp = jnp if validation.is_traced(scaled) else np
     eig = xp.linalg.eigvalsh(xp.asarray(scaled))
     return eig[-1] / xp.maximum(eig[0], eig[-1] * np.finfo(float).eps)
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.errors import InputError
 from vgjax.io import Video
 from vgjax.tracking import subsets, targets
@@ -54,9 +54,9 @@ class TargetOptions:
     def __post_init__(self):
         if self.kind not in ("corner", "dot"):
             raise InputError(f"kind must be 'corner' or 'dot', got {self.kind!r}")
-        object.__setattr__(self, "half_window", int(_checks.positive("half_window", self.half_window, integer=True)))
-        object.__setattr__(self, "max_jump_px", float(_checks.positive("max_jump_px", self.max_jump_px)))
-        object.__setattr__(self, "min_quality", float(_checks.nonnegative("min_quality", self.min_quality)))
+        object.__setattr__(self, "half_window", int(validation.positive("half_window", self.half_window, integer=True)))
+        object.__setattr__(self, "max_jump_px", float(validation.positive("max_jump_px", self.max_jump_px)))
+        object.__setattr__(self, "min_quality", float(validation.nonnegative("min_quality", self.min_quality)))
         object.__setattr__(self, "min_correlation", _correlation(self.min_correlation))
 
 
@@ -105,19 +105,19 @@ class SubsetOptions:
             raise InputError(f"warp must be one of {subsets.WARPS}, got {self.warp!r}")
         if self.interpolation not in subsets.INTERPOLATIONS:
             raise InputError(f"interpolation must be one of {subsets.INTERPOLATIONS}, got {self.interpolation!r}")
-        search_px = _checks.nonnegative("search_px", self.search_px)
+        search_px = validation.nonnegative("search_px", self.search_px)
         if search_px != int(search_px):
             raise InputError(f"search_px must be a whole number of pixels, got {search_px}")
         object.__setattr__(self, "search_px", int(search_px))
         for name in ("reference_frames", "max_iterations"):
-            object.__setattr__(self, name, int(_checks.positive(name, getattr(self, name), integer=True)))
-        object.__setattr__(self, "rereference_px", float(_checks.positive("rereference_px", self.rereference_px)))
+            object.__setattr__(self, name, int(validation.positive(name, getattr(self, name), integer=True)))
+        object.__setattr__(self, "rereference_px", float(validation.positive("rereference_px", self.rereference_px)))
         object.__setattr__(self, "min_correlation", _correlation(self.min_correlation))
         d = self.direction
         if isinstance(d, str) and d not in ("auto", "gradient"):
             raise InputError(f"direction must be None, 'auto', 'gradient' or a unit vector (per point), got {d!r}")
         if d is not None and not isinstance(d, str):
-            vec = np.asarray(_checks.array("direction", d, last=2))
+            vec = np.asarray(validation.array("direction", d, last=2))
             if vec.ndim not in (1, 2, 3) or (vec.ndim == 1 and np.linalg.norm(vec) == 0):
                 raise InputError("direction must be None, 'auto', 'gradient', a non-zero (2,) vector, or (P, 2) / "
                                  f"(C, P, 2) per point (e.g. an earlier recording's Tracks.directions), got {d!r}")
@@ -264,7 +264,7 @@ def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets",
         uv0 = subsets.select_points(videos[0][start], subset=opts.subset,
                                     direction="gradient" if direction is not None else None,
                                     interpolation=opts.interpolation if method == "lk" else "bspline")
-    uv0 = np.asarray(_checks.array("uv0", uv0, last=2, allow_nan=True))
+    uv0 = np.asarray(validation.array("uv0", uv0, last=2, allow_nan=True))
     if uv0.ndim == 2:
         uv0 = uv0[None]
     if uv0.ndim != 3 or uv0.shape[0] != C:
@@ -290,7 +290,7 @@ def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets",
         if np.any(outside):
             raise InputError(f"uv0[{c}]: targets {np.nonzero(outside)[0].tolist()} lie outside the "
                              f"{W}x{H} frames of {v.path}")
-    chunk = int(_checks.positive("chunk", chunk, integer=True))
+    chunk = int(validation.positive("chunk", chunk, integer=True))
     if method == "targets":
         return targets.track_targets(videos, uv0, opts, chunk=chunk, start=start, stop=stop, progress=progress,
                                      checkpoint=checkpoint)

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.errors import InputError
 
 __all__ = ["harris", "find_corners", "refine_corners", "refine_dots", "corner_shapes", "fit_corner_windows"]
@@ -77,7 +77,7 @@ def harris(images: Float[Array, "... H W"], *, sigma: float = 1.5, k: float = 0.
     Reference: Harris & Stephens 1988; Xu et al. 2014, Eqs. (6)–(7).
     """
     images = _images("images", images)
-    return _harris(images, float(_checks.positive("sigma", sigma)), float(k))
+    return _harris(images, float(validation.positive("sigma", sigma)), float(k))
 
 
 def find_corners(image: Float[Array, "H W"], *, max_corners: int = 100, min_distance: int = 5,
@@ -98,7 +98,7 @@ def find_corners(image: Float[Array, "H W"], *, max_corners: int = 100, min_dist
     image = _images("image", image)
     if image.ndim != 2:
         raise InputError(f"image must be one (H, W) frame, got shape {tuple(image.shape)}")
-    R = np.asarray(_harris(image, float(_checks.positive("sigma", sigma)), float(k)))
+    R = np.asarray(_harris(image, float(validation.positive("sigma", sigma)), float(k)))
     r = int(min_distance)
     size = 2 * r + 1
     padded = np.pad(R, r, mode="constant", constant_values=-np.inf)
@@ -230,7 +230,7 @@ def corner_shapes(image, uv, *, half_window: int = 5):
         of :func:`refine_corners`, and the ``(N,)`` quality of those fits.
     """
     frames, uv, _ = _frames_and_points(image, uv)
-    h = int(_checks.positive("half_window", half_window, integer=True))
+    h = int(validation.positive("half_window", half_window, integer=True))
     _, quality, shape = _fit_from_orthogonality(frames, uv, h, 10)
     return np.asarray(shape[0]), np.asarray(quality[0])
 
@@ -306,7 +306,7 @@ def fit_corner_windows(frames, uv, shapes, *, half_window: int = 5, iterations: 
     """
     frames = np.asarray(frames)
     uv = np.asarray(uv, dtype=np.float64)
-    h = int(_checks.positive("half_window", half_window, integer=True))
+    h = int(validation.positive("half_window", half_window, integer=True))
     F, H, W = frames.shape
     centre = np.round(uv).astype(np.int64)
     centre[..., 0] = np.clip(centre[..., 0], h, W - 1 - h)
@@ -352,7 +352,7 @@ def refine_corners(images: Float[Array, "... H W"], uv: Float[Array, "... N 2"],
     blurred corner: e.g. Duda & Frese 2018 (about 0.01 px on crisp corners).
     """
     frames, uv, squeeze = _frames_and_points(images, uv)
-    h = int(_checks.positive("half_window", half_window, integer=True))
+    h = int(validation.positive("half_window", half_window, integer=True))
     if method not in ("fit", "orthogonality"):
         raise InputError(f"method must be 'fit' or 'orthogonality', got {method!r}")
     if return_quality and method != "fit":
@@ -408,7 +408,7 @@ def refine_dots(images: Float[Array, "... H W"], uv: Float[Array, "... N 2"], *,
     Reference: weighted grey-value centroid (e.g. Shortis, Clarke & Short 1994).
     """
     frames, uv, squeeze = _frames_and_points(images, uv)
-    r = int(_checks.positive("radius", radius, integer=True))
+    r = int(validation.positive("radius", radius, integer=True))
     out = _refine_dots(frames, jnp.nan_to_num(uv, nan=0.0), r, int(iterations), bool(dark))
     out = jnp.where(jnp.isnan(uv), jnp.nan, out)
     return out[0] if squeeze else out
@@ -423,7 +423,7 @@ def _images(name, images, *, keep_integers: bool = False):
         if arr.ndim < 2:
             raise InputError(f"{name} must have at least 2 dimensions (H, W), got shape {tuple(arr.shape)}")
         return arr
-    arr = _checks.array(name, images, min_ndim=2)
+    arr = validation.array(name, images, min_ndim=2)
     return jnp.asarray(arr, dtype=jnp.float64)
 
 
@@ -433,7 +433,7 @@ def _frames_and_points(images, uv):
         frames = frames[None]
     elif frames.ndim != 3:
         raise InputError(f"images must be (H, W) or (F, H, W), got shape {tuple(frames.shape)}")
-    uv = jnp.asarray(_checks.array("uv", uv, last=2, allow_nan=True))
+    uv = jnp.asarray(validation.array("uv", uv, last=2, allow_nan=True))
     squeeze = np.ndim(images) == 2
     if uv.ndim == 2:
         uv = jnp.broadcast_to(uv, (frames.shape[0], *uv.shape))

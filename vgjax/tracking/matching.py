@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.camera import undistort
 from vgjax.errors import InputError
 from vgjax.tracking.subsets import (INTERPOLATIONS, TOL_PX, SubsetSetup, check_subset, inside_frame,
@@ -116,11 +116,11 @@ def match_targets(cameras, detections, *, max_distance_px: float = 2.0, depth_ra
     """
     from vgjax.triangulation import triangulate
 
-    cameras = _checks.cameras("cameras", cameras, min_count=2)
+    cameras = validation.cameras("cameras", cameras, min_count=2)
     if len(detections) != len(cameras):
         raise InputError(f"detections must hold one (N, 2) array per camera ({len(cameras)}), got {len(detections)}")
-    dets = [np.asarray(_checks.array(f"detections[{c}]", d, ndim=2, last=2)) for c, d in enumerate(detections)]
-    gate = _checks.positive("max_distance_px", max_distance_px)
+    dets = [np.asarray(validation.array(f"detections[{c}]", d, ndim=2, last=2)) for c, d in enumerate(detections)]
+    gate = validation.positive("max_distance_px", max_distance_px)
     D = epipolar_distance(cameras[0], cameras[1], dets[0], dets[1])
     if depth_range_mm is not None:
         near, far = (float(v) for v in depth_range_mm)
@@ -257,13 +257,13 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
     Reference: Sutton, Orteu & Schreier 2009, *Image Correlation for Shape, Motion and
     Deformation Measurements*, Sec. 6 (stereo matching along epipolar lines).
     """
-    cameras = _checks.cameras("cameras", cameras, min_count=2)
+    cameras = validation.cameras("cameras", cameras, min_count=2)
     if len(frames) != len(cameras):
         raise InputError(f"frames must hold one (H, W) frame per camera ({len(cameras)}), got {len(frames)}")
     imgs = [np.asarray(f, dtype=np.float64) for f in frames]
     if any(f.ndim != 2 for f in imgs):
         raise InputError("frames must be (H, W) images")
-    uv = np.asarray(_checks.array("uv", uv, ndim=2, last=2))
+    uv = np.asarray(validation.array("uv", uv, ndim=2, last=2))
     h, w = check_subset(subset)
     hh, hw = subset_offsets((h, w))
     if interpolation not in INTERPOLATIONS:

@@ -53,7 +53,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax.camera import project_points
 from vgjax.errors import InputError
 from vgjax.tracking.precision import (BSPLINE_FIR, interpolant_gradients, gradient_noise_floor,
@@ -204,16 +204,16 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
     h, w = check_subset(subset)
     hh, hw = subset_offsets((h, w))
     x, y, rw, rh = _check_roi(roi, img.shape)
-    step = max(1, (min(h, w) + 1) // 2) if grid is None else int(_checks.positive("grid", grid, integer=True))
+    step = max(1, (min(h, w) + 1) // 2) if grid is None else int(validation.positive("grid", grid, integer=True))
     if method not in ("grid", "shi-tomasi"):
         raise InputError(f"method must be 'grid' or 'shi-tomasi', got {method!r}")
     if direction not in (None, "gradient"):
         raise InputError(f"direction must be None or 'gradient', got {direction!r}")
-    max_std_px = _checks.positive("max_std_px", max_std_px)
-    max_points = int(_checks.positive("max_points", max_points, integer=True))
+    max_std_px = validation.positive("max_std_px", max_std_px)
+    max_points = int(validation.positive("max_points", max_points, integer=True))
     if interpolation not in INTERPOLATIONS:
         raise InputError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
-    sigma = image_noise_std(img) if noise_std is None else _checks.positive("noise_std", noise_std)
+    sigma = image_noise_std(img) if noise_std is None else validation.positive("noise_std", noise_std)
     H, W = img.shape
     u_lo, u_hi = max(x, hw + 1), min(x + rw - 1, W - hw - 2)
     v_lo, v_hi = max(y, hh + 1), min(y + rh - 1, H - hh - 2)

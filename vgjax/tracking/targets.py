@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vgjax import _checks
+from vgjax import validation
 from vgjax._files import atomic_savez
 from vgjax.errors import FileFormatError, InputError
 from vgjax.io import Video
@@ -229,7 +229,7 @@ def detect_targets(frame, *, max_targets: int = 100, half_window: int = 5, min_q
         ``(P, 2)`` subpixel target positions, px.
     """
     frame = np.asarray(frame, dtype=float)
-    h = int(_checks.positive("half_window", half_window, integer=True))
+    h = int(validation.positive("half_window", half_window, integer=True))
     sep = 2.0 * h if min_separation_px is None else float(min_separation_px)
     candidates = detect.find_corners(frame, max_corners=4 * int(max_targets), min_distance=h)
     if not len(candidates):
