@@ -8,20 +8,30 @@ amplitude; ``log e`` has a standard deviation of about 0.56 once the record span
 correlation times ``1 / (zeta omega)``). The statistic is, per mode, the scatter of the
 log-envelope about a quadratic trend (an exponential decay, or one whose damping changes
 smoothly with amplitude), over the part of the record where the envelope stands at least
-``SNR_FLOOR`` times above the band's noise (the spectrum's median 4 to 12 filter widths
-away: coloured noise is judged at its level there), less the scatter that noise alone gives;
-the record is ambient when any mode's exceeds ``AMBIENT_SCATTER``. Free decays give 0.00
-(white or AR(1) noise, light or heavy damping, amplitude-dependent damping, 0.1–1
-noise-to-amplitude), the KOMA shear frame's 300 s ambient records 0.16–0.6, the Heritage
-Court Tower's 0.3–0.4 (``tests/test_ambient.py``).
+``SNR_FLOOR`` times above the band's noise, less the scatter that noise alone gives; the
+record is ambient when any mode's exceeds ``AMBIENT_SCATTER``. The envelope is that of one
+modal channel per band: the ``MAX_BAND_CHANNELS`` channels where the band is strongest
+(each scaled by its broadband level) combined along their dominant direction in the band,
+so that many noisy channels (a video's pixels) average their noise down. The band's noise
+is the modal channel's spectral median ``RING`` (12 to 36) filter widths away, clear of
+the other candidates: coloured noise is judged at its level there, and a lightly damped
+mode's own spectral tail, which nearer in stands above a low noise floor, is not taken for
+noise (it was: a 10 s ambient video read as a free decay). Free decays give 0.00 (white,
+AR(1) or common-mode noise across channels, light or heavy damping, amplitude-dependent
+damping, 0.05–1 noise-to-amplitude), the KOMA shear frame's 300 s ambient records
+0.2–0.45, the Heritage Court Tower's 0.4–0.6 (``tests/test_ambient.py``).
 
 A record much shorter than a mode's correlation time looks like a free decay to this test,
 and to any other: its damping cannot be identified as ambient data either. A band whose
 usable envelope is shorter than ``MIN_SPAN`` filter time constants, or whose filter is wider
 than a quarter of its frequency (no envelope: a few cycles), is not tested; a record
-with no testable band is taken as a free decay (and says so). At 6
-correlation times (the shear frame's 120 s) 6 of 8 records were taken as ambient; at 15
-(300 s) 20 of 20; free decays in AR(1) noise (0.85) with drift, 0 of 100 (all 0.00).
+with no testable band is taken as a free decay (and says so). What ``identify``'s default
+decides, over records made in other ways than the fit's model (``python
+benchmarks/excitation.py``, ``benchmarks/results/excitation.md``): every free decay free
+(white, AR(1), common-mode noise, drift, amplitude-dependent damping; 93 records); ambient
+200-channel 10 s records 10 of 10, the shear frame at 15 correlation times (300 s) 10 of
+10 and at 6 (120 s) 8 of 10, one channel of 60 s 7 of 10, three channels of 10 s 3 of 10
+(there ERA and SSI-cov often find no mode to test), the Heritage Court Tower's two setups.
 """
 
 from __future__ import annotations
@@ -47,6 +57,11 @@ MIN_CORRELATION_TIMES = 3.0
 #: A band is tested only where its usable envelope spans this many of the band-pass
 #: filter's time constants ``1 / (2 pi width)`` (fewer values are not independent).
 MIN_SPAN = 4.0
+#: At most this many channels, the strongest in a band, are combined into its modal channel.
+MAX_BAND_CHANNELS = 32
+#: The band's noise level is read this many band-pass widths away (inner, outer edge), clear of
+#: the other candidates by the inner distance: a third of it where too few bins remain.
+RING = (12.0, 36.0)
 
 
 @dataclass(frozen=True)
@@ -91,12 +106,14 @@ def check_excitation(excitation) -> str:
 
 
 def _smoothed_periodogram(x, fs: float):
-    """``(freq, psd)``: the channels' Hann-windowed periodograms, each normalised to unit
-    power, summed, and smoothed over ``max(3, T // 2000)`` bins (Daniell): the peaks keep
-    the record's own resolution, ``1 / T``."""
+    """``(freq, psd)``: the channels' Hann-windowed periodograms, each divided by its median
+    (its broadband level: channels in other units, or that hold only noise, such as most of
+    a field's principal components, neither dominate nor flatten the sum), summed, and
+    smoothed over ``max(3, T // 2000)`` bins (Daniell): the peaks keep the record's own
+    resolution, ``1 / T``."""
     T = x.shape[0]
     P = np.abs(np.fft.rfft((x - x.mean(axis=0)) * np.hanning(T)[:, None], axis=0)) ** 2
-    P = (P / np.maximum(P.sum(axis=0), np.finfo(float).tiny)).sum(axis=1)
+    P = (P / np.maximum(np.median(P[1:], axis=0), np.finfo(float).tiny)).sum(axis=1)
     k = max(3, T // 2000) | 1
     return np.fft.rfftfreq(T, 1.0 / fs), np.convolve(P, np.ones(k) / k, mode="same")
 
@@ -178,7 +195,8 @@ def classify_excitation(y, fs: float, frequency, damping=None, *, neighbours=Non
     F = np.fft.fft(x, axis=0)
     freq = np.fft.fftfreq(T, 1.0 / fs)
     power = np.abs(F) ** 2
-    broadband = np.median(power[1: T // 2], axis=0)  # (m,) per channel
+    scale = np.sqrt(np.maximum(np.median(power[1: T // 2], axis=0), np.finfo(float).tiny))  # (m,) broadband level
+    scaled_power = power / scale**2
     t_all = np.arange(T) / fs
     for r in range(f.size):
         apart = np.abs(others - f[r])
@@ -186,10 +204,20 @@ def classify_excitation(y, fs: float, frequency, damping=None, *, neighbours=Non
         gap = np.min(apart) if apart.size else np.inf
         sd = min(max(width[r], 2.0 / duration), gap / 4.0)  # Gaussian band-pass, standard deviation in Hz
         gain = np.exp(-0.5 * ((freq - f[r]) / sd) ** 2) * (freq > 0)
-        c = int(np.argmax(np.sum(power * gain[:, None] ** 2, axis=0)))  # where the mode is strongest
-        env = np.abs(np.fft.ifft(2 * F[:, c] * gain))
-        ring = (np.abs(freq - f[r]) > 4 * sd) & (np.abs(freq - f[r]) < 12 * sd) & (freq > 0)
-        floor = np.median(power[ring, c]) if ring.sum() >= 16 else broadband[c]  # the noise level near the band
+        # the channels where the mode is strongest (each scaled by its broadband level), combined
+        # along their dominant direction in the band: one modal channel, its noise averaged down
+        strongest = np.argsort(-np.sum(scaled_power * gain[:, None] ** 2, axis=0))[:MAX_BAND_CHANNELS]
+        Fs = F[:, strongest] / scale[strongest]
+        u = np.linalg.svd(Fs * gain[:, None], full_matrices=False)[2][0].conj() if strongest.size > 1 else np.ones(1)
+        Fz = Fs @ u
+        env = np.abs(np.fft.ifft(2 * Fz * gain))
+        # the noise level near the band, where neither this mode's spectral tail nor another mode is
+        away = np.abs(freq - f[r])
+        clear = (freq > 0) & np.all(np.abs(freq[:, None] - others[None, :]) > RING[0] * sd, axis=1)
+        ring = clear & (away > RING[0] * sd) & (away < RING[1] * sd)
+        if ring.sum() < 16:
+            ring = (freq > 0) & (away > RING[0] * sd / 3) & (away < RING[1] * sd / 3)
+        floor = (np.median(np.abs(Fz[ring]) ** 2) if ring.sum() >= 16 else np.median(np.abs(Fz[1: T // 2]) ** 2)) / np.log(2)
         noise_env = 2.0 * np.sqrt(floor * np.sum(gain**2)) / T  # rms envelope of the band-passed noise
         tau = 1.0 / (2 * np.pi * sd)  # the filter's impulse response: its standard deviation, s
         keep = (env > SNR_FLOOR * noise_env) & (t_all > 3 * tau) & (t_all < duration - 3 * tau)
@@ -200,7 +228,9 @@ def classify_excitation(y, fs: float, frequency, damping=None, *, neighbours=Non
         t, le = t_all[keep], np.log(env[keep])
         trend = np.polyval(np.polyfit(t, le, 2), t)  # exponential decay, or a smooth change of damping
         noise_var = np.mean((noise_env / env[keep]) ** 2) / 2  # what the noise alone scatters log e by
-        scatter[r] = float(np.sqrt(max(np.var(le - trend) - noise_var, 0.0)))
+        independent = max(keep.sum() / fs * 2 * np.sqrt(np.pi) * sd, 1.0)  # the band's noise: 1 / (2 sqrt(pi) sd) s apart
+        spread = noise_var * np.sqrt(2.0 / independent)  # the sampling spread of that share
+        scatter[r] = float(np.sqrt(max(np.var(le - trend) - noise_var - 2.0 * spread, 0.0)))
     stat = float(np.nanmax(scatter)) if np.isfinite(scatter).any() else np.nan
     kind = "ambient" if np.isfinite(stat) and stat > AMBIENT_SCATTER else "free"
     return ExcitationCheck(kind, f, scatter, stat)
