@@ -165,3 +165,32 @@ def test_cli_identify_prints_its_excitation_decision(tmp_path, capsys):
     assert code == 0, out.err
     assert "excitation: ambient" in out.out and "ssi-cov identification" in out.out
     assert (tmp_path / "out" / "ssi_cov.json").exists() and (tmp_path / "out" / "joint.json").exists()
+
+
+def _field_like(kind, seed, common=0.0):
+    """Two modes (3 Hz / 2 %, 7 Hz / 3 %) on 200 channels, 10 s at 100 Hz: a field's pixels
+    (``benchmarks/excitation.py``): ambient (AR(2) coordinates with the true poles) or free."""
+    rng = np.random.default_rng(seed)
+    f, z, fs, n = np.array([3.0, 7.0]), np.array([0.02, 0.03]), 100.0, 1000
+    lam = np.exp(np.asarray(vgjax.joint.motion.poles(f, z)) / fs)
+    if kind == "ambient":
+        q = np.zeros((n + 2000, 2))
+        e = rng.standard_normal(q.shape)
+        for k in range(2, len(q)):
+            q[k] = 2 * lam.real * q[k - 1] - np.abs(lam) ** 2 * q[k - 2] + e[k]
+        q = q[2000:] / q[2000:].std(axis=0) * [0.15, 0.10]
+    else:
+        q = np.real(lam[None] ** np.arange(n)[:, None]) * [0.4, 0.25]
+    y = q @ rng.standard_normal((2, 200)) + 0.05 * rng.standard_normal((n, 200))
+    return y + common * rng.standard_normal((n, 1)), fs
+
+
+def test_a_short_ambient_field_is_told_from_a_free_decay_with_camera_shake():
+    """Many channels of a short ambient record (3.8 and 13 correlation times) are ambient; a
+    free decay seen through common-mode noise (camera shake, in every channel) stays free."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, ambient = vgjax.identify(*_field_like("ambient", 1), return_diagram=True)
+        _, shaken = vgjax.identify(*_field_like("free", 2, common=0.3), return_diagram=True)
+    assert ambient.excitation == "ambient", ambient.excitation_check.describe()
+    assert shaken.excitation == "free", shaken.excitation_check.describe()
