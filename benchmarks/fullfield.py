@@ -9,7 +9,11 @@
    predicted noise (median), its gain in the decay's last third (small motion) beside that of
    vgjax's LK (1-D, 9 x 9) on the same frames, the full-field shape MAC against the true maps (the true pixel
    motion along each pixel's direction, projected on the true modal basis), and whether the
-   reported 95 % intervals of f and zeta hold the truth.
+   reported 95 % intervals of f and zeta hold the truth. The same speckle plate under
+   white-noise forcing (ambient: each mode's coordinate an AR(2) recursion with the true
+   poles, 10 s), identified with the defaults (``excitation="auto"`` must find it ambient):
+   the decision, the modes found, the MAC against the true maps (the truth regressed on the
+   true coordinates) and the intervals.
 2. **Real clips** (`tests/data/pyidi_beam_video`, the showcase's striped beam 640 x 40 px x
    75 frames, the Phantom clip 256 x 32 px x 235 frames): the field at vgjax LK's points
    (9 x 9 subsets on the stripes' edges, `select_points(direction="gradient")`, the 1-D
@@ -19,7 +23,7 @@
    LK (numba, 1 process), and against a roofline: one float32 read of every pixel of every
    frame at this machine's memory bandwidth (measured: a NumPy copy of 256 MB).
 
-    python benchmarks/fullfield.py [--seeds 3] [--frames 300] [--repeats 5]
+    python benchmarks/fullfield.py [--seeds 3] [--frames 300] [--ambient-frames 1000] [--repeats 5]
 
 Needs the `bench` extra (pyidi).
 """
@@ -104,6 +108,61 @@ def rendered_record(pattern, seed, n_frames):
                                 / (np.vdot(true_maps[k], true_maps[k]).real * np.vdot(e, e).real)))
         out["f_in"].append(bool(abs(f[j] - F[k]) < 1.96 * float(m.frequency_std[j])))
         out["z_in"].append(bool(abs(float(m.damping[j]) - ZETA[k]) < 1.96 * float(m.damping_std[j])))
+    return out
+
+
+def ambient_coordinates(seed, n_frames):
+    """``(n_frames, 2)`` modal coordinates under white-noise forcing: per mode the AR(2) recursion
+    whose poles are the continuous poles at FS (a stationary start: 2000 samples dropped), rms
+    0.15 / 0.10 px-scale."""
+    rng = np.random.default_rng(seed)
+    lam = np.exp(np.asarray(poles(F, ZETA)) / FS)
+    q = np.zeros((n_frames + 2000, 2))
+    e = rng.standard_normal(q.shape)
+    for n in range(2, len(q)):
+        q[n] = 2 * lam.real * q[n - 1] - np.abs(lam) ** 2 * q[n - 2] + e[n]
+    q = q[2000:]
+    return q / q.std(axis=0) * np.array([0.15, 0.10])
+
+
+def ambient_record(seed, n_frames):
+    """Speckle plate, the two modes' shapes as in ``motion("speckle")`` driven by white noise;
+    ``fullfield.modes`` with its defaults (``excitation="auto"``)."""
+    q = ambient_coordinates(seed, n_frames)
+
+    def displacement(s, t):
+        x = s[:, 0] / 200.0
+        i = min(int(round(t * FS)), n_frames - 1)
+        return np.stack([np.sin(np.pi * x) * q[i, 1], x**2 * q[i, 0], 0 * x], axis=1)
+
+    camera = simulate.look_at(K, center=(100.0, 25.0, 1000.0), target=(100.0, 25.0, 0.0), up=(0.0, -1.0, 0.0),
+                              image_size=(160, 64))
+    video = simulate.render_surface(camera, displacement, n_frames, FS, size_mm=(200, 50), feature_mm=2.0, seed=seed)
+    frames = io.ArrayVideo(video[:], FS)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = fullfield.modes(frames)
+    rows, cols = np.nonzero(np.isfinite(result.maps[0])) if result.n_modes else (np.zeros(0, int), np.zeros(0, int))
+    pick = np.random.default_rng(seed).choice(len(rows), min(300, len(rows)), replace=False)
+    uv0 = np.stack([cols[pick], rows[pick]], axis=1).astype(float)
+    truth = np.sum((video.true_positions(uv0) - uv0[None]) * result.directions[rows[pick], cols[pick]][None], -1)
+    true_maps = np.linalg.lstsq(np.c_[np.ones(n_frames), q], truth, rcond=None)[0][1:]  # (2, P) px per unit q
+    m = result.modes
+    f = np.asarray(m.frequency)
+    out = {"excitation": result.excitation, "modes_found": int(m.n_modes), "mac": [], "f_in": [], "z_in": [],
+           "f_z": [], "zeta_z": []}
+    for k in range(2):
+        j = int(np.argmin(np.abs(f - F[k]))) if f.size else -1
+        if j < 0 or abs(f[j] / F[k] - 1) > 0.05:
+            out["mac"].append(float("nan"))
+            continue
+        e = result.maps[j, rows[pick], cols[pick]]
+        out["mac"].append(float(np.abs(np.vdot(true_maps[k], e)) ** 2
+                                / (np.vdot(true_maps[k], true_maps[k]).real * np.vdot(e, e).real)))
+        out["f_z"].append(float((f[j] - F[k]) / float(m.frequency_std[j])))
+        out["zeta_z"].append(float((float(m.damping[j]) - ZETA[k]) / float(m.damping_std[j])))
+        out["f_in"].append(bool(abs(out["f_z"][-1]) < 1.96))
+        out["z_in"].append(bool(abs(out["zeta_z"][-1]) < 1.96))
     return out
 
 
@@ -201,6 +260,7 @@ def main():
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--ambient-frames", type=int, default=1000)
     args = ap.parse_args()
     t0 = time.perf_counter()
     rows, data = [], {"rendered": {}, "real": {}}
@@ -219,6 +279,17 @@ def main():
                      " / ".join(f"{np.nanmin(mac[:, k]):.4f}" for k in range(2)), f"{f_in}/{n_in}, {z_in}/{n_in}",
                      "—", "—"])
         print(f"{pattern}: {time.perf_counter() - t0:.0f} s", flush=True)
+    recs = [ambient_record(20 + s, args.ambient_frames) for s in range(args.seeds)]
+    data["rendered"]["speckle_ambient"] = recs
+    mac = np.array([r["mac"] for r in recs])
+    n_in = sum(len(r["f_in"]) for r in recs)
+    rows.append([f"rendered speckle, ambient (white-noise forcing), {args.seeds} records x {args.ambient_frames} frames; "
+                 f"taken as ambient {sum(r['excitation'] == 'ambient' for r in recs)}/{args.seeds}, "
+                 f"both modes found {sum(np.isfinite(r['mac']).all() for r in recs)}/{args.seeds}",
+                 "—", "—", "—", " / ".join(f"{np.nanmin(mac[:, k]):.4f}" if np.isfinite(mac[:, k]).any() else "missed"
+                                          for k in range(2)),
+                 f"{sum(sum(r['f_in']) for r in recs)}/{n_in}, {sum(sum(r['z_in']) for r in recs)}/{n_in}", "—", "—"])
+    print(f"ambient: {time.perf_counter() - t0:.0f} s", flush=True)
     bw = bandwidth_gb_s()
     for name in ("data_showcase.cih", "data_small_cine.cine"):
         v = real_clip(name, args.repeats)
@@ -238,7 +309,7 @@ def main():
     data["showcase_modes"] = shown.table()
     report("fullfield", "Full-field modes: accuracy on rendered videos, agreement and speed on real clips",
            f"Defaults of fullfield.displacement and fullfield.modes. Command: `python benchmarks/fullfield.py --seeds "
-           f"{args.seeds} --frames {args.frames} --repeats {args.repeats}`; {time.perf_counter() - t0:.0f} s.",
+           f"{args.seeds} --frames {args.frames} --ambient-frames {args.ambient_frames} --repeats {args.repeats}`; {time.perf_counter() - t0:.0f} s.",
            ["case", "slope vs truth (range of medians)", "scatter / predicted std",
             "gain in the last third (small motion), field (vgjax LK)", "shape MAC (worst, modes 1 / 2)",
             "95 % intervals hold f, ζ", "speed", "peers"], rows,
