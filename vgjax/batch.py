@@ -52,7 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vgjax._files import atomic_write_text, output_folder
+from vgjax.files import atomic_write_text, output_folder
 from vgjax.errors import InputError
 from vgjax.io import SIGNAL_TEXT_SUFFIXES
 

@@ -23,7 +23,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from vgjax import validation
-from vgjax._files import atomic_write_text, temporary_path
+from vgjax.files import atomic_write_text, temporary_path
 from vgjax.errors import FileFormatError, InputError
 
 __all__ = ["Camera", "project_points", "rodrigues", "look_at", "load_cameras", "save_cameras"]

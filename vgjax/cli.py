@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vgjax._files import atomic_write_text, output_folder
+from vgjax.files import atomic_write_text, output_folder
 from vgjax.errors import InputError
 from vgjax.excitation import EXCITATIONS
 from vgjax.project import DIRECTIONS, identify_signals, identify_tracks, run_project, track_videos, write_identification

@@ -13,13 +13,16 @@ record is ambient when any mode's exceeds ``AMBIENT_SCATTER``. The envelope is t
 modal channel per band: the ``MAX_BAND_CHANNELS`` channels where the band is strongest
 (each scaled by its broadband level) combined along their dominant direction in the band,
 so that many noisy channels (a video's pixels) average their noise down. The band's noise
-is the modal channel's spectral median ``RING`` (12 to 36) filter widths away, clear of
-the other candidates: coloured noise is judged at its level there, and a lightly damped
-mode's own spectral tail, which nearer in stands above a low noise floor, is not taken for
-noise (it was: a 10 s ambient video read as a free decay). Free decays give 0.00 (white,
+level is the modal channel's spectral median over ``ln 2`` (a periodogram ordinate is
+exponential) ``RING`` (12 to 36) filter widths away, clear of the other candidates:
+coloured noise is judged at its level there, and a lightly damped mode's own spectral
+tail, which nearer in stands above a low noise floor, is not taken for noise (it was: a
+10 s ambient video read as a free decay). The noise's share of the scatter is subtracted
+with twice its own sampling spread (over the envelope's independent values), so that a
+free decay's noise does not reach the threshold by chance. Free decays give 0.00 (white,
 AR(1) or common-mode noise across channels, light or heavy damping, amplitude-dependent
 damping, 0.05–1 noise-to-amplitude), the KOMA shear frame's 300 s ambient records
-0.2–0.45, the Heritage Court Tower's 0.4–0.6 (``tests/test_ambient.py``).
+0.12–0.40, the Heritage Court Tower's 0.33–0.48.
 
 A record much shorter than a mode's correlation time looks like a free decay to this test,
 and to any other: its damping cannot be identified as ambient data either. A band whose

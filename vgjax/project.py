@@ -82,7 +82,7 @@ from pathlib import Path
 import numpy as np
 
 from vgjax import validation
-from vgjax._files import output_folder
+from vgjax.files import output_folder
 from vgjax.errors import FileFormatError, InputError
 from vgjax.excitation import EXCITATIONS
 from vgjax.joint.ambient import RESPONSES
@@ -716,7 +716,7 @@ def plan_test(path, *, echo=print) -> dict:
 
     import vgjax
     from vgjax import design, plot
-    from vgjax._files import atomic_write_text
+    from vgjax.files import atomic_write_text
 
     config = load_project(path, design=True)
     out = output_folder(config["output"], "output")

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vgjax import validation
-from vgjax._files import atomic_write_bytes, atomic_write_text, npz_bytes, temporary_path
+from vgjax.files import atomic_write_bytes, atomic_write_text, npz_bytes, read_json_with_arrays, temporary_path
 from vgjax.camera import Camera
 from vgjax.eigensystem import Modes
 from vgjax.errors import FileFormatError, InputError
@@ -340,25 +340,8 @@ class Results:
     def load(cls, path) -> "Results":
         """Read a result written by :meth:`save` (``NAME.json``; ``NAME.npz`` next to it)."""
         json_path = _json_path(path)
+        doc, arrays = read_json_with_arrays(json_path, FORMAT, FORMAT_VERSION, "results")
         try:
-            doc = json.loads(json_path.read_text())
-        except OSError as exc:
-            raise FileFormatError(f"results file {os.fspath(json_path)!r} cannot be read: {exc.strerror or exc}") from None
-        except ValueError as exc:
-            raise FileFormatError(f"results file {os.fspath(json_path)!r} is not valid JSON ({exc})") from None
-        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-            raise FileFormatError(f"results file {os.fspath(json_path)!r} is not a vgjax results file")
-        if doc.get("format_version", 0) > FORMAT_VERSION:
-            raise FileFormatError(f"results file {os.fspath(json_path)!r} has format version {doc['format_version']}; "
-                                  f"this vgjax reads up to {FORMAT_VERSION}")
-        try:
-            npz_path = json_path.with_name(doc["arrays"]["file"])
-            blob = npz_path.read_bytes()
-            if hashlib.sha256(blob).hexdigest() != doc["arrays"]["sha256"]:
-                raise FileFormatError(f"array file {os.fspath(npz_path)!r} does not belong to {os.fspath(json_path)!r} "
-                                      "(SHA-256 differs): it was replaced or is corrupt")
-            with np.load(io.BytesIO(blob)) as z:
-                arrays = {k: z[k] for k in z.files}
             rows = doc["modes"]
             col = lambda key: _floats([r[key] for r in rows])  # noqa: E731
             has_std = doc["standard_errors"]
@@ -374,10 +357,6 @@ class Results:
                        software=doc["software"], observation=doc.get("observation", "cameras"),
                        units=doc.get("shape_units", "mm"), std_kind=has_std.get("kind"),
                        excitation=doc.get("excitation", "free"))
-        except FileFormatError:
-            raise
-        except OSError as exc:
-            raise FileFormatError(f"array file of {os.fspath(json_path)!r} cannot be read: {exc.strerror or exc}") from None
         except (KeyError, TypeError, ValueError) as exc:
             raise FileFormatError(f"results file {os.fspath(json_path)!r} is incomplete or corrupt "
                                   f"({type(exc).__name__}: {exc})") from None

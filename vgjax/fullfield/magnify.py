@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from vgjax import validation
-from vgjax._files import temporary_path
+from vgjax.files import temporary_path
 from vgjax.errors import InputError
 from vgjax.fullfield.modes import FieldModes
 from vgjax.fullfield.phase import local_vectors, video_frames

@@ -21,7 +21,6 @@ white residuals in time.
 from __future__ import annotations
 
 import hashlib
-import io as _io
 import json
 import os
 from dataclasses import dataclass, field
@@ -30,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from vgjax import validation
-from vgjax._files import atomic_write_bytes, atomic_write_text, npz_bytes
+from vgjax.files import atomic_write_bytes, atomic_write_text, npz_bytes, read_json_with_arrays
 from vgjax.eigensystem import Modes
 from vgjax.errors import FileFormatError, InputError
 from vgjax.fullfield.phase import displacement_chunks, field_setup, video_frames
@@ -149,26 +148,8 @@ class FieldModes:
     def load(cls, path) -> FieldModes:
         """Read what :meth:`save` wrote (``NAME.json`` with ``NAME.npz`` beside it)."""
         json_path = Path(path).with_suffix(".json")
+        doc, a = read_json_with_arrays(json_path, FORMAT, FORMAT_VERSION, "full-field")
         try:
-            doc = json.loads(json_path.read_text())
-        except OSError as exc:
-            raise FileFormatError(f"full-field file {os.fspath(json_path)!r} cannot be read: "
-                                  f"{exc.strerror or exc}") from None
-        except ValueError as exc:
-            raise FileFormatError(f"full-field file {os.fspath(json_path)!r} is not valid JSON ({exc})") from None
-        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-            raise FileFormatError(f"{os.fspath(json_path)!r} is not a vgjax full-field modes file")
-        if doc.get("format_version", 0) > FORMAT_VERSION:
-            raise FileFormatError(f"full-field file {os.fspath(json_path)!r} has format version "
-                                  f"{doc['format_version']}; this vgjax reads up to {FORMAT_VERSION}")
-        try:
-            npz_path = json_path.with_name(doc["arrays"]["file"])
-            blob = npz_path.read_bytes()
-            if hashlib.sha256(blob).hexdigest() != doc["arrays"]["sha256"]:
-                raise FileFormatError(f"array file {os.fspath(npz_path)!r} does not belong to "
-                                      f"{os.fspath(json_path)!r} (SHA-256 differs)")
-            with np.load(_io.BytesIO(blob)) as z:
-                a = {k: z[k] for k in z.files}
             opt = lambda k: None if a[k].ndim == 0 else a[k]
             m = Modes(frequency=a["frequency"], damping=a["damping"], shapes=a["shapes"], emac=a["emac"],
                       mpc=a["mpc"], frequency_std=opt("frequency_std"), damping_std=opt("damping_std"))
@@ -181,11 +162,6 @@ class FieldModes:
                        reference=a["reference"], coordinates=a["coordinates"], channels_uv=a["channels_uv"],
                        std_px=a["std_px"], roi=tuple(doc["roi_px"]), fs=float(doc["fs_hz"]),
                        excitation=doc["excitation"], settings=doc["settings"])
-        except FileFormatError:
-            raise
-        except OSError as exc:
-            raise FileFormatError(f"array file of {os.fspath(json_path)!r} cannot be read: "
-                                  f"{exc.strerror or exc}") from None
         except (KeyError, TypeError, ValueError) as exc:
             raise FileFormatError(f"full-field file {os.fspath(json_path)!r} is incomplete or corrupt "
                                   f"({type(exc).__name__}: {exc})") from None
@@ -259,11 +235,14 @@ def modes(video, fs: float | None = None, *, roi=None, excitation: str = "auto",
     for a, d in displacement_chunks(frames, setup, chunk_frames=chunk_frames):
         channels[a:a + len(d)] = d[:, grid[:, 0], grid[:, 1]]
     say(f"identifying {len(grid)} channels ({excitation} excitation)")
-    found = vgjax.identify(channels, rate, excitation=excitation)
+    found, diagram = vgjax.identify(channels, rate, excitation=excitation, return_diagram=True)
+    if diagram.excitation_check is not None:
+        say(diagram.excitation_check.describe())
     if found.n_modes == 0:
         raise InputError(f"video: no mode found in {n} frames of {len(grid)} pixels (no pole is stable in the "
                          "stabilization diagram; a longer or less noisy record is needed)")
-    fit = vgjax.refine_signals(channels, rate, found, excitation=excitation)  # the field is a displacement
+    # one decision for both steps (identify's), the field being a displacement
+    fit = vgjax.refine_signals(channels, rate, found, excitation=diagram.excitation)
     kind = fit.layout.excitation
     m = fit.modes
     t = np.arange(n) / rate
@@ -305,6 +284,7 @@ def modes(video, fs: float | None = None, *, roi=None, excitation: str = "auto",
     settings = {"wavelength_px": setup.wavelength_px, "orientations": int(orientations),
                 "smoothing_px": setup.smoothing_px, "noise_grey": setup.noise_grey, "min_snr": float(min_snr),
                 "max_channels": max_channels, "excitation_asked": excitation,
+                "excitation_check": None if diagram.excitation_check is None else diagram.excitation_check.to_dict(),
                 "pixels_measured": int(valid.sum()), "frames": int(n)}
     ref = np.asarray(frames[0], np.float32)[y0:y0 + h, x0:x0 + w]
     return FieldModes(modes=m, maps=maps.reshape(r, h, w).astype(np.complex64),

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from vgjax import validation
-from vgjax._files import atomic_savez
+from vgjax.files import atomic_savez
 from vgjax.errors import FileFormatError, InputError
 from vgjax.io import Video
 from vgjax.tracking import detect

@@ -9,7 +9,7 @@ import dataclasses
 
 import numpy as np
 
-from vgjax._files import atomic_savez
+from vgjax.files import atomic_savez
 from vgjax.errors import FileFormatError, InputError
 
 __all__ = ["Tracks"]
