@@ -57,3 +57,50 @@ def report(name: str, title: str, intro: str, columns: list[str], rows: list[lis
     (RESULTS / f"{name}.json").write_text(json.dumps({"machine": machine(), "load_average_end": load, **data},
                                                      indent=2) + "\n")
     print(markdown)
+
+
+# -- records made by other means than the estimators' models, shared by the benchmarks ----------
+def ar1_noise(rng, shape, coefficient: float, innovation_std: float):
+    """``shape`` AR(1) noise along axis 0: ``e[k] = coefficient e[k-1] + w[k]``, ``w ~ N(0, innovation_std^2)``."""
+    w = innovation_std * rng.standard_normal(shape)
+    e = np.zeros(shape)
+    for k in range(1, shape[0]):
+        e[k] = coefficient * e[k - 1] + w[k]
+    return e
+
+
+def ar2_coordinates(f, zeta, fs: float, n: int, rng):
+    """``(n, len(f))`` unit-RMS modal coordinates under white-noise forcing: per mode the AR(2)
+    recursion whose poles are the continuous poles at ``fs`` (a stationary start: 2000 samples dropped)."""
+    from vgjax.joint.motion import poles
+
+    lam = np.exp(np.asarray(poles(f, zeta)) / fs)
+    q = np.zeros((n + 2000, len(f)))
+    e = rng.standard_normal(q.shape)
+    for k in range(2, len(q)):
+        q[k] = 2 * lam.real * q[k - 1] - np.abs(lam) ** 2 * q[k - 2] + e[k]
+    q = q[2000:]
+    return q / q.std(axis=0)
+
+
+def nonlinear_decay(f, z0, amp, kappa: float, fs: float, n: int, sub: int = 20):
+    """``(n, len(f))`` modal coordinates with damping ``z0 (1 + kappa (a / a0)^2)`` (``a`` the
+    amplitude, ``a0 = amp`` the initial one), integrated by RK4 at ``sub x fs``."""
+    w = 2 * np.pi * np.asarray(f)
+    x = np.stack([np.asarray(amp, float), np.zeros(len(f))], axis=1)  # (n, 2): q, q'
+    a0 = np.asarray(amp, float)
+
+    def rhs(x):
+        zz = z0 * (1 + kappa * (x[:, 0] ** 2 + (x[:, 1] / w) ** 2) / a0**2)
+        return np.stack([x[:, 1], -2 * zz * w * x[:, 1] - w**2 * x[:, 0]], axis=1)
+
+    h = 1.0 / (fs * sub)
+    out = np.empty((n, len(f)))
+    for k in range(n):
+        out[k] = x[:, 0]
+        for _ in range(sub):
+            k1 = rhs(x)
+            k2 = rhs(x + 0.5 * h * k1)
+            k3 = rhs(x + 0.5 * h * k2)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + rhs(x + h * k3))
+    return out

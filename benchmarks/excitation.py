@@ -26,25 +26,14 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from _common import report
+from _common import ar1_noise, ar2_coordinates, nonlinear_decay, report
 
 import vgjax
 from vgjax import simulate
-from vgjax.joint.motion import modal_response, poles
+from vgjax.joint.motion import modal_response
 
 DATA = Path(__file__).parent.parent / "tests" / "data"
 VIDEO_F, VIDEO_Z = np.array([3.0, 7.0]), np.array([0.02, 0.03])
-
-
-def ar2_coordinates(f, zeta, fs, n, rng):
-    """``(n, len(f))`` unit-RMS modal coordinates under white-noise forcing (AR(2) with the poles)."""
-    lam = np.exp(np.asarray(poles(f, zeta)) / fs)
-    q = np.zeros((n + 2000, len(f)))
-    e = rng.standard_normal(q.shape)
-    for k in range(2, len(q)):
-        q[k] = 2 * lam.real * q[k - 1] - np.abs(lam) ** 2 * q[k - 2] + e[k]
-    q = q[2000:]
-    return q / q.std(axis=0)
 
 
 def video_like(kind, n, m, rng, noise=0.05, ar1=0.0, common=0.0, fs=100.0):
@@ -56,34 +45,8 @@ def video_like(kind, n, m, rng, noise=0.05, ar1=0.0, common=0.0, fs=100.0):
         q = np.asarray(modal_response(VIDEO_F, VIDEO_Z, np.diag([0.4, 0.25]) + 0j, t))
     y = q @ shapes + noise * rng.standard_normal((n, m)) + common * rng.standard_normal((n, 1))
     if ar1:
-        e = np.zeros((n, m))
-        w = 0.05 * rng.standard_normal((n, m))
-        for k in range(1, n):
-            e[k] = ar1 * e[k - 1] + w[k]
-        y = y + e
+        y = y + ar1_noise(rng, (n, m), ar1, 0.05)
     return y, fs
-
-
-def nonlinear_decay(f, z0, amp, kappa, fs, n, sub=20):
-    """Modal coordinates with damping ``z0 (1 + kappa (a / a0)^2)``, RK4 at ``sub x fs``."""
-    w = 2 * np.pi * np.asarray(f)
-    x = np.stack([np.asarray(amp, float), np.zeros(len(f))], axis=1)
-    a0 = np.asarray(amp, float)
-
-    def rhs(x):
-        zz = z0 * (1 + kappa * (x[:, 0] ** 2 + (x[:, 1] / w) ** 2) / a0**2)
-        return np.stack([x[:, 1], -2 * zz * w * x[:, 1] - w**2 * x[:, 0]], axis=1)
-
-    h = 1.0 / (fs * sub)
-    out = np.empty((n, len(f)))
-    for k in range(n):
-        out[k] = x[:, 0]
-        for _ in range(sub):
-            k1 = rhs(x)
-            k2 = rhs(x + 0.5 * h * k1)
-            k3 = rhs(x + 0.5 * h * k2)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + rhs(x + h * k3))
-    return out
 
 
 def cases(n_records):
@@ -103,10 +66,7 @@ def cases(n_records):
         rng0, rng = np.random.default_rng(0), np.random.default_rng(1000 + s)
         psi = rng0.standard_normal((2, 3)) + 0.05j * rng0.standard_normal((2, 3))
         y = np.asarray(modal_response([1.3, 2.9], [0.01, 0.01], psi, t50))
-        e = np.zeros_like(y)
-        w = 0.03 * rng.standard_normal(y.shape)
-        for k in range(1, len(y)):
-            e[k] = 0.85 * e[k - 1] + w[k]
+        e = ar1_noise(rng, y.shape, 0.85, 0.03)
         drift = 0.05 * rng.standard_normal((2, 3))
         u = (t50 / t50[-1])[:, None]
         return y + e + u * drift[0] + u**2 * drift[1], 50.0

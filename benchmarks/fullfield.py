@@ -34,7 +34,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from _common import report, run_times
+from _common import ar2_coordinates, report, run_times
 
 from vgjax import fullfield, io, simulate, tracking
 from vgjax.joint.motion import poles
@@ -111,24 +111,10 @@ def rendered_record(pattern, seed, n_frames):
     return out
 
 
-def ambient_coordinates(seed, n_frames):
-    """``(n_frames, 2)`` modal coordinates under white-noise forcing: per mode the AR(2) recursion
-    whose poles are the continuous poles at FS (a stationary start: 2000 samples dropped), rms
-    0.15 / 0.10 px-scale."""
-    rng = np.random.default_rng(seed)
-    lam = np.exp(np.asarray(poles(F, ZETA)) / FS)
-    q = np.zeros((n_frames + 2000, 2))
-    e = rng.standard_normal(q.shape)
-    for n in range(2, len(q)):
-        q[n] = 2 * lam.real * q[n - 1] - np.abs(lam) ** 2 * q[n - 2] + e[n]
-    q = q[2000:]
-    return q / q.std(axis=0) * np.array([0.15, 0.10])
-
-
 def ambient_record(seed, n_frames):
     """Speckle plate, the two modes' shapes as in ``motion("speckle")`` driven by white noise;
     ``fullfield.modes`` with its defaults (``excitation="auto"``)."""
-    q = ambient_coordinates(seed, n_frames)
+    q = ar2_coordinates(F, ZETA, FS, n_frames, np.random.default_rng(seed)) * np.array([0.15, 0.10])
 
     def displacement(s, t):
         x = s[:, 0] / 200.0

@@ -45,7 +45,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from _common import RESULTS, report
+from _common import RESULTS, ar1_noise, nonlinear_decay, report
 
 import vgjax
 from vgjax import simulate
@@ -145,10 +145,7 @@ def free_ar1(n_records: int, n_bootstrap: int = N_BOOTSTRAP_RECORDS):
     rows = []
     for s in range(n_records):
         rng = np.random.default_rng(1000 + s)
-        w = rng.standard_normal((T, 3)) * 0.03
-        e = np.zeros_like(w)
-        for k in range(1, T):
-            e[k] = 0.85 * e[k - 1] + w[k]
+        e = ar1_noise(rng, (T, 3), 0.85, 0.03)
         drift = rng.standard_normal((2, 3)) * 0.05
         y = clean + e + (t / t[-1])[:, None] * drift[0] + (t / t[-1])[:, None] ** 2 * drift[1]
         with warnings.catch_warnings():
@@ -166,35 +163,11 @@ def free_ar1(n_records: int, n_bootstrap: int = N_BOOTSTRAP_RECORDS):
             "bootstrap_summary": _summary(boot_rows, f, z, kinds=("std", "bootstrap")), "bootstrap_records": len(boot_rows)}
 
 
-def _nonlinear_decay(f, z0, amp, kappa, fs, T, sub=20):
-    """Modal coordinates with damping ``z0 (1 + kappa (a / a0)^2)``, RK4 at ``sub x fs``."""
-    w = 2 * np.pi * np.asarray(f)
-    x = np.stack([np.asarray(amp, float), np.zeros(len(f))], axis=1)  # (n, 2): q, q'
-    a0 = np.asarray(amp, float)
-
-    def rhs(x):
-        a2 = x[:, 0] ** 2 + (x[:, 1] / w) ** 2
-        zz = z0 * (1 + kappa * a2 / a0**2)
-        return np.stack([x[:, 1], -2 * zz * w * x[:, 1] - w**2 * x[:, 0]], axis=1)
-
-    h = 1.0 / (fs * sub)
-    out = np.empty((T, len(f)))
-    for k in range(T):
-        out[k] = x[:, 0]
-        for _ in range(sub):
-            k1 = rhs(x)
-            k2 = rhs(x + 0.5 * h * k1)
-            k3 = rhs(x + 0.5 * h * k2)
-            k4 = rhs(x + h * k3)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return out
-
-
 def free_nonlinear(n_records: int):
     fs, T = 50.0, 1500
     f, z0 = np.array([1.3, 2.9]), np.array([0.01, 0.02])
     phi = np.array([[1.0, 0.6, -0.4], [0.5, -1.0, 0.8]])
-    q = _nonlinear_decay(f, z0, np.array([1.0, 0.8]), 0.3, fs, T)
+    q = nonlinear_decay(f, z0, np.array([1.0, 0.8]), 0.3, fs, T)
     clean = q @ phi
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
