@@ -72,7 +72,17 @@ def _cli(*argv, cwd=None):
     return subprocess.run([sys.executable, "-m", "vgjax.cli", *argv], capture_output=True, text=True, cwd=cwd)
 
 
-def test_cli_failures_are_one_line_exit_2_before_any_work(tmp_path):
+def _main_in_process(capsys, *argv):
+    """``vgjax.cli.main(argv)``'s exit status (argparse's errors exit) and its stderr."""
+    capsys.readouterr()
+    try:
+        code = vgjax.cli.main(list(argv))
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
+def test_cli_failures_are_one_line_exit_2_before_any_work(tmp_path, capsys):
     """Each user error: one line on stderr, exit 2, and nothing written."""
     import numpy as np
 
@@ -95,22 +105,22 @@ def test_cli_failures_are_one_line_exit_2_before_any_work(tmp_path):
         (("demo", "--duration", "x"), "invalid float value"),
         (("frobnicate",), "invalid choice"),
     ]
-    for argv, expected in cases:
-        proc = _cli(*argv)
-        assert proc.returncode == 2, (argv, proc.stderr)
-        assert proc.stderr.startswith("vgjax: error:") and proc.stderr.count("\n") == 1, (argv, proc.stderr)
-        assert expected in proc.stderr, (argv, proc.stderr)
+    for argv, expected in cases:  # in this process (a CLI process costs seconds of imports): main's status
+        code, err = _main_in_process(capsys, *argv)
+        assert code == 2, (argv, err)
+        assert err.startswith("vgjax: error:") and err.count("\n") == 1, (argv, err)
+        assert expected in err, (argv, err)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["clip.mp4"]
-    proc = _cli("demo", "--duration", "1", "--debug")  # --debug after the command; a user error still exits 2
+    proc = _cli("demo", "--duration", "1", "--debug")  # a real process: --debug after the command, exit status 2
     assert proc.returncode == 2 and "Traceback" in proc.stderr
     # a record in which two-stage finds no modes: an error before any result file is written
     tracks = vgjax.tracking.Tracks(uv=np.random.default_rng(0).normal(300, 0.1, (2, 400, 6, 2)),
                                 quality=np.ones((2, 400, 6)), times=np.arange(400) / 150.0, fs=150.0)
     tracks.save(tmp_path / "noise.npz")
     vgjax.save_cameras(tmp_path / "cams.json", vgjax.simulate.antenna(duration=1.0, n_targets=6).cameras)
-    proc = _cli("identify", str(tmp_path / "noise.npz"), "--cameras", str(tmp_path / "cams.json"),
-                "--out", str(tmp_path / "res"))
-    assert proc.returncode == 2 and "found no modes" in proc.stderr, proc.stderr
+    code, err = _main_in_process(capsys, "identify", str(tmp_path / "noise.npz"), "--cameras",
+                                 str(tmp_path / "cams.json"), "--out", str(tmp_path / "res"))
+    assert code == 2 and "found no modes" in err, err
     assert not (tmp_path / "res").exists() or not any((tmp_path / "res").iterdir())
 
 

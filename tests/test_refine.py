@@ -409,7 +409,7 @@ def test_numerics_details():
     typed weights); residuals() reads what was fitted from Fit.layout, not from values."""
     import warnings
 
-    from vgjax.joint import api as joint
+    from vgjax.joint import solve as joint
 
     ex = simulate.antenna(noise_px=0.1, duration=2.0, n_targets=4)
     init = _perturbed(ex.truth)

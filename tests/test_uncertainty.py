@@ -10,7 +10,7 @@ import pytest
 
 import vgjax
 from vgjax.joint import stats
-from vgjax.joint.diagnostics import ljung_box, residual_diagnostics
+from vgjax.joint.diagnostics import chi2_survival, ljung_box, residual_diagnostics
 from vgjax.joint.motion import modal_response
 
 FS, T = 50.0, 1500
@@ -90,6 +90,14 @@ def test_ljung_box_and_normality_tell_white_gaussian_noise_from_coloured_or_heav
     d = residual_diagnostics(rng.laplace(size=(2000, 2)), 100.0)
     assert np.all(d.jarque_bera_p < 1e-6) and np.all(d.excess_kurtosis > 1.5)
     assert np.all(np.asarray(residual_diagnostics(white, 100.0).white))
+
+
+def test_chi2_survival_matches_tabulated_quantiles():
+    """The 5 % and 0.1 % points of chi^2 tables (Abramowitz & Stegun, Table 26.8), odd and even dof."""
+    for dof, q05, q001 in [(1, 3.84146, 10.8276), (2, 5.99146, 13.8155), (5, 11.0705, 20.5150),
+                           (10, 18.3070, 29.5883), (21, 32.6706, 46.7970)]:
+        np.testing.assert_allclose(chi2_survival(np.array([q05, q001]), dof), [0.05, 0.001], rtol=2e-5)
+    assert chi2_survival(np.array([0.0]), 3)[0] == 1.0 and chi2_survival(np.array([1e6]), 4)[0] == 0.0
 
 
 def test_long_run_covariance_of_an_ar1_sum():

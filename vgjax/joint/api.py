@@ -29,13 +29,14 @@ from vgjax.joint.schur import global_slices
 from vgjax.excitation import check_excitation
 from vgjax.joint import ambient
 from vgjax.joint.fit import Fit, Layout
-from vgjax.joint.stats import covariance, linear_poles, modal_std, warn_health
+from vgjax.joint.stats import covariance_jit, linear_poles, modal_std, warn_health
 from vgjax.pipeline import despike_with_warning
 from vgjax.triangulation import pixel_sqrt_information, triangulate, undetermined_coordinates, undetermined_message
 
 from vgjax.joint.signals import fit_channels, signals_model, excitation_kind
-from vgjax.joint.solve import (RAYLEIGH_MEDIAN, check_robust, core_batch, core_jit, init_modes, irls, make_fit,
-                               pack_params, params_from_fit, residuals_jit, start_poles)
+from vgjax.joint.solve import (RAYLEIGH_MEDIAN, check_robust, core_batch, init_modes, irls, make_fit,
+                               pack_params, params_from_fit, residuals_jit, run_core, solver_settings,
+                               start_poles)
 
 __all__ = ["refine", "refine_batch", "crlb", "residuals", "outlier_report", "joint_problem"]
 
@@ -253,7 +254,7 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
     undetermined = None
     if model.whiten is not None and not validation.is_traced(uv):
         model, undetermined = _hold_undetermined(model, params)
-    run = lambda p, m: core_jit(p, m, int(max_steps), float(rtol), float(atol))  # noqa: E731
+    run = lambda p, m: run_core(p, m, max_steps, rtol, atol)  # noqa: E731
     sol = run(params, model)
     steps = sol.n_steps  # Fit.n_steps counts the steps of every solve below
     if robust is not None:  # a component not measured (NaN) adds nothing to the length
@@ -304,13 +305,16 @@ def _refine_cameras_ambient(cameras, uv, fs, init, *, prior, robust, time_offset
     return fit
 
 
+_position_information = jax.jit(lambda model, params: model.position_information(params))
+
+
 def _hold_undetermined(model: Cameras, params: Params):
     """The model with each target's coordinates that its observations do not determine
     (:func:`vgjax.triangulation.undetermined_coordinates` of
     :meth:`~vgjax.joint.observe.Cameras.position_information` at the start) held at their
     start: no unknown of the fit moves along a direction nothing constrains (it would trade
     against the camera poses). Returns ``(model, undetermined (P, 3))``."""
-    und = undetermined_coordinates(model.position_information(params))
+    und = undetermined_coordinates(_position_information(model, params))
     hold = np.where(und, np.asarray(params.local[:, 0, :]), np.nan)
     return eqx.tree_at(lambda m: m.hold, model, jnp.asarray(hold), is_leaf=lambda x: x is None), und
 
@@ -490,7 +494,7 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
         starts.append(_initial_params(cams, uv[b], fs_, mb, layout, model))
         models.append(model)
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
-    run = lambda p, m: core_batch(p, m, int(max_steps), float(rtol), float(atol), min(batch_size, B))  # noqa: E731
+    run = lambda p, m: core_batch(p, m, *solver_settings(max_steps, rtol, atol), min(batch_size, B))  # noqa: E731
     model = stack(models)
     sol = run(stack(starts), model)
     steps = sol.n_steps
@@ -595,7 +599,7 @@ def fisher_inverse(cameras, X0, f, z, s, fs: float, T: int, noise_px: float, *, 
         uv[np.asarray(missing, bool)] = np.nan
     params, layout, model = model_at_truth(cameras, uv, fs, X0, f, z, s, noise_px, prior=prior,
                                             time_offsets=time_offsets, intrinsics=intrinsics, drift=drift)
-    cov_g, var_p, _ = covariance(model, params)
+    cov_g, var_p, _ = covariance_jit(model, params)
     return params, layout, cov_g, var_p
 
 

@@ -45,7 +45,7 @@ def block_bootstrap(fit: Fit, y, fs: float, *, n_resamples: int = 200, block_len
     Reference: Künsch 1989; Lahiri 2003.
     """
     from vgjax.joint.signals import signals_model
-    from vgjax.joint.solve import core_batch, params_from_fit, residuals_jit
+    from vgjax.joint.solve import core_batch, params_from_fit, residuals_jit, solver_settings
 
     if not isinstance(fit, Fit) or fit.layout.observation != "signals" or fit.layout.excitation != "free":
         raise InputError("block_bootstrap takes a free-decay Fit of vgjax.refine_signals")
@@ -73,7 +73,8 @@ def block_bootstrap(fit: Fit, y, fs: float, *, n_resamples: int = 200, block_len
     models = jax.tree_util.tree_map(lambda *a: jnp.stack(a),
                                     *[eqx.tree_at(lambda m: m.y, model, jnp.asarray(s)) for s in samples])
     starts = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (len(samples), *jnp.shape(a))), params)
-    sol = core_batch(starts, models, int(max_steps), 1e-10, 1e-10, min(int(batch_size), len(samples)))
+    sol = core_batch(starts, models, *solver_settings(max_steps, 1e-10, 1e-10), min(int(batch_size), len(samples)),
+                     scores=False)
     f, z = jax.vmap(lambda p: poles_to_modal(linear_poles(p)))(sol.params.poles)
     ok = np.asarray(sol.result._value) == 0
     f, z = np.asarray(f)[ok], np.asarray(z)[ok]

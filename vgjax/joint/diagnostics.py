@@ -25,8 +25,9 @@ Which standard errors a fit reports, and why, is said in :class:`vgjax.Fit`.
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
-import jax
 import numpy as np
 from jaxtyping import Array
 
@@ -116,9 +117,35 @@ def ljung_box(res, lags: int | None = None):
                 rho1 = rho
             Q += rho**2 / np.maximum(n - k, 1.0)
         Q = n * (n + 2) * Q
-    p = np.asarray(jax.scipy.special.gammaincc(h / 2.0, np.nan_to_num(Q) / 2.0))
+    p = chi2_survival(np.nan_to_num(Q), h)
     shape = r.shape[1:]
     return Q.reshape(shape), np.where(c0 > 0, p, np.nan).reshape(shape), rho1.reshape(shape), h
+
+
+def chi2_survival(q, dof: int):
+    """``P(chi^2_dof > q)`` for an integer ``dof >= 1``, elementwise over ``q >= 0``: the
+    closed forms of Abramowitz & Stegun (1964) 26.4.4 (even ``dof``) and 26.4.5 (odd), the
+    series summed in logarithms (no overflow at large ``q``). In NumPy: a JAX special
+    function here would compile a program of its own for every new channel count."""
+    x = np.asarray(q, float) / 2.0
+    dof = int(dof)
+    with np.errstate(divide="ignore"):
+        log_x = np.log(x)  # -inf at q = 0: the k = 0 term is taken as 1 there
+    if dof % 2 == 0:  # e^-x sum_(k < dof/2) x^k / k!
+        k = np.arange(dof // 2)
+        head = np.zeros_like(x)
+    else:  # erfc(sqrt x) + e^-x sum_(k = 1..(dof-1)/2) x^(k - 1/2) / Gamma(k + 1/2)
+        k = np.arange(1, (dof + 1) // 2) - 0.5
+        head = np.vectorize(math.erfc, otypes=[float])(np.sqrt(x)) if x.size else np.zeros_like(x)
+    if k.size == 0:
+        return head
+    lgam = np.array([math.lgamma(kk + 1.0) for kk in k])
+    with np.errstate(invalid="ignore"):
+        terms = -x[..., None] + np.where(k > 0, k * log_x[..., None], 0.0) - lgam  # log of each term
+    top = terms.max(axis=-1, keepdims=True)
+    top = np.where(np.isfinite(top), top, 0.0)  # every term zero (odd dof at q = 0)
+    tail = np.exp(top[..., 0]) * np.exp(terms - top).sum(axis=-1)
+    return np.clip(head + tail, 0.0, 1.0)
 
 
 def _spectrum_peak(res, fs: float, frequency, damping):

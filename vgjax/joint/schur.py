@@ -220,26 +220,35 @@ class SchurDescent(optx.AbstractDescent):
 
 
 class _SchurLM(optx.AbstractGaussNewton):
-    rtol: float
-    atol: float
+    rtol: float | Array
+    atol: float | Array
     norm: Callable[[PyTree], Scalar]
     descent: SchurDescent
     search: optx.ClassicalTrustRegion
     verbose: Callable[..., None]
+    max_steps: Array  # the step budget: a traced value, so that a new budget is no new program
 
     def terminate(self, fn, y, args, options, state, tags):
-        """optimistix's Cauchy test, or the Gauss–Newton decrease below tolerance at ``y``."""
-        return state.terminate | state.descent_state.at_floor, state.result
+        """optimistix's Cauchy test, or the Gauss–Newton decrease below tolerance at ``y``;
+        or out of steps (optimistix's ``nonlinear_max_steps_reached``)."""
+        converged = state.terminate | state.descent_state.at_floor
+        out_of_steps = state.num_steps >= self.max_steps
+        result = optx.RESULTS.where(converged | ~out_of_steps, state.result, optx.RESULTS.nonlinear_max_steps_reached)
+        return converged | out_of_steps, result
 
 
-def solve(params0: Params, model, max_steps: int, rtol: float, atol: float):
-    """Minimise ``model.residuals`` from ``params0``: ``(params, result, n_steps)``.
+def solve(params0: Params, model, max_steps, rtol, atol, return_blocks: bool = False):
+    """Minimise ``model.residuals`` from ``params0``: ``(params, result, n_steps)``, and with
+    ``return_blocks`` the Gauss–Newton blocks ``model.normal_blocks(params)`` at the
+    returned point (the descent forms them at every accepted point; no tangents).
 
     The descent's copy of the model carries no tangents: derivatives with respect to the
     observations and calibration flow through ``args`` by the implicit function theorem
-    (``optimistix.ImplicitAdjoint``)."""
+    (``optimistix.ImplicitAdjoint``). ``max_steps``, ``rtol`` and ``atol`` may be traced:
+    the step budget is kept by the solver's own termination test, not by a static loop bound."""
     solver = _SchurLM(rtol=rtol, atol=atol, norm=optx.max_norm, descent=SchurDescent(jax.lax.stop_gradient(model)),
-                      search=optx.ClassicalTrustRegion(), verbose=lambda **kw: None)
+                      search=optx.ClassicalTrustRegion(), verbose=lambda **kw: None, max_steps=jnp.asarray(max_steps))
     sol = optx.least_squares(lambda y, m: m.residuals(y), solver, jax.lax.stop_gradient(params0), args=model,
-                             max_steps=max_steps, throw=False, adjoint=optx.ImplicitAdjoint())
-    return sol.value, sol.result, sol.stats["num_steps"]
+                             max_steps=None, throw=False, adjoint=optx.ImplicitAdjoint())
+    out = sol.value, sol.result, sol.stats["num_steps"]
+    return (*out, sol.state.descent_state.blocks) if return_blocks else out

@@ -19,9 +19,9 @@ from vgjax.joint import ambient
 from vgjax.joint.fit import Fit, Layout
 from vgjax.joint.motion import Params, log_poles, time_basis
 from vgjax.joint.observe import Signals, channel_blocks
-from vgjax.joint.stats import covariance, linear_poles, modal_std, unexplained_peaks, warn_health
-from vgjax.joint.solve import (HALF_NORMAL_MEDIAN, RAYLEIGH_MEDIAN, check_robust, core_jit, init_modes, irls,
-                               make_fit, pack_params, params_from_fit, residuals_jit, start_poles)
+from vgjax.joint.stats import covariance_jit, linear_poles, modal_std, unexplained_peaks, warn_health
+from vgjax.joint.solve import (HALF_NORMAL_MEDIAN, RAYLEIGH_MEDIAN, check_robust, init_modes, irls,
+                               make_fit, pack_params, params_from_fit, residuals_jit, run_core, start_poles)
 
 __all__ = ["refine_signals", "crlb_signals"]
 
@@ -117,7 +117,7 @@ def fit_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_steps, 
         params = params_from_fit(init, layout, model)
     else:
         params = _linear_start(model, *start_poles(init))
-    run = lambda p, m: core_jit(p, m, int(max_steps), float(rtol), float(atol))  # noqa: E731
+    run = lambda p, m: run_core(p, m, max_steps, rtol, atol)  # noqa: E731
     sol = run(params, model)
     steps = sol.n_steps
     rounds = 0 if fixed_noise else 2  # per-channel noise: alternate with the fit (the ML weights)
@@ -269,7 +269,7 @@ def crlb_signals(modes, fs: float, duration: float, noise, *, drift: int = 0, mi
     model, _ = signals_model(y, fs, drift, noise, False, missing=missing)
     P, k = channel_blocks(cs)
     params = pack_params(f, z, jnp.asarray(s).reshape(f.shape[0], P, k), jnp.zeros((P, k)), drift, {})
-    cov_g, var_p, _ = covariance(model, params)
+    cov_g, var_p, _ = covariance_jit(model, params)
     f_std, z_std = modal_std(linear_poles(params.poles), cov_g[: 2 * f.shape[0], : 2 * f.shape[0]])
     offset = np.sqrt(np.asarray(var_p).reshape(params.local.shape)[:, 0, :]).reshape(cs)
     return {"frequency": np.asarray(f_std), "damping": np.asarray(z_std), "offset": offset}

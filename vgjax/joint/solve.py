@@ -29,7 +29,7 @@ from vgjax.joint.schur import global_slices, solve
 from vgjax.joint.diagnostics import residual_diagnostics
 from vgjax.joint.fit import Fit, Layout
 from vgjax.joint.stats import (condition_number, linear_poles, modal_std, poles_to_modal, robust_covariance,
-                               statistics, time_scores)
+                               statistics)
 
 __all__: list[str] = []
 
@@ -45,26 +45,46 @@ class _Solution(eqx.Module):
     cov_global: Array  # (dg, dg) covariance of the global parameters
     var_local: Array  # (P, q k) variances of the local parameters
     reduced_scaled: Array  # (dg, dg) Jacobi-scaled reduced normal matrix (its condition number)
+    scores: Array | None = None  # (T, dg) time_scores' per-sample scores (with scores=True)
+    scores_S_inv: Array | None = None  # (dg, dg) their S^-1
+    prior: Array | None = None  # (dg, dg) the priors' information
 
 
-def _core(params0: Params, model, max_steps: int, rtol: float, atol: float) -> _Solution:
-    params, result, n_steps = solve(params0, model, max_steps, rtol, atol)
-    return _Solution(params, result, n_steps, *statistics(model, params))
+def _core(params0: Params, model, max_steps, rtol, atol, scores: bool = True) -> _Solution:
+    """The solve and its statistics; with ``scores`` (outside ``jax.grad``) also the
+    per-sample scores of the robust covariance, in the same program, and the statistics
+    from the Gauss–Newton blocks the solve formed at its optimum (formed and compiled once)."""
+    params, result, n_steps, blocks = solve(params0, model, max_steps, rtol, atol, return_blocks=True)
+    return _Solution(params, result, n_steps, *statistics(model, params, scores=scores,
+                                                          blocks=blocks if scores else None))
 
 
-core_jit = jax.jit(_core, static_argnames=("max_steps", "rtol", "atol"))
+#: One program per data shape and ``scores``: the step budget and tolerances are traced.
+core_jit = jax.jit(_core, static_argnames=("scores",))
+
+
+def solver_settings(max_steps: int, rtol: float, atol: float):
+    """``(max_steps, rtol, atol)`` as the arrays :func:`core_jit` and :func:`core_batch` take."""
+    return jnp.asarray(int(max_steps)), jnp.asarray(float(rtol)), jnp.asarray(float(atol))
+
+
+def run_core(params: Params, model, max_steps: int, rtol: float, atol: float) -> _Solution:
+    """:func:`core_jit` with the scores only where they are used: outside ``jax.grad``
+    (under it, :func:`make_fit` reports the model-based errors)."""
+    traced = any(validation.is_traced(x) for x in jax.tree_util.tree_leaves((params, model)))
+    return core_jit(params, model, *solver_settings(max_steps, rtol, atol), scores=not traced)
 
 
 residuals_jit = jax.jit(lambda model, params: model.residuals(params)["obs"])
 
 
-def core_batch(params, models, max_steps: int, rtol: float, atol: float, batch_size: int):
+def core_batch(params, models, max_steps, rtol, atol, batch_size: int, scores: bool = True):
     """:func:`_core` over a leading batch axis: ``batch_size`` recordings at a time are
     vmapped (their solver loops run in lockstep), the groups run one after another."""
-    return jax.lax.map(lambda a: _core(*a, max_steps, rtol, atol), (params, models), batch_size=batch_size)
+    return jax.lax.map(lambda a: _core(*a, max_steps, rtol, atol, scores), (params, models), batch_size=batch_size)
 
 
-core_batch = jax.jit(core_batch, static_argnames=("max_steps", "rtol", "atol", "batch_size"))
+core_batch = jax.jit(core_batch, static_argnames=("batch_size", "scores"))
 
 
 def init_modes(init, what: str = "init") -> Modes:
@@ -112,7 +132,48 @@ def start_poles(init: Modes):
     return np.asarray(init.frequency, float), damping
 
 
-_scores_jit = jax.jit(time_scores)
+def _fit_arrays(params: Params, var_local, cov_model, cov_g, rms, model, n_modes: int, n_cameras: int,
+                free: tuple[bool, bool, bool], channel_shape: tuple, robust: bool) -> dict:
+    """The arrays :func:`make_fit` reports, in one program (eager, each operation would
+    compile a program of its own on first use): poles → frequency (Hz) and damping with
+    their model-based (``cov_model``) and, with ``robust``, robust (``cov_g``) standard
+    errors, the offsets, shapes and drift with the offsets' errors, and for cameras their
+    fitted poses and intrinsics and the errors of the free ones (``free``: poses, time
+    offsets, intrinsics)."""
+    block = global_slices(params)
+    poles = linear_poles(params.poles)
+    f, z = poles_to_modal(poles)
+    pp = block["poles"]
+    f_model, z_model = modal_std(poles, cov_model[pp, pp])
+    nan = jnp.full(n_modes, jnp.nan)
+    f_robust, z_robust = modal_std(poles, cov_g[pp, pp]) if robust else (nan, nan)
+    offset, shapes, drift = split_coefficients(params.local, n_modes)
+    offset_std = jnp.sqrt(var_local.reshape(params.local.shape)[:, 0, :])
+    C = n_cameras
+    diag_g = jnp.diagonal(cov_g)
+    free_cameras, time_offsets, free_intrinsics = free
+    zero = jnp.zeros(1)
+    out = dict(f=f, z=z, f_model=f_model, z_model=z_model, f_robust=f_robust, z_robust=z_robust, nan=nan, drift=drift,
+               # reported: the robust errors, never below the model-based ones (the Cramér–Rao bound at the estimate:
+               # no estimator's spread is smaller; the sandwich's own sampling error can take it there on short records)
+               f_std=jnp.maximum(f_robust, f_model) if robust else f_model,
+               z_std=jnp.maximum(z_robust, z_model) if robust else z_model,
+               pose_std=jnp.sqrt(diag_g[block["pose"]]).reshape(C, 6) if free_cameras else jnp.zeros((C, 6)),
+               tau=jnp.concatenate([zero, params.extra["tau"]]) if time_offsets else jnp.zeros(C),
+               tau_std=jnp.concatenate([zero, jnp.sqrt(diag_g[block["tau"]])]) if time_offsets else jnp.zeros(C),
+               intr_std=jnp.sqrt(diag_g[block["intr"]]).reshape(C, 9) if free_intrinsics else jnp.zeros((C, 9)))
+    if isinstance(model, Cameras):
+        pose, _, K, dist = model.at(params.extra)
+        out.update(cameras=[(K[i], dist[i], pose[i, :3], pose[i, 3:]) for i in range(C)], shapes=shapes,
+                   offset=offset, offset_std=offset_std, noise=model.noise_px, rms=rms)
+    else:
+        cs = channel_shape
+        out.update(shapes=shapes.reshape(n_modes, *cs), offset=offset.reshape(cs), offset_std=offset_std.reshape(cs),
+                   noise=model.noise.reshape(cs), rms=rms.reshape(cs))
+    return out
+
+
+_fit_arrays_jit = jax.jit(_fit_arrays, static_argnames=("n_modes", "n_cameras", "free", "channel_shape", "robust"))
 
 
 def make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras, fs: float) -> Fit:
@@ -122,59 +183,34 @@ def make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras, fs: float)
     (:func:`~vgjax.joint.stats.robust_covariance`) and the residuals are checked
     (:func:`~vgjax.joint.diagnostics.residual_diagnostics`); traced, the model-based one."""
     params = sol.params
-    n = layout.n_modes
-    poles = linear_poles(params.poles)
-    f, z = poles_to_modal(poles)
-    block = global_slices(params)
-    f_model, z_model = modal_std(poles, sol.cov_global[block["poles"], block["poles"]])
     traced = validation.is_traced(sol.cost)
     if traced:
-        cov_g, bandwidth, diagnostics = sol.cov_global, jnp.nan, None
-        f_robust, z_robust = jnp.full(n, jnp.nan), jnp.full(n, jnp.nan)
+        cov_g, bandwidth, diagnostics = sol.cov_global, np.nan, None
     else:
-        e, S_inv, prior = _scores_jit(model, params)
-        cov_g, bandwidth = robust_covariance(e, S_inv, prior, columns=block["poles"])
-        cov_g = jnp.asarray(cov_g)
-        f_robust, z_robust = modal_std(poles, cov_g[block["poles"], block["poles"]])
+        if sol.scores is None:
+            raise ValueError("make_fit: the solve was run without scores (scores=False)")
+        cov_g, bandwidth = robust_covariance(sol.scores, sol.scores_S_inv, sol.prior,
+                                             columns=global_slices(params)["poles"])
+    a = _fit_arrays_jit(params, sol.var_local, sol.cov_global, cov_g, sol.rms, model, n_modes=layout.n_modes,
+                        n_cameras=layout.n_cameras, channel_shape=tuple(layout.channel_shape), robust=not traced,
+                        free=(layout.free_cameras, layout.time_offsets, layout.free_intrinsics))
     layout = replace(layout, standard_errors="model" if traced else "robust")
-    offset, shapes, drift = split_coefficients(params.local, n)
-    var = sol.var_local.reshape(params.local.shape)
-    offset_std = jnp.sqrt(var[:, 0, :])
-    diag_g = jnp.diagonal(cov_g)
-    C = layout.n_cameras
-    tau = tau_std = jnp.zeros(C)
-    pose_std, intr_std = jnp.zeros((C, 6)), jnp.zeros((C, 9))
     if isinstance(model, Cameras):
-        if layout.free_cameras:
-            pose_std = jnp.sqrt(diag_g[block["pose"]]).reshape(C, 6)
-        if layout.time_offsets:
-            tau = jnp.concatenate([jnp.zeros(1), params.extra["tau"]])
-            tau_std = jnp.concatenate([jnp.zeros(1), jnp.sqrt(diag_g[block["tau"]])])
-        if layout.free_intrinsics:
-            intr_std = jnp.sqrt(diag_g[block["intr"]]).reshape(C, 9)
-        pose, _, K, dist = model.at(params.extra)
-        cameras = [Camera(K=K[i], dist=dist[i], rvec=pose[i, :3], tvec=pose[i, 3:], image_size=c.image_size)
-                   for i, c in enumerate(cameras)]
-        noise = model.noise_px
-    else:
-        cs = layout.channel_shape
-        shapes, offset, offset_std = shapes.reshape(n, *cs), offset.reshape(cs), offset_std.reshape(cs)
-        noise = model.noise.reshape(cs)
-        sol = eqx.tree_at(lambda s: s.rms, sol, sol.rms.reshape(cs))
+        cameras = [Camera(K=K, dist=dist, rvec=rvec, tvec=tvec, image_size=c.image_size)
+                   for (K, dist, rvec, tvec), c in zip(a["cameras"], cameras)]
     if not traced:
         res = model.unweighted(residuals_jit(model, params))
         res = np.moveaxis(res, 1, 0) if isinstance(model, Cameras) else res.reshape(res.shape[0], *layout.channel_shape)
-        diagnostics = residual_diagnostics(res, fs, np.asarray(f), np.asarray(z), bandwidth=bandwidth)
-    # reported: the robust errors, never below the model-based ones (the Cramér–Rao bound at the estimate: no
-    # estimator's spread is smaller; the sandwich's own sampling error can take it there on short records)
-    f_std, z_std = (f_model, z_model) if traced else (jnp.maximum(f_robust, f_model), jnp.maximum(z_robust, z_model))
-    modes = Modes(frequency=f, damping=z, shapes=shapes, emac=jnp.full(n, jnp.nan), mpc=jnp.full(n, jnp.nan),
-                  frequency_std=f_std, damping_std=z_std)
-    return Fit(modes=modes, cameras=list(cameras), X0=offset, X0_std=offset_std, drift=drift, time_offsets=tau,
-               time_offsets_std=tau_std, pose_std=pose_std, intrinsics_std=intr_std, rms_px=sol.rms, noise=noise,
-               cost=sol.cost, condition_number=condition_number(sol.reduced_scaled), n_steps=n_steps,
-               result=jnp.asarray(sol.result._value), model_std={"frequency": f_model, "damping": z_model},
-               robust_std={"frequency": f_robust, "damping": z_robust}, diagnostics=diagnostics, layout=layout)
+        diagnostics = residual_diagnostics(res, fs, np.asarray(a["f"]), np.asarray(a["z"]), bandwidth=bandwidth)
+    modes = Modes(frequency=a["f"], damping=a["z"], shapes=a["shapes"], emac=a["nan"], mpc=a["nan"],
+                  frequency_std=a["f_std"], damping_std=a["z_std"])
+    return Fit(modes=modes, cameras=list(cameras), X0=a["offset"], X0_std=a["offset_std"], drift=a["drift"],
+               time_offsets=a["tau"], time_offsets_std=a["tau_std"], pose_std=a["pose_std"],
+               intrinsics_std=a["intr_std"], rms_px=a["rms"], noise=a["noise"], cost=sol.cost,
+               condition_number=condition_number(sol.reduced_scaled), n_steps=n_steps, result=sol.result._value,
+               model_std={"frequency": a["f_model"], "damping": a["z_model"]},
+               robust_std={"frequency": a["f_robust"], "damping": a["z_robust"]}, diagnostics=diagnostics,
+               layout=layout)
 
 
 def robust_weights(res_norm, kind: str, scale: float):

@@ -24,7 +24,7 @@ from vgjax.errors import ConvergenceWarning, IllConditionedWarning, ModelWarning
 from vgjax.joint.motion import Params
 from vgjax.joint.schur import block_jacobian, prior_information, schur_solve
 
-__all__ = ["statistics", "covariance", "time_scores", "long_run_covariance", "andrews_bandwidth",
+__all__ = ["statistics", "covariance", "covariance_jit", "time_scores", "long_run_covariance", "andrews_bandwidth",
            "robust_covariance", "modal_std", "poles_to_modal", "unexplained_peaks", "warn_health",
            "ILL_CONDITIONED", "MISFIT_RATIO", "UNEXPLAINED_PEAK_RATIO"]
 
@@ -44,7 +44,19 @@ def _decay_rate_scale(params: Params, dg: int):
     return jnp.ones(dg).at[: 2 * n: 2].set(jnp.exp(-params.poles[:, 0]))
 
 
-def covariance(model, params: Params):
+def _scaled_schur(model, params: Params, blocks=None):
+    """The normal equations' blocks at ``params`` (``model.normal_blocks``, or ``blocks``
+    when already formed there) with the poles in decay rate, Schur-reduced once for
+    :func:`covariance` and :func:`time_scores`: ``(U, W, d, cho, UiW, S)``."""
+    U, W, V, _, _ = model.normal_blocks(params) if blocks is None else blocks
+    d = _decay_rate_scale(params, V.shape[0])  # J_sigma = J_log / sigma
+    W, V = W * d, V * d[:, None] * d[None, :]
+    zeros_p, zeros_g = jnp.zeros(U.shape[:2]), jnp.zeros(V.shape[0])
+    _, _, cho, UiW, S, _, _ = schur_solve(U, W, V, zeros_p, zeros_g, 0.0)
+    return U, W, d, cho, UiW, S
+
+
+def covariance(model, params: Params, schur=None):
     """Inverse Gauss–Newton matrix of ``model`` at ``params`` with the poles in decay rate:
     ``(cov_global (dg, dg), var_local (P, q k), reduced_scaled (dg, dg))``; at the truth
     and with the noise-level weights this is the Cramér–Rao bound.
@@ -53,12 +65,9 @@ def covariance(model, params: Params):
     ``U^-1 + U^-1 W S^-1 W^T U^-1`` (Triggs et al. 2000, Sec. 6.1); ``reduced_scaled`` is
     the reduced (Schur) matrix ``S`` after Jacobi scaling (``D^-1/2 S D^-1/2``,
     ``D = diag S``), whose condition number does not depend on the parameters' units.
+    ``schur``: :func:`_scaled_schur`'s blocks when already formed.
     """
-    U, W, V, _, _ = model.normal_blocks(params)
-    d = _decay_rate_scale(params, V.shape[0])  # J_sigma = J_log / sigma
-    W, V = W * d, V * d[:, None] * d[None, :]
-    zeros_p, zeros_g = jnp.zeros(U.shape[:2]), jnp.zeros(V.shape[0])
-    _, _, cho, UiW, S, _, _ = schur_solve(U, W, V, zeros_p, zeros_g, 0.0)
+    U, _, _, cho, UiW, S = _scaled_schur(model, params) if schur is None else schur
     Sinv = linalg.spd_inverse(S)
     Uinv = linalg.cho_solve(cho, jnp.broadcast_to(jnp.eye(U.shape[1]), U.shape))
     var_p = jnp.diagonal(Uinv, axis1=1, axis2=2) + jnp.einsum("pij,jk,pik->pi", UiW, Sinv, UiW)
@@ -66,23 +75,25 @@ def covariance(model, params: Params):
     return Sinv, var_p, S * dS[:, None] * dS[None, :]
 
 
-def time_scores(model, params: Params):
+#: :func:`covariance` as one compiled program, for the calls outside the compiled solve
+#: (bounds, experiment design): called eagerly, each of its operations compiles alone.
+covariance_jit = jax.jit(covariance)
+
+
+def time_scores(model, params: Params, schur=None):
     """Each sample time's contribution to the globals' estimating equations.
 
     The fit solves ``J^T r = 0``; to first order the globals' error is ``-S^-1 sum_t e_t``
     with the efficient scores ``e_t = sum_p (J_gpt^T r_pt - W_p^T U_p^-1 J_lpt^T r_pt)``
     (the local blocks eliminated as in the solve; Triggs et al. 2000, Sec. 6.1), so
     ``cov = S^-1 Omega S^-1`` with ``Omega`` the long-run covariance of ``e_t`` plus the
-    priors' information. Poles in decay rate, as :func:`covariance`.
+    priors' information. Poles in decay rate, as :func:`covariance` (``schur`` as there).
 
     Returns:
         ``(e (T, dg), S_inv (dg, dg), prior (dg, dg))``.
     """
-    U, W, V, _, _ = model.normal_blocks(params)
-    dg = V.shape[0]
-    d = _decay_rate_scale(params, dg)
-    W, V = W * d, V * d[:, None] * d[None, :]
-    _, _, _, UiW, S, _, _ = schur_solve(U, W, V, jnp.zeros(U.shape[:2]), jnp.zeros(dg), 0.0)
+    _, _, d, _, UiW, S = _scaled_schur(model, params) if schur is None else schur
+    dg = S.shape[0]
     dp = params.local.shape[1] * params.local.shape[2]
     T = model.t.shape[0]
 
@@ -181,18 +192,23 @@ def robust_covariance(e, S_inv, prior, *, columns=None, prewhiten: bool = True):
     return S_inv @ (Om + np.asarray(prior)) @ S_inv, S
 
 
-def statistics(model, params: Params):
+def statistics(model, params: Params, scores: bool = False, blocks=None):
     """``(cost, rms, cov_global, var_local, reduced_scaled)`` at the optimum ``params``:
     the cost in the model's unit (:meth:`~vgjax.joint.observe.Observation.cost_unit`),
     the residual RMS (:meth:`~vgjax.joint.observe.Observation.rms`) and the covariance
-    (:func:`covariance` × the residual variance per degree of freedom)."""
+    (:func:`covariance` × the residual variance per degree of freedom); with ``scores``
+    also :func:`time_scores`' ``(e, S_inv, prior)`` from the same Schur reduction.
+    ``blocks``: ``model.normal_blocks(params)`` when the solve formed them (no tangents:
+    not under ``jax.grad``)."""
     r = model.residuals(params)
     obs = r["obs"]
     cost = 0.5 * sum(jnp.sum(v**2) for v in jax.tree_util.tree_leaves(r)) * model.cost_unit()
-    cov_g, var_p, scaled = covariance(model, params)
+    schur = _scaled_schur(model, params, blocks)
+    cov_g, var_p, scaled = covariance(model, params, schur)
     n_par = params.local.size + cov_g.shape[0]
     s2 = jnp.sum(obs**2) / jnp.maximum(model.n_observations() - n_par, 1.0)
-    return cost, model.rms(obs), s2 * cov_g, s2 * var_p, scaled
+    out = (cost, model.rms(obs), s2 * cov_g, s2 * var_p, scaled)
+    return out + time_scores(model, params, schur) if scores else out
 
 
 def linear_poles(poles):
