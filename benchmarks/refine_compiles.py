@@ -1,0 +1,145 @@
+"""A joint fit's first call: XLA compilations and seconds (cold), against its warm time.
+
+A user's first ``vgjax.refine`` in a fresh process compiles the solve; the test suite pays
+this for every fit configuration. Per round, in a fresh process each: the antenna preset
+(2 cameras, 6 targets, 8 s at 150 fps, 0.1 px noise) refined from a perturbed start with the
+defaults; then a refine with another step budget (``max_steps=60``), and ``refine_batch`` of
+two recordings. Compilations are counted by JAX's monitoring events (the simulation before
+the first fit is not counted). Warm: the median of repeated refines in one process.
+
+With ``--baseline-tree DIR`` (another checkout of vgjax, e.g. an older commit) the same
+rounds run there too, interleaved, and the table gives both side by side.
+
+    python benchmarks/refine_compiles.py [--rounds 3] [--baseline-tree DIR]
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+import warnings
+
+import numpy as np
+from _common import report
+
+
+def _perturbed(truth):
+    import jax.numpy as jnp
+
+    import vgjax
+
+    return vgjax.Modes(frequency=jnp.asarray(truth.frequency * 1.001), damping=jnp.asarray(truth.damping * 1.3),
+                       shapes=jnp.asarray(truth.shapes * 1.02), emac=jnp.ones(5), mpc=jnp.ones(5))
+
+
+def cold(repeats: int) -> dict:
+    """The three calls in this (fresh) process: seconds, compilations, compile seconds each."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from jax._src import monitoring
+
+    import vgjax
+    from vgjax import simulate
+
+    count = {"n": 0, "seconds": 0.0}
+
+    def listener(event, duration, **_):
+        if event == "/jax/core/compile/backend_compile_duration":
+            count["n"] += 1
+            count["seconds"] += duration
+
+    exs = [simulate.antenna(noise_px=0.1, duration=8.0, n_targets=6, seed=s) for s in (0, 1)]
+    init = _perturbed(exs[0].truth)
+    monitoring.register_event_duration_secs_listener(listener)
+    out = {}
+    calls = {"refine": lambda: vgjax.refine(exs[0].cameras, exs[0].uv, exs[0].fs, init),
+             "refine, another max_steps": lambda: vgjax.refine(exs[0].cameras, exs[0].uv, exs[0].fs, init,
+                                                              max_steps=60),
+             "refine_batch of 2": lambda: vgjax.refine_batch(exs[0].cameras, np.stack([ex.uv for ex in exs]),
+                                                             exs[0].fs, [init, init])}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for name, call in calls.items():
+            count.update(n=0, seconds=0.0)
+            t0 = time.perf_counter()
+            fit = call()
+            out[name] = {"seconds": time.perf_counter() - t0, "compilations": count["n"],
+                         "compile_seconds": count["seconds"]}
+        warm = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fit = calls["refine"]()
+            warm.append(time.perf_counter() - t0)
+    out["warm_refine_seconds"] = float(np.median(warm))
+    out["damping"] = np.asarray(fit.modes.damping).tolist()
+    out["vgjax"] = os.path.dirname(vgjax.__file__)
+    return out
+
+
+def _round(tree: str | None, repeats: int) -> dict:
+    env = dict(os.environ)
+    if tree:
+        env["PYTHONPATH"] = os.path.abspath(tree) + os.pathsep + env.get("PYTHONPATH", "")
+    proc = subprocess.run([sys.executable, __file__, "--cold", "--repeats", str(repeats)], capture_output=True,
+                          text=True, check=True, env=env)
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    if tree and not os.path.samefile(out.pop("vgjax"), os.path.join(tree, "vgjax")):
+        raise SystemExit(f"--baseline-tree {tree}: its vgjax was not the one imported")
+    out.pop("vgjax", None)
+    return out
+
+
+def _span(values, fmt):
+    return f"{fmt(min(values))}–{fmt(max(values))}"
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--baseline-tree", help="another vgjax checkout, run side by side")
+    parser.add_argument("--cold", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.cold:
+        print(json.dumps(cold(args.repeats)))
+        return
+    sides = {"this tree": None} | ({"baseline": args.baseline_tree} if args.baseline_tree else {})
+    runs = {side: [] for side in sides}
+    for _ in range(args.rounds):  # interleaved: both sides see the same machine load
+        for side, tree in sides.items():
+            runs[side].append(_round(tree, args.repeats))
+    rows = []
+    for call in ("refine", "refine, another max_steps", "refine_batch of 2"):
+        for side in sides:
+            r = [x[call] for x in runs[side]]
+            rows.append([call, side, _span([x["seconds"] for x in r], lambda v: f"{v:.1f} s"),
+                         _span([x["compilations"] for x in r], str),
+                         _span([x["compile_seconds"] for x in r], lambda v: f"{v:.1f} s")])
+    for side in sides:
+        rows.append(["refine, warm (median)", side, _span([x["warm_refine_seconds"] for x in runs[side]],
+                                                          lambda v: f"{v:.3f} s"), "", ""])
+    if args.baseline_tree:
+        first = np.array([x["refine"]["seconds"] for x in runs["this tree"]])
+        base = np.array([x["refine"]["seconds"] for x in runs["baseline"]])
+        rows.append(["first refine, this tree / baseline", "", f"{(first / base).min():.2f}–{(first / base).max():.2f}×",
+                     "", "per round"])
+        same = np.allclose(runs["this tree"][0]["damping"], runs["baseline"][0]["damping"], rtol=1e-8)
+    notes = ("Each call in the order listed, in one fresh process per round (the later calls reuse what the "
+             "earlier compiled). " + (f"Fitted damping ratios the same on both sides (rtol 1e-8): {same}. "
+                                      if args.baseline_tree else ""))
+    command = f"`python benchmarks/refine_compiles.py --rounds {args.rounds}"
+    if args.baseline_tree:  # named by its commit, not by where it lies on this machine
+        commit = subprocess.run(["git", "-C", args.baseline_tree, "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True).stdout.strip() or "unknown"
+        command += f" --baseline-tree DIR` (DIR: a checkout of {commit})"
+    else:
+        command += "`"
+    report("refine_compiles", "A joint fit's first call: compilations and seconds", command + ".",
+           ["call", "code", "time", "compilations", "compiling"], rows, notes, {"runs": runs})
+
+
+if __name__ == "__main__":
+    main()
