@@ -29,6 +29,7 @@ from vgjax.errors import FileFormatError, InputError
 __all__ = ["Camera", "project_points", "rodrigues", "look_at", "load_cameras", "save_cameras"]
 
 
+@jax.jit  # one program per shape (eagerly, each of its operations would compile alone)
 def rodrigues(rvec: Float[Array, "... 3"]) -> Float[Array, "... 3 3"]:
     """Rotation matrix of a rotation vector (axis × angle in radians), smooth at 0.
 
@@ -91,6 +92,7 @@ def undistort(k: Float[Array, "5"], xd, yd, iterations: int = 5):
     return jax.lax.fori_loop(0, iterations, step, (xd, yd), unroll=True)
 
 
+@jax.jit  # one program per shape, as rodrigues
 def project_points(K: Float[Array, "3 3"], dist: Float[Array, "5"], rvec: Float[Array, "3"],
                    tvec: Float[Array, "3"], X: Float[Array, "... 3"]) -> Float[Array, "... 2"]:
     """Project world points ``(..., 3)`` (mm) to distorted pixels ``(..., 2)``.

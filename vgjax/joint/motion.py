@@ -15,6 +15,7 @@ the time basis :func:`time_basis` ``B (T, 1 + 2n + d)`` and ``c_p (1 + 2n + d, k
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Complex, Float
 
@@ -29,6 +30,7 @@ def poles(frequency: Float[Array, "n"], damping: Float[Array, "n"]) -> Complex[A
     return -damping * omega + 1j * omega * jnp.sqrt(1.0 - damping**2)
 
 
+@jax.jit  # one program per shape (eagerly, each of its operations would compile alone)
 def modal_response(frequency, damping, shapes: Complex[Array, "n ..."], t: Float[Array, "T"]):
     """``sum_r Re(shapes_r exp(lambda_r t))``: ``(T, ...)`` for times ``t`` (s)."""
     lam = poles(frequency, damping)
@@ -40,6 +42,7 @@ def modal_response(frequency, damping, shapes: Complex[Array, "n ..."], t: Float
     return out.reshape(t.shape[0], *shapes.shape[1:])
 
 
+@jax.jit  # one program per shape, as modal_response
 def motion(X0: Float[Array, "P 3"], frequency, damping, shapes: Complex[Array, "n P 3"], t: Float[Array, "T"]):
     """Target positions ``(T, P, 3)`` in mm at times ``t`` (s): ``X0`` plus the modal response."""
     return jnp.asarray(X0)[None] + modal_response(frequency, damping, shapes, jnp.asarray(t))
