@@ -14,6 +14,8 @@ the time basis :func:`time_basis` ``B (T, 1 + 2n + d)`` and ``c_p (1 + 2n + d, k
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -48,6 +50,7 @@ def motion(X0: Float[Array, "P 3"], frequency, damping, shapes: Complex[Array, "
     return jnp.asarray(X0)[None] + modal_response(frequency, damping, shapes, jnp.asarray(t))
 
 
+@jax.jit  # one program per shape, as modal_response
 def log_poles(frequency, damping) -> Float[Array, "n 2"]:
     """The fit's pole parameters ``(n, 2)``: log decay rate ``log(zeta omega)`` (1/s) and
     damped circular frequency ``omega sqrt(1 - zeta^2)`` (rad/s)."""
@@ -56,6 +59,7 @@ def log_poles(frequency, damping) -> Float[Array, "n 2"]:
     return jnp.stack([jnp.log(z * wn), wn * jnp.sqrt(1 - z**2)], axis=1)
 
 
+@functools.partial(jax.jit, static_argnames=("drift_degree",))  # one program per shape and degree
 def time_basis(log_pole: Float[Array, "n 2"], t, drift_degree: int, duration: float):
     """The model's time basis at times ``t (...,)`` s: ``(..., 1 + 2n + d)`` columns
     ``1``, ``e^{-sigma t} cos(omega_d t)`` (n), ``-e^{-sigma t} sin(omega_d t)`` (n) and
@@ -70,6 +74,7 @@ def time_basis(log_pole: Float[Array, "n 2"], t, drift_degree: int, duration: fl
     return jnp.concatenate(cols, axis=-1)
 
 
+@jax.jit  # one program per shape, as modal_response
 def coefficients(offset: Float[Array, "P k"], shapes: Complex[Array, "n P k"], drift: Float[Array, "P d k"]):
     """Block coefficients ``(P, 1 + 2n + d, k)`` of :func:`time_basis`: rows ``x0``,
     ``Re psi_r`` (n), ``Im psi_r`` (n), drift (d)."""

@@ -11,6 +11,7 @@ Reference: Unser 1999, IEEE SPM 16(6):22 (B-splines); Pan et al. 2013, Exp. Mech
 from __future__ import annotations
 
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -104,6 +105,7 @@ def gradient_noise_floor(n_pixels, noise_var, interpolation: str):
     variance (grey levels²), ``interpolation`` ``"bspline"`` or ``"bicubic"``."""
     return n_pixels * noise_var * _GRADIENT_NOISE_GAIN[interpolation]
 
+@jax.jit  # one program per shape (eagerly, each of its operations would compile alone)
 def noise_limited_std(hessians, noise_var, directions=None, noise_floor=0.0):
     """Standard uncertainty of a subset's translation in white noise (its Cramér–Rao bound):
     ``sqrt(noise_var diag(H⁻¹))``, or in the 1-D mode along a unit direction ``n``
