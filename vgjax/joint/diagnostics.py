@@ -136,7 +136,7 @@ def chi2_survival(q, dof: int):
         head = np.zeros_like(x)
     else:  # erfc(sqrt x) + e^-x sum_(k = 1..(dof-1)/2) x^(k - 1/2) / Gamma(k + 1/2)
         k = np.arange(1, (dof + 1) // 2) - 0.5
-        head = np.vectorize(math.erfc, otypes=[float])(np.sqrt(x)) if x.size else np.zeros_like(x)
+        head = np.vectorize(math.erfc, otypes=[float])(np.sqrt(x))
     if k.size == 0:
         return head
     lgam = np.array([math.lgamma(kk + 1.0) for kk in k])

@@ -80,14 +80,15 @@ def covariance(model, params: Params, schur=None):
 covariance_jit = jax.jit(covariance)
 
 
-def time_scores(model, params: Params, schur=None):
+def time_scores(model, params: Params, schur=None, S_inv=None):
     """Each sample time's contribution to the globals' estimating equations.
 
     The fit solves ``J^T r = 0``; to first order the globals' error is ``-S^-1 sum_t e_t``
     with the efficient scores ``e_t = sum_p (J_gpt^T r_pt - W_p^T U_p^-1 J_lpt^T r_pt)``
     (the local blocks eliminated as in the solve; Triggs et al. 2000, Sec. 6.1), so
     ``cov = S^-1 Omega S^-1`` with ``Omega`` the long-run covariance of ``e_t`` plus the
-    priors' information. Poles in decay rate, as :func:`covariance` (``schur`` as there).
+    priors' information. Poles in decay rate, as :func:`covariance` (``schur`` as there;
+    ``S_inv``: :func:`covariance`'s ``S^-1`` when already computed).
 
     Returns:
         ``(e (T, dg), S_inv (dg, dg), prior (dg, dg))``.
@@ -104,7 +105,8 @@ def time_scores(model, params: Params, schur=None):
         return acc + g[:, dp:] * d - g[:, :dp] @ UiW_p, None
 
     e, _ = jax.lax.scan(one_block, jnp.zeros((T, dg)), (params.local, model.block_data(), UiW))
-    return e, linalg.spd_inverse(S), prior_information(model, params) * d[:, None] * d[None, :]
+    S_inv = linalg.spd_inverse(S) if S_inv is None else S_inv
+    return e, S_inv, prior_information(model, params) * d[:, None] * d[None, :]
 
 
 #: Bandwidths (lags) above this count as 'the scores are not short-memory': clipped, and said.
@@ -208,7 +210,7 @@ def statistics(model, params: Params, scores: bool = False, blocks=None):
     n_par = params.local.size + cov_g.shape[0]
     s2 = jnp.sum(obs**2) / jnp.maximum(model.n_observations() - n_par, 1.0)
     out = (cost, model.rms(obs), s2 * cov_g, s2 * var_p, scaled)
-    return out + time_scores(model, params, schur) if scores else out
+    return out + time_scores(model, params, schur, S_inv=cov_g) if scores else out
 
 
 def linear_poles(poles):

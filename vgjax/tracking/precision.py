@@ -105,6 +105,7 @@ def gradient_noise_floor(n_pixels, noise_var, interpolation: str):
     variance (grey levels²), ``interpolation`` ``"bspline"`` or ``"bicubic"``."""
     return n_pixels * noise_var * _GRADIENT_NOISE_GAIN[interpolation]
 
+
 @jax.jit  # one program per shape (eagerly, each of its operations would compile alone)
 def noise_limited_std(hessians, noise_var, directions=None, noise_floor=0.0):
     """Standard uncertainty of a subset's translation in white noise (its Cramér–Rao bound):
