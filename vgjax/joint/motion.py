@@ -74,6 +74,21 @@ def time_basis(log_pole: Float[Array, "n 2"], t, drift_degree: int, duration: fl
     return jnp.concatenate(cols, axis=-1)
 
 
+def pole_derivatives(log_pole: Float[Array, "n 2"], t: Float[Array, "T"], basis: Float[Array, "q T"],
+                     coeffs: Float[Array, "q k"]) -> Float[Array, "2n k T"]:
+    """Derivatives of the motion ``coeffs^T basis`` ``(k, T)`` with respect to the poles
+    ``(n, 2)`` (flat, row-major: per mode log decay rate, then damped frequency), in
+    closed form: mode ``r``'s columns ``c_r = e^{-sigma t} cos(omega_d t)`` and
+    ``s_r = -e^{-sigma t} sin(omega_d t)`` of :func:`time_basis` (given as ``basis``, time
+    last) have ``d/d log sigma = -sigma t (c_r, s_r)`` and ``d/d omega_d = t (s_r, -c_r)``."""
+    n = log_pole.shape[0]
+    c, s = basis[1:1 + n], basis[1 + n:1 + 2 * n]  # (n, T)
+    a, b = coeffs[1:1 + n][:, :, None], coeffs[1 + n:1 + 2 * n][:, :, None]  # (n, k, 1)
+    d_log_sigma = -(jnp.exp(log_pole[:, 0])[:, None] * t)[:, None] * (a * c[:, None] + b * s[:, None])
+    d_omega = t * (a * s[:, None] - b * c[:, None])
+    return jnp.stack([d_log_sigma, d_omega], axis=1).reshape(2 * n, coeffs.shape[1], t.shape[0])
+
+
 @jax.jit  # one program per shape, as modal_response
 def coefficients(offset: Float[Array, "P k"], shapes: Complex[Array, "n P k"], drift: Float[Array, "P d k"]):
     """Block coefficients ``(P, 1 + 2n + d, k)`` of :func:`time_basis`: rows ``x0``,

@@ -29,8 +29,8 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from vgjax import validation
-from vgjax.camera import project_points
-from vgjax.joint.motion import Params, time_basis
+from vgjax.camera import distort, project_points, rodrigues
+from vgjax.joint.motion import Params, pole_derivatives, time_basis
 from vgjax.joint.schur import add_priors, global_slices, normal_blocks_autodiff
 
 __all__ = ["Observation", "Cameras", "Signals", "Prior", "NOISE_FREE_PX", "channel_blocks"]
@@ -295,81 +295,128 @@ class Cameras(Observation):
         return jnp.einsum("cpia,cpij,cpjb->pab", jac, info, jac)
 
     def normal_blocks(self, params: Params):
-        """Gauss–Newton blocks from the separable target Jacobian.
+        """Gauss–Newton blocks from the separable target Jacobian, by matrix products
+        over time.
 
         ``b = J^T r`` with ``r`` the residuals of :meth:`residuals` and ``J = dr/dy``. The
-        per-target Jacobian is separable, ``J_p = -P ⊗ B`` (projection Jacobian ``P``
-        (2×3) times the time basis ``B``), so ``U``, ``W`` and ``bp`` are formed from ``B``
-        and ``P`` without materialising ``J_p``; only ``J_g`` (``T × 2 × d_g`` per camera
-        and target) is formed, one target at a time. Equals
-        :func:`~vgjax.joint.schur.normal_blocks_autodiff` (tested), several times faster.
+        local part of a target's Jacobian is separable, ``J_p = -P ⊗ B`` (projection
+        Jacobian ``P`` (2×3) times the time basis ``B``), and a camera's rows depend on
+        the poles and that camera's own globals only (pose, intrinsics, time offset,
+        ``m`` in all). So for each camera and target, with ``M_t = P_t^T P_t`` and
+        ``Y_t = [J_c, r]_t`` (2 × (m + 1)),
+
+            ``U = sum_t B_t B_t^T ⊗ M_t``,  ``[W, bp] = sum_t B_t ⊗ P_t^T Y_t``,
+            ``[V, bg] = sum_t Y_t^T Y_t``
+
+        are three products with time as the contracted axis; ``J_p`` is never formed.
+        The per-sample arrays keep time as their last axis, so that the small
+        elementwise algebra (projection Jacobians, whitening) runs vectorised over time.
+        Equals :func:`~vgjax.joint.schur.normal_blocks_autodiff` (tested).
         """
         poles = params.poles
         pose, tau, K, dist = self.at(params.extra)
-        n, C = poles.shape[0], self.n_cameras
-        cols = global_slices(params)
-        dg = max(s.stop for s in cols.values())
-        basis = lambda pl, tt: time_basis(pl, tt, self.drift_degree, self.duration)  # noqa: E731
-        Bs, dBs, dBts = [], [], []
-        for c in range(C):
-            tc = self.t + tau[c]
-            B, dBt = jax.jvp(lambda tt: basis(poles, tt), (tc,), (jnp.ones_like(tc),))
-            dB = jax.jacfwd(lambda pl: basis(pl, tc))(poles).reshape(tc.shape[0], -1, 2 * n)  # (T, q, 2n)
-            Bs.append(B)
-            dBs.append(dB)
-            dBts.append(dBt)
+        C, q = self.n_cameras, params.local.shape[1]
+        index = self._camera_columns(params)  # (C, m) each camera's globals in the global vector
+        dg = max(s.stop for s in global_slices(params).values())
 
-        def project_jac(intr_c, K_c, pose_c, X):
-            """Pixels (2,), d/dpose (2, 6), d/dX (2, 3), d/dintrinsics (2, 9) of one point."""
-            def f(pc, x, ic):
-                Kc, dc = _intrinsics_matrices(ic, K_c)
-                return _project(Kc, dc, pc, x)
+        def camera_basis(tau_c):
+            """A camera's times ``(T,)``, time basis ``(q, T)`` and its time derivative
+            (only with time offsets: ``None`` otherwise), time last."""
+            tc = self.t + tau_c
+            basis = lambda tt: time_basis(poles, tt, self.drift_degree, self.duration)  # noqa: E731
+            if not self.time_offsets:
+                return tc, basis(tc).T, None
+            B, dBt = jax.jvp(basis, (tc,), (jnp.ones_like(tc),))
+            return tc, B.T, dBt.T
 
-            return f(pose_c, X, intr_c), *jax.jacfwd(f, argnums=(0, 1, 2))(pose_c, X, intr_c)
+        t, B, dBt = jax.vmap(camera_basis)(tau)
+        rvec = pose[:, :3]
+        cameras = (t, B, dBt, jax.vmap(rodrigues)(rvec), jax.vmap(jax.jacfwd(rodrigues))(rvec), pose[:, 3:], K,
+                   intrinsics_vector(K, dist), jnp.arange(C) > 0)
 
-        project_jac_v = jax.vmap(project_jac, in_axes=(None, None, None, 0))
-        intr = intrinsics_vector(K, dist)
+        def image(intr_c, K_c, Xc):
+            """Pixels ``(2, T)`` of camera-frame points ``Xc (3, T)``."""
+            K_i, d_i = _intrinsics_matrices(intr_c, K_c)
+            xd, yd = distort(d_i, Xc[0] / Xc[2], Xc[1] / Xc[2])
+            return jnp.stack([K_i[0, 0] * xd + K_i[0, 1] * yd + K_i[0, 2], K_i[1, 1] * yd + K_i[1, 2]])
 
-        def one(args):
-            coeffs, uv_p, w_p, L_p, hold_p = args  # (q, 3), (C, T, 2), (C, T), (C, T, 2, 2) or None, (3,) or None
-            q = coeffs.shape[0]
-            U = jnp.zeros((q, 3, q, 3))
-            W = jnp.zeros((q, 3, dg))
-            V = jnp.zeros((dg, dg))
-            bp = jnp.zeros((q, 3))
-            bg = jnp.zeros(dg)
-            for c in range(C):
-                X = _held(hold_p, Bs[c] @ coeffs)
-                uvh, Jpose, PX, Jintr = project_jac_v(intr[c], K[c], pose[c], X)
-                if hold_p is not None:  # a held coordinate does not depend on the coefficients
-                    PX = PX * jnp.isnan(hold_p)
-                Jpose, PX, Jintr = (_whitened(L_p, c, J) for J in (Jpose, PX, Jintr))
-                sw = jnp.sqrt(w_p[c])[:, None, None]
-                r = _whitened(L_p, c, uv_p[c] - uvh) * sw[..., 0]  # (T, 2)
-                Pw = PX * sw  # (T, 2, 3)
-                Jg = jnp.zeros((X.shape[0], 2, dg))
-                Jg = Jg.at[:, :, cols["poles"]].set(-jnp.einsum("tia,tkg,ka->tig", Pw, dBs[c], coeffs))
-                if self.free_cameras:
-                    start = cols["pose"].start + 6 * c
-                    Jg = Jg.at[:, :, start:start + 6].set(-Jpose * sw)
-                if self.free_intrinsics:
-                    start = cols["intr"].start + 9 * c
-                    Jg = Jg.at[:, :, start:start + 9].set(-Jintr * sw)
-                if self.time_offsets and c > 0:
-                    Jg = Jg.at[:, :, cols["tau"].start + c - 1].set(-jnp.einsum("tia,tk,ka->ti", Pw, dBts[c], coeffs))
-                B = Bs[c]
-                PtP = jnp.einsum("tia,tib->tab", Pw, Pw)
-                U = U + jnp.einsum("tk,tl,tab->kalb", B, B, PtP)
-                W = W - jnp.einsum("tk,tia,tig->kag", B, Pw, Jg)
-                V = V + jnp.einsum("tig,tih->gh", Jg, Jg)
-                bp = bp - jnp.einsum("tk,tia,ti->ka", B, Pw, r)
-                bg = bg + jnp.einsum("tig,ti->g", Jg, r)
-            d = 3 * q
-            return U.reshape(d, d), W.reshape(d, dg), V, bp.reshape(d), bg
+        def camera_products(coeffs, hold_p, cam, uv_c, w_c, L_c):
+            """One camera's share of a target's blocks: ``U (3q, 3q)``, ``[W, bp] (3q, m + 1)``
+            and ``[V, bg] (m + 1, m + 1)`` in that camera's own columns."""
+            time_c, B_c, dBt_c, R_c, dR_c, t_c, K_c, intr_c, has_tau = cam
+            X = coeffs.T @ B_c  # (3, T)
+            if hold_p is not None:
+                X = jnp.where(jnp.isnan(hold_p)[:, None], X, hold_p[:, None])
+            Xc = R_c @ X + t_c[:, None]
+            # d pixels / d Xc (2, 3, T), one tangent per coordinate (time stays the last axis;
+            # the small contractions below are unrolled sums, which XLA fuses into one pass)
+            uvh, d_image = jax.linearize(lambda x: image(intr_c, K_c, x), Xc)
+            G = jnp.stack([d_image(jnp.zeros_like(Xc).at[j].set(1.0)) for j in range(3)], axis=1)
+            PX = sum(G[:, j, None] * R_c[j][None, :, None] for j in range(3))  # d pixels / d X (2, 3, T)
+            if hold_p is not None:  # a held coordinate does not depend on the coefficients
+                PX = PX * jnp.isnan(hold_p)[None, :, None]
+            dX_poles = pole_derivatives(poles, time_c, B_c, coeffs)  # (2n, 3, T)
+            Y = [sum(PX[:, None, a] * dX_poles[None, :, a] for a in range(3))]  # (2, 2n, T)
+            if self.free_cameras:
+                dXc_rot = sum(dR_c[:, k, :, None] * X[k] for k in range(3))  # (3, 3, T) d Xc / d rvec
+                Y += [sum(G[:, j, None] * dXc_rot[j][None] for j in range(3)), G]
+            if self.free_intrinsics:
+                _, d_intr = jax.linearize(lambda i: image(i, K_c, Xc), intr_c)
+                Y.append(jnp.stack([d_intr(jnp.eye(9)[j]) for j in range(9)], axis=1))
+            if self.time_offsets:
+                dX_t = coeffs.T @ dBt_c  # (3, T)
+                Y.append(sum(PX[:, a] * dX_t[a] for a in range(3))[:, None] * has_tau)
+            Y.append((uvh - uv_c.T)[:, None])  # -r
+            Y = jnp.concatenate(Y, axis=1)  # (2, m + 1, T)
+            if L_c is not None:  # whitening (T, 2, 2): rows L_t times the rows of P_t and Y_t
+                L = jnp.moveaxis(L_c, 0, -1)
+                PX = L[:, 0, None] * PX[0][None] + L[:, 1, None] * PX[1][None]
+                Y = L[:, 0, None] * Y[0][None] + L[:, 1, None] * Y[1][None]
+            sw = jnp.sqrt(w_c)
+            PX, Y = PX * sw, Y * sw
+            M = PX[0][:, None] * PX[0][None] + PX[1][:, None] * PX[1][None]  # (3, 3, T)
+            BM = (B_c[:, None, None] * M[None]).reshape(-1, B_c.shape[1])  # (q 9, T)
+            U = (B_c @ BM.T).reshape(q, q, 3, 3).transpose(0, 2, 1, 3).reshape(3 * q, 3 * q)
+            N = PX[0][:, None] * Y[0][None] + PX[1][:, None] * Y[1][None]  # (3, m + 1, T)
+            cross = (B_c @ N.reshape(-1, N.shape[-1]).T).reshape(3 * q, -1)
+            return U, cross, Y[0] @ Y[0].T + Y[1] @ Y[1].T
 
-        U, W, Vp, bp, bgp = jax.lax.map(one, (params.local, *self.block_data()))
-        V, bg = add_priors(self, params, jnp.sum(Vp, axis=0), jnp.sum(bgp, axis=0))
-        return U, W, V, bp, bg
+        # one loop over (target, camera) pairs: each pair's products are small matrix
+        # products over time, which batching over cameras (vmap) would turn into slow
+        # batched ones
+        uv, weight, whiten, hold = self.block_data()  # (P, C, T, 2), (P, C, T), (P, C, T, 2, 2), (P, 3)
+        P, d = params.local.shape[0], 3 * q
+
+        def pair(i):
+            p, c = i // C, i % C
+            return camera_products(params.local[p], None if hold is None else hold[p],
+                                   jax.tree_util.tree_map(lambda a: a[c], cameras), uv[p, c], weight[p, c],
+                                   None if whiten is None else whiten[p, c])
+
+        U, cross, YY = jax.lax.map(pair, jnp.arange(P * C))  # (P C, d, d), (P C, d, m + 1), (P C, m + 1, m + 1)
+        cross = cross.reshape(P, C, d, -1)
+        W = jnp.zeros((P, d, dg)).at[:, :, index.reshape(-1)].add(
+            jnp.moveaxis(cross[..., :-1], 1, 2).reshape(P, d, -1))
+        YY = jnp.sum(YY.reshape(P, C, *YY.shape[1:]), axis=0)  # (C, m + 1, m + 1)
+        V = jnp.zeros((dg, dg)).at[index[:, :, None], index[:, None, :]].add(YY[:, :-1, :-1])
+        bg = jnp.zeros(dg).at[index].add(YY[:, :-1, -1])
+        V, bg = add_priors(self, params, V, bg)
+        return jnp.sum(U.reshape(P, C, d, d), axis=1), W, V, jnp.sum(cross[..., -1], axis=1), bg
+
+    def _camera_columns(self, params: Params) -> np.ndarray:
+        """``(C, m)`` where each camera's globals sit in the global vector: the poles, its
+        pose (rvec, tvec), its intrinsics, its time offset (camera 0 has none: its column
+        is zero and points at camera 1's)."""
+        cols, C = global_slices(params), self.n_cameras
+        poles = np.arange(cols["poles"].start, cols["poles"].stop)
+        parts = [np.broadcast_to(poles, (C, poles.size))]
+        if self.free_cameras:
+            parts.append(cols["pose"].start + 6 * np.arange(C)[:, None] + np.arange(6))
+        if self.free_intrinsics:
+            parts.append(cols["intr"].start + 9 * np.arange(C)[:, None] + np.arange(9))
+        if self.time_offsets:
+            parts.append(cols["tau"].start + np.maximum(np.arange(C) - 1, 0)[:, None])
+        return np.concatenate(parts, axis=1)
 
 
 def _held(hold_p, X):
