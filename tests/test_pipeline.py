@@ -103,6 +103,22 @@ def test_despike_keeps_a_mode_ringing_near_nyquist():
         vgjax.pipeline.despike(uv, block=2)
 
 
+def test_despike_running_median_is_numpys_nanmedian():
+    """The Hampel filter's sort-based median equals np.nanmedian, NaNs and all-NaN rows included."""
+    import warnings
+
+    from vgjax.pipeline import _nanmedian
+
+    rng = np.random.default_rng(0)
+    for shape, axis in [((3, 50, 4, 2, 7), -1), ((2, 101, 5, 2), 1), ((4, 6), 0)]:
+        x = rng.standard_normal(shape)
+        x[rng.random(shape) < 0.3] = np.nan
+        x[0] = np.nan
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN slices
+            np.testing.assert_array_equal(_nanmedian(x, axis), np.nanmedian(x, axis=axis))
+
+
 def test_despike_drops_mistracks_only():
     ex = simulate.antenna(noise_px=0.1, duration=8.0, n_targets=6)
     uv = ex.uv.copy()

@@ -92,8 +92,8 @@ def despike(uv, *, window: int = 7, threshold: float = 5.0, min_px: float = 1.0,
     n_blocks = -(-T // block)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows and blocks
-        deviation = np.abs(uv - np.nanmedian(runs, axis=-1))
-        sigma = 1.4826 * np.nanmedian(deviation, axis=1, keepdims=True)
+        deviation = np.abs(uv - _nanmedian(runs, axis=-1))
+        sigma = 1.4826 * np.expand_dims(_nanmedian(deviation, axis=1), 1)
         blocks = np.pad(deviation, ((0, 0), (0, n_blocks * block - T), (0, 0), (0, 0)), constant_values=np.nan)
         local = _upper_quartile(blocks.reshape(C, n_blocks, block, P, 2), axis=2) / 1.1503
     edge = np.full_like(local[:, :1], np.nan)
@@ -102,6 +102,17 @@ def despike(uv, *, window: int = 7, threshold: float = 5.0, min_px: float = 1.0,
     spike = np.any((deviation > threshold * sigma) & (deviation > min_px), axis=-1)
     uv[spike] = np.nan
     return uv, spike
+
+
+def _nanmedian(x, axis: int):
+    """``np.nanmedian(x, axis)`` by one sort (NaNs sort last): the mean of the two middle
+    finite values (the middle one for an odd count), NaN where none is finite. Several
+    times faster than NumPy's on many short rows (its masked-array path)."""
+    x = np.sort(x, axis=axis)
+    n = np.sum(np.isfinite(x), axis=axis, keepdims=True)
+    lo = np.take_along_axis(x, np.maximum((n - 1) // 2, 0), axis=axis)
+    hi = np.take_along_axis(x, n // 2, axis=axis)
+    return np.where(n > 0, 0.5 * (lo + hi), np.nan).squeeze(axis)
 
 
 def _upper_quartile(x, axis: int):
