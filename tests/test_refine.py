@@ -324,7 +324,7 @@ def test_refine_batch_from_two_stage_results():
     """As users run it: ERA estimates of each recording refined in one call (this hung,
     vmapped or not, in jaxlib's batched LAPACK kernels on 2 cores); vmapped groups stop
     at the Gauss-Newton floor like single solves."""
-    exs = [simulate.antenna(noise_px=0.1, duration=10.0, seed=500 + s) for s in range(2)]
+    exs = [simulate.antenna(noise_px=0.1, seed=500 + s, **SMALL) for s in range(2)]
     init = [vgjax.two_stage(ex.cameras, ex.uv, ex.fs)[0] for ex in exs]
     assert [m.n_modes for m in init] == [5, 5]
     uv = np.stack([ex.uv for ex in exs])
