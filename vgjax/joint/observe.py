@@ -303,7 +303,8 @@ class Cameras(Observation):
         Jacobian ``P`` (2×3) times the time basis ``B``), and a camera's rows depend on
         the poles and that camera's own globals only (pose, intrinsics, time offset,
         ``m`` in all). So for each camera and target, with ``M_t = P_t^T P_t`` and
-        ``Y_t = [J_c, r]_t`` (2 × (m + 1)),
+        ``Y_t = -[J_c, r]_t`` (2 × (m + 1); ``J_c`` the rows' derivatives by the camera's
+        globals),
 
             ``U = sum_t B_t B_t^T ⊗ M_t``,  ``[W, bp] = sum_t B_t ⊗ P_t^T Y_t``,
             ``[V, bg] = sum_t Y_t^T Y_t``
