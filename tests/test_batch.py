@@ -34,6 +34,7 @@ def _signals(folder, k, seed=None):
     return path, truth
 
 
+@pytest.mark.slow
 def test_campaign_of_signals_is_tracked_resumed_and_survives_a_bad_recording(tmp_path, client):
     data = tmp_path / "data"
     data.mkdir()

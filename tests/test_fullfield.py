@@ -54,6 +54,7 @@ def _truth_along(video, setup, pixels):
     return np.sum(d * setup.directions[pixels[:, 0], pixels[:, 1]][None], axis=-1)
 
 
+@pytest.mark.slow
 def test_displacement_follows_the_true_motion_within_its_noise(rendered, video):
     field = fullfield.displacement(video)
     setup = field.setup

@@ -16,6 +16,7 @@ def _perturbed(truth, rel=1e-3):
                        shapes=jnp.asarray(truth.shapes * 1.02), emac=jnp.ones(5), mpc=jnp.ones(5))
 
 
+@pytest.mark.slow
 def test_noise_free_returns_truth():
     ex = simulate.antenna(noise_px=0.0, **SMALL)
     fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, _perturbed(ex.truth))
@@ -27,6 +28,7 @@ def test_noise_free_returns_truth():
     assert float(fit.cost) < 1e-12 and float(fit.rms_px) < 1e-7
 
 
+@pytest.mark.slow
 def test_noise_rms_and_standard_errors_match_monte_carlo():
     seeds = range(16)
     exs = [simulate.antenna(noise_px=0.1, seed=s, **SMALL) for s in seeds]
@@ -44,6 +46,7 @@ def test_noise_rms_and_standard_errors_match_monte_carlo():
         assert np.all((0.6 < ratio) & (ratio < 1.5)), (what, ratio)
 
 
+@pytest.mark.slow
 def test_batch_matches_single_refine():
     exs = [simulate.antenna(noise_px=0.1, seed=s, **SMALL) for s in (0, 1)]
     init = [_perturbed(ex.truth, rel=2e-4) for ex in exs]
@@ -60,6 +63,7 @@ def test_crlb_matches_reported_standard_errors():
     np.testing.assert_allclose(np.asarray(fit.modes.frequency_std), bound["frequency"], rtol=0.1)
 
 
+@pytest.mark.slow
 def test_time_offset_recovered_and_missing_masked():
     offset = 0.3 / 150.0
     ex = simulate.antenna(noise_px=0.05, time_offsets=[0.0, offset], missing=0.1, **SMALL)
@@ -97,7 +101,8 @@ def test_bad_input():
 
 
 @pytest.mark.parametrize("time_offsets, prior, drift, intrinsics, one_d",
-                         [(True, None, 1, True, False), (False, "fixed", 0, False, False), (False, None, 0, False, True)])
+                         [pytest.param(True, None, 1, True, False, marks=pytest.mark.slow),
+                          (False, "fixed", 0, False, False), (False, None, 0, False, True)])
 def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, drift, intrinsics, one_d):
     """The cameras model's analytic Schur blocks equal J^T J and J^T r of the dense autodiff
     Jacobian of its residuals, and the generic per-block autodiff blocks any model gets
@@ -161,6 +166,7 @@ def _stripes_along_x(noise_px=0.01):
     return ex, uv, std, np.broadcast_to([0.0, 1.0], (2, 4, 2))
 
 
+@pytest.mark.slow
 def test_one_d_tracks_are_one_equation_per_camera():
     """1-D tracks in a stereo fit: the frozen component across the stripes is not a
     measurement of zero motion. Unweighted, the fit reads mode 0's x-sway as nearly none;
@@ -225,6 +231,7 @@ def test_restart_from_fit_keeps_the_optimum():
         vgjax.refine(ex.cameras, ex.uv, ex.fs, fit, time_offsets=True, drift=1)
 
 
+@pytest.mark.slow
 def test_free_intrinsics_noise_free_truth_and_standard_errors_match_crlb():
     ex = simulate.antenna(noise_px=0.0, **SMALL)
     fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, _perturbed(ex.truth), intrinsics=True)
@@ -263,6 +270,7 @@ def test_robust_loss_resists_mistracked_observations():
     np.testing.assert_allclose(float(robust.rms_px), 0.1, rtol=0.1)
 
 
+@pytest.mark.slow
 def test_vmapped_groups_match_sequential_batch():
     exs = [simulate.antenna(noise_px=0.1, seed=s, **SMALL) for s in range(2)]
     init = [_perturbed(ex.truth, rel=2e-4) for ex in exs]
@@ -290,6 +298,7 @@ def test_outlier_report_points_at_mistracked_observations():
     assert r.shape == uv.shape and np.nanmax(np.abs(r)) > 20
 
 
+@pytest.mark.slow
 def test_condition_number_reported_and_warned():
     from vgjax.joint import ILL_CONDITIONED
 
@@ -341,6 +350,7 @@ def test_refine_batch_from_two_stage_results():
         vgjax.refine_batch(exs[0].cameras, uv, exs[0].fs, init, batch_size=2, max_steps=1)
 
 
+@pytest.mark.slow
 def test_short_record_damping_error_stays_honest():
     """A 2 s record cannot resolve the 0.21 Hz mode's 0.03 % damping: the estimate keeps
     an error bar at the bound (not one that shrinks with the estimate) and the fit says so."""
@@ -353,6 +363,7 @@ def test_short_record_damping_error_stays_honest():
     assert abs(float(fit.modes.damping[0]) - ex.truth.damping[0]) < 3 * z_std[0]
 
 
+@pytest.mark.slow
 def test_missed_mode_is_named():
     """A start without the 2.21 Hz mode: the fit warns with the residual peak's frequency."""
     ex = simulate.antenna(noise_px=0.1, **SMALL)
@@ -443,6 +454,7 @@ def test_numerics_details():
     assert np.median(length) / joint.RAYLEIGH_MEDIAN == pytest.approx(0.1, rel=0.01)
 
 
+@pytest.mark.slow
 def test_identify_tracks_weighs_by_the_tracks_uncertainty():
     """The pipeline from Tracks (project.identify_tracks: two-stage, then refine) passes
     Tracks.std and Tracks.directions on: 1-D stereo tracks give NaN along the stripes in

@@ -57,6 +57,7 @@ def test_motion_model_matches_an_independent_path():
         np.testing.assert_allclose(np.asarray(a), b)
 
 
+@pytest.mark.slow
 def test_refine_signals_recovers_modes_noise_levels_and_bound():
     y, truth = noisy(0)
     init = vgjax.identify(y, FS)
@@ -159,6 +160,7 @@ def test_refine_signals_rejects_bad_input():
         vgjax.refine_signals(y, -1.0, start)
 
 
+@pytest.mark.slow
 def test_one_camera_fit_is_made_in_the_image_plane(tmp_path):
     """One view: frequencies and damping as from stereo, image-plane shapes (px) that match
     the true 3D shapes projected by the camera's Jacobian, no depth component anywhere."""

@@ -96,6 +96,7 @@ def test_decimate_signal_keeps_the_band_and_the_first_samples():
         decimate_signal(y[:50], q)
 
 
+@pytest.mark.slow
 def test_identify_chooses_the_time_horizon_on_the_antenna():
     """The issue's case (150 fps, 0.21 Hz mode): at the full rate ERA's damping of mode 1 is
     ten times the truth; decimate="auto" decimates 10x and brings every mode's damping

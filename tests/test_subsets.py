@@ -336,6 +336,7 @@ def test_points_near_the_border_are_refused(showcase):
         tracking.select_points(showcase[0], roi=(600, 0, 100, 40))
 
 
+@pytest.mark.slow
 def test_cli_one_view_target_less_track_then_identify(tmp_path, capsys):
     """``vgjax track --method lk --direction gradient`` on the real Phantom clip, then
     ``vgjax identify`` without cameras: the image-plane displacements as signals."""
@@ -354,6 +355,7 @@ def test_cli_one_view_target_less_track_then_identify(tmp_path, capsys):
     assert "--roi must be X,Y,W,H" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_project_one_view_subsets_needs_no_calibration(tmp_path):
     from vgjax.project import run_project
 

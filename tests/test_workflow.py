@@ -30,6 +30,7 @@ def footage(tmp_path_factory):
     return root, ex, truth
 
 
+@pytest.mark.slow
 def test_detect_and_match_targets_between_cameras(footage):
     root, ex, truth = footage
     videos = [vgjax.io.open_video(root / f"cam{c}", fs=150.0) for c in range(2)]
@@ -68,6 +69,7 @@ def test_track_then_identify_commands(footage, tmp_path, capsys):
     assert not list(res.glob(".*"))
 
 
+@pytest.mark.slow
 def test_run_project(footage, tmp_path, capsys):
     root, ex, _ = footage
     project = tmp_path / "project.toml"
@@ -134,6 +136,7 @@ def test_third_camera_decides_epipolar_ambiguity():
         np.testing.assert_allclose(three[:, p], [d[k] for d in dets], atol=1e-9)
 
 
+@pytest.mark.slow
 def test_run_project_calibrating_from_board_images(footage, tmp_path):
     root, ex, _ = footage
     for c, cam in enumerate(ex.cameras):
