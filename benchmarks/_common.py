@@ -3,6 +3,8 @@
 import json
 import os
 import platform
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -104,3 +106,33 @@ def nonlinear_decay(f, z0, amp, kappa: float, fs: float, n: int, sub: int = 20):
             k3 = rhs(x + 0.5 * h * k2)
             x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + rhs(x + h * k3))
     return out
+
+
+def span(values, fmt) -> str:
+    """``min–max`` of ``values``, each formatted by ``fmt``."""
+    return f"{fmt(min(values))}–{fmt(max(values))}"
+
+
+def run_in_tree(script: str, args: list[str], tree: str | None) -> dict:
+    """Run ``script args`` in a fresh process, with another vgjax checkout ``tree`` first on
+    the path (``None``: this one); return the JSON object its last output line holds, less
+    its ``"vgjax"`` entry (the package folder it imported, checked against ``tree``)."""
+    env = dict(os.environ)
+    if tree:
+        env["PYTHONPATH"] = os.path.abspath(tree) + os.pathsep + env.get("PYTHONPATH", "")
+    proc = subprocess.run([sys.executable, script, *args], capture_output=True, text=True, check=True, env=env)
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    imported = out.pop("vgjax")
+    if tree and not os.path.samefile(imported, os.path.join(tree, "vgjax")):
+        raise SystemExit(f"--baseline-tree {tree}: its vgjax was not the one imported")
+    return out
+
+
+def baseline_command(command: str, tree: str | None) -> str:
+    """``command`` in backticks, with ``--baseline-tree DIR`` named by its commit (not by
+    where it lies on this machine) when there is one."""
+    if not tree:
+        return f"`{command}`"
+    commit = subprocess.run(["git", "-C", tree, "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip() or "unknown"
+    return f"`{command} --baseline-tree DIR` (DIR: a checkout of {commit})"

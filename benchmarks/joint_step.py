@@ -22,12 +22,10 @@ runs in a fresh process of each tree, rounds interleaved.
 import argparse
 import json
 import os
-import subprocess
-import sys
 import time
 
 import numpy as np
-from _common import load_average, report
+from _common import baseline_command, load_average, median_time, report, run_in_tree, span
 
 
 def bandwidth(repeats: int = 5) -> float:
@@ -38,16 +36,7 @@ def bandwidth(repeats: int = 5) -> float:
     a = np.random.default_rng(0).random(64 * 2**20)
     total = jax.jit(jnp.sum)
     a_jax = jnp.asarray(a)
-    best = 0.0
-    for fn in (lambda: a.sum(), lambda: total(a_jax).block_until_ready()):
-        fn()
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - t0)
-        best = max(best, a.nbytes / float(np.median(times)))
-    return best
+    return max(a.nbytes / median_time(fn, repeats) for fn in (a.sum, lambda: total(a_jax).block_until_ready()))
 
 
 def matmul_rate(repeats: int = 5) -> float:
@@ -57,13 +46,7 @@ def matmul_rate(repeats: int = 5) -> float:
 
     A = jnp.asarray(np.random.default_rng(0).random((2000, 2000)))
     product = jax.jit(lambda a: a @ a)
-    product(A).block_until_ready()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        product(A).block_until_ready()
-        times.append(time.perf_counter() - t0)
-    return 2 * 2000**3 / float(np.median(times))
+    return 2 * 2000**3 / median_time(lambda: product(A).block_until_ready(), repeats)
 
 
 def _problem(case: str):
@@ -105,13 +88,7 @@ def measure(case: str, repeats: int) -> dict:
     out = {"compile_s": compile_s}
     for name, fn in (("normal_blocks", lambda: normal_blocks(model, y0)), ("residuals", lambda: residuals(model, y0)),
                      ("schur_solve", lambda: solve(*blocks, 1e-3))):
-        fn()
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn())
-            times.append(time.perf_counter() - t0)
-        out[name] = float(np.median(times))
+        out[name] = median_time(lambda: jax.block_until_ready(fn()), repeats)
     out["step_s"] = out["normal_blocks"] + out["residuals"] + out["schur_solve"]
     C, T, P, _ = ex.uv.shape
     rows = 2 * int(np.sum(np.asarray(model.weight) > 0))  # observed pixel coordinates
@@ -123,23 +100,6 @@ def measure(case: str, repeats: int) -> dict:
     out.update(rows=rows, nnz=rows * (3 * q + m), flops=flops, cameras=C, targets=P, frames=T, modes=n,
                vgjax=os.path.dirname(vgjax.__file__))
     return out
-
-
-def _round(tree: str | None, case: str, repeats: int) -> dict:
-    env = dict(os.environ)
-    if tree:
-        env["PYTHONPATH"] = os.path.abspath(tree) + os.pathsep + env.get("PYTHONPATH", "")
-    proc = subprocess.run([sys.executable, __file__, "--measure", case, "--repeats", str(repeats)],
-                          capture_output=True, text=True, check=True, env=env)
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
-    if tree and not os.path.samefile(out["vgjax"], os.path.join(tree, "vgjax")):
-        raise SystemExit(f"--baseline-tree {tree}: its vgjax was not the one imported")
-    out.pop("vgjax")
-    return out
-
-
-def _span(values, fmt) -> str:
-    return f"{fmt(min(values))}–{fmt(max(values))}"
 
 
 def main():
@@ -161,7 +121,7 @@ def main():
     for _ in range(args.rounds):  # interleaved: both sides see the same machine load
         for case in cases:
             for side, tree in sides.items():
-                runs[case][side].append(_round(tree, case, args.repeats))
+                runs[case][side].append(run_in_tree(__file__, ["--measure", case, "--repeats", str(args.repeats)], tree))
     rows = []
     for case in cases:
         for side in sides:
@@ -171,25 +131,20 @@ def main():
             rows.append([f"{case}: {r[0]['cameras']} cameras × {r[0]['targets']} targets × {r[0]['frames']} frames, "
                          f"{r[0]['modes']} modes", side, f"{r[0]['nnz'] / 1e6:.0f} M",
                          f"{1e3 * bound:.0f} ms",
-                         _span([x["normal_blocks"] for x in r], lambda v: f"{1e3 * v:.0f}"),
-                         _span([x["residuals"] for x in r], lambda v: f"{1e3 * v:.1f}"),
-                         _span([x["schur_solve"] for x in r], lambda v: f"{1e3 * v:.1f}"),
-                         _span([x["step_s"] for x in r], lambda v: f"{1e3 * v:.0f} ms"),
-                         _span([x["step_s"] / bound for x in r], lambda v: f"{v:.0f}×"),
+                         span([x["normal_blocks"] for x in r], lambda v: f"{1e3 * v:.0f}"),
+                         span([x["residuals"] for x in r], lambda v: f"{1e3 * v:.1f}"),
+                         span([x["schur_solve"] for x in r], lambda v: f"{1e3 * v:.1f}"),
+                         span([x["step_s"] for x in r], lambda v: f"{1e3 * v:.0f} ms"),
+                         span([x["step_s"] / bound for x in r], lambda v: f"{v:.0f}×"),
                          f"{1e3 * flop_bound:.0f} ms",
-                         _span([x["step_s"] / flop_bound for x in r], lambda v: f"{v:.1f}×"),
-                         _span([x["compile_s"] for x in r], lambda v: f"{v:.1f} s")])
+                         span([x["step_s"] / flop_bound for x in r], lambda v: f"{v:.1f}×"),
+                         span([x["compile_s"] for x in r], lambda v: f"{v:.1f} s")])
         if args.baseline_tree:
             ratio = [a["step_s"] / b["step_s"] for a, b in zip(runs[case]["this tree"], runs[case]["baseline"])]
-            rows.append([f"{case}: step, this tree / baseline", "", "", "", "", "", "", _span(ratio, lambda v: f"{v:.2f}×"),
+            rows.append([f"{case}: step, this tree / baseline", "", "", "", "", "", "", span(ratio, lambda v: f"{v:.2f}×"),
                          "per round", "", "", ""])
-    command = f"`python benchmarks/joint_step.py --rounds {args.rounds} --repeats {args.repeats}"
-    if args.baseline_tree:  # named by its commit, not by where it lies on this machine
-        commit = subprocess.run(["git", "-C", args.baseline_tree, "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True).stdout.strip() or "unknown"
-        command += f" --baseline-tree DIR` (DIR: a checkout of {commit})"
-    else:
-        command += "`"
+    command = baseline_command(f"python benchmarks/joint_step.py --rounds {args.rounds} --repeats {args.repeats}",
+                               args.baseline_tree)
     notes = (f"Read bandwidth {bw / 1e9:.1f} GB/s and float64 matrix-product rate {rate / 1e9:.0f} Gflop/s (measured "
              "in this run). Step = normal blocks + residuals + Schur "
              f"solve, each the median of {args.repeats} warm calls, ranges over {args.rounds} rounds (a fresh process "

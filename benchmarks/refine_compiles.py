@@ -16,13 +16,11 @@ rounds run there too, interleaved, and the table gives both side by side.
 import argparse
 import json
 import os
-import subprocess
-import sys
 import time
 import warnings
 
 import numpy as np
-from _common import report
+from _common import baseline_command, report, run_in_tree, span
 
 
 def _perturbed(truth):
@@ -79,23 +77,6 @@ def cold(repeats: int) -> dict:
     return out
 
 
-def _round(tree: str | None, repeats: int) -> dict:
-    env = dict(os.environ)
-    if tree:
-        env["PYTHONPATH"] = os.path.abspath(tree) + os.pathsep + env.get("PYTHONPATH", "")
-    proc = subprocess.run([sys.executable, __file__, "--cold", "--repeats", str(repeats)], capture_output=True,
-                          text=True, check=True, env=env)
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
-    if tree and not os.path.samefile(out.pop("vgjax"), os.path.join(tree, "vgjax")):
-        raise SystemExit(f"--baseline-tree {tree}: its vgjax was not the one imported")
-    out.pop("vgjax", None)
-    return out
-
-
-def _span(values, fmt):
-    return f"{fmt(min(values))}–{fmt(max(values))}"
-
-
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=3)
@@ -110,16 +91,16 @@ def main():
     runs = {side: [] for side in sides}
     for _ in range(args.rounds):  # interleaved: both sides see the same machine load
         for side, tree in sides.items():
-            runs[side].append(_round(tree, args.repeats))
+            runs[side].append(run_in_tree(__file__, ["--cold", "--repeats", str(args.repeats)], tree))
     rows = []
     for call in ("refine", "refine, another max_steps", "refine_batch of 2"):
         for side in sides:
             r = [x[call] for x in runs[side]]
-            rows.append([call, side, _span([x["seconds"] for x in r], lambda v: f"{v:.1f} s"),
-                         _span([x["compilations"] for x in r], str),
-                         _span([x["compile_seconds"] for x in r], lambda v: f"{v:.1f} s")])
+            rows.append([call, side, span([x["seconds"] for x in r], lambda v: f"{v:.1f} s"),
+                         span([x["compilations"] for x in r], str),
+                         span([x["compile_seconds"] for x in r], lambda v: f"{v:.1f} s")])
     for side in sides:
-        rows.append(["refine, warm (median)", side, _span([x["warm_refine_seconds"] for x in runs[side]],
+        rows.append(["refine, warm (median)", side, span([x["warm_refine_seconds"] for x in runs[side]],
                                                           lambda v: f"{v:.3f} s"), "", ""])
     if args.baseline_tree:
         first = np.array([x["refine"]["seconds"] for x in runs["this tree"]])
@@ -130,13 +111,7 @@ def main():
     notes = ("Each call in the order listed, in one fresh process per round (the later calls reuse what the "
              "earlier compiled). " + (f"Fitted damping ratios the same on both sides (rtol 1e-8): {same}. "
                                       if args.baseline_tree else ""))
-    command = f"`python benchmarks/refine_compiles.py --rounds {args.rounds}"
-    if args.baseline_tree:  # named by its commit, not by where it lies on this machine
-        commit = subprocess.run(["git", "-C", args.baseline_tree, "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True).stdout.strip() or "unknown"
-        command += f" --baseline-tree DIR` (DIR: a checkout of {commit})"
-    else:
-        command += "`"
+    command = baseline_command(f"python benchmarks/refine_compiles.py --rounds {args.rounds}", args.baseline_tree)
     report("refine_compiles", "A joint fit's first call: compilations and seconds", command + ".",
            ["call", "code", "time", "compilations", "compiling"], rows, notes, {"runs": runs})
 

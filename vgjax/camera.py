@@ -26,7 +26,7 @@ from vgjax import validation
 from vgjax.files import atomic_write_text, temporary_path
 from vgjax.errors import FileFormatError, InputError
 
-__all__ = ["Camera", "project_points", "rodrigues", "look_at", "load_cameras", "save_cameras"]
+__all__ = ["Camera", "project_points", "image_coordinates", "rodrigues", "look_at", "load_cameras", "save_cameras"]
 
 
 @jax.jit  # one program per shape (eagerly, each of its operations would compile alone)
@@ -102,8 +102,15 @@ def project_points(K: Float[Array, "3 3"], dist: Float[Array, "5"], rvec: Float[
     when ``K[0, 1] == 0`` (OpenCV ignores skew; this function applies it).
     """
     Xc = jnp.einsum("ij,...j->...i", rodrigues(rvec), X) + tvec
-    xd, yd = distort(dist, Xc[..., 0] / Xc[..., 2], Xc[..., 1] / Xc[..., 2])
-    return jnp.stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]], axis=-1)
+    return jnp.stack(image_coordinates(K, dist, Xc[..., 0], Xc[..., 1], Xc[..., 2]), axis=-1)
+
+
+def image_coordinates(K: Float[Array, "3 3"], dist: Float[Array, "5"], x, y, z):
+    """Distorted pixel coordinates ``(u, v)`` (px) of camera-frame coordinates ``x, y, z``
+    (mm, arrays of one shape): the pinhole, OpenCV's distortion, then ``K`` (with skew).
+    :func:`project_points` after the rigid motion; Hartley & Zisserman 6.1."""
+    xd, yd = distort(dist, x / z, y / z)
+    return K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]
 
 
 class Camera(eqx.Module):

@@ -104,24 +104,26 @@ def despike(uv, *, window: int = 7, threshold: float = 5.0, min_px: float = 1.0,
     return uv, spike
 
 
-def _nanmedian(x, axis: int):
-    """``np.nanmedian(x, axis)`` by one sort (NaNs sort last): the mean of the two middle
-    finite values (the middle one for an odd count), NaN where none is finite. Several
-    times faster than NumPy's on many short rows (its masked-array path)."""
+def _order_statistics(x, axis: int, ranks):
+    """Order statistics along ``axis`` with NaNs left out, by one sort (NaNs sort last):
+    ``ranks(n)`` gives the 0-based ranks to average from the finite count ``n``; NaN
+    where none is finite. Several times faster than ``np.nanmedian``/``np.nanpercentile``
+    on many short rows."""
     x = np.sort(x, axis=axis)
     n = np.sum(np.isfinite(x), axis=axis, keepdims=True)
-    lo = np.take_along_axis(x, np.maximum((n - 1) // 2, 0), axis=axis)
-    hi = np.take_along_axis(x, n // 2, axis=axis)
-    return np.where(n > 0, 0.5 * (lo + hi), np.nan).squeeze(axis)
+    picked = [np.take_along_axis(x, np.clip(r, 0, x.shape[axis] - 1), axis=axis) for r in ranks(n)]
+    return np.where(n > 0, sum(picked) / len(picked), np.nan).squeeze(axis)
+
+
+def _nanmedian(x, axis: int):
+    """``np.nanmedian(x, axis)``: the mean of the two middle finite values (the middle one
+    for an odd count)."""
+    return _order_statistics(x, axis, lambda n: ((n - 1) // 2, n // 2))
 
 
 def _upper_quartile(x, axis: int):
-    """The 75th percentile (the nearest lower order statistic) along ``axis``, NaNs left
-    out (NaN where all are); a sort, several times faster than ``np.nanpercentile``."""
-    x = np.sort(x, axis=axis)  # NaNs sort last
-    n = np.sum(np.isfinite(x), axis=axis, keepdims=True)
-    q = np.take_along_axis(x, np.maximum((3 * (n - 1)) // 4, 0), axis=axis)
-    return np.where(n > 0, q, np.nan).squeeze(axis)
+    """The 75th percentile (the nearest lower order statistic) along ``axis``, NaNs left out."""
+    return _order_statistics(x, axis, lambda n: ((3 * (n - 1)) // 4,))
 
 
 def despike_with_warning(uv, what: str):

@@ -29,7 +29,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from vgjax import validation
-from vgjax.camera import distort, project_points, rodrigues
+from vgjax.camera import image_coordinates, project_points, rodrigues
 from vgjax.joint.motion import Params, pole_derivatives, time_basis
 from vgjax.joint.schur import add_priors, global_slices, normal_blocks_autodiff
 
@@ -337,9 +337,7 @@ class Cameras(Observation):
 
         def image(intr_c, K_c, Xc):
             """Pixels ``(2, T)`` of camera-frame points ``Xc (3, T)``."""
-            K_i, d_i = _intrinsics_matrices(intr_c, K_c)
-            xd, yd = distort(d_i, Xc[0] / Xc[2], Xc[1] / Xc[2])
-            return jnp.stack([K_i[0, 0] * xd + K_i[0, 1] * yd + K_i[0, 2], K_i[1, 1] * yd + K_i[1, 2]])
+            return jnp.stack(image_coordinates(*_intrinsics_matrices(intr_c, K_c), *Xc))
 
         def camera_products(coeffs, hold_p, cam, uv_c, w_c, L_c):
             """One camera's share of a target's blocks: ``U (3q, 3q)``, ``[W, bp] (3q, m + 1)``
