@@ -288,6 +288,37 @@ def test_real_striped_beam_lk_and_sof_agree(showcase):
     assert 0.1 < np.nanmax(np.abs(d_lk)) < 2.0  # sub-pixel vibration, as pyidi shows
 
 
+def test_second_pass_in_rounds_gives_each_observation_one_long_pass(showcase):
+    """The observations the first pass loses go on in rounds, each round with those still
+    running only: every one gets the iterations of a single call with ``max_iterations``
+    (1-D translation on the real clip, where some need more than a round)."""
+    import jax.numpy as jnp
+
+    from vgjax.tracking import subsets
+
+    frames = np.asarray(showcase[:16], dtype=np.float64)
+    size, pad, kw = (9, 9), 15, dict(size=(9, 9), warp="translation", interpolation="bspline")
+    uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", roi=(20, 8, 300, 28))
+    setup = subsets.SubsetSetup(frames[0], uv0, size, "gradient", pad, "bspline")
+    arrays = (jnp.asarray(subsets.pad_frames(subsets.interpolation_coefficients(frames, "bspline"), pad)),
+              jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ), jnp.asarray(setup.grad),
+              jnp.asarray(setup.directions), jnp.asarray(setup.offset))
+    state = (jnp.zeros((len(uv0), 2)), jnp.zeros((len(uv0), 2)))
+    out, _ = subsets._lk_chunk(*arrays, state, 0.5, subsets.TOL_PX, search=0, max_iterations=5, **kw)
+    d, zncc, std, good, _ = (np.array(x) for x in out)
+    t_lost, p_lost = np.nonzero(~good & (zncc >= 0.5))
+    assert t_lost.size > 20
+    results = [x.copy() for x in (d, zncc, std, good)]
+    running = subsets._refit_observations(arrays, t_lost, p_lost, d[t_lost, p_lost], results, 0.5, 0, 5, kw)
+    assert 0 < running.sum() < running.size  # a second round is needed by some, not all
+    subsets._refit_observations(arrays, t_lost[running], p_lost[running], results[0][t_lost[running], p_lost[running]],
+                                results, 0.5, 0, 15, kw)
+    once = [x.copy() for x in (d, zncc, std, good)]
+    subsets._refit_observations(arrays, t_lost, p_lost, d[t_lost, p_lost], once, 0.5, 0, 20, kw)
+    for rounds, single in zip(results, once):
+        np.testing.assert_allclose(rounds, single, rtol=0, atol=1e-12)
+
+
 def test_tracks_with_std_round_trip_and_default_points(tmp_path, showcase):
     tracks = tracking.track(showcase, method="sof", subset=(11, 11), stop=10)  # default: a grid of good points
     assert tracks.uv.shape[2] > 50 and tracks.std is not None

@@ -346,7 +346,8 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
     """Inverse-compositional Gauss–Newton, translation warp, ZNSSD (per point).
 
     ``grad (N, 2)`` template gradients, ``direction (2,)`` zeros for 2-D, else the unit
-    vector of the 1-D mode. Returns ``(d (2,), zncc, std (2,), converged)``."""
+    vector of the 1-D mode. Returns ``(d (2,), zncc, std (2,), converged, last)``, ``last``
+    the size of the last step, px (above ``tol``: the iterations ran out)."""
     templ_zm, templ_norm = _zero_mean(templ)
     one_d = jnp.any(direction != 0)
     sd = jnp.where(one_d, (grad @ direction)[:, None] * direction[None, :], grad)  # (N, 2)
@@ -371,7 +372,7 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
     var_e = jnp.sum(e**2) / jnp.maximum(e.size - n_params - 2, 1)  # mean and gain taken by the normalisation
     # the template's noise: half the residual's (one of the two images)
     std = noise_limited_std(grad.T @ grad, var_e, direction, gradient_noise_floor(e.size, var_e / 2, interpolation))
-    return d, zncc, std, _converged(last, std, tol)
+    return d, zncc, std, _converged(last, std, tol), last
 
 
 def _converged(last_step, std, tol):
@@ -389,8 +390,9 @@ def _affine_matrix(p):
 
 def lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_iterations, tol):
     """Inverse-compositional Gauss–Newton, affine warp about the subset centre, ZNSSD (per point).
-    Returns ``(d (2,) translation of the centre, zncc, std (2,), converged, A (2, 2))``, ``A``
-    the warp's linear part (a point at ``x`` from the centre moves by ``d + (A - I) x``)."""
+    Returns ``(d (2,) translation of the centre, zncc, std (2,), converged, A (2, 2), last)``,
+    ``A`` the warp's linear part (a point at ``x`` from the centre moves by ``d + (A - I) x``),
+    ``last`` the size of the last step, px (above ``tol``: the iterations ran out)."""
     hh, hw = subset_offsets(size)
     yy, xx = jnp.mgrid[-hh:hh + 1, -hw:hw + 1]
     x, y = xx.ravel().astype(coeffs.dtype), yy.ravel().astype(coeffs.dtype)
@@ -417,7 +419,7 @@ def lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_ite
     _, e, zncc = step(M)
     var_e = jnp.sum(e**2) / jnp.maximum(e.size - 8, 1)
     std = jnp.sqrt(var_e * jnp.diag(Hinv)[:2])
-    return M[:2, 2], zncc, std, _converged(last, std, tol), M[:2, :2]
+    return M[:2, 2], zncc, std, _converged(last, std, tol), M[:2, :2], last
 
 
 # ----------------------------------------------------------------------------- chunk engines
@@ -465,8 +467,8 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
     def frame_step(carry, frame):
         d_last, v = carry
         start = d_last + v
-        d, zncc, std, good = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0, 0))(frame, corners_f, templ, grad,
-                                                                               directions, offsets, start)
+        d, zncc, std, good, _ = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0, 0))(frame, corners_f, templ, grad,
+                                                                                  directions, offsets, start)
         ok = good[:, None]  # a lost point restarts where it was last good, at rest
         return (jnp.where(ok, d, d_last), jnp.where(ok, d - d_last, 0.0)), (d, zncc, std, good, start)
 
@@ -477,16 +479,19 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
 def _lk_point(frame, corner, T, G, n, offset, d0, *, size, warp, interpolation, search, max_iterations, tol,
               min_correlation):
     """One subset in one frame: coarse search (``search > 0``), then Gauss–Newton from there.
-    Returns ``(d (2,), zncc, std (2,), good)`` of the point at ``offset`` from the subset's
-    centre (the affine warp moves it by its linear part too); in the 1-D mode ``d`` lies along ``n``."""
+    Returns ``(d (2,), zncc, std (2,), good, running)`` of the point at ``offset`` from the
+    subset's centre (the affine warp moves it by its linear part too; in the 1-D mode ``d``
+    lies along ``n``), ``running`` True where Gauss–Newton stopped at ``max_iterations``
+    before a step below ``tol`` (more iterations would go on from ``d``)."""
     start = d0 if search == 0 else _coarse_search(frame, corner, d0, *_zero_mean(T), size, search)
     if warp == "affine":
-        d, zncc, std, conv, A = lk_affine(frame, corner, start, T, G, size, interpolation, max_iterations, tol)
+        d, zncc, std, conv, A, last = lk_affine(frame, corner, start, T, G, size, interpolation, max_iterations, tol)
         d = d + (A - jnp.eye(2)) @ offset
     else:
-        d, zncc, std, conv = _lk_translation(frame, corner, start, T, G, n, size, interpolation, max_iterations, tol)
+        d, zncc, std, conv, last = _lk_translation(frame, corner, start, T, G, n, size, interpolation,
+                                                   max_iterations, tol)
     d = jnp.where(jnp.any(n != 0), jnp.dot(d, n) * n, d)
-    return d, zncc, std, conv & (zncc >= min_correlation) & jnp.all(jnp.isfinite(d))
+    return d, zncc, std, conv & (zncc >= min_correlation) & jnp.all(jnp.isfinite(d)), last > tol
 
 
 #: Observations per call of the second pass (bounded memory; XLA on the CPU was seen to stall
@@ -496,11 +501,12 @@ _OBSERVATION_BLOCK = 8192
 _SECOND_PASS_MARGIN = 4
 
 
-@functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "max_iterations"))
-def _lk_observations(coeffs, frame_index, corners, templ, grad, directions, offsets, starts, min_correlation, tol, *,
-                     size, warp, interpolation, search, max_iterations):
+@functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search"))
+def _lk_observations(coeffs, frame_index, corners, templ, grad, directions, offsets, starts, min_correlation, tol,
+                     max_iterations, *, size, warp, interpolation, search):
     """Lucas–Kanade of single observations ``(frame_index[k], point k)`` of a chunk, all in
-    parallel (no frame-to-frame dependence): each in a window cut around its start."""
+    parallel (no frame-to-frame dependence): each in a window cut around its start.
+    Returns :func:`_lk_point`'s outputs, each with a leading axis of the observations."""
     h, w = size
     m = search + _SECOND_PASS_MARGIN
     point = functools.partial(_lk_point, size=size, warp=warp, interpolation=interpolation, search=search,
@@ -510,9 +516,9 @@ def _lk_observations(coeffs, frame_index, corners, templ, grad, directions, offs
         origin = corner + jnp.round(d0).astype(corner.dtype) - m - 1  # the window's top-left in the frame
         shape = (h + 2 * m + 3, w + 2 * m + 3)
         window = jax.lax.dynamic_slice(coeffs, (t, origin[1], origin[0]), (1, *shape))[0]
-        d, zncc, std, good = point(window, (corner - origin).astype(coeffs.dtype), T, G, n, offset, d0)
+        d, zncc, std, good, running = point(window, (corner - origin).astype(coeffs.dtype), T, G, n, offset, d0)
         inside = jnp.all(origin >= 0) & (origin[0] + shape[1] <= coeffs.shape[2]) & (origin[1] + shape[0] <= coeffs.shape[1])
-        return d, zncc, std, good & inside  # (a window that dynamic_slice would shift is no answer)
+        return d, zncc, std, good & inside, running & inside  # (a window that dynamic_slice would shift is no answer)
 
     return jax.vmap(one)(frame_index, corners, templ, grad, directions, offsets, starts)
 
@@ -576,38 +582,43 @@ _FIRST_PASS_ITERATIONS = 5
 
 
 def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, size, warp,
-                       interpolation, search, max_iterations):
+                       interpolation, search, max_iterations, n_frames):
     """:func:`_lk_chunk` in two passes. First all points frame by frame with few iterations
     and no coarse search; then the observations it lost (slow convergence, a fast jump, an
     occlusion), each on its own and all in parallel, with ``max_iterations`` and the coarse
     ``search``: from the first pass's estimate where it matched, else from its start. The
-    common case pays for neither, and one slow subset does not hold up the others."""
+    common case pays for neither, and one slow subset does not hold up the others. Only the
+    first ``n_frames`` frames are the video's (the rest pad the last chunk to the compiled
+    shape): the outputs keep every frame, but the padding gets no second pass."""
     kw = dict(size=size, warp=warp, interpolation=interpolation)
     first = min(_FIRST_PASS_ITERATIONS, max_iterations)
     out, last = _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, TOL_PX,
                           search=0, max_iterations=first, **kw)
     d, zncc, std, good, start = (np.array(x) for x in out)
-    if (search == 0 and first == max_iterations) or good.all():
+    if (search == 0 and first == max_iterations) or good[:n_frames].all():
         return (d, zncc, std, good), last
-    t_lost, p_lost = np.nonzero(~good)
+    t_lost, p_lost = np.nonzero(~good[:n_frames])
     matched = zncc[t_lost, p_lost] >= min_correlation
+    arrays = (coeffs, corners, templ, grad, directions, offsets)
     # matched but not yet converged: more iterations from there; not matched: the coarse search from the start
     for sel, search_here in ((matched, 0), (~matched, search)):
         if not sel.any():
             continue
-        for a in range(0, int(sel.sum()), _OBSERVATION_BLOCK):
-            t_sel, p_sel = t_lost[sel][a:a + _OBSERVATION_BLOCK], p_lost[sel][a:a + _OBSERVATION_BLOCK]
-            n = t_sel.size
-            bucket = 1 << int(np.ceil(np.log2(n)))  # few compiled sizes
-            t_pad = np.r_[t_sel, np.full(bucket - n, t_sel[0])]
-            p_pad = np.r_[p_sel, np.full(bucket - n, p_sel[0])]
-            d0 = d[t_pad, p_pad] if search_here == 0 else start[t_pad, p_pad]
-            again = _lk_observations(coeffs, jnp.asarray(t_pad, dtype=jnp.int32), corners[p_pad], templ[p_pad],
-                                     grad[p_pad], directions[p_pad], offsets[p_pad], jnp.asarray(d0),
-                                     min_correlation, TOL_PX,
-                                     search=search_here, max_iterations=max_iterations, **kw)
-            for full, part in zip((d, zncc, std, good), again):
-                full[t_sel, p_sel] = np.asarray(part)[:n]
+        t_sel, p_sel = t_lost[sel], p_lost[sel]
+        d0 = (d if search_here == 0 else start)[t_sel, p_sel]
+        # a translation goes on in rounds, each from where the last one stopped, only with the
+        # observations still running: the same iterations per observation, but a few slow
+        # subsets no longer hold the whole batch for max_iterations (an affine warp's state is
+        # more than its d, and a coarse search moves d off a 1-D mode's line: one round)
+        rounds = ([first, max_iterations - first] if warp == "translation" and search_here == 0 and max_iterations > first
+                  else [max_iterations])
+        for budget in rounds:
+            running = _refit_observations(arrays, t_sel, p_sel, d0, (d, zncc, std, good), min_correlation,
+                                          search_here, budget, kw)
+            t_sel, p_sel = t_sel[running], p_sel[running]
+            if t_sel.size == 0:
+                break
+            d0 = d[t_sel, p_sel]
     # the next chunk starts from each point's last good displacement (and its velocity, where the
     # frame before it is good too)
     T = good.shape[0]
@@ -619,6 +630,28 @@ def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
     moving = seen & (last_good == T - 1) & (last_good > 0) & good[prev, cols]
     v = np.where(moving[:, None], d[last_good, cols] - d[prev, cols], 0.0)
     return (d, zncc, std, good), (jnp.asarray(d_last), jnp.asarray(v))
+
+
+def _refit_observations(arrays, t_sel, p_sel, d0, results, min_correlation, search, max_iterations, kw):
+    """:func:`_lk_observations` of the observations ``(t_sel, p_sel)`` of a chunk from ``d0
+    (n, 2)``, in blocks of :data:`_OBSERVATION_BLOCK` padded to powers of two (few compiled
+    sizes); writes ``results = (d, zncc, std, good)`` in place and returns ``(n,)`` which of
+    them are still running (:func:`_lk_point`)."""
+    coeffs, corners, templ, grad, directions, offsets = arrays
+    running = np.zeros(t_sel.size, bool)
+    for a in range(0, t_sel.size, _OBSERVATION_BLOCK):
+        t_blk, p_blk = t_sel[a:a + _OBSERVATION_BLOCK], p_sel[a:a + _OBSERVATION_BLOCK]
+        n = t_blk.size
+        pad = (1 << int(np.ceil(np.log2(n)))) - n
+        t_pad, p_pad = np.r_[t_blk, np.full(pad, t_blk[0])], np.r_[p_blk, np.full(pad, p_blk[0])]
+        d_pad = np.r_[d0[a:a + n], np.repeat(d0[a:a + 1], pad, axis=0)]
+        *again, still = _lk_observations(coeffs, jnp.asarray(t_pad, dtype=jnp.int32), corners[p_pad], templ[p_pad],
+                                         grad[p_pad], directions[p_pad], offsets[p_pad], jnp.asarray(d_pad),
+                                         min_correlation, TOL_PX, jnp.int32(max_iterations), search=search, **kw)
+        for full, part in zip(results, again):
+            full[t_blk, p_blk] = np.asarray(part)[:n]
+        running[a:a + n] = np.asarray(still)[:n]
+    return running
 
 
 def pad_frames(frames, pad: int):
@@ -671,7 +704,7 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
                 coeffs = jnp.asarray(pad_frames(interpolation_coefficients(frames, interpolation), pad))
                 (d, zncc, s, good), state = _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
                                                                 min_correlation, subset, warp, interpolation,
-                                                                int(search_px), int(max_iterations))
+                                                                int(search_px), int(max_iterations), n)
             else:
                 padded = jnp.asarray(pad_frames(np.asarray(frames, dtype=np.float64), pad))
                 (d, zncc, s, good), (templ, grad, d_ref) = _sof_chunk(padded, shifted_refs, corners, templ, grad,
