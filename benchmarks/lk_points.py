@@ -1,0 +1,219 @@
+"""Lucas–Kanade against pyidi 1.4's at point counts from 50 to 2000, with its roofline.
+
+On both real clips of `tests/data/pyidi_beam_video` (the Photron showcase, 640 × 40 px,
+75 frames; the Phantom clip, 256 × 32 px, 235 frames), the most precise ``P`` points of a
+1-px grid on the stripes' edges (`vgjax.tracking.select_points(..., direction="gradient")`),
+the same for both tools, 9 × 9 subsets (pyidi's `roi_size`):
+
+1. **Throughput**, warm, from the file to displacements: vgjax's LK in the 1-D mode (its
+   default on stripes, `direction="gradient"`) and pyidi's LK (its numba kernel, one
+   process: its fastest here, `benchmarks/results/targetless.md`). Each round times both
+   tools in turn (median of `--repeats` calls each); the ratio is per round, the table gives
+   its range over `--rounds` rounds.
+2. **The roofline of one subset evaluation** (sample the frame at a subset's displacement
+   by 4 × 4-tap B-spline interpolation, its ZNSSD residual, the Gauss–Newton step): the
+   first pass's time per evaluation, the slope of its time over 1 and 5 iterations, against
+   its arithmetic (`8 h (w + 3) + 8 h w` flops of the separable interpolation, `21 h w` of
+   the residual and the step) at the machine's float64 matrix-product rate, and its window
+   read (`(h + 3)(w + 3)` float64) at the read bandwidth (both measured in the same run;
+   a clip's frames fit in the cache, so the bandwidth is an upper bound on the time).
+3. With `--baseline-tree DIR` (another vgjax checkout), the displacements of that code on
+   the same points: the median over points of the correlation with this tree's (the goal:
+   unchanged) and its time, in the same rounds.
+
+    python benchmarks/lk_points.py [--rounds 3] [--repeats 3] [--baseline-tree DIR]
+
+Needs the `bench` extra (pyidi).
+"""
+
+import argparse
+import json
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+from _common import baseline_command, load_average, median_time, report, run_in_tree, span
+
+DATA = Path(__file__).parent.parent / "tests" / "data" / "pyidi_beam_video"
+CLIPS = ("data_showcase.cih", "data_small_cine.cine")
+POINTS = (50, 200, 500, 1000, 2000)
+SUBSET = (9, 9)
+
+
+def _video(name):
+    from vgjax import io
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return io.open_video(DATA / name)
+
+
+def _points(video, count):
+    from vgjax import tracking
+
+    return tracking.select_points(video[0], subset=SUBSET, direction="gradient", grid=1, max_points=count,
+                                  max_std_px=1.0)
+
+
+def _vgjax_lk(video, points):
+    from vgjax import tracking
+
+    tracks = tracking.track(video, points, method="lk", direction="gradient", subset=SUBSET)
+    return tracks.uv[0, :, :, 1] - points[None, :, 1]  # (T, P) across the stripes
+
+
+def _pyidi_lk(name, points):
+    import pyidi
+
+    m = pyidi.LucasKanade(pyidi.VideoReader(str(DATA / name)))
+    m.configure(roi_size=SUBSET, show_pbar=False, verbose=0, processes=1)
+    m.set_points(np.round(points[:, ::-1]).astype(int))  # pyidi: (row, column)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return np.asarray(m.get_displacements(autosave=False))[..., 0].T  # (T, P) rows = v
+
+
+def measure(repeats: int, out_path: str | None = None) -> dict:
+    """vgjax's warm LK time per clip and point count (this process's vgjax); with
+    ``out_path``, its displacements saved there (``.npz``)."""
+    import vgjax
+
+    times, disp = {}, {}
+    for name in CLIPS:
+        video = _video(name)
+        for count in POINTS:
+            points = _points(video, count)
+            key = f"{name}:{count}"
+            disp[key] = _vgjax_lk(video, points)
+            times[key] = median_time(lambda: _vgjax_lk(video, points), repeats, warmup=0)
+    if out_path:
+        np.savez(out_path, **disp)
+    return {"vgjax": str(Path(vgjax.__file__).parent), "times": times}
+
+
+def _correlation(a, b):
+    """Median over points of the correlation of two ``(T, P)`` displacements (frames where both are
+    finite, mean removed); and the largest absolute difference, px."""
+    r = []
+    for p in range(a.shape[1]):
+        ok = np.isfinite(a[:, p]) & np.isfinite(b[:, p])
+        if ok.sum() < 3:
+            continue
+        x, y = a[ok, p] - a[ok, p].mean(), b[ok, p] - b[ok, p].mean()
+        denominator = np.sqrt(np.sum(x * x) * np.sum(y * y))
+        r.append(np.sum(x * y) / denominator if denominator > 0 else float(np.allclose(x, y)))
+    both = np.isfinite(a) & np.isfinite(b)
+    return float(np.median(r)), float(np.max(np.abs(a[both] - b[both]))) if both.any() else float("nan")
+
+
+def roofline(name: str, count: int, repeats: int) -> dict:
+    """The first pass's time per subset evaluation (slope over 1 and 5 iterations), its flops and bytes."""
+    import jax
+    import jax.numpy as jnp
+
+    from vgjax.tracking import subsets
+
+    video = _video(name)
+    points = _points(video, count)
+    frames = np.asarray(video[:min(len(video), 128)], dtype=np.float64)
+    pad = max(SUBSET) + 2 + 4
+    setup = subsets.SubsetSetup(frames[0], points, SUBSET, "gradient", pad, "bspline")
+    arrays = (jnp.asarray(subsets.pad_frames(subsets.interpolation_coefficients(frames, "bspline"), pad)),
+              jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ), jnp.asarray(setup.grad),
+              jnp.asarray(setup.directions), jnp.asarray(setup.offset),
+              (jnp.zeros((len(points), 2)), jnp.zeros((len(points), 2))), 0.5, subsets.TOL_PX)
+
+    def first_pass(iterations):
+        return median_time(lambda: jax.block_until_ready(subsets._lk_chunk(
+            *arrays, size=SUBSET, warp="translation", interpolation="bspline", search=0,
+            max_iterations=iterations)), repeats)
+
+    per_iteration = (first_pass(5) - first_pass(1)) / 4
+    h, w = SUBSET
+    return {"evaluation_s": per_iteration / (len(points) * len(frames)),
+            "flops": 8 * h * (w + 3) + 8 * h * w + 21 * h * w, "bytes": 8 * (h + 3) * (w + 3)}
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--baseline-tree", help="another vgjax checkout: its displacements and times alongside")
+    parser.add_argument("--measure", help=argparse.SUPPRESS)  # a child process: where to save its displacements
+    args = parser.parse_args()
+    if args.measure:
+        print(json.dumps(measure(args.repeats, args.measure)))
+        return
+    from joint_step import bandwidth, matmul_rate
+
+    load_start = load_average()
+    keys = [f"{name}:{count}" for name in CLIPS for count in POINTS]
+    runs = {k: {"vgjax": [], "pyidi": [], "baseline": []} for k in keys}
+    with tempfile.TemporaryDirectory() as tmp:
+        ours_file, theirs_file = Path(tmp) / "this.npz", Path(tmp) / "baseline.npz"
+        for _ in range(args.rounds):  # interleaved: every side sees the same machine load
+            ours = run_in_tree(__file__, ["--measure", str(ours_file), "--repeats", str(args.repeats)], None)
+            baseline = (run_in_tree(__file__, ["--measure", str(theirs_file), "--repeats", str(args.repeats)],
+                                    args.baseline_tree) if args.baseline_tree else None)
+            for name in CLIPS:
+                video = _video(name)
+                for count in POINTS:
+                    k = f"{name}:{count}"
+                    points = _points(video, count)
+                    runs[k]["vgjax"].append(ours["times"][k])
+                    runs[k]["pyidi"].append(median_time(lambda: _pyidi_lk(name, points), args.repeats))
+                    if baseline:
+                        runs[k]["baseline"].append(baseline["times"][k])
+        disp = dict(np.load(ours_file))
+        before = dict(np.load(theirs_file)) if args.baseline_tree else {}
+        pyidi_disp = {}
+        for name in CLIPS:
+            video = _video(name)
+            for count in POINTS:
+                pyidi_disp[f"{name}:{count}"] = _pyidi_lk(name, _points(video, count))
+    bw, rate = bandwidth(), matmul_rate()
+    rows, data = [], {"runs": runs, "bandwidth_bytes_per_s": bw, "matmul_flops_per_s": rate, "load_average_start":
+                      load_start, "cases": {}}
+    for name in CLIPS:
+        video = _video(name)
+        for count in POINTS:
+            k = f"{name}:{count}"
+            P, T = len(_points(video, count)), len(video)
+            r = runs[k]
+            ratio = [p / v for p, v in zip(r["pyidi"], r["vgjax"])]
+            roof = roofline(name, count, args.repeats)
+            gflops = roof["flops"] / roof["evaluation_s"] / 1e9
+            agree_pyidi = _correlation(disp[k], pyidi_disp[k])[0]
+            row = [name, f"{P} x {T}", span(r["vgjax"], lambda v: f"{v:.3f}"), span(r["pyidi"], lambda v: f"{v:.3f}"),
+                   span(ratio, lambda v: f"{v:.2f}"), f"{agree_pyidi:.3f}",
+                   f"{1e9 * roof['evaluation_s']:.0f} ns", f"{gflops:.1f} ({100 * gflops * 1e9 / rate:.1f} %)",
+                   f"{roof['bytes'] / roof['evaluation_s'] / 1e9:.1f} ({100 * roof['bytes'] / roof['evaluation_s'] / bw:.0f} %)"]
+            case = {"points": P, "frames": T, "ratio_pyidi_over_vgjax": ratio, "roofline": roof,
+                    "correlation_with_pyidi_median": agree_pyidi}
+            if before:
+                corr, max_diff = _correlation(disp[k], before[k])
+                speedup = [b / v for b, v in zip(r["baseline"], r["vgjax"])]
+                row += [span(r["baseline"], lambda v: f"{v:.3f}"), span(speedup, lambda v: f"{v:.2f}"),
+                        f"{corr:.4f} (max diff {max_diff:.1e} px)"]
+                case |= {"speedup_over_baseline": speedup, "correlation_with_baseline_median": corr,
+                         "max_abs_diff_baseline_px": max_diff}
+            rows.append(row)
+            data["cases"][k] = case
+    columns = ["clip", "points x frames", "vgjax LK 1-D s", "pyidi LK s", "pyidi / vgjax", "correlation with pyidi",
+               "first pass per evaluation", "Gflop/s (of the product rate)", "window GB/s (of the bandwidth)"]
+    if args.baseline_tree:
+        columns += ["baseline s", "baseline / this", "correlation with baseline"]
+    command = baseline_command(f"python benchmarks/lk_points.py --rounds {args.rounds} --repeats {args.repeats}",
+                               args.baseline_tree)
+    report("lk_points", "Lucas–Kanade against pyidi's at 50 to 2000 points, and its roofline",
+           f"Warm medians of {args.repeats} calls per tool and round, ranges over {args.rounds} rounds; {command}.",
+           columns, rows,
+           f"Float64 matrix-product rate {rate / 1e9:.0f} Gflop/s and read bandwidth {bw / 1e9:.1f} GB/s, measured "
+           "in this run. One subset evaluation of 9 × 9 px: "
+           f"{8 * 9 * 12 + 8 * 81 + 21 * 81} flops, {8 * 12 * 12} bytes of window. The correlations are of the "
+           "displacement across the stripes per point (median over points).", data)
+
+
+if __name__ == "__main__":
+    main()
