@@ -319,6 +319,34 @@ def test_second_pass_in_rounds_gives_each_observation_one_long_pass(showcase):
         np.testing.assert_allclose(rounds, single, rtol=0, atol=1e-12)
 
 
+def test_few_points_in_a_large_frame_track_its_region_only(monkeypatch):
+    """A few points in a large frame: the trackers prefilter and pad only the points' region
+    (and a margin), with the displacements and std of the whole frame's."""
+    import cv2
+
+    from vgjax.tracking import subsets
+
+    rng = np.random.default_rng(5)
+    spectrum = np.fft.fft2(cv2.GaussianBlur(rng.normal(0.0, 300.0, (240, 320)), (0, 0), 1.5))
+    ky, kx = np.meshgrid(np.fft.fftfreq(240), np.fft.fftfreq(320), indexing="ij")
+    shifts = 0.4 * np.sin(np.arange(12) / 2.0)  # u moves by s, v by -s/2: exact (Fourier) translations
+    frames = np.stack([128.0 + np.fft.ifft2(spectrum * np.exp(-2j * np.pi * (kx * s - ky * s / 2))).real
+                       + rng.normal(0.0, 0.5, (240, 320)) for s in shifts])
+    video = io.ArrayVideo(frames, 100.0)
+    uv0 = tracking.select_points(frames[0], subset=(9, 9), roi=(60, 90, 40, 30))
+    rows, cols = subsets.tracked_region(uv0, video.shape, (9, 9), 15)
+    assert (rows.stop - rows.start) * (cols.stop - cols.start) < 0.5 * 240 * 320
+    cropped = [tracking.track(video, uv0, method=m, subset=(9, 9)) for m in ("lk", "sof")]
+    monkeypatch.setattr(subsets, "tracked_region", lambda uv0, shape, subset, pad: (slice(0, shape[0]), slice(0, shape[1])))
+    whole = [tracking.track(video, uv0, method=m, subset=(9, 9)) for m in ("lk", "sof")]
+    for a, b in zip(cropped, whole):
+        assert np.isfinite(a.uv).all()
+        np.testing.assert_allclose(a.uv, b.uv, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(a.std, b.std, rtol=1e-9)
+    np.testing.assert_allclose(cropped[0].uv[0, :, :, 0] - uv0[None, :, 0], shifts[:, None] * np.ones(len(uv0)),
+                               atol=0.02)
+
+
 def test_tracks_with_std_round_trip_and_default_points(tmp_path, showcase):
     tracks = tracking.track(showcase, method="sof", subset=(11, 11), stop=10)  # default: a grid of good points
     assert tracks.uv.shape[2] > 50 and tracks.std is not None

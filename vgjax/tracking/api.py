@@ -206,7 +206,11 @@ def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets",
     simplified optical flow) follow ``subset``-sized windows of any texture — stripes,
     speckle, natural surfaces (:mod:`vgjax.tracking.subsets`). With several cameras, each
     view is tracked on its own: give matched points (:func:`vgjax.tracking.match_targets`,
-    :func:`vgjax.tracking.match_subsets`), then triangulate as for targets.
+    :func:`vgjax.tracking.match_subsets`), then triangulate as for targets. The subset
+    methods interpolate only the region of the frames that holds the points' subsets and a
+    margin of at least 48 px (:func:`vgjax.tracking.subsets.tracked_region`): a few points
+    in a large frame cost what their region costs, and a point that moves farther than the
+    margin beyond the others is lost there, as at a frame's edge.
 
     The method's settings are one :class:`TargetOptions` or :class:`SubsetOptions`
     (``options``), or the same fields as keywords here (they replace the fields of

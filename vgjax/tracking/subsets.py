@@ -31,6 +31,10 @@ points one ``vmap``, so thousands of points cost one compiled call per chunk.
   there. The other component stays at its start value and is not measured: its standard
   uncertainty is ``inf``.
 
+Only the region of the frames that holds the subsets and a margin (:func:`tracked_region`)
+is prefiltered and padded: a few points in a 1-Mpx frame no longer cost the whole frame's
+B-spline prefilter per frame.
+
 Each observation also carries its standard uncertainty from the image noise and the
 subset's Hessian: ``std = sqrt(σ_e² diag(H⁻¹))`` with ``H = Σ ∇T ∇Tᵀ`` and ``σ_e²`` the
 fit's residual variance (both images' noise), px — the Cramér–Rao bound of a subset's
@@ -59,7 +63,8 @@ from vgjax.errors import InputError
 from vgjax.tracking.precision import (BSPLINE_FIR, interpolant_gradients, gradient_noise_floor,
                                       image_noise_std, noise_limited_std)
 
-__all__ = ["select_points", "image_noise_std", "noise_limited_std", "gradient_noise_floor", "track_subsets", "METHODS",
+__all__ = ["select_points", "image_noise_std", "noise_limited_std", "gradient_noise_floor", "track_subsets", "tracked_region",
+           "METHODS",
            "WARPS", "INTERPOLATIONS"]
 
 #: The target-less methods of :func:`vgjax.tracking.track`.
@@ -654,6 +659,31 @@ def _refit_observations(arrays, t_sel, p_sel, d0, results, min_correlation, sear
     return running
 
 
+#: How far beyond its neighbours' subsets a point may move before it leaves the region of the
+#: frames that is tracked (:func:`tracked_region`), px, at least; and the reach of the
+#: prefilter and gradient filters (the half-length of the B-spline derivative's kernel), px,
+#: within which a cut edge would change the interpolant.
+REGION_REACH_PX, _FILTER_REACH_PX = 48, (len(BSPLINE_FIR) + 1) // 2
+
+
+def tracked_region(uv0, shape, subset, pad: int) -> tuple[slice, slice]:
+    """``(rows, columns)`` slices of an ``(H, W)`` frame that hold every subset centred on
+    ``uv0 (P, 2)`` px and a margin of ``max(REGION_REACH_PX, 2 pad)`` px around them, plus the
+    filters' reach (the whole frame where the margin leaves no fifth of it out). The
+    trackers prefilter and pad only this region of each frame: the same interpolant where
+    the points can go (a point that moves beyond the margin is lost, as at the frame's
+    edge), at a fraction of the cost for a few points in a large frame."""
+    hh, hw = subset_offsets(subset)
+    H, W = shape
+    margin = max(REGION_REACH_PX, 2 * pad) + _FILTER_REACH_PX
+    centres = np.round(uv0).astype(int)
+    v0, v1 = max(0, centres[:, 1].min() - hh - margin), min(H, centres[:, 1].max() + hh + margin + 1)
+    u0, u1 = max(0, centres[:, 0].min() - hw - margin), min(W, centres[:, 0].max() + hw + margin + 1)
+    if (v1 - v0) * (u1 - u0) > 0.8 * H * W:
+        return slice(0, H), slice(0, W)
+    return slice(v0, v1), slice(u0, u1)
+
+
 def pad_frames(frames, pad: int):
     return np.pad(frames, ((0, 0), (pad, pad), (pad, pad)), mode="edge")
 
@@ -677,10 +707,13 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
         idx = np.nonzero(np.isfinite(uv0[c]).all(axis=1))[0]
         if idx.size == 0:
             continue
-        reference = np.mean(np.asarray(video[start:start + reference_frames], dtype=np.float64), axis=0)
+        rows, cols = tracked_region(uv0[c, idx], video.shape, subset, pad)
+        origin = np.array([cols.start, rows.start])  # of the region, in the frame (u, v), px
+        reference = np.mean(np.asarray(video[start:start + reference_frames], dtype=np.float64), axis=0)[rows, cols]
         given = direction if direction is None or isinstance(direction, str) else direction[c, idx]
         # the simplified flow samples no frame, but its gradients are the B-spline's (the exact derivative)
-        setup = SubsetSetup(reference, uv0[c, idx], subset, given, pad, interpolation if method == "lk" else "bspline")
+        setup = SubsetSetup(reference, uv0[c, idx] - origin, subset, given, pad,
+                            interpolation if method == "lk" else "bspline")
         directions_out[c, idx] = setup.directions
         if setup.near_sign_boundary.any():
             warnings.warn(f"track: camera {c}: points {idx[setup.near_sign_boundary].tolist()[:10]} have gradient "
@@ -697,6 +730,7 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
             ref_images = np.stack([reference, *interpolant_gradients(reference, "bspline")])
             shifted_refs = tuple(jnp.asarray(pad_frames(interpolation_coefficients(ref_images, "bspline"), pad)))
         for a, frames in video.chunks(chunk, start, stop):
+            frames = frames[:, rows, cols]
             n = len(frames)
             if n < chunk:  # one compiled shape for the whole video
                 frames = np.concatenate([frames, np.repeat(frames[-1:], chunk - n, axis=0)])
