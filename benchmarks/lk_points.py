@@ -17,7 +17,11 @@ the same for both tools, 9 × 9 subsets (pyidi's `roi_size`):
    the residual and the step) at the machine's float64 matrix-product rate, and its window
    read (`(h + 3)(w + 3)` float64) at the read bandwidth (both measured in the same run;
    a clip's frames fit in the cache, so the bandwidth is an upper bound on the time).
-3. With `--baseline-tree DIR` (another vgjax checkout), the displacements of that code on
+3. **A large frame**: a synthetic 1024 × 1024 video (256 frames of a blurred random texture
+   moving by sub-pixel shifts, `cv2.warpAffine`), 50 and 500 points in a 200 × 200 px
+   region of it: what a few points in a megapixel camera's frames cost (no roofline row:
+   the same subsets as above).
+4. With `--baseline-tree DIR` (another vgjax checkout), the displacements of that code on
    the same points: the median over points of the correlation with this tree's (the goal:
    unchanged) and its time, in the same rounds.
 
@@ -27,7 +31,10 @@ Needs the `bench` extra (pyidi).
 """
 
 import argparse
+import atexit
+import functools
 import json
+import shutil
 import tempfile
 import warnings
 from pathlib import Path
@@ -36,37 +43,65 @@ import numpy as np
 from _common import baseline_command, load_average, median_time, report, run_in_tree, span
 
 DATA = Path(__file__).parent.parent / "tests" / "data" / "pyidi_beam_video"
-CLIPS = ("data_showcase.cih", "data_small_cine.cine")
-POINTS = (50, 200, 500, 1000, 2000)
+LARGE = "synthetic 1024 x 1024"
+CLIPS = ("data_showcase.cih", "data_small_cine.cine", LARGE)
+POINTS = {"data_showcase.cih": (50, 200, 500, 1000, 2000), "data_small_cine.cine": (50, 200, 500, 1000, 2000),
+          LARGE: (50, 500)}
 SUBSET = (9, 9)
 
 
+@functools.cache
 def _video(name):
     from vgjax import io
 
+    if name == LARGE:
+        import cv2
+
+        rng = np.random.default_rng(0)
+        texture = cv2.GaussianBlur(rng.normal(128.0, 40.0, (1024, 1024)), (0, 0), 1.5)
+        frames = np.stack([np.clip(cv2.warpAffine(texture, np.array([[1.0, 0.0, s], [0.0, 1.0, 0.5 * s]]), (1024, 1024),
+                                                  flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+                                   + rng.normal(0.0, 1.0, texture.shape), 0, 255)
+                           for s in 0.5 * np.sin(2 * np.pi * 3.0 * np.arange(256) / 150.0)]).astype(np.uint8)
+        return io.ArrayVideo(frames, 150.0, name=LARGE)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return io.open_video(DATA / name)
 
 
-def _points(video, count):
+def _points(name, count):
     from vgjax import tracking
 
+    video = _video(name)
+    if name == LARGE:  # texture in both directions: the 2-D points of a region
+        return tracking.select_points(video[0], subset=SUBSET, roi=(412, 412, 200, 200), max_points=count)
     return tracking.select_points(video[0], subset=SUBSET, direction="gradient", grid=1, max_points=count,
                                   max_std_px=1.0)
 
 
-def _vgjax_lk(video, points):
+def _vgjax_lk(name, points):
     from vgjax import tracking
 
-    tracks = tracking.track(video, points, method="lk", direction="gradient", subset=SUBSET)
-    return tracks.uv[0, :, :, 1] - points[None, :, 1]  # (T, P) across the stripes
+    direction = None if name == LARGE else "gradient"
+    tracks = tracking.track(_video(name), points, method="lk", direction=direction, subset=SUBSET)
+    return tracks.uv[0, :, :, 1] - points[None, :, 1]  # (T, P) vertical (across the stripes)
+
+
+@functools.cache
+def _pyidi_reader(name):
+    import pyidi
+
+    if name != LARGE:
+        return pyidi.VideoReader(str(DATA / name))
+    root = tempfile.mkdtemp()
+    atexit.register(shutil.rmtree, root, True)
+    return pyidi.VideoReader(_video(name)[:], root=root, fps=150.0)
 
 
 def _pyidi_lk(name, points):
     import pyidi
 
-    m = pyidi.LucasKanade(pyidi.VideoReader(str(DATA / name)))
+    m = pyidi.LucasKanade(_pyidi_reader(name))
     m.configure(roi_size=SUBSET, show_pbar=False, verbose=0, processes=1)
     m.set_points(np.round(points[:, ::-1]).astype(int))  # pyidi: (row, column)
     with warnings.catch_warnings():
@@ -81,12 +116,11 @@ def measure(repeats: int, out_path: str | None = None) -> dict:
 
     times, disp = {}, {}
     for name in CLIPS:
-        video = _video(name)
-        for count in POINTS:
-            points = _points(video, count)
+        for count in POINTS[name]:
+            points = _points(name, count)
             key = f"{name}:{count}"
-            disp[key] = _vgjax_lk(video, points)
-            times[key] = median_time(lambda: _vgjax_lk(video, points), repeats, warmup=0)
+            disp[key] = _vgjax_lk(name, points)
+            times[key] = median_time(lambda: _vgjax_lk(name, points), repeats, warmup=0)
     if out_path:
         np.savez(out_path, **disp)
     return {"vgjax": str(Path(vgjax.__file__).parent), "times": times}
@@ -115,11 +149,11 @@ def roofline(name: str, count: int, repeats: int) -> dict:
     from vgjax.tracking import subsets
 
     video = _video(name)
-    points = _points(video, count)
+    points = _points(name, count)
     frames = np.asarray(video[:min(len(video), 128)], dtype=np.float64)
     pad = max(SUBSET) + 2 + 4
     setup = subsets.SubsetSetup(frames[0], points, SUBSET, "gradient", pad, "bspline")
-    arrays = (jnp.asarray(subsets.pad_frames(subsets.interpolation_coefficients(frames, "bspline"), pad)),
+    arrays = (jnp.asarray(subsets.padded_coefficients(frames, "bspline", pad)),
               jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ), jnp.asarray(setup.grad),
               jnp.asarray(setup.directions), jnp.asarray(setup.offset),
               (jnp.zeros((len(points), 2)), jnp.zeros((len(points), 2))), 0.5, subsets.TOL_PX)
@@ -148,7 +182,7 @@ def main():
     from joint_step import bandwidth, matmul_rate
 
     load_start = load_average()
-    keys = [f"{name}:{count}" for name in CLIPS for count in POINTS]
+    keys = [f"{name}:{count}" for name in CLIPS for count in POINTS[name]]
     runs = {k: {"vgjax": [], "pyidi": [], "baseline": []} for k in keys}
     with tempfile.TemporaryDirectory() as tmp:
         ours_file, theirs_file = Path(tmp) / "this.npz", Path(tmp) / "baseline.npz"
@@ -157,10 +191,9 @@ def main():
             baseline = (run_in_tree(__file__, ["--measure", str(theirs_file), "--repeats", str(args.repeats)],
                                     args.baseline_tree) if args.baseline_tree else None)
             for name in CLIPS:
-                video = _video(name)
-                for count in POINTS:
+                for count in POINTS[name]:
                     k = f"{name}:{count}"
-                    points = _points(video, count)
+                    points = _points(name, count)
                     runs[k]["vgjax"].append(ours["times"][k])
                     runs[k]["pyidi"].append(median_time(lambda: _pyidi_lk(name, points), args.repeats))
                     if baseline:
@@ -169,26 +202,29 @@ def main():
         before = dict(np.load(theirs_file)) if args.baseline_tree else {}
         pyidi_disp = {}
         for name in CLIPS:
-            video = _video(name)
-            for count in POINTS:
-                pyidi_disp[f"{name}:{count}"] = _pyidi_lk(name, _points(video, count))
+            for count in POINTS[name]:
+                pyidi_disp[f"{name}:{count}"] = _pyidi_lk(name, _points(name, count))
     bw, rate = bandwidth(), matmul_rate()
     rows, data = [], {"runs": runs, "bandwidth_bytes_per_s": bw, "matmul_flops_per_s": rate, "load_average_start":
                       load_start, "cases": {}}
     for name in CLIPS:
         video = _video(name)
-        for count in POINTS:
+        for count in POINTS[name]:
             k = f"{name}:{count}"
-            P, T = len(_points(video, count)), len(video)
+            P, T = len(_points(name, count)), len(video)
             r = runs[k]
             ratio = [p / v for p, v in zip(r["pyidi"], r["vgjax"])]
-            roof = roofline(name, count, args.repeats)
-            gflops = roof["flops"] / roof["evaluation_s"] / 1e9
             agree_pyidi = _correlation(disp[k], pyidi_disp[k])[0]
             row = [name, f"{P} x {T}", span(r["vgjax"], lambda v: f"{v:.3f}"), span(r["pyidi"], lambda v: f"{v:.3f}"),
-                   span(ratio, lambda v: f"{v:.2f}"), f"{agree_pyidi:.3f}",
-                   f"{1e9 * roof['evaluation_s']:.0f} ns", f"{gflops:.1f} ({100 * gflops * 1e9 / rate:.1f} %)",
-                   f"{roof['bytes'] / roof['evaluation_s'] / 1e9:.1f} ({100 * roof['bytes'] / roof['evaluation_s'] / bw:.0f} %)"]
+                   span(ratio, lambda v: f"{v:.2f}"), f"{agree_pyidi:.3f}"]
+            roof = None if name == LARGE else roofline(name, count, args.repeats)
+            if roof:
+                gflops = roof["flops"] / roof["evaluation_s"] / 1e9
+                row += [f"{1e9 * roof['evaluation_s']:.0f} ns", f"{gflops:.1f} ({100 * gflops * 1e9 / rate:.1f} %)",
+                        f"{roof['bytes'] / roof['evaluation_s'] / 1e9:.1f} "
+                        f"({100 * roof['bytes'] / roof['evaluation_s'] / bw:.0f} %)"]
+            else:
+                row += ["—", "—", "—"]
             case = {"points": P, "frames": T, "ratio_pyidi_over_vgjax": ratio, "roofline": roof,
                     "correlation_with_pyidi_median": agree_pyidi}
             if before:

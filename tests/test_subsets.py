@@ -300,7 +300,7 @@ def test_second_pass_in_rounds_gives_each_observation_one_long_pass(showcase):
     size, pad, kw = (9, 9), 15, dict(size=(9, 9), warp="translation", interpolation="bspline")
     uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", roi=(20, 8, 300, 28))
     setup = subsets.SubsetSetup(frames[0], uv0, size, "gradient", pad, "bspline")
-    arrays = (jnp.asarray(subsets.pad_frames(subsets.interpolation_coefficients(frames, "bspline"), pad)),
+    arrays = (jnp.asarray(subsets.padded_coefficients(frames, "bspline", pad)),
               jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ), jnp.asarray(setup.grad),
               jnp.asarray(setup.directions), jnp.asarray(setup.offset))
     state = (jnp.zeros((len(uv0), 2)), jnp.zeros((len(uv0), 2)))

@@ -19,9 +19,8 @@ import numpy as np
 from vgjax import validation
 from vgjax.camera import undistort
 from vgjax.errors import InputError
-from vgjax.tracking.subsets import (INTERPOLATIONS, TOL_PX, SubsetSetup, check_subset, inside_frame,
-                                    interpolation_coefficients, lk_affine, pad_frames, project_kernel, subset_offsets,
-                                    subset_windows)
+from vgjax.tracking.subsets import (INTERPOLATIONS, TOL_PX, SubsetSetup, check_subset, inside_frame, lk_affine,
+                                    padded_coefficients, project_kernel, subset_offsets, subset_windows)
 
 __all__ = ["fundamental_matrix", "epipolar_distance", "ambiguous_match", "match_targets", "match_subsets",
            "TARGET_AMBIGUITY_MARGIN_PX", "ZNCC_AMBIGUITY_MARGIN", "MATCH_REASONS"]
@@ -323,7 +322,7 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
         found = np.nonzero(inside0 & np.isfinite(starts[:, 0]))[0]
         if found.size:
             pad = max(h, w) + 4
-            coeffs = jnp.asarray(pad_frames(interpolation_coefficients(img[None], interpolation), pad)[0])
+            coeffs = jnp.asarray(padded_coefficients(img[None], interpolation, pad)[0])
             sel = np.searchsorted(todo, found)
             n_pad = -(-sel.size // _MATCH_BLOCK) * _MATCH_BLOCK
             padded = np.r_[sel, np.full(n_pad - sel.size, sel[0])]  # whole blocks: one compiled size

@@ -272,17 +272,28 @@ def _kernel_weights(f, interpolation: str):
     return jnp.stack([far(1 + f), near(f), near(1 - f), far(2 - f)])
 
 
-def interpolation_coefficients(frames, interpolation: str):
-    """Interpolation coefficients of ``(n, H, W)`` frames as float64: the cubic B-spline
-    prefilter (mirror boundaries, a separable FIR) for ``"bspline"``, the frames themselves
-    for ``"bicubic"``."""
+def padded_coefficients(frames, interpolation, pad: int) -> np.ndarray:
+    """``(n, H + 2 pad, W + 2 pad)`` float64 interpolation coefficients of ``(n, H, W)``
+    frames, each edge repeated ``pad`` px outwards: the cubic B-spline prefilter (mirror
+    boundaries, a separable FIR) for ``"bspline"``, the frames themselves for ``"bicubic"``
+    or ``None``. Filtered straight into the padded array (one pass, no intermediate copies)."""
     import cv2
 
-    frames = np.asarray(frames, dtype=np.float64)
-    if interpolation != "bspline":
-        return frames
-    return np.stack([cv2.sepFilter2D(f, cv2.CV_64F, BSPLINE_FIR, BSPLINE_FIR, borderType=cv2.BORDER_REFLECT_101)
-                     for f in frames])
+    frames = np.asarray(frames)
+    n, H, W = frames.shape
+    out = np.empty((n, H + 2 * pad, W + 2 * pad))
+    core = out[:, pad:pad + H, pad:pad + W]
+    if interpolation == "bspline":
+        for i, frame in enumerate(frames):
+            cv2.sepFilter2D(np.asarray(frame, np.float64), cv2.CV_64F, BSPLINE_FIR, BSPLINE_FIR, dst=core[i],
+                            borderType=cv2.BORDER_REFLECT_101)
+    else:
+        core[...] = frames
+    out[:, :pad, pad:pad + W] = out[:, pad:pad + 1, pad:pad + W]
+    out[:, pad + H:, pad:pad + W] = out[:, pad + H - 1:pad + H, pad:pad + W]
+    out[:, :, :pad] = out[:, :, pad:pad + 1]
+    out[:, :, pad + W:] = out[:, :, pad + W - 1:pad + W]
+    return out
 
 
 def _sample_shifted(coeffs, corner, shift, size, interpolation: str):
@@ -684,10 +695,6 @@ def tracked_region(uv0, shape, subset, pad: int) -> tuple[slice, slice]:
     return slice(v0, v1), slice(u0, u1)
 
 
-def pad_frames(frames, pad: int):
-    return np.pad(frames, ((0, 0), (pad, pad), (pad, pad)), mode="edge")
-
-
 def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, search_px: int, interpolation: str,
                   min_correlation: float, max_iterations: int, reference_frames: int, rereference_px: float,
                   chunk: int, start: int, stop: int, progress=None):
@@ -728,19 +735,19 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
         d_ref = jnp.zeros((idx.size, 2))
         if method == "sof":  # the first reference and its gradients, to shift it where the motion has gone
             ref_images = np.stack([reference, *interpolant_gradients(reference, "bspline")])
-            shifted_refs = tuple(jnp.asarray(pad_frames(interpolation_coefficients(ref_images, "bspline"), pad)))
+            shifted_refs = tuple(jnp.asarray(padded_coefficients(ref_images, "bspline", pad)))
         for a, frames in video.chunks(chunk, start, stop):
             frames = frames[:, rows, cols]
             n = len(frames)
             if n < chunk:  # one compiled shape for the whole video
                 frames = np.concatenate([frames, np.repeat(frames[-1:], chunk - n, axis=0)])
             if method == "lk":
-                coeffs = jnp.asarray(pad_frames(interpolation_coefficients(frames, interpolation), pad))
+                coeffs = jnp.asarray(padded_coefficients(frames, interpolation, pad))
                 (d, zncc, s, good), state = _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
                                                                 min_correlation, subset, warp, interpolation,
                                                                 int(search_px), int(max_iterations), n)
             else:
-                padded = jnp.asarray(pad_frames(np.asarray(frames, dtype=np.float64), pad))
+                padded = jnp.asarray(padded_coefficients(frames, None, pad))
                 (d, zncc, s, good), (templ, grad, d_ref) = _sof_chunk(padded, shifted_refs, corners, templ, grad,
                                                                       directions, d_ref, rereference_px,
                                                                       size=subset, one_d=direction is not None)
