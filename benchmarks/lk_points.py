@@ -186,10 +186,13 @@ def main():
     runs = {k: {"vgjax": [], "pyidi": [], "baseline": []} for k in keys}
     with tempfile.TemporaryDirectory() as tmp:
         ours_file, theirs_file = Path(tmp) / "this.npz", Path(tmp) / "baseline.npz"
-        for _ in range(args.rounds):  # interleaved: every side sees the same machine load
-            ours = run_in_tree(__file__, ["--measure", str(ours_file), "--repeats", str(args.repeats)], None)
-            baseline = (run_in_tree(__file__, ["--measure", str(theirs_file), "--repeats", str(args.repeats)],
-                                    args.baseline_tree) if args.baseline_tree else None)
+        for round_ in range(args.rounds):  # interleaved: every side sees the same machine load
+            sides = [(None, ours_file), (args.baseline_tree, theirs_file)] if args.baseline_tree else [(None, ours_file)]
+            if round_ % 2:  # the two trees in turn first: with a fixed order the showcase differed by up to 0.7x,
+                sides.reverse()  # where the same two run one after the other alone did not
+            measured = {tree: run_in_tree(__file__, ["--measure", str(path), "--repeats", str(args.repeats)], tree)
+                        for tree, path in sides}
+            ours, baseline = measured[None], measured.get(args.baseline_tree) if args.baseline_tree else None
             for name in CLIPS:
                 for count in POINTS[name]:
                     k = f"{name}:{count}"
