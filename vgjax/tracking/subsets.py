@@ -63,9 +63,8 @@ from vgjax.errors import InputError
 from vgjax.tracking.precision import (BSPLINE_FIR, interpolant_gradients, gradient_noise_floor,
                                       image_noise_std, noise_limited_std)
 
-__all__ = ["select_points", "image_noise_std", "noise_limited_std", "gradient_noise_floor", "track_subsets", "tracked_region",
-           "METHODS",
-           "WARPS", "INTERPOLATIONS"]
+__all__ = ["select_points", "image_noise_std", "noise_limited_std", "gradient_noise_floor", "track_subsets",
+           "tracked_region", "METHODS", "WARPS", "INTERPOLATIONS"]
 
 #: The target-less methods of :func:`vgjax.tracking.track`.
 METHODS = ("lk", "sof")
