@@ -16,9 +16,9 @@ the same for both tools, 9 × 9 subsets (pyidi's `roi_size`):
    its arithmetic (`8 h (w + 3) + 8 h w` flops of the separable interpolation, `21 h w` of
    the residual and the step) at the machine's float64 matrix-product rate, and its window
    read (`(h + 3)(w + 3)` float64) at the read bandwidth (both measured in the same run;
-   a clip's frames fit in the cache, so the bandwidth is an upper bound on the time).
+   a clip's frames fit in the cache, so memory bandwidth is not what limits it).
 3. **A large frame**: a synthetic 1024 × 1024 video (256 frames of a blurred random texture
-   moving by sub-pixel shifts, `cv2.warpAffine`), 50 and 500 points in a 200 × 200 px
+   moving by sub-pixel shifts, `cv2.warpAffine`), up to 50 and 500 points in a 200 × 200 px
    region of it: what a few points in a megapixel camera's frames cost (no roofline row:
    the same subsets as above).
 4. With `--baseline-tree DIR` (another vgjax checkout), the displacements of that code on
@@ -69,6 +69,7 @@ def _video(name):
         return io.open_video(DATA / name)
 
 
+@functools.cache
 def _points(name, count):
     from vgjax import tracking
 
@@ -151,7 +152,7 @@ def roofline(name: str, count: int, repeats: int) -> dict:
     video = _video(name)
     points = _points(name, count)
     frames = np.asarray(video[:min(len(video), 128)], dtype=np.float64)
-    pad = max(SUBSET) + 2 + 4
+    pad = subsets.frame_pad(SUBSET, 2)  # track's default search_px
     setup = subsets.SubsetSetup(frames[0], points, SUBSET, "gradient", pad, "bspline")
     arrays = (jnp.asarray(subsets.padded_coefficients(frames, "bspline", pad)),
               jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ), jnp.asarray(setup.grad),
@@ -187,9 +188,9 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         ours_file, theirs_file = Path(tmp) / "this.npz", Path(tmp) / "baseline.npz"
         for round_ in range(args.rounds):  # interleaved: every side sees the same machine load
-            sides = [(None, ours_file), (args.baseline_tree, theirs_file)] if args.baseline_tree else [(None, ours_file)]
-            if round_ % 2:  # the two trees in turn first: with a fixed order the showcase differed by up to 0.7x,
-                sides.reverse()  # where the same two run one after the other alone did not
+            sides = [(None, ours_file)] + ([(args.baseline_tree, theirs_file)] if args.baseline_tree else [])
+            if round_ % 2:  # the two trees in turn first: neither always runs first
+                sides.reverse()
             measured = {tree: run_in_tree(__file__, ["--measure", str(path), "--repeats", str(args.repeats)], tree)
                         for tree, path in sides}
             ours, baseline = measured[None], measured.get(args.baseline_tree) if args.baseline_tree else None

@@ -297,7 +297,8 @@ def test_second_pass_in_rounds_gives_each_observation_one_long_pass(showcase):
     from vgjax.tracking import subsets
 
     frames = np.asarray(showcase[:16], dtype=np.float64)
-    size, pad, kw = (9, 9), 15, dict(size=(9, 9), warp="translation", interpolation="bspline")
+    size, kw = (9, 9), dict(size=(9, 9), warp="translation", interpolation="bspline")
+    pad = subsets.frame_pad(size, 2)
     uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", roi=(20, 8, 300, 28))
     setup = subsets.SubsetSetup(frames[0], uv0, size, "gradient", pad, "bspline")
     arrays = (jnp.asarray(subsets.padded_coefficients(frames, "bspline", pad)),
@@ -334,10 +335,11 @@ def test_few_points_in_a_large_frame_track_its_region_only(monkeypatch):
                        + rng.normal(0.0, 0.5, (240, 320)) for s in shifts])
     video = io.ArrayVideo(frames, 100.0)
     uv0 = tracking.select_points(frames[0], subset=(9, 9), roi=(60, 90, 40, 30))
-    rows, cols = subsets.tracked_region(uv0, video.shape, (9, 9), 15)
+    rows, cols = subsets.tracked_region(uv0, video.shape, (9, 9), subsets.frame_pad((9, 9), 2))
     assert (rows.stop - rows.start) * (cols.stop - cols.start) < 0.5 * 240 * 320
     cropped = [tracking.track(video, uv0, method=m, subset=(9, 9)) for m in ("lk", "sof")]
-    monkeypatch.setattr(subsets, "tracked_region", lambda uv0, shape, subset, pad: (slice(0, shape[0]), slice(0, shape[1])))
+    monkeypatch.setattr(subsets, "tracked_region",
+                        lambda uv0, shape, subset, pad: (slice(0, shape[0]), slice(0, shape[1])))
     whole = [tracking.track(video, uv0, method=m, subset=(9, 9)) for m in ("lk", "sof")]
     for a, b in zip(cropped, whole):
         assert np.isfinite(a.uv).all()

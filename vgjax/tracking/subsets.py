@@ -64,7 +64,7 @@ from vgjax.tracking.precision import (BSPLINE_FIR, interpolant_gradients, gradie
                                       image_noise_std, noise_limited_std)
 
 __all__ = ["select_points", "image_noise_std", "noise_limited_std", "gradient_noise_floor", "track_subsets",
-           "tracked_region", "METHODS", "WARPS", "INTERPOLATIONS"]
+           "tracked_region", "frame_pad", "METHODS", "WARPS", "INTERPOLATIONS"]
 
 #: The target-less methods of :func:`vgjax.tracking.track`.
 METHODS = ("lk", "sof")
@@ -625,8 +625,8 @@ def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
         # observations still running: the same iterations per observation, but a few slow
         # subsets no longer hold the whole batch for max_iterations (an affine warp's state is
         # more than its d, and a coarse search moves d off a 1-D mode's line: one round)
-        rounds = ([first, max_iterations - first] if warp == "translation" and search_here == 0 and max_iterations > first
-                  else [max_iterations])
+        in_rounds = warp == "translation" and search_here == 0 and max_iterations > first
+        rounds = [first, max_iterations - first] if in_rounds else [max_iterations]
         for budget in rounds:
             running = _refit_observations(arrays, t_sel, p_sel, d0, (d, zncc, std, good), min_correlation,
                                           search_here, budget, kw)
@@ -670,10 +670,18 @@ def _refit_observations(arrays, t_sel, p_sel, d0, results, min_correlation, sear
 
 
 #: How far beyond its neighbours' subsets a point may move before it leaves the region of the
-#: frames that is tracked (:func:`tracked_region`), px, at least; and the reach of the
-#: prefilter and gradient filters (the half-length of the B-spline derivative's kernel), px,
-#: within which a cut edge would change the interpolant.
-REGION_REACH_PX, _FILTER_REACH_PX = 48, (len(BSPLINE_FIR) + 1) // 2
+#: frames that is tracked (:func:`tracked_region`), px, at least.
+REGION_REACH_PX = 48
+#: The reach of the prefilter and of the gradients, px (the B-spline FIR's half-length, and
+#: one more for the coefficients' central difference): within it a cut edge would change
+#: the interpolant.
+_FILTER_REACH_PX = len(BSPLINE_FIR) // 2 + 1
+
+
+def frame_pad(subset, search_px: int) -> int:
+    """The edge, px, that the trackers add around each frame (repeated edge pixels): room
+    for a subset of ``(h, w)``, the coarse search of ``search_px`` and the 4 × 4 taps."""
+    return max(subset) + int(search_px) + 4
 
 
 def tracked_region(uv0, shape, subset, pad: int) -> tuple[slice, slice]:
@@ -702,8 +710,7 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
     (directions zero for 2-D points)."""
     C, P = len(videos), uv0.shape[1]
     T = stop - start
-    h, w = subset
-    pad = max(h, w) + int(search_px) + 4
+    pad = frame_pad(subset, search_px)
     uv = np.full((C, T, P, 2), np.nan)
     quality = np.full((C, T, P), np.nan)
     std = np.full((C, T, P, 2), np.nan)
@@ -715,7 +722,8 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
             continue
         rows, cols = tracked_region(uv0[c, idx], video.shape, subset, pad)
         origin = np.array([cols.start, rows.start])  # of the region, in the frame (u, v), px
-        reference = np.mean(np.asarray(video[start:start + reference_frames], dtype=np.float64), axis=0)[rows, cols]
+        first_frames = video[start:start + reference_frames][:, rows, cols]
+        reference = np.mean(np.asarray(first_frames, dtype=np.float64), axis=0)
         given = direction if direction is None or isinstance(direction, str) else direction[c, idx]
         # the simplified flow samples no frame, but its gradients are the B-spline's (the exact derivative)
         setup = SubsetSetup(reference, uv0[c, idx] - origin, subset, given, pad,
