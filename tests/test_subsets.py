@@ -212,7 +212,7 @@ def test_stereo_subsets_match_track_and_triangulate():
     uv0 = tracking.match_subsets(cameras, [v[0] for v in videos], pts, subset=(21, 21))
     seen = np.isfinite(uv0[1, :, 0])
     assert seen.mean() > 0.5
-    material = videos[0]._material(*videos[0]._rays_of(pts[seen]), 0.0, iterations=12)
+    material = videos[0]._material(videos[0]._rays_of(pts[seen]), 0.0, iterations=12)
     tracks = tracking.track(videos, uv0[:, seen], method="lk", subset=SUBSET)
     truth = np.stack([v.true_positions(u) for v, u in zip(videos, uv0[:, seen])])
     assert np.sqrt(np.nanmean((tracks.uv - truth) ** 2)) < 0.02

@@ -423,11 +423,11 @@ class SurfaceVideo(Video):
         n = self.n
         sub = (np.arange(W * n) + 0.5) / n - 0.5, (np.arange(H * n) + 0.5) / n - 0.5
         uu, vv = np.meshgrid(*sub)
-        self._origin, self._rays = self._rays_of(np.stack([uu.ravel(), vv.ravel()], axis=1))
+        self._rays = self._rays_of(np.stack([uu.ravel(), vv.ravel()], axis=1))
         # band-limit the printed pattern to the rays' spacing on the plate before sampling it (part of
         # the lens blur, taken out of the PSF applied after): a sharp pattern sampled at 1/n px aliases,
         # and its image then moves in steps (on stripes, motion under ~0.02 px came out 1.5x too large)
-        s = self._material(self._origin, self._rays[[0, 1, W * n]], 0.0)
+        s = self._material(tuple(a[[0, 1, W * n]] for a in self._rays), 0.0)
         ray_mm = 0.5 * (np.linalg.norm(s[1] - s[0]) + np.linalg.norm(s[2] - s[0]))
         pre_px = min(3.0 / n, self.psf_px)  # three ray spacings, px
         self._psf_after_px = float(np.sqrt(max(self.psf_px**2 - pre_px**2, 0.0)))
@@ -440,27 +440,30 @@ class SurfaceVideo(Video):
         return self.n_frames
 
     def _rays_of(self, uv):
-        """Camera centre (3,) and world directions ``(N, 3)`` of pixels ``uv (N, 2)`` (lens distortion removed)."""
+        """The rays of pixels ``uv (N, 2)`` (lens distortion removed) against the plate's plane:
+        ``(flat (N, 2) mm, slope (N, 2))``, the ray meets the plane ``z = h`` at ``flat + h slope``."""
         cam = self.camera
         x, y = (np.asarray(a) for a in cam.pixels_to_normalized(jnp.asarray(uv[:, 0]), jnp.asarray(uv[:, 1])))
         R = np.asarray(cam.R)
-        return -R.T @ np.asarray(cam.tvec), np.stack([x, y, np.ones_like(x)], axis=1) @ R
+        origin, rays = -R.T @ np.asarray(cam.tvec), np.stack([x, y, np.ones_like(x)], axis=1) @ R
+        slope = rays[:, :2] / rays[:, 2:3]
+        return origin[None, :2] - origin[2] * slope, slope
 
-    def _material(self, origin, rays, t: float, iterations: int = 4):
-        """Plate coordinates ``(N, 2)`` mm of the material seen along each ray at time ``t``:
-        the fixed point of ``s = (ray ∩ {z = u_z(s)}) - u_xy(s)``."""
-        s = (origin[None, :2] - origin[2] / rays[:, 2:3] * rays[:, :2])
+    def _material(self, rays, t: float, iterations: int = 4):
+        """Plate coordinates ``(N, 2)`` mm of the material seen along each ray ``(flat, slope)``
+        (:meth:`_rays_of`) at time ``t``: the fixed point of ``s = (ray ∩ {z = u_z(s)}) - u_xy(s)``."""
+        flat, slope = rays
+        s = flat
         for _ in range(iterations):
             u = np.asarray(self.displacement(s, t), dtype=np.float64)
-            depth = (u[:, 2] - origin[2]) / rays[:, 2]
-            s = origin[None, :2] + depth[:, None] * rays[:, :2] - u[:, :2]
+            s = flat + u[:, 2:3] * slope - u[:, :2]
         return s
 
     def ideal(self, i: int) -> np.ndarray:
         """Frame ``i`` before the sensor: ``(H, W)`` float64 mean grey levels, DN."""
         H, W = self.shape
         n = self.n
-        s = self._material(self._origin, self._rays, i / self.fs).astype(np.float32)
+        s = self._material(self._rays, i / self.fs).astype(np.float32)
         maps = (s / np.float32(self.texel_mm) - 0.5).reshape(H * n, W * n, 2)
         fine = cv2.remap(self.texture, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         if self._psf_after_px > 0:
@@ -480,8 +483,7 @@ class SurfaceVideo(Video):
     def true_positions(self, uv0) -> np.ndarray:
         """``(T, P, 2)`` exact pixels of the material points seen at ``uv0 (P, 2)`` in frame 0, px."""
         uv0 = np.asarray(uv0, dtype=np.float64).reshape(-1, 2)
-        origin, rays = self._rays_of(uv0)
-        s0 = self._material(origin, rays, 0.0, iterations=12)
+        s0 = self._material(self._rays_of(uv0), 0.0, iterations=12)
         out = np.empty((len(self), len(uv0), 2))
         for i in range(len(self)):
             u = np.asarray(self.displacement(s0, i / self.fs), dtype=np.float64)
