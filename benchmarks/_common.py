@@ -113,11 +113,12 @@ def span(values, fmt) -> str:
     return f"{fmt(min(values))}–{fmt(max(values))}"
 
 
-def run_in_tree(script: str, args: list[str], tree: str | None) -> dict:
+def run_in_tree(script: str, args: list[str], tree: str | None, env: dict | None = None) -> dict:
     """Run ``script args`` in a fresh process, with another vgjax checkout ``tree`` first on
-    the path (``None``: this one); return the JSON object its last output line holds, less
-    its ``"vgjax"`` entry (the package folder it imported, checked against ``tree``)."""
-    env = dict(os.environ)
+    the path (``None``: this one) and the variables ``env`` set; return the JSON object its
+    last output line holds, less its ``"vgjax"`` entry (the package folder it imported,
+    checked against ``tree``)."""
+    env = dict(os.environ) | (env or {})
     if tree:
         env["PYTHONPATH"] = os.path.abspath(tree) + os.pathsep + env.get("PYTHONPATH", "")
     proc = subprocess.run([sys.executable, script, *args], capture_output=True, text=True, check=True, env=env)

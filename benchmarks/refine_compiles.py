@@ -8,9 +8,11 @@ two recordings. Compilations are counted by JAX's monitoring events (the simulat
 the first fit is not counted). Warm: the median of repeated refines in one process.
 
 With ``--baseline-tree DIR`` (another checkout of vgjax, e.g. an older commit) the same
-rounds run there too, interleaved, and the table gives both side by side.
+rounds run there too, interleaved, and the table gives both side by side. With
+``--xla-flags FLAGS`` this tree also runs with ``XLA_FLAGS=FLAGS`` (interleaved alike), e.g.
+``--xla_cpu_use_fusion_emitters=false``, the XLA:CPU kernel emitters the test suite compiles with.
 
-    python benchmarks/refine_compiles.py [--rounds 3] [--baseline-tree DIR]
+    python benchmarks/refine_compiles.py [--rounds 3] [--baseline-tree DIR] [--xla-flags FLAGS]
 """
 
 import argparse
@@ -77,21 +79,31 @@ def cold(repeats: int) -> dict:
     return out
 
 
+def _seconds(run: dict, key: str) -> float:
+    return run[key]["seconds"] if isinstance(run[key], dict) else run[key]
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--baseline-tree", help="another vgjax checkout, run side by side")
+    parser.add_argument("--xla-flags", help="XLA_FLAGS for a further side: this tree compiled with them")
     parser.add_argument("--cold", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.cold:
         print(json.dumps(cold(args.repeats)))
         return
-    sides = {"this tree": None} | ({"baseline": args.baseline_tree} if args.baseline_tree else {})
+    default_flags = {"XLA_FLAGS": os.environ.get("XLA_FLAGS", "")}  # the sides without --xla-flags: as called
+    sides = {"this tree": (None, default_flags)}
+    if args.baseline_tree:
+        sides["baseline"] = (args.baseline_tree, default_flags)
+    if args.xla_flags:
+        sides[f"this tree, XLA_FLAGS={args.xla_flags}"] = (None, {"XLA_FLAGS": args.xla_flags})
     runs = {side: [] for side in sides}
-    for _ in range(args.rounds):  # interleaved: both sides see the same machine load
-        for side, tree in sides.items():
-            runs[side].append(run_in_tree(__file__, ["--cold", "--repeats", str(args.repeats)], tree))
+    for _ in range(args.rounds):  # interleaved: every side sees the same machine load
+        for side, (tree, env) in sides.items():
+            runs[side].append(run_in_tree(__file__, ["--cold", "--repeats", str(args.repeats)], tree, env))
     rows = []
     for call in ("refine", "refine, another max_steps", "refine_batch of 2"):
         for side in sides:
@@ -102,16 +114,19 @@ def main():
     for side in sides:
         rows.append(["refine, warm (median)", side, span([x["warm_refine_seconds"] for x in runs[side]],
                                                           lambda v: f"{v:.3f} s"), "", ""])
-    if args.baseline_tree:
-        first = np.array([x["refine"]["seconds"] for x in runs["this tree"]])
-        base = np.array([x["refine"]["seconds"] for x in runs["baseline"]])
-        rows.append(["first refine, this tree / baseline", "", f"{(first / base).min():.2f}–{(first / base).max():.2f}×",
-                     "", "per round"])
-        same = np.allclose(runs["this tree"][0]["damping"], runs["baseline"][0]["damping"], rtol=1e-8)
     notes = ("Each call in the order listed, in one fresh process per round (the later calls reuse what the "
-             "earlier compiled). " + (f"Fitted damping ratios the same on both sides (rtol 1e-8): {same}. "
-                                      if args.baseline_tree else ""))
-    command = baseline_command(f"python benchmarks/refine_compiles.py --rounds {args.rounds}", args.baseline_tree)
+             "earlier compiled). ")
+    this = runs["this tree"]
+    for side in list(sides)[1:]:
+        for key, what in (("refine", "first refine"), ("warm_refine_seconds", "warm refine")):
+            ratio = np.array([_seconds(x, key) for x in this]) / np.array([_seconds(x, key) for x in runs[side]])
+            rows.append([f"{what}, this tree / {side}", "", f"{ratio.min():.2f}–{ratio.max():.2f}×", "", "per round"])
+        same = np.allclose(this[0]["damping"], runs[side][0]["damping"], rtol=1e-8)
+        notes += f"Fitted damping ratios the same in this tree and {side} (rtol 1e-8): {same}. "
+    command = f"python benchmarks/refine_compiles.py --rounds {args.rounds}"
+    if args.xla_flags:
+        command += f" --xla-flags={args.xla_flags}"
+    command = baseline_command(command, args.baseline_tree)
     report("refine_compiles", "A joint fit's first call: compilations and seconds", command + ".",
            ["call", "code", "time", "compilations", "compiling"], rows, notes, {"runs": runs})
 

@@ -1,7 +1,31 @@
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+#: XLA:CPU's older elemental kernel emitters instead of its MLIR fusion emitters: they compile
+#: faster and, for the joint fit, run faster too, with the same results (a first refine
+#: 1.42-1.53x, a warm one 1.19-1.38x: ``benchmarks/results/refine_compiles.md``); the suite is
+#: mostly compilation (README, Set-up).
+FAST_COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
+def _with_fast_compile(flags: str) -> str:
+    """``flags`` plus :data:`FAST_COMPILE_FLAG` where this jaxlib knows it (an unknown flag
+    would abort every process, and XLA plans to retire the older emitters); unchanged where
+    ``XLA_FLAGS`` already chooses (so also in the xdist workers, notebook kernels and CLI
+    subprocesses, which inherit the choice)."""
+    if "xla_cpu_use_fusion_emitters" in flags:
+        return flags
+    candidate = f"{flags} {FAST_COMPILE_FLAG}".strip()
+    probe = subprocess.run([sys.executable, "-c", "import jax; jax.jit(lambda x: x + 1)(1.0)"],
+                           env={**os.environ, "XLA_FLAGS": candidate}, capture_output=True, timeout=300)
+    return candidate if probe.returncode == 0 else flags
+
+
+os.environ["XLA_FLAGS"] = _with_fast_compile(os.environ.get("XLA_FLAGS", ""))
 # One persistent compilation cache for the suite and every process it starts (notebook kernels,
 # CLI subprocesses, xdist workers): a program compiled once is read back from disk after
 # jax.clear_caches() below and in the other processes instead of being compiled again.
