@@ -195,26 +195,36 @@ def mode_animation(X0, modes, mode: int, path, *, scale: float | None = None, fr
         fps: playback rate, frames/s.
         edges: ``(E, 2)`` target pairs joined by lines (default :func:`neighbour_edges`).
     """
-    import matplotlib.pyplot as plt
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from PIL import Image
 
     X0, lim, scale, edges = _mode_geometry(X0, scale, edges)
     shape = np.nan_to_num(modes.normalized()[mode])
-    fig = plt.figure(figsize=(5, 4.6))
+    fig = Figure(figsize=(5, 4.6), dpi=80)
+    canvas = FigureCanvasAgg(fig)
     ax = fig.add_subplot(projection="3d")
     moving, markers = _mode_axes(ax, X0, X0 + scale * shape.real, edges, lim)
     ax.set_title(_mode_title(modes, mode), fontsize=9)
-
-    def draw(k):  # move the existing artists: redrawing the 3D axes per frame is 5x slower
+    artists = [*moving, markers]
+    # blitted by hand (an Animation's save draws every frame whole: the 3D axes, ticks and
+    # labels took 90 % of the time): the figure without the moving artists once, then per
+    # frame that background and the artists moved over it
+    for artist in artists:
+        artist.set_animated(True)
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
+    images = []
+    for k in range(frames):
         D = X0 + scale * (shape * np.exp(2j * np.pi * k / frames)).real
         for line, (i, j) in zip(moving, edges):
             line.set_data_3d(*D[[i, j]].T)
         markers.set_data_3d(*D.T)
-        return [*moving, markers]
-
-    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
-    anim.save(str(path), writer=PillowWriter(fps=fps), dpi=80)
-    plt.close(fig)
+        canvas.restore_region(background)
+        for artist in artists:
+            ax.draw_artist(artist)
+        images.append(Image.fromarray(np.asarray(canvas.buffer_rgba())).convert("RGB"))
+    images[0].save(str(path), save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
     return path
 
 
