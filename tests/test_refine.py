@@ -196,7 +196,7 @@ def test_gradient_through_the_solve_matches_finite_differences():
     """d(refined damping, frequency)/d(pixels, focal length) by the implicit adjoint vs central differences."""
     import jax
 
-    ex = simulate.antenna(noise_px=0.1, duration=8.0, n_targets=3)
+    ex = simulate.antenna(noise_px=0.1, **SMALL)  # the shape of the other tests: their compiled start is reused
     start = vgjax.refine(ex.cameras, ex.uv, ex.fs, ex.truth.modes)
     assert start.converged
 
