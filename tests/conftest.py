@@ -20,12 +20,16 @@ def _with_fast_compile(flags: str) -> str:
     if "xla_cpu_use_fusion_emitters" in flags:
         return flags
     candidate = f"{flags} {FAST_COMPILE_FLAG}".strip()
-    probe = subprocess.run([sys.executable, "-c", "import jax; jax.jit(lambda x: x + 1)(1.0)"],
-                           env={**os.environ, "XLA_FLAGS": candidate}, capture_output=True, timeout=300)
+    try:
+        probe = subprocess.run([sys.executable, "-c", "import jax; jax.jit(lambda x: x + 1)(1.0)"],
+                               env={**os.environ, "XLA_FLAGS": candidate}, capture_output=True, timeout=300)
+    except subprocess.TimeoutExpired:
+        return flags
     return candidate if probe.returncode == 0 else flags
 
 
 os.environ["XLA_FLAGS"] = _with_fast_compile(os.environ.get("XLA_FLAGS", ""))
+
 # One persistent compilation cache for the suite and every process it starts (notebook kernels,
 # CLI subprocesses, xdist workers): a program compiled once is read back from disk after
 # jax.clear_caches() below and in the other processes instead of being compiled again.
