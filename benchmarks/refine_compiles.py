@@ -80,6 +80,7 @@ def cold(repeats: int) -> dict:
 
 
 def _seconds(run: dict, key: str) -> float:
+    """A call's seconds in one round's results (a call's entry, or the warm median itself)."""
     return run[key]["seconds"] if isinstance(run[key], dict) else run[key]
 
 

@@ -15,9 +15,9 @@ FAST_COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
 def _with_fast_compile(flags: str) -> str:
     """``flags`` plus :data:`FAST_COMPILE_FLAG` where this jaxlib knows it (an unknown flag
     would abort every process, and XLA plans to retire the older emitters); unchanged where
-    ``XLA_FLAGS`` already chooses (so also in the xdist workers, notebook kernels and CLI
-    subprocesses, which inherit the choice)."""
-    if "xla_cpu_use_fusion_emitters" in flags:
+    ``XLA_FLAGS`` already chooses, and in an xdist worker: the controller probed once, and
+    its workers, notebook kernels and CLI subprocesses inherit what it chose."""
+    if "xla_cpu_use_fusion_emitters" in flags or os.environ.get("PYTEST_XDIST_WORKER"):
         return flags
     candidate = f"{flags} {FAST_COMPILE_FLAG}".strip()
     try:
