@@ -80,3 +80,17 @@ def _release_compiled_programs():
     maps = _memory_maps()
     if maps is None or maps > MAP_LIMIT:
         jax.clear_caches()
+
+
+#: The test files that take longest (about 40-260 s each in a clean-clone run, longest first):
+#: xdist hands out whole files in collection order (``--no-loadscope-reorder`` in
+#: ``pyproject.toml``; by default it orders them by their number of tests), so that the two
+#: workers start on these and end on the short ones together.
+LONGEST_FIRST = ("test_refine.py", "test_notebooks.py", "test_stabilization.py", "test_readme.py", "test_subsets.py",
+                 "test_ambient.py", "test_cli.py", "test_batch.py", "test_workflow.py", "test_signals.py",
+                 "test_pipeline.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
