@@ -44,53 +44,12 @@ jax.config.update("jax_enable_x64", True)
 import pytest  # noqa: E402
 
 
-def _memory_maps() -> int | None:
-    """The memory maps this process holds (``/proc/self/maps``; None where there is none)."""
-    try:
-        with open("/proc/self/maps", "rb") as maps:
-            return sum(1 for _ in maps)
-    except OSError:
-        return None
-
-
-def _map_limit() -> int:
-    """Half the memory maps a process may hold (``vm.max_map_count``, 65530 by default)."""
-    try:
-        return int(Path("/proc/sys/vm/max_map_count").read_text()) // 2
-    except (OSError, ValueError):
-        return 65530 // 2
-
-
-MAP_LIMIT = _map_limit()
-
-
 @pytest.fixture(scope="module", autouse=True)
 def _release_compiled_programs():
-    """Free the compiled programs after a module once the process holds more than half the
-    memory maps it may. Every XLA:CPU executable holds a few memory maps (about 3.4,
-    measured) until it is freed, and a process may hold at most ``vm.max_map_count``; the
-    clean-clone CI died twice in an XLA compile late in the suite though every module
-    passes alone. A worker reached about 48 000 maps in a run that never freed them, so
-    they are freed once or twice per worker; until then the traced, lowered and compiled
-    programs stay in memory for the later modules (the suite took 655 s so against 672 s
-    freeing them after every module: one clean-clone run each). Where the count cannot be
-    read (no ``/proc``), after every module; across processes the persistent compilation
-    cache shares them."""
+    """Free each module's compiled programs after it. Every XLA:CPU executable holds a few
+    memory maps (about 3.4, measured) until it is freed, and a process may hold at most
+    ``vm.max_map_count`` (65530 by default); the clean-clone CI died twice in an XLA compile
+    late in the suite though every module passes alone. Compiled functions are shared within
+    modules in memory, and across them through the persistent compilation cache."""
     yield
-    maps = _memory_maps()
-    if maps is None or maps > MAP_LIMIT:
-        jax.clear_caches()
-
-
-#: The test files that take longest (about 40-260 s each in a clean-clone run, longest first):
-#: xdist hands out whole files in collection order (``--no-loadscope-reorder`` in
-#: ``pyproject.toml``; by default it orders them by their number of tests), so that the two
-#: workers start on these and end on the short ones together.
-LONGEST_FIRST = ("test_refine.py", "test_notebooks.py", "test_stabilization.py", "test_readme.py", "test_subsets.py",
-                 "test_ambient.py", "test_cli.py", "test_batch.py", "test_workflow.py", "test_signals.py",
-                 "test_pipeline.py")
-
-
-def pytest_collection_modifyitems(config, items):
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
+    jax.clear_caches()
