@@ -8,7 +8,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 #: XLA:CPU's older elemental kernel emitters instead of its MLIR fusion emitters: they compile
 #: faster and, for the joint fit, run faster too, with the same results (a first refine
 #: 1.42-1.53x, a warm one 1.19-1.38x: ``benchmarks/results/refine_compiles.md``); the suite is
-#: mostly compilation (README, Set-up).
+#: about 40 % compilation (README, Set-up).
 FAST_COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
 
 

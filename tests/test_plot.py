@@ -65,6 +65,10 @@ def test_mode_animation_gif(tmp_path):
         first = np.asarray(im.convert("L"))
         im.seek(3)  # half a cycle later the shape is mirrored: the frames differ
         assert np.abs(first.astype(int) - np.asarray(im.convert("L")).astype(int)).sum() > 0
+    for kw, what in ((dict(frames=0), "frames"), (dict(fps=0), "fps"), (dict(mode=joint.modes.n_modes), "mode")):
+        with pytest.raises(vgjax.InputError, match=what):
+            plot.mode_animation(joint.X0, joint.modes, kw.pop("mode", 0), tmp_path / "bad.gif", **kw)
+    assert not (tmp_path / "bad.gif").exists()
     plt.close("all")
 
 

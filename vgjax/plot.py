@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from vgjax import validation
 from vgjax.errors import InputError
 
 __all__ = ["displacement", "stabilization_diagram", "mode_shapes", "mode_animation", "mac_matrix", "compare",
@@ -199,6 +200,10 @@ def mode_animation(X0, modes, mode: int, path, *, scale: float | None = None, fr
     from matplotlib.figure import Figure
     from PIL import Image
 
+    frames = validation.positive("frames", frames, integer=True)
+    fps = validation.positive("fps", fps)
+    if not (isinstance(mode, (int, np.integer)) and 0 <= mode < modes.n_modes):
+        raise InputError(f"mode must be an index in [0, {modes.n_modes}), got {mode!r}")
     X0, lim, scale, edges = _mode_geometry(X0, scale, edges)
     shape = np.nan_to_num(modes.normalized()[mode])
     fig = Figure(figsize=(5, 4.6), dpi=80)
