@@ -180,3 +180,23 @@ def test_calibrated_cameras_carry_a_board_calibrations_error():
         errors.append(float(np.linalg.norm(np.asarray(cams[1].center) - np.asarray(ex.cameras[1].center))))
         assert cams[1].image_size == ex.cameras[1].image_size
     assert errors[0] < errors[1] and errors[0] < 5.0
+
+
+def test_surface_rays_are_interpolated_from_the_pixel_centres_within_their_tolerance():
+    """render_surface solves where the rays meet the deformed plate at the pixel centres and
+    interpolates to its 4 x 4 rays per pixel: against the fixed point on every ray, under
+    1e-3 texel (2.5e-4 px here; float32 alone rounds to 6e-5 texel) for a plate that bends,
+    strains and moves out of plane."""
+    K = np.array([[1000.0, 0.0, 80.0], [0.0, 1000.0, 32.0], [0.0, 0.0, 1.0]])
+    camera = simulate.look_at(K, center=(100.0, 25.0, 1000.0), target=(100.0, 25.0, 0.0), up=(0.0, -1.0, 0.0),
+                              image_size=(160, 64))
+
+    def bend(s, t):
+        x = s[:, 0] / 200.0
+        return np.stack([0.3 * np.sin(np.pi * x), 0.8 * x**2 * (3 - x) + 0.01 * s[:, 1], 5.0 * np.sin(2 * x)], 1) * t
+
+    video = simulate.render_surface(camera, bend, 2, 1.0, size_mm=(200, 50), feature_mm=2.0)
+    exact = (video._material(video._rays, 1.0) / video.texel_mm - 0.5).reshape(video._texel_maps(1.0).shape)
+    moved = np.abs(exact - (video._rays[0] / video.texel_mm - 0.5).reshape(exact.shape)).max()
+    assert moved > 5.0  # texels: the plate moved
+    assert np.abs(video._texel_maps(1.0) - exact).max() < 1e-3

@@ -396,6 +396,14 @@ def _texture(pattern: str, size_mm, texel_mm: float, feature_mm: float, rng) -> 
     return img
 
 
+def _linear_weights(p):
+    """Linear interpolation from the values at pixel centres ``-1, 0, ..., N`` (index ``j + 1``
+    for centre ``j``) to the positions ``p`` (px, ``-1 <= p < N``): ``(index, weight)``, the value
+    at ``p`` is ``(1 - weight) v[index] + weight v[index + 1]``."""
+    j = np.floor(p)
+    return j.astype(int) + 1, p - j
+
+
 class SurfaceVideo(Video):
     """Frames of a textured plate (plane ``z = 0`` of the world, ``0 <= x <= width``,
     ``0 <= y <= height`` mm) deforming by a displacement field, seen by one camera; rendered
@@ -424,6 +432,14 @@ class SurfaceVideo(Video):
         sub = (np.arange(W * n) + 0.5) / n - 0.5, (np.arange(H * n) + 0.5) / n - 0.5
         uu, vv = np.meshgrid(*sub)
         self._rays = self._rays_of(np.stack([uu.ravel(), vv.ravel()], axis=1))
+        # the ray-plate intersection is solved at the pixel centres (and a ring of one pixel
+        # around them) and its offset from the undeformed plate interpolated bilinearly to the
+        # supersamples: the displacement field is smooth over a pixel, and the fixed point on
+        # every ray cost 16x the evaluations of it (90 % of a frame's time at 4x4 rays per pixel)
+        uc, vc = np.meshgrid(np.arange(-1.0, W + 1), np.arange(-1.0, H + 1))
+        self._pixel_rays = self._rays_of(np.stack([uc.ravel(), vc.ravel()], axis=1))
+        self._to_rays = tuple(_linear_weights(p.astype(np.float32)) for p in sub)
+        self._ray_texels = (self._rays[0] / self.texel_mm - 0.5).astype(np.float32).reshape(H * n, W * n, 2)
         # band-limit the printed pattern to the rays' spacing on the plate before sampling it (part of
         # the lens blur, taken out of the PSF applied after): a sharp pattern sampled at 1/n px aliases,
         # and its image then moves in steps (on stripes, motion under ~0.02 px came out 1.5x too large)
@@ -459,12 +475,22 @@ class SurfaceVideo(Video):
             s = flat + u[:, 2:3] * slope - u[:, :2]
         return s
 
+    def _texel_maps(self, t: float) -> np.ndarray:
+        """``(H n, W n, 2)`` float32 texture coordinates (texels) seen by each ray at time ``t``:
+        the offsets from the undeformed plate solved at the pixel centres, interpolated to the rays."""
+        H, W = self.shape
+        offset = self._material(self._pixel_rays, t) - self._pixel_rays[0]
+        offset = (offset / self.texel_mm).astype(np.float32).reshape(H + 2, W + 2, 2)
+        (iu, wu), (iv, wv) = self._to_rays
+        offset = offset[:, iu] * (1 - wu)[:, None] + offset[:, iu + 1] * wu[:, None]  # along u: (H + 2, W n, 2)
+        maps = offset[iv] * (1 - wv)[:, None, None] + offset[iv + 1] * wv[:, None, None]  # along v: (H n, W n, 2)
+        return maps + self._ray_texels
+
     def ideal(self, i: int) -> np.ndarray:
         """Frame ``i`` before the sensor: ``(H, W)`` float64 mean grey levels, DN."""
         H, W = self.shape
         n = self.n
-        s = self._material(self._rays, i / self.fs).astype(np.float32)
-        maps = (s / np.float32(self.texel_mm) - 0.5).reshape(H * n, W * n, 2)
+        maps = self._texel_maps(i / self.fs)
         fine = cv2.remap(self.texture, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         if self._psf_after_px > 0:
             fine = cv2.GaussianBlur(fine, (0, 0), sigmaX=self._psf_after_px * n, sigmaY=self._psf_after_px * n)
@@ -500,6 +526,9 @@ def render_surface(camera: Camera, displacement, n_frames: int, fs: float, *, pa
     formation is not a subset translation (the trackers' model) — a perspective camera, a
     surface that bends and strains, each pixel the mean of ``supersample²`` rays through a
     Gaussian lens PSF, photon and read noise, quantisation (as :func:`render_corners_optical`).
+    Where each ray meets the deformed plate is solved at the pixel centres and interpolated
+    linearly to the rays, so ``displacement`` should be smooth over a pixel (a frame's grey
+    levels then differ from a solve on every ray by under 1e-5 of ``contrast``).
     Part of the PSF (up to three ray spacings) band-limits the printed pattern before the rays
     sample it, the rest blurs the sampled image: a sharp pattern sampled at ``1/supersample`` px
     aliases and its image moves in steps (stripes moved 1.6x too far at 0.01 px without it;
