@@ -36,8 +36,10 @@ def _shell_lines() -> list[str]:
 
 
 SHELL = _shell_lines()
-#: (README text, what the test runs instead): the README's record lengths, shortened
-SMALLER = [("duration=60.0", "duration=5.0"), ("ex.fs, 60.0,", "ex.fs, 5.0,")]
+#: (README text, what the test runs instead): the README's record lengths, shortened, at the
+#: sizes of ``tests/test_refine.py``'s ``SMALL`` (8 s, 6 targets), whose compiled programs the
+#: persistent compilation cache then shares with these blocks
+SMALLER = [("duration=60.0", "duration=8.0, n_targets=6"), ("ex.fs, 60.0,", "ex.fs, 8.0,")]
 
 
 @pytest.fixture

@@ -302,7 +302,7 @@ def test_outlier_report_points_at_mistracked_observations():
 def test_condition_number_reported_and_warned():
     from vgjax.joint import ILL_CONDITIONED
 
-    ex = simulate.antenna(noise_px=0.1, duration=2.0, n_targets=4)
+    ex = simulate.antenna(noise_px=0.1, duration=2.0, n_targets=6)  # the shape of the short-record test
     init = _perturbed(ex.truth)
     fit = vgjax.refine(ex.cameras, ex.uv, ex.fs, init, noise_px=0.1)
     assert 1 < float(fit.condition_number) < ILL_CONDITIONED
