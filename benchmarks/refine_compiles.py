@@ -9,10 +9,12 @@ the first fit is not counted). Warm: the median of repeated refines in one proce
 
 With ``--baseline-tree DIR`` (another checkout of vgjax, e.g. an older commit) the same
 rounds run there too, interleaved, and the table gives both side by side. With
-``--xla-flags FLAGS`` this tree also runs with ``XLA_FLAGS=FLAGS`` (interleaved alike), e.g.
-``--xla_cpu_use_fusion_emitters=false``, the XLA:CPU kernel emitters the test suite compiles with.
+``--xla-flags FLAGS`` (repeatable) this tree also runs with ``XLA_FLAGS=FLAGS`` (interleaved
+alike), e.g. ``--xla_cpu_use_fusion_emitters=false``, the XLA:CPU kernel emitters the test
+suite compiles with, and ``"--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=0"``,
+both of the suite's flags (``tests/conftest.py``).
 
-    python benchmarks/refine_compiles.py [--rounds 3] [--baseline-tree DIR] [--xla-flags FLAGS]
+    python benchmarks/refine_compiles.py [--rounds 3] [--baseline-tree DIR] [--xla-flags FLAGS ...]
 """
 
 import argparse
@@ -89,7 +91,8 @@ def main():
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--baseline-tree", help="another vgjax checkout, run side by side")
-    parser.add_argument("--xla-flags", help="XLA_FLAGS for a further side: this tree compiled with them")
+    parser.add_argument("--xla-flags", action="append", default=[],
+                        help="XLA_FLAGS for a further side: this tree compiled with them (repeatable)")
     parser.add_argument("--cold", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.cold:
@@ -99,8 +102,8 @@ def main():
     sides = {"this tree": (None, default_flags)}
     if args.baseline_tree:
         sides["baseline"] = (args.baseline_tree, default_flags)
-    if args.xla_flags:
-        sides[f"this tree, XLA_FLAGS={args.xla_flags}"] = (None, {"XLA_FLAGS": args.xla_flags})
+    for flags in args.xla_flags:
+        sides[f"this tree, XLA_FLAGS={flags}"] = (None, {"XLA_FLAGS": flags})
     runs = {side: [] for side in sides}
     for _ in range(args.rounds):  # interleaved: every side sees the same machine load
         for side, (tree, env) in sides.items():
@@ -125,8 +128,8 @@ def main():
         same = np.allclose(this[0]["damping"], runs[side][0]["damping"], rtol=1e-8)
         notes += f"Fitted damping ratios the same in this tree and {side} (rtol 1e-8): {same}. "
     command = f"python benchmarks/refine_compiles.py --rounds {args.rounds}"
-    if args.xla_flags:
-        command += f" --xla-flags={args.xla_flags}"
+    for flags in args.xla_flags:
+        command += f" --xla-flags={flags}" if " " not in flags else f' --xla-flags="{flags}"'
     command = baseline_command(command, args.baseline_tree)
     report("refine_compiles", "A joint fit's first call: compilations and seconds", command + ".",
            ["call", "code", "time", "compilations", "compiling"], rows, notes, {"runs": runs})

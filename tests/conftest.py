@@ -5,21 +5,33 @@ from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-#: XLA:CPU's older elemental kernel emitters instead of its MLIR fusion emitters: they compile
-#: faster and, for the joint fit, run faster too, with the same results (a first refine
-#: 1.42-1.53x, a warm one 1.19-1.38x: ``benchmarks/results/refine_compiles.md``); the suite is
-#: about 40 % compilation (README, Set-up).
-FAST_COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
+#: XLA flags the suite compiles with: the same results to rounding, and a first refine
+#: compiles in 2.5-2.6 s instead of 7.6-10.6 s with XLA's defaults
+#: (``benchmarks/results/refine_compiles.md``); with the defaults the suite is about 40 %
+#: compilation (README, Set-up):
+#:
+#: - XLA:CPU's older elemental kernel emitters instead of its MLIR fusion emitters: they
+#:   compile faster and, for the joint fit, run faster too;
+#: - no LLVM optimisation in XLA:CPU's code generation: compiling halves again, and the
+#:   compiled code runs slower (a warm refine 0.45-0.48 s against 0.21-0.22 s with the first
+#:   flag alone), which the suite's small sizes barely feel.
+#:
+#: Users get XLA's defaults: the library sets no flag.
+FAST_COMPILE_FLAGS = {"xla_cpu_use_fusion_emitters": "--xla_cpu_use_fusion_emitters=false",
+                      "xla_backend_optimization_level": "--xla_backend_optimization_level=0"}
 
 
 def _with_fast_compile(flags: str) -> str:
-    """``flags`` plus :data:`FAST_COMPILE_FLAG` where this jaxlib knows it (an unknown flag
-    would abort every process, and XLA plans to retire the older emitters); unchanged where
-    ``XLA_FLAGS`` already chooses, and in an xdist worker: the controller probed once, and
-    its workers, notebook kernels and CLI subprocesses inherit what it chose."""
-    if "xla_cpu_use_fusion_emitters" in flags or os.environ.get("PYTEST_XDIST_WORKER"):
+    """``flags`` plus each of :data:`FAST_COMPILE_FLAGS` it does not set, where this jaxlib
+    knows them (an unknown flag would abort every process, and XLA plans to retire the older
+    emitters); unchanged in an xdist worker: the controller probed once, and its workers,
+    notebook kernels and CLI subprocesses inherit what it chose."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
         return flags
-    candidate = f"{flags} {FAST_COMPILE_FLAG}".strip()
+    added = [flag for name, flag in FAST_COMPILE_FLAGS.items() if name not in flags]
+    if not added:
+        return flags
+    candidate = " ".join([flags, *added]).strip()
     try:
         probe = subprocess.run([sys.executable, "-c", "import jax; jax.jit(lambda x: x + 1)(1.0)"],
                                env={**os.environ, "XLA_FLAGS": candidate}, capture_output=True, timeout=300)

@@ -83,7 +83,10 @@ def test_tracks_recordings_with_a_reference(tmp_path, client):
     (tmp_path / "project.toml").write_text('output = "out"\n[calibration]\ncameras = "cameras.json"\n')
     reference = vgjax.Modes(frequency=ex.truth.frequency, damping=ex.truth.damping, shapes=ex.truth.shapes,
                             emac=np.ones(5), mpc=np.ones(5))
-    camp = batch.run(data, tmp_path / "project.toml", client=client, reference=reference, progress=False)
+    # the suite's compilation cache (the test above checks the default, OUT/.jax_cache): the
+    # workers read the solver of this shape (test_refine's SMALL) that the suite compiled
+    camp = batch.run(data, tmp_path / "project.toml", client=client, reference=reference, progress=False,
+                     cache_dir=os.environ["JAX_COMPILATION_CACHE_DIR"])
     assert [r["status"] for r in camp.recordings] == ["ok"]
     rows = camp.table
     assert len(rows) == 5 and [r["reference_frequency_hz"] for r in rows] == pytest.approx(ex.truth.frequency)
