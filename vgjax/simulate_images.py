@@ -431,7 +431,7 @@ class SurfaceVideo(Video):
         n = self.n
         sub = (np.arange(W * n) + 0.5) / n - 0.5, (np.arange(H * n) + 0.5) / n - 0.5
         uu, vv = np.meshgrid(*sub)
-        self._rays = self._rays_of(np.stack([uu.ravel(), vv.ravel()], axis=1))
+        rays = self._rays_of(np.stack([uu.ravel(), vv.ravel()], axis=1))
         # the ray-plate intersection is solved at the pixel centres (and a ring of one pixel
         # around them) and its offset from the undeformed plate interpolated bilinearly to the
         # supersamples: the displacement field is smooth over a pixel, and the fixed point on
@@ -439,11 +439,11 @@ class SurfaceVideo(Video):
         uc, vc = np.meshgrid(np.arange(-1.0, W + 1), np.arange(-1.0, H + 1))
         self._pixel_rays = self._rays_of(np.stack([uc.ravel(), vc.ravel()], axis=1))
         self._to_rays = tuple(_linear_weights(p.astype(np.float32)) for p in sub)
-        self._ray_texels = (self._rays[0] / self.texel_mm - 0.5).astype(np.float32).reshape(H * n, W * n, 2)
+        self._ray_texels = (rays[0] / self.texel_mm - 0.5).astype(np.float32).reshape(H * n, W * n, 2)
         # band-limit the printed pattern to the rays' spacing on the plate before sampling it (part of
         # the lens blur, taken out of the PSF applied after): a sharp pattern sampled at 1/n px aliases,
         # and its image then moves in steps (on stripes, motion under ~0.02 px came out 1.5x too large)
-        s = self._material(tuple(a[[0, 1, W * n]] for a in self._rays), 0.0)
+        s = self._material(tuple(a[[0, 1, W * n]] for a in rays), 0.0)
         ray_mm = 0.5 * (np.linalg.norm(s[1] - s[0]) + np.linalg.norm(s[2] - s[0]))
         pre_px = min(3.0 / n, self.psf_px)  # three ray spacings, px
         self._psf_after_px = float(np.sqrt(max(self.psf_px**2 - pre_px**2, 0.0)))
