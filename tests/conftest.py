@@ -14,7 +14,8 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 #:   compile faster and, for the joint fit, run faster too;
 #: - no LLVM optimisation in XLA:CPU's code generation: compiling halves again, and the
 #:   compiled code runs slower (a warm refine 0.45-0.48 s against 0.21-0.22 s with the first
-#:   flag alone), which the suite's small sizes barely feel.
+#:   flag alone). From an empty cache the suite is faster with it (538 s against 673-692 s in
+#:   a working tree), from a full one slower (the inner loop 180 s against 148 s; README, Set-up).
 #:
 #: Users get XLA's defaults: the library sets no flag.
 FAST_COMPILE_FLAGS = {"xla_cpu_use_fusion_emitters": "--xla_cpu_use_fusion_emitters=false",
@@ -54,10 +55,9 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 # the same in this process where a plugin imported jax before this file set the variables
 # (``pytest -n0``: jax reads them once, when it is imported)
-jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
-jax.config.update("jax_persistent_cache_min_compile_time_secs",
-                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]))
+for _variable, _type in (("JAX_COMPILATION_CACHE_DIR", str), ("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", float),
+                         ("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", int)):
+    jax.config.update(_variable.lower(), _type(os.environ[_variable]))
 
 import pytest  # noqa: E402
 

@@ -196,10 +196,10 @@ def test_surface_rays_are_interpolated_from_the_pixel_centres_within_their_toler
         return np.stack([0.3 * np.sin(np.pi * x), 0.8 * x**2 * (3 - x) + 0.01 * s[:, 1], 5.0 * np.sin(2 * x)], 1) * t
 
     video = simulate.render_surface(camera, bend, 2, 1.0, size_mm=(200, 50), feature_mm=2.0)
-    n = video.n
-    uu, vv = np.meshgrid((np.arange(160 * n) + 0.5) / n - 0.5, (np.arange(64 * n) + 0.5) / n - 0.5)  # the rays, px
+    (H, W), n = video.shape, video.n
+    uu, vv = np.meshgrid((np.arange(W * n) + 0.5) / n - 0.5, (np.arange(H * n) + 0.5) / n - 0.5)  # the rays, px
     rays = video._rays_of(np.stack([uu.ravel(), vv.ravel()], axis=1))
-    exact = (video._material(rays, 1.0) / video.texel_mm - 0.5).reshape(64 * n, 160 * n, 2)
+    exact = (video._material(rays, 1.0) / video.texel_mm - 0.5).reshape(H * n, W * n, 2)
     moved = np.abs(exact - (rays[0] / video.texel_mm - 0.5).reshape(exact.shape)).max()
     assert moved > 5.0  # texels: the plate moved
     assert np.abs(video._texel_maps(1.0) - exact).max() < 1e-3

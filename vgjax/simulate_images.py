@@ -527,8 +527,8 @@ def render_surface(camera: Camera, displacement, n_frames: int, fs: float, *, pa
     surface that bends and strains, each pixel the mean of ``supersample²`` rays through a
     Gaussian lens PSF, photon and read noise, quantisation (as :func:`render_corners_optical`).
     Where each ray meets the deformed plate is solved at the pixel centres and interpolated
-    linearly to the rays, so ``displacement`` should be smooth over a pixel (a frame's grey
-    levels then differ from a solve on every ray by under 1e-5 of ``contrast``).
+    linearly to the rays, so ``displacement`` should be smooth over a pixel (the rays' texture
+    coordinates are then within 1e-3 texel of a solve on every ray: ``tests/test_simulate.py``).
     Part of the PSF (up to three ray spacings) band-limits the printed pattern before the rays
     sample it, the rest blurs the sampled image: a sharp pattern sampled at ``1/supersample`` px
     aliases and its image moves in steps (stripes moved 1.6x too far at 0.01 px without it;
