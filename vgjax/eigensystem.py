@@ -328,7 +328,8 @@ def _modal_realization(A, O, x0, masks, m: int, r: int, fs):
 
     Args:
         A: ``(K, N, N)`` state matrices, each zero outside its order's leading block.
-        O: ``(K, r m, N)`` observability matrices ``[C; C A; ...; C A^(r-1)]`` (masked alike).
+        O: ``(r m, N)`` observability matrix ``[C; C A; ...; C A^(r-1)]`` of the top order
+            (order ``n`` keeps its first ``n`` columns); only its first and last block rows are used.
         x0: ``(K, N)`` initial states (ERA: the first Hankel column), or None (SSI-cov:
             no initial state; the shapes are then ``C v`` scaled to unit peak).
         masks: ``(K, N)`` 1 for the states of each order. m: channels. r: block rows of ``O``. fs: sampling rate, Hz.
@@ -342,7 +343,7 @@ def _modal_realization(A, O, x0, masks, m: int, r: int, fs):
     # invariant to the eigenvectors' scale and phase (phi q0, EMAC, MPC).
     z, V = jax.lax.linalg.eig(A, compute_left_eigenvectors=False, enable_eigvec_derivs=True)  # (K, N), (K, N, N)
     genuine = jnp.sum(jnp.abs(V) ** 2 * masks[:, :, None], axis=1) > 0.5  # eigvec lives in the first n states
-    phi = O[:, :m].astype(V.dtype) @ V  # C V (K, m, N): only the first and last block rows of O V are used
+    phi = (O[None, :m] * masks[:, None, :]).astype(V.dtype) @ V  # C V (K, m, N)
     lam = jnp.log(z) * fs
     freq = jnp.abs(lam) / (2.0 * jnp.pi)
     damp = -jnp.real(lam) / jnp.abs(lam)
@@ -360,7 +361,7 @@ def _modal_realization(A, O, x0, masks, m: int, r: int, fs):
         q0 = jnp.linalg.solve(V, x0.astype(V.dtype)[..., None])[..., 0]  # modal initial state
         shapes = 2.0 * phi_s * take(q0)[:, None, :]
     # EMAC from the observability matrix: identified last block row vs phi z^(r-1)
-    last = take_cols(O[:, (r - 1) * m:].astype(V.dtype) @ V)
+    last = take_cols((O[None, (r - 1) * m:] * masks[:, None, :]).astype(V.dtype) @ V)
     pred = phi_s * (z_s ** (r - 1))[:, None, :]
     ratio = last / jnp.where(pred == 0, 1.0, pred)
     mag = jnp.abs(ratio)
@@ -426,7 +427,7 @@ def _realize(y, fs, orders, r: int, N: int, direct: bool):
     O_full = P * jnp.sqrt(sig)[None, :]  # observability P D^{1/2}, (r m, N)
     masks = _order_masks(orders, N, y.dtype)  # (K, N)
     A = A_full[None] * masks[:, :, None] * masks[:, None, :]
-    out = _modal_realization(A, O_full[None] * masks[:, None, :], x0_full[None] * masks, masks, m, r, fs)
+    out = _modal_realization(A, O_full, x0_full[None] * masks, masks, m, r, fs)
     return {**out, "singular_values": sig, "noise_variance": noise_variance}
 
 
@@ -456,12 +457,11 @@ def _realize_ssi(y, fs, orders, r: int, N: int):
     sig = jnp.sqrt(jnp.clip(evals[::-1][:N], 1e-300))
     O_full = evecs[:, ::-1][:, :N] * jnp.sqrt(sig)[None, :]
     masks = _order_masks(orders, N, y.dtype)
-    O = O_full[None] * masks[:, None, :]  # (K, r m, N)
-    up, down = O[:, : (r - 1) * m], O[:, m:]
-    gram = jnp.einsum("kin,kil->knl", up, up) + jax.vmap(jnp.diag)(1.0 - masks)
-    A = linalg.cho_solve(linalg.cholesky(gram), jnp.einsum("kin,kil->knl", up, down))  # O_up^+ O_down
-    A = A * masks[:, :, None] * masks[:, None, :]
-    out = _modal_realization(A, O, None, masks, m, r, fs)
+    both = masks[:, :, None] * masks[:, None, :]  # (K, N, N): each order's leading block
+    up, down = O_full[: (r - 1) * m], O_full[m:]
+    gram = (up.T @ up)[None] * both + jax.vmap(jnp.diag)(1.0 - masks)  # order n: O_up^T O_up of its n columns
+    A = linalg.cho_solve(linalg.cholesky(gram), (up.T @ down)[None] * both) * both  # O_up^+ O_down
+    out = _modal_realization(A, O_full, None, masks, m, r, fs)
     return {**out, "singular_values": sig, "noise_variance": jnp.asarray(jnp.nan)}
 
 

@@ -211,7 +211,8 @@ def classify_excitation(y, fs: float, frequency, damping=None, *, neighbours=Non
         # along their dominant direction in the band: one modal channel, its noise averaged down
         strongest = np.argsort(-np.sum(scaled_power * gain[:, None] ** 2, axis=0))[:MAX_BAND_CHANNELS]
         Fs = F[:, strongest] / scale[strongest]
-        u = np.linalg.svd(Fs * gain[:, None], full_matrices=False)[2][0].conj() if strongest.size > 1 else np.ones(1)
+        band = Fs * gain[:, None]  # its dominant right singular vector: the top eigenvector of its Gram matrix
+        u = np.linalg.eigh(band.conj().T @ band)[1][:, -1] if strongest.size > 1 else np.ones(1)
         Fz = Fs @ u
         env = np.abs(np.fft.ifft(2 * Fz * gain))
         # the noise level near the band, where neither this mode's spectral tail nor another mode is
