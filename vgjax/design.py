@@ -285,9 +285,13 @@ _objective_jit = jax.jit(_objective, static_argnames=_STATIC)
 
 def _bfgs(fun, x0, steps: int, max_step: float = 0.1, ftol: float = 1e-6):
     """Minimise ``fun(x) -> (value, grad)`` by BFGS with an Armijo backtracking line search
-    (Nocedal & Wright 2006, Alg. 6.1 and 3.1); the first step is at most ``max_step`` long
-    in every coordinate (m or rad); stops when a step lowers the value by less than
-    ``ftol (1 + |value|)``. Returns ``(x, value, history of accepted values)``."""
+    (Nocedal & Wright 2006, Alg. 6.1 and 3.1); every trial step is at most ``max_step`` long
+    in every coordinate (m or rad: the first by the scale of the starting inverse Hessian,
+    later ones by shortening the direction, as Press et al. 2007, *Numerical Recipes*,
+    Sec. 9.7, ``lnsrch``'s ``stpmax``; an uncapped quasi-Newton step across the penalties'
+    hinges is tens of metres, and halving it back costs ten evaluations a step); stops when
+    a step lowers the value by less than ``ftol (1 + |value|)``. Returns ``(x, value,
+    history of accepted values)``."""
     x = np.asarray(x0, float)
     f, g = fun(x)
     H = np.eye(x.size) * min(1.0, max_step / max(np.max(np.abs(g)), 1e-300))
@@ -297,6 +301,7 @@ def _bfgs(fun, x0, steps: int, max_step: float = 0.1, ftol: float = 1e-6):
         if not g @ p < 0:  # not a descent direction: restart from the scaled gradient
             H = np.eye(x.size) * min(1.0, max_step / max(np.max(np.abs(g)), 1e-300))
             p = -H @ g
+        p = p * min(1.0, max_step / max(np.max(np.abs(p)), 1e-300))
         t = 1.0
         while True:
             f_new, g_new = fun(x + t * p)
