@@ -21,7 +21,8 @@ from vgjax.stabilization_diagram import Stabilization, identify, stabilization  
 from vgjax.next import next_correlations  # noqa: E402
 from vgjax.excitation import classify_excitation  # noqa: E402
 from vgjax.pipeline import two_stage  # noqa: E402
-from vgjax import calibrate, fullfield, io, model, plot, simulate, tracking  # noqa: E402
+from vgjax import calibrate, fullfield, io, plot, simulate, tracking  # noqa: E402
+from vgjax import model  # noqa: E402, F401 (the motion model's old home, kept as vgjax.model for existing code)
 from vgjax.joint import (Fit, Prior, block_bootstrap, crlb, crlb_signals, outlier_report, refine,  # noqa: E402
                          refine_batch, refine_signals, residuals)
 from vgjax.results import Results  # noqa: E402
