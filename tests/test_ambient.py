@@ -7,7 +7,7 @@ import warnings
 
 import numpy as np
 import pytest
-from helpers import DATA, decay_signal
+from helpers import DATA, cantilever_beam, decay_signal
 
 import vgjax
 from vgjax import simulate
@@ -68,6 +68,25 @@ def test_the_excitation_is_told_from_the_data():
     htc = np.loadtxt(DATA / "htc_heritage_court" / "dherita1.asc")
     check = classify_excitation(htc, 40.0, [1.23, 1.29, 1.45, 3.85, 4.24])
     assert check.kind == "ambient" and check.statistic > 2 * check.threshold
+
+
+def test_a_fast_free_decay_is_no_ambient_record_for_want_of_a_tapered_peak():
+    """A free decay of a 1.2 m cantilever (benchmarks/design.py's planned layout, recording
+    81018), triangulated with calibrated cameras: its 29 Hz mode (0.3 %) is over in a few
+    seconds, where the Hann taper is 0. Its band's width was read from what the tapered
+    spectrum had left (6 Hz), the band held the 23 Hz mode, and the beat read as ambient:
+    refine then fitted a free decay as ambient data (damping 6 bounds off). The width now
+    comes from the untapered spectrum where the peak stands far higher there."""
+    X0, f, z, s = cantilever_beam()
+    K = np.array([[1400.0, 0.0, 640.0], [0.0, 1400.0, 400.0], [0.0, 0.0, 1.0]])
+    cams = [vgjax.Camera(K, rvec=r, tvec=t, image_size=(1280, 800)) for r, t in (
+        ([1.67848842947, -0.053234785685, 0.440323019247], [195.151897662, 329.234995972, 1481.946892163]),
+        ([1.701438516377, 0.2039313048, -0.190402713434], [-377.204884381, 438.565863116, 1815.186077541]))]
+    ex = simulate.experiment(cams, X0, {"frequency": f, "damping": z, "shapes": s}, 100.0, 30.0, 0.1, seed=81018)
+    calibrated, _ = simulate.calibrated_cameras(cams, 0.1, seed=81018)
+    X = np.asarray(vgjax.triangulate(calibrated, ex.uv, refine_steps=1))
+    check = classify_excitation(X - X.mean(axis=0), 100.0, f, z)
+    assert check.kind == "free", check.describe()
 
 
 def test_identify_and_refine_signals_take_an_ambient_record_as_ambient():

@@ -46,7 +46,7 @@ import numpy as np
 from vgjax.errors import InputError
 
 __all__ = ["ExcitationCheck", "classify_excitation", "EXCITATIONS", "AMBIENT_SCATTER", "SNR_FLOOR",
-           "MIN_CORRELATION_TIMES"]
+           "MIN_CORRELATION_TIMES", "EARLY_ENERGY"]
 
 #: What ``excitation=`` accepts.
 EXCITATIONS = ("free", "ambient", "auto")
@@ -60,6 +60,10 @@ MIN_CORRELATION_TIMES = 3.0
 #: A band is tested only where its usable envelope spans this many of the band-pass
 #: filter's time constants ``1 / (2 pi width)`` (fewer values are not independent).
 MIN_SPAN = 4.0
+#: A mode whose peak in the untapered spectrum stands this many times higher than in the Hann-tapered
+#: one (both relative to their broadband level; about 1 for a stationary response) is a decay that is
+#: over early in the record: its filter width is read from the untapered spectrum.
+EARLY_ENERGY = 4.0
 #: At most this many channels, the strongest in a band, are combined into its modal channel.
 MAX_BAND_CHANNELS = 32
 #: The band's noise level is read this many band-pass widths away (inner, outer edge), clear of
@@ -108,25 +112,36 @@ def check_excitation(excitation) -> str:
     return excitation
 
 
-def _smoothed_periodogram(x, fs: float):
-    """``(freq, psd)``: the channels' Hann-windowed periodograms, each divided by its median
-    (its broadband level: channels in other units, or that hold only noise, such as most of
-    a field's principal components, neither dominate nor flatten the sum), summed, and
-    smoothed over ``max(3, T // 2000)`` bins (Daniell): the peaks keep the record's own
-    resolution, ``1 / T``."""
+def _smoothed_periodogram(x, fs: float, window: bool = True):
+    """``(freq, psd)``: the channels' Hann-windowed (``window``; else unwindowed)
+    periodograms, each divided by its median (its broadband level: channels in other units,
+    or that hold only noise, such as most of a field's principal components, neither
+    dominate nor flatten the sum), summed, and smoothed over ``max(3, T // 2000)`` bins
+    (Daniell): the peaks keep the record's own resolution, ``1 / T``."""
     T = x.shape[0]
-    P = np.abs(np.fft.rfft((x - x.mean(axis=0)) * np.hanning(T)[:, None], axis=0)) ** 2
+    taper = np.hanning(T)[:, None] if window else 1.0
+    P = np.abs(np.fft.rfft((x - x.mean(axis=0)) * taper, axis=0)) ** 2
     P = (P / np.maximum(np.median(P[1:], axis=0), np.finfo(float).tiny)).sum(axis=1)
     k = max(3, T // 2000) | 1
     return np.fft.rfftfreq(T, 1.0 / fs), np.convolve(P, np.ones(k) / k, mode="same")
 
 
+def _peak_index(freq, psd, f: float) -> int:
+    """The bin of the spectral peak nearest ``f`` (the highest within two bins)."""
+    k = int(np.clip(np.round(f / (freq[1] - freq[0])), 1, len(freq) - 2))
+    lo_, hi_ = max(1, k - 2), min(len(freq) - 1, k + 3)
+    return lo_ + int(np.argmax(psd[lo_:hi_]))
+
+
+def _peak(freq, psd, f: float) -> float:
+    """The height of the spectral peak nearest ``f``."""
+    return float(psd[_peak_index(freq, psd, f)])
+
+
 def _half_power_width(freq, psd, f: float) -> float:
     """Half the width (Hz) at half the height of the spectral peak nearest ``f``."""
     df = freq[1] - freq[0]
-    k = int(np.clip(np.round(f / df), 1, len(freq) - 2))
-    lo_, hi_ = max(1, k - 2), min(len(freq) - 1, k + 3)
-    k = lo_ + int(np.argmax(psd[lo_:hi_]))
+    k = _peak_index(freq, psd, f)
     half = psd[k] / 2
     left, right = k, k
     while left > 0 and psd[left] > half:
@@ -143,7 +158,9 @@ def classify_excitation(y, fs: float, frequency, damping=None, *, neighbours=Non
         y: ``(T, ...)`` samples (NaN are treated as 0 after removing each channel's mean).
         fs: sampling rate, Hz. frequency: ``(n,)`` the modes to test, Hz (e.g. a first
             identification). Each is band-passed by a Gaussian of standard deviation the
-            half-power half-width of its peak in the record's smoothed spectrum (at least
+            half-power half-width of its peak in the record's smoothed spectrum (Hann-tapered;
+            untapered where the peak stands ``EARLY_ENERGY`` times higher there: a decay
+            that is over early in the record, where the taper is 0) (at least
             ``2 / T``; at most a quarter of the distance to the next candidate more than
             ``1 / T`` away, so that no two modes beat in one band): its impulse
             response does not ring, and a free decay's exponential envelope stays
@@ -172,7 +189,13 @@ def classify_excitation(y, fs: float, frequency, damping=None, *, neighbours=Non
         return ExcitationCheck("free", f, np.full(f.shape, np.nan), np.nan)
     duration = T / fs
     wf, psd = _smoothed_periodogram(x, fs)
-    width = np.array([_half_power_width(wf, psd, fr) for fr in f])  # from the data, not the start's damping
+    # from the data, not the start's damping; without the taper where the peak stands EARLY_ENERGY times
+    # higher so: a free decay that is over near the record's start, where the Hann window is 0, all but
+    # vanishes from the tapered spectrum, and the width of what is left can be hertz (a 29 Hz mode at 0.3 %
+    # in 30 s: 6 Hz, so its band held a neighbour and the beat read as ambient)
+    _, flat = _smoothed_periodogram(x, fs, window=False)
+    width = np.array([_half_power_width(wf, flat if _peak(wf, flat, fr) > EARLY_ENERGY * _peak(wf, psd, fr) else psd, fr)
+                      for fr in f])
     resolution = (max(3, T // 2000) + 2) / duration  # the smoothed periodogram's (smoothing + Hann lobe), Hz
     order = np.argsort(-np.interp(f, wf, psd))  # strongest first
     tested = []
