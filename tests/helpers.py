@@ -63,8 +63,10 @@ def cantilever_beam():
     def modes(I):
         k = E * I / le**3 * np.array([[12, 6 * le, -12, 6 * le], [6 * le, 4 * le**2, -6 * le, 2 * le**2],
                                       [-12, -6 * le, 12, -6 * le], [6 * le, 2 * le**2, -6 * le, 4 * le**2]])
-        m = rho * b * h * le / 420 * np.array([[156, 22 * le, 54, -13 * le], [22 * le, 4 * le**2, 13 * le, -3 * le**2],
-                                               [54, 13 * le, 156, -22 * le], [-13 * le, -3 * le**2, -22 * le, 4 * le**2]])
+        m = rho * b * h * le / 420 * np.array([[156, 22 * le, 54, -13 * le],
+                                               [22 * le, 4 * le**2, 13 * le, -3 * le**2],
+                                               [54, 13 * le, 156, -22 * le],
+                                               [-13 * le, -3 * le**2, -22 * le, 4 * le**2]])
         K, M = np.zeros((2 * n_el + 2,) * 2), np.zeros((2 * n_el + 2,) * 2)
         for e in range(n_el):
             K[2 * e:2 * e + 4, 2 * e:2 * e + 4] += k

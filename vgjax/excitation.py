@@ -189,13 +189,13 @@ def classify_excitation(y, fs: float, frequency, damping=None, *, neighbours=Non
         return ExcitationCheck("free", f, np.full(f.shape, np.nan), np.nan)
     duration = T / fs
     wf, psd = _smoothed_periodogram(x, fs)
-    # from the data, not the start's damping; without the taper where the peak stands EARLY_ENERGY times
-    # higher so: a free decay that is over near the record's start, where the Hann window is 0, all but
-    # vanishes from the tapered spectrum, and the width of what is left can be hertz (a 29 Hz mode at 0.3 %
-    # in 30 s: 6 Hz, so its band held a neighbour and the beat read as ambient)
-    _, flat = _smoothed_periodogram(x, fs, window=False)
-    width = np.array([_half_power_width(wf, flat if _peak(wf, flat, fr) > EARLY_ENERGY * _peak(wf, psd, fr) else psd, fr)
-                      for fr in f])
+    # the filter widths from the data, not the start's damping; from the untapered spectrum where a peak
+    # stands EARLY_ENERGY times higher there. A free decay that is over near the record's start, where the
+    # Hann taper is 0, all but vanishes from the tapered spectrum, and what is left can be hertz wide (a
+    # 29 Hz mode at 0.3 % in 30 s: 6 Hz; its band held a neighbour, and the beat read as ambient)
+    _, untapered = _smoothed_periodogram(x, fs, window=False)
+    width = np.array([_half_power_width(wf, untapered if _peak(wf, untapered, fr) > EARLY_ENERGY * _peak(wf, psd, fr)
+                                        else psd, fr) for fr in f])
     resolution = (max(3, T // 2000) + 2) / duration  # the smoothed periodogram's (smoothing + Hann lobe), Hz
     order = np.argsort(-np.interp(f, wf, psd))  # strongest first
     tested = []
