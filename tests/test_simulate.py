@@ -197,8 +197,7 @@ def test_surface_rays_are_interpolated_from_the_pixel_centres_within_their_toler
 
     video = simulate.render_surface(camera, bend, 2, 1.0, size_mm=(200, 50), feature_mm=2.0)
     (H, W), n = video.shape, video.n
-    uu, vv = np.meshgrid((np.arange(W * n) + 0.5) / n - 0.5, (np.arange(H * n) + 0.5) / n - 0.5)  # the rays, px
-    rays = video._rays_of(np.stack([uu.ravel(), vv.ravel()], axis=1))
+    rays = video._supersample_rays()
     exact = (video._material(rays, 1.0) / video.texel_mm - 0.5).reshape(H * n, W * n, 2)
     moved = np.abs(exact - (rays[0] / video.texel_mm - 0.5).reshape(exact.shape)).max()
     assert moved > 5.0  # texels: the plate moved

@@ -430,8 +430,7 @@ class SurfaceVideo(Video):
         self.texture = _texture(pattern, self.size_mm, self.texel_mm, float(feature_mm), np.random.default_rng(seed))
         n = self.n
         sub = (np.arange(W * n) + 0.5) / n - 0.5, (np.arange(H * n) + 0.5) / n - 0.5
-        uu, vv = np.meshgrid(*sub)
-        rays = self._rays_of(np.stack([uu.ravel(), vv.ravel()], axis=1))
+        rays = self._supersample_rays()
         # the ray-plate intersection is solved at the pixel centres (and a ring of one pixel
         # around them) and its offset from the undeformed plate interpolated bilinearly to the
         # supersamples: the displacement field is smooth over a pixel, and the fixed point on
@@ -454,6 +453,13 @@ class SurfaceVideo(Video):
 
     def __len__(self) -> int:
         return self.n_frames
+
+    def _supersample_rays(self):
+        """The ``supersample²`` rays of every pixel (row-major over the ``(H n, W n)`` grid), as
+        :meth:`_rays_of` gives them."""
+        (H, W), n = self.shape, self.n
+        uu, vv = np.meshgrid((np.arange(W * n) + 0.5) / n - 0.5, (np.arange(H * n) + 0.5) / n - 0.5)
+        return self._rays_of(np.stack([uu.ravel(), vv.ravel()], axis=1))
 
     def _rays_of(self, uv):
         """The rays of pixels ``uv (N, 2)`` (lens distortion removed) against the plate's plane:
