@@ -103,13 +103,16 @@ def test_bad_input():
 @pytest.mark.parametrize("time_offsets, prior, drift, intrinsics, one_d",
                          [pytest.param(True, None, 1, True, False, marks=pytest.mark.slow),
                           (False, "fixed", 0, False, False), (False, None, 0, False, True)])
-def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, drift, intrinsics, one_d):
+def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, drift, intrinsics, one_d,
+                                                         monkeypatch):
     """The cameras model's analytic Schur blocks equal J^T J and J^T r of the dense autodiff
     Jacobian of its residuals, and the generic per-block autodiff blocks any model gets
-    (also with per-observation uncertainties and 1-D directions)."""
+    (also with per-observation uncertainties, 1-D directions and a held coordinate); its
+    per-frame scores equal the per-block autodiff ones. Time runs in chunks of 7 frames,
+    the last overlapping the one before."""
     import jax
 
-    from vgjax.joint import api, schur
+    from vgjax.joint import api, observe, schur
     ex = simulate.antenna(noise_px=0.1, duration=0.5, n_targets=3, time_offsets=[0.0, 1e-3], missing=0.1)
     init = _perturbed(ex.truth)
     kw = {}
@@ -126,9 +129,20 @@ def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, d
     params = eqx.tree_at(lambda p: p.local, params, params.local + 0.01)
     if intrinsics:
         params = eqx.tree_at(lambda p: p.extra["intr"], params, params.extra["intr"] * 1.001)
+    if one_d:  # target 0's depth held at its rest position, as refine holds an undetermined coordinate
+        hold = np.full(params.local[:, 0].shape, np.nan)
+        hold[0, 2] = params.local[0, 0, 2]
+        model = eqx.tree_at(lambda m: m.hold, model, jnp.asarray(hold), is_leaf=lambda x: x is None)
+    T, P = ex.uv.shape[1:3]
+    monkeypatch.setattr(observe, "CHUNK_SAMPLES", 7 * P)
+    assert T % 7, "the last chunk should overlap"
     U, W, V, bp, bg = model.normal_blocks(params)
     for a, b in zip((U, W, V, bp, bg), schur.normal_blocks_autodiff(model, params)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-6)
+    rng = np.random.default_rng(1)  # any U^-1 W and scale: the scores are linear in them
+    UiW, d = jnp.asarray(rng.normal(size=W.shape)), jnp.asarray(rng.uniform(0.5, 2.0, V.shape[0]))
+    np.testing.assert_allclose(np.asarray(model.time_scores(params, UiW, d)),
+                               np.asarray(schur.time_scores_autodiff(model, params, UiW, d)), rtol=1e-9, atol=1e-9)
     # dense: the globals as schur.global_vector orders them, then the local blocks
     g0, P, (q, k) = schur.global_vector(params), params.local.shape[0], params.local.shape[1:]
     unravel = lambda x: eqx.tree_at(lambda p: p.local, schur.with_globals(params, x[:g0.size]),  # noqa: E731

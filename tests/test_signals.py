@@ -137,6 +137,32 @@ def test_missing_samples_and_given_noise():
         vgjax.refine_signals(y, FS, fit, noise=NOISE / 3)
 
 
+@pytest.mark.parametrize("shape, drift", [((2,), 0), ((2, 3), 1)])
+def test_signals_normal_blocks_and_scores_match_autodiff(shape, drift, monkeypatch):
+    """The signals model's blocks and per-sample scores by products over time equal the
+    per-block autodiff ones: channel groups of 1 and of 3, drift, missing samples, time in
+    chunks of 7 samples with an overlapping last one."""
+    import equinox as eqx
+
+    from vgjax.joint import observe, signals
+    rng = np.random.default_rng(3)
+    T = 75
+    y = rng.standard_normal((T, *shape))
+    y[rng.random(y.shape) < 0.1] = np.nan
+    model, _ = signals.signals_model(y, FS, drift, rng.uniform(0.5, 2.0, shape), False)
+    params = signals._linear_start(model, np.array([3.0, 7.5]), np.array([0.02, 0.05]))
+    params = eqx.tree_at(lambda p: p.local, params, params.local + 0.01 * rng.standard_normal(params.local.shape))
+    P = params.local.shape[0]
+    monkeypatch.setattr(observe, "CHUNK_SAMPLES", 7 * P)
+    assert T % 7, "the last chunk should overlap"
+    blocks = model.normal_blocks(params)
+    for a, b in zip(blocks, schur.normal_blocks_autodiff(model, params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9)
+    UiW, d = jnp.asarray(rng.normal(size=blocks[1].shape)), jnp.asarray(rng.uniform(0.5, 2.0, blocks[2].shape[0]))
+    np.testing.assert_allclose(np.asarray(model.time_scores(params, UiW, d)),
+                               np.asarray(schur.time_scores_autodiff(model, params, UiW, d)), rtol=1e-9, atol=1e-9)
+
+
 def test_refine_signals_rejects_bad_input():
     y, truth = noisy(0)
     start = truth_modes(truth)

@@ -74,19 +74,24 @@ def time_basis(log_pole: Float[Array, "n 2"], t, drift_degree: int, duration: fl
     return jnp.concatenate(cols, axis=-1)
 
 
-def pole_derivatives(log_pole: Float[Array, "n 2"], t: Float[Array, "T"], basis: Float[Array, "q T"],
-                     coeffs: Float[Array, "q k"]) -> Float[Array, "2n k T"]:
-    """Derivatives of the motion ``coeffs^T basis`` ``(k, T)`` with respect to the poles
-    ``(n, 2)`` (flat, row-major: per mode log decay rate, then damped frequency), in
+def pole_derivatives(log_pole: Float[Array, "n 2"], t: Float[Array, "*S"], basis: Float[Array, "q *S"],
+                     coeffs: Float[Array, "q k *S"]) -> Float[Array, "2n k *S"]:
+    """Derivatives of the motion ``sum_i coeffs_i basis_i`` ``(k, *S)`` with respect to the
+    poles ``(n, 2)`` (flat, row-major: per mode log decay rate, then damped frequency), in
     closed form: mode ``r``'s columns ``c_r = e^{-sigma t} cos(omega_d t)`` and
-    ``s_r = -e^{-sigma t} sin(omega_d t)`` of :func:`time_basis` (given as ``basis``, time
-    last) have ``d/d log sigma = -sigma t (c_r, s_r)`` and ``d/d omega_d = t (s_r, -c_r)``."""
+    ``s_r = -e^{-sigma t} sin(omega_d t)`` of :func:`time_basis` (given as ``basis`` at the
+    samples ``*S``, e.g. ``(T,)``) have ``d/d log sigma = -sigma t (c_r, s_r)`` and
+    ``d/d omega_d = t (s_r, -c_r)``. The coefficients broadcast against the samples: a
+    target's ``(q, k, 1)``, or per sample ``(q, k, *S)`` (a motion already contracted with
+    a per-sample Jacobian, as the cameras model's normal blocks and scores do)."""
     n = log_pole.shape[0]
-    c, s = basis[1:1 + n], basis[1 + n:1 + 2 * n]  # (n, T)
-    a, b = coeffs[1:1 + n][:, :, None], coeffs[1 + n:1 + 2 * n][:, :, None]  # (n, k, 1)
-    d_log_sigma = -(jnp.exp(log_pole[:, 0])[:, None] * t)[:, None] * (a * c[:, None] + b * s[:, None])
-    d_omega = t * (a * s[:, None] - b * c[:, None])
-    return jnp.stack([d_log_sigma, d_omega], axis=1).reshape(2 * n, coeffs.shape[1], t.shape[0])
+    c, s = basis[1:1 + n, None], basis[1 + n:1 + 2 * n, None]  # (n, 1, *S)
+    a, b = coeffs[1:1 + n], coeffs[1 + n:1 + 2 * n]  # (n, k, *S)
+    sigma = jnp.exp(log_pole[:, 0]).reshape((n,) + (1,) * (coeffs.ndim - 1))
+    d_log_sigma = -(sigma * t) * (a * c + b * s)
+    d_omega = t * (a * s - b * c)
+    out = jnp.stack([d_log_sigma, d_omega], axis=1)  # (n, 2, k, *S)
+    return out.reshape((2 * n,) + out.shape[2:])
 
 
 @jax.jit  # one program per shape, as modal_response

@@ -31,12 +31,16 @@ from jaxtyping import Array, Float
 from vgjax import validation
 from vgjax.camera import image_coordinates, project_points, rodrigues
 from vgjax.joint.motion import Params, pole_derivatives, time_basis
-from vgjax.joint.schur import add_priors, global_slices, normal_blocks_autodiff
+from vgjax.joint.schur import add_priors, global_slices, normal_blocks_autodiff, time_scores_autodiff
 
 __all__ = ["Observation", "Cameras", "Signals", "Prior", "NOISE_FREE_PX", "channel_blocks"]
 
 #: Below this rms (px) camera data count as noise-free: the weighting against the prior is kept.
 NOISE_FREE_PX = 1e-6
+
+#: Block-samples (target-frames) per chunk of the structured normal blocks and scores (bounds their
+#: per-sample arrays).
+CHUNK_SAMPLES = 2**15
 
 
 @dataclass(frozen=True)
@@ -72,7 +76,9 @@ class Observation(eqx.Module):
 
     Subclasses hold their data (arrays with the block axis where :meth:`block_data` says)
     and write :meth:`block_data`, :meth:`block_residual`, :meth:`rms` and
-    :meth:`reweighted`; the rest has defaults.
+    :meth:`reweighted`; the rest has defaults (:meth:`normal_blocks` and
+    :meth:`time_scores` by autodiff; :class:`Cameras` and :class:`Signals` write faster
+    ones, which a subclass that writes its own :meth:`block_residual` does not inherit).
 
     Attributes:
         t: ``(T,)`` sample times, s. drift_degree: polynomial drift per block (static).
@@ -134,6 +140,51 @@ class Observation(eqx.Module):
     def normal_blocks(self, params: Params):
         """Gauss–Newton blocks ``(U, W, V, bp, bg)`` (:func:`~vgjax.joint.schur.normal_blocks_autodiff`)."""
         return normal_blocks_autodiff(self, params)
+
+    def time_scores(self, params: Params, UiW, d):
+        """Each sample time's efficient score ``(T, dg)``
+        (:func:`~vgjax.joint.schur.time_scores_autodiff`)."""
+        return time_scores_autodiff(self, params, UiW, d)
+
+    def _own_residuals(self, cls) -> bool:
+        """Whether :meth:`block_residual` is ``cls``'s own: a subclass that writes its own
+        residuals gets the autodiff blocks and scores, not ``cls``'s structured ones."""
+        return type(self).block_residual is cls.block_residual
+
+    def _time_chunks(self, n_blocks: int):
+        """Time in chunks of about :data:`CHUNK_SAMPLES` block-samples: ``(Tc, starts,
+        first_new)``, chunk ``k`` covering frames ``[k Tc, (k + 1) Tc)`` except the last,
+        which starts at ``T - Tc`` and counts its frames from ``first_new`` on."""
+        T = self.t.shape[0]
+        n_chunks = min(T, -(-T * n_blocks // CHUNK_SAMPLES))
+        Tc = -(-T // n_chunks)
+        starts = np.minimum(np.arange(n_chunks) * Tc, T - Tc)
+        return Tc, starts, np.arange(n_chunks) * Tc - starts
+
+
+def _symmetric_pairs(n: int):
+    """``(i, j, pair)``: the ``n(n+1)/2`` index pairs ``i <= j`` and ``pair (n, n)``, the
+    position of ``(min, max)`` among them (a symmetric matrix's distinct entries)."""
+    i, j = np.triu_indices(n)
+    pair = np.zeros((n, n), int)
+    pair[i, j] = pair[j, i] = np.arange(i.size)
+    return i, j, pair
+
+
+def _sum_over_chunks(products, starts, first_new):
+    """``sum_k products((starts[k], first_new[k]))`` (a pytree of arrays), by a scan."""
+    chunks = (jnp.asarray(starts), jnp.asarray(first_new))
+    zeros = jax.eval_shape(products, (chunks[0][0], chunks[1][0]))
+    zeros = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), zeros)
+    return jax.lax.scan(lambda acc, chunk: (jax.tree_util.tree_map(jnp.add, acc, products(chunk)), None), zeros,
+                        chunks)[0]
+
+
+def _scores_over_chunks(scores, starts, first_new, T: int):
+    """``(T, dg)`` from ``scores(chunk) (Tc, dg)`` of each chunk (a scan; a frame that two
+    chunks hold weighs 0 in the later one)."""
+    e = jax.lax.scan(lambda _, chunk: (None, scores(chunk)), None, (jnp.asarray(starts), jnp.asarray(first_new)))[1]
+    return jnp.zeros((T, e.shape[-1])).at[starts[:, None] + np.arange(e.shape[1])].add(e)
 
 
 # -- several calibrated cameras ----------------------------------------------------------
@@ -294,6 +345,66 @@ class Cameras(Observation):
         info = jnp.einsum("ctp,ctpki,ctpkj->cpij", self.weight, L, L)  # (C, P, 2, 2) summed over time
         return jnp.einsum("cpia,cpij,cpjb->pab", jac, info, jac)
 
+    def _per_camera(self, params: Params):
+        """What :meth:`_chunk_jacobians` needs of each camera, stacked over cameras: index,
+        time offset, rotation, its derivative by the rotation vector, translation, ``K``
+        and the intrinsics vector."""
+        pose, tau, K, dist = self.at(params.extra)
+        rvec = pose[:, :3]
+        return (jnp.arange(self.n_cameras), tau, jax.vmap(rodrigues)(rvec), jax.vmap(jax.jacfwd(rodrigues))(rvec),
+                pose[:, 3:], K, intrinsics_vector(K, dist))
+
+    def _chunk_jacobians(self, params: Params, cam, chunk, Tc: int):
+        """One camera's weighted per-sample Jacobians over ``Tc`` frames from ``chunk = (s,
+        first_new)`` (frames before ``s + first_new`` weigh 0), time last: its time basis
+        ``B (q, Tc)``, ``PX = sqrt(w) d pixels / d X (2, 3, P, Tc)`` (whitened) and, per pixel
+        row, ``Y (m + 1, P, Tc)``: ``-J`` by the camera's globals (poles, pose, intrinsics,
+        time offset) and ``-r`` last. The small contractions are unrolled sums, which XLA
+        fuses into one pass (einsum would make them batched products of 3-vectors)."""
+        poles, coeffs = params.poles, params.local  # coeffs (P, q, 3)
+        free = None if self.hold is None else jnp.isnan(self.hold).T[:, :, None]  # (3, P, 1) moves with the model
+        c, tau_c, R_c, dR_c, t_c, K_c, intr_c = cam
+        s, new = chunk
+        time_c = jax.lax.dynamic_slice_in_dim(self.t, s, Tc) + tau_c
+        basis = lambda tt: time_basis(poles, tt, self.drift_degree, self.duration).T  # noqa: E731
+        if self.time_offsets:
+            B, dBt = jax.jvp(basis, (time_c,), (jnp.ones_like(time_c),))  # (q, Tc) each
+        else:
+            B = basis(time_c)
+        data = lambda a: jax.lax.dynamic_slice_in_dim(a[c], s, Tc)  # noqa: E731  (Tc, P, ...)
+        sw = jnp.sqrt(data(self.weight).T * (jnp.arange(Tc) >= new))  # (P, Tc)
+        image = lambda intr, x: jnp.stack(image_coordinates(*_intrinsics_matrices(intr, K_c), *x))  # noqa: E731
+        X = jnp.einsum("pia,it->apt", coeffs, B)  # (3, P, Tc)
+        if free is not None:
+            X = jnp.where(free, X, self.hold.T[:, :, None])
+        Xc = sum(R_c[:, b, None, None] * X[b] for b in range(3)) + t_c[:, None, None]
+        uvh, d_image = jax.linearize(lambda x: image(intr_c, x), Xc)  # pixels (2, P, Tc)
+        G = jnp.stack([d_image(jnp.zeros_like(Xc).at[j].set(1.0)) for j in range(3)], axis=1) * sw  # d / d Xc
+        PX = sum(G[:, j, None] * R_c[j][None, :, None, None] for j in range(3))  # d pixels / d X (2, 3, P, Tc)
+        if free is not None:  # a held coordinate does not depend on the coefficients
+            PX = PX * free
+        # d pixels / d poles (2, 2n, P, Tc): the pole derivatives of the motion whose
+        # coefficients are the target's contracted with each sample's PX
+        ct = jnp.moveaxis(coeffs, 0, -1)[..., None]  # (q, 3, P, 1)
+        PXc = sum(ct[:, None, a] * PX[None, :, a] for a in range(3))  # (q, 2, P, Tc)
+        Y = [jnp.moveaxis(pole_derivatives(poles, time_c, B[:, None], PXc), 1, 0)]
+        if self.free_cameras:
+            dXc_rot = sum(dR_c[:, k, :, None, None] * X[k] for k in range(3))  # (3, 3, P, Tc) d Xc / d rvec
+            Y += [sum(G[:, j, None] * dXc_rot[j][None] for j in range(3)), G]
+        if self.free_intrinsics:
+            _, d_intr = jax.linearize(lambda i: image(i, Xc), intr_c)
+            Y.append(jnp.stack([d_intr(jnp.eye(9)[j]) for j in range(9)], axis=1) * sw)
+        if self.time_offsets:
+            dX_t = jnp.einsum("pia,it->apt", coeffs, dBt)  # (3, P, Tc)
+            Y.append(sum(PX[:, a] * dX_t[a] for a in range(3))[:, None] * (c > 0))
+        Y.append(((uvh - data(self.uv).transpose(2, 1, 0)) * sw)[:, None])  # -r
+        Y = [jnp.concatenate([y[k] for y in Y]) for k in range(2)]  # per pixel row (m + 1, P, Tc)
+        if self.whiten is not None:  # whitening: rows L_t times the rows of P_t and Y_t
+            L = data(self.whiten).transpose(2, 3, 1, 0)  # (2, 2, P, Tc)
+            PX = L[:, 0, None] * PX[0][None] + L[:, 1, None] * PX[1][None]
+            Y = [L[k, 0] * Y[0] + L[k, 1] * Y[1] for k in range(2)]
+        return B, PX, Y
+
     def normal_blocks(self, params: Params):
         """Gauss–Newton blocks from the separable target Jacobian, by matrix products
         over time.
@@ -309,98 +420,73 @@ class Cameras(Observation):
             ``U = sum_t B_t B_t^T ⊗ M_t``,  ``[W, bp] = sum_t B_t ⊗ P_t^T Y_t``,
             ``[V, bg] = sum_t Y_t^T Y_t``
 
-        are three products with time as the contracted axis; ``J_p`` is never formed.
-        The per-sample arrays keep time as their last axis, so that the small
-        elementwise algebra (projection Jacobians, whitening) runs vectorised over time.
-        Equals :func:`~vgjax.joint.schur.normal_blocks_autodiff` (tested).
+        are products with time as the contracted axis; ``J_p`` is never formed. A camera's
+        time basis is the same for all its targets, so each product runs over all targets
+        at once: ``U`` from the ``q(q+1)/2`` distinct products ``B_i B_j`` against the six
+        distinct entries of each target's ``M_t``, ``[W, bp]`` from ``B`` against every
+        target's ``P_t^T Y_t``, ``[V, bg]`` from the targets' ``Y_t`` stacked. Time runs in
+        chunks of about :data:`CHUNK_SAMPLES` target-frames (a scan), which bounds the
+        memory of the per-sample arrays (``(m + 1)`` columns per target and frame;
+        :meth:`_chunk_jacobians`). Equals :func:`~vgjax.joint.schur.normal_blocks_autodiff`
+        (tested).
         """
-        poles = params.poles
-        pose, tau, K, dist = self.at(params.extra)
-        C, q = self.n_cameras, params.local.shape[1]
+        if not self._own_residuals(Cameras):
+            return super().normal_blocks(params)
+        C, P, q = self.n_cameras, params.local.shape[0], params.local.shape[1]
         index = self._camera_columns(params)  # (C, m) each camera's globals in the global vector
         dg = max(s.stop for s in global_slices(params).values())
+        iu, ju, pair = _symmetric_pairs(q)
+        ia, ja, entry = _symmetric_pairs(3)
+        Tc, starts, first_new = self._time_chunks(P)
 
-        def camera_basis(tau_c):
-            """A camera's times ``(T,)``, time basis ``(q, T)`` and its time derivative
-            (only with time offsets: ``None`` otherwise), time last."""
-            tc = self.t + tau_c
-            basis = lambda tt: time_basis(poles, tt, self.drift_degree, self.duration)  # noqa: E731
-            if not self.time_offsets:
-                return tc, basis(tc).T, None
-            B, dBt = jax.jvp(basis, (tc,), (jnp.ones_like(tc),))
-            return tc, B.T, dBt.T
+        def chunk_products(cam, chunk):
+            """One camera's products over one chunk of frames: ``Uu (q(q+1)/2, 6, P)``,
+            ``[W, bp] (P, q, 3, m + 1)`` and ``[V, bg] (m + 1, m + 1)``."""
+            B, PX, Y = self._chunk_jacobians(params, cam, chunk, Tc)
+            M = PX[0, ia] * PX[0, ja] + PX[1, ia] * PX[1, ja]  # (6, P, Tc) the distinct entries of M_t
+            Uu = jnp.einsum("ut,mpt->ump", B[iu] * B[ju], M)
+            N = PX[0][:, None] * Y[0][None] + PX[1][:, None] * Y[1][None]  # (3, m + 1, P, Tc)
+            cross = jnp.einsum("it,anpt->pian", B, N)  # (P, q, 3, m + 1)
+            Y = [y.reshape(y.shape[0], -1) for y in Y]
+            return Uu, cross, Y[0] @ Y[0].T + Y[1] @ Y[1].T
 
-        t, B, dBt = jax.vmap(camera_basis)(tau)
-        rvec = pose[:, :3]
-        cameras = (t, B, dBt, jax.vmap(rodrigues)(rvec), jax.vmap(jax.jacfwd(rodrigues))(rvec), pose[:, 3:], K,
-                   intrinsics_vector(K, dist), jnp.arange(C) > 0)
-
-        def image(intr_c, K_c, Xc):
-            """Pixels ``(2, T)`` of camera-frame points ``Xc (3, T)``."""
-            return jnp.stack(image_coordinates(*_intrinsics_matrices(intr_c, K_c), *Xc))
-
-        def camera_products(coeffs, hold_p, cam, uv_c, w_c, L_c):
-            """One camera's share of a target's blocks: ``U (3q, 3q)``, ``[W, bp] (3q, m + 1)``
-            and ``[V, bg] (m + 1, m + 1)`` in that camera's own columns."""
-            time_c, B_c, dBt_c, R_c, dR_c, t_c, K_c, intr_c, has_tau = cam
-            X = coeffs.T @ B_c  # (3, T)
-            if hold_p is not None:
-                X = jnp.where(jnp.isnan(hold_p)[:, None], X, hold_p[:, None])
-            Xc = R_c @ X + t_c[:, None]
-            # d pixels / d Xc (2, 3, T), one tangent per coordinate (time stays the last axis;
-            # the small contractions below are unrolled sums, which XLA fuses into one pass)
-            uvh, d_image = jax.linearize(lambda x: image(intr_c, K_c, x), Xc)
-            G = jnp.stack([d_image(jnp.zeros_like(Xc).at[j].set(1.0)) for j in range(3)], axis=1)
-            PX = sum(G[:, j, None] * R_c[j][None, :, None] for j in range(3))  # d pixels / d X (2, 3, T)
-            if hold_p is not None:  # a held coordinate does not depend on the coefficients
-                PX = PX * jnp.isnan(hold_p)[None, :, None]
-            dX_poles = pole_derivatives(poles, time_c, B_c, coeffs)  # (2n, 3, T)
-            Y = [sum(PX[:, None, a] * dX_poles[None, :, a] for a in range(3))]  # (2, 2n, T)
-            if self.free_cameras:
-                dXc_rot = sum(dR_c[:, k, :, None] * X[k] for k in range(3))  # (3, 3, T) d Xc / d rvec
-                Y += [sum(G[:, j, None] * dXc_rot[j][None] for j in range(3)), G]
-            if self.free_intrinsics:
-                _, d_intr = jax.linearize(lambda i: image(i, K_c, Xc), intr_c)
-                Y.append(jnp.stack([d_intr(jnp.eye(9)[j]) for j in range(9)], axis=1))
-            if self.time_offsets:
-                dX_t = coeffs.T @ dBt_c  # (3, T)
-                Y.append(sum(PX[:, a] * dX_t[a] for a in range(3))[:, None] * has_tau)
-            Y.append((uvh - uv_c.T)[:, None])  # -r
-            Y = jnp.concatenate(Y, axis=1)  # (2, m + 1, T)
-            if L_c is not None:  # whitening (T, 2, 2): rows L_t times the rows of P_t and Y_t
-                L = jnp.moveaxis(L_c, 0, -1)
-                PX = L[:, 0, None] * PX[0][None] + L[:, 1, None] * PX[1][None]
-                Y = L[:, 0, None] * Y[0][None] + L[:, 1, None] * Y[1][None]
-            sw = jnp.sqrt(w_c)
-            PX, Y = PX * sw, Y * sw
-            M = PX[0][:, None] * PX[0][None] + PX[1][:, None] * PX[1][None]  # (3, 3, T)
-            BM = (B_c[:, None, None] * M[None]).reshape(-1, B_c.shape[1])  # (q 9, T)
-            U = (B_c @ BM.T).reshape(q, q, 3, 3).transpose(0, 2, 1, 3).reshape(3 * q, 3 * q)
-            N = PX[0][:, None] * Y[0][None] + PX[1][:, None] * Y[1][None]  # (3, m + 1, T)
-            cross = (B_c @ N.reshape(-1, N.shape[-1]).T).reshape(3 * q, -1)
-            return U, cross, Y[0] @ Y[0].T + Y[1] @ Y[1].T
-
-        # one loop over (target, camera) pairs: each pair's products are small matrix
-        # products over time, which batching over cameras (vmap) would turn into slow
-        # batched ones
-        uv, weight, whiten, hold = self.block_data()  # (P, C, T, 2), (P, C, T), (P, C, T, 2, 2), (P, 3)
-        P, d = params.local.shape[0], 3 * q
-
-        def pair(i):
-            p, c = i // C, i % C
-            return camera_products(params.local[p], None if hold is None else hold[p],
-                                   jax.tree_util.tree_map(lambda a: a[c], cameras), uv[p, c], weight[p, c],
-                                   None if whiten is None else whiten[p, c])
-
-        U, cross, YY = jax.lax.map(pair, jnp.arange(P * C))  # (P C, d, d), (P C, d, m + 1), (P C, m + 1, m + 1)
-        cross = cross.reshape(P, C, d, -1)
-        W = jnp.zeros((P, d, dg)).at[:, :, index.reshape(-1)].add(
-            jnp.moveaxis(cross[..., :-1], 1, 2).reshape(P, d, -1))
-        YY = jnp.sum(YY.reshape(P, C, *YY.shape[1:]), axis=0)  # (C, m + 1, m + 1)
+        # (C, q(q+1)/2, 6, P), (C, P, q, 3, m + 1), (C, m + 1, m + 1)
+        Uu, cross, YY = jax.lax.map(lambda cam: _sum_over_chunks(lambda ch: chunk_products(cam, ch), starts, first_new),
+                                    self._per_camera(params))
+        Uu = jnp.sum(Uu, axis=0)
+        U = jnp.moveaxis(Uu[pair[:, None, :, None], entry[None, :, None, :]], -1, 0).reshape(P, 3 * q, 3 * q)
+        cross = jnp.moveaxis(cross, 0, 1).reshape(P, C, 3 * q, -1)
+        W = jnp.zeros((P, 3 * q, dg)).at[:, :, index.reshape(-1)].add(
+            jnp.moveaxis(cross[..., :-1], 1, 2).reshape(P, 3 * q, -1))
         V = jnp.zeros((dg, dg)).at[index[:, :, None], index[:, None, :]].add(YY[:, :-1, :-1])
         bg = jnp.zeros(dg).at[index].add(YY[:, :-1, -1])
         V, bg = add_priors(self, params, V, bg)
-        return jnp.sum(U.reshape(P, C, d, d), axis=1), W, V, jnp.sum(cross[..., -1], axis=1), bg
+        return U, W, V, jnp.sum(cross[..., -1], axis=1), bg
+
+    def time_scores(self, params: Params, UiW, d):
+        """Each frame's efficient score ``e_t = d * sum_p J_gpt^T r_pt - sum_p (J_lpt^T r_pt)^T
+        (U_p^-1 W_p)`` ``(T, dg)`` from the same per-sample Jacobians as
+        :meth:`normal_blocks`, by products over the targets: ``J_lpt^T r_pt = B_t ⊗
+        P_t^T r_t``, so the second term is ``sum_i B_it sum_(p, a) (P_t^T r_t)_pa
+        (U_p^-1 W_p)_(i a)``. Equals :func:`~vgjax.joint.schur.time_scores_autodiff` (tested)."""
+        if not self._own_residuals(Cameras):
+            return super().time_scores(params, UiW, d)
+        P, q = params.local.shape[:2]
+        T, dg = self.t.shape[0], UiW.shape[-1]
+        index = self._camera_columns(params)
+        Tc, starts, first_new = self._time_chunks(P)
+        UiW = UiW.reshape(P, q, 3, dg)
+
+        def chunk_scores(cam, index_c, chunk):
+            B, PX, Y = self._chunk_jacobians(params, cam, chunk, Tc)
+            n = PX[0] * Y[0][-1] + PX[1] * Y[1][-1]  # (3, P, Tc) P^T r
+            g = jnp.sum(Y[0][:-1] * Y[0][-1] + Y[1][:-1] * Y[1][-1], axis=1)  # (m, Tc) J_g^T r
+            local = jnp.einsum("it,tig->tg", B, jnp.einsum("apt,piag->tig", n, UiW))
+            return jnp.zeros((Tc, dg)).at[:, index_c].add(g.T) * d - local
+
+        e = jax.lax.map(lambda a: _scores_over_chunks(lambda ch: chunk_scores(*a, ch), starts, first_new, T),
+                        (self._per_camera(params), jnp.asarray(index)))
+        return jnp.sum(e, axis=0)
 
     def _camera_columns(self, params: Params) -> np.ndarray:
         """``(C, m)`` where each camera's globals sit in the global vector: the poles, its
@@ -484,6 +570,64 @@ class Signals(Observation):
 
     def n_observations(self):
         return jnp.sum(self.weight > 0).astype(float)
+
+    def _chunk_jacobians(self, params: Params, chunk, Tc: int):
+        """The weighted per-sample Jacobians over ``Tc`` samples from ``chunk = (s,
+        first_new)`` (samples before ``s + first_new`` weigh 0), time last: the time basis
+        ``B (q, Tc)``, ``sqrt(w) (P, k, Tc)`` (``J_l = -sqrt(w) B`` per channel) and
+        ``Y (2n + 1, P, k, Tc)``: ``-J`` by the poles and ``-r`` last."""
+        s, new = chunk
+        time = jax.lax.dynamic_slice_in_dim(self.t, s, Tc)
+        B = time_basis(params.poles, time, self.drift_degree, self.duration).T  # (q, Tc)
+        data = lambda a: jax.lax.dynamic_slice_in_dim(a, s, Tc).transpose(1, 2, 0)  # noqa: E731  (P, k, Tc)
+        sw = jnp.sqrt(data(self.weight) * (jnp.arange(Tc) >= new))
+        x = jnp.einsum("pia,it->pat", params.local, B)
+        dx = pole_derivatives(params.poles, time, B[:, None], jnp.moveaxis(params.local, 0, 1)[..., None])
+        return B, sw, jnp.concatenate([dx, (x - data(self.y))[None]]) * sw
+
+    def normal_blocks(self, params: Params):
+        """Gauss–Newton blocks by products over time, all blocks at once: with
+        ``r = sqrt(w) (y - B^T c)`` a channel's local Jacobian is ``-sqrt(w) B``, so
+        ``U_p = sum_t w_pt B_t B_t^T`` per channel (from the ``q(q+1)/2`` distinct products
+        ``B_i B_j``), ``[W, bp] = sum_t B_t sqrt(w) Y_t`` and ``[V, bg] = sum Y Y^T`` (``Y``
+        as :meth:`_chunk_jacobians`; time in chunks of about :data:`CHUNK_SAMPLES`
+        block-samples). Equals :func:`~vgjax.joint.schur.normal_blocks_autodiff` (tested)."""
+        if not self._own_residuals(Signals):
+            return super().normal_blocks(params)
+        P, q, k = params.local.shape
+        iu, ju, pair = _symmetric_pairs(q)
+        Tc, starts, first_new = self._time_chunks(P)
+
+        def chunk_products(chunk):
+            B, sw, Y = self._chunk_jacobians(params, chunk, Tc)
+            Uu = jnp.einsum("ut,pat->upa", B[iu] * B[ju], sw**2)  # (q(q+1)/2, P, k)
+            cross = jnp.einsum("it,lpat->pial", B, Y * sw)  # (P, q, k, 2n + 1)
+            Y = Y.reshape(Y.shape[0], -1)
+            return Uu, cross, Y @ Y.T
+
+        Uu, cross, YY = _sum_over_chunks(chunk_products, starts, first_new)
+        U = jnp.moveaxis(Uu[pair], (2, 3), (0, 2))[..., None] * jnp.eye(k)[:, None]  # (P, q, k, q, k)
+        cross = cross.reshape(P, q * k, -1)
+        V, bg = add_priors(self, params, YY[:-1, :-1], YY[:-1, -1])
+        return U.reshape(P, q * k, q * k), cross[..., :-1], V, cross[..., -1], bg
+
+    def time_scores(self, params: Params, UiW, d):
+        """Each sample's efficient score ``(T, dg)`` from the per-sample Jacobians of
+        :meth:`normal_blocks` (``J_lpt^T r_pt = B_t sqrt(w_pt) r_pt`` per channel).
+        Equals :func:`~vgjax.joint.schur.time_scores_autodiff` (tested)."""
+        if not self._own_residuals(Signals):
+            return super().time_scores(params, UiW, d)
+        P, q, k = params.local.shape
+        Tc, starts, first_new = self._time_chunks(P)
+        UiW = UiW.reshape(P, q, k, -1)
+
+        def chunk_scores(chunk):
+            B, sw, Y = self._chunk_jacobians(params, chunk, Tc)
+            g = jnp.sum(Y[:-1] * Y[-1], axis=(1, 2))  # (2n, Tc) J_g^T r
+            local = jnp.einsum("it,tig->tg", B, jnp.einsum("pat,piag->tig", Y[-1] * sw, UiW))
+            return g.T * d - local
+
+        return _scores_over_chunks(chunk_scores, starts, first_new, self.t.shape[0])
 
     def unweighted(self, obs):
         """Residuals ``observed - model`` ``(T, P, k)`` (NaN where missing) from ``obs (P, T, k)``."""

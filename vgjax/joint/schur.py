@@ -32,8 +32,8 @@ from jaxtyping import Array, PyTree, Scalar
 from vgjax import linalg
 from vgjax.joint.motion import Params
 
-__all__ = ["SchurDescent", "solve", "normal_blocks_autodiff", "block_jacobian", "global_vector", "global_slices",
-           "schur_solve", "prior_information"]
+__all__ = ["SchurDescent", "solve", "normal_blocks_autodiff", "time_scores_autodiff", "block_jacobian", "global_vector",
+           "global_slices", "schur_solve", "prior_information"]
 
 
 def global_slices(params: Params) -> dict[str, slice]:
@@ -76,6 +76,24 @@ def normal_blocks_autodiff(model, params: Params):
     U, W, Vp, bp, bgp = jax.lax.map(block, (params.local, model.block_data()))
     V, bg = add_priors(model, params, jnp.sum(Vp, axis=0), jnp.sum(bgp, axis=0))
     return U, W, V, bp, bg
+
+
+def time_scores_autodiff(model, params: Params, UiW, d):
+    """Each sample time's efficient score ``(T, dg)`` of any observation model:
+    ``e_t = d * sum_p J_gpt^T r_pt - sum_p (J_lpt^T r_pt)^T UiW_p`` with ``UiW (P, dp, dg)``
+    the Schur reduction's ``U_p^-1 W_p`` and ``d (dg,)`` the globals' scale (as
+    :func:`vgjax.joint.stats.time_scores` uses them), from one block's Jacobian at a time
+    (:func:`block_jacobian`)."""
+    dp = params.local.shape[1] * params.local.shape[2]
+    T = model.t.shape[0]
+
+    def one_block(acc, args):
+        local_p, data_p, UiW_p = args
+        res, J = block_jacobian(model, params, local_p, data_p)
+        g = jnp.einsum("tci,tc->ti", J.reshape(T, -1, J.shape[-1]), res.reshape(T, -1))  # (T, dp + dg)
+        return acc + g[:, dp:] * d - g[:, :dp] @ UiW_p, None
+
+    return jax.lax.scan(one_block, jnp.zeros((T, UiW.shape[-1])), (params.local, model.block_data(), UiW))[0]
 
 
 def block_jacobian(model, params: Params, local_p, data_p):

@@ -22,7 +22,7 @@ import numpy as np
 from vgjax import validation, linalg
 from vgjax.errors import ConvergenceWarning, IllConditionedWarning, ModelWarning, ResolutionWarning
 from vgjax.joint.motion import Params
-from vgjax.joint.schur import block_jacobian, prior_information, schur_solve
+from vgjax.joint.schur import prior_information, schur_solve
 
 __all__ = ["statistics", "covariance", "covariance_jit", "time_scores", "long_run_covariance", "andrews_bandwidth",
            "robust_covariance", "modal_std", "poles_to_modal", "unexplained_peaks", "warn_health",
@@ -88,23 +88,15 @@ def time_scores(model, params: Params, schur=None, S_inv=None):
     (the local blocks eliminated as in the solve; Triggs et al. 2000, Sec. 6.1), so
     ``cov = S^-1 Omega S^-1`` with ``Omega`` the long-run covariance of ``e_t`` plus the
     priors' information. Poles in decay rate, as :func:`covariance` (``schur`` as there;
-    ``S_inv``: :func:`covariance`'s ``S^-1`` when already computed).
+    ``S_inv``: :func:`covariance`'s ``S^-1`` when already computed). The scores are
+    ``model.time_scores`` (the cameras model's products over its targets, or per-block
+    autodiff: :func:`~vgjax.joint.schur.time_scores_autodiff`).
 
     Returns:
         ``(e (T, dg), S_inv (dg, dg), prior (dg, dg))``.
     """
     _, _, d, _, UiW, S = _scaled_schur(model, params) if schur is None else schur
-    dg = S.shape[0]
-    dp = params.local.shape[1] * params.local.shape[2]
-    T = model.t.shape[0]
-
-    def one_block(acc, args):
-        local_p, data_p, UiW_p = args
-        res, J = block_jacobian(model, params, local_p, data_p)
-        g = jnp.einsum("tci,tc->ti", J.reshape(T, -1, J.shape[-1]), res.reshape(T, -1))  # (T, dp + dg)
-        return acc + g[:, dp:] * d - g[:, :dp] @ UiW_p, None
-
-    e, _ = jax.lax.scan(one_block, jnp.zeros((T, dg)), (params.local, model.block_data(), UiW))
+    e = model.time_scores(params, UiW, d)
     S_inv = linalg.spd_inverse(S) if S_inv is None else S_inv
     return e, S_inv, prior_information(model, params) * d[:, None] * d[None, :]
 
