@@ -429,7 +429,7 @@ class SurfaceVideo(Video):
                      "supersample": self.n, "electrons_per_dn": electrons_per_dn, "read_noise_e": read_noise_e}
         self.texture = _texture(pattern, self.size_mm, self.texel_mm, float(feature_mm), np.random.default_rng(seed))
         n = self.n
-        sub = (np.arange(W * n) + 0.5) / n - 0.5, (np.arange(H * n) + 0.5) / n - 0.5
+        sub = self._supersample_axes()
         rays = self._supersample_rays()
         # the ray-plate intersection is solved at the pixel centres (and a ring of one pixel
         # around them) and its offset from the undeformed plate interpolated bilinearly to the
@@ -454,11 +454,15 @@ class SurfaceVideo(Video):
     def __len__(self) -> int:
         return self.n_frames
 
+    def _supersample_axes(self):
+        """The supersamples' pixel coordinates along ``u`` ``(W n,)`` and ``v`` ``(H n,)``, px."""
+        (H, W), n = self.shape, self.n
+        return (np.arange(W * n) + 0.5) / n - 0.5, (np.arange(H * n) + 0.5) / n - 0.5
+
     def _supersample_rays(self):
         """The ``supersample²`` rays of every pixel (row-major over the ``(H n, W n)`` grid), as
         :meth:`_rays_of` gives them."""
-        (H, W), n = self.shape, self.n
-        uu, vv = np.meshgrid((np.arange(W * n) + 0.5) / n - 0.5, (np.arange(H * n) + 0.5) / n - 0.5)
+        uu, vv = np.meshgrid(*self._supersample_axes())
         return self._rays_of(np.stack([uu.ravel(), vv.ravel()], axis=1))
 
     def _rays_of(self, uv):
