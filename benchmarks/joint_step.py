@@ -94,9 +94,10 @@ def measure(case: str, repeats: int) -> dict:
     rows = 2 * int(np.sum(np.asarray(model.weight) > 0))  # observed pixel coordinates
     n, q = y0.poles.shape[0], y0.local.shape[1]
     m = 2 * n + 6 * model.free_cameras + 9 * model.free_intrinsics + model.time_offsets  # a camera's globals
-    # the products of Cameras.normal_blocks per (target, camera, frame): U = B B^T kron M (9 q^2 multiply-adds),
+    # the products of Cameras.normal_blocks per (target, camera, frame): U = B B^T kron M from the q (q + 1) / 2
+    # distinct products B_i B_j and the 6 distinct entries of the symmetric M (3 q (q + 1) multiply-adds),
     # [W, bp] = B kron P^T Y (3 q (m + 1)), [V, bg] = Y^T Y (2 (m + 1)^2)
-    flops = 2 * P * C * T * (9 * q**2 + 3 * q * (m + 1) + 2 * (m + 1) ** 2)
+    flops = 2 * P * C * T * (3 * q * (q + 1) + 3 * q * (m + 1) + 2 * (m + 1) ** 2)
     out.update(rows=rows, nnz=rows * (3 * q + m), flops=flops, cameras=C, targets=P, frames=T, modes=n,
                vgjax=os.path.dirname(vgjax.__file__))
     return out
@@ -150,8 +151,9 @@ def main():
              f"solve, each the median of {args.repeats} warm calls, ranges over {args.rounds} rounds (a fresh process "
              "each). Bound = one pass over the Jacobian's structural non-zeros (8 bytes each) at that bandwidth; "
              "the solver never forms J, so the bound is what streaming J once would cost. Products bound = the "
-             "multiply-adds of the normal blocks' three products over time (9 q^2 + 3 q (m + 1) + 2 (m + 1)^2 per "
-             "target, camera and frame; q coefficients per coordinate, m a camera's globals) at that rate: the "
+             "multiply-adds of the normal blocks' three products over time (3 q (q + 1) + 3 q (m + 1) "
+             "+ 2 (m + 1)^2 per target, camera and frame; q coefficients per coordinate, m a camera's globals) at "
+             "that rate: the "
              "step cannot be faster than its arithmetic either, and that bound is the larger one. "
              f"Load average (1 min) {load_start:.2f} when the run started.")
     report("joint_step", "One joint-fit step against its memory-bandwidth bound", command + ".",
