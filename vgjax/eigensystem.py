@@ -206,8 +206,8 @@ def mac(phi_a, phi_b):
         a NumPy array for NumPy inputs, a JAX array (differentiable) otherwise.
     """
     xp = jnp if isinstance(phi_a, jax.Array) or isinstance(phi_b, jax.Array) else np
-    a = xp.reshape(xp.asarray(phi_a), (xp.shape(phi_a)[0], -1))
-    b = xp.reshape(xp.asarray(phi_b), (xp.shape(phi_b)[0], -1))
+    a, b = xp.asarray(phi_a), xp.asarray(phi_b)
+    a, b = (xp.reshape(v, (v.shape[0], math.prod(v.shape[1:]))) for v in (a, b))  # no -1: none may be empty
     num = xp.abs(xp.conj(a) @ b.T) ** 2
     den = xp.real(xp.sum(xp.conj(a) * a, 1))[:, None] * xp.real(xp.sum(xp.conj(b) * b, 1))[None, :]
     return num / den
@@ -459,8 +459,10 @@ def _realize_ssi(y, fs, orders, r: int, N: int):
     masks = _order_masks(orders, N, y.dtype)
     both = masks[:, :, None] * masks[:, None, :]  # (K, N, N): each order's leading block
     up, down = O_full[: (r - 1) * m], O_full[m:]
-    gram = (up.T @ up)[None] * both + jax.vmap(jnp.diag)(1.0 - masks)  # order n: O_up^T O_up of its n columns
-    A = linalg.cho_solve(linalg.cholesky(gram), (up.T @ down)[None] * both) * both  # O_up^+ O_down
+    # order n: O_up^+ O_down from O_up^T O_up of its n columns, whose Cholesky factor is the leading
+    # n x n block of the top order's (one factorisation for all orders; identity beyond n)
+    L = linalg.cholesky(up.T @ up)[None] * both + jax.vmap(jnp.diag)(1.0 - masks)
+    A = linalg.cho_solve(L, (up.T @ down)[None] * both) * both
     out = _modal_realization(A, O_full, None, masks, m, r, fs)
     return {**out, "singular_values": sig, "noise_variance": jnp.asarray(jnp.nan)}
 

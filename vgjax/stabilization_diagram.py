@@ -142,22 +142,25 @@ class Stabilization:
 
 
 def _stability_flags(freq, damp, shapes, valid, tol_frequency, tol_damping, tol_mac):
+    """``(K, M)`` flags: each valid pole against the previous order's pole nearest in frequency."""
     K, M = freq.shape
-    sf = np.zeros((K, M), bool)
-    sd = np.zeros((K, M), bool)
-    ss = np.zeros((K, M), bool)
     flat = shapes.reshape(K, M, -1)
-    for k in range(1, K):
-        prev = np.nonzero(valid[k - 1])[0]
-        cur = np.nonzero(valid[k])[0]
-        if prev.size == 0 or cur.size == 0:
-            continue
-        rel = np.abs(freq[k, cur][:, None] - freq[k - 1, prev][None, :]) / freq[k, cur][:, None]
-        j = prev[np.argmin(rel, axis=1)]
-        sf[k, cur] = rel.min(axis=1) <= tol_frequency
-        sd[k, cur] = np.abs(damp[k, cur] - damp[k - 1, j]) <= tol_damping * np.maximum(np.abs(damp[k, cur]), 1e-12)
-        ss[k, cur] = np.diag(mac(flat[k, cur], flat[k - 1, j])) >= 1.0 - tol_mac
-    return sf, sd, ss
+    cur, prev = valid[1:], valid[:-1]  # (K-1, M): this order's and the previous order's poles
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rel = np.abs(freq[1:, :, None] - freq[:-1, None, :]) / freq[1:, :, None]  # (K-1, M [this], M [previous])
+    rel = np.where(cur[:, :, None] & prev[:, None, :], rel, np.inf)
+    j = np.argmin(rel, axis=2)  # (K-1, M) the previous order's nearest pole
+    paired = cur & np.any(prev, axis=1)[:, None]
+    take = lambda a: np.take_along_axis(a[:-1], j, axis=1)  # noqa: E731  the paired pole's value, (K-1, M)
+    a, b = flat[1:], np.take_along_axis(flat[:-1], j[:, :, None], axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mac_paired = np.abs(np.sum(np.conj(a) * b, axis=2)) ** 2 / (
+            np.real(np.sum(np.conj(a) * a, axis=2)) * np.real(np.sum(np.conj(b) * b, axis=2)))
+        flags = (np.min(rel, axis=2) <= tol_frequency,
+                 np.abs(damp[1:] - take(damp)) <= tol_damping * np.maximum(np.abs(damp[1:]), 1e-12),
+                 mac_paired >= 1.0 - tol_mac)
+    first = np.zeros((1, M), bool)  # the first order has none to be stable against
+    return tuple(np.concatenate([first, paired & flag]) for flag in flags)
 
 
 def stabilization(y, fs: float, orders=None, *, block_rows: int | None = None, tol_frequency: float = 0.01,
@@ -424,18 +427,17 @@ def _identify(y, fs, *, orders, block_rows, frequency_range, damping_range, emac
     ks, js = np.nonzero(cand)
     order = np.argsort(diagram.frequency[ks, js])
     ks, js = ks[order], js[order]
-    flat = diagram.shapes.reshape(*diagram.shapes.shape[:2], -1)
-    clusters: list[list[tuple[int, int]]] = []
-    for k, j in zip(ks, js):
-        f = diagram.frequency[k, j]
-        for cl in clusters:
-            k0, j0 = cl[0]
-            if abs(f - diagram.frequency[k0, j0]) <= tol_frequency * f and \
-                    mac(flat[k, j][None], flat[k0, j0][None])[0, 0] >= 1.0 - 5 * tol_mac:
-                cl.append((k, j))
+    freq = diagram.frequency[ks, js]
+    same_shape = mac(*(2 * [diagram.shapes[ks, js]])) >= 1.0 - 5 * tol_mac  # (candidates, candidates)
+    members: list[list[int]] = []  # candidates by cluster, its first member first
+    for i, f in enumerate(freq):
+        for cl in members:
+            if abs(f - freq[cl[0]]) <= tol_frequency * f and same_shape[i, cl[0]]:
+                cl.append(i)
                 break
         else:
-            clusters.append([(k, j)])
+            members.append([i])
+    clusters = [[(ks[i], js[i]) for i in cl] for cl in members]
     n_orders = len(diagram.orders)
     picks, rejected = [], []
     for cl in clusters:
