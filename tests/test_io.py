@@ -31,6 +31,15 @@ def test_photron_mraw_real_file():
     assert io.open_video(BEAM / "data_showcase.mraw").shape == (40, 640)  # the header is found
     chunks = list(v.chunks(32))
     assert [a for a, _ in chunks] == [0, 32, 64] and sum(len(c) for _, c in chunks) == 75
+    region = (slice(5, 30), slice(100, 400, 2))  # only that part of each frame, read frame by frame
+    in_memory = io.ArrayVideo(raw, 150.0)
+    for video in (v, in_memory):
+        parts = list(video.chunks(32, 3, 70, region=region))
+        assert [a for a, _ in parts] == [3, 35, 67]
+        np.testing.assert_array_equal(np.concatenate([c for _, c in parts]), raw[3:70, 5:30, 100:400:2])
+    part = next(in_memory.chunks(8, region=region))[1]
+    part[...] = 0  # a copy: the frames in memory are not written
+    assert raw[:8, 5:30, 100:400:2].any()
 
 
 def test_phantom_cine_real_file():

@@ -99,11 +99,25 @@ class Video(abc.ABC):
         for i in range(len(self)):
             yield self._frame(i)
 
-    def chunks(self, size: int = 256, start: int = 0, stop: int | None = None):
-        """Yield ``(first_index, frames (n, H, W))`` in chunks of ``size`` frames: streaming."""
+    def chunks(self, size: int = 256, start: int = 0, stop: int | None = None, region=None):
+        """Yield ``(first_index, frames (n, H, W))`` in chunks of ``size`` frames: streaming.
+
+        ``region``: optional ``(rows, columns)`` slices of a frame; then each chunk holds only
+        that part of its frames, ``(n, h, w)``, cut from each frame as it is read (a few
+        points in a large frame need no chunk of whole frames in memory)."""
         stop = len(self) if stop is None else min(stop, len(self))
         for a in range(start, stop, size):
-            yield a, self[a:min(a + size, stop)]
+            indices = range(a, min(a + size, stop))
+            yield a, self._frames(indices) if region is None else self._region_frames(indices, region)
+
+    def _region_frames(self, indices, region) -> np.ndarray:
+        """``(n, h, w)``: the ``region = (rows, columns)`` of each frame in ``indices``."""
+        rows, cols = region
+        h, w = (len(range(*cut.indices(n))) for cut, n in zip(region, self.shape))
+        out = np.empty((len(indices), h, w), self.dtype)
+        for k, i in enumerate(indices):
+            out[k] = self._frame(i)[rows, cols]
+        return out
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}({self.path!r}: {len(self)} frames of {self.shape[1]}x{self.shape[0]} px, "
@@ -457,6 +471,12 @@ class ArrayVideo(Video):
 
     def _frames(self, indices) -> np.ndarray:
         return self._data[list(indices)]
+
+    def _region_frames(self, indices, region) -> np.ndarray:
+        rows, cols = region
+        if isinstance(indices, range) and indices.step == 1:  # a view of the region first: only it is copied
+            return self._data[indices.start:indices.stop, rows, cols].copy()
+        return self._data[list(indices)][:, rows, cols]
 
 
 class _ImageSequence(Video):

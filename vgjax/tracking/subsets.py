@@ -743,8 +743,7 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
         if method == "sof":  # the first reference and its gradients, to shift it where the motion has gone
             ref_images = np.stack([reference, *interpolant_gradients(reference, "bspline")])
             shifted_refs = tuple(jnp.asarray(padded_coefficients(ref_images, "bspline", pad)))
-        for a, frames in video.chunks(chunk, start, stop):
-            frames = frames[:, rows, cols]
+        for a, frames in video.chunks(chunk, start, stop, region=(rows, cols)):
             n = len(frames)
             if n < chunk:  # one compiled shape for the whole video
                 frames = np.concatenate([frames, np.repeat(frames[-1:], chunk - n, axis=0)])
