@@ -5,21 +5,23 @@ The case of issue 28: 300 samples × 1000 channels (a grid of tracked points on 
 150 fps), three decaying modes in 1 % noise. ``identify`` works on the channels' 37
 principal components (one per 8 samples); its ERA Hankel matrix is ``(r m) × (T - r)``
 with the block rows it picks. Cold: a fresh process per round (compilations counted by
-JAX's monitoring events, and their seconds). Warm: the median of repeated calls in one
-process, the NumPy SVD of that Hankel matrix timed beside it, the ratio per round.
+JAX's monitoring events, and their seconds). Warm: the median of repeated calls in the
+same process, the NumPy SVD of that Hankel matrix timed beside it, the ratio per round.
 
-    python benchmarks/era_compiles.py [--rounds 3] [--repeats 5]
+With ``--baseline-tree DIR`` (another checkout of vgjax) the same measurement runs on it,
+rounds interleaved.
+
+    python benchmarks/era_compiles.py [--rounds 3] [--repeats 9] [--baseline-tree DIR]
 """
 
 import argparse
 import json
-import subprocess
-import sys
+import os
 import time
 import warnings
 
 import numpy as np
-from _common import median_time, report
+from _common import baseline_command, load_average, report, run_in_tree, run_times, span
 
 T, M, FS = 300, 1000, 150.0
 TRUE_FREQUENCY = np.array([3.1, 7.4, 12.9])
@@ -35,11 +37,9 @@ def signal():
     return y + 0.01 * rng.normal(size=y.shape)
 
 
-def cold() -> dict:
-    """One cold identify in this (fresh) process: seconds, compilations, compile seconds."""
+def _counting_compilations() -> dict:
+    """Count XLA compilations (and their seconds) from now on, by JAX's monitoring events."""
     from jax._src import monitoring
-
-    import vgjax
 
     count = {"n": 0, "seconds": 0.0}
 
@@ -49,14 +49,33 @@ def cold() -> dict:
             count["seconds"] += duration
 
     monitoring.register_event_duration_secs_listener(listener)
+    return count
+
+
+def measure(repeats: int) -> dict:
+    """In this (fresh) process: one cold identify (seconds, compilations, compile seconds),
+    then the warm medians of identify, identify(excitation='free') and the NumPy SVD."""
+    import vgjax
+
+    count = _counting_compilations()
     y = signal()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         t0 = time.perf_counter()
         modes = vgjax.identify(y, FS)
         seconds = time.perf_counter() - t0
-    return {"seconds": seconds, "compilations": count["n"], "compile_seconds": count["seconds"],
-            "frequency": np.asarray(modes.frequency).tolist()}
+        compilations, compile_seconds = count["n"], count["seconds"]
+        H0 = hankel_of_identify(y)
+        calls = {"warm_seconds": lambda: vgjax.identify(y, FS),
+                 "warm_free_seconds": lambda: vgjax.identify(y, FS, excitation="free"),
+                 "svd_seconds": lambda: np.linalg.svd(H0, full_matrices=False)}
+        times = {k: [] for k in calls}
+        for _ in range(repeats + 1):  # interleaved: the three see the same load; the first call of each is dropped
+            for k, call in calls.items():
+                times[k].append(run_times(call, 1, warmup=0)[0])
+    return {"seconds": seconds, "compilations": compilations, "compile_seconds": compile_seconds,
+            **{k: float(np.median(v[1:])) for k, v in times.items()}, "hankel_shape": list(H0.shape),
+            "frequency": np.asarray(modes.frequency).tolist(), "vgjax": os.path.dirname(vgjax.__file__)}
 
 
 def hankel_of_identify(y):
@@ -75,47 +94,51 @@ def hankel_of_identify(y):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--cold", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--repeats", type=int, default=9)
+    parser.add_argument("--baseline-tree", help="another vgjax checkout, run side by side")
+    parser.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.cold:
-        print(json.dumps(cold()))
+    if args.measure:
+        print(json.dumps(measure(args.repeats)))
         return
-    import vgjax
-
-    colds = []
-    for _ in range(args.rounds):
-        out = subprocess.run([sys.executable, __file__, "--cold"], capture_output=True, text=True, check=True)
-        colds.append(json.loads(out.stdout.strip().splitlines()[-1]))
-    y = signal()
-    H0 = hankel_of_identify(y)
-    warm, free, svd = [], [], []
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for _ in range(args.rounds):  # interleaved: both sides see the same machine load
-            warm.append(median_time(lambda: vgjax.identify(y, FS), args.repeats))
-            free.append(median_time(lambda: vgjax.identify(y, FS, excitation="free"), args.repeats))
-            svd.append(median_time(lambda: np.linalg.svd(H0, full_matrices=False), args.repeats))
-    ratio, ratio_free = np.array(warm) / np.array(svd), np.array(free) / np.array(svd)
-    found = colds[0]["frequency"]
-    rows = [["cold identify (fresh process)", f"{min(c['seconds'] for c in colds):.1f}–{max(c['seconds'] for c in colds):.1f} s",
-             f"{min(c['compilations'] for c in colds)}–{max(c['compilations'] for c in colds)} compilations, "
-             f"{min(c['compile_seconds'] for c in colds):.1f}–{max(c['compile_seconds'] for c in colds):.1f} s compiling"],
-            ["warm identify", f"{min(warm):.3f}–{max(warm):.3f} s", "median of each round"],
-            ["warm identify(excitation='free')", f"{min(free):.3f}–{max(free):.3f} s", "ERA only: no SSI-cov check pass"],
-            [f"NumPy SVD of its Hankel matrix {H0.shape[0]} × {H0.shape[1]}", f"{min(svd):.3f}–{max(svd):.3f} s", ""],
-            ["warm identify / NumPy SVD", f"{ratio.min():.1f}–{ratio.max():.1f}×", f"goal ≤ 3×; {args.rounds} rounds"],
-            ["warm identify(excitation='free') / NumPy SVD", f"{ratio_free.min():.1f}–{ratio_free.max():.1f}×", ""]]
+    sides = {"this tree": None} | ({"baseline": args.baseline_tree} if args.baseline_tree else {})
+    runs = {side: [] for side in sides}
+    for _ in range(args.rounds):  # interleaved, a fresh process each: both sides see the same machine load
+        for side, tree in sides.items():
+            runs[side].append(run_in_tree(__file__, ["--measure", "--repeats", str(args.repeats)], tree))
+    rows = []
+    for side, r in runs.items():
+        ratio = [x["warm_seconds"] / x["svd_seconds"] for x in r]
+        ratio_free = [x["warm_free_seconds"] / x["svd_seconds"] for x in r]
+        compilations = sorted({x["compilations"] for x in r})
+        rows += [[side, "cold identify (fresh process)", span([x["seconds"] for x in r], "{:.1f}".format) + " s",
+                  f"{'–'.join(map(str, compilations[::max(1, len(compilations) - 1)]))} compilations, "
+                  f"{span([x['compile_seconds'] for x in r], '{:.1f}'.format)} s compiling"],
+                 [side, "warm identify", span([x["warm_seconds"] for x in r], "{:.3f}".format) + " s",
+                  "median of each round"],
+                 [side, "warm identify(excitation='free')",
+                  span([x["warm_free_seconds"] for x in r], "{:.3f}".format) + " s", "ERA only: no SSI-cov check pass"],
+                 [side, "NumPy SVD of its Hankel matrix {} × {}".format(*r[0]["hankel_shape"]),
+                  span([x["svd_seconds"] for x in r], "{:.3f}".format) + " s", "in the same process"],
+                 [side, "warm identify / NumPy SVD", span(ratio, lambda v: f"{v:.1f}×"),
+                  f"goal ≤ 3×; {args.rounds} rounds"],
+                 [side, "warm identify(excitation='free') / NumPy SVD", span(ratio_free, lambda v: f"{v:.1f}×"), ""]]
+    if args.baseline_tree:
+        this, base = runs["this tree"], runs["baseline"]
+        rows.append(["this tree / baseline", "warm identify", span([a["warm_seconds"] / b["warm_seconds"]
+                                                                    for a, b in zip(this, base)], lambda v: f"{v:.2f}×"),
+                     "per round"])
+    found = runs["this tree"][0]["frequency"]
     notes = (f"Modes found: {', '.join(f'{f:.3f}' for f in found)} Hz (true {', '.join(f'{f:g}' for f in TRUE_FREQUENCY)}). "
              "identify with its defaults (excitation='auto': ERA, the excitation check, SSI-cov's check pass; "
              "decimate='auto'); each decomposition is compiled once per data shape and reused for every order, "
              "and a short record of many channels factors its Hankel matrix directly (its columns are fewer than "
-             "its rows), not the Gram matrix.")
-    report("era_compiles", "identify on 300 samples × 1000 channels: compilations and warm time",
-           f"`python benchmarks/era_compiles.py --rounds {args.rounds} --repeats {args.repeats}`.",
-           ["what", "time", "notes"], rows, notes,
-           {"cold": colds, "warm_seconds": warm, "warm_free_seconds": free, "svd_seconds": svd, "hankel_shape": list(H0.shape),
-            "ratio": ratio.tolist(), "ratio_free": ratio_free.tolist()})
+             f"its rows), not the Gram matrix. Warm: the median of {args.repeats} calls after one, in the process "
+             "that made the cold call, the three calls taking turns. Load average (1 min) {:.2f} when the run ended.".format(load_average()))
+    command = baseline_command(f"python benchmarks/era_compiles.py --rounds {args.rounds} --repeats {args.repeats}",
+                               args.baseline_tree)
+    report("era_compiles", "identify on 300 samples × 1000 channels: compilations and warm time", command + ".",
+           ["code", "what", "time", "notes"], rows, notes, {"runs": runs})
 
 
 if __name__ == "__main__":
