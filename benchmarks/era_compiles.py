@@ -67,14 +67,17 @@ def measure(repeats: int) -> dict:
         compilations, compile_seconds = count["n"], count["seconds"]
         H0 = hankel_of_identify(y)
         calls = {"warm_seconds": lambda: vgjax.identify(y, FS),
-                 "warm_free_seconds": lambda: vgjax.identify(y, FS, excitation="free"),
-                 "svd_seconds": lambda: np.linalg.svd(H0, full_matrices=False)}
+                 "warm_free_seconds": lambda: vgjax.identify(y, FS, excitation="free")}
         times = {k: [] for k in calls}
-        for _ in range(repeats + 1):  # interleaved: the three see the same load; the first call of each is dropped
+        for _ in range(repeats + 1):  # interleaved: both see the same load; the first call of each is dropped
             for k, call in calls.items():
                 times[k].append(run_times(call, 1, warmup=0)[0])
+        # the SVD at its best: its own run of calls (right after XLA's, NumPy's BLAS threads share the
+        # cores with XLA's still spinning ones: right after an identify, the SVD took up to 1.6x as long)
+        svd = run_times(lambda: np.linalg.svd(H0, full_matrices=False), repeats, warmup=2)
     return {"seconds": seconds, "compilations": compilations, "compile_seconds": compile_seconds,
-            **{k: float(np.median(v[1:])) for k, v in times.items()}, "hankel_shape": list(H0.shape),
+            **{k: float(np.median(v[1:])) for k, v in times.items()}, "svd_seconds": float(np.median(svd)),
+            "hankel_shape": list(H0.shape),
             "frequency": np.asarray(modes.frequency).tolist(), "vgjax": os.path.dirname(vgjax.__file__)}
 
 
@@ -134,7 +137,7 @@ def main():
              "decimate='auto'); each decomposition is compiled once per data shape and reused for every order, "
              "and a short record of many channels factors its Hankel matrix directly (its columns are fewer than "
              f"its rows), not the Gram matrix. Warm: the median of {args.repeats} calls after one, in the process "
-             "that made the cold call, the three calls taking turns. Load average (1 min) {:.2f} when the run ended.".format(load_average()))
+             "that made the cold call, the two identify calls taking turns; the SVD's then in a run of their own. Load average (1 min) {:.2f} when the run ended.".format(load_average()))
     command = baseline_command(f"python benchmarks/era_compiles.py --rounds {args.rounds} --repeats {args.repeats}",
                                args.baseline_tree)
     report("era_compiles", "identify on 300 samples × 1000 channels: compilations and warm time", command + ".",
