@@ -153,7 +153,7 @@ def _stability_flags(freq, damp, shapes, valid, tol_frequency, tol_damping, tol_
     paired = cur & np.any(prev, axis=1)[:, None]
     take = lambda a: np.take_along_axis(a[:-1], j, axis=1)  # noqa: E731  the paired pole's value, (K-1, M)
     a, b = flat[1:], np.take_along_axis(flat[:-1], j[:, :, None], axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore"):  # each pair's MAC, as mac() gives it
         mac_paired = np.abs(np.sum(np.conj(a) * b, axis=2)) ** 2 / (
             np.real(np.sum(np.conj(a) * a, axis=2)) * np.real(np.sum(np.conj(b) * b, axis=2)))
         flags = (np.min(rel, axis=2) <= tol_frequency,
@@ -427,8 +427,8 @@ def _identify(y, fs, *, orders, block_rows, frequency_range, damping_range, emac
     ks, js = np.nonzero(cand)
     order = np.argsort(diagram.frequency[ks, js])
     ks, js = ks[order], js[order]
-    freq = diagram.frequency[ks, js]
-    same_shape = mac(*(2 * [diagram.shapes[ks, js]])) >= 1.0 - 5 * tol_mac  # (candidates, candidates)
+    freq, shapes = diagram.frequency[ks, js], diagram.shapes[ks, js]
+    same_shape = mac(shapes, shapes) >= 1.0 - 5 * tol_mac  # (candidates, candidates)
     members: list[list[int]] = []  # candidates by cluster, its first member first
     for i, f in enumerate(freq):
         for cl in members:
