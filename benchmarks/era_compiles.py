@@ -73,7 +73,7 @@ def measure(repeats: int) -> dict:
             for k, call in calls.items():
                 times[k].append(run_times(call, 1, warmup=0)[0])
         # the SVD at its best: its own run of calls (right after XLA's, NumPy's BLAS threads share the
-        # cores with XLA's still spinning ones: right after an identify, the SVD took up to 1.6x as long)
+        # cores with XLA's still spinning ones: right after an identify, the SVD took up to 1.6x as long, one-off)
         svd = run_times(lambda: np.linalg.svd(H0, full_matrices=False), repeats, warmup=2)
     return {"seconds": seconds, "compilations": compilations, "compile_seconds": compile_seconds,
             **{k: float(np.median(v[1:])) for k, v in times.items()}, "svd_seconds": float(np.median(svd)),

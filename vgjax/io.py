@@ -473,10 +473,7 @@ class ArrayVideo(Video):
         return self._data[list(indices)]
 
     def _region_frames(self, indices, region) -> np.ndarray:
-        rows, cols = region
-        if isinstance(indices, range) and indices.step == 1:  # a view of the region first: only it is copied
-            return self._data[indices.start:indices.stop, rows, cols].copy()
-        return self._data[list(indices)][:, rows, cols]
+        return self._data[(list(indices), *region)]  # a copy of the region only
 
 
 class _ImageSequence(Video):
