@@ -20,9 +20,9 @@ log-likelihood of the band is the Whittle likelihood
 (Whittle 1953; for modal identification the fast Bayesian FFT method, Au 2011, MSSP
 25(7), and Au 2012, MSSP 26, for close modes). Each band is its own small problem: the
 frequencies, damping ratios, shapes, ``S`` and ``s_e`` of its modes, minimised by a damped
-Newton method (the Hessian by central differences of the exact JAX gradient), ``Phi``
-normalised by fixing its largest
-start component to 1. The covariance is the inverse Hessian (the Fisher information of a
+Newton method (the Hessian by central differences of the exact JAX gradient; each noise
+density held above ``NOISE_FLOOR`` of its band power), ``Phi`` normalised by fixing its
+largest start component to 1. The covariance is the inverse Hessian (the Fisher information of a
 correct model); the robust one is the sandwich with the per-ordinate scores (the
 ordinates are independent, so no lag window is needed), times ``K / (K - p)`` for the
 band's ``K`` ordinates and ``p`` parameters (MacKinnon & White 1985's HC1). ``Sigma`` is evaluated through
@@ -50,6 +50,11 @@ __all__ = ["AmbientBand", "fourier_ordinates", "bands_from_modes", "fit_band", "
 #: A mode's band spans ``f (1 ± BAND_HALF_WIDTH zeta)`` (at least ``MIN_BAND_ORDINATES`` ordinates).
 BAND_HALF_WIDTH = 5.0
 MIN_BAND_ORDINATES = 16
+#: Lowest noise density of a channel group in a band, relative to its channels' mean band power
+#: (their mean ``|Y_k|^2``), -60 dB: where a band's modes explain a channel (a Heywood case; three
+#: channels of the Heritage Court Tower's second setup) its density would otherwise fall without
+#: end, ever more slowly, for dozens of Newton steps.
+NOISE_FLOOR = 1e-6
 #: The measured quantity: the power of ``i omega`` in the modal transfer function.
 RESPONSES = {"displacement": 0, "velocity": 1, "acceleration": 2}
 _MAX_NEWTON_STEPS = 200
@@ -197,6 +202,7 @@ def _band_grads(thetas, data, q: int, nb: int, groups: int):
 
 _static = ("q", "nb", "groups")
 _unpack_jit = jax.jit(_unpack, static_argnums=(1, 2, 3))
+_band_value_jit = jax.jit(_band_value, static_argnames=_static)
 _band_values_jit = jax.jit(_band_values, static_argnames=_static)
 _band_grads_jit = jax.jit(_band_grads, static_argnames=_static)
 
@@ -227,40 +233,50 @@ def _ordinate_scores(theta, data, statics, K: int):
     return ((vals[:p] - vals[p:]) / (2 * h[:, None])).T[:K]
 
 
-def _newton(theta, data, q: int, nb: int, groups: int):
-    """Damped Newton with the Hessian (Levenberg's damping on its diagonal): a step is taken
-    when it lowers the negative log-likelihood, the damping falls after a success and grows
-    after a failure; converged when the Newton decrement ``-g^T step`` is below 1e-8 with
-    little damping, or the step no longer moves the value. Returns ``(theta, value,
-    hessian, steps, converged)``."""
+def _newton(theta, data, q: int, nb: int, groups: int, lower):
+    """Damped Newton with the Hessian (Levenberg's damping on its diagonal) inside the lower
+    bounds ``lower (p,)`` (``-inf``: none): a step is taken when it lowers the negative
+    log-likelihood, the damping falls after a success and grows after a failure. A parameter
+    at its bound whose gradient points out of the box is held there (the active set; Bertsekas
+    1982's projected Newton), the others take the Newton step, clipped at their bounds.
+    Converged when the Newton decrement ``-g^T step`` is below 1e-8 with little damping, or the
+    step no longer moves the value, or no step lowers it after a step of decrement below 1e-6
+    (the optimum to the rounding of a sum over the band's ordinates; a log-likelihood within
+    1e-6 of its maximum). Returns ``(theta, value, hessian, steps, converged,
+    active (p,) bool)``."""
     statics = dict(q=q, nb=nb, groups=groups)
-    mu, steps, converged = 1e-3, 0, False
-    theta = np.asarray(theta, float)
+    mu, steps, converged, decrement = 1e-3, 0, False, np.inf
+    theta = np.maximum(np.asarray(theta, float), lower)
     value, g, H = _value_grad_hessian(theta, data, statics)
     while steps < _MAX_NEWTON_STEPS and not converged:
         steps += 1
-        scale = np.maximum(np.abs(np.diag(H)), 1e-12 * np.max(np.abs(np.diag(H))))
+        active = (theta <= lower) & (g > 0)
+        free = np.nonzero(~active)[0]
+        Hf, gf = H[np.ix_(free, free)], g[free]
+        scale = np.maximum(np.abs(np.diag(Hf)), 1e-12 * np.max(np.abs(np.diag(Hf))))
         while mu < 1e16:
             try:
-                L = np.linalg.cholesky(H + mu * np.diag(scale))
+                L = np.linalg.cholesky(Hf + mu * np.diag(scale))
             except np.linalg.LinAlgError:
                 mu *= 8.0
                 continue
-            step = -np.linalg.solve(L.T, np.linalg.solve(L, g))
-            trial = np.broadcast_to(theta + step, (2 * theta.size, theta.size))  # the batch the scores compile
-            new = float(np.asarray(_band_values_jit(jnp.asarray(trial), data, **statics))[0].sum())
+            step = np.zeros_like(theta)
+            step[free] = -np.linalg.solve(L.T, np.linalg.solve(L, gf))
+            step = np.maximum(theta + step, lower) - theta
+            new = float(_band_value_jit(jnp.asarray(theta + step), data, **statics))
             if np.isfinite(new) and new <= value:
                 break
             mu *= 8.0
-        else:
-            break  # no step lowers the value: at the optimum to rounding
+        else:  # no step lowers the value: at the optimum to rounding if the last step was converging
+            converged = decrement < 1e-6
+            break
         decrement = -float(g @ step)
         change = value - new
         theta = theta + step
         value, g, H = _value_grad_hessian(theta, data, statics)
         converged = (decrement < 1e-8 and mu < 1e-2) or change <= 1e-13 * max(1.0, abs(value))
         mu = max(mu / 4.0, 1e-12)
-    return theta, value, H, steps, converged
+    return theta, value, H, steps, converged, (theta <= lower) & (g > 0)
 
 
 def _bucket(K: int) -> int:
@@ -323,8 +339,15 @@ def fit_band(Y, freq, band: AmbientBand, f0, z0, psi0, *, Jmap, group, groups: i
     weight = np.r_[np.ones(K), np.zeros(pad)]
     data = (jnp.asarray(Yp), jnp.asarray(omega), jnp.asarray(weight), jnp.asarray(Jmap, float), jnp.asarray(group),
             jnp.asarray(ref))
-    theta, value, H, steps, converged = _newton(theta0, data, q, nb, groups)
+    # each noise density stays above NOISE_FLOOR of its channels' mean band power (a Heywood case)
+    lower = np.full(theta0.size, -np.inf)
+    lower[-groups:] = np.log(NOISE_FLOOR * np.maximum([np.mean(np.abs(Yb[:, group == g]) ** 2) for g in range(groups)],
+                                                      1e-300))
+    theta, value, H, steps, converged, held = _newton(theta0, data, q, nb, groups, lower)
     scores = _ordinate_scores(theta, data, dict(q=q, nb=nb, groups=groups), K)
+    if held.any():  # a density held at its floor is no free parameter: its row and column leave the information
+        H = np.where(held[:, None] | held[None, :], 0.0, H) + np.diag(held.astype(float))
+        scores = np.where(held[None, :], 0.0, scores)
     Hs = H / np.sqrt(np.outer(np.abs(np.diag(H)), np.abs(np.diag(H))))
     eig = np.linalg.eigvalsh(0.5 * (Hs + Hs.T))
     cond = eig[-1] / max(eig[0], eig[-1] * np.finfo(float).eps) if eig[0] > 0 else np.inf
