@@ -70,9 +70,9 @@ def test_short_record_of_many_channels_takes_the_hankel_svd():
     from vgjax import eigensystem
 
     y, tr = decay_signal(n_samples=200, n_channels=40, noise=0.01)
-    r, orders = 20, jnp.asarray([6, 10])
+    r = 20
     assert r * 40 > 200 - r
-    a, b = (eigensystem._REALIZE["era"](jnp.asarray(y), tr["fs"], orders, r=r, N=10, direct=d) for d in (True, False))
+    a, b = (eigensystem.realize(jnp.asarray(y), tr["fs"], (6, 10), r, direct=d) for d in (True, False))
     valid = np.asarray(a["valid"])
     np.testing.assert_array_equal(valid, np.asarray(b["valid"]))
     for key in ("frequency", "damping", "emac", "mpc"):

@@ -323,16 +323,19 @@ def _order_masks(orders, N: int, dtype):
     return (jnp.arange(N)[None, :] < jnp.asarray(orders)[:, None]).astype(dtype)
 
 
-def _modal_realization(A, O, x0, masks, m: int, r: int, fs):
-    """Modes of realisations at several orders: what ERA and SSI-cov share.
+def _modal_realization(A, O_first, O_last, x0, masks, r: int, fs):
+    """Modes of realisations at several orders: what ERA and SSI-cov share, compiled once per
+    ``(K, N, m, r)`` (:data:`_MODAL`), whatever the record length and the method's decomposition.
 
     Args:
         A: ``(K, N, N)`` state matrices, each zero outside its order's leading block.
-        O: ``(r m, N)`` observability matrix ``[C; C A; ...; C A^(r-1)]`` of the top order
-            (order ``n`` keeps its first ``n`` columns); only its first and last block rows are used.
+        O_first, O_last: ``(m, N)`` first and last block rows (``C`` and ``C A^(r-1)``) of the
+            observability matrix ``[C; C A; ...; C A^(r-1)]`` of the top order (order ``n`` keeps
+            their first ``n`` columns).
         x0: ``(K, N)`` initial states (ERA: the first Hankel column), or None (SSI-cov:
             no initial state; the shapes are then ``C v`` scaled to unit peak).
-        masks: ``(K, N)`` 1 for the states of each order. m: channels. r: block rows of ``O``. fs: sampling rate, Hz.
+        masks: ``(K, N)`` 1 for the states of each order. r: block rows of the observability
+            matrix. fs: sampling rate, Hz.
 
     Returns:
         dict of ``(K, N // 2)`` arrays sorted by frequency (``shapes (K, N // 2, m)``);
@@ -343,7 +346,7 @@ def _modal_realization(A, O, x0, masks, m: int, r: int, fs):
     # invariant to the eigenvectors' scale and phase (phi q0, EMAC, MPC).
     z, V = jax.lax.linalg.eig(A, compute_left_eigenvectors=False, enable_eigvec_derivs=True)  # (K, N), (K, N, N)
     genuine = jnp.sum(jnp.abs(V) ** 2 * masks[:, :, None], axis=1) > 0.5  # eigvec lives in the first n states
-    phi = (O[None, :m] * masks[:, None, :]).astype(V.dtype) @ V  # C V (K, m, N)
+    phi = (O_first[None] * masks[:, None, :]).astype(V.dtype) @ V  # C V (K, m, N)
     lam = jnp.log(z) * fs
     freq = jnp.abs(lam) / (2.0 * jnp.pi)
     damp = -jnp.real(lam) / jnp.abs(lam)
@@ -361,7 +364,7 @@ def _modal_realization(A, O, x0, masks, m: int, r: int, fs):
         q0 = jnp.linalg.solve(V, x0.astype(V.dtype)[..., None])[..., 0]  # modal initial state
         shapes = 2.0 * phi_s * take(q0)[:, None, :]
     # EMAC from the observability matrix: identified last block row vs phi z^(r-1)
-    last = take_cols((O[None, (r - 1) * m:] * masks[:, None, :]).astype(V.dtype) @ V)
+    last = take_cols((O_last[None] * masks[:, None, :]).astype(V.dtype) @ V)
     pred = phi_s * (z_s ** (r - 1))[:, None, :]
     ratio = last / jnp.where(pred == 0, 1.0, pred)
     mag = jnp.abs(ratio)
@@ -387,7 +390,7 @@ def _hankel(y, r: int, shift: int):
     return jnp.transpose(y[idx], (0, 2, 1)).reshape(r * m, T - r)
 
 
-def _realize(y, fs, orders, r: int, N: int, direct: bool):
+def _realize(y, orders, r: int, N: int, direct: bool):
     """ERA at every order in ``orders (K,)`` (at most ``N``) from one decomposition.
 
     The left singular vectors ``P`` and values of the Hankel matrix ``H0`` come from the
@@ -396,9 +399,8 @@ def _realize(y, fs, orders, r: int, N: int, direct: bool):
     columns: short records of many channels), ``H0^T H0``, ``c²``, with ``P = H0 V S^-1``;
     the same numbers.
 
-    Returns a dict of arrays with a leading order axis and ``N // 2`` mode slots, sorted
-    by frequency (:func:`_modal_realization`), ``singular_values (N,)`` and
-    ``noise_variance`` (per sample and channel, from the Hankel matrix's eigenvalues beyond
+    Returns the inputs of :func:`_modal_realization` (a dict: ``A``, ``O_first``, ``O_last``,
+    ``x0``, ``masks``), ``singular_values (N,)`` and ``noise_variance`` (per sample and channel, from the Hankel matrix's eigenvalues beyond
     the ``N`` kept: their mean is ``sigma^2 max(r m, c)`` for white noise, ``c = T - r``).
     """
     T, m = y.shape
@@ -427,8 +429,8 @@ def _realize(y, fs, orders, r: int, N: int, direct: bool):
     O_full = P * jnp.sqrt(sig)[None, :]  # observability P D^{1/2}, (r m, N)
     masks = _order_masks(orders, N, y.dtype)  # (K, N)
     A = A_full[None] * masks[:, :, None] * masks[:, None, :]
-    out = _modal_realization(A, O_full, x0_full[None] * masks, masks, m, r, fs)
-    return {**out, "singular_values": sig, "noise_variance": noise_variance}
+    return {"A": A, "O_first": O_full[:m], "O_last": O_full[(r - 1) * m:], "x0": x0_full[None] * masks, "masks": masks,
+            "singular_values": sig, "noise_variance": noise_variance}
 
 
 def _correlations(y, n_lags: int):
@@ -439,7 +441,7 @@ def _correlations(y, n_lags: int):
     return R / (T - jnp.arange(n_lags))[:, None, None]
 
 
-def _realize_ssi(y, fs, orders, r: int, N: int):
+def _realize_ssi(y, orders, r: int, N: int):
     """Covariance-driven SSI at every order in ``orders (K,)`` from one SVD.
 
     The block Toeplitz matrix of output correlations ``T = [R_(r+a-b)]``, ``a, b = 0..r-1``
@@ -463,37 +465,50 @@ def _realize_ssi(y, fs, orders, r: int, N: int):
     # n x n block of the top order's (one factorisation for all orders; identity beyond n)
     L = linalg.cholesky(up.T @ up)[None] * both + jax.vmap(jnp.diag)(1.0 - masks)
     A = linalg.cho_solve(L, (up.T @ down)[None] * both) * both
-    out = _modal_realization(A, O_full, None, masks, m, r, fs)
-    return {**out, "singular_values": sig, "noise_variance": jnp.asarray(jnp.nan)}
+    return {"A": A, "O_first": O_full[:m], "O_last": O_full[(r - 1) * m:], "x0": None, "masks": masks,
+            "singular_values": sig, "noise_variance": jnp.asarray(jnp.nan)}
 
 
 _REALIZE = {"era": jax.jit(_realize, static_argnames=("r", "N", "direct")),
              "ssi-cov": jax.jit(_realize_ssi, static_argnames=("r", "N"))}
+#: The modes of the realisations, a program of its own: a record's full-rate and decimated
+#: ERA passes (and records of other lengths with the same channels) share its compilation.
+_MODAL = jax.jit(_modal_realization, static_argnames=("r",))
 #: Identification methods of :func:`realize`: ERA (free decays, impulse responses, NExT
 #: correlations) and covariance-driven SSI (ambient responses).
 METHODS = tuple(_REALIZE)
 
 
-def realize(y2, fs: float, orders: tuple[int, ...], block_rows: int, method: str = "era") -> dict:
-    """Modes of every model order from one decomposition (ERA or SSI-cov), compiled once
-    per data shape, block rows and number of orders.
+def realize(y2, fs: float, orders: tuple[int, ...], block_rows: int, method: str = "era", *,
+            direct: bool | None = None) -> dict:
+    """Modes of every model order from one decomposition (ERA or SSI-cov): the decomposition
+    compiled once per data shape, block rows and number of orders, the modes of the
+    realisations (:func:`_modal_realization`) once per channel count, block rows and orders
+    (a record's decimated pass and records of other lengths reuse them).
 
     Args:
         y2: ``(T, m)`` samples (as :func:`check_signal` returns them). fs: Hz.
         orders: model orders. block_rows: Hankel (ERA) or Toeplitz (SSI-cov) block rows.
         method: ``"era"`` or ``"ssi-cov"``.
+        direct: ERA only: factor ``H0^T H0`` (True) or ``H0 H0^T`` (False), the same numbers;
+            default the smaller.
 
     Returns:
         dict of JAX arrays with a leading order axis and ``max(orders) // 2`` mode slots
         sorted by frequency: ``frequency`` (Hz), ``damping``, ``shapes (K, M, m)``,
-        ``emac``, ``mpc``, ``valid``; and ``singular_values (max(orders),)``.
+        ``emac``, ``mpc``, ``valid``; ``singular_values (max(orders),)`` and
+        ``noise_variance`` (ERA; NaN for SSI-cov).
     """
     if method not in _REALIZE:
         raise InputError(f"method must be one of {METHODS}, got {method!r}")
     T, m = y2.shape
     r = int(block_rows)
-    direct = {"direct": r * m > T - r} if method == "era" else {}  # ERA: the smaller Gram matrix of its Hankel
-    return _REALIZE[method](y2, fs, jnp.asarray(orders), r=r, N=int(max(orders)), **direct)
+    if direct is None:
+        direct = r * m > T - r  # ERA: the smaller Gram matrix of its Hankel
+    direct = {"direct": bool(direct)} if method == "era" else {}
+    parts = _REALIZE[method](y2, jnp.asarray(orders), r=r, N=int(max(orders)), **direct)
+    modes = _MODAL(*(parts.pop(k) for k in ("A", "O_first", "O_last", "x0", "masks")), r=r, fs=fs)
+    return {**modes, **parts}
 
 
 def check_signal(y, fs, orders, block_rows: int | None, name: str = "y", method: str = "era"):
