@@ -150,3 +150,23 @@ def test_pair_modes_by_frequency_and_shape():
     with pytest.raises(vgjax.InputError, match="trailing shape"):
         vgjax.pair_modes(ran_off, vgjax.Modes(frequency=np.ones(1), damping=np.zeros(1), shapes=np.ones((1, 3)),
                                               emac=np.ones(1), mpc=np.ones(1)))
+
+
+def test_top_eigh_of_a_large_matrix_is_the_leading_part_of_eigh():
+    """Only the k leading eigenpairs of a large symmetric matrix (a host LAPACK call on the
+    CPU): the same values and vectors (up to sign) as the full decomposition, and its JVP."""
+    from vgjax import linalg
+
+    n, k = linalg.TOP_EIGH_MIN_SIZE, 24
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((n, 2 * n))
+    A = jnp.asarray(X @ X.T / n + np.diag(np.linspace(0.0, 1.0, n)))
+    w, V = jax.jit(linalg.top_eigh, static_argnums=1)(A, k)
+    w_all, V_all = np.linalg.eigh(np.asarray(A))
+    np.testing.assert_allclose(np.asarray(w), w_all[::-1][:k], rtol=1e-12)
+    np.testing.assert_allclose(np.abs(np.sum(np.asarray(V) * V_all[:, ::-1][:, :k], axis=0)), 1.0, atol=1e-9)
+    dA = rng.standard_normal((n, n))
+    dA = jnp.asarray(dA + dA.T)
+    _, (dw, _) = jax.jvp(lambda a: linalg.top_eigh(a, k), (A,), (dA,))
+    _, (dw_all, _) = jax.jvp(jnp.linalg.eigh, (A,), (dA,))
+    np.testing.assert_allclose(np.asarray(dw), np.asarray(dw_all)[::-1][:k], rtol=1e-9)

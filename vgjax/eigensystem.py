@@ -407,21 +407,19 @@ def _realize(y, orders, r: int, N: int, direct: bool):
     rank = min(r * m, T - r)
     if direct:
         H0 = _hankel(y, r, 0)
-        evals, evecs = jnp.linalg.eigh(H0.T @ H0)
-        evals_desc = evals[::-1]
-        V = evecs[:, ::-1][:, :N]
-        s = jnp.sqrt(jnp.clip(evals_desc[:N], 1e-300))
+        gram = H0.T @ H0
+        top, V = linalg.top_eigh(gram, N)  # descending
+        s = jnp.sqrt(jnp.clip(top, 1e-300))
         P = (H0 @ V) / s[None, :]
         G = P.T @ (_hankel(y, r, 1) @ (V * s[None, :]))  # P^T H1 H0^T P, with H0^T P = V S
     else:
-        R0, R1 = _gram(y, r)
-        evals, evecs = jnp.linalg.eigh(R0)
-        evals_desc = evals[::-1]
-        P = evecs[:, ::-1][:, :N]
+        gram, R1 = _gram(y, r)
+        top, P = linalg.top_eigh(gram, N)
         G = P.T @ R1 @ P
-    tail = evals_desc[N:rank]
-    noise_variance = jnp.mean(tail) / max(r * m, T - r) if rank > N else jnp.asarray(jnp.nan)
-    sig = jnp.sqrt(jnp.clip(evals_desc[:N], 1e-300))  # singular values of H0, descending
+    # the eigenvalues beyond the N kept (those beyond the rank are zero): the trace less the N
+    tail_sum = jnp.trace(gram) - jnp.sum(top)
+    noise_variance = tail_sum / (rank - N) / max(r * m, T - r) if rank > N else jnp.asarray(jnp.nan)
+    sig = jnp.sqrt(jnp.clip(top, 1e-300))  # singular values of H0, descending
     h0 = y[:r].reshape(-1)
     isq = 1.0 / jnp.sqrt(sig)
     A_full = isq[:, None] * G * (isq / sig)[None, :]  # D^{-1/2} P^T R1 P D^{-3/2}
