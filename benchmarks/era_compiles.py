@@ -8,6 +8,10 @@ with the block rows it picks. Cold: a fresh process per round (compilations coun
 JAX's monitoring events, and their seconds). Warm: the median of repeated calls in the
 same process, the NumPy SVD of that Hankel matrix timed beside it, the ratio per round.
 
+Then a long record, 9000 samples × 54 channels (60 s at 150 fps of 18 targets in 3D: the
+antenna preset's size), five decaying modes: the cold identify, a cold identify of a record of
+another length (7200 samples: only its decomposition is new) and the warm identify.
+
 With ``--baseline-tree DIR`` (another checkout of vgjax) the same measurement runs on it,
 rounds interleaved.
 
@@ -25,15 +29,16 @@ from _common import baseline_command, load_average, report, run_in_tree, run_tim
 
 T, M, FS = 300, 1000, 150.0
 TRUE_FREQUENCY = np.array([3.1, 7.4, 12.9])
+LONG_T, LONG_M = 9000, 54
+LONG_FREQUENCY = np.array([0.21, 1.07, 1.26, 2.21, 2.39])  # the antenna preset's modes
 
 
-def signal():
+def signal(n_samples=T, n_channels=M, frequency=TRUE_FREQUENCY, damping=(0.01, 0.015, 0.02)):
     rng = np.random.default_rng(0)
-    t = np.arange(T) / FS
-    z = np.array([0.01, 0.015, 0.02])
-    shapes = rng.normal(size=(3, M))
+    t = np.arange(n_samples) / FS
+    shapes = rng.normal(size=(len(frequency), n_channels))
     y = sum(np.exp(-2 * np.pi * f * d * t)[:, None] * np.cos(2 * np.pi * f * t)[:, None] * s[None]
-            for f, d, s in zip(TRUE_FREQUENCY, z, shapes))
+            for f, d, s in zip(frequency, damping, shapes))
     return y + 0.01 * rng.normal(size=y.shape)
 
 
@@ -75,7 +80,17 @@ def measure(repeats: int) -> dict:
         # the SVD at its best: its own run of calls (right after XLA's, NumPy's BLAS threads share the
         # cores with XLA's still spinning ones: right after an identify, the SVD took up to 1.6x as long, one-off)
         svd = run_times(lambda: np.linalg.svd(H0, full_matrices=False), repeats, warmup=2)
-    return {"seconds": seconds, "compilations": compilations, "compile_seconds": compile_seconds,
+        long = signal(LONG_T, LONG_M, LONG_FREQUENCY, (0.0003, 0.0014, 0.0006, 0.0038, 0.0026))
+        t0 = time.perf_counter()
+        long_modes = vgjax.identify(long, FS)
+        long_cold = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        vgjax.identify(long[: LONG_T * 4 // 5], FS)
+        long_second = time.perf_counter() - t0
+        long_warm = run_times(lambda: vgjax.identify(long, FS), max(3, repeats // 3), warmup=0)
+    return {"long_cold_seconds": long_cold, "long_second_length_seconds": long_second,
+            "long_warm_seconds": float(np.median(long_warm)), "long_frequency": np.asarray(long_modes.frequency).tolist(),
+            "seconds": seconds, "compilations": compilations, "compile_seconds": compile_seconds,
             **{k: float(np.median(v[1:])) for k, v in times.items()}, "svd_seconds": float(np.median(svd)),
             "hankel_shape": list(H0.shape),
             "frequency": np.asarray(modes.frequency).tolist(), "vgjax": os.path.dirname(vgjax.__file__)}
@@ -114,6 +129,12 @@ def main():
         ratio = [x["warm_seconds"] / x["svd_seconds"] for x in r]
         ratio_free = [x["warm_free_seconds"] / x["svd_seconds"] for x in r]
         compilations = sorted({x["compilations"] for x in r})
+        long_rows = [[side, f"long record {LONG_T} × {LONG_M}: cold identify",
+                      span([x["long_cold_seconds"] for x in r], "{:.1f}".format) + " s", "after the short case"],
+                     [side, f"long record: cold identify of another length ({LONG_T * 4 // 5} samples)",
+                      span([x["long_second_length_seconds"] for x in r], "{:.1f}".format) + " s", "right after it"],
+                     [side, "long record: warm identify", span([x["long_warm_seconds"] for x in r], "{:.2f}".format)
+                      + " s", "median of each round"]] if "long_warm_seconds" in r[0] else []
         rows += [[side, "cold identify (fresh process)", span([x["seconds"] for x in r], "{:.1f}".format) + " s",
                   f"{'–'.join(map(str, compilations[::max(1, len(compilations) - 1)]))} compilations, "
                   f"{span([x['compile_seconds'] for x in r], '{:.1f}'.format)} s compiling"],
@@ -125,14 +146,24 @@ def main():
                   span([x["svd_seconds"] for x in r], "{:.3f}".format) + " s", "in the same process"],
                  [side, "warm identify / NumPy SVD", span(ratio, lambda v: f"{v:.1f}×"),
                   f"goal ≤ 3×; {args.rounds} rounds"],
-                 [side, "warm identify(excitation='free') / NumPy SVD", span(ratio_free, lambda v: f"{v:.1f}×"), ""]]
+                 [side, "warm identify(excitation='free') / NumPy SVD", span(ratio_free, lambda v: f"{v:.1f}×"), ""],
+                 *long_rows]
     if args.baseline_tree:
         this, base = runs["this tree"], runs["baseline"]
         rows.append(["this tree / baseline", "warm identify", span([a["warm_seconds"] / b["warm_seconds"]
                                                                     for a, b in zip(this, base)], lambda v: f"{v:.2f}×"),
                      "per round"])
+        if "long_warm_seconds" in base[0]:
+            rows += [["this tree / baseline", f"long record: {what}",
+                      span([a[key] / b[key] for a, b in zip(this, base)], lambda v: f"{v:.2f}×"), "per round"]
+                     for what, key in (("warm identify", "long_warm_seconds"),
+                                       ("cold identify of another length", "long_second_length_seconds"))]
     found = runs["this tree"][0]["frequency"]
-    notes = (f"Modes found: {', '.join(f'{f:.3f}' for f in found)} Hz (true {', '.join(f'{f:g}' for f in TRUE_FREQUENCY)}). "
+    long_found = runs["this tree"][0]["long_frequency"]
+    notes = (f"Modes found: {', '.join(f'{f:.3f}' for f in found)} Hz (true {', '.join(f'{f:g}' for f in TRUE_FREQUENCY)}); "
+             f"in the long record {', '.join(f'{f:.3f}' for f in long_found)} Hz (true "
+             f"{', '.join(f'{f:g}' for f in LONG_FREQUENCY)}; its Gram matrix is 1566², of which ERA keeps 60 "
+             "eigenpairs). "
              "identify with its defaults (excitation='auto': ERA, the excitation check, SSI-cov's check pass; "
              "decimate='auto'); each decomposition is compiled once per data shape and reused for every order, "
              "and a short record of many channels factors its Hankel matrix directly (its columns are fewer than "
