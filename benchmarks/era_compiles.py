@@ -89,7 +89,8 @@ def measure(repeats: int) -> dict:
         long_second = time.perf_counter() - t0
         long_warm = run_times(lambda: vgjax.identify(long, FS), max(3, repeats // 3), warmup=0)
     return {"long_cold_seconds": long_cold, "long_second_length_seconds": long_second,
-            "long_warm_seconds": float(np.median(long_warm)), "long_frequency": np.asarray(long_modes.frequency).tolist(),
+            "long_warm_seconds": float(np.median(long_warm)),
+            "long_frequency": np.asarray(long_modes.frequency).tolist(),
             "seconds": seconds, "compilations": compilations, "compile_seconds": compile_seconds,
             **{k: float(np.median(v[1:])) for k, v in times.items()}, "svd_seconds": float(np.median(svd)),
             "hankel_shape": list(H0.shape),
@@ -134,7 +135,7 @@ def main():
                      [side, f"long record: cold identify of another length ({LONG_T * 4 // 5} samples)",
                       span([x["long_second_length_seconds"] for x in r], "{:.1f}".format) + " s", "right after it"],
                      [side, "long record: warm identify", span([x["long_warm_seconds"] for x in r], "{:.2f}".format)
-                      + " s", "median of each round"]] if "long_warm_seconds" in r[0] else []
+                      + " s", "median of each round"]]
         rows += [[side, "cold identify (fresh process)", span([x["seconds"] for x in r], "{:.1f}".format) + " s",
                   f"{'–'.join(map(str, compilations[::max(1, len(compilations) - 1)]))} compilations, "
                   f"{span([x['compile_seconds'] for x in r], '{:.1f}'.format)} s compiling"],
@@ -153,14 +154,14 @@ def main():
         rows.append(["this tree / baseline", "warm identify", span([a["warm_seconds"] / b["warm_seconds"]
                                                                     for a, b in zip(this, base)], lambda v: f"{v:.2f}×"),
                      "per round"])
-        if "long_warm_seconds" in base[0]:
-            rows += [["this tree / baseline", f"long record: {what}",
-                      span([a[key] / b[key] for a, b in zip(this, base)], lambda v: f"{v:.2f}×"), "per round"]
-                     for what, key in (("warm identify", "long_warm_seconds"),
-                                       ("cold identify of another length", "long_second_length_seconds"))]
+        rows += [["this tree / baseline", f"long record: {what}",
+                  span([a[key] / b[key] for a, b in zip(this, base)], lambda v: f"{v:.2f}×"), "per round"]
+                 for what, key in (("warm identify", "long_warm_seconds"),
+                                   ("cold identify of another length", "long_second_length_seconds"))]
     found = runs["this tree"][0]["frequency"]
     long_found = runs["this tree"][0]["long_frequency"]
-    notes = (f"Modes found: {', '.join(f'{f:.3f}' for f in found)} Hz (true {', '.join(f'{f:g}' for f in TRUE_FREQUENCY)}); "
+    notes = (f"Modes found: {', '.join(f'{f:.3f}' for f in found)} Hz "
+             f"(true {', '.join(f'{f:g}' for f in TRUE_FREQUENCY)}); "
              f"in the long record {', '.join(f'{f:.3f}' for f in long_found)} Hz (true "
              f"{', '.join(f'{f:g}' for f in LONG_FREQUENCY)}; its Gram matrix is 1566², of which ERA keeps 60 "
              "eigenpairs). "

@@ -400,8 +400,10 @@ def _realize(y, orders, r: int, N: int, direct: bool):
     the same numbers.
 
     Returns the inputs of :func:`_modal_realization` (a dict: ``A``, ``O_first``, ``O_last``,
-    ``x0``, ``masks``), ``singular_values (N,)`` and ``noise_variance`` (per sample and channel, from the Hankel matrix's eigenvalues beyond
-    the ``N`` kept: their mean is ``sigma^2 max(r m, c)`` for white noise, ``c = T - r``).
+    ``x0``, ``masks``), ``singular_values (N,)`` and ``noise_variance`` (per sample and
+    channel, from the Hankel matrix's eigenvalues beyond the ``N`` kept: their mean is
+    ``sigma^2 max(r m, c)`` for white noise, ``c = T - r``). Only the ``N`` leading
+    eigenpairs are computed (:func:`vgjax.linalg.top_eigh`).
     """
     T, m = y.shape
     rank = min(r * m, T - r)

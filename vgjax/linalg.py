@@ -87,7 +87,7 @@ def spd_inverse(A):
 
 
 def _top_eigh_host(A, k: int):
-    import scipy.linalg  # a dependency of jax itself
+    import scipy.linalg  # on first use
 
     n = A.shape[-1]
     w, V = scipy.linalg.eigh(np.array(A, dtype=np.float64), subset_by_index=(n - k, n - 1), driver="evr",
@@ -103,7 +103,7 @@ def top_eigh(A, k: int):
     For a large ``A`` (``n >= TOP_EIGH_MIN_SIZE``, ``k <= n / 4``) on the CPU only these ``k``
     pairs are computed: tridiagonalisation, then MRRR for the chosen eigenpairs and the
     back-transformation of ``k`` vectors (LAPACK ``dsyevr`` through SciPy, a host callback),
-    about 0.4 of the full decomposition's time at ``n = 1566``, ``k = 60``. Otherwise the
+    about half the full decomposition's time at ``n = 1566``, ``k = 60``. Otherwise the
     leading part of :func:`jax.numpy.linalg.eigh`. Derivatives (JVP, and so ``jax.grad``)
     are those of the full decomposition.
 
