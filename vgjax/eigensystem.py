@@ -503,6 +503,8 @@ def realize(y2, fs: float, orders: tuple[int, ...], block_rows: int, method: str
         raise InputError(f"method must be one of {METHODS}, got {method!r}")
     T, m = y2.shape
     r = int(block_rows)
+    if direct is not None and method != "era":
+        raise InputError(f"direct applies to ERA only, not to method {method!r}")
     if direct is None:
         direct = r * m > T - r  # ERA: the smaller Gram matrix of its Hankel
     direct = {"direct": bool(direct)} if method == "era" else {}

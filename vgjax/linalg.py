@@ -16,6 +16,7 @@ re-enter the pool; for the block sizes of the joint fit (tens) they are as fast.
 
 from __future__ import annotations
 
+import operator
 from functools import partial
 
 import jax
@@ -98,7 +99,9 @@ def _top_eigh_host(A, k: int):
 @partial(jax.custom_jvp, nondiff_argnums=(1,))
 def top_eigh(A, k: int):
     """The ``k`` largest eigenvalues of a symmetric ``A (n, n)``, descending ``(k,)``, and
-    their orthonormal eigenvectors ``(n, k)``.
+    their orthonormal eigenvectors ``(n, k)``; ``k`` a Python int, ``A`` one matrix
+    (:func:`jax.vmap` for a stack), symmetrised as ``(A + A^T) / 2`` as
+    :func:`jax.numpy.linalg.eigh` does.
 
     For a large ``A`` (``n >= TOP_EIGH_MIN_SIZE``, ``k <= n / 4``) on the CPU only these ``k``
     pairs are computed: tridiagonalisation, then MRRR for the chosen eigenpairs and the
@@ -110,7 +113,11 @@ def top_eigh(A, k: int):
     Reference: Dhillon, Parlett & Vömel 2006, "The design and implementation of the MRRR
     algorithm", ACM TOMS 32(4); LAPACK Users' Guide, 3rd ed., Sec. 2.4.4.
     """
+    k = operator.index(k)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise ValueError(f"top_eigh: A must be one square matrix (jax.vmap for a stack), got shape {A.shape}")
     n = A.shape[-1]
+    A = 0.5 * (A + A.T)  # what jnp.linalg.eigh factors; LAPACK's dsyevr reads one triangle
     if n < TOP_EIGH_MIN_SIZE or 4 * k > n or jax.default_backend() != "cpu":
         w, V = jnp.linalg.eigh(A)
         return w[::-1][:k], V[:, ::-1][:, :k]

@@ -241,11 +241,11 @@ def _newton(theta, data, q: int, nb: int, groups: int, lower):
     1982's projected Newton), the others take the Newton step, clipped at their bounds.
     Converged when the Newton decrement ``-g^T step`` is below 1e-8 with little damping, or the
     step no longer moves the value, or no step lowers it after a step of decrement below 1e-6
-    (the optimum to the rounding of a sum over the band's ordinates; a log-likelihood within
+    with little damping (the optimum to the rounding of a sum over the band's ordinates; a log-likelihood within
     1e-6 of its maximum). Returns ``(theta, value, hessian, steps, converged,
     active (p,) bool)``."""
     statics = dict(q=q, nb=nb, groups=groups)
-    mu, steps, converged, decrement = 1e-3, 0, False, np.inf
+    mu, steps, converged, decrement, mu_taken = 1e-3, 0, False, np.inf, np.inf
     theta = np.maximum(np.asarray(theta, float), lower)
     value, g, H = _value_grad_hessian(theta, data, statics)
     while steps < _MAX_NEWTON_STEPS and not converged:
@@ -262,17 +262,17 @@ def _newton(theta, data, q: int, nb: int, groups: int, lower):
                 continue
             step = np.zeros_like(theta)
             step[free] = -np.linalg.solve(L.T, np.linalg.solve(L, gf))
-            step = np.maximum(theta + step, lower) - theta
-            new = float(_band_value_jit(jnp.asarray(theta + step), data, **statics))
+            trial = np.maximum(theta + step, lower)  # exactly at a bound it reaches
+            new = float(_band_value_jit(jnp.asarray(trial), data, **statics))
             if np.isfinite(new) and new <= value:
                 break
             mu *= 8.0
         else:  # no step lowers the value: at the optimum to rounding if the last step was converging
-            converged = decrement < 1e-6
+            converged = decrement < 1e-6 and mu_taken < 1e-2
             break
-        decrement = -float(g @ step)
+        decrement, mu_taken = -float(g @ (trial - theta)), mu
         change = value - new
-        theta = theta + step
+        theta = trial
         value, g, H = _value_grad_hessian(theta, data, statics)
         converged = (decrement < 1e-8 and mu < 1e-2) or change <= 1e-13 * max(1.0, abs(value))
         mu = max(mu / 4.0, 1e-12)
@@ -352,7 +352,8 @@ def fit_band(Y, freq, band: AmbientBand, f0, z0, psi0, *, Jmap, group, groups: i
     eig = np.linalg.eigvalsh(0.5 * (Hs + Hs.T))
     cond = eig[-1] / max(eig[0], eig[-1] * np.finfo(float).eps) if eig[0] > 0 else np.inf
     cov = np.linalg.pinv(H, hermitian=True)
-    cov_r = cov @ (scores.T @ scores) @ cov * K / max(K - theta.size, 1)  # sandwich, small-sample factor (HC1)
+    p_free = theta.size - int(held.sum())
+    cov_r = cov @ (scores.T @ scores) @ cov * K / max(K - p_free, 1)  # sandwich, small-sample factor (HC1)
     f, z, psi, S, s_e = (np.asarray(a) for a in _unpack_jit(jnp.asarray(theta), nb, d, groups, jnp.asarray(ref)))
     idx = np.ravel(np.stack([np.arange(nb), nb + np.arange(nb)], axis=1))  # (log f, log zeta) of each mode
     # standardised ordinates: |Y_c|^2 / E_cc per channel, the model's diagonal
