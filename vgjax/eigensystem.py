@@ -383,6 +383,14 @@ def _modal_realization(A, O_first, O_last, x0, masks, r: int, fs):
             "emac": emac, "mpc": mpc, "valid": take(oscillatory)}
 
 
+def _modal_inputs(A, O_full, x0, masks, m: int, r: int, singular_values, noise_variance) -> dict:
+    """What :func:`_realize` and :func:`_realize_ssi` return: the arguments of
+    :func:`_modal_realization` (of the observability matrix ``O_full (r m, N)`` its first and
+    last block rows), the singular values and the noise variance."""
+    return {"A": A, "O_first": O_full[:m], "O_last": O_full[(r - 1) * m:], "x0": x0, "masks": masks,
+            "singular_values": singular_values, "noise_variance": noise_variance}
+
+
 def _hankel(y, r: int, shift: int):
     """Block Hankel matrix ``(r m, T - r)`` of ``y (T, m)``: block ``(i, k)`` is ``y[i + k + shift]``."""
     T, m = y.shape
@@ -429,8 +437,7 @@ def _realize(y, orders, r: int, N: int, direct: bool):
     O_full = P * jnp.sqrt(sig)[None, :]  # observability P D^{1/2}, (r m, N)
     masks = _order_masks(orders, N, y.dtype)  # (K, N)
     A = A_full[None] * masks[:, :, None] * masks[:, None, :]
-    return {"A": A, "O_first": O_full[:m], "O_last": O_full[(r - 1) * m:], "x0": x0_full[None] * masks, "masks": masks,
-            "singular_values": sig, "noise_variance": noise_variance}
+    return _modal_inputs(A, O_full, x0_full[None] * masks, masks, m, r, sig, noise_variance)
 
 
 def _correlations(y, n_lags: int):
@@ -465,8 +472,7 @@ def _realize_ssi(y, orders, r: int, N: int):
     # n x n block of the top order's (one factorisation for all orders; identity beyond n)
     L = linalg.cholesky(up.T @ up)[None] * both + jax.vmap(jnp.diag)(1.0 - masks)
     A = linalg.cho_solve(L, (up.T @ down)[None] * both) * both
-    return {"A": A, "O_first": O_full[:m], "O_last": O_full[(r - 1) * m:], "x0": None, "masks": masks,
-            "singular_values": sig, "noise_variance": jnp.asarray(jnp.nan)}
+    return _modal_inputs(A, O_full, None, masks, m, r, sig, jnp.asarray(jnp.nan))
 
 
 _REALIZE = {"era": jax.jit(_realize, static_argnames=("r", "N", "direct")),

@@ -93,7 +93,7 @@ def _top_eigh_host(A, k: int):
     n = A.shape[-1]
     w, V = scipy.linalg.eigh(np.array(A, dtype=np.float64), subset_by_index=(n - k, n - 1), driver="evr",
                              overwrite_a=True, check_finite=False)
-    return w[::-1].astype(A.dtype), np.ascontiguousarray(V[:, ::-1]).astype(A.dtype)
+    return w[::-1].astype(A.dtype), V[:, ::-1].astype(A.dtype)  # descending; astype makes them contiguous
 
 
 @partial(jax.custom_jvp, nondiff_argnums=(1,))
@@ -105,9 +105,8 @@ def top_eigh(A, k: int):
 
     For a large ``A`` (``n >= TOP_EIGH_MIN_SIZE``, ``k <= n / 4``) on the CPU only these ``k``
     pairs are computed: tridiagonalisation, then MRRR for the chosen eigenpairs and the
-    back-transformation of ``k`` vectors (LAPACK ``dsyevr`` through SciPy, a host callback),
-    about half the full decomposition's time at ``n = 1566``, ``k = 60``. Otherwise the
-    leading part of :func:`jax.numpy.linalg.eigh`. Derivatives (JVP, and so ``jax.grad``)
+    back-transformation of ``k`` vectors (LAPACK ``dsyevr`` through SciPy, a host callback;
+    what it saves ERA: ``benchmarks/era_compiles.py``'s long record). Otherwise the leading part of :func:`jax.numpy.linalg.eigh`. Derivatives (JVP, and so ``jax.grad``)
     are those of the full decomposition.
 
     Reference: Dhillon, Parlett & Vömel 2006, "The design and implementation of the MRRR
@@ -117,10 +116,9 @@ def top_eigh(A, k: int):
     if A.ndim != 2 or A.shape[0] != A.shape[1]:
         raise ValueError(f"top_eigh: A must be one square matrix (jax.vmap for a stack), got shape {A.shape}")
     n = A.shape[-1]
-    A = 0.5 * (A + A.T)  # what jnp.linalg.eigh factors; LAPACK's dsyevr reads one triangle
     if n < TOP_EIGH_MIN_SIZE or 4 * k > n or jax.default_backend() != "cpu":
-        w, V = jnp.linalg.eigh(A)
-        return w[::-1][:k], V[:, ::-1][:, :k]
+        return _leading(*jnp.linalg.eigh(A), k)
+    A = 0.5 * (A + A.T)  # what jnp.linalg.eigh factors; LAPACK's dsyevr reads one triangle
     shapes = (jax.ShapeDtypeStruct((k,), A.dtype), jax.ShapeDtypeStruct((n, k), A.dtype))
     return jax.pure_callback(partial(_top_eigh_host, k=k), shapes, A, vmap_method="sequential")
 
@@ -128,4 +126,9 @@ def top_eigh(A, k: int):
 @top_eigh.defjvp
 def _top_eigh_jvp(k, primals, tangents):
     (w, V), (dw, dV) = jax.jvp(jnp.linalg.eigh, primals, tangents)
-    return (w[::-1][:k], V[:, ::-1][:, :k]), (dw[::-1][:k], dV[:, ::-1][:, :k])
+    return _leading(w, V, k), _leading(dw, dV, k)
+
+
+def _leading(w, V, k: int):
+    """The ``k`` leading pairs of ``eigh``'s ascending ``(w (n,), V (n, n))``, descending."""
+    return w[::-1][:k], V[:, ::-1][:, :k]

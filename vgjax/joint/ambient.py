@@ -250,8 +250,7 @@ def _newton(theta, data, q: int, nb: int, groups: int, lower):
     value, g, H = _value_grad_hessian(theta, data, statics)
     while steps < _MAX_NEWTON_STEPS and not converged:
         steps += 1
-        active = (theta <= lower) & (g > 0)
-        free = np.nonzero(~active)[0]
+        free = np.nonzero(~_held(theta, g, lower))[0]
         Hf, gf = H[np.ix_(free, free)], g[free]
         scale = np.maximum(np.abs(np.diag(Hf)), 1e-12 * np.max(np.abs(np.diag(Hf))))
         while mu < 1e16:
@@ -276,7 +275,17 @@ def _newton(theta, data, q: int, nb: int, groups: int, lower):
         value, g, H = _value_grad_hessian(theta, data, statics)
         converged = (decrement < 1e-8 and mu < 1e-2) or change <= 1e-13 * max(1.0, abs(value))
         mu = max(mu / 4.0, 1e-12)
-    return theta, value, H, steps, converged, (theta <= lower) & (g > 0)
+    return theta, value, H, steps, converged, _held(theta, g, lower)
+
+
+def _group_means(values, group, groups: int) -> np.ndarray:
+    """``(groups,)`` mean of ``values (K, m)`` over the ordinates and the channels of each group."""
+    return np.array([np.mean(values[:, group == g]) for g in range(groups)])
+
+
+def _held(theta, g, lower):
+    """The parameters at their lower bound whose gradient points out of the box."""
+    return (theta <= lower) & (g > 0)
 
 
 def _bucket(K: int) -> int:
@@ -329,7 +338,7 @@ def fit_band(Y, freq, band: AmbientBand, f0, z0, psi0, *, Jmap, group, groups: i
     S0 = np.sum(np.abs(eta) ** 2 * np.abs(h) ** 2, axis=0) / np.sum(np.abs(h) ** 4, axis=0)
     resid = np.abs(Yb - eta @ Phi.T) ** 2  # (K, m)
     level = np.mean(np.abs(Yb) ** 2)
-    s_e0 = np.array([np.mean(resid[:, group == g]) for g in range(groups)]) * m / max(m - nb, 1)
+    s_e0 = _group_means(resid, group, groups) * m / max(m - nb, 1)
     s_e0 = np.maximum(s_e0, 1e-6 * level)
     theta0 = _pack(f0, z0, psi0, np.diag(np.maximum(S0, 1e-12 * S0.max() + 1e-300)).astype(complex), s_e0, ref)
     Kp = _bucket(K)
@@ -341,8 +350,7 @@ def fit_band(Y, freq, band: AmbientBand, f0, z0, psi0, *, Jmap, group, groups: i
             jnp.asarray(ref))
     # each noise density stays above NOISE_FLOOR of its channels' mean band power (a Heywood case)
     lower = np.full(theta0.size, -np.inf)
-    lower[-groups:] = np.log(NOISE_FLOOR * np.maximum([np.mean(np.abs(Yb[:, group == g]) ** 2) for g in range(groups)],
-                                                      1e-300))
+    lower[-groups:] = np.log(NOISE_FLOOR * np.maximum(_group_means(np.abs(Yb) ** 2, group, groups), 1e-300))
     theta, value, H, steps, converged, held = _newton(theta0, data, q, nb, groups, lower)
     scores = _ordinate_scores(theta, data, dict(q=q, nb=nb, groups=groups), K)
     if held.any():  # a density held at its floor is no free parameter: its row and column leave the information
