@@ -133,12 +133,18 @@ def test_every_experiment_function_takes_cameras_first_and_the_old_order_still_w
     """(cameras, X0, modes, fs, duration, noise_px) as in vgjax.crlb; the old (X0, modes,
     cameras, ...) of the planning functions is deprecated, not broken."""
     ex, modes = small()
-    new = design.choose_rate_and_duration(ex.cameras, ex.truth.X0, modes, 0.1, rates=(50.0,), durations=(2.0,))
+    grid = dict(rates=(50.0, 150.0), durations=(2.0, 7.5))  # 100 frames to 1125: one chunk of frames to two
+    compiled = design._information_chunk._cache_size(), design._bound_of_information._cache_size()
+    new = design.choose_rate_and_duration(ex.cameras, ex.truth.X0, modes, 0.1, **grid)
+    assert design._information_chunk._cache_size() - compiled[0] <= 1  # one program for every rate and length
+    assert design._bound_of_information._cache_size() - compiled[1] <= 1
     with pytest.warns(DeprecationWarning, match=r"the order is now \(cameras, X0, modes"):
-        old = design.choose_rate_and_duration(ex.truth.X0, modes, ex.cameras, 0.1, rates=(50.0,), durations=(2.0,))
+        old = design.choose_rate_and_duration(ex.truth.X0, modes, ex.cameras, 0.1, **grid)
     np.testing.assert_array_equal(old["damping"], new["damping"])
-    bound = vgjax.crlb(ex.cameras, ex.truth.X0, modes, 50.0, 2.0, noise_px=0.1)
-    np.testing.assert_allclose(new["damping"][0, 0], np.asarray(bound["damping"]), rtol=1e-6)
+    for i, j in ((0, 0), (1, 1)):  # the grid's sums over chunks of frames against the bound of the whole record
+        bound = vgjax.crlb(ex.cameras, ex.truth.X0, modes, grid["rates"][i], grid["durations"][j], noise_px=0.1)
+        np.testing.assert_allclose(new["damping"][i, j], np.asarray(bound["damping"]), rtol=1e-6)
+        np.testing.assert_allclose(new["frequency"][i, j], np.asarray(bound["frequency"]), rtol=1e-6)
     with pytest.warns(DeprecationWarning):
         plan = design.optimize_cameras(ex.truth.X0, modes, ex.cameras, ex.fs, 3.0, 0.1, fixed=[0], steps=1, starts=1)
     assert len(plan.cameras) == 2

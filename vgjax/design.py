@@ -23,6 +23,7 @@ import functools
 import warnings
 from collections.abc import Sequence
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -172,6 +173,65 @@ def _bound(cameras, X0, f, z, s, fs: float, duration: float, noise_px) -> dict:
     block = noise_px**2 * cov_g[: 2 * n, : 2 * n]  # the poles lead the global unknowns
     f_std, z_std = modal_std(linear_poles(params.poles), block)
     return {"frequency": f_std, "damping": z_std, "poles_logdet": jnp.linalg.slogdet(block)[1]}
+
+
+#: Frames per compiled program of :func:`choose_rate_and_duration`: each cell of its grid sums
+#: the information of chunks of this many frames, one program for every rate and length.
+GRID_CHUNK_FRAMES = 1024
+
+
+def _information(cameras, X0, f, z, s, t, prior_scale):
+    """The model at the truth over frames at times ``t (Tc,)`` s (NaN: no frame), with unit
+    pixel weights and the camera prior times ``prior_scale``: ``(params, model)``.
+
+    The model is built at a rate of 1 Hz (its record length ``Tc`` s) and its times then
+    set to ``t``: the rate enters the model only through its times; the record length
+    (static) only through the drift (none here) and the solver's step limits (no solve)."""
+    from vgjax.joint.api import model_at_truth
+
+    seen = jnp.isfinite(t)
+    uv = np.ones((len(cameras), t.shape[0], X0.shape[0], 2))  # values unused: the Jacobian at the truth
+    params, _, model = model_at_truth(cameras, uv, 1.0, X0, f, z, s, 1.0, prior=_NoiseScaledPrior(noise_px=prior_scale))
+    model = eqx.tree_at(lambda m: (m.t, m.weight), model,
+                        (jnp.where(seen, t, 0.0), model.weight * seen[None, :, None]))
+    return params, model
+
+
+@jax.jit
+def _information_chunk(cameras, X0, f, z, s, t, prior_scale):
+    """The normal equations' blocks ``(U, W, V, bp, bg)`` of the frames at ``t (Tc,)``
+    (:func:`_information`): additive over disjoint sets of frames."""
+    params, model = _information(cameras, X0, f, z, s, t, prior_scale)
+    return model.normal_blocks(params)
+
+
+@jax.jit
+def _bound_of_information(cameras, X0, f, z, s, blocks, noise_px) -> dict:
+    """:func:`bound`'s dict from the normal blocks of a whole record (unit pixel weights,
+    the prior scaled by ``noise_px``, as :func:`_bound`)."""
+    from vgjax.joint.stats import covariance, linear_poles, modal_std
+
+    params, model = _information(cameras, X0, f, z, s, jnp.zeros(1), 1.0)
+    cov_g = covariance(model, params, blocks=blocks)[0]
+    n = f.shape[0]
+    block = noise_px**2 * cov_g[: 2 * n, : 2 * n]
+    f_std, z_std = modal_std(linear_poles(params.poles), block)
+    return {"frequency": f_std, "damping": z_std, "poles_logdet": jnp.linalg.slogdet(block)[1]}
+
+
+def _bound_by_chunks(cameras, X0, f, z, s, fs: float, duration: float, noise_px: float) -> dict:
+    """:func:`_bound` by sums over chunks of :data:`GRID_CHUNK_FRAMES` frames: two compiled
+    programs for every rate and record length (the Fisher information is a sum over frames;
+    the prior's counted once, in the first chunk)."""
+    T = int(round(duration * fs))
+    frames = np.arange(GRID_CHUNK_FRAMES)
+    total = None
+    for start in range(0, T, GRID_CHUNK_FRAMES):
+        k = start + frames
+        t = jnp.asarray(np.where(k < T, k / fs, np.nan))
+        blocks = _information_chunk(cameras, X0, f, z, s, t, noise_px if start == 0 else 0.0)
+        total = blocks if total is None else jax.tree_util.tree_map(jnp.add, total, blocks)
+    return _bound_of_information(cameras, X0, f, z, s, total, noise_px)
 
 
 def bound(cameras, X0, modes, fs: float, duration: float, noise_px: float) -> dict:
@@ -485,6 +545,11 @@ def choose_rate_and_duration(cameras, X0, modes, noise_px: float, *, rates=(50.0
         ``(R, D, n)`` bounds (ratio, Hz), and ``relative_damping`` ``(R, D, n)`` = bound / ζ.
         For slow, lightly damped modes the record length matters most: the bound falls
         steeply until the record spans a few decay times ``1 / (ζ ω)``.
+
+    Each cell is :func:`bound` (the same values, to rounding), computed as a sum of the Fisher
+    information of chunks of :data:`GRID_CHUNK_FRAMES` frames: two compiled programs serve every
+    rate and record length of the grid (and of the next grid of the same layout size), where
+    one per cell would be compiled otherwise.
     """
     from vgjax.eigensystem import modal_arrays
 
@@ -494,11 +559,13 @@ def choose_rate_and_duration(cameras, X0, modes, noise_px: float, *, rates=(50.0
     f, z, s = modal_arrays(modes, X0.shape[0])
     rates = np.asarray([validation.positive("rates", r) for r in np.atleast_1d(rates)])
     durations = np.asarray([validation.positive("durations", d) for d in np.atleast_1d(durations)])
+    noise = validation.positive("noise_px", noise_px)
+    X0f, f, z, s = (jnp.asarray(a) for a in (X0, f, z, s))
     damping = np.zeros((rates.size, durations.size, f.size))
     frequency = np.zeros_like(damping)
     for i, fs in enumerate(rates):
         for j, T in enumerate(durations):
-            b = bound(cameras, X0, {"frequency": f, "damping": z, "shapes": s}, fs, T, noise_px)
+            b = _bound_by_chunks(cameras, X0f, f, z, s, float(fs), float(T), noise)
             damping[i, j], frequency[i, j] = b["damping"], b["frequency"]
         if progress is not None:
             progress(f"{i + 1}/{rates.size} rates: {fs:g} fps done")

@@ -56,7 +56,7 @@ def _scaled_schur(model, params: Params, blocks=None):
     return U, W, d, cho, UiW, S
 
 
-def covariance(model, params: Params, schur=None):
+def covariance(model, params: Params, schur=None, blocks=None):
     """Inverse Gauss–Newton matrix of ``model`` at ``params`` with the poles in decay rate:
     ``(cov_global (dg, dg), var_local (P, q k), reduced_scaled (dg, dg))``; at the truth
     and with the noise-level weights this is the Cramér–Rao bound.
@@ -65,9 +65,11 @@ def covariance(model, params: Params, schur=None):
     ``U^-1 + U^-1 W S^-1 W^T U^-1`` (Triggs et al. 2000, Sec. 6.1); ``reduced_scaled`` is
     the reduced (Schur) matrix ``S`` after Jacobi scaling (``D^-1/2 S D^-1/2``,
     ``D = diag S``), whose condition number does not depend on the parameters' units.
-    ``schur``: :func:`_scaled_schur`'s blocks when already formed.
+    ``schur``: :func:`_scaled_schur`'s blocks when already formed; ``blocks``: the normal
+    equations' ``(U, W, V, bp, bg)`` (as ``model.normal_blocks``) when formed elsewhere, e.g.
+    summed over chunks of a record (:func:`vgjax.design.choose_rate_and_duration`).
     """
-    U, _, _, cho, UiW, S = _scaled_schur(model, params) if schur is None else schur
+    U, _, _, cho, UiW, S = _scaled_schur(model, params, blocks) if schur is None else schur
     Sinv = linalg.spd_inverse(S)
     Uinv = linalg.cho_solve(cho, jnp.broadcast_to(jnp.eye(U.shape[1]), U.shape))
     var_p = jnp.diagonal(Uinv, axis1=1, axis2=2) + jnp.einsum("pij,jk,pik->pi", UiW, Sinv, UiW)
