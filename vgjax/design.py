@@ -340,7 +340,6 @@ def _objective(x, pose0, cameras0, X0, f, z, s, *, moving, fs, duration, noise_p
 _STATIC = ("moving", "fs", "duration", "criterion")
 #: One compiled value-and-gradient per problem size, shared by every start and every call.
 _value_and_grad = jax.jit(jax.value_and_grad(_objective, has_aux=True), static_argnames=_STATIC)
-_objective_jit = jax.jit(_objective, static_argnames=_STATIC)
 
 
 def _bfgs(fun, x0, steps: int, max_step: float = 0.1, ftol: float = 1e-6):
@@ -517,13 +516,13 @@ def optimize_cameras(cameras0: Sequence[Camera], X0, modes, fs: float, duration:
         results.append((value, pose, history))
     best = min(range(starts), key=lambda k: results[k][0])
     _, pose, hist = results[best]
-    crit = lambda q: float(_objective_jit(jnp.asarray(q)[moving].reshape(-1), *data, **options)[1])  # noqa: E731
     cams = _cameras_at(jnp.asarray(pose), cameras0)
     before = {k: np.asarray(v) for k, v in bound(cameras0, X0, modes_t, fs, duration, noise_px).items()}
     after = {k: np.asarray(v) for k, v in bound(cams, X0, modes_t, fs, duration, noise_px).items()}
     pen = {k: float(v) for k, v in penalties(cams, X0, constraints).items()}
-    return Design(cameras=cams, cameras_start=list(cameras0), criterion=criterion,
-                  value_before=crit(pose0), value_after=crit(pose),
+    return Design(cameras=cams, cameras_start=list(cameras0), criterion=criterion,  # the criterion from the bounds:
+                  value_before=float(_criterion(before, f, z, criterion)),  # no objective compiled for it alone
+                  value_after=float(_criterion(after, f, z, criterion)),
                   bound_before=before, bound_after=after, history=np.asarray(hist),
                   starts=[r[0] for r in results], active=pen)
 
