@@ -30,6 +30,21 @@ def median_time(fn, repeats: int, warmup: int = 1) -> float:
     return float(np.median(run_times(fn, repeats, warmup)))
 
 
+def counting_compilations() -> dict:
+    """Count XLA compilations (and their seconds) from now on, by JAX's monitoring events."""
+    from jax._src import monitoring
+
+    count = {"n": 0, "seconds": 0.0}
+
+    def listener(event, duration, **_):
+        if event == "/jax/core/compile/backend_compile_duration":
+            count["n"] += 1
+            count["seconds"] += duration
+
+    monitoring.register_event_duration_secs_listener(listener)
+    return count
+
+
 def load_average() -> float:
     """The 1-minute load average (0 where the OS gives none): above the core count, the
     machine was shared while it ran."""

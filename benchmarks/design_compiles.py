@@ -3,8 +3,9 @@
 The seed case: the antenna (18 targets, the paper's two cameras, its five modes), the
 default grid of 4 frame rates × 4 record lengths (50–300 fps, 10–120 s: 500 to 36 000
 frames a cell), 0.1 px noise. Cold: a fresh process per round, the first call (compilations
-counted by JAX's monitoring events, and their seconds); warm: a second call on the same
-grid in the same process. With ``--baseline-tree DIR`` (another checkout of vgjax) the same
+counted by JAX's monitoring events from the process's start, the simulated layout's and
+the cells' small eager operations included, and their seconds); warm: a second call on the
+same grid in the same process. With ``--baseline-tree DIR`` (another checkout of vgjax) the same
 measurement runs on it, rounds interleaved, and the two tables of bounds are compared.
 With its default XLA flags (what users get).
 
@@ -17,17 +18,15 @@ import os
 import time
 
 import numpy as np
-from _common import baseline_command, load_average, report, run_in_tree, span
+from _common import baseline_command, counting_compilations, load_average, report, run_in_tree, span
 
 
 def measure() -> dict:
     """In this (fresh) process: the cold call, then the warm one."""
-    from era_compiles import _counting_compilations
-
     import vgjax
     from vgjax import design, simulate
 
-    count = _counting_compilations()
+    count = counting_compilations()
     ex = simulate.antenna(noise_px=0.1, duration=3.0)  # the layout and modes; its record is not used
     prediction = {"frequency": ex.truth.frequency, "damping": ex.truth.damping, "shapes": ex.truth.shapes}
     t0 = time.perf_counter()

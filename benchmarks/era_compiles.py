@@ -25,7 +25,7 @@ import time
 import warnings
 
 import numpy as np
-from _common import baseline_command, load_average, report, run_in_tree, run_times, span
+from _common import baseline_command, counting_compilations, load_average, report, run_in_tree, run_times, span
 
 T, M, FS = 300, 1000, 150.0
 TRUE_FREQUENCY = np.array([3.1, 7.4, 12.9])
@@ -42,27 +42,12 @@ def signal(n_samples=T, n_channels=M, frequency=TRUE_FREQUENCY, damping=(0.01, 0
     return y + 0.01 * rng.normal(size=y.shape)
 
 
-def _counting_compilations() -> dict:
-    """Count XLA compilations (and their seconds) from now on, by JAX's monitoring events."""
-    from jax._src import monitoring
-
-    count = {"n": 0, "seconds": 0.0}
-
-    def listener(event, duration, **_):
-        if event == "/jax/core/compile/backend_compile_duration":
-            count["n"] += 1
-            count["seconds"] += duration
-
-    monitoring.register_event_duration_secs_listener(listener)
-    return count
-
-
 def measure(repeats: int) -> dict:
     """In this (fresh) process: one cold identify (seconds, compilations, compile seconds),
     then the warm medians of identify, identify(excitation='free') and the NumPy SVD."""
     import vgjax
 
-    count = _counting_compilations()
+    count = counting_compilations()
     y = signal()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -48,8 +48,8 @@ def pytest_sessionfinish(session):
         return
     out = Path("build") / f"map_count_{os.getpid()}.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"max_map_count": _limit(), "keep_compiled": bool(os.environ.get(
-        "VGJAX_TEST_KEEP_COMPILED")), "by_module": _by_module}, indent=1) + "\n")
+    out.write_text(json.dumps({"max_map_count": _limit(), "keep_compiled": os.environ.get(
+        "VGJAX_TEST_KEEP_COMPILED") == "1", "by_module": _by_module}, indent=1) + "\n")
 
 
 def pytest_terminal_summary(terminalreporter):

@@ -68,11 +68,11 @@ def _release_compiled_programs():
     memory maps (about 3.4, measured) until it is freed, and a process may hold at most
     ``vm.max_map_count`` (65530 by default); the clean-clone CI died twice in an XLA compile
     late in the suite though every module passes alone. Measured (``benchmarks/map_count.py``):
-    without this a worker held 47 793 maps (73 % of the limit) and 6.2 GB at the end of the
-    suite, growing with every module; with it, at most 18 568 (28 %, in tests/test_refine.py)
-    and 3.4 GB. Compiled functions are
-    shared within modules in memory, and across them through the persistent compilation
-    cache. ``VGJAX_TEST_KEEP_COMPILED=1`` keeps them (for that measurement)."""
+    without this a worker held 47 793 maps (73 % of the limit) at the end of the suite, growing
+    with every module, and peaked at 6.0 GiB resident; with it, at most 18 568 (28 %, in
+    tests/test_refine.py) and 3.4 GiB (one run each). Compiled functions are shared within
+    modules in memory, and across them through the persistent compilation cache.
+    ``VGJAX_TEST_KEEP_COMPILED=1`` keeps them (for that measurement)."""
     yield
-    if not os.environ.get("VGJAX_TEST_KEEP_COMPILED"):
+    if os.environ.get("VGJAX_TEST_KEEP_COMPILED") != "1":
         jax.clear_caches()

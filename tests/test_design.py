@@ -79,6 +79,8 @@ def test_design_rejects_bad_input():
     with pytest.raises(vgjax.InputError, match="image_size"):
         bare = [vgjax.Camera(K=c.K, rvec=c.rvec, tvec=c.tvec) for c in ex.cameras]
         design.optimize_cameras(bare, ex.truth.X0, modes, ex.fs, 3.0, 0.1)
+    with pytest.raises(vgjax.InputError, match="at least one frame"):
+        design.choose_rate_and_duration(ex.cameras, ex.truth.X0, modes, 0.1, rates=(50.0,), durations=(0.005, 2.0))
 
 
 def test_a_lens_is_chosen_from_a_set():

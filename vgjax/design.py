@@ -180,9 +180,11 @@ def _bound(cameras, X0, f, z, s, fs: float, duration: float, noise_px) -> dict:
 GRID_CHUNK_FRAMES = 1024
 
 
-def _information(cameras, X0, f, z, s, t, prior_scale):
-    """The model at the truth over frames at times ``t (Tc,)`` s (NaN: no frame), with unit
-    pixel weights and the camera prior times ``prior_scale``: ``(params, model)``.
+def _model_over_frames(cameras, X0, f, z, s, t, prior_scale):
+    """The joint model at the truth over the frames at times ``t (Tc,)`` s (NaN: no frame),
+    with unit pixel weights and the camera prior's square-root information times
+    ``prior_scale``: ``(params, model)``. ``X0 (P, 3)`` mm; ``f (n,)`` Hz, ``z (n,)``,
+    ``s (n, P, 3)`` mm.
 
     The model is built at a rate of 1 Hz (its record length ``Tc`` s) and its times then
     set to ``t``: the rate enters the model only through its times; the record length
@@ -199,19 +201,21 @@ def _information(cameras, X0, f, z, s, t, prior_scale):
 
 @jax.jit
 def _information_chunk(cameras, X0, f, z, s, t, prior_scale):
-    """The normal equations' blocks ``(U, W, V, bp, bg)`` of the frames at ``t (Tc,)``
-    (:func:`_information`): additive over disjoint sets of frames."""
-    params, model = _information(cameras, X0, f, z, s, t, prior_scale)
+    """The normal equations' blocks of the frames at ``t (Tc,)`` s (:func:`_model_over_frames`):
+    ``U (P, 3q, 3q)``, ``W (P, 3q, dg)``, ``V (dg, dg)``, ``bp (P, 3q)``, ``bg (dg,)`` (``q``
+    time-basis columns a target, ``dg`` globals), additive over disjoint sets of frames."""
+    params, model = _model_over_frames(cameras, X0, f, z, s, t, prior_scale)
     return model.normal_blocks(params)
 
 
 @jax.jit
 def _bound_of_information(cameras, X0, f, z, s, blocks, noise_px) -> dict:
-    """:func:`bound`'s dict from the normal blocks of a whole record (unit pixel weights,
-    the prior scaled by ``noise_px``, as :func:`_bound`)."""
+    """:func:`bound`'s dict from the normal blocks of a whole record (:func:`_information_chunk`'s,
+    summed; unit pixel weights and the prior times ``noise_px`` px, as in :func:`_bound`): the
+    covariance times ``noise_px²``."""
     from vgjax.joint.stats import covariance, linear_poles, modal_std
 
-    params, model = _information(cameras, X0, f, z, s, jnp.zeros(1), 1.0)
+    params, model = _model_over_frames(cameras, X0, f, z, s, jnp.zeros(1), 1.0)  # the parameters; its frame unused
     cov_g = covariance(model, params, blocks=blocks)[0]
     n = f.shape[0]
     block = noise_px**2 * cov_g[: 2 * n, : 2 * n]
@@ -220,10 +224,10 @@ def _bound_of_information(cameras, X0, f, z, s, blocks, noise_px) -> dict:
 
 
 def _bound_by_chunks(cameras, X0, f, z, s, fs: float, duration: float, noise_px: float) -> dict:
-    """:func:`_bound` by sums over chunks of :data:`GRID_CHUNK_FRAMES` frames: two compiled
-    programs for every rate and record length (the Fisher information is a sum over frames;
-    the prior's counted once, in the first chunk)."""
-    T = int(round(duration * fs))
+    """:func:`_bound` (``fs`` Hz, ``duration`` s, ``noise_px`` px) by sums over chunks of
+    :data:`GRID_CHUNK_FRAMES` frames: two compiled programs for every rate and record length
+    (the Fisher information is a sum over frames; the prior's counted once, in the first chunk)."""
+    T = int(round(duration * fs))  # at least 1: choose_rate_and_duration checks
     frames = np.arange(GRID_CHUNK_FRAMES)
     total = None
     for start in range(0, T, GRID_CHUNK_FRAMES):
@@ -558,6 +562,9 @@ def choose_rate_and_duration(cameras, X0, modes, noise_px: float, *, rates=(50.0
     f, z, s = modal_arrays(modes, X0.shape[0])
     rates = np.asarray([validation.positive("rates", r) for r in np.atleast_1d(rates)])
     durations = np.asarray([validation.positive("durations", d) for d in np.atleast_1d(durations)])
+    if np.round(rates.min() * durations.min()) < 1:
+        raise InputError(f"rates x durations: every cell needs at least one frame; {rates.min():g} fps for "
+                         f"{durations.min():g} s has none")
     noise = validation.positive("noise_px", noise_px)
     X0f, f, z, s = (jnp.asarray(a) for a in (X0, f, z, s))
     damping = np.zeros((rates.size, durations.size, f.size))

@@ -65,9 +65,10 @@ def covariance(model, params: Params, schur=None, blocks=None):
     ``U^-1 + U^-1 W S^-1 W^T U^-1`` (Triggs et al. 2000, Sec. 6.1); ``reduced_scaled`` is
     the reduced (Schur) matrix ``S`` after Jacobi scaling (``D^-1/2 S D^-1/2``,
     ``D = diag S``), whose condition number does not depend on the parameters' units.
-    ``schur``: :func:`_scaled_schur`'s blocks when already formed; ``blocks``: the normal
-    equations' ``(U, W, V, bp, bg)`` (as ``model.normal_blocks``) when formed elsewhere, e.g.
-    summed over chunks of a record (:func:`vgjax.design.choose_rate_and_duration`).
+    ``schur``: :func:`_scaled_schur`'s blocks when already formed; else ``blocks``: the normal
+    equations' ``(U (P, k, k), W (P, k, dg), V (dg, dg), bp, bg)`` (as ``model.normal_blocks``
+    returns them) when formed elsewhere, e.g. summed over chunks of a record
+    (:func:`vgjax.design.choose_rate_and_duration`); neither: ``model.normal_blocks(params)``.
     """
     U, _, _, cho, UiW, S = _scaled_schur(model, params, blocks) if schur is None else schur
     Sinv = linalg.spd_inverse(S)
