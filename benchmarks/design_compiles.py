@@ -57,6 +57,10 @@ def main():
     for _ in range(args.rounds):  # interleaved, a fresh process each: both sides see the same machine load
         for side, tree in sides.items():
             runs[side].append(run_in_tree(__file__, ["--measure"], tree))
+    # one table of bounds per side (every round's is the same: the same program in a fresh process)
+    bounds = {side: {k: r[0][k] for k in ("damping", "frequency")} for side, r in runs.items()}
+    runs = {side: [{k: v for k, v in x.items() if k not in ("damping", "frequency")} for x in r]
+            for side, r in runs.items()}
     rows = []
     for side, r in runs.items():
         compilations = sorted({x["compilations"] for x in r})
@@ -72,12 +76,12 @@ def main():
         rows += [["this tree / baseline", what, span([a[key] / b[key] for a, b in zip(this, base)],
                                                      lambda v: f"{v:.2f}×"), "per round"]
                  for what, key in (("cold", "cold_seconds"), ("warm", "warm_seconds"))]
-        worst = max(float(np.max(np.abs(np.asarray(this[0][k]) / np.asarray(base[0][k]) - 1)))
+        worst = max(float(np.max(np.abs(np.asarray(bounds["this tree"][k]) / np.asarray(bounds["baseline"][k]) - 1)))
                     for k in ("damping", "frequency"))
         notes += f" The two trees' bounds agree to {worst:.1e} (largest relative difference over cells and modes)."
     command = baseline_command(f"python benchmarks/design_compiles.py --rounds {args.rounds}", args.baseline_tree)
     report("design_compiles", "choose_rate_and_duration on the antenna's default grid: compilations and time",
-           command + ".", ["code", "what", "time", "notes"], rows, notes, {"runs": runs})
+           command + ".", ["code", "what", "time", "notes"], rows, notes, {"runs": runs, "bounds": bounds})
 
 
 if __name__ == "__main__":

@@ -163,13 +163,20 @@ def _bound(cameras, X0, f, z, s, fs: float, duration: float, noise_px) -> dict:
     """:func:`bound` on validated arrays (traceable in the cameras, ``X0``, the modes and
     the noise level; the record's length in samples, ``fs`` and ``duration``, is compiled in)."""
     from vgjax.joint.api import fisher_inverse
-    from vgjax.joint.stats import linear_poles, modal_std
 
     # Fisher(noise) = J'J / noise² + Q'Q (Q: the camera prior) = (J'J + noise² Q'Q) / noise²:
     # unit pixel weights, the prior scaled by the noise, the covariance times noise²
     params, _, cov_g, _ = fisher_inverse(cameras, X0, f, z, s, fs, int(round(duration * fs)), 1.0,
                                           prior=_NoiseScaledPrior(noise_px=noise_px))
-    n = f.shape[0]
+    return _modal_bounds(params, cov_g, noise_px)
+
+
+def _modal_bounds(params, cov_g, noise_px) -> dict:
+    """:func:`bound`'s dict from the global covariance ``cov_g`` at unit pixel weights (the
+    prior times ``noise_px``): its poles' block times ``noise_px²`` px²."""
+    from vgjax.joint.stats import linear_poles, modal_std
+
+    n = params.poles.shape[0]
     block = noise_px**2 * cov_g[: 2 * n, : 2 * n]  # the poles lead the global unknowns
     f_std, z_std = modal_std(linear_poles(params.poles), block)
     return {"frequency": f_std, "damping": z_std, "poles_logdet": jnp.linalg.slogdet(block)[1]}
@@ -213,14 +220,10 @@ def _bound_of_information(cameras, X0, f, z, s, blocks, noise_px) -> dict:
     """:func:`bound`'s dict from the normal blocks of a whole record (:func:`_information_chunk`'s,
     summed; unit pixel weights and the prior times ``noise_px`` px, as in :func:`_bound`): the
     covariance times ``noise_px²``."""
-    from vgjax.joint.stats import covariance, linear_poles, modal_std
+    from vgjax.joint.stats import covariance
 
     params, model = _model_over_frames(cameras, X0, f, z, s, jnp.zeros(1), 1.0)  # the parameters; its frame unused
-    cov_g = covariance(model, params, blocks=blocks)[0]
-    n = f.shape[0]
-    block = noise_px**2 * cov_g[: 2 * n, : 2 * n]
-    f_std, z_std = modal_std(linear_poles(params.poles), block)
-    return {"frequency": f_std, "damping": z_std, "poles_logdet": jnp.linalg.slogdet(block)[1]}
+    return _modal_bounds(params, covariance(model, params, blocks=blocks)[0], noise_px)
 
 
 def _bound_by_chunks(cameras, X0, f, z, s, fs: float, duration: float, noise_px: float) -> dict:

@@ -106,8 +106,9 @@ def top_eigh(A, k: int):
     For a large ``A`` (``n >= TOP_EIGH_MIN_SIZE``, ``k <= n / 4``) on the CPU only these ``k``
     pairs are computed: tridiagonalisation, then MRRR for the chosen eigenpairs and the
     back-transformation of ``k`` vectors (LAPACK ``dsyevr`` through SciPy, a host callback;
-    what it saves ERA: ``benchmarks/era_compiles.py``'s long record). Otherwise the leading part of :func:`jax.numpy.linalg.eigh`. Derivatives (JVP, and so ``jax.grad``)
-    are those of the full decomposition.
+    what it saves ERA: ``benchmarks/era_compiles.py``'s long record). Otherwise the leading
+    part of :func:`jax.numpy.linalg.eigh`. Derivatives (JVP, and so ``jax.grad``) are those
+    of the full decomposition.
 
     Reference: Dhillon, Parlett & Vömel 2006, "The design and implementation of the MRRR
     algorithm", ACM TOMS 32(4); LAPACK Users' Guide, 3rd ed., Sec. 2.4.4.

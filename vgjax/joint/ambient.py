@@ -241,8 +241,8 @@ def _newton(theta, data, q: int, nb: int, groups: int, lower):
     1982's projected Newton), the others take the Newton step, clipped at their bounds.
     Converged when the Newton decrement ``-g^T step`` is below 1e-8 with little damping, or the
     step no longer moves the value, or no step lowers it after a step of decrement below 1e-6
-    with little damping (the optimum to the rounding of a sum over the band's ordinates; a log-likelihood within
-    1e-6 of its maximum). Returns ``(theta, value, hessian, steps, converged,
+    with little damping (the optimum to the rounding of a sum over the band's ordinates; a
+    log-likelihood within 1e-6 of its maximum). Returns ``(theta, value, hessian, steps, converged,
     active (p,) bool)``."""
     statics = dict(q=q, nb=nb, groups=groups)
     mu, steps, converged, decrement, mu_taken = 1e-3, 0, False, np.inf, np.inf
