@@ -5,7 +5,10 @@ this for every fit configuration. Per round, in a fresh process each: the antenn
 (2 cameras, 6 targets, 8 s at 150 fps, 0.1 px noise) refined from a perturbed start with the
 defaults; then a refine with another step budget (``max_steps=60``), and ``refine_batch`` of
 two recordings. Compilations are counted by JAX's monitoring events (the simulation before
-the first fit is not counted). Warm: the median of repeated refines in one process.
+the first fit is not counted), and so are the seconds of tracing the Python functions to
+jaxprs and lowering those to MLIR (before XLA compiles; paid again in a process whose
+compiled programs come from a persistent compilation cache). Warm: the median of repeated
+refines in one process.
 
 With ``--baseline-tree DIR`` (another checkout of vgjax, e.g. an older commit) the same
 rounds run there too, interleaved, and the table gives both side by side. With
@@ -27,6 +30,11 @@ import numpy as np
 from _common import baseline_command, report, run_in_tree, span
 
 
+#: JAX's monitoring events of the Python side of a first call: tracing to a jaxpr, and lowering
+#: it to an MLIR module (before XLA compiles it).
+TRACING_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration")
+
+
 def _perturbed(truth):
     import jax.numpy as jnp
 
@@ -46,12 +54,14 @@ def cold(repeats: int) -> dict:
     import vgjax
     from vgjax import simulate
 
-    count = {"n": 0, "seconds": 0.0}
+    count = {"n": 0, "seconds": 0.0, "tracing": 0.0}
 
     def listener(event, duration, **_):
         if event == "/jax/core/compile/backend_compile_duration":
             count["n"] += 1
             count["seconds"] += duration
+        elif event in TRACING_EVENTS:
+            count["tracing"] += duration
 
     exs = [simulate.antenna(noise_px=0.1, duration=8.0, n_targets=6, seed=s) for s in (0, 1)]
     init = _perturbed(exs[0].truth)
@@ -65,11 +75,11 @@ def cold(repeats: int) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for name, call in calls.items():
-            count.update(n=0, seconds=0.0)
+            count.update(n=0, seconds=0.0, tracing=0.0)
             t0 = time.perf_counter()
             fit = call()
             out[name] = {"seconds": time.perf_counter() - t0, "compilations": count["n"],
-                         "compile_seconds": count["seconds"]}
+                         "compile_seconds": count["seconds"], "tracing_seconds": count["tracing"]}
         warm = []
         for _ in range(repeats):
             t0 = time.perf_counter()
@@ -114,17 +124,19 @@ def main():
             r = [x[call] for x in runs[side]]
             rows.append([call, side, span([x["seconds"] for x in r], lambda v: f"{v:.1f} s"),
                          span([x["compilations"] for x in r], str),
-                         span([x["compile_seconds"] for x in r], lambda v: f"{v:.1f} s")])
+                         span([x["compile_seconds"] for x in r], lambda v: f"{v:.1f} s"),
+                         span([x.get("tracing_seconds", np.nan) for x in r], lambda v: f"{v:.1f} s")])
     for side in sides:
         rows.append(["refine, warm (median)", side, span([x["warm_refine_seconds"] for x in runs[side]],
-                                                          lambda v: f"{v:.3f} s"), "", ""])
+                                                          lambda v: f"{v:.3f} s"), "", "", ""])
     notes = ("Each call in the order listed, in one fresh process per round (the later calls reuse what the "
              "earlier compiled). ")
     this = runs["this tree"]
     for side in list(sides)[1:]:
         for key, what in (("refine", "first refine"), ("warm_refine_seconds", "warm refine")):
             ratio = np.array([_seconds(x, key) for x in this]) / np.array([_seconds(x, key) for x in runs[side]])
-            rows.append([f"{what}, this tree / {side}", "", f"{ratio.min():.2f}–{ratio.max():.2f}×", "", "per round"])
+            rows.append([f"{what}, this tree / {side}", "", f"{ratio.min():.2f}–{ratio.max():.2f}×", "", "per round",
+                         ""])
         same = np.allclose(this[0]["damping"], runs[side][0]["damping"], rtol=1e-8)
         notes += f"Fitted damping ratios the same in this tree and {side} (rtol 1e-8): {same}. "
     command = f"python benchmarks/refine_compiles.py --rounds {args.rounds}"
@@ -132,7 +144,7 @@ def main():
         command += f" --xla-flags={flags}" if " " not in flags else f' --xla-flags="{flags}"'
     command = baseline_command(command, args.baseline_tree)
     report("refine_compiles", "A joint fit's first call: compilations and seconds", command + ".",
-           ["call", "code", "time", "compilations", "compiling"], rows, notes, {"runs": runs})
+           ["call", "code", "time", "compilations", "compiling", "tracing and lowering"], rows, notes, {"runs": runs})
 
 
 if __name__ == "__main__":

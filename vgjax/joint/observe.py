@@ -174,6 +174,7 @@ def _symmetric_pairs(n: int):
 def _sum_over_chunks(products, starts, first_new):
     """``sum_k products((starts[k], first_new[k]))`` (a pytree of arrays), by a scan."""
     chunks = (jnp.asarray(starts), jnp.asarray(first_new))
+    products = jax.jit(products)  # its trace for the shapes below is the scan's: traced once
     zeros = jax.eval_shape(products, (chunks[0][0], chunks[1][0]))
     zeros = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), zeros)
     return jax.lax.scan(lambda acc, chunk: (jax.tree_util.tree_map(jnp.add, acc, products(chunk)), None), zeros,
@@ -442,7 +443,7 @@ class Cameras(Observation):
         def chunk_products(cam, chunk):
             """One camera's products over one chunk of frames: ``Uu (q(q+1)/2, 6, P)``,
             ``[W, bp] (P, q, 3, m + 1)`` and ``[V, bg] (m + 1, m + 1)``."""
-            B, PX, Y = self._chunk_jacobians(params, cam, chunk, Tc)
+            B, PX, Y = _camera_chunk_jacobians(self, params, cam, chunk, Tc)
             M = PX[0, ia] * PX[0, ja] + PX[1, ia] * PX[1, ja]  # (6, P, Tc) the distinct entries of M_t
             Uu = jnp.einsum("ut,mpt->ump", B[iu] * B[ju], M)
             N = PX[0][:, None] * Y[0][None] + PX[1][:, None] * Y[1][None]  # (3, m + 1, P, Tc)
@@ -478,7 +479,7 @@ class Cameras(Observation):
         UiW = UiW.reshape(P, q, 3, dg)
 
         def chunk_scores(cam, index_c, chunk):
-            B, PX, Y = self._chunk_jacobians(params, cam, chunk, Tc)
+            B, PX, Y = _camera_chunk_jacobians(self, params, cam, chunk, Tc)
             n = PX[0] * Y[0][-1] + PX[1] * Y[1][-1]  # (3, P, Tc) P^T r
             g = jnp.sum(Y[0][:-1] * Y[0][-1] + Y[1][:-1] * Y[1][-1], axis=1)  # (m, Tc) J_g^T r
             local = jnp.einsum("it,tig->tg", B, jnp.einsum("apt,piag->tig", n, UiW))
@@ -522,6 +523,14 @@ def channel_blocks(channel_shape) -> tuple[int, int]:
     if len(channel_shape) == 1:
         return channel_shape[0], 1
     return int(np.prod(channel_shape[:-1])), channel_shape[-1]
+
+
+#: :meth:`Cameras._chunk_jacobians` as a function of its own: JAX keeps a jitted function's
+#: trace per argument types, so :meth:`~Cameras.normal_blocks` and :meth:`~Cameras.time_scores`
+#: in one program (the solve's statistics) trace the per-sample Jacobians once between them
+#: (the same program: XLA inlines the call).
+_camera_chunk_jacobians = jax.jit(lambda model, params, cam, chunk, Tc: model._chunk_jacobians(params, cam, chunk, Tc),
+                                  static_argnums=4)
 
 
 class Signals(Observation):

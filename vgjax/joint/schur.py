@@ -156,6 +156,11 @@ def schur_solve(U, W, V, bp, bg, lam):
     return xp, xg, cho, UiW, S, Uib, rhs
 
 
+#: Traced once per argument types: the descent's query and step and the statistics, in one
+#: program, share its trace (``lam`` as an array of the blocks' type in all of them).
+schur_solve = jax.jit(schur_solve)
+
+
 def _schur_solve_given(UiW, S, Uib, rhs, xg_fixed):
     """The minimiser of the same quadratic model with the first ``k = xg_fixed.size``
     global unknowns held at ``xg_fixed``: ``S_rr x_r = rhs_r - S_rk xg_fixed``."""
@@ -207,14 +212,14 @@ class SchurDescent(optx.AbstractDescent):
     model: eqx.Module
 
     def init(self, y, f_info_struct):
-        blocks = jax.eval_shape(lambda: self.model.normal_blocks(y))
+        blocks = jax.eval_shape(_normal_blocks, self.model, y)
         return _SchurState(jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), blocks), y,
                            jnp.array(False))
 
     def query(self, y, f_info, state):
-        blocks = self.model.normal_blocks(y)
+        blocks = _normal_blocks(self.model, y)
         U, W, V, bp, bg = blocks
-        xp, xg, *_ = schur_solve(U, W, V, bp, bg, 0.0)
+        xp, xg, *_ = schur_solve(U, W, V, bp, bg, jnp.zeros((), V.dtype))
         gn_decrease = 0.5 * (jnp.sum(bp * xp) + jnp.dot(bg, xg))  # 0.5 b^T N^{-1} b
         residual = jax.tree_util.tree_leaves(f_info.residual)
         cost = 0.5 * sum(jnp.sum(r**2) for r in residual)
@@ -235,6 +240,13 @@ class SchurDescent(optx.AbstractDescent):
         xg = jnp.where(bounded, xg_c, xg)
         step = with_globals(state.params, -xg)
         return eqx.tree_at(lambda p: p.local, step, -xp.reshape(state.params.local.shape)), optx.RESULTS.successful
+
+
+#: ``model.normal_blocks(params)`` as a function of its own inside the solve's program: JAX
+#: keeps a jitted function's trace per argument types, so the descent's ``init`` (which needs
+#: only the blocks' shapes) and its ``query`` trace the model's Jacobian products once
+#: between them instead of twice (the same program: XLA inlines the call).
+_normal_blocks = jax.jit(lambda model, params: model.normal_blocks(params))
 
 
 class _SchurLM(optx.AbstractGaussNewton):

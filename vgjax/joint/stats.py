@@ -52,7 +52,7 @@ def _scaled_schur(model, params: Params, blocks=None):
     d = _decay_rate_scale(params, V.shape[0])  # J_sigma = J_log / sigma
     W, V = W * d, V * d[:, None] * d[None, :]
     zeros_p, zeros_g = jnp.zeros(U.shape[:2]), jnp.zeros(V.shape[0])
-    _, _, cho, UiW, S, _, _ = schur_solve(U, W, V, zeros_p, zeros_g, 0.0)
+    _, _, cho, UiW, S, _, _ = schur_solve(U, W, V, zeros_p, zeros_g, jnp.zeros((), V.dtype))
     return U, W, d, cho, UiW, S
 
 
