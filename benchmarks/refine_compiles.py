@@ -35,6 +35,16 @@ from _common import baseline_command, report, run_in_tree, span
 TRACING_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration")
 
 
+def _covered(intervals) -> float:
+    """Seconds covered by the ``(start, end)`` intervals: a jitted function traced inside
+    another's trace reports its own event within the outer one, counted once here."""
+    total, reach = 0.0, -np.inf
+    for start, end in sorted(intervals):
+        total += max(0.0, end - max(start, reach))
+        reach = max(reach, end)
+    return total
+
+
 def _perturbed(truth):
     import jax.numpy as jnp
 
@@ -54,14 +64,15 @@ def cold(repeats: int) -> dict:
     import vgjax
     from vgjax import simulate
 
-    count = {"n": 0, "seconds": 0.0, "tracing": 0.0}
+    count = {"n": 0, "seconds": 0.0, "tracing": []}
 
     def listener(event, duration, **_):
         if event == "/jax/core/compile/backend_compile_duration":
             count["n"] += 1
             count["seconds"] += duration
-        elif event in TRACING_EVENTS:
-            count["tracing"] += duration
+        elif event in TRACING_EVENTS:  # the event comes as it ends
+            end = time.perf_counter()
+            count["tracing"].append((end - duration, end))
 
     exs = [simulate.antenna(noise_px=0.1, duration=8.0, n_targets=6, seed=s) for s in (0, 1)]
     init = _perturbed(exs[0].truth)
@@ -75,11 +86,11 @@ def cold(repeats: int) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for name, call in calls.items():
-            count.update(n=0, seconds=0.0, tracing=0.0)
+            count.update(n=0, seconds=0.0, tracing=[])
             t0 = time.perf_counter()
             fit = call()
             out[name] = {"seconds": time.perf_counter() - t0, "compilations": count["n"],
-                         "compile_seconds": count["seconds"], "tracing_seconds": count["tracing"]}
+                         "compile_seconds": count["seconds"], "tracing_seconds": _covered(count["tracing"])}
         warm = []
         for _ in range(repeats):
             t0 = time.perf_counter()

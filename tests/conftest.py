@@ -6,15 +6,15 @@ from pathlib import Path
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 #: XLA flags the suite compiles with: the same results to rounding, and a first refine
-#: compiles in 2.5-2.6 s instead of 7.6-10.6 s with XLA's defaults
+#: compiles in 4.0-4.2 s instead of 10.9-14.2 s with XLA's defaults
 #: (``benchmarks/results/refine_compiles.md``); with the defaults the suite is about 40 %
 #: compilation (README, Set-up):
 #:
 #: - XLA:CPU's older elemental kernel emitters instead of its MLIR fusion emitters: they
-#:   compile faster and, for the joint fit, run faster too;
+#:   compile faster and, for the joint fit, run about as fast (0.98-1.11x warm);
 #: - no LLVM optimisation in XLA:CPU's code generation: compiling halves again, and the
-#:   compiled code runs slower (a warm refine 0.45-0.48 s against 0.21-0.22 s with the first
-#:   flag alone). From an empty cache the suite is faster with it (538 s against 673-692 s in
+#:   compiled code runs slower (a warm refine 0.508-1.062 s against 0.241-0.269 s with the
+#:   first flag alone). From an empty cache the suite is faster with it (538 s against 673-692 s in
 #:   a working tree), from a full one slower (the inner loop 180 s against 148 s; README, Set-up).
 #:
 #: Users get XLA's defaults: the library sets no flag.
