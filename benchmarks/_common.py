@@ -30,19 +30,39 @@ def median_time(fn, repeats: int, warmup: int = 1) -> float:
     return float(np.median(run_times(fn, repeats, warmup)))
 
 
+#: JAX's monitoring events of the Python side of a first call: tracing to a jaxpr, and lowering
+#: it to an MLIR module (before XLA compiles it).
+TRACING_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration")
+
+
 def counting_compilations() -> dict:
-    """Count XLA compilations (and their seconds) from now on, by JAX's monitoring events."""
+    """Count XLA compilations (``"n"``, and their ``"seconds"``) from now on, by JAX's
+    monitoring events; ``"tracing"`` collects the ``(start, end)`` intervals of tracing and
+    lowering (:func:`covered_seconds` sums them)."""
     from jax._src import monitoring
 
-    count = {"n": 0, "seconds": 0.0}
+    count = {"n": 0, "seconds": 0.0, "tracing": []}
 
     def listener(event, duration, **_):
         if event == "/jax/core/compile/backend_compile_duration":
             count["n"] += 1
             count["seconds"] += duration
+        elif event in TRACING_EVENTS:  # the event comes as it ends
+            end = time.perf_counter()
+            count["tracing"].append((end - duration, end))
 
     monitoring.register_event_duration_secs_listener(listener)
     return count
+
+
+def covered_seconds(intervals) -> float:
+    """Seconds covered by the ``(start, end)`` intervals: a jitted function traced inside
+    another's trace reports its own event within the outer one, counted once here."""
+    total, reach = 0.0, -np.inf
+    for start, end in sorted(intervals):
+        total += max(0.0, end - max(start, reach))
+        reach = max(reach, end)
+    return total
 
 
 def load_average() -> float:

@@ -27,22 +27,7 @@ import time
 import warnings
 
 import numpy as np
-from _common import baseline_command, report, run_in_tree, span
-
-
-#: JAX's monitoring events of the Python side of a first call: tracing to a jaxpr, and lowering
-#: it to an MLIR module (before XLA compiles it).
-TRACING_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration")
-
-
-def _covered(intervals) -> float:
-    """Seconds covered by the ``(start, end)`` intervals: a jitted function traced inside
-    another's trace reports its own event within the outer one, counted once here."""
-    total, reach = 0.0, -np.inf
-    for start, end in sorted(intervals):
-        total += max(0.0, end - max(start, reach))
-        reach = max(reach, end)
-    return total
+from _common import baseline_command, counting_compilations, covered_seconds, report, run_in_tree, span
 
 
 def _perturbed(truth):
@@ -59,24 +44,13 @@ def cold(repeats: int) -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from jax._src import monitoring
 
     import vgjax
     from vgjax import simulate
 
-    count = {"n": 0, "seconds": 0.0, "tracing": []}
-
-    def listener(event, duration, **_):
-        if event == "/jax/core/compile/backend_compile_duration":
-            count["n"] += 1
-            count["seconds"] += duration
-        elif event in TRACING_EVENTS:  # the event comes as it ends
-            end = time.perf_counter()
-            count["tracing"].append((end - duration, end))
-
     exs = [simulate.antenna(noise_px=0.1, duration=8.0, n_targets=6, seed=s) for s in (0, 1)]
     init = _perturbed(exs[0].truth)
-    monitoring.register_event_duration_secs_listener(listener)
+    count = counting_compilations()
     out = {}
     calls = {"refine": lambda: vgjax.refine(exs[0].cameras, exs[0].uv, exs[0].fs, init),
              "refine, another max_steps": lambda: vgjax.refine(exs[0].cameras, exs[0].uv, exs[0].fs, init,
@@ -90,7 +64,7 @@ def cold(repeats: int) -> dict:
             t0 = time.perf_counter()
             fit = call()
             out[name] = {"seconds": time.perf_counter() - t0, "compilations": count["n"],
-                         "compile_seconds": count["seconds"], "tracing_seconds": _covered(count["tracing"])}
+                         "compile_seconds": count["seconds"], "tracing_seconds": covered_seconds(count["tracing"])}
         warm = []
         for _ in range(repeats):
             t0 = time.perf_counter()
@@ -136,7 +110,7 @@ def main():
             rows.append([call, side, span([x["seconds"] for x in r], lambda v: f"{v:.1f} s"),
                          span([x["compilations"] for x in r], str),
                          span([x["compile_seconds"] for x in r], lambda v: f"{v:.1f} s"),
-                         span([x.get("tracing_seconds", np.nan) for x in r], lambda v: f"{v:.1f} s")])
+                         span([x["tracing_seconds"] for x in r], lambda v: f"{v:.1f} s")])
     for side in sides:
         rows.append(["refine, warm (median)", side, span([x["warm_refine_seconds"] for x in runs[side]],
                                                           lambda v: f"{v:.3f} s"), "", "", ""])
