@@ -170,3 +170,68 @@ def test_top_eigh_of_a_large_matrix_is_the_leading_part_of_eigh():
     _, (dw, _) = jax.jvp(lambda a: linalg.top_eigh(a, k), (A,), (dA,))
     _, (dw_all, _) = jax.jvp(jnp.linalg.eigh, (A,), (dA,))
     np.testing.assert_allclose(np.asarray(dw), np.asarray(dw_all)[::-1][:k], rtol=1e-9)
+
+
+def test_entry_points_run_with_one_blas_thread_and_restore_the_setting(monkeypatch):
+    """While a vgjax entry point runs (nested, or raising), the BLAS libraries have one
+    thread, and afterwards what they had, also after overlapping calls from two threads;
+    ``VGJAX_BLAS_THREADS=0`` leaves them as they are, a bad value is an error naming the
+    variable; under ``jit`` tracers pass."""
+    import threading
+    import time
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from vgjax import linalg
+
+    def blas_threads():
+        return sorted({i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})
+
+    seen = []
+
+    @linalg.few_blas_threads
+    def inner():
+        seen.append(blas_threads())
+        return jnp.ones(3) * 2.0
+
+    @linalg.few_blas_threads
+    def outer(fail=False):
+        inner()
+        seen.append(blas_threads())
+        if fail:
+            raise RuntimeError("failed inside")
+        return {"x": jnp.zeros(2), "n": 3}
+
+    barrier = threading.Barrier(2)
+
+    @linalg.few_blas_threads
+    def together():
+        barrier.wait()
+        time.sleep(0.05)
+
+    monkeypatch.delenv("VGJAX_BLAS_THREADS", raising=False)
+    with threadpool_limits(2, user_api="blas"):  # a known setting to come back to
+        before = blas_threads()
+        assert before == [2]
+        assert outer()["n"] == 3 and seen == [[1], [1]] and blas_threads() == before
+        with pytest.raises(RuntimeError, match="failed inside"):
+            outer(fail=True)
+        assert blas_threads() == before
+        with ThreadPoolExecutor(2) as pool:  # overlapping calls: the setting comes back once, after both
+            list(pool.map(lambda _: together(), range(2)))
+        assert blas_threads() == before
+        monkeypatch.setenv("VGJAX_BLAS_THREADS", "0")
+        seen.clear()
+        outer()
+        assert seen == [before, before]
+        monkeypatch.setenv("VGJAX_BLAS_THREADS", "many")
+        with pytest.raises(vgjax.InputError, match="VGJAX_BLAS_THREADS"):
+            inner()
+        assert blas_threads() == before
+    monkeypatch.delenv("VGJAX_BLAS_THREADS")
+    assert float(jax.jit(linalg.few_blas_threads(lambda x: 2.0 * x))(1.5)) == 3.0
+    for entry in (vgjax.identify, vgjax.stabilization, vgjax.era, vgjax.ssi_cov, vgjax.two_stage, vgjax.triangulate,
+                  vgjax.refine, vgjax.refine_batch, vgjax.refine_signals, vgjax.crlb, vgjax.crlb_signals,
+                  vgjax.block_bootstrap, vgjax.next_correlations, vgjax.tracking.track):
+        assert entry.__wrapped__.__name__ == entry.__name__

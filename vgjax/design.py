@@ -32,6 +32,7 @@ from vgjax import validation
 from vgjax.camera import Camera, rodrigues
 from vgjax.errors import InputError
 from vgjax.joint import Prior
+from vgjax.linalg import few_blas_threads
 
 __all__ = ["Constraints", "Design", "optimize_cameras", "choose_rate_and_duration", "bound", "CRITERIA"]
 
@@ -241,6 +242,7 @@ def _bound_by_chunks(cameras, X0, f, z, s, fs: float, duration: float, noise_px:
     return _bound_of_information(cameras, X0, f, z, s, total, noise_px)
 
 
+@few_blas_threads
 def bound(cameras, X0, modes, fs: float, duration: float, noise_px: float) -> dict:
     """The joint fit's Cramér–Rao bound for one layout (as :func:`vgjax.crlb`, default prior)
     and ``poles_logdet``: log det of the covariance of the poles (decay rate, damped
@@ -404,6 +406,7 @@ def _experiment_order(what: str, first, second, third):
     return first, second, third
 
 
+@few_blas_threads
 def optimize_cameras(cameras0: Sequence[Camera], X0, modes, fs: float, duration: float, noise_px: float, *,
                      criterion: str = "damping", fixed=(), constraints: Constraints | None = None, steps: int = 60,
                      starts: int = 4, jitter: float = 0.15, penalty_weight: float = 10.0, seed: int = 0,

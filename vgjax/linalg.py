@@ -12,18 +12,30 @@ native stacks showed one pool thread in ``lapack_dpotrf_ffi`` and the other in
 ``lapack_dtrsm_ffi``, both in ``BlockingCounter::Wait``). The loops below are ordinary
 XLA loops over the matrix size, vectorised over any leading batch axes, so they cannot
 re-enter the pool; for the block sizes of the joint fit (tens) they are as fast.
+
+The LAPACK kernels that remain (ERA's decompositions, the eigenvalue problems, small
+inverses) run on the CPU inside XLA's programs, while XLA's own thread pool runs the rest
+of the program. An OpenBLAS or MKL thread pool beside it competes for the same cores (its
+threads spin while they wait for work), so :func:`few_blas_threads` keeps the BLAS libraries
+at :data:`DEFAULT_BLAS_THREADS` thread while a vgjax entry point runs
+(``benchmarks/blas_threads.py``).
 """
 
 from __future__ import annotations
 
+import functools
 import operator
+import os
+import threading
 from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["cholesky", "cho_solve", "spd_inverse", "top_eigh"]
+from vgjax.errors import InputError
+
+__all__ = ["cholesky", "cho_solve", "spd_inverse", "top_eigh", "few_blas_threads", "DEFAULT_BLAS_THREADS"]
 
 #: :func:`top_eigh` computes only the ``k`` eigenpairs it returns where the matrix has at
 #: least this many rows and ``k`` is at most a quarter of them (on the CPU; elsewhere, and
@@ -133,3 +145,80 @@ def _top_eigh_jvp(k, primals, tangents):
 def _leading(w, V, k: int):
     """The ``k`` leading pairs of ``eigh``'s ascending ``(w (n,), V (n, n))``, descending."""
     return w[::-1][:k], V[:, ::-1][:, :k]
+
+
+# ----------------------------------------------------------------------------- BLAS threads
+
+#: Threads of the BLAS libraries (NumPy's and SciPy's OpenBLAS, or MKL) while a vgjax entry
+#: point runs, unless ``VGJAX_BLAS_THREADS`` says otherwise (``0``: leave them as they are).
+DEFAULT_BLAS_THREADS = 1
+_blas_lock = threading.Lock()
+_blas_depth = 0  # entry points running (nested calls, or other threads)
+_blas_limiter = None
+
+
+def _blas_threads() -> int:
+    text = os.environ.get("VGJAX_BLAS_THREADS", "").strip()
+    if not text:
+        return DEFAULT_BLAS_THREADS
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise InputError(f"VGJAX_BLAS_THREADS must be a whole number of threads >= 0 (0: leave the BLAS "
+                         f"libraries as they are), got {text!r}")
+    return value
+
+
+@functools.cache
+def _blas_controller():
+    """threadpoolctl's controller of the BLAS libraries loaded in this process (scanned once,
+    after loading SciPy's LAPACK: jaxlib's CPU kernels call it)."""
+    import scipy.linalg.cython_lapack  # noqa: F401
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController().select(user_api="blas")
+
+
+def _ready(result):
+    """``result`` once its JAX arrays are computed (XLA dispatches asynchronously: the BLAS
+    limit must hold until the work is done); tracers, inside ``jit`` or ``grad``, as they are."""
+    jax.block_until_ready([x for x in jax.tree_util.tree_leaves(result)
+                           if isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer)])
+    return result
+
+
+def few_blas_threads(fn):
+    """Decorator of a vgjax entry point: while it runs (and its JAX arrays are computed), the
+    BLAS libraries use :data:`DEFAULT_BLAS_THREADS` thread, or ``VGJAX_BLAS_THREADS`` (an
+    environment variable, read at each call; ``0`` leaves them as they are), and their
+    settings come back when the last running entry point returns (nested calls and calls
+    from several threads count once). The limit is set from the calling thread: OpenBLAS
+    0.3.30 was seen to keep the main thread's setting against one made later from another
+    thread, so there a call from another thread may run with the libraries' own count. On a 2-core machine this made a warm ``identify``
+    1.4-1.9x faster, ``refine`` and ``two_stage`` 1.2-1.3x (``benchmarks/blas_threads.py``).
+
+    Reference: threadpoolctl (joblib), ``ThreadpoolController.limit``.
+    """
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        global _blas_depth, _blas_limiter
+        threads = _blas_threads()
+        if threads == 0:
+            return fn(*args, **kwargs)
+        with _blas_lock:
+            if _blas_depth == 0:
+                _blas_limiter = _blas_controller().limit(limits=threads)
+            _blas_depth += 1
+        try:
+            return _ready(fn(*args, **kwargs))
+        finally:
+            with _blas_lock:
+                _blas_depth -= 1
+                if _blas_depth == 0:
+                    _blas_limiter.restore_original_limits()
+                    _blas_limiter = None
+
+    return wrapper

@@ -16,6 +16,7 @@ from jaxtyping import Array, Float
 
 from vgjax import validation
 from vgjax.errors import InputError
+from vgjax.linalg import few_blas_threads
 
 __all__ = ["next_correlations"]
 
@@ -32,6 +33,7 @@ def _corr(y, ref, max_lag: int):
 _corr_jit = jax.jit(_corr, static_argnames=("max_lag",))
 
 
+@few_blas_threads
 def next_correlations(y: Float[Array, "T m"], max_lag: int, *, references=None, demean: bool = True):
     """Correlation functions ``R_ij(tau) = E[y_i(t + tau) y_j(t)]`` for NExT.
 

@@ -10,6 +10,7 @@ import numpy as np
 from vgjax import validation
 from vgjax.eigensystem import Modes
 from vgjax.errors import GeometryWarning, IllConditionedWarning, InputError, VgjaxWarning
+from vgjax.linalg import few_blas_threads
 from vgjax.stabilization_diagram import identify
 from vgjax.triangulation import triangulate, triangulation_angle, undetermined_message
 
@@ -135,6 +136,7 @@ def despike_with_warning(uv, what: str):
     return uv
 
 
+@few_blas_threads
 def two_stage(cameras, uv, fs: float, *, refine_steps: int = 2, max_gap: float = 0.5, return_diagram: bool = False,
               despike_tracks: bool = True, uv_std=None, directions=None, **identify_options):
     """Triangulate the tracks, remove the static positions, identify the modes by ERA.

@@ -30,6 +30,7 @@ from vgjax.eigensystem import Modes, check_signal, mac, pair_modes, realize
 from vgjax import validation
 from vgjax.errors import InputError, ModelWarning, VgjaxWarning
 from vgjax.excitation import ExcitationCheck, check_excitation, classify_excitation
+from vgjax.linalg import few_blas_threads
 
 __all__ = ["Stabilization", "stabilization", "identify", "decimate_signal", "auto_decimation"]
 
@@ -163,6 +164,7 @@ def _stability_flags(freq, damp, shapes, valid, tol_frequency, tol_damping, tol_
     return tuple(np.concatenate([first, paired & flag]) for flag in flags)
 
 
+@few_blas_threads
 def stabilization(y, fs: float, orders=None, *, block_rows: int | None = None, tol_frequency: float = 0.01,
                   tol_damping: float = 0.05, tol_mac: float = 0.02, method: str = "era") -> Stabilization:
     """ERA (or SSI-cov) at many model orders from one decomposition: a stabilization diagram.
@@ -247,6 +249,7 @@ def auto_decimation(fs: float, n_samples: int, f_top_hz: float) -> int:
     return max(1, min(q, n_samples // AUTO_MIN_SAMPLES))
 
 
+@few_blas_threads
 def identify(y, fs: float, *, orders=None, block_rows: int | None = None, frequency_range=None,
              damping_range=(0.0, 0.2), emac_min: float = 0.5, mpc_min: float = 0.0, tol_frequency: float = 0.01,
              tol_damping: float = 0.05, tol_mac: float = 0.02, min_fraction: float = 0.3,

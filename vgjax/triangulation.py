@@ -26,6 +26,7 @@ from vgjax import validation
 from vgjax.camera import Camera, distort, rodrigues
 from vgjax.camera import undistort as undistort_normalized
 from vgjax.errors import InputError
+from vgjax.linalg import few_blas_threads
 
 __all__ = ["triangulate", "triangulation_angle", "pixel_sqrt_information", "undetermined_coordinates",
            "undetermined_message"]
@@ -342,6 +343,7 @@ def _stack_cameras(cameras):
             jnp.stack([c.rvec for c in cameras]), jnp.stack([c.tvec for c in cameras]))
 
 
+@few_blas_threads
 def triangulate(cameras: list[Camera], uv: Float[Array, "C ... 2"], *, refine_steps: int = 0, uv_std=None,
                 directions=None) -> Float[Array, "... 3"]:
     """Triangulate points seen by two or more cameras.

@@ -30,6 +30,7 @@ from vgjax.excitation import check_excitation
 from vgjax.joint import ambient
 from vgjax.joint.fit import Fit, Layout
 from vgjax.joint.stats import covariance_jit, linear_poles, modal_std, warn_health
+from vgjax.linalg import few_blas_threads
 from vgjax.pipeline import despike_with_warning
 from vgjax.triangulation import pixel_sqrt_information, triangulate, undetermined_coordinates, undetermined_message
 
@@ -125,6 +126,7 @@ def _initial_params(cameras, uv, fs, init: Modes, layout: Layout, model: Cameras
     return eqx.tree_at(lambda p: p.local, params, params.local.at[:, 0, :].set(X0))
 
 
+@few_blas_threads
 def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior: Prior | str | None = None,
            robust: str | None = None, robust_scale_px: float | None = None, time_offsets: bool = False,
            drift: int = 0, intrinsics: bool = False, noise_px: float | None = None, despike_tracks: bool = True,
@@ -444,6 +446,7 @@ def outlier_report(fit: Fit, uv, fs: float, *, top: int = 10) -> dict:
                 "robust_sigma_px": float(1.4826 * np.nanmedian(np.abs(r)))}
 
 
+@few_blas_threads
 def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior | str | None = None,
                  time_offsets: bool = False, drift: int = 0, intrinsics: bool = False, noise_px: float | None = None,
                  despike_tracks: bool = True, max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10,
@@ -513,6 +516,7 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
     return stack(fits)
 
 
+@few_blas_threads
 def crlb(cameras: Sequence[Camera], X0, modes, fs: float, duration: float, noise_px: float, *,
          prior: Prior | str | None = None, time_offsets: bool = False, intrinsics: bool = False, drift: int = 0,
          missing=None) -> dict:

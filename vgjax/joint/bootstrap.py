@@ -20,10 +20,12 @@ import numpy as np
 from vgjax.errors import InputError
 from vgjax.joint.fit import Fit
 from vgjax.joint.stats import linear_poles, poles_to_modal
+from vgjax.linalg import few_blas_threads
 
 __all__ = ["block_bootstrap"]
 
 
+@few_blas_threads
 def block_bootstrap(fit: Fit, y, fs: float, *, n_resamples: int = 200, block_length: int | None = None,
                     seed: int = 0, max_steps: int = 50, batch_size: int = 8) -> dict:
     """Standard errors of a free-decay signals fit by the moving-block bootstrap.

@@ -22,6 +22,7 @@ from vgjax.joint.observe import Signals, channel_blocks
 from vgjax.joint.stats import covariance_jit, linear_poles, modal_std, unexplained_peaks, warn_health
 from vgjax.joint.solve import (HALF_NORMAL_MEDIAN, RAYLEIGH_MEDIAN, check_robust, init_modes, irls,
                                make_fit, pack_params, params_from_fit, residuals_jit, run_core, start_poles)
+from vgjax.linalg import few_blas_threads
 
 __all__ = ["refine_signals", "crlb_signals"]
 
@@ -145,6 +146,7 @@ def fit_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_steps, 
     return fit
 
 
+@few_blas_threads
 def refine_signals(y, fs: float, init: Modes | Fit, *, drift: int = 0, noise=None, robust: str | None = None,
                    robust_scale: float | None = None, excitation: str = "auto", response: str = "displacement",
                    max_steps: int = 100, rtol: float = 1e-10, atol: float = 1e-10) -> Fit:
@@ -226,6 +228,7 @@ def refine_signals(y, fs: float, init: Modes | Fit, *, drift: int = 0, noise=Non
                         response=response)
 
 
+@few_blas_threads
 def crlb_signals(modes, fs: float, duration: float, noise, *, drift: int = 0, missing=None) -> dict:
     """Cramér–Rao bound of :func:`refine_signals`'s parameters for one record.
 

@@ -21,6 +21,7 @@ import numpy as np
 from vgjax import validation
 from vgjax.errors import InputError
 from vgjax.io import Video
+from vgjax.linalg import few_blas_threads
 from vgjax.tracking import subsets, targets
 from vgjax.tracking.tracks import Tracks
 
@@ -191,6 +192,7 @@ def method_options(method: str, options=None, *, explicit: bool = False, **setti
     return opts
 
 
+@few_blas_threads
 def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets", options=None, kind: str = "corner",
           half_window: int = 5, subset=(11, 11), warp: str = "translation", direction="auto", search_px: int = 2,
           interpolation: str = "bspline", reference_frames: int = 1, rereference_px: float = 0.25,
