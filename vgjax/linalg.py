@@ -196,8 +196,8 @@ def few_blas_threads(fn):
     settings come back when the last running entry point returns (nested calls and calls
     from several threads count once). The limit is set from the calling thread: OpenBLAS
     0.3.30 was seen to keep the main thread's setting against one made later from another
-    thread, so there a call from another thread may run with the libraries' own count. On a 2-core machine this made a warm ``identify``
-    1.4-1.9x faster, ``refine`` and ``two_stage`` 1.2-1.3x (``benchmarks/blas_threads.py``).
+    thread, so there a call from another thread may run with the libraries' own count. What
+    it saves: ``benchmarks/results/blas_threads.md``.
 
     Reference: threadpoolctl (joblib), ``ThreadpoolController.limit``.
     """
