@@ -23,11 +23,10 @@ at :data:`DEFAULT_BLAS_THREADS` thread while a vgjax entry point runs
 
 from __future__ import annotations
 
-import functools
 import operator
 import os
 import threading
-from functools import partial
+from functools import cache, partial, wraps
 
 import jax
 import jax.numpy as jnp
@@ -171,7 +170,7 @@ def _blas_threads() -> int:
     return value
 
 
-@functools.cache
+@cache
 def _blas_controller():
     """threadpoolctl's controller of the BLAS libraries loaded in this process (scanned once,
     after loading SciPy's LAPACK: jaxlib's CPU kernels call it)."""
@@ -202,7 +201,7 @@ def few_blas_threads(fn):
     Reference: threadpoolctl (joblib), ``ThreadpoolController.limit``.
     """
 
-    @functools.wraps(fn)
+    @wraps(fn)
     def wrapper(*args, **kwargs):
         global _blas_depth, _blas_limiter
         threads = _blas_threads()
