@@ -35,20 +35,20 @@ def cases():
     import vgjax
     from vgjax import simulate
 
-    from lk_points import _points, _vgjax_lk
+    from lk_points import clip_points, vgjax_lk
 
     y = signal()
     y_long = signal(LONG_T, LONG_M, LONG_FREQUENCY, (0.003, 0.014, 0.006, 0.038, 0.026))
     ex = simulate.antenna(noise_px=0.1, duration=8.0, n_targets=6)
     modes = vgjax.two_stage(ex.cameras, ex.uv, ex.fs)[0]
-    points = _points("data_showcase.cih", 500)
+    points = clip_points("data_showcase.cih", 500)
     out = {
         "identify 300 x 1000": lambda: vgjax.identify(y, FS),
         "identify 9000 x 54": lambda: vgjax.identify(y_long, FS),
         "two_stage (antenna)": lambda: jax.block_until_ready(vgjax.two_stage(ex.cameras, ex.uv, ex.fs)[0].frequency),
         "refine (antenna)": lambda: jax.block_until_ready(
             vgjax.refine(ex.cameras, ex.uv, ex.fs, modes).modes.frequency),
-        "track LK (showcase, 500 points)": lambda: _vgjax_lk("data_showcase.cih", points),
+        "track LK (showcase, 500 points)": lambda: vgjax_lk("data_showcase.cih", points),
     }
     for fn in out.values():
         fn()
@@ -109,7 +109,7 @@ def main():
 def blas_libraries() -> list[str]:
     from threadpoolctl import threadpool_info
 
-    return [f"{i['internal_api']} {i.get('version') or ''} ({i['num_threads']} threads)".replace("  ", " ")
+    return [" ".join(filter(None, [i["internal_api"], i.get("version")])) + f" ({i['num_threads']} threads)"
             for i in threadpool_info() if i["user_api"] == "blas"]
 
 

@@ -70,7 +70,7 @@ def _video(name):
 
 
 @functools.cache
-def _points(name, count):
+def clip_points(name, count):
     from vgjax import tracking
 
     video = _video(name)
@@ -80,7 +80,7 @@ def _points(name, count):
                                   max_std_px=1.0)
 
 
-def _vgjax_lk(name, points):
+def vgjax_lk(name, points):
     from vgjax import tracking
 
     direction = None if name == LARGE else "gradient"
@@ -118,10 +118,10 @@ def measure(repeats: int, out_path: str | None = None) -> dict:
     times, disp = {}, {}
     for name in CLIPS:
         for count in POINTS[name]:
-            points = _points(name, count)
+            points = clip_points(name, count)
             key = f"{name}:{count}"
-            disp[key] = _vgjax_lk(name, points)
-            times[key] = median_time(lambda: _vgjax_lk(name, points), repeats, warmup=0)
+            disp[key] = vgjax_lk(name, points)
+            times[key] = median_time(lambda: vgjax_lk(name, points), repeats, warmup=0)
     if out_path:
         np.savez(out_path, **disp)
     return {"vgjax": str(Path(vgjax.__file__).parent), "times": times}
@@ -150,7 +150,7 @@ def roofline(name: str, count: int, repeats: int) -> dict:
     from vgjax.tracking import subsets
 
     video = _video(name)
-    points = _points(name, count)
+    points = clip_points(name, count)
     frames = np.asarray(video[:min(len(video), 128)], dtype=np.float64)
     pad = subsets.frame_pad(SUBSET, 2)  # track's default search_px
     setup = subsets.SubsetSetup(frames[0], points, SUBSET, "gradient", pad, "bspline")
@@ -197,7 +197,7 @@ def main():
             for name in CLIPS:
                 for count in POINTS[name]:
                     k = f"{name}:{count}"
-                    points = _points(name, count)
+                    points = clip_points(name, count)
                     runs[k]["vgjax"].append(ours["times"][k])
                     runs[k]["pyidi"].append(median_time(lambda: _pyidi_lk(name, points), args.repeats))
                     if baseline:
@@ -207,7 +207,7 @@ def main():
         pyidi_disp = {}
         for name in CLIPS:
             for count in POINTS[name]:
-                pyidi_disp[f"{name}:{count}"] = _pyidi_lk(name, _points(name, count))
+                pyidi_disp[f"{name}:{count}"] = _pyidi_lk(name, clip_points(name, count))
     bw, rate = bandwidth(), matmul_rate()
     rows, data = [], {"runs": runs, "bandwidth_bytes_per_s": bw, "matmul_flops_per_s": rate, "load_average_start":
                       load_start, "cases": {}}
@@ -215,7 +215,7 @@ def main():
         video = _video(name)
         for count in POINTS[name]:
             k = f"{name}:{count}"
-            P, T = len(_points(name, count)), len(video)
+            P, T = len(clip_points(name, count)), len(video)
             r = runs[k]
             ratio = [p / v for p, v in zip(r["pyidi"], r["vgjax"])]
             agree_pyidi = _correlation(disp[k], pyidi_disp[k])[0]

@@ -173,17 +173,15 @@ def test_top_eigh_of_a_large_matrix_is_the_leading_part_of_eigh():
 
 
 def test_entry_points_run_with_one_blas_thread_and_restore_the_setting(monkeypatch):
-    """While a vgjax entry point runs (nested, or raising), the BLAS libraries have one
-    thread, and afterwards what they had, also after overlapping calls from two threads;
-    ``VGJAX_BLAS_THREADS=0`` leaves them as they are, a bad value is an error naming the
-    variable; under ``jit`` tracers pass."""
+    """While a vgjax entry point runs in the main thread (nested, or raising), the BLAS
+    libraries have one thread, and afterwards what they had; a call from another thread, also
+    one that outlasts the main thread's, leaves them as they are; ``VGJAX_BLAS_THREADS=0``
+    leaves them, a bad value is an error naming the variable; under ``jit`` tracers pass."""
     import threading
-    import time
-    from concurrent.futures import ThreadPoolExecutor
 
     from threadpoolctl import threadpool_info, threadpool_limits
 
-    from vgjax import linalg
+    from vgjax import design, linalg
 
     def blas_threads():
         return sorted({i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})
@@ -203,12 +201,13 @@ def test_entry_points_run_with_one_blas_thread_and_restore_the_setting(monkeypat
             raise RuntimeError("failed inside")
         return {"x": jnp.zeros(2), "n": 3}
 
-    barrier = threading.Barrier(2)
+    entered, release = threading.Event(), threading.Event()
 
     @linalg.few_blas_threads
-    def together():
-        barrier.wait()
-        time.sleep(0.05)
+    def in_a_worker():
+        seen.append(blas_threads())
+        entered.set()
+        release.wait(10)
 
     monkeypatch.delenv("VGJAX_BLAS_THREADS", raising=False)
     with threadpool_limits(2, user_api="blas"):  # a known setting to come back to
@@ -218,8 +217,20 @@ def test_entry_points_run_with_one_blas_thread_and_restore_the_setting(monkeypat
         with pytest.raises(RuntimeError, match="failed inside"):
             outer(fail=True)
         assert blas_threads() == before
-        with ThreadPoolExecutor(2) as pool:  # overlapping calls: the setting comes back once, after both
-            list(pool.map(lambda _: together(), range(2)))
+        seen.clear()
+        worker = threading.Thread(target=in_a_worker)
+        outer_result = []
+
+        @linalg.few_blas_threads
+        def main_while_worker_runs():
+            worker.start()
+            entered.wait(10)
+            outer_result.append(blas_threads())
+
+        main_while_worker_runs()  # the worker entered while the main thread had the limit, and outlasts it
+        assert outer_result == [[1]] and blas_threads() == before
+        release.set()
+        worker.join(10)
         assert blas_threads() == before
         monkeypatch.setenv("VGJAX_BLAS_THREADS", "0")
         seen.clear()
@@ -233,5 +244,6 @@ def test_entry_points_run_with_one_blas_thread_and_restore_the_setting(monkeypat
     assert float(jax.jit(linalg.few_blas_threads(lambda x: 2.0 * x))(1.5)) == 3.0
     for entry in (vgjax.identify, vgjax.stabilization, vgjax.era, vgjax.ssi_cov, vgjax.two_stage, vgjax.triangulate,
                   vgjax.refine, vgjax.refine_batch, vgjax.refine_signals, vgjax.crlb, vgjax.crlb_signals,
-                  vgjax.block_bootstrap, vgjax.next_correlations, vgjax.tracking.track):
-        assert entry.__wrapped__.__name__ == entry.__name__
+                  vgjax.block_bootstrap, vgjax.next_correlations, vgjax.tracking.track, design.bound,
+                  design.optimize_cameras):
+        assert hasattr(entry, "__wrapped__"), entry.__name__

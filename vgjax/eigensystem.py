@@ -35,7 +35,6 @@ from jaxtyping import Array, Complex, Float
 
 from vgjax import validation, linalg
 from vgjax.errors import InputError
-from vgjax.linalg import few_blas_threads
 
 __all__ = ["Modes", "modal_arrays", "era", "ssi_cov", "realize", "check_signal", "mac", "pair_modes", "default_block_rows", "METHODS"]
 
@@ -568,7 +567,7 @@ def check_signal(y, fs, orders, block_rows: int | None, name: str = "y", method:
     return y2, channel_shape, fs, r, orders
 
 
-@few_blas_threads
+@linalg.few_blas_threads
 def era(y: Float[Array, "T ..."], fs: float, order: int, *, block_rows: int | None = None,
         keep_all: bool = False) -> Modes:
     """Identify modes from free-decay samples by ERA at one model order.
@@ -601,7 +600,7 @@ def era(y: Float[Array, "T ..."], fs: float, order: int, *, block_rows: int | No
     return _one_order(y, fs, order, block_rows, keep_all, "era")
 
 
-@few_blas_threads
+@linalg.few_blas_threads
 def ssi_cov(y: Float[Array, "T ..."], fs: float, order: int, *, block_rows: int | None = None,
             keep_all: bool = False) -> Modes:
     """Identify modes from ambient (output-only) responses by covariance-driven SSI at one order.

@@ -151,8 +151,7 @@ def _leading(w, V, k: int):
 #: Threads of the BLAS libraries (NumPy's and SciPy's OpenBLAS, or MKL) while a vgjax entry
 #: point runs, unless ``VGJAX_BLAS_THREADS`` says otherwise (``0``: leave them as they are).
 DEFAULT_BLAS_THREADS = 1
-_blas_lock = threading.Lock()
-_blas_depth = 0  # entry points running (nested calls, or other threads)
+_blas_depth = 0  # entry points running in the main thread (nested calls)
 _blas_limiter = None
 
 
@@ -182,21 +181,27 @@ def _blas_controller():
 
 def _ready(result):
     """``result`` once its JAX arrays are computed (XLA dispatches asynchronously: the BLAS
-    limit must hold until the work is done); tracers, inside ``jit`` or ``grad``, as they are."""
+    limit must hold until the work is done). Tracers (inside ``jit`` or ``grad``) pass as they
+    are; an object that is no pytree (a plain dataclass) is not looked into: the entry points
+    that return one hold NumPy arrays in it."""
     jax.block_until_ready([x for x in jax.tree_util.tree_leaves(result)
                            if isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer)])
     return result
 
 
 def few_blas_threads(fn):
-    """Decorator of a vgjax entry point: while it runs (and its JAX arrays are computed), the
-    BLAS libraries use :data:`DEFAULT_BLAS_THREADS` thread, or ``VGJAX_BLAS_THREADS`` (an
-    environment variable, read at each call; ``0`` leaves them as they are), and their
-    settings come back when the last running entry point returns (nested calls and calls
-    from several threads count once). The limit is set from the calling thread: OpenBLAS
-    0.3.30 was seen to keep the main thread's setting against one made later from another
-    thread, so there a call from another thread may run with the libraries' own count. What
-    it saves: ``benchmarks/results/blas_threads.md``.
+    """Decorator of a vgjax entry point: while it runs in the main thread (and until its JAX
+    arrays are computed), the BLAS libraries use :data:`DEFAULT_BLAS_THREADS` thread, or
+    ``VGJAX_BLAS_THREADS`` (an environment variable, read at each call; ``0`` leaves them as
+    they are); the outermost call gives them their settings back when it returns, also when
+    it raises. Calls from other threads (a Dask worker's, say) leave the libraries as they are:
+    their thread counts are the whole process's, and OpenBLAS 0.3.30 was seen to ignore a
+    setting made from another thread once the main thread had made one. Under ``jax.jit`` the
+    limit holds while the function is traced, not when the compiled program runs. What it
+    saves: ``benchmarks/results/blas_threads.md``.
+
+    Raises:
+        InputError: ``VGJAX_BLAS_THREADS`` is not a whole number >= 0.
 
     Reference: threadpoolctl (joblib), ``ThreadpoolController.limit``.
     """
@@ -205,19 +210,19 @@ def few_blas_threads(fn):
     def wrapper(*args, **kwargs):
         global _blas_depth, _blas_limiter
         threads = _blas_threads()
-        if threads == 0:
+        if threads == 0 or threading.current_thread() is not threading.main_thread():
             return fn(*args, **kwargs)
-        with _blas_lock:
-            if _blas_depth == 0:
-                _blas_limiter = _blas_controller().limit(limits=threads)
-            _blas_depth += 1
+        outermost = _blas_depth == 0
+        if outermost:
+            _blas_limiter = _blas_controller().limit(limits=threads)
+        _blas_depth += 1
         try:
-            return _ready(fn(*args, **kwargs))
+            result = fn(*args, **kwargs)
+            return _ready(result) if outermost else result
         finally:
-            with _blas_lock:
-                _blas_depth -= 1
-                if _blas_depth == 0:
-                    _blas_limiter.restore_original_limits()
-                    _blas_limiter = None
+            _blas_depth -= 1
+            if outermost:
+                _blas_limiter.restore_original_limits()
+                _blas_limiter = None
 
     return wrapper
