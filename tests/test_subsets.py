@@ -288,6 +288,42 @@ def test_real_striped_beam_lk_and_sof_agree(showcase):
     assert 0.1 < np.nanmax(np.abs(d_lk)) < 2.0  # sub-pixel vibration, as pyidi shows
 
 
+def test_lk_in_float32_images_stays_within_1e3_px_of_float64(showcase, monkeypatch):
+    """Lucas–Kanade's image arithmetic in float32 (its default) against float64 on the real
+    clip, 1-D and 2-D: the same observations lost, displacements within 1e-3 px (issue 28's
+    bound) but for ill-conditioned 2-D subsets on the stripes, which stay within 1 % of their
+    own std; standard errors within 1e-3 relative in 1-D, 1e-2 in 2-D where below 1 px."""
+    import jax.numpy as jnp
+
+    from vgjax.tracking import subsets
+
+    assert subsets.LK_IMAGE_DTYPE == jnp.float32
+    uv0 = tracking.select_points(showcase[0], subset=(9, 9), direction="gradient", grid=4, roi=(20, 8, 600, 28))
+    runs = {}
+    for dtype in (jnp.float32, jnp.float64):
+        monkeypatch.setattr(subsets, "LK_IMAGE_DTYPE", dtype)
+        runs[dtype] = [tracking.track(showcase, uv0, method="lk", subset=(9, 9), direction=d, stop=40)
+                       for d in ("gradient", None)]
+    for (single, double), one_d in zip(zip(runs[jnp.float32], runs[jnp.float64]), (True, False)):
+        assert single.uv.dtype == np.float64
+        np.testing.assert_array_equal(np.isnan(single.uv), np.isnan(double.uv))
+        assert np.isfinite(double.uv).mean() > 0.5
+        if one_d:  # along the gradient; across: inf
+            np.testing.assert_allclose(single.std[..., 0], double.std[..., 0], rtol=1e-3)
+        else:  # a near-singular 2-D subset on the stripes reports 7-130 px along them: no measurement
+            measured = np.max(double.std, axis=-1) < 1.0  # a few at 0.5-0.6 px move by 0.4 %
+            np.testing.assert_allclose(single.std[measured], double.std[measured], rtol=1e-2)
+        if one_d:
+            np.testing.assert_allclose(single.uv, double.uv, rtol=0, atol=1e-3)
+            continue
+        # Gauss-Newton stops within a quarter of a subset's own std: where that is large (a 2-D
+        # subset on the stripes, 0.2-0.5 px along them, or inf) the two may stop 1e-3 px apart
+        both = np.isfinite(double.uv)
+        d = np.abs(single.uv - double.uv)[both]
+        std = np.broadcast_to(np.max(double.std, axis=-1, keepdims=True), double.uv.shape)[both]
+        assert np.mean(d <= 1e-3) >= 0.9999 and np.all(d <= np.maximum(1e-3, 0.01 * std))
+
+
 def test_second_pass_in_rounds_gives_each_observation_one_long_pass(showcase):
     """The observations the first pass loses go on in rounds, each round with those still
     running only: every one gets the iterations of a single call with ``max_iterations``
@@ -344,7 +380,7 @@ def test_few_points_in_a_large_frame_track_its_region_only(monkeypatch):
     for a, b in zip(cropped, whole):
         assert np.isfinite(a.uv).all()
         np.testing.assert_allclose(a.uv, b.uv, rtol=0, atol=1e-10)
-        np.testing.assert_allclose(a.std, b.std, rtol=1e-9)
+        np.testing.assert_allclose(a.std, b.std, rtol=1e-5)  # LK's float32 images: the crop's filter edge, rounded
     np.testing.assert_allclose(cropped[0].uv[0, :, :, 0] - uv0[None, :, 0], shifts[:, None] * np.ones(len(uv0)),
                                atol=0.02)
 

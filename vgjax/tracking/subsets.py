@@ -254,6 +254,14 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
 
 # ----------------------------------------------------------------------------- interpolation
 
+#: Lucas–Kanade's image arithmetic (the frames' interpolation coefficients, the templates and
+#: their gradients, the residuals and the Gauss–Newton steps); the displacements accumulate in
+#: float64. On the real showcase clip float32 stays within 1e-3 px of float64, but for 2-D
+#: subsets on the stripes whose own std is large (within 1 % of it), and its standard errors
+#: within 1e-3 relative (1-D; ``tests/test_subsets.py``); what it saves:
+#: ``benchmarks/results/lk_points.md``. The simplified optical flow stays in float64.
+LK_IMAGE_DTYPE = jnp.float32
+
 
 def _kernel_weights(f, interpolation: str):
     """``(4,)`` weights of the taps at offsets -1, 0, 1, 2 for a sample at fraction ``f`` in [0, 1)."""
@@ -304,7 +312,7 @@ def _sample_shifted(coeffs, corner, shift, size, interpolation: str):
     f = shift - base
     start = (corner + base).astype(jnp.int32) - 1
     patch = jax.lax.dynamic_slice(coeffs, (start[1], start[0]), (h + 3, w + 3))
-    wx, wy = _kernel_weights(f[0], interpolation), _kernel_weights(f[1], interpolation)
+    wx, wy = (_kernel_weights(f[i], interpolation).astype(coeffs.dtype) for i in (0, 1))
     rows = wy[0] * patch[0:h] + wy[1] * patch[1:h + 1] + wy[2] * patch[2:h + 2] + wy[3] * patch[3:h + 3]
     return wx[0] * rows[:, 0:w] + wx[1] * rows[:, 1:w + 1] + wx[2] * rows[:, 2:w + 2] + wx[3] * rows[:, 3:w + 3]
 
@@ -736,8 +744,9 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
                           "recordings; give direction= (e.g. an earlier recording's Tracks.directions) to keep it",
                           stacklevel=3)
         corners = jnp.asarray(setup.corners, dtype=jnp.int32)
-        templ, grad = jnp.asarray(setup.templ), jnp.asarray(setup.grad)
-        directions, offsets = jnp.asarray(setup.directions), jnp.asarray(setup.offset)
+        image_dtype = LK_IMAGE_DTYPE if method == "lk" else jnp.float64
+        templ, grad = jnp.asarray(setup.templ, image_dtype), jnp.asarray(setup.grad, image_dtype)
+        directions, offsets = jnp.asarray(setup.directions, image_dtype), jnp.asarray(setup.offset)
         state = (jnp.zeros((idx.size, 2)), jnp.zeros((idx.size, 2)))  # LK: displacement, velocity per frame
         d_ref = jnp.zeros((idx.size, 2))
         if method == "sof":  # the first reference and its gradients, to shift it where the motion has gone
@@ -748,7 +757,7 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
             if n < chunk:  # one compiled shape for the whole video
                 frames = np.concatenate([frames, np.repeat(frames[-1:], chunk - n, axis=0)])
             if method == "lk":
-                coeffs = jnp.asarray(padded_coefficients(frames, interpolation, pad))
+                coeffs = jnp.asarray(padded_coefficients(frames, interpolation, pad), image_dtype)
                 (d, zncc, s, good), state = _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
                                                                 min_correlation, subset, warp, interpolation,
                                                                 int(search_px), int(max_iterations), n)
