@@ -39,12 +39,12 @@ def bandwidth(repeats: int = 5) -> float:
     return max(a.nbytes / median_time(fn, repeats) for fn in (a.sum, lambda: total(a_jax).block_until_ready()))
 
 
-def matmul_rate(repeats: int = 5) -> float:
-    """Float64 matrix-product rate (flop/s) of a compiled 2000 × 2000 product."""
+def matmul_rate(repeats: int = 5, dtype=np.float64) -> float:
+    """Matrix-product rate (flop/s) of a compiled 2000 × 2000 product in ``dtype`` (float64 by default)."""
     import jax
     import jax.numpy as jnp
 
-    A = jnp.asarray(np.random.default_rng(0).random((2000, 2000)))
+    A = jnp.asarray(np.random.default_rng(0).random((2000, 2000)), dtype=dtype)
     product = jax.jit(lambda a: a @ a)
     return 2 * 2000**3 / median_time(lambda: product(A).block_until_ready(), repeats)
 

@@ -14,8 +14,9 @@ the same for both tools, 9 × 9 subsets (pyidi's `roi_size`):
    by 4 × 4-tap B-spline interpolation, its ZNSSD residual, the Gauss–Newton step): the
    first pass's time per evaluation, the slope of its time over 1 and 5 iterations, against
    its arithmetic (`8 h (w + 3) + 8 h w` flops of the separable interpolation, `21 h w` of
-   the residual and the step) at the machine's float64 matrix-product rate, and its window
-   read (`(h + 3)(w + 3)` float64) at the read bandwidth (both measured in the same run;
+   the residual and the step) at the machine's matrix-product rate in the tracker's image
+   dtype (`vgjax.tracking.subsets.LK_IMAGE_DTYPE`, float32), and its window read
+   (`(h + 3)(w + 3)` values of it) at the read bandwidth (both measured in the same run;
    a clip's frames fit in the cache, so memory bandwidth is not what limits it).
 3. **A large frame**: a synthetic 1024 × 1024 video (256 frames of a blurred random texture
    moving by sub-pixel shifts, `cv2.warpAffine`), up to 50 and 500 points in a 200 × 200 px
@@ -154,9 +155,10 @@ def roofline(name: str, count: int, repeats: int) -> dict:
     frames = np.asarray(video[:min(len(video), 128)], dtype=np.float64)
     pad = subsets.frame_pad(SUBSET, 2)  # track's default search_px
     setup = subsets.SubsetSetup(frames[0], points, SUBSET, "gradient", pad, "bspline")
-    arrays = (jnp.asarray(subsets.padded_coefficients(frames, "bspline", pad)),
-              jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ), jnp.asarray(setup.grad),
-              jnp.asarray(setup.directions), jnp.asarray(setup.offset),
+    image = subsets.LK_IMAGE_DTYPE  # as track_subsets passes them
+    arrays = (jnp.asarray(subsets.padded_coefficients(frames, "bspline", pad), image),
+              jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ, image),
+              jnp.asarray(setup.grad, image), jnp.asarray(setup.directions, image), jnp.asarray(setup.offset),
               (jnp.zeros((len(points), 2)), jnp.zeros((len(points), 2))), 0.5, subsets.TOL_PX)
 
     def first_pass(iterations):
@@ -167,7 +169,8 @@ def roofline(name: str, count: int, repeats: int) -> dict:
     per_iteration = (first_pass(5) - first_pass(1)) / 4
     h, w = SUBSET
     return {"evaluation_s": per_iteration / (len(points) * len(frames)),
-            "flops": 8 * h * (w + 3) + 8 * h * w + 21 * h * w, "bytes": 8 * (h + 3) * (w + 3)}
+            "flops": 8 * h * (w + 3) + 8 * h * w + 21 * h * w,
+            "bytes": np.dtype(subsets.LK_IMAGE_DTYPE).itemsize * (h + 3) * (w + 3)}
 
 
 def main():
@@ -208,7 +211,9 @@ def main():
         for name in CLIPS:
             for count in POINTS[name]:
                 pyidi_disp[f"{name}:{count}"] = _pyidi_lk(name, clip_points(name, count))
-    bw, rate = bandwidth(), matmul_rate()
+    from vgjax.tracking.subsets import LK_IMAGE_DTYPE
+
+    bw, rate = bandwidth(), matmul_rate(dtype=LK_IMAGE_DTYPE)
     rows, data = [], {"runs": runs, "bandwidth_bytes_per_s": bw, "matmul_flops_per_s": rate, "load_average_start":
                       load_start, "cases": {}}
     for name in CLIPS:
@@ -249,9 +254,10 @@ def main():
     report("lk_points", "Lucas–Kanade against pyidi's at 50 to 2000 points, and its roofline",
            f"Warm medians of {args.repeats} calls per tool and round, ranges over {args.rounds} rounds; {command}.",
            columns, rows,
-           f"Float64 matrix-product rate {rate / 1e9:.0f} Gflop/s and read bandwidth {bw / 1e9:.1f} GB/s, measured "
-           "in this run. One subset evaluation of 9 × 9 px: "
-           f"{8 * 9 * 12 + 8 * 81 + 21 * 81} flops, {8 * 12 * 12} bytes of window. The correlations are of the "
+           f"{np.dtype(LK_IMAGE_DTYPE).name.capitalize()} matrix-product rate {rate / 1e9:.0f} Gflop/s (the "
+           f"tracker's image dtype) and read bandwidth {bw / 1e9:.1f} GB/s, measured in this run. One subset "
+           f"evaluation of 9 × 9 px: {8 * 9 * 12 + 8 * 81 + 21 * 81} flops, "
+           f"{np.dtype(LK_IMAGE_DTYPE).itemsize * 12 * 12} bytes of window. The correlations are of the "
            "displacement across the stripes per point (median over points).", data)
 
 
