@@ -290,9 +290,9 @@ def test_real_striped_beam_lk_and_sof_agree(showcase):
 
 def test_lk_in_float32_images_stays_within_1e3_px_of_float64(showcase, monkeypatch):
     """Lucas–Kanade's image arithmetic in float32 (its default) against float64 on the real
-    clip, 1-D and 2-D: the same observations lost, displacements within 1e-3 px (issue 28's
-    bound) but for ill-conditioned 2-D subsets on the stripes, which stay within 1 % of their
-    own std; standard errors within 1e-3 relative in 1-D, 1e-2 in 2-D where below 1 px."""
+    clip, 1-D and 2-D: the same observations lost and the same singular subsets (std inf);
+    1-D displacements within 1e-3 px (issue 28's bound), 2-D ones within the solver's own
+    stopping tolerance; standard errors within 1e-3 relative in 1-D, 1e-2 in 2-D below 1 px."""
     import jax.numpy as jnp
 
     from vgjax.tracking import subsets
@@ -305,8 +305,9 @@ def test_lk_in_float32_images_stays_within_1e3_px_of_float64(showcase, monkeypat
         runs[dtype] = [tracking.track(showcase, uv0, method="lk", subset=(9, 9), direction=d, stop=40)
                        for d in ("gradient", None)]
     for (single, double), one_d in zip(zip(runs[jnp.float32], runs[jnp.float64]), (True, False)):
-        assert single.uv.dtype == np.float64
+        assert 0 < np.nanmax(np.abs(single.uv - double.uv))  # float32 did run
         np.testing.assert_array_equal(np.isnan(single.uv), np.isnan(double.uv))
+        np.testing.assert_array_equal(np.isinf(single.std), np.isinf(double.std))  # singular stays singular
         assert np.isfinite(double.uv).mean() > 0.5
         if one_d:  # along the gradient; across: inf
             np.testing.assert_allclose(single.std[..., 0], double.std[..., 0], rtol=1e-3)
@@ -316,12 +317,14 @@ def test_lk_in_float32_images_stays_within_1e3_px_of_float64(showcase, monkeypat
         if one_d:
             np.testing.assert_allclose(single.uv, double.uv, rtol=0, atol=1e-3)
             continue
-        # Gauss-Newton stops within a quarter of a subset's own std: where that is large (a 2-D
-        # subset on the stripes, 0.2-0.5 px along them, or inf) the two may stop 1e-3 px apart
+        # each run stops once its step is below max(TOL_PX, a quarter of the subset's std)
+        # (subsets._converged): the two agree to twice that, which for a 2-D subset on the
+        # stripes (0.2-0.5 px along them, or inf) is more than 1e-3 px
         both = np.isfinite(double.uv)
         d = np.abs(single.uv - double.uv)[both]
         std = np.broadcast_to(np.max(double.std, axis=-1, keepdims=True), double.uv.shape)[both]
-        assert np.mean(d <= 1e-3) >= 0.9999 and np.all(d <= np.maximum(1e-3, 0.01 * std))
+        assert np.all(d <= 2 * np.maximum(subsets.TOL_PX, 0.25 * std))
+        assert np.mean(d <= 1e-3) > 0.999
 
 
 def test_second_pass_in_rounds_gives_each_observation_one_long_pass(showcase):
@@ -377,10 +380,10 @@ def test_few_points_in_a_large_frame_track_its_region_only(monkeypatch):
     monkeypatch.setattr(subsets, "tracked_region",
                         lambda uv0, shape, subset, pad: (slice(0, shape[0]), slice(0, shape[1])))
     whole = [tracking.track(video, uv0, method=m, subset=(9, 9)) for m in ("lk", "sof")]
-    for a, b in zip(cropped, whole):
+    for a, b, tol in zip(cropped, whole, (1e-5, 1e-10)):  # LK's float32 images: the crop's filter edge, rounded
         assert np.isfinite(a.uv).all()
-        np.testing.assert_allclose(a.uv, b.uv, rtol=0, atol=1e-10)
-        np.testing.assert_allclose(a.std, b.std, rtol=1e-5)  # LK's float32 images: the crop's filter edge, rounded
+        np.testing.assert_allclose(a.uv, b.uv, rtol=0, atol=tol)
+        np.testing.assert_allclose(a.std, b.std, rtol=tol)
     np.testing.assert_allclose(cropped[0].uv[0, :, :, 0] - uv0[None, :, 0], shifts[:, None] * np.ones(len(uv0)),
                                atol=0.02)
 

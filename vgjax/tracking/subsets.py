@@ -256,10 +256,10 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
 
 #: Lucas–Kanade's image arithmetic (the frames' interpolation coefficients, the templates and
 #: their gradients, the residuals and the Gauss–Newton steps); the displacements accumulate in
-#: float64. On the real showcase clip float32 stays within 1e-3 px of float64, but for 2-D
-#: subsets on the stripes whose own std is large (within 1 % of it), and its standard errors
-#: within 1e-3 relative (1-D; ``tests/test_subsets.py``); what it saves:
-#: ``benchmarks/results/lk_points.md``. The simplified optical flow stays in float64.
+#: float64, and each subset's Hessian, its inverse and its std come from the gradients in
+#: float64 (a singular Hessian stays singular: std ``inf``). How close to float64 it stays:
+#: ``tests/test_subsets.py``; what it saves: ``benchmarks/results/lk_points.md``. The
+#: simplified optical flow stays in float64.
 LK_IMAGE_DTYPE = jnp.float32
 
 
@@ -374,7 +374,11 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
     templ_zm, templ_norm = _zero_mean(templ)
     one_d = jnp.any(direction != 0)
     sd = jnp.where(one_d, (grad @ direction)[:, None] * direction[None, :], grad)  # (N, 2)
-    H = sd.T @ sd
+    # the subset's constants in float64 whatever the images' dtype (LK_IMAGE_DTYPE): in float32
+    # a singular Hessian (a straight edge in 2-D) keeps a determinant of rounding, and a finite std
+    sd_wide, grad_wide = sd.astype(jnp.float64), grad.astype(jnp.float64)
+    direction = direction.astype(jnp.float64)
+    H = sd_wide.T @ sd_wide
     H = jnp.where(one_d, H + jnp.outer(direction[::-1] * jnp.array([1.0, -1.0]),
                                        direction[::-1] * jnp.array([1.0, -1.0])) * jnp.trace(H), H)
     Hinv = jnp.linalg.inv(H)
@@ -392,9 +396,11 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
                                      (d_start, jnp.inf, 0))
     _, e, zncc = step(d)
     n_params = jnp.where(one_d, 1.0, 2.0)
-    var_e = jnp.sum(e**2) / jnp.maximum(e.size - n_params - 2, 1)  # mean and gain taken by the normalisation
+    # the mean and the gain are taken by the normalisation
+    var_e = jnp.sum(e.astype(jnp.float64) ** 2) / jnp.maximum(e.size - n_params - 2, 1)
     # the template's noise: half the residual's (one of the two images)
-    std = noise_limited_std(grad.T @ grad, var_e, direction, gradient_noise_floor(e.size, var_e / 2, interpolation))
+    std = noise_limited_std(grad_wide.T @ grad_wide, var_e, direction,
+                            gradient_noise_floor(e.size, var_e / 2, interpolation))
     return d, zncc, std, _converged(last, std, tol), last
 
 
@@ -421,7 +427,8 @@ def lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_ite
     x, y = xx.ravel().astype(coeffs.dtype), yy.ravel().astype(coeffs.dtype)
     gx, gy = grad[:, 0], grad[:, 1]
     sd = jnp.stack([gx, gy, gx * x, gx * y, gy * x, gy * y], axis=1)  # (N, 6): dT/dp at p = 0
-    Hinv = jnp.linalg.inv(sd.T @ sd)
+    sd_wide = sd.astype(jnp.float64)  # float64 whatever the images' dtype (as in _lk_translation)
+    Hinv = jnp.linalg.inv(sd_wide.T @ sd_wide)
     templ_zm, templ_norm = _zero_mean(templ)
     centre = corner + jnp.array([hw, hh], dtype=coeffs.dtype)
 
@@ -440,7 +447,7 @@ def lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_ite
     M0 = jnp.eye(3).at[0, 2].set(d_start[0]).at[1, 2].set(d_start[1])
     M, last, it = jax.lax.while_loop(lambda s: (s[1] > tol) & (s[2] < max_iterations), body, (M0, jnp.inf, 0))
     _, e, zncc = step(M)
-    var_e = jnp.sum(e**2) / jnp.maximum(e.size - 8, 1)
+    var_e = jnp.sum(e.astype(jnp.float64) ** 2) / jnp.maximum(e.size - 8, 1)
     std = jnp.sqrt(var_e * jnp.diag(Hinv)[:2])
     return M[:2, 2], zncc, std, _converged(last, std, tol), M[:2, :2], last
 
