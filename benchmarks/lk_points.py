@@ -167,10 +167,17 @@ def roofline(name: str, count: int, repeats: int) -> dict:
             max_iterations=iterations)), repeats)
 
     per_iteration = (first_pass(5) - first_pass(1)) / 4
+    return {"evaluation_s": per_iteration / (len(points) * len(frames)), **evaluation_cost()}
+
+
+def evaluation_cost() -> dict:
+    """One subset evaluation's ``flops`` (the separable interpolation, the residual and the step)
+    and the ``bytes`` of its window, in the tracker's image dtype."""
+    from vgjax.tracking.subsets import LK_IMAGE_DTYPE
+
     h, w = SUBSET
-    return {"evaluation_s": per_iteration / (len(points) * len(frames)),
-            "flops": 8 * h * (w + 3) + 8 * h * w + 21 * h * w,
-            "bytes": np.dtype(subsets.LK_IMAGE_DTYPE).itemsize * (h + 3) * (w + 3)}
+    return {"flops": 8 * h * (w + 3) + 8 * h * w + 21 * h * w,
+            "bytes": np.dtype(LK_IMAGE_DTYPE).itemsize * (h + 3) * (w + 3)}
 
 
 def main():
@@ -213,7 +220,7 @@ def main():
                 pyidi_disp[f"{name}:{count}"] = _pyidi_lk(name, clip_points(name, count))
     from vgjax.tracking.subsets import LK_IMAGE_DTYPE
 
-    bw, rate = bandwidth(), matmul_rate(dtype=LK_IMAGE_DTYPE)
+    bw, rate, cost = bandwidth(), matmul_rate(dtype=LK_IMAGE_DTYPE), evaluation_cost()
     rows, data = [], {"runs": runs, "bandwidth_bytes_per_s": bw, "matmul_flops_per_s": rate, "load_average_start":
                       load_start, "cases": {}}
     for name in CLIPS:
@@ -256,9 +263,8 @@ def main():
            columns, rows,
            f"{np.dtype(LK_IMAGE_DTYPE).name.capitalize()} matrix-product rate {rate / 1e9:.0f} Gflop/s (the "
            f"tracker's image dtype) and read bandwidth {bw / 1e9:.1f} GB/s, measured in this run. One subset "
-           f"evaluation of 9 × 9 px: {8 * 9 * 12 + 8 * 81 + 21 * 81} flops, "
-           f"{np.dtype(LK_IMAGE_DTYPE).itemsize * 12 * 12} bytes of window. The correlations are of the "
-           "displacement across the stripes per point (median over points).", data)
+           f"evaluation of 9 × 9 px: {cost['flops']} flops, {cost['bytes']} bytes of window. The correlations are "
+           "of the displacement across the stripes per point (median over points).", data)
 
 
 if __name__ == "__main__":
