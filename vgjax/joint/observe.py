@@ -355,13 +355,14 @@ class Cameras(Observation):
         return (jnp.arange(self.n_cameras), tau, jax.vmap(rodrigues)(rvec), jax.vmap(jax.jacfwd(rodrigues))(rvec),
                 pose[:, 3:], K, intrinsics_vector(K, dist))
 
-    def _chunk_jacobians(self, params: Params, cam, chunk, Tc: int):
+    def _chunk_jacobians(self, params: Params, cam, chunk, Tc: int, poles_columns: bool = True):
         """One camera's weighted per-sample Jacobians over ``Tc`` frames from ``chunk = (s,
         first_new)`` (frames before ``s + first_new`` weigh 0), time last: its time basis
         ``B (q, Tc)``, ``PX = sqrt(w) d pixels / d X (2, 3, P, Tc)`` (whitened) and, per pixel
         row, ``Y (m + 1, P, Tc)``: ``-J`` by the camera's globals (poles, pose, intrinsics,
-        time offset) and ``-r`` last. The small contractions are unrolled sums, which XLA
-        fuses into one pass (einsum would make them batched products of 3-vectors)."""
+        time offset) and ``-r`` last; without ``poles_columns`` the poles' ``2n`` columns are
+        left out. The small contractions are unrolled sums, which XLA fuses into one pass
+        (einsum would make them batched products of 3-vectors)."""
         poles, coeffs = params.poles, params.local  # coeffs (P, q, 3)
         free = None if self.hold is None else jnp.isnan(self.hold).T[:, :, None]  # (3, P, 1) moves with the model
         c, tau_c, R_c, dR_c, t_c, K_c, intr_c = cam
@@ -384,11 +385,12 @@ class Cameras(Observation):
         PX = sum(G[:, j, None] * R_c[j][None, :, None, None] for j in range(3))  # d pixels / d X (2, 3, P, Tc)
         if free is not None:  # a held coordinate does not depend on the coefficients
             PX = PX * free
-        # d pixels / d poles (2, 2n, P, Tc): the pole derivatives of the motion whose
-        # coefficients are the target's contracted with each sample's PX
-        ct = jnp.moveaxis(coeffs, 0, -1)[..., None]  # (q, 3, P, 1)
-        PXc = sum(ct[:, None, a] * PX[None, :, a] for a in range(3))  # (q, 2, P, Tc)
-        Y = [jnp.moveaxis(pole_derivatives(poles, time_c, B[:, None], PXc), 1, 0)]
+        Y = []
+        if poles_columns:  # d pixels / d poles (2, 2n, P, Tc): the pole derivatives of the motion whose
+            # coefficients are the target's contracted with each sample's PX
+            ct = jnp.moveaxis(coeffs, 0, -1)[..., None]  # (q, 3, P, 1)
+            PXc = sum(ct[:, None, a] * PX[None, :, a] for a in range(3))  # (q, 2, P, Tc)
+            Y.append(jnp.moveaxis(pole_derivatives(poles, time_c, B[:, None], PXc), 1, 0))
         if self.free_cameras:
             dXc_rot = sum(dR_c[:, k, :, None, None] * X[k] for k in range(3))  # (3, 3, P, Tc) d Xc / d rvec
             Y += [sum(G[:, j, None] * dXc_rot[j][None] for j in range(3)), G]
@@ -413,17 +415,25 @@ class Cameras(Observation):
         ``b = J^T r`` with ``r`` the residuals of :meth:`residuals` and ``J = dr/dy``. The
         local part of a target's Jacobian is separable, ``J_p = -P ⊗ B`` (projection
         Jacobian ``P`` (2×3) times the time basis ``B``), and a camera's rows depend on
-        the poles and that camera's own globals only (pose, intrinsics, time offset,
-        ``m`` in all). So for each camera and target, with ``M_t = P_t^T P_t`` and
-        ``Y_t = -[J_c, r]_t`` (2 × (m + 1); ``J_c`` the rows' derivatives by the camera's
-        globals),
+        the poles and that camera's own globals only (pose, intrinsics, time offset). So
+        for each camera and target, with ``M_t = P_t^T P_t`` and ``Y_t = -[J_c, r]_t``
+        (2 × (m + 1); ``J_c`` the rows' derivatives by the camera's ``m`` globals other
+        than the poles),
 
             ``U = sum_t B_t B_t^T ⊗ M_t``,  ``[W, bp] = sum_t B_t ⊗ P_t^T Y_t``,
             ``[V, bg] = sum_t Y_t^T Y_t``
 
-        are products with time as the contracted axis; ``J_p`` is never formed. A camera's
-        time basis is the same for all its targets, so each product runs over all targets
-        at once: ``U`` from the ``q(q+1)/2`` distinct products ``B_i B_j`` against the six
+        are products with time as the contracted axis; ``J_p`` is never formed. The
+        poles' columns are not formed per sample either: the motion's derivative by a
+        pole is ``t`` times the motion of other coefficients (``d B_t / d pole_k = t D_k
+        B_t`` with a constant ``D_k``, :func:`~vgjax.joint.motion.pole_derivatives`), so
+        ``J_pole,t = t (P_t ⊗ B_t) G`` with ``G (3q, 2n)`` from the target's coefficients,
+        and the poles' blocks follow from the time-weighted products ``U^(k) = sum_t t^k
+        B_t B_t^T ⊗ M_t`` (``k = 1, 2``) and ``sum_t t B_t ⊗ P_t^T Y_t``: ``W_poles = U^(1)
+        G``, ``V_poles = sum_p G^T U^(2) G``, ``V_poles,c = sum_p G^T sum_t t B_t ⊗ P_t^T
+        Y_t`` (``t`` the camera's sample times, its time offset included). A camera's time
+        basis is the same for all its targets, so each product runs over all targets at
+        once: ``U`` from the ``q(q+1)/2`` distinct products ``B_i B_j`` against the six
         distinct entries of each target's ``M_t``, ``[W, bp]`` from ``B`` against every
         target's ``P_t^T Y_t``, ``[V, bg]`` from the targets' ``Y_t`` stacked. Time runs in
         chunks of about :data:`CHUNK_SAMPLES` target-frames (a scan), which bounds the
@@ -434,35 +444,54 @@ class Cameras(Observation):
         if not self._own_residuals(Cameras):
             return super().normal_blocks(params)
         C, P, q = self.n_cameras, params.local.shape[0], params.local.shape[1]
-        index = self._camera_columns(params)  # (C, m) each camera's globals in the global vector
+        n2 = params.poles.size  # the poles' 2n columns lead each camera's globals
+        index = self._camera_columns(params)  # (C, 2n + m) each camera's globals in the global vector
         dg = max(s.stop for s in global_slices(params).values())
         iu, ju, pair = _symmetric_pairs(q)
         ia, ja, entry = _symmetric_pairs(3)
         Tc, starts, first_new = self._time_chunks(P)
 
         def chunk_products(cam, chunk):
-            """One camera's products over one chunk of frames: ``Uu (q(q+1)/2, 6, P)``,
-            ``[W, bp] (P, q, 3, m + 1)`` and ``[V, bg] (m + 1, m + 1)``."""
-            B, PX, Y = _camera_chunk_jacobians(self, params, cam, chunk, Tc)
-            M = PX[0, ia] * PX[0, ja] + PX[1, ia] * PX[1, ja]  # (6, P, Tc) the distinct entries of M_t
-            Uu = jnp.einsum("ut,mpt->ump", B[iu] * B[ju], M)
-            N = PX[0][:, None] * Y[0][None] + PX[1][:, None] * Y[1][None]  # (3, m + 1, P, Tc)
-            cross = jnp.einsum("it,anpt->pian", B, N)  # (P, q, 3, m + 1)
-            Y = [y.reshape(y.shape[0], -1) for y in Y]
-            return Uu, cross, Y[0] @ Y[0].T + Y[1] @ Y[1].T
+            """One camera's products over one chunk of frames: ``Uu (3, q(q+1)/2, 6P)`` (the
+            powers 0, 1, 2 of time), ``cross (2, q, 3 (m + 1) P)`` (powers 0, 1) and ``YY (m + 1,
+            m + 1)``."""
+            B, PX, Y = _camera_chunk_jacobians(self, params, cam, chunk, Tc, False)
+            time_c = jax.lax.dynamic_slice_in_dim(self.t, chunk[0], Tc) + cam[1]
+            Y = jnp.stack(Y)  # (2, m + 1, P, Tc)
+            M = (PX[0, ia] * PX[0, ja] + PX[1, ia] * PX[1, ja]).reshape(-1, Tc)  # (6P, Tc) the distinct entries of M_t
+            BB = B[iu] * B[ju]
+            Uu = jnp.concatenate([BB, BB * time_c, BB * time_c**2]) @ M.T
+            N = (PX[0][:, None] * Y[0][None] + PX[1][:, None] * Y[1][None]).reshape(-1, Tc)  # (3 (m + 1) P, Tc)
+            cross = jnp.concatenate([B, B * time_c]) @ N.T
+            Y = jnp.moveaxis(Y, 0, 1).reshape(Y.shape[1], -1)
+            return Uu.reshape(3, -1, 6 * P), cross.reshape(2, q, -1), Y @ Y.T
 
-        # (C, q(q+1)/2, 6, P), (C, P, q, 3, m + 1), (C, m + 1, m + 1)
+        # (C, 3, q(q+1)/2, 6P), (C, 2, q, 3 (m + 1) P), (C, m + 1, m + 1)
         Uu, cross, YY = jax.lax.map(lambda cam: _sum_over_chunks(lambda ch: chunk_products(cam, ch), starts, first_new),
                                     self._per_camera(params))
-        Uu = jnp.sum(Uu, axis=0)
-        U = jnp.moveaxis(Uu[pair[:, None, :, None], entry[None, :, None, :]], -1, 0).reshape(P, 3 * q, 3 * q)
-        cross = jnp.moveaxis(cross, 0, 1).reshape(P, C, 3 * q, -1)
-        W = jnp.zeros((P, 3 * q, dg)).at[:, :, index.reshape(-1)].add(
-            jnp.moveaxis(cross[..., :-1], 1, 2).reshape(P, 3 * q, -1))
-        V = jnp.zeros((dg, dg)).at[index[:, :, None], index[:, None, :]].add(YY[:, :-1, :-1])
-        bg = jnp.zeros(dg).at[index].add(YY[:, :-1, -1])
+        Uu = jnp.sum(Uu, axis=0).reshape(3, -1, 6, P)
+        U0, U1, U2 = jnp.moveaxis(Uu[:, pair[:, None, :, None], entry[None, :, None, :]], -1, 1).reshape(3, P, 3 * q, 3 * q)
+        m1 = YY.shape[-1]
+        cross = jnp.moveaxis(cross.reshape(C, 2, q, 3, m1, P), -1, 2).reshape(C, 2, P, 3 * q, m1)
+        # G (P, 3q, 2n): J_pole = t (P ⊗ B) G, from the pole derivatives of each basis function
+        coeffs = jnp.moveaxis(params.local, 0, -1)[..., None]  # (q, 3, P, 1)
+        G = pole_derivatives(params.poles, 1.0, jnp.eye(q)[:, None, :], coeffs)  # (2n, 3, P, q)
+        G = jnp.transpose(G, (2, 3, 1, 0)).reshape(P, 3 * q, n2)
+        W_poles = U1 @ G
+        V_poles = jnp.einsum("pik,pij,pjl->kl", G, U2, G)
+        cross_t = jnp.einsum("pik,cpin->ckn", G, cross[:, 1])  # (C, 2n, m + 1)
+        own = index[:, n2:]  # (C, m) the globals other than the poles
+        W = jnp.zeros((P, 3 * q, dg)).at[:, :, index[0, :n2]].add(W_poles)
+        W = W.at[:, :, own.reshape(-1)].add(jnp.moveaxis(cross[:, 0, ..., :-1], 0, 2).reshape(P, 3 * q, -1))
+        V = jnp.zeros((dg, dg)).at[index[0, :n2, None], index[0, None, :n2]].add(V_poles)
+        V_pc = jnp.zeros((dg, dg)).at[index[0, :n2, None, None], own[None, :, :]].add(
+            jnp.moveaxis(cross_t[..., :-1], 0, 1))
+        V = V + V_pc + V_pc.T
+        V = V.at[own[:, :, None], own[:, None, :]].add(YY[:, :-1, :-1])
+        bg = jnp.zeros(dg).at[index[0, :n2]].add(jnp.sum(cross_t[..., -1], axis=0))
+        bg = bg.at[own].add(YY[:, :-1, -1])
         V, bg = add_priors(self, params, V, bg)
-        return U, W, V, jnp.sum(cross[..., -1], axis=1), bg
+        return U0, W, V, jnp.sum(cross[:, 0, ..., -1], axis=0), bg
 
     def time_scores(self, params: Params, UiW, d):
         """Each frame's efficient score ``e_t = d * sum_p J_gpt^T r_pt - sum_p (J_lpt^T r_pt)^T
@@ -479,7 +508,7 @@ class Cameras(Observation):
         UiW = UiW.reshape(P, q, 3, dg)
 
         def chunk_scores(cam, index_c, chunk):
-            B, PX, Y = _camera_chunk_jacobians(self, params, cam, chunk, Tc)
+            B, PX, Y = _camera_chunk_jacobians(self, params, cam, chunk, Tc, True)
             n = PX[0] * Y[0][-1] + PX[1] * Y[1][-1]  # (3, P, Tc) P^T r
             g = jnp.sum(Y[0][:-1] * Y[0][-1] + Y[1][:-1] * Y[1][-1], axis=1)  # (m, Tc) J_g^T r
             local = jnp.einsum("it,tig->tg", B, jnp.einsum("apt,piag->tig", n, UiW))
@@ -529,8 +558,8 @@ def channel_blocks(channel_shape) -> tuple[int, int]:
 #: trace per argument types, so :meth:`~Cameras.normal_blocks` and :meth:`~Cameras.time_scores`
 #: in one program (the solve's statistics) trace the per-sample Jacobians once between them
 #: (the same program: XLA inlines the call).
-_camera_chunk_jacobians = jax.jit(lambda model, params, cam, chunk, Tc: model._chunk_jacobians(params, cam, chunk, Tc),
-                                  static_argnums=4)
+_camera_chunk_jacobians = jax.jit(lambda model, params, cam, chunk, Tc, poles_columns=True:
+                                  model._chunk_jacobians(params, cam, chunk, Tc, poles_columns), static_argnums=(4, 5))
 
 
 class Signals(Observation):
