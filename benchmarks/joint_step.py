@@ -93,12 +93,13 @@ def measure(case: str, repeats: int) -> dict:
     C, T, P, _ = ex.uv.shape
     rows = 2 * int(np.sum(np.asarray(model.weight) > 0))  # observed pixel coordinates
     n, q = y0.poles.shape[0], y0.local.shape[1]
-    m = 2 * n + 6 * model.free_cameras + 9 * model.free_intrinsics + model.time_offsets  # a camera's globals
-    # the products of Cameras.normal_blocks per (target, camera, frame): U = B B^T kron M from the q (q + 1) / 2
-    # distinct products B_i B_j and the 6 distinct entries of the symmetric M (3 q (q + 1) multiply-adds),
-    # [W, bp] = B kron P^T Y (3 q (m + 1)), [V, bg] = Y^T Y (2 (m + 1)^2)
-    flops = 2 * P * C * T * (3 * q * (q + 1) + 3 * q * (m + 1) + 2 * (m + 1) ** 2)
-    out.update(rows=rows, nnz=rows * (3 * q + m), flops=flops, cameras=C, targets=P, frames=T, modes=n,
+    m = 6 * model.free_cameras + 9 * model.free_intrinsics + model.time_offsets  # a camera's globals but the poles
+    # the products of Cameras.normal_blocks per (target, camera, frame): U = B B^T kron M and its two time-weighted
+    # copies (the poles' blocks) from the q (q + 1) / 2 distinct products B_i B_j and the 6 distinct entries of the
+    # symmetric M (9 q (q + 1) multiply-adds), [W, bp] = [B, t B] kron P^T Y (6 q (m + 1)), [V, bg] = Y^T Y
+    # (2 (m + 1)^2)
+    flops = 2 * P * C * T * (9 * q * (q + 1) + 6 * q * (m + 1) + 2 * (m + 1) ** 2)
+    out.update(rows=rows, nnz=rows * (3 * q + 2 * n + m), flops=flops, cameras=C, targets=P, frames=T, modes=n,
                vgjax=os.path.dirname(vgjax.__file__))
     return out
 
@@ -137,8 +138,9 @@ def main():
                          span([x["schur_solve"] for x in r], lambda v: f"{1e3 * v:.1f}"),
                          span([x["step_s"] for x in r], lambda v: f"{1e3 * v:.0f} ms"),
                          span([x["step_s"] / bound for x in r], lambda v: f"{v:.0f}×"),
-                         f"{1e3 * flop_bound:.0f} ms",
-                         span([x["step_s"] / flop_bound for x in r], lambda v: f"{v:.1f}×"),
+                         f"{1e3 * flop_bound:.0f} ms" if side == "this tree" else "—",
+                         span([x["step_s"] / flop_bound for x in r], lambda v: f"{v:.1f}×") if side == "this tree"
+                         else "—",
                          span([x["compile_s"] for x in r], lambda v: f"{v:.1f} s")])
         if args.baseline_tree:
             ratio = [a["step_s"] / b["step_s"] for a, b in zip(runs[case]["this tree"], runs[case]["baseline"])]
@@ -151,10 +153,10 @@ def main():
              f"solve, each the median of {args.repeats} warm calls, ranges over {args.rounds} rounds (a fresh process "
              "each). Bound = one pass over the Jacobian's structural non-zeros (8 bytes each) at that bandwidth; "
              "the solver never forms J, so the bound is what streaming J once would cost. Products bound = the "
-             "multiply-adds of the normal blocks' three products over time (3 q (q + 1) + 3 q (m + 1) "
-             "+ 2 (m + 1)^2 per target, camera and frame; q coefficients per coordinate, m a camera's globals) at "
-             "that rate: the "
-             "step cannot be faster than its arithmetic either, and that bound is the larger one. "
+             "multiply-adds of the normal blocks' products over time (9 q (q + 1) + 6 q (m + 1) + 2 (m + 1)^2 per "
+             "target, camera and frame; q coefficients per coordinate, m a camera's globals other than the 2n poles, "
+             "whose blocks come from the time-weighted products) at that rate: the step cannot be faster than its "
+             "arithmetic either (this tree's products; the baseline's differ). "
              f"Load average (1 min) {load_start:.2f} when the run started.")
     report("joint_step", "One joint-fit step against its memory-bandwidth bound", command + ".",
            ["problem", "code", "J non-zeros", "bandwidth bound", "normal blocks ms", "residuals ms", "Schur solve ms",

@@ -463,14 +463,15 @@ class Cameras(Observation):
             Uu = jnp.concatenate([BB, BB * time_c, BB * time_c**2]) @ M.T
             N = (PX[0][:, None] * Y[0][None] + PX[1][:, None] * Y[1][None]).reshape(-1, Tc)  # (3 (m + 1) P, Tc)
             cross = jnp.concatenate([B, B * time_c]) @ N.T
-            Y = jnp.moveaxis(Y, 0, 1).reshape(Y.shape[1], -1)
-            return Uu.reshape(3, -1, 6 * P), cross.reshape(2, q, -1), Y @ Y.T
+            Y = Y.reshape(2, Y.shape[1], -1)
+            return Uu.reshape(3, -1, 6 * P), cross.reshape(2, q, -1), Y[0] @ Y[0].T + Y[1] @ Y[1].T
 
         # (C, 3, q(q+1)/2, 6P), (C, 2, q, 3 (m + 1) P), (C, m + 1, m + 1)
         Uu, cross, YY = jax.lax.map(lambda cam: _sum_over_chunks(lambda ch: chunk_products(cam, ch), starts, first_new),
                                     self._per_camera(params))
         Uu = jnp.sum(Uu, axis=0).reshape(3, -1, 6, P)
-        U0, U1, U2 = jnp.moveaxis(Uu[:, pair[:, None, :, None], entry[None, :, None, :]], -1, 1).reshape(3, P, 3 * q, 3 * q)
+        U0, U1, U2 = jnp.moveaxis(Uu[:, pair[:, None, :, None], entry[None, :, None, :]], -1, 1).reshape(
+            3, P, 3 * q, 3 * q)  # sum_t t^k B_t B_t^T ⊗ M_t
         m1 = YY.shape[-1]
         cross = jnp.moveaxis(cross.reshape(C, 2, q, 3, m1, P), -1, 2).reshape(C, 2, P, 3 * q, m1)
         # G (P, 3q, 2n): J_pole = t (P ⊗ B) G, from the pole derivatives of each basis function
@@ -495,8 +496,8 @@ class Cameras(Observation):
 
     def time_scores(self, params: Params, UiW, d):
         """Each frame's efficient score ``e_t = d * sum_p J_gpt^T r_pt - sum_p (J_lpt^T r_pt)^T
-        (U_p^-1 W_p)`` ``(T, dg)`` from the same per-sample Jacobians as
-        :meth:`normal_blocks`, by products over the targets: ``J_lpt^T r_pt = B_t ⊗
+        (U_p^-1 W_p)`` ``(T, dg)`` from the per-sample Jacobians of
+        :meth:`_chunk_jacobians` (the poles' columns included), by products over the targets: ``J_lpt^T r_pt = B_t ⊗
         P_t^T r_t``, so the second term is ``sum_i B_it sum_(p, a) (P_t^T r_t)_pa
         (U_p^-1 W_p)_(i a)``. Equals :func:`~vgjax.joint.schur.time_scores_autodiff` (tested)."""
         if not self._own_residuals(Cameras):
@@ -555,9 +556,8 @@ def channel_blocks(channel_shape) -> tuple[int, int]:
 
 
 #: :meth:`Cameras._chunk_jacobians` as a function of its own: JAX keeps a jitted function's
-#: trace per argument types, so :meth:`~Cameras.normal_blocks` and :meth:`~Cameras.time_scores`
-#: in one program (the solve's statistics) trace the per-sample Jacobians once between them
-#: (the same program: XLA inlines the call).
+#: trace per argument types, so the calls of :meth:`~Cameras.normal_blocks` (without the poles'
+#: columns) and of :meth:`~Cameras.time_scores` (with them) are traced once each per program.
 _camera_chunk_jacobians = jax.jit(lambda model, params, cam, chunk, Tc, poles_columns=True:
                                   model._chunk_jacobians(params, cam, chunk, Tc, poles_columns), static_argnums=(4, 5))
 
@@ -609,27 +609,33 @@ class Signals(Observation):
     def n_observations(self):
         return jnp.sum(self.weight > 0).astype(float)
 
-    def _chunk_jacobians(self, params: Params, chunk, Tc: int):
+    def _chunk_jacobians(self, params: Params, chunk, Tc: int, poles_columns: bool = True):
         """The weighted per-sample Jacobians over ``Tc`` samples from ``chunk = (s,
         first_new)`` (samples before ``s + first_new`` weigh 0), time last: the time basis
         ``B (q, Tc)``, ``sqrt(w) (P, k, Tc)`` (``J_l = -sqrt(w) B`` per channel) and
-        ``Y (2n + 1, P, k, Tc)``: ``-J`` by the poles and ``-r`` last."""
+        ``Y (2n + 1, P, k, Tc)``: ``-J`` by the poles and ``-r`` last (``-r`` alone, ``(1, P,
+        k, Tc)``, without ``poles_columns``)."""
         s, new = chunk
         time = jax.lax.dynamic_slice_in_dim(self.t, s, Tc)
         B = time_basis(params.poles, time, self.drift_degree, self.duration).T  # (q, Tc)
         data = lambda a: jax.lax.dynamic_slice_in_dim(a, s, Tc).transpose(1, 2, 0)  # noqa: E731  (P, k, Tc)
         sw = jnp.sqrt(data(self.weight) * (jnp.arange(Tc) >= new))
-        x = jnp.einsum("pia,it->pat", params.local, B)
-        dx = pole_derivatives(params.poles, time, B[:, None], jnp.moveaxis(params.local, 0, 1)[..., None])
-        return B, sw, jnp.concatenate([dx, (x - data(self.y))[None]]) * sw
+        Y = [(jnp.einsum("pia,it->pat", params.local, B) - data(self.y))[None]]
+        if poles_columns:
+            Y.insert(0, pole_derivatives(params.poles, time, B[:, None], jnp.moveaxis(params.local, 0, 1)[..., None]))
+        return B, sw, jnp.concatenate(Y) * sw
 
     def normal_blocks(self, params: Params):
         """Gauss–Newton blocks by products over time, all blocks at once: with
         ``r = sqrt(w) (y - B^T c)`` a channel's local Jacobian is ``-sqrt(w) B``, so
         ``U_p = sum_t w_pt B_t B_t^T`` per channel (from the ``q(q+1)/2`` distinct products
-        ``B_i B_j``), ``[W, bp] = sum_t B_t sqrt(w) Y_t`` and ``[V, bg] = sum Y Y^T`` (``Y``
-        as :meth:`_chunk_jacobians`; time in chunks of about :data:`CHUNK_SAMPLES`
-        block-samples). Equals :func:`~vgjax.joint.schur.normal_blocks_autodiff` (tested)."""
+        ``B_i B_j``) and ``bp = sum_t B_t sqrt(w) r_t``. The poles' columns are ``t`` times a
+        recombination of the local ones (``J_pole,t = t J_l,t G``, ``G (q, 2n)`` per channel
+        from its coefficients, :func:`~vgjax.joint.motion.pole_derivatives`), so ``W = U^(1)
+        G``, ``V = sum G^T U^(2) G`` and ``bg = sum G^T sum_t t B_t sqrt(w) r_t`` from the
+        time-weighted ``U^(k) = sum_t t^k w_pt B_t B_t^T``; no per-sample pole column is
+        formed (time in chunks of about :data:`CHUNK_SAMPLES` block-samples). Equals
+        :func:`~vgjax.joint.schur.normal_blocks_autodiff` (tested)."""
         if not self._own_residuals(Signals):
             return super().normal_blocks(params)
         P, q, k = params.local.shape
@@ -637,17 +643,25 @@ class Signals(Observation):
         Tc, starts, first_new = self._time_chunks(P)
 
         def chunk_products(chunk):
-            B, sw, Y = self._chunk_jacobians(params, chunk, Tc)
-            Uu = jnp.einsum("ut,pat->upa", B[iu] * B[ju], sw**2)  # (q(q+1)/2, P, k)
-            cross = jnp.einsum("it,lpat->pial", B, Y * sw)  # (P, q, k, 2n + 1)
-            Y = Y.reshape(Y.shape[0], -1)
-            return Uu, cross, Y @ Y.T
+            """``Uu (3, q(q+1)/2, P k)`` (the powers 0, 1, 2 of time) and ``cross (2, q, P k)``
+            (powers 0, 1)."""
+            B, sw, Y = self._chunk_jacobians(params, chunk, Tc, False)
+            time = jax.lax.dynamic_slice_in_dim(self.t, chunk[0], Tc)
+            BB = B[iu] * B[ju]
+            Uu = jnp.concatenate([BB, BB * time, BB * time**2]) @ (sw**2).reshape(-1, Tc).T
+            cross = jnp.concatenate([B, B * time]) @ (Y[0] * sw).reshape(-1, Tc).T
+            return Uu.reshape(3, -1, P * k), cross.reshape(2, q, P * k)
 
-        Uu, cross, YY = _sum_over_chunks(chunk_products, starts, first_new)
-        U = jnp.moveaxis(Uu[pair], (2, 3), (0, 2))[..., None] * jnp.eye(k)[:, None]  # (P, q, k, q, k)
-        cross = cross.reshape(P, q * k, -1)
-        V, bg = add_priors(self, params, YY[:-1, :-1], YY[:-1, -1])
-        return U.reshape(P, q * k, q * k), cross[..., :-1], V, cross[..., -1], bg
+        Uu, cross = _sum_over_chunks(chunk_products, starts, first_new)
+        U0, U1, U2 = Uu[:, pair].reshape(3, q, q, P, k)  # sum_t t^j w B_t B_t^T per channel
+        cross = cross.reshape(2, q, P, k)
+        coeffs = jnp.moveaxis(params.local, 0, -1)[..., None]  # (q, k, P, 1)
+        G = pole_derivatives(params.poles, 1.0, jnp.eye(q)[:, None, :], coeffs)  # (2n, k, P, q)
+        U = jnp.moveaxis(U0, (2, 3), (0, 2))[..., None] * jnp.eye(k)[:, None]  # (P, q, k, q, k)
+        W = jnp.einsum("ijpa,lapj->pial", U1, G).reshape(P, q * k, -1)
+        V = jnp.einsum("lapi,ijpa,mapj->lm", G, U2, G)
+        V, bg = add_priors(self, params, V, jnp.einsum("lapi,ipa->l", G, cross[1]))
+        return U.reshape(P, q * k, q * k), W, V, jnp.moveaxis(cross[0], 0, 1).reshape(P, q * k), bg
 
     def time_scores(self, params: Params, UiW, d):
         """Each sample's efficient score ``(T, dg)`` from the per-sample Jacobians of
