@@ -355,13 +355,14 @@ class Cameras(Observation):
         return (jnp.arange(self.n_cameras), tau, jax.vmap(rodrigues)(rvec), jax.vmap(jax.jacfwd(rodrigues))(rvec),
                 pose[:, 3:], K, intrinsics_vector(K, dist))
 
-    def _chunk_jacobians(self, params: Params, cam, chunk, Tc: int, poles_columns: bool = True):
+    def _chunk_jacobians(self, params: Params, cam, chunk, Tc: int):
         """One camera's weighted per-sample Jacobians over ``Tc`` frames from ``chunk = (s,
         first_new)`` (frames before ``s + first_new`` weigh 0), time last: its time basis
         ``B (q, Tc)``, ``PX = sqrt(w) d pixels / d X (2, 3, P, Tc)`` (whitened) and, per pixel
-        row, ``Y (m + 1, P, Tc)``: ``-J`` by the camera's globals (poles, pose, intrinsics,
-        time offset) and ``-r`` last; without ``poles_columns`` the poles' ``2n`` columns are
-        left out. The small contractions are unrolled sums, which XLA fuses into one pass
+        row, ``Y (m + 1, P, Tc)``: ``-J`` by the camera's globals other than the poles (pose,
+        intrinsics, time offset) and ``-r`` last. The poles' columns are ``t`` times a
+        recombination of the local ones (:func:`_pole_recombination`), never formed per
+        sample. The small contractions are unrolled sums, which XLA fuses into one pass
         (einsum would make them batched products of 3-vectors)."""
         poles, coeffs = params.poles, params.local  # coeffs (P, q, 3)
         free = None if self.hold is None else jnp.isnan(self.hold).T[:, :, None]  # (3, P, 1) moves with the model
@@ -386,11 +387,6 @@ class Cameras(Observation):
         if free is not None:  # a held coordinate does not depend on the coefficients
             PX = PX * free
         Y = []
-        if poles_columns:  # d pixels / d poles (2, 2n, P, Tc): the pole derivatives of the motion whose
-            # coefficients are the target's contracted with each sample's PX
-            ct = jnp.moveaxis(coeffs, 0, -1)[..., None]  # (q, 3, P, 1)
-            PXc = sum(ct[:, None, a] * PX[None, :, a] for a in range(3))  # (q, 2, P, Tc)
-            Y.append(jnp.moveaxis(pole_derivatives(poles, time_c, B[:, None], PXc), 1, 0))
         if self.free_cameras:
             dXc_rot = sum(dR_c[:, k, :, None, None] * X[k] for k in range(3))  # (3, 3, P, Tc) d Xc / d rvec
             Y += [sum(G[:, j, None] * dXc_rot[j][None] for j in range(3)), G]
@@ -455,7 +451,7 @@ class Cameras(Observation):
             """One camera's products over one chunk of frames: ``Uu (3, q(q+1)/2, 6P)`` (the
             powers 0, 1, 2 of time), ``cross (2, q, 3 (m + 1) P)`` (powers 0, 1) and ``YY (m + 1,
             m + 1)``."""
-            B, PX, Y = _camera_chunk_jacobians(self, params, cam, chunk, Tc, False)
+            B, PX, Y = _camera_chunk_jacobians(self, params, cam, chunk, Tc)
             time_c = jax.lax.dynamic_slice_in_dim(self.t, chunk[0], Tc) + cam[1]
             Y = jnp.stack(Y)  # (2, m + 1, P, Tc)
             M = (PX[0, ia] * PX[0, ja] + PX[1, ia] * PX[1, ja]).reshape(-1, Tc)  # (6P, Tc) the distinct entries of M_t
@@ -474,10 +470,7 @@ class Cameras(Observation):
             3, P, 3 * q, 3 * q)  # sum_t t^k B_t B_t^T ⊗ M_t
         m1 = YY.shape[-1]
         cross = jnp.moveaxis(cross.reshape(C, 2, q, 3, m1, P), -1, 2).reshape(C, 2, P, 3 * q, m1)
-        # G (P, 3q, 2n): J_pole = t (P ⊗ B) G, from the pole derivatives of each basis function
-        coeffs = jnp.moveaxis(params.local, 0, -1)[..., None]  # (q, 3, P, 1)
-        G = pole_derivatives(params.poles, 1.0, jnp.eye(q)[:, None, :], coeffs)  # (2n, 3, P, q)
-        G = jnp.transpose(G, (2, 3, 1, 0)).reshape(P, 3 * q, n2)
+        G = jnp.transpose(_pole_recombination(params), (2, 3, 1, 0)).reshape(P, 3 * q, n2)  # J_pole = t (P ⊗ B) G
         W_poles = U1 @ G
         V_poles = jnp.einsum("pik,pij,pjl->kl", G, U2, G)
         cross_t = jnp.einsum("pik,cpin->ckn", G, cross[:, 1])  # (C, 2n, m + 1)
@@ -496,27 +489,32 @@ class Cameras(Observation):
 
     def time_scores(self, params: Params, UiW, d):
         """Each frame's efficient score ``e_t = d * sum_p J_gpt^T r_pt - sum_p (J_lpt^T r_pt)^T
-        (U_p^-1 W_p)`` ``(T, dg)`` from the per-sample Jacobians of
-        :meth:`_chunk_jacobians` (the poles' columns included), by products over the targets: ``J_lpt^T r_pt = B_t ⊗
-        P_t^T r_t``, so the second term is ``sum_i B_it sum_(p, a) (P_t^T r_t)_pa
-        (U_p^-1 W_p)_(i a)``. Equals :func:`~vgjax.joint.schur.time_scores_autodiff` (tested)."""
+        (U_p^-1 W_p)`` ``(T, dg)`` from the per-sample Jacobians of :meth:`_chunk_jacobians`,
+        by products over the targets: ``J_lpt^T r_pt = B_t ⊗ P_t^T r_t``, so the second term
+        is ``sum_i B_it sum_(p, a) (P_t^T r_t)_pa (U_p^-1 W_p)_(i a)``, and the poles' part of
+        the first the same sum with ``t G_p`` (:meth:`normal_blocks`) in place of ``U_p^-1
+        W_p``. Equals :func:`~vgjax.joint.schur.time_scores_autodiff` (tested)."""
         if not self._own_residuals(Cameras):
             return super().time_scores(params, UiW, d)
         P, q = params.local.shape[:2]
         T, dg = self.t.shape[0], UiW.shape[-1]
         index = self._camera_columns(params)
+        poles, n2 = index[0, :params.poles.size], params.poles.size
         Tc, starts, first_new = self._time_chunks(P)
-        UiW = UiW.reshape(P, q, 3, dg)
+        UiWG = jnp.concatenate([UiW.reshape(P, q, 3, dg), jnp.transpose(_pole_recombination(params), (2, 3, 1, 0))],
+                               axis=-1)  # (P, q, 3, dg + 2n)
 
-        def chunk_scores(cam, index_c, chunk):
-            B, PX, Y = _camera_chunk_jacobians(self, params, cam, chunk, Tc, True)
+        def chunk_scores(cam, own_c, chunk):
+            B, PX, Y = _camera_chunk_jacobians(self, params, cam, chunk, Tc)
+            time_c = jax.lax.dynamic_slice_in_dim(self.t, chunk[0], Tc) + cam[1]
             n = PX[0] * Y[0][-1] + PX[1] * Y[1][-1]  # (3, P, Tc) P^T r
-            g = jnp.sum(Y[0][:-1] * Y[0][-1] + Y[1][:-1] * Y[1][-1], axis=1)  # (m, Tc) J_g^T r
-            local = jnp.einsum("it,tig->tg", B, jnp.einsum("apt,piag->tig", n, UiW))
-            return jnp.zeros((Tc, dg)).at[:, index_c].add(g.T) * d - local
+            g = jnp.sum(Y[0][:-1] * Y[0][-1] + Y[1][:-1] * Y[1][-1], axis=1)  # (m, Tc) J_g^T r, the poles' aside
+            local = jnp.einsum("it,tig->tg", B, jnp.einsum("apt,piag->tig", n, UiWG))  # (Tc, dg + 2n)
+            own = jnp.zeros((Tc, dg)).at[:, own_c].add(g.T).at[:, poles].add(local[:, dg:] * time_c[:, None])
+            return own * d - local[:, :dg]
 
         e = jax.lax.map(lambda a: _scores_over_chunks(lambda ch: chunk_scores(*a, ch), starts, first_new, T),
-                        (self._per_camera(params), jnp.asarray(index)))
+                        (self._per_camera(params), jnp.asarray(index[:, n2:])))
         return jnp.sum(e, axis=0)
 
     def _camera_columns(self, params: Params) -> np.ndarray:
@@ -556,10 +554,20 @@ def channel_blocks(channel_shape) -> tuple[int, int]:
 
 
 #: :meth:`Cameras._chunk_jacobians` as a function of its own: JAX keeps a jitted function's
-#: trace per argument types, so the calls of :meth:`~Cameras.normal_blocks` (without the poles'
-#: columns) and of :meth:`~Cameras.time_scores` (with them) are traced once each per program.
-_camera_chunk_jacobians = jax.jit(lambda model, params, cam, chunk, Tc, poles_columns=True:
-                                  model._chunk_jacobians(params, cam, chunk, Tc, poles_columns), static_argnums=(4, 5))
+#: trace per argument types, so :meth:`~Cameras.normal_blocks` and :meth:`~Cameras.time_scores`
+#: in one program (the solve's statistics) trace the per-sample Jacobians once between them
+#: (the same program: XLA inlines the call).
+_camera_chunk_jacobians = jax.jit(lambda model, params, cam, chunk, Tc: model._chunk_jacobians(params, cam, chunk, Tc),
+                                  static_argnums=4)
+
+
+def _pole_recombination(params: Params):
+    """``G (2n, k, P, q)``: the derivative of block ``p``'s motion component ``a`` by pole
+    ``l`` is ``t sum_i G[l, a, p, i] B_i(t)`` (the basis' pole derivatives are ``t`` times a
+    constant recombination of the basis: :func:`~vgjax.joint.motion.pole_derivatives` of
+    each basis function at ``t = 1``)."""
+    q = params.local.shape[1]
+    return pole_derivatives(params.poles, 1.0, jnp.eye(q)[:, None, :], jnp.moveaxis(params.local, 0, -1)[..., None])
 
 
 class Signals(Observation):
@@ -609,21 +617,18 @@ class Signals(Observation):
     def n_observations(self):
         return jnp.sum(self.weight > 0).astype(float)
 
-    def _chunk_jacobians(self, params: Params, chunk, Tc: int, poles_columns: bool = True):
+    def _chunk_jacobians(self, params: Params, chunk, Tc: int):
         """The weighted per-sample Jacobians over ``Tc`` samples from ``chunk = (s,
         first_new)`` (samples before ``s + first_new`` weigh 0), time last: the time basis
-        ``B (q, Tc)``, ``sqrt(w) (P, k, Tc)`` (``J_l = -sqrt(w) B`` per channel) and
-        ``Y (2n + 1, P, k, Tc)``: ``-J`` by the poles and ``-r`` last (``-r`` alone, ``(1, P,
-        k, Tc)``, without ``poles_columns``)."""
+        ``B (q, Tc)``, ``sqrt(w) (P, k, Tc)`` (``J_l = -sqrt(w) B`` per channel) and ``-r (P,
+        k, Tc)`` (the poles' columns are ``t`` times a recombination of the local ones:
+        :func:`_pole_recombination`)."""
         s, new = chunk
         time = jax.lax.dynamic_slice_in_dim(self.t, s, Tc)
         B = time_basis(params.poles, time, self.drift_degree, self.duration).T  # (q, Tc)
         data = lambda a: jax.lax.dynamic_slice_in_dim(a, s, Tc).transpose(1, 2, 0)  # noqa: E731  (P, k, Tc)
         sw = jnp.sqrt(data(self.weight) * (jnp.arange(Tc) >= new))
-        Y = [(jnp.einsum("pia,it->pat", params.local, B) - data(self.y))[None]]
-        if poles_columns:
-            Y.insert(0, pole_derivatives(params.poles, time, B[:, None], jnp.moveaxis(params.local, 0, 1)[..., None]))
-        return B, sw, jnp.concatenate(Y) * sw
+        return B, sw, (jnp.einsum("pia,it->pat", params.local, B) - data(self.y)) * sw
 
     def normal_blocks(self, params: Params):
         """Gauss–Newton blocks by products over time, all blocks at once: with
@@ -645,18 +650,17 @@ class Signals(Observation):
         def chunk_products(chunk):
             """``Uu (3, q(q+1)/2, P k)`` (the powers 0, 1, 2 of time) and ``cross (2, q, P k)``
             (powers 0, 1)."""
-            B, sw, Y = self._chunk_jacobians(params, chunk, Tc, False)
+            B, sw, r = self._chunk_jacobians(params, chunk, Tc)
             time = jax.lax.dynamic_slice_in_dim(self.t, chunk[0], Tc)
             BB = B[iu] * B[ju]
             Uu = jnp.concatenate([BB, BB * time, BB * time**2]) @ (sw**2).reshape(-1, Tc).T
-            cross = jnp.concatenate([B, B * time]) @ (Y[0] * sw).reshape(-1, Tc).T
+            cross = jnp.concatenate([B, B * time]) @ (r * sw).reshape(-1, Tc).T
             return Uu.reshape(3, -1, P * k), cross.reshape(2, q, P * k)
 
         Uu, cross = _sum_over_chunks(chunk_products, starts, first_new)
         U0, U1, U2 = Uu[:, pair].reshape(3, q, q, P, k)  # sum_t t^j w B_t B_t^T per channel
         cross = cross.reshape(2, q, P, k)
-        coeffs = jnp.moveaxis(params.local, 0, -1)[..., None]  # (q, k, P, 1)
-        G = pole_derivatives(params.poles, 1.0, jnp.eye(q)[:, None, :], coeffs)  # (2n, k, P, q)
+        G = _pole_recombination(params)  # (2n, k, P, q)
         U = jnp.moveaxis(U0, (2, 3), (0, 2))[..., None] * jnp.eye(k)[:, None]  # (P, q, k, q, k)
         W = jnp.einsum("ijpa,lapj->pial", U1, G).reshape(P, q * k, -1)
         V = jnp.einsum("lapi,ijpa,mapj->lm", G, U2, G)
@@ -665,19 +669,22 @@ class Signals(Observation):
 
     def time_scores(self, params: Params, UiW, d):
         """Each sample's efficient score ``(T, dg)`` from the per-sample Jacobians of
-        :meth:`normal_blocks` (``J_lpt^T r_pt = B_t sqrt(w_pt) r_pt`` per channel).
-        Equals :func:`~vgjax.joint.schur.time_scores_autodiff` (tested)."""
+        :meth:`normal_blocks` (``J_lpt^T r_pt = B_t sqrt(w_pt) r_pt`` per channel, and
+        ``J_pole,t^T r_t`` the same sum with ``t G`` in place of ``U^-1 W``). Equals
+        :func:`~vgjax.joint.schur.time_scores_autodiff` (tested)."""
         if not self._own_residuals(Signals):
             return super().time_scores(params, UiW, d)
         P, q, k = params.local.shape
         Tc, starts, first_new = self._time_chunks(P)
-        UiW = UiW.reshape(P, q, k, -1)
+        dg = UiW.shape[-1]  # the 2n poles
+        UiWG = jnp.concatenate([UiW.reshape(P, q, k, dg), jnp.transpose(_pole_recombination(params), (2, 3, 1, 0))],
+                               axis=-1)
 
         def chunk_scores(chunk):
-            B, sw, Y = self._chunk_jacobians(params, chunk, Tc)
-            g = jnp.sum(Y[:-1] * Y[-1], axis=(1, 2))  # (2n, Tc) J_g^T r
-            local = jnp.einsum("it,tig->tg", B, jnp.einsum("pat,piag->tig", Y[-1] * sw, UiW))
-            return g.T * d - local
+            B, sw, r = self._chunk_jacobians(params, chunk, Tc)
+            time = jax.lax.dynamic_slice_in_dim(self.t, chunk[0], Tc)
+            s = jnp.einsum("it,tig->tg", B, jnp.einsum("pat,piag->tig", r * sw, UiWG))  # (Tc, dg + 2n)
+            return s[:, dg:] * time[:, None] * d - s[:, :dg]
 
         return _scores_over_chunks(chunk_scores, starts, first_new, self.t.shape[0])
 

@@ -170,14 +170,23 @@ def long_run_covariance(e, *, bandwidth=None, columns=None, prewhiten: bool = Tr
         u = e
     S = andrews_bandwidth(u, columns) if bandwidth is None else float(bandwidth)
     S = min(S, max(1.0, MAX_BANDWIDTH_FRACTION * len(u)))
-    Om = u.T @ u
-    for lag in range(1, int(np.ceil(S))):
-        G = u[lag:].T @ u[:-lag]
-        Om += (1.0 - lag / S) * (G + G.T)
+    Om = _bartlett_sum(u, S)
     if prewhiten and T > 4 * d:
         B = np.linalg.inv(np.eye(d) - A)
         Om = B @ Om @ B.T
     return Om, S
+
+
+def _bartlett_sum(u, S: float):
+    """``sum_(|l| < S) (1 - |l| / S) sum_t u_t u_(t-l)^T`` ``(d, d)`` for ``u (T, d)``: each
+    column convolved with the Bartlett kernel by one FFT (O(T log T) per column, not one
+    product per lag), then one product with ``u``."""
+    T, lags = len(u), int(np.ceil(S))
+    kernel = 1.0 - np.abs(np.arange(1 - lags, lags)) / S
+    n = 1 << (T + 2 * lags - 2).bit_length()  # a power of two for the linear convolution
+    smoothed = np.fft.irfft(np.fft.rfft(u, n, axis=0) * np.fft.rfft(kernel, n)[:, None], n, axis=0)
+    Om = u.T @ smoothed[lags - 1:lags - 1 + T]  # sum_l k_l u_(t-l) at each t
+    return 0.5 * (Om + Om.T)
 
 
 def robust_covariance(e, S_inv, prior, *, columns=None, prewhiten: bool = True):
@@ -245,7 +254,12 @@ def _local_level(power, half_width: int):
     n = power.size
     step = max(1, half_width // 4)
     centres = np.arange(0, n, step)
-    level = np.array([np.median(power[max(0, c - half_width):c + half_width + 1]) for c in centres])
+    inner = (centres >= half_width) & (centres < n - half_width)  # whole windows: one vectorised median
+    level = np.empty(centres.size)
+    if inner.any():
+        windows = np.lib.stride_tricks.sliding_window_view(power, 2 * half_width + 1)
+        level[inner] = np.median(windows[centres[inner] - half_width], axis=1)
+    level[~inner] = [np.median(power[max(0, c - half_width):c + half_width + 1]) for c in centres[~inner]]
     return np.interp(np.arange(n), centres, level)
 
 
