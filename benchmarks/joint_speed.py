@@ -12,10 +12,16 @@ Rounds alternate the solvers; each round times one warm vgjax solve and one scip
 and the ratio is reported as the median with its range over the rounds. scipy stops
 (callback) once its cost is within 1e-6 of vgjax's, or at `--scipy-limit` seconds.
 
-    python benchmarks/joint_speed.py [--duration 60] [--rounds 3]
+With ``--baseline-tree DIR`` (another checkout of vgjax) each round also times vgjax's warm
+solves (one solve and the defaults, medians of ``--repeats``) in a fresh process of each
+tree, rounds interleaved, and reports their ratio per round.
+
+    python benchmarks/joint_speed.py [--duration 60] [--rounds 3] [--baseline-tree DIR]
 """
 
 import argparse
+import json
+import os
 import time
 
 import equinox as eqx
@@ -24,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.optimize
 import scipy.sparse
-from _common import load_average, report
+from _common import baseline_command, load_average, median_time, report, run_in_tree, span
 
 import vgjax
 from vgjax import simulate
@@ -88,18 +94,40 @@ def run_scipy(fun, x0, cost_v, limit, **kwargs):
     return time.perf_counter() - t0, sol, trace
 
 
+def _problem(duration: float):
+    """The antenna preset and its two-stage start (the modes nearest the true frequencies)."""
+    ex = simulate.antenna(noise_px=0.1, duration=duration, seed=0)
+    modes, _ = vgjax.two_stage(ex.cameras, ex.uv, ex.fs)
+    f = np.asarray(modes.frequency)
+    return ex, modes.select(np.asarray([int(np.argmin(np.abs(f - ft))) for ft in ex.truth.frequency]))
+
+
+def measure_vgjax(duration: float, tol: float, repeats: int) -> dict:
+    """Warm medians (s) of one solve and of the defaults in this process's vgjax."""
+    ex, init = _problem(duration)
+    def solve(**kw):
+        return lambda: vgjax.refine(ex.cameras, ex.uv, ex.fs, init, rtol=tol, atol=tol, **kw).cost.block_until_ready()
+
+    one, default = solve(noise_px=1.0), solve()
+    return {"one_solve_s": median_time(one, repeats), "default_s": median_time(default, repeats),
+            "vgjax": os.path.dirname(vgjax.__file__)}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--rounds", type=int, default=3, help="alternating warm rounds of vgjax and scipy (exact J)")
     ap.add_argument("--tol", type=float, default=1e-10, help="refine's rtol and atol")
     ap.add_argument("--scipy-limit", type=float, default=900.0, help="stop scipy after this many seconds")
+    ap.add_argument("--baseline-tree", help="another vgjax checkout: its warm solves side by side with this tree's")
+    ap.add_argument("--repeats", type=int, default=5, help="warm solves per tree and round (with --baseline-tree)")
+    ap.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.measure:
+        print(json.dumps(measure_vgjax(args.duration, args.tol, args.repeats)))
+        return
     load_start = load_average()
-    ex = simulate.antenna(noise_px=0.1, duration=args.duration, seed=0)
-    modes, _ = vgjax.two_stage(ex.cameras, ex.uv, ex.fs)
-    f = np.asarray(modes.frequency)
-    init = modes.select(np.asarray([int(np.argmin(np.abs(f - ft))) for ft in ex.truth.frequency]))
+    ex, init = _problem(args.duration)
 
     def solve(**kw):
         t0 = time.perf_counter()
@@ -124,6 +152,12 @@ def main():
         rounds.append({"vgjax_s": t_v, "scipy_exact_s": t_s, "vgjax_default_s": t_ml, "ratio": t_s / t_v,
                        "scipy_cost": float(sol.cost), "scipy_nfev": int(sol.nfev), "scipy_njev": int(sol.njev),
                        "scipy_iterations": len(trace)})
+    trees = []  # per round: this tree's and the baseline's warm medians, fresh processes, interleaved
+    for _ in range(args.rounds if args.baseline_tree else 0):
+        measure = ["--measure", "--duration", str(args.duration), "--tol", str(args.tol),
+                   "--repeats", str(args.repeats)]
+        trees.append({side: run_in_tree(__file__, measure, tree)
+                      for side, tree in (("this tree", None), ("baseline", args.baseline_tree))})
     t_fd, sol_fd, trace_fd = run_scipy(fun, x0, cost_v, args.scipy_limit, jac_sparsity=sparsity)
     med = {k: float(np.median([r[k] for r in rounds])) for k in ("vgjax_s", "scipy_exact_s", "vgjax_default_s", "ratio")}
     ratios = [r["ratio"] for r in rounds]
@@ -141,6 +175,12 @@ def main():
             ["scipy least_squares trf, finite differences on jac_sparsity (one run)", f"{t_fd:.1f}", "—",
              f"{sol_fd.nfev} nfev, {sol_fd.njev} njev", f"{float(sol_fd.cost):.10g}", f"{rel_fd:+.2e}",
              f"{t_fd / med['vgjax_s']:.1f}×"]]
+    for key, label in (("one_solve_s", "one solve"), ("default_s", "defaults")):
+        if trees:
+            this, base = [r["this tree"][key] for r in trees], [r["baseline"][key] for r in trees]
+            rows.append([f"vgjax {label}, this tree / the code before (fresh processes, medians of {args.repeats})",
+                         f"{span(this, lambda v: f'{v:.2f}')} / {span(base, lambda v: f'{v:.2f}')}", "—", "—",
+                         "—", "—", span([a / b for a, b in zip(this, base)], lambda v: f"{v:.2f}× per round")])
     notes = (f"Ratio: scipy's time to vgjax's cost over vgjax's warm time, per round; median (min–max) over "
              f"{args.rounds} rounds. scipy reached vgjax's cost to 1e-6 relative: exact Jacobian "
              f"{'yes' if reached else 'NO'} ({rel:+.2e}), finite differences {'yes' if reached_fd else 'NO'} "
@@ -151,8 +191,8 @@ def main():
     name = "joint_speed" if args.tol == 1e-10 else f"joint_speed_tol{args.tol:g}"
     report(name, "Joint fit speed: vgjax vs scipy.optimize.least_squares",
            f"Data: antenna preset, {args.duration:g} s at 150 fps, 0.1 px, seed 0, two-stage start. Command: "
-           f"`python benchmarks/joint_speed.py --duration {args.duration:g} --rounds {args.rounds} --tol {args.tol:g} "
-           f"--scipy-limit {args.scipy_limit:g}`.",
+           + baseline_command(f"python benchmarks/joint_speed.py --duration {args.duration:g} --rounds {args.rounds} "
+                              f"--tol {args.tol:g} --scipy-limit {args.scipy_limit:g}", args.baseline_tree) + ".",
            ["solver", "warm s (median)", "cold s", "steps / evaluations", "final cost", "cost rel. to vgjax",
             "scipy / vgjax"], rows, notes,
            {"vgjax_warm_s": med["vgjax_s"], "vgjax_cold_s": cold, "vgjax_steps": int(fit.n_steps),
@@ -160,7 +200,8 @@ def main():
             "speedup": med["ratio"], "speedup_min": min(ratios), "speedup_max": max(ratios), "rounds": rounds,
             "cost_vgjax": cost_v, "cost_scipy_exact": cost_s, "scipy_exact_reached_cost": bool(reached),
             "scipy_fd_s": t_fd, "cost_scipy_fd": float(sol_fd.cost), "scipy_fd_reached_cost": bool(reached_fd),
-            "scipy_fd_trace_s_cost": trace_fd, "jacobian_eval_s": jac_time, "load_average_start": load_start})
+            "scipy_fd_trace_s_cost": trace_fd, "jacobian_eval_s": jac_time, "load_average_start": load_start,
+            "trees": trees})
 
 
 if __name__ == "__main__":

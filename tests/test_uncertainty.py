@@ -116,6 +116,21 @@ def test_long_run_covariance_of_an_ar1_sum():
     assert stats.andrews_bandwidth(w) < 5 < stats.andrews_bandwidth(e)
 
 
+def test_bartlett_sum_by_fft_equals_the_sum_over_lags():
+    """The HAC middle term by one FFT convolution per column equals Newey-West's sum of
+    weighted lag products, for fractional and whole bandwidths, columns of very different
+    scales, and a bandwidth near the length of a short record."""
+    rng = np.random.default_rng(4)
+    for T, d, S in [(500, 4, 1.0), (500, 4, 3.7), (2000, 6, 412.3), (20, 3, 18.75)]:
+        u = np.cumsum(rng.standard_normal((T, d)), axis=0) * np.logspace(-6, 3, d)
+        direct = u.T @ u
+        for lag in range(1, int(np.ceil(S))):
+            G = u[lag:].T @ u[:-lag]
+            direct += (1.0 - lag / S) * (G + G.T)
+        scale = np.sqrt(np.outer(np.diag(direct), np.diag(direct)))
+        assert np.max(np.abs(stats._bartlett_sum(u, S) - direct) / scale) < 1e-12
+
+
 def test_results_files_say_which_standard_errors_they_hold(tmp_path):
     y = record(0, 0.85)
     fit = fits(0.85, 1)[0]
