@@ -105,6 +105,7 @@ def _problem(duration: float):
 def measure_vgjax(duration: float, tol: float, repeats: int) -> dict:
     """Warm medians (s) of one solve and of the defaults in this process's vgjax."""
     ex, init = _problem(duration)
+
     def solve(**kw):
         return lambda: vgjax.refine(ex.cameras, ex.uv, ex.fs, init, rtol=tol, atol=tol, **kw).cost.block_until_ready()
 

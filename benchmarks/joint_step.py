@@ -5,10 +5,10 @@ current point (``model.normal_blocks``), solves the Schur-reduced system
 (:func:`vgjax.joint.schur.schur_solve`) and evaluates the residuals at the trial point.
 Its bound is one pass over the Jacobian's non-zeros at the machine's read bandwidth:
 ``8 nnz / bandwidth``, with ``nnz`` the structural non-zeros of ``J`` (each observed pixel
-coordinate depends on its target's ``3q`` coefficients and on its camera's ``m`` globals:
-the poles and that camera's pose); beside it the arithmetic bound of the products that
-form the normal blocks at the machine's matrix-product rate and the bandwidth the fastest of a NumPy and a compiled
-JAX sum over a 512 MB array (median of 5 each). The step is warm, each part the median
+coordinate depends on its target's ``3q`` coefficients, the ``2n`` poles and its camera's
+``m`` other globals: that camera's pose); beside it the arithmetic bound of the products
+that form the normal blocks at the machine's matrix-product rate, and the bandwidth the
+fastest of a NumPy and a compiled JAX sum over a 512 MB array (median of 5 each). The step is warm, each part the median
 of ``--repeats`` calls, compiled beforehand (its compile time reported separately).
 
 Cases: the antenna (2 cameras × 18 targets × 9000 frames, 5 modes: ``joint_speed``'s
@@ -123,13 +123,16 @@ def main():
     for _ in range(args.rounds):  # interleaved: both sides see the same machine load
         for case in cases:
             for side, tree in sides.items():
-                runs[case][side].append(run_in_tree(__file__, ["--measure", case, "--repeats", str(args.repeats)], tree))
+                run = run_in_tree(__file__, ["--measure", case, "--repeats", str(args.repeats)], tree)
+                if tree:  # the products counted are this tree's (the baseline's differ)
+                    run.pop("flops")
+                runs[case][side].append(run)
     rows = []
     for case in cases:
         for side in sides:
             r = runs[case][side]
             bound = 8 * r[0]["nnz"] / bw
-            flop_bound = r[0]["flops"] / rate
+            flop_bound = r[0]["flops"] / rate if "flops" in r[0] else None
             rows.append([f"{case}: {r[0]['cameras']} cameras × {r[0]['targets']} targets × {r[0]['frames']} frames, "
                          f"{r[0]['modes']} modes", side, f"{r[0]['nnz'] / 1e6:.0f} M",
                          f"{1e3 * bound:.0f} ms",
@@ -138,9 +141,8 @@ def main():
                          span([x["schur_solve"] for x in r], lambda v: f"{1e3 * v:.1f}"),
                          span([x["step_s"] for x in r], lambda v: f"{1e3 * v:.0f} ms"),
                          span([x["step_s"] / bound for x in r], lambda v: f"{v:.0f}×"),
-                         f"{1e3 * flop_bound:.0f} ms" if side == "this tree" else "—",
-                         span([x["step_s"] / flop_bound for x in r], lambda v: f"{v:.1f}×") if side == "this tree"
-                         else "—",
+                         f"{1e3 * flop_bound:.0f} ms" if flop_bound else "—",
+                         span([x["step_s"] / flop_bound for x in r], lambda v: f"{v:.1f}×") if flop_bound else "—",
                          span([x["compile_s"] for x in r], lambda v: f"{v:.1f} s")])
         if args.baseline_tree:
             ratio = [a["step_s"] / b["step_s"] for a, b in zip(runs[case]["this tree"], runs[case]["baseline"])]

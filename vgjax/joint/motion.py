@@ -82,8 +82,9 @@ def pole_derivatives(log_pole: Float[Array, "n 2"], t: Float[Array, "*S"], basis
     ``s_r = -e^{-sigma t} sin(omega_d t)`` of :func:`time_basis` (given as ``basis`` at the
     samples ``*S``, e.g. ``(T,)``) have ``d/d log sigma = -sigma t (c_r, s_r)`` and
     ``d/d omega_d = t (s_r, -c_r)``. The coefficients broadcast against the samples: a
-    target's ``(q, k, 1)``, or per sample ``(q, k, *S)`` (a motion already contracted with
-    a per-sample Jacobian, as the cameras model's normal blocks and scores do)."""
+    target's ``(q, k, 1)``, or per sample ``(q, k, *S)``. With ``t = 1`` and the identity as
+    the basis it gives each basis function's recombination: the ``G`` with which the
+    observation models form the poles' blocks without per-sample pole columns."""
     n = log_pole.shape[0]
     c, s = basis[1:1 + n, None], basis[1 + n:1 + 2 * n, None]  # (n, 1, *S)
     a, b = coeffs[1:1 + n], coeffs[1 + n:1 + 2 * n]  # (n, k, *S)

@@ -518,8 +518,9 @@ class Cameras(Observation):
         return jnp.sum(e, axis=0)
 
     def _camera_columns(self, params: Params) -> np.ndarray:
-        """``(C, m)`` where each camera's globals sit in the global vector: the poles, its
-        pose (rvec, tvec), its intrinsics, its time offset (camera 0 has none: its column
+        """``(C, 2n + m)`` where each camera's globals sit in the global vector: the poles
+        (``2n``, the same for every camera), then its ``m`` own: its pose (rvec, tvec), its
+        intrinsics, its time offset (camera 0 has none: its column
         is zero and points at camera 1's)."""
         cols, C = global_slices(params), self.n_cameras
         poles = np.arange(cols["poles"].start, cols["poles"].stop)
@@ -634,12 +635,12 @@ class Signals(Observation):
         """Gauss–Newton blocks by products over time, all blocks at once: with
         ``r = sqrt(w) (y - B^T c)`` a channel's local Jacobian is ``-sqrt(w) B``, so
         ``U_p = sum_t w_pt B_t B_t^T`` per channel (from the ``q(q+1)/2`` distinct products
-        ``B_i B_j``) and ``bp = sum_t B_t sqrt(w) r_t``. The poles' columns are ``t`` times a
+        ``B_i B_j``) and ``bp = -sum_t B_t sqrt(w) r_t``. The poles' columns are ``t`` times a
         recombination of the local ones (``J_pole,t = t J_l,t G``, ``G (q, 2n)`` per channel
-        from its coefficients, :func:`~vgjax.joint.motion.pole_derivatives`), so ``W = U^(1)
-        G``, ``V = sum G^T U^(2) G`` and ``bg = sum G^T sum_t t B_t sqrt(w) r_t`` from the
-        time-weighted ``U^(k) = sum_t t^k w_pt B_t B_t^T``; no per-sample pole column is
-        formed (time in chunks of about :data:`CHUNK_SAMPLES` block-samples). Equals
+        from its coefficients, :func:`_pole_recombination`), so ``W = U^(1) G``, ``V = sum G^T
+        U^(2) G`` and ``bg = -sum G^T sum_t t B_t sqrt(w) r_t`` from the time-weighted ``U^(k)
+        = sum_t t^k w_pt B_t B_t^T``; no per-sample pole column is formed (time in chunks of
+        about :data:`CHUNK_SAMPLES` block-samples). Equals
         :func:`~vgjax.joint.schur.normal_blocks_autodiff` (tested)."""
         if not self._own_residuals(Signals):
             return super().normal_blocks(params)

@@ -181,9 +181,9 @@ def _bartlett_sum(u, S: float):
     """``sum_(|l| < S) (1 - |l| / S) sum_t u_t u_(t-l)^T`` ``(d, d)`` for ``u (T, d)``: each
     column convolved with the Bartlett kernel by one FFT (O(T log T) per column, not one
     product per lag), then one product with ``u``."""
-    T, lags = len(u), int(np.ceil(S))
-    kernel = 1.0 - np.abs(np.arange(1 - lags, lags)) / S
-    n = 1 << (T + 2 * lags - 2).bit_length()  # a power of two for the linear convolution
+    T, lags = len(u), max(1, int(np.ceil(S)))  # S <= 1: u^T u alone
+    kernel = 1.0 - np.abs(np.arange(1 - lags, lags)) / max(S, 1.0)
+    n = 1 << (T + lags - 2).bit_length()  # a power of two > T + lags - 2: no wrap-around into the lags kept
     smoothed = np.fft.irfft(np.fft.rfft(u, n, axis=0) * np.fft.rfft(kernel, n)[:, None], n, axis=0)
     Om = u.T @ smoothed[lags - 1:lags - 1 + T]  # sum_l k_l u_(t-l) at each t
     return 0.5 * (Om + Om.T)
