@@ -360,7 +360,8 @@ class Cameras(Observation):
         first_new)`` (frames before ``s + first_new`` weigh 0), time last: its time basis
         ``B (q, Tc)``, ``PX = sqrt(w) d pixels / d X (2, 3, P, Tc)`` (whitened) and, per pixel
         row, ``Y (m + 1, P, Tc)``: ``-J`` by the camera's globals other than the poles (pose,
-        intrinsics, time offset) and ``-r`` last. The poles' columns are ``t`` times a
+        intrinsics, time offset) and ``-r`` last; and the camera's sample times ``(Tc,)``, s
+        (its time offset included). The poles' columns are ``t`` times a
         recombination of the local ones (:func:`_pole_recombination`), never formed per
         sample. The small contractions are unrolled sums, which XLA fuses into one pass
         (einsum would make them batched products of 3-vectors)."""
@@ -402,7 +403,7 @@ class Cameras(Observation):
             L = data(self.whiten).transpose(2, 3, 1, 0)  # (2, 2, P, Tc)
             PX = L[:, 0, None] * PX[0][None] + L[:, 1, None] * PX[1][None]
             Y = [L[k, 0] * Y[0] + L[k, 1] * Y[1] for k in range(2)]
-        return B, PX, Y
+        return B, PX, Y, time_c
 
     def normal_blocks(self, params: Params):
         """Gauss–Newton blocks from the separable target Jacobian, by matrix products
@@ -451,8 +452,7 @@ class Cameras(Observation):
             """One camera's products over one chunk of frames: ``Uu (3, q(q+1)/2, 6P)`` (the
             powers 0, 1, 2 of time), ``cross (2, q, 3 (m + 1) P)`` (powers 0, 1) and ``YY (m + 1,
             m + 1)``."""
-            B, PX, Y = _camera_chunk_jacobians(self, params, cam, chunk, Tc)
-            time_c = jax.lax.dynamic_slice_in_dim(self.t, chunk[0], Tc) + cam[1]
+            B, PX, Y, time_c = _camera_chunk_jacobians(self, params, cam, chunk, Tc)
             Y = jnp.stack(Y)  # (2, m + 1, P, Tc)
             M = (PX[0, ia] * PX[0, ja] + PX[1, ia] * PX[1, ja]).reshape(-1, Tc)  # (6P, Tc) the distinct entries of M_t
             BB = B[iu] * B[ju]
@@ -505,8 +505,7 @@ class Cameras(Observation):
                                axis=-1)  # (P, q, 3, dg + 2n)
 
         def chunk_scores(cam, own_c, chunk):
-            B, PX, Y = _camera_chunk_jacobians(self, params, cam, chunk, Tc)
-            time_c = jax.lax.dynamic_slice_in_dim(self.t, chunk[0], Tc) + cam[1]
+            B, PX, Y, time_c = _camera_chunk_jacobians(self, params, cam, chunk, Tc)
             n = PX[0] * Y[0][-1] + PX[1] * Y[1][-1]  # (3, P, Tc) P^T r
             g = jnp.sum(Y[0][:-1] * Y[0][-1] + Y[1][:-1] * Y[1][-1], axis=1)  # (m, Tc) J_g^T r, the poles' aside
             local = jnp.einsum("it,tig->tg", B, jnp.einsum("apt,piag->tig", n, UiWG))  # (Tc, dg + 2n)
@@ -621,15 +620,15 @@ class Signals(Observation):
     def _chunk_jacobians(self, params: Params, chunk, Tc: int):
         """The weighted per-sample Jacobians over ``Tc`` samples from ``chunk = (s,
         first_new)`` (samples before ``s + first_new`` weigh 0), time last: the time basis
-        ``B (q, Tc)``, ``sqrt(w) (P, k, Tc)`` (``J_l = -sqrt(w) B`` per channel) and ``-r (P,
-        k, Tc)`` (the poles' columns are ``t`` times a recombination of the local ones:
-        :func:`_pole_recombination`)."""
+        ``B (q, Tc)``, ``sqrt(w) (P, k, Tc)`` (``J_l = -sqrt(w) B`` per channel), ``-r (P, k,
+        Tc)`` (the poles' columns are ``t`` times a recombination of the local ones:
+        :func:`_pole_recombination`) and the sample times ``(Tc,)``, s."""
         s, new = chunk
         time = jax.lax.dynamic_slice_in_dim(self.t, s, Tc)
         B = time_basis(params.poles, time, self.drift_degree, self.duration).T  # (q, Tc)
         data = lambda a: jax.lax.dynamic_slice_in_dim(a, s, Tc).transpose(1, 2, 0)  # noqa: E731  (P, k, Tc)
         sw = jnp.sqrt(data(self.weight) * (jnp.arange(Tc) >= new))
-        return B, sw, (jnp.einsum("pia,it->pat", params.local, B) - data(self.y)) * sw
+        return B, sw, (jnp.einsum("pia,it->pat", params.local, B) - data(self.y)) * sw, time
 
     def normal_blocks(self, params: Params):
         """Gauss–Newton blocks by products over time, all blocks at once: with
@@ -651,8 +650,7 @@ class Signals(Observation):
         def chunk_products(chunk):
             """``Uu (3, q(q+1)/2, P k)`` (the powers 0, 1, 2 of time) and ``cross (2, q, P k)``
             (powers 0, 1)."""
-            B, sw, r = self._chunk_jacobians(params, chunk, Tc)
-            time = jax.lax.dynamic_slice_in_dim(self.t, chunk[0], Tc)
+            B, sw, r, time = self._chunk_jacobians(params, chunk, Tc)
             BB = B[iu] * B[ju]
             Uu = jnp.concatenate([BB, BB * time, BB * time**2]) @ (sw**2).reshape(-1, Tc).T
             cross = jnp.concatenate([B, B * time]) @ (r * sw).reshape(-1, Tc).T
@@ -682,8 +680,7 @@ class Signals(Observation):
                                axis=-1)
 
         def chunk_scores(chunk):
-            B, sw, r = self._chunk_jacobians(params, chunk, Tc)
-            time = jax.lax.dynamic_slice_in_dim(self.t, chunk[0], Tc)
+            B, sw, r, time = self._chunk_jacobians(params, chunk, Tc)
             s = jnp.einsum("it,tig->tg", B, jnp.einsum("pat,piag->tig", r * sw, UiWG))  # (Tc, dg + 2n)
             return s[:, dg:] * time[:, None] * d - s[:, :dg]
 
