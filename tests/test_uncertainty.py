@@ -90,6 +90,12 @@ def test_ljung_box_and_normality_tell_white_gaussian_noise_from_coloured_or_heav
     d = residual_diagnostics(rng.laplace(size=(2000, 2)), 100.0)
     assert np.all(d.jarque_bera_p < 1e-6) and np.all(d.excess_kurtosis > 1.5)
     assert np.all(np.asarray(residual_diagnostics(white, 100.0).white))
+    import scipy.stats  # the moments with missing samples, against scipy's (biased, NaNs omitted)
+    gappy = rng.laplace(size=(500, 3))
+    gappy[rng.random(gappy.shape) < 0.1] = np.nan
+    d = residual_diagnostics(gappy, 100.0)
+    np.testing.assert_allclose(d.skewness, scipy.stats.skew(gappy, nan_policy="omit"), rtol=1e-10)
+    np.testing.assert_allclose(d.excess_kurtosis, scipy.stats.kurtosis(gappy, nan_policy="omit"), rtol=1e-10)
 
 
 def test_chi2_survival_matches_tabulated_quantiles():

@@ -174,12 +174,14 @@ def _spectrum_peak(res, fs: float, frequency, damping):
 def _normality(x):
     """Skewness, excess kurtosis and Jarque–Bera p-value per channel of ``x (N, ...)``."""
     flat = np.asarray(x, float).reshape(np.shape(x)[0], -1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        d = flat - np.nanmean(flat, axis=0)
-        n = np.sum(np.isfinite(d), axis=0)
-        m2 = np.nanmean(d**2, axis=0)
-        skew = np.nanmean(d**3, axis=0) / m2**1.5
-        kurt = np.nanmean(d**4, axis=0) / m2**2 - 3.0
+    finite = np.isfinite(flat)
+    n = np.sum(finite, axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):  # (a channel with no finite sample: NaN)
+        d = np.where(finite, flat - np.sum(np.where(finite, flat, 0.0), axis=0) / n, 0.0)  # one mask, not nanmean's
+        d2 = d * d
+        m2 = np.sum(d2, axis=0) / n
+        skew = np.sum(d2 * d, axis=0) / n / m2**1.5
+        kurt = np.sum(d2 * d2, axis=0) / n / m2**2 - 3.0
         jb = n / 6.0 * (skew**2 + kurt**2 / 4.0)
     shape = np.shape(x)[1:]
     return skew.reshape(shape), kurt.reshape(shape), np.exp(-np.nan_to_num(jb) / 2.0).reshape(shape)
