@@ -181,7 +181,8 @@ def main():
             this, base = [r["this tree"][key] for r in trees], [r["baseline"][key] for r in trees]
             rows.append([f"vgjax {label}, this tree / the code before (fresh processes, medians of {args.repeats})",
                          f"{span(this, lambda v: f'{v:.2f}')} / {span(base, lambda v: f'{v:.2f}')}", "—", "—",
-                         "—", "—", span([a / b for a, b in zip(this, base)], lambda v: f"{v:.2f}× per round")])
+                         "—", "—", span([a / b for a, b in zip(this, base)], lambda v: f"{v:.2f}×")
+                         + " per round"])
     notes = (f"Ratio: scipy's time to vgjax's cost over vgjax's warm time, per round; median (min–max) over "
              f"{args.rounds} rounds. scipy reached vgjax's cost to 1e-6 relative: exact Jacobian "
              f"{'yes' if reached else 'NO'} ({rel:+.2e}), finite differences {'yes' if reached_fd else 'NO'} "
