@@ -361,10 +361,10 @@ class Cameras(Observation):
         ``B (q, Tc)``, ``PX = sqrt(w) d pixels / d X (2, 3, P, Tc)`` (whitened) and, per pixel
         row, ``Y (m + 1, P, Tc)``: ``-J`` by the camera's globals other than the poles (pose,
         intrinsics, time offset) and ``-r`` last; and the camera's sample times ``(Tc,)``, s
-        (its time offset included). The poles' columns are ``t`` times a
-        recombination of the local ones (:func:`_pole_recombination`), never formed per
-        sample. The small contractions are unrolled sums, which XLA fuses into one pass
-        (einsum would make them batched products of 3-vectors)."""
+        (its time offset included). The poles' columns are ``t`` times a recombination of
+        the local ones (:func:`_pole_recombination`), never formed per sample. The small
+        contractions are unrolled sums, which XLA fuses into one pass (einsum would make
+        them batched products of 3-vectors)."""
         poles, coeffs = params.poles, params.local  # coeffs (P, q, 3)
         free = None if self.hold is None else jnp.isnan(self.hold).T[:, :, None]  # (3, P, 1) moves with the model
         c, tau_c, R_c, dR_c, t_c, K_c, intr_c = cam
@@ -519,8 +519,8 @@ class Cameras(Observation):
     def _camera_columns(self, params: Params) -> np.ndarray:
         """``(C, 2n + m)`` where each camera's globals sit in the global vector: the poles
         (``2n``, the same for every camera), then its ``m`` own: its pose (rvec, tvec), its
-        intrinsics, its time offset (camera 0 has none: its column
-        is zero and points at camera 1's)."""
+        intrinsics, its time offset (camera 0 has none: its column is zero and points at
+        camera 1's)."""
         cols, C = global_slices(params), self.n_cameras
         poles = np.arange(cols["poles"].start, cols["poles"].stop)
         parts = [np.broadcast_to(poles, (C, poles.size))]
@@ -668,7 +668,7 @@ class Signals(Observation):
 
     def time_scores(self, params: Params, UiW, d):
         """Each sample's efficient score ``(T, dg)`` from the per-sample Jacobians of
-        :meth:`normal_blocks` (``J_lpt^T r_pt = B_t sqrt(w_pt) r_pt`` per channel, and
+        :meth:`_chunk_jacobians` (``J_lpt^T r_pt = B_t sqrt(w_pt) r_pt`` per channel, and
         ``J_pole,t^T r_t`` the same sum with ``t G`` in place of ``U^-1 W``). Equals
         :func:`~vgjax.joint.schur.time_scores_autodiff` (tested)."""
         if not self._own_residuals(Signals):
