@@ -94,7 +94,7 @@ def run_scipy(fun, x0, cost_v, limit, **kwargs):
     return time.perf_counter() - t0, sol, trace
 
 
-def _problem(duration: float):
+def antenna_problem(duration: float):
     """The antenna preset and its two-stage start (the modes nearest the true frequencies)."""
     ex = simulate.antenna(noise_px=0.1, duration=duration, seed=0)
     modes, _ = vgjax.two_stage(ex.cameras, ex.uv, ex.fs)
@@ -104,7 +104,7 @@ def _problem(duration: float):
 
 def measure_vgjax(duration: float, tol: float, repeats: int) -> dict:
     """Warm medians (s) of one solve and of the defaults in this process's vgjax."""
-    ex, init = _problem(duration)
+    ex, init = antenna_problem(duration)
 
     def solve(**kw):
         return lambda: vgjax.refine(ex.cameras, ex.uv, ex.fs, init, rtol=tol, atol=tol, **kw).cost.block_until_ready()
@@ -128,7 +128,7 @@ def main():
         print(json.dumps(measure_vgjax(args.duration, args.tol, args.repeats)))
         return
     load_start = load_average()
-    ex, init = _problem(args.duration)
+    ex, init = antenna_problem(args.duration)
 
     def solve(**kw):
         t0 = time.perf_counter()

@@ -8,8 +8,9 @@ Its bound is one pass over the Jacobian's non-zeros at the machine's read bandwi
 coordinate depends on its target's ``3q`` coefficients, the ``2n`` poles and its camera's
 ``m`` other globals: that camera's pose); beside it the arithmetic bound of the products
 that form the normal blocks at the machine's matrix-product rate, and the bandwidth the
-fastest of a NumPy and a compiled JAX sum over a 512 MB array (median of 5 each). The step is warm, each part the median
-of ``--repeats`` calls, compiled beforehand (its compile time reported separately).
+fastest of a NumPy and a compiled JAX sum over a 512 MB array (median of 5 each). The step
+is warm, each part the median of ``--repeats`` calls, compiled beforehand (its compile time
+reported separately).
 
 Cases: the antenna (2 cameras × 18 targets × 9000 frames, 5 modes: ``joint_speed``'s
 problem) and the scale case of ``joint_scale`` (4 cameras × 100 targets × 20 000 frames,
@@ -54,11 +55,9 @@ def _problem(case: str):
     from vgjax import simulate
 
     if case == "antenna":
-        ex = simulate.antenna(noise_px=0.1, duration=60.0, seed=0)
-        modes, _ = vgjax.two_stage(ex.cameras, ex.uv, ex.fs)
-        f = np.asarray(modes.frequency)
-        start = modes.select(np.asarray([int(np.argmin(np.abs(f - ft))) for ft in ex.truth.frequency]))
-        return ex, start
+        from joint_speed import antenna_problem
+
+        return antenna_problem(60.0)
     from joint_scale import plate
 
     cams, X0, truth = plate(100, 10, 4)

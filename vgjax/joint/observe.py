@@ -455,10 +455,9 @@ class Cameras(Observation):
             B, PX, Y, time_c = _camera_chunk_jacobians(self, params, cam, chunk, Tc)
             Y = jnp.stack(Y)  # (2, m + 1, P, Tc)
             M = (PX[0, ia] * PX[0, ja] + PX[1, ia] * PX[1, ja]).reshape(-1, Tc)  # (6P, Tc) the distinct entries of M_t
-            BB = B[iu] * B[ju]
-            Uu = jnp.concatenate([BB, BB * time_c, BB * time_c**2]) @ M.T
+            Uu = _time_weighted(B[iu] * B[ju], time_c, 3) @ M.T
             N = (PX[0][:, None] * Y[0][None] + PX[1][:, None] * Y[1][None]).reshape(-1, Tc)  # (3 (m + 1) P, Tc)
-            cross = jnp.concatenate([B, B * time_c]) @ N.T
+            cross = _time_weighted(B, time_c, 2) @ N.T
             Y = Y.reshape(2, Y.shape[1], -1)
             return Uu.reshape(3, -1, 6 * P), cross.reshape(2, q, -1), Y[0] @ Y[0].T + Y[1] @ Y[1].T
 
@@ -561,6 +560,13 @@ _camera_chunk_jacobians = jax.jit(lambda model, params, cam, chunk, Tc: model._c
                                   static_argnums=4)
 
 
+def _time_weighted(a, time, powers: int):
+    """``[a, t a, t^2 a, ...]`` (``powers`` of them) stacked on the first axis, ``a (k, Tc)``
+    against the sample times ``t (Tc,)``: the rows whose products over time give a block and
+    its time-weighted copies (the poles' blocks, :func:`_pole_recombination`)."""
+    return jnp.concatenate([a * time**k for k in range(powers)])
+
+
 def _pole_recombination(params: Params):
     """``G (2n, k, P, q)``: the derivative of block ``p``'s motion component ``a`` by pole
     ``l`` is ``t sum_i G[l, a, p, i] B_i(t)`` (the basis' pole derivatives are ``t`` times a
@@ -651,9 +657,8 @@ class Signals(Observation):
             """``Uu (3, q(q+1)/2, P k)`` (the powers 0, 1, 2 of time) and ``cross (2, q, P k)``
             (powers 0, 1)."""
             B, sw, r, time = self._chunk_jacobians(params, chunk, Tc)
-            BB = B[iu] * B[ju]
-            Uu = jnp.concatenate([BB, BB * time, BB * time**2]) @ (sw**2).reshape(-1, Tc).T
-            cross = jnp.concatenate([B, B * time]) @ (r * sw).reshape(-1, Tc).T
+            Uu = _time_weighted(B[iu] * B[ju], time, 3) @ (sw**2).reshape(-1, Tc).T
+            cross = _time_weighted(B, time, 2) @ (r * sw).reshape(-1, Tc).T
             return Uu.reshape(3, -1, P * k), cross.reshape(2, q, P * k)
 
         Uu, cross = _sum_over_chunks(chunk_products, starts, first_new)
