@@ -323,9 +323,37 @@ def _order_masks(orders, N: int, dtype):
     return (jnp.arange(N)[None, :] < jnp.asarray(orders)[:, None]).astype(dtype)
 
 
-def _modal_realization(A, O_first, O_last, x0, masks, r: int, fs):
+#: :func:`_eig_by_order` factors the orders in this many groups of neighbouring orders, each
+#: at its largest order's size. Default orders 2 .. 60, ERA's modes of 37 channels on 2 cores:
+#: 13.5 ms against 17.1 ms for all 30 at size 60, their compilation 0.03 s longer (6 groups:
+#: 14.5 ms, 0.15 s longer; each group is an eigenvalue problem of its own in the program).
+EIG_GROUPS = 3
+
+
+def _eig_by_order(A, orders: tuple[int, ...]):
+    """Eigenvalues ``(K, N)`` and right eigenvectors ``(K, N, N)`` of ``A (K, N, N)``, each
+    zero outside its leading ``orders[k]`` block (``orders`` ascending): the same as
+    ``eig(A)``, in less time. ``eig``'s cost grows as the cube of the size, zeros or not, so
+    neighbouring orders are factored together at their largest order's size
+    (:data:`EIG_GROUPS` groups); each group's eigenvalues are padded with zeros and its
+    eigenvectors with unit vectors (what ``eig`` gives the zero block).
+    """
+    K, N = A.shape[0], A.shape[-1]
+    z_all, V_all = [], []
+    for group in np.array_split(np.arange(K), min(K, EIG_GROUPS)):
+        n = min(int(orders[group[-1]]), N)
+        z, V = jax.lax.linalg.eig(A[group[0]: group[-1] + 1, :n, :n], compute_left_eigenvectors=False,
+                                  enable_eigvec_derivs=True)
+        z_all.append(jnp.pad(z, ((0, 0), (0, N - n))))
+        unit = jnp.broadcast_to(jnp.eye(N, dtype=V.dtype)[n:], (len(group), N - n, N))
+        V_all.append(jnp.concatenate([jnp.pad(V, ((0, 0), (0, 0), (0, N - n))), unit], axis=1))
+    return jnp.concatenate(z_all), jnp.concatenate(V_all)
+
+
+def _modal_realization(A, O_first, O_last, x0, masks, r: int, fs, orders: tuple[int, ...]):
     """Modes of realisations at several orders: what ERA and SSI-cov share, compiled once per
-    ``(K, N, m, r)`` (:data:`_MODAL`), whatever the record length and the method's decomposition.
+    ``(m, r)`` and orders (:data:`_MODAL`), whatever the record length and the method's
+    decomposition.
 
     Args:
         A: ``(K, N, N)`` state matrices, each zero outside its order's leading block.
@@ -335,7 +363,8 @@ def _modal_realization(A, O_first, O_last, x0, masks, r: int, fs):
         x0: ``(K, N)`` initial states (ERA: the first Hankel column), or None (SSI-cov:
             no initial state; the shapes are then ``C v`` scaled to unit peak).
         masks: ``(K, N)`` 1 for the states of each order. r: block rows of the observability
-            matrix. fs: sampling rate, Hz.
+            matrix. fs: sampling rate, Hz. orders: the ``K`` model orders, ascending (a Python
+            tuple: the eigenvalue problems are sized by them, :func:`_eig_by_order`).
 
     Returns:
         dict of ``(K, N // 2)`` arrays sorted by frequency (``shapes (K, N // 2, m)``);
@@ -344,9 +373,8 @@ def _modal_realization(A, O_first, O_last, x0, masks, r: int, fs):
     N = A.shape[-1]
     # Eigenvector derivatives are well defined here: every quantity we return is
     # invariant to the eigenvectors' scale and phase (phi q0, EMAC, MPC).
-    z, V = jax.lax.linalg.eig(A, compute_left_eigenvectors=False, enable_eigvec_derivs=True)  # (K, N), (K, N, N)
+    z, V = _eig_by_order(A, orders)  # (K, N), (K, N, N)
     genuine = jnp.sum(jnp.abs(V) ** 2 * masks[:, :, None], axis=1) > 0.5  # eigvec lives in the first n states
-    phi = (O_first[None] * masks[:, None, :]).astype(V.dtype) @ V  # C V (K, m, N)
     lam = jnp.log(z) * fs
     freq = jnp.abs(lam) / (2.0 * jnp.pi)
     damp = -jnp.real(lam) / jnp.abs(lam)
@@ -356,7 +384,15 @@ def _modal_realization(A, O_first, O_last, x0, masks, r: int, fs):
     take = lambda a: jnp.take_along_axis(a, order_idx, axis=1)  # noqa: E731
     take_cols = lambda a: jnp.take_along_axis(a, order_idx[:, None, :], axis=2)  # noqa: E731
     z_s = take(z)
-    phi_s = take_cols(phi)  # (K, m, M)
+    V_s = take_cols(V) * masks[:, :, None]  # (K, N, M): the kept slots' eigenvectors, each order's states
+
+    def rows_times_modes(O):  # (m, N) @ V_s, (K, m, M), as one real product of its real and imaginary parts
+        K, M = V_s.shape[0], V_s.shape[-1]
+        both = O @ jnp.moveaxis(jnp.stack([V_s.real, V_s.imag]), 2, 0).reshape(N, 2 * K * M)
+        both = jnp.moveaxis(both.reshape(-1, 2, K, M), 0, 2)  # (2, K, m, M)
+        return jax.lax.complex(both[0], both[1])
+
+    phi_s = rows_times_modes(O_first)  # C V (K, m, M)
     if x0 is None:
         peak = jnp.take_along_axis(phi_s, jnp.argmax(jnp.abs(phi_s), axis=1)[:, None, :], axis=1)
         shapes = phi_s / jnp.where(peak == 0, 1.0, peak)
@@ -364,7 +400,7 @@ def _modal_realization(A, O_first, O_last, x0, masks, r: int, fs):
         q0 = jnp.linalg.solve(V, x0.astype(V.dtype)[..., None])[..., 0]  # modal initial state
         shapes = 2.0 * phi_s * take(q0)[:, None, :]
     # EMAC from the observability matrix: identified last block row vs phi z^(r-1)
-    last = take_cols((O_last[None] * masks[:, None, :]).astype(V.dtype) @ V)
+    last = rows_times_modes(O_last)
     pred = phi_s * (z_s ** (r - 1))[:, None, :]
     ratio = last / jnp.where(pred == 0, 1.0, pred)
     mag = jnp.abs(ratio)
@@ -479,7 +515,7 @@ _REALIZE = {"era": jax.jit(_realize, static_argnames=("r", "N", "direct")),
              "ssi-cov": jax.jit(_realize_ssi, static_argnames=("r", "N"))}
 #: The modes of the realisations, a program of its own: a record's full-rate and decimated
 #: ERA passes (and records of other lengths with the same channels) share its compilation.
-_MODAL = jax.jit(_modal_realization, static_argnames=("r",))
+_MODAL = jax.jit(_modal_realization, static_argnames=("r", "orders"))
 #: Identification methods of :func:`realize`: ERA (free decays, impulse responses, NExT
 #: correlations) and covariance-driven SSI (ambient responses).
 METHODS = tuple(_REALIZE)
@@ -514,8 +550,9 @@ def realize(y2, fs: float, orders: tuple[int, ...], block_rows: int, method: str
     if direct is None:
         direct = r * m > T - r  # ERA: the smaller Gram matrix of its Hankel
     direct = {"direct": bool(direct)} if method == "era" else {}
-    parts = _REALIZE[method](y2, jnp.asarray(orders), r=r, N=int(max(orders)), **direct)
-    modes = _MODAL(*(parts.pop(k) for k in ("A", "O_first", "O_last", "x0", "masks")), r=r, fs=fs)
+    parts = _REALIZE[method](y2, np.asarray(orders), r=r, N=int(max(orders)), **direct)
+    modes = _MODAL(*(parts.pop(k) for k in ("A", "O_first", "O_last", "x0", "masks")), r=r, fs=fs,
+                   orders=tuple(int(o) for o in orders))
     return {**modes, **parts}
 
 
