@@ -103,20 +103,25 @@ def test_despike_keeps_a_mode_ringing_near_nyquist():
         vgjax.pipeline.despike(uv, block=2)
 
 
-def test_despike_running_median_is_numpys_nanmedian():
-    """The Hampel filter's sort-based median equals np.nanmedian, NaNs and all-NaN rows included."""
+def test_sort_based_order_statistics_are_numpys():
+    """The sort-based median and upper quartile (the Hampel filter's, the tracker's noise
+    floor's) equal np.nanmedian and np.nanpercentile(method="lower"), NaNs, infinities and
+    all-NaN rows included."""
     import warnings
 
-    from vgjax.pipeline import _nanmedian
+    from vgjax.order_statistics import nan_upper_quartile, nanmedian
 
     rng = np.random.default_rng(0)
-    for shape, axis in [((3, 50, 4, 2, 7), -1), ((2, 101, 5, 2), 1), ((4, 6), 0)]:
+    for shape, axis in [((3, 50, 4, 2, 7), -1), ((2, 101, 5, 2), 1), ((4, 6), 0), ((1, 75, 40, 2), 1)]:
         x = rng.standard_normal(shape)
         x[rng.random(shape) < 0.3] = np.nan
+        x[rng.random(shape) < 0.05] = np.inf
         x[0] = np.nan
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN slices
-            np.testing.assert_array_equal(_nanmedian(x, axis), np.nanmedian(x, axis=axis))
+            np.testing.assert_array_equal(nanmedian(x, axis), np.nanmedian(x, axis=axis))
+            np.testing.assert_array_equal(nan_upper_quartile(x, axis),
+                                          np.nanpercentile(x, 75, axis=axis, method="lower"))
 
 
 def test_despike_drops_mistracks_only():

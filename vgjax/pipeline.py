@@ -11,6 +11,7 @@ from vgjax import validation
 from vgjax.eigensystem import Modes
 from vgjax.errors import GeometryWarning, IllConditionedWarning, InputError, VgjaxWarning
 from vgjax.linalg import few_blas_threads
+from vgjax.order_statistics import nan_upper_quartile, nanmedian
 from vgjax.stabilization_diagram import identify
 from vgjax.triangulation import triangulate, triangulation_angle, undetermined_message
 
@@ -93,38 +94,16 @@ def despike(uv, *, window: int = 7, threshold: float = 5.0, min_px: float = 1.0,
     n_blocks = -(-T // block)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows and blocks
-        deviation = np.abs(uv - _nanmedian(runs, axis=-1))
-        sigma = 1.4826 * np.expand_dims(_nanmedian(deviation, axis=1), 1)
+        deviation = np.abs(uv - nanmedian(runs, axis=-1))
+        sigma = 1.4826 * np.expand_dims(nanmedian(deviation, axis=1), 1)
         blocks = np.pad(deviation, ((0, 0), (0, n_blocks * block - T), (0, 0), (0, 0)), constant_values=np.nan)
-        local = _upper_quartile(blocks.reshape(C, n_blocks, block, P, 2), axis=2) / 1.1503
+        local = nan_upper_quartile(blocks.reshape(C, n_blocks, block, P, 2), axis=2) / 1.1503
     edge = np.full_like(local[:, :1], np.nan)
     local = np.fmax(local, np.fmax(np.concatenate([edge, local[:, :-1]], 1), np.concatenate([local[:, 1:], edge], 1)))
     sigma = np.fmax(sigma, np.repeat(local, block, axis=1)[:, :T])
     spike = np.any((deviation > threshold * sigma) & (deviation > min_px), axis=-1)
     uv[spike] = np.nan
     return uv, spike
-
-
-def _order_statistics(x, axis: int, ranks):
-    """Order statistics along ``axis`` with NaNs left out, by one sort (NaNs sort last):
-    ``ranks(n)`` gives the 0-based ranks to average from the finite count ``n``; NaN
-    where none is finite. Several times faster than ``np.nanmedian``/``np.nanpercentile``
-    on many short rows."""
-    x = np.sort(x, axis=axis)
-    n = np.sum(np.isfinite(x), axis=axis, keepdims=True)
-    picked = [np.take_along_axis(x, np.clip(r, 0, x.shape[axis] - 1), axis=axis) for r in ranks(n)]
-    return np.where(n > 0, sum(picked) / len(picked), np.nan).squeeze(axis)
-
-
-def _nanmedian(x, axis: int):
-    """``np.nanmedian(x, axis)``: the mean of the two middle finite values (the middle one
-    for an odd count)."""
-    return _order_statistics(x, axis, lambda n: ((n - 1) // 2, n // 2))
-
-
-def _upper_quartile(x, axis: int):
-    """The 75th percentile (the nearest lower order statistic) along ``axis``, NaNs left out."""
-    return _order_statistics(x, axis, lambda n: ((3 * (n - 1)) // 4,))
 
 
 def despike_with_warning(uv, what: str):

@@ -60,6 +60,7 @@ import numpy as np
 from vgjax import validation
 from vgjax.camera import project_points
 from vgjax.errors import InputError
+from vgjax.order_statistics import nanmedian
 from vgjax.tracking.precision import (BSPLINE_FIR, interpolant_gradients, gradient_noise_floor,
                                       image_noise_std, noise_limited_std)
 
@@ -532,10 +533,11 @@ _SECOND_PASS_MARGIN = 4
 
 
 @functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search"))
-def _lk_observations(coeffs, frame_index, corners, templ, grad, directions, offsets, starts, min_correlation, tol,
-                     max_iterations, *, size, warp, interpolation, search):
-    """Lucas–Kanade of single observations ``(frame_index[k], point k)`` of a chunk, all in
-    parallel (no frame-to-frame dependence): each in a window cut around its start.
+def _lk_observations(coeffs, frame_index, point_index, corners, templ, grad, directions, offsets, starts,
+                     min_correlation, tol, max_iterations, *, size, warp, interpolation, search):
+    """Lucas–Kanade of single observations ``(frame_index[k], point_index[k])`` of a chunk
+    (the points' arrays ``corners`` ... ``offsets`` whole, gathered here), all in parallel (no
+    frame-to-frame dependence): each in a window cut around its start ``starts[k]``.
     Returns :func:`_lk_point`'s outputs, each with a leading axis of the observations."""
     h, w = size
     m = search + _SECOND_PASS_MARGIN
@@ -550,7 +552,7 @@ def _lk_observations(coeffs, frame_index, corners, templ, grad, directions, offs
         inside = jnp.all(origin >= 0) & (origin[0] + shape[1] <= coeffs.shape[2]) & (origin[1] + shape[0] <= coeffs.shape[1])
         return d, zncc, std, good & inside, running & inside  # (a window that dynamic_slice would shift is no answer)
 
-    return jax.vmap(one)(frame_index, corners, templ, grad, directions, offsets, starts)
+    return jax.vmap(one)(frame_index, *(a[point_index] for a in (corners, templ, grad, directions, offsets)), starts)
 
 
 @functools.partial(jax.jit, static_argnames=("size", "one_d"))
@@ -675,9 +677,9 @@ def _refit_observations(arrays, t_sel, p_sel, d0, results, min_correlation, sear
         pad = (1 << int(np.ceil(np.log2(n)))) - n
         t_pad, p_pad = np.r_[t_blk, np.full(pad, t_blk[0])], np.r_[p_blk, np.full(pad, p_blk[0])]
         d_pad = np.r_[d0[a:a + n], np.repeat(d0[a:a + 1], pad, axis=0)]
-        *again, still = _lk_observations(coeffs, jnp.asarray(t_pad, dtype=jnp.int32), corners[p_pad], templ[p_pad],
-                                         grad[p_pad], directions[p_pad], offsets[p_pad], jnp.asarray(d_pad),
-                                         min_correlation, TOL_PX, jnp.int32(max_iterations), search=search, **kw)
+        *again, still = _lk_observations(coeffs, t_pad.astype(np.int32), p_pad.astype(np.int32), corners, templ, grad,
+                                         directions, offsets, d_pad, min_correlation, TOL_PX,
+                                         np.int32(max_iterations), search=search, **kw)
         for full, part in zip(results, again):
             full[t_blk, p_blk] = np.asarray(part)[:n]
         running[a:a + n] = np.asarray(still)[:n]
@@ -792,9 +794,7 @@ def _floor_reference_std(std):
     over the record: a reference frame matches its own template (residual 0, so a std of
     0) though its position carries one image's noise — half the variance of the others',
     whose residuals hold two images' noise. NaN (lost) stays NaN, inf stays inf."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # points lost in every frame
-        typical = np.nanmedian(std, axis=1, keepdims=True)
+    typical = np.expand_dims(nanmedian(std, axis=1), 1)  # NaN for points lost in every frame
     return np.maximum(std, typical / np.sqrt(2.0))
 
 
