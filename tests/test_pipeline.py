@@ -105,11 +105,11 @@ def test_despike_keeps_a_mode_ringing_near_nyquist():
 
 def test_sort_based_order_statistics_are_numpys():
     """The sort-based median and upper quartile (the Hampel filter's, the tracker's noise
-    floor's) equal np.nanmedian and np.nanpercentile(method="lower"), NaNs, infinities and
-    all-NaN rows included."""
+    floor's) and the running median equal np.nanmedian and np.nanpercentile(method="lower"),
+    NaNs, infinities and all-NaN rows included."""
     import warnings
 
-    from vgjax.order_statistics import nan_upper_quartile, nanmedian
+    from vgjax.order_statistics import nan_upper_quartile, nanmedian, running_nanmedian
 
     rng = np.random.default_rng(0)
     for shape, axis in [((3, 50, 4, 2, 7), -1), ((2, 101, 5, 2), 1), ((4, 6), 0), ((1, 75, 40, 2), 1)]:
@@ -122,6 +122,9 @@ def test_sort_based_order_statistics_are_numpys():
             np.testing.assert_array_equal(nanmedian(x, axis), np.nanmedian(x, axis=axis))
             np.testing.assert_array_equal(nan_upper_quartile(x, axis),
                                           np.nanpercentile(x, 75, axis=axis, method="lower"))
+            for window in [w for w in (3, 7, 13) if w <= shape[axis]]:  # the network's; np.sort's beyond 11
+                windows = np.lib.stride_tricks.sliding_window_view(x, window, axis=axis)
+                np.testing.assert_array_equal(running_nanmedian(x, window, axis), np.nanmedian(windows, axis=-1))
 
 
 def test_despike_drops_mistracks_only():

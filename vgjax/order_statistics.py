@@ -8,7 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["order_statistics", "nanmedian", "nan_upper_quartile"]
+__all__ = ["order_statistics", "nanmedian", "nan_upper_quartile", "running_nanmedian"]
+
+#: :func:`running_nanmedian` sorts windows up to this long by a network of elementwise
+#: minima and maxima (whole arrays at a time), longer ones by ``np.sort``.
+NETWORK_MAX_WINDOW = 11
+_NETWORK_BLOCK = 32768  # values per block of the network (256 kB: in the cache)
 
 
 def order_statistics(x, axis: int, ranks):
@@ -31,3 +36,37 @@ def nan_upper_quartile(x, axis: int):
     """The 75th percentile, the nearest lower order statistic (``np.nanpercentile(x, 75,
     axis=axis, method="lower")``), NaNs left out."""
     return order_statistics(x, axis, lambda n: ((3 * (n - 1)) // 4,))
+
+
+def running_nanmedian(x, window: int, axis: int):
+    """The median of every ``window`` consecutive values of ``x`` along ``axis`` (the
+    windows of ``np.lib.stride_tricks.sliding_window_view(x, window, axis)``), NaNs left
+    out: ``np.nanmedian`` of each window, that axis ``window - 1`` shorter.
+
+    Short windows (up to :data:`NETWORK_MAX_WINDOW`) are sorted by an odd-even
+    transposition network (Knuth, TAOCP vol. 3, Sec. 5.3.4) of elementwise minima and
+    maxima over the ``window`` shifted arrays, NaNs as ``+inf`` so that they sort last, in
+    blocks of the output small enough to stay in the cache; then, as
+    :func:`order_statistics`, the middle values by the count of non-NaN ones.
+    """
+    x = np.moveaxis(np.asarray(x, float), axis, 0)
+    if window > NETWORK_MAX_WINDOW:
+        windows = np.lib.stride_tricks.sliding_window_view(x, window, axis=0)
+        return np.moveaxis(nanmedian(windows, -1), 0, axis)
+    n_out = x.shape[0] - window + 1
+    missing = np.isnan(x)
+    values = np.where(missing, np.inf, x)
+    count = sum(~missing[k:k + n_out] for k in range(window))
+    out = np.empty((n_out, *x.shape[1:]))
+    step = max(1, _NETWORK_BLOCK // max(1, int(np.prod(x.shape[1:]))))
+    for a in range(0, n_out, step):
+        b = min(a + step, n_out)
+        rows = [values[a + k:b + k] for k in range(window)]
+        for rnd in range(window):
+            for k in range(rnd % 2, window - 1, 2):
+                rows[k], rows[k + 1] = np.minimum(rows[k], rows[k + 1]), np.maximum(rows[k], rows[k + 1])
+        ordered, n = np.stack(rows), count[a:b]
+        lo = np.take_along_axis(ordered, (np.maximum(n - 1, 0) // 2)[None], axis=0)[0]
+        hi = np.take_along_axis(ordered, (n // 2)[None], axis=0)[0]
+        out[a:b] = np.where(n > 0, (lo + hi) / 2, np.nan)
+    return np.moveaxis(out, 0, axis)

@@ -11,7 +11,7 @@ from vgjax import validation
 from vgjax.eigensystem import Modes
 from vgjax.errors import GeometryWarning, IllConditionedWarning, InputError, VgjaxWarning
 from vgjax.linalg import few_blas_threads
-from vgjax.order_statistics import nan_upper_quartile, nanmedian
+from vgjax.order_statistics import nan_upper_quartile, nanmedian, running_nanmedian
 from vgjax.stabilization_diagram import identify
 from vgjax.triangulation import triangulate, triangulation_angle, undetermined_message
 
@@ -90,11 +90,10 @@ def despike(uv, *, window: int = 7, threshold: float = 5.0, min_px: float = 1.0,
     half = window // 2
     # mirrored ends (not repeated ones): a spike in the first or last frame stays one sample of its window
     padded = np.pad(uv, ((0, 0), (half, half), (0, 0), (0, 0)), mode="reflect")
-    runs = np.lib.stride_tricks.sliding_window_view(padded, window, axis=1)  # (C, T, P, 2, window)
     n_blocks = -(-T // block)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows and blocks
-        deviation = np.abs(uv - nanmedian(runs, axis=-1))
+        deviation = np.abs(uv - running_nanmedian(padded, window, axis=1))
         sigma = 1.4826 * np.expand_dims(nanmedian(deviation, axis=1), 1)
         blocks = np.pad(deviation, ((0, 0), (0, n_blocks * block - T), (0, 0), (0, 0)), constant_values=np.nan)
         local = nan_upper_quartile(blocks.reshape(C, n_blocks, block, P, 2), axis=2) / 1.1503
