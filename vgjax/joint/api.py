@@ -35,7 +35,8 @@ from vgjax.pipeline import despike_with_warning
 from vgjax.triangulation import pixel_sqrt_information, triangulate, undetermined_coordinates, undetermined_message
 
 from vgjax.joint.signals import fit_channels, signals_model, excitation_kind
-from vgjax.joint.solve import (RAYLEIGH_MEDIAN, check_robust, core_batch, init_modes, irls, make_fit,
+from vgjax.joint.diagnostics import residual_spectrum
+from vgjax.joint.solve import (RAYLEIGH_MEDIAN, check_robust, core_batch, fit_residuals, init_modes, irls, make_fit,
                                pack_params, params_from_fit, residuals_jit, run_core, solver_settings,
                                start_poles)
 
@@ -268,12 +269,8 @@ def refine(cameras: Sequence[Camera], uv, fs: float, init: Modes | Fit, *, prior
         model = model.reweighted(sol.rms)
         sol = run(sol.params, model)
         steps = steps + sol.n_steps
-    fit = make_fit(sol, steps, model, layout, cameras, fs)
-    if undetermined is not None and undetermined.any():
-        fit = _mark_undetermined(fit, undetermined)
-    if not validation.is_traced(fit.cost):
-        _camera_health(fit, model, sol.params, fs, max_steps=max_steps, robust=robust is not None, noise_px=noise_px)
-    return fit
+    return _fit_with_health(sol, steps, model, layout, cameras, fs, noise_px=noise_px, max_steps=max_steps,
+                            undetermined=undetermined, robust=robust is not None)
 
 
 def _refine_cameras_ambient(cameras, uv, fs, init, *, prior, robust, time_offsets, intrinsics, noise_px, excitation,
@@ -332,12 +329,22 @@ def _mark_undetermined(fit: Fit, und) -> Fit:
                        (jnp.asarray(shapes), jnp.asarray(drift), jnp.asarray(X0_std)))
 
 
-def _camera_health(fit, model, params, fs, *, noise_px, what="refine", **kw):
-    """:func:`~vgjax.joint.stats.warn_health` on the pixel residuals of a cameras fit."""
-    res = model.unweighted(residuals_jit(model, params))  # (C, T, P, 2)
-    rms = float(fit.rms_px)
-    warn_health(fit, np.moveaxis(res, 1, 0), fs, rms=rms, noise=noise_px, noise_free=rms <= NOISE_FREE_PX,
-                what=what, **kw)
+def _fit_with_health(sol, steps, model, layout, cameras, fs, *, noise_px, max_steps, undetermined=None, **kw):
+    """:func:`~vgjax.joint.solve.make_fit` of a cameras solve, its undetermined coordinates
+    marked (:func:`_mark_undetermined`), then (outside ``jax.grad``)
+    :func:`~vgjax.joint.stats.warn_health` on its pixel residuals: the fit's diagnostics and
+    the health check from one evaluation of the residuals and of their spectrum."""
+    traced = validation.is_traced(sol.cost)
+    res = None if traced else fit_residuals(model, sol.params, layout)  # (T, C, P, 2) px
+    spectrum = None if traced else residual_spectrum(res, fs)
+    fit = make_fit(sol, steps, model, layout, cameras, fs, res=res, spectrum=spectrum)
+    if undetermined is not None and undetermined.any():
+        fit = _mark_undetermined(fit, undetermined)
+    if not traced:
+        rms = float(fit.rms_px)
+        warn_health(fit, res, fs, rms=rms, noise=noise_px, noise_free=rms <= NOISE_FREE_PX, max_steps=max_steps,
+                    spectrum=spectrum, **kw)
+    return fit
 
 
 def _refine_one_view(camera, uv, fs, init, *, robust, robust_scale_px, time_offsets, drift, intrinsics, noise_px,
@@ -510,9 +517,8 @@ def refine_batch(cameras: Sequence[Camera], uv, fs: float, init, *, prior: Prior
     for b in range(B):
         at = lambda a: a[b]  # noqa: E731
         sol_b, model_b = jax.tree_util.tree_map(at, sol), jax.tree_util.tree_map(at, model)
-        fits.append(make_fit(sol_b, steps[b], model_b, layout, cams, fs_))
-        _camera_health(fits[-1], model_b, sol_b.params, fs_, max_steps=max_steps, noise_px=noise_px,
-                       what=f"refine_batch: recording {b}")
+        fits.append(_fit_with_health(sol_b, steps[b], model_b, layout, cams, fs_, noise_px=noise_px,
+                                     max_steps=max_steps, what=f"refine_batch: recording {b}"))
     return stack(fits)
 
 

@@ -148,17 +148,42 @@ def chi2_survival(q, dof: int):
     return np.clip(head + tail, 0.0, 1.0)
 
 
-def _spectrum_peak(res, fs: float, frequency, damping):
-    """``(peak_hz, ratio)``: the largest local maximum of the mean residual periodogram
-    above the drift band and away from every fitted mode (as
-    :func:`vgjax.joint.stats.unexplained_peaks`), and its height over the median."""
+def residual_spectrum(res, fs: float, segments: int = 1):
+    """The mean periodogram of the channels of ``res`` (NaN as 0): Hann-windowed and
+    zero-padded 8× (a peak located to a fraction of ``1/T``), or with ``segments > 1`` a
+    Welch sum over that many half-overlapping segments (for a stationary record whose raw
+    periodogram scatters; its scale is no matter to the peak tests that use it).
+
+    Args:
+        res: ``(T, ...)`` time histories; the trailing axes are the channels. fs: Hz.
+
+    Returns:
+        ``(freq (F,) Hz, power (F,))``; ``None`` for fewer than 16 samples.
+
+    Reference: Welch 1967; Harris 1978 (the Hann window).
+    """
     r = np.nan_to_num(np.asarray(res, float)).reshape(np.shape(res)[0], -1)
-    N = r.shape[0]
-    if N < 16:
+    n_t = r.shape[0]
+    if n_t < 16:
+        return None
+    L = max(16, 2 * n_t // (segments + 1)) if segments > 1 else n_t
+    window = np.hanning(L)[:, None]
+    starts = range(0, n_t - L + 1, max(1, L // 2)) if segments > 1 else (0,)
+    power = sum(np.abs(np.fft.rfft((r[a:a + L] - r[a:a + L].mean(axis=0)) * window, n=8 * L, axis=0)) ** 2
+                for a in starts)
+    return np.fft.rfftfreq(8 * L, 1.0 / fs), np.mean(power, axis=1)
+
+
+def _spectrum_peak(res, fs: float, frequency, damping, spectrum=None):
+    """``(peak_hz, ratio)``: the largest local maximum of the mean residual periodogram
+    (``spectrum``, :func:`residual_spectrum` of ``res`` if not given) above the drift band
+    and away from every fitted mode (as :func:`vgjax.joint.stats.unexplained_peaks`), and
+    its height over the median."""
+    spectrum = residual_spectrum(res, fs) if spectrum is None else spectrum
+    if spectrum is None:
         return np.nan, np.nan
-    duration = N / fs
-    power = np.mean(np.abs(np.fft.rfft((r - r.mean(axis=0)) * np.hanning(N)[:, None], n=8 * N, axis=0)) ** 2, axis=1)
-    freq = np.fft.rfftfreq(8 * N, 1.0 / fs)
+    freq, power = spectrum
+    duration = np.shape(res)[0] / fs
     floor = np.median(power)
     if not floor > 0:
         return np.nan, np.nan
@@ -209,7 +234,7 @@ def spectral_diagnostics(standardized, data, fs: float, frequency=(), damping=()
 
 
 def residual_diagnostics(res, fs: float, frequency=(), damping=(), *, bandwidth: float = np.nan,
-                         lags: int | None = None) -> Diagnostics:
+                         lags: int | None = None, spectrum=None) -> Diagnostics:
     """Whiteness, normality and spectral checks of a fit's residuals.
 
     Args:
@@ -218,6 +243,7 @@ def residual_diagnostics(res, fs: float, frequency=(), damping=(), *, bandwidth:
         fs: sampling rate, Hz. frequency, damping: ``(n,)`` the fitted modes (Hz, ratio),
             kept out of the spectral check. bandwidth: the HAC bandwidth to record.
         lags: Ljung–Box lags (default ``min(20, N // 10)``).
+        spectrum: :func:`residual_spectrum` of ``res``, where the caller has it already.
 
     Returns:
         :class:`Diagnostics`.
@@ -226,7 +252,7 @@ def residual_diagnostics(res, fs: float, frequency=(), damping=(), *, bandwidth:
     Q, p, rho1, h = ljung_box(r, lags)
     skew, kurt, jb = _normality(r)
     level = WHITENESS_LEVEL / max(int(np.size(p)), 1)
-    peak_hz, peak_ratio = _spectrum_peak(r, fs, frequency, damping)
+    peak_hz, peak_ratio = _spectrum_peak(r, fs, frequency, damping, spectrum)
     return Diagnostics(ljung_box=Q, ljung_box_p=p, white=~(p < level), autocorrelation=rho1, skewness=skew,
                        excess_kurtosis=kurt, jarque_bera_p=jb, peak_hz=np.asarray(peak_hz),
                        peak_ratio=np.asarray(peak_ratio), bandwidth=np.asarray(float(bandwidth)), lags=h)

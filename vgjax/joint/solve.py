@@ -176,12 +176,14 @@ def _fit_arrays(params: Params, var_local, cov_model, cov_g, rms, model, n_modes
 _fit_arrays_jit = jax.jit(_fit_arrays, static_argnames=("n_modes", "n_cameras", "free", "channel_shape", "robust"))
 
 
-def make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras, fs: float) -> Fit:
+def make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras, fs: float, *, res=None, spectrum=None) -> Fit:
     """The :class:`Fit` of a solve; ``n_steps`` summed over every solve that led to it.
 
     Outside ``jax.grad`` (``sol`` concrete) the globals' covariance is the robust sandwich
     (:func:`~vgjax.joint.stats.robust_covariance`) and the residuals are checked
-    (:func:`~vgjax.joint.diagnostics.residual_diagnostics`); traced, the model-based one."""
+    (:func:`~vgjax.joint.diagnostics.residual_diagnostics`); traced, the model-based one.
+    ``res`` (time first: :func:`fit_residuals`) and their ``spectrum``
+    (:func:`~vgjax.joint.diagnostics.residual_spectrum`), where the caller has them already."""
     params = sol.params
     traced = validation.is_traced(sol.cost)
     if traced:
@@ -199,9 +201,9 @@ def make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras, fs: float)
         cameras = [Camera(K=K, dist=dist, rvec=rvec, tvec=tvec, image_size=c.image_size)
                    for (K, dist, rvec, tvec), c in zip(a["cameras"], cameras)]
     if not traced:
-        res = model.unweighted(residuals_jit(model, params))
-        res = np.moveaxis(res, 1, 0) if isinstance(model, Cameras) else res.reshape(res.shape[0], *layout.channel_shape)
-        diagnostics = residual_diagnostics(res, fs, np.asarray(a["f"]), np.asarray(a["z"]), bandwidth=bandwidth)
+        res = fit_residuals(model, params, layout) if res is None else res
+        diagnostics = residual_diagnostics(res, fs, np.asarray(a["f"]), np.asarray(a["z"]), bandwidth=bandwidth,
+                                           spectrum=spectrum)
     modes = Modes(frequency=a["f"], damping=a["z"], shapes=a["shapes"], emac=a["nan"], mpc=a["nan"],
                   frequency_std=a["f_std"], damping_std=a["z_std"])
     return Fit(modes=modes, cameras=list(cameras), X0=a["offset"], X0_std=a["offset_std"], drift=a["drift"],
@@ -211,6 +213,13 @@ def make_fit(sol: _Solution, n_steps, model, layout: Layout, cameras, fs: float)
                model_std={"frequency": a["f_model"], "damping": a["z_model"]},
                robust_std={"frequency": a["f_robust"], "damping": a["z_robust"]}, diagnostics=diagnostics,
                layout=layout)
+
+
+def fit_residuals(model, params, layout: Layout):
+    """A concrete fit's residuals in the data's units, time first: ``(T, C, P, 2)`` px for
+    :class:`~vgjax.joint.observe.Cameras`, ``(T, *channel_shape)`` for signals."""
+    res = model.unweighted(residuals_jit(model, params))
+    return np.moveaxis(res, 1, 0) if isinstance(model, Cameras) else res.reshape(res.shape[0], *layout.channel_shape)
 
 
 def robust_weights(res_norm, kind: str, scale: float):

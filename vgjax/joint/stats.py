@@ -21,6 +21,7 @@ import numpy as np
 
 from vgjax import validation, linalg
 from vgjax.errors import ConvergenceWarning, IllConditionedWarning, ModelWarning, ResolutionWarning
+from vgjax.joint.diagnostics import residual_spectrum
 from vgjax.joint.motion import Params
 from vgjax.joint.schur import prior_information, schur_solve
 
@@ -264,7 +265,7 @@ def _local_level(power, half_width: int):
 
 
 def unexplained_peaks(res, fs: float, frequency, damping=None, *, ratio: float = UNEXPLAINED_PEAK_RATIO,
-                      bands=(), segments: int = 1):
+                      bands=(), segments: int = 1, spectrum=None):
     """Frequencies (Hz) where a residual spectrum holds a peak no fitted mode explains.
 
     The Hann-windowed periodograms of every channel of ``res`` are averaged (zero-padded
@@ -279,26 +280,18 @@ def unexplained_peaks(res, fs: float, frequency, damping=None, *, ratio: float =
         res: ``(T, ...)`` residual time histories (NaN or 0 where unobserved).
         fs: sampling rate, Hz. frequency, damping: ``(n,)`` fitted modes (Hz, ratio).
         bands: ``((lo, hi), ...)`` Hz already explained (an ambient fit's bands).
+        segments: as in :func:`vgjax.joint.diagnostics.residual_spectrum`.
+        spectrum: that function's ``(freq, power)`` of ``res`` with these ``segments``,
+            where the caller has it already.
 
     Returns:
         ``(k,)`` peak frequencies, Hz, strongest first.
     """
-    r = np.nan_to_num(np.asarray(res, float)).reshape(np.shape(res)[0], -1)
-    n_t = r.shape[0]
-    if n_t < 16:
+    spectrum = residual_spectrum(res, fs, segments) if spectrum is None else spectrum
+    if spectrum is None:
         return np.zeros(0)
-    duration = n_t / fs
-    if segments > 1:
-        L = max(16, 2 * n_t // (segments + 1))
-        starts = range(0, n_t - L + 1, max(1, L // 2))
-        w = np.hanning(L)[:, None]
-        power = np.mean(sum(np.abs(np.fft.rfft((r[a:a + L] - r[a:a + L].mean(axis=0)) * w, n=8 * L, axis=0)) ** 2
-                            for a in starts), axis=1)
-        freq = np.fft.rfftfreq(8 * L, 1.0 / fs)
-    else:
-        window = np.hanning(n_t)[:, None]
-        power = np.mean(np.abs(np.fft.rfft((r - r.mean(axis=0)) * window, n=8 * n_t, axis=0)) ** 2, axis=1)
-        freq = np.fft.rfftfreq(8 * n_t, 1.0 / fs)
+    freq, power = spectrum
+    duration = np.shape(res)[0] / fs
     floor = _local_level(power, max(4, int(round(10.0 / duration / (freq[1] - freq[0])))))
     if not np.all(floor > 0):
         return np.zeros(0)
@@ -318,7 +311,8 @@ def unexplained_peaks(res, fs: float, frequency, damping=None, *, ratio: float =
 
 
 def warn_health(fit, res, fs: float, *, rms: float, noise=None, noise_free: bool = False, max_steps: int,
-                robust: bool = False, what: str = "refine", unit: str = "px", stacklevel: int = 4) -> None:
+                robust: bool = False, what: str = "refine", unit: str = "px", stacklevel: int = 4,
+                spectrum=None) -> None:
     """Say so when a fit did not converge, the data do not determine its parameters, its
     residuals show something the model misses, or a damping is not resolved.
 
@@ -328,6 +322,8 @@ def warn_health(fit, res, fs: float, *, rms: float, noise=None, noise_free: bool
         noise: the noise level the user gave (same unit), or None (then the robust
             level of ``res``). noise_free: the data have no noise to read residuals in.
         stacklevel: of the warnings, so that they name the user's call.
+        spectrum: :func:`vgjax.joint.diagnostics.residual_spectrum` of ``res`` (one
+            segment), where the caller has it already.
     """
     if not fit.converged:
         warnings.warn(f"{what} did not converge (optimistix result {int(np.asarray(fit.result))}; "
@@ -349,7 +345,8 @@ def warn_health(fit, res, fs: float, *, rms: float, noise=None, noise_free: bool
     m = fit.modes
     ambient = fit.layout.excitation == "ambient"
     peaks = () if noise_free else unexplained_peaks(res, fs, np.asarray(m.frequency), np.asarray(m.damping),
-                                                    bands=fit.layout.bands_hz, segments=16 if ambient else 1)
+                                                    bands=fit.layout.bands_hz, segments=16 if ambient else 1,
+                                                    spectrum=None if ambient else spectrum)
     duration = np.shape(res)[0] / fs
     slow = np.asarray(peaks)[np.asarray(peaks) < 5.0 / duration] if len(peaks) else np.zeros(0)
     peaks = np.asarray(peaks)[np.asarray(peaks) >= 5.0 / duration] if len(peaks) else peaks
