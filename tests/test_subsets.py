@@ -359,6 +359,28 @@ def test_second_pass_in_rounds_gives_each_observation_one_long_pass(showcase):
         np.testing.assert_allclose(rounds, single, rtol=0, atol=1e-12)
 
 
+def test_float32_coefficients_are_filtered_from_the_frames_own_type():
+    """Lucas–Kanade's float32 coefficients (LK_IMAGE_DTYPE) filtered straight from 8-bit,
+    16-bit and float64 frames equal the float64 ones to float32's rounding, and come
+    aligned for an aliasing jax.device_put; "bicubic" pads the frames as they are."""
+    from vgjax.host_transfer import ALIGNMENT
+    from vgjax.tracking import subsets
+
+    rng = np.random.default_rng(3)
+    pad = 6
+    for frames in (rng.integers(0, 256, (3, 20, 31)).astype(np.uint8), rng.integers(0, 4096, (2, 17, 24)).astype(np.uint16),
+                   rng.normal(100.0, 30.0, (2, 15, 19))):
+        double = subsets.padded_coefficients(frames, "bspline", pad)
+        single = subsets.padded_coefficients(frames, "bspline", pad, np.float32)
+        assert double.dtype == np.float64 and single.dtype == np.float32
+        assert single.shape == double.shape == (frames.shape[0], frames.shape[1] + 2 * pad, frames.shape[2] + 2 * pad)
+        assert single.ctypes.data % ALIGNMENT == 0 and double.ctypes.data % ALIGNMENT == 0
+        np.testing.assert_allclose(single, double, rtol=0, atol=2e-6 * np.abs(double).max())
+        plain = subsets.padded_coefficients(frames, "bicubic", pad, np.float32)
+        np.testing.assert_array_equal(plain[:, pad:-pad, pad:-pad], frames.astype(np.float32))
+        np.testing.assert_array_equal(plain[:, :pad, pad:-pad], np.repeat(plain[:, pad:pad + 1, pad:-pad], pad, axis=1))
+
+
 def test_few_points_in_a_large_frame_track_its_region_only(monkeypatch):
     """A few points in a large frame: the trackers prefilter and pad only the points' region
     (and a margin), with the displacements and std of the whole frame's."""
@@ -380,10 +402,12 @@ def test_few_points_in_a_large_frame_track_its_region_only(monkeypatch):
     monkeypatch.setattr(subsets, "tracked_region",
                         lambda uv0, shape, subset, pad: (slice(0, shape[0]), slice(0, shape[1])))
     whole = [tracking.track(video, uv0, method=m, subset=(9, 9)) for m in ("lk", "sof")]
-    for a, b, tol in zip(cropped, whole, (1e-5, 1e-10)):  # LK's float32 images: the crop's filter edge, rounded
+    # LK's float32 coefficients: the filter rounds a crop's columns otherwise (its vector lanes
+    # fall elsewhere), so Gauss-Newton may stop a step apart, below its tolerance TOL_PX
+    for a, b, (uv_tol, std_tol) in zip(cropped, whole, ((subsets.TOL_PX, 1e-3), (1e-10, 1e-10))):
         assert np.isfinite(a.uv).all()
-        np.testing.assert_allclose(a.uv, b.uv, rtol=0, atol=tol)
-        np.testing.assert_allclose(a.std, b.std, rtol=tol)
+        np.testing.assert_allclose(a.uv, b.uv, rtol=0, atol=uv_tol)
+        np.testing.assert_allclose(a.std, b.std, rtol=std_tol)
     np.testing.assert_allclose(cropped[0].uv[0, :, :, 0] - uv0[None, :, 0], shifts[:, None] * np.ones(len(uv0)),
                                atol=0.02)
 

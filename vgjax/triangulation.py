@@ -26,6 +26,7 @@ from vgjax import validation
 from vgjax.camera import Camera, distort, rodrigues
 from vgjax.camera import undistort as undistort_normalized
 from vgjax.errors import InputError
+from vgjax.host_transfer import to_device
 from vgjax.linalg import few_blas_threads
 
 __all__ = ["triangulate", "triangulation_angle", "pixel_sqrt_information", "undetermined_coordinates",
@@ -401,7 +402,7 @@ def triangulate(cameras: list[Camera], uv: Float[Array, "C ... 2"], *, refine_st
     K, dist, rvec, tvec = _stack_cameras(cameras)
     undistort = validation.is_traced(dist) or bool(np.any(np.asarray(dist) != 0))
     if isinstance(uv, np.ndarray):
-        uv = jax.device_put(uv)  # explicitly: 3x faster than jit's conversion of a NumPy argument
+        uv = to_device(uv)  # explicitly: several times faster than jit's conversion of a NumPy argument
     return _triangulate_kernel(K, dist, rvec, tvec, uv, sqrt_info, undistort=undistort, refine_steps=refine_steps,
                                complete=complete)
 

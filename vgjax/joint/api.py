@@ -23,6 +23,7 @@ from vgjax import validation
 from vgjax.camera import Camera
 from vgjax.eigensystem import Modes
 from vgjax.errors import IllConditionedWarning, InputError
+from vgjax.host_transfer import to_device
 from vgjax.joint.motion import Params, time_basis
 from vgjax.joint.observe import NOISE_FREE_PX, Cameras, Prior, camera_params
 from vgjax.joint.schur import global_slices
@@ -89,9 +90,9 @@ def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=
     layout = Layout(n_modes=init.n_modes, n_cameras=C, drift_degree=drift_degree, time_offsets=bool(time_offsets),
                     free_cameras=free_cameras, duration=T / fs, free_intrinsics=bool(intrinsics))
     pose0, intr0 = camera_params(cameras)
+    put = jnp.asarray if validation.is_traced(uv) else to_device  # to_device: no slow host copy of a large record
     model = Cameras(t=jnp.arange(T) / fs, drift_degree=drift_degree, duration=T / fs,
-                    uv=jnp.where(jnp.asarray(seen)[..., None], jnp.asarray(uv), 0.0),
-                    weight=jnp.asarray(seen / xp.asarray(noise_px**2, float)),
+                    uv=put(xp.where(seen[..., None], uv, 0.0)), weight=put(seen / xp.asarray(noise_px**2, float)),
                     K=jnp.stack([c.K for c in cameras]), dist=jnp.stack([c.dist for c in cameras]), pose0=pose0,
                     prior_sqrt_info=jnp.asarray(sqrt_info), intr0=intr0, intr_sqrt_info=jnp.asarray(intr_sqrt_info),
                     noise_px=jnp.asarray(noise_px, float), time_offsets=bool(time_offsets),
@@ -110,7 +111,7 @@ def _whitening(uv_std, directions, shape, seen):
     if not np.any(info > 0):
         raise InputError("uv_std: no observed component has a finite uncertainty")
     noise_px = float(np.sqrt(np.sum(info > 0) / np.sum(info)))
-    return jnp.asarray(L * noise_px), noise_px
+    return to_device(L * noise_px), noise_px
 
 
 def _initial_params(cameras, uv, fs, init: Modes, layout: Layout, model: Cameras) -> Params:

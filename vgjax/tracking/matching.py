@@ -322,7 +322,7 @@ def match_subsets(cameras, frames, uv, *, subset=(21, 21), depth_range_mm=None, 
         found = np.nonzero(inside0 & np.isfinite(starts[:, 0]))[0]
         if found.size:
             pad = max(h, w) + 4
-            coeffs = jnp.asarray(padded_coefficients(img[None], interpolation, pad)[0])
+            coeffs = jax.device_put(padded_coefficients(img[None], interpolation, pad)[0])
             sel = np.searchsorted(todo, found)
             n_pad = -(-sel.size // _MATCH_BLOCK) * _MATCH_BLOCK
             padded = np.r_[sel, np.full(n_pad - sel.size, sel[0])]  # whole blocks: one compiled size

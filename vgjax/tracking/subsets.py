@@ -60,6 +60,7 @@ import numpy as np
 from vgjax import validation
 from vgjax.camera import project_points
 from vgjax.errors import InputError
+from vgjax.host_transfer import aligned_empty
 from vgjax.order_statistics import nanmedian
 from vgjax.tracking.precision import (BSPLINE_FIR, interpolant_gradients, gradient_noise_floor,
                                       image_noise_std, noise_limited_std)
@@ -280,20 +281,28 @@ def _kernel_weights(f, interpolation: str):
     return jnp.stack([far(1 + f), near(f), near(1 - f), far(2 - f)])
 
 
-def padded_coefficients(frames, interpolation, pad: int) -> np.ndarray:
-    """``(n, H + 2 pad, W + 2 pad)`` float64 interpolation coefficients of ``(n, H, W)``
-    frames, each edge repeated ``pad`` px outwards: the cubic B-spline prefilter (mirror
-    boundaries, a separable FIR) for ``"bspline"``, the frames themselves for ``"bicubic"``
-    or ``None``. Filtered straight into the padded array (one pass, no intermediate copies)."""
+def padded_coefficients(frames, interpolation, pad: int, dtype=np.float64) -> np.ndarray:
+    """``(n, H + 2 pad, W + 2 pad)`` interpolation coefficients of ``(n, H, W)`` frames in
+    ``dtype`` (float64 or float32: Lucas–Kanade's :data:`LK_IMAGE_DTYPE`), each edge repeated
+    ``pad`` px outwards: the cubic B-spline prefilter (mirror boundaries, a separable FIR) for
+    ``"bspline"``, the frames themselves for ``"bicubic"`` or ``None``. Filtered straight from
+    the frames' own type (8- and 16-bit or float32 samples) into the padded array, in
+    ``dtype`` (one pass, no intermediate copies), aligned so that ``jax.device_put`` on the CPU
+    takes it without a copy (:mod:`vgjax.host_transfer`)."""
     import cv2
 
     frames = np.asarray(frames)
+    dtype = np.dtype(dtype)
     n, H, W = frames.shape
-    out = np.empty((n, H + 2 * pad, W + 2 * pad))
+    out = aligned_empty((n, H + 2 * pad, W + 2 * pad), dtype)  # jax.device_put aliases it on the CPU
     core = out[:, pad:pad + H, pad:pad + W]
     if interpolation == "bspline":
+        # OpenCV filters these source types into either depth (a float64 source: into float64 only)
+        direct = frames.dtype in (np.uint8, np.uint16, np.int16, np.float32) or frames.dtype == dtype
+        kernel = BSPLINE_FIR.astype(dtype)
+        depth = cv2.CV_32F if dtype == np.float32 else cv2.CV_64F
         for i, frame in enumerate(frames):
-            cv2.sepFilter2D(np.asarray(frame, np.float64), cv2.CV_64F, BSPLINE_FIR, BSPLINE_FIR, dst=core[i],
+            cv2.sepFilter2D(frame if direct else np.asarray(frame, dtype), depth, kernel, kernel, dst=core[i],
                             borderType=cv2.BORDER_REFLECT_101)
     else:
         core[...] = frames
@@ -760,18 +769,18 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
         d_ref = jnp.zeros((idx.size, 2))
         if method == "sof":  # the first reference and its gradients, to shift it where the motion has gone
             ref_images = np.stack([reference, *interpolant_gradients(reference, "bspline")])
-            shifted_refs = tuple(jnp.asarray(padded_coefficients(ref_images, "bspline", pad)))
+            shifted_refs = tuple(jax.device_put(padded_coefficients(ref_images, "bspline", pad)))
         for a, frames in video.chunks(chunk, start, stop, region=(rows, cols)):
             n = len(frames)
             if n < chunk:  # one compiled shape for the whole video
                 frames = np.concatenate([frames, np.repeat(frames[-1:], chunk - n, axis=0)])
             if method == "lk":
-                coeffs = jnp.asarray(padded_coefficients(frames, interpolation, pad), image_dtype)
+                coeffs = jax.device_put(padded_coefficients(frames, interpolation, pad, image_dtype))
                 (d, zncc, s, good), state = _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
                                                                 min_correlation, subset, warp, interpolation,
                                                                 int(search_px), int(max_iterations), n)
             else:
-                padded = jnp.asarray(padded_coefficients(frames, None, pad))
+                padded = jax.device_put(padded_coefficients(frames, None, pad))
                 (d, zncc, s, good), (templ, grad, d_ref) = _sof_chunk(padded, shifted_refs, corners, templ, grad,
                                                                       directions, d_ref, rereference_px,
                                                                       size=subset, one_d=direction is not None)
