@@ -34,6 +34,7 @@ import numpy as np
 
 from vgjax import validation
 from vgjax.errors import InputError
+from vgjax.host_transfer import aligned_empty
 
 __all__ = ["DisplacementField", "FieldSetup", "displacement", "displacement_chunks", "field_setup"]
 
@@ -409,10 +410,10 @@ def displacement_chunks(video, setup: FieldSetup, *, chunk_frames: int = 64, sta
     scale = jnp.asarray(scale)
     for a in range(int(start), stop, chunk_frames):
         b = min(a + chunk_frames, stop)
-        block = np.asarray(frames[a:b])[:, y:y + h, x:x + w].astype(np.float32)
-        if b - a < chunk_frames:  # one compiled size: pad the last chunk
-            block = np.concatenate([block, np.repeat(block[-1:], chunk_frames - (b - a), axis=0)])
-        previous, phase, d = _chunk_displacement(jnp.asarray(block), setup.kernels, orientation, previous, phase,
+        block = aligned_empty((chunk_frames, h, w), np.float32)  # handed to JAX without a copy on the CPU
+        block[:b - a] = np.asarray(frames[a:b])[:, y:y + h, x:x + w]
+        block[b - a:] = block[b - a - 1]  # one compiled size: the last chunk padded with its last frame
+        previous, phase, d = _chunk_displacement(jax.device_put(block), setup.kernels, orientation, previous, phase,
                                                  scale, smoothing, padding)
         yield a, np.asarray(d)[:b - a]
 
