@@ -65,5 +65,5 @@ nav:
       - Plots: api/plot.md
       - Projects and CLI: api/project.md
       - Campaigns on Dask: api/batch.md
-      - Linear algebra on the CPU, BLAS threads, host arrays: api/linalg.md
+      - "Numerics on the CPU: linear algebra, BLAS threads, order statistics, host arrays": api/linalg.md
       - Errors and warnings: api/errors.md

@@ -155,21 +155,22 @@ def test_pair_modes_by_frequency_and_shape():
 def test_eigenvalues_by_order_groups_equal_one_eig_of_every_order():
     """The orders' eigenvalue problems, factored in groups at each group's largest order:
     the eigenvalues of ``eig`` of the zero-padded matrices, genuine eigenvectors, and the
-    unit vectors ``eig`` gives the padding."""
+    unit vectors ``eig`` gives the padding; orders in any sequence (grouped as ascending)."""
     from vgjax import eigensystem
 
-    orders, N = (3, 4, 7, 8, 11, 13), 13
+    N = 13
     rng = np.random.default_rng(1)
-    masks = (np.arange(N)[None, :] < np.asarray(orders)[:, None]).astype(float)
-    A = rng.standard_normal((len(orders), N, N)) * masks[:, :, None] * masks[:, None, :]
-    z, V = jax.jit(eigensystem._eig_by_order, static_argnums=1)(jnp.asarray(A), orders)
-    z_all = np.linalg.eigvals(A)
-    for k, n in enumerate(orders):
-        np.testing.assert_allclose(np.sort_complex(np.asarray(z[k])), np.sort_complex(z_all[k]), atol=1e-12)
-        np.testing.assert_allclose(A[k] @ np.asarray(V[k]), np.asarray(V[k]) * np.asarray(z[k])[None], atol=1e-12)
-        genuine = np.abs(np.asarray(z[k])) > 0
-        assert genuine.sum() == n and np.allclose(np.abs(np.asarray(V[k]))[n:, genuine], 0.0)
-        np.testing.assert_array_equal(np.asarray(V[k])[:, ~genuine], np.eye(N)[:, n:])
+    for orders in ((3, 4, 7, 8, 11, 13), (11, 3, 13, 7, 4, 8)):
+        masks = (np.arange(N)[None, :] < np.asarray(orders)[:, None]).astype(float)
+        A = rng.standard_normal((len(orders), N, N)) * masks[:, :, None] * masks[:, None, :]
+        z, V = jax.jit(eigensystem._eig_by_order, static_argnums=1)(jnp.asarray(A), orders)
+        z_all = np.linalg.eigvals(A)
+        for k, n in enumerate(orders):
+            np.testing.assert_allclose(np.sort_complex(np.asarray(z[k])), np.sort_complex(z_all[k]), atol=1e-12)
+            np.testing.assert_allclose(A[k] @ np.asarray(V[k]), np.asarray(V[k]) * np.asarray(z[k])[None], atol=1e-12)
+            genuine = np.abs(np.asarray(z[k])) > 0
+            assert genuine.sum() == n and np.allclose(np.abs(np.asarray(V[k]))[n:, genuine], 0.0)
+            np.testing.assert_array_equal(np.asarray(V[k])[:, ~genuine], np.eye(N)[:, n:])
 
 
 def test_top_eigh_of_a_large_matrix_is_the_leading_part_of_eigh():

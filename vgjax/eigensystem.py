@@ -332,22 +332,27 @@ EIG_GROUPS = 3
 
 def _eig_by_order(A, orders: tuple[int, ...]):
     """Eigenvalues ``(K, N)`` and right eigenvectors ``(K, N, N)`` of ``A (K, N, N)``, each
-    zero outside its leading ``orders[k]`` block (``orders`` ascending): the same as
-    ``eig(A)``, in less time. ``eig``'s cost grows as the cube of the size, zeros or not, so
-    neighbouring orders are factored together at their largest order's size
+    zero outside its leading ``orders[k]`` block: the same as ``eig(A)``, in less time.
+    ``eig``'s cost grows as the cube of the size, zeros or not, so neighbouring orders (in
+    ascending order) are factored together at their largest order's size
     (:data:`EIG_GROUPS` groups); each group's eigenvalues are padded with zeros and its
     eigenvectors with unit vectors (what ``eig`` gives the zero block).
     """
     K, N = A.shape[0], A.shape[-1]
+    ascending = np.argsort(np.asarray(orders), kind="stable")
     z_all, V_all = [], []
-    for group in np.array_split(np.arange(K), min(K, EIG_GROUPS)):
-        n = min(int(orders[group[-1]]), N)
-        z, V = jax.lax.linalg.eig(A[group[0]: group[-1] + 1, :n, :n], compute_left_eigenvectors=False,
-                                  enable_eigvec_derivs=True)
+    for group in np.array_split(ascending, min(K, EIG_GROUPS)):
+        n = min(int(max(orders[k] for k in group)), N)
+        block = A[group[0]: group[-1] + 1] if np.all(np.diff(group) == 1) else A[group]
+        z, V = jax.lax.linalg.eig(block[:, :n, :n], compute_left_eigenvectors=False, enable_eigvec_derivs=True)
         z_all.append(jnp.pad(z, ((0, 0), (0, N - n))))
         unit = jnp.broadcast_to(jnp.eye(N, dtype=V.dtype)[n:], (len(group), N - n, N))
         V_all.append(jnp.concatenate([jnp.pad(V, ((0, 0), (0, 0), (0, N - n))), unit], axis=1))
-    return jnp.concatenate(z_all), jnp.concatenate(V_all)
+    z, V = jnp.concatenate(z_all), jnp.concatenate(V_all)
+    if np.any(np.diff(ascending) != 1):  # back to the orders' own sequence
+        back = np.argsort(ascending)
+        z, V = z[back], V[back]
+    return z, V
 
 
 def _modal_realization(A, O_first, O_last, x0, masks, r: int, fs, orders: tuple[int, ...]):

@@ -29,7 +29,7 @@ def aligned_empty(shape, dtype=np.float64) -> np.ndarray:
     multiple of :data:`ALIGNMENT` bytes (an empty one: as ``np.empty``)."""
     dtype = np.dtype(dtype)
     nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
-    if nbytes == 0:  # no data to align
+    if nbytes <= 0:  # no data to align (and np.empty's error for a negative size)
         return np.empty(shape, dtype)
     buffer = np.empty(nbytes + ALIGNMENT, np.uint8)
     offset = -buffer.ctypes.data % ALIGNMENT
@@ -43,7 +43,7 @@ def to_device(array):
     to ``jax.device_put`` as it is. (An array from :func:`aligned_empty` that nothing writes
     any more can go to ``jax.device_put`` directly: no copy at all.)"""
     if isinstance(array, np.ndarray) and jax.default_backend() == "cpu":
-        aligned = aligned_empty(array.shape, array.dtype)
+        aligned = aligned_empty(array.shape, array.dtype.newbyteorder("="))  # (JAX takes native order only)
         np.copyto(aligned, array)
         array = aligned
     return jax.device_put(array)

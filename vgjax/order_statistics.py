@@ -1,8 +1,9 @@
-"""Order statistics along one axis with NaNs left out, by one sort (NaNs sort last): the
-values of ``np.nanmedian`` and of ``np.nanpercentile(..., method="lower")``, several times
-faster on many short rows (where NumPy's own take a masked-array path: 9 ms against 0.9 ms
-for a median over 75 frames of 2000 points' 2 coordinates). Infinities are values, as in
-NumPy's. Used by the tracker's noise floor and by the despiking of tracks."""
+"""Order statistics along one axis with NaNs left out: the values of ``np.nanmedian`` and of
+``np.nanpercentile(..., method="lower")`` by one sort (NaNs sort last), faster on many short
+rows, where NumPy's own take a masked-array path; and a running median over short windows
+by a sorting network of elementwise minima and maxima (:func:`running_nanmedian`).
+Infinities are values, as in NumPy's. Used by the tracker's noise floor and by the
+despiking of tracks."""
 
 from __future__ import annotations
 

@@ -90,9 +90,9 @@ def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=
     layout = Layout(n_modes=init.n_modes, n_cameras=C, drift_degree=drift_degree, time_offsets=bool(time_offsets),
                     free_cameras=free_cameras, duration=T / fs, free_intrinsics=bool(intrinsics))
     pose0, intr0 = camera_params(cameras)
-    put = jnp.asarray if validation.is_traced(uv) else to_device  # to_device: no slow host copy of a large record
-    model = Cameras(t=jnp.arange(T) / fs, drift_degree=drift_degree, duration=T / fs,
-                    uv=put(xp.where(seen[..., None], uv, 0.0)), weight=put(seen / xp.asarray(noise_px**2, float)),
+    model = Cameras(t=jnp.arange(T) / fs, drift_degree=drift_degree, duration=T / fs,  # to_device: no slow host copy
+                    uv=to_device(xp.where(seen[..., None], uv, 0.0)),
+                    weight=to_device(seen / xp.asarray(noise_px**2, float)),
                     K=jnp.stack([c.K for c in cameras]), dist=jnp.stack([c.dist for c in cameras]), pose0=pose0,
                     prior_sqrt_info=jnp.asarray(sqrt_info), intr0=intr0, intr_sqrt_info=jnp.asarray(intr_sqrt_info),
                     noise_px=jnp.asarray(noise_px, float), time_offsets=bool(time_offsets),

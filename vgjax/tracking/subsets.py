@@ -285,14 +285,16 @@ def padded_coefficients(frames, interpolation, pad: int, dtype=np.float64) -> np
     """``(n, H + 2 pad, W + 2 pad)`` interpolation coefficients of ``(n, H, W)`` frames in
     ``dtype`` (float64 or float32: Lucas–Kanade's :data:`LK_IMAGE_DTYPE`), each edge repeated
     ``pad`` px outwards: the cubic B-spline prefilter (mirror boundaries, a separable FIR) for
-    ``"bspline"``, the frames themselves for ``"bicubic"`` or ``None``. Filtered straight from
-    the frames' own type (8- and 16-bit or float32 samples) into the padded array, in
-    ``dtype`` (one pass, no intermediate copies), aligned so that ``jax.device_put`` on the CPU
-    takes it without a copy (:mod:`vgjax.host_transfer`)."""
+    ``"bspline"``, the frames themselves for ``"bicubic"`` or ``None``. Filtered into the
+    padded array in ``dtype``, straight from 8- and 16-bit or float32 samples (other types are
+    converted to ``dtype`` a frame at a time first), aligned so that ``jax.device_put`` on the
+    CPU takes it without a copy (:mod:`vgjax.host_transfer`)."""
     import cv2
 
     frames = np.asarray(frames)
     dtype = np.dtype(dtype)
+    if dtype not in (np.float32, np.float64):
+        raise InputError(f"dtype must be float32 or float64, got {dtype}")
     n, H, W = frames.shape
     out = aligned_empty((n, H + 2 * pad, W + 2 * pad), dtype)  # jax.device_put aliases it on the CPU
     core = out[:, pad:pad + H, pad:pad + W]
