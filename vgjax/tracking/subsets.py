@@ -377,11 +377,14 @@ def _coarse_search(coeffs, corner, d0, templ_zm, templ_norm, size, search: int):
     return d0 + jnp.array([du, dv], dtype=d0.dtype)
 
 
-def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, interpolation, max_iterations, tol):
+def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, interpolation, max_iterations, tol,
+                    one_d_only: bool = False):
     """Inverse-compositional Gauss–Newton, translation warp, ZNSSD (per point).
 
     ``grad (N, 2)`` template gradients, ``direction (2,)`` zeros for 2-D, else the unit
-    vector of the 1-D mode. Returns ``(d (2,), zncc, std (2,), converged, last)``, ``last``
+    vector of the 1-D mode; ``one_d_only`` (static): every point is in the 1-D mode, whose
+    step is rank one, ``n (g_n . e) / |g_n|^2`` with ``g_n = grad n`` (what ``H^-1 sd^T e``
+    is there; one reduction instead of a batched product). Returns ``(d (2,), zncc, std (2,), converged, last)``, ``last``
     the size of the last step, px (above ``tol``: the iterations ran out)."""
     templ_zm, templ_norm = _zero_mean(templ)
     one_d = jnp.any(direction != 0)
@@ -395,9 +398,13 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
                                        direction[::-1] * jnp.array([1.0, -1.0])) * jnp.trace(H), H)
     Hinv = jnp.linalg.inv(H)
 
+    gn = grad @ direction.astype(grad.dtype)  # (N,) the 1-D mode's steepest descent
+    gn_norm2 = jnp.sum(gn.astype(jnp.float64) ** 2)
+
     def step(d):
         e, zncc = _znssd_residual(_sample_shifted(coeffs, corner, d, size, interpolation).ravel(), templ_zm, templ_norm)
-        return Hinv @ (sd.T @ e), e, zncc
+        delta = direction * (jnp.sum(gn * e) / gn_norm2) if one_d_only else Hinv @ (sd.T @ e)
+        return delta, e, zncc
 
     def body(state):
         d, _, it = state
@@ -493,18 +500,19 @@ class SubsetSetup:
             self.near_sign_boundary = free & near
 
 
-@functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "max_iterations"))
+@functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "max_iterations", "one_d"))
 def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, tol, *, size, warp,
-              interpolation, search, max_iterations):
+              interpolation, search, max_iterations, one_d=False):
     """Lucas–Kanade over a chunk of frames ``coeffs (n, Hp, Wp)``: scan over frames, vmap over
     points (``offsets (P, 2)``: each point's place in its subset, px, from its centre).
     ``state = (d, v)``: each point's last good displacement and its velocity per
     frame, ``(P, 2)`` px; a frame starts at ``d + v`` (vibration is smooth at high frame
-    rates: fewer iterations). Returns per frame ``d (n, P, 2)``, ``zncc``, ``std``, ``good``
-    and the last state."""
+    rates: fewer iterations). ``one_d``: every point in the 1-D mode (:func:`_lk_translation`'s
+    ``one_d_only``). Returns per frame ``d (n, P, 2)``, ``zncc``, ``std``, ``good`` and the
+    last state."""
     corners_f = corners.astype(coeffs.dtype)
     point = functools.partial(_lk_point, size=size, warp=warp, interpolation=interpolation, search=search,
-                              max_iterations=max_iterations, tol=tol, min_correlation=min_correlation)
+                              max_iterations=max_iterations, tol=tol, min_correlation=min_correlation, one_d=one_d)
 
     def frame_step(carry, frame):
         d_last, v = carry
@@ -519,7 +527,7 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
 
 
 def _lk_point(frame, corner, T, G, n, offset, d0, *, size, warp, interpolation, search, max_iterations, tol,
-              min_correlation):
+              min_correlation, one_d=False):
     """One subset in one frame: coarse search (``search > 0``), then Gauss–Newton from there.
     Returns ``(d (2,), zncc, std (2,), good, running)`` of the point at ``offset`` from the
     subset's centre (the affine warp moves it by its linear part too; in the 1-D mode ``d``
@@ -531,7 +539,7 @@ def _lk_point(frame, corner, T, G, n, offset, d0, *, size, warp, interpolation, 
         d = d + (A - jnp.eye(2)) @ offset
     else:
         d, zncc, std, conv, last = _lk_translation(frame, corner, start, T, G, n, size, interpolation,
-                                                   max_iterations, tol)
+                                                   max_iterations, tol, one_d)
     d = jnp.where(jnp.any(n != 0), jnp.dot(d, n) * n, d)
     return d, zncc, std, conv & (zncc >= min_correlation) & jnp.all(jnp.isfinite(d)), last > tol
 
@@ -543,9 +551,9 @@ _OBSERVATION_BLOCK = 8192
 _SECOND_PASS_MARGIN = 4
 
 
-@functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search"))
+@functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "one_d"))
 def _lk_observations(coeffs, frame_index, point_index, corners, templ, grad, directions, offsets, starts,
-                     min_correlation, tol, max_iterations, *, size, warp, interpolation, search):
+                     min_correlation, tol, max_iterations, *, size, warp, interpolation, search, one_d=False):
     """Lucas–Kanade of single observations ``(frame_index[k], point_index[k])`` of a chunk
     (the points' arrays ``corners`` ... ``offsets`` whole, gathered here), all in parallel (no
     frame-to-frame dependence): each in a window cut around its start ``starts[k]``.
@@ -553,7 +561,7 @@ def _lk_observations(coeffs, frame_index, point_index, corners, templ, grad, dir
     h, w = size
     m = search + _SECOND_PASS_MARGIN
     point = functools.partial(_lk_point, size=size, warp=warp, interpolation=interpolation, search=search,
-                              max_iterations=max_iterations, tol=tol, min_correlation=min_correlation)
+                              max_iterations=max_iterations, tol=tol, min_correlation=min_correlation, one_d=one_d)
 
     def one(t, corner, T, G, n, offset, d0):
         origin = corner + jnp.round(d0).astype(corner.dtype) - m - 1  # the window's top-left in the frame
@@ -625,15 +633,16 @@ _FIRST_PASS_ITERATIONS = 5
 
 
 def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, size, warp,
-                       interpolation, search, max_iterations, n_frames):
+                       interpolation, search, max_iterations, n_frames, one_d=False):
     """:func:`_lk_chunk` in two passes. First all points frame by frame with few iterations
     and no coarse search; then the observations it lost (slow convergence, a fast jump, an
     occlusion), each on its own and all in parallel, with ``max_iterations`` and the coarse
     ``search``: from the first pass's estimate where it matched, else from its start. The
     common case pays for neither, and one slow subset does not hold up the others. Only the
     first ``n_frames`` frames are the video's (the rest pad the last chunk to the compiled
-    shape): the outputs keep every frame, but the padding gets no second pass."""
-    kw = dict(size=size, warp=warp, interpolation=interpolation)
+    shape): the outputs keep every frame, but the padding gets no second pass. ``one_d``:
+    every point in the 1-D mode (its rank-one step, :func:`_lk_translation`)."""
+    kw = dict(size=size, warp=warp, interpolation=interpolation, one_d=one_d)
     first = min(_FIRST_PASS_ITERATIONS, max_iterations)
     out, last = _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, TOL_PX,
                           search=0, max_iterations=first, **kw)
@@ -780,7 +789,8 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
                 coeffs = jax.device_put(padded_coefficients(frames, interpolation, pad, image_dtype))
                 (d, zncc, s, good), state = _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
                                                                 min_correlation, subset, warp, interpolation,
-                                                                int(search_px), int(max_iterations), n)
+                                                                int(search_px), int(max_iterations), n,
+                                                                one_d=direction is not None)
             else:
                 padded = jax.device_put(padded_coefficients(frames, None, pad))
                 (d, zncc, s, good), (templ, grad, d_ref) = _sof_chunk(padded, shifted_refs, corners, templ, grad,
