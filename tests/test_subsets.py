@@ -359,6 +359,34 @@ def test_second_pass_in_rounds_gives_each_observation_one_long_pass(showcase):
         np.testing.assert_allclose(rounds, single, rtol=0, atol=1e-12)
 
 
+def test_rank_one_step_of_the_1d_mode_equals_its_2d_form(showcase):
+    """In the 1-D mode the Gauss-Newton step H^-1 sd^T e is n (g_n . e) / |g_n|^2: the first
+    pass with the rank-one step (one_d=True, what track runs) gives the 2-D form's
+    displacements, correlations and std, to float32 rounding."""
+    import jax.numpy as jnp
+
+    from vgjax.tracking import subsets
+
+    frames = np.asarray(showcase[:12], dtype=np.float64)
+    size, pad = (9, 9), subsets.frame_pad((9, 9), 2)
+    uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", roi=(20, 8, 300, 28))
+    setup = subsets.SubsetSetup(frames[0], uv0, size, "gradient", pad, "bspline")
+    image = subsets.LK_IMAGE_DTYPE
+    arrays = (jnp.asarray(subsets.padded_coefficients(frames, "bspline", pad, image)),
+              jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ, image),
+              jnp.asarray(setup.grad, image), jnp.asarray(setup.directions, image), jnp.asarray(setup.offset))
+    state = (jnp.zeros((len(uv0), 2)), jnp.zeros((len(uv0), 2)))
+    runs = [subsets._lk_chunk(*arrays, state, 0.5, subsets.TOL_PX, size=size, warp="translation",
+                              interpolation="bspline", search=0, max_iterations=20, one_d=one_d)[0]
+            for one_d in (True, False)]
+    (d1, z1, s1, g1, _), (d2, z2, s2, g2, _) = ([np.asarray(x) for x in run] for run in runs)
+    np.testing.assert_array_equal(g1, g2)
+    assert g1.mean() > 0.9
+    np.testing.assert_allclose(d1[g1], d2[g1], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(z1[g1], z2[g1], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(s1[g1][:, 0], s2[g1][:, 0], rtol=1e-3)
+
+
 def test_float32_coefficients_are_filtered_from_the_frames_own_type():
     """Lucas–Kanade's float32 coefficients (LK_IMAGE_DTYPE) filtered straight from 8-bit,
     16-bit and float64 frames equal the float64 ones to float32's rounding, and come
