@@ -152,11 +152,11 @@ def roofline(name: str, count: int, repeats: int) -> dict:
 
     video = _video(name)
     points = clip_points(name, count)
-    frames = np.asarray(video[:min(len(video), 128)], dtype=np.float64)
+    frames = np.asarray(video[:min(len(video), 128)])
     pad = subsets.frame_pad(SUBSET, 2)  # track's default search_px
-    setup = subsets.SubsetSetup(frames[0], points, SUBSET, "gradient", pad, "bspline")
-    image = subsets.LK_IMAGE_DTYPE  # as track_subsets passes them
-    arrays = (jnp.asarray(subsets.padded_coefficients(frames, "bspline", pad), image),
+    setup = subsets.SubsetSetup(frames[0].astype(np.float64), points, SUBSET, "gradient", pad, "bspline")
+    image = subsets.LK_IMAGE_DTYPE  # as track_subsets makes and passes them
+    arrays = (jax.device_put(subsets.padded_coefficients(frames, "bspline", pad, image)),
               jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ, image),
               jnp.asarray(setup.grad, image), jnp.asarray(setup.directions, image), jnp.asarray(setup.offset),
               (jnp.zeros((len(points), 2)), jnp.zeros((len(points), 2))), 0.5, subsets.TOL_PX)

@@ -324,9 +324,9 @@ def _order_masks(orders, N: int, dtype):
 
 
 #: :func:`_eig_by_order` factors the orders in this many groups of neighbouring orders, each
-#: at its largest order's size. Default orders 2 .. 60, ERA's modes of 37 channels on 2 cores:
-#: 13.5 ms against 17.1 ms for all 30 at size 60, their compilation 0.03 s longer (6 groups:
-#: 14.5 ms, 0.15 s longer; each group is an eigenvalue problem of its own in the program).
+#: at its largest order's size: more groups, smaller problems but more of them to compile
+#: (each group is an eigenvalue problem of its own in the program); ``benchmarks/era_compiles.py``
+#: times ``identify`` with it.
 EIG_GROUPS = 3
 
 
@@ -342,9 +342,8 @@ def _eig_by_order(A, orders: tuple[int, ...]):
     ascending = np.argsort(np.asarray(orders), kind="stable")
     z_all, V_all = [], []
     for group in np.array_split(ascending, min(K, EIG_GROUPS)):
-        n = min(int(max(orders[k] for k in group)), N)
-        block = A[group[0]: group[-1] + 1] if np.all(np.diff(group) == 1) else A[group]
-        z, V = jax.lax.linalg.eig(block[:, :n, :n], compute_left_eigenvectors=False, enable_eigvec_derivs=True)
+        n = min(int(orders[group[-1]]), N)  # the group's largest
+        z, V = jax.lax.linalg.eig(A[group, :n, :n], compute_left_eigenvectors=False, enable_eigvec_derivs=True)
         z_all.append(jnp.pad(z, ((0, 0), (0, N - n))))
         unit = jnp.broadcast_to(jnp.eye(N, dtype=V.dtype)[n:], (len(group), N - n, N))
         V_all.append(jnp.concatenate([jnp.pad(V, ((0, 0), (0, 0), (0, N - n))), unit], axis=1))
@@ -368,8 +367,8 @@ def _modal_realization(A, O_first, O_last, x0, masks, r: int, fs, orders: tuple[
         x0: ``(K, N)`` initial states (ERA: the first Hankel column), or None (SSI-cov:
             no initial state; the shapes are then ``C v`` scaled to unit peak).
         masks: ``(K, N)`` 1 for the states of each order. r: block rows of the observability
-            matrix. fs: sampling rate, Hz. orders: the ``K`` model orders, ascending (a Python
-            tuple: the eigenvalue problems are sized by them, :func:`_eig_by_order`).
+            matrix. fs: sampling rate, Hz. orders: the ``K`` model orders (a Python tuple:
+            the eigenvalue problems are sized by them, :func:`_eig_by_order`).
 
     Returns:
         dict of ``(K, N // 2)`` arrays sorted by frequency (``shapes (K, N // 2, m)``);

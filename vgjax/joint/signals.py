@@ -20,7 +20,7 @@ from vgjax.joint.fit import Fit, Layout
 from vgjax.joint.motion import Params, log_poles, time_basis
 from vgjax.joint.observe import Signals, channel_blocks
 from vgjax.joint.stats import covariance_jit, linear_poles, modal_std, unexplained_peaks, warn_health
-from vgjax.joint.solve import (HALF_NORMAL_MEDIAN, RAYLEIGH_MEDIAN, check_robust, init_modes, irls,
+from vgjax.joint.solve import (HALF_NORMAL_MEDIAN, RAYLEIGH_MEDIAN, check_robust, fit_residuals, init_modes, irls,
                                make_fit, pack_params, params_from_fit, residuals_jit, run_core, start_poles)
 from vgjax.linalg import few_blas_threads
 
@@ -134,8 +134,8 @@ def fit_channels(y, fs, init, *, drift, noise, robust, robust_scale, max_steps, 
         scale = robust_scale / float(np.mean(noise_b)) if robust_scale else None
         sol, model, more = irls(run, sol, model, length, seen_b / noise_b**2, robust, scale, med)
         steps = steps + more
-    fit = make_fit(sol, steps, model, layout, cameras, fs)
-    res = model.unweighted(residuals_jit(model, sol.params)).reshape(T, *cs)  # data units
+    res = fit_residuals(model, sol.params, layout)  # (T, *cs) data units: the fit's diagnostics use them too
+    fit = make_fit(sol, steps, model, layout, cameras, fs, res=res)
     sigma = np.asarray(model.noise).reshape(cs)
     res_n = res / sigma
     rms_n = float(np.sqrt(np.nanmean(res_n**2)))

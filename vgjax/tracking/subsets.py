@@ -384,8 +384,9 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
     ``grad (N, 2)`` template gradients, ``direction (2,)`` zeros for 2-D, else the unit
     vector of the 1-D mode; ``one_d_only`` (static): every point is in the 1-D mode, whose
     step is rank one, ``n (g_n . e) / |g_n|^2`` with ``g_n = grad n`` (what ``H^-1 sd^T e``
-    is there; one reduction instead of a batched product). Returns ``(d (2,), zncc, std (2,), converged, last)``, ``last``
-    the size of the last step, px (above ``tol``: the iterations ran out)."""
+    is there; one reduction instead of a batched product). Returns ``(d (2,), zncc, std
+    (2,), converged, last)``, ``last`` the size of the last step, px (above ``tol``: the
+    iterations ran out)."""
     templ_zm, templ_norm = _zero_mean(templ)
     one_d = jnp.any(direction != 0)
     sd = jnp.where(one_d, (grad @ direction)[:, None] * direction[None, :], grad)  # (N, 2)
@@ -398,8 +399,9 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
                                        direction[::-1] * jnp.array([1.0, -1.0])) * jnp.trace(H), H)
     Hinv = jnp.linalg.inv(H)
 
-    gn = grad @ direction.astype(grad.dtype)  # (N,) the 1-D mode's steepest descent
-    gn_norm2 = jnp.sum(gn.astype(jnp.float64) ** 2)
+    if one_d_only:
+        gn = grad @ direction.astype(grad.dtype)  # (N,) the 1-D mode's steepest descent
+        gn_norm2 = jnp.sum(gn.astype(jnp.float64) ** 2)
 
     def step(d):
         e, zncc = _znssd_residual(_sample_shifted(coeffs, corner, d, size, interpolation).ravel(), templ_zm, templ_norm)
