@@ -54,6 +54,8 @@ def test_phantom_cine_real_file():
     assert frames.max() < 1024 and frames.std() > 10  # 10-bit values, an image with contrast
     # consecutive frames of a recording are similar, unrelated frames are not identical
     assert np.abs(frames[1].astype(float) - frames[0]).mean() < 0.2 * frames[0].std()
+    # unpacked a block at a time (io.DECODE_BLOCK) or one by one: the same frames
+    np.testing.assert_array_equal(np.stack([v[i] for i in range(0, len(v), 7)]), v[:][::7])
 
 
 @pytest.mark.parametrize("bits", [10, 12])
@@ -65,16 +67,25 @@ def test_packed_unpacking_matches_bitwise_reference(bits):
 
 @pytest.mark.parametrize("bits", [12, 16])
 def test_photron_mraw_12_and_16_bit(tmp_path, bits):
+    """Packed frames read whole, one by one, by index and as chunks of a region agree, over
+    more frames than the readers unpack at a time (io.DECODE_BLOCK)."""
     rng = np.random.default_rng(0)
-    frames = rng.integers(0, 2**12, (4, 6, 8)).astype(np.uint16)
+    n = 2 * io.DECODE_BLOCK + 5
+    frames = rng.integers(0, 2**12, (n, 6, 8)).astype(np.uint16)
     header = (BEAM / "data_showcase.cih").read_text(encoding="latin-1")
-    header = (header.replace("Total Frame : 75", "Total Frame : 4").replace("Image Width : 640", "Image Width : 8")
+    header = (header.replace("Total Frame : 75", f"Total Frame : {n}").replace("Image Width : 640", "Image Width : 8")
               .replace("Image Height : 40", "Image Height : 6").replace("Color Bit : 8", f"Color Bit : {bits}"))
     (tmp_path / "rec.cih").write_text(header, encoding="latin-1")
     data = _pack(frames.ravel(), 12) if bits == 12 else frames.astype(">u2").tobytes()
     (tmp_path / "rec.mraw").write_bytes(bytes(data))
     v = io.open_video(tmp_path / "rec.cih")
     np.testing.assert_array_equal(v[:], frames)
+    np.testing.assert_array_equal(np.stack([v[i] for i in range(n)]), frames)
+    np.testing.assert_array_equal(v[[n - 1, 3, 40]], frames[[n - 1, 3, 40]])
+    region = (slice(1, 5), slice(2, 7))
+    chunks = list(v.chunks(30, 2, n - 1, region=region))
+    assert [a for a, _ in chunks] == [2, 32, 62]
+    np.testing.assert_array_equal(np.concatenate([c for _, c in chunks]), frames[2:n - 1, 1:5, 2:7])
 
 
 def test_truncated_and_corrupt_files(tmp_path):

@@ -387,6 +387,42 @@ def test_rank_one_step_of_the_1d_mode_equals_its_2d_form(showcase):
     np.testing.assert_allclose(s1[g1][:, 0], s2[g1][:, 0], rtol=1e-3)
 
 
+def test_frames_side_by_side_give_the_frame_by_frame_first_pass(showcase):
+    """The first pass taking K frames at a time (side by side in one image, each started K
+    velocity steps ahead at most: what track does for few points) converges to the
+    frame-by-frame displacements, correlations and std on the real clip; K is 4 for few
+    points and 1 from 257 on."""
+    import jax.numpy as jnp
+
+    from vgjax.tracking import subsets
+
+    assert [subsets.frames_per_step(p) for p in (1, 50, 128, 129, 256, 257, 2000)] == [4, 4, 4, 2, 2, 1, 1]
+    frames = np.asarray(showcase[:16], dtype=np.float64)
+    size, pad = (9, 9), subsets.frame_pad((9, 9), 2)
+    uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", roi=(20, 8, 300, 28), max_points=40)
+    setup = subsets.SubsetSetup(frames[0], uv0, size, "gradient", pad, "bspline")
+    image = subsets.LK_IMAGE_DTYPE
+    arrays = (jnp.asarray(subsets.padded_coefficients(frames, "bspline", pad, image)),
+              jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ, image),
+              jnp.asarray(setup.grad, image), jnp.asarray(setup.directions, image), jnp.asarray(setup.offset))
+    state = (jnp.zeros((len(uv0), 2)), jnp.zeros((len(uv0), 2)))
+    runs = [subsets._lk_chunk(*arrays, state, 0.5, subsets.TOL_PX, size=size, warp="translation",
+                              interpolation="bspline", search=0, max_iterations=20, one_d=True, frames_per_step=k)
+            for k in (1, 4)]
+    (d1, z1, s1, g1, _), (d4, z4, s4, g4, start4) = ([np.asarray(x) for x in run[0]] for run in runs)
+    np.testing.assert_array_equal(g1, g4)
+    assert g1.mean() > 0.9
+    np.testing.assert_allclose(d4[g1], d1[g1], rtol=0, atol=subsets.TOL_PX)
+    np.testing.assert_allclose(z4[g1], z1[g1], rtol=0, atol=1e-5)
+    # (frame 0 is the template's own: a std of rounding, floored later by track)
+    np.testing.assert_allclose(s4[1:][g1[1:]][:, 0], s1[1:][g1[1:]][:, 0], rtol=1e-2)
+    # the starts: the last good displacement of the block before, k velocity steps ahead
+    v = d4[3] - d4[2]
+    np.testing.assert_allclose(start4[4:8], d4[3][None] + np.arange(1, 5)[:, None, None] * v[None], atol=1e-12)
+    for (last1, last4) in zip(runs[0][1], runs[1][1]):  # the state handed to the next chunk
+        np.testing.assert_allclose(np.asarray(last4), np.asarray(last1), rtol=0, atol=2 * subsets.TOL_PX)
+
+
 def test_float32_coefficients_are_filtered_from_the_frames_own_type():
     """Lucas–Kanade's float32 coefficients (LK_IMAGE_DTYPE) filtered straight from 8-bit,
     16-bit and float64 frames equal the float64 ones to float32's rounding, and come

@@ -35,6 +35,24 @@ _IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".pgm"}
 _VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg"}
 
 
+#: Frames that the packed formats (Photron 12-bit, Phantom 10/12-bit) unpack at a time, and
+#: that :meth:`Video.chunks` reads at a time where it keeps only a region of them (a block
+#: at once is far faster than frame by frame; the bound keeps the temporaries small).
+DECODE_BLOCK = 32
+
+
+def _in_blocks(decode, indices, shape, dtype) -> np.ndarray:
+    """``(n, *shape)`` frames ``indices`` from ``decode(block of indices)``, a
+    :data:`DECODE_BLOCK` at a time."""
+    indices = list(indices)
+    if len(indices) <= DECODE_BLOCK:
+        return decode(indices)
+    out = np.empty((len(indices), *shape), dtype)
+    for a in range(0, len(indices), DECODE_BLOCK):
+        out[a:a + DECODE_BLOCK] = decode(indices[a:a + DECODE_BLOCK])
+    return out
+
+
 class Video(abc.ABC):
     """A lazy sequence of monochrome frames (one subclass per file format).
 
@@ -111,12 +129,14 @@ class Video(abc.ABC):
             yield a, self._frames(indices) if region is None else self._region_frames(indices, region)
 
     def _region_frames(self, indices, region) -> np.ndarray:
-        """``(n, h, w)``: the ``region = (rows, columns)`` of each frame in ``indices``."""
+        """``(n, h, w)``: the ``region = (rows, columns)`` of each frame in ``indices``, read
+        :data:`DECODE_BLOCK` whole frames at a time (:meth:`_frames`)."""
         rows, cols = region
         h, w = (len(range(*cut.indices(n))) for cut, n in zip(region, self.shape))
+        indices = list(indices)
         out = np.empty((len(indices), h, w), self.dtype)
-        for k, i in enumerate(indices):
-            out[k] = self._frame(i)[rows, cols]
+        for a in range(0, len(indices), DECODE_BLOCK):
+            out[a:a + DECODE_BLOCK] = self._frames(indices[a:a + DECODE_BLOCK])[:, rows, cols]
         return out
 
     def __repr__(self) -> str:
@@ -288,9 +308,16 @@ class _Mraw(Video):
         return self._n
 
     def _frame(self, i):
+        return self._frames([i])[0]
+
+    def _frames(self, indices) -> np.ndarray:
+        return _in_blocks(self._decode, indices, self.shape, self.dtype)
+
+    def _decode(self, indices) -> np.ndarray:
+        raw = self._map[np.asarray(indices, dtype=np.intp)]  # one gather of the packed frames
         if self._bits == 12:
-            return _unpack12(np.asarray(self._map[i])).reshape(self.shape)
-        return np.asarray(self._map[i], dtype=self.dtype)
+            return _unpack12(raw).reshape(len(raw), *self.shape)
+        return np.asarray(raw, dtype=self.dtype)
 
 
 def _unpack12(b: np.ndarray) -> np.ndarray:
@@ -418,9 +445,17 @@ class _Cine(Video):
         return len(self._pointers)
 
     def _frame(self, i):
-        p = int(self._pointers[i])
-        annotation = int(np.frombuffer(self._mm, "<u4", 1, p)[0])
-        raw = np.asarray(self._mm[p + annotation:p + annotation + self._image_size])
+        return self._frames([i])[0]
+
+    def _frames(self, indices) -> np.ndarray:
+        return _in_blocks(self._decode, indices, self.shape, self.dtype)
+
+    def _decode(self, indices) -> np.ndarray:
+        raw = np.empty((len(indices), self._image_size), np.uint8)  # the packed frames, unpacked at once
+        for k, i in enumerate(indices):
+            p = int(self._pointers[i])
+            annotation = int(np.frombuffer(self._mm, "<u4", 1, p)[0])
+            raw[k] = self._mm[p + annotation:p + annotation + self._image_size]
         if self._bits == 10:
             img = _unpack10(raw)
         elif self._bits == 12:
@@ -429,8 +464,8 @@ class _Cine(Video):
             img = raw.view("<u2")
         else:
             img = raw
-        img = img.reshape(self.shape)
-        return np.ascontiguousarray(img[::-1]) if self._bottom_up else img
+        img = img.reshape(len(raw), *self.shape)
+        return np.ascontiguousarray(img[:, ::-1]) if self._bottom_up else img
 
 
 # -- image sequences and ordinary video files ---------------------------------------------

@@ -286,9 +286,11 @@ def padded_coefficients(frames, interpolation, pad: int, dtype=np.float64) -> np
     ``dtype`` (float64 or float32: Lucas–Kanade's :data:`LK_IMAGE_DTYPE`), each edge repeated
     ``pad`` px outwards: the cubic B-spline prefilter (mirror boundaries, a separable FIR) for
     ``"bspline"``, the frames themselves for ``"bicubic"`` or ``None``. Filtered into the
-    padded array in ``dtype``, straight from 8- and 16-bit or float32 samples (other types are
-    converted to ``dtype`` a frame at a time first), aligned so that ``jax.device_put`` on the
-    CPU takes it without a copy (:mod:`vgjax.host_transfer`)."""
+    padded array in ``dtype``, straight from 8-bit, signed 16-bit or float32 samples (other
+    types, unsigned 16-bit among them, are converted to ``dtype`` a frame at a time first:
+    OpenCV filters unsigned 16-bit samples into floats more slowly than it converts them and
+    filters floats), aligned so that ``jax.device_put`` on the CPU takes it without a copy
+    (:mod:`vgjax.host_transfer`)."""
     import cv2
 
     frames = np.asarray(frames)
@@ -299,8 +301,8 @@ def padded_coefficients(frames, interpolation, pad: int, dtype=np.float64) -> np
     out = aligned_empty((n, H + 2 * pad, W + 2 * pad), dtype)  # jax.device_put aliases it on the CPU
     core = out[:, pad:pad + H, pad:pad + W]
     if interpolation == "bspline":
-        # OpenCV filters these source types into either depth (a float64 source: into float64 only)
-        direct = frames.dtype in (np.uint8, np.uint16, np.int16, np.float32) or frames.dtype == dtype
+        # OpenCV filters these source types into either depth at its float speed
+        direct = frames.dtype in (np.uint8, np.int16, np.float32) or frames.dtype == dtype
         kernel = BSPLINE_FIR.astype(dtype)
         depth = cv2.CV_32F if dtype == np.float32 else cv2.CV_64F
         for i, frame in enumerate(frames):
@@ -502,30 +504,46 @@ class SubsetSetup:
             self.near_sign_boundary = free & near
 
 
-@functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "max_iterations", "one_d"))
+@functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "max_iterations", "one_d",
+                                             "frames_per_step"))
 def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, tol, *, size, warp,
-              interpolation, search, max_iterations, one_d=False):
+              interpolation, search, max_iterations, one_d=False, frames_per_step=1):
     """Lucas–Kanade over a chunk of frames ``coeffs (n, Hp, Wp)``: scan over frames, vmap over
     points (``offsets (P, 2)``: each point's place in its subset, px, from its centre).
     ``state = (d, v)``: each point's last good displacement and its velocity per
     frame, ``(P, 2)`` px; a frame starts at ``d + v`` (vibration is smooth at high frame
-    rates: fewer iterations). ``one_d``: every point in the 1-D mode (:func:`_lk_translation`'s
-    ``one_d_only``). Returns per frame ``d (n, P, 2)``, ``zncc``, ``std``, ``good`` and the
-    last state."""
-    corners_f = corners.astype(coeffs.dtype)
+    rates: fewer iterations). ``frames_per_step = K`` (static, dividing ``n``): the scan takes
+    K frames at a time, side by side in one image, all points of all K in parallel, the k-th
+    (from 1) starting at ``d + k v`` (few points: K frames' subsets share each operation's
+    fixed cost; K = 1 is the frame-by-frame scan; :func:`frames_per_step`). ``one_d``: every
+    point in the 1-D mode (:func:`_lk_translation`'s ``one_d_only``). Returns per frame
+    ``d (n, P, 2)``, ``zncc``, ``std``, ``good``, the start, and the last state."""
     point = functools.partial(_lk_point, size=size, warp=warp, interpolation=interpolation, search=search,
                               max_iterations=max_iterations, tol=tol, min_correlation=min_correlation, one_d=one_d)
+    K, (n, Hp, Wp), P = frames_per_step, coeffs.shape, corners.shape[0]
+    # K frames side by side, (Hp, K Wp), and each point's subset in each of them: K P subsets
+    # of one image, the frame-by-frame program's shapes (a subset that left its frame's padding
+    # would read its neighbour's edge, not a clamped window: either way no match; the tracked
+    # region's margin keeps the points far inside)
+    mosaics = coeffs.reshape(n // K, K, Hp, Wp).transpose(0, 2, 1, 3).reshape(n // K, Hp, K * Wp)
+    shifts = jnp.arange(K, dtype=corners.dtype)[:, None, None] * jnp.array([Wp, 0], dtype=corners.dtype)
+    corners_f = (corners[None] + shifts).reshape(K * P, 2).astype(coeffs.dtype)
+    per_subset = tuple(jnp.tile(x, (K,) + (1,) * (x.ndim - 1)) for x in (templ, grad, directions, offsets))
+    ahead = jnp.arange(1, K + 1, dtype=jnp.float64)[:, None, None]
 
-    def frame_step(carry, frame):
+    def block_step(carry, mosaic):
         d_last, v = carry
-        start = d_last + v
-        d, zncc, std, good, _ = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0, 0))(frame, corners_f, templ, grad,
-                                                                                  directions, offsets, start)
-        ok = good[:, None]  # a lost point restarts where it was last good, at rest
-        return (jnp.where(ok, d, d_last), jnp.where(ok, d - d_last, 0.0)), (d, zncc, std, good, start)
+        start = d_last[None] + ahead * v[None]  # (K, P, 2)
+        out = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0, 0))(mosaic, corners_f, *per_subset,
+                                                                start.reshape(K * P, 2))
+        d, zncc, std, good, _ = (x.reshape(K, P, *x.shape[1:]) for x in out)
+        for k in range(K):  # a lost point restarts where it was last good, at rest
+            ok = good[k][:, None]
+            d_last, v = jnp.where(ok, d[k], d_last), jnp.where(ok, d[k] - d_last, 0.0)
+        return (d_last, v), (d, zncc, std, good, start)
 
-    state, out = jax.lax.scan(frame_step, state, coeffs)
-    return out, state
+    state, out = jax.lax.scan(block_step, state, mosaics)
+    return tuple(x.reshape(n, *x.shape[2:]) for x in out), state
 
 
 def _lk_point(frame, corner, T, G, n, offset, d0, *, size, warp, interpolation, search, max_iterations, tol,
@@ -632,14 +650,32 @@ def _sof_chunk(frames, reference, corners, templ, grad, directions, d_ref, reref
 #: Gauss–Newton iterations of the first pass over all points (most converge in 2–4 from the
 #: previous frame's displacement); the points it loses get a second pass.
 _FIRST_PASS_ITERATIONS = 5
+#: Subsets per operation below which the first pass takes several frames at a time
+#: (:func:`frames_per_step`): each of XLA's operations has a fixed cost of microseconds,
+#: which a few points' subsets of one frame do not cover.
+_SUBSETS_PER_STEP = 512
+#: At most this many frames at a time (the k-th starts k velocity steps ahead of the last
+#: good frame: further ahead, a start falls outside the basin of the optimum more often).
+_MAX_FRAMES_PER_STEP = 4
+
+
+def frames_per_step(n_points: int) -> int:
+    """Frames that the first pass of :func:`_lk_chunk` takes at a time for ``n_points``
+    points: the largest power of two up to :data:`_MAX_FRAMES_PER_STEP` that keeps
+    ``n_points`` × it within :data:`_SUBSETS_PER_STEP` (1 from 257 points on)."""
+    k = 1
+    while 2 * k <= _MAX_FRAMES_PER_STEP and 2 * k * n_points <= _SUBSETS_PER_STEP:
+        k *= 2
+    return k
 
 
 def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, size, warp,
-                       interpolation, search, max_iterations, n_frames, one_d=False):
-    """:func:`_lk_chunk` in two passes. First all points frame by frame with few iterations
-    and no coarse search; then the observations it lost (slow convergence, a fast jump, an
-    occlusion), each on its own and all in parallel, with ``max_iterations`` and the coarse
-    ``search``: from the first pass's estimate where it matched, else from its start. The
+                       interpolation, search, max_iterations, n_frames, one_d=False, frames_per_step=1):
+    """:func:`_lk_chunk` in two passes. First all points frame by frame (``frames_per_step``
+    frames at a time) with few iterations and no coarse search; then the observations it
+    lost (slow convergence, a fast jump, an occlusion), each on its own and all in parallel,
+    with ``max_iterations`` and the coarse ``search``: from the first pass's estimate where
+    it matched, else from its start. The
     common case pays for neither, and one slow subset does not hold up the others. Only the
     first ``n_frames`` frames are the video's (the rest pad the last chunk to the compiled
     shape): the outputs keep every frame, but the padding gets no second pass. ``one_d``:
@@ -647,7 +683,7 @@ def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
     kw = dict(size=size, warp=warp, interpolation=interpolation, one_d=one_d)
     first = min(_FIRST_PASS_ITERATIONS, max_iterations)
     out, last = _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, TOL_PX,
-                          search=0, max_iterations=first, **kw)
+                          search=0, max_iterations=first, frames_per_step=frames_per_step, **kw)
     d, zncc, std, good, start = (np.array(x) for x in out)
     if (search == 0 and first == max_iterations) or good[:n_frames].all():
         return (d, zncc, std, good), last
@@ -779,20 +815,22 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
         templ, grad = jnp.asarray(setup.templ, image_dtype), jnp.asarray(setup.grad, image_dtype)
         directions, offsets = jnp.asarray(setup.directions, image_dtype), jnp.asarray(setup.offset)
         state = (jnp.zeros((idx.size, 2)), jnp.zeros((idx.size, 2)))  # LK: displacement, velocity per frame
+        step = frames_per_step(idx.size) if method == "lk" else 1
+        chunk_frames = -(-chunk // step) * step  # chunks of whole steps
         d_ref = jnp.zeros((idx.size, 2))
         if method == "sof":  # the first reference and its gradients, to shift it where the motion has gone
             ref_images = np.stack([reference, *interpolant_gradients(reference, "bspline")])
             shifted_refs = tuple(jax.device_put(padded_coefficients(ref_images, "bspline", pad)))
-        for a, frames in video.chunks(chunk, start, stop, region=(rows, cols)):
+        for a, frames in video.chunks(chunk_frames, start, stop, region=(rows, cols)):
             n = len(frames)
-            if n < chunk:  # one compiled shape for the whole video
-                frames = np.concatenate([frames, np.repeat(frames[-1:], chunk - n, axis=0)])
+            if n < chunk_frames:  # one compiled shape for the whole video
+                frames = np.concatenate([frames, np.repeat(frames[-1:], chunk_frames - n, axis=0)])
             if method == "lk":
                 coeffs = jax.device_put(padded_coefficients(frames, interpolation, pad, image_dtype))
                 (d, zncc, s, good), state = _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
                                                                 min_correlation, subset, warp, interpolation,
                                                                 int(search_px), int(max_iterations), n,
-                                                                one_d=direction is not None)
+                                                                one_d=direction is not None, frames_per_step=step)
             else:
                 padded = jax.device_put(padded_coefficients(frames, None, pad))
                 (d, zncc, s, good), (templ, grad, d_ref) = _sof_chunk(padded, shifted_refs, corners, templ, grad,
