@@ -513,7 +513,7 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
     ``state = (d, v)``: each point's last good displacement and its velocity per
     frame, ``(P, 2)`` px; a frame starts at ``d + v`` (vibration is smooth at high frame
     rates: fewer iterations). ``frames_per_step = K`` (static, dividing ``n``): the scan takes
-    K frames at a time, side by side in one image, all points of all K in parallel, the k-th
+    K frames at a time, stacked in one image, all points of all K in parallel, the k-th
     (from 1) starting at ``d + k v`` (few points: K frames' subsets share each operation's
     fixed cost; K = 1 is the frame-by-frame scan; :func:`frames_per_step`). ``one_d``: every
     point in the 1-D mode (:func:`_lk_translation`'s ``one_d_only``). Returns per frame
@@ -521,12 +521,12 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
     point = functools.partial(_lk_point, size=size, warp=warp, interpolation=interpolation, search=search,
                               max_iterations=max_iterations, tol=tol, min_correlation=min_correlation, one_d=one_d)
     K, (n, Hp, Wp), P = frames_per_step, coeffs.shape, corners.shape[0]
-    # K frames side by side, (Hp, K Wp), and each point's subset in each of them: K P subsets
-    # of one image, the frame-by-frame program's shapes (a subset that left its frame's padding
-    # would read its neighbour's edge, not a clamped window: either way no match; the tracked
-    # region's margin keeps the points far inside)
-    mosaics = coeffs.reshape(n // K, K, Hp, Wp).transpose(0, 2, 1, 3).reshape(n // K, Hp, K * Wp)
-    shifts = jnp.arange(K, dtype=corners.dtype)[:, None, None] * jnp.array([Wp, 0], dtype=corners.dtype)
+    # K frames one above the other, (K Hp, Wp) (a reshape, no copy), and each point's subset in
+    # each of them: K P subsets of one image, the frame-by-frame program's shapes (a subset that
+    # left its frame's padding would read its neighbour's edge, not a clamped window: either
+    # way no match; the tracked region's margin keeps the points far inside)
+    mosaics = coeffs.reshape(n // K, K * Hp, Wp)
+    shifts = jnp.arange(K, dtype=corners.dtype)[:, None, None] * jnp.array([0, Hp], dtype=corners.dtype)
     corners_f = (corners[None] + shifts).reshape(K * P, 2).astype(coeffs.dtype)
     per_subset = tuple(jnp.tile(x, (K,) + (1,) * (x.ndim - 1)) for x in (templ, grad, directions, offsets))
     ahead = jnp.arange(1, K + 1, dtype=jnp.float64)[:, None, None]
