@@ -12,8 +12,9 @@ the same for both tools, 9 × 9 subsets (pyidi's `roi_size`):
    its range over `--rounds` rounds.
 2. **The roofline of one subset evaluation** (sample the frame at a subset's displacement
    by 4 × 4-tap B-spline interpolation, its ZNSSD residual, the Gauss–Newton step): the
-   first pass's time per evaluation in the 1-D mode (its rank-one step), the slope of its time over 1 and 5 iterations, against
-   its arithmetic (`8 h (w + 3) + 8 h w` flops of the separable interpolation, `21 h w` of
+   frame-by-frame first pass's time per evaluation in the 1-D mode (its rank-one step; track
+   takes up to 4 frames at a time for up to 256 points, `subsets.frames_per_step`), the
+   slope of its time over 1 and 5 iterations, against its arithmetic (`8 h (w + 3) + 8 h w` flops of the separable interpolation, `21 h w` of
    the residual and the step) at the machine's matrix-product rate in the tracker's image
    dtype (`vgjax.tracking.subsets.LK_IMAGE_DTYPE`, float32), and its window read
    (`(h + 3)(w + 3)` values of it) at the read bandwidth (both measured in the same run;

@@ -387,8 +387,8 @@ def test_rank_one_step_of_the_1d_mode_equals_its_2d_form(showcase):
     np.testing.assert_allclose(s1[g1][:, 0], s2[g1][:, 0], rtol=1e-3)
 
 
-def test_frames_side_by_side_give_the_frame_by_frame_first_pass(showcase):
-    """The first pass taking K frames at a time (side by side in one image, each started K
+def test_frames_stacked_in_one_image_give_the_frame_by_frame_first_pass(showcase):
+    """The first pass taking K frames at a time (stacked in one image, each started K
     velocity steps ahead at most: what track does for few points) converges to the
     frame-by-frame displacements, correlations and std on the real clip; K is 4 for few
     points and 1 from 257 on."""
