@@ -423,6 +423,26 @@ def test_frames_stacked_in_one_image_give_the_frame_by_frame_first_pass(showcase
         np.testing.assert_allclose(np.asarray(last4), np.asarray(last1), rtol=0, atol=2 * subsets.TOL_PX)
 
 
+def test_only_the_1d_mode_takes_frames_several_at_a_time(showcase, monkeypatch):
+    """A few points in the 2-D mode go frame by frame (on stripes a 2-D solve drifts along
+    them, and k steps ahead would carry the drift); in the 1-D mode they take several frames
+    at a time, to the same displacements within the solver's tolerance."""
+    from vgjax.tracking import subsets
+
+    video = io.ArrayVideo(np.asarray(showcase[:24]), showcase.fs)
+    uv0 = tracking.select_points(video[0], subset=(9, 9), direction="gradient", max_points=30)
+    runs = {}
+    for k in (None, 1):
+        if k is not None:
+            monkeypatch.setattr(subsets, "frames_per_step", lambda n: 1)
+        runs[k] = [tracking.track(video, uv0, method="lk", direction=d, subset=(9, 9)).uv for d in (None, "gradient")]
+    np.testing.assert_array_equal(runs[None][0], runs[1][0])  # 2-D: the same program
+    ok = np.isfinite(runs[1][1])
+    np.testing.assert_array_equal(ok, np.isfinite(runs[None][1]))
+    assert not np.array_equal(runs[None][1], runs[1][1])  # 1-D: four frames at a time
+    np.testing.assert_allclose(runs[None][1][ok], runs[1][1][ok], rtol=0, atol=subsets.TOL_PX)
+
+
 def test_float32_coefficients_are_filtered_from_the_frames_own_type():
     """Lucas–Kanade's float32 coefficients (LK_IMAGE_DTYPE) filtered straight from 8-bit,
     16-bit and float64 frames equal the float64 ones to float32's rounding, and come

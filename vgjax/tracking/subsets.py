@@ -661,8 +661,9 @@ _MAX_FRAMES_PER_STEP = 4
 
 def frames_per_step(n_points: int) -> int:
     """Frames that the first pass of :func:`_lk_chunk` takes at a time for ``n_points``
-    points: the largest power of two up to :data:`_MAX_FRAMES_PER_STEP` that keeps
-    ``n_points`` × it within :data:`_SUBSETS_PER_STEP` (1 from 257 points on)."""
+    points in the 1-D mode (:func:`track_subsets`; the 2-D mode goes frame by frame): the
+    largest power of two up to :data:`_MAX_FRAMES_PER_STEP` that keeps ``n_points`` × it
+    within :data:`_SUBSETS_PER_STEP` (1 from 257 points on)."""
     k = 1
     while 2 * k <= _MAX_FRAMES_PER_STEP and 2 * k * n_points <= _SUBSETS_PER_STEP:
         k *= 2
@@ -815,7 +816,9 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
         templ, grad = jnp.asarray(setup.templ, image_dtype), jnp.asarray(setup.grad, image_dtype)
         directions, offsets = jnp.asarray(setup.directions, image_dtype), jnp.asarray(setup.offset)
         state = (jnp.zeros((idx.size, 2)), jnp.zeros((idx.size, 2)))  # LK: displacement, velocity per frame
-        step = frames_per_step(idx.size) if method == "lk" else 1
+        # a few frames at a time in the 1-D mode only: a 2-D solve that drifts along stripes
+        # (the aperture problem) would carry its drift k steps ahead
+        step = frames_per_step(idx.size) if method == "lk" and direction is not None else 1
         chunk_frames = -(-chunk // step) * step  # chunks of whole steps
         d_ref = jnp.zeros((idx.size, 2))
         if method == "sof":  # the first reference and its gradients, to shift it where the motion has gone
