@@ -66,9 +66,10 @@ def test_packed_unpacking_matches_bitwise_reference(bits):
 
 
 @pytest.mark.parametrize("bits", [12, 16])
-def test_photron_mraw_12_and_16_bit(tmp_path, bits):
+def test_photron_mraw_12_and_16_bit(tmp_path, bits, monkeypatch):
     """Packed frames read whole, one by one, by index and as chunks of a region agree, over
-    more frames than the readers unpack at a time (io.DECODE_BLOCK)."""
+    more frames than the readers unpack at a time (io.DECODE_BLOCK, fewer for large frames:
+    io.DECODE_BLOCK_BYTES)."""
     rng = np.random.default_rng(0)
     n = 2 * io.DECODE_BLOCK + 5
     frames = rng.integers(0, 2**12, (n, 6, 8)).astype(np.uint16)
@@ -86,6 +87,11 @@ def test_photron_mraw_12_and_16_bit(tmp_path, bits):
     chunks = list(v.chunks(30, 2, n - 1, region=region))
     assert [a for a, _ in chunks] == [2, 32, 62]
     np.testing.assert_array_equal(np.concatenate([c for _, c in chunks]), frames[2:n - 1, 1:5, 2:7])
+    assert io._block_frames((4096, 4096), np.uint16) == 1 and io._block_frames((32, 256), np.uint16) == io.DECODE_BLOCK
+    monkeypatch.setattr(io, "DECODE_BLOCK_BYTES", 3 * frames[0].nbytes)  # blocks of 3 frames
+    np.testing.assert_array_equal(v[:], frames)
+    np.testing.assert_array_equal(np.concatenate([c for _, c in v.chunks(30, 2, n - 1, region=region)]),
+                                  frames[2:n - 1, 1:5, 2:7])
 
 
 def test_truncated_and_corrupt_files(tmp_path):

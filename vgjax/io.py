@@ -37,19 +37,27 @@ _VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpe
 
 #: Frames that the packed formats (Photron 12-bit, Phantom 10/12-bit) unpack at a time, and
 #: that :meth:`Video.chunks` reads at a time where it keeps only a region of them (a block
-#: at once is far faster than frame by frame; the bound keeps the temporaries small).
+#: at once is far faster than frame by frame), at most :data:`DECODE_BLOCK_BYTES` of frames.
 DECODE_BLOCK = 32
+#: The bound on a block's whole frames, bytes (large frames: fewer at a time).
+DECODE_BLOCK_BYTES = 32 * 2**20
+
+
+def _block_frames(shape, dtype) -> int:
+    """Frames of ``shape`` and ``dtype`` in one block (:data:`DECODE_BLOCK`, fewer for large frames)."""
+    frame_bytes = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    return max(1, min(DECODE_BLOCK, DECODE_BLOCK_BYTES // frame_bytes))
 
 
 def _in_blocks(decode, indices, shape, dtype) -> np.ndarray:
-    """``(n, *shape)`` frames ``indices`` from ``decode(block of indices)``, a
-    :data:`DECODE_BLOCK` at a time."""
-    indices = list(indices)
-    if len(indices) <= DECODE_BLOCK:
+    """``(n, *shape)`` frames ``indices`` from ``decode(block of indices)``, a block
+    (:func:`_block_frames`) at a time."""
+    indices, block = list(indices), _block_frames(shape, dtype)
+    if len(indices) <= block:
         return decode(indices)
     out = np.empty((len(indices), *shape), dtype)
-    for a in range(0, len(indices), DECODE_BLOCK):
-        out[a:a + DECODE_BLOCK] = decode(indices[a:a + DECODE_BLOCK])
+    for a in range(0, len(indices), block):
+        out[a:a + block] = decode(indices[a:a + block])
     return out
 
 
@@ -130,13 +138,13 @@ class Video(abc.ABC):
 
     def _region_frames(self, indices, region) -> np.ndarray:
         """``(n, h, w)``: the ``region = (rows, columns)`` of each frame in ``indices``, read
-        :data:`DECODE_BLOCK` whole frames at a time (:meth:`_frames`)."""
+        a block of whole frames at a time (:meth:`_frames`, :data:`DECODE_BLOCK`)."""
         rows, cols = region
         h, w = (len(range(*cut.indices(n))) for cut, n in zip(region, self.shape))
-        indices = list(indices)
+        indices, block = list(indices), _block_frames(self.shape, self.dtype)
         out = np.empty((len(indices), h, w), self.dtype)
-        for a in range(0, len(indices), DECODE_BLOCK):
-            out[a:a + DECODE_BLOCK] = self._frames(indices[a:a + DECODE_BLOCK])[:, rows, cols]
+        for a in range(0, len(indices), block):
+            out[a:a + block] = self._frames(indices[a:a + block])[:, rows, cols]
         return out
 
     def __repr__(self) -> str:
