@@ -676,11 +676,11 @@ def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
     frames at a time) with few iterations and no coarse search; then the observations it
     lost (slow convergence, a fast jump, an occlusion), each on its own and all in parallel,
     with ``max_iterations`` and the coarse ``search``: from the first pass's estimate where
-    it matched, else from its start. The
-    common case pays for neither, and one slow subset does not hold up the others. Only the
-    first ``n_frames`` frames are the video's (the rest pad the last chunk to the compiled
-    shape): the outputs keep every frame, but the padding gets no second pass. ``one_d``:
-    every point in the 1-D mode (its rank-one step, :func:`_lk_translation`)."""
+    it matched, else from its start. The common case pays for neither, and one slow subset
+    does not hold up the others. Only the first ``n_frames`` frames are the video's (the rest
+    pad the last chunk to the compiled shape): the outputs keep every frame, but the padding
+    gets no second pass. ``one_d``: every point in the 1-D mode (its rank-one step,
+    :func:`_lk_translation`)."""
     kw = dict(size=size, warp=warp, interpolation=interpolation, one_d=one_d)
     first = min(_FIRST_PASS_ITERATIONS, max_iterations)
     out, last = _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, TOL_PX,
