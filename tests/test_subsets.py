@@ -387,19 +387,20 @@ def test_rank_one_step_of_the_1d_mode_equals_its_2d_form(showcase):
     np.testing.assert_allclose(s1[g1][:, 0], s2[g1][:, 0], rtol=1e-3)
 
 
-def test_frames_stacked_in_one_image_give_the_frame_by_frame_first_pass(showcase):
+def test_frames_stacked_in_one_image_give_the_frame_by_frame_first_pass():
     """The first pass taking K frames at a time (stacked in one image, each started K
     velocity steps ahead at most: what track does for few points) converges to the
-    frame-by-frame displacements, correlations and std on the real clip; K is 4 for few
-    points and 1 from 257 on."""
+    frame-by-frame displacements, correlations and std on the real Phantom clip (its motion
+    is slow: the blocks are kept); K is 4 for few points and 1 from 65 on."""
     import jax.numpy as jnp
 
     from vgjax.tracking import subsets
 
-    assert [subsets.frames_per_step(p) for p in (1, 50, 128, 129, 256, 257, 2000)] == [4, 4, 4, 2, 2, 1, 1]
-    frames = np.asarray(showcase[:16], dtype=np.float64)
+    assert [subsets.frames_per_step(p) for p in (1, 50, 64, 65, 128, 2000)] == [4, 4, 4, 1, 1, 1]
+    with pytest.warns(UserWarning, match="time stamps"):  # the clip's last stamp is corrupt
+        frames = np.asarray(io.open_video(DATA / "data_small_cine.cine")[:16], dtype=np.float64)
     size, pad = (9, 9), subsets.frame_pad((9, 9), 2)
-    uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", roi=(20, 8, 300, 28), max_points=40)
+    uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", max_points=40)
     setup = subsets.SubsetSetup(frames[0], uv0, size, "gradient", pad, "bspline")
     image = subsets.LK_IMAGE_DTYPE
     arrays = (jnp.asarray(subsets.padded_coefficients(frames, "bspline", pad, image)),
@@ -416,9 +417,17 @@ def test_frames_stacked_in_one_image_give_the_frame_by_frame_first_pass(showcase
     np.testing.assert_allclose(z4[g1], z1[g1], rtol=0, atol=1e-5)
     # (frame 0 is the template's own: a std of rounding, floored later by track)
     np.testing.assert_allclose(s4[1:][g1[1:]][:, 0], s1[1:][g1[1:]][:, 0], rtol=1e-2)
-    # the starts: the last good displacement of the block before, k velocity steps ahead
-    v = d4[3] - d4[2]
-    np.testing.assert_allclose(start4[4:8], d4[3][None] + np.arange(1, 5)[:, None, None] * v[None], atol=1e-12)
+    # each block's starts: k velocity steps ahead of the block before's last frame, or (where a
+    # subset ended far from its start) the frame-by-frame starts of a block solved again
+    kept = 0
+    for b in range(4, len(d4), 4):
+        v = d4[b - 1] - d4[b - 2]
+        steps = d4[b - 1][None] + np.arange(1, 5)[:, None, None] * v[None]
+        frame_by_frame = np.stack([2 * d4[t - 1] - d4[t - 2] for t in range(b, b + 4)])
+        here = np.allclose(start4[b:b + 4], steps, rtol=0, atol=1e-12)
+        assert here or np.allclose(start4[b:b + 4], frame_by_frame, rtol=0, atol=1e-12)
+        kept += here
+    assert kept >= 2
     for (last1, last4) in zip(runs[0][1], runs[1][1]):  # the state handed to the next chunk
         np.testing.assert_allclose(np.asarray(last4), np.asarray(last1), rtol=0, atol=2 * subsets.TOL_PX)
 
@@ -443,9 +452,27 @@ def test_only_the_1d_mode_takes_frames_several_at_a_time(showcase, monkeypatch):
     np.testing.assert_allclose(runs[None][1][ok], runs[1][1][ok], rtol=0, atol=subsets.TOL_PX)
 
 
+def test_steps_ahead_on_fast_stripes_fall_back_to_frame_by_frame():
+    """Stripes of a 12 px period moving 3 px at up to 0.79 px/frame: a start 4 frames ahead
+    can fall in the next stripe's basin (a whole period off). The block is then solved
+    frame by frame again, so a few points (4 frames at a time) track as frame by frame."""
+    from vgjax.tracking import subsets
+
+    rng = np.random.default_rng(1)
+    u = 3.0 * np.sin(2 * np.pi * np.arange(48) / 24)
+    xs = np.arange(260, dtype=float)
+    frames = np.stack([np.repeat((128 + 80 * np.sin(2 * np.pi * (xs - ut) / 12.0))[None], 40, 0) for ut in u])
+    video = io.ArrayVideo(np.clip(frames + rng.normal(0, 1, frames.shape), 0, 255).astype(np.uint8), 1000.0)
+    uv0 = np.stack([np.linspace(40, 220, 40), np.full(40, 20.0)], 1)
+    assert subsets.frames_per_step(len(uv0)) == 4
+    tracks = tracking.track(video, uv0, method="lk", direction="gradient", subset=(9, 9))
+    error = tracks.uv[0, :, :, 0] - uv0[None, :, 0] - u[:, None]
+    assert np.all(np.isfinite(error)) and np.abs(error).max() < 0.1
+
+
 def test_float32_coefficients_are_filtered_from_the_frames_own_type():
-    """Lucas–Kanade's float32 coefficients (LK_IMAGE_DTYPE) filtered straight from 8-bit,
-    16-bit and float64 frames equal the float64 ones to float32's rounding, and come
+    """Lucas–Kanade's float32 coefficients (LK_IMAGE_DTYPE) from 8-bit, 16-bit and float64
+    frames (the last two converted first) equal the float64 ones to float32's rounding, and come
     aligned for an aliasing jax.device_put; "bicubic" pads the frames as they are."""
     from vgjax.host_transfer import ALIGNMENT
     from vgjax.tracking import subsets

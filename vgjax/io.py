@@ -35,7 +35,7 @@ _IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".pgm"}
 _VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg"}
 
 
-#: Frames that the packed formats (Photron 12-bit, Phantom 10/12-bit) unpack at a time, and
+#: Frames that the Photron and Phantom readers read and unpack at a time, and
 #: that :meth:`Video.chunks` reads at a time where it keeps only a region of them (a block
 #: at once is far faster than frame by frame), at most :data:`DECODE_BLOCK_BYTES` of frames.
 DECODE_BLOCK = 32

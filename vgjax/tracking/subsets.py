@@ -515,32 +515,51 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
     rates: fewer iterations). ``frames_per_step = K`` (static, dividing ``n``): the scan takes
     K frames at a time, stacked in one image, all points of all K in parallel, the k-th
     (from 1) starting at ``d + k v`` (few points: K frames' subsets share each operation's
-    fixed cost; K = 1 is the frame-by-frame scan; :func:`frames_per_step`). ``one_d``: every
-    point in the 1-D mode (:func:`_lk_translation`'s ``one_d_only``). Returns per frame
-    ``d (n, P, 2)``, ``zncc``, ``std``, ``good``, the start, and the last state."""
+    fixed cost; K = 1 is the frame-by-frame scan; :func:`frames_per_step`). Unless every
+    subset of such a block is good and ends within :data:`STEP_AHEAD_TOLERANCE_PX` of its
+    start, the block is solved again frame by frame (a start k steps ahead on fast motion
+    can fall in the basin of the next stripe: a whole period off). ``one_d``: every point
+    in the 1-D mode (:func:`_lk_translation`'s ``one_d_only``). Returns per frame ``d (n, P,
+    2)``, ``zncc``, ``std``, ``good``, the start, and the last state."""
     point = functools.partial(_lk_point, size=size, warp=warp, interpolation=interpolation, search=search,
                               max_iterations=max_iterations, tol=tol, min_correlation=min_correlation, one_d=one_d)
+    points = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0, 0))
     K, (n, Hp, Wp), P = frames_per_step, coeffs.shape, corners.shape[0]
     # K frames one above the other, (K Hp, Wp) (a reshape, no copy), and each point's subset in
-    # each of them: K P subsets of one image, the frame-by-frame program's shapes (a subset that
-    # left its frame's padding would read its neighbour's edge, not a clamped window: either
-    # way no match; the tracked region's margin keeps the points far inside)
+    # each of them: K P subsets of one image, the frame-by-frame program's shapes (a subset more
+    # than the padding past its frame reads the next frame's edge instead of a clamped window)
     mosaics = coeffs.reshape(n // K, K * Hp, Wp)
     shifts = jnp.arange(K, dtype=corners.dtype)[:, None, None] * jnp.array([0, Hp], dtype=corners.dtype)
-    corners_f = (corners[None] + shifts).reshape(K * P, 2).astype(coeffs.dtype)
+    corners_f = (corners[None] + shifts).reshape(K, P, 2).astype(coeffs.dtype)
     per_subset = tuple(jnp.tile(x, (K,) + (1,) * (x.ndim - 1)) for x in (templ, grad, directions, offsets))
     ahead = jnp.arange(1, K + 1, dtype=jnp.float64)[:, None, None]
 
-    def block_step(carry, mosaic):
+    def frame_by_frame(mosaic, carry):
+        def frame_step(carry, corners_k):
+            d_last, v = carry
+            d, zncc, std, good, _ = points(mosaic, corners_k, templ, grad, directions, offsets, d_last + v)
+            ok = good[:, None]  # a lost point restarts where it was last good, at rest
+            return (jnp.where(ok, d, d_last), jnp.where(ok, d - d_last, 0.0)), (d, zncc, std, good, d_last + v)
+
+        return jax.lax.scan(frame_step, carry, corners_f)
+
+    def steps_ahead(mosaic, carry):
         d_last, v = carry
         start = d_last[None] + ahead * v[None]  # (K, P, 2)
-        out = jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0, 0))(mosaic, corners_f, *per_subset,
-                                                                start.reshape(K * P, 2))
+        out = points(mosaic, corners_f.reshape(K * P, 2), *per_subset, start.reshape(K * P, 2))
         d, zncc, std, good, _ = (x.reshape(K, P, *x.shape[1:]) for x in out)
-        for k in range(K):  # a lost point restarts where it was last good, at rest
+        for k in range(K):  # the carry as frame by frame (a frame lost inside the block leaves the starts)
             ok = good[k][:, None]
             d_last, v = jnp.where(ok, d[k], d_last), jnp.where(ok, d[k] - d_last, 0.0)
         return (d_last, v), (d, zncc, std, good, start)
+
+    def block_step(carry, mosaic):
+        if K == 1:
+            return frame_by_frame(mosaic, carry)
+        ahead_carry, out = steps_ahead(mosaic, carry)
+        d, _, _, good, start = out
+        near = good & (jnp.max(jnp.abs(d - start), axis=-1) <= STEP_AHEAD_TOLERANCE_PX)
+        return jax.lax.cond(jnp.all(near), lambda *_: (ahead_carry, out), frame_by_frame, mosaic, carry)
 
     state, out = jax.lax.scan(block_step, state, mosaics)
     return tuple(x.reshape(n, *x.shape[2:]) for x in out), state
@@ -650,24 +669,27 @@ def _sof_chunk(frames, reference, corners, templ, grad, directions, d_ref, reref
 #: Gauss–Newton iterations of the first pass over all points (most converge in 2–4 from the
 #: previous frame's displacement); the points it loses get a second pass.
 _FIRST_PASS_ITERATIONS = 5
-#: Subsets per operation below which the first pass takes several frames at a time
+#: Subsets per operation up to which the first pass takes several frames at a time
 #: (:func:`frames_per_step`): each of XLA's operations has a fixed cost of microseconds,
 #: which a few points' subsets of one frame do not cover.
-_SUBSETS_PER_STEP = 512
+_SUBSETS_PER_STEP = 256
 #: At most this many frames at a time (the k-th starts k velocity steps ahead of the last
 #: good frame: further ahead, a start falls outside the basin of the optimum more often).
 _MAX_FRAMES_PER_STEP = 4
+#: How far (px) a subset solved k frames ahead may end from its start before its block of
+#: frames is solved again frame by frame (:func:`_lk_chunk`; so is a block with a subset
+#: lost): slow motion (the common case at high frame rates) stays within it, a slip to the
+#: next stripe does not.
+STEP_AHEAD_TOLERANCE_PX = 0.25
 
 
 def frames_per_step(n_points: int) -> int:
     """Frames that the first pass of :func:`_lk_chunk` takes at a time for ``n_points``
-    points in the 1-D mode (:func:`track_subsets`; the 2-D mode goes frame by frame): the
-    largest power of two up to :data:`_MAX_FRAMES_PER_STEP` that keeps ``n_points`` × it
-    within :data:`_SUBSETS_PER_STEP` (1 from 257 points on)."""
-    k = 1
-    while 2 * k <= _MAX_FRAMES_PER_STEP and 2 * k * n_points <= _SUBSETS_PER_STEP:
-        k *= 2
-    return k
+    points in the 1-D mode (:func:`track_subsets`; the 2-D mode goes frame by frame):
+    :data:`_MAX_FRAMES_PER_STEP` where ``n_points`` × it is within :data:`_SUBSETS_PER_STEP`
+    (up to 64 points), else 1 (2 at a time was slower than 1 once the blocks that end far
+    from their starts are solved again)."""
+    return _MAX_FRAMES_PER_STEP if _MAX_FRAMES_PER_STEP * n_points <= _SUBSETS_PER_STEP else 1
 
 
 def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, size, warp,
