@@ -359,23 +359,32 @@ def test_second_pass_in_rounds_gives_each_observation_one_long_pass(showcase):
         np.testing.assert_allclose(rounds, single, rtol=0, atol=1e-12)
 
 
+def _first_pass_inputs(frames, uv0, size, pad):
+    """subsets._lk_chunk's point arrays for 1-D points ``uv0`` on ``frames`` (float32 images,
+    as track makes them) and a state at rest."""
+    import jax.numpy as jnp
+
+    from vgjax.tracking import subsets
+
+    setup = subsets.SubsetSetup(frames[0], uv0, size, "gradient", pad, "bspline")
+    image = subsets.LK_IMAGE_DTYPE
+    arrays = (jnp.asarray(subsets.padded_coefficients(frames, "bspline", pad, image)),
+              jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ, image),
+              jnp.asarray(setup.grad, image), jnp.asarray(setup.directions, image), jnp.asarray(setup.offset))
+    return arrays, (jnp.zeros((len(uv0), 2)), jnp.zeros((len(uv0), 2)))
+
+
 def test_rank_one_step_of_the_1d_mode_equals_its_2d_form(showcase):
     """In the 1-D mode the Gauss-Newton step H^-1 sd^T e is n (g_n . e) / |g_n|^2: the first
     pass with the rank-one step (one_d=True, what track runs) gives the 2-D form's
     displacements, correlations and std, to float32 rounding."""
-    import jax.numpy as jnp
 
     from vgjax.tracking import subsets
 
     frames = np.asarray(showcase[:12], dtype=np.float64)
     size, pad = (9, 9), subsets.frame_pad((9, 9), 2)
     uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", roi=(20, 8, 300, 28))
-    setup = subsets.SubsetSetup(frames[0], uv0, size, "gradient", pad, "bspline")
-    image = subsets.LK_IMAGE_DTYPE
-    arrays = (jnp.asarray(subsets.padded_coefficients(frames, "bspline", pad, image)),
-              jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ, image),
-              jnp.asarray(setup.grad, image), jnp.asarray(setup.directions, image), jnp.asarray(setup.offset))
-    state = (jnp.zeros((len(uv0), 2)), jnp.zeros((len(uv0), 2)))
+    arrays, state = _first_pass_inputs(frames, uv0, size, pad)
     runs = [subsets._lk_chunk(*arrays, state, 0.5, subsets.TOL_PX, size=size, warp="translation",
                               interpolation="bspline", search=0, max_iterations=20, one_d=one_d)[0]
             for one_d in (True, False)]
@@ -392,7 +401,6 @@ def test_frames_stacked_in_one_image_give_the_frame_by_frame_first_pass():
     velocity steps ahead at most: what track does for few points) converges to the
     frame-by-frame displacements, correlations and std on the real Phantom clip (its motion
     is slow: the blocks are kept); K is 4 for few points and 1 from 65 on."""
-    import jax.numpy as jnp
 
     from vgjax.tracking import subsets
 
@@ -401,12 +409,7 @@ def test_frames_stacked_in_one_image_give_the_frame_by_frame_first_pass():
         frames = np.asarray(io.open_video(DATA / "data_small_cine.cine")[:16], dtype=np.float64)
     size, pad = (9, 9), subsets.frame_pad((9, 9), 2)
     uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", max_points=40)
-    setup = subsets.SubsetSetup(frames[0], uv0, size, "gradient", pad, "bspline")
-    image = subsets.LK_IMAGE_DTYPE
-    arrays = (jnp.asarray(subsets.padded_coefficients(frames, "bspline", pad, image)),
-              jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ, image),
-              jnp.asarray(setup.grad, image), jnp.asarray(setup.directions, image), jnp.asarray(setup.offset))
-    state = (jnp.zeros((len(uv0), 2)), jnp.zeros((len(uv0), 2)))
+    arrays, state = _first_pass_inputs(frames, uv0, size, pad)
     runs = [subsets._lk_chunk(*arrays, state, 0.5, subsets.TOL_PX, size=size, warp="translation",
                               interpolation="bspline", search=0, max_iterations=20, one_d=True, frames_per_step=k)
             for k in (1, 4)]

@@ -548,10 +548,8 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
         start = d_last[None] + ahead * v[None]  # (K, P, 2)
         out = points(mosaic, corners_f.reshape(K * P, 2), *per_subset, start.reshape(K * P, 2))
         d, zncc, std, good, _ = (x.reshape(K, P, *x.shape[1:]) for x in out)
-        for k in range(K):  # the carry as frame by frame (a frame lost inside the block leaves the starts)
-            ok = good[k][:, None]
-            d_last, v = jnp.where(ok, d[k], d_last), jnp.where(ok, d[k] - d_last, 0.0)
-        return (d_last, v), (d, zncc, std, good, start)
+        # the carry of a kept block (every subset good): its last frame and the step to it
+        return (d[-1], d[-1] - d[-2]), (d, zncc, std, good, start)
 
     def block_step(carry, mosaic):
         if K == 1:
