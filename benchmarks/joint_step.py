@@ -30,24 +30,40 @@ from _common import baseline_command, load_average, median_time, report, run_in_
 
 
 def bandwidth(repeats: int = 5) -> float:
-    """Read bandwidth (bytes/s): the faster of NumPy's and a compiled JAX sum of 512 MB."""
+    """Read bandwidth (bytes/s) of float64 data: the faster of NumPy's and a compiled JAX sum
+    of 512 MB (the bytes counted are the array's own: without 64-bit mode JAX would hold
+    float32, half of them)."""
     import jax
     import jax.numpy as jnp
 
     a = np.random.default_rng(0).random(64 * 2**20)
     total = jax.jit(jnp.sum)
-    a_jax = jnp.asarray(a)
-    return max(a.nbytes / median_time(fn, repeats) for fn in (a.sum, lambda: total(a_jax).block_until_ready()))
+    a_jax = _as(a, np.float64)
+    return max(x.nbytes / median_time(fn, repeats) for x, fn in ((a, a.sum),
+                                                                 (a_jax, lambda: total(a_jax).block_until_ready())))
 
 
 def matmul_rate(repeats: int = 5, dtype=np.float64) -> float:
     """Matrix-product rate (flop/s) of a compiled 2000 × 2000 product in ``dtype`` (float64 by default)."""
     import jax
-    import jax.numpy as jnp
 
-    A = jnp.asarray(np.random.default_rng(0).random((2000, 2000)), dtype=dtype)
+    A = _as(np.random.default_rng(0).random((2000, 2000)), dtype)
     product = jax.jit(lambda a: a @ a)
     return 2 * 2000**3 / median_time(lambda: product(A).block_until_ready(), repeats)
+
+
+def _as(a: np.ndarray, dtype):
+    """``a`` as a JAX array of ``dtype``, 64-bit mode on for float64 (the default
+    float32 would make a float64 figure of a float32 measurement)."""
+    import jax
+    import jax.numpy as jnp
+
+    if np.dtype(dtype).itemsize == 8:
+        jax.config.update("jax_enable_x64", True)
+    out = jnp.asarray(a, dtype=dtype)
+    if out.dtype != np.dtype(dtype):
+        raise RuntimeError(f"JAX holds {out.dtype}, not {np.dtype(dtype)}")
+    return out
 
 
 def _problem(case: str):
