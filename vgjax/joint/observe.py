@@ -358,16 +358,18 @@ class Cameras(Observation):
     def _chunk_jacobians(self, params: Params, cam, chunk, Tc: int):
         """One camera's weighted per-sample Jacobians over ``Tc`` frames from ``chunk = (s,
         first_new)`` (frames before ``s + first_new`` weigh 0), time last: its time basis
-        ``B (q, Tc)``, ``PX = sqrt(w) d pixels / d X (2, 3, P, Tc)`` (whitened) and, per pixel
-        row, ``Y (m + 1, P, Tc)``: ``-J`` by the camera's globals other than the poles (pose,
-        intrinsics, time offset) and ``-r`` last; and the camera's sample times ``(Tc,)``, s
-        (its time offset included). The poles' columns are ``t`` times a recombination of
-        the local ones (:func:`_pole_recombination`), never formed per sample. The small
-        contractions are unrolled sums, which XLA fuses into one pass (einsum would make
-        them batched products of 3-vectors)."""
+        ``B (q, Tc)``, ``PX = sqrt(w) d pixels / d X (2, 3, P, Tc)`` (whitened; a held
+        coordinate's column kept: :meth:`_coefficient_mask` drops it on the coefficients'
+        side) and, per pixel row, ``Y (m + 1, P, Tc)``: ``-J`` by the camera's globals other
+        than the poles and its pose (intrinsics, time offset) and ``-r`` last; and the
+        camera's sample times ``(Tc,)``, s (its time offset included). The poles' and the
+        pose's columns are recombinations of the local ones (:func:`_pole_recombination`,
+        :meth:`_pose_recombination`), never formed per sample. The small contractions are
+        unrolled sums, which XLA fuses into one pass (einsum would make them batched
+        products of 3-vectors)."""
         poles, coeffs = params.poles, params.local  # coeffs (P, q, 3)
         free = None if self.hold is None else jnp.isnan(self.hold).T[:, :, None]  # (3, P, 1) moves with the model
-        c, tau_c, R_c, dR_c, t_c, K_c, intr_c = cam
+        c, tau_c, R_c, _, t_c, K_c, intr_c = cam
         s, new = chunk
         time_c = jax.lax.dynamic_slice_in_dim(self.t, s, Tc) + tau_c
         basis = lambda tt: time_basis(poles, tt, self.drift_degree, self.duration).T  # noqa: E731
@@ -385,17 +387,14 @@ class Cameras(Observation):
         uvh, d_image = jax.linearize(lambda x: image(intr_c, x), Xc)  # pixels (2, P, Tc)
         G = jnp.stack([d_image(jnp.zeros_like(Xc).at[j].set(1.0)) for j in range(3)], axis=1) * sw  # d / d Xc
         PX = sum(G[:, j, None] * R_c[j][None, :, None, None] for j in range(3))  # d pixels / d X (2, 3, P, Tc)
-        if free is not None:  # a held coordinate does not depend on the coefficients
-            PX = PX * free
         Y = []
-        if self.free_cameras:
-            dXc_rot = sum(dR_c[:, k, :, None, None] * X[k] for k in range(3))  # (3, 3, P, Tc) d Xc / d rvec
-            Y += [sum(G[:, j, None] * dXc_rot[j][None] for j in range(3)), G]
         if self.free_intrinsics:
             _, d_intr = jax.linearize(lambda i: image(i, Xc), intr_c)
             Y.append(jnp.stack([d_intr(jnp.eye(9)[j]) for j in range(9)], axis=1) * sw)
         if self.time_offsets:
             dX_t = jnp.einsum("pia,it->apt", coeffs, dBt)  # (3, P, Tc)
+            if free is not None:  # a held coordinate does not move
+                dX_t = dX_t * free
             Y.append(sum(PX[:, a] * dX_t[a] for a in range(3))[:, None] * (c > 0))
         Y.append(((uvh - data(self.uv).transpose(2, 1, 0)) * sw)[:, None])  # -r
         Y = [jnp.concatenate([y[k] for y in Y]) for k in range(2)]  # per pixel row (m + 1, P, Tc)
@@ -404,6 +403,32 @@ class Cameras(Observation):
             PX = L[:, 0, None] * PX[0][None] + L[:, 1, None] * PX[1][None]
             Y = [L[k, 0] * Y[0] + L[k, 1] * Y[1] for k in range(2)]
         return B, PX, Y, time_c
+
+    def _coefficient_mask(self, P: int, q: int):
+        """``(P, q, 3)``: 1 where a target's coefficient moves its motion, 0 for a held
+        coordinate's (:attr:`hold`)."""
+        free = jnp.ones((P, 3)) if self.hold is None else jnp.isnan(self.hold).astype(float)
+        return jnp.broadcast_to(free[:, None, :], (P, q, 3))
+
+    def _pose_recombination(self, params: Params, cams):
+        """``H (C, P, q, 3, 6)`` (``(C, P, q, 3, 0)`` with the cameras fixed): camera ``c``'s
+        derivative of target ``p``'s pixels by its pose (rvec, tvec) is ``sum_(i, a) PX_a
+        B_i H[c, p, i, a]``, the local Jacobian's columns recombined (``PX`` of
+        :meth:`_chunk_jacobians`). With ``Xc = R X + t``: ``d Xc / d t_m = e_m`` and ``d Xc /
+        d rvec_l = dR_l X``, and ``d pixels / d Xc = PX R^T``, so ``H`` holds ``R^T`` in the
+        constant basis function's rows (``i = 0``) and ``R^T dR_l c_pi`` (the target's
+        coefficients ``c_pi (3,)``, a held coordinate's as its value in the constant row)."""
+        C, (P, q) = self.n_cameras, params.local.shape[:2]
+        if not self.free_cameras:
+            return jnp.zeros((C, P, q, 3, 0))
+        R, dR = cams[2:4]
+        constant = (jnp.arange(q) == 0)[:, None]  # (q, 1) the basis' constant function
+        coeffs = params.local
+        if self.hold is not None:
+            coeffs = jnp.where(jnp.isnan(self.hold)[:, None], coeffs, constant * jnp.nan_to_num(self.hold)[:, None])
+        rot = jnp.einsum("cja,cjbl,pib->cpial", R, dR, coeffs)  # (C, P, q, 3, 3)
+        trans = jnp.broadcast_to(constant[..., None] * jnp.swapaxes(R, 1, 2)[:, None, None], rot.shape)
+        return jnp.concatenate([rot, trans], axis=-1)
 
     def normal_blocks(self, params: Params):
         """Gauss–Newton blocks from the separable target Jacobian, by matrix products
@@ -415,7 +440,7 @@ class Cameras(Observation):
         the poles and that camera's own globals only (pose, intrinsics, time offset). So
         for each camera and target, with ``M_t = P_t^T P_t`` and ``Y_t = -[J_c, r]_t``
         (2 × (m + 1); ``J_c`` the rows' derivatives by the camera's ``m`` globals other
-        than the poles),
+        than the poles and its pose: intrinsics, time offset),
 
             ``U = sum_t B_t B_t^T ⊗ M_t``,  ``[W, bp] = sum_t B_t ⊗ P_t^T Y_t``,
             ``[V, bg] = sum_t Y_t^T Y_t``
@@ -428,7 +453,16 @@ class Cameras(Observation):
         and the poles' blocks follow from the time-weighted products ``U^(k) = sum_t t^k
         B_t B_t^T ⊗ M_t`` (``k = 1, 2``) and ``sum_t t B_t ⊗ P_t^T Y_t``: ``W_poles = U^(1)
         G``, ``V_poles = sum_p G^T U^(2) G``, ``V_poles,c = sum_p G^T sum_t t B_t ⊗ P_t^T
-        Y_t`` (``t`` the camera's sample times, its time offset included). A camera's time
+        Y_t`` (``t`` the camera's sample times, its time offset included). A camera's pose
+        columns are recombinations of the local ones too (``J_pose,t = (P_t ⊗ B_t) H`` with
+        ``H (3q, 6)`` from the target's coefficients and the camera's rotation,
+        :meth:`_pose_recombination`), so ``W_pose = U^(0) H``, ``V_pose = sum_p H^T U^(0) H``,
+        ``V_poles,pose = sum_p G^T U^(1) H`` and ``bg_pose = H^T bp``, each camera's own ``U``
+        before the sum over cameras; ``Y_t`` keeps only the intrinsics', the time offset's and
+        the residual's columns (one column with the cameras' intrinsics fixed and no time
+        offsets, the default). A held coordinate's rows of ``P_t`` are kept in the products
+        and its coefficients' rows and columns dropped after them (its pose derivative
+        stays). A camera's time
         basis is the same for all its targets, so each product runs over all targets at
         once: ``U`` from the ``q(q+1)/2`` distinct products ``B_i B_j`` against the six
         distinct entries of each target's ``M_t``, ``[W, bp]`` from ``B`` against every
@@ -461,30 +495,39 @@ class Cameras(Observation):
             Y = Y.reshape(2, Y.shape[1], -1)
             return Uu.reshape(3, -1, 6 * P), cross.reshape(2, q, -1), Y[0] @ Y[0].T + Y[1] @ Y[1].T
 
+        cams = self._per_camera(params)
         # (C, 3, q(q+1)/2, 6P), (C, 2, q, 3 (m + 1) P), (C, m + 1, m + 1)
         Uu, cross, YY = jax.lax.map(lambda cam: _sum_over_chunks(lambda ch: chunk_products(cam, ch), starts, first_new),
-                                    self._per_camera(params))
-        Uu = jnp.sum(Uu, axis=0).reshape(3, -1, 6, P)
-        U0, U1, U2 = jnp.moveaxis(Uu[:, pair[:, None, :, None], entry[None, :, None, :]], -1, 1).reshape(
-            3, P, 3 * q, 3 * q)  # sum_t t^k B_t B_t^T ⊗ M_t
+                                    cams)
+        U = jnp.moveaxis(Uu.reshape(C, 3, -1, 6, P)[:, :, pair[:, None, :, None], entry[None, :, None, :]], -1, 2)
+        U = U.reshape(C, 3, P, 3 * q, 3 * q)  # per camera sum_t t^k B_t B_t^T ⊗ M_t, held coordinates' rows kept
         m1 = YY.shape[-1]
         cross = jnp.moveaxis(cross.reshape(C, 2, q, 3, m1, P), -1, 2).reshape(C, 2, P, 3 * q, m1)
-        G = jnp.transpose(_pole_recombination(params), (2, 3, 1, 0)).reshape(P, 3 * q, n2)  # J_pole = t (P ⊗ B) G
-        W_poles = U1 @ G
-        V_poles = jnp.einsum("pik,pij,pjl->kl", G, U2, G)
-        cross_t = jnp.einsum("pik,cpin->ckn", G, cross[:, 1])  # (C, 2n, m + 1)
-        own = index[:, n2:]  # (C, m) the globals other than the poles
+        free = self._coefficient_mask(P, q).reshape(P, 3 * q)
+        G = jnp.transpose(_pole_recombination(params), (2, 3, 1, 0)).reshape(P, 3 * q, n2) * free[..., None]
+        H = self._pose_recombination(params, cams).reshape(C, P, 3 * q, -1)  # J_pose = (P ⊗ B) H
+        mp = H.shape[-1]
+        # each camera's own columns (its pose, then those of Y) against the local ones, times t^0 and t^1
+        own = jnp.concatenate([jnp.einsum("ckpij,cpjl->ckpil", U[:, :2], H), cross], axis=-1)  # (C, 2, P, 3q, m + 1)
+        own_own = jnp.einsum("cpil,cpin->cln", H, own[:, 0])  # (C, mp, m + 1) the pose's rows
+        own_own = jnp.concatenate([own_own, jnp.concatenate([jnp.swapaxes(own_own[..., mp:], 1, 2), YY], -1)], 1)
+        own_poles = jnp.einsum("pik,cpin->ckn", G, own[:, 1])  # (C, 2n, m + 1)
+        U = jnp.sum(U, axis=0) * free[:, :, None] * free[:, None, :]
+        own_local = own[:, 0] * free[:, :, None]
+        W_poles = U[1] @ G
+        V_poles = jnp.einsum("pik,pij,pjl->kl", G, U[2], G)
+        cols = index[:, n2:]  # (C, m) the globals other than the poles
         W = jnp.zeros((P, 3 * q, dg)).at[:, :, index[0, :n2]].add(W_poles)
-        W = W.at[:, :, own.reshape(-1)].add(jnp.moveaxis(cross[:, 0, ..., :-1], 0, 2).reshape(P, 3 * q, -1))
+        W = W.at[:, :, cols.reshape(-1)].add(jnp.moveaxis(own_local[..., :-1], 0, 2).reshape(P, 3 * q, -1))
         V = jnp.zeros((dg, dg)).at[index[0, :n2, None], index[0, None, :n2]].add(V_poles)
-        V_pc = jnp.zeros((dg, dg)).at[index[0, :n2, None, None], own[None, :, :]].add(
-            jnp.moveaxis(cross_t[..., :-1], 0, 1))
+        V_pc = jnp.zeros((dg, dg)).at[index[0, :n2, None, None], cols[None, :, :]].add(
+            jnp.moveaxis(own_poles[..., :-1], 0, 1))
         V = V + V_pc + V_pc.T
-        V = V.at[own[:, :, None], own[:, None, :]].add(YY[:, :-1, :-1])
-        bg = jnp.zeros(dg).at[index[0, :n2]].add(jnp.sum(cross_t[..., -1], axis=0))
-        bg = bg.at[own].add(YY[:, :-1, -1])
+        V = V.at[cols[:, :, None], cols[:, None, :]].add(own_own[:, :-1, :-1])
+        bg = jnp.zeros(dg).at[index[0, :n2]].add(jnp.sum(own_poles[..., -1], axis=0))
+        bg = bg.at[cols].add(own_own[:, :-1, -1])
         V, bg = add_priors(self, params, V, bg)
-        return U0, W, V, jnp.sum(cross[:, 0, ..., -1], axis=0), bg
+        return U[0], W, V, jnp.sum(own_local[..., -1], axis=0), bg
 
     def time_scores(self, params: Params, UiW, d):
         """Each frame's efficient score ``e_t = d * sum_p J_gpt^T r_pt - sum_p (J_lpt^T r_pt)^T
@@ -501,18 +544,20 @@ class Cameras(Observation):
         poles, n2 = index[0, :params.poles.size], params.poles.size
         Tc, starts, first_new = self._time_chunks(P)
         UiWG = jnp.concatenate([UiW.reshape(P, q, 3, dg), jnp.transpose(_pole_recombination(params), (2, 3, 1, 0))],
-                               axis=-1)  # (P, q, 3, dg + 2n)
+                               axis=-1) * self._coefficient_mask(P, q)[..., None]  # (P, q, 3, dg + 2n)
+        cams = self._per_camera(params)
 
-        def chunk_scores(cam, own_c, chunk):
+        def chunk_scores(cam, own_c, H_c, chunk):
             B, PX, Y, time_c = _camera_chunk_jacobians(self, params, cam, chunk, Tc)
             n = PX[0] * Y[0][-1] + PX[1] * Y[1][-1]  # (3, P, Tc) P^T r
-            g = jnp.sum(Y[0][:-1] * Y[0][-1] + Y[1][:-1] * Y[1][-1], axis=1)  # (m, Tc) J_g^T r, the poles' aside
-            local = jnp.einsum("it,tig->tg", B, jnp.einsum("apt,piag->tig", n, UiWG))  # (Tc, dg + 2n)
-            own = jnp.zeros((Tc, dg)).at[:, own_c].add(g.T).at[:, poles].add(local[:, dg:] * time_c[:, None])
+            g = jnp.sum(Y[0][:-1] * Y[0][-1] + Y[1][:-1] * Y[1][-1], axis=1)  # (m', Tc) J^T r of Y's globals
+            local = jnp.einsum("it,tig->tg", B, jnp.einsum("apt,piag->tig", n, jnp.concatenate([UiWG, H_c], -1)))
+            own = jnp.concatenate([local[:, dg + n2:], g.T], axis=-1)  # (Tc, m) the pose's, then Y's
+            own = jnp.zeros((Tc, dg)).at[:, own_c].add(own).at[:, poles].add(local[:, dg:dg + n2] * time_c[:, None])
             return own * d - local[:, :dg]
 
         e = jax.lax.map(lambda a: _scores_over_chunks(lambda ch: chunk_scores(*a, ch), starts, first_new, T),
-                        (self._per_camera(params), jnp.asarray(index[:, n2:])))
+                        (cams, jnp.asarray(index[:, n2:]), self._pose_recombination(params, cams)))
         return jnp.sum(e, axis=0)
 
     def _camera_columns(self, params: Params) -> np.ndarray:
