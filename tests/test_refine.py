@@ -81,6 +81,19 @@ def test_fixed_cameras_gauge():
     np.testing.assert_array_equal(np.asarray(fit.cameras[1].tvec), np.asarray(ex.cameras[1].tvec))
 
 
+def test_cameras_model_needs_uniform_sample_times():
+    """The cameras model evaluates its time basis on a uniform grid (t_k = t_0 + k dt), so
+    it refuses other sample times instead of fitting a wrong motion."""
+    import dataclasses
+
+    ex = simulate.antenna(noise_px=0.1, duration=0.5, n_targets=3)
+    model, _, _ = vgjax.joint.joint_problem(ex.cameras, ex.uv, ex.fs, ex.truth.modes)
+    t = np.asarray(model.t)
+    dataclasses.replace(model, t=jnp.asarray(t + 0.25))  # shifted: still uniform
+    with pytest.raises(vgjax.InputError, match="uniform sample times"):
+        dataclasses.replace(model, t=jnp.asarray(t * (1 + 0.01 * t)))
+
+
 def test_bad_input():
     ex = simulate.antenna(noise_px=0.1, duration=2.0, n_targets=4)
     init = ex.truth.modes
@@ -136,6 +149,8 @@ def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, d
     T, P = ex.uv.shape[1:3]
     monkeypatch.setattr(observe, "CHUNK_SAMPLES", 7 * P)
     assert T % 7, "the last chunk should overlap"
+    np.testing.assert_allclose(np.asarray(model.stacked_residuals(params)),  # all targets at once, and per target
+                               np.asarray(observe.Observation.stacked_residuals(model, params)), rtol=1e-12, atol=1e-12)
     U, W, V, bp, bg = model.normal_blocks(params)
     for a, b in zip((U, W, V, bp, bg), schur.normal_blocks_autodiff(model, params)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-6)

@@ -57,6 +57,21 @@ def test_motion_model_matches_an_independent_path():
         np.testing.assert_allclose(np.asarray(a), b)
 
 
+def test_uniform_time_basis_equals_the_direct_one():
+    """time_basis_uniform (a table of e^{lambda i dt} times each block's start) equals
+    time_basis at t_k = start + k dt, in one block, blocks that divide the record and a
+    last block cut short; with a drift and a start that is no multiple of dt (a camera's
+    time offset) over a long record of a lightly damped, high mode."""
+    f, z = np.array([0.05, 3.1, 47.0]), np.array([1e-4, 0.01, 0.002])
+    poles = motion.log_poles(f, z)
+    fs, T, start = 150.0, 9000, 60.0 + 1.3e-3
+    t = jnp.asarray(start + np.arange(T) / fs)
+    want = np.asarray(motion.time_basis(poles, t, 2, T / fs))
+    for block in (None, 100, 95, 7):
+        got = motion.time_basis_uniform(poles, start, 1 / fs, T, 2, T / fs, block=block)
+        np.testing.assert_allclose(np.asarray(got), want, rtol=0, atol=1e-12)
+
+
 @pytest.mark.slow
 def test_refine_signals_recovers_modes_noise_levels_and_bound():
     y, truth = noisy(0)

@@ -96,7 +96,7 @@ def _prepare(cameras, uv, fs, init, prior, time_offsets, drift_degree, noise_px=
                     K=jnp.stack([c.K for c in cameras]), dist=jnp.stack([c.dist for c in cameras]), pose0=pose0,
                     prior_sqrt_info=jnp.asarray(sqrt_info), intr0=intr0, intr_sqrt_info=jnp.asarray(intr_sqrt_info),
                     noise_px=jnp.asarray(noise_px, float), time_offsets=bool(time_offsets),
-                    free_cameras=free_cameras, free_intrinsics=bool(intrinsics), whiten=whiten)
+                    free_cameras=free_cameras, free_intrinsics=bool(intrinsics), whiten=whiten, dt=1.0 / fs)
     return cameras, uv, fs, layout, model
 
 

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Complex, Float
 
-__all__ = ["poles", "modal_response", "motion", "log_poles", "time_basis", "coefficients", "split_coefficients",
+__all__ = ["poles", "modal_response", "motion", "log_poles", "time_basis", "time_basis_uniform", "coefficients", "split_coefficients",
            "Params"]
 
 
@@ -72,6 +72,36 @@ def time_basis(log_pole: Float[Array, "n 2"], t, drift_degree: int, duration: fl
         s = (t / duration)[..., None]
         cols.append(s ** jnp.arange(1, drift_degree + 1))
     return jnp.concatenate(cols, axis=-1)
+
+
+def time_basis_uniform(log_pole: Float[Array, "n 2"], start, dt: float, count: int, drift_degree: int,
+                       duration: float, block: int | None = None):
+    """:func:`time_basis` at the uniform times ``t_k = start + k dt`` (s), ``k < count``:
+    ``(count, 1 + 2n + d)``, with few cosines and sines. In blocks of ``block`` samples
+    (default: one block of ``count``), ``e^{lambda t_k} = e^{lambda (start + j block dt)}
+    e^{lambda i dt}`` for ``k = j block + i`` (the angle-addition formulas): one table of
+    ``e^{lambda i dt}`` and a product per block. XLA's float64 cosine and sine cost about
+    13 ns each on a CPU, so the direct basis was a large part of a joint-fit step; in a
+    loop over chunks of equal length the table does not depend on the chunk and XLA
+    computes it once. ``start`` may be traced (a camera's time offset). Equals
+    :func:`time_basis` to rounding (tested)."""
+    L = count if block is None else block
+    J = -(-count // L)
+    sigma, wd = jnp.exp(log_pole[:, 0]), log_pole[:, 1]
+    i_dt = jnp.arange(L) * dt
+    env = jnp.exp(-sigma[:, None] * i_dt)
+    table = jnp.stack([env * jnp.cos(wd[:, None] * i_dt), env * jnp.sin(wd[:, None] * i_dt)])  # (2, n, L)
+    t0 = start + jnp.arange(J)[:, None] * (L * dt)  # (J, 1) each block's first time
+    env0 = jnp.exp(-sigma * t0)
+    c0, s0 = env0 * jnp.cos(wd * t0), env0 * jnp.sin(wd * t0)  # (J, n)
+    rotation = jnp.stack([jnp.stack([c0, -s0], -1), jnp.stack([s0, c0], -1)], 2)  # (J, n, 2, 2)
+    # a product, not elementwise: fused into an elementwise loop, XLA would evaluate the block's cosine per element
+    cos, sin = jnp.einsum("jnab,bni->anji", rotation, table).reshape(2, -1, J * L)[:, :, :count]
+    cols = [jnp.ones((1, count)), cos, -sin]
+    if drift_degree:
+        t = start + jnp.arange(count) * dt
+        cols.append((t / duration)[None] ** jnp.arange(1, drift_degree + 1)[:, None])
+    return jnp.concatenate(cols).T
 
 
 def pole_derivatives(log_pole: Float[Array, "n 2"], t: Float[Array, "*S"], basis: Float[Array, "q *S"],

@@ -30,7 +30,8 @@ from jaxtyping import Array, Float
 
 from vgjax import validation
 from vgjax.camera import image_coordinates, project_points, rodrigues
-from vgjax.joint.motion import Params, pole_derivatives, time_basis
+from vgjax.errors import InputError
+from vgjax.joint.motion import Params, pole_derivatives, time_basis, time_basis_uniform
 from vgjax.joint.schur import add_priors, global_slices, normal_blocks_autodiff, time_scores_autodiff
 
 __all__ = ["Observation", "Cameras", "Signals", "Prior", "NOISE_FREE_PX", "channel_blocks"]
@@ -130,12 +131,16 @@ class Observation(eqx.Module):
 
     def residuals(self, params: Params) -> dict:
         """``{"obs": block residuals stacked on the block axis, "prior_<name>": ...}``."""
-        obs = jax.vmap(lambda c, d: self.block_residual(c, params.poles, params.extra, d))(params.local,
-                                                                                          self.block_data())
-        out = {"obs": obs}
+        out = {"obs": self.stacked_residuals(params)}
         for key, centre, sqrt_info in self.prior_terms():
             out[f"prior_{key}"] = (params.extra[key] - centre) * sqrt_info
         return out
+
+    def stacked_residuals(self, params: Params):
+        """Every block's :meth:`block_residual`, stacked on the block axis (a ``vmap``; a
+        subclass may compute them all at once, equal to these)."""
+        return jax.vmap(lambda c, d: self.block_residual(c, params.poles, params.extra, d))(params.local,
+                                                                                           self.block_data())
 
     def normal_blocks(self, params: Params):
         """Gauss–Newton blocks ``(U, W, V, bp, bg)`` (:func:`~vgjax.joint.schur.normal_blocks_autodiff`)."""
@@ -230,6 +235,9 @@ class Cameras(Observation):
             relative to ``noise_px`` (:func:`vgjax.triangulation.pixel_sqrt_information`
             times ``noise_px``; a zero row for a component not measured). The residual is
             ``sqrt(weight) whiten (uv - projection)``.
+        dt: ``None`` or the sampling interval (s, static) where the sample times are uniform,
+            ``t_k = t_0 + k dt`` (checked on construction): the time basis then needs few
+            cosines and sines. Who sets other times (``eqx.tree_at``) sets it to ``None``.
         hold: ``None`` or ``(P, 3)``: NaN where a target's coordinate moves with the model,
             else the value it is held at (a coordinate the observations do not determine:
             its motion and rest position are no unknowns of the fit).
@@ -254,11 +262,28 @@ class Cameras(Observation):
     free_intrinsics: bool = eqx.field(static=True)
     whiten: Float[Array, "C T P 2 2"] | None = None
     hold: Float[Array, "P 3"] | None = None
+    dt: float | None = eqx.field(static=True, default=None)
     time_axis = 1  # block residuals (C, T, 2)
+
+    def __check_init__(self):
+        t = self.t
+        if self.dt is not None and not isinstance(t, jax.core.Tracer) and t.shape[0] > 1:
+            steps = np.diff(np.asarray(t))
+            if not np.allclose(steps, self.dt, rtol=1e-9, atol=0.0):
+                raise InputError(f"Cameras: t must be uniform sample times t_k = t_0 + k dt ({self.dt:g} s apart) "
+                                 f"where dt is given; they step by {steps.min():g} to {steps.max():g} s")
 
     @property
     def n_cameras(self) -> int:
         return self.K.shape[0]
+
+    def _basis(self, poles, t, block: int | None = None):
+        """The time basis ``(count, q)`` at the times ``t (count,)`` s: by the angle-addition
+        formulas (:func:`time_basis_uniform`, in blocks of ``block`` samples) where the
+        samples are uniform (:attr:`dt`), else directly (:func:`time_basis`)."""
+        if self.dt is None:
+            return time_basis(poles, t, self.drift_degree, self.duration)
+        return time_basis_uniform(poles, t[0], self.dt, t.shape[0], self.drift_degree, self.duration, block=block)
 
     def extra0(self) -> dict:
         extra = {}
@@ -299,10 +324,37 @@ class Cameras(Observation):
         uv_p, w_p, L_p, hold_p = data_p
         res = []
         for c in range(self.n_cameras):
-            X = _held(hold_p, time_basis(poles, self.t + tau[c], self.drift_degree, self.duration) @ coeffs)
+            X = _held(hold_p, self._record_basis(poles, tau[c]) @ coeffs)
             r = _whitened(L_p, c, uv_p[c] - _project(K[c], dist[c], pose[c], X))
             res.append(r * jnp.sqrt(w_p[c])[:, None])
         return jnp.stack(res)
+
+    def stacked_residuals(self, params: Params):
+        """:meth:`block_residual` of every target ``(P, C, T, 2)``, per camera for all
+        targets at once: one product of all coefficients ``(3P, q)`` with the time basis
+        ``(q, T)`` (per target it would have 3 columns, a slow matrix product), the rigid
+        motion as unrolled sums (as :meth:`_chunk_jacobians`), time last."""
+        if not self._own_residuals(Cameras):
+            return super().stacked_residuals(params)
+        pose, tau, K, dist = self.at(params.extra)
+        (P, q), T = params.local.shape[:2], self.t.shape[0]
+        coeffs = jnp.swapaxes(params.local, 1, 2).reshape(3 * P, q)
+        res = []
+        for c, R in enumerate(jax.vmap(rodrigues)(pose[:, :3])):
+            X = (coeffs @ self._record_basis(params.poles, tau[c]).T).reshape(P, 3, T)
+            if self.hold is not None:
+                X = jnp.where(jnp.isnan(self.hold)[:, :, None], X, self.hold[:, :, None])
+            Xc = [sum(R[j, b] * X[:, b] for b in range(3)) + pose[c, 3 + j] for j in range(3)]
+            r = jnp.moveaxis(self.uv[c], 0, 1) - jnp.stack(image_coordinates(K[c], dist[c], *Xc), -1)  # (P, T, 2)
+            if self.whiten is not None:
+                r = jnp.einsum("tpij,ptj->pti", self.whiten[c], r)
+            res.append(r * jnp.sqrt(self.weight[c]).T[..., None])
+        return jnp.stack(res, axis=1)
+
+    def _record_basis(self, poles, tau_c):
+        """The time basis ``(T, q)`` at one camera's sample times (its time offset ``tau_c``
+        s added), in blocks of about ``sqrt(T)`` samples (:func:`time_basis_uniform`)."""
+        return self._basis(poles, self.t + tau_c, block=int(np.ceil(np.sqrt(self.t.shape[0]))))
 
     def _row_scale(self):
         """``(C, T, P, 2)`` squared norms of the whitening rows (1 for plain weights)."""
@@ -372,11 +424,11 @@ class Cameras(Observation):
         c, tau_c, R_c, _, t_c, K_c, intr_c = cam
         s, new = chunk
         time_c = jax.lax.dynamic_slice_in_dim(self.t, s, Tc) + tau_c
-        basis = lambda tt: time_basis(poles, tt, self.drift_degree, self.duration).T  # noqa: E731
+        basis = lambda d: self._basis(poles, time_c + d).T  # noqa: E731
         if self.time_offsets:
-            B, dBt = jax.jvp(basis, (time_c,), (jnp.ones_like(time_c),))  # (q, Tc) each
+            B, dBt = jax.jvp(basis, (0.0,), (1.0,))  # (q, Tc) each
         else:
-            B = basis(time_c)
+            B = basis(0.0)
         data = lambda a: jax.lax.dynamic_slice_in_dim(a[c], s, Tc)  # noqa: E731  (Tc, P, ...)
         sw = jnp.sqrt(data(self.weight).T * (jnp.arange(Tc) >= new))  # (P, Tc)
         image = lambda intr, x: jnp.stack(image_coordinates(*_intrinsics_matrices(intr, K_c), *x))  # noqa: E731
@@ -578,7 +630,8 @@ class Cameras(Observation):
 
 
 def _held(hold_p, X):
-    """``X (T, 3)`` with the coordinates that ``hold_p (3,)`` holds (not NaN) at their values."""
+    """``X (T, 3)`` with the coordinates that ``hold_p (3,)`` holds (not NaN) at their values
+    (or ``X (T, P, 3)`` and ``hold_p (P, 3)``)."""
     return X if hold_p is None else jnp.where(jnp.isnan(hold_p), X, hold_p)
 
 
