@@ -176,6 +176,13 @@ def _symmetric_pairs(n: int):
     return i, j, pair
 
 
+def _pair_products(a):
+    """``(n(n+1)/2, ...)``: the products ``a_i a_j``, ``i <= j``, of the rows of ``a (n, ...)``
+    in :func:`_symmetric_pairs`' order, by static slices (XLA's gather in a fused loop is
+    slower)."""
+    return jnp.concatenate([a[i:i + 1] * a[i:] for i in range(a.shape[0])])
+
+
 def _sum_over_chunks(products, starts, first_new):
     """``sum_k products((starts[k], first_new[k]))`` (a pytree of arrays), by a scan."""
     chunks = (jnp.asarray(starts), jnp.asarray(first_new))
@@ -530,8 +537,7 @@ class Cameras(Observation):
         n2 = params.poles.size  # the poles' 2n columns lead each camera's globals
         index = self._camera_columns(params)  # (C, 2n + m) each camera's globals in the global vector
         dg = max(s.stop for s in global_slices(params).values())
-        iu, ju, pair = _symmetric_pairs(q)
-        ia, ja, entry = _symmetric_pairs(3)
+        pair, entry = _symmetric_pairs(q)[2], _symmetric_pairs(3)[2]
         Tc, starts, first_new = self._time_chunks(P)
 
         def chunk_products(cam, chunk):
@@ -540,8 +546,8 @@ class Cameras(Observation):
             m + 1)``."""
             B, PX, Y, time_c = _camera_chunk_jacobians(self, params, cam, chunk, Tc)
             Y = jnp.stack(Y)  # (2, m + 1, P, Tc)
-            M = (PX[0, ia] * PX[0, ja] + PX[1, ia] * PX[1, ja]).reshape(-1, Tc)  # (6P, Tc) the distinct entries of M_t
-            Uu = _time_weighted(B[iu] * B[ju], time_c, 3) @ M.T
+            M = (_pair_products(PX[0]) + _pair_products(PX[1])).reshape(-1, Tc)  # (6P, Tc) the distinct entries of M_t
+            Uu = _time_weighted(_pair_products(B), time_c, 3) @ M.T
             N = (PX[0][:, None] * Y[0][None] + PX[1][:, None] * Y[1][None]).reshape(-1, Tc)  # (3 (m + 1) P, Tc)
             cross = _time_weighted(B, time_c, 2) @ N.T
             Y = Y.reshape(2, Y.shape[1], -1)
@@ -748,14 +754,14 @@ class Signals(Observation):
         if not self._own_residuals(Signals):
             return super().normal_blocks(params)
         P, q, k = params.local.shape
-        iu, ju, pair = _symmetric_pairs(q)
+        pair = _symmetric_pairs(q)[2]
         Tc, starts, first_new = self._time_chunks(P)
 
         def chunk_products(chunk):
             """``Uu (3, q(q+1)/2, P k)`` (the powers 0, 1, 2 of time) and ``cross (2, q, P k)``
             (powers 0, 1)."""
             B, sw, r, time = self._chunk_jacobians(params, chunk, Tc)
-            Uu = _time_weighted(B[iu] * B[ju], time, 3) @ (sw**2).reshape(-1, Tc).T
+            Uu = _time_weighted(_pair_products(B), time, 3) @ (sw**2).reshape(-1, Tc).T
             cross = _time_weighted(B, time, 2) @ (r * sw).reshape(-1, Tc).T
             return Uu.reshape(3, -1, P * k), cross.reshape(2, q, P * k)
 
