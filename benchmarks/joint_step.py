@@ -109,11 +109,12 @@ def measure(case: str, repeats: int) -> dict:
     rows = 2 * int(np.sum(np.asarray(model.weight) > 0))  # observed pixel coordinates
     n, q = y0.poles.shape[0], y0.local.shape[1]
     m = 6 * model.free_cameras + 9 * model.free_intrinsics + model.time_offsets  # a camera's globals but the poles
+    m_y = 9 * model.free_intrinsics + model.time_offsets  # those with per-sample columns (the pose's come from U)
     # the products of Cameras.normal_blocks per (target, camera, frame): U = B B^T kron M and its two time-weighted
     # copies (the poles' blocks) from the q (q + 1) / 2 distinct products B_i B_j and the 6 distinct entries of the
-    # symmetric M (9 q (q + 1) multiply-adds), [W, bp] = [B, t B] kron P^T Y (6 q (m + 1)), [V, bg] = Y^T Y
-    # (2 (m + 1)^2)
-    flops = 2 * P * C * T * (9 * q * (q + 1) + 6 * q * (m + 1) + 2 * (m + 1) ** 2)
+    # symmetric M (9 q (q + 1) multiply-adds), [W, bp] = [B, t B] kron P^T Y (6 q (m_y + 1)), [V, bg] = Y^T Y
+    # (2 (m_y + 1)^2); the pose's and poles' blocks from U per target and camera are not per frame (left out)
+    flops = 2 * P * C * T * (9 * q * (q + 1) + 6 * q * (m_y + 1) + 2 * (m_y + 1) ** 2)
     out.update(rows=rows, nnz=rows * (3 * q + 2 * n + m), flops=flops, cameras=C, targets=P, frames=T, modes=n,
                vgjax=os.path.dirname(vgjax.__file__))
     return out
@@ -171,8 +172,9 @@ def main():
              "each). Bound = one pass over the Jacobian's structural non-zeros (8 bytes each) at that bandwidth; "
              "the solver never forms J, so the bound is what streaming J once would cost. Products bound = the "
              "multiply-adds of the normal blocks' products over time (9 q (q + 1) + 6 q (m + 1) + 2 (m + 1)^2 per "
-             "target, camera and frame; q coefficients per coordinate, m a camera's globals other than the 2n poles, "
-             "whose blocks come from the time-weighted products) at that rate: the step cannot be faster than its "
+             "target, camera and frame; q coefficients per coordinate, m a camera's globals with per-sample columns: "
+             "its intrinsics and time offset where free, not its pose or the 2n poles, whose blocks come from U and "
+             "its time-weighted copies) at that rate: the step cannot be faster than its "
              "arithmetic either (this tree's products; the baseline's differ). "
              f"Load average (1 min) {load_start:.2f} when the run started.")
     report("joint_step", "One joint-fit step against its memory-bandwidth bound", command + ".",
