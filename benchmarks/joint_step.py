@@ -156,7 +156,7 @@ def main():
                          span([x["residuals"] for x in r], lambda v: f"{1e3 * v:.1f}"),
                          span([x["schur_solve"] for x in r], lambda v: f"{1e3 * v:.1f}"),
                          span([x["step_s"] for x in r], lambda v: f"{1e3 * v:.0f} ms"),
-                         span([x["step_s"] / bound for x in r], lambda v: f"{v:.0f}×"),
+                         span([x["step_s"] / bound for x in r], lambda v: f"{v:.1f}×"),
                          f"{1e3 * flop_bound:.0f} ms" if flop_bound else "—",
                          span([x["step_s"] / flop_bound for x in r], lambda v: f"{v:.1f}×") if flop_bound else "—",
                          span([x["compile_s"] for x in r], lambda v: f"{v:.1f} s")])
