@@ -21,8 +21,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Complex, Float
 
-__all__ = ["poles", "modal_response", "motion", "log_poles", "time_basis", "time_basis_uniform", "coefficients", "split_coefficients",
-           "Params"]
+__all__ = ["poles", "modal_response", "motion", "log_poles", "time_basis", "time_basis_uniform", "coefficients",
+           "split_coefficients", "Params"]
 
 
 def poles(frequency: Float[Array, "n"], damping: Float[Array, "n"]) -> Complex[Array, "n"]:

@@ -521,10 +521,9 @@ class Cameras(Observation):
         the residual's columns (one column with the cameras' intrinsics fixed and no time
         offsets, the default). A held coordinate's rows of ``P_t`` are kept in the products
         and its coefficients' rows and columns dropped after them (its pose derivative
-        stays). A camera's time
-        basis is the same for all its targets, so each product runs over all targets at
-        once: ``U`` from the ``q(q+1)/2`` distinct products ``B_i B_j`` against the six
-        distinct entries of each target's ``M_t``, ``[W, bp]`` from ``B`` against every
+        stays). A camera's time basis is the same for all its targets, so each product runs
+        over all targets at once: ``U`` from the ``q(q+1)/2`` distinct products ``B_i B_j``
+        against the six distinct entries of each target's ``M_t``, ``[W, bp]`` from ``B`` against every
         target's ``P_t^T Y_t``, ``[V, bg]`` from the targets' ``Y_t`` stacked. Time runs in
         chunks of about :data:`CHUNK_SAMPLES` target-frames (a scan), which bounds the
         memory of the per-sample arrays (``(m + 1)`` columns per target and frame;
