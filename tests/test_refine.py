@@ -82,16 +82,23 @@ def test_fixed_cameras_gauge():
 
 
 def test_cameras_model_needs_uniform_sample_times():
-    """The cameras model evaluates its time basis on a uniform grid (t_k = t_0 + k dt), so
-    it refuses other sample times instead of fitting a wrong motion."""
+    """The cameras model evaluates its time basis on the grid t_0 + k dt where dt is set,
+    so it refuses other sample times instead of fitting a wrong motion (also a long
+    record's rounding passes); with_times takes any times (the direct basis), and on the
+    grid both bases give the same normal blocks."""
     import dataclasses
 
     ex = simulate.antenna(noise_px=0.1, duration=0.5, n_targets=3)
-    model, _, _ = vgjax.joint.joint_problem(ex.cameras, ex.uv, ex.fs, ex.truth.modes)
+    model, params, _ = vgjax.joint.joint_problem(ex.cameras, ex.uv, ex.fs, ex.truth.modes)
     t = np.asarray(model.t)
     dataclasses.replace(model, t=jnp.asarray(t + 0.25))  # shifted: still uniform
+    dataclasses.replace(model, t=jnp.arange(10**7) / ex.fs)  # a long record's rounding
+    warped = jnp.asarray(t * (1 + 0.01 * t))
     with pytest.raises(vgjax.InputError, match="uniform sample times"):
-        dataclasses.replace(model, t=jnp.asarray(t * (1 + 0.01 * t)))
+        dataclasses.replace(model, t=warped)
+    assert model.with_times(warped).dt is None
+    for a, b in zip(model.normal_blocks(params), model.with_times(model.t).normal_blocks(params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9)
 
 
 def test_bad_input():
@@ -115,6 +122,7 @@ def test_bad_input():
 
 @pytest.mark.parametrize("time_offsets, prior, drift, intrinsics, one_d",
                          [pytest.param(True, None, 1, True, False, marks=pytest.mark.slow),
+                          (True, None, 1, True, True),
                           (False, "fixed", 0, False, False), (False, None, 0, False, True)])
 def test_structured_normal_equations_match_dense_jacobian(time_offsets, prior, drift, intrinsics, one_d,
                                                          monkeypatch):

@@ -202,9 +202,8 @@ def _model_over_frames(cameras, X0, f, z, s, t, prior_scale):
     seen = jnp.isfinite(t)
     uv = np.ones((len(cameras), t.shape[0], X0.shape[0], 2))  # values unused: the Jacobian at the truth
     params, _, model = model_at_truth(cameras, uv, 1.0, X0, f, z, s, 1.0, prior=_NoiseScaledPrior(noise_px=prior_scale))
-    model = eqx.tree_at(lambda m: (m.t, m.weight), model,
-                        (jnp.where(seen, t, 0.0), model.weight * seen[None, :, None]))
-    model = dataclasses.replace(model, dt=None)  # its times are set, not a uniform grid
+    model = eqx.tree_at(lambda m: m.weight, model, model.weight * seen[None, :, None]).with_times(
+        jnp.where(seen, t, 0.0))
     return params, model
 
 

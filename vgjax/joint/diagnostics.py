@@ -174,8 +174,7 @@ def residual_spectrum(res, fs: float, segments: int = 1):
     power = 0.0
     for a in starts:  # each channel's transform over contiguous samples (scipy's FFT: 1.4x numpy's here)
         seg = r[:, a:a + L]
-        spectrum = scipy.fft.rfft(np.ascontiguousarray((seg - seg.mean(axis=1, keepdims=True)) * window), n=8 * L,
-                                  axis=-1)
+        spectrum = scipy.fft.rfft((seg - seg.mean(axis=1, keepdims=True)) * window, n=8 * L, axis=-1)
         power = power + np.mean(spectrum.real**2 + spectrum.imag**2, axis=0)
     return np.fft.rfftfreq(8 * L, 1.0 / fs), power
 

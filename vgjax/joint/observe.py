@@ -20,7 +20,7 @@ and :meth:`~Observation.block_residual`; the normal equations then come from aut
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import equinox as eqx
 import jax
@@ -244,7 +244,7 @@ class Cameras(Observation):
             ``sqrt(weight) whiten (uv - projection)``.
         dt: ``None`` or the sampling interval (s, static) where the sample times are uniform,
             ``t_k = t_0 + k dt`` (checked on construction): the time basis then needs few
-            cosines and sines. Who sets other times (``eqx.tree_at``) sets it to ``None``.
+            cosines and sines and uses only ``t_0``. Other times: :meth:`with_times`.
         hold: ``None`` or ``(P, 3)``: NaN where a target's coordinate moves with the model,
             else the value it is held at (a coordinate the observations do not determine:
             its motion and rest position are no unknowns of the fit).
@@ -273,12 +273,20 @@ class Cameras(Observation):
     time_axis = 1  # block residuals (C, T, 2)
 
     def __check_init__(self):
-        t = self.t
-        if self.dt is not None and not isinstance(t, jax.core.Tracer) and t.shape[0] > 1:
-            steps = np.diff(np.asarray(t))
-            if not np.allclose(steps, self.dt, rtol=1e-9, atol=0.0):
-                raise InputError(f"Cameras: t must be uniform sample times t_k = t_0 + k dt ({self.dt:g} s apart) "
-                                 f"where dt is given; they step by {steps.min():g} to {steps.max():g} s")
+        if self.dt is None or validation.is_traced(self.t):
+            return
+        t = np.asarray(self.t)
+        off = np.max(np.abs(t - (t[0] + np.arange(t.size) * self.dt)), initial=0.0)
+        if off > 1e-6 * self.dt + 8 * np.finfo(float).eps * np.max(np.abs(t), initial=0.0):
+            raise InputError(f"Cameras: t must be uniform sample times t_k = t_0 + k dt ({self.dt:g} s apart) "
+                             f"where dt is given; they are up to {off:g} s off that grid (other times: "
+                             "Cameras.with_times)")
+
+    def with_times(self, t) -> "Cameras":
+        """This model at the sample times ``t (T,)`` s, any spacing (the direct time basis,
+        ``dt = None``): how to set other times (``eqx.tree_at`` cannot change :attr:`dt`,
+        and a model whose times leave ``dt``'s grid would use the grid's)."""
+        return replace(self, t=t, dt=None)
 
     @property
     def n_cameras(self) -> int:
@@ -350,7 +358,7 @@ class Cameras(Observation):
         for c, R in enumerate(jax.vmap(rodrigues)(pose[:, :3])):
             X = (coeffs @ self._record_basis(params.poles, tau[c]).T).reshape(P, 3, T)
             if self.hold is not None:
-                X = jnp.where(jnp.isnan(self.hold)[:, :, None], X, self.hold[:, :, None])
+                X = _held(self.hold[:, :, None], X)
             Xc = [sum(R[j, b] * X[:, b] for b in range(3)) + pose[c, 3 + j] for j in range(3)]
             r = jnp.moveaxis(self.uv[c], 0, 1) - jnp.stack(image_coordinates(K[c], dist[c], *Xc), -1)  # (P, T, 2)
             if self.whiten is not None:
@@ -360,7 +368,7 @@ class Cameras(Observation):
 
     def _record_basis(self, poles, tau_c):
         """The time basis ``(T, q)`` at one camera's sample times (its time offset ``tau_c``
-        s added), in blocks of about ``sqrt(T)`` samples (:func:`time_basis_uniform`)."""
+        s added; :meth:`_basis`, in blocks of about ``sqrt(T)`` samples on a uniform grid)."""
         return self._basis(poles, self.t + tau_c, block=int(np.ceil(np.sqrt(self.t.shape[0]))))
 
     def _row_scale(self):
@@ -469,8 +477,10 @@ class Cameras(Observation):
         free = jnp.ones((P, 3)) if self.hold is None else jnp.isnan(self.hold).astype(float)
         return jnp.broadcast_to(free[:, None, :], (P, q, 3))
 
-    def _pose_recombination(self, params: Params, cams):
-        """``H (C, P, q, 3, 6)`` (``(C, P, q, 3, 0)`` with the cameras fixed): camera ``c``'s
+    def _pose_recombination(self, params: Params, R, dR):
+        """``H (C, P, q, 3, 6)`` (``(C, P, q, 3, 0)`` with the cameras fixed) from the cameras'
+        rotations ``R (C, 3, 3)`` and their derivatives by the rotation vector ``dR (C, 3, 3,
+        3)`` (:meth:`_per_camera`'s): camera ``c``'s
         derivative of target ``p``'s pixels by its pose (rvec, tvec) is ``sum_(i, a) PX_a
         B_i H[c, p, i, a]``, the local Jacobian's columns recombined (``PX`` of
         :meth:`_chunk_jacobians`). With ``Xc = R X + t``: ``d Xc / d t_m = e_m`` and ``d Xc /
@@ -480,7 +490,6 @@ class Cameras(Observation):
         C, (P, q) = self.n_cameras, params.local.shape[:2]
         if not self.free_cameras:
             return jnp.zeros((C, P, q, 3, 0))
-        R, dR = cams[2:4]
         constant = (jnp.arange(q) == 0)[:, None]  # (q, 1) the basis' constant function
         coeffs = params.local
         if self.hold is not None:
@@ -562,7 +571,7 @@ class Cameras(Observation):
         cross = jnp.moveaxis(cross.reshape(C, 2, q, 3, m1, P), -1, 2).reshape(C, 2, P, 3 * q, m1)
         free = self._coefficient_mask(P, q).reshape(P, 3 * q)
         G = jnp.transpose(_pole_recombination(params), (2, 3, 1, 0)).reshape(P, 3 * q, n2) * free[..., None]
-        H = self._pose_recombination(params, cams).reshape(C, P, 3 * q, -1)  # J_pose = (P ⊗ B) H
+        H = self._pose_recombination(params, *cams[2:4]).reshape(C, P, 3 * q, -1)  # J_pose = (P ⊗ B) H
         mp = H.shape[-1]
         # each camera's own columns (its pose, then those of Y) against the local ones, times t^0 and t^1
         own = jnp.concatenate([jnp.einsum("ckpij,cpjl->ckpil", U[:, :2], H), cross], axis=-1)  # (C, 2, P, 3q, m + 1)
@@ -590,9 +599,10 @@ class Cameras(Observation):
         """Each frame's efficient score ``e_t = d * sum_p J_gpt^T r_pt - sum_p (J_lpt^T r_pt)^T
         (U_p^-1 W_p)`` ``(T, dg)`` from the per-sample Jacobians of :meth:`_chunk_jacobians`,
         by products over the targets: ``J_lpt^T r_pt = B_t ⊗ P_t^T r_t``, so the second term
-        is ``sum_i B_it sum_(p, a) (P_t^T r_t)_pa (U_p^-1 W_p)_(i a)``, and the poles' part of
-        the first the same sum with ``t G_p`` (:meth:`normal_blocks`) in place of ``U_p^-1
-        W_p``. Equals :func:`~vgjax.joint.schur.time_scores_autodiff` (tested)."""
+        is ``sum_i B_it sum_(p, a) (P_t^T r_t)_pa (U_p^-1 W_p)_(i a)``, and the poles' and the
+        pose's parts of the first the same sum with ``t G_p`` and ``H`` (:meth:`normal_blocks`)
+        in place of ``U_p^-1 W_p``. Equals :func:`~vgjax.joint.schur.time_scores_autodiff`
+        (tested)."""
         if not self._own_residuals(Cameras):
             return super().time_scores(params, UiW, d)
         P, q = params.local.shape[:2]
@@ -614,7 +624,7 @@ class Cameras(Observation):
             return own * d - local[:, :dg]
 
         e = jax.lax.map(lambda a: _scores_over_chunks(lambda ch: chunk_scores(*a, ch), starts, first_new, T),
-                        (cams, jnp.asarray(index[:, n2:]), self._pose_recombination(params, cams)))
+                        (cams, jnp.asarray(index[:, n2:]), self._pose_recombination(params, *cams[2:4])))
         return jnp.sum(e, axis=0)
 
     def _camera_columns(self, params: Params) -> np.ndarray:
@@ -635,8 +645,8 @@ class Cameras(Observation):
 
 
 def _held(hold_p, X):
-    """``X (T, 3)`` with the coordinates that ``hold_p (3,)`` holds (not NaN) at their values
-    (or ``X (T, P, 3)`` and ``hold_p (P, 3)``)."""
+    """``X`` with the coordinates that ``hold_p`` holds (not NaN) at their values: ``X (T,
+    3)`` and ``hold_p (3,)``, or any shapes that broadcast."""
     return X if hold_p is None else jnp.where(jnp.isnan(hold_p), X, hold_p)
 
 
