@@ -49,10 +49,11 @@ def _block_frames(shape, dtype) -> int:
     return max(1, min(DECODE_BLOCK, DECODE_BLOCK_BYTES // frame_bytes))
 
 
-def _in_blocks(decode, indices, shape, dtype) -> np.ndarray:
-    """``(n, *shape)`` frames ``indices`` from ``decode(block of indices)``, a block
-    (:func:`_block_frames`) at a time."""
-    indices, block = list(indices), _block_frames(shape, dtype)
+def _in_blocks(decode, indices, shape, dtype, block: int | None = None) -> np.ndarray:
+    """``(n, *shape)`` frames ``indices`` from ``decode(block of indices)``, ``block`` at a
+    time (default :func:`_block_frames` of ``shape``)."""
+    indices = list(indices)
+    block = _block_frames(shape, dtype) if block is None else block
     if len(indices) <= block:
         return decode(indices)
     out = np.empty((len(indices), *shape), dtype)
@@ -141,11 +142,8 @@ class Video(abc.ABC):
         a block of whole frames at a time (:meth:`_frames`, :data:`DECODE_BLOCK`)."""
         rows, cols = region
         h, w = (len(range(*cut.indices(n))) for cut, n in zip(region, self.shape))
-        indices, block = list(indices), _block_frames(self.shape, self.dtype)
-        out = np.empty((len(indices), h, w), self.dtype)
-        for a in range(0, len(indices), block):
-            out[a:a + block] = self._frames(indices[a:a + block])[:, rows, cols]
-        return out
+        return _in_blocks(lambda block: self._frames(block)[:, rows, cols], indices, (h, w), self.dtype,
+                          block=_block_frames(self.shape, self.dtype))  # blocks of whole frames
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}({self.path!r}: {len(self)} frames of {self.shape[1]}x{self.shape[0]} px, "

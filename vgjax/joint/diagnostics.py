@@ -162,21 +162,16 @@ def residual_spectrum(res, fs: float, segments: int = 1):
 
     Reference: Welch 1967; Harris 1978 (the Hann window).
     """
-    import scipy.fft  # on first use (its import is slow)
-
-    r = np.nan_to_num(np.asarray(res, float)).reshape(np.shape(res)[0], -1).T  # (channels, T)
-    n_t = r.shape[1]
+    r = np.nan_to_num(np.asarray(res, float)).reshape(np.shape(res)[0], -1)
+    n_t = r.shape[0]
     if n_t < 16:
         return None
     L = max(16, 2 * n_t // (segments + 1)) if segments > 1 else n_t
-    window = np.hanning(L)
+    window = np.hanning(L)[:, None]
     starts = range(0, n_t - L + 1, max(1, L // 2)) if segments > 1 else (0,)
-    power = 0.0
-    for a in starts:  # each channel's transform over contiguous samples (scipy's FFT: 1.4x numpy's here)
-        seg = r[:, a:a + L]
-        spectrum = scipy.fft.rfft((seg - seg.mean(axis=1, keepdims=True)) * window, n=8 * L, axis=-1)
-        power = power + np.mean(spectrum.real**2 + spectrum.imag**2, axis=0)
-    return np.fft.rfftfreq(8 * L, 1.0 / fs), power
+    power = sum(np.abs(np.fft.rfft((r[a:a + L] - r[a:a + L].mean(axis=0)) * window, n=8 * L, axis=0)) ** 2
+                for a in starts)
+    return np.fft.rfftfreq(8 * L, 1.0 / fs), np.mean(power, axis=1)
 
 
 def _spectrum_peak(res, fs: float, frequency, damping, spectrum=None):

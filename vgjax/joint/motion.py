@@ -80,10 +80,10 @@ def time_basis_uniform(log_pole: Float[Array, "n 2"], start, dt: float, count: i
     ``(count, 1 + 2n + d)``, with few cosines and sines. In blocks of ``block`` samples
     (default: one block of ``count``), ``e^{lambda t_k} = e^{lambda (start + j block dt)}
     e^{lambda i dt}`` for ``k = j block + i`` (the angle-addition formulas): one table of
-    ``e^{lambda i dt}`` and a product per block. XLA's float64 cosine and sine cost about
-    13 ns each on a CPU, so the direct basis was a large part of a joint-fit step; in a
-    loop over chunks of equal length the table does not depend on the chunk and XLA
-    computes it once. ``start`` may be traced (a camera's time offset). Equals
+    ``e^{lambda i dt}`` and a product per block. XLA's float64 cosine and sine are slow on
+    a CPU, so the direct basis was a large part of a joint-fit step; in a
+    loop over chunks of equal length the table does not depend on the chunk, so XLA may
+    hoist it out of the loop. ``start`` may be traced (a camera's time offset). Equals
     :func:`time_basis` to rounding (tested)."""
     L = count if block is None else block
     J = -(-count // L)

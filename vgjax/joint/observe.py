@@ -477,6 +477,12 @@ class Cameras(Observation):
         free = jnp.ones((P, 3)) if self.hold is None else jnp.isnan(self.hold).astype(float)
         return jnp.broadcast_to(free[:, None, :], (P, q, 3))
 
+    def _pole_columns(self, params: Params):
+        """``G (P, q, 3, 2n)``: :func:`_pole_recombination` per target, coefficient and pole,
+        a held coordinate's rows 0 (its motion has no poles)."""
+        P, q = params.local.shape[:2]
+        return jnp.transpose(_pole_recombination(params), (2, 3, 1, 0)) * self._coefficient_mask(P, q)[..., None]
+
     def _pose_recombination(self, params: Params, R, dR):
         """``H (C, P, q, 3, 6)`` (``(C, P, q, 3, 0)`` with the cameras fixed) from the cameras'
         rotations ``R (C, 3, 3)`` and their derivatives by the rotation vector ``dR (C, 3, 3,
@@ -570,7 +576,7 @@ class Cameras(Observation):
         m1 = YY.shape[-1]
         cross = jnp.moveaxis(cross.reshape(C, 2, q, 3, m1, P), -1, 2).reshape(C, 2, P, 3 * q, m1)
         free = self._coefficient_mask(P, q).reshape(P, 3 * q)
-        G = jnp.transpose(_pole_recombination(params), (2, 3, 1, 0)).reshape(P, 3 * q, n2) * free[..., None]
+        G = self._pole_columns(params).reshape(P, 3 * q, n2)
         H = self._pose_recombination(params, *cams[2:4]).reshape(C, P, 3 * q, -1)  # J_pose = (P ⊗ B) H
         mp = H.shape[-1]
         # each camera's own columns (its pose, then those of Y) against the local ones, times t^0 and t^1
@@ -610,8 +616,8 @@ class Cameras(Observation):
         index = self._camera_columns(params)
         poles, n2 = index[0, :params.poles.size], params.poles.size
         Tc, starts, first_new = self._time_chunks(P)
-        UiWG = jnp.concatenate([UiW.reshape(P, q, 3, dg), jnp.transpose(_pole_recombination(params), (2, 3, 1, 0))],
-                               axis=-1) * self._coefficient_mask(P, q)[..., None]  # (P, q, 3, dg + 2n)
+        UiWG = jnp.concatenate([UiW.reshape(P, q, 3, dg) * self._coefficient_mask(P, q)[..., None],
+                                self._pole_columns(params)], axis=-1)  # (P, q, 3, dg + 2n)
         cams = self._per_camera(params)
 
         def chunk_scores(cam, own_c, H_c, chunk):
