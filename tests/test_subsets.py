@@ -302,8 +302,18 @@ def _float32_and_float64_tracks(showcase, monkeypatch, direction):
         runs.append(tracking.track(showcase, uv0, method="lk", subset=(9, 9), direction=direction, stop=40))
     single, double = runs
     assert 0 < np.nanmax(np.abs(single.uv - double.uv))  # float32 did run
-    np.testing.assert_array_equal(np.isnan(single.uv), np.isnan(double.uv))  # the same observations lost
-    np.testing.assert_array_equal(np.isinf(single.std), np.isinf(double.std))  # singular stays singular
+    lost_single, lost_double = np.isnan(single.uv[..., 0]), np.isnan(double.uv[..., 0])
+    if direction is None:
+        # the same observations lost, but for 2-D subsets on the stripes that measure nothing
+        # along them (std inf where kept; one of 42 000 observations here): they stop on
+        # steps along the stripes, where float32 and float64 differ
+        kept_std = np.max(np.where(lost_single[..., None], double.std, single.std), axis=-1)
+        assert np.all(kept_std[lost_single != lost_double] > 0.1)
+        assert np.mean(lost_single != lost_double) < 1e-4
+    else:
+        np.testing.assert_array_equal(lost_single, lost_double)  # the same observations lost
+    both = ~lost_single & ~lost_double
+    np.testing.assert_array_equal(np.isinf(single.std[both]), np.isinf(double.std[both]))  # singular stays singular
     assert np.isfinite(double.uv).mean() > 0.5
     return single, double
 
@@ -326,22 +336,26 @@ def test_lk_2d_in_float32_images_stays_within_its_stopping_tolerance_of_float64(
 
     single, double = _float32_and_float64_tracks(showcase, monkeypatch, None)
     # a near-singular 2-D subset on the stripes reports 7-130 px along them: no measurement
-    measured = np.max(double.std, axis=-1) < 1.0  # a few at 0.5-0.6 px move by 0.4 %
+    kept = np.isfinite(single.uv[..., 0]) & np.isfinite(double.uv[..., 0])
+    measured = kept & (np.max(double.std, axis=-1) < 1.0)  # a few at 0.5-0.6 px move by 0.4 %
     np.testing.assert_allclose(single.std[measured], double.std[measured], rtol=1e-2)
     # each run stops once its step is below max(TOL_PX, a quarter of the subset's std)
     # (subsets._converged): the two agree to twice that, which for a 2-D subset on the
     # stripes (0.2-0.5 px along them, or inf) is more than 1e-3 px
-    both = np.isfinite(double.uv)
+    both = np.isfinite(single.uv) & np.isfinite(double.uv)
     d = np.abs(single.uv - double.uv)[both]
     std = np.broadcast_to(np.max(double.std, axis=-1, keepdims=True), double.uv.shape)[both]
     assert np.all(d <= 2 * np.maximum(subsets.TOL_PX, 0.25 * std))
     assert np.mean(d <= 1e-3) > 0.999
 
 
-def test_second_pass_in_rounds_gives_each_observation_one_long_pass(showcase):
+def test_second_pass_in_rounds_gives_each_observation_one_long_pass(showcase, monkeypatch):
     """The observations the first pass loses go on in rounds, each round with those still
-    running only: every one gets the iterations of a single call with ``max_iterations``
-    (1-D translation on the real clip, where some need more than a round)."""
+    running only: every one gets the iterations of a single call with ``max_iterations``;
+    both end within the solver's tolerance of the converged displacement (each round
+    predicts its steps afresh, :func:`vgjax.tracking.subsets._next_step_size`). 1-D
+    translation on the real clip, from a first pass of one iteration, so that some need more
+    than a round."""
     import jax.numpy as jnp
 
     from vgjax.tracking import subsets
@@ -355,19 +369,26 @@ def test_second_pass_in_rounds_gives_each_observation_one_long_pass(showcase):
               jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ), jnp.asarray(setup.grad),
               jnp.asarray(setup.directions), jnp.asarray(setup.offset))
     state = (jnp.zeros((len(uv0), 2)), jnp.zeros((len(uv0), 2)))
-    out, _ = subsets._lk_chunk(*arrays, state, 0.5, subsets.TOL_PX, search=0, max_iterations=5, **kw)
+    out, _ = subsets._lk_chunk(*arrays, state, 0.5, subsets.TOL_PX, search=0, max_iterations=1, **kw)
     d, zncc, std, good, _ = (np.array(x) for x in out)
     t_lost, p_lost = np.nonzero(~good & (zncc >= 0.5))
     assert t_lost.size > 20
     results = [x.copy() for x in (d, zncc, std, good)]
-    running = subsets._refit_observations(arrays, t_lost, p_lost, d[t_lost, p_lost], results, 0.5, 0, 5, kw)
+    running = subsets._refit_observations(arrays, t_lost, p_lost, d[t_lost, p_lost], results, 0.5, 0, 1, kw)
     assert 0 < running.sum() < running.size  # a second round is needed by some, not all
     subsets._refit_observations(arrays, t_lost[running], p_lost[running], results[0][t_lost[running], p_lost[running]],
-                                results, 0.5, 0, 15, kw)
+                                results, 0.5, 0, 19, kw)
     once = [x.copy() for x in (d, zncc, std, good)]
     subsets._refit_observations(arrays, t_lost, p_lost, d[t_lost, p_lost], once, 0.5, 0, 20, kw)
-    for rounds, single in zip(results, once):
-        np.testing.assert_allclose(rounds, single, rtol=0, atol=1e-12)
+    converged, tol = [x.copy() for x in (d, zncc, std, good)], subsets.TOL_PX
+    monkeypatch.setattr(subsets, "TOL_PX", 1e-8)
+    subsets._refit_observations(arrays, t_lost, p_lost, d[t_lost, p_lost], converged, 0.5, 0, 40, kw)
+    np.testing.assert_array_equal(results[3], once[3])
+    kept = once[3]
+    assert kept[t_lost, p_lost].mean() > 0.9
+    for run in (results, once):
+        np.testing.assert_allclose(run[0][kept], converged[0][kept], rtol=0, atol=tol)
+        np.testing.assert_allclose(run[2][kept][:, 0], converged[2][kept][:, 0], rtol=1e-2)
 
 
 def _first_pass_inputs(frames, uv0, size, pad):
@@ -385,32 +406,62 @@ def _first_pass_inputs(frames, uv0, size, pad):
     return arrays, (jnp.zeros((len(uv0), 2)), jnp.zeros((len(uv0), 2)))
 
 
+def _first_pass(arrays, state, size, tol, max_iterations, one_d):
+    """subsets._lk_chunk's per-frame outputs ``(d, zncc, std, good, start)`` as NumPy arrays."""
+    from vgjax.tracking import subsets
+
+    out, _ = subsets._lk_chunk(*arrays, state, 0.5, tol, size=size, warp="translation", interpolation="bspline",
+                               search=0, max_iterations=max_iterations, one_d=one_d)
+    return [np.asarray(x) for x in out]
+
+
 def test_rank_one_step_of_the_1d_mode_equals_its_2d_form(showcase):
     """In the 1-D mode the Gauss-Newton step H^-1 sd^T e is n (g_n . e) / |g_n|^2: the first
-    pass with the rank-one step (one_d=True, what track runs) gives the 2-D form's
-    displacements to float32 rounding, and its correlations and std to what the last
-    step's size changes in them."""
-
+    pass with the rank-one step (one_d=True, what track runs) converged far below its
+    tolerance gives the 2-D form's displacements, correlations and std (its correlation and
+    residual come from its last step's start, less the step's linear reduction; the 2-D
+    form's are taken at d)."""
     from vgjax.tracking import subsets
 
     frames = np.asarray(showcase[:12], dtype=np.float64)
     size, pad = (9, 9), subsets.frame_pad((9, 9), 2)
     uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", roi=(20, 8, 300, 28))
     arrays, state = _first_pass_inputs(frames, uv0, size, pad)
-    runs = [subsets._lk_chunk(*arrays, state, 0.5, subsets.TOL_PX, size=size, warp="translation",
-                              interpolation="bspline", search=0, max_iterations=20, one_d=one_d)[0]
-            for one_d in (True, False)]
-    (d1, z1, s1, g1, _), (d2, z2, s2, g2, _) = ([np.asarray(x) for x in run] for run in runs)
+    (d1, z1, s1, g1, _), (d2, z2, s2, g2, _) = (_first_pass(arrays, state, size, 1e-5, 20, one_d)
+                                                for one_d in (True, False))
     np.testing.assert_array_equal(g1, g2)
     assert g1.mean() > 0.9
-    np.testing.assert_allclose(d1[g1], d2[g1], rtol=0, atol=1e-4)
-    # the rank-one path's correlation and residual are those of its last step's start, at most
-    # about 1e-3 px before d (subsets._lk_translation); the 2-D form's are at d
+    np.testing.assert_allclose(d1[g1], d2[g1], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(z1[g1], z2[g1], rtol=0, atol=1e-5)
     # (the reference frame's std is the rounding of a zero residual, about 1e-7 px: left out)
-    np.testing.assert_allclose(z1[g1], z2[g1], rtol=0, atol=5e-5)
     noisy = g1 & (s2[..., 0] > 1e-5)
     assert noisy.mean() > 0.8
-    np.testing.assert_allclose(s1[noisy][:, 0], s2[noisy][:, 0], rtol=5e-3)  # (2.3e-3 at most, seen)
+    np.testing.assert_allclose(s1[noisy][:, 0], s2[noisy][:, 0], rtol=1e-3)
+
+
+@pytest.mark.parametrize("one_d", [True, False])
+def test_first_pass_ends_within_its_tolerance_of_the_converged_displacement(showcase, one_d):
+    """The solvers stop once the next step, predicted from the last two, is below TOL_PX
+    (subsets._next_step_size): on the real clip in 1-D points (the rank-one step, and its 2-D
+    form) every kept displacement of the first pass (TOL_PX, its 5 iterations, float32
+    images as track makes them) is within TOL_PX of the same solve converged to 1e-7 px, its
+    std within 2 % and its ``1 - zncc`` (the residual's share) within 4 % (1.4 % and 2.8 % at
+    most, seen: the 1-D mode's come from its last step's start, less the step's linear
+    reduction; the std's own sampling error is about 8 %)."""
+    from vgjax.tracking import subsets
+
+    frames = np.asarray(showcase[:12], dtype=np.float64)
+    size, pad = (9, 9), subsets.frame_pad((9, 9), 2)
+    uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", roi=(20, 8, 300, 28))
+    arrays, state = _first_pass_inputs(frames, uv0, size, pad)
+    d, zncc, std, good, _ = _first_pass(arrays, state, size, subsets.TOL_PX, subsets._FIRST_PASS_ITERATIONS, one_d)
+    d_c, zncc_c, std_c, good_c, _ = _first_pass(arrays, state, size, 1e-7, 40, one_d)
+    both = good & good_c
+    assert both.mean() > 0.9 and good.mean() > 0.9
+    np.testing.assert_allclose(d[both], d_c[both], rtol=0, atol=subsets.TOL_PX)
+    noisy = both & (std_c[..., 0] > 1e-5)
+    np.testing.assert_allclose(1 - zncc[noisy], 1 - zncc_c[noisy], rtol=4e-2)
+    np.testing.assert_allclose(std[noisy][:, 0], std_c[noisy][:, 0], rtol=2e-2)
 
 
 def test_frames_stacked_in_one_image_give_the_frame_by_frame_first_pass():

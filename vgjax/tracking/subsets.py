@@ -361,6 +361,14 @@ def _znssd_residual(sample, templ_zm, templ_norm):
     return e, zncc
 
 
+def _normalised_gradient(grad, templ_zm, templ_norm):
+    """``grad (N, 2)`` less its mean and its projection on the zero-mean template ``templ_zm
+    (N,)`` of norm ``templ_norm``: the Jacobian of the zero-normalised residual
+    (:func:`_znssd_residual`) at the match, whose mean and gain the normalisation takes."""
+    grad = grad - jnp.mean(grad, axis=0)
+    return grad - templ_zm[:, None] * ((templ_zm @ grad) / jnp.maximum(templ_norm**2, 1e-24))
+
+
 def _coarse_search(coeffs, corner, d0, templ_zm, templ_norm, size, search: int):
     """Integer shift (-search..search)² around ``d0`` with the best ZNCC (whole-pixel samples)."""
     h, w = size
@@ -379,21 +387,48 @@ def _coarse_search(coeffs, corner, d0, templ_zm, templ_norm, size, search: int):
     return d0 + jnp.array([du, dv], dtype=d0.dtype)
 
 
+#: The solvers stop on the next step's predicted size (:func:`_next_step_size`) only after a
+#: step within this many times their tolerance.
+_PREDICTION_WITHIN_TOLERANCES = 10
+#: The largest share of its residual's sum of squares that the 1-D mode's last step may take
+#: off (its linear prediction, :func:`_lk_translation`) for the solver to stop on the next
+#: step's predicted size; above it, one step more.
+_LINEAR_REDUCTION_SHARE = 0.01
+
+
+def _next_step_size(size, previous, tol):
+    """The size of the next Gauss–Newton step (px) predicted from the last two, ``size`` and
+    ``previous`` (0 before the first), at their rate ``size / previous``: a solver stopping
+    once it is below ``tol`` saves the evaluation that would only confirm convergence. Where
+    the rate is not yet known or not below 1, or the last step was more than
+    :data:`_PREDICTION_WITHIN_TOLERANCES` times ``tol``, it is ``size`` itself (the stop
+    on the last step). On the real clips the displacements ended within ``tol`` of fully
+    converged ones (``tests/test_subsets.py``)."""
+    predicted = size * jnp.where(previous > size, size / jnp.maximum(previous, 1e-300), 1.0)
+    return jnp.where(size <= _PREDICTION_WITHIN_TOLERANCES * tol, predicted, size)
+
+
 def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, interpolation, max_iterations, tol,
                     one_d_only: bool = False, window_axes: bool = False):
     """Inverse-compositional Gauss–Newton, translation warp, ZNSSD (per point).
 
     ``grad (N, 2)`` template gradients, ``direction (2,)`` zeros for 2-D, else the unit
-    vector of the 1-D mode; ``one_d_only`` (static): every point is in the 1-D mode, whose
-    step is rank one, ``n (g_n . e) / |g_n|^2`` with ``g_n = grad n`` (what ``H^-1 sd^T e``
-    is there; one reduction instead of a batched product); ``window_axes`` (static): the
-    window's sums over its ``(h, w)`` axes instead of its ``h w`` values in a row
-    (:func:`uses_window_axes`). Returns ``(d (2,), zncc, std (2,), converged, last)``, ``last``
-    the size of the last step, px (above ``tol``: the iterations ran out)."""
+    vector of the 1-D mode. The steps take the residual's Jacobian, the gradient less its
+    mean and its part along the template (:func:`_normalised_gradient`; the gradient alone
+    made the steps short wherever a subset's gradient has a mean, at an edge: linear
+    convergence, at a rate of 0.6 seen on the real striped clip). ``one_d_only`` (static):
+    every point is in the 1-D mode, whose step is rank one, ``n (g_n . e) / |g_n|^2`` with
+    ``g_n`` that Jacobian along ``n`` (what ``H^-1 sd^T e`` is there; one reduction instead
+    of a batched product); ``window_axes`` (static): the window's sums over its ``(h, w)``
+    axes instead of its ``h w`` values in a row (:func:`uses_window_axes`). Returns ``(d
+    (2,), zncc, std (2,), converged, last)``, ``last`` the next step's predicted size, px
+    (:func:`_next_step_size`; above ``tol``: the iterations ran out)."""
     window = size if window_axes else (-1,)
     templ_zm, templ_norm = _zero_mean(templ.reshape(window))
     one_d = jnp.any(direction != 0)
-    sd = jnp.where(one_d, (grad @ direction)[:, None] * direction[None, :], grad)  # (N, 2)
+    # the residual's Jacobian: the gradient less its part along the normalisation's nuisances
+    jac = _normalised_gradient(grad, templ_zm.ravel(), templ_norm)
+    sd = jnp.where(one_d, (jac @ direction)[:, None] * direction[None, :], jac)  # (N, 2)
     # the subset's constants in float64 whatever the images' dtype (LK_IMAGE_DTYPE): in float32
     # a singular Hessian (a straight edge in 2-D) keeps a determinant of rounding, and a finite std
     sd_wide, grad_wide = sd.astype(jnp.float64), grad.astype(jnp.float64)
@@ -404,7 +439,7 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
     Hinv = jnp.linalg.inv(H)
 
     if one_d_only:
-        gn = (grad @ direction.astype(grad.dtype)).reshape(window)  # the 1-D mode's steepest descent
+        gn = (jac @ direction.astype(grad.dtype)).reshape(window)  # the 1-D mode's steepest descent
         gn_norm2 = jnp.sum(gn.astype(jnp.float64) ** 2)
 
     def step(d):
@@ -414,23 +449,28 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
         return delta, e, zncc
 
     def body(state):
-        d, _, it, e2, zncc = state
-        delta, e, zncc_here = step(d)
-        if one_d_only:
-            e2, zncc = jnp.sum(e * e), zncc_here
-        return d - delta, jnp.max(jnp.abs(delta)), it + 1, e2, zncc
+        d, _, previous, it, e2 = state
+        delta, e, _ = step(d)
+        size = jnp.max(jnp.abs(delta))
+        ahead = _next_step_size(size, previous, tol)
+        if one_d_only:  # the sum of squares at d - delta: less the step's linear reduction
+            e2_start, reduction = jnp.sum(e * e).astype(jnp.float64), jnp.sum(delta**2) * gn_norm2
+            e2 = jnp.maximum(e2_start - reduction, 0.0)
+            ahead = jnp.where(reduction <= _LINEAR_REDUCTION_SHARE * e2_start, ahead, size)
+        return d - delta, ahead, size, it + 1, e2
 
-    # in the 1-D mode the residual's sum of squares and the ZNCC are those of the last step's
-    # start: no evaluation more at ``d`` (one of the typical 3-4 per frame). That start is one
-    # step ``delta`` before ``d``, about 1e-3 px along a gradient (_converged): the sum is
-    # larger by ``delta^2 g_n^T g_n``, the std by ``(delta / std)^2 / (2 (h w - 3))`` of
-    # itself (a few 1e-3 at most, seen in tests/test_subsets.py; the std's own sampling error
-    # is about 8 %). In 2-D that step can be a tenth of a pixel along stripes: the residual is
+    # in the 1-D mode no evaluation follows at ``d`` (one of the typical 2-3 per frame): the
+    # residual's sum of squares is its last start's less that step's linear reduction
+    # ``|delta|^2 |g_n|^2`` (a stop on the predicted step only where that is at most
+    # _LINEAR_REDUCTION_SHARE of it), and the ZNCC follows from it. On the real clip the std
+    # stays within 2 % of a converged solve's (tests/test_subsets.py; its own sampling error
+    # is about 8 %). In 2-D a step can be a tenth of a pixel along stripes: the residual is
     # taken at ``d``.
-    zero = jnp.zeros((), templ.dtype)
-    d, last, it, e2, zncc = jax.lax.while_loop(lambda s: (s[1] > tol) & (s[2] < max_iterations), body,
-                                               (d_start, jnp.inf, 0, zero, zero))
-    if not one_d_only:
+    d, last, _, _, e2 = jax.lax.while_loop(lambda s: (s[1] > tol) & (s[3] < max_iterations), body,
+                                            (d_start, jnp.inf, 0.0, 0, 0.0))
+    if one_d_only:  # |e|^2 = 2 |t|^2 (1 - zncc) for the zero-normalised residual
+        zncc = (1.0 - e2 / jnp.maximum(2.0 * templ_norm.astype(jnp.float64) ** 2, 1e-24)).astype(templ.dtype)
+    else:
         _, e, zncc = step(d)
         e2 = jnp.sum(e * e)
     n_params = jnp.where(one_d, 1.0, 2.0)
@@ -459,7 +499,8 @@ def uses_window_axes(lanes: int) -> bool:
 
 
 def _converged(last_step, std, tol):
-    """A subset has converged when its last Gauss–Newton step was below ``tol`` px, or below a
+    """A subset has converged when its last Gauss–Newton step (the translation solver's: the
+    next one, predicted, :func:`_next_step_size`) was below ``tol`` px, or below a
     quarter of its own noise-limited uncertainty (where the template and the frame differ,
     e.g. in changing light, convergence is linear, and steps far inside the noise change
     nothing that matters; the 1-D mode's ``inf`` across is left out)."""
@@ -604,8 +645,8 @@ def _lk_point(frame, corner, T, G, n, offset, d0, *, size, warp, interpolation, 
     Returns ``(d (2,), zncc, std (2,), good, running)`` of the point at ``offset`` from the
     subset's centre (the affine warp moves it by its linear part too; in the 1-D mode ``d``
     lies along ``n``), ``running`` True where Gauss–Newton stopped at ``max_iterations``
-    before a step below ``tol`` (more iterations would go on from ``d``); ``window_axes``:
-    :func:`_lk_translation`'s."""
+    before a step (translation: a predicted step) below ``tol`` (more iterations would go on
+    from ``d``); ``window_axes``: :func:`_lk_translation`'s."""
     start = d0 if search == 0 else _coarse_search(frame, corner, d0, *_zero_mean(T), size, search)
     if warp == "affine":
         d, zncc, std, conv, A, last = lk_affine(frame, corner, start, T, G, size, interpolation, max_iterations, tol)
