@@ -119,7 +119,11 @@ def noise_limited_std(hessians, noise_var, directions=None, noise_floor=0.0):
     trackers' reported ``std``.
 
     Args:
-        hessians: ``(..., 2, 2)`` ``Σ ∇T ∇Tᵀ`` over each subset, grey levels²/px².
+        hessians: ``(..., 2, 2)`` ``Σ J Jᵀ`` over each subset, grey levels²/px², ``J`` the
+            residual's Jacobian: the template's gradients ``∇T`` (the simplified optical
+            flow's sum of squared differences), less their mean and their part along the
+            zero-mean template for Lucas–Kanade's zero-normalised residual (which estimates
+            the subset's mean and gain too).
         noise_var: ``(...)`` variance of the residual, grey levels² (the tracker's fitted
             one; for a prediction ``2 σ²``: the template's and the frame's noise).
         directions: optional ``(..., 2)`` unit vectors of the 1-D mode (zeros: 2-D).

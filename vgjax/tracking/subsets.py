@@ -171,9 +171,11 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
     A point is kept when its predicted noise-limited standard uncertainty (the larger
     component; along its gradient direction with ``direction="gradient"``) is at most
     ``max_std_px``: :func:`noise_limited_std` of the subset's Hessian ``H`` of the
-    tracker's own gradients (``interpolation``) with the residual variance ``2 σ²`` of a
-    frame against its reference, ``σ`` the frame's noise (:func:`image_noise_std`) — the
-    formula and the gradients with which :func:`vgjax.tracking.track` then reports ``std``.
+    Lucas–Kanade tracker's residual Jacobian (its own gradients, ``interpolation``, less
+    their mean and their part along the template: the zero-normalised match estimates the
+    subset's mean and gain too) with the residual variance ``2 σ²`` of a frame against its
+    reference, ``σ`` the frame's noise (:func:`image_noise_std`) — the formula and the
+    Jacobian with which :func:`vgjax.tracking.track` then reports ``std``.
     A flat subset (a saturated area) has no precision and is never kept. On stripes, a
     2-D solve has no precision along the stripes: use ``direction="gradient"``.
 
@@ -237,8 +239,11 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
                              "method='grid' with direction='gradient'")
         centres = np.round(found.reshape(-1, 2)).astype(int) + [u_lo, v_lo]
     g = _subset_gradients(*interpolant_gradients(img, interpolation), centres, (h, w))
-    Hs = np.einsum("pni,pnj->pij", g, g)
-    n = _directions(Hs)[0] if direction == "gradient" else None
+    n = _directions(np.einsum("pni,pnj->pij", g, g))[0] if direction == "gradient" else None
+    templ_zm = subset_windows(np.asarray(img, dtype=np.float64), centres, (h, w))
+    templ_zm -= templ_zm.mean(axis=1, keepdims=True)
+    jac = np.asarray(_normalised_gradient(g, templ_zm, np.linalg.norm(templ_zm, axis=1)))  # the tracker's
+    Hs = np.einsum("pni,pnj->pij", jac, jac)
     stds = np.asarray(noise_limited_std(Hs, 2.0 * sigma**2, n, gradient_noise_floor(h * w, sigma**2, interpolation)))
     std = stds[:, 0] if direction == "gradient" else stds.max(axis=1)
     keep = np.nonzero(std <= max_std_px)[0]
@@ -362,11 +367,26 @@ def _znssd_residual(sample, templ_zm, templ_norm):
 
 
 def _normalised_gradient(grad, templ_zm, templ_norm):
-    """``grad (N, 2)`` less its mean and its projection on the zero-mean template ``templ_zm
-    (N,)`` of norm ``templ_norm``: the Jacobian of the zero-normalised residual
-    (:func:`_znssd_residual`) at the match, whose mean and gain the normalisation takes."""
-    grad = grad - jnp.mean(grad, axis=0)
-    return grad - templ_zm[:, None] * ((templ_zm @ grad) / jnp.maximum(templ_norm**2, 1e-24))
+    """The Jacobian of the zero-normalised residual (:func:`_znssd_residual`) with respect to
+    a subset's translation at the match: its gradients less their mean and their projection
+    on its zero-mean template (the mean and the gain that ZNSSD estimates with it). Its
+    Hessian is the Fisher information of the translation with those two nuisances (a Schur
+    complement): at an edge, where the gradients have a mean, less than the gradients' own.
+
+    Args:
+        grad: ``(..., N, 2)`` the template's gradients (grey levels/px), ``N`` its pixels.
+        templ_zm: ``(..., N)`` the template less its mean (grey levels).
+        templ_norm: ``(...)`` its norm.
+
+    Returns:
+        ``(..., N, 2)``, grey levels/px.
+
+    Reference: Pan, Li & Tong 2013, Exp. Mech. 53:1277 (IC-GN with ZNSSD); Kay 1993,
+    *Fundamentals of Statistical Signal Processing*, Sec. 3.9 (nuisance parameters).
+    """
+    grad = grad - jnp.mean(grad, axis=-2, keepdims=True)
+    beta = jnp.einsum("...n,...nk->...k", templ_zm, grad) / jnp.maximum(jnp.asarray(templ_norm) ** 2, 1e-24)[..., None]
+    return grad - templ_zm[..., None] * beta[..., None, :]
 
 
 def _coarse_search(coeffs, corner, d0, templ_zm, templ_norm, size, search: int):
@@ -426,13 +446,14 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
     window = size if window_axes else (-1,)
     templ_zm, templ_norm = _zero_mean(templ.reshape(window))
     one_d = jnp.any(direction != 0)
-    # the residual's Jacobian: the gradient less its part along the normalisation's nuisances
-    jac = _normalised_gradient(grad, templ_zm.ravel(), templ_norm)
-    sd = jnp.where(one_d, (jac @ direction)[:, None] * direction[None, :], jac)  # (N, 2)
     # the subset's constants in float64 whatever the images' dtype (LK_IMAGE_DTYPE): in float32
-    # a singular Hessian (a straight edge in 2-D) keeps a determinant of rounding, and a finite std
-    sd_wide, grad_wide = sd.astype(jnp.float64), grad.astype(jnp.float64)
+    # a singular Hessian (a straight edge in 2-D) keeps a determinant of rounding, and a finite std.
+    # The residual's Jacobian: the gradient less its part along the normalisation's nuisances
+    jac_wide = _normalised_gradient(grad.astype(jnp.float64), templ_zm.ravel().astype(jnp.float64),
+                                    templ_norm.astype(jnp.float64))
     direction = direction.astype(jnp.float64)
+    sd_wide = jnp.where(one_d, (jac_wide @ direction)[:, None] * direction[None, :], jac_wide)  # (N, 2)
+    jac, sd = jac_wide.astype(grad.dtype), sd_wide.astype(grad.dtype)
     H = sd_wide.T @ sd_wide
     H = jnp.where(one_d, H + jnp.outer(direction[::-1] * jnp.array([1.0, -1.0]),
                                        direction[::-1] * jnp.array([1.0, -1.0])) * jnp.trace(H), H)
@@ -440,7 +461,7 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
 
     if one_d_only:
         gn = (jac @ direction.astype(grad.dtype)).reshape(window)  # the 1-D mode's steepest descent
-        gn_norm2 = jnp.sum(gn.astype(jnp.float64) ** 2)
+        gn_norm2 = jnp.sum((jac_wide @ direction) ** 2)
 
     def step(d):
         e, zncc = _znssd_residual(_sample_shifted(coeffs, corner, d, size, interpolation).reshape(window), templ_zm,
@@ -476,8 +497,10 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
     n_params = jnp.where(one_d, 1.0, 2.0)
     # the mean and the gain are taken by the normalisation
     var_e = e2.astype(jnp.float64) / jnp.maximum(templ.size - n_params - 2, 1)
+    # the Fisher information of d with the mean and the gain estimated too: the Jacobian's
+    # Hessian (the gradient's alone promised up to several times too small a std at edges);
     # the template's noise: half the residual's (one of the two images)
-    std = noise_limited_std(grad_wide.T @ grad_wide, var_e, direction,
+    std = noise_limited_std(jac_wide.T @ jac_wide, var_e, direction,
                             gradient_noise_floor(templ.size, var_e / 2, interpolation))
     return d, zncc, std, _converged(last, std, tol), last
 
