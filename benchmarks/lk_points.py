@@ -24,8 +24,8 @@ the same for both tools, 9 × 9 subsets (pyidi's `roi_size`):
    region of it: what a few points in a megapixel camera's frames cost (no roofline row:
    the same subsets as above).
 4. With `--baseline-tree DIR` (another vgjax checkout), the displacements of that code on
-   the same points: the median over points of the correlation with this tree's (the goal:
-   unchanged) and its time, in the same rounds.
+   the same points (this tree's selection, passed to both): the median over points of the
+   correlation with this tree's (the goal: unchanged) and its time, in the same rounds.
 
     python benchmarks/lk_points.py [--rounds 3] [--repeats 3] [--baseline-tree DIR]
 
@@ -112,16 +112,19 @@ def _pyidi_lk(name, points):
         return np.asarray(m.get_displacements(autosave=False))[..., 0].T  # (T, P) rows = v
 
 
-def measure(repeats: int, out_path: str | None = None) -> dict:
+def measure(repeats: int, out_path: str | None = None, points_path: str | None = None) -> dict:
     """vgjax's warm LK time per clip and point count (this process's vgjax); with
-    ``out_path``, its displacements saved there (``.npz``)."""
+    ``out_path``, its displacements saved there (``.npz``); with ``points_path``, the points
+    read from there (the parent's selection: every tree tracks the same points), else
+    selected here."""
     import vgjax
 
+    given = dict(np.load(points_path)) if points_path else {}
     times, disp = {}, {}
     for name in CLIPS:
         for count in POINTS[name]:
-            points = clip_points(name, count)
             key = f"{name}:{count}"
+            points = given[key] if given else clip_points(name, count)
             disp[key] = vgjax_lk(name, points)
             times[key] = median_time(lambda: vgjax_lk(name, points), repeats, warmup=0)
     if out_path:
@@ -187,9 +190,10 @@ def main():
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--baseline-tree", help="another vgjax checkout: its displacements and times alongside")
     parser.add_argument("--measure", help=argparse.SUPPRESS)  # a child process: where to save its displacements
+    parser.add_argument("--points", help=argparse.SUPPRESS)  # a child process: the points to track
     args = parser.parse_args()
     if args.measure:
-        print(json.dumps(measure(args.repeats, args.measure)))
+        print(json.dumps(measure(args.repeats, args.measure, args.points)))
         return
     from joint_step import bandwidth, matmul_rate
 
@@ -197,12 +201,14 @@ def main():
     keys = [f"{name}:{count}" for name in CLIPS for count in POINTS[name]]
     runs = {k: {"vgjax": [], "pyidi": [], "baseline": []} for k in keys}
     with tempfile.TemporaryDirectory() as tmp:
-        ours_file, theirs_file = Path(tmp) / "this.npz", Path(tmp) / "baseline.npz"
+        ours_file, theirs_file, points_file = (Path(tmp) / f for f in ("this.npz", "baseline.npz", "points.npz"))
+        np.savez(points_file, **{k: clip_points(k.split(":")[0], int(k.split(":")[1])) for k in keys})
         for round_ in range(args.rounds):  # interleaved: every side sees the same machine load
             sides = [(None, ours_file)] + ([(args.baseline_tree, theirs_file)] if args.baseline_tree else [])
             if round_ % 2:  # the two trees in turn first: neither always runs first
                 sides.reverse()
-            measured = {tree: run_in_tree(__file__, ["--measure", str(path), "--repeats", str(args.repeats)], tree)
+            measured = {tree: run_in_tree(__file__, ["--measure", str(path), "--points", str(points_file), "--repeats",
+                                                     str(args.repeats)], tree)
                         for tree, path in sides}
             ours, baseline = measured[None], measured.get(args.baseline_tree) if args.baseline_tree else None
             for name in CLIPS:
