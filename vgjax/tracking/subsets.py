@@ -382,7 +382,8 @@ def _normalised_gradient(grad, templ_zm, templ_norm):
         ``(..., N, 2)``, grey levels/px.
 
     Reference: Pan, Li & Tong 2013, Exp. Mech. 53:1277 (IC-GN with ZNSSD); Kay 1993,
-    *Fundamentals of Statistical Signal Processing*, Sec. 3.9 (nuisance parameters).
+    *Fundamentals of Statistical Signal Processing*, Ch. 3 (the bound of one parameter of a
+    vector: its block of the inverse Fisher information).
     """
     grad = grad - jnp.mean(grad, axis=-2, keepdims=True)
     beta = jnp.einsum("...n,...nk->...k", templ_zm, grad) / jnp.maximum(jnp.asarray(templ_norm) ** 2, 1e-24)[..., None]
