@@ -368,18 +368,20 @@ def _znssd_residual(sample, templ_zm, templ_norm):
 
 def _normalised_gradient(grad, templ_zm, templ_norm):
     """The Jacobian of the zero-normalised residual (:func:`_znssd_residual`) with respect to
-    a subset's translation at the match: its gradients less their mean and their projection
-    on its zero-mean template (the mean and the gain that ZNSSD estimates with it). Its
-    Hessian is the Fisher information of the translation with those two nuisances (a Schur
-    complement): at an edge, where the gradients have a mean, less than the gradients' own.
+    a subset's warp parameters at the match: their steepest-descent images (for a
+    translation, the gradients) less their mean and their projection on its zero-mean
+    template (the mean and the gain that ZNSSD estimates with them). Its Hessian is the
+    Fisher information of the parameters with those two nuisances (a Schur complement): at
+    an edge, where the gradients have a mean, less than the gradients' own.
 
     Args:
-        grad: ``(..., N, 2)`` the template's gradients (grey levels/px), ``N`` its pixels.
+        grad: ``(..., N, k)`` the steepest-descent images, ``N`` the subset's pixels, ``k``
+            parameters (2 for a translation, grey levels/px).
         templ_zm: ``(..., N)`` the template less its mean (grey levels).
         templ_norm: ``(...)`` its norm.
 
     Returns:
-        ``(..., N, 2)``, grey levels/px.
+        ``(..., N, k)``, in ``grad``'s units.
 
     Reference: Pan, Li & Tong 2013, Exp. Mech. 53:1277 (IC-GN with ZNSSD); Kay 1993,
     *Fundamentals of Statistical Signal Processing*, Ch. 3 (the bound of one parameter of a
@@ -546,9 +548,12 @@ def lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_ite
     x, y = xx.ravel().astype(coeffs.dtype), yy.ravel().astype(coeffs.dtype)
     gx, gy = grad[:, 0], grad[:, 1]
     sd = jnp.stack([gx, gy, gx * x, gx * y, gy * x, gy * y], axis=1)  # (N, 6): dT/dp at p = 0
-    sd_wide = sd.astype(jnp.float64)  # float64 whatever the images' dtype (as in _lk_translation)
-    Hinv = jnp.linalg.inv(sd_wide.T @ sd_wide)
     templ_zm, templ_norm = _zero_mean(templ)
+    # float64 whatever the images' dtype, and the zero-normalised residual's Jacobian (as in _lk_translation)
+    sd_wide = _normalised_gradient(sd.astype(jnp.float64), templ_zm.astype(jnp.float64),
+                                   templ_norm.astype(jnp.float64))
+    sd = sd_wide.astype(sd.dtype)
+    Hinv = jnp.linalg.inv(sd_wide.T @ sd_wide)
     centre = corner + jnp.array([hw, hh], dtype=coeffs.dtype)
 
     def step(M):
