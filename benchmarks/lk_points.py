@@ -14,7 +14,8 @@ the same for both tools, 9 × 9 subsets (pyidi's `roi_size`):
    by 4 × 4-tap B-spline interpolation, its ZNSSD residual, the Gauss–Newton step): the
    frame-by-frame first pass's time per evaluation in the 1-D mode (its rank-one step; track
    takes 2 frames at a time for up to 64 points, `subsets.frames_per_step`), the
-   slope of its time over 1 and 5 iterations, against its arithmetic (`8 h (w + 3) + 8 h w` flops of the separable interpolation, `21 h w` of
+   slope of its time over 1 and 5 iterations (at a tolerance of 0, so that every subset runs
+   them all: at its own, most stop after 2), against its arithmetic (`8 h (w + 3) + 8 h w` flops of the separable interpolation, `21 h w` of
    the residual and the step) at the machine's matrix-product rate in the tracker's image
    dtype (`vgjax.tracking.subsets.LK_IMAGE_DTYPE`, float32), and its window read
    (`(h + 3)(w + 3)` values of it) at the read bandwidth (both measured in the same run;
@@ -165,9 +166,9 @@ def roofline(name: str, count: int, repeats: int) -> dict:
               jnp.asarray(setup.grad, image), jnp.asarray(setup.directions, image), jnp.asarray(setup.offset),
               (jnp.zeros((len(points), 2)), jnp.zeros((len(points), 2))), 0.5, subsets.TOL_PX)
 
-    def first_pass(iterations):
+    def first_pass(iterations):  # tolerance 0: every subset runs all its iterations
         return median_time(lambda: jax.block_until_ready(subsets._lk_chunk(
-            *arrays, size=SUBSET, warp="translation", interpolation="bspline", search=0,
+            *arrays[:-1], 0.0, size=SUBSET, warp="translation", interpolation="bspline", search=0,
             max_iterations=iterations, one_d=True)), repeats)  # the 1-D mode, frame by frame
 
     per_iteration = (first_pass(5) - first_pass(1)) / 4

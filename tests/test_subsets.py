@@ -412,7 +412,9 @@ def test_second_pass_in_rounds_gives_each_observation_one_long_pass(showcase, mo
     monkeypatch.setattr(subsets, "TOL_PX", 1e-8)
     subsets._refit_observations(arrays, t_lost, p_lost, d[t_lost, p_lost], converged, 0.5, 0, 40, kw)
     np.testing.assert_array_equal(results[3], once[3])
-    kept = once[3]
+    refit = np.zeros_like(good)
+    refit[t_lost, p_lost] = True
+    kept = once[3] & refit
     assert kept[t_lost, p_lost].mean() > 0.9
     for run in (results, once):
         np.testing.assert_allclose(run[0][kept], converged[0][kept], rtol=0, atol=tol)

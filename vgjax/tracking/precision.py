@@ -115,8 +115,8 @@ def noise_limited_std(hessians, noise_var, directions=None, noise_floor=0.0):
     its own noise, ``noise_floor I`` (noise in the template looks like texture, but it
     does not move with the surface: along stripes it promised a precision that was not
     there). A subset whose Hessian is singular (flat, or a straight edge in 2-D) has
-    ``inf``, not 0. The one formula of :func:`select_points`' prediction and of the
-    trackers' reported ``std``.
+    ``inf``, not 0. The one formula of :func:`select_points`' prediction (of Lucas–Kanade's
+    std) and of the trackers' reported ``std``.
 
     Args:
         hessians: ``(..., 2, 2)`` ``Σ J Jᵀ`` over each subset, grey levels²/px², ``J`` the

@@ -73,8 +73,8 @@ METHODS = ("lk", "sof")
 #: Lucas–Kanade's warps.
 WARPS = ("translation", "affine")
 INTERPOLATIONS = ("bspline", "bicubic")
-#: Gauss–Newton stops when a step moves the subset less than this, px (the next step would
-#: be of its square: far below any image noise).
+#: Gauss–Newton stops when a step moves the subset less than this, px (the translation
+#: solver: when the next step, predicted from the last two, would, :func:`_next_step_size`).
 TOL_PX = 1e-3
 
 
@@ -263,8 +263,8 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
 
 #: Lucas–Kanade's image arithmetic (the frames' interpolation coefficients, the templates and
 #: their gradients, the residuals and the Gauss–Newton steps); the displacements accumulate in
-#: float64, and each subset's Hessian, its inverse and its std come from the gradients in
-#: float64 (a singular Hessian stays singular: std ``inf``). How close to float64 it stays:
+#: float64, and each subset's Hessian, its inverse and its std come from its residual's
+#: Jacobian in float64 (a singular Hessian stays singular: std ``inf``). How close to float64 it stays:
 #: ``tests/test_subsets.py``; what it saves: ``benchmarks/results/lk_points.md``. The
 #: simplified optical flow stays in float64.
 LK_IMAGE_DTYPE = jnp.float32
@@ -410,8 +410,8 @@ def _coarse_search(coeffs, corner, d0, templ_zm, templ_norm, size, search: int):
     return d0 + jnp.array([du, dv], dtype=d0.dtype)
 
 
-#: The solvers stop on the next step's predicted size (:func:`_next_step_size`) only after a
-#: step within this many times their tolerance.
+#: The translation solver stops on the next step's predicted size (:func:`_next_step_size`)
+#: only after a step within this many times its tolerance.
 _PREDICTION_WITHIN_TOLERANCES = 10
 #: The largest share of its residual's sum of squares that the 1-D mode's last step may take
 #: off (its linear prediction, :func:`_lk_translation`) for the solver to stop on the next
@@ -420,14 +420,16 @@ _LINEAR_REDUCTION_SHARE = 0.01
 
 
 def _next_step_size(size, previous, tol):
-    """The size of the next Gauss–Newton step (px) predicted from the last two, ``size`` and
-    ``previous`` (0 before the first), at their rate ``size / previous``: a solver stopping
-    once it is below ``tol`` saves the evaluation that would only confirm convergence. Where
-    the rate is not yet known or not below 1, or the last step was more than
-    :data:`_PREDICTION_WITHIN_TOLERANCES` times ``tol``, it is ``size`` itself (the stop
-    on the last step). On the real clips the displacements ended within ``tol`` of fully
-    converged ones (``tests/test_subsets.py``)."""
-    predicted = size * jnp.where(previous > size, size / jnp.maximum(previous, 1e-300), 1.0)
+    """What is left of a Gauss–Newton solve after its last step (px), predicted from the last
+    two, ``size`` and ``previous`` (0 before the first), at their rate ``r = size /
+    previous``: the geometric tail ``size r / (1 - r)`` of the steps to come, where that is
+    below ``size``; a solver stopping once it is below ``tol`` saves the evaluation that
+    would only confirm convergence. Where the rate is not yet known or above 1/2, or the
+    last step was more than :data:`_PREDICTION_WITHIN_TOLERANCES` times ``tol``, it is
+    ``size`` itself (the stop on the last step). On the showcase clip the displacements
+    ended within ``tol`` of fully converged ones (``tests/test_subsets.py``)."""
+    rate = jnp.where(previous > size, size / jnp.maximum(previous, 1e-300), 1.0)
+    predicted = size * jnp.minimum(1.0, rate / jnp.maximum(1.0 - rate, 1e-300))
     return jnp.where(size <= _PREDICTION_WITHIN_TOLERANCES * tol, predicted, size)
 
 
@@ -475,18 +477,19 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
     def body(state):
         d, _, previous, it, e2 = state
         delta, e, _ = step(d)
-        size = jnp.max(jnp.abs(delta))
-        ahead = _next_step_size(size, previous, tol)
-        if one_d_only:  # the sum of squares at d - delta: less the step's linear reduction
+        step_px = jnp.max(jnp.abs(delta))
+        ahead = _next_step_size(step_px, previous, tol)
+        if one_d_only:  # the sum of squares at d - delta: less the step's linear reduction, where small
             e2_start, reduction = jnp.sum(e * e).astype(jnp.float64), jnp.sum(delta**2) * gn_norm2
-            e2 = jnp.maximum(e2_start - reduction, 0.0)
-            ahead = jnp.where(reduction <= _LINEAR_REDUCTION_SHARE * e2_start, ahead, size)
-        return d - delta, ahead, size, it + 1, e2
+            small = reduction <= _LINEAR_REDUCTION_SHARE * e2_start
+            e2 = jnp.where(small, jnp.maximum(e2_start - reduction, 0.0), e2_start)
+            ahead = jnp.where(small, ahead, step_px)
+        return d - delta, ahead, step_px, it + 1, e2
 
     # in the 1-D mode no evaluation follows at ``d`` (one of the typical 2-3 per frame): the
     # residual's sum of squares is its last start's less that step's linear reduction
-    # ``|delta|^2 |g_n|^2`` (a stop on the predicted step only where that is at most
-    # _LINEAR_REDUCTION_SHARE of it), and the ZNCC follows from it. On the real clip the std
+    # ``|delta|^2 |g_n|^2`` where that is at most _LINEAR_REDUCTION_SHARE of it (else the
+    # start's own, and no stop on the predicted step), and the ZNCC follows from it. On the real clip the std
     # stays within 2 % of a converged solve's (tests/test_subsets.py; its own sampling error
     # is about 8 %). In 2-D a step can be a tenth of a pixel along stripes: the residual is
     # taken at ``d``.
