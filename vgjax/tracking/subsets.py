@@ -242,7 +242,7 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
     n = _directions(np.einsum("pni,pnj->pij", g, g))[0] if direction == "gradient" else None
     templ_zm = subset_windows(np.asarray(img, dtype=np.float64), centres, (h, w))
     templ_zm -= templ_zm.mean(axis=1, keepdims=True)
-    jac = np.asarray(_normalised_gradient(g, templ_zm, np.linalg.norm(templ_zm, axis=1)))  # the tracker's
+    jac = np.asarray(_normalised_gradient(g, templ_zm, np.linalg.norm(templ_zm, axis=1)))  # the LK tracker's
     Hs = np.einsum("pni,pnj->pij", jac, jac)
     stds = np.asarray(noise_limited_std(Hs, 2.0 * sigma**2, n, gradient_noise_floor(h * w, sigma**2, interpolation)))
     std = stds[:, 0] if direction == "gradient" else stds.max(axis=1)
@@ -381,14 +381,16 @@ def _normalised_gradient(grad, templ_zm, templ_norm):
         templ_norm: ``(...)`` its norm.
 
     Returns:
-        ``(..., N, k)``, in ``grad``'s units.
+        ``(..., N, k)``, in ``grad``'s units, float64 (in float32 a singular Hessian, a
+        straight edge in 2-D, would keep a determinant of rounding and a finite std).
 
     Reference: Pan, Li & Tong 2013, Exp. Mech. 53:1277 (IC-GN with ZNSSD); Kay 1993,
     *Fundamentals of Statistical Signal Processing*, Ch. 3 (the bound of one parameter of a
     vector: its block of the inverse Fisher information).
     """
+    grad, templ_zm, templ_norm = (jnp.asarray(x, dtype=jnp.float64) for x in (grad, templ_zm, templ_norm))
     grad = grad - jnp.mean(grad, axis=-2, keepdims=True)
-    beta = jnp.einsum("...n,...nk->...k", templ_zm, grad) / jnp.maximum(jnp.asarray(templ_norm) ** 2, 1e-24)[..., None]
+    beta = jnp.einsum("...n,...nk->...k", templ_zm, grad) / jnp.maximum(templ_norm**2, 1e-24)[..., None]
     return grad - templ_zm[..., None] * beta[..., None, :]
 
 
@@ -428,8 +430,8 @@ def _next_step_size(size, previous, tol):
     last step was more than :data:`_PREDICTION_WITHIN_TOLERANCES` times ``tol``, it is
     ``size`` itself (the stop on the last step). On the showcase clip the displacements
     ended within ``tol`` of fully converged ones (``tests/test_subsets.py``)."""
-    rate = jnp.where(previous > size, size / jnp.maximum(previous, 1e-300), 1.0)
-    predicted = size * jnp.minimum(1.0, rate / jnp.maximum(1.0 - rate, 1e-300))
+    rate = jnp.where(previous > size, size / previous, 1.0)
+    predicted = size * jnp.minimum(1.0, rate / (1.0 - rate))  # (rate 1: inf, so size)
     return jnp.where(size <= _PREDICTION_WITHIN_TOLERANCES * tol, predicted, size)
 
 
@@ -451,22 +453,21 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
     window = size if window_axes else (-1,)
     templ_zm, templ_norm = _zero_mean(templ.reshape(window))
     one_d = jnp.any(direction != 0)
-    # the subset's constants in float64 whatever the images' dtype (LK_IMAGE_DTYPE): in float32
-    # a singular Hessian (a straight edge in 2-D) keeps a determinant of rounding, and a finite std.
-    # The residual's Jacobian: the gradient less its part along the normalisation's nuisances
-    jac_wide = _normalised_gradient(grad.astype(jnp.float64), templ_zm.ravel().astype(jnp.float64),
-                                    templ_norm.astype(jnp.float64))
+    # the subset's constants in float64 whatever the images' dtype (LK_IMAGE_DTYPE); the
+    # residual's Jacobian: the gradient less its part along the normalisation's nuisances
+    jac_wide = _normalised_gradient(grad, templ_zm.ravel(), templ_norm)
     direction = direction.astype(jnp.float64)
-    sd_wide = jnp.where(one_d, (jac_wide @ direction)[:, None] * direction[None, :], jac_wide)  # (N, 2)
-    jac, sd = jac_wide.astype(grad.dtype), sd_wide.astype(grad.dtype)
+    jac_n = jac_wide @ direction  # (N,) along the 1-D mode's direction
+    sd_wide = jnp.where(one_d, jac_n[:, None] * direction[None, :], jac_wide)  # (N, 2)
+    sd = sd_wide.astype(grad.dtype)
     H = sd_wide.T @ sd_wide
     H = jnp.where(one_d, H + jnp.outer(direction[::-1] * jnp.array([1.0, -1.0]),
                                        direction[::-1] * jnp.array([1.0, -1.0])) * jnp.trace(H), H)
     Hinv = jnp.linalg.inv(H)
 
     if one_d_only:
-        gn = (jac @ direction.astype(grad.dtype)).reshape(window)  # the 1-D mode's steepest descent
-        gn_norm2 = jnp.sum((jac_wide @ direction) ** 2)
+        gn = jac_n.astype(grad.dtype).reshape(window)  # the 1-D mode's steepest descent
+        gn_norm2 = jnp.sum(jac_n**2)
 
     def step(d):
         e, zncc = _znssd_residual(_sample_shifted(coeffs, corner, d, size, interpolation).reshape(window), templ_zm,
@@ -489,8 +490,8 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
     # in the 1-D mode no evaluation follows at ``d`` (one of the typical 2-3 per frame): the
     # residual's sum of squares is its last start's less that step's linear reduction
     # ``|delta|^2 |g_n|^2`` where that is at most _LINEAR_REDUCTION_SHARE of it (else the
-    # start's own, and no stop on the predicted step), and the ZNCC follows from it. On the real clip the std
-    # stays within 2 % of a converged solve's (tests/test_subsets.py; its own sampling error
+    # start's own, and no stop on the predicted step), and the ZNCC follows from it. On the
+    # real clip the std stays within 2 % of a converged solve's (tests/test_subsets.py; its own sampling error
     # is about 8 %). In 2-D a step can be a tenth of a pixel along stripes: the residual is
     # taken at ``d``.
     d, last, _, _, e2 = jax.lax.while_loop(lambda s: (s[1] > tol) & (s[3] < max_iterations), body,
@@ -552,9 +553,7 @@ def lk_affine(coeffs, corner, d_start, templ, grad, size, interpolation, max_ite
     gx, gy = grad[:, 0], grad[:, 1]
     sd = jnp.stack([gx, gy, gx * x, gx * y, gy * x, gy * y], axis=1)  # (N, 6): dT/dp at p = 0
     templ_zm, templ_norm = _zero_mean(templ)
-    # float64 whatever the images' dtype, and the zero-normalised residual's Jacobian (as in _lk_translation)
-    sd_wide = _normalised_gradient(sd.astype(jnp.float64), templ_zm.astype(jnp.float64),
-                                   templ_norm.astype(jnp.float64))
+    sd_wide = _normalised_gradient(sd, templ_zm, templ_norm)  # float64 (as in _lk_translation)
     sd = sd_wide.astype(sd.dtype)
     Hinv = jnp.linalg.inv(sd_wide.T @ sd_wide)
     centre = corner + jnp.array([hw, hh], dtype=coeffs.dtype)
