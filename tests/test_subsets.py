@@ -495,14 +495,16 @@ def test_first_pass_ends_within_its_tolerance_of_the_converged_displacement(show
 
 
 def test_frames_stacked_in_one_image_give_the_frame_by_frame_first_pass():
-    """The first pass taking K frames at a time (stacked in one image, each started K
-    velocity steps ahead at most: what track does for few points) converges to the
-    frame-by-frame displacements, correlations and std on the real Phantom clip (its motion
-    is slow: the blocks are kept), here K = 4; track's K is 2 for few points and 1 from 65 on."""
+    """The first pass taking K frames at a time (stacked in one image, every frame of a block
+    started from the last good displacement before it: what track does for few points)
+    converges to the frame-by-frame displacements, correlations and std on the real Phantom
+    clip (its motion is slow: the blocks are kept), here K = 4; track's K is 8 up to 128
+    points, halving as they double, 1 from 513 on."""
 
     from vgjax.tracking import subsets
 
-    assert [subsets.frames_per_step(p) for p in (1, 50, 64, 65, 128, 2000)] == [2, 2, 2, 1, 1, 1]
+    assert ([subsets.frames_per_step(p) for p in (1, 128, 129, 256, 257, 512, 513, 2000)]
+            == [8, 8, 4, 4, 2, 2, 1, 1])
     with pytest.warns(UserWarning, match="time stamps"):  # the clip's last stamp is corrupt
         frames = np.asarray(io.open_video(DATA / "data_small_cine.cine")[:16], dtype=np.float64)
     size, pad = (9, 9), subsets.frame_pad((9, 9), 2)
@@ -518,14 +520,14 @@ def test_frames_stacked_in_one_image_give_the_frame_by_frame_first_pass():
     np.testing.assert_allclose(z4[g1], z1[g1], rtol=0, atol=1e-5)
     # (frame 0 is the template's own: a std of rounding, floored later by track)
     np.testing.assert_allclose(s4[1:][g1[1:]][:, 0], s1[1:][g1[1:]][:, 0], rtol=1e-2)
-    # each block's starts: k velocity steps ahead of the block before's last frame, or (where a
-    # subset ended far from its start) the frame-by-frame starts of a block solved again
+    # each block's starts: the last good displacement of the block before, or (where a subset
+    # matched far from its start) the frame-by-frame starts of a block solved again
     kept = 0
     for b in range(4, len(d4), 4):
-        v = d4[b - 1] - d4[b - 2]
-        steps = d4[b - 1][None] + np.arange(1, 5)[:, None, None] * v[None]
+        last = np.array([d4[np.nonzero(g4[:b, p])[0][-1], p] if g4[:b, p].any() else start4[b - 1, p]
+                         for p in range(d4.shape[1])])
+        here = np.allclose(start4[b:b + 4], last[None], rtol=0, atol=1e-12)
         frame_by_frame = np.stack([2 * d4[t - 1] - d4[t - 2] for t in range(b, b + 4)])
-        here = np.allclose(start4[b:b + 4], steps, rtol=0, atol=1e-12)
         assert here or np.allclose(start4[b:b + 4], frame_by_frame, rtol=0, atol=1e-12)
         kept += here
     assert kept >= 2
@@ -535,7 +537,7 @@ def test_frames_stacked_in_one_image_give_the_frame_by_frame_first_pass():
 
 def test_only_the_1d_mode_takes_frames_several_at_a_time(showcase, monkeypatch):
     """A few points in the 2-D mode go frame by frame (on stripes a 2-D solve drifts along
-    them, and k steps ahead would carry the drift); in the 1-D mode they take several frames
+    them, and a block's frames would drift from its start); in the 1-D mode they take several frames
     at a time, to the same displacements within the solver's tolerance."""
     from vgjax.tracking import subsets
 
@@ -549,23 +551,24 @@ def test_only_the_1d_mode_takes_frames_several_at_a_time(showcase, monkeypatch):
     np.testing.assert_array_equal(runs[None][0], runs[1][0])  # 2-D: the same program
     ok = np.isfinite(runs[1][1])
     np.testing.assert_array_equal(ok, np.isfinite(runs[None][1]))
-    assert not np.array_equal(runs[None][1], runs[1][1])  # 1-D: two frames at a time
+    assert not np.array_equal(runs[None][1], runs[1][1])  # 1-D: several frames at a time
     np.testing.assert_allclose(runs[None][1][ok], runs[1][1][ok], rtol=0, atol=subsets.TOL_PX)
 
 
-@pytest.mark.parametrize("frames_per_step", [2, 4])
-def test_steps_ahead_on_fast_stripes_fall_back_to_frame_by_frame(frames_per_step, monkeypatch):
-    """Stripes of a 12 px period moving 3 px at up to 0.79 px/frame: a start 4 frames ahead
-    can fall in the next stripe's basin (a whole period off). The block is then solved
-    frame by frame again, so a few points (2 frames at a time, track's default, or 4) track
-    as frame by frame."""
+@pytest.mark.parametrize("frames_per_step", [2, 8])
+def test_blocks_on_fast_stripes_fall_back_to_frame_by_frame(frames_per_step, monkeypatch):
+    """Stripes of a 12 px period moving 5 px at up to 1.3 px/frame: a frame a few frames
+    after its block's start can lie in the next stripe's basin (a whole period off; with 8
+    frames at a time and no reach check the test fails). The block is then solved frame by
+    frame again, so a few points (8 frames at a time, track's default, or 2) track as frame
+    by frame."""
     from vgjax.tracking import subsets
 
     if frames_per_step != subsets.frames_per_step(40):
         monkeypatch.setattr(subsets, "frames_per_step", lambda n: frames_per_step)
 
     rng = np.random.default_rng(1)
-    u = 3.0 * np.sin(2 * np.pi * np.arange(48) / 24)
+    u = 5.0 * np.sin(2 * np.pi * np.arange(48) / 24)
     xs = np.arange(260, dtype=float)
     frames = np.stack([np.repeat((128 + 80 * np.sin(2 * np.pi * (xs - ut) / 12.0))[None], 40, 0) for ut in u])
     video = io.ArrayVideo(np.clip(frames + rng.normal(0, 1, frames.shape), 0, 255).astype(np.uint8), 1000.0)

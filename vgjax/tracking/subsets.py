@@ -614,16 +614,16 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
     """Lucas–Kanade over a chunk of frames ``coeffs (n, Hp, Wp)``: scan over frames, vmap over
     points (``offsets (P, 2)``: each point's place in its subset, px, from its centre).
     ``state = (d, v)``: each point's last good displacement and its velocity per
-    frame, ``(P, 2)`` px; a frame starts at ``d + v`` (vibration is smooth at high frame
-    rates: fewer iterations). ``frames_per_step = K`` (static, dividing ``n``): the scan takes
-    K frames at a time, stacked in one image, all points of all K in parallel, the k-th
-    (from 1) starting at ``d + k v`` (few points: K frames' subsets share each operation's
-    fixed cost; K = 1 is the frame-by-frame scan; :func:`frames_per_step`). Unless every
-    subset of such a block is good and ends within :data:`STEP_AHEAD_TOLERANCE_PX` of its
-    start, the block is solved again frame by frame (a start k steps ahead on fast motion
-    can fall in the basin of the next stripe: a whole period off). ``one_d``: every point
-    in the 1-D mode (:func:`_lk_translation`'s ``one_d_only``). Returns per frame ``d (n, P,
-    2)``, ``zncc``, ``std``, ``good``, the start, and the last state."""
+    frame, ``(P, 2)`` px; frame by frame, a frame starts at ``d + v`` (vibration is smooth
+    at high frame rates). ``frames_per_step = K`` (static, dividing ``n``): the scan takes K
+    frames at a time, all points of all K in parallel, every one of them started from ``d``
+    (few points: K frames' subsets share each operation's fixed cost; K = 1 is the
+    frame-by-frame scan; :func:`frames_per_step`). Where a subset of such a block matched
+    more than :data:`BLOCK_REACH_PX` from its start, the block is solved again frame by
+    frame (on fast motion a frame far from the block's start can fall in the basin of the
+    next stripe: a whole period off). ``one_d``: every point in the 1-D mode
+    (:func:`_lk_translation`'s ``one_d_only``). Returns per frame ``d (n, P, 2)``,
+    ``zncc``, ``std``, ``good``, the start, and the last state."""
     K, (n, Hp, Wp), P = frames_per_step, coeffs.shape, corners.shape[0]
 
     def points(image, subset_corners, *arrays):  # all subsets of one image at once
@@ -632,41 +632,49 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
                                   window_axes=uses_window_axes(subset_corners.shape[0]))
         return jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0, 0))(image, subset_corners, *arrays)
 
-    # K frames one above the other, (K Hp, Wp) (a reshape, no copy), and each point's subset in
-    # each of them: K P subsets of one image, the frame-by-frame program's shapes (a subset more
-    # than the padding past its frame reads the next frame's edge instead of a clamped window)
-    mosaics = coeffs.reshape(n // K, K * Hp, Wp)
+    # the frames one above the other, (n Hp, Wp) (a reshape, no copy), and each point's subset in
+    # each frame of a block: K P subsets of one image, gathered straight from it (a scan over the
+    # blocks' images would copy each; a subset more than the padding past its frame reads the
+    # next frame's edge instead of a clamped window)
+    image = coeffs.reshape(n * Hp, Wp)
     shifts = jnp.arange(K, dtype=corners.dtype)[:, None, None] * jnp.array([0, Hp], dtype=corners.dtype)
     corners_f = (corners[None] + shifts).reshape(K, P, 2).astype(coeffs.dtype)
     per_subset = tuple(jnp.tile(x, (K,) + (1,) * (x.ndim - 1)) for x in (templ, grad, directions, offsets))
-    ahead = jnp.arange(1, K + 1, dtype=jnp.float64)[:, None, None]
 
-    def frame_by_frame(mosaic, carry):
+    def frame_by_frame(corners_b, carry):
         def frame_step(carry, corners_k):
             d_last, v = carry
-            d, zncc, std, good, _ = points(mosaic, corners_k, templ, grad, directions, offsets, d_last + v)
+            d, zncc, std, good, _ = points(image, corners_k, templ, grad, directions, offsets, d_last + v)
             ok = good[:, None]  # a lost point restarts where it was last good, at rest
             return (jnp.where(ok, d, d_last), jnp.where(ok, d - d_last, 0.0)), (d, zncc, std, good, d_last + v)
 
-        return jax.lax.scan(frame_step, carry, corners_f)
+        return jax.lax.scan(frame_step, carry, corners_b)
 
-    def steps_ahead(mosaic, carry):
-        d_last, v = carry
-        start = d_last[None] + ahead * v[None]  # (K, P, 2)
-        out = points(mosaic, corners_f.reshape(K * P, 2), *per_subset, start.reshape(K * P, 2))
+    def block_at_once(corners_b, carry):
+        anchor, _ = carry
+        start = jnp.broadcast_to(anchor, (K, P, 2))  # every frame of the block from the last good displacement
+        out = points(image, corners_b.reshape(K * P, 2), *per_subset, start.reshape(K * P, 2))
         d, zncc, std, good, _ = (x.reshape(K, P, *x.shape[1:]) for x in out)
-        # the carry of a kept block (every subset good): its last frame and the step to it
-        return (d[-1], d[-1] - d[-2]), (d, zncc, std, good, start)
+        # the next block's carry: each point's last good displacement (else its anchor) and the
+        # step to it where the frame before is good too (else at rest)
+        last = K - 1 - jnp.argmax(good[::-1], axis=0)
+        seen = jnp.any(good, axis=0)[:, None]
+        moving = (good[-1] & good[-2])[:, None]
+        carry = (jnp.where(seen, d[last, jnp.arange(P)], anchor), jnp.where(moving, d[-1] - d[-2], 0.0))
+        return carry, (d, zncc, std, good, start)
 
-    def block_step(carry, mosaic):
+    def block_step(carry, b):
+        corners_b = corners_f + jnp.array([0, K * Hp], dtype=coeffs.dtype) * b.astype(coeffs.dtype)
         if K == 1:
-            return frame_by_frame(mosaic, carry)
-        ahead_carry, out = steps_ahead(mosaic, carry)
-        d, _, _, good, start = out
-        near = good & (jnp.max(jnp.abs(d - start), axis=-1) <= STEP_AHEAD_TOLERANCE_PX)
-        return jax.lax.cond(jnp.all(near), lambda *_: (ahead_carry, out), frame_by_frame, mosaic, carry)
+            return frame_by_frame(corners_b, carry)
+        block_carry, out = block_at_once(corners_b, carry)
+        d, zncc, _, _, start = out
+        # a subset matched far from its start may have slipped to the next stripe; one not
+        # matched goes to the second pass's search from its start anyway
+        far = (zncc >= min_correlation) & ~(jnp.max(jnp.abs(d - start), axis=-1) <= BLOCK_REACH_PX)
+        return jax.lax.cond(jnp.any(far), frame_by_frame, lambda *_: (block_carry, out), corners_b, carry)
 
-    state, out = jax.lax.scan(block_step, state, mosaics)
+    state, out = jax.lax.scan(block_step, state, jnp.arange(n // K))
     return tuple(x.reshape(n, *x.shape[2:]) for x in out), state
 
 
@@ -779,26 +787,27 @@ _FIRST_PASS_ITERATIONS = 5
 #: Subsets per operation up to which the first pass takes several frames at a time
 #: (:func:`frames_per_step`): each of XLA's operations has a fixed cost of microseconds,
 #: which a few points' subsets of one frame do not cover.
-_SUBSETS_PER_STEP = 128
-#: At most this many frames at a time (the k-th starts k velocity steps ahead of the last
-#: good frame: further ahead, a start falls outside the basin of the optimum more often; on
-#: the showcase clip's motion 4 frames at a time sent many blocks back to frame by frame and
-#: took longer than 2, on the Phantom clip's slow motion about as long: one-off checks).
-_MAX_FRAMES_PER_STEP = 2
-#: How far (px) a subset solved k frames ahead may end from its start before its block of
-#: frames is solved again frame by frame (:func:`_lk_chunk`; so is a block with a subset
-#: lost): slow motion (the common case at high frame rates) stays within it, a slip to the
-#: next stripe does not.
-STEP_AHEAD_TOLERANCE_PX = 0.25
+_SUBSETS_PER_STEP = 1024
+#: At most this many frames at a time (a block ends where the points have moved more than
+#: :data:`BLOCK_REACH_PX` from its start; the larger the block, the more often it is solved again).
+_MAX_FRAMES_PER_STEP = 8
+#: How far (px) a subset matched in a block of frames solved at once (every frame from the
+#: last good displacement before it) may end from that start before the block is solved again
+#: frame by frame (:func:`_lk_chunk`): vibration about rest (the common case at high frame
+#: rates) stays within it, a slip to the next stripe (a period, several px) does not.
+BLOCK_REACH_PX = 1.0
 
 
 def frames_per_step(n_points: int) -> int:
     """Frames that the first pass of :func:`_lk_chunk` takes at a time for ``n_points``
-    points in the 1-D mode (:func:`track_subsets`; the 2-D mode goes frame by frame):
-    :data:`_MAX_FRAMES_PER_STEP` where ``n_points`` × it is within :data:`_SUBSETS_PER_STEP`
-    (up to 64 points), else 1 (from there on, one frame's subsets cover the operations'
-    fixed cost, and a block solved again costs more than it saves)."""
-    return _MAX_FRAMES_PER_STEP if _MAX_FRAMES_PER_STEP * n_points <= _SUBSETS_PER_STEP else 1
+    points in the 1-D mode (:func:`track_subsets`; the 2-D mode goes frame by frame): the
+    largest power of two up to :data:`_MAX_FRAMES_PER_STEP` whose blocks of subsets stay
+    within :data:`_SUBSETS_PER_STEP`, at least 1 (from there on, one frame's subsets cover
+    the operations' fixed cost, and a block solved again costs more than it saves)."""
+    k = 1
+    while 2 * k <= _MAX_FRAMES_PER_STEP and 2 * k * n_points <= _SUBSETS_PER_STEP:
+        k *= 2
+    return k
 
 
 def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, size, warp,
@@ -948,7 +957,7 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
         directions, offsets = jnp.asarray(setup.directions, image_dtype), jnp.asarray(setup.offset)
         state = (jnp.zeros((idx.size, 2)), jnp.zeros((idx.size, 2)))  # LK: displacement, velocity per frame
         # a few frames at a time in the 1-D mode only: a 2-D solve that drifts along stripes
-        # (the aperture problem) would carry its drift k steps ahead
+        # (the aperture problem) would drift further from a block's start than frame by frame
         step = frames_per_step(idx.size) if method == "lk" and direction is not None else 1
         chunk_frames = -(-chunk // step) * step  # chunks of whole steps
         d_ref = jnp.zeros((idx.size, 2))
