@@ -241,7 +241,8 @@ def track(videos: Video | Sequence[Video], uv0=None, *, method: str = "targets",
         rereference_px: ``"sof"``: :attr:`SubsetOptions.rereference_px`, px.
         min_correlation: lowest normalised cross-correlation (-1..1) that counts as found:
             targets' coarse step (default 0.5), subsets' final match (default 0.8).
-        chunk: frames per vectorised call (memory: chunk × frame size).
+        chunk: frames per vectorised call (memory: chunk × frame size; the target-less
+            methods hold two chunks, the next read and filtered while one is tracked).
         start: first frame to track.
         stop: frame after the last one to track (default: the end).
         progress: optional callable ``progress(frames_done, frames_total)``.

@@ -811,7 +811,8 @@ def frames_per_step(n_points: int) -> int:
 
 
 def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, size, warp,
-                       interpolation, search, max_iterations, n_frames, one_d=False, frames_per_step=1):
+                       interpolation, search, max_iterations, n_frames, one_d=False, frames_per_step=1,
+                       while_running=None):
     """:func:`_lk_chunk` in two passes. First all points frame by frame (``frames_per_step``
     frames at a time) with few iterations and no coarse search; then the observations it
     lost (slow convergence, a fast jump, an occlusion), each on its own and all in parallel,
@@ -820,11 +821,14 @@ def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
     does not hold up the others. Only the first ``n_frames`` frames are the video's (the rest
     pad the last chunk to the compiled shape): the outputs keep every frame, but the padding
     gets no second pass. ``one_d``: every point in the 1-D mode (its rank-one step,
-    :func:`_lk_translation`)."""
+    :func:`_lk_translation`). ``while_running``: called once the first pass is dispatched,
+    before its results are awaited (host work that overlaps it: the next chunk's)."""
     kw = dict(size=size, warp=warp, interpolation=interpolation, one_d=one_d)
     first = min(_FIRST_PASS_ITERATIONS, max_iterations)
     out, last = _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, TOL_PX,
                           search=0, max_iterations=first, frames_per_step=frames_per_step, **kw)
+    if while_running is not None:
+        while_running()
     d, zncc, std, good, start = (np.array(x) for x in out)
     if (search == 0 and first == max_iterations) or good[:n_frames].all():
         return (d, zncc, std, good), last
@@ -860,7 +864,7 @@ def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
     prev = np.maximum(last_good - 1, 0)
     moving = seen & (last_good == T - 1) & (last_good > 0) & good[prev, cols]
     v = np.where(moving[:, None], d[last_good, cols] - d[prev, cols], 0.0)
-    return (d, zncc, std, good), (jnp.asarray(d_last), jnp.asarray(v))
+    return (d, zncc, std, good), (d_last, v)
 
 
 def _refit_observations(arrays, t_sel, p_sel, d0, results, min_correlation, search, max_iterations, kw):
@@ -951,34 +955,37 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
                           "convention (n_x + n_y >= 0) flips: the sign of their displacement may differ between "
                           "recordings; give direction= (e.g. an earlier recording's Tracks.directions) to keep it",
                           stacklevel=3)
-        corners = jnp.asarray(setup.corners, dtype=jnp.int32)
         image_dtype = LK_IMAGE_DTYPE if method == "lk" else jnp.float64
-        templ, grad = jnp.asarray(setup.templ, image_dtype), jnp.asarray(setup.grad, image_dtype)
-        directions, offsets = jnp.asarray(setup.directions, image_dtype), jnp.asarray(setup.offset)
-        state = (jnp.zeros((idx.size, 2)), jnp.zeros((idx.size, 2)))  # LK: displacement, velocity per frame
+        # the subsets' arrays on the device once, converted on the host (eager conversions are
+        # each an XLA call)
+        corners, templ, grad, directions, offsets = jax.device_put(
+            (np.asarray(setup.corners, np.int32), np.asarray(setup.templ, image_dtype),
+             np.asarray(setup.grad, image_dtype), np.asarray(setup.directions, image_dtype), setup.offset))
+        state = (np.zeros((idx.size, 2)), np.zeros((idx.size, 2)))  # LK: displacement, velocity per frame
         # a few frames at a time in the 1-D mode only: a 2-D solve that drifts along stripes
         # (the aperture problem) would drift further from a block's start than frame by frame
         step = frames_per_step(idx.size) if method == "lk" and direction is not None else 1
         chunk_frames = -(-chunk // step) * step  # chunks of whole steps
-        d_ref = jnp.zeros((idx.size, 2))
+        d_ref = np.zeros((idx.size, 2))
         if method == "sof":  # the first reference and its gradients, to shift it where the motion has gone
             ref_images = np.stack([reference, *interpolant_gradients(reference, "bspline")])
             shifted_refs = tuple(jax.device_put(padded_coefficients(ref_images, "bspline", pad)))
-        for a, frames in video.chunks(chunk_frames, start, stop, region=(rows, cols)):
-            n = len(frames)
-            if n < chunk_frames:  # one compiled shape for the whole video
-                frames = np.concatenate([frames, np.repeat(frames[-1:], chunk_frames - n, axis=0)])
+        chunks = _device_chunks(video, chunk_frames, start, stop, (rows, cols), pad,
+                                interpolation if method == "lk" else None, image_dtype)
+        following = [next(chunks, None)]  # each next chunk is read and filtered while this one is tracked
+        while following[-1] is not None:
+            a, n, coeffs = following.pop()
             if method == "lk":
-                coeffs = jax.device_put(padded_coefficients(frames, interpolation, pad, image_dtype))
                 (d, zncc, s, good), state = _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
                                                                 min_correlation, subset, warp, interpolation,
                                                                 int(search_px), int(max_iterations), n,
-                                                                one_d=direction is not None, frames_per_step=step)
+                                                                one_d=direction is not None, frames_per_step=step,
+                                                                while_running=lambda: following.append(next(chunks, None)))
             else:
-                padded = jax.device_put(padded_coefficients(frames, None, pad))
-                (d, zncc, s, good), (templ, grad, d_ref) = _sof_chunk(padded, shifted_refs, corners, templ, grad,
+                (d, zncc, s, good), (templ, grad, d_ref) = _sof_chunk(coeffs, shifted_refs, corners, templ, grad,
                                                                       directions, d_ref, rereference_px,
                                                                       size=subset, one_d=direction is not None)
+                following.append(next(chunks, None))
             d, zncc, s, good = (np.array(x[:n]) for x in (d, zncc, s, good))
             if method == "sof":
                 good &= zncc >= min_correlation
@@ -991,6 +998,17 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
             if progress is not None:
                 progress(c * T + (a - start) + n, C * T)
     return uv, quality, _floor_reference_std(std), directions_out
+
+
+def _device_chunks(video, chunk_frames, start, stop, region, pad, interpolation, dtype):
+    """Yield ``(first_index, n, coefficients)`` per chunk of ``chunk_frames`` frames of the
+    ``region`` of ``video``'s frames ``start:stop``: :func:`padded_coefficients` on the device,
+    the last chunk's ``n`` frames padded with its last to the compiled shape."""
+    for a, frames in video.chunks(chunk_frames, start, stop, region=region):
+        n = len(frames)
+        if n < chunk_frames:  # one compiled shape for the whole video
+            frames = np.concatenate([frames, np.repeat(frames[-1:], chunk_frames - n, axis=0)])
+        yield a, n, jax.device_put(padded_coefficients(frames, interpolation, pad, dtype))
 
 
 def _floor_reference_std(std):
