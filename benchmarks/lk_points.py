@@ -12,11 +12,11 @@ the same for both tools, 9 × 9 subsets (pyidi's `roi_size`):
    its range over `--rounds` rounds.
 2. **The roofline of one subset evaluation** (sample the frame at a subset's displacement
    by 4 × 4-tap B-spline interpolation, its ZNSSD residual, the Gauss–Newton step): the
-   frame-by-frame first pass's time per evaluation in the 1-D mode (its rank-one step; track
-   takes 2 frames at a time for up to 64 points, `subsets.frames_per_step`), the
-   slope of its time over 1 and 5 iterations (at a tolerance of 0, so that every subset runs
-   them all: at its own, most stop after 2), against its arithmetic (`8 h (w + 3) + 8 h w` flops of the separable interpolation, `21 h w` of
-   the residual and the step) at the machine's matrix-product rate in the tracker's image
+   first pass's time per evaluation in the 1-D mode (its rank-one step), as track runs it
+   (`subsets.frames_per_step` frames at a time: 8 up to 128 points, 1 from 513), the slope
+   of its time over 1 and 5 iterations (at a tolerance of 0, so that every subset runs them
+   all: at its own, most stop after 2 or 3), against its arithmetic (`8 h (w + 3) + 8 h w`
+   flops of the separable interpolation, `21 h w` of the residual and the step) at the machine's matrix-product rate in the tracker's image
    dtype (`vgjax.tracking.subsets.LK_IMAGE_DTYPE`, float32), and its window read
    (`(h + 3)(w + 3)` values of it) at the read bandwidth (both measured in the same run;
    a clip's frames fit in the cache, so memory bandwidth is not what limits it).
@@ -157,7 +157,8 @@ def roofline(name: str, count: int, repeats: int) -> dict:
 
     video = _video(name)
     points = clip_points(name, count)
-    frames = np.asarray(video[:min(len(video), 128)])
+    step = subsets.frames_per_step(len(points))
+    frames = np.asarray(video[:min(len(video), 128) // step * step])  # whole blocks of frames
     pad = subsets.frame_pad(SUBSET, 2)  # track's default search_px
     setup = subsets.SubsetSetup(frames[0].astype(np.float64), points, SUBSET, "gradient", pad, "bspline")
     image = subsets.LK_IMAGE_DTYPE  # as track_subsets makes and passes them
@@ -169,7 +170,7 @@ def roofline(name: str, count: int, repeats: int) -> dict:
     def first_pass(iterations):  # tolerance 0: every subset runs all its iterations
         return median_time(lambda: jax.block_until_ready(subsets._lk_chunk(
             *arrays[:-1], 0.0, size=SUBSET, warp="translation", interpolation="bspline", search=0,
-            max_iterations=iterations, one_d=True)), repeats)  # the 1-D mode, frame by frame
+            max_iterations=iterations, one_d=True, frames_per_step=step)), repeats)  # the 1-D mode, as track takes it
 
     per_iteration = (first_pass(5) - first_pass(1)) / 4
     return {"evaluation_s": per_iteration / (len(points) * len(frames)), **evaluation_cost()}
