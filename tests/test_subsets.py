@@ -535,6 +535,30 @@ def test_frames_stacked_in_one_image_give_the_frame_by_frame_first_pass():
         np.testing.assert_allclose(np.asarray(last4), np.asarray(last1), rtol=0, atol=2 * subsets.TOL_PX)
 
 
+def test_a_block_starts_each_point_from_its_last_good_displacement():
+    """Points lost in the last two frames of a block of 4 (their subsets blanked there: no
+    match) start the next block from their displacement in the last frame they matched;
+    the others from the block's last frame; every frame of the next block from there (the
+    clip's motion is slow: the block is kept)."""
+    from vgjax.tracking import subsets
+
+    with pytest.warns(UserWarning, match="time stamps"):  # the clip's last stamp is corrupt
+        frames = np.asarray(io.open_video(DATA / "data_small_cine.cine")[:8], dtype=np.float64)
+    size, pad = (9, 9), subsets.frame_pad((9, 9), 2)
+    uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", max_points=40)
+    u, v = np.round(uv0[0]).astype(int)
+    frames[2:4, v - 6:v + 7, u - 6:u + 7] = frames[0].mean()  # point 0's subset (and its neighbours') flat
+    arrays, state = _first_pass_inputs(frames, uv0, size, pad)
+    out, _ = subsets._lk_chunk(*arrays, state, 0.5, subsets.TOL_PX, size=size, warp="translation",
+                               interpolation="bspline", search=0, max_iterations=20, one_d=True, frames_per_step=4)
+    d, zncc, _, good, start = (np.asarray(x) for x in out)
+    lost = good[:2].all(axis=0) & ~good[2:4].any(axis=0)
+    assert lost[0] and good[:4].all(axis=0).sum() > 20
+    np.testing.assert_array_equal(start[4, lost], d[1, lost])
+    np.testing.assert_array_equal(start[4, good[3]], d[3, good[3]])
+    np.testing.assert_array_equal(start[4:], np.broadcast_to(start[4], start[4:].shape))
+
+
 def test_only_the_1d_mode_takes_frames_several_at_a_time(showcase, monkeypatch):
     """A few points in the 2-D mode go frame by frame (on stripes a 2-D solve drifts along
     them, and a block's frames would drift from its start); in the 1-D mode they take several frames
@@ -555,20 +579,20 @@ def test_only_the_1d_mode_takes_frames_several_at_a_time(showcase, monkeypatch):
     np.testing.assert_allclose(runs[None][1][ok], runs[1][1][ok], rtol=0, atol=subsets.TOL_PX)
 
 
-@pytest.mark.parametrize("frames_per_step", [2, 8])
+@pytest.mark.parametrize("frames_per_step", [4, 8])
 def test_blocks_on_fast_stripes_fall_back_to_frame_by_frame(frames_per_step, monkeypatch):
-    """Stripes of a 12 px period moving 5 px at up to 1.3 px/frame: a frame a few frames
-    after its block's start can lie in the next stripe's basin (a whole period off; with 8
-    frames at a time and no reach check the test fails). The block is then solved frame by
-    frame again, so a few points (8 frames at a time, track's default, or 2) track as frame
-    by frame."""
+    """Stripes of a 12 px period moving 6 px at up to 1.6 px/frame: a frame a few frames
+    after its block's start can lie in the next stripe's basin (a whole period off; with
+    either K and no reach check, BLOCK_REACH_PX, the test fails). The block is then solved
+    frame by frame again, so a few points (8 frames at a time, track's default, or 4) track
+    as frame by frame."""
     from vgjax.tracking import subsets
 
     if frames_per_step != subsets.frames_per_step(40):
         monkeypatch.setattr(subsets, "frames_per_step", lambda n: frames_per_step)
 
     rng = np.random.default_rng(1)
-    u = 5.0 * np.sin(2 * np.pi * np.arange(48) / 24)
+    u = 6.0 * np.sin(2 * np.pi * np.arange(48) / 24)
     xs = np.arange(260, dtype=float)
     frames = np.stack([np.repeat((128 + 80 * np.sin(2 * np.pi * (xs - ut) / 12.0))[None], 40, 0) for ut in u])
     video = io.ArrayVideo(np.clip(frames + rng.normal(0, 1, frames.shape), 0, 255).astype(np.uint8), 1000.0)

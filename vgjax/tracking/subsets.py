@@ -637,8 +637,10 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
     # blocks' images would copy each; a subset more than the padding past its frame reads the
     # next frame's edge instead of a clamped window)
     image = coeffs.reshape(n * Hp, Wp)
+    # the corners in the image's float type where it holds every row exactly (float32: 2**24)
+    corner_dtype = coeffs.dtype if n * Hp < 2**24 else jnp.float64
     shifts = jnp.arange(K, dtype=corners.dtype)[:, None, None] * jnp.array([0, Hp], dtype=corners.dtype)
-    corners_f = (corners[None] + shifts).reshape(K, P, 2).astype(coeffs.dtype)
+    corners_f = (corners[None] + shifts).reshape(K, P, 2).astype(corner_dtype)
     per_subset = tuple(jnp.tile(x, (K,) + (1,) * (x.ndim - 1)) for x in (templ, grad, directions, offsets))
 
     def frame_by_frame(corners_b, carry):
@@ -664,7 +666,7 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
         return carry, (d, zncc, std, good, start)
 
     def block_step(carry, b):
-        corners_b = corners_f + jnp.array([0, K * Hp], dtype=coeffs.dtype) * b.astype(coeffs.dtype)
+        corners_b = corners_f + jnp.array([0, K * Hp], dtype=corner_dtype) * b.astype(corner_dtype)
         if K == 1:
             return frame_by_frame(corners_b, carry)
         block_carry, out = block_at_once(corners_b, carry)
@@ -788,8 +790,8 @@ _FIRST_PASS_ITERATIONS = 5
 #: (:func:`frames_per_step`): each of XLA's operations has a fixed cost of microseconds,
 #: which a few points' subsets of one frame do not cover.
 _SUBSETS_PER_STEP = 1024
-#: At most this many frames at a time (a block ends where the points have moved more than
-#: :data:`BLOCK_REACH_PX` from its start; the larger the block, the more often it is solved again).
+#: At most this many frames at a time (a block is solved again frame by frame where a subset
+#: moved more than :data:`BLOCK_REACH_PX` from its start: the larger the block, the more often).
 _MAX_FRAMES_PER_STEP = 8
 #: How far (px) a subset matched in a block of frames solved at once (every frame from the
 #: last good displacement before it) may end from that start before the block is solved again
@@ -1008,7 +1010,9 @@ def _device_chunks(video, chunk_frames, start, stop, region, pad, interpolation,
         n = len(frames)
         if n < chunk_frames:  # one compiled shape for the whole video
             frames = np.concatenate([frames, np.repeat(frames[-1:], chunk_frames - n, axis=0)])
-        yield a, n, jax.device_put(padded_coefficients(frames, interpolation, pad, dtype))
+        coeffs = jax.device_put(padded_coefficients(frames, interpolation, pad, dtype))
+        del frames  # (not held while the generator waits)
+        yield a, n, coeffs
 
 
 def _floor_reference_std(std):
