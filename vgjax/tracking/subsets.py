@@ -621,8 +621,9 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
     frame-by-frame scan; :func:`frames_per_step`). Where a subset of such a block matched
     more than :data:`BLOCK_REACH_PX` from its start, the block is solved again frame by
     frame (on fast motion a frame far from the block's start can fall in the basin of the
-    next stripe: a whole period off). ``one_d``: every point in the 1-D mode
-    (:func:`_lk_translation`'s ``one_d_only``). Returns per frame ``d (n, P, 2)``,
+    next stripe: a whole period off); a kept block hands on each point's last good
+    displacement in it and the step to it where the frame before is good too (else 0).
+    ``one_d``: every point in the 1-D mode (:func:`_lk_translation`'s ``one_d_only``). Returns per frame ``d (n, P, 2)``,
     ``zncc``, ``std``, ``good``, the start, and the last state."""
     K, (n, Hp, Wp), P = frames_per_step, coeffs.shape, corners.shape[0]
 
@@ -671,8 +672,8 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
             return frame_by_frame(corners_b, carry)
         block_carry, out = block_at_once(corners_b, carry)
         d, zncc, _, _, start = out
-        # a subset matched far from its start may have slipped to the next stripe; one not
-        # matched goes to the second pass's search from its start anyway
+        # a subset matched far from its start (or at no finite place) may have slipped to the
+        # next stripe; one not matched goes to the second pass's search from its start anyway
         far = (zncc >= min_correlation) & ~(jnp.max(jnp.abs(d - start), axis=-1) <= BLOCK_REACH_PX)
         return jax.lax.cond(jnp.any(far), frame_by_frame, lambda *_: (block_carry, out), corners_b, carry)
 
