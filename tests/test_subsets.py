@@ -2,6 +2,7 @@
 stripes with known motion (an image formation unlike the trackers' model), the stereo
 path, and the real pyidi clips."""
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -557,6 +558,37 @@ def test_a_block_starts_each_point_from_its_last_good_displacement():
     np.testing.assert_array_equal(start[4, lost], d[1, lost])
     np.testing.assert_array_equal(start[4, good[3]], d[3, good[3]])
     np.testing.assert_array_equal(start[4:], np.broadcast_to(start[4], start[4:].shape))
+
+
+def test_the_first_pass_gives_up_a_subset_that_does_not_match():
+    """Subsets blanked in a frame (no match) stop after the first steps in the first pass
+    (``give_up``: not running, unmatched) where without the rule they run out their
+    iterations; the matching subsets end where they would without it."""
+    import jax
+
+    from vgjax.tracking import subsets
+
+    with pytest.warns(UserWarning, match="time stamps"):  # the clip's last stamp is corrupt
+        frames = np.asarray(io.open_video(DATA / "data_small_cine.cine")[:2], dtype=np.float64)
+    size, pad = (9, 9), subsets.frame_pad((9, 9), 2)
+    uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", max_points=40)
+    u, v = np.round(uv0[0]).astype(int)
+    frames[1, v - 6:v + 7, u - 6:u + 7] = frames[0].mean()  # point 0's subset (and its neighbours') flat
+    (coeffs, corners, templ, grad, directions, offsets), _ = _first_pass_inputs(frames, uv0, size, pad)
+    runs = {}
+    for give_up in (False, True):
+        point = functools.partial(subsets._lk_point, size=size, warp="translation", interpolation="bspline",
+                                  search=0, max_iterations=5, tol=subsets.TOL_PX, min_correlation=0.8, one_d=True,
+                                  give_up=give_up)
+        runs[give_up] = [np.asarray(x) for x in jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0, 0))(
+            coeffs[1], corners.astype(coeffs.dtype), templ, grad, directions, offsets, np.zeros((len(uv0), 2)))]
+    (d0, z0, _, g0, run0), (d1, z1, _, g1, run1) = runs[False], runs[True]
+    lost = z0 < 0.8
+    stuck = lost & run0  # without the rule: unmatched, and still iterating after 5 steps
+    assert stuck.any() and (~lost).sum() > 20
+    assert not run1[stuck].any() and (z1[lost] < 0.8).all() and not g1[lost].any()
+    np.testing.assert_array_equal(g1[~lost], g0[~lost])
+    np.testing.assert_array_equal(d1[~lost], d0[~lost])
 
 
 def test_only_the_1d_mode_takes_frames_several_at_a_time(showcase, monkeypatch):

@@ -412,6 +412,15 @@ def _coarse_search(coeffs, corner, d0, templ_zm, templ_norm, size, search: int):
     return d0 + jnp.array([du, dv], dtype=d0.dtype)
 
 
+#: Steps after which the 1-D translation solver gives up a subset that still does not match
+#: (:func:`_lk_translation`'s ``min_correlation``; the first pass's): a lost subset no longer
+#: holds its frame's batch for all the first pass's iterations. On the showcase clip's
+#: default points (``select_points``, 671) none of the 462 observations unmatched after three
+#: steps matched within 20; with the rule one of its 50 325 observations, which matched
+#: after four or five, is lost instead (the second pass searches from its start and does
+#: not find it), the displacements of the rest unchanged to 4e-4 px, the call about 1.3
+#: times faster (one-off checks).
+_STEPS_BEFORE_GIVING_UP = 3
 #: The translation solver stops on the next step's predicted size (:func:`_next_step_size`)
 #: only after a step within this many times its tolerance.
 _PREDICTION_WITHIN_TOLERANCES = 10
@@ -436,7 +445,7 @@ def _next_step_size(size, previous, tol):
 
 
 def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, interpolation, max_iterations, tol,
-                    one_d_only: bool = False, window_axes: bool = False):
+                    one_d_only: bool = False, window_axes: bool = False, min_correlation=None):
     """Inverse-compositional Gauss–Newton, translation warp, ZNSSD (per point).
 
     ``grad (N, 2)`` template gradients, ``direction (2,)`` zeros for 2-D, else the unit
@@ -447,9 +456,13 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
     every point is in the 1-D mode, whose step is rank one, ``n (g_n . e) / |g_n|^2`` with
     ``g_n`` that Jacobian along ``n`` (what ``H^-1 sd^T e`` is there; one reduction instead
     of a batched product); ``window_axes`` (static): the window's sums over its ``(h, w)``
-    axes instead of its ``h w`` values in a row (:func:`uses_window_axes`). Returns ``(d
-    (2,), zncc, std (2,), converged, last)``, ``last`` the next step's predicted size, px
-    (:func:`_next_step_size`; above ``tol``: the iterations ran out)."""
+    axes instead of its ``h w`` values in a row (:func:`uses_window_axes`);
+    ``min_correlation`` (with ``one_d_only``): a subset whose ZNCC is still below it after
+    :data:`_STEPS_BEFORE_GIVING_UP` steps stops there, unmatched (``last`` 0; a lost subset
+    would otherwise hold its batch for ``max_iterations``; the trackers' second pass
+    searches for it). Returns ``(d (2,), zncc, std (2,), converged, last)``, ``last`` the
+    next step's predicted size, px (:func:`_next_step_size`; above ``tol``: the iterations
+    ran out)."""
     window = size if window_axes else (-1,)
     templ_zm, templ_norm = _zero_mean(templ.reshape(window))
     one_d = jnp.any(direction != 0)
@@ -468,6 +481,8 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
     if one_d_only:
         gn = jac_n.astype(grad.dtype).reshape(window)  # the 1-D mode's steepest descent
         gn_norm2 = jnp.sum(jac_n**2)
+        if min_correlation is not None:
+            lost_e2 = 2.0 * (1.0 - min_correlation) * templ_norm.astype(jnp.float64) ** 2
 
     def step(d):
         e, zncc = _znssd_residual(_sample_shifted(coeffs, corner, d, size, interpolation).reshape(window), templ_zm,
@@ -483,8 +498,10 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
         if one_d_only:  # the sum of squares at d - delta: less the step's linear reduction, where small
             e2_start, reduction = jnp.sum(e * e).astype(jnp.float64), jnp.sum(delta**2) * gn_norm2
             small = reduction <= _LINEAR_REDUCTION_SHARE * e2_start
-            e2 = jnp.where(small, jnp.maximum(e2_start - reduction, 0.0), e2_start)
-            ahead = jnp.where(small, ahead, step_px)
+            # unmatched at d after the first steps (|e|^2 = 2 |t|^2 (1 - zncc)): lost, stop
+            lost = (it >= _STEPS_BEFORE_GIVING_UP) & (e2_start > lost_e2) if min_correlation is not None else False
+            e2 = jnp.where(small & ~lost, jnp.maximum(e2_start - reduction, 0.0), e2_start)
+            ahead = jnp.where(lost, 0.0, jnp.where(small, ahead, step_px))
         return d - delta, ahead, step_px, it + 1, e2
 
     # in the 1-D mode no evaluation follows at ``d`` (one of the typical 2-3 per frame): the
@@ -608,9 +625,9 @@ class SubsetSetup:
 
 
 @functools.partial(jax.jit, static_argnames=("size", "warp", "interpolation", "search", "max_iterations", "one_d",
-                                             "frames_per_step"))
+                                             "frames_per_step", "give_up"))
 def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, tol, *, size, warp,
-              interpolation, search, max_iterations, one_d=False, frames_per_step=1):
+              interpolation, search, max_iterations, one_d=False, frames_per_step=1, give_up=False):
     """Lucas–Kanade over a chunk of frames ``coeffs (n, Hp, Wp)``: scan over frames, vmap over
     points (``offsets (P, 2)``: each point's place in its subset, px, from its centre).
     ``state = (d, v)``: each point's last good displacement and its velocity per
@@ -623,14 +640,15 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
     frame (on fast motion a frame far from the block's start can fall in the basin of the
     next stripe: a whole period off); a kept block hands on each point's last good
     displacement in it and the step to it where the frame before is good too (else 0).
-    ``one_d``: every point in the 1-D mode (:func:`_lk_translation`'s ``one_d_only``). Returns per frame ``d (n, P, 2)``,
+    ``one_d``: every point in the 1-D mode (:func:`_lk_translation`'s ``one_d_only``);
+    ``give_up`` (static): :func:`_lk_point`'s, for a first pass that a second one follows. Returns per frame ``d (n, P, 2)``,
     ``zncc``, ``std``, ``good``, the start, and the last state."""
     K, (n, Hp, Wp), P = frames_per_step, coeffs.shape, corners.shape[0]
 
     def points(image, subset_corners, *arrays):  # all subsets of one image at once
         point = functools.partial(_lk_point, size=size, warp=warp, interpolation=interpolation, search=search,
                                   max_iterations=max_iterations, tol=tol, min_correlation=min_correlation, one_d=one_d,
-                                  window_axes=uses_window_axes(subset_corners.shape[0]))
+                                  window_axes=uses_window_axes(subset_corners.shape[0]), give_up=give_up)
         return jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0, 0))(image, subset_corners, *arrays)
 
     # the frames one above the other, (n Hp, Wp) (a reshape, no copy), and each point's subset in
@@ -682,20 +700,23 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
 
 
 def _lk_point(frame, corner, T, G, n, offset, d0, *, size, warp, interpolation, search, max_iterations, tol,
-              min_correlation, one_d=False, window_axes=False):
+              min_correlation, one_d=False, window_axes=False, give_up=False):
     """One subset in one frame: coarse search (``search > 0``), then Gauss–Newton from there.
     Returns ``(d (2,), zncc, std (2,), good, running)`` of the point at ``offset`` from the
     subset's centre (the affine warp moves it by its linear part too; in the 1-D mode ``d``
     lies along ``n``), ``running`` True where Gauss–Newton stopped at ``max_iterations``
     before a step (translation: a predicted step) below ``tol`` (more iterations would go on
-    from ``d``); ``window_axes``: :func:`_lk_translation`'s."""
+    from ``d``); ``window_axes``: :func:`_lk_translation`'s; ``give_up`` (the first pass,
+    whose lost subsets the second pass searches for): the 1-D translation stops a subset
+    that does not match after the first steps (:func:`_lk_translation`'s ``min_correlation``)."""
     start = d0 if search == 0 else _coarse_search(frame, corner, d0, *_zero_mean(T), size, search)
     if warp == "affine":
         d, zncc, std, conv, A, last = lk_affine(frame, corner, start, T, G, size, interpolation, max_iterations, tol)
         d = d + (A - jnp.eye(2)) @ offset
     else:
         d, zncc, std, conv, last = _lk_translation(frame, corner, start, T, G, n, size, interpolation,
-                                                   max_iterations, tol, one_d, window_axes)
+                                                   max_iterations, tol, one_d, window_axes,
+                                                   min_correlation if give_up else None)
     d = jnp.where(jnp.any(n != 0), jnp.dot(d, n) * n, d)
     return d, zncc, std, conv & (zncc >= min_correlation) & jnp.all(jnp.isfinite(d)), last > tol
 
@@ -828,12 +849,13 @@ def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
     before its results are awaited (host work that overlaps it: the next chunk's)."""
     kw = dict(size=size, warp=warp, interpolation=interpolation, one_d=one_d)
     first = min(_FIRST_PASS_ITERATIONS, max_iterations)
+    single = search == 0 and first == max_iterations  # no second pass follows
     out, last = _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_correlation, TOL_PX,
-                          search=0, max_iterations=first, frames_per_step=frames_per_step, **kw)
+                          search=0, max_iterations=first, frames_per_step=frames_per_step, give_up=not single, **kw)
     if while_running is not None:
         while_running()
     d, zncc, std, good, start = (np.array(x) for x in out)
-    if (search == 0 and first == max_iterations) or good[:n_frames].all():
+    if single or good[:n_frames].all():
         return (d, zncc, std, good), last
     t_lost, p_lost = np.nonzero(~good[:n_frames])
     matched = zncc[t_lost, p_lost] >= min_correlation
