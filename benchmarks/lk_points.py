@@ -16,7 +16,8 @@ the same for both tools, 9 × 9 subsets (pyidi's `roi_size`):
    (`subsets.frames_per_step` frames at a time: 8 up to 128 points, 1 from 513), the slope
    of its time over 1 and 5 iterations (at a tolerance of 0, so that every subset runs them
    all: at its own, most stop after 2 or 3), against its arithmetic (`8 h (w + 3) + 8 h w`
-   flops of the separable interpolation, `21 h w` of the residual and the step) at the machine's matrix-product rate in the tracker's image
+   flops of the separable interpolation, `21 h w` of the residual and the step) at the
+   machine's matrix-product rate in the tracker's image
    dtype (`vgjax.tracking.subsets.LK_IMAGE_DTYPE`, float32), and its window read
    (`(h + 3)(w + 3)` values of it) at the read bandwidth (both measured in the same run;
    a clip's frames fit in the cache, so memory bandwidth is not what limits it).

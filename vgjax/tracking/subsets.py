@@ -641,8 +641,9 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
     next stripe: a whole period off); a kept block hands on each point's last good
     displacement in it and the step to it where the frame before is good too (else 0).
     ``one_d``: every point in the 1-D mode (:func:`_lk_translation`'s ``one_d_only``);
-    ``give_up`` (static): :func:`_lk_point`'s, for a first pass that a second one follows. Returns per frame ``d (n, P, 2)``,
-    ``zncc``, ``std``, ``good``, the start, and the last state."""
+    ``give_up`` (static): :func:`_lk_point`'s, for a first pass that a second one follows.
+    Returns per frame ``d (n, P, 2)``, ``zncc``, ``std``, ``good``, the start, and the last
+    state."""
     K, (n, Hp, Wp), P = frames_per_step, coeffs.shape, corners.shape[0]
 
     def points(image, subset_corners, *arrays):  # all subsets of one image at once
@@ -997,7 +998,11 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
             shifted_refs = tuple(jax.device_put(padded_coefficients(ref_images, "bspline", pad)))
         chunks = _device_chunks(video, chunk_frames, start, stop, (rows, cols), pad,
                                 interpolation if method == "lk" else None, image_dtype)
-        following = [next(chunks, None)]  # each next chunk is read and filtered while this one is tracked
+        following = [next(chunks, None)]
+
+        def read_next():  # the next chunk, read and filtered while this one is tracked
+            following.append(next(chunks, None))
+
         while following[-1] is not None:
             a, n, coeffs = following.pop()
             if method == "lk":
@@ -1005,12 +1010,12 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
                                                                 min_correlation, subset, warp, interpolation,
                                                                 int(search_px), int(max_iterations), n,
                                                                 one_d=direction is not None, frames_per_step=step,
-                                                                while_running=lambda: following.append(next(chunks, None)))
+                                                                while_running=read_next)
             else:
                 (d, zncc, s, good), (templ, grad, d_ref) = _sof_chunk(coeffs, shifted_refs, corners, templ, grad,
                                                                       directions, d_ref, rereference_px,
                                                                       size=subset, one_d=direction is not None)
-                following.append(next(chunks, None))
+                read_next()
             d, zncc, s, good = (np.array(x[:n]) for x in (d, zncc, s, good))
             if method == "sof":
                 good &= zncc >= min_correlation
