@@ -536,6 +536,22 @@ def test_frames_stacked_in_one_image_give_the_frame_by_frame_first_pass():
         np.testing.assert_allclose(np.asarray(last4), np.asarray(last1), rtol=0, atol=2 * subsets.TOL_PX)
 
 
+def _phantom_blanked(n_frames, blanked):
+    """The first pass's inputs (:func:`_first_pass_inputs`) for 40 1-D points on the real
+    Phantom clip's first ``n_frames`` frames, with point 0's subset (and its neighbours')
+    made flat in the frames ``blanked`` (a slice): no match there. Returns ``(size, arrays,
+    state)``."""
+    from vgjax.tracking import subsets
+
+    with pytest.warns(UserWarning, match="time stamps"):  # the clip's last stamp is corrupt
+        frames = np.asarray(io.open_video(DATA / "data_small_cine.cine")[:n_frames], dtype=np.float64)
+    size = (9, 9)
+    uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", max_points=40)
+    u, v = np.round(uv0[0]).astype(int)
+    frames[blanked, v - 6:v + 7, u - 6:u + 7] = frames[0].mean()
+    return (size, *_first_pass_inputs(frames, uv0, size, subsets.frame_pad(size, 2)))
+
+
 def test_a_block_starts_each_point_from_its_last_good_displacement():
     """Points lost in the last two frames of a block of 4 (their subsets blanked there: no
     match) start the next block from their displacement in the last frame they matched;
@@ -543,13 +559,7 @@ def test_a_block_starts_each_point_from_its_last_good_displacement():
     clip's motion is slow: the block is kept)."""
     from vgjax.tracking import subsets
 
-    with pytest.warns(UserWarning, match="time stamps"):  # the clip's last stamp is corrupt
-        frames = np.asarray(io.open_video(DATA / "data_small_cine.cine")[:8], dtype=np.float64)
-    size, pad = (9, 9), subsets.frame_pad((9, 9), 2)
-    uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", max_points=40)
-    u, v = np.round(uv0[0]).astype(int)
-    frames[2:4, v - 6:v + 7, u - 6:u + 7] = frames[0].mean()  # point 0's subset (and its neighbours') flat
-    arrays, state = _first_pass_inputs(frames, uv0, size, pad)
+    size, arrays, state = _phantom_blanked(8, slice(2, 4))
     out, _ = subsets._lk_chunk(*arrays, state, 0.5, subsets.TOL_PX, size=size, warp="translation",
                                interpolation="bspline", search=0, max_iterations=20, one_d=True, frames_per_step=4)
     d, zncc, _, good, start = (np.asarray(x) for x in out)
@@ -568,20 +578,14 @@ def test_the_first_pass_gives_up_a_subset_that_does_not_match():
 
     from vgjax.tracking import subsets
 
-    with pytest.warns(UserWarning, match="time stamps"):  # the clip's last stamp is corrupt
-        frames = np.asarray(io.open_video(DATA / "data_small_cine.cine")[:2], dtype=np.float64)
-    size, pad = (9, 9), subsets.frame_pad((9, 9), 2)
-    uv0 = tracking.select_points(frames[0], subset=size, direction="gradient", max_points=40)
-    u, v = np.round(uv0[0]).astype(int)
-    frames[1, v - 6:v + 7, u - 6:u + 7] = frames[0].mean()  # point 0's subset (and its neighbours') flat
-    (coeffs, corners, templ, grad, directions, offsets), _ = _first_pass_inputs(frames, uv0, size, pad)
+    size, (coeffs, corners, templ, grad, directions, offsets), _ = _phantom_blanked(2, slice(1, 2))
     runs = {}
     for give_up in (False, True):
         point = functools.partial(subsets._lk_point, size=size, warp="translation", interpolation="bspline",
                                   search=0, max_iterations=5, tol=subsets.TOL_PX, min_correlation=0.8, one_d=True,
                                   give_up=give_up)
         runs[give_up] = [np.asarray(x) for x in jax.vmap(point, in_axes=(None, 0, 0, 0, 0, 0, 0))(
-            coeffs[1], corners.astype(coeffs.dtype), templ, grad, directions, offsets, np.zeros((len(uv0), 2)))]
+            coeffs[1], corners.astype(coeffs.dtype), templ, grad, directions, offsets, np.zeros((len(corners), 2)))]
     (d0, z0, _, g0, run0), (d1, z1, _, g1, run1) = runs[False], runs[True]
     lost = z0 < 0.8
     stuck = lost & run0  # without the rule: unmatched, and still iterating after 5 steps

@@ -499,7 +499,8 @@ def _lk_translation(coeffs, corner, d_start, templ, grad, direction, size, inter
             e2_start, reduction = jnp.sum(e * e).astype(jnp.float64), jnp.sum(delta**2) * gn_norm2
             small = reduction <= _LINEAR_REDUCTION_SHARE * e2_start
             # unmatched at d after the first steps (|e|^2 = 2 |t|^2 (1 - zncc)): lost, stop
-            lost = (it >= _STEPS_BEFORE_GIVING_UP) & (e2_start > lost_e2) if min_correlation is not None else False
+            lost = ((it >= _STEPS_BEFORE_GIVING_UP) & (e2_start > lost_e2) if min_correlation is not None
+                    else jnp.asarray(False))
             e2 = jnp.where(small & ~lost, jnp.maximum(e2_start - reduction, 0.0), e2_start)
             ahead = jnp.where(lost, 0.0, jnp.where(small, ahead, step_px))
         return d - delta, ahead, step_px, it + 1, e2
@@ -677,13 +678,7 @@ def _lk_chunk(coeffs, corners, templ, grad, directions, offsets, state, min_corr
         start = jnp.broadcast_to(anchor, (K, P, 2))  # every frame of the block from the last good displacement
         out = points(image, corners_b.reshape(K * P, 2), *per_subset, start.reshape(K * P, 2))
         d, zncc, std, good, _ = (x.reshape(K, P, *x.shape[1:]) for x in out)
-        # the next block's carry: each point's last good displacement (else its anchor) and the
-        # step to it where the frame before is good too (else at rest)
-        last = K - 1 - jnp.argmax(good[::-1], axis=0)
-        seen = jnp.any(good, axis=0)[:, None]
-        moving = (good[-1] & good[-2])[:, None]
-        carry = (jnp.where(seen, d[last, jnp.arange(P)], anchor), jnp.where(moving, d[-1] - d[-2], 0.0))
-        return carry, (d, zncc, std, good, start)
+        return _last_good_state(d, good, anchor, jnp), (d, zncc, std, good, start)
 
     def block_step(carry, b):
         corners_b = corners_f + jnp.array([0, K * Hp], dtype=corner_dtype) * b.astype(corner_dtype)
@@ -880,17 +875,19 @@ def _lk_chunk_two_pass(coeffs, corners, templ, grad, directions, offsets, state,
             if t_sel.size == 0:
                 break
             d0 = d[t_sel, p_sel]
-    # the next chunk starts from each point's last good displacement (and its velocity, where the
-    # frame before it is good too)
-    T = good.shape[0]
-    last_good = T - 1 - np.argmax(good[::-1], axis=0)
-    seen = good.any(axis=0)
-    cols = np.arange(good.shape[1])
-    d_last = np.where(seen[:, None], d[last_good, cols], np.asarray(last[0]))
-    prev = np.maximum(last_good - 1, 0)
-    moving = seen & (last_good == T - 1) & (last_good > 0) & good[prev, cols]
-    v = np.where(moving[:, None], d[last_good, cols] - d[prev, cols], 0.0)
-    return (d, zncc, std, good), (d_last, v)
+    return (d, zncc, std, good), _last_good_state(d, good, np.asarray(last[0]), np)
+
+
+def _last_good_state(d, good, fallback, xp):
+    """Where the frames after ``d (T, P, 2)`` px, ``good (T, P)`` start: each point's last
+    good displacement (else ``fallback (P, 2)``) and the step to it where that is the last
+    frame's and the frame before is good too (else 0), ``((P, 2), (P, 2))``; ``xp``: NumPy
+    (the host, after a second pass) or ``jax.numpy`` (a block of the first pass)."""
+    T, P = good.shape
+    last = T - 1 - xp.argmax(good[::-1], axis=0)
+    d_last = xp.where(xp.any(good, axis=0)[:, None], d[last, xp.arange(P)], fallback)
+    moving = (good[-1] & good[-2]) if T > 1 else xp.zeros(P, dtype=bool)
+    return d_last, xp.where(moving[:, None], d[-1] - d[max(T - 2, 0)], 0.0)
 
 
 def _refit_observations(arrays, t_sel, p_sel, d0, results, min_correlation, search, max_iterations, kw):
