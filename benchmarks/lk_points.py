@@ -152,29 +152,41 @@ def _correlation(a, b):
 def roofline(name: str, count: int, repeats: int) -> dict:
     """The first pass's time per subset evaluation (slope over 1 and 5 iterations), its flops and bytes."""
     import jax
+
+    from vgjax.tracking import subsets
+
+    points = clip_points(name, count)
+    step = subsets.frames_per_step(len(points))
+    frames, arrays = first_pass_inputs(name, points, step)
+
+    def first_pass(iterations):  # tolerance 0: every subset runs all its iterations
+        return median_time(lambda: jax.block_until_ready(subsets._lk_chunk(
+            *arrays, 0.5, 0.0, size=SUBSET, warp="translation", interpolation="bspline", search=0,
+            max_iterations=iterations, one_d=True, frames_per_step=step)), repeats)  # the 1-D mode, as track takes it
+
+    per_iteration = (first_pass(5) - first_pass(1)) / 4
+    return {"evaluation_s": per_iteration / (len(points) * len(frames)), **evaluation_cost()}
+
+
+def first_pass_inputs(name: str, points, step: int = 1):
+    """The first 128 frames of clip ``name`` (whole blocks of ``step``) and the 1-D first
+    pass's arrays for ``points`` as track_subsets makes them (float32 images, the
+    reference its first frame, a state at rest): ``(frames, (coeffs, corners, templ, grad,
+    directions, offsets, state))``, for ``vgjax.tracking.subsets._lk_chunk``."""
+    import jax
     import jax.numpy as jnp
 
     from vgjax.tracking import subsets
 
     video = _video(name)
-    points = clip_points(name, count)
-    step = subsets.frames_per_step(len(points))
-    frames = np.asarray(video[:min(len(video), 128) // step * step])  # whole blocks of frames
+    frames = np.asarray(video[:min(len(video), 128) // step * step])
     pad = subsets.frame_pad(SUBSET, 2)  # track's default search_px
     setup = subsets.SubsetSetup(frames[0].astype(np.float64), points, SUBSET, "gradient", pad, "bspline")
-    image = subsets.LK_IMAGE_DTYPE  # as track_subsets makes and passes them
-    arrays = (jax.device_put(subsets.padded_coefficients(frames, "bspline", pad, image)),
-              jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ, image),
-              jnp.asarray(setup.grad, image), jnp.asarray(setup.directions, image), jnp.asarray(setup.offset),
-              (jnp.zeros((len(points), 2)), jnp.zeros((len(points), 2))), 0.5, subsets.TOL_PX)
-
-    def first_pass(iterations):  # tolerance 0: every subset runs all its iterations
-        return median_time(lambda: jax.block_until_ready(subsets._lk_chunk(
-            *arrays[:-1], 0.0, size=SUBSET, warp="translation", interpolation="bspline", search=0,
-            max_iterations=iterations, one_d=True, frames_per_step=step)), repeats)  # the 1-D mode, as track takes it
-
-    per_iteration = (first_pass(5) - first_pass(1)) / 4
-    return {"evaluation_s": per_iteration / (len(points) * len(frames)), **evaluation_cost()}
+    image = subsets.LK_IMAGE_DTYPE
+    return frames, (jax.device_put(subsets.padded_coefficients(frames, "bspline", pad, image)),
+                    jnp.asarray(setup.corners, dtype=jnp.int32), jnp.asarray(setup.templ, image),
+                    jnp.asarray(setup.grad, image), jnp.asarray(setup.directions, image), jnp.asarray(setup.offset),
+                    (jnp.zeros((len(points), 2)), jnp.zeros((len(points), 2))))
 
 
 def evaluation_cost() -> dict:

@@ -416,10 +416,10 @@ def _coarse_search(coeffs, corner, d0, templ_zm, templ_norm, size, search: int):
 #: (:func:`_lk_translation`'s ``min_correlation``; the first pass's): a lost subset no longer
 #: holds its frame's batch for all the first pass's iterations. On the showcase clip's
 #: default points (``select_points``, 671) none of the 462 observations unmatched after three
-#: steps matched within 20; with the rule one of its 50 325 observations that the code
-#: before recovered is lost instead (the second pass searches from its start and does not
-#: find it), the displacements of the rest unchanged to 4e-4 px, the call about 1.3 times
-#: faster (one-off checks).
+#: steps matched within 20 (``benchmarks/results/lk_first_pass.md``, with the first pass's
+#: time); in whole track calls one of its 50 325 observations that the code before
+#: recovered is lost instead (the second pass searches from its start and does not find
+#: it), the displacements of the rest unchanged to 4e-4 px (a one-off check).
 _STEPS_BEFORE_GIVING_UP = 3
 #: The translation solver stops on the next step's predicted size (:func:`_next_step_size`)
 #: only after a step within this many times its tolerance.
