@@ -23,7 +23,7 @@ import argparse
 
 import numpy as np
 from _common import median_time, report, span
-from lk_points import SUBSET, _video, clip_points, first_pass_inputs
+from lk_points import SUBSET, clip_points, clip_video, first_pass_inputs
 
 CLIPS = ("data_showcase.cih", "data_small_cine.cine")
 MIN_CORRELATION = 0.8  # track's default for subsets
@@ -56,7 +56,7 @@ def giving_up(name: str, rounds: int, repeats: int) -> dict:
     from vgjax import tracking
     from vgjax.tracking import subsets
 
-    points = tracking.select_points(_video(name)[0], subset=SUBSET, direction="gradient")
+    points = tracking.select_points(clip_video(name)[0], subset=SUBSET, direction="gradient")
     _, arrays = first_pass_inputs(name, points)
     runs = {flag: _first_pass(arrays, 5, give_up=flag) for flag in (False, True)}
     times = {False: [], True: []}

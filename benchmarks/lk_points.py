@@ -55,7 +55,8 @@ SUBSET = (9, 9)
 
 
 @functools.cache
-def _video(name):
+def clip_video(name):
+    """The clip ``name`` of :data:`CLIPS` as a vgjax video (the large frame rendered here, once)."""
     from vgjax import io
 
     if name == LARGE:
@@ -77,7 +78,7 @@ def _video(name):
 def clip_points(name, count):
     from vgjax import tracking
 
-    video = _video(name)
+    video = clip_video(name)
     if name == LARGE:  # texture in both directions: the 2-D points of a region
         return tracking.select_points(video[0], subset=SUBSET, roi=(412, 412, 200, 200), max_points=count)
     return tracking.select_points(video[0], subset=SUBSET, direction="gradient", grid=1, max_points=count,
@@ -88,7 +89,7 @@ def vgjax_lk(name, points):
     from vgjax import tracking
 
     direction = None if name == LARGE else "gradient"
-    tracks = tracking.track(_video(name), points, method="lk", direction=direction, subset=SUBSET)
+    tracks = tracking.track(clip_video(name), points, method="lk", direction=direction, subset=SUBSET)
     return tracks.uv[0, :, :, 1] - points[None, :, 1]  # (T, P) vertical (across the stripes)
 
 
@@ -100,7 +101,7 @@ def _pyidi_reader(name):
         return pyidi.VideoReader(str(DATA / name))
     root = tempfile.mkdtemp()
     atexit.register(shutil.rmtree, root, True)
-    return pyidi.VideoReader(_video(name)[:], root=root, fps=150.0)
+    return pyidi.VideoReader(clip_video(name)[:], root=root, fps=150.0)
 
 
 def _pyidi_lk(name, points):
@@ -178,7 +179,7 @@ def first_pass_inputs(name: str, points, step: int = 1):
 
     from vgjax.tracking import subsets
 
-    video = _video(name)
+    video = clip_video(name)
     frames = np.asarray(video[:min(len(video), 128) // step * step])
     pad = subsets.frame_pad(SUBSET, 2)  # track's default search_px
     setup = subsets.SubsetSetup(frames[0].astype(np.float64), points, SUBSET, "gradient", pad, "bspline")
@@ -246,7 +247,7 @@ def main():
     rows, data = [], {"runs": runs, "bandwidth_bytes_per_s": bw, "matmul_flops_per_s": rate, "load_average_start":
                       load_start, "cases": {}}
     for name in CLIPS:
-        video = _video(name)
+        video = clip_video(name)
         for count in POINTS[name]:
             k = f"{name}:{count}"
             P, T = len(clip_points(name, count)), len(video)
