@@ -61,8 +61,7 @@ def test_phantom_cine_real_file():
 @pytest.mark.parametrize("bits", [10, 12])
 def test_packed_unpacking_matches_bitwise_reference(bits):
     values = np.random.default_rng(bits).integers(0, 2**bits, 4 * 60).astype(np.uint16)
-    unpack = io._unpack10 if bits == 10 else io._unpack12
-    np.testing.assert_array_equal(unpack(_pack(values, bits)), values)
+    np.testing.assert_array_equal(io._unpack(_pack(values, bits), bits), values)
 
 
 @pytest.mark.parametrize("bits", [12, 16])

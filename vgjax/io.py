@@ -322,27 +322,25 @@ class _Mraw(Video):
     def _decode(self, indices) -> np.ndarray:
         raw = self._map[np.asarray(indices, dtype=np.intp)]  # one gather of the packed frames
         if self._bits == 12:
-            return _unpack12(raw).reshape(len(raw), *self.shape)
+            return _unpack(raw, 12).reshape(len(raw), *self.shape)
         return np.asarray(raw, dtype=self.dtype)
 
 
-def _unpack12(b: np.ndarray) -> np.ndarray:
-    """Big-endian 12-bit packing: 3 bytes hold 2 pixels."""
-    b = b.reshape(-1, 3).astype(np.uint16)
-    out = np.empty((b.shape[0], 2), np.uint16)
-    out[:, 0] = (b[:, 0] << 4) | (b[:, 1] >> 4)
-    out[:, 1] = ((b[:, 1] & 0x0F) << 8) | b[:, 2]
-    return out.ravel()
-
-
-def _unpack10(b: np.ndarray) -> np.ndarray:
-    """Big-endian 10-bit packing: 5 bytes hold 4 pixels."""
-    b = b.reshape(-1, 5).astype(np.uint16)
-    out = np.empty((b.shape[0], 4), np.uint16)
-    out[:, 0] = (b[:, 0] << 2) | (b[:, 1] >> 6)
-    out[:, 1] = ((b[:, 1] & 0x3F) << 4) | (b[:, 2] >> 4)
-    out[:, 2] = ((b[:, 2] & 0x0F) << 6) | (b[:, 3] >> 2)
-    out[:, 3] = ((b[:, 3] & 0x03) << 8) | b[:, 4]
+def _unpack(b: np.ndarray, bits: int) -> np.ndarray:
+    """``(pixels,)`` uint16 from big-endian ``bits``-bit packing in ``b`` (uint8, a whole
+    number of groups; 10: 5 bytes hold 4 pixels, 12: 3 bytes hold 2). Pixel ``k`` of a
+    group starts at bit ``bits k``, in byte ``k`` (``k < 4`` and ``k < 2``): it is the
+    big-endian 16-bit word there shifted right by ``8 k + 16 - bits (k + 1)`` and masked,
+    read for all groups at once through a strided view (shifting each byte column instead
+    made reading the Phantom clip's 235 frames of 32 × 256 1.3× slower: a one-off check)."""
+    b = np.ascontiguousarray(b, dtype=np.uint8).reshape(-1)
+    group_bytes, per_group = {10: (5, 4), 12: (3, 2)}[bits]
+    groups = b.size // group_bytes
+    words = np.ndarray((groups, per_group), dtype=">u2", buffer=b, strides=(group_bytes, 1))
+    out = np.empty((groups, per_group), np.uint16)
+    for k in range(per_group):
+        np.right_shift(words[:, k], 8 * k + 16 - bits * (k + 1), out=out[:, k])
+    out &= (1 << bits) - 1
     return out.ravel()
 
 
@@ -462,10 +460,8 @@ class _Cine(Video):
             p = int(self._pointers[i])
             annotation = int(np.frombuffer(self._mm, "<u4", 1, p)[0])
             raw[k] = self._mm[p + annotation:p + annotation + self._image_size]
-        if self._bits == 10:
-            img = _unpack10(raw)
-        elif self._bits == 12:
-            img = _unpack12(raw)
+        if self._bits in (10, 12):
+            img = _unpack(raw, self._bits)
         elif self._bits == 16:
             img = raw.view("<u2")
         else:
