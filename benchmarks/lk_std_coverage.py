@@ -1,0 +1,172 @@
+"""Does Lucas–Kanade's standard uncertainty hold on frames that break its model?
+
+`tracking.track(..., method="lk")` reports each observation's noise-limited standard
+uncertainty (`Tracks.std`, along the direction in the 1-D mode): white, independent pixel
+noise in the frame and the template, the frame a shifted copy of the template. This
+checks it on frames made another way than the tracker's model: the real texture of the
+showcase clip's first frame (`tests/data/pyidi_beam_video/data_showcase.cih`, stripes on a
+beam, 640 × 40 px, 8-bit) moved by a known sub-pixel shift per frame (a 2-D sinusoid, 0.4 px
+along the stripes and 0.7 px across them, the first frame at rest) by a band-limited
+Fourier shift of its even extension (the tracker interpolates by cubic B-splines), then,
+per case, changed and rounded to 8 bits:
+
+- ``quantised``: nothing added (the 8-bit rounding is the only noise);
+- ``white``: white Gaussian noise of σ gray levels (the model's noise);
+- ``coloured``: the same noise blurred by a Gaussian of 0.8 px and rescaled to σ
+  (spatially correlated, as demosaicing, compression or a lens's blur of the sensor noise
+  make it);
+- ``defocus``: the image blurred by a Gaussian growing from 0 to 0.8 px over the record (a
+  slow focus or depth change: the template no longer matches in shape), then white noise;
+- ``light``: gain rising by 15 % and an offset ramp across the frame growing to 10 gray
+  levels (the zero-normalised match takes a subset's mean and gain), then white noise.
+
+Every record draws new noise (``--records`` per case and σ); the points are `select_points`'
+defaults (1-D mode on the gradient) on the first frame of a white σ = 2 record, the same for
+all. For each case: the share of observations whose error along the direction lies within
+±1.96 reported std (95 % nominal; pooled, and its range over the records), the RMS of the
+error in reported std (1 where the std holds), the median over points of the scatter about
+the truth over the record against the point's median reported std, and the RMS error and the
+median reported std in px; all of the points whose subsets stay more than `EDGE_PX` from the
+frame's edges, and the two first figures for the others apart (edge points: content from
+beyond the edge, here the mirror image, moves into their subsets). An observation's frames share its template's noise, so the
+records are the independent units: the range over them, not a binomial interval.
+
+    python benchmarks/lk_std_coverage.py [--records 4] [--frames 120]
+"""
+
+import argparse
+import warnings
+from pathlib import Path
+
+import numpy as np
+from _common import report
+
+DATA = Path(__file__).parent.parent / "tests" / "data" / "pyidi_beam_video"
+SUBSET = (9, 9)
+FS = 150.0
+Z95 = 1.959964
+#: A point whose subset comes this close (px) to the frame's edge is an edge point: content
+#: from beyond the edge moves into its subset (here the even extension's mirror image).
+EDGE_PX = 2
+CASES = (("quantised", 0.0), ("white", 0.5), ("white", 2.0), ("coloured", 0.5), ("coloured", 2.0),
+         ("defocus", 0.5), ("defocus", 2.0), ("light", 2.0))
+
+
+def texture() -> np.ndarray:
+    """The showcase clip's first frame, ``(40, 640)`` float."""
+    from vgjax import io
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return np.asarray(io.open_video(DATA / "data_showcase.cih")[0], float)
+
+
+def fourier_shift(image: np.ndarray, shift_uv) -> np.ndarray:
+    """``image`` moved by ``shift_uv = (u, v)`` px (band-limited: a phase ramp on the FFT of its
+    even extension, so that its edges do not wrap)."""
+    H, W = image.shape
+    even = np.block([[image, image[:, ::-1]], [image[::-1], image[::-1, ::-1]]])
+    ky, kx = np.fft.fftfreq(2 * H)[:, None], np.fft.fftfreq(2 * W)[None, :]
+    ramp = np.exp(-2j * np.pi * (kx * shift_uv[0] + ky * shift_uv[1]))
+    return np.real(np.fft.ifft2(np.fft.fft2(even) * ramp))[:H, :W]
+
+
+def motion(frames: int) -> np.ndarray:
+    """``(T, 2)`` shift (u, v) px per frame, the first at rest."""
+    t = np.arange(frames) / FS
+    shift = np.stack([0.4 * np.sin(2 * np.pi * 2.1 * t + 1.0), 0.7 * np.sin(2 * np.pi * 3.3 * t)], axis=1)
+    shift[0] = 0.0
+    return shift
+
+
+def record(clean: np.ndarray, case: str, sigma: float, rng) -> np.ndarray:
+    """``(T, H, W)`` uint8 frames of one record of ``case`` from the shifted ``clean`` frames."""
+    import cv2
+
+    frames = clean.copy()
+    T, _, W = frames.shape
+    if case == "defocus":
+        for i, blur in enumerate(np.linspace(0.0, 0.8, T)):
+            if blur > 0.05:
+                frames[i] = cv2.GaussianBlur(frames[i], (0, 0), blur)
+    if case == "light":
+        ramp = np.linspace(0.0, 1.0, T)[:, None, None]
+        frames = frames * (1 + 0.15 * ramp) + 10.0 * ramp * np.linspace(0.0, 1.0, W)[None, None, :]
+    noise = rng.normal(0.0, 1.0, frames.shape)
+    if case == "coloured":
+        noise = np.stack([cv2.GaussianBlur(n, (0, 0), 0.8) for n in noise])
+        noise /= noise.std()
+    return np.clip(np.round(frames + sigma * noise), 0, 255).astype(np.uint8)
+
+
+def measure(records: int, frames: int) -> dict:
+    from vgjax import io, tracking
+
+    shift = motion(frames)
+    clean = np.stack([fourier_shift(texture(), s) for s in shift])
+    points = tracking.select_points(record(clean, "white", 2.0, np.random.default_rng(0))[0], subset=SUBSET,
+                                    direction="gradient")
+    half = np.array(SUBSET[::-1]) // 2  # (u, v)
+    frame_wh = np.array(clean.shape[:0:-1])
+    edge = np.any((points - half < EDGE_PX) | (points + half > frame_wh - 1 - EDGE_PX), axis=1)
+    out = {"points": len(points), "edge_points": int(edge.sum()), "frames": frames, "cases": {}}
+    for k, (case, sigma) in enumerate(CASES):
+        z, scatter, err_all, std_all, lost, z_edge = [], [], [], [], [], []
+        for r in range(records):
+            video = io.ArrayVideo(record(clean, case, sigma, np.random.default_rng(1000 * k + r + 1)), FS)
+            with warnings.catch_warnings():  # a few points' directions near the 1-D sign boundary: the same truth
+                warnings.simplefilter("ignore")
+                tracks = tracking.track(video, points, method="lk", direction="gradient", subset=SUBSET)
+            n = tracks.directions[0]  # (P, 2) each point's direction
+            err = np.einsum("tpk,pk->tp", tracks.uv[0] - points[None] - shift[:, None], n)[1:]  # the reference: 0
+            std = tracks.std[0, 1:, :, 0]
+            seen = np.isfinite(err) & ~edge
+            z.append(err[seen] / std[seen])
+            z_edge.append((err / std)[np.isfinite(err) & edge])
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # a point lost in all frames
+                scatter.append((np.sqrt(np.nanmean(err**2, axis=0)) / np.nanmedian(std, axis=0))[~edge])
+            err_all.append(err[seen])
+            std_all.append(std[seen])
+            lost.append(1 - seen.sum() / (~edge).sum() / len(err))
+        per_record = [float(np.mean(np.abs(x) <= Z95)) for x in z]
+        zz, ratio = np.concatenate(z), np.concatenate(scatter)
+        out["cases"][f"{case} {sigma:g}"] = {
+            "case": case, "sigma": sigma, "coverage": float(np.mean(np.abs(zz) <= Z95)),
+            "coverage_per_record": per_record, "rms_z": float(np.sqrt(np.mean(zz**2))),
+            "median_scatter_over_std": float(np.nanmedian(ratio)),
+            "rms_error_px": float(np.sqrt(np.mean(np.concatenate(err_all) ** 2))),
+            "median_std_px": float(np.median(np.concatenate(std_all))), "lost": float(np.mean(lost)),
+            "edge_rms_z": float(np.sqrt(np.mean(np.concatenate(z_edge) ** 2))),
+            "edge_coverage": float(np.mean(np.abs(np.concatenate(z_edge)) <= Z95))}
+    return out
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--records", type=int, default=4)
+    parser.add_argument("--frames", type=int, default=120)
+    args = parser.parse_args()
+    result = measure(args.records, args.frames)
+    rows = [[c["case"], f"{c['sigma']:g}", (f"{100 * c['coverage']:.1f} % ({100 * min(c['coverage_per_record']):.1f}–"
+                                            f"{100 * max(c['coverage_per_record']):.1f})"), f"{c['rms_z']:.2f}", f"{c['median_scatter_over_std']:.2f}",
+             f"{c['rms_error_px']:.4f}", f"{c['median_std_px']:.4f}", f"{100 * c['lost']:.1f} %",
+             f"{100 * c['edge_coverage']:.1f} %, {c['edge_rms_z']:.2f}"]
+            for c in result["cases"].values()]
+    report("lk_std_coverage", "Lucas–Kanade's standard uncertainty on frames that break its model",
+           f"{result['points'] - result['edge_points']} of {result['points']} points (the others: the last "
+           f"column) × the {result['frames'] - 1} frames after the reference, {args.records} records per row, defaults "
+           f"(`track(..., method=\"lk\", direction=\"gradient\")`, 9 × 9 subsets); `python benchmarks/lk_std_coverage.py "
+           f"--records {args.records} --frames {args.frames}`.",
+           ["case", "σ (gray levels)", "within ±1.96 std (95 % nominal; range over records)", "RMS error / std",
+            "median scatter / std (per point)", "RMS error px", "median std px", "lost",
+            f"the {result['edge_points']} edge points: within ±1.96 std, RMS error / std"], rows,
+           "Texture: the showcase clip's first frame, moved by a band-limited Fourier shift (not the tracker's "
+           "B-spline interpolant), rounded to 8 bits; the cases as in the script's docstring. The error is along "
+           "each point's direction, about the imposed shift; the reference frame is left out (its error is 0 by "
+           "construction). The records are the independent units (a point's frames share its template's noise).",
+           result)
+
+
+if __name__ == "__main__":
+    main()
