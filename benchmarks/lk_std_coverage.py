@@ -26,9 +26,8 @@ all. For each case: the share of observations whose error along the direction li
 ±1.96 reported std (95 % nominal; pooled, and its range over the records), the RMS of the
 error in reported std (1 where the std holds), the median over points of the scatter about
 the truth over the record against the point's median reported std, and the RMS error and the
-median reported std in px; all of the points whose subsets stay more than `EDGE_PX` from the
-frame's edges, and the two first figures for the others apart (edge points: content from
-beyond the edge, here the mirror image, moves into their subsets). An observation's frames share its template's noise, so the
+median reported std in px. Then, under white noise of 2 gray levels, the first two figures by
+the distance between a subset and the frame's edge, for subsets on every row and column. An observation's frames share its template's noise, so the
 records are the independent units: the range over them, not a binomial interval.
 
     python benchmarks/lk_std_coverage.py [--records 4] [--frames 120]
@@ -45,9 +44,8 @@ DATA = Path(__file__).parent.parent / "tests" / "data" / "pyidi_beam_video"
 SUBSET = (9, 9)
 FS = 150.0
 Z95 = 1.959964
-#: A point whose subset comes this close (px) to the frame's edge is an edge point: content
-#: from beyond the edge moves into its subset (here the even extension's mirror image).
-EDGE_PX = 2
+#: Records of the edge study (white noise of 2 gray levels, subsets on every row).
+EDGE_RECORDS = 2
 CASES = (("quantised", 0.0), ("white", 0.5), ("white", 2.0), ("coloured", 0.5), ("coloured", 2.0),
          ("defocus", 0.5), ("defocus", 2.0), ("light", 2.0))
 
@@ -99,46 +97,60 @@ def record(clean: np.ndarray, case: str, sigma: float, rng) -> np.ndarray:
     return np.clip(np.round(frames + sigma * noise), 0, 255).astype(np.uint8)
 
 
-def measure(records: int, frames: int) -> dict:
+def errors_in_std(clean, shift, points, case: str, sigma: float, seed: int):
+    """One record's ``(err, std)`` ``(T - 1, P)`` px along each point's direction (the
+    reference frame left out: its error is 0 by construction), NaN where lost."""
     from vgjax import io, tracking
+
+    video = io.ArrayVideo(record(clean, case, sigma, np.random.default_rng(seed)), FS)
+    with warnings.catch_warnings():  # a few points' directions near the 1-D sign boundary: the same truth
+        warnings.simplefilter("ignore")
+        tracks = tracking.track(video, points, method="lk", direction="gradient", subset=SUBSET)
+    n = tracks.directions[0]  # (P, 2)
+    err = np.einsum("tpk,pk->tp", tracks.uv[0] - points[None] - shift[:, None], n)[1:]
+    return err, tracks.std[0, 1:, :, 0]
+
+
+def edge_distance(points, shape) -> np.ndarray:
+    """``(P,)`` px between each point's subset and the nearest edge of a frame of ``shape``."""
+    half = np.array(SUBSET[::-1]) // 2  # (u, v)
+    frame_wh = np.array(shape[::-1])
+    return np.min(np.concatenate([points - half, frame_wh - 1 - (points + half)], axis=1), axis=1)
+
+
+def measure(records: int, frames: int) -> dict:
+    from vgjax import tracking
 
     shift = motion(frames)
     clean = np.stack([fourier_shift(texture(), s) for s in shift])
-    points = tracking.select_points(record(clean, "white", 2.0, np.random.default_rng(0))[0], subset=SUBSET,
-                                    direction="gradient")
-    half = np.array(SUBSET[::-1]) // 2  # (u, v)
-    frame_wh = np.array(clean.shape[:0:-1])
-    edge = np.any((points - half < EDGE_PX) | (points + half > frame_wh - 1 - EDGE_PX), axis=1)
-    out = {"points": len(points), "edge_points": int(edge.sum()), "frames": frames, "cases": {}}
+    first = record(clean, "white", 2.0, np.random.default_rng(0))[0]
+    points = tracking.select_points(first, subset=SUBSET, direction="gradient")
+    out = {"points": len(points), "frames": frames, "cases": {}}
     for k, (case, sigma) in enumerate(CASES):
-        z, scatter, err_all, std_all, lost, z_edge = [], [], [], [], [], []
-        for r in range(records):
-            video = io.ArrayVideo(record(clean, case, sigma, np.random.default_rng(1000 * k + r + 1)), FS)
-            with warnings.catch_warnings():  # a few points' directions near the 1-D sign boundary: the same truth
-                warnings.simplefilter("ignore")
-                tracks = tracking.track(video, points, method="lk", direction="gradient", subset=SUBSET)
-            n = tracks.directions[0]  # (P, 2) each point's direction
-            err = np.einsum("tpk,pk->tp", tracks.uv[0] - points[None] - shift[:, None], n)[1:]  # the reference: 0
-            std = tracks.std[0, 1:, :, 0]
-            seen = np.isfinite(err) & ~edge
-            z.append(err[seen] / std[seen])
-            z_edge.append((err / std)[np.isfinite(err) & edge])
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # a point lost in all frames
-                scatter.append((np.sqrt(np.nanmean(err**2, axis=0)) / np.nanmedian(std, axis=0))[~edge])
-            err_all.append(err[seen])
-            std_all.append(std[seen])
-            lost.append(1 - seen.sum() / (~edge).sum() / len(err))
-        per_record = [float(np.mean(np.abs(x) <= Z95)) for x in z]
-        zz, ratio = np.concatenate(z), np.concatenate(scatter)
+        runs = [errors_in_std(clean, shift, points, case, sigma, 1000 * k + r + 1) for r in range(records)]
+        z = [(err / std)[np.isfinite(err)] for err, std in runs]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a point lost in all frames
+            scatter = np.concatenate([np.sqrt(np.nanmean(err**2, axis=0)) / np.nanmedian(std, axis=0)
+                                      for err, std in runs])
+        zz = np.concatenate(z)
         out["cases"][f"{case} {sigma:g}"] = {
             "case": case, "sigma": sigma, "coverage": float(np.mean(np.abs(zz) <= Z95)),
-            "coverage_per_record": per_record, "rms_z": float(np.sqrt(np.mean(zz**2))),
-            "median_scatter_over_std": float(np.nanmedian(ratio)),
-            "rms_error_px": float(np.sqrt(np.mean(np.concatenate(err_all) ** 2))),
-            "median_std_px": float(np.median(np.concatenate(std_all))), "lost": float(np.mean(lost)),
-            "edge_rms_z": float(np.sqrt(np.mean(np.concatenate(z_edge) ** 2))),
-            "edge_coverage": float(np.mean(np.abs(np.concatenate(z_edge)) <= Z95))}
+            "coverage_per_record": [float(np.mean(np.abs(x) <= Z95)) for x in z],
+            "rms_z": float(np.sqrt(np.mean(zz**2))), "median_scatter_over_std": float(np.nanmedian(scatter)),
+            "rms_error_px": float(np.sqrt(np.nanmean(np.concatenate([err for err, _ in runs]) ** 2))),
+            "median_std_px": float(np.nanmedian(np.concatenate([std for _, std in runs]))),
+            "lost": float(np.mean([np.mean(~np.isfinite(err)) for err, _ in runs]))}
+    rows = tracking.select_points(first, subset=SUBSET, direction="gradient", grid=1, max_points=10**6)  # every row
+    distance = edge_distance(rows, clean.shape[1:])
+    runs = [errors_in_std(clean, shift, rows, "white", 2.0, 7 + r) for r in range(EDGE_RECORDS)]
+    z = np.concatenate([err / std for err, std in runs])  # (records (T - 1), P)
+    out["edges"] = {}
+    for d in [*range(1, 10), 10]:
+        sel = distance == d if d < 10 else distance >= d
+        zd = z[:, sel][np.isfinite(z[:, sel])]
+        out["edges"][str(d)] = {"points": int(sel.sum()), "coverage": float(np.mean(np.abs(zd) <= Z95)),
+                                "rms_z": float(np.sqrt(np.mean(zd**2)))}
     return out
 
 
@@ -149,22 +161,27 @@ def main():
     args = parser.parse_args()
     result = measure(args.records, args.frames)
     rows = [[c["case"], f"{c['sigma']:g}", (f"{100 * c['coverage']:.1f} % ({100 * min(c['coverage_per_record']):.1f}–"
-                                            f"{100 * max(c['coverage_per_record']):.1f})"), f"{c['rms_z']:.2f}", f"{c['median_scatter_over_std']:.2f}",
-             f"{c['rms_error_px']:.4f}", f"{c['median_std_px']:.4f}", f"{100 * c['lost']:.1f} %",
-             f"{100 * c['edge_coverage']:.1f} %, {c['edge_rms_z']:.2f}"]
-            for c in result["cases"].values()]
+                                            f"{100 * max(c['coverage_per_record']):.1f})"), f"{c['rms_z']:.2f}",
+             f"{c['median_scatter_over_std']:.2f}", f"{c['rms_error_px']:.4f}", f"{c['median_std_px']:.4f}",
+             f"{100 * c['lost']:.1f} %"] for c in result["cases"].values()]
+    edges = ["| subset's distance from the edge, px | points | within ±1.96 std | RMS error / std |", "|---|---|---|---|"]
+    edges += [f"| {d if d != '10' else '10 or more'} | {e['points']} | {100 * e['coverage']:.1f} % | {e['rms_z']:.2f} |"
+              for d, e in result["edges"].items()]
     report("lk_std_coverage", "Lucas–Kanade's standard uncertainty on frames that break its model",
-           f"{result['points'] - result['edge_points']} of {result['points']} points (the others: the last "
-           f"column) × the {result['frames'] - 1} frames after the reference, {args.records} records per row, defaults "
-           f"(`track(..., method=\"lk\", direction=\"gradient\")`, 9 × 9 subsets); `python benchmarks/lk_std_coverage.py "
-           f"--records {args.records} --frames {args.frames}`.",
+           f"{result['points']} points (`select_points`' defaults) × the {result['frames'] - 1} frames after the "
+           f"reference, {args.records} records per row, defaults (`track(..., method=\"lk\", direction=\"gradient\")`, "
+           f"9 × 9 subsets); `python benchmarks/lk_std_coverage.py --records {args.records} --frames {args.frames}`.",
            ["case", "σ (gray levels)", "within ±1.96 std (95 % nominal; range over records)", "RMS error / std",
-            "median scatter / std (per point)", "RMS error px", "median std px", "lost",
-            f"the {result['edge_points']} edge points: within ±1.96 std, RMS error / std"], rows,
+            "median scatter / std (per point)", "RMS error px", "median std px", "lost"], rows,
            "Texture: the showcase clip's first frame, moved by a band-limited Fourier shift (not the tracker's "
            "B-spline interpolant), rounded to 8 bits; the cases as in the script's docstring. The error is along "
            "each point's direction, about the imposed shift; the reference frame is left out (its error is 0 by "
-           "construction). The records are the independent units (a point's frames share its template's noise).",
+           "construction). The records are the independent units (a point's frames share its template's noise).\n\n"
+           f"Row by row: subsets on every row and column (`select_points(..., grid=1)`, 1 px inside the frame at "
+           f"least), white noise of 2 gray levels, {EDGE_RECORDS} records, by the distance between a subset and the "
+           "frame's nearest edge (near it, content from beyond the edge, here the even extension's mirror image, "
+           "moves into the subset; the frame's 40 rows put every distance from 9 px on in its middle):\n\n"
+           + "\n".join(edges),
            result)
 
 
