@@ -988,7 +988,11 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
         # a few frames at a time in the 1-D mode only: a 2-D solve that drifts along stripes
         # (the aperture problem) would drift further from a block's start than frame by frame
         step = frames_per_step(idx.size) if method == "lk" and direction is not None else 1
-        chunk_frames = -(-chunk // step) * step  # chunks of whole steps
+        # chunks of whole steps, as even as the chunk bound allows: the last one is padded to the
+        # compiled shape, and frames of padding cost what tracked ones do (235 frames in chunks of
+        # 128 were 128 + 107 and 21 frames of padding; now 120 + 115 and 5)
+        per_chunk = -(-T // -(-T // chunk))
+        chunk_frames = -(-per_chunk // step) * step
         d_ref = np.zeros((idx.size, 2))
         if method == "sof":  # the first reference and its gradients, to shift it where the motion has gone
             ref_images = np.stack([reference, *interpolant_gradients(reference, "bspline")])
