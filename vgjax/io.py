@@ -456,10 +456,11 @@ class _Cine(Video):
 
     def _decode(self, indices) -> np.ndarray:
         raw = np.empty((len(indices), self._image_size), np.uint8)  # the packed frames, unpacked at once
+        data = self._mm.view(np.ndarray)  # slices of a plain array: the memmap subclass adds its overhead per frame
         for k, i in enumerate(indices):
             p = int(self._pointers[i])
-            annotation = int(np.frombuffer(self._mm, "<u4", 1, p)[0])
-            raw[k] = self._mm[p + annotation:p + annotation + self._image_size]
+            first = p + int(data[p:p + 4].view("<u4")[0])  # after the image's annotation
+            raw[k] = data[first:first + self._image_size]
         if self._bits in (10, 12):
             img = _unpack(raw, self._bits)
         elif self._bits == 16:
