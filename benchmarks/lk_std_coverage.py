@@ -21,13 +21,15 @@ per case, changed and rounded to 8 bits:
   levels (the zero-normalised match takes a subset's mean and gain), then white noise.
 
 Every record draws new noise (``--records`` per case and σ); the points are `select_points`'
-defaults (1-D mode on the gradient) on the first frame of a white σ = 2 record, the same for
-all. For each case: the share of observations whose error along the direction lies within
-±1.96 reported std (95 % nominal; pooled, and its range over the records), the RMS of the
-error in reported std (1 where the std holds), the median over points of the scatter about
-the truth over the record against the point's median reported std, and the RMS error and the
-median reported std in px. Then, under white noise of 2 gray levels, the first two figures by
-the distance between a subset and the frame's edge, for subsets on every row and column. An observation's frames share its template's noise, so the
+defaults (1-D mode on the gradient; no subset within `EDGE_MARGIN_PX` of the frame's edges)
+on the first frame of a white σ = 2 record, the same for all. For each case: the share of
+observations whose error along the direction lies within ±1.96 reported std (95 % nominal;
+pooled, and its range over the records), the RMS of the error in reported std (1 where the
+std holds), the median over points of the scatter about the truth over the record against
+the point's median reported std, and the RMS error and the median reported std in px. Then,
+under white noise of 2 gray levels, the first two figures by the distance between a subset
+and the frame's edge, for subsets on every row and column from 1 px of the edges on. An
+observation's frames share its template's noise, so the
 records are the independent units: the range over them, not a binomial interval.
 
     python benchmarks/lk_std_coverage.py [--records 4] [--frames 120]
@@ -120,12 +122,13 @@ def edge_distance(points, shape) -> np.ndarray:
 
 def measure(records: int, frames: int) -> dict:
     from vgjax import tracking
+    from vgjax.tracking import subsets
 
     shift = motion(frames)
     clean = np.stack([fourier_shift(texture(), s) for s in shift])
     first = record(clean, "white", 2.0, np.random.default_rng(0))[0]
     points = tracking.select_points(first, subset=SUBSET, direction="gradient")
-    out = {"points": len(points), "frames": frames, "cases": {}}
+    out = {"points": len(points), "frames": frames, "edge_margin_px": subsets.EDGE_MARGIN_PX, "cases": {}}
     for k, (case, sigma) in enumerate(CASES):
         runs = [errors_in_std(clean, shift, points, case, sigma, 1000 * k + r + 1) for r in range(records)]
         z = [(err / std)[np.isfinite(err)] for err, std in runs]
@@ -141,7 +144,12 @@ def measure(records: int, frames: int) -> dict:
             "rms_error_px": float(np.sqrt(np.nanmean(np.concatenate([err for err, _ in runs]) ** 2))),
             "median_std_px": float(np.nanmedian(np.concatenate([std for _, std in runs]))),
             "lost": float(np.mean([np.mean(~np.isfinite(err)) for err, _ in runs]))}
-    rows = tracking.select_points(first, subset=SUBSET, direction="gradient", grid=1, max_points=10**6)  # every row
+    # every row and column, from 1 px of the edges on (select_points' margin before EDGE_MARGIN_PX)
+    margin, subsets.EDGE_MARGIN_PX = subsets.EDGE_MARGIN_PX, 1
+    try:
+        rows = tracking.select_points(first, subset=SUBSET, direction="gradient", grid=1, max_points=10**6)
+    finally:
+        subsets.EDGE_MARGIN_PX = margin
     distance = edge_distance(rows, clean.shape[1:])
     runs = [errors_in_std(clean, shift, rows, "white", 2.0, 7 + r) for r in range(EDGE_RECORDS)]
     z = np.concatenate([err / std for err, std in runs])  # (records (T - 1), P)
@@ -177,8 +185,8 @@ def main():
            "B-spline interpolant), rounded to 8 bits; the cases as in the script's docstring. The error is along "
            "each point's direction, about the imposed shift; the reference frame is left out (its error is 0 by "
            "construction). The records are the independent units (a point's frames share its template's noise).\n\n"
-           f"Row by row: subsets on every row and column (`select_points(..., grid=1)`, 1 px inside the frame at "
-           f"least), white noise of 2 gray levels, {EDGE_RECORDS} records, by the distance between a subset and the "
+           f"Row by row: subsets on every row and column from 1 px of the frame's edges on (`select_points(..., "
+           f"grid=1)` with its margin before `EDGE_MARGIN_PX` = {result['edge_margin_px']} px), white noise of 2 gray levels, {EDGE_RECORDS} records, by the distance between a subset and the "
            "frame's nearest edge (near it, content from beyond the edge, here the even extension's mirror image, "
            "moves into the subset; the frame's 40 rows put every distance from 9 px on in its middle):\n\n"
            + "\n".join(edges),

@@ -89,6 +89,24 @@ def test_affine_warp_and_bicubic_interpolation_also_track(speckle):
         assert np.sqrt(np.mean((tracks.uv[0] - truth) ** 2)) < 0.03, kw
 
 
+def test_select_points_keeps_subsets_away_from_the_frame_edges(showcase):
+    """No subset comes within EDGE_MARGIN_PX of the frame's edges (nearer, content from
+    beyond the edge moves in and the std no longer holds: benchmarks/lk_std_coverage.py);
+    the grid keeps its place (the rows a 1-px margin put it on, less the outer ones), and
+    an roi whose grid has no point inside the margin is a clear error."""
+    from vgjax.tracking import subsets
+
+    frame = showcase[0]
+    H, W = frame.shape
+    pts = tracking.select_points(frame, subset=(9, 9), direction="gradient")
+    e = subsets.EDGE_MARGIN_PX
+    assert e == 4 and pts[:, 1].min() - 4 >= e and H - 1 - (pts[:, 1].max() + 4) >= e
+    assert pts[:, 0].min() - 4 >= e and W - 1 - (pts[:, 0].max() + 4) >= e
+    assert set(np.unique(pts[:, 1])) <= set(range(5, H, 5))  # the 5-px grid from row 5, as before
+    with pytest.raises(InputError, match="EDGE_MARGIN_PX"):
+        tracking.select_points(frame, subset=(11, 11), direction="gradient", grid=40, roi=(20, 8, 600, 28))
+
+
 def test_stripes_need_the_1d_mode(stripes):
     with pytest.raises(InputError, match="direction='gradient'"):
         tracking.select_points(stripes[0], subset=SUBSET, max_std_px=0.05)  # no 2-D precision on stripes
@@ -102,7 +120,7 @@ def test_stripes_need_the_1d_mode(stripes):
         assert np.max(np.abs(tracks.uv[0, ..., 0] - uv0[:, 0])) < 2e-3
 
 
-def test_1d_std_is_honest_at_edges(stripes):
+def test_1d_std_is_honest_at_edges(stripes, monkeypatch):
     """ZNSSD estimates a subset's mean and gain with its translation: the information about
     the translation is that of its residual's Jacobian, the gradients less their mean and
     their part along the template, less than the gradients' own where they have a mean (an
@@ -112,6 +130,9 @@ def test_1d_std_is_honest_at_edges(stripes):
     from vgjax.tracking import subsets
 
     size = (9, 9)
+    # the rendered stripes' single edges lie in the grid's first row, 1 px from the frame's edge:
+    # kept here (the std's formula is under test, not select_points' margin)
+    monkeypatch.setattr(subsets, "EDGE_MARGIN_PX", 1)
     uv0 = tracking.select_points(stripes[0], subset=size, grid=4, direction="gradient", max_std_px=1.0)
     tracks = tracking.track(stripes, uv0, method="lk", subset=size, direction="gradient")
     n = tracks.directions[0]
@@ -305,7 +326,7 @@ def showcase():
 def test_real_striped_beam_lk_and_sof_agree(showcase):
     """The pyidi showcase clip (real, 640x40 px, 75 frames): the 1-D LK and the SOF give the
     same vertical displacements, point by point."""
-    uv0 = tracking.select_points(showcase[0], subset=(11, 11), direction="gradient", grid=40, roi=(20, 8, 600, 28))
+    uv0 = tracking.select_points(showcase[0], subset=(11, 11), direction="gradient", grid=40, roi=(20, 9, 600, 27))
     lk = tracking.track(showcase, uv0, method="lk", subset=(11, 11), direction="gradient")
     sof = tracking.track(showcase, uv0, method="sof", subset=(11, 11))
     d_lk, d_sof = (t.uv[0, :, :, 1] - t.uv[0, :1, :, 1] for t in (lk, sof))
@@ -764,7 +785,7 @@ def test_project_one_view_subsets_needs_no_calibration(tmp_path):
 
     (tmp_path / "p.toml").write_text(
         f'output = "out"\n[calibration]\n[tracking]\nvideos = ["{(DATA / "data_showcase.cih").as_posix()}"]\n'
-        'method = "sof"\nroi = [20, 8, 600, 28]\ngrid = 40\nsubset = [11, 11]\n')
+        'method = "sof"\nroi = [20, 9, 600, 27]\ngrid = 40\nsubset = [11, 11]\n')
     result = run_project(tmp_path / "p.toml", progress=False, echo=lambda *a: None)
     assert result["tracks"].uv.shape[:2] == (1, 75) and result["joint"].observation == "signals"
     assert (tmp_path / "out" / "tracks.npz").exists() and (tmp_path / "out" / "joint.json").exists()

@@ -162,6 +162,15 @@ def _check_roi(roi, shape):
     return x, y, w, h
 
 
+#: How far (px) from the frame's edges :func:`select_points` keeps every subset (it was 1 px).
+#: Nearer, the B-spline interpolant depends on what lies beyond the edge (the prefilter mirrors
+#: the frame there; the taps and the motion reach past it), which the reported std leaves out:
+#: on the showcase's real frame moved by known sub-pixel shifts (white noise of 2 gray levels,
+#: 9 × 9 subsets on every row), 73–88 % of the observations of subsets 1–3 px from the edge fell
+#: within their std's 95 % interval, 92–97 % at 4–8 px (``benchmarks/results/lk_std_coverage.md``).
+EDGE_MARGIN_PX = 4
+
+
 def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = "grid",
                   direction=None, max_std_px: float = 0.05, max_points: int = 2000, interpolation: str = "bspline",
                   noise_std=None, return_std: bool = False) -> np.ndarray:
@@ -181,7 +190,8 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
 
     Args:
         frame: ``(H, W)`` reference frame.
-        roi: ``(x, y, width, height)`` px, default the whole frame (less a subset's margin).
+        roi: ``(x, y, width, height)`` px, default the whole frame; the grid starts at its
+            corner, and no subset comes within :data:`EDGE_MARGIN_PX` of the frame's edges.
         grid: grid step, px (default: half the subset, so neighbouring subsets overlap by half).
         subset: ``(h, w)`` odd subset size, px.
         method: ``"grid"`` or ``"shi-tomasi"`` (``cv2.goodFeaturesToTrack``, at most
@@ -223,21 +233,30 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
         raise InputError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
     sigma = image_noise_std(img) if noise_std is None else validation.positive("noise_std", noise_std)
     H, W = img.shape
-    u_lo, u_hi = max(x, hw + 1), min(x + rw - 1, W - hw - 2)
-    v_lo, v_hi = max(y, hh + 1), min(y + rh - 1, H - hh - 2)
-    if u_lo > u_hi or v_lo > v_hi:
-        raise InputError(f"roi {(x, y, rw, rh)} leaves no room for a {h}x{w} px subset inside the {W}x{H} frame")
+    # the grid from the roi's corner (default: the frame's, a subset's half and 1 px in); the
+    # points whose subsets come within EDGE_MARGIN_PX of the frame's edges are left out
+    u_lo, v_lo = max(x, hw + 1), max(y, hh + 1)
+    lo = np.array([max(u_lo, hw + EDGE_MARGIN_PX), max(v_lo, hh + EDGE_MARGIN_PX)])
+    hi = np.array([min(x + rw - 1, W - 1 - hw - EDGE_MARGIN_PX), min(y + rh - 1, H - 1 - hh - EDGE_MARGIN_PX)])
+    if np.any(lo > hi):
+        raise InputError(f"roi {(x, y, rw, rh)} leaves no room for a {h}x{w} px subset {EDGE_MARGIN_PX} px inside "
+                         f"the {W}x{H} frame's edges (select_points' EDGE_MARGIN_PX); give the points yourself to "
+                         "track nearer the edges")
     if method == "grid":
-        vv, uu = np.mgrid[v_lo:v_hi + 1:step, u_lo:u_hi + 1:step]
+        vv, uu = np.mgrid[v_lo:hi[1] + 1:step, u_lo:hi[0] + 1:step]
         centres = np.stack([uu.ravel(), vv.ravel()], axis=1)
+        centres = centres[np.all(centres >= lo, axis=1)]
+        if centres.size == 0:
+            raise InputError(f"roi {(x, y, rw, rh)}: no point of its {step}-px grid lies {EDGE_MARGIN_PX} px inside the "
+                             "frame's edges (select_points' EDGE_MARGIN_PX): use a smaller grid or move the roi")
     else:
-        crop = img[v_lo:v_hi + 1, u_lo:u_hi + 1].astype(np.float32)
+        crop = img[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1].astype(np.float32)
         found = cv2.goodFeaturesToTrack(crop, maxCorners=max_points, qualityLevel=0.01, minDistance=step,
                                         blockSize=min(h, w) | 1)
         if found is None:
             raise InputError("no Shi-Tomasi corners in the roi: the texture has no corners (stripes?): use "
                              "method='grid' with direction='gradient'")
-        centres = np.round(found.reshape(-1, 2)).astype(int) + [u_lo, v_lo]
+        centres = np.round(found.reshape(-1, 2)).astype(int) + lo
     g = _subset_gradients(*interpolant_gradients(img, interpolation), centres, (h, w))
     n = _directions(np.einsum("pni,pnj->pij", g, g))[0] if direction == "gradient" else None
     templ_zm = subset_windows(np.asarray(img, dtype=np.float64), centres, (h, w))
