@@ -9,7 +9,8 @@ On both real clips of `tests/data/pyidi_beam_video` (the first 128 frames; the 1
    frame by frame, each frame started from `d + v` (the last good displacement and its
    step), and in blocks of 8 frames (track's `frames_per_step` there), every frame started
    from the last good displacement before the block.
-2. **Giving up** (`select_points`' default points, without `max_std_px`: some of their
+2. **Giving up** (`select_points`' default points, without `max_std_px`, and the same with
+   its former 1-px edge margin instead of `EDGE_MARGIN_PX`: some of those
    observations are lost): the first pass of 5 iterations with and without the give-up rule
    (`give_up`: a 1-D subset still unmatched after `_STEPS_BEFORE_GIVING_UP` steps stops),
    its warm time (medians of `--repeats` calls, the two in turn, `--rounds` rounds), the
@@ -49,14 +50,19 @@ def starts(name: str) -> dict:
             for step in (1, k)}
 
 
-def giving_up(name: str, rounds: int, repeats: int) -> dict:
-    """The first pass of 5 iterations with and without the give-up rule on default points."""
+def giving_up(name: str, rounds: int, repeats: int, edge_margin_px: int) -> dict:
+    """The first pass of 5 iterations with and without the give-up rule on default points,
+    selected with ``edge_margin_px`` as `select_points`' edge margin."""
     import jax
 
     from vgjax import tracking
     from vgjax.tracking import subsets
 
-    points = tracking.select_points(clip_video(name)[0], subset=SUBSET, direction="gradient")
+    margin, subsets.EDGE_MARGIN_PX = subsets.EDGE_MARGIN_PX, edge_margin_px
+    try:
+        points = tracking.select_points(clip_video(name)[0], subset=SUBSET, direction="gradient")
+    finally:
+        subsets.EDGE_MARGIN_PX = margin
     _, arrays = first_pass_inputs(name, points)
     runs = {flag: _first_pass(arrays, 5, give_up=flag) for flag in (False, True)}
     times = {False: [], True: []}
@@ -86,19 +92,23 @@ def main():
     rows, data = [], {}
     for name in CLIPS:
         s = starts(name)
-        g = giving_up(name, args.rounds, args.repeats)
-        data[name] = {"starts": s, "giving_up": g}
+        # the defaults, and with the 1-px edge margin before EDGE_MARGIN_PX: its edge subsets lose
+        # their match as the content beyond the edge moves in
+        margins = {"default": subsets.EDGE_MARGIN_PX, "default, 1-px edge margin": 1}
+        g_all = {label: giving_up(name, args.rounds, args.repeats, m) for label, m in margins.items()}
+        data[name] = {"starts": s, "giving_up": g_all}
         pct = " / ".join(f"{100 * x:.1f} %" for x in s["K=1"])
         blocks = next(k for k in s if k != "K=1")
         rows.append([name, "50 (most precise)", f"frame by frame: {pct}; {blocks} blocks: "
                      + " / ".join(f"{100 * x:.1f} %" for x in s[blocks]), "—", "—", "—"])
-        ratio, (without, with_) = span(g["ratio_without_over_with"], "{:.2f}".format), (
-            span(g["time_s"][k], "{:.3f}".format) for k in ("False", "True"))
-        rows.append([name, f"{g['points']} (default)", "—",
-                     f"{g['good']['False']} / {g['good']['True']} of {g['observations']}",
-                     f"{g['unmatched_after_steps']} ({g['of_those_good_within_20']} good within 20)",
-                     f"{ratio}× ({without} s / {with_} s; the good ones' largest difference "
-                     f"{g['max_diff_good_px']:.1e} px)"])
+        for label, g in g_all.items():
+            ratio, (without, with_) = span(g["ratio_without_over_with"], "{:.2f}".format), (
+                span(g["time_s"][k], "{:.3f}".format) for k in ("False", "True"))
+            rows.append([name, f"{g['points']} ({label})", "—",
+                         f"{g['good']['False']} / {g['good']['True']} of {g['observations']}",
+                         f"{g['unmatched_after_steps']} ({g['of_those_good_within_20']} good within 20)",
+                         f"{ratio}× ({without} s / {with_} s; the good ones' largest difference "
+                         f"{g['max_diff_good_px']:.1e} px)"])
     report("lk_first_pass", "Lucas–Kanade's first pass: block starts and the give-up rule",
            f"The first 128 frames, 1-D, 9 × 9 subsets, min_correlation {MIN_CORRELATION}; `python "
            f"benchmarks/lk_first_pass.py --rounds {args.rounds} --repeats {args.repeats}`.",
