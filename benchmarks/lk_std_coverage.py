@@ -26,9 +26,9 @@ on the first frame of a white σ = 2 record, the same for all. For each case: th
 observations whose error along the direction lies within ±1.96 reported std (95 % nominal;
 pooled, and its range over the records), the RMS of the error in reported std (1 where the
 std holds), the median over points of the scatter about the truth over the record against
-the point's median reported std, and the RMS error and the median reported std in px. Then,
-under white noise of 2 gray levels, the first two figures by the distance between a subset
-and the frame's edge, for subsets on every row and column from 1 px of the edges on. An
+the point's median reported std, and the RMS error and the median reported std in px. Then
+the edge control: the same texture positions 1–3 px from a crop's edge and 5–7 px in (two
+crops of the shifted frames, white noise of 2 gray levels). An
 observation's frames share its template's noise, so the
 records are the independent units: the range over them, not a binomial interval.
 
@@ -46,8 +46,11 @@ DATA = Path(__file__).parent.parent / "tests" / "data" / "pyidi_beam_video"
 SUBSET = (9, 9)
 FS = 150.0
 Z95 = 1.959964
-#: Records of the edge study (white noise of 2 gray levels, subsets on every row).
+#: Records of the edge control (white noise of 2 gray levels, subsets on every row).
 EDGE_RECORDS = 2
+#: The edge control's crops: their rows, and their first rows in the frame (a texture row whose
+#: subset is 1–3 px from one crop's edge is 5–7 px from the other's).
+CROP_ROWS, CROP_OFFSETS = 32, (3, 7)
 CASES = (("quantised", 0.0), ("white", 0.5), ("white", 2.0), ("coloured", 0.5), ("coloured", 2.0),
          ("defocus", 0.5), ("defocus", 2.0), ("light", 2.0))
 
@@ -113,11 +116,47 @@ def errors_in_std(clean, shift, points, case: str, sigma: float, seed: int):
     return err, tracks.std[0, 1:, :, 0]
 
 
-def edge_distance(points, shape) -> np.ndarray:
-    """``(P,)`` px between each point's subset and the nearest edge of a frame of ``shape``."""
-    half = np.array(SUBSET[::-1]) // 2  # (u, v)
-    frame_wh = np.array(shape[::-1])
-    return np.min(np.concatenate([points - half, frame_wh - 1 - (points + half)], axis=1), axis=1)
+def edge_control(clean, shift) -> dict:
+    """The same texture rows 1–3 px from a frame's edge and 5–7 px in: the shifted frames cropped
+    to :data:`CROP_ROWS` rows at each of :data:`CROP_OFFSETS` (real texture moves in across the
+    crops' edges), subsets on every row and column of each (`select_points`, grid 1, a 1-px
+    margin), white noise of 2 gray levels, :data:`EDGE_RECORDS` records; the points of both crops
+    at the same texture position whose subset is 1–3 px from the top (bottom) edge in one crop,
+    and at least 4 px from the left and right edges. Returns per edge the share within ±1.96
+    std and the RMS error in std, near and far, pooled and per record."""
+    from vgjax import tracking
+    from vgjax.tracking import subsets
+
+    half = SUBSET[0] // 2
+    seen = {}
+    for o in CROP_OFFSETS:
+        crop = clean[:, o:o + CROP_ROWS]
+        margin, subsets.EDGE_MARGIN_PX = subsets.EDGE_MARGIN_PX, 1
+        try:
+            pts = tracking.select_points(record(crop, "white", 2.0, np.random.default_rng(0))[0], subset=SUBSET,
+                                         direction="gradient", grid=1, max_points=10**6)
+        finally:
+            subsets.EDGE_MARGIN_PX = margin
+        runs = [errors_in_std(crop, shift, pts, "white", 2.0, 7 + r) for r in range(EDGE_RECORDS)]
+        z = np.stack([err / std for err, std in runs])  # (records, T - 1, P)
+        for k, (u, v) in enumerate(pts.astype(int)):
+            if u - half >= 4 and crop.shape[2] - 1 - u - half >= 4:
+                seen[(o, u, v + o)] = (z[:, :, k], v - half, CROP_ROWS - 1 - v - half)  # top, bottom distance
+    a, b = CROP_OFFSETS
+    out = {}
+    for edge, (near_o, far_o), which in (("top", (b, a), 1), ("bottom", (a, b), 2)):
+        pairs = [(seen[key], seen[(far_o, *key[1:])]) for key in seen
+                 if key[0] == near_o and (far_o, *key[1:]) in seen and 1 <= seen[key][which] <= 3]
+        result = {"points": len(pairs)}
+        for side, k in (("near", 0), ("far", 1)):
+            z = np.stack([pair[k][0] for pair in pairs], axis=-1)  # (records, T - 1, pairs)
+            per_record = [float(np.mean(np.abs(x[np.isfinite(x)]) <= Z95)) for x in z]
+            zz = z[np.isfinite(z)]
+            result[side] = {"distance_px": sorted({int(pair[k][which]) for pair in pairs}),
+                            "coverage": float(np.mean(np.abs(zz) <= Z95)), "coverage_per_record": per_record,
+                            "rms_z": float(np.sqrt(np.mean(zz**2)))}
+        out[edge] = result
+    return out
 
 
 def measure(records: int, frames: int) -> dict:
@@ -144,21 +183,7 @@ def measure(records: int, frames: int) -> dict:
             "rms_error_px": float(np.sqrt(np.nanmean(np.concatenate([err for err, _ in runs]) ** 2))),
             "median_std_px": float(np.nanmedian(np.concatenate([std for _, std in runs]))),
             "lost": float(np.mean([np.mean(~np.isfinite(err)) for err, _ in runs]))}
-    # every row and column, from 1 px of the edges on (select_points' margin before EDGE_MARGIN_PX)
-    margin, subsets.EDGE_MARGIN_PX = subsets.EDGE_MARGIN_PX, 1
-    try:
-        rows = tracking.select_points(first, subset=SUBSET, direction="gradient", grid=1, max_points=10**6)
-    finally:
-        subsets.EDGE_MARGIN_PX = margin
-    distance = edge_distance(rows, clean.shape[1:])
-    runs = [errors_in_std(clean, shift, rows, "white", 2.0, 7 + r) for r in range(EDGE_RECORDS)]
-    z = np.concatenate([err / std for err, std in runs])  # (records (T - 1), P)
-    out["edges"] = {}
-    for d in [*range(1, 10), 10]:
-        sel = distance == d if d < 10 else distance >= d
-        zd = z[:, sel][np.isfinite(z[:, sel])]
-        out["edges"][str(d)] = {"points": int(sel.sum()), "coverage": float(np.mean(np.abs(zd) <= Z95)),
-                                "rms_z": float(np.sqrt(np.mean(zd**2)))}
+    out["edges"] = edge_control(clean, shift)
     return out
 
 
@@ -172,9 +197,14 @@ def main():
                                             f"{100 * max(c['coverage_per_record']):.1f})"), f"{c['rms_z']:.2f}",
              f"{c['median_scatter_over_std']:.2f}", f"{c['rms_error_px']:.4f}", f"{c['median_std_px']:.4f}",
              f"{100 * c['lost']:.1f} %"] for c in result["cases"].values()]
-    edges = ["| subset's distance from the edge, px | points | within ±1.96 std | RMS error / std |", "|---|---|---|---|"]
-    edges += [f"| {d if d != '10' else '10 or more'} | {e['points']} | {100 * e['coverage']:.1f} % | {e['rms_z']:.2f} |"
-              for d, e in result["edges"].items()]
+    edges = ["| edge | texture positions | 1–3 px from it: within ±1.96 std (range over records), RMS error / std "
+             "| the same positions 5–7 px in: within ±1.96 std, RMS error / std |", "|---|---|---|---|"]
+    for edge, e in result["edges"].items():
+        near, far = e["near"], e["far"]
+        edges.append(f"| {edge} | {e['points']} | {100 * near['coverage']:.1f} % ({100 * min(near['coverage_per_record']):.1f}–"
+                     f"{100 * max(near['coverage_per_record']):.1f}), {near['rms_z']:.2f} | {100 * far['coverage']:.1f} % "
+                     f"({100 * min(far['coverage_per_record']):.1f}–{100 * max(far['coverage_per_record']):.1f}), "
+                     f"{far['rms_z']:.2f} |")
     report("lk_std_coverage", "Lucas–Kanade's standard uncertainty on frames that break its model",
            f"{result['points']} points (`select_points`' defaults) × the {result['frames'] - 1} frames after the "
            f"reference, {args.records} records per row, defaults (`track(..., method=\"lk\", direction=\"gradient\")`, "
@@ -185,10 +215,12 @@ def main():
            "B-spline interpolant), rounded to 8 bits; the cases as in the script's docstring. The error is along "
            "each point's direction, about the imposed shift; the reference frame is left out (its error is 0 by "
            "construction). The records are the independent units (a point's frames share its template's noise).\n\n"
-           f"Row by row: subsets on every row and column from 1 px of the frame's edges on (`select_points(..., "
-           f"grid=1)` with its margin before `EDGE_MARGIN_PX` = {result['edge_margin_px']} px), white noise of 2 gray levels, {EDGE_RECORDS} records, by the distance between a subset and the "
-           "frame's nearest edge (near it, content from beyond the edge, here the even extension's mirror image, "
-           "moves into the subset; the frame's 40 rows put every distance from 9 px on in its middle):\n\n"
+           f"Near the edge, the same texture: the shifted frames cropped to {CROP_ROWS} rows from rows "
+           f"{CROP_OFFSETS[0]} and {CROP_OFFSETS[1]} (real texture moves in across the crops' edges), subsets on every "
+           f"row and column of each (`select_points(..., grid=1)` with a 1-px margin instead of `EDGE_MARGIN_PX` = "
+           f"{result['edge_margin_px']} px), white noise of 2 gray levels, {EDGE_RECORDS} records; the texture positions "
+           "tracked in both crops whose subset is 1–3 px from the top (bottom) edge in one of them and 5–7 px in the "
+           "other (at least 4 px from the left and right edges):\n\n"
            + "\n".join(edges),
            result)
 

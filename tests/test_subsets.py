@@ -102,7 +102,10 @@ def test_select_points_keeps_subsets_away_from_the_frame_edges(showcase):
     e = subsets.EDGE_MARGIN_PX
     assert e == 4 and pts[:, 1].min() - 4 >= e and H - 1 - (pts[:, 1].max() + 4) >= e
     assert pts[:, 0].min() - 4 >= e and W - 1 - (pts[:, 0].max() + 4) >= e
-    assert set(np.unique(pts[:, 1])) <= set(range(5, H, 5))  # the 5-px grid from row 5, as before
+    assert set(np.unique(pts[:, 1])) == set(range(10, 31, 5))  # the 5-px grid from row 5, as before, less 5 and 35
+    corners = tracking.select_points(frame, subset=(9, 9), method="shi-tomasi", grid=5, max_std_px=1.0)
+    assert len(corners) and corners[:, 1].min() - 4 >= e and H - 1 - (corners[:, 1].max() + 4) >= e
+    assert corners[:, 0].min() - 4 >= e and W - 1 - (corners[:, 0].max() + 4) >= e
     with pytest.raises(InputError, match="EDGE_MARGIN_PX"):
         tracking.select_points(frame, subset=(11, 11), direction="gradient", grid=40, roi=(20, 8, 600, 28))
 

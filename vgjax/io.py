@@ -335,7 +335,10 @@ def _unpack(b: np.ndarray, bits: int) -> np.ndarray:
     made reading the Phantom clip's 235 frames of 32 × 256 1.3× slower: a one-off check)."""
     b = np.ascontiguousarray(b, dtype=np.uint8).reshape(-1)
     group_bytes, per_group = {10: (5, 4), 12: (3, 2)}[bits]
-    groups = b.size // group_bytes
+    groups, rest = divmod(b.size, group_bytes)
+    if rest:
+        raise FileFormatError(f"{b.size} bytes of {bits}-bit packed pixels are no whole number of "
+                              f"{group_bytes}-byte groups: the frame size does not match the header")
     words = np.ndarray((groups, per_group), dtype=">u2", buffer=b, strides=(group_bytes, 1))
     out = np.empty((groups, per_group), np.uint16)
     for k in range(per_group):

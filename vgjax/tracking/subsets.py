@@ -165,9 +165,12 @@ def _check_roi(roi, shape):
 #: How far (px) from the frame's edges :func:`select_points` keeps every subset (it was 1 px).
 #: Nearer, the B-spline interpolant depends on what lies beyond the edge (the prefilter mirrors
 #: the frame there; the taps and the motion reach past it), which the reported std leaves out:
-#: on the showcase's real frame moved by known sub-pixel shifts (white noise of 2 gray levels,
-#: 9 × 9 subsets on every row), 73–88 % of the observations of subsets 1–3 px from the edge fell
-#: within their std's 95 % interval, 92–97 % at 4–8 px (``benchmarks/results/lk_std_coverage.md``).
+#: on the showcase clip's default points with a 1-px margin, every observation that the first
+#: pass lost (462 of 50 325) was an edge subset's (``benchmarks/results/lk_first_pass.md``), and
+#: on its real frame moved by known sub-pixel shifts the same texture positions fell within
+#: their std's 95 % interval 77.8 % of the time 1–3 px from an edge with the tape's dark edge
+#: beyond it, 96.4 % 5–7 px in (87.0 % either way at an edge with little texture beyond:
+#: ``benchmarks/results/lk_std_coverage.md``).
 EDGE_MARGIN_PX = 4
 
 
@@ -190,8 +193,9 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
 
     Args:
         frame: ``(H, W)`` reference frame.
-        roi: ``(x, y, width, height)`` px, default the whole frame; the grid starts at its
-            corner, and no subset comes within :data:`EDGE_MARGIN_PX` of the frame's edges.
+        roi: ``(x, y, width, height)`` px, default the whole frame. The grid starts at its
+            corner (at least half a subset and 1 px inside the frame), and the points whose
+            subsets come within :data:`EDGE_MARGIN_PX` of the frame's edges are left out.
         grid: grid step, px (default: half the subset, so neighbouring subsets overlap by half).
         subset: ``(h, w)`` odd subset size, px.
         method: ``"grid"`` or ``"shi-tomasi"`` (``cv2.goodFeaturesToTrack``, at most
@@ -434,8 +438,9 @@ def _coarse_search(coeffs, corner, d0, templ_zm, templ_norm, size, search: int):
 #: Steps after which the 1-D translation solver gives up a subset that still does not match
 #: (:func:`_lk_translation`'s ``min_correlation``; the first pass's): a lost subset no longer
 #: holds its frame's batch for all the first pass's iterations. On the showcase clip's
-#: default points (``select_points``, 671) none of the 462 observations unmatched after three
-#: steps matched within 20 (``benchmarks/results/lk_first_pass.md``, with the first pass's
+#: default points with ``select_points``' former 1-px edge margin (671; its edge subsets lose
+#: their match) none of the 462 observations unmatched after three steps matched within 20
+#: (``benchmarks/results/lk_first_pass.md``, with the first pass's
 #: time); in whole track calls one of its 50 325 observations that the code before
 #: recovered is lost instead (the second pass searches from its start and does not find
 #: it), the displacements of the rest unchanged to 4e-4 px (a one-off check).
@@ -1007,11 +1012,9 @@ def track_subsets(videos, uv0, *, method: str, subset, warp: str, direction, sea
         # a few frames at a time in the 1-D mode only: a 2-D solve that drifts along stripes
         # (the aperture problem) would drift further from a block's start than frame by frame
         step = frames_per_step(idx.size) if method == "lk" and direction is not None else 1
-        # chunks of whole steps, as even as the chunk bound allows: the last one is padded to the
-        # compiled shape, and frames of padding cost what tracked ones do (235 frames in chunks of
-        # 128 were 128 + 107 and 21 frames of padding; now 120 + 115 and 5)
-        per_chunk = -(-T // -(-T // chunk))
-        chunk_frames = -(-per_chunk // step) * step
+        # chunks of whole steps, one compiled shape for every record at least a chunk long (even
+        # chunks would pad less, but compile a shape per record length)
+        chunk_frames = -(-chunk // step) * step
         d_ref = np.zeros((idx.size, 2))
         if method == "sof":  # the first reference and its gradients, to shift it where the motion has gone
             ref_images = np.stack([reference, *interpolant_gradients(reference, "bspline")])
