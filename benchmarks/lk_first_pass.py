@@ -58,11 +58,8 @@ def giving_up(name: str, rounds: int, repeats: int, edge_margin_px: int) -> dict
     from vgjax import tracking
     from vgjax.tracking import subsets
 
-    margin, subsets.EDGE_MARGIN_PX = subsets.EDGE_MARGIN_PX, edge_margin_px
-    try:
-        points = tracking.select_points(clip_video(name)[0], subset=SUBSET, direction="gradient")
-    finally:
-        subsets.EDGE_MARGIN_PX = margin
+    points = tracking.select_points(clip_video(name)[0], subset=SUBSET, direction="gradient",
+                                    edge_margin_px=edge_margin_px)
     _, arrays = first_pass_inputs(name, points)
     runs = {flag: _first_pass(arrays, 5, give_up=flag) for flag in (False, True)}
     times = {False: [], True: []}

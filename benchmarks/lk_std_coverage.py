@@ -125,18 +125,13 @@ def edge_control(clean, shift) -> dict:
     and at least 4 px from the left and right edges. Returns per edge the share within ±1.96
     std and the RMS error in std, near and far, pooled and per record."""
     from vgjax import tracking
-    from vgjax.tracking import subsets
 
     half = SUBSET[0] // 2
     seen = {}
     for o in CROP_OFFSETS:
         crop = clean[:, o:o + CROP_ROWS]
-        margin, subsets.EDGE_MARGIN_PX = subsets.EDGE_MARGIN_PX, 1
-        try:
-            pts = tracking.select_points(record(crop, "white", 2.0, np.random.default_rng(0))[0], subset=SUBSET,
-                                         direction="gradient", grid=1, max_points=10**6)
-        finally:
-            subsets.EDGE_MARGIN_PX = margin
+        pts = tracking.select_points(record(crop, "white", 2.0, np.random.default_rng(0))[0], subset=SUBSET,
+                                     direction="gradient", grid=1, max_points=10**6, edge_margin_px=1)
         runs = [errors_in_std(crop, shift, pts, "white", 2.0, 7 + r) for r in range(EDGE_RECORDS)]
         z = np.stack([err / std for err, std in runs])  # (records, T - 1, P)
         for k, (u, v) in enumerate(pts.astype(int)):

@@ -123,7 +123,7 @@ def test_stripes_need_the_1d_mode(stripes):
         assert np.max(np.abs(tracks.uv[0, ..., 0] - uv0[:, 0])) < 2e-3
 
 
-def test_1d_std_is_honest_at_edges(stripes, monkeypatch):
+def test_1d_std_is_honest_at_edges(stripes):
     """ZNSSD estimates a subset's mean and gain with its translation: the information about
     the translation is that of its residual's Jacobian, the gradients less their mean and
     their part along the template, less than the gradients' own where they have a mean (an
@@ -135,8 +135,8 @@ def test_1d_std_is_honest_at_edges(stripes, monkeypatch):
     size = (9, 9)
     # the rendered stripes' single edges lie in the grid's first row, 1 px from the frame's edge:
     # kept here (the std's formula is under test, not select_points' margin)
-    monkeypatch.setattr(subsets, "EDGE_MARGIN_PX", 1)
-    uv0 = tracking.select_points(stripes[0], subset=size, grid=4, direction="gradient", max_std_px=1.0)
+    uv0 = tracking.select_points(stripes[0], subset=size, grid=4, direction="gradient", max_std_px=1.0,
+                                 edge_margin_px=1)
     tracks = tracking.track(stripes, uv0, method="lk", subset=size, direction="gradient")
     n = tracks.directions[0]
     err = np.einsum("tpk,pk->tp", tracks.uv[0] - stripes.true_positions(uv0), n)[1:]

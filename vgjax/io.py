@@ -411,7 +411,8 @@ class _Cine(Video):
             bad = int(np.argmax((pointers < 0) | (pointers + image_size > size)))
             raise FileFormatError(f"{path}: truncated: image {bad} of {count} lies beyond the end of the file "
                                   f"({size} bytes)")
-        self._mm, self._pointers, self._bits, self._image_size = mm, pointers, packed_bits, image_size
+        self._mm = mm.view(np.ndarray)  # a plain array: slicing the memmap subclass adds its overhead per frame
+        self._pointers, self._bits, self._image_size = pointers, packed_bits, image_size
         self._bottom_up = height > 0 and packed_bits in (8, 16)
         self.shape = (abs(height), width)
         self.dtype = np.dtype(np.uint8 if packed_bits == 8 else np.uint16)
@@ -459,11 +460,10 @@ class _Cine(Video):
 
     def _decode(self, indices) -> np.ndarray:
         raw = np.empty((len(indices), self._image_size), np.uint8)  # the packed frames, unpacked at once
-        data = self._mm.view(np.ndarray)  # slices of a plain array: the memmap subclass adds its overhead per frame
         for k, i in enumerate(indices):
             p = int(self._pointers[i])
-            first = p + int(data[p:p + 4].view("<u4")[0])  # after the image's annotation
-            raw[k] = data[first:first + self._image_size]
+            first = p + int(self._mm[p:p + 4].view("<u4")[0])  # after the image's annotation
+            raw[k] = self._mm[first:first + self._image_size]
         if self._bits in (10, 12):
             img = _unpack(raw, self._bits)
         elif self._bits == 16:

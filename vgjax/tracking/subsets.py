@@ -176,7 +176,7 @@ EDGE_MARGIN_PX = 4
 
 def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = "grid",
                   direction=None, max_std_px: float = 0.05, max_points: int = 2000, interpolation: str = "bspline",
-                  noise_std=None, return_std: bool = False) -> np.ndarray:
+                  noise_std=None, return_std: bool = False, edge_margin_px: int = EDGE_MARGIN_PX) -> np.ndarray:
     """Points to track without targets: a grid (or Shi–Tomasi corners) in a region of interest,
     kept where the subset's texture promises a precise displacement.
 
@@ -195,7 +195,7 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
         frame: ``(H, W)`` reference frame.
         roi: ``(x, y, width, height)`` px, default the whole frame. The grid starts at its
             corner (at least half a subset and 1 px inside the frame), and the points whose
-            subsets come within :data:`EDGE_MARGIN_PX` of the frame's edges are left out.
+            subsets come within ``edge_margin_px`` of the frame's edges are left out.
         grid: grid step, px (default: half the subset, so neighbouring subsets overlap by half).
         subset: ``(h, w)`` odd subset size, px.
         method: ``"grid"`` or ``"shi-tomasi"`` (``cv2.goodFeaturesToTrack``, at most
@@ -208,6 +208,9 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
             the B-spline's.
         noise_std: the frames' noise, grey levels (default: :func:`image_noise_std` of ``frame``).
         return_std: also return the predicted ``std``.
+        edge_margin_px: how far (px, at least 1) every subset stays inside the frame's edges
+            (default :data:`EDGE_MARGIN_PX`; nearer, the reported std leaves out the content
+            that moves in from beyond the edge).
 
     Returns:
         ``(P, 2)`` pixel positions ``(u, v)``, px, on whole pixels, sorted by row then
@@ -233,26 +236,27 @@ def select_points(frame, *, roi=None, grid=None, subset=(11, 11), method: str = 
         raise InputError(f"direction must be None or 'gradient', got {direction!r}")
     max_std_px = validation.positive("max_std_px", max_std_px)
     max_points = int(validation.positive("max_points", max_points, integer=True))
+    e = int(validation.positive("edge_margin_px", edge_margin_px, integer=True))
     if interpolation not in INTERPOLATIONS:
         raise InputError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
     sigma = image_noise_std(img) if noise_std is None else validation.positive("noise_std", noise_std)
     H, W = img.shape
     # the grid from the roi's corner (default: the frame's, a subset's half and 1 px in); the
-    # points whose subsets come within EDGE_MARGIN_PX of the frame's edges are left out
+    # points whose subsets come within e px of the frame's edges are left out
     u_lo, v_lo = max(x, hw + 1), max(y, hh + 1)
-    lo = np.array([max(u_lo, hw + EDGE_MARGIN_PX), max(v_lo, hh + EDGE_MARGIN_PX)])
-    hi = np.array([min(x + rw - 1, W - 1 - hw - EDGE_MARGIN_PX), min(y + rh - 1, H - 1 - hh - EDGE_MARGIN_PX)])
+    lo = np.array([max(u_lo, hw + e), max(v_lo, hh + e)])
+    hi = np.array([min(x + rw - 1, W - 1 - hw - e), min(y + rh - 1, H - 1 - hh - e)])
+    margin = f"edge_margin_px = {e} (default EDGE_MARGIN_PX = {EDGE_MARGIN_PX})"
     if np.any(lo > hi):
-        raise InputError(f"roi {(x, y, rw, rh)} leaves no room for a {h}x{w} px subset {EDGE_MARGIN_PX} px inside "
-                         f"the {W}x{H} frame's edges (select_points' EDGE_MARGIN_PX); give the points yourself to "
-                         "track nearer the edges")
+        raise InputError(f"roi {(x, y, rw, rh)} leaves no room for a {h}x{w} px subset {e} px inside the {W}x{H} "
+                         f"frame's edges ({margin}); give a smaller edge_margin_px to track nearer the edges")
     if method == "grid":
         vv, uu = np.mgrid[v_lo:hi[1] + 1:step, u_lo:hi[0] + 1:step]
         centres = np.stack([uu.ravel(), vv.ravel()], axis=1)
         centres = centres[np.all(centres >= lo, axis=1)]
         if centres.size == 0:
-            raise InputError(f"roi {(x, y, rw, rh)}: no point of its {step}-px grid lies {EDGE_MARGIN_PX} px inside the "
-                             "frame's edges (select_points' EDGE_MARGIN_PX): use a smaller grid or move the roi")
+            raise InputError(f"roi {(x, y, rw, rh)}: no point of its {step}-px grid lies {e} px inside the frame's "
+                             f"edges ({margin}): use a smaller grid or move the roi")
     else:
         crop = img[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1].astype(np.float32)
         found = cv2.goodFeaturesToTrack(crop, maxCorners=max_points, qualityLevel=0.01, minDistance=step,
