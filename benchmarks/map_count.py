@@ -1,24 +1,28 @@
 """A pytest plugin: the memory maps and resident memory of each test process, module by module.
 
     PYTHONPATH=benchmarks pytest -p map_count                                # as the suite runs
-    PYTHONPATH=benchmarks VGJAX_TEST_KEEP_COMPILED=1 pytest -p map_count     # without freeing programs
+    PYTHONPATH=benchmarks VGJAX_TEST_KEEP_COMPILED=1 pytest -p map_count     # never freeing programs
+    PYTHONPATH=benchmarks VGJAX_TEST_KEEP_COMPILED=0 pytest -p map_count     # freeing after every module
 
 Every XLA:CPU executable holds memory maps until it is freed, and a process may hold at most
-``vm.max_map_count`` of them (65530 by default; past it, the next compile aborts). The suite
-frees each module's compiled programs after it (``tests/conftest.py``;
-``VGJAX_TEST_KEEP_COMPILED=1`` keeps them, for this measurement). After every test's call this
-counts the lines of ``/proc/self/maps`` and reads the resident set (VmRSS) and its peak (VmHWM);
-at the end each process (with workers, each worker) writes the largest per module to
-``build/map_count_<pid>.json`` and prints the overall peak. Linux only.
+``vm.max_map_count`` of them (65530 by default; past it, the next compile aborts). A test
+process frees its compiled programs after a module once it holds half of them or 8 GiB
+(``tests/conftest.py``; ``VGJAX_TEST_KEEP_COMPILED`` overrides it, for this measurement).
+After every test's call this counts the lines of ``/proc/self/maps`` and reads the resident
+set (VmRSS) and its peak (VmHWM); at the end each process (with workers, each worker) writes
+the largest per module to ``build/map_count_<pid>.json``, and the process that reports
+(with workers, the controller) prints each process's peak. Linux only.
 """
 
 import json
 import os
+import time
 from pathlib import Path
 
 import pytest
 
 _by_module = {}  # module -> [maps, rss_kib, hwm_kib], the largest after any of its tests
+_started = time.time()
 
 
 def _sample():
@@ -53,8 +57,16 @@ def pytest_sessionfinish(session):
 
 
 def pytest_terminal_summary(terminalreporter):
+    """Each process's peak: this one's, or with workers those of the files they wrote in this run."""
     if _by_module:
-        maps = max(v[0] for v in _by_module.values())
-        hwm = max(v[2] for v in _by_module.values()) / 2**20
-        terminalreporter.write_line(f"map_count: at most {maps} memory maps in this process ({maps / _limit():.0%} "
-                                    f"of vm.max_map_count), peak resident {hwm:.1f} GiB")
+        found = {"this process": _by_module}
+    else:
+        found = {}
+        for path in sorted(Path("build").glob("map_count_*.json")):
+            if path.stat().st_mtime >= _started:
+                found[path.name] = json.loads(path.read_text())["by_module"]
+    for name, by_module in found.items():
+        maps = max(v[0] for v in by_module.values())
+        hwm = max(v[2] for v in by_module.values()) / 2**20
+        terminalreporter.write_line(f"map_count: {name}: at most {maps} memory maps ({maps / _limit():.0%} of "
+                                    f"vm.max_map_count), peak resident {hwm:.1f} GiB")

@@ -80,17 +80,41 @@ for _variable, _type in (("JAX_COMPILATION_CACHE_DIR", str), ("JAX_PERSISTENT_CA
 import pytest  # noqa: E402
 
 
+#: A test process frees its compiled programs after a module once it holds this share of
+#: ``vm.max_map_count``'s memory maps, or this resident memory.
+RELEASE_AT_MAP_SHARE, RELEASE_AT_RESIDENT_GIB = 0.5, 8.0
+
+
+def _maps_and_resident_gib():
+    """``(memory maps / vm.max_map_count, resident GiB)`` of this process; ``(0, 0)`` off Linux."""
+    try:
+        with open("/proc/self/maps") as f:
+            maps = sum(1 for _ in f)
+        limit = int(Path("/proc/sys/vm/max_map_count").read_text())
+        with open("/proc/self/status") as f:
+            resident_kib = next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
+    except (OSError, ValueError, StopIteration):
+        return 0.0, 0.0
+    return maps / limit, resident_kib / 2**20
+
+
 @pytest.fixture(scope="module", autouse=True)
 def _release_compiled_programs():
-    """Free each module's compiled programs after it. Every XLA:CPU executable holds a few
-    memory maps (about 3.4, measured) until it is freed, and a process may hold at most
-    ``vm.max_map_count`` (65530 by default); the clean-clone CI died twice in an XLA compile
-    late in the suite though every module passes alone. Measured (``benchmarks/map_count.py``):
-    without this a worker held 47 793 maps (73 % of the limit) at the end of the suite, growing
-    with every module, and peaked at 6.0 GiB resident; with it, at most 18 568 (28 %, in
-    tests/test_refine.py) and 3.4 GiB (one run each). Compiled functions are shared within
-    modules in memory, and across them through the persistent compilation cache.
-    ``VGJAX_TEST_KEEP_COMPILED=1`` keeps them (for that measurement)."""
+    """Free the compiled programs after a module once the process holds half its memory maps
+    or 8 GiB. Every XLA:CPU executable holds a few memory maps (about 3.4, measured) until it
+    is freed, and a process may hold at most ``vm.max_map_count`` (65530 by default); the
+    clean-clone CI died twice in an XLA compile late in the suite though every module passes
+    alone. Measured (``benchmarks/map_count.py``): never freeing, a worker held 47 793 maps
+    (73 % of the limit) at the end of the suite, growing with every module, and peaked at
+    6.0 GiB resident; freeing after every module, at most 18 568 (28 %) and 3.4 GiB, but each
+    module traced and lowered again what the modules before it had compiled (the persistent
+    cache spares only XLA's compile): a clean clone's suite took 942 s of CPU kept against
+    1064-1101 s freed (one run each). ``VGJAX_TEST_KEEP_COMPILED=1`` never frees (for the
+    measurement), ``=0`` frees after every module."""
     yield
-    if os.environ.get("VGJAX_TEST_KEEP_COMPILED") != "1":
+    keep = os.environ.get("VGJAX_TEST_KEEP_COMPILED")
+    if keep == "1":
+        return
+    share, resident_gib = _maps_and_resident_gib()
+    if keep == "0" or share >= RELEASE_AT_MAP_SHARE or resident_gib >= RELEASE_AT_RESIDENT_GIB:
         jax.clear_caches()
