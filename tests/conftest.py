@@ -108,9 +108,11 @@ def _release_compiled_programs():
     (73 % of the limit) at the end of the suite, growing with every module, and peaked at
     6.0 GiB resident; freeing after every module, at most 18 568 (28 %) and 3.4 GiB, but each
     module traced and lowered again what the modules before it had compiled (the persistent
-    cache spares only XLA's compile): a clean clone's suite took 942 s of CPU kept against
-    1064-1101 s freed (one run each). ``VGJAX_TEST_KEEP_COMPILED=1`` never frees (for the
-    measurement), ``=0`` frees after every module."""
+    cache spares only XLA's compile); freeing at half, at most 38 361 (59 %) and 5.3 GiB, and a
+    clean clone's suite took 882 s of CPU, against 942 s never freeing and 1064-1101 s freeing
+    after every module (one run each; ``benchmarks/results/suite_times.md``).
+    ``VGJAX_TEST_KEEP_COMPILED=1`` never frees (for the measurement), ``=0`` frees after every
+    module."""
     yield
     keep = os.environ.get("VGJAX_TEST_KEEP_COMPILED")
     if keep == "1":
