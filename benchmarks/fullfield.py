@@ -288,7 +288,7 @@ def main():
                      f"field {v['pixel_frames_per_s'] / 1e6:.2f} M pixel-frames/s ({100 * v['pixel_frames_per_s'] / roof:.2f} % "
                      f"of one read at {bw:.1f} GB/s); first call {v['field_first_s']:.2f} s",
                      f"vgjax LK {v['lk_point_frames_per_s'] / 1e3:.1f} k, pyidi LK {v['pyidi_point_frames_per_s'] / 1e3:.1f} k "
-                     f"point-frames/s ({v['points']} points); field / LK per frame "
+                     f"point-frames/s ({v['points']} points); LK time / field time "
                      f"{v['lk_warm_s'] / v['field_warm_s']:.2f}x"])
     data["bandwidth_gb_s"] = bw
     shown = figures()
