@@ -10,19 +10,19 @@ process frees its compiled programs after a module once it holds half of them or
 (``tests/conftest.py``; ``VGJAX_TEST_KEEP_COMPILED`` overrides it, for this measurement).
 After every test's call this counts the lines of ``/proc/self/maps`` and reads the resident
 set (VmRSS) and its peak (VmHWM); at the end each process (with workers, each worker) writes
-the largest per module to ``build/map_count_<pid>.json``, and the process that reports
-(with workers, the controller) prints each process's peak. Linux only.
+the largest per module to ``build/map_count_<pid>.json`` (under the rootdir), and the
+process that reports (with workers, the controller, from what each sends back) prints each
+process's peak. Linux only.
 """
 
 import json
 import os
-import time
 from pathlib import Path
 
 import pytest
 
 _by_module = {}  # module -> [maps, rss_kib, hwm_kib], the largest after any of its tests
-_started = time.time()
+_workers = {}  # with pytest-xdist, in the controller: worker id -> its _by_module
 
 
 def _sample():
@@ -50,21 +50,24 @@ def _limit() -> int:
 def pytest_sessionfinish(session):
     if not _by_module:
         return
-    out = Path("build") / f"map_count_{os.getpid()}.json"
+    if hasattr(session.config, "workeroutput"):  # a pytest-xdist worker: to the controller too
+        session.config.workeroutput["map_count"] = _by_module
+    out = session.config.rootpath / "build" / f"map_count_{os.getpid()}.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"max_map_count": _limit(), "keep_compiled": os.environ.get(
-        "VGJAX_TEST_KEEP_COMPILED") == "1", "by_module": _by_module}, indent=1) + "\n")
+    out.write_text(json.dumps({"max_map_count": _limit(), "keep_compiled": os.environ.get("VGJAX_TEST_KEEP_COMPILED"),
+                               "by_module": _by_module}, indent=1) + "\n")
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    """pytest-xdist, in the controller: a worker's samples as it stops."""
+    if "map_count" in getattr(node, "workeroutput", {}):
+        _workers[node.gateway.id] = node.workeroutput["map_count"]
 
 
 def pytest_terminal_summary(terminalreporter):
-    """Each process's peak: this one's, or with workers those of the files they wrote in this run."""
-    if _by_module:
-        found = {"this process": _by_module}
-    else:
-        found = {}
-        for path in sorted(Path("build").glob("map_count_*.json")):
-            if path.stat().st_mtime >= _started:
-                found[path.name] = json.loads(path.read_text())["by_module"]
+    """Each process's peak: this one's, or with workers each worker's."""
+    found = {"this process": _by_module} if _by_module else dict(sorted(_workers.items()))
     for name, by_module in found.items():
         maps = max(v[0] for v in by_module.values())
         hwm = max(v[2] for v in by_module.values()) / 2**20

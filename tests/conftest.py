@@ -86,22 +86,24 @@ RELEASE_AT_MAP_SHARE, RELEASE_AT_RESIDENT_GIB = 0.5, 8.0
 
 
 def _maps_and_resident_gib():
-    """``(memory maps / vm.max_map_count, resident GiB)`` of this process; ``(0, 0)`` off Linux."""
+    """``(memory maps / vm.max_map_count, resident GiB)`` of this process, or None where
+    ``/proc`` does not tell (off Linux)."""
     try:
         with open("/proc/self/maps") as f:
             maps = sum(1 for _ in f)
-        limit = int(Path("/proc/sys/vm/max_map_count").read_text())
+        limit = max(int(Path("/proc/sys/vm/max_map_count").read_text()), 1)
         with open("/proc/self/status") as f:
             resident_kib = next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
     except (OSError, ValueError, StopIteration):
-        return 0.0, 0.0
+        return None
     return maps / limit, resident_kib / 2**20
 
 
 @pytest.fixture(scope="module", autouse=True)
 def _release_compiled_programs():
-    """Free the compiled programs after a module once the process holds half its memory maps
-    or 8 GiB. Every XLA:CPU executable holds a few memory maps (about 3.4, measured) until it
+    """Free the compiled programs after a module once the process holds half of
+    ``vm.max_map_count`` in memory maps or 8 GiB resident (after every module where ``/proc``
+    does not tell). Every XLA:CPU executable holds a few memory maps (about 3.4, measured) until it
     is freed, and a process may hold at most ``vm.max_map_count`` (65530 by default); the
     clean-clone CI died twice in an XLA compile late in the suite though every module passes
     alone. Measured (``benchmarks/map_count.py``): never freeing, a worker held 47 793 maps
@@ -109,14 +111,14 @@ def _release_compiled_programs():
     6.0 GiB resident; freeing after every module, at most 18 568 (28 %) and 3.4 GiB, but each
     module traced and lowered again what the modules before it had compiled (the persistent
     cache spares only XLA's compile); freeing at half, at most 38 361 (59 %) and 5.3 GiB, and a
-    clean clone's suite took 882 s of CPU, against 942 s never freeing and 1064-1101 s freeing
-    after every module (one run each; ``benchmarks/results/suite_times.md``).
+    clean clone's suite took 882 s of CPU, against 942 s never freeing and 1101 s freeing
+    after every module (1064 s with a compile-logging plugin; ``benchmarks/results/suite_times.md``).
     ``VGJAX_TEST_KEEP_COMPILED=1`` never frees (for the measurement), ``=0`` frees after every
     module."""
     yield
     keep = os.environ.get("VGJAX_TEST_KEEP_COMPILED")
     if keep == "1":
         return
-    share, resident_gib = _maps_and_resident_gib()
-    if keep == "0" or share >= RELEASE_AT_MAP_SHARE or resident_gib >= RELEASE_AT_RESIDENT_GIB:
+    held = _maps_and_resident_gib()
+    if keep == "0" or held is None or held[0] >= RELEASE_AT_MAP_SHARE or held[1] >= RELEASE_AT_RESIDENT_GIB:
         jax.clear_caches()
