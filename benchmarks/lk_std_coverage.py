@@ -122,9 +122,10 @@ def edge_control(clean, shift) -> dict:
     crops' edges), subsets on every row and column of each (`select_points`, grid 1, a 1-px
     margin), white noise of 2 gray levels, :data:`EDGE_RECORDS` records; the points of both crops
     at the same texture position whose subset is 1–3 px from the top (bottom) edge in one crop,
-    and at least 4 px from the left and right edges. Returns per edge the share within ±1.96
+    and at least EDGE_MARGIN_PX from the left and right edges. Returns per edge the share within ±1.96
     std and the RMS error in std, near and far, pooled and per record."""
     from vgjax import tracking
+    from vgjax.tracking import subsets
 
     half = SUBSET[0] // 2
     seen = {}
@@ -135,7 +136,7 @@ def edge_control(clean, shift) -> dict:
         runs = [errors_in_std(crop, shift, pts, "white", 2.0, 7 + r) for r in range(EDGE_RECORDS)]
         z = np.stack([err / std for err, std in runs])  # (records, T - 1, P)
         for k, (u, v) in enumerate(pts.astype(int)):
-            if u - half >= 4 and crop.shape[2] - 1 - u - half >= 4:
+            if min(u - half, crop.shape[2] - 1 - u - half) >= subsets.EDGE_MARGIN_PX:
                 seen[(o, u, v + o)] = (z[:, :, k], v - half, CROP_ROWS - 1 - v - half)  # top, bottom distance
     a, b = CROP_OFFSETS
     out = {}
@@ -194,12 +195,11 @@ def main():
              f"{100 * c['lost']:.1f} %"] for c in result["cases"].values()]
     edges = ["| edge | texture positions | 1–3 px from it: within ±1.96 std (range over records), RMS error / std "
              "| the same positions 5–7 px in: within ±1.96 std, RMS error / std |", "|---|---|---|---|"]
-    for edge, e in result["edges"].items():
-        near, far = e["near"], e["far"]
-        edges.append(f"| {edge} | {e['points']} | {100 * near['coverage']:.1f} % ({100 * min(near['coverage_per_record']):.1f}–"
-                     f"{100 * max(near['coverage_per_record']):.1f}), {near['rms_z']:.2f} | {100 * far['coverage']:.1f} % "
-                     f"({100 * min(far['coverage_per_record']):.1f}–{100 * max(far['coverage_per_record']):.1f}), "
-                     f"{far['rms_z']:.2f} |")
+    def side(c):  # within ±1.96 std (range over records), RMS error / std
+        return (f"{100 * c['coverage']:.1f} % ({100 * min(c['coverage_per_record']):.1f}–"
+                f"{100 * max(c['coverage_per_record']):.1f}), {c['rms_z']:.2f}")
+
+    edges += [f"| {edge} | {e['points']} | {side(e['near'])} | {side(e['far'])} |" for edge, e in result["edges"].items()]
     report("lk_std_coverage", "Lucas–Kanade's standard uncertainty on frames that break its model",
            f"{result['points']} points (`select_points`' defaults) × the {result['frames'] - 1} frames after the "
            f"reference, {args.records} records per row, defaults (`track(..., method=\"lk\", direction=\"gradient\")`, "
@@ -215,7 +215,7 @@ def main():
            f"row and column of each (`select_points(..., grid=1)` with a 1-px margin instead of `EDGE_MARGIN_PX` = "
            f"{result['edge_margin_px']} px), white noise of 2 gray levels, {EDGE_RECORDS} records; the texture positions "
            "tracked in both crops whose subset is 1–3 px from the top (bottom) edge in one of them and 5–7 px in the "
-           "other (at least 4 px from the left and right edges):\n\n"
+           f"other (at least {result['edge_margin_px']} px from the left and right edges):\n\n"
            + "\n".join(edges),
            result)
 
