@@ -86,12 +86,12 @@ def main():
     args = parser.parse_args()
     from vgjax.tracking import subsets
 
+    # the defaults, and with the 1-px edge margin before EDGE_MARGIN_PX: its edge subsets lose
+    # their match as the content beyond the edge moves in
+    margins = {"default": subsets.EDGE_MARGIN_PX, "default, 1-px edge margin": 1}
     rows, data = [], {}
     for name in CLIPS:
         s = starts(name)
-        # the defaults, and with the 1-px edge margin before EDGE_MARGIN_PX: its edge subsets lose
-        # their match as the content beyond the edge moves in
-        margins = {"default": subsets.EDGE_MARGIN_PX, "default, 1-px edge margin": 1}
         g_all = {label: giving_up(name, args.rounds, args.repeats, m) for label, m in margins.items()}
         data[name] = {"starts": s, "giving_up": g_all}
         pct = " / ".join(f"{100 * x:.1f} %" for x in s["K=1"])
