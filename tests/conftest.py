@@ -109,8 +109,10 @@ def _release_compiled_programs():
     alone. Measured (``benchmarks/map_count.py``): never freeing, a worker held 47 793 maps
     (73 % of the limit) at the end of the suite, growing with every module, and peaked at
     6.0 GiB resident; freeing after every module, at most 18 568 (28 %) and 3.4 GiB, but each
-    module traced and lowered again what the modules before it had compiled (the persistent
-    cache spares only XLA's compile); freeing at half, at most 38 361 (59 %) and 5.3 GiB, and a
+    module traced, lowered and compiled again programs the modules before it had (the
+    persistent cache did not spare it all: the workers' tracing, lowering and compiling took
+    111, 116 and 291 s over 5631 programs, against 90, 112 and 254 s over 4950 freeing at half;
+    ``benchmarks/compile_profile.py``, one run each); freeing at half, at most 38 361 (59 %) and 5.3 GiB, and a
     clean clone's suite took 882 s of CPU, against 942 s never freeing and 1101 s freeing
     after every module (1064 s with a compile-logging plugin; ``benchmarks/results/suite_times.md``).
     ``VGJAX_TEST_KEEP_COMPILED=1`` never frees (for the measurement), ``=0`` frees after every
